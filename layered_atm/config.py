@@ -1,0 +1,187 @@
+"""Configuration dataclasses: dynamics profiles and environment settings.
+
+User-facing fields carry their unit in the name (``_kt``, ``_km``, ``_s``, ``_deg``);
+SI properties (``v_max_mps``, ...) are what the simulator uses internally.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from layered_atm.units import KM_TO_M, KT_TO_MPS
+from layered_atm.validation import (
+    ConfigError,
+    require_choice,
+    require_finite,
+    require_positive,
+    require_range,
+)
+
+DYNAMICS_PROFILES = ("paper", "authors_code")
+SPAWN_MODES = ("metered", "queue")
+ROUTE_ASSIGNMENTS = ("round_robin", "random")
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    """Planar fixed-wing kinematics limits (paper Table I by default).
+
+    ``profile='paper'`` is Table I: |omega| <= 0.075 rad/s, a in [-1, 2] m/s^2.
+    ``profile='authors_code'`` is what the paper's published runs simulated:
+    |omega| <= 0.375 rad/s, a in [-5, 10] m/s^2. Explicit fields override the profile.
+    """
+
+    profile: str = "paper"
+    v_min_kt: float = 60.0
+    v_max_kt: float = 175.0
+    a_min_mps2: float = -1.0
+    a_max_mps2: float = 2.0
+    omega_max_radps: float = 0.075
+    dt_s: float = 1.0
+
+    @classmethod
+    def from_profile(cls, profile: str = "paper", **overrides: Any) -> DynamicsConfig:
+        require_choice("dynamics.profile", profile, DYNAMICS_PROFILES)
+        base: dict[str, Any] = {"profile": profile}
+        if profile == "authors_code":
+            base.update(a_min_mps2=-5.0, a_max_mps2=10.0, omega_max_radps=0.375)
+        base.update(overrides)
+        cfg = cls(**base)
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        require_choice("dynamics.profile", self.profile, DYNAMICS_PROFILES)
+        require_positive("dynamics.v_min_kt", self.v_min_kt)
+        if require_finite("dynamics.v_max_kt", self.v_max_kt) <= self.v_min_kt:
+            raise ConfigError("dynamics.v_max_kt must be greater than dynamics.v_min_kt")
+        if require_finite("dynamics.a_min_mps2", self.a_min_mps2) >= 0:
+            raise ConfigError("dynamics.a_min_mps2 must be < 0 (maximum deceleration)")
+        require_positive("dynamics.a_max_mps2", self.a_max_mps2)
+        require_positive("dynamics.omega_max_radps", self.omega_max_radps)
+        require_positive("dynamics.dt_s", self.dt_s)
+
+    @property
+    def v_min_mps(self) -> float:
+        return self.v_min_kt * KT_TO_MPS
+
+    @property
+    def v_max_mps(self) -> float:
+        return self.v_max_kt * KT_TO_MPS
+
+
+@dataclass(frozen=True)
+class SingleCorridorRandomization:
+    """Per-episode randomization of the single-corridor (training) network.
+
+    Defaults follow the paper's training setup (Table I and the authors' runs);
+    the dense variant used for training lowers ``spawn_gap_km_min`` and widens speeds.
+    """
+
+    length_km_min: float = 1.2
+    length_km_max: float = 2.0
+    orientation_deg_max: float = 180.0
+    spawn_gap_km_min: float = 0.85
+    spawn_gap_km_max: float = 1.7
+    lateral_offset_km_max: float = 1.5
+    heading_offset_deg_max: float = 30.0
+    initial_speed_kt_min: float = 60.0
+    initial_speed_kt_max: float = 60.0
+    slow_share: float = 0.0
+    slow_v_max_kt: float = 140.0
+    first_gap_km: float = 0.6
+    goal_offset_km: float = 1.25
+    goal_angle_deg_max: float = 0.0
+
+    def validate(self) -> None:
+        p = "single."
+        for name in ("length_km_min", "spawn_gap_km_min", "first_gap_km"):
+            require_positive(p + name, getattr(self, name))
+        pairs = [("length_km_min", "length_km_max"), ("spawn_gap_km_min", "spawn_gap_km_max"),
+                 ("initial_speed_kt_min", "initial_speed_kt_max")]
+        for lo, hi in pairs:
+            if require_finite(p + hi, getattr(self, hi)) < getattr(self, lo):
+                raise ConfigError(f"{p}{hi} must be >= {p}{lo}")
+        require_range(p + "orientation_deg_max", self.orientation_deg_max, 0.0, 180.0)
+        require_range(p + "heading_offset_deg_max", self.heading_offset_deg_max, 0.0, 180.0)
+        require_range(p + "goal_angle_deg_max", self.goal_angle_deg_max, 0.0, 90.0)
+        require_positive(p + "lateral_offset_km_max", self.lateral_offset_km_max, allow_zero=True)
+        require_range(p + "slow_share", self.slow_share, 0.0, 1.0)
+        require_positive(p + "slow_v_max_kt", self.slow_v_max_kt)
+        require_positive(p + "goal_offset_km", self.goal_offset_km)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines an episode besides the network geometry."""
+
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    separation_km: float = 0.15
+    goal_threshold_km: float = 0.35
+    episode_s: float = 150.0
+    spawn: str = "metered"
+    metering_interval_s: float = 10.0
+    spawn_speed_kt: float = 60.0
+    approach_km: float = 1.0
+    queue_gap_km: float = 1.2
+    route_assignment: str = "round_robin"
+    num_slow: int = 0
+    slow_v_max_kt: float = 140.0
+    max_neighbors: int = 6
+    sensing_radius_km: float = 3.0
+    single: SingleCorridorRandomization = field(default_factory=SingleCorridorRandomization)
+
+    def validate(self) -> None:
+        self.dynamics.validate()
+        require_positive("separation_km", self.separation_km)
+        require_positive("goal_threshold_km", self.goal_threshold_km)
+        require_positive("episode_s", self.episode_s)
+        if self.episode_s < self.dynamics.dt_s:
+            raise ConfigError("episode_s must be at least one time step (dynamics.dt_s)")
+        require_choice("spawn", self.spawn, SPAWN_MODES)
+        require_positive("metering_interval_s", self.metering_interval_s, allow_zero=True)
+        require_range("spawn_speed_kt", self.spawn_speed_kt, self.dynamics.v_min_kt,
+                      self.dynamics.v_max_kt)
+        require_positive("approach_km", self.approach_km)
+        require_positive("queue_gap_km", self.queue_gap_km)
+        require_choice("route_assignment", self.route_assignment, ROUTE_ASSIGNMENTS)
+        if not isinstance(self.num_slow, int) or self.num_slow < 0:
+            raise ConfigError(f"num_slow={self.num_slow!r} must be an integer >= 0")
+        require_range("slow_v_max_kt", self.slow_v_max_kt, self.dynamics.v_min_kt,
+                      self.dynamics.v_max_kt)
+        if not isinstance(self.max_neighbors, int) or self.max_neighbors < 2:
+            raise ConfigError(f"max_neighbors={self.max_neighbors!r} must be an integer >= 2")
+        require_positive("sensing_radius_km", self.sensing_radius_km)
+        self.single.validate()
+
+    @property
+    def num_steps(self) -> int:
+        return int(math.floor(self.episode_s / self.dynamics.dt_s + 1e-9))
+
+    @property
+    def separation_m(self) -> float:
+        return self.separation_km * KM_TO_M
+
+    def with_updates(self, **changes: Any) -> EnvConfig:
+        cfg = replace(self, **changes)
+        cfg.validate()
+        return cfg
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EnvConfig:
+        data = dict(data)
+        dyn = DynamicsConfig(**data.pop("dynamics", {}))
+        single = SingleCorridorRandomization(**data.pop("single", {}))
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError(f"unknown EnvConfig fields {sorted(unknown)}; allowed {sorted(known)}")
+        cfg = cls(dynamics=dyn, single=single, **data)
+        cfg.validate()
+        return cfg

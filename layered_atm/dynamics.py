@@ -1,0 +1,75 @@
+"""Planar fixed-wing kinematics, batched, forward Euler (paper Sec. IV-A.1).
+
+State ``x = [p_x, p_y, theta, v]`` (m, m, rad, m/s), input ``u = [omega, a]``
+(rad/s, m/s^2):
+
+    p_x' = v cos(theta),  p_y' = v sin(theta),  theta' = omega,  v' = a
+
+One step of length ``dt``:
+
+    omega_c = clip(omega, -omega_max, omega_max)
+    a_c     = clip(a, a_min, a_max)
+    p_{k+1}     = p_k + dt * v_k [cos theta_k, sin theta_k]
+    theta_{k+1} = wrap(theta_k + dt * omega_c)
+    v_{k+1}     = clip(v_k + dt * a_c, v_min, v_max_i)
+
+so between steps each aircraft moves on the straight segment p_k -> p_{k+1}; the
+exact between-step separation check in :mod:`layered_atm.separation` relies on it.
+``v_max_i`` may differ per aircraft (heterogeneous fleets).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from layered_atm.config import DynamicsConfig
+from layered_atm.validation import ConfigError
+
+STATE_DIM = 4
+ACTION_DIM = 2
+
+
+def wrap_angle(theta: np.ndarray) -> np.ndarray:
+    """Wrap angles (rad) to [-pi, pi)."""
+    return (theta + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def clip_action(action: np.ndarray, dyn: DynamicsConfig) -> np.ndarray:
+    """Clip commands ``(..., 2)`` = (omega rad/s, a m/s^2) to the actuator limits."""
+    out = np.empty_like(action, dtype=np.float64)
+    np.clip(action[..., 0], -dyn.omega_max_radps, dyn.omega_max_radps, out=out[..., 0])
+    np.clip(action[..., 1], dyn.a_min_mps2, dyn.a_max_mps2, out=out[..., 1])
+    return out
+
+
+def check_action(action: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Reject commands of the wrong shape or with NaN/inf entries, with a clear error."""
+    action = np.asarray(action, dtype=np.float64)
+    if action.shape != shape:
+        raise ConfigError(f"action has shape {action.shape}; expected {shape} (omega, a)")
+    if not np.isfinite(action).all():
+        bad = np.argwhere(~np.isfinite(action))[0]
+        raise ConfigError(
+            f"action contains NaN or infinite values (first at index {tuple(int(i) for i in bad)})"
+        )
+    return action
+
+
+def step_dynamics(
+    state: np.ndarray, action: np.ndarray, dyn: DynamicsConfig, v_max_mps: np.ndarray
+) -> np.ndarray:
+    """Advance ``state (..., 4)`` one Euler step under ``action (..., 2)``; pure function.
+
+    ``v_max_mps`` broadcasts against ``state[..., 0]`` (per-aircraft speed ceiling).
+    Actions are clipped to the actuator limits; speed is kept in [v_min, v_max_i].
+    """
+    u = clip_action(action, dyn)
+    dt = dyn.dt_s
+    theta = state[..., 2]
+    v = state[..., 3]
+    new = np.empty_like(state)
+    new[..., 0] = state[..., 0] + dt * v * np.cos(theta)
+    new[..., 1] = state[..., 1] + dt * v * np.sin(theta)
+    new[..., 2] = wrap_angle(theta + dt * u[..., 0])
+    new[..., 3] = np.minimum(np.maximum(v + dt * u[..., 1], dyn.v_min_mps), v_max_mps)
+    return new
