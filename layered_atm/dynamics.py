@@ -56,20 +56,26 @@ def check_action(action: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def step_dynamics(
-    state: np.ndarray, action: np.ndarray, dyn: DynamicsConfig, v_max_mps: np.ndarray
+    state: np.ndarray,
+    action: np.ndarray,
+    dyn: DynamicsConfig,
+    v_max_mps: np.ndarray,
+    cos_sin: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Advance ``state (..., 4)`` one Euler step under ``action (..., 2)``; pure function.
 
     ``v_max_mps`` broadcasts against ``state[..., 0]`` (per-aircraft speed ceiling).
     Actions are clipped to the actuator limits; speed is kept in [v_min, v_max_i].
+    ``cos_sin`` optionally passes precomputed cos/sin of the headings.
     """
     u = clip_action(action, dyn)
     dt = dyn.dt_s
     theta = state[..., 2]
     v = state[..., 3]
+    c, s = cos_sin if cos_sin is not None else (np.cos(theta), np.sin(theta))
     new = np.empty_like(state)
-    new[..., 0] = state[..., 0] + dt * v * np.cos(theta)
-    new[..., 1] = state[..., 1] + dt * v * np.sin(theta)
+    new[..., 0] = state[..., 0] + dt * v * c
+    new[..., 1] = state[..., 1] + dt * v * s
     new[..., 2] = wrap_angle(theta + dt * u[..., 0])
     new[..., 3] = np.minimum(np.maximum(v + dt * u[..., 1], dyn.v_min_mps), v_max_mps)
     return new

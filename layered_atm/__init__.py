@@ -1,0 +1,30 @@
+"""layered-atm: decentralized air-traffic management of AAM corridor networks.
+
+Layers: a batched corridor-network simulator (:mod:`layered_atm.sim`), a flow-shaping
+policy (:mod:`controllers`), a tactical CBF-QP safety filter (:mod:`safety`), composed
+by :class:`layered_atm.Stack`; the experiment harness lives in :mod:`experiments`.
+"""
+
+from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
+from layered_atm.network import Corridor, Network, load_network
+from layered_atm.observations import NEIGHBOR_DIM, OBS_DIM, Observation
+from layered_atm.sim import BatchedCorridorSim, StepResult
+from layered_atm.stack import Stack
+from layered_atm.validation import ConfigError
+
+__all__ = [
+    "BatchedCorridorSim",
+    "ConfigError",
+    "Corridor",
+    "DynamicsConfig",
+    "EnvConfig",
+    "NEIGHBOR_DIM",
+    "Network",
+    "OBS_DIM",
+    "Observation",
+    "SingleCorridorRandomization",
+    "Stack",
+    "StepResult",
+    "load_network",
+]
+__version__ = "0.1.0"

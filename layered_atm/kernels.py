@@ -1,0 +1,139 @@
+"""Compiled (numba) kernels for the pairwise work of a simulator step.
+
+Pairwise loops over ``N x N`` aircraft of every episode are the simulator's hot path;
+written as array expressions they cost dozens of temporaries of shape (E, N, N). These
+kernels fuse them into one pass each. :mod:`layered_atm.separation` holds the plain
+numpy definitions the kernels are tested against.
+
+``pair_kernel`` - for aircraft active during the step, per aircraft ``i``:
+    min_sampled[i] = min_j |p_j(t+1) - p_i(t+1)|
+    min_exact[i]   = min_j min_{tau in [0,1]} |r0 + tau (r1 - r0)|   (straight segments)
+    n_collide[i]   = #{j : exact in-step distance < separation}
+    sep_penalty[i] = sum_{j : d_ij < d_r} (1 - d_ij / d_r) (1 + closing_gain [closing_ij > 0])
+
+``neighbor_kernel`` - for active aircraft, the ``K`` nearest active aircraft within the
+sensing radius, nearest first, as ego-frame features (relative x, y in m; relative
+velocity x, y in m/s; distance in m), each multiplied by ``scale`` and stored as
+float32; empty slots hold ``fill * scale``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True, parallel=True)
+def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no cover - compiled
+    E, N = act.shape
+    min_s = np.full((E, N), np.inf)
+    min_e = np.full((E, N), np.inf)
+    n_col = np.zeros((E, N))
+    pen = np.zeros((E, N))
+    for e in prange(E):
+        for i in range(N):
+            if not act[e, i]:
+                continue
+            for j in range(i + 1, N):
+                if not act[e, j]:
+                    continue
+                r0x = pos0[e, j, 0] - pos0[e, i, 0]
+                r0y = pos0[e, j, 1] - pos0[e, i, 1]
+                r1x = pos1[e, j, 0] - pos1[e, i, 0]
+                r1y = pos1[e, j, 1] - pos1[e, i, 1]
+                d1 = math.sqrt(r1x * r1x + r1y * r1y)
+                drx = r1x - r0x
+                dry = r1y - r0y
+                dd = drx * drx + dry * dry
+                tau = 0.0
+                if dd > 0.0:
+                    tau = -(r0x * drx + r0y * dry) / dd
+                    tau = min(max(tau, 0.0), 1.0)
+                mx = r0x + tau * drx
+                my = r0y + tau * dry
+                de = min(math.sqrt(mx * mx + my * my), d1)
+                if d1 < min_s[e, i]:
+                    min_s[e, i] = d1
+                if d1 < min_s[e, j]:
+                    min_s[e, j] = d1
+                if de < min_e[e, i]:
+                    min_e[e, i] = de
+                if de < min_e[e, j]:
+                    min_e[e, j] = de
+                if de < sep_m:
+                    n_col[e, i] += 1.0
+                    n_col[e, j] += 1.0
+                if d1 < d_r:
+                    vx = vel1[e, j, 0] - vel1[e, i, 0]
+                    vy = vel1[e, j, 1] - vel1[e, i, 1]
+                    closing = -(r1x * vx + r1y * vy) > 0.0
+                    p = (1.0 - d1 / d_r) * (1.0 + (closing_gain if closing else 0.0))
+                    pen[e, i] += p
+                    pen[e, j] += p
+    return min_s, min_e, n_col, pen
+
+
+@njit(cache=True, parallel=True)
+def neighbor_kernel(kin, heading, act, K, radius, fill, scale):  # pragma: no cover - compiled
+    E, N = act.shape
+    feat = np.empty((E, N, K, 5), dtype=np.float32)
+    mask = np.zeros((E, N, K), dtype=np.bool_)
+    index = np.zeros((E, N, K), dtype=np.int64)
+    for e in prange(E):
+        best_d = np.empty(K)
+        best_j = np.empty(K, dtype=np.int64)
+        for i in range(N):
+            for k in range(K):
+                for f in range(5):
+                    feat[e, i, k, f] = fill[f] * scale[f]
+            if not act[e, i]:
+                continue
+            n = 0
+            for j in range(N):
+                if j == i or not act[e, j]:
+                    continue
+                dx = kin[e, j, 0] - kin[e, i, 0]
+                dy = kin[e, j, 1] - kin[e, i, 1]
+                d = math.sqrt(dx * dx + dy * dy)
+                if d > radius:
+                    continue
+                # insertion into the sorted list of the K nearest (stable: ties keep index order)
+                if n < K:
+                    pos = n
+                    n += 1
+                elif d < best_d[K - 1]:
+                    pos = K - 1
+                else:
+                    continue
+                while pos > 0 and best_d[pos - 1] > d:
+                    best_d[pos] = best_d[pos - 1]
+                    best_j[pos] = best_j[pos - 1]
+                    pos -= 1
+                best_d[pos] = d
+                best_j[pos] = j
+            c = math.cos(heading[e, i])
+            s = math.sin(heading[e, i])
+            for k in range(n):
+                j = best_j[k]
+                rx = kin[e, j, 0] - kin[e, i, 0]
+                ry = kin[e, j, 1] - kin[e, i, 1]
+                vx = kin[e, j, 2] - kin[e, i, 2]
+                vy = kin[e, j, 3] - kin[e, i, 3]
+                feat[e, i, k, 0] = (rx * c + ry * s) * scale[0]
+                feat[e, i, k, 1] = (ry * c - rx * s) * scale[1]
+                feat[e, i, k, 2] = (vx * c + vy * s) * scale[2]
+                feat[e, i, k, 3] = (vy * c - vx * s) * scale[3]
+                feat[e, i, k, 4] = best_d[k] * scale[4]
+                mask[e, i, k] = True
+                index[e, i, k] = j
+    return feat, mask, index
+
+
+def warm_up() -> None:
+    """Compile (or load from cache) both kernels on tiny inputs."""
+    p = np.zeros((1, 2, 2))
+    a = np.ones((1, 2), dtype=np.bool_)
+    pair_kernel(p, p + 1.0, p, a, 150.0, 300.0, 1.0)
+    neighbor_kernel(np.zeros((1, 2, 4)), np.zeros((1, 2)), a, 2, 1000.0, np.zeros(5), np.ones(5))

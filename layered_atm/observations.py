@@ -1,0 +1,136 @@
+"""Per-aircraft observations (paper eq. 2) and the neighbour set for graph policies.
+
+The observation vector (``OBS_DIM = 16`` numbers, in the paper's order, the heading
+given as cos/sin to avoid the wrap at 180 degrees):
+
+    0, 1   cos, sin of heading relative to the corridor axis (entry -> exit)
+    2      speed / V_REF                                   (V_REF = 175 kt)
+    3, 4   goal position in the ego frame (km)
+    5, 6   nearest neighbour position in the ego frame (km)
+    7, 8   second nearest neighbour position in the ego frame (km)
+    9      s / L, progress along the corridor axis
+    10     d_center / w, lateral deviation over width
+    11     d_entrance / L, distance to the entry gate centre over length
+    12     d_exit / L, distance to the exit gate centre over length
+    13     nearest-neighbour distance (km)
+    14     nearest-neighbour closing rate / V_REF (positive when closing)
+    15     phase 1 / 2 / 3
+
+Missing neighbours (fewer than two other aircraft within ``sensing_radius_km``) are
+reported at the sensing radius straight behind, with zero closing rate. Ego frame:
+x along the aircraft's heading, y to its left. Every entry depends only on relative
+positions and angles, so the vector is exactly invariant to rotating and translating
+the world.
+
+The neighbour set holds up to ``max_neighbors`` aircraft within the sensing radius,
+nearest first, ``NEIGHBOR_DIM = 5`` features each: ego-frame relative position (km,
+2), ego-frame relative velocity (/ V_REF, 2), distance (km); with a boolean mask.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from layered_atm.corridor_frame import CorridorFrame
+from layered_atm.kernels import neighbor_kernel
+from layered_atm.units import KT_TO_MPS, M_TO_KM
+
+OBS_DIM = 16
+NEIGHBOR_DIM = 5
+OBS_SPEC_VERSION = 1
+V_REF_MPS = 175.0 * KT_TO_MPS
+_FEATURE_SCALE = np.array([M_TO_KM, M_TO_KM, 1.0 / V_REF_MPS, 1.0 / V_REF_MPS, M_TO_KM])
+
+
+@dataclass
+class Observation:
+    """Batched observation of ``E`` episodes x ``N`` aircraft.
+
+    ``vector (E, N, 16)`` and ``neighbors (E, N, K, 5)`` / ``neighbor_mask (E, N, K)`` are
+    what a learned policy sees. The remaining fields are each aircraft's own state and
+    current corridor (SI), used by the rule-based controller and the safety filter,
+    which only ever combine an aircraft's own data with its observed neighbours.
+    """
+
+    vector: np.ndarray
+    neighbors: np.ndarray
+    neighbor_mask: np.ndarray
+    neighbor_index: np.ndarray
+    state: np.ndarray
+    active: np.ndarray
+    v_max_mps: np.ndarray
+    corridor_entry: np.ndarray
+    corridor_axis: np.ndarray
+    corridor_length: np.ndarray
+    corridor_width: np.ndarray
+    goal: np.ndarray
+    last_leg: np.ndarray
+
+
+def _to_ego(dx: np.ndarray, dy: np.ndarray, c: np.ndarray, s: np.ndarray) -> tuple:
+    return dx * c + dy * s, -dx * s + dy * c
+
+
+def build_observation(
+    state: np.ndarray,
+    cos_sin: tuple[np.ndarray, np.ndarray],
+    active: np.ndarray,
+    v_max_mps: np.ndarray,
+    entry: np.ndarray,
+    axis: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+    goal: np.ndarray,
+    last_leg: np.ndarray,
+    frame: CorridorFrame,
+    max_neighbors: int,
+    sensing_radius_m: float,
+) -> Observation:
+    """Assemble the observation from the simulator's arrays (SI, world frame);
+    ``cos_sin`` holds the cosine and sine of the headings ``state[..., 2]``."""
+    E, N = state.shape[:2]
+    x, y, th, v = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
+    c, s = cos_sin
+    kin = np.stack([x, y, v * c, v * s], axis=-1)  # (E, N, 4) position and velocity
+    far = sensing_radius_m
+    fill = np.array([-far, 0.0, 0.0, 0.0, far])
+    neighbors, mask, order = neighbor_kernel(kin, th, active, max_neighbors, far, fill,
+                                             _FEATURE_SCALE)
+    n1, n2 = neighbors[..., 0, :], neighbors[..., 1, :]
+    # closing rate / V_REF = -(r . v_rel) / |r| with r in km and v_rel in V_REF units
+    closing = -(n1[..., 0] * n1[..., 2] + n1[..., 1] * n1[..., 3]) / np.maximum(n1[..., 4], 1e-9)
+    gx, gy = _to_ego(goal[..., 0] - x, goal[..., 1] - y, c, s)
+    vec = np.empty((E, N, OBS_DIM), dtype=np.float32)
+    vec[..., 0] = c * axis[..., 0] + s * axis[..., 1]  # cos(theta - theta_axis)
+    vec[..., 1] = s * axis[..., 0] - c * axis[..., 1]  # sin(theta - theta_axis)
+    vec[..., 2] = v / V_REF_MPS
+    vec[..., 3] = gx * M_TO_KM
+    vec[..., 4] = gy * M_TO_KM
+    vec[..., 5:7] = n1[..., 0:2]
+    vec[..., 7:9] = n2[..., 0:2]
+    vec[..., 9] = frame.s / length
+    vec[..., 10] = frame.d_center / width
+    vec[..., 11] = frame.d_entrance / length
+    vec[..., 12] = frame.d_exit / length
+    vec[..., 13] = n1[..., 4]
+    vec[..., 14] = closing
+    vec[..., 15] = frame.phase
+    vec *= active[..., None]
+    neighbors *= active[..., None, None]
+    return Observation(
+        vector=vec,
+        neighbors=neighbors,
+        neighbor_mask=mask,
+        neighbor_index=order,
+        state=state,
+        active=active,
+        v_max_mps=v_max_mps,
+        corridor_entry=entry,
+        corridor_axis=axis,
+        corridor_length=length,
+        corridor_width=width,
+        goal=goal,
+        last_leg=last_leg,
+    )

@@ -1,0 +1,161 @@
+"""Reward terms (paper Sec. IV-C.2) and the curriculum that weighs them.
+
+Every term is computed unweighted per aircraft and step, then weighted; each is
+logged under its own name (``reward/<term>``) so a curriculum can be read off a plot.
+Terms (0 for inactive aircraft):
+
+    approach       phase 1: velocity toward the entry gate centre / V_REF      in [-1, 1]
+    progress       phase 2: velocity along the axis / V_REF; phase 3: toward the goal
+    alignment      phase 2: (cos(heading - axis) - 1) - min((2 d_center / w)^2, 1)   <= 0
+    boundary       phase 2 outside the corridor walls: -1
+    phase_bonus    +1 for each correct transition (entered through the gate, exited)
+    phase_penalty  -1 for a skipped, reversed or gate-missed transition
+    goal           +1 on reaching the goal, only after traversing the last corridor
+    separation     -sum_j (1 - d_ij / d_r) (1 + closing_gain [closing_ij > 0]) over d_ij < d_r
+    collision      -(number of aircraft closer than the minimum separation, exact in-step)
+
+Early training weighs corridor adherence and phase progression; the separation
+penalty ramps up later and the collision penalty is raised to its final magnitude
+last (:class:`CurriculumSchedule`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from layered_atm.corridor_frame import IN, POST, PRE, CorridorFrame, PhaseEvents
+from layered_atm.observations import V_REF_MPS
+
+TERMS = ("approach", "progress", "alignment", "boundary", "phase_bonus", "phase_penalty",
+         "goal", "separation", "collision")
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weight of each term (dimensionless)."""
+
+    approach: float = 0.5
+    progress: float = 1.0
+    alignment: float = 0.5
+    boundary: float = 2.0
+    phase_bonus: float = 5.0
+    phase_penalty: float = 10.0
+    goal: float = 20.0
+    separation: float = 2.0
+    collision: float = 20.0
+
+    def as_dict(self) -> dict[str, float]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward settings besides the weights: the separation-penalty radius (the
+    authors trained with 1000 ft) and how much more closing encounters cost."""
+
+    separation_radius_km: float = 0.3
+    closing_gain: float = 1.0
+
+
+def _ramp(progress: float, window: tuple[float, float]) -> float:
+    lo, hi = window
+    if hi <= lo:
+        return float(progress >= lo)
+    return float(np.clip((progress - lo) / (hi - lo), 0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class CurriculumSchedule:
+    """Reward weights as a function of training progress in [0, 1].
+
+    Corridor and phase terms keep their final weight throughout; the separation
+    weight ramps from ``separation_start_scale`` x final to final over
+    ``separation_window``; the collision weight from ``collision_start_scale`` x
+    final over ``collision_window`` (later).
+    """
+
+    final: RewardWeights = field(default_factory=RewardWeights)
+    separation_window: tuple[float, float] = (0.15, 0.5)
+    separation_start_scale: float = 0.0
+    collision_window: tuple[float, float] = (0.4, 0.8)
+    collision_start_scale: float = 0.1
+
+    def weights_at(self, progress: float) -> RewardWeights:
+        rs = _ramp(progress, self.separation_window)
+        rc = _ramp(progress, self.collision_window)
+        sep = self.final.separation * (self.separation_start_scale + (1 - self.separation_start_scale) * rs)
+        col = self.final.collision * (self.collision_start_scale + (1 - self.collision_start_scale) * rc)
+        return dataclasses.replace(self.final, separation=sep, collision=col)
+
+    @classmethod
+    def constant(cls, weights: RewardWeights | None = None) -> CurriculumSchedule:
+        """No curriculum: final weights from the start (for ablations)."""
+        return cls(final=weights or RewardWeights(), separation_window=(0.0, 0.0),
+                   separation_start_scale=1.0, collision_window=(0.0, 0.0), collision_start_scale=1.0)
+
+
+def reward_terms(
+    state: np.ndarray,
+    cos_sin: tuple[np.ndarray, np.ndarray],
+    active: np.ndarray,
+    entry: np.ndarray,
+    axis: np.ndarray,
+    width: np.ndarray,
+    goal: np.ndarray,
+    frame: CorridorFrame,
+    events: PhaseEvents,
+    reached_goal: np.ndarray,
+    separation_severity: np.ndarray,
+    n_collisions: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """Unweighted reward terms ``(E, N)`` each. ``separation_severity`` and
+    ``n_collisions`` come from :func:`layered_atm.kernels.pair_kernel` (the pairwise
+    sums in the module docstring); ``cos_sin`` the cosine and sine of the headings."""
+    v = state[..., 3]
+    c, s = cos_sin
+    vx, vy = v * c, v * s
+    phase = frame.phase
+
+    def toward(px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        dx, dy = px - state[..., 0], py - state[..., 1]
+        n = np.maximum(np.hypot(dx, dy), 1.0)
+        return (vx * dx + vy * dy) / n / V_REF_MPS
+
+    approach = np.where(phase == PRE, toward(entry[..., 0], entry[..., 1]), 0.0)
+    along = (vx * axis[..., 0] + vy * axis[..., 1]) / V_REF_MPS
+    progress = np.where(phase == IN, along, np.where(phase == POST, toward(goal[..., 0], goal[..., 1]), 0.0))
+    cos_rel = c * axis[..., 0] + s * axis[..., 1]
+    lateral = np.minimum((2.0 * frame.d_center / width) ** 2, 1.0)
+    alignment = np.where(phase == IN, cos_rel - 1.0 - lateral, 0.0)
+    boundary = -((phase == IN) & ~frame.inside).astype(np.float64)
+    phase_bonus = (events.entered | events.exited).astype(np.float64)
+    phase_penalty = -(events.skipped | events.reversed | events.gate_missed).astype(np.float64)
+
+    separation = -separation_severity
+    collision = -n_collisions
+    terms = {
+        "approach": approach,
+        "progress": progress,
+        "alignment": alignment,
+        "boundary": boundary,
+        "phase_bonus": phase_bonus,
+        "phase_penalty": phase_penalty,
+        "goal": reached_goal.astype(np.float64),
+        "separation": separation,
+        "collision": collision,
+    }
+    for k in terms:
+        terms[k] = terms[k] * active
+    return terms
+
+
+def combine(terms: dict[str, np.ndarray], weights: RewardWeights) -> np.ndarray:
+    """Weighted sum of the terms, ``(E, N)``."""
+    w = {name: getattr(weights, name) for name in terms}
+    total = np.zeros_like(terms["progress"])
+    for name, value in terms.items():
+        total += w[name] * value
+    return total

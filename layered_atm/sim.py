@@ -1,0 +1,336 @@
+"""Batched corridor-network simulator: ``E`` episodes x ``N`` aircraft as arrays.
+
+State ``(E, N, 4)`` = x, y (m), heading (rad), speed (m/s). One :meth:`BatchedCorridorSim.step`:
+
+1. validate the commands ``(E, N, 2)`` (turn rate rad/s, acceleration m/s^2) and
+   integrate the active aircraft one Euler step (:func:`~layered_atm.dynamics.step_dynamics`);
+2. check separation among the aircraft active during the step, at the step's end
+   (sampled, as the paper) and exactly between steps (segment closest approach);
+3. compute the corridor frame on each aircraft's current leg, classify the phase
+   transition, and reveal the next corridor when the aircraft leaves the current one
+   (passes its exit gate line); an aircraft is done when, after its last corridor, it is
+   within ``goal_threshold_km`` of its final goal, and is then removed from interaction;
+4. reward terms (:mod:`layered_atm.rewards`), per-aircraft counters for the metrics;
+5. spawn aircraft whose entry time has come and whose approach point is clear;
+6. end episodes that ran ``episode_s`` or whose aircraft are all done; with
+   ``autoreset`` each ended episode restarts on its own at once (no waiting for the
+   slowest episode of the batch).
+
+No Python loop runs over aircraft on this path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from layered_atm.config import EnvConfig
+from layered_atm.corridor_frame import IN, POST, PRE, corridor_frame, phase_events
+from layered_atm.dynamics import check_action, step_dynamics
+from layered_atm.kernels import pair_kernel
+from layered_atm.network import Network
+from layered_atm.observations import Observation, build_observation
+from layered_atm.rewards import (
+    CurriculumSchedule,
+    RewardConfig,
+    RewardWeights,
+    combine,
+    reward_terms,
+)
+from layered_atm.traffic import EpisodePlan, plan_network
+from layered_atm.validation import ConfigError
+
+COUNTERS = ("active_steps", "phase2_steps", "inside_steps", "los_sampled_steps",
+            "los_exact_steps", "distance_m")
+
+
+@dataclass
+class StepResult:
+    """What one batched step returns. ``info`` arrays are ``(E, N)`` unless noted."""
+
+    obs: Observation
+    reward: np.ndarray
+    reward_terms: dict[str, np.ndarray]
+    done: np.ndarray
+    episode_end: np.ndarray
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class BatchedCorridorSim:
+    """``num_envs`` independent episodes of ``num_agents`` aircraft on ``network``."""
+
+    def __init__(
+        self,
+        network: Network,
+        num_agents: int,
+        num_envs: int = 1,
+        config: EnvConfig | None = None,
+        seed: int | None = None,
+        autoreset: bool = True,
+        reward_config: RewardConfig | None = None,
+        curriculum: CurriculumSchedule | None = None,
+    ) -> None:
+        if not isinstance(num_agents, (int, np.integer)) or num_agents < 1:
+            raise ConfigError(f"num_agents={num_agents!r} must be an integer >= 1")
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ConfigError(f"num_envs={num_envs!r} must be an integer >= 1")
+        self.network = network
+        self.config = config or EnvConfig()
+        self.config.validate()
+        self.num_agents = int(num_agents)
+        self.num_envs = int(num_envs)
+        self.autoreset = autoreset
+        self.reward_config = reward_config or RewardConfig()
+        self.curriculum = curriculum or CurriculumSchedule()
+        self.weights: RewardWeights = self.curriculum.weights_at(1.0)
+        self.route_ids: np.ndarray | None = None
+        self.rng = np.random.default_rng(seed)
+        self.metered = self.config.spawn == "metered" and not network.randomized
+        self._allocated = False
+        self.reset(seed)
+
+    # ------------------------------------------------------------------ setup
+    def set_training_progress(self, progress: float) -> None:
+        """Set the curriculum's reward weights for training progress in [0, 1]."""
+        self.weights = self.curriculum.weights_at(float(np.clip(progress, 0.0, 1.0)))
+
+    def _allocate(self, plan: EpisodePlan) -> None:
+        E, N = self.num_envs, self.num_agents
+        C = plan.entry.shape[1]
+        R = plan.route.shape[2]
+        self.c_entry = np.zeros((E, C, 2))
+        self.c_axis = np.zeros((E, C, 2))
+        self.c_length = np.ones((E, C))
+        self.c_width = np.ones((E, C))
+        self.route = np.zeros((E, N, R), dtype=np.int64)
+        self.route_len = np.ones((E, N), dtype=np.int64)
+        self.route_id = np.zeros((E, N), dtype=np.int64)
+        self.leg_goal = np.zeros((E, N, R, 2))
+        self.spawn_state = np.zeros((E, N, 4))
+        self.spawn_time = np.zeros((E, N))
+        self.entry_id = np.zeros((E, N), dtype=np.int64)
+        self.v_max = np.ones((E, N))
+        self.state = np.zeros((E, N, 4))
+        self.spawned = np.zeros((E, N), dtype=bool)
+        self.done = np.zeros((E, N), dtype=bool)
+        self.leg = np.zeros((E, N), dtype=np.int64)
+        self.phase = np.full((E, N), PRE, dtype=np.int8)
+        self.t = np.zeros(E, dtype=np.int64)
+        self.spawn_step = np.full((E, N), -1, dtype=np.int64)
+        self.finish_step = np.full((E, N), -1, dtype=np.int64)
+        self.counters = {k: np.zeros((E, N)) for k in COUNTERS}
+        self._eidx = np.arange(E)[:, None]
+        self._nidx = np.arange(N)[None, :]
+        self.episode_return = np.zeros((E, N))
+        self._allocated = True
+
+    def _load_plan(self, envs: np.ndarray, plan: EpisodePlan) -> None:
+        self.c_entry[envs] = plan.entry
+        self.c_axis[envs] = plan.axis
+        self.c_length[envs] = plan.length
+        self.c_width[envs] = plan.width
+        self.route[envs] = plan.route
+        self.route_len[envs] = plan.route_len
+        self.route_id[envs] = plan.route_id
+        self.leg_goal[envs] = plan.leg_goal
+        self.spawn_state[envs] = plan.spawn_state
+        self.spawn_time[envs] = plan.spawn_time
+        self.entry_id[envs] = plan.entry_id
+        self.v_max[envs] = plan.v_max
+        self.state[envs] = plan.spawn_state
+        self.spawned[envs] = False
+        self.done[envs] = False
+        self.leg[envs] = 0
+        self.phase[envs] = PRE
+        self.t[envs] = 0
+        self.spawn_step[envs] = -1
+        self.finish_step[envs] = -1
+        for c in self.counters.values():
+            c[envs] = 0.0
+        self.episode_return[envs] = 0.0
+        self._refresh_geometry()
+
+    def reset(self, seed: int | None = None, route_ids: np.ndarray | None = None) -> Observation:
+        """Start all episodes anew; ``route_ids (N,)`` fixes each aircraft's route."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        if route_ids is not None:
+            self.route_ids = np.asarray(route_ids)
+        plan = plan_network(self.network, self.num_envs, self.num_agents, self.config, self.rng,
+                            self.route_ids)
+        if not self._allocated:
+            self._allocate(plan)
+        self._load_plan(np.arange(self.num_envs), plan)
+        self._spawn()
+        self._update_cos_sin()
+        frame, geom = self._frame()
+        self.phase[:] = np.where(self.active, frame.phase, PRE)
+        return self._observe(frame, geom)
+
+    def _reset_envs(self, envs: np.ndarray) -> None:
+        plan = plan_network(self.network, len(envs), self.num_agents, self.config, self.rng,
+                            self.route_ids)
+        self._load_plan(envs, plan)
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def active(self) -> np.ndarray:
+        """Aircraft in the air and not yet done ``(E, N)``."""
+        return self.spawned & ~self.done
+
+    def _refresh_geometry(self) -> None:
+        """Gather each aircraft's current-leg corridor and goal (cached between reveals)."""
+        e = self._eidx
+        cidx = self.route[e, self._nidx, self.leg]
+        self.geom = (
+            self.c_entry[e, cidx], self.c_axis[e, cidx], self.c_length[e, cidx],
+            self.c_width[e, cidx], self.leg_goal[e, self._nidx, self.leg],
+            self.leg >= self.route_len - 1,
+        )
+
+    def _frame(self):
+        entry, axis, length, width = self.geom[:4]
+        return corridor_frame(self.state[..., :2], entry, axis, length, width), self.geom
+
+    def _update_cos_sin(self) -> None:
+        th = self.state[..., 2]
+        self._cos_sin = (np.cos(th), np.sin(th))
+
+    def _observe(self, frame, geom) -> Observation:
+        entry, axis, length, width, goal, last = geom
+        return build_observation(
+            self.state, self._cos_sin, self.active, self.v_max, entry, axis, length, width, goal, last, frame,
+            self.config.max_neighbors, self.config.sensing_radius_km * 1000.0,
+        )
+
+    def _spawn(self) -> np.ndarray:
+        """Spawn aircraft whose time has come and whose approach point is clear."""
+        waiting = ~self.spawned
+        if not waiting.any():
+            return np.zeros_like(waiting)
+        now = self.t * self.config.dynamics.dt_s
+        cand = waiting & (self.spawn_time <= now[:, None] + 1e-9)
+        if not cand.any():
+            return cand
+        if self.metered:
+            # one aircraft per entry point per step (the earliest scheduled), and only
+            # once the approach point is clear of active traffic
+            same_entry = self.entry_id[:, :, None] == self.entry_id[:, None, :]
+            st = self.spawn_time
+            idx = np.arange(self.num_agents)
+            earlier = (st[:, None, :] < st[:, :, None]) | (
+                (st[:, None, :] == st[:, :, None]) & (idx[None, None, :] < idx[None, :, None])
+            )
+            cand &= ~(same_entry & earlier & waiting[:, None, :]).any(-1)
+            d = self.spawn_state[:, :, None, :2] - self.state[:, None, :, :2]
+            dist = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
+            blocked = (self.active[:, None, :] & (dist < 2.0 * self.config.separation_m)).any(-1)
+            cand &= ~blocked
+        self.state = np.where(cand[..., None], self.spawn_state, self.state)
+        self.spawned |= cand
+        self.spawn_step = np.where(cand, self.t[:, None], self.spawn_step)
+        return cand
+
+    # ------------------------------------------------------------------ step
+    def step(self, action: np.ndarray) -> StepResult:
+        E, N = self.num_envs, self.num_agents
+        act = self.active
+        u = check_action(action, (E, N, 2))
+        cfg = self.config
+        dt = cfg.dynamics.dt_s
+        pos0 = self.state[..., :2].copy()
+        new = step_dynamics(self.state, u, cfg.dynamics, self.v_max, self._cos_sin)
+        self.counters["distance_m"] += np.where(act, self.state[..., 3] * dt, 0.0)
+        self.state = np.where(act[..., None], new, self.state)
+        self._update_cos_sin()
+
+        # separation among aircraft active during the step (sampled and exact in-step)
+        c, s = self._cos_sin
+        vel = np.stack([self.state[..., 3] * c, self.state[..., 3] * s], axis=-1)
+        min_sampled, min_exact, n_collide, sep_severity = pair_kernel(
+            pos0, self.state[..., :2], vel, act, cfg.separation_m,
+            self.reward_config.separation_radius_km * 1000.0, self.reward_config.closing_gain,
+        )
+        sep = cfg.separation_m
+        los_sampled = act & (min_sampled < sep)
+        los_exact = act & (min_exact < sep)
+
+        # corridor frame, phase transitions, corridor reveal, goal
+        frame, geom = self._frame()
+        width = geom[3]
+        events = phase_events(self.phase, frame.phase, frame.d_center, width)
+        for name in ("entered", "gate_missed", "exited", "skipped", "reversed"):
+            setattr(events, name, getattr(events, name) & act)
+        advance = act & (frame.phase == POST) & ~geom[5]
+        if advance.any():
+            self.leg += advance
+            self._refresh_geometry()
+            frame2, geom2 = self._frame()
+            events.reversed &= ~advance
+            frame, geom = frame2, geom2
+        self.phase = np.where(act, frame.phase, self.phase)
+        goal, last = geom[4], geom[5]
+        gd = np.hypot(self.state[..., 0] - goal[..., 0], self.state[..., 1] - goal[..., 1])
+        reached = act & last & (frame.phase == POST) & (gd <= cfg.goal_threshold_km * 1000.0)
+
+        terms = reward_terms(self.state, self._cos_sin, act, geom[0], geom[1], geom[3], goal, frame, events,
+                             reached, sep_severity, n_collide)
+        reward = combine(terms, self.weights)
+        self.episode_return += reward
+
+        c = self.counters
+        c["active_steps"] += act
+        c["phase2_steps"] += act & (frame.phase == IN)
+        c["inside_steps"] += act & frame.inside
+        c["los_sampled_steps"] += los_sampled
+        c["los_exact_steps"] += los_exact
+
+        self.t += 1
+        self.done |= reached
+        self.finish_step = np.where(reached, self.t[:, None], self.finish_step)
+        spawned_now = self._spawn()
+        all_done = (self.spawned & self.done).all(-1)
+        episode_end = (self.t >= cfg.num_steps) | all_done
+
+        info: dict[str, Any] = {
+            "active": act,
+            "phase": frame.phase,
+            "inside": frame.inside & act,
+            "leg": self.leg.copy(),
+            "los_sampled": los_sampled,
+            "los_exact": los_exact,
+            "min_dist_sampled_m": min_sampled,
+            "min_dist_exact_m": min_exact,
+            "reached_goal": reached,
+            "spawned_now": spawned_now,
+            "events": events,
+        }
+        moved = spawned_now.any()
+        if episode_end.any():
+            info["episode_stats"] = self.episode_statistics(episode_end)
+            if self.autoreset:
+                self._reset_envs(np.flatnonzero(episode_end))
+                self._spawn()
+                moved = True
+        if moved:
+            self._update_cos_sin()
+        frame, geom = self._frame() if moved or advance.any() else (frame, geom)
+        if moved:
+            just_spawned = self.active & (self.spawn_step == self.t[:, None])
+            self.phase = np.where(just_spawned, frame.phase, self.phase)
+        obs = self._observe(frame, geom)
+        return StepResult(obs, reward, terms, reached, episode_end, info)
+
+    # ------------------------------------------------------------------ stats
+    def episode_statistics(self, envs: np.ndarray) -> dict[str, np.ndarray]:
+        """Per-episode metrics of the selected (boolean mask) episodes, from the
+        counters, with the definitions of :mod:`layered_atm.metrics`."""
+        from layered_atm.metrics import summarize_counters
+
+        c = {k: v[envs] for k, v in self.counters.items()}
+        return summarize_counters(
+            c, self.done[envs], self.spawned[envs], self.config.dynamics.dt_s,
+            episode_return=self.episode_return[envs],
+        )

@@ -1,0 +1,164 @@
+"""Traffic plans: geometry, routes, speed classes and spawn schedule of each episode.
+
+A plan holds, for ``M`` episodes of ``N`` aircraft (SI units, world frame):
+corridor geometry per episode, each aircraft's route (corridor indices), the goal it
+observes on each leg (the next corridor's entry gate, or the final goal on the last
+leg), its speed ceiling, and where and when it enters.
+
+Spawn modes (:class:`~layered_atm.config.EnvConfig.spawn`):
+
+* ``metered``: the k-th aircraft of an entry point enters at ``k * metering_interval_s``
+  (entry points staggered within one interval) at the approach point ``approach_km``
+  behind the entry gate, on the corridor axis, at ``spawn_speed_kt``; it waits while
+  the approach point is not clear (see :mod:`layered_atm.sim`).
+* ``queue``: all aircraft at t = 0 at ``spawn_speed_kt`` in queues ``queue_gap_km``
+  apart behind their entry corridors (the authors' published runs).
+
+The randomized ``single`` network draws its corridor and queue from
+:class:`~layered_atm.config.SingleCorridorRandomization` (paper Table I) instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from layered_atm.config import EnvConfig
+from layered_atm.network import Network
+from layered_atm.units import KM_TO_M, KT_TO_MPS
+from layered_atm.validation import ConfigError
+
+
+@dataclass
+class EpisodePlan:
+    """Arrays with a leading episode axis ``M``; ``C`` corridors, ``R`` max route length."""
+
+    entry: np.ndarray        # (M, C, 2) m
+    axis: np.ndarray         # (M, C, 2) unit vectors
+    length: np.ndarray       # (M, C) m
+    width: np.ndarray        # (M, C) m
+    route: np.ndarray        # (M, N, R) corridor indices (padded with the last)
+    route_len: np.ndarray    # (M, N) number of legs
+    route_id: np.ndarray     # (M, N) index into network.routes
+    leg_goal: np.ndarray     # (M, N, R, 2) m, goal observed on each leg
+    spawn_state: np.ndarray  # (M, N, 4)
+    spawn_time: np.ndarray   # (M, N) s
+    entry_id: np.ndarray     # (M, N) entry point index (for spawn clearance)
+    v_max: np.ndarray        # (M, N) m/s
+
+
+def _corridor_arrays(network: Network) -> tuple[np.ndarray, ...]:
+    entry = np.array([c.entry_km for c in network.corridors]) * KM_TO_M
+    exit_ = np.array([c.exit_km for c in network.corridors]) * KM_TO_M
+    vec = exit_ - entry
+    length = np.hypot(vec[:, 0], vec[:, 1])
+    axis = vec / length[:, None]
+    width = np.array([c.width_km for c in network.corridors]) * KM_TO_M
+    return entry, axis, length, width
+
+
+def _slow_mask(m: int, n: int, num_slow: int, rng: np.random.Generator) -> np.ndarray:
+    if num_slow > n:
+        raise ConfigError(f"num_slow={num_slow} exceeds the number of aircraft ({n})")
+    mask = np.zeros((m, n), dtype=bool)
+    if num_slow:
+        order = np.argsort(rng.random((m, n)), axis=1)[:, :num_slow]
+        np.put_along_axis(mask, order, True, axis=1)
+    return mask
+
+
+def plan_single(
+    network: Network, m: int, n: int, cfg: EnvConfig, rng: np.random.Generator
+) -> EpisodePlan:
+    """Randomized single-corridor episodes, vectorized over ``m`` episodes; the corridor
+    width is the network file's, everything else is drawn from ``cfg.single``."""
+    r = cfg.single
+    length = rng.uniform(r.length_km_min, r.length_km_max, m) * KM_TO_M
+    ori = np.deg2rad(rng.uniform(-r.orientation_deg_max, r.orientation_deg_max, m))
+    axis = np.stack([np.cos(ori), np.sin(ori)], -1)
+    normal = np.stack([-axis[:, 1], axis[:, 0]], -1)
+    entry = np.zeros((m, 2))
+    exit_ = entry + length[:, None] * axis
+    gaps = rng.uniform(r.spawn_gap_km_min, r.spawn_gap_km_max, (m, n)) * KM_TO_M
+    back = r.first_gap_km * KM_TO_M + np.cumsum(gaps, axis=1) - gaps[:, :1]
+    lat = rng.uniform(-r.lateral_offset_km_max, r.lateral_offset_km_max, (m, n)) * KM_TO_M
+    pos = entry[:, None] - back[..., None] * axis[:, None] + lat[..., None] * normal[:, None]
+    heading = ori[:, None] + np.deg2rad(rng.uniform(-r.heading_offset_deg_max, r.heading_offset_deg_max, (m, n)))
+    speed = rng.uniform(r.initial_speed_kt_min, r.initial_speed_kt_max, (m, n)) * KT_TO_MPS
+    v_max_kt = np.where(rng.random((m, n)) < r.slow_share, r.slow_v_max_kt, cfg.dynamics.v_max_kt)
+    v_max_kt = np.where(_slow_mask(m, n, cfg.num_slow, rng), cfg.slow_v_max_kt, v_max_kt)
+    v_max = v_max_kt * KT_TO_MPS
+    speed = np.clip(speed, cfg.dynamics.v_min_mps, v_max)
+    goal_ang = ori + np.deg2rad(rng.uniform(-r.goal_angle_deg_max, r.goal_angle_deg_max, m))
+    goal = exit_ + r.goal_offset_km * KM_TO_M * np.stack([np.cos(goal_ang), np.sin(goal_ang)], -1)
+    state = np.stack([pos[..., 0], pos[..., 1], np.angle(np.exp(1j * heading)), speed], -1)
+    return EpisodePlan(
+        entry=entry[:, None], axis=axis[:, None], length=length[:, None],
+        width=np.full((m, 1), network.corridors[0].width_km * KM_TO_M),
+        route=np.zeros((m, n, 1), dtype=np.int64), route_len=np.ones((m, n), dtype=np.int64),
+        route_id=np.zeros((m, n), dtype=np.int64),
+        leg_goal=np.broadcast_to(goal[:, None, None, :], (m, n, 1, 2)).copy(),
+        spawn_state=state, spawn_time=np.zeros((m, n)), entry_id=np.zeros((m, n), dtype=np.int64),
+        v_max=v_max,
+    )
+
+
+def plan_network(
+    network: Network,
+    m: int,
+    n: int,
+    cfg: EnvConfig,
+    rng: np.random.Generator,
+    route_ids: np.ndarray | None = None,
+) -> EpisodePlan:
+    """Episodes on a fixed network. ``route_ids (n,)`` or ``(m, n)`` overrides assignment."""
+    if network.randomized:
+        return plan_single(network, m, n, cfg, rng)
+    entry, axis, length, width = _corridor_arrays(network)
+    n_routes = len(network.routes)
+    if route_ids is not None:
+        rid = np.broadcast_to(np.asarray(route_ids, dtype=np.int64), (m, n)).copy()
+        if rid.min() < 0 or rid.max() >= n_routes:
+            raise ConfigError(f"route ids must lie in [0, {n_routes - 1}] for network {network.name!r}")
+    elif cfg.route_assignment == "round_robin":
+        rid = np.broadcast_to(np.arange(n) % n_routes, (m, n)).copy()
+    else:
+        rid = rng.integers(0, n_routes, (m, n))
+    rmax = max(len(r) for r in network.routes)
+    route_tab = np.array([[network.corridor_index(c) for c in r] + [network.corridor_index(r[-1])] * (rmax - len(r))
+                          for r in network.routes])
+    rlen_tab = np.array([len(r) for r in network.routes])
+    goal_tab = np.zeros((n_routes, rmax, 2))
+    for k, r in enumerate(network.routes):
+        idx = route_tab[k]
+        goal_tab[k, : len(r) - 1] = entry[idx[1: len(r)]]
+        goal_tab[k, len(r) - 1:] = np.array(network.final_goal_km(k)) * KM_TO_M
+    entries = network.entry_corridors
+    entry_of_route = np.array([entries.index(r[0]) for r in network.routes])
+    first_corr = route_tab[rid, 0]
+    eid = entry_of_route[rid]
+    # k-th aircraft at each entry point (by aircraft index)
+    same = (eid[:, :, None] == eid[:, None, :]) & (np.arange(n)[None, None, :] < np.arange(n)[None, :, None])
+    k_at_entry = same.sum(-1)
+    ax = axis[first_corr]
+    spawn_speed = cfg.spawn_speed_kt * KT_TO_MPS
+    if cfg.spawn == "queue":
+        back = (cfg.approach_km * KM_TO_M + k_at_entry * cfg.queue_gap_km * KM_TO_M)
+        t_spawn = np.zeros((m, n))
+    else:
+        back = np.full((m, n), cfg.approach_km * KM_TO_M)
+        t_spawn = (k_at_entry + eid / max(len(entries), 1)) * cfg.metering_interval_s
+    pos = entry[first_corr] - back[..., None] * ax
+    heading = np.arctan2(ax[..., 1], ax[..., 0])
+    slow = _slow_mask(m, n, cfg.num_slow, rng)
+    v_max = np.where(slow, cfg.slow_v_max_kt, cfg.dynamics.v_max_kt) * KT_TO_MPS
+    state = np.stack([pos[..., 0], pos[..., 1], heading, np.minimum(spawn_speed, v_max)], -1)
+    return EpisodePlan(
+        entry=np.broadcast_to(entry, (m, *entry.shape)).copy(),
+        axis=np.broadcast_to(axis, (m, *axis.shape)).copy(),
+        length=np.broadcast_to(length, (m, *length.shape)).copy(),
+        width=np.broadcast_to(width, (m, *width.shape)).copy(),
+        route=route_tab[rid], route_len=rlen_tab[rid], route_id=rid,
+        leg_goal=goal_tab[rid], spawn_state=state, spawn_time=t_spawn, entry_id=eid, v_max=v_max,
+    )

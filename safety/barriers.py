@@ -1,0 +1,389 @@
+"""Symbolic aircraft dynamics and separation barriers (casadi), evaluated batched.
+
+Everything here is written once as a casadi formula; derivatives come from casadi.
+
+Dynamics (SI: m, m, rad, m/s; inputs omega rad/s, a m/s^2)
+----------------------------------------------------------
+Continuous time, control-affine ``x' = f(x) + g(x) u``::
+
+    p_x' = v cos(theta),  p_y' = v sin(theta),  theta' = omega,  v' = a
+
+Discrete time, the simulator's forward Euler step (``layered_atm.dynamics``)::
+
+    F(x, u) = [p_x + dt v cos(theta), p_y + dt v sin(theta), theta + dt omega, v + dt a]
+
+Positions at k+1 do not depend on u_k (so each step is a straight segment); actuator
+and speed limits are *not* in F: they are constraint rows of the QP (:mod:`safety.qp`).
+:func:`check_control_affine` verifies symbolically that ``d x'/d u`` does not depend on u.
+
+Barriers (pair state X = (x_i, x_j), normalised by the barrier separation s^2)
+-----------------------------------------------------------------------------
+* ``hocbf_distance``:   h = |p_i - p_j|^2 / s^2 - 1. Relative degree 2 (discrete and
+  continuous); its turn-rate column vanishes in trail and head-on geometry.
+* ``closest_approach``: with r = p_i - p_j, w = V_i - V_j (velocity vectors),
+  t* = clip(-r.w / (|w|^2 + eps), 0, T) and miss vector m = r + t* w,
+  h = |m|^2 / s^2 - 1 (squared predicted miss distance over the look-ahead horizon T,
+  straight flight). Relative degree 1 in both inputs. Because each Euler step *is*
+  straight flight with the step-k velocities, h(X_k) >= 0 with T >= dt certifies the
+  separation over the whole segment k -> k+1, not only at the sample.
+
+Discrete-time (high-order) CBF condition, relative degree r, gains gamma_m in (0, 1]::
+
+    psi_0(X) = h(X)
+    psi_m(X) = psi_{m-1}(F(X, 0)) - (1 - gamma_m) psi_{m-1}(X),     m = 1 .. r-1
+    c(X, u)  = psi_{r-1}(F(X, u)) - (1 - gamma_r) psi_{r-1}(X)   >= 0
+
+(psi_{m-1}(F(X, u)) does not depend on u for m < r, which is what relative degree r
+means in discrete time; :class:`BarrierModel` checks it with ``casadi.depends_on``.)
+``c`` is not affine in u (cos(theta + dt omega)); the filter linearises it.
+
+Decentralised, reciprocal split. Aircraft i does not know u_j. With
+c_0 = c(X, 0, 0) (symmetric in i, j) and own effect Delta_i(u_i) = c(X, u_i, 0) - c_0,
+aircraft i enforces ``Delta_i(u_i) + c_0 / 2 >= 0``; if j does the same, the pair
+condition holds to first order (the mixed term is covered by the separation margin).
+Linearised at u_bar (the clipped nominal, then the previous SQP iterate)::
+
+    g_i . u  >=  g_i . u_bar - Delta_i(u_bar) - c_0 / 2,      g_i = d c / d u_i (X_tb, u_bar, 0)
+
+Tie-break. In an exactly symmetric encounter (head-on, exact trail) g_i vanishes. The
+gradient (only the gradient) is therefore evaluated at a tie-break geometry X_tb in which
+the relative position is shifted by ``delta * R(w_hat)``, R(w) = (w_y, -w_x) the right
+perpendicular of the relative velocity. Seen from j, w_ji = -w_ij, so both aircraft
+evaluate the *same* shifted geometry: the rule is deterministic and antisymmetric, and in
+a head-on both turn right; in trail the overtaker passes on its right.
+
+Batched evaluation. The directed pair function (inputs z = (x_i, x_j, u_bar_i) and the
+parameter vector) is compiled once to C with casadi's code generator and called over all
+pairs in one loop (the C equivalent of ``casadi.Function.map``); without a C compiler the
+casadi ``Function.map`` virtual machine is used (same numbers, slower).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from layered_atm.validation import ConfigError
+
+STATE_DIM = 4
+INPUT_DIM = 2
+PAIR_IN = 2 * STATE_DIM + INPUT_DIM
+"""Directed pair input z = (x_i [4], x_j [4], u_bar_i [2])."""
+PARAM_NAMES = ("sep_m", "horizon_s", "dt_s", "gamma1", "gamma2", "tie_m")
+"""Parameter vector of every barrier function (SI units)."""
+PAIR_OUT = ("h", "c0", "delta", "g_omega", "g_a")
+"""Directed pair outputs: h(X), c(X,0,0), Delta_i(u_bar), dc/domega_i, dc/da_i."""
+EPS_W2 = 1e-6
+"""Regulariser of |w|^2 in t* (m^2/s^2)."""
+
+Formula = Callable[[ca.SX, ca.SX, dict[str, ca.SX]], ca.SX]
+
+
+# ----------------------------------------------------------------------------- dynamics
+def unicycle_continuous(x: ca.SX, u: ca.SX) -> ca.SX:
+    """x' for x = (p_x, p_y, theta, v) [m, m, rad, m/s], u = (omega, a) [rad/s, m/s^2]."""
+    return ca.vertcat(x[3] * ca.cos(x[2]), x[3] * ca.sin(x[2]), u[0], u[1])
+
+
+def unicycle_step(x: ca.SX, u: ca.SX, dt: ca.SX) -> ca.SX:
+    """Forward-Euler step of length dt [s] (positions use the old heading and speed)."""
+    return x + dt * unicycle_continuous(x, u)
+
+
+def velocity(x: ca.SX) -> ca.SX:
+    """Velocity vector (m/s) of state x."""
+    return ca.vertcat(x[3] * ca.cos(x[2]), x[3] * ca.sin(x[2]))
+
+
+def check_control_affine(dynamics: Callable[[ca.SX, ca.SX], ca.SX] = unicycle_continuous) -> None:
+    """Raise ConfigError unless ``dynamics(x, u)`` is affine in u (d x'/d u free of u)."""
+    x = ca.SX.sym("x", STATE_DIM)
+    u = ca.SX.sym("u", INPUT_DIM)
+    jac = ca.jacobian(dynamics(x, u), u)
+    if ca.depends_on(jac, u):
+        raise ConfigError("dynamics are not control-affine: d x'/d u depends on u")
+
+
+# ----------------------------------------------------------------------------- barriers
+def squared_distance(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX]) -> ca.SX:
+    """h = |p_i - p_j|^2 / s^2 - 1 (dimensionless)."""
+    r = xi[0:2] - xj[0:2]
+    return ca.dot(r, r) / prm["sep_m"] ** 2 - 1.0
+
+
+def closest_approach(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX]) -> ca.SX:
+    """h = (squared miss distance over [0, T] in straight flight) / s^2 - 1."""
+    r = xi[0:2] - xj[0:2]
+    w = velocity(xi) - velocity(xj)
+    t_star = ca.fmin(ca.fmax(-ca.dot(r, w) / (ca.dot(w, w) + EPS_W2), 0.0), prm["horizon_s"])
+    m = r + t_star * w
+    return ca.dot(m, m) / prm["sep_m"] ** 2 - 1.0
+
+
+BARRIERS: dict[str, Formula] = {
+    "closest_approach": closest_approach,
+    "hocbf_distance": squared_distance,
+}
+
+
+def tie_break_geometry(xi: ca.SX, xj: ca.SX, tie_m: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Shift p_i by +tie/2 R(w_hat) and p_j by -tie/2 R(w_hat) (same for either order)."""
+    w = velocity(xi) - velocity(xj)
+    w_hat = w / ca.sqrt(ca.dot(w, w) + 1e-6)
+    right = ca.vertcat(w_hat[1], -w_hat[0])
+    shift = 0.5 * tie_m * right
+    xi_tb = ca.vertcat(xi[0:2] + shift, xi[2:4])
+    xj_tb = ca.vertcat(xj[0:2] - shift, xj[2:4])
+    return xi_tb, xj_tb
+
+
+class BarrierModel:
+    """One barrier formula turned into the filter's next-step terms.
+
+    ``formula(x_i, x_j, prm)`` is all a user writes (prm: dict of the PARAM_NAMES
+    symbols). The relative degree (1 or 2), the discrete CBF condition, the own-input
+    gradient and the continuous Lie derivatives are derived here with casadi.
+    """
+
+    def __init__(self, name: str, formula: Formula | None = None, backend: str = "auto") -> None:
+        if formula is None:
+            if name not in BARRIERS:
+                raise ConfigError(f"barrier={name!r} is not known; choose one of {list(BARRIERS)}")
+            formula = BARRIERS[name]
+        if backend not in ("auto", "compiled", "casadi"):
+            raise ConfigError(f"backend={backend!r}; choose 'auto', 'compiled' or 'casadi'")
+        check_control_affine()
+        self.name = name
+        self.formula = formula
+        self.p = ca.SX.sym("p", len(PARAM_NAMES))
+        self.prm = {n: self.p[k] for k, n in enumerate(PARAM_NAMES)}
+        xi, xj = ca.SX.sym("xi", STATE_DIM), ca.SX.sym("xj", STATE_DIM)
+        ui, uj = ca.SX.sym("ui", INPUT_DIM), ca.SX.sym("uj", INPUT_DIM)
+        self._sym = (xi, xj, ui, uj)
+        dt = self.prm["dt_s"]
+        h = formula(xi, xj, self.prm)
+        self.relative_degree = self._discrete_relative_degree(h)
+        self.continuous_relative_degree = self._continuous_relative_degree(h)
+
+        def cond(a: ca.SX, b: ca.SX, ua: ca.SX, ub: ca.SX) -> ca.SX:
+            return self._condition(a, b, ua, ub)
+
+        zero = ca.DM.zeros(INPUT_DIM)
+        c0 = cond(xi, xj, zero, zero)
+        delta = cond(xi, xj, ui, zero) - c0
+        xi_tb, xj_tb = tie_break_geometry(xi, xj, self.prm["tie_m"])
+        grad = ca.jacobian(cond(xi_tb, xj_tb, ui, zero), ui)
+        z = ca.vertcat(xi, xj, ui)
+        out = ca.vertcat(h, c0, delta, grad.T)
+        self.pair_function = ca.Function(f"pair_{name}", [z, self.p], [out])
+        self.condition_function = ca.Function(
+            f"cond_{name}", [xi, xj, ui, uj, self.p], [cond(xi, xj, ui, uj)]
+        )
+        self.h_function = ca.Function(f"h_{name}", [xi, xj, self.p], [h])
+        self.step_function = ca.Function("step", [xi, ui, self.p], [unicycle_step(xi, ui, dt)])
+        self._evaluator = _make_evaluator(self.pair_function, backend)
+
+    # -- derivation helpers ---------------------------------------------------------
+    def _pair_step(self, xi: ca.SX, xj: ca.SX, ui: ca.SX, uj: ca.SX) -> tuple[ca.SX, ca.SX]:
+        dt = self.prm["dt_s"]
+        return unicycle_step(xi, ui, dt), unicycle_step(xj, uj, dt)
+
+    def _discrete_relative_degree(self, h: ca.SX) -> int:
+        xi, xj, ui, uj = self._sym
+        a, b = self._pair_step(xi, xj, ui, uj)
+        if ca.depends_on(self.formula(a, b, self.prm), ca.vertcat(ui, uj)):
+            return 1
+        z = ca.DM.zeros(INPUT_DIM)
+        a2, b2 = self._pair_step(a, b, z, z)
+        if ca.depends_on(self.formula(a2, b2, self.prm), ca.vertcat(ui, uj)):
+            return 2
+        raise ConfigError(f"barrier {self.name!r} has discrete relative degree > 2 (unsupported)")
+
+    def _continuous_relative_degree(self, h: ca.SX) -> int:
+        _, lg = self.lie_derivatives(h)
+        return 2 if _structurally_zero(ca.simplify(lg)) else 1
+
+    def lie_derivatives(self, h: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """(L_f h, L_g h) of a pair barrier h for the continuous dynamics (u = (u_i, u_j))."""
+        xi, xj, ui, uj = self._sym
+        x = ca.vertcat(xi, xj)
+        u = ca.vertcat(ui, uj)
+        xdot = ca.vertcat(unicycle_continuous(xi, ui), unicycle_continuous(xj, uj))
+        hdot = ca.jacobian(h, x) @ xdot
+        lg = ca.jacobian(hdot, u)
+        if ca.depends_on(lg, u):
+            raise ConfigError("h' is not affine in u: dynamics are not control-affine")
+        lf = ca.substitute(hdot, u, ca.DM.zeros(u.shape[0]))
+        return lf, lg
+
+    def _condition(self, xi: ca.SX, xj: ca.SX, ui: ca.SX, uj: ca.SX) -> ca.SX:
+        """c(X, u) of the module docstring for this barrier's relative degree."""
+        z = ca.DM.zeros(INPUT_DIM)
+        g1, g2 = self.prm["gamma1"], self.prm["gamma2"]
+        f = self.formula
+        prm = self.prm
+        if self.relative_degree == 1:
+            a, b = self._pair_step(xi, xj, ui, uj)
+            return f(a, b, prm) - (1.0 - g1) * f(xi, xj, prm)
+
+        def psi1(a: ca.SX, b: ca.SX) -> ca.SX:
+            a1, b1 = self._pair_step(a, b, z, z)
+            return f(a1, b1, prm) - (1.0 - g1) * f(a, b, prm)
+
+        a, b = self._pair_step(xi, xj, ui, uj)
+        return psi1(a, b) - (1.0 - g2) * psi1(xi, xj)
+
+    # -- numerics ----------------------------------------------------------------------
+    @property
+    def backend(self) -> str:
+        return self._evaluator.backend
+
+    def evaluate_pairs(self, z: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """Directed pair terms ``(P, 5)`` (PAIR_OUT) for inputs ``z (P, 10)``."""
+        z = np.ascontiguousarray(z, dtype=np.float64)
+        params = np.ascontiguousarray(params, dtype=np.float64)
+        if z.ndim != 2 or z.shape[1] != PAIR_IN:
+            raise ConfigError(f"pair inputs have shape {z.shape}; expected (P, {PAIR_IN})")
+        if params.shape != (len(PARAM_NAMES),):
+            raise ConfigError(f"params have shape {params.shape}; expected ({len(PARAM_NAMES)},)")
+        if z.shape[0] == 0:
+            return np.zeros((0, len(PAIR_OUT)))
+        return self._evaluator(z, params)
+
+
+def _structurally_zero(expr: ca.SX) -> bool:
+    return all(expr[k].is_zero() for k in range(expr.numel()))
+
+
+# ----------------------------------------------------------------------------- evaluators
+class _CasadiMapEvaluator:
+    """Fallback: ``casadi.Function.map`` on the virtual machine (buckets of powers of 2)."""
+
+    backend = "casadi"
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+        self._maps: dict[int, ca.Function] = {}
+
+    def __call__(self, z: np.ndarray, params: np.ndarray) -> np.ndarray:
+        n = z.shape[0]
+        size = 1 << max(4, int(np.ceil(np.log2(n))))
+        if size not in self._maps:
+            self._maps[size] = self.fn.map(size, "serial")
+        zp = np.zeros((size, z.shape[1]))
+        zp[:n] = z
+        out = self._maps[size](ca.DM(zp.T), ca.DM(params))
+        return np.asarray(out).T[:n].copy()
+
+
+class _CompiledEvaluator:
+    """casadi-generated C for the pair function plus a loop over pairs (ctypes, zero-copy)."""
+
+    backend = "compiled"
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+        self.n_out = fn.size1_out(0)
+        self._lib = _compile(fn)
+        self._call = self._lib.batch_eval
+        self._call.restype = ctypes.c_int
+        self._call.argtypes = [
+            ctypes.c_longlong,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+        ]
+
+    def __call__(self, z: np.ndarray, params: np.ndarray) -> np.ndarray:
+        out = np.empty((z.shape[0], self.n_out))
+        rc = self._call(z.shape[0], z.ctypes.data, params.ctypes.data, out.ctypes.data)
+        if rc != 0:
+            raise RuntimeError(f"compiled barrier evaluation failed (code {rc})")
+        return out
+
+
+_WRAPPER = """
+int batch_eval(long long n, const casadi_real* Z, const casadi_real* P, casadi_real* O) {
+  const casadi_real* arg[%(sz_arg)d + 1];
+  casadi_real* res[%(sz_res)d + 1];
+  casadi_int iw[%(sz_iw)d + 1];
+  casadi_real w[%(sz_w)d + 1];
+  long long k;
+  for (k = 0; k < n; ++k) {
+    arg[0] = Z + %(n_in)d * k;
+    arg[1] = P;
+    res[0] = O + %(n_out)d * k;
+    if (%(name)s(arg, res, iw, w, 0)) return 1;
+  }
+  return 0;
+}
+"""
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("LAYERED_ATM_CACHE") or os.path.join(
+        os.path.expanduser("~"), ".cache", "layered_atm"
+    )
+    path = Path(base) / "safety"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _compile(fn: ca.Function) -> ctypes.CDLL:
+    compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    if compiler is None:
+        raise RuntimeError("no C compiler found")
+    with tempfile.TemporaryDirectory() as tmp:
+        cname = "pairfun.c"
+        cg = ca.CodeGenerator(cname, {"with_header": False})
+        cg.add(fn)
+        cg.generate(tmp + os.sep)
+        src = Path(tmp, cname).read_text()
+    src += _WRAPPER % {
+        "sz_arg": fn.sz_arg(), "sz_res": fn.sz_res(), "sz_iw": fn.sz_iw(), "sz_w": fn.sz_w(),
+        "n_in": fn.size1_in(0), "n_out": fn.size1_out(0), "name": fn.name(),
+    }
+    key = hashlib.sha256((src + ca.__version__).encode()).hexdigest()[:16]
+    lib_path = _cache_dir() / f"{fn.name()}_{key}.so"
+    if not lib_path.exists():
+        with tempfile.TemporaryDirectory(dir=lib_path.parent) as tmp:
+            c_file = Path(tmp, "src.c")
+            c_file.write_text(src)
+            tmp_lib = Path(tmp, "lib.so")
+            subprocess.run(
+                [compiler, "-O2", "-shared", "-fPIC", "-o", str(tmp_lib), str(c_file), "-lm"],
+                check=True, capture_output=True,
+            )
+            os.replace(tmp_lib, lib_path)
+    return ctypes.CDLL(str(lib_path))
+
+
+def _make_evaluator(fn: ca.Function, backend: str) -> _CompiledEvaluator | _CasadiMapEvaluator:
+    if backend == "casadi":
+        return _CasadiMapEvaluator(fn)
+    try:
+        return _CompiledEvaluator(fn)
+    except (RuntimeError, OSError, subprocess.CalledProcessError) as exc:
+        if backend == "compiled":
+            raise ConfigError(f"could not compile the barrier function: {exc}") from exc
+        return _CasadiMapEvaluator(fn)
+
+
+_MODEL_CACHE: dict[tuple[str, str], BarrierModel] = {}
+
+
+def get_barrier_model(name: str, backend: str = "auto") -> BarrierModel:
+    """Shared, cached :class:`BarrierModel` for a built-in barrier name."""
+    key = (name, backend)
+    if key not in _MODEL_CACHE:
+        _MODEL_CACHE[key] = BarrierModel(name, backend=backend)
+    return _MODEL_CACHE[key]
