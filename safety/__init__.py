@@ -1,0 +1,40 @@
+"""Tactical safety layer: decentralised discrete-time CBF-QP filter (issue 3).
+
+``CBFFilter(CBFConfig(...))`` minimally modifies nominal (omega, a) commands so that no
+pair of aircraft comes closer than ``separation_km`` (0.15 km), between steps included.
+See :mod:`safety.cbf_filter` (the filter), :mod:`safety.barriers` (symbolic dynamics and
+barriers, casadi) and :mod:`safety.qp` (exact batched QP solver and cvxpy reference).
+"""
+
+from safety.barriers import BARRIERS, BarrierModel, check_control_affine, get_barrier_model
+from safety.cbf_filter import CBFConfig, CBFFilter, input_box
+from safety.qp import (
+    STATUS_FALLBACK,
+    STATUS_INACTIVE,
+    STATUS_NOMINAL,
+    STATUS_SLACK,
+    STATUS_SOLVED,
+    QPBatch,
+    QPSolution,
+    ReferenceSolver,
+    solve_batch,
+)
+
+__all__ = [
+    "BARRIERS",
+    "BarrierModel",
+    "CBFConfig",
+    "CBFFilter",
+    "QPBatch",
+    "QPSolution",
+    "ReferenceSolver",
+    "STATUS_FALLBACK",
+    "STATUS_INACTIVE",
+    "STATUS_NOMINAL",
+    "STATUS_SLACK",
+    "STATUS_SOLVED",
+    "check_control_affine",
+    "get_barrier_model",
+    "input_box",
+    "solve_batch",
+]

@@ -1,0 +1,140 @@
+"""Rule-based reference controller: the non-learned baseline every result is read against.
+
+Per aircraft, from its own state, its current corridor, the goal it observes (the next
+corridor's entry gate, or the final goal) and its observed neighbours:
+
+**Steering (pure pursuit on the corridor axis).** With ``s`` the aircraft's progress
+along the axis and lookahead ``L_a``, the pursuit point is ``entry + min(s + L_a, L) u``;
+past the exit it continues from the exit gate toward the goal. The turn-rate command
+is ``omega = clip(k_psi * wrap(psi_target - theta), +-omega_max)``.
+
+**Speed before turns.** Leaving corridor ``k`` toward the next entry gate ``g`` at
+bearing ``Delta`` off the axis, a circular arc tangent to the axis at the exit and
+through ``g`` turns by ``2 Delta`` with radius ``R = |g - exit| / (2 sin Delta)``; flying it
+needs ``v <= omega_max R`` (the ``paper`` profile's 0.075 rad/s makes this bind at
+junctions). With ``D`` metres to the exit gate, the aircraft keeps
+``v <= sqrt(v_turn^2 + 2 eta |a_min| D)`` so it can still brake in time. Before the
+entry gate, the same bound applies to the turn onto the axis.
+
+**Car following and merging (gap law).** A neighbour counts as a leader when it flies
+ahead in the same direction, or when it is closer than us to our goal point and heads
+there (a merging stream). With the gap ``g`` to the nearest leader and its speed
+``v_l``: ``v <= v_l + k_g (g - g_0 - T_h v)``. Acceleration ``a = clip(k_v (v_des - v))``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from layered_atm.config import DynamicsConfig
+from layered_atm.observations import V_REF_MPS, Observation
+from layered_atm.units import KM_TO_M
+
+
+@dataclass(frozen=True)
+class RuleParams:
+    """Gains and distances of the rule-based controller (SI unless named)."""
+
+    lookahead_m: float = 250.0
+    k_heading: float = 1.5
+    k_speed: float = 0.5
+    brake_margin: float = 0.7
+    turn_margin: float = 0.85
+    gap_min_m: float = 350.0
+    time_headway_s: float = 2.0
+    k_gap: float = 0.05
+    merge_cos: float = 0.5
+    ahead_half_width_m: float = 250.0
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+class RuleBasedController:
+    """Pure pursuit + turn-aware speed law + gap law (see module docstring)."""
+
+    def __init__(self, dynamics: DynamicsConfig | None = None, params: RuleParams | None = None):
+        self.dyn = dynamics or DynamicsConfig()
+        self.p = params or RuleParams()
+
+    def act(self, obs: Observation) -> np.ndarray:
+        p, dyn = self.p, self.dyn
+        st = obs.state
+        x, y, th, v = st[..., 0], st[..., 1], st[..., 2], st[..., 3]
+        e, u = obs.corridor_entry, obs.corridor_axis
+        L = obs.corridor_length
+        rx, ry = x - e[..., 0], y - e[..., 1]
+        s = rx * u[..., 0] + ry * u[..., 1]
+        exit_x, exit_y = e[..., 0] + L * u[..., 0], e[..., 1] + L * u[..., 1]
+        gx, gy = obs.goal[..., 0], obs.goal[..., 1]
+        to_goal = np.hypot(gx - exit_x, gy - exit_y)
+        gdir_x = (gx - exit_x) / np.maximum(to_goal, 1e-6)
+        gdir_y = (gy - exit_y) / np.maximum(to_goal, 1e-6)
+
+        # pursuit point: on the axis, then from the exit toward the goal
+        sa = s + p.lookahead_m
+        on_axis = sa <= L
+        beyond = np.maximum(sa - L, 0.0)
+        tx = np.where(on_axis, e[..., 0] + np.maximum(sa, 0.0) * u[..., 0], exit_x + beyond * gdir_x)
+        ty = np.where(on_axis, e[..., 1] + np.maximum(sa, 0.0) * u[..., 1], exit_y + beyond * gdir_y)
+        past_exit = s > L
+        tx = np.where(past_exit, gx, tx)
+        ty = np.where(past_exit, gy, ty)
+        psi = np.arctan2(ty - y, tx - x)
+        omega = np.clip(p.k_heading * _wrap(psi - th), -dyn.omega_max_radps, dyn.omega_max_radps)
+
+        # speed before the turn after the exit gate (not on the last leg: the goal is a point)
+        axis_ang = np.arctan2(u[..., 1], u[..., 0])
+        delta = np.abs(_wrap(np.arctan2(gdir_y, gdir_x) - axis_ang))
+        radius = to_goal / np.maximum(2.0 * np.sin(np.minimum(delta, np.pi / 2)), 1e-6)
+        v_turn = np.where(obs.last_leg, np.inf, p.turn_margin * dyn.omega_max_radps * radius)
+        brake = 2.0 * p.brake_margin * abs(dyn.a_min_mps2)
+        d_exit = np.maximum(L - s, 0.0)
+        v_des = np.sqrt(np.minimum(v_turn, 1e6) ** 2 + brake * d_exit)
+        # before the entry gate: the turn onto the axis
+        head_err = np.abs(_wrap(th - axis_ang))
+        d_gate = np.hypot(rx, ry)
+        need = np.maximum(d_gate, 1.0) / np.maximum(2.0 * np.sin(np.minimum(head_err, np.pi / 2) / 2), 1e-3)
+        v_entry = p.turn_margin * dyn.omega_max_radps * need
+        v_des = np.where(s < 0.0, np.minimum(v_des, np.sqrt(v_entry**2 + brake * 0.0)), v_des)
+
+        # gap law on leaders (same direction ahead, or closer to our goal and heading there)
+        v_des = np.minimum(v_des, self._gap_speed(obs, v))
+        v_des = np.clip(v_des, dyn.v_min_mps, obs.v_max_mps)
+        acc = np.clip(p.k_speed * (v_des - v), dyn.a_min_mps2, dyn.a_max_mps2)
+        cmd = np.stack([omega, acc], axis=-1)
+        return np.where(obs.active[..., None], cmd, 0.0)
+
+    def _gap_speed(self, obs: Observation, v: np.ndarray) -> np.ndarray:
+        p = self.p
+        nb = obs.neighbors.astype(np.float64)
+        mask = obs.neighbor_mask
+        ex, ey = nb[..., 0] * KM_TO_M, nb[..., 1] * KM_TO_M  # ego-frame relative position
+        rvx = nb[..., 2] * V_REF_MPS  # relative velocity along our heading
+        rvy = nb[..., 3] * V_REF_MPS
+        v_lead_along = v[..., None] + rvx  # leader's speed component along our heading
+        lead_vy = rvy
+        same_dir = v_lead_along > p.merge_cos * np.hypot(v_lead_along, lead_vy)
+        ahead = mask & same_dir & (ex > 0.0) & (np.abs(ey) < p.ahead_half_width_m)
+        gap = np.where(ahead, ex, np.inf)
+
+        # merging: neighbours closer to our goal point and flying toward it
+        st = obs.state
+        E, N, K = mask.shape
+        idx = obs.neighbor_index
+        flat = (idx + (np.arange(E) * N)[:, None, None]).ravel()
+        nst = np.take(st.reshape(-1, 4), flat, axis=0).reshape(E, N, K, 4)
+        gx, gy = obs.goal[..., 0:1], obs.goal[..., 1:2]
+        d_self = np.hypot(gx[..., 0] - st[..., 0], gy[..., 0] - st[..., 1])
+        dgx, dgy = gx - nst[..., 0], gy - nst[..., 1]
+        d_nb = np.hypot(dgx, dgy)
+        heads_there = (np.cos(nst[..., 2]) * dgx + np.sin(nst[..., 2]) * dgy) > p.merge_cos * d_nb
+        merging = mask & heads_there & (d_nb < d_self[..., None]) & (ex > -p.gap_min_m)
+        gap = np.minimum(gap, np.where(merging, d_self[..., None] - d_nb, np.inf))
+        v_lead = np.where(merging & ~ahead, nst[..., 3], v_lead_along)
+        g_des = p.gap_min_m + p.time_headway_s * v[..., None]
+        v_gap = np.where(np.isfinite(gap), v_lead + p.k_gap * (gap - g_des) * 10.0, np.inf)
+        return v_gap.min(-1)
