@@ -9,9 +9,11 @@ past the exit it continues from the exit gate toward the goal. The turn-rate com
 is ``omega = clip(k_psi * wrap(psi_target - theta), +-omega_max)``.
 
 **Speed before turns.** Leaving corridor ``k`` toward the next entry gate ``g`` at
-bearing ``Delta`` off the axis, a circular arc tangent to the axis at the exit and
-through ``g`` turns by ``2 Delta`` with radius ``R = |g - exit| / (2 sin Delta)``; flying it
-needs ``v <= omega_max R`` (the ``paper`` profile's 0.075 rad/s makes this bind at
+bearing ``Delta`` off the axis, a circular arc through ``g`` turns by ``2 Delta``.
+Starting the turn ``x`` before the exit, the arc's chord is ``|g - exit| + 2x`` and its
+lateral deviation at the gate ``x^2 / 2R``; allowing ``corner_cut cos(2 Delta) w / 2`` of the width (less for sharper turns)
+gives ``x = sqrt(corner_cut w R)`` and ``2 R sin Delta = |g - exit| + 2 sqrt(corner_cut w R)``,
+a quadratic in ``sqrt(R)``. Flying the arc needs ``v <= omega_max R`` (the ``paper`` profile's 0.075 rad/s makes this bind at
 junctions). With ``D`` metres to the exit gate, the aircraft keeps
 ``v <= sqrt(v_turn^2 + 2 eta |a_min| D)`` so it can still brake in time. Before the
 entry gate, the same bound applies to the turn onto the axis.
@@ -38,6 +40,8 @@ class RuleParams:
     """Gains and distances of the rule-based controller (SI unless named)."""
 
     lookahead_m: float = 250.0
+    lookahead_radius_frac: float = 0.6
+    corner_cut: float = 0.05
     k_heading: float = 1.5
     k_speed: float = 0.5
     brake_margin: float = 0.7
@@ -74,8 +78,10 @@ class RuleBasedController:
         gdir_x = (gx - exit_x) / np.maximum(to_goal, 1e-6)
         gdir_y = (gy - exit_y) / np.maximum(to_goal, 1e-6)
 
-        # pursuit point: on the axis, then from the exit toward the goal
-        sa = s + p.lookahead_m
+        # pursuit point: on the axis, then from the exit toward the goal; the lookahead
+        # grows with the turn radius v / omega_max so that the approach does not overshoot
+        lookahead = np.maximum(p.lookahead_m, p.lookahead_radius_frac * v / dyn.omega_max_radps)
+        sa = s + lookahead
         on_axis = sa <= L
         beyond = np.maximum(sa - L, 0.0)
         tx = np.where(on_axis, e[..., 0] + np.maximum(sa, 0.0) * u[..., 0], exit_x + beyond * gdir_x)
@@ -89,7 +95,10 @@ class RuleBasedController:
         # speed before the turn after the exit gate (not on the last leg: the goal is a point)
         axis_ang = np.arctan2(u[..., 1], u[..., 0])
         delta = np.abs(_wrap(np.arctan2(gdir_y, gdir_x) - axis_ang))
-        radius = to_goal / np.maximum(2.0 * np.sin(np.minimum(delta, np.pi / 2)), 1e-6)
+        sin_d = np.maximum(np.sin(np.minimum(delta, np.pi / 2)), 1e-6)
+        wc = p.corner_cut * np.maximum(np.cos(2.0 * delta), 0.0) * obs.corridor_width
+        q = (2.0 * np.sqrt(wc) + np.sqrt(4.0 * wc + 8.0 * sin_d * to_goal)) / (4.0 * sin_d)
+        radius = q * q
         v_turn = np.where(obs.last_leg, np.inf, p.turn_margin * dyn.omega_max_radps * radius)
         brake = 2.0 * p.brake_margin * abs(dyn.a_min_mps2)
         d_exit = np.maximum(L - s, 0.0)

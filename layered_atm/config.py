@@ -123,7 +123,7 @@ class EnvConfig:
     goal_threshold_km: float = 0.35
     episode_s: float = 150.0
     spawn: str = "metered"
-    metering_interval_s: float = 10.0
+    metering_interval_s: float = 15.0
     spawn_speed_kt: float = 60.0
     approach_km: float = 1.0
     queue_gap_km: float = 1.2

@@ -6,7 +6,8 @@ unknown), computes
 
     u_i = argmin  w_omega (omega - omega_nom)^2 + w_a (a - a_nom)^2 + rho_1 s + rho_2 s^2
           s.t.    g_ij . u >= g_ij . u_bar - Delta_ij(u_bar) - share * c0_ij - s   (every j)
-                  |omega| <= omega_max,  max(a_min, (v_min - v)/dt) <= a <= min(a_max, (v_max_i - v)/dt)
+                  |omega| <= omega_max
+                  max(a_min, (v_min - v)/dt) <= a <= min(a_max, (v_max_i - v)/dt)
                   s >= 0
 
 with the barrier terms of :mod:`safety.barriers` (discrete condition
@@ -63,7 +64,7 @@ class CBFConfig:
     barrier: str = "closest_approach"
     separation_km: float = 0.15
     margin_m: float = 10.0
-    horizon_s: float = 20.0
+    horizon_s: float = 30.0
     gamma: float = 0.3
     gamma2: float = 0.3
     sensing_range_km: float = 6.0

@@ -35,6 +35,7 @@ problem (compiled once per row count, DPP) solved by OSQP at tight tolerances.
 from __future__ import annotations
 
 import itertools
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,6 +146,10 @@ def solve_batch(p: QPBatch) -> QPSolution:
     todo = np.flatnonzero(viol.any(axis=1))
     if todo.size == 0:
         return QPSolution(u, s, status, active)
+    # drop row columns that are padding for every aircraft left (smaller enumeration)
+    cols = np.flatnonzero(p.mask[todo].any(axis=0))
+    p = QPBatch(p.G[:, cols], p.lb[:, cols], p.mask[:, cols], p.lo, p.hi, p.nominal,
+                p.weights, p.slack_linear, p.slack_quadratic)
     sub = QPBatch(p.G[todo], p.lb[todo], p.mask[todo], p.lo[todo], p.hi[todo],
                   p.nominal[todo], p.weights, p.slack_linear, p.slack_quadratic)
     u2, ok2 = _solve_no_slack(sub, sw)
@@ -171,6 +176,8 @@ def _solve_no_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     B, R = b.shape
     yn = p.nominal * sw
     norm = np.linalg.norm(A, axis=2)
+    # a row with no u-dependence is either always met or (b > 0) needs slack
+    dead = valid & (norm <= 1e-12) & (b > FEAS_TOL)
     valid = valid & (norm > 1e-12)
     nz = np.where(norm > 1e-12, norm, 1.0)
     An = A / nz[..., None]
@@ -217,7 +224,7 @@ def _solve_no_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         lq = (ap[:, 0] * gy - ap[:, 1] * gx) / d
         lam_sum[idx] = (np.where(rp < K, lp / nz[idx, rp], 0.0)
                         + np.where(rq < K, lq / nz[idx, rq], 0.0))
-    ok = found & (lam_sum <= p.slack_linear * (1.0 + 1e-9))
+    ok = found & (lam_sum <= p.slack_linear * (1.0 + 1e-9)) & ~dead.any(axis=1)
     return y / sw, ok
 
 
@@ -276,12 +283,16 @@ class ReferenceSolver:
     """Parameterised cvxpy problem (OSQP backend), compiled once per row count K."""
 
     def __init__(self, weights: np.ndarray, slack_linear: float, slack_quadratic: float,
-                 eps: float = 1e-10) -> None:
+                 eps: float = 1e-9) -> None:
         self.weights = np.asarray(weights, dtype=np.float64)
         self.slack_linear = float(slack_linear)
         self.slack_quadratic = float(slack_quadratic)
         self.eps = eps
         self._problems: dict[int, tuple] = {}
+        self.n_osqp = 0
+        """Solves answered by OSQP (polished)."""
+        self.n_fallback = 0
+        """Solves OSQP did not finish (max iterations / unpolished), re-solved by Clarabel."""
 
     def _problem(self, K: int) -> tuple:
         if K in self._problems:
@@ -305,6 +316,28 @@ class ReferenceSolver:
         self._problems[K] = (prob, u, s, G, lb, lo, hi, nom)
         return self._problems[K]
 
+    def _solve_one(self, prob, u) -> bool:
+        """OSQP at tight tolerances with polishing; if OSQP does not report an optimal
+        (polished) solution, the same compiled problem is re-solved with Clarabel."""
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "solution may be inaccurate": handled below
+                prob.solve(solver="OSQP", warm_start=False, eps_abs=self.eps,
+                           eps_rel=self.eps, max_iter=20000, polishing=True)
+            info = prob.solver_stats.extra_stats.info
+            if prob.status == "optimal" and info.status_polish == 1:
+                self.n_osqp += 1
+                return True
+        except Exception:  # noqa: BLE001 - fall through to the second solver
+            pass
+        self.n_fallback += 1
+        try:
+            prob.solve(solver="CLARABEL", tol_gap_abs=1e-11, tol_gap_rel=1e-11,
+                       tol_feas=1e-11)
+        except Exception:  # noqa: BLE001 - a failed reference solve is reported, not raised
+            return False
+        return u.value is not None and bool(np.all(np.isfinite(u.value)))
+
     def solve(self, p: QPBatch) -> QPSolution:
         """Solve the B problems one after another (same rows as the fast path)."""
         B, K = p.lb.shape
@@ -313,6 +346,8 @@ class ReferenceSolver:
         out_u = np.zeros((B, 2))
         out_s = np.zeros(B)
         status = np.zeros(B, dtype=np.int64)
+        u0 = np.clip(p.nominal, p.lo, p.hi)
+        nominal_ok = ((np.einsum("bkj,bj->bk", p.G, u0) >= p.lb - FEAS_TOL) | ~p.mask).all(axis=1)
         for b in range(B):
             Gb = np.where(p.mask[b][:, None], p.G[b], 0.0)
             lbb = np.where(p.mask[b], p.lb[b], -1.0)
@@ -320,16 +355,13 @@ class ReferenceSolver:
                 Gb, lbb = np.zeros((1, 2)), -np.ones(1)
             G.value, lb.value = Gb / sw, lbb
             lo.value, hi.value, nom.value = p.lo[b] * sw, p.hi[b] * sw, p.nominal[b] * sw
-            try:
-                prob.solve(solver="OSQP", warm_start=True, eps_abs=self.eps, eps_rel=self.eps,
-                           max_iter=400000, polishing=True)
-                ok = u.value is not None and np.all(np.isfinite(u.value))
-            except Exception:  # noqa: BLE001 - a failed reference solve is reported, not raised
-                ok = False
+            ok = self._solve_one(prob, u)
             if ok:
                 out_u[b] = np.clip(u.value / sw, p.lo[b], p.hi[b])
                 out_s[b] = max(float(s.value), 0.0)
                 status[b] = STATUS_SLACK if out_s[b] > 1e-6 else STATUS_SOLVED
+                if nominal_ok[b]:
+                    status[b] = STATUS_NOMINAL
             else:
                 out_u[b] = np.clip(p.nominal[b], p.lo[b], p.hi[b])
                 status[b] = STATUS_FALLBACK

@@ -1,0 +1,809 @@
+"""Graph MAPPO with a reward curriculum: the learned flow-shaping layer (paper Sec. IV-C).
+
+CleanRL style: read it top to bottom.
+
+1. :class:`TrainConfig` - every hyperparameter, the training-environment randomization,
+   the reward curriculum and the dynamics profile. Saved with every checkpoint.
+2. :class:`ModelConfig` and the networks.
+
+   * **Actor** (shared by all aircraft, decentralized): the 16-number rotation-invariant
+     observation (phase one-hot encoded) through an ego MLP; the ego-frame neighbour
+     set (variable size, masked) through a small attention encoder in the spirit of
+     InforMARL (query = ego embedding, keys/values = neighbour embeddings); both into a
+     Beta distribution per actuator, mapped affinely onto the actuator bounds of the
+     chosen dynamics profile (turn rate rad/s, acceleration m/s^2).
+   * **Critic** (centralized, training only): the same kind of encoder on the agent
+     plus the mean-pooled embedding of all aircraft active in the episode.
+
+3. :func:`train` - rollouts on the batched simulator (``num_envs`` single-corridor
+   episodes x ``num_agents`` aircraft, each episode auto-resets), per-agent GAE, value
+   normalization, clipped PPO objective, entropy bonus, gradient clipping, linear LR
+   annealing, curriculum progress = update / num_updates, validation on held-out seeds
+   with the deterministic policy, best checkpoint by validation score, checkpoints every
+   ``checkpoint_every`` updates, exact resume (``train_state.pkl`` holds the simulator,
+   every RNG and the optimizer), CSV + optional TensorBoard logs, tqdm progress bar.
+
+Units: the policy outputs SI commands (rad/s, m/s^2); distances in configs are km,
+speeds kt, times s.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import os
+import pickle
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
+from layered_atm.network import load_network
+from layered_atm.observations import NEIGHBOR_DIM, OBS_DIM, OBS_SPEC_VERSION, Observation
+from layered_atm.rewards import CurriculumSchedule, RewardConfig, RewardWeights
+from layered_atm.sim import BatchedCorridorSim
+from layered_atm.validation import ConfigError
+
+CHECKPOINT_FORMAT = "layered-atm-policy"
+CHECKPOINT_FORMAT_VERSION = 1
+TRAIN_STATE_FILE = "train_state.pkl"
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU, "gelu": nn.GELU}
+
+
+# ============================================================================ config
+def _dense_single() -> dict[str, float]:
+    """Training randomization (the issue's dense variant): queue gaps down to 0.3 km,
+    initial speeds 60-175 kt, 20% of aircraft limited to 140 kt, heading offsets up to
+    90 deg and a post-exit goal direction up to 90 deg off the axis (turn slowdown)."""
+    return {
+        "spawn_gap_km_min": 0.3,
+        "spawn_gap_km_max": 1.7,
+        "initial_speed_kt_min": 60.0,
+        "initial_speed_kt_max": 175.0,
+        "slow_share": 0.2,
+        "slow_v_max_kt": 140.0,
+        "heading_offset_deg_max": 90.0,
+        "goal_angle_deg_max": 90.0,
+    }
+
+
+@dataclass
+class TrainConfig:
+    """Every setting of a training run (saved with each checkpoint).
+
+    Steps: ``total_steps`` counts environment steps summed over the parallel episodes
+    (one batched simulator step = ``num_envs`` environment steps = ``num_envs *
+    num_agents`` agent-steps).
+    """
+
+    # --- run
+    seed: int = 1
+    total_steps: int = 4_000_000
+    torch_threads: int = 1  # 1: on 2 shared cores, 2 intra-op threads spin and run ~50x slower
+    device: str = "auto"  # "auto" (cuda if available), "cpu", "cuda"
+    # --- environment (paper Table I single corridor, randomized per episode)
+    network: str = "single"
+    num_agents: int = 5
+    num_envs: int = 256
+    dynamics_profile: str = "paper"
+    episode_s: float = 150.0
+    separation_km: float = 0.15
+    max_neighbors: int = 6
+    sensing_radius_km: float = 3.0
+    single: dict[str, float] = field(default_factory=_dense_single)
+    # --- reward and curriculum (final weights; separation ramps, collision last)
+    reward_weights: dict[str, float] = field(default_factory=dict)
+    separation_radius_km: float = 0.3
+    closing_gain: float = 1.0
+    separation_window: tuple[float, float] = (0.15, 0.5)
+    separation_start_scale: float = 0.0
+    collision_window: tuple[float, float] = (0.4, 0.8)
+    collision_start_scale: float = 0.1
+    # --- model
+    hidden: int = 64
+    embed: int = 32
+    attn_layers: int = 1
+    attn_heads: int = 2
+    activation: str = "tanh"
+    # --- PPO
+    rollout_steps: int = 32
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    lr: float = 5e-4
+    anneal_lr: bool = True
+    update_epochs: int = 3
+    num_minibatches: int = 4
+    clip_coef: float = 0.2
+    vf_coef: float = 0.5
+    ent_coef: float = 0.003
+    max_grad_norm: float = 0.5
+    target_kl: float | None = None
+    # --- validation, checkpoints, logs
+    eval_every: int = 10
+    eval_episodes: int = 64
+    eval_seed: int = 10_000
+    checkpoint_every: int = 20
+    tensorboard: bool = True
+    progress_bar: bool = True
+
+    # ------------------------------------------------------------------ helpers
+    def validate(self) -> None:
+        if self.network != "single":
+            raise ConfigError("network must be 'single' (the policy is trained on the single corridor)")
+        for name in ("total_steps", "num_agents", "num_envs", "rollout_steps", "update_epochs",
+                     "num_minibatches", "hidden", "embed", "attn_heads", "eval_every",
+                     "eval_episodes", "checkpoint_every", "torch_threads"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"{name}={v!r} must be an integer >= 1")
+        if not isinstance(self.attn_layers, int) or self.attn_layers < 0:
+            raise ConfigError(f"attn_layers={self.attn_layers!r} must be an integer >= 0")
+        if self.embed % self.attn_heads:
+            raise ConfigError(f"embed={self.embed} must be divisible by attn_heads={self.attn_heads}")
+        if self.activation not in ACTIVATIONS:
+            raise ConfigError(f"activation={self.activation!r}; choose one of {sorted(ACTIVATIONS)}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ConfigError(f"device={self.device!r}; choose one of ['auto', 'cpu', 'cuda']")
+        if (self.num_envs * self.rollout_steps) % self.num_minibatches:
+            raise ConfigError("num_envs * rollout_steps must be divisible by num_minibatches")
+        for name in ("gamma", "gae_lambda"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must lie in [0, 1]")
+        if self.lr <= 0:
+            raise ConfigError(f"lr={self.lr!r} must be > 0")
+        unknown = set(self.reward_weights) - {f.name for f in dataclasses.fields(RewardWeights)}
+        if unknown:
+            raise ConfigError(f"unknown reward_weights {sorted(unknown)}; allowed "
+                              f"{[f.name for f in dataclasses.fields(RewardWeights)]}")
+        self.env_config()  # validates the environment fields
+
+    def dynamics(self) -> DynamicsConfig:
+        return DynamicsConfig.from_profile(self.dynamics_profile)
+
+    def env_config(self) -> EnvConfig:
+        known = {f.name for f in dataclasses.fields(SingleCorridorRandomization)}
+        unknown = set(self.single) - known
+        if unknown:
+            raise ConfigError(f"unknown single fields {sorted(unknown)}; allowed {sorted(known)}")
+        cfg = EnvConfig(
+            dynamics=self.dynamics(), episode_s=self.episode_s, separation_km=self.separation_km,
+            max_neighbors=self.max_neighbors, sensing_radius_km=self.sensing_radius_km,
+            single=SingleCorridorRandomization(**self.single),
+        )
+        cfg.validate()
+        return cfg
+
+    def curriculum(self) -> CurriculumSchedule:
+        return CurriculumSchedule(
+            final=RewardWeights(**self.reward_weights),
+            separation_window=tuple(self.separation_window),
+            separation_start_scale=self.separation_start_scale,
+            collision_window=tuple(self.collision_window),
+            collision_start_scale=self.collision_start_scale,
+        )
+
+    def reward_config(self) -> RewardConfig:
+        return RewardConfig(separation_radius_km=self.separation_radius_km,
+                            closing_gain=self.closing_gain)
+
+    @property
+    def batch_steps(self) -> int:
+        """Environment steps per update."""
+        return self.num_envs * self.rollout_steps
+
+    @property
+    def num_updates(self) -> int:
+        return max(1, self.total_steps // self.batch_steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        for k in ("separation_window", "collision_window"):
+            d[k] = list(d[k])
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        if not isinstance(data, dict):
+            raise ConfigError(f"training config must be a mapping, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError(f"unknown TrainConfig fields {sorted(unknown)}; allowed {sorted(known)}")
+        data = dict(data)
+        for k in ("separation_window", "collision_window"):
+            if k in data:
+                w = data[k]
+                if not isinstance(w, (list, tuple)) or len(w) != 2:
+                    raise ConfigError(f"{k}={w!r} must be a pair [start, end] of progress values")
+                data[k] = (float(w[0]), float(w[1]))
+        if "single" in data:
+            merged = _dense_single()
+            merged.update(data["single"] or {})
+            data["single"] = merged
+        try:
+            cfg = cls(**data)
+        except TypeError as exc:  # pragma: no cover - guarded by the unknown-key check
+            raise ConfigError(str(exc)) from None
+        cfg.validate()
+        return cfg
+
+
+@dataclass
+class ModelConfig:
+    """Everything needed to rebuild the actor/critic exactly (saved in checkpoints).
+
+    ``action_low``/``action_high`` = (omega rad/s, a m/s^2) bounds of the dynamics profile.
+    """
+
+    obs_dim: int = OBS_DIM
+    neighbor_dim: int = NEIGHBOR_DIM
+    hidden: int = 64
+    embed: int = 32
+    attn_layers: int = 1
+    attn_heads: int = 2
+    activation: str = "tanh"
+    action_low: tuple[float, float] = (-0.075, -1.0)
+    action_high: tuple[float, float] = (0.075, 2.0)
+    obs_spec_version: int = OBS_SPEC_VERSION
+
+    @classmethod
+    def from_train_config(cls, cfg: TrainConfig) -> ModelConfig:
+        dyn = cfg.dynamics()
+        return cls(hidden=cfg.hidden, embed=cfg.embed, attn_layers=cfg.attn_layers,
+                   attn_heads=cfg.attn_heads, activation=cfg.activation,
+                   action_low=(-dyn.omega_max_radps, dyn.a_min_mps2),
+                   action_high=(dyn.omega_max_radps, dyn.a_max_mps2))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["action_low"], d["action_high"] = list(self.action_low), list(self.action_high)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError(f"unknown ModelConfig fields {sorted(unknown)}")
+        d = dict(data)
+        for k in ("action_low", "action_high"):
+            if k in d:
+                d[k] = tuple(float(x) for x in d[k])
+        return cls(**d)
+
+
+# ============================================================================ networks
+def _input_features(vector: torch.Tensor) -> torch.Tensor:
+    """Observation vector (..., 16) -> network input (..., 18): the phase number (last
+    entry, 1/2/3, 0 when inactive) becomes a one-hot of the three phases."""
+    phase = vector[..., 15:16]
+    onehot = torch.cat([(phase == 1).float(), (phase == 2).float(), (phase == 3).float()], -1)
+    return torch.cat([vector[..., :15], onehot], -1)
+
+
+def _mlp(sizes: list[int], act: type[nn.Module], last_act: bool = True) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2 or last_act:
+            layers.append(act())
+    return nn.Sequential(*layers)
+
+
+class GraphEncoder(nn.Module):
+    """Ego MLP + masked multi-head attention of the ego over its neighbour set.
+
+    Input: observation vector ``(B, 16)``, neighbours ``(B, K, 5)``, mask ``(B, K)``.
+    Output ``(B, 2 * hidden)``: ego embedding (``hidden``) and the aggregated neighbour
+    message (``hidden``, zero when no neighbour is in range). Neighbours are embedded
+    with ``embed`` features (the per-neighbour cost dominates, so ``embed`` is kept
+    small); each attention layer adds its message to the ego query (residual), so
+    several layers stack.
+    """
+
+    def __init__(self, mc: ModelConfig) -> None:
+        super().__init__()
+        act = ACTIVATIONS[mc.activation]
+        self.ego = _mlp([mc.obs_dim + 2, mc.hidden, mc.hidden], act)
+        self.nbr = _mlp([mc.neighbor_dim, mc.embed, mc.embed], act)
+        self.heads = mc.attn_heads
+        self.layers = nn.ModuleList()
+        for _ in range(mc.attn_layers):
+            self.layers.append(nn.ModuleDict({
+                "q": nn.Linear(mc.hidden, mc.embed), "kv": nn.Linear(mc.embed, 2 * mc.embed),
+                "o": nn.Linear(mc.embed, mc.hidden),
+            }))
+        self.act = act()
+        self.out_dim = 2 * mc.hidden
+
+    def forward(self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        e = self.ego(_input_features(vector))
+        if not self.layers:
+            return torch.cat([e, torch.zeros_like(e)], -1)
+        h = self.nbr(neighbors)  # (B, K, D)
+        B, K, D = h.shape
+        H, dh = self.heads, D // self.heads
+        any_n = mask.any(-1, keepdim=True)  # (B, 1)
+        bias = torch.where(mask, 0.0, -1e9).view(B, 1, 1, K)
+        q_in, msg = e, torch.zeros_like(e)
+        for layer in self.layers:
+            q = layer["q"](q_in).view(B, H, 1, dh)
+            k, v = layer["kv"](h).view(B, K, 2, H, dh).permute(2, 0, 3, 1, 4)  # (B, H, K, dh)
+            w = torch.softmax(q @ k.transpose(-1, -2) / math.sqrt(dh) + bias, -1)  # (B,H,1,K)
+            m = (w @ v).reshape(B, D)
+            msg = self.act(layer["o"](m)) * any_n
+            q_in = q_in + msg
+        return torch.cat([e, msg], -1)
+
+
+class Actor(nn.Module):
+    """Decentralized actor: graph encoder -> Beta(alpha, beta) per actuator."""
+
+    def __init__(self, mc: ModelConfig) -> None:
+        super().__init__()
+        self.mc = mc
+        self.encoder = GraphEncoder(mc)
+        act = ACTIVATIONS[mc.activation]
+        self.head = nn.Sequential(_mlp([self.encoder.out_dim, mc.hidden], act), nn.Linear(mc.hidden, 4))
+        nn.init.orthogonal_(self.head[-1].weight, 0.01)
+        nn.init.zeros_(self.head[-1].bias)
+        self.register_buffer("low", torch.tensor(mc.action_low, dtype=torch.float32))
+        self.register_buffer("high", torch.tensor(mc.action_high, dtype=torch.float32))
+
+    def dist(self, vector: torch.Tensor, neighbors: torch.Tensor,
+             mask: torch.Tensor) -> torch.distributions.Beta:
+        out = self.head(self.encoder(vector, neighbors, mask))
+        ab = 1.0 + F.softplus(out + 0.5413)  # softplus(0.5413) = 1: alpha = beta = 2 at init
+        return torch.distributions.Beta(ab[..., :2], ab[..., 2:])
+
+    def to_command(self, x: torch.Tensor) -> torch.Tensor:
+        """Unit-interval sample ``(..., 2)`` -> SI command (omega rad/s, a m/s^2)."""
+        return self.low + x * (self.high - self.low)
+
+    def deterministic(self, vector: torch.Tensor, neighbors: torch.Tensor,
+                      mask: torch.Tensor) -> torch.Tensor:
+        """Mean of the Beta, mapped onto the actuator bounds (SI)."""
+        return self.to_command(self.dist(vector, neighbors, mask).mean)
+
+
+class Critic(nn.Module):
+    """Centralized critic: agent's graph encoding + mean-pooled ego embedding of all
+    aircraft active in the same episode. Inputs are grouped per episode ``(B, N, ...)``."""
+
+    def __init__(self, mc: ModelConfig) -> None:
+        super().__init__()
+        self.encoder = GraphEncoder(mc)
+        act = ACTIVATIONS[mc.activation]
+        self.head = nn.Sequential(_mlp([self.encoder.out_dim + mc.hidden + 1, mc.hidden], act),
+                                  nn.Linear(mc.hidden, 1))
+        nn.init.orthogonal_(self.head[-1].weight, 1.0)
+        self.embed = mc.hidden
+
+    def forward(self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor,
+                active: torch.Tensor) -> torch.Tensor:
+        B, N = vector.shape[:2]
+        z = self.encoder(vector.reshape(B * N, -1), neighbors.reshape(B * N, *neighbors.shape[2:]),
+                         mask.reshape(B * N, -1)).view(B, N, -1)
+        a = active.float().unsqueeze(-1)
+        cnt = a.sum(1, keepdim=True)
+        pooled = (z[..., : self.embed] * a).sum(1, keepdim=True) / cnt.clamp(min=1.0)
+        g = torch.cat([z, pooled.expand(B, N, -1), (cnt / N).expand(B, N, 1)], -1)
+        return self.head(g).squeeze(-1)
+
+
+class ValueNorm:
+    """Running mean/std of value targets (MAPPO value normalization)."""
+
+    def __init__(self, eps: float = 1e-4) -> None:
+        self.mean, self.var, self.count = 0.0, 1.0, eps
+
+    def update(self, x: np.ndarray) -> None:
+        if x.size == 0:
+            return
+        bm, bv, bc = float(x.mean()), float(x.var()), x.size
+        delta, tot = bm - self.mean, self.count + bc
+        self.mean += delta * bc / tot
+        self.var = (self.var * self.count + bv * bc + delta**2 * self.count * bc / tot) / tot
+        self.count = tot
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(max(self.var, 1e-8))
+
+    def normalize(self, x):  # noqa: ANN001, ANN201 - numpy or torch
+        return (x - self.mean) / self.std
+
+    def denormalize(self, x):  # noqa: ANN001, ANN201
+        return x * self.std + self.mean
+
+
+# ============================================================================ helpers
+def select_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device='cuda' requested but no CUDA device is available")
+    return torch.device(name)
+
+
+def obs_tensors(obs: Observation, device: torch.device) -> tuple[torch.Tensor, ...]:
+    """(vector, neighbors, mask, active) as tensors of shapes (E,N,16), (E,N,K,5), (E,N,K), (E,N)."""
+    return (torch.as_tensor(obs.vector, device=device),
+            torch.as_tensor(obs.neighbors, dtype=torch.float32, device=device),
+            torch.as_tensor(obs.neighbor_mask, device=device),
+            torch.as_tensor(obs.active, device=device))
+
+
+def save_policy_checkpoint(path: str | Path, actor: Actor, model_config: ModelConfig,
+                           train_config: TrainConfig, metrics: dict[str, Any] | None = None) -> None:
+    """Write a policy checkpoint: actor weights + model config + train config + spec version."""
+    ckpt = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": CHECKPOINT_FORMAT_VERSION,
+        "obs_spec_version": OBS_SPEC_VERSION,
+        "model_config": model_config.to_dict(),
+        "train_config": train_config.to_dict(),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
+        "metrics": dict(metrics or {}),
+    }
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(ckpt, tmp)
+    os.replace(tmp, path)
+
+
+def _rng_state() -> dict[str, Any]:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def _set_rng_state(s: dict[str, Any]) -> None:
+    torch.set_rng_state(s["torch"])
+    np.random.set_state(s["numpy"])
+    random.setstate(s["python"])
+
+
+# ============================================================================ validation
+@torch.no_grad()
+def validate_policy(actor: Actor, cfg: TrainConfig, device: torch.device,
+                    env_config: EnvConfig | None = None, episodes: int | None = None,
+                    seed: int | None = None) -> dict[str, float]:
+    """Deterministic policy on held-out single-corridor episodes (batched, no autoreset).
+
+    Returns mean C%, S%, average speed (kt), I% and ``score = S + C - 10 I``.
+    """
+    env_cfg = env_config or cfg.env_config()
+    n_ep = episodes or cfg.eval_episodes
+    sim = BatchedCorridorSim(load_network(cfg.network), cfg.num_agents, n_ep, config=env_cfg,
+                             seed=seed if seed is not None else cfg.eval_seed, autoreset=False)
+    obs = sim.reset(seed if seed is not None else cfg.eval_seed)
+    for _ in range(env_cfg.num_steps):
+        v, nb, m, act = obs_tensors(obs, device)
+        cmd = actor.deterministic(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1))
+        cmd = cmd.view(*act.shape, 2) * act.unsqueeze(-1)
+        res = sim.step(cmd.cpu().numpy().astype(np.float64))
+        obs = res.obs
+        if not sim.active.any():
+            break
+    st = sim.episode_statistics(np.ones(n_ep, dtype=bool))
+    out = {
+        "C": float(np.nanmean(st["conformance_pct"])),
+        "S": float(np.nanmean(st["completion_pct"])),
+        "speed_kt": float(np.nanmean(st["avg_speed_kt"])),
+        "I": float(np.nanmean(st["intervention_pct"])),
+    }
+    out["score"] = out["S"] + out["C"] - 10.0 * out["I"]
+    return out
+
+
+# ============================================================================ training
+LOG_FIELDS = [
+    "update", "env_steps", "agent_steps", "time_s", "sps_agent", "lr", "progress",
+    "w_separation", "w_collision", "episode_return", "train_C", "train_S", "train_I",
+    "train_speed_kt", "episodes", "pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac",
+    "explained_var", "val_C", "val_S", "val_I", "val_speed_kt", "val_score",
+    "val_paper_C", "val_paper_S", "val_paper_I", "val_paper_speed_kt", "best_score",
+]
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns: the trained actor, configs and the last log row."""
+
+    actor: Actor
+    model_config: ModelConfig
+    train_config: TrainConfig
+    last_row: dict[str, Any]
+    out_dir: Path
+    losses: list[dict[str, float]]
+
+
+def _paper_single_env(cfg: TrainConfig) -> EnvConfig:
+    """The paper's plain single corridor (Table I) under the training dynamics."""
+    return EnvConfig(dynamics=cfg.dynamics(), episode_s=cfg.episode_s,
+                     separation_km=cfg.separation_km, max_neighbors=cfg.max_neighbors,
+                     sensing_radius_km=cfg.sensing_radius_km)
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
+          stop_after_updates: int | None = None) -> TrainResult:
+    """Train the policy; write checkpoints and logs to ``out_dir``.
+
+    ``resume``: continue from ``out_dir/train_state.pkl`` exactly where it stopped.
+    ``stop_after_updates``: stop (after checkpointing) once this many updates in total
+    are done (used to test interruption and resume).
+    """
+    cfg.validate()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.torch_threads)
+    device = select_device(cfg.device)
+    mc = ModelConfig.from_train_config(cfg)
+    E, N, T = cfg.num_envs, cfg.num_agents, cfg.rollout_steps
+
+    # ------------------------------------------------------------------ setup / resume
+    random.seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    actor, critic = Actor(mc).to(device), Critic(mc).to(device)
+    params = list(actor.parameters()) + list(critic.parameters())
+    optim = torch.optim.Adam(params, lr=cfg.lr, eps=1e-5)
+    vnorm = ValueNorm()
+    state_path = out / TRAIN_STATE_FILE
+    start_update, best_score, elapsed0 = 0, -math.inf, 0.0
+    losses_hist: list[dict[str, float]] = []
+    if resume:
+        if not state_path.exists():
+            raise ConfigError(f"--resume: no training state at {state_path}")
+        with open(state_path, "rb") as f:
+            st = pickle.load(f)
+        if st["train_config"] != cfg.to_dict():
+            diff = sorted(k for k in cfg.to_dict() if st["train_config"].get(k) != cfg.to_dict()[k])
+            raise ConfigError(f"--resume: config differs from the interrupted run in {diff}")
+        actor.load_state_dict(st["actor"])
+        critic.load_state_dict(st["critic"])
+        optim.load_state_dict(st["optim"])
+        vnorm.__dict__.update(st["vnorm"])
+        sim, obs = st["sim"], st["obs"]
+        start_update, best_score, elapsed0 = st["update"], st["best_score"], st["elapsed_s"]
+        losses_hist = st["losses"]
+        _set_rng_state(st["rng"])
+        _truncate_csv(out / "progress.csv", start_update)
+    else:
+        sim = BatchedCorridorSim(load_network(cfg.network), N, E, config=cfg.env_config(),
+                                 seed=cfg.seed, reward_config=cfg.reward_config(),
+                                 curriculum=cfg.curriculum())
+        obs = sim.reset(cfg.seed)
+        with open(out / "progress.csv", "w", newline="") as f:
+            csv.DictWriter(f, LOG_FIELDS).writeheader()
+    (out / "train_config.json").write_text(_json(cfg.to_dict()))
+    tb = _tensorboard(out) if cfg.tensorboard else None
+    num_updates = cfg.num_updates
+    stop = num_updates if stop_after_updates is None else min(num_updates, stop_after_updates)
+    bar = None
+    if cfg.progress_bar:
+        from tqdm import tqdm
+
+        bar = tqdm(total=num_updates * cfg.batch_steps, initial=start_update * cfg.batch_steps,
+                   unit="step", dynamic_ncols=True)
+
+    # rollout storage (time, env, agent)
+    K = cfg.max_neighbors
+    b_vec = torch.zeros((T, E, N, OBS_DIM), device=device)
+    b_nb = torch.zeros((T, E, N, K, NEIGHBOR_DIM), device=device)
+    b_mask = torch.zeros((T, E, N, K), dtype=torch.bool, device=device)
+    b_act = torch.zeros((T, E, N), dtype=torch.bool, device=device)
+    b_x = torch.zeros((T, E, N, 2), device=device)
+    b_logp = torch.zeros((T, E, N), device=device)
+    b_val = np.zeros((T, E, N), dtype=np.float32)
+    b_rew = np.zeros((T, E, N), dtype=np.float32)
+    b_term = np.zeros((T, E, N), dtype=np.float32)  # 1 when the agent's trajectory ends at t
+
+    t_start = time.time()
+    row: dict[str, Any] = {}
+    for update in range(start_update, stop):
+        progress = update / num_updates
+        sim.set_training_progress(progress)
+        lr = cfg.lr * (1.0 - progress) if cfg.anneal_lr else cfg.lr
+        for g in optim.param_groups:
+            g["lr"] = lr
+        ep_stats: dict[str, list[np.ndarray]] = {}
+
+        # ------------------------------------------------------------ rollout
+        actor.eval()
+        critic.eval()
+        with torch.no_grad():
+            for t in range(T):
+                v, nb, m, act = obs_tensors(obs, device)
+                b_vec[t], b_nb[t], b_mask[t], b_act[t] = v, nb, m, act
+                d = actor.dist(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1))
+                x = d.sample().clamp(1e-6, 1.0 - 1e-6)
+                b_x[t] = x.view(E, N, 2)
+                b_logp[t] = d.log_prob(x).sum(-1).view(E, N)
+                b_val[t] = vnorm.denormalize(critic(v, nb, m, act).cpu().numpy())
+                cmd = actor.to_command(x).view(E, N, 2) * act.unsqueeze(-1)
+                res = sim.step(cmd.cpu().numpy().astype(np.float64))
+                b_rew[t] = res.reward
+                b_term[t] = res.done | res.episode_end[:, None]
+                if "episode_stats" in res.info:
+                    for k, a in res.info["episode_stats"].items():
+                        ep_stats.setdefault(k, []).append(a)
+                obs = res.obs
+            v, nb, m, act = obs_tensors(obs, device)
+            next_val = vnorm.denormalize(critic(v, nb, m, act).cpu().numpy())
+
+        # ------------------------------------------------------------ GAE (per agent)
+        active_np = b_act.cpu().numpy()
+        adv = np.zeros((T, E, N), dtype=np.float32)
+        last = np.zeros((E, N), dtype=np.float32)
+        for t in reversed(range(T)):
+            nv = next_val if t == T - 1 else b_val[t + 1]
+            nonterm = 1.0 - b_term[t]
+            delta = b_rew[t] + cfg.gamma * nv * nonterm - b_val[t]
+            last = delta + cfg.gamma * cfg.gae_lambda * nonterm * last
+            last = np.where(active_np[t], last, 0.0).astype(np.float32)
+            adv[t] = last
+        ret = adv + b_val
+        vnorm.update(ret[active_np])
+        t_adv = torch.as_tensor(adv, device=device)
+        t_ret_n = torch.as_tensor(vnorm.normalize(ret), dtype=torch.float32, device=device)
+
+        # ------------------------------------------------------------ PPO update
+        actor.train()
+        critic.train()
+        G = T * E  # groups of N agents (one episode at one time step)
+        f_vec, f_nb, f_mask, f_act = (b_vec.flatten(0, 1), b_nb.flatten(0, 1), b_mask.flatten(0, 1),
+                                      b_act.flatten(0, 1))
+        f_x, f_logp, f_adv, f_ret = (b_x.flatten(0, 1), b_logp.flatten(0, 1), t_adv.flatten(0, 1),
+                                     t_ret_n.flatten(0, 1))
+        mb = G // cfg.num_minibatches
+        stats = {"pg_loss": [], "v_loss": [], "entropy": [], "approx_kl": [], "clipfrac": []}
+        for _epoch in range(cfg.update_epochs):
+            perm = torch.randperm(G, device=device)
+            kl_stop = False
+            for i in range(cfg.num_minibatches):
+                idx = perm[i * mb:(i + 1) * mb]
+                a_mask = f_act[idx]
+                if not a_mask.any():
+                    continue
+                sel = a_mask.reshape(-1)
+                vv, nn_, mm = f_vec[idx], f_nb[idx], f_mask[idx]
+                d = actor.dist(vv.flatten(0, 1)[sel], nn_.flatten(0, 1)[sel], mm.flatten(0, 1)[sel])
+                logp = d.log_prob(f_x[idx].flatten(0, 1)[sel]).sum(-1)
+                ent = d.entropy().sum(-1)
+                old = f_logp[idx].reshape(-1)[sel]
+                a = f_adv[idx].reshape(-1)[sel]
+                a = (a - a.mean()) / (a.std() + 1e-8)
+                log_ratio = logp - old
+                ratio = log_ratio.exp()
+                pg = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
+                value = critic(vv, nn_, mm, a_mask).reshape(-1)[sel]
+                v_loss = 0.5 * ((value - f_ret[idx].reshape(-1)[sel]) ** 2).mean()
+                loss = pg - cfg.ent_coef * ent.mean() + cfg.vf_coef * v_loss
+                optim.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                optim.step()
+                with torch.no_grad():
+                    kl = ((ratio - 1) - log_ratio).mean().item()
+                    stats["pg_loss"].append(pg.item())
+                    stats["v_loss"].append(v_loss.item())
+                    stats["entropy"].append(ent.mean().item())
+                    stats["approx_kl"].append(kl)
+                    stats["clipfrac"].append(((ratio - 1).abs() > cfg.clip_coef).float().mean().item())
+                if cfg.target_kl is not None and kl > cfg.target_kl:
+                    kl_stop = True
+                    break
+            if kl_stop:
+                break
+        mean_stats = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
+        losses_hist.append(mean_stats)
+        y, pred = ret[active_np], b_val[active_np]
+        expl = float(1 - np.var(y - pred) / np.var(y)) if y.size and np.var(y) > 0 else float("nan")
+
+        # ------------------------------------------------------------ log, validate, checkpoint
+        n_done = update + 1
+        elapsed = elapsed0 + time.time() - t_start
+        w = sim.weights
+        row = {k: "" for k in LOG_FIELDS}
+        row.update(update=n_done, env_steps=n_done * cfg.batch_steps,
+                   agent_steps=n_done * cfg.batch_steps * N, time_s=round(elapsed, 2),
+                   sps_agent=round(n_done * cfg.batch_steps * N / max(elapsed, 1e-9)), lr=lr,
+                   progress=round(progress, 5), w_separation=w.separation, w_collision=w.collision,
+                   explained_var=expl, **mean_stats)
+        if ep_stats:
+            cat = {k: np.concatenate(v) for k, v in ep_stats.items()}
+            row.update(episode_return=float(np.nanmean(cat["episode_return"])),
+                       train_C=float(np.nanmean(cat["conformance_pct"])),
+                       train_S=float(np.nanmean(cat["completion_pct"])),
+                       train_I=float(np.nanmean(cat["intervention_pct"])),
+                       train_speed_kt=float(np.nanmean(cat["avg_speed_kt"])),
+                       episodes=len(cat["completion_pct"]))
+        is_last = n_done == num_updates
+        if n_done % cfg.eval_every == 0 or is_last:
+            actor.eval()
+            val = validate_policy(actor, cfg, device)
+            valp = validate_policy(actor, cfg, device, env_config=_paper_single_env(cfg))
+            row.update(val_C=val["C"], val_S=val["S"], val_I=val["I"], val_speed_kt=val["speed_kt"],
+                       val_score=val["score"], val_paper_C=valp["C"], val_paper_S=valp["S"],
+                       val_paper_I=valp["I"], val_paper_speed_kt=valp["speed_kt"])
+            # the score counts only once the curriculum has reached its final weights
+            if val["score"] > best_score and progress >= max(cfg.collision_window[1], 0.0) - 1e-9 \
+                    or (is_last and best_score == -math.inf):
+                best_score = val["score"]
+                save_policy_checkpoint(out / "best.pt", actor, mc, cfg,
+                                       {"update": n_done, "env_steps": n_done * cfg.batch_steps,
+                                        "validation_dense": val, "validation_paper": valp})
+        row["best_score"] = best_score if math.isfinite(best_score) else ""
+        with open(out / "progress.csv", "a", newline="") as f:
+            csv.DictWriter(f, LOG_FIELDS).writerow(row)
+        if tb is not None:
+            for k, v in row.items():
+                if k != "update" and isinstance(v, (int, float)) and not isinstance(v, bool):
+                    tb.add_scalar(k, v, n_done * cfg.batch_steps)
+            for name, val_w in w.as_dict().items():
+                tb.add_scalar(f"curriculum/{name}", val_w, n_done * cfg.batch_steps)
+        if bar is not None:
+            bar.update(cfg.batch_steps)
+            bar.set_postfix(ret=_fmt(row["episode_return"]), C=_fmt(row["train_C"]),
+                            S=_fmt(row["train_S"]), I=_fmt(row["train_I"], 2), refresh=False)
+        if n_done % cfg.checkpoint_every == 0 or is_last or n_done == stop:
+            save_policy_checkpoint(out / "last.pt", actor, mc, cfg, {"update": n_done})
+            state = {
+                "update": n_done, "best_score": best_score, "elapsed_s": elapsed,
+                "train_config": cfg.to_dict(), "actor": actor.state_dict(),
+                "critic": critic.state_dict(), "optim": optim.state_dict(),
+                "vnorm": dict(vnorm.__dict__), "sim": sim, "obs": obs, "rng": _rng_state(),
+                "losses": losses_hist,
+            }
+            tmp = state_path.with_suffix(".tmp")
+            with open(tmp, "wb") as f:
+                pickle.dump(state, f)
+            os.replace(tmp, state_path)
+    if bar is not None:
+        bar.close()
+    if tb is not None:
+        tb.close()
+    actor.eval()
+    return TrainResult(actor, mc, cfg, row, out, losses_hist)
+
+
+# ============================================================================ small utils
+def _fmt(v: Any, nd: int = 1) -> str:
+    return f"{v:.{nd}f}" if isinstance(v, float) else str(v)
+
+
+def _json(d: dict[str, Any]) -> str:
+    import json
+
+    return json.dumps(d, indent=2, sort_keys=True, default=float)
+
+
+def _truncate_csv(path: Path, upto_update: int) -> None:
+    """Keep the header and the rows of updates <= ``upto_update`` (resume continuity)."""
+    if not path.exists():
+        with open(path, "w", newline="") as f:
+            csv.DictWriter(f, LOG_FIELDS).writeheader()
+        return
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("update") and int(r["update"]) <= upto_update]
+    with open(path, "w", newline="") as f:
+        wr = csv.DictWriter(f, LOG_FIELDS)
+        wr.writeheader()
+        wr.writerows(rows)
+
+
+def _tensorboard(out: Path):  # noqa: ANN202 - SummaryWriter or None
+    """TensorBoard writer if tensorboard is installed (optional dependency)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except Exception:  # pragma: no cover - tensorboard not installed
+        return None
+    return SummaryWriter(str(out / "tb"))

@@ -1,0 +1,468 @@
+"""``layered-atm eval``: fly many trials of a scenario and write per-trial records and a summary.
+
+Outputs under ``--out DIR``:
+
+* ``trials/N010_t0000.json`` - one file per finished trial (the resume store);
+* ``trials.csv`` - one row per trial: its spec (scenario, agents, trial, seed, filter, ...)
+  and every metric; ``routes.csv`` - one row per trial and route (Table VI);
+* ``episodes/N010_t0000.npz`` - per-step records of the first ``--save-episodes`` trials of
+  each aircraft count (for ``layered-atm plot``);
+* ``summary.json`` - the contract read by other tools (see :func:`build_summary`), with
+  mean and std over trials per aircraft count; ``run.json`` the run's settings;
+  ``timing.json`` wall-clock times (kept out of the summary so that it is reproducible).
+
+Default episode length (``--episode-s`` overrides), :func:`default_episode_s`: long enough
+that S% is not cut by time for reasonable controllers; episodes end early once every
+aircraft has finished, so a generous cap costs nothing for completed runs. With ``v_ref``
+= 45 m/s (about 87 kt, a slow flow), ``k`` the most aircraft entering at one entry point
+and ``L`` the longest route (approach + corridors + gaps + goal offset)::
+
+    T = max(200, ceil50(1.25 * (L / v_ref + spawn_span)))
+    spawn_span = (k - 1) * metering_interval_s          (metered)
+               = (k - 1) * queue_gap_km / v_ref          (queue)
+
+For the randomized single corridor, ``L`` is the longest possible queue plus corridor and
+goal offset. For the built-ins with 15 s metering this gives 250-950 s (paper Table III:
+200-500 s, with all aircraft queued at t = 0; ``--spawn queue`` gives shorter episodes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.trials import (
+    TrialSpec,
+    TrialStore,
+    atomic_write_text,
+    check_policy,
+    json_safe,
+    paper_trials,
+    resolve_controller,
+    run_trials,
+    trial_seed,
+)
+from layered_atm.validation import ConfigError
+
+PAPER_METRICS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct")
+EXTRA_METRICS = (
+    "intervention_exact_pct",
+    "min_separation_km",
+    "nmac_count",
+    "filter_intervention_pct",
+    "filter_infeasible_count",
+    "filter_mean_abs_delta_omega_radps",
+    "filter_mean_abs_delta_a_mps2",
+    "travel_time_s",
+    "free_flow_time_s",
+    "travel_time_ratio",
+    "throughput_peak_per_min",
+    "throughput_bound_peak_per_min",
+    "episode_time_s",
+)
+METRICS = PAPER_METRICS + EXTRA_METRICS
+ROUTE_METRICS = ("shortest_km", "actual_km", "speed_kt")
+SPEC_COLUMNS = ("scenario", "agents", "trial", "seed", "controller", "policy", "filter",
+                "dynamics", "spawn", "episode_s", "num_slow", "route_assignment", "nmac_km")
+V_REF_MPS = 45.0
+SUMMARY_VERSION = 1
+
+
+def cpu_count() -> int:
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(os.cpu_count() or 1, 1)
+
+
+# ---------------------------------------------------------------------------- defaults
+def default_episode_s(network: Any, agents: int, cfg: Any) -> float:
+    """Episode length for ``agents`` aircraft on ``network`` (module docstring)."""
+    if network.randomized:
+        r = cfg.single
+        length_km = (r.first_gap_km + agents * r.spawn_gap_km_max + r.length_km_max
+                     + r.goal_offset_km)
+        span = 0.0
+    else:
+        n_routes = len(network.routes)
+        entries = network.entry_corridors
+        rid = np.arange(agents) % n_routes
+        eid = np.array([entries.index(network.routes[r][0]) for r in rid])
+        k = int(np.bincount(eid).max())
+        if cfg.route_assignment == "random":
+            k = min(agents, int(math.ceil(1.5 * k)))
+        length_km = cfg.approach_km + network.goal_offset_km + max(
+            network.route_length_km(i) for i in range(n_routes))
+        if cfg.spawn == "metered":
+            span = (k - 1) * cfg.metering_interval_s
+        else:
+            span = (k - 1) * cfg.queue_gap_km * 1000.0 / V_REF_MPS
+    t = 1.25 * (length_km * 1000.0 / V_REF_MPS + span)
+    return float(max(200.0, 50.0 * math.ceil(t / 50.0)))
+
+
+def parse_heterogeneous(value: str | None) -> float:
+    """``K`` (int >= 0) or a fraction ``0 < x < 1``; returned as a float."""
+    if value is None:
+        return 0.0
+    try:
+        x = float(value)
+    except ValueError:
+        raise ConfigError(f"--heterogeneous {value!r} must be an integer K >= 0 "
+                          "or a fraction 0 < x < 1") from None
+    if not math.isfinite(x) or x < 0 or (x >= 1 and not x.is_integer()):
+        raise ConfigError(f"--heterogeneous {value!r} must be an integer K >= 0 "
+                          "or a fraction 0 < x < 1")
+    return x
+
+
+def num_slow_for(het: float, agents: int) -> int:
+    """Slow aircraft per episode: ``K`` or ``round(x N)`` for a fraction ``x``."""
+    k = int(math.floor(het * agents + 0.5)) if 0 < het < 1 else int(het)
+    if k > agents:
+        raise ConfigError(f"--heterogeneous {int(het)} exceeds the number of aircraft ({agents})")
+    return k
+
+
+# ---------------------------------------------------------------------------- parser
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True,
+                   help="built-in network (single, merge, double_merge, split_merge, combined) "
+                        "or a network YAML file")
+    p.add_argument("--agents", type=int, nargs="+", default=[10, 20, 30, 40], metavar="N",
+                   help="aircraft counts (default: 10 20 30 40)")
+    p.add_argument("--trials", type=int, default=None,
+                   help="trials per aircraft count (default: the paper's, 50 for 10-30, "
+                        "10 for 40 or more)")
+    p.add_argument("--filter", choices=("cbf", "none"), default="cbf",
+                   help="tactical safety layer (default: cbf)")
+    p.add_argument("--controller", choices=("marl", "rule"), default=None,
+                   help="flow-shaping policy (default: marl once the shipped checkpoint "
+                        "controllers/checkpoints/default.pt exists, else rule)")
+    p.add_argument("--policy", default=None, metavar="PATH",
+                   help="checkpoint of the learned policy (implies --controller marl)")
+    p.add_argument("--heterogeneous", default=None, metavar="K",
+                   help="K aircraft per episode limited to 140 kt, or a fraction (0.3 = "
+                        "round(0.3 N))")
+    p.add_argument("--dynamics", choices=("paper", "authors_code"), default="paper")
+    p.add_argument("--spawn", choices=("metered", "queue"), default="metered")
+    p.add_argument("--route-assignment", choices=("round_robin", "random"),
+                   default="round_robin")
+    p.add_argument("--episode-s", type=float, default=None, metavar="S",
+                   help="episode length in s (default: per scenario and count, see docs)")
+    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    p.add_argument("--workers", type=int, default=None, metavar="W",
+                   help="parallel worker processes (default: all cores)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address (--backend ray)")
+    p.add_argument("--nmac-km", type=float, default=0.1,
+                   help="NMAC distance for the NMAC count (default 0.1 km)")
+    p.add_argument("--save-episodes", type=int, default=1, metavar="K",
+                   help="keep per-step records of the first K trials per count (default 1)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("eval", help="evaluate a controller on a scenario over many trials",
+                              description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    p.set_defaults(func=main)
+    return p
+
+
+# ---------------------------------------------------------------------------- planning
+def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any]]:
+    """Validate the arguments and return the trial specs and the run settings."""
+    from layered_atm import load_network
+    from layered_atm.config import DynamicsConfig, EnvConfig
+    from layered_atm.network import BUILTIN_NETWORKS
+
+    if not args.agents:
+        raise ConfigError("--agents needs at least one aircraft count")
+    for n in args.agents:
+        if n < 1:
+            raise ConfigError(f"--agents {n}: aircraft counts must be >= 1")
+    if len(set(args.agents)) != len(args.agents):
+        raise ConfigError(f"--agents {args.agents}: repeated aircraft count")
+    if args.trials is not None and args.trials < 1:
+        raise ConfigError(f"--trials {args.trials}: must be >= 1")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: must be >= 1")
+    if args.episode_s is not None and not (math.isfinite(args.episode_s) and args.episode_s > 0):
+        raise ConfigError(f"--episode-s {args.episode_s}: must be > 0")
+    if not (math.isfinite(args.nmac_km) and args.nmac_km > 0):
+        raise ConfigError(f"--nmac-km {args.nmac_km}: must be > 0")
+    if args.save_episodes < 0:
+        raise ConfigError(f"--save-episodes {args.save_episodes}: must be >= 0")
+    if args.address and args.backend != "ray":
+        raise ConfigError("--address is only used with --backend ray")
+    het = parse_heterogeneous(args.heterogeneous)
+    controller = resolve_controller(args.controller, args.policy)
+    if controller == "rule" and args.policy is not None:
+        raise ConfigError("--policy is only used with --controller marl")
+    policy = None
+    if controller == "marl":
+        policy = str(Path(args.policy).resolve()) if args.policy else "default"
+        check_policy(policy)
+    scenario = args.scenario
+    network = load_network(scenario)
+    if scenario not in BUILTIN_NETWORKS:
+        scenario = str(Path(scenario).resolve())
+    base = EnvConfig(dynamics=DynamicsConfig.from_profile(args.dynamics), spawn=args.spawn,
+                     route_assignment=args.route_assignment)
+    specs: list[TrialSpec] = []
+    per_n: dict[str, dict[str, Any]] = {}
+    for n in args.agents:
+        n_trials = args.trials or paper_trials(n)
+        ep = args.episode_s or default_episode_s(network, n, base)
+        k = num_slow_for(het, n)
+        base.with_updates(episode_s=ep, num_slow=k)  # validates
+        per_n[str(n)] = {"trials": n_trials, "episode_s": ep, "num_slow": k}
+        for t in range(n_trials):
+            specs.append(TrialSpec(
+                scenario=scenario, agents=n, trial=t, seed=trial_seed(args.seed, n, t),
+                controller=controller, policy=policy, filter=args.filter,
+                dynamics=args.dynamics, spawn=args.spawn, episode_s=float(ep), num_slow=k,
+                route_assignment=args.route_assignment, nmac_km=float(args.nmac_km),
+                save_episode=t < args.save_episodes,
+            ))
+    run = {
+        "scenario": scenario, "network": network.name, "controller": controller,
+        "policy": policy, "filter": args.filter, "dynamics": args.dynamics,
+        "spawn": args.spawn, "route_assignment": args.route_assignment,
+        "heterogeneous": het, "seed": int(args.seed), "nmac_km": float(args.nmac_km),
+        "episode_s_override": args.episode_s,
+        "trials": int(args.trials or max(paper_trials(n) for n in args.agents)),
+        "agents": {k: v for k, v in per_n.items()},
+        "env_config": base.to_dict(),
+    }
+    return specs, run
+
+
+_RUN_IDENTITY = ("scenario", "controller", "policy", "filter", "dynamics", "spawn",
+                 "route_assignment", "heterogeneous", "seed", "nmac_km", "episode_s_override")
+
+
+def check_run_dir(out: Path, run: dict[str, Any]) -> None:
+    """Refuse to mix two different runs in one folder (resume needs the same settings)."""
+    p = out / "run.json"
+    if not p.is_file():
+        return
+    try:
+        old = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return
+    diff = [k for k in _RUN_IDENTITY if old.get(k) != run.get(k)]
+    if diff:
+        raise ConfigError(f"{out} holds a run with other settings ({', '.join(diff)} differ); "
+                          "use another --out or delete the folder")
+
+
+# ---------------------------------------------------------------------------- summary
+def _stats(values: Sequence[Any]) -> dict[str, float | None]:
+    x = np.array([np.nan if v is None else float(v) for v in values], dtype=float)
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return {"mean": None, "std": None}
+    return {"mean": float(x.mean()), "std": float(x.std(ddof=1)) if x.size > 1 else 0.0}
+
+
+def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The ``summary.json`` contract.
+
+    ``{"scenario", "controller", "filter", "dynamics", "trials", "seed", "results":
+    {"<N>": {"<metric>": {"mean", "std"}}}}`` plus informative keys (``heterogeneous``,
+    ``spawn``, ``trials_by_agents``, ``episode_s``, ``num_slow``, ``routes``, ...). Means and
+    sample standard deviations (ddof=1; 0 for one trial) are over trials; a metric that is
+    undefined in every trial is ``null``.
+    """
+    by_n: dict[int, list[dict[str, Any]]] = {}
+    for r in results:
+        by_n.setdefault(int(r["spec"]["agents"]), []).append(r)
+    res_out: dict[str, Any] = {}
+    routes_out: dict[str, Any] = {}
+    for n in sorted(by_n):
+        rows = sorted(by_n[n], key=lambda r: r["spec"]["trial"])
+        res_out[str(n)] = {m: _stats([r["row"].get(m) for r in rows]) for m in METRICS}
+        per_route: dict[str, list[dict[str, Any]]] = {}
+        for r in rows:
+            for rt in r["routes"]:
+                per_route.setdefault(rt["route"], []).append(rt)
+        if per_route:
+            routes_out[str(n)] = {
+                name: {**{m: _stats([x[m] for x in lst]) for m in ROUTE_METRICS},
+                       "aircraft": int(sum(x["aircraft"] for x in lst)),
+                       "finished": int(sum(x["finished"] for x in lst))}
+                for name, lst in per_route.items()
+            }
+    agents = run["agents"]
+    return json_safe({
+        "scenario": run["scenario"],
+        "controller": run["controller"],
+        "filter": run["filter"],
+        "dynamics": run["dynamics"],
+        "trials": run["trials"],
+        "seed": run["seed"],
+        "results": res_out,
+        "version": SUMMARY_VERSION,
+        "network": run.get("network"),
+        "policy": run.get("policy"),
+        "spawn": run["spawn"],
+        "route_assignment": run["route_assignment"],
+        "heterogeneous": run["heterogeneous"],
+        "nmac_km": run["nmac_km"],
+        "trials_by_agents": {k: v["trials"] for k, v in agents.items()},
+        "episode_s": {k: v["episode_s"] for k, v in agents.items()},
+        "num_slow": {k: v["num_slow"] for k, v in agents.items()},
+        "routes": routes_out,
+    })
+
+
+def validate_summary(d: Any) -> None:
+    """Raise :class:`ConfigError` naming every way ``d`` breaks the summary contract."""
+    errs: list[str] = []
+    if not isinstance(d, dict):
+        raise ConfigError("summary must be a JSON object")
+    for key, typ in (("scenario", str), ("controller", str), ("filter", str), ("dynamics", str),
+                     ("trials", int), ("seed", int), ("results", dict)):
+        if key not in d:
+            errs.append(f"missing key {key!r}")
+        elif not isinstance(d[key], typ) or isinstance(d[key], bool):
+            errs.append(f"{key!r} must be {typ.__name__}")
+    if d.get("controller") not in ("marl", "rule"):
+        errs.append("'controller' must be 'marl' or 'rule'")
+    if d.get("filter") not in ("cbf", "none"):
+        errs.append("'filter' must be 'cbf' or 'none'")
+    if d.get("dynamics") not in ("paper", "authors_code"):
+        errs.append("'dynamics' must be 'paper' or 'authors_code'")
+    for n, metrics in (d.get("results") or {}).items():
+        if not (isinstance(n, str) and n.isdigit() and int(n) >= 1):
+            errs.append(f"results key {n!r} must be a positive aircraft count")
+        if not isinstance(metrics, dict):
+            errs.append(f"results[{n!r}] must be an object")
+            continue
+        for m in PAPER_METRICS:
+            if m not in metrics:
+                errs.append(f"results[{n!r}] lacks {m!r}")
+        for m, st in metrics.items():
+            if not (isinstance(st, dict) and set(st) == {"mean", "std"}):
+                errs.append(f"results[{n!r}][{m!r}] must be {{'mean', 'std'}}")
+                continue
+            for k in ("mean", "std"):
+                v = st[k]
+                if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                                      or not math.isfinite(v)):
+                    errs.append(f"results[{n!r}][{m!r}][{k!r}] must be a finite number or null")
+    if errs:
+        raise ConfigError("invalid summary: " + "; ".join(errs))
+
+
+def load_summary(path: Path | str) -> dict[str, Any]:
+    p = Path(path)
+    if p.is_dir():
+        p = p / "summary.json"
+    if not p.is_file():
+        raise ConfigError(f"{p}: no summary.json (run layered-atm eval first)")
+    d = json.loads(p.read_text())
+    validate_summary(d)
+    return d
+
+
+# ---------------------------------------------------------------------------- outputs
+def _csv_text(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in columns})
+    return buf.getvalue()
+
+
+def write_outputs(out: Path, run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dict:
+    trial_rows, route_rows = [], []
+    for r in results:
+        s = r["spec"]
+        base = {k: s[k] for k in SPEC_COLUMNS}
+        trial_rows.append({**base, **r["row"], "wall_s": r["wall_s"]})
+        for rt in r["routes"]:
+            route_rows.append({**base, **rt})
+    cols = list(SPEC_COLUMNS) + list(METRICS) + ["wall_s"]
+    atomic_write_text(out / "trials.csv", _csv_text(trial_rows, cols))
+    if route_rows:
+        rcols = list(SPEC_COLUMNS) + ["route", "route_index", "aircraft", "finished",
+                                      *ROUTE_METRICS]
+        atomic_write_text(out / "routes.csv", _csv_text(route_rows, rcols))
+    summary = build_summary(run, results)
+    validate_summary(summary)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    head = (f"{'N':>4} {'C%':>12} {'S%':>12} {'speed kt':>12} {'I%':>12} {'filter I%':>10} "
+            f"{'min sep km':>10}")
+    lines = [f"{summary['scenario']} | {summary['controller']} | filter {summary['filter']} | "
+             f"{summary['dynamics']} | het {summary.get('heterogeneous', 0)}", head]
+
+    def f(st: dict[str, Any], w: int = 12) -> str:
+        if st["mean"] is None:
+            return f"{'n/a':>{w}}"
+        return f"{st['mean']:7.2f}±{st['std']:<4.2f}".rjust(w)
+
+    for n, m in summary["results"].items():
+        lines.append(f"{n:>4} {f(m['conformance_pct'])} {f(m['completion_pct'])} "
+                     f"{f(m['avg_speed_kt'])} {f(m['intervention_pct'])} "
+                     f"{f(m['filter_intervention_pct'], 10)} {f(m['min_separation_km'], 10)}")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- entry
+def run_eval(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
+    """Plan, run (resuming), and write everything; returns the summary."""
+    specs, run = plan_specs(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    check_run_dir(out, run)
+    atomic_write_text(out / "run.json", json.dumps(json_safe(run), indent=1) + "\n")
+    store = TrialStore(out)
+    have, todo = store.split(specs)
+    if args.controller is None and run["controller"] == "rule":
+        log("note: no shipped learned policy yet; using --controller rule")
+    workers = args.workers or cpu_count()
+    if have:
+        log(f"resuming: {len(have)} of {len(specs)} trials already done in {out}")
+    t0 = time.perf_counter()
+    run_trials(todo, workers=workers, backend=args.backend, address=args.address,
+               episode_dir=str(out / "episodes"), on_result=store.save,
+               progress=not args.no_progress)
+    elapsed = time.perf_counter() - t0
+    results = []
+    for s in specs:
+        r = store.load(s)
+        if r is None:  # pragma: no cover - the store was changed behind our back
+            raise ConfigError(f"trial {s.key} has no result in {store.dir}")
+        results.append(r)
+    summary = write_outputs(out, run, results)
+    timing = {"elapsed_s": elapsed, "trials_run": len(todo), "trials_resumed": len(have),
+              "workers": workers, "backend": args.backend,
+              "trial_wall_s_total": float(sum(r["wall_s"] for r in results))}
+    atomic_write_text(out / "timing.json", json.dumps(timing, indent=1) + "\n")
+    return summary
+
+
+def main(args: argparse.Namespace) -> int:
+    summary = run_eval(args)
+    print(format_table(summary))
+    print(f"wrote {Path(args.out) / 'summary.json'}")
+    return 0

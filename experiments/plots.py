@@ -1,0 +1,328 @@
+"""``layered-atm plot DIR``: figures like the paper's Figs. 6-7 from saved episodes.
+
+For every episode saved by ``eval`` (``DIR/episodes/*.npz``, in DIR or any eval folder
+below it), writes PNG files to ``--out`` (default ``DIR/plots``):
+
+* ``*_traj.png`` - each aircraft's trajectory coloured by its instantaneous speed (purple
+  fast, yellow slow as in the paper); black squares mark the start of slow (140 kt)
+  aircraft;
+* ``*_heatmap.png`` - average speed over corridor segments, the gaps between consecutive
+  corridors, the approach zones before the entry corridors and the exit legs (each
+  sample goes to the nearest segment centre line);
+* ``*_throughput.png`` - exits per minute (60 s sliding window) against the theoretical
+  upper bound (every aircraft at 175 kt along its route from its spawn time);
+* ``*.gif`` - an animation of the episode (the first episode per folder by default).
+
+Matplotlib with the Agg backend; the GIF is written with Pillow.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.trials import load_episode
+from layered_atm.validation import ConfigError
+
+V_SLOW_KT = 110.0  # colour scale bottom (paper Figs. 6-7: yellow = 110 kt)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def corridor_polygon(c: Any) -> np.ndarray:
+    e, x = np.array(c.entry_km), np.array(c.exit_km)
+    u = (x - e) / np.linalg.norm(x - e)
+    n = np.array([-u[1], u[0]]) * c.width_km / 2
+    return np.array([e + n, x + n, x - n, e - n])
+
+
+def draw_network(ax: Any, net: Any, labels: bool = True) -> None:
+    from matplotlib.patches import Polygon
+
+    if net is None or net.randomized:
+        return
+    for c in net.corridors:
+        ax.add_patch(Polygon(corridor_polygon(c), closed=True, fill=False, ec="0.4", lw=0.8))
+        if labels:
+            m = (np.array(c.entry_km) + np.array(c.exit_km)) / 2
+            ax.annotate(c.id, m, fontsize=6, color="0.3", ha="center", va="center")
+
+
+def segments(net: Any, rec: Any, approach_km: float = 1.0) -> list[dict[str, Any]]:
+    """Corridors, inter-corridor gaps, approach zones and exit legs as centre lines (km)."""
+    segs: list[dict[str, Any]] = []
+    for c in net.corridors:
+        segs.append({"name": c.id, "a": np.array(c.entry_km), "b": np.array(c.exit_km),
+                     "w": c.width_km, "kind": "corridor"})
+    seen: set[tuple[str, str]] = set()
+    for k, route in enumerate(net.routes):
+        for p, q in zip(route, route[1:]):
+            if (p, q) in seen:
+                continue
+            seen.add((p, q))
+            a, b = np.array(net.corridor(p).exit_km), np.array(net.corridor(q).entry_km)
+            segs.append({"name": f"{p}-{q}", "a": a, "b": b, "w": 0.15, "kind": "gap"})
+        last = route[-1]
+        if ("goal", last) not in seen:
+            seen.add(("goal", last))
+            segs.append({"name": f"{last}-goal", "a": np.array(net.corridor(last).exit_km),
+                         "b": np.array(net.final_goal_km(k)), "w": 0.15, "kind": "gap"})
+    for cid in net.entry_corridors:
+        c = net.corridor(cid)
+        e = np.array(c.entry_km)
+        u = (np.array(c.exit_km) - e) / c.length_km
+        segs.append({"name": f"approach {cid}", "a": e - approach_km * u, "b": e,
+                     "w": 0.15, "kind": "approach"})
+    return segs
+
+
+def _point_segment_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = np.clip(((p - a) @ ab) / max(ab @ ab, 1e-12), 0.0, 1.0)
+    q = a + t[:, None] * ab
+    return np.hypot(*(p - q).T)
+
+
+def segment_speeds(net: Any, recs: list[Any], approach_km: float = 1.0
+                   ) -> list[dict[str, Any]]:
+    """Mean speed (kt) of the samples nearest each segment (see module docstring)."""
+    from layered_atm.units import MPS_TO_KT
+
+    segs = segments(net, recs[0], approach_km)
+    pts, spd = [], []
+    for r in recs:
+        pts.append(r.pos[r.active] / 1000.0)
+        spd.append(r.speed[r.active] * MPS_TO_KT)
+    p = np.concatenate(pts) if pts else np.zeros((0, 2))
+    v = np.concatenate(spd) if spd else np.zeros(0)
+    if not p.size:
+        return segs
+    d = np.stack([_point_segment_dist(p, s["a"], s["b"]) for s in segs], axis=1)
+    near = d.argmin(1)
+    for k, s in enumerate(segs):
+        sel = near == k
+        s["speed_kt"] = float(v[sel].mean()) if sel.any() else float("nan")
+        s["samples"] = int(sel.sum())
+    return segs
+
+
+def _norm(recs: list[Any]):  # noqa: ANN202
+    from matplotlib.colors import Normalize
+
+    from layered_atm.units import MPS_TO_KT
+
+    vmax = max(float(np.max(r.v_max_mps)) for r in recs) * MPS_TO_KT
+    vs = np.concatenate([r.speed[r.active] for r in recs]) * MPS_TO_KT
+    lo = V_SLOW_KT
+    if vs.size and np.percentile(vs, 5) < lo:
+        lo = float(np.floor(np.percentile(vs, 5) / 10.0) * 10.0)
+    return Normalize(vmin=lo, vmax=max(vmax, lo + 1.0))
+
+
+def plot_trajectories(path: Path, net: Any, rec: Any, title: str) -> None:
+    from matplotlib.collections import LineCollection
+
+    from layered_atm.flow_metrics import step_start_positions
+    from layered_atm.units import MPS_TO_KT
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 6))
+    draw_network(ax, net)
+    norm = _norm([rec])
+    start = step_start_positions(rec) / 1000.0
+    end = rec.pos / 1000.0
+    for n in range(rec.pos.shape[1]):
+        a = rec.active[:, n]
+        if not a.any():
+            continue
+        seg = np.stack([start[a, n], end[a, n]], axis=1)
+        lc = LineCollection(seg, cmap="viridis_r", norm=norm, lw=1.4)
+        lc.set_array(rec.speed[a, n] * MPS_TO_KT)
+        ax.add_collection(lc)
+    slow = rec.v_max_mps < rec.v_max_mps.max() - 1e-6
+    if slow.any():
+        ax.scatter(*(rec.spawn_pos[slow] / 1000.0).T, marker="s", c="k", s=25, zorder=5,
+                   label="slow aircraft start")
+        ax.legend(loc="best", fontsize=7)
+    sm = plt.cm.ScalarMappable(norm=norm, cmap="viridis_r")
+    fig.colorbar(sm, ax=ax, shrink=0.8, label="speed (kt)")
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x (km)")
+    ax.set_ylabel("y (km)")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_heatmap(path: Path, net: Any, recs: list[Any], title: str,
+                 approach_km: float = 1.0) -> None:
+    from matplotlib.patches import Polygon
+
+    plt = _plt()
+    segs = segment_speeds(net, recs, approach_km)
+    norm = _norm(recs)
+    cmap = plt.get_cmap("viridis_r")
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for s in segs:
+        a, b, w = s["a"], s["b"], s["w"]
+        u = (b - a) / max(np.linalg.norm(b - a), 1e-9)
+        nrm = np.array([-u[1], u[0]]) * w / 2
+        poly = np.array([a + nrm, b + nrm, b - nrm, a - nrm])
+        v = s.get("speed_kt", float("nan"))
+        fc = "0.9" if not np.isfinite(v) else cmap(norm(v))
+        ax.add_patch(Polygon(poly, closed=True, fc=fc, ec="0.3", lw=0.5))
+        if s["kind"] == "corridor" and np.isfinite(v):
+            m = (a + b) / 2
+            ax.annotate(f"{s['name']}\n{v:.0f}", m, fontsize=5.5, ha="center", va="center")
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    fig.colorbar(sm, ax=ax, shrink=0.8, label="average speed (kt)")
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x (km)")
+    ax.set_ylabel("y (km)")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_throughput(path: Path, net: Any, rec: Any, spec: dict[str, Any], title: str) -> None:
+    from experiments.trials import TrialSpec, env_config
+    from layered_atm.flow_metrics import free_flow_time_s, throughput_curves
+    from layered_atm.units import KT_TO_MPS
+
+    cfg = env_config(TrialSpec(**spec))
+    ff = free_flow_time_s(net, rec, cfg.goal_threshold_km, 175.0 * KT_TO_MPS,
+                          cfg.spawn_speed_kt * KT_TO_MPS, cfg.dynamics.a_max_mps2)
+    t, actual, bound = throughput_curves(rec, ff, 60.0)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    ax.plot(t, actual, "k-", lw=1.6, label="actual")
+    ax.plot(t, bound, "b--", lw=1.4, label="upper bound (175 kt, no conflicts)")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("exits per minute (60 s window)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def animate(path: Path, net: Any, rec: Any, title: str, max_frames: int = 120,
+            fps: int = 10) -> None:
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from layered_atm.units import MPS_TO_KT
+
+    plt = _plt()
+    T = rec.num_steps
+    stride = max(1, int(np.ceil(T / max_frames)))
+    frames = list(range(0, T, stride))
+    norm = _norm([rec])
+    fig, ax = plt.subplots(figsize=(5, 5))
+    draw_network(ax, net, labels=False)
+    pts = rec.pos[rec.active] / 1000.0 if rec.active.any() else np.zeros((1, 2))
+    pad = 0.3
+    ax.set_xlim(pts[:, 0].min() - pad, pts[:, 0].max() + pad)
+    ax.set_ylim(pts[:, 1].min() - pad, pts[:, 1].max() + pad)
+    ax.set_aspect("equal")
+    sc = ax.scatter([], [], c=[], cmap="viridis_r", norm=norm, s=14)
+    txt = ax.set_title(title, fontsize=8)
+
+    def update(k: int):  # noqa: ANN202
+        a = rec.active[k]
+        sc.set_offsets(rec.pos[k, a] / 1000.0 if a.any() else np.zeros((0, 2)))
+        sc.set_array(rec.speed[k, a] * MPS_TO_KT)
+        txt.set_text(f"{title}  t = {(k + 1) * rec.dt_s:.0f} s")
+        return sc, txt
+
+    anim = FuncAnimation(fig, update, frames=frames, blit=False)
+    tmp = path.with_name("." + path.name + ".tmp.gif")
+    anim.save(tmp, writer=PillowWriter(fps=fps))
+    tmp.replace(path)
+    plt.close(fig)
+
+
+def eval_dirs(root: Path) -> list[Path]:
+    root = Path(root)
+    if not root.exists():
+        raise ConfigError(f"{root}: no such folder")
+    if (root / "summary.json").is_file():
+        return [root]
+    dirs = sorted(p.parent for p in root.rglob("summary.json"))
+    if not dirs:
+        raise ConfigError(f"{root}: no eval output found (run layered-atm eval first)")
+    return dirs
+
+
+def plot_dir(root: Path, out: Path | None = None, gif: str = "first",
+             heatmap_all: bool = True) -> list[Path]:
+    """Plot every saved episode under ``root``; returns the files written."""
+    from layered_atm import load_network
+
+    written: list[Path] = []
+    for d in eval_dirs(root):
+        eps = sorted((d / "episodes").glob("*.npz"))
+        if not eps:
+            continue
+        summary = json.loads((d / "summary.json").read_text())
+        net = load_network(summary["scenario"])
+        tag = d.name if d != Path(root) else (summary.get("network") or "eval")
+        odir = Path(out) if out else Path(root) / "plots"
+        odir.mkdir(parents=True, exist_ok=True)
+        recs_by_n: dict[int, list[Any]] = {}
+        for i, ep in enumerate(eps):
+            rec, spec = load_episode(ep)
+            recs_by_n.setdefault(spec["agents"], []).append(rec)
+            stem = f"{tag}_{ep.stem}"
+            title = (f"{summary.get('network')} N={spec['agents']} {spec['controller']} "
+                     f"filter={spec['filter']} slow={spec['num_slow']}")
+            p = odir / f"{stem}_traj.png"
+            plot_trajectories(p, net, rec, title)
+            written.append(p)
+            if not net.randomized:
+                p = odir / f"{stem}_throughput.png"
+                plot_throughput(p, net, rec, spec, title)
+                written.append(p)
+                p = odir / f"{stem}_heatmap.png"
+                plot_heatmap(p, net, [rec], title)
+                written.append(p)
+            if gif == "all" or (gif == "first" and i == 0):
+                p = odir / f"{stem}.gif"
+                animate(p, net, rec, title)
+                written.append(p)
+    if not written:
+        raise ConfigError(f"{root}: no saved episodes (eval --save-episodes K, K >= 1)")
+    return written
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("plot", help="trajectory, speed heatmap, throughput, GIF figures",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("dir", metavar="DIR", help="an eval output folder or a folder above several")
+    p.add_argument("--out", default=None, metavar="DIR", help="figure folder (default DIR/plots)")
+    p.add_argument("--gif", choices=("first", "all", "none"), default="first",
+                   help="animated GIFs: of the first saved episode per folder (default), all, none")
+    p.set_defaults(func=main)
+    return p
+
+
+def main(args: argparse.Namespace) -> int:
+    files = plot_dir(Path(args.dir), Path(args.out) if args.out else None, args.gif)
+    for f in files:
+        print(f"wrote {f}")
+    return 0

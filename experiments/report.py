@@ -1,0 +1,285 @@
+"""``layered-atm report DIR``: tables like the paper's (Markdown and LaTeX) from eval folders.
+
+``DIR`` is one ``eval`` output folder or any folder above several (``reproduce`` writes one
+per scenario, traffic mix and filter). Runs that differ only in ``--filter`` are put side
+by side. Per group of runs:
+
+* the paper metrics per aircraft count (Tables II-V), with the paper's numbers next to
+  ours for the built-in networks (homogeneous traffic; the paper has no filter);
+* the extras (exact I%, minimum separation, NMAC count, filter activity, travel time
+  against free-flow time, throughput against its upper bound);
+* per route (Table VI) for the largest aircraft count: shortest and actual distance and
+  average speed.
+
+Values are ``mean ± std`` over trials.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from experiments.evaluate import load_summary
+from experiments.trials import atomic_write_text
+from layered_atm.validation import ConfigError
+
+# Paper Tables II-V: (C%, S%, avg speed kt, I%) per aircraft count (homogeneous, no filter).
+PAPER_TABLES: dict[str, dict[int, tuple[float, float, float, float]]] = {
+    "merge": {10: (99, 99, 173.4, 1.25), 20: (99, 99, 173.3, 1.64), 30: (99, 99, 173.1, 1.83),
+              40: (99, 90, 174.5, 1.48)},
+    "double_merge": {10: (99, 96, 171.9, 4.76), 20: (99, 92, 172.2, 4.63),
+                     30: (98, 89, 172.3, 5.16), 40: (98, 88, 168.2, 5.78)},
+    "split_merge": {10: (99, 99, 173.7, 0.61), 20: (99, 98, 171.2, 0.57),
+                    30: (99, 98, 173.9, 0.52), 40: (99, 98, 174.6, 0.97)},
+    "combined": {10: (98, 99, 171.4, 3.7), 20: (98, 99, 171.9, 4.2), 30: (97, 98, 172.8, 3.6),
+                 40: (96, 97, 173.2, 3.3)},
+}
+# Paper Table VI (combined, 40 aircraft): route -> (shortest km, actual km, speed kt).
+PAPER_ROUTES: dict[str, tuple[float, float, float]] = {
+    "R1": (13.8, 14.6, 174.2), "R2": (13.8, 14.4, 170.0), "R3": (10.3, 11.3, 163.0),
+    "R4": (10.3, 11.1, 167.0), "R5": (10.7, 11.8, 155.3), "R6": (10.7, 11.7, 162.4),
+    "R7": (10.7, 11.6, 163.5), "R8": (10.7, 11.8, 169.2),
+}
+PAPER_TABLE_NO = {"merge": "II", "double_merge": "III", "split_merge": "IV", "combined": "V"}
+
+MAIN = (("conformance_pct", "C%", 1), ("completion_pct", "S%", 1),
+        ("avg_speed_kt", "Avg. speed (kt)", 1), ("intervention_pct", "I%", 2))
+EXTRAS = (("intervention_exact_pct", "I% exact", 2), ("min_separation_km", "min sep (km)", 3),
+          ("nmac_count", "NMAC", 2), ("filter_intervention_pct", "filter active %", 1),
+          ("filter_infeasible_count", "infeasible QPs", 1),
+          ("filter_mean_abs_delta_omega_radps", "mean abs dω (rad/s)", 4),
+          ("filter_mean_abs_delta_a_mps2", "mean abs da (m/s²)", 3),
+          ("travel_time_ratio", "travel / free-flow", 3),
+          ("throughput_peak_per_min", "peak exits/min", 1),
+          ("throughput_bound_peak_per_min", "bound exits/min", 1))
+ROUTE_COLS = (("shortest_km", "shortest (km)", 2), ("actual_km", "actual (km)", 2),
+              ("speed_kt", "speed (kt)", 1))
+FILTER_ORDER = ("none", "cbf")
+
+
+def find_summaries(root: Path) -> list[tuple[Path, dict[str, Any]]]:
+    root = Path(root)
+    if not root.exists():
+        raise ConfigError(f"{root}: no such folder")
+    paths = [root / "summary.json"] if (root / "summary.json").is_file() else \
+        sorted(root.rglob("summary.json"))
+    if not paths:
+        raise ConfigError(f"{root}: no summary.json found (run layered-atm eval first)")
+    return [(p.parent, load_summary(p)) for p in paths]
+
+
+def scenario_name(summary: dict[str, Any]) -> str:
+    s = summary.get("network") or summary["scenario"]
+    return str(s)
+
+
+def group_key(s: dict[str, Any]) -> tuple:
+    return (s["scenario"], s["controller"], s["dynamics"], s.get("spawn"),
+            json.dumps(s.get("num_slow", {}), sort_keys=True), s.get("route_assignment"))
+
+
+def group_title(s: dict[str, Any]) -> str:
+    slow = s.get("num_slow") or {}
+    het = "homogeneous" if not any(slow.values()) else \
+        "heterogeneous (" + ", ".join(f"{v} of {k}" for k, v in slow.items()) + " at 140 kt)"
+    return (f"{scenario_name(s)} - {s['controller']} controller, {het}, dynamics "
+            f"{s['dynamics']}, spawn {s.get('spawn', '?')}")
+
+
+def group_runs(items: Sequence[tuple[Path, dict[str, Any]]]) -> list[dict[str, Any]]:
+    groups: dict[tuple, dict[str, Any]] = {}
+    for path, s in items:
+        g = groups.setdefault(group_key(s), {"title": group_title(s), "runs": {}, "paths": {},
+                                             "first": s})
+        g["runs"][s["filter"]] = s
+        g["paths"][s["filter"]] = path
+    for g in groups.values():
+        g["filters"] = [f for f in FILTER_ORDER if f in g["runs"]]
+    return list(groups.values())
+
+
+def _fmt(st: dict[str, Any] | None, digits: int, tex: bool = False) -> str:
+    if not st or st.get("mean") is None:
+        return "--" if tex else "n/a"
+    pm = r" $\pm$ " if tex else " ± "
+    return f"{st['mean']:.{digits}f}{pm}{st['std']:.{digits}f}"
+
+
+def _paper_ref(group: dict[str, Any]) -> dict[int, tuple] | None:
+    s = group["first"]
+    slow = s.get("num_slow") or {}
+    if any(slow.values()):
+        return None
+    return PAPER_TABLES.get(scenario_name(s))
+
+
+def _counts(group: dict[str, Any]) -> list[int]:
+    ns: set[int] = set()
+    for s in group["runs"].values():
+        ns.update(int(n) for n in s["results"])
+    return sorted(ns)
+
+
+def table_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]], paper: bool,
+               tex: bool = False) -> tuple[list[str], list[list[str]]]:
+    ref = _paper_ref(group) if paper else None
+    head = ["#"]
+    for _, label, _ in cols:
+        for f in group["filters"]:
+            head.append(f"{label} [{f}]")
+        if ref:
+            head.append(f"{label} [paper]")
+    rows = []
+    for n in _counts(group):
+        row = [str(n)]
+        for i, (key, _, d) in enumerate(cols):
+            for f in group["filters"]:
+                row.append(_fmt(group["runs"][f]["results"].get(str(n), {}).get(key), d, tex))
+            if ref:
+                v = ref.get(n)
+                row.append("--" if v is None else f"{v[i]:g}")
+        rows.append(row)
+    return head, rows
+
+
+def long_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]], tex: bool = False
+              ) -> tuple[list[str], list[list[str]]]:
+    """One row per (aircraft count, filter): for tables with many columns."""
+    head = ["#", "filter"] + [label for _, label, _ in cols]
+    rows = []
+    for n in _counts(group):
+        for f in group["filters"]:
+            res = group["runs"][f]["results"].get(str(n), {})
+            rows.append([str(n), f] + [_fmt(res.get(k), d, tex) for k, _, d in cols])
+    return head, rows
+
+
+def route_rows(group: dict[str, Any], tex: bool = False) -> tuple[int | None, list[str],
+                                                                    list[list[str]]]:
+    ns = [n for n in _counts(group)
+          if any(str(n) in (s.get("routes") or {}) for s in group["runs"].values())]
+    if not ns:
+        return None, [], []
+    n = max(ns)
+    ref = PAPER_ROUTES if (scenario_name(group["first"]) == "combined" and n == 40
+                           and _paper_ref(group)) else None
+    head = ["Route", "aircraft (all trials)"]
+    for _, label, _ in ROUTE_COLS:
+        head += [f"{label} [{f}]" for f in group["filters"]]
+        if ref:
+            head.append(f"{label} [paper]")
+    names: list[str] = []
+    for s in group["runs"].values():
+        for r in (s.get("routes") or {}).get(str(n), {}):
+            if r not in names:
+                names.append(r)
+    rows = []
+    for r in names:
+        first = next(s["routes"][str(n)][r] for s in group["runs"].values()
+                     if r in (s.get("routes") or {}).get(str(n), {}))
+        row = [r, str(first.get("aircraft", ""))]
+        for i, (key, _, d) in enumerate(ROUTE_COLS):
+            for f in group["filters"]:
+                st = (group["runs"][f].get("routes") or {}).get(str(n), {}).get(r, {}).get(key)
+                row.append(_fmt(st, d, tex))
+            if ref:
+                v = ref.get(r)
+                row.append("--" if v is None else f"{v[i]:g}")
+        rows.append(row)
+    return n, head, rows
+
+
+def md_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    out = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _tex_escape(s: str) -> str:
+    return (s.replace("%", r"\%").replace("#", r"\#").replace("_", r"\_")
+            .replace("±", r"$\pm$").replace("ω", r"$\omega$").replace("²", "$^2$"))
+
+
+def tex_table(head: Sequence[str], rows: Sequence[Sequence[str]], caption: str) -> str:
+    spec = "|c||" + "c|" * (len(head) - 1)
+    lines = [r"\begin{table}[ht!]", r"\centering", r"\caption{" + _tex_escape(caption) + "}",
+             r"\resizebox{\linewidth}{!}{%", r"\begin{tabular}{" + spec + "}", r"\hline",
+             " & ".join(_tex_escape(h) for h in head) + r" \\", r"\hline \hline"]
+    lines += [" & ".join(_tex_escape(c) for c in r) + r" \\" for r in rows]
+    lines += [r"\hline", r"\end{tabular}}", r"\end{table}"]
+    return "\n".join(lines)
+
+
+def render(groups: Sequence[dict[str, Any]], fmt: str) -> str:
+    tex = fmt == "tex"
+    parts: list[str] = []
+    if not tex:
+        parts.append("# Evaluation report\n\nValues are mean ± std over trials; [none] and "
+                     "[cbf] are the runs without and with the CBF-QP safety filter, [paper] "
+                     "the paper's numbers (learned policy, no filter, homogeneous).\n")
+    for g in groups:
+        title = g["title"]
+        ref_no = PAPER_TABLE_NO.get(scenario_name(g["first"]))
+        main_head, main_rows = table_rows(g, MAIN, paper=True, tex=tex)
+        ex_head, ex_rows = long_rows(g, EXTRAS, tex=tex)
+        n, r_head, r_rows = route_rows(g, tex=tex)
+        if tex:
+            parts.append(tex_table(main_head, main_rows, f"{title}: paper metrics"
+                                   + (f" (cf. Table {ref_no})" if ref_no else "")))
+            parts.append(tex_table(ex_head, ex_rows, f"{title}: extras"))
+            if r_rows:
+                parts.append(tex_table(r_head, r_rows, f"{title}: by route, {n} aircraft "
+                                       "(cf. Table VI)"))
+        else:
+            parts.append(f"## {title}\n")
+            trials = {f: g["runs"][f].get("trials_by_agents") for f in g["filters"]}
+            parts.append("Trials per aircraft count: " + "; ".join(
+                f"{f}: {json.dumps(t)}" for f, t in trials.items()) + "\n")
+            parts.append("Paper metrics" + (f" (cf. Table {ref_no})" if ref_no else "") + ":\n")
+            parts.append(md_table(main_head, main_rows) + "\n")
+            parts.append("Extras:\n")
+            parts.append(md_table(ex_head, ex_rows) + "\n")
+            if r_rows:
+                parts.append(f"By route, {n} aircraft (cf. Table VI):\n")
+                parts.append(md_table(r_head, r_rows) + "\n")
+    return "\n".join(parts) + "\n"
+
+
+def write_report(root: Path, out_prefix: Path | None = None, formats: Sequence[str] = ("md", "tex"),
+                 extra_md: str = "") -> dict[str, Path]:
+    groups = group_runs(find_summaries(root))
+    prefix = out_prefix or (Path(root) / "report")
+    written = {}
+    for fmt in formats:
+        text = render(groups, fmt)
+        if fmt == "md" and extra_md:
+            text += "\n" + extra_md
+        p = prefix.with_suffix(".md" if fmt == "md" else ".tex")
+        atomic_write_text(p, text)
+        written[fmt] = p
+    return written
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("report", help="tables (Markdown and LaTeX) from eval folders",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("dir", metavar="DIR", help="an eval output folder or a folder above several")
+    p.add_argument("--format", choices=("md", "tex", "both"), default="both")
+    p.add_argument("--out", default=None, metavar="PREFIX",
+                   help="output path without suffix (default: DIR/report)")
+    p.add_argument("--print", action="store_true", help="also print the Markdown")
+    p.set_defaults(func=main)
+    return p
+
+
+def main(args: argparse.Namespace) -> int:
+    formats = ("md", "tex") if args.format == "both" else (args.format,)
+    written = write_report(Path(args.dir), Path(args.out) if args.out else None, formats)
+    for p in written.values():
+        print(f"wrote {p}")
+    if args.print and "md" in written:
+        print(written["md"].read_text())
+    return 0

@@ -1,0 +1,422 @@
+"""Trials: specs, deterministic seeds, one-trial runner, serial / process-pool / Ray execution.
+
+A :class:`TrialSpec` fully determines one evaluation episode; its seed is derived from
+``(base seed, aircraft count, trial index)`` with :class:`numpy.random.SeedSequence`, so a
+trial gives the same numbers whether it runs serially, on a local process pool or on a
+Ray cluster, and whatever other trials run with it.
+
+Results are kept one file per trial under ``DIR/trials/`` (written atomically: temporary
+file + :func:`os.replace`); a run that is interrupted and started again skips every trial
+whose file exists and whose spec matches.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from layered_atm.validation import ConfigError
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_CHECKPOINT = ROOT / "controllers" / "checkpoints" / "default.pt"
+
+
+# Paper Table III: 50 trials for 10-30 aircraft, 10 for 40.
+def paper_trials(agents: int) -> int:
+    return 10 if agents >= 40 else 50
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """Everything that defines one trial (hashable, JSON-serialisable)."""
+
+    scenario: str
+    agents: int
+    trial: int
+    seed: int
+    controller: str = "rule"
+    policy: str | None = None
+    filter: str = "none"
+    dynamics: str = "paper"
+    spawn: str = "metered"
+    episode_s: float = 300.0
+    num_slow: int = 0
+    route_assignment: str = "round_robin"
+    nmac_km: float = 0.1
+    save_episode: bool = False
+
+    @property
+    def key(self) -> str:
+        return f"N{self.agents:03d}_t{self.trial:04d}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def identity(self) -> dict[str, Any]:
+        """Fields that change the trial's numbers (``save_episode`` does not)."""
+        d = self.to_dict()
+        d.pop("save_episode")
+        return d
+
+
+def trial_seed(base_seed: int, agents: int, trial: int) -> int:
+    """Deterministic 32-bit seed of trial ``trial`` at ``agents`` aircraft."""
+    ss = np.random.SeedSequence([int(base_seed) & 0xFFFFFFFF, int(agents), int(trial)])
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+# ---------------------------------------------------------------------------- helpers
+def atomic_write_text(path: Path | str, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (temporary file in the same folder + replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_savez(path: Path | str, **arrays: Any) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
+    os.close(fd)
+    try:
+        np.savez_compressed(tmp, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def json_safe(obj: Any) -> Any:
+    """NaN/inf -> None, numpy scalars -> Python (strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        x = float(obj)
+        return x if math.isfinite(x) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def limit_threads() -> None:
+    """One thread per worker process (the simulator's numba kernels run in parallel)."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except Exception:  # noqa: BLE001 - numba missing or layer already initialised
+        pass
+    import sys
+
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+
+
+def policy_available() -> bool:
+    try:
+        import controllers.policy  # noqa: F401
+    except ModuleNotFoundError:
+        return False
+    return True
+
+
+def resolve_controller(controller: str | None, policy: str | None) -> str:
+    """Default controller: ``marl`` once the shipped checkpoint exists, else ``rule``."""
+    if controller is not None:
+        return controller
+    if policy is not None:
+        return "marl"
+    return "marl" if DEFAULT_CHECKPOINT.is_file() and policy_available() else "rule"
+
+
+def check_policy(policy: str | None) -> None:
+    """Fail early (ConfigError) when the learned policy cannot be loaded."""
+    if policy not in (None, "default") and not Path(policy).is_file():
+        raise ConfigError(f"--policy {policy!r}: file not found")
+    if not policy_available():
+        raise ConfigError("--controller marl needs the learned policy (controllers.policy), "
+                          "which is not installed in this checkout; use --controller rule")
+    if policy in (None, "default") and not DEFAULT_CHECKPOINT.is_file():
+        raise ConfigError(f"--controller marl: no shipped checkpoint at {DEFAULT_CHECKPOINT}; "
+                          "pass --policy PATH or use --controller rule")
+    _load_policy(policy or "default")
+
+
+# ---------------------------------------------------------------------------- one trial
+_POLICIES: dict[str, Any] = {}
+_NETWORKS: dict[str, Any] = {}
+_FILTERS: dict[tuple, Any] = {}
+
+
+def _load_policy(name: str) -> Any:
+    if name not in _POLICIES:
+        from layered_atm import load_policy
+
+        try:
+            _POLICIES[name] = load_policy(name)
+        except FileNotFoundError as exc:
+            raise ConfigError(f"--policy {name!r}: {exc}") from None
+    return _POLICIES[name]
+
+
+def _network(scenario: str) -> Any:
+    if scenario not in _NETWORKS:
+        from layered_atm import load_network
+
+        _NETWORKS[scenario] = load_network(scenario)
+    return _NETWORKS[scenario]
+
+
+def env_config(spec: TrialSpec):  # noqa: ANN201 - EnvConfig
+    from layered_atm.config import DynamicsConfig, EnvConfig
+
+    cfg = EnvConfig(dynamics=DynamicsConfig.from_profile(spec.dynamics), episode_s=spec.episode_s,
+                    spawn=spec.spawn, num_slow=spec.num_slow,
+                    route_assignment=spec.route_assignment)
+    cfg.validate()
+    return cfg
+
+
+def build_stack(spec: TrialSpec, cfg) -> Any:  # noqa: ANN001
+    from layered_atm import Stack
+
+    if spec.controller == "rule":
+        from controllers.rule_based import RuleBasedController
+
+        policy = RuleBasedController(cfg.dynamics)
+    else:
+        policy = _load_policy(spec.policy or "default")
+    filt = None
+    if spec.filter == "cbf":
+        key = (cfg.dynamics, cfg.separation_km)
+        if key not in _FILTERS:
+            from safety import CBFConfig, CBFFilter
+
+            _FILTERS[key] = CBFFilter(CBFConfig(dynamics=cfg.dynamics,
+                                                separation_km=cfg.separation_km))
+        filt = _FILTERS[key]
+    return Stack(policy, filt)
+
+
+def run_trial(spec: TrialSpec, episode_dir: str | None = None) -> dict[str, Any]:
+    """Fly one trial; return ``{"spec", "row", "routes", "wall_s"}`` (JSON-safe)."""
+    from layered_atm.flow_metrics import flow_metrics, route_statistics
+    from layered_atm.metrics import episode_metrics
+    from layered_atm.rollout import run_episode
+
+    t0 = time.perf_counter()
+    net = _network(spec.scenario)
+    cfg = env_config(spec)
+    stack = build_stack(spec, cfg)
+    rec, flog = run_episode(net, stack, spec.agents, cfg, seed=spec.seed)
+    row: dict[str, Any] = dict(episode_metrics(rec))
+    row.update(flog.summary())
+    row.update(flow_metrics(net, rec, goal_threshold_km=cfg.goal_threshold_km,
+                            spawn_speed_kt=cfg.spawn_speed_kt,
+                            a_max_mps2=cfg.dynamics.a_max_mps2, nmac_km=spec.nmac_km))
+    row["episode_time_s"] = float(rec.num_steps * rec.dt_s)
+    routes = route_statistics(net, rec)
+    if spec.save_episode and episode_dir is not None:
+        save_episode(Path(episode_dir) / f"{spec.key}.npz", rec, spec)
+    return json_safe({"spec": spec.to_dict(), "row": row, "routes": routes,
+                      "wall_s": time.perf_counter() - t0})
+
+
+def save_episode(path: Path, rec: Any, spec: TrialSpec) -> None:
+    arrays = {f.name: getattr(rec, f.name) for f in dataclasses.fields(rec)
+              if getattr(rec, f.name) is not None}
+    arrays["spec_json"] = np.array(json.dumps(spec.to_dict()))
+    atomic_savez(path, **arrays)
+
+
+def load_episode(path: Path | str) -> tuple[Any, dict[str, Any]]:
+    """``(EpisodeRecord, spec dict)`` from a file written by :func:`save_episode`."""
+    from layered_atm.metrics import EpisodeRecord
+
+    with np.load(path, allow_pickle=False) as z:
+        spec = json.loads(str(z["spec_json"]))
+        names = {f.name for f in dataclasses.fields(EpisodeRecord)}
+        kw = {k: (float(z[k]) if k == "dt_s" else z[k]) for k in z.files if k in names}
+    return EpisodeRecord(**kw), spec
+
+
+# ---------------------------------------------------------------------------- execution
+def _worker_init() -> None:
+    limit_threads()
+
+
+def _pool_run(args: tuple[TrialSpec, str | None]) -> dict[str, Any]:
+    return run_trial(*args)
+
+
+def run_trials(
+    specs: Sequence[TrialSpec],
+    *,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    episode_dir: str | None = None,
+    on_result: Callable[[dict[str, Any]], None] | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run ``specs`` and return their results in the order of ``specs``.
+
+    ``on_result`` is called in the parent process as each trial finishes (any order).
+    """
+    specs = list(specs)
+    results: dict[str, dict[str, Any]] = {}
+    bar = _progress(len(specs), progress)
+
+    def done(res: dict[str, Any]) -> None:
+        results[TrialSpec(**res["spec"]).key] = res
+        if on_result is not None:
+            on_result(res)
+        bar.update(1)
+
+    try:
+        if not specs:
+            pass
+        elif backend == "ray":
+            _run_ray(specs, address, episode_dir, done, workers)
+        elif workers <= 1 or len(specs) == 1:
+            for s in specs:
+                done(run_trial(s, episode_dir))
+        else:
+            _run_pool(specs, workers, episode_dir, done)
+    finally:
+        bar.close()
+    return [results[s.key] for s in specs]
+
+
+def _run_pool(specs: Sequence[TrialSpec], workers: int, episode_dir: str | None,
+              done: Callable[[dict[str, Any]], None]) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # forkserver/spawn: fresh interpreters (numba's threading layer does not survive fork)
+    ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+    # longest trials first keeps the pool busy until the end
+    order = sorted(specs, key=lambda s: (-s.agents, s.trial))
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as ex:
+        futs = [ex.submit(_pool_run, (s, episode_dir)) for s in order]
+        try:
+            for f in as_completed(futs):
+                done(f.result())
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
+
+
+def _run_ray(specs: Sequence[TrialSpec], address: str | None, episode_dir: str | None,
+             done: Callable[[dict[str, Any]], None], workers: int) -> None:
+    try:
+        import ray
+    except ModuleNotFoundError:
+        raise ConfigError("--backend ray needs Ray: pip install 'layered-atm[ray]' "
+                          "(or pip install ray)") from None
+    started = False
+    if not ray.is_initialized():
+        kw: dict[str, Any] = {"address": address} if address else {"num_cpus": max(workers, 1)}
+        root = str(Path(__file__).resolve().parent.parent)
+        kw["runtime_env"] = {"env_vars": {"PYTHONPATH": root + os.pathsep
+                                          + os.environ.get("PYTHONPATH", "")}}
+        ray.init(ignore_reinit_error=True, log_to_driver=False, include_dashboard=False, **kw)
+        started = True
+
+    @ray.remote(num_cpus=1)
+    def remote_trial(spec_dict: dict[str, Any], edir: str | None) -> dict[str, Any]:
+        limit_threads()
+        return run_trial(TrialSpec(**spec_dict), edir)
+
+    try:
+        pending = [remote_trial.remote(s.to_dict(), episode_dir) for s in specs]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for r in ready:
+                done(ray.get(r))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+class _NoBar:
+    def update(self, n: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(total: int, enabled: bool) -> Any:
+    if not enabled or total == 0:
+        return _NoBar()
+    try:
+        from tqdm import tqdm
+    except ModuleNotFoundError:
+        return _NoBar()
+    return tqdm(total=total, unit="trial", desc="trials", dynamic_ncols=True)
+
+
+# ---------------------------------------------------------------------------- resume store
+class TrialStore:
+    """One JSON file per finished trial under ``root/trials``; resume-aware."""
+
+    def __init__(self, root: Path | str) -> None:
+        self.root = Path(root)
+        self.dir = self.root / "trials"
+
+    def path(self, spec: TrialSpec) -> Path:
+        return self.dir / f"{spec.key}.json"
+
+    def load(self, spec: TrialSpec) -> dict[str, Any] | None:
+        p = self.path(spec)
+        if not p.is_file():
+            return None
+        try:
+            res = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+        stored = TrialSpec(**res["spec"])
+        if stored.identity() != spec.identity():
+            return None
+        return res
+
+    def save(self, res: dict[str, Any]) -> None:
+        spec = TrialSpec(**res["spec"])
+        atomic_write_text(self.path(spec), json.dumps(res, sort_keys=True))
+
+    def split(self, specs: Iterable[TrialSpec]) -> tuple[list[dict[str, Any]], list[TrialSpec]]:
+        """``(finished results, specs still to run)``."""
+        have, todo = [], []
+        for s in specs:
+            r = self.load(s)
+            if r is None:
+                todo.append(s)
+            else:
+                have.append(r)
+        return have, todo

@@ -1,0 +1,280 @@
+"""Flow-oriented extras on top of the paper metrics (:mod:`layered_atm.metrics`).
+
+All functions take an :class:`~layered_atm.metrics.EpisodeRecord` (or plain arrays) and
+follow the record's timing convention: record index ``k`` is the step from ``t = k dt``
+to ``(k + 1) dt``, ``pos[k]`` the position at its end; an aircraft with ``spawn_step = s``
+enters at ``s dt`` at ``spawn_pos`` and is active for ``k >= s``; ``finish_step = f``
+means it reached its final goal during step ``f - 1``, at time ``f dt``.
+
+Definitions (the paper's wording where it has one, Sec. V-VI):
+
+* **NMAC count** - number of near mid-air collisions: encounters in which a pair of
+  aircraft comes closer than ``nmac_km`` (default 0.1 km, two thirds of the 0.15 km
+  separation minimum), measured exactly between steps (straight segments). A pair that
+  stays closer than ``nmac_km`` over consecutive steps counts once; it counts again only
+  after it has separated beyond ``nmac_km``.
+* **Free-flow time** - "the fastest possible travel time, in the absence of congestion":
+  time to fly from the aircraft's spawn point to its entry gate, along its route
+  (corridor lengths plus gaps, the shortest distance of Table VI), and on to within
+  ``goal_threshold_km`` of its final goal, at ``v_max`` (after accelerating from the spawn
+  speed at ``a_max`` if given); turns and separation are ignored.
+* **Travel time** - spawn to reaching the final goal (finished aircraft only).
+* **Throughput** - exits (aircraft reaching their final goal) per minute in a 60 s
+  sliding window; the **upper bound** is the same curve with every aircraft exiting at
+  its spawn time plus its free-flow time at 175 kt ("computed assuming all agents travel
+  at maximum speed (175 knots) along their assigned routes").
+* **Route statistics (Table VI)** - per route, over aircraft that finished: shortest
+  distance (entry gate of the first corridor to the exit gate of the last), actual
+  distance flown between the same two gate crossings (interpolated within the step) and
+  the average speed over that stretch (actual distance / time between the crossings).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from layered_atm.metrics import EpisodeRecord, throughput_per_min
+from layered_atm.network import Network
+from layered_atm.units import KM_TO_M, KT_TO_MPS, MPS_TO_KT
+
+DEFAULT_NMAC_KM = 0.1
+
+
+def _segment_min_dist(p0: np.ndarray, p1: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Exact minimum distance within each step between aircraft i and j (linear motion).
+
+    ``p0, p1 (T, N, 2)`` positions at the start and end of each step; returns ``(T, P)``.
+    """
+    d0 = p0[:, i] - p0[:, j]
+    dd = (p1[:, i] - p1[:, j]) - d0
+    a = np.einsum("tpk,tpk->tp", dd, dd)
+    b = np.einsum("tpk,tpk->tp", d0, dd)
+    tau = np.clip(np.where(a > 1e-12, -b / np.maximum(a, 1e-12), 0.0), 0.0, 1.0)
+    closest = d0 + tau[..., None] * dd
+    return np.hypot(closest[..., 0], closest[..., 1])
+
+
+def step_start_positions(rec: EpisodeRecord) -> np.ndarray:
+    """Position of each aircraft at the start of each step ``(T, N, 2)``."""
+    start = np.concatenate([rec.spawn_pos[None], rec.pos[:-1]], axis=0)
+    # an aircraft spawned at step s starts that step at its spawn point
+    k = np.arange(rec.num_steps)[:, None]
+    at_spawn = k == rec.spawn_step[None, :]
+    return np.where(at_spawn[..., None], rec.spawn_pos[None], start)
+
+
+def pair_min_distance_m(rec: EpisodeRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact in-step minimum distance per pair ``(T, P)`` (inf where either is inactive),
+    with the pair indices ``i, j (P,)``, ``i < j``."""
+    n = rec.pos.shape[1]
+    i, j = np.triu_indices(n, k=1)
+    d = _segment_min_dist(step_start_positions(rec), rec.pos, i, j)
+    both = rec.active[:, i] & rec.active[:, j]
+    return np.where(both, d, np.inf), i, j
+
+
+def nmac_count(rec: EpisodeRecord, nmac_km: float = DEFAULT_NMAC_KM) -> int:
+    """Number of NMAC encounters (pairs closer than ``nmac_km``; see module docstring)."""
+    if rec.pos.shape[1] < 2 or rec.num_steps == 0:
+        return 0
+    d, _, _ = pair_min_distance_m(rec)
+    close = d < nmac_km * KM_TO_M
+    prev = np.concatenate([np.zeros((1, close.shape[1]), dtype=bool), close[:-1]], axis=0)
+    return int((close & ~prev).sum())
+
+
+def _time_to_cover(dist_m: np.ndarray, v0: np.ndarray, v_max: np.ndarray,
+                   a_max: float | None) -> np.ndarray:
+    """Fastest time to fly ``dist_m`` starting at ``v0`` with acceleration ``a_max`` up to
+    ``v_max`` (constant ``v_max`` when ``a_max`` is None)."""
+    dist_m = np.maximum(np.asarray(dist_m, dtype=float), 0.0)
+    v_max = np.asarray(v_max, dtype=float)
+    if a_max is None or a_max <= 0:
+        return dist_m / v_max
+    v0 = np.minimum(np.asarray(v0, dtype=float), v_max)
+    d_acc = (v_max ** 2 - v0 ** 2) / (2.0 * a_max)
+    t_acc = (v_max - v0) / a_max
+    # distance shorter than the acceleration run: v0 t + a t^2 / 2 = d
+    t_short = (-v0 + np.sqrt(v0 ** 2 + 2.0 * a_max * dist_m)) / a_max
+    return np.where(dist_m >= d_acc, t_acc + (dist_m - d_acc) / v_max, t_short)
+
+
+def free_flow_path_m(network: Network, route_id: np.ndarray, spawn_pos_m: np.ndarray,
+                     goal_threshold_km: float) -> np.ndarray:
+    """Shortest path (m) per aircraft: spawn -> first entry gate -> route -> final goal
+    (up to ``goal_threshold_km`` before it). NaN for the randomized ``single`` network."""
+    route_id = np.asarray(route_id)
+    if network.randomized:
+        return np.full(route_id.shape, np.nan)
+    out = np.empty(route_id.shape, dtype=float)
+    for k, route in enumerate(network.routes):
+        sel = route_id == k
+        if not sel.any():
+            continue
+        first = network.corridor(route[0])
+        last = network.corridor(route[-1])
+        entry = np.array(first.entry_km) * KM_TO_M
+        approach = np.hypot(*(spawn_pos_m[sel] - entry).T)
+        goal = np.array(network.final_goal_km(k))
+        tail = max(float(np.hypot(*(goal - np.array(last.exit_km)))) - goal_threshold_km, 0.0)
+        out[sel] = approach + (network.route_length_km(k) + tail) * KM_TO_M
+    return out
+
+
+def free_flow_time_s(
+    network: Network,
+    rec: EpisodeRecord,
+    goal_threshold_km: float = 0.35,
+    v_max_mps: np.ndarray | float | None = None,
+    spawn_speed_mps: np.ndarray | float | None = None,
+    a_max_mps2: float | None = None,
+) -> np.ndarray:
+    """Free-flow time per aircraft (s) at ``v_max_mps`` (default: each aircraft's own)."""
+    path = free_flow_path_m(network, rec.route_id, rec.spawn_pos, goal_threshold_km)
+    vmax = rec.v_max_mps if v_max_mps is None else np.broadcast_to(v_max_mps, path.shape)
+    v0 = vmax if spawn_speed_mps is None else np.broadcast_to(spawn_speed_mps, path.shape)
+    return _time_to_cover(path, v0, vmax, a_max_mps2)
+
+
+def travel_time_s(rec: EpisodeRecord) -> np.ndarray:
+    """Spawn to final goal (s) per aircraft; NaN where it did not finish."""
+    ok = (rec.finish_step >= 0) & (rec.spawn_step >= 0)
+    return np.where(ok, (rec.finish_step - rec.spawn_step) * rec.dt_s, np.nan)
+
+
+def exit_times_s(rec: EpisodeRecord) -> np.ndarray:
+    """Times (s) at which aircraft reached their final goal (finished aircraft only)."""
+    f = rec.finish_step[rec.finish_step >= 0]
+    return f * rec.dt_s
+
+
+def upper_bound_exit_times_s(rec: EpisodeRecord, free_flow_s: np.ndarray) -> np.ndarray:
+    """Exit times if every spawned aircraft flew its free-flow time from its spawn."""
+    ok = (rec.spawn_step >= 0) & np.isfinite(free_flow_s)
+    return rec.spawn_step[ok] * rec.dt_s + free_flow_s[ok]
+
+
+def throughput_curves(rec: EpisodeRecord, free_flow_at_vmax_s: np.ndarray,
+                      window_s: float = 60.0, t_end_s: float | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``t (s)``, actual and upper-bound exits per minute (``window_s`` sliding window)."""
+    ub = upper_bound_exit_times_s(rec, free_flow_at_vmax_s)
+    ex = exit_times_s(rec)
+    end = rec.num_steps * rec.dt_s if t_end_s is None else t_end_s
+    if t_end_s is None:  # let the window drain after the last exit
+        last = max([float(ub.max()) if ub.size else 0.0, float(ex.max()) if ex.size else 0.0])
+        end = max(end, float(np.ceil(last + window_s)))
+    t = np.arange(0.0, end + rec.dt_s, rec.dt_s)
+    return t, throughput_per_min(ex, t, window_s), throughput_per_min(ub, t, window_s)
+
+
+def _gate_crossing(pos0: np.ndarray, pos1: np.ndarray, origin: np.ndarray, axis: np.ndarray,
+                   offset: float) -> np.ndarray:
+    """Fraction in [0, 1] of the step at which the along-axis coordinate reaches ``offset``."""
+    s0 = (pos0 - origin) @ axis - offset
+    s1 = (pos1 - origin) @ axis - offset
+    den = s1 - s0
+    return np.clip(np.where(np.abs(den) > 1e-9, -s0 / np.where(np.abs(den) > 1e-9, den, 1.0), 0.0),
+                   0.0, 1.0)
+
+
+def route_stretch(network: Network, rec: EpisodeRecord) -> dict[str, np.ndarray]:
+    """Per aircraft: distance (m) and time (s) flown between the first corridor's entry
+    gate and the last corridor's exit gate (NaN if it did not fly the whole stretch)."""
+    from layered_atm.corridor_frame import IN, POST
+
+    N = rec.pos.shape[1]
+    dist = np.full(N, np.nan)
+    time = np.full(N, np.nan)
+    if network.randomized or rec.num_steps == 0:
+        return {"distance_m": dist, "time_s": time}
+    start = step_start_positions(rec)
+    seg = np.hypot(*(rec.pos - start).transpose(2, 0, 1))
+    for n in range(N):
+        act = rec.active[:, n]
+        if not act.any():
+            continue
+        route = network.routes[int(rec.route_id[n])]
+        last_leg = len(route) - 1
+        ph, leg = rec.phase[:, n], rec.leg[:, n]
+        k_in = np.flatnonzero(act & (leg == 0) & (ph == IN))
+        k_out = np.flatnonzero(act & (leg == last_leg) & (ph == POST))
+        if not k_in.size or not k_out.size:
+            continue
+        k0, k1 = int(k_in[0]), int(k_out[0])
+        if k1 < k0:
+            continue
+        c0, c1 = network.corridor(route[0]), network.corridor(route[-1])
+        e0 = np.array(c0.entry_km) * KM_TO_M
+        u0 = np.array([np.cos(c0.heading_rad), np.sin(c0.heading_rad)])
+        e1 = np.array(c1.entry_km) * KM_TO_M
+        u1 = np.array([np.cos(c1.heading_rad), np.sin(c1.heading_rad)])
+        f0 = _gate_crossing(start[k0, n], rec.pos[k0, n], e0, u0, 0.0)
+        f1 = _gate_crossing(start[k1, n], rec.pos[k1, n], e1, u1, c1.length_km * KM_TO_M)
+        if k0 == k1:
+            d = (f1 - f0) * seg[k0, n]
+            t = (f1 - f0) * rec.dt_s
+        else:
+            d = (1 - f0) * seg[k0, n] + seg[k0 + 1:k1, n].sum() + f1 * seg[k1, n]
+            t = ((1 - f0) + (k1 - k0 - 1) + f1) * rec.dt_s
+        dist[n], time[n] = d, t
+    return {"distance_m": dist, "time_s": time}
+
+
+def route_statistics(network: Network, rec: EpisodeRecord) -> list[dict[str, float]]:
+    """Table VI rows for one episode: one dict per route of the network."""
+    rows: list[dict[str, float]] = []
+    if network.randomized:
+        return rows
+    st = route_stretch(network, rec)
+    fin = rec.finish_step >= 0
+    for k, name in enumerate(network.route_names):
+        on = rec.route_id == k
+        ok = on & fin & np.isfinite(st["distance_m"]) & (st["time_s"] > 0)
+        d = st["distance_m"][ok]
+        t = st["time_s"][ok]
+        rows.append({
+            "route": name,
+            "route_index": k,
+            "aircraft": int(on.sum()),
+            "finished": int((on & fin).sum()),
+            "shortest_km": network.route_length_km(k),
+            "actual_km": float(d.mean() / KM_TO_M) if d.size else float("nan"),
+            "speed_kt": float(np.mean(d / t) * MPS_TO_KT) if d.size else float("nan"),
+        })
+    return rows
+
+
+def flow_metrics(
+    network: Network,
+    rec: EpisodeRecord,
+    *,
+    goal_threshold_km: float = 0.35,
+    spawn_speed_kt: float = 60.0,
+    a_max_mps2: float | None = None,
+    bound_v_max_kt: float = 175.0,
+    nmac_km: float = DEFAULT_NMAC_KM,
+    window_s: float = 60.0,
+) -> dict[str, float]:
+    """Per-episode flow extras (see module docstring); NaN where undefined."""
+    v0 = spawn_speed_kt * KT_TO_MPS
+    ff = free_flow_time_s(network, rec, goal_threshold_km, None, v0, a_max_mps2)
+    ff_bound = free_flow_time_s(network, rec, goal_threshold_km, bound_v_max_kt * KT_TO_MPS,
+                                v0, a_max_mps2)
+    tt = travel_time_s(rec)
+    fin = np.isfinite(tt) & np.isfinite(ff)
+    out = {
+        "nmac_count": float(nmac_count(rec, nmac_km)),
+        "travel_time_s": float(np.nanmean(tt)) if np.isfinite(tt).any() else float("nan"),
+        "free_flow_time_s": float(ff[fin].mean()) if fin.any() else float("nan"),
+        "travel_time_ratio": float(np.mean(tt[fin] / ff[fin])) if fin.any() else float("nan"),
+    }
+    if np.isfinite(ff_bound).any():
+        _, actual, bound = throughput_curves(rec, ff_bound, window_s)
+        out["throughput_peak_per_min"] = float(actual.max()) if actual.size else 0.0
+        out["throughput_bound_peak_per_min"] = float(bound.max()) if bound.size else 0.0
+    else:
+        out["throughput_peak_per_min"] = float("nan")
+        out["throughput_bound_peak_per_min"] = float("nan")
+    return out
+

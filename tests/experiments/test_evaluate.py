@@ -1,0 +1,172 @@
+"""`layered-atm eval`: summary contract, bad flags, serial == parallel, resume."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import pytest
+
+from experiments import evaluate
+from experiments.cli import main
+from experiments.trials import TrialSpec, trial_seed
+from layered_atm.validation import ConfigError
+
+TINY = ["--scenario", "merge", "--agents", "2", "3", "--trials", "2", "--episode-s", "130",
+        "--controller", "rule", "--no-progress"]
+
+
+def run_cli(argv: list[str]) -> int:
+    try:
+        return main(argv)
+    except SystemExit as exc:  # argparse / parser.exit
+        return int(exc.code or 0)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
+    rc = run_cli(["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out)])
+    assert rc == 0
+    return out
+
+
+def test_summary_contract(tiny_run):
+    d = json.loads((tiny_run / "summary.json").read_text())
+    evaluate.validate_summary(d)
+    assert d["scenario"] == "merge" and d["controller"] == "rule" and d["filter"] == "none"
+    assert d["dynamics"] == "paper" and d["trials"] == 2 and d["seed"] == 0
+    assert list(d["results"]) == ["2", "3"]
+    for n in ("2", "3"):
+        m = d["results"][n]
+        for key in evaluate.METRICS:
+            assert set(m[key]) == {"mean", "std"}
+        assert 0.0 <= m["conformance_pct"]["mean"] <= 100.0
+        assert m["completion_pct"]["mean"] == 100.0
+        assert m["avg_speed_kt"]["mean"] > 30.0
+        assert m["filter_intervention_pct"]["mean"] == 0.0
+    assert set(d["routes"]["2"]) == {"R1", "R2"}
+
+
+def test_trial_records(tiny_run):
+    rows = list(csv.DictReader((tiny_run / "trials.csv").open()))
+    assert len(rows) == 4
+    assert [(r["agents"], r["trial"]) for r in rows] == [("2", "0"), ("2", "1"), ("3", "0"),
+                                                         ("3", "1")]
+    assert rows[0]["seed"] == str(trial_seed(0, 2, 0))
+    assert rows[0]["filter"] == "none" and rows[0]["scenario"] == "merge"
+    assert math.isfinite(float(rows[0]["conformance_pct"]))
+    assert (tiny_run / "episodes" / "N002_t0000.npz").is_file()
+    assert not (tiny_run / "episodes" / "N002_t0001.npz").exists()
+    assert (tiny_run / "routes.csv").is_file()
+
+
+def test_validate_summary_rejects_broken():
+    with pytest.raises(ConfigError, match="missing key 'results'"):
+        evaluate.validate_summary({"scenario": "m", "controller": "rule", "filter": "none",
+                                   "dynamics": "paper", "trials": 1, "seed": 0})
+    bad = {"scenario": "m", "controller": "rule", "filter": "none", "dynamics": "paper",
+           "trials": 1, "seed": 0, "results": {"10": {"conformance_pct": {"mean": 1}}}}
+    with pytest.raises(ConfigError, match="lacks 'completion_pct'"):
+        evaluate.validate_summary(bad)
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--scenario", "atlantis"], "neither a built-in"),
+    (["--scenario", "merge", "--agents", "0"], "--agents 0"),
+    (["--scenario", "merge", "--policy", "/no/such/policy.pt"], "file not found"),
+    (["--scenario", "merge", "--trials", "0"], "--trials 0"),
+    (["--scenario", "merge", "--heterogeneous", "7", "--agents", "5"], "exceeds"),
+    (["--scenario", "merge", "--heterogeneous", "1.5"], "--heterogeneous"),
+])
+def test_bad_flags_exit_2(tmp_path, capsys, argv, msg):
+    rc = run_cli(["eval", *argv, "--out", str(tmp_path / "o"), "--no-progress"])
+    assert rc == 2
+    assert msg in capsys.readouterr().err
+    assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_bad_choice_flags_exit_2(tmp_path, capsys):
+    assert run_cli(["eval", "--scenario", "merge", "--filter", "foo", "--out", str(tmp_path)]) == 2
+    assert "invalid choice: 'foo'" in capsys.readouterr().err
+    assert run_cli(["eval", "--scenario", "merge", "--dynamics", "x", "--out", str(tmp_path)]) == 2
+
+
+def test_marl_without_policy_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    from experiments import trials
+
+    monkeypatch.setattr(trials, "policy_available", lambda: False)
+    rc = run_cli(["eval", "--scenario", "merge", "--controller", "marl", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "controller marl" in capsys.readouterr().err
+
+
+def test_serial_equals_parallel(tmp_path):
+    args = [*TINY, "--filter", "cbf", "--heterogeneous", "1"]
+    assert run_cli(["eval", *args, "--workers", "1", "--out", str(tmp_path / "s")]) == 0
+    assert run_cli(["eval", *args, "--workers", "2", "--out", str(tmp_path / "p")]) == 0
+    s = (tmp_path / "s" / "summary.json").read_text()
+    p = (tmp_path / "p" / "summary.json").read_text()
+    assert s == p
+    d = json.loads(s)
+    assert d["filter"] == "cbf" and d["num_slow"] == {"2": 1, "3": 1}
+
+
+def test_resume_skips_finished_trials(tmp_path):
+    out = tmp_path / "r"
+    argv = ["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out)]
+    assert run_cli(argv) == 0
+    # mark one finished trial; drop another: only the dropped one may run again
+    marked = out / "trials" / "N002_t0000.json"
+    res = json.loads(marked.read_text())
+    res["row"]["conformance_pct"] = 12.5
+    marked.write_text(json.dumps(res))
+    (out / "trials" / "N003_t0001.json").unlink()
+    assert run_cli(argv) == 0
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["trials_run"] == 1 and timing["trials_resumed"] == 3
+    rows = list(csv.DictReader((out / "trials.csv").open()))
+    assert float(rows[0]["conformance_pct"]) == 12.5
+    assert (out / "trials" / "N003_t0001.json").is_file()
+    # the same folder with other settings is refused
+    other = ["eval", *TINY, "--filter", "cbf", "--workers", "1", "--out", str(out)]
+    assert run_cli(other) == 2
+
+
+def test_trial_seeds_are_deterministic_and_distinct():
+    seeds = {trial_seed(0, n, t) for n in (10, 20) for t in range(50)}
+    assert len(seeds) == 100
+    assert trial_seed(3, 10, 4) == trial_seed(3, 10, 4)
+    assert trial_seed(3, 10, 4) != trial_seed(4, 10, 4)
+    spec = TrialSpec(scenario="merge", agents=2, trial=0, seed=1)
+    assert TrialSpec(**json.loads(json.dumps(spec.to_dict()))) == spec
+
+
+def test_heterogeneous_fraction_and_episode_defaults():
+    from layered_atm import load_network
+    from layered_atm.config import EnvConfig
+
+    assert evaluate.num_slow_for(evaluate.parse_heterogeneous("0.3"), 10) == 3
+    assert evaluate.num_slow_for(evaluate.parse_heterogeneous("0.25"), 10) == 3  # round half up
+    assert evaluate.num_slow_for(evaluate.parse_heterogeneous("4"), 10) == 4
+    cfg = EnvConfig()
+    for name in ("merge", "double_merge", "split_merge", "combined"):
+        net = load_network(name)
+        t10 = evaluate.default_episode_s(net, 10, cfg)
+        t40 = evaluate.default_episode_s(net, 40, cfg)
+        assert 200 <= t10 <= t40
+        # room for the last metered aircraft to fly the longest route at 100 kt
+        per_entry = -(-40 // len(net.entry_corridors))
+        longest = max(net.route_length_km(i) for i in range(len(net.routes))) + 1.0
+        assert t40 >= (per_entry - 1) * cfg.metering_interval_s + longest * 1000 / 51.4
+
+
+def test_ray_backend_matches_local(tmp_path):
+    pytest.importorskip("ray")
+    args = [*TINY, "--filter", "none"]
+    assert run_cli(["eval", *args, "--workers", "1", "--out", str(tmp_path / "s")]) == 0
+    assert run_cli(["eval", *args, "--workers", "2", "--backend", "ray",
+                    "--out", str(tmp_path / "r")]) == 0
+    assert (tmp_path / "s" / "summary.json").read_text() == \
+        (tmp_path / "r" / "summary.json").read_text()

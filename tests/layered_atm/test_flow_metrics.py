@@ -1,0 +1,183 @@
+"""Flow metrics on hand-built trajectories with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from layered_atm import flow_metrics as fm
+from layered_atm.metrics import EpisodeRecord, throughput_per_min
+from layered_atm.network import network_from_dict
+from layered_atm.units import KT_TO_MPS, MPS_TO_KT
+
+PRE, IN, POST = 1, 2, 3
+
+
+def straight_net(length_km: float = 2.0, goal_km: float = 0.6):
+    return network_from_dict({
+        "name": "line", "goal_offset_km": goal_km,
+        "corridors": [{"id": "A", "entry": [0.0, 0.0], "exit": [length_km, 0.0]}],
+        "routes": [["A"]],
+    })
+
+
+def two_leg_net():
+    # A: (0,0)->(1,0), gap 0.5 km, B: (1.5,0)->(3.5,0); shortest = 1 + 0.5 + 2 = 3.5 km
+    return network_from_dict({
+        "name": "two", "goal_offset_km": 0.5,
+        "corridors": [{"id": "A", "entry": [0.0, 0.0], "exit": [1.0, 0.0]},
+                      {"id": "B", "entry": [1.5, 0.0], "exit": [3.5, 0.0]}],
+        "routes": [["A", "B"]],
+    })
+
+
+def make_record(pos, active, spawn_pos, spawn_step, finish_step, phase=None, leg=None,
+                route_id=None, v_max=90.0, dt=1.0):
+    pos = np.asarray(pos, float)
+    T, N = pos.shape[:2]
+    z = np.zeros((T, N), bool)
+    return EpisodeRecord(
+        dt_s=dt, pos=pos, speed=np.zeros((T, N)), active=np.asarray(active, bool),
+        phase=np.ones((T, N), np.int8) if phase is None else np.asarray(phase, np.int8),
+        inside=z, leg=np.zeros((T, N), np.int64) if leg is None else np.asarray(leg),
+        los_sampled=z, los_exact=z, min_dist_exact_m=np.full((T, N), np.inf),
+        spawn_step=np.asarray(spawn_step), finish_step=np.asarray(finish_step),
+        route_id=np.zeros(N, np.int64) if route_id is None else np.asarray(route_id),
+        v_max_mps=np.full(N, v_max), route_length_m=np.full(N, np.nan),
+        spawn_pos=np.asarray(spawn_pos, float),
+    )
+
+
+def head_on(gap_steps: list[float]):
+    """Two aircraft on the x axis; per step the given separation (m)."""
+    T = len(gap_steps)
+    pos = np.zeros((T, 2, 2))
+    pos[:, 0, 0] = -np.asarray(gap_steps) / 2
+    pos[:, 1, 0] = np.asarray(gap_steps) / 2
+    return make_record(pos, np.ones((T, 2)), pos[0], [0, 0], [-1, -1])
+
+
+def test_nmac_between_steps_is_counted():
+    # the two aircraft pass through each other between samples: sampled distance is
+    # always 400 m, exact minimum within step 1 is 0
+    T = 3
+    pos = np.zeros((T, 2, 2))
+    pos[:, 0, 0] = [-200.0, 200.0, 600.0]
+    pos[:, 1, 0] = [200.0, -200.0, -600.0]
+    rec = make_record(pos, np.ones((T, 2)), [[-600.0, 0.0], [600.0, 0.0]], [0, 0], [-1, -1])
+    assert fm.nmac_count(rec, nmac_km=0.1) == 1
+    assert fm.nmac_count(rec, nmac_km=0.0001) == 1  # exact pass through 0
+
+
+def test_nmac_counts_encounters_not_steps():
+    # far, close for 3 steps, far, close again: two encounters
+    rec = head_on([500, 500, 50, 40, 50, 500, 500, 60, 500])
+    # segments between samples move linearly, so only the close samples' steps count
+    assert fm.nmac_count(rec, nmac_km=0.1) == 2
+    assert fm.nmac_count(rec, nmac_km=0.045) == 1
+    assert fm.nmac_count(rec, nmac_km=0.01) == 0
+
+
+def test_nmac_ignores_inactive_aircraft():
+    rec = head_on([500, 50, 50, 500])
+    rec.active[:, 1] = False
+    assert fm.nmac_count(rec) == 0
+
+
+def test_free_flow_time_constant_speed_and_with_acceleration():
+    net = straight_net(2.0, goal_km=0.6)
+    spawn = np.array([[-1000.0, 0.0]])
+    rec = make_record(np.zeros((1, 1, 2)), np.ones((1, 1)), spawn, [0], [-1], v_max=100.0)
+    # path = 1 km approach + 2 km corridor + (0.6 - 0.35) km to the goal circle = 3250 m
+    assert fm.free_flow_path_m(net, rec.route_id, spawn, 0.35)[0] == pytest.approx(3250.0)
+    t = fm.free_flow_time_s(net, rec, 0.35)
+    assert t[0] == pytest.approx(32.5)
+    # from 50 m/s at 2 m/s^2: 25 s and 1875 m to reach 100 m/s, then 1375 m at 100 m/s
+    t = fm.free_flow_time_s(net, rec, 0.35, spawn_speed_mps=50.0, a_max_mps2=2.0)
+    assert t[0] == pytest.approx(25.0 + 13.75)
+    # short distance: never reaches v_max: 50 t + t^2 = 1000 -> t = -25 + sqrt(1625)
+    short = fm._time_to_cover(np.array([1000.0]), 50.0, 100.0, 2.0)
+    assert short[0] == pytest.approx(-25.0 + np.sqrt(1625.0))
+    # the upper bound at 175 kt for every aircraft
+    t175 = fm.free_flow_time_s(net, rec, 0.35, v_max_mps=175 * KT_TO_MPS)
+    assert t175[0] == pytest.approx(3250.0 / (175 * KT_TO_MPS))
+
+
+def test_travel_time_and_exit_times():
+    rec = make_record(np.zeros((5, 3, 2)), np.ones((5, 3)), np.zeros((3, 2)),
+                      [0, 2, 1], [4, 5, -1], dt=2.0)
+    tt = fm.travel_time_s(rec)
+    assert tt[0] == 8.0 and tt[1] == 6.0 and np.isnan(tt[2])
+    np.testing.assert_allclose(fm.exit_times_s(rec), [8.0, 10.0])
+    ub = fm.upper_bound_exit_times_s(rec, np.array([3.0, 3.0, 3.0]))
+    np.testing.assert_allclose(ub, [3.0, 7.0, 5.0])
+
+
+def test_throughput_sliding_window():
+    exits = np.array([10.0, 20.0, 30.0, 100.0])
+    t = np.array([0.0, 30.0, 60.0, 89.9, 90.0, 100.0, 200.0])
+    np.testing.assert_allclose(throughput_per_min(exits, t, 60.0), [0, 3, 3, 1, 0, 1, 0])
+    # 30 s window scales to per minute
+    np.testing.assert_allclose(throughput_per_min(exits, np.array([30.0]), 30.0), [6.0])
+
+
+def _fly_straight(x0: float, v: float, steps: int, net, dt: float = 1.0):
+    """One aircraft flying along +x from x0 at v; phases and legs from the geometry."""
+    xs = x0 + v * dt * np.arange(1, steps + 1)
+    pos = np.zeros((steps, 1, 2))
+    pos[:, 0, 0] = xs
+    cs = net.corridors
+    leg = np.zeros(steps, np.int64)
+    phase = np.zeros(steps, np.int8)
+    k = 0
+    for i, x in enumerate(xs):
+        c = cs[k]
+        if x > c.exit_km[0] * 1000 and k < len(cs) - 1:
+            k += 1
+            c = cs[k]
+        leg[i] = k
+        s = x - c.entry_km[0] * 1000
+        phase[i] = PRE if s < 0 else (IN if s <= c.length_km * 1000 else POST)
+    return make_record(pos, np.ones((steps, 1)), [[x0, 0.0]], [0], [steps],
+                       phase=phase[:, None], leg=leg[:, None], v_max=v, dt=dt)
+
+
+def test_route_stretch_interpolates_gate_crossings():
+    net = two_leg_net()
+    # from x = -1030 m at 70 m/s: gates at 0 and 3500 m fall inside steps
+    rec = _fly_straight(-1030.0, 70.0, 80, net)
+    st = fm.route_stretch(net, rec)
+    assert st["distance_m"][0] == pytest.approx(3500.0)
+    assert st["time_s"][0] == pytest.approx(50.0)
+    rows = fm.route_statistics(net, rec)
+    assert len(rows) == 1
+    r = rows[0]
+    assert r["shortest_km"] == pytest.approx(3.5)
+    assert r["actual_km"] == pytest.approx(3.5)
+    assert r["speed_kt"] == pytest.approx(70.0 * MPS_TO_KT)
+    assert r["aircraft"] == 1 and r["finished"] == 1
+
+
+def test_route_stretch_detour_is_longer():
+    net = straight_net(2.0)
+    # zig-zag inside the corridor: 45 deg legs make the flown distance sqrt(2) x 2 km
+    xs = np.arange(-100.0, 2200.0, 50.0)
+    ys = np.where((np.arange(xs.size) % 2) == 0, 0.0, 50.0)
+    T = xs.size - 1
+    pos = np.stack([xs[1:], ys[1:]], -1)[:, None, :]
+    s = xs[1:]
+    phase = np.where(s < 0, PRE, np.where(s <= 2000.0, IN, POST))[:, None]
+    rec = make_record(pos, np.ones((T, 1)), [[xs[0], ys[0]]], [0], [T], phase=phase)
+    st = fm.route_stretch(net, rec)
+    assert st["distance_m"][0] == pytest.approx(2000.0 * np.sqrt(2.0), rel=1e-9)
+
+
+def test_flow_metrics_keys_and_unfinished():
+    net = straight_net(2.0)
+    rec = _fly_straight(-1000.0, 90.0, 10, net)
+    rec.finish_step[:] = -1
+    out = fm.flow_metrics(net, rec)
+    assert out["nmac_count"] == 0.0
+    assert np.isnan(out["travel_time_s"]) and np.isnan(out["travel_time_ratio"])
+    assert out["throughput_peak_per_min"] == 0.0
+    assert out["throughput_bound_peak_per_min"] == 1.0

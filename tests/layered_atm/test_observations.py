@@ -1,0 +1,81 @@
+import math
+
+import numpy as np
+import pytest
+
+from layered_atm.config import EnvConfig
+from layered_atm.network import load_network, network_from_dict
+from layered_atm.observations import OBS_DIM
+from layered_atm.sim import BatchedCorridorSim
+
+
+def _transformed(net, angle, shift):
+    c, s = math.cos(angle), math.sin(angle)
+
+    def tf(p):
+        return [c * p[0] - s * p[1] + shift[0], s * p[0] + c * p[1] + shift[1]]
+
+    return network_from_dict({
+        "name": net.name,
+        "goal_offset_km": net.goal_offset_km,
+        "corridors": [{"id": k.id, "entry": tf(k.entry_km), "exit": tf(k.exit_km),
+                       "width_km": k.width_km} for k in net.corridors],
+        "routes": [list(r) for r in net.routes],
+    })
+
+
+@pytest.mark.parametrize("name", ["merge", "combined"])
+@pytest.mark.parametrize("angle, shift", [(0.7, (3.0, -2.0)), (math.pi, (0.0, 0.0)), (-2.1, (-7.5, 11.0))])
+def test_observation_invariant_to_world_rotation_and_translation(name, angle, shift):
+    base = load_network(name)
+    moved = _transformed(base, angle, shift)
+    cfg = EnvConfig(metering_interval_s=5.0)
+    a = BatchedCorridorSim(base, 12, 1, config=cfg, seed=3, autoreset=False)
+    b = BatchedCorridorSim(moved, 12, 1, config=cfg, seed=3, autoreset=False)
+    oa, ob = a.reset(3), b.reset(3)
+    rng = np.random.default_rng(0)
+    for _ in range(120):
+        np.testing.assert_allclose(oa.vector, ob.vector, atol=2e-4)
+        np.testing.assert_allclose(oa.neighbors, ob.neighbors, atol=2e-4)
+        np.testing.assert_array_equal(oa.neighbor_mask, ob.neighbor_mask)
+        act = np.stack([rng.uniform(-0.075, 0.075, (1, 12)), rng.uniform(-1, 2, (1, 12))], -1)
+        ra, rb = a.step(act), b.step(act)
+        np.testing.assert_allclose(ra.reward, rb.reward, atol=1e-6)
+        oa, ob = ra.obs, rb.obs
+    assert oa.active.sum() > 3
+
+
+def test_observation_layout_and_missing_neighbours():
+    sim = BatchedCorridorSim(load_network("single"), 1, 4, seed=0)
+    obs = sim.reset(0)
+    assert obs.vector.shape == (4, 1, OBS_DIM) and obs.vector.dtype == np.float32
+    v = obs.vector[:, 0]
+    np.testing.assert_allclose(v[:, 0] ** 2 + v[:, 1] ** 2, 1.0, atol=1e-5)  # cos/sin heading
+    far = sim.config.sensing_radius_km
+    np.testing.assert_allclose(v[:, 5:9], np.tile([-far, 0, -far, 0], (4, 1)))
+    np.testing.assert_allclose(v[:, 13], far)
+    assert set(np.unique(v[:, 15])) <= {1.0, 2.0, 3.0}
+    assert not obs.neighbor_mask.any()
+
+
+def test_nearest_neighbours_sorted_and_within_radius():
+    cfg = EnvConfig(max_neighbors=4, sensing_radius_km=1.5)
+    sim = BatchedCorridorSim(load_network("single"), 8, 16, config=cfg, seed=1)
+    obs = sim.reset(1)
+    d = obs.neighbors[..., 4]
+    m = obs.neighbor_mask
+    assert np.all(d[m] <= 1.5 + 1e-6)
+    dd = np.where(m, d, 1e9)
+    assert np.all(np.diff(dd, axis=-1)[m[..., 1:]] >= -1e-6)
+    # brute force: the first neighbour is the nearest active aircraft within range
+    pos = obs.state[..., :2]
+    for e in range(16):
+        for i in range(8):
+            dist = np.hypot(*(pos[e] - pos[e, i]).T) / 1000.0
+            dist[i] = np.inf
+            nearest = dist.min()
+            if nearest <= 1.5:
+                assert m[e, i, 0] and d[e, i, 0] == pytest.approx(nearest, abs=1e-4)
+                np.testing.assert_allclose(obs.vector[e, i, 13], nearest, atol=1e-4)
+            else:
+                assert not m[e, i, 0]

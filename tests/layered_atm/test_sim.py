@@ -1,0 +1,142 @@
+import numpy as np
+import pytest
+
+from layered_atm.config import DynamicsConfig, EnvConfig
+from layered_atm.kernels import pair_kernel
+from layered_atm.network import load_network
+from layered_atm.separation import pairwise_distance, segment_min_distance
+from layered_atm.sim import BatchedCorridorSim
+from layered_atm.validation import ConfigError
+
+
+def _run(sim, steps, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(steps):
+        a = np.stack([rng.uniform(-0.1, 0.1, sim.state.shape[:2]),
+                      rng.uniform(-1, 2, sim.state.shape[:2])], -1)
+        r = sim.step(a)
+        out.append((sim.state.copy(), r.reward.copy(), r.obs.vector.copy()))
+    return out
+
+
+@pytest.mark.parametrize("name", ["single", "combined"])
+def test_same_seed_same_episode(name):
+    cfg = EnvConfig(route_assignment="random", num_slow=2)
+    runs = []
+    for _ in range(2):
+        sim = BatchedCorridorSim(load_network(name), 6, 3, config=cfg, seed=42)
+        runs.append(_run(sim, 80))
+    for (s1, r1, o1), (s2, r2, o2) in zip(*runs):
+        np.testing.assert_array_equal(s1, s2)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(o1, o2)
+    first = BatchedCorridorSim(load_network(name), 6, 3, config=cfg, seed=42)
+    other = BatchedCorridorSim(load_network(name), 6, 3, config=cfg, seed=43)
+    assert not (np.array_equal(other.route_id, first.route_id)
+                and np.array_equal(other.v_max, first.v_max)
+                and np.array_equal(other.spawn_state, first.spawn_state))
+
+
+def test_episodes_reset_independently():
+    cfg = EnvConfig(episode_s=30)
+    sim = BatchedCorridorSim(load_network("single"), 3, 4, config=cfg, seed=0)
+    sim.t[:] = [0, 10, 20, 29]
+    r = sim.step(np.zeros((4, 3, 2)))
+    np.testing.assert_array_equal(r.episode_end, [False, False, False, True])
+    np.testing.assert_array_equal(sim.t, [1, 11, 21, 0])
+    assert "episode_stats" in r.info and r.info["episode_stats"]["completion_pct"].shape == (1,)
+
+
+def test_single_aircraft_flies_route_and_reveals_corridors_in_order():
+    from controllers.rule_based import RuleBasedController
+
+    dyn = DynamicsConfig.from_profile("authors_code")
+    net = load_network("combined")
+    sim = BatchedCorridorSim(net, 1, 1, config=EnvConfig(dynamics=dyn, episode_s=400), seed=0,
+                             autoreset=False)
+    obs = sim.reset(0, route_ids=np.array([2]))
+    ctl = RuleBasedController(dyn)
+    legs = [0]
+    for _ in range(400):
+        r = sim.step(ctl.act(obs))
+        obs = r.obs
+        if sim.leg[0, 0] != legs[-1]:
+            legs.append(int(sim.leg[0, 0]))
+        if r.episode_end[0]:
+            break
+    assert legs == list(range(len(net.routes[2])))
+    assert sim.done[0, 0] and sim.finish_step[0, 0] > 0
+    assert not obs.active.any()  # removed from interaction once done
+
+
+def test_metered_spawn_follows_schedule_and_queue_spawns_all_at_once():
+    net = load_network("merge")
+    cfg = EnvConfig(metering_interval_s=20.0)
+    sim = BatchedCorridorSim(net, 6, 1, config=cfg, seed=0, autoreset=False)
+    assert sim.spawned.sum() == 1
+    for _ in range(60):
+        sim.step(np.zeros((1, 6, 2)))
+    # entries alternate (round robin), staggered by half an interval: t = 0, 10, 20, 30, 40, 50
+    np.testing.assert_array_equal(sim.spawn_step[0], [0, 10, 20, 30, 40, 50])
+    q = BatchedCorridorSim(net, 6, 1, config=EnvConfig(spawn="queue"), seed=0, autoreset=False)
+    assert q.spawned.all()
+    d = np.hypot(*(q.state[0, :, None, :2] - q.state[0, None, :, :2]).transpose(2, 0, 1))
+    assert d[~np.eye(6, dtype=bool)].min() >= 1200 - 1e-6
+
+
+def test_heterogeneous_speed_classes():
+    cfg = EnvConfig(num_slow=3)
+    sim = BatchedCorridorSim(load_network("combined"), 10, 2, config=cfg, seed=0)
+    slow = np.isclose(sim.v_max, 140 * 0.5144444444)
+    assert (slow.sum(-1) == 3).all()
+
+
+def test_bad_arguments_are_rejected():
+    with pytest.raises(ConfigError, match="num_agents"):
+        BatchedCorridorSim(load_network("merge"), 0)
+    sim = BatchedCorridorSim(load_network("merge"), 2)
+    with pytest.raises(ConfigError, match="NaN"):
+        sim.step(np.full((1, 2, 2), np.nan))
+    with pytest.raises(ConfigError, match="spawn"):
+        EnvConfig(spawn="teleport").validate()
+
+
+def test_pair_kernel_matches_numpy_reference():
+    rng = np.random.default_rng(0)
+    E, N = 7, 9
+    p0 = rng.uniform(0, 800, (E, N, 2))
+    p1 = p0 + rng.uniform(-90, 90, (E, N, 2))
+    act = rng.random((E, N)) < 0.8
+    vel = rng.normal(0, 50, (E, N, 2))
+    ms, me, nc, pen = pair_kernel(p0, p1, vel, act, 150.0, 300.0, 1.0)
+    d1 = pairwise_distance(p1, act)
+    seg = segment_min_distance(p0, p1, act)
+    np.testing.assert_allclose(ms, d1.min(-1))
+    np.testing.assert_allclose(me, np.minimum(seg, d1).min(-1))
+    np.testing.assert_array_equal(nc, (np.minimum(seg, d1) < 150.0).sum(-1))
+    delta = p1[:, None] - p1[:, :, None]
+    dv = vel[:, None] - vel[:, :, None]
+    closing = -(delta * dv).sum(-1) > 0
+    expect = np.where(d1 < 300, (1 - d1 / 300) * (1 + closing), 0).sum(-1)
+    np.testing.assert_allclose(pen, expect)
+
+
+def test_exact_check_catches_crossing_between_steps():
+    # two aircraft cross at the origin at mid-step, 90 m/s each: at the sampled steps they
+    # are 127 m... apart on either side; exactly, they collide
+    net = load_network("single")
+    sim = BatchedCorridorSim(net, 2, 1, seed=0, autoreset=False)
+    v = 90.0
+    sim.state[0] = [[-45.0 - 200, 0.0, 0.0, v], [0.0, -45.0 - 200, np.pi / 2, v]]
+    sim._update_cos_sin()
+    sim.v_max[:] = v
+    flags = []
+    for _ in range(4):
+        r = sim.step(np.zeros((1, 2, 2)))
+        flags.append((r.info["los_sampled"][0].copy(), r.info["los_exact"][0].copy(),
+                      r.info["min_dist_exact_m"][0].copy()))
+    sampled_any = np.array([f[0] for f in flags]).any()
+    exact_any = np.array([f[1] for f in flags]).any()
+    assert exact_any and min(f[2].min() for f in flags) < 1e-6
+    assert not sampled_any or exact_any
