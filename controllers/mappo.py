@@ -88,6 +88,7 @@ class TrainConfig:
     seed: int = 1
     total_steps: int = 4_000_000
     torch_threads: int = 1  # 1: on 2 shared cores, 2 intra-op threads spin and run ~50x slower
+    sim_threads: int = 1  # numba threads of the simulator kernels (see set_threads)
     device: str = "auto"  # "auto" (cuda if available), "cpu", "cuda"
     # --- environment (paper Table I single corridor, randomized per episode)
     network: str = "single"
@@ -140,7 +141,7 @@ class TrainConfig:
             raise ConfigError("network must be 'single' (the policy is trained on the single corridor)")
         for name in ("total_steps", "num_agents", "num_envs", "rollout_steps", "update_epochs",
                      "num_minibatches", "hidden", "embed", "attn_heads", "eval_every",
-                     "eval_episodes", "checkpoint_every", "torch_threads"):
+                     "eval_episodes", "checkpoint_every", "torch_threads", "sim_threads"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name}={v!r} must be an integer >= 1")
@@ -375,27 +376,28 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Centralized critic: agent's graph encoding + mean-pooled ego embedding of all
-    aircraft active in the same episode. Inputs are grouped per episode ``(B, N, ...)``."""
+    """Centralized critic (training only): each agent's own embedding, the mean- and
+    max-pooled embeddings of all aircraft active in the same episode (the global
+    state, permutation invariant) and the share of aircraft still active. Inputs are
+    grouped per episode ``(B, N, ...)``; ``neighbors``/``mask`` are accepted for
+    interface symmetry with the actor (the pooled context already covers them)."""
 
     def __init__(self, mc: ModelConfig) -> None:
         super().__init__()
-        self.encoder = GraphEncoder(mc)
         act = ACTIVATIONS[mc.activation]
-        self.head = nn.Sequential(_mlp([self.encoder.out_dim + mc.hidden + 1, mc.hidden], act),
-                                  nn.Linear(mc.hidden, 1))
+        self.ego = _mlp([mc.obs_dim + 2, mc.hidden, mc.hidden], act)
+        self.head = nn.Sequential(_mlp([3 * mc.hidden + 1, mc.hidden], act), nn.Linear(mc.hidden, 1))
         nn.init.orthogonal_(self.head[-1].weight, 1.0)
-        self.embed = mc.hidden
 
     def forward(self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor,
                 active: torch.Tensor) -> torch.Tensor:
-        B, N = vector.shape[:2]
-        z = self.encoder(vector.reshape(B * N, -1), neighbors.reshape(B * N, *neighbors.shape[2:]),
-                         mask.reshape(B * N, -1)).view(B, N, -1)
+        N = vector.shape[1]
+        z = self.ego(_input_features(vector))  # (B, N, H)
         a = active.float().unsqueeze(-1)
         cnt = a.sum(1, keepdim=True)
-        pooled = (z[..., : self.embed] * a).sum(1, keepdim=True) / cnt.clamp(min=1.0)
-        g = torch.cat([z, pooled.expand(B, N, -1), (cnt / N).expand(B, N, 1)], -1)
+        mean = (z * a).sum(1, keepdim=True) / cnt.clamp(min=1.0)
+        mx = torch.where(a > 0, z, torch.full_like(z, -1.0)).amax(1, keepdim=True)  # tanh range
+        g = torch.cat([z, mean.expand_as(z), mx.expand_as(z), (cnt / N).expand(*z.shape[:2], 1)], -1)
         return self.head(g).squeeze(-1)
 
 
@@ -426,6 +428,22 @@ class ValueNorm:
 
 
 # ============================================================================ helpers
+def set_threads(torch_threads: int = 1, sim_threads: int = 1) -> None:
+    """Thread counts for torch and for the simulator's numba kernels.
+
+    On the 2-core machines, numba's OpenMP worker threads keep spinning after each
+    parallel kernel and starve torch: small torch ops then run ~100x slower (measured:
+    tanh on 960x64 from 0.04 ms to 7 ms). One thread each avoids it.
+    """
+    torch.set_num_threads(torch_threads)
+    try:
+        import numba
+
+        numba.set_num_threads(max(1, min(sim_threads, numba.config.NUMBA_NUM_THREADS)))
+    except Exception:  # pragma: no cover - numba missing or threading layer not started
+        pass
+
+
 def select_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -543,7 +561,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     cfg.validate()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(cfg.torch_threads)
+    set_threads(cfg.torch_threads, cfg.sim_threads)
     device = select_device(cfg.device)
     mc = ModelConfig.from_train_config(cfg)
     E, N, T = cfg.num_envs, cfg.num_agents, cfg.rollout_steps

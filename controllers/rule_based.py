@@ -10,13 +10,15 @@ is ``omega = clip(k_psi * wrap(psi_target - theta), +-omega_max)``.
 
 **Speed before turns.** Leaving corridor ``k`` toward the next entry gate ``g`` at
 bearing ``Delta`` off the axis, a circular arc through ``g`` turns by ``2 Delta``.
-Starting the turn ``x`` before the exit, the arc's chord is ``|g - exit| + 2x`` and its
-lateral deviation at the gate ``x^2 / 2R``; allowing ``corner_cut cos(2 Delta) w / 2`` of the width (less for sharper turns)
-gives ``x = sqrt(corner_cut w R)`` and ``2 R sin Delta = |g - exit| + 2 sqrt(corner_cut w R)``,
-a quadratic in ``sqrt(R)``. Flying the arc needs ``v <= omega_max R`` (the ``paper`` profile's 0.075 rad/s makes this bind at
+Starting the turn ``x`` before the exit, the arc's chord is ``|g - exit| + 2x`` and
+its lateral deviation at the gate ``x^2 / 2R``. Allowing ``c w / 2`` of the width,
+``c = corner_cut cos(2 Delta)`` (less for sharper turns), gives ``x = sqrt(c w R)`` and
+``2 R sin Delta = |g - exit| + 2 sqrt(c w R)``, a quadratic in ``sqrt(R)``. Flying the
+arc needs ``v <= omega_max R`` (the ``paper`` profile's 0.075 rad/s makes this bind at
 junctions). With ``D`` metres to the exit gate, the aircraft keeps
-``v <= sqrt(v_turn^2 + 2 eta |a_min| D)`` so it can still brake in time. Before the
-entry gate, the same bound applies to the turn onto the axis.
+``v <= sqrt(v_turn^2 + 2 eta |a_min| D)`` so that it can still brake in time. Before
+the entry gate, the same bound applies to the turn onto the axis. On the last leg the
+goal is a point, so no turn bound applies.
 
 **Car following and merging (gap law).** A neighbour counts as a leader when it flies
 ahead in the same direction, or when it is closer than us to our goal point and heads
@@ -84,8 +86,12 @@ class RuleBasedController:
         sa = s + lookahead
         on_axis = sa <= L
         beyond = np.maximum(sa - L, 0.0)
-        tx = np.where(on_axis, e[..., 0] + np.maximum(sa, 0.0) * u[..., 0], exit_x + beyond * gdir_x)
-        ty = np.where(on_axis, e[..., 1] + np.maximum(sa, 0.0) * u[..., 1], exit_y + beyond * gdir_y)
+        tx = np.where(
+            on_axis, e[..., 0] + np.maximum(sa, 0.0) * u[..., 0], exit_x + beyond * gdir_x
+        )
+        ty = np.where(
+            on_axis, e[..., 1] + np.maximum(sa, 0.0) * u[..., 1], exit_y + beyond * gdir_y
+        )
         past_exit = s > L
         tx = np.where(past_exit, gx, tx)
         ty = np.where(past_exit, gy, ty)
@@ -106,9 +112,11 @@ class RuleBasedController:
         # before the entry gate: the turn onto the axis
         head_err = np.abs(_wrap(th - axis_ang))
         d_gate = np.hypot(rx, ry)
-        need = np.maximum(d_gate, 1.0) / np.maximum(2.0 * np.sin(np.minimum(head_err, np.pi / 2) / 2), 1e-3)
+        need = np.maximum(d_gate, 1.0) / np.maximum(
+            2.0 * np.sin(np.minimum(head_err, np.pi / 2) / 2), 1e-3
+        )
         v_entry = p.turn_margin * dyn.omega_max_radps * need
-        v_des = np.where(s < 0.0, np.minimum(v_des, np.sqrt(v_entry**2 + brake * 0.0)), v_des)
+        v_des = np.where(s < 0.0, np.minimum(v_des, v_entry), v_des)
 
         # gap law on leaders (same direction ahead, or closer to our goal and heading there)
         v_des = np.minimum(v_des, self._gap_speed(obs, v))

@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Decentralized air-traffic management of AAM corridor networks.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, module in SUBCOMMANDS.items():
+    for _name, module in SUBCOMMANDS.items():
         try:
             mod = import_module(module)
         except ModuleNotFoundError as exc:

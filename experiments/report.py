@@ -58,6 +58,7 @@ EXTRAS = (("intervention_exact_pct", "I% exact", 2), ("min_separation_km", "min 
 ROUTE_COLS = (("shortest_km", "shortest (km)", 2), ("actual_km", "actual (km)", 2),
               ("speed_kt", "speed (kt)", 1))
 FILTER_ORDER = ("none", "cbf")
+SCENARIO_ORDER = ("single", "merge", "double_merge", "split_merge", "combined")
 
 
 def find_summaries(root: Path) -> list[tuple[Path, dict[str, Any]]]:
@@ -98,7 +99,14 @@ def group_runs(items: Sequence[tuple[Path, dict[str, Any]]]) -> list[dict[str, A
         g["paths"][s["filter"]] = path
     for g in groups.values():
         g["filters"] = [f for f in FILTER_ORDER if f in g["runs"]]
-    return list(groups.values())
+
+    def order(g: dict[str, Any]) -> tuple:
+        s = g["first"]
+        name = scenario_name(s)
+        rank = SCENARIO_ORDER.index(name) if name in SCENARIO_ORDER else len(SCENARIO_ORDER)
+        return (rank, name, any((s.get("num_slow") or {}).values()), g["title"])
+
+    return sorted(groups.values(), key=order)
 
 
 def _fmt(st: dict[str, Any] | None, digits: int, tex: bool = False) -> str:

@@ -37,14 +37,25 @@ def run(args: argparse.Namespace) -> int:
     cfg.validate()
     rec, _ = run_episode(network, Stack(RuleBasedController(dyn)), args.agents, cfg, seed=args.seed)
     m = episode_metrics(rec)
-    out = {"scenario": network.name, "agents": args.agents, "controller": args.controller,
-           "dynamics": args.dynamics, "spawn": args.spawn, "seed": args.seed, **m}
+    out = {
+        "scenario": network.name,
+        "agents": args.agents,
+        "controller": args.controller,
+        "dynamics": args.dynamics,
+        "spawn": args.spawn,
+        "seed": args.seed,
+        **m,
+    }
     if args.json:
         print(json.dumps(out, indent=2))
     else:
-        print(f"{network.name}: {args.agents} aircraft, {args.controller} controller, "
-              f"{args.dynamics} dynamics, {args.spawn} spawn, seed {args.seed}")
-        print(f"  C% {m['conformance_pct']:.1f}  S% {m['completion_pct']:.1f}  "
-              f"avg speed {m['avg_speed_kt']:.1f} kt  I% {m['intervention_pct']:.2f} "
-              f"(exact {m['intervention_exact_pct']:.2f})  min sep {m['min_separation_km']:.3f} km")
+        print(
+            f"{network.name}: {args.agents} aircraft, {args.controller} controller, "
+            f"{args.dynamics} dynamics, {args.spawn} spawn, seed {args.seed}"
+        )
+        print(
+            f"  C% {m['conformance_pct']:.1f}  S% {m['completion_pct']:.1f}  "
+            f"avg speed {m['avg_speed_kt']:.1f} kt  I% {m['intervention_pct']:.2f} "
+            f"(exact {m['intervention_exact_pct']:.2f})  min sep {m['min_separation_km']:.3f} km"
+        )
     return 0

@@ -13,7 +13,6 @@ from layered_atm.stack import Stack
 from layered_atm.validation import ConfigError
 
 
-
 def load_policy(name_or_path: str = "default"):  # noqa: ANN201 - returns controllers.policy.MARLPolicy
     """Load the shipped learned policy (``"default"``) or any checkpoint file by path."""
     from controllers.policy import load_policy as _load

@@ -100,8 +100,11 @@ class SingleCorridorRandomization:
         p = "single."
         for name in ("length_km_min", "spawn_gap_km_min", "first_gap_km"):
             require_positive(p + name, getattr(self, name))
-        pairs = [("length_km_min", "length_km_max"), ("spawn_gap_km_min", "spawn_gap_km_max"),
-                 ("initial_speed_kt_min", "initial_speed_kt_max")]
+        pairs = [
+            ("length_km_min", "length_km_max"),
+            ("spawn_gap_km_min", "spawn_gap_km_max"),
+            ("initial_speed_kt_min", "initial_speed_kt_max"),
+        ]
         for lo, hi in pairs:
             if require_finite(p + hi, getattr(self, hi)) < getattr(self, lo):
                 raise ConfigError(f"{p}{hi} must be >= {p}{lo}")
@@ -143,15 +146,17 @@ class EnvConfig:
             raise ConfigError("episode_s must be at least one time step (dynamics.dt_s)")
         require_choice("spawn", self.spawn, SPAWN_MODES)
         require_positive("metering_interval_s", self.metering_interval_s, allow_zero=True)
-        require_range("spawn_speed_kt", self.spawn_speed_kt, self.dynamics.v_min_kt,
-                      self.dynamics.v_max_kt)
+        require_range(
+            "spawn_speed_kt", self.spawn_speed_kt, self.dynamics.v_min_kt, self.dynamics.v_max_kt
+        )
         require_positive("approach_km", self.approach_km)
         require_positive("queue_gap_km", self.queue_gap_km)
         require_choice("route_assignment", self.route_assignment, ROUTE_ASSIGNMENTS)
         if not isinstance(self.num_slow, int) or self.num_slow < 0:
             raise ConfigError(f"num_slow={self.num_slow!r} must be an integer >= 0")
-        require_range("slow_v_max_kt", self.slow_v_max_kt, self.dynamics.v_min_kt,
-                      self.dynamics.v_max_kt)
+        require_range(
+            "slow_v_max_kt", self.slow_v_max_kt, self.dynamics.v_min_kt, self.dynamics.v_max_kt
+        )
         if not isinstance(self.max_neighbors, int) or self.max_neighbors < 2:
             raise ConfigError(f"max_neighbors={self.max_neighbors!r} must be an integer >= 2")
         require_positive("sensing_radius_km", self.sensing_radius_km)
@@ -181,7 +186,9 @@ class EnvConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ConfigError(f"unknown EnvConfig fields {sorted(unknown)}; allowed {sorted(known)}")
+            raise ConfigError(
+                f"unknown EnvConfig fields {sorted(unknown)}; allowed {sorted(known)}"
+            )
         cfg = cls(dynamics=dyn, single=single, **data)
         cfg.validate()
         return cfg

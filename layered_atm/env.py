@@ -44,8 +44,9 @@ class CorridorEnv(ParallelEnv):
         self.config = config or EnvConfig()
         self.render_mode = render_mode
         self._seed = seed
-        self.sim = BatchedCorridorSim(self.network, num_agents, 1, config=self.config, seed=seed,
-                                      autoreset=False)
+        self.sim = BatchedCorridorSim(
+            self.network, num_agents, 1, config=self.config, seed=seed, autoreset=False
+        )
         self.possible_agents = [f"aircraft_{i}" for i in range(num_agents)]
         self.agents: list[str] = []
         self._obs: Observation | None = None
@@ -56,17 +57,19 @@ class CorridorEnv(ParallelEnv):
             dtype=np.float32,
         )
         k = self.config.max_neighbors
-        self._observation_space = gymnasium.spaces.Dict({
-            "vector": gymnasium.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32),
-            "neighbors": gymnasium.spaces.Box(-np.inf, np.inf, (k, NEIGHBOR_DIM), np.float32),
-            "neighbor_mask": gymnasium.spaces.MultiBinary(k),
-        })
+        self._observation_space = gymnasium.spaces.Dict(
+            {
+                "vector": gymnasium.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32),
+                "neighbors": gymnasium.spaces.Box(-np.inf, np.inf, (k, NEIGHBOR_DIM), np.float32),
+                "neighbor_mask": gymnasium.spaces.MultiBinary(k),
+            }
+        )
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - one space object per agent, as the API asks
+    @functools.cache  # noqa: B019 - one space object per agent, as the API asks
     def observation_space(self, agent: str) -> gymnasium.spaces.Dict:
         return self._observation_space
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
         return self._action_space
 
@@ -99,7 +102,9 @@ class CorridorEnv(ParallelEnv):
         for name, act in actions.items():
             arr = np.asarray(act, dtype=np.float64)
             if arr.shape != (2,):
-                raise ConfigError(f"action of {name} has shape {arr.shape}; expected (2,) = (omega, a)")
+                raise ConfigError(
+                    f"action of {name} has shape {arr.shape}; expected (2,) = (omega, a)"
+                )
             a[0, self.possible_agents.index(name)] = arr
         res = self.sim.step(a)
         self._obs = res.obs

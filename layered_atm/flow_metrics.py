@@ -83,8 +83,9 @@ def nmac_count(rec: EpisodeRecord, nmac_km: float = DEFAULT_NMAC_KM) -> int:
     return int((close & ~prev).sum())
 
 
-def _time_to_cover(dist_m: np.ndarray, v0: np.ndarray, v_max: np.ndarray,
-                   a_max: float | None) -> np.ndarray:
+def _time_to_cover(
+    dist_m: np.ndarray, v0: np.ndarray, v_max: np.ndarray, a_max: float | None
+) -> np.ndarray:
     """Fastest time to fly ``dist_m`` starting at ``v0`` with acceleration ``a_max`` up to
     ``v_max`` (constant ``v_max`` when ``a_max`` is None)."""
     dist_m = np.maximum(np.asarray(dist_m, dtype=float), 0.0)
@@ -92,15 +93,16 @@ def _time_to_cover(dist_m: np.ndarray, v0: np.ndarray, v_max: np.ndarray,
     if a_max is None or a_max <= 0:
         return dist_m / v_max
     v0 = np.minimum(np.asarray(v0, dtype=float), v_max)
-    d_acc = (v_max ** 2 - v0 ** 2) / (2.0 * a_max)
+    d_acc = (v_max**2 - v0**2) / (2.0 * a_max)
     t_acc = (v_max - v0) / a_max
     # distance shorter than the acceleration run: v0 t + a t^2 / 2 = d
-    t_short = (-v0 + np.sqrt(v0 ** 2 + 2.0 * a_max * dist_m)) / a_max
+    t_short = (-v0 + np.sqrt(v0**2 + 2.0 * a_max * dist_m)) / a_max
     return np.where(dist_m >= d_acc, t_acc + (dist_m - d_acc) / v_max, t_short)
 
 
-def free_flow_path_m(network: Network, route_id: np.ndarray, spawn_pos_m: np.ndarray,
-                     goal_threshold_km: float) -> np.ndarray:
+def free_flow_path_m(
+    network: Network, route_id: np.ndarray, spawn_pos_m: np.ndarray, goal_threshold_km: float
+) -> np.ndarray:
     """Shortest path (m) per aircraft: spawn -> first entry gate -> route -> final goal
     (up to ``goal_threshold_km`` before it). NaN for the randomized ``single`` network."""
     route_id = np.asarray(route_id)
@@ -154,9 +156,12 @@ def upper_bound_exit_times_s(rec: EpisodeRecord, free_flow_s: np.ndarray) -> np.
     return rec.spawn_step[ok] * rec.dt_s + free_flow_s[ok]
 
 
-def throughput_curves(rec: EpisodeRecord, free_flow_at_vmax_s: np.ndarray,
-                      window_s: float = 60.0, t_end_s: float | None = None
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def throughput_curves(
+    rec: EpisodeRecord,
+    free_flow_at_vmax_s: np.ndarray,
+    window_s: float = 60.0,
+    t_end_s: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``t (s)``, actual and upper-bound exits per minute (``window_s`` sliding window)."""
     ub = upper_bound_exit_times_s(rec, free_flow_at_vmax_s)
     ex = exit_times_s(rec)
@@ -168,14 +173,16 @@ def throughput_curves(rec: EpisodeRecord, free_flow_at_vmax_s: np.ndarray,
     return t, throughput_per_min(ex, t, window_s), throughput_per_min(ub, t, window_s)
 
 
-def _gate_crossing(pos0: np.ndarray, pos1: np.ndarray, origin: np.ndarray, axis: np.ndarray,
-                   offset: float) -> np.ndarray:
+def _gate_crossing(
+    pos0: np.ndarray, pos1: np.ndarray, origin: np.ndarray, axis: np.ndarray, offset: float
+) -> np.ndarray:
     """Fraction in [0, 1] of the step at which the along-axis coordinate reaches ``offset``."""
     s0 = (pos0 - origin) @ axis - offset
     s1 = (pos1 - origin) @ axis - offset
     den = s1 - s0
-    return np.clip(np.where(np.abs(den) > 1e-9, -s0 / np.where(np.abs(den) > 1e-9, den, 1.0), 0.0),
-                   0.0, 1.0)
+    return np.clip(
+        np.where(np.abs(den) > 1e-9, -s0 / np.where(np.abs(den) > 1e-9, den, 1.0), 0.0), 0.0, 1.0
+    )
 
 
 def route_stretch(network: Network, rec: EpisodeRecord) -> dict[str, np.ndarray]:
@@ -215,7 +222,7 @@ def route_stretch(network: Network, rec: EpisodeRecord) -> dict[str, np.ndarray]
             d = (f1 - f0) * seg[k0, n]
             t = (f1 - f0) * rec.dt_s
         else:
-            d = (1 - f0) * seg[k0, n] + seg[k0 + 1:k1, n].sum() + f1 * seg[k1, n]
+            d = (1 - f0) * seg[k0, n] + seg[k0 + 1 : k1, n].sum() + f1 * seg[k1, n]
             t = ((1 - f0) + (k1 - k0 - 1) + f1) * rec.dt_s
         dist[n], time[n] = d, t
     return {"distance_m": dist, "time_s": time}
@@ -233,15 +240,17 @@ def route_statistics(network: Network, rec: EpisodeRecord) -> list[dict[str, flo
         ok = on & fin & np.isfinite(st["distance_m"]) & (st["time_s"] > 0)
         d = st["distance_m"][ok]
         t = st["time_s"][ok]
-        rows.append({
-            "route": name,
-            "route_index": k,
-            "aircraft": int(on.sum()),
-            "finished": int((on & fin).sum()),
-            "shortest_km": network.route_length_km(k),
-            "actual_km": float(d.mean() / KM_TO_M) if d.size else float("nan"),
-            "speed_kt": float(np.mean(d / t) * MPS_TO_KT) if d.size else float("nan"),
-        })
+        rows.append(
+            {
+                "route": name,
+                "route_index": k,
+                "aircraft": int(on.sum()),
+                "finished": int((on & fin).sum()),
+                "shortest_km": network.route_length_km(k),
+                "actual_km": float(d.mean() / KM_TO_M) if d.size else float("nan"),
+                "speed_kt": float(np.mean(d / t) * MPS_TO_KT) if d.size else float("nan"),
+            }
+        )
     return rows
 
 
@@ -259,8 +268,9 @@ def flow_metrics(
     """Per-episode flow extras (see module docstring); NaN where undefined."""
     v0 = spawn_speed_kt * KT_TO_MPS
     ff = free_flow_time_s(network, rec, goal_threshold_km, None, v0, a_max_mps2)
-    ff_bound = free_flow_time_s(network, rec, goal_threshold_km, bound_v_max_kt * KT_TO_MPS,
-                                v0, a_max_mps2)
+    ff_bound = free_flow_time_s(
+        network, rec, goal_threshold_km, bound_v_max_kt * KT_TO_MPS, v0, a_max_mps2
+    )
     tt = travel_time_s(rec)
     fin = np.isfinite(tt) & np.isfinite(ff)
     out = {
@@ -277,4 +287,3 @@ def flow_metrics(
         out["throughput_peak_per_min"] = float("nan")
         out["throughput_bound_peak_per_min"] = float("nan")
     return out
-

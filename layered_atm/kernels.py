@@ -24,9 +24,33 @@ import math
 import numpy as np
 from numba import njit, prange
 
+PARALLEL_MIN_AIRCRAFT = 4096
+"""Batches with fewer aircraft (E x N) than this run the kernels on one thread: the
+thread pool's start-up costs more than it saves there."""
+
+
+def _threads_for(num_aircraft: int) -> None:
+    import numba
+
+    want = numba.config.NUMBA_NUM_THREADS if num_aircraft >= PARALLEL_MIN_AIRCRAFT else 1
+    if numba.get_num_threads() != want:
+        numba.set_num_threads(want)
+
+
+def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):
+    """See the module docstring; returns ``min_sampled, min_exact, n_collide, sep_penalty``."""
+    _threads_for(act.size)
+    return _pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain)
+
+
+def neighbor_kernel(kin, heading, act, K, radius, fill, scale):
+    """See the module docstring; returns ``features (E, N, K, 5) float32, mask, index``."""
+    _threads_for(act.size)
+    return _neighbor_kernel(kin, heading, act, K, radius, fill, scale)
+
 
 @njit(cache=True, parallel=True)
-def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no cover - compiled
+def _pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no cover - compiled
     E, N = act.shape
     min_s = np.full((E, N), np.inf)
     min_e = np.full((E, N), np.inf)
@@ -76,7 +100,7 @@ def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no 
 
 
 @njit(cache=True, parallel=True)
-def neighbor_kernel(kin, heading, act, K, radius, fill, scale):  # pragma: no cover - compiled
+def _neighbor_kernel(kin, heading, act, K, radius, fill, scale):  # pragma: no cover - compiled
     E, N = act.shape
     feat = np.empty((E, N, K, 5), dtype=np.float32)
     mask = np.zeros((E, N, K), dtype=np.bool_)

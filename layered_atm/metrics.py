@@ -54,7 +54,10 @@ def summarize_counters(
     flown = spawned & (active > 0)
     p2 = counters["phase2_steps"]
     conf = np.where(p2 > 0, 100.0 * counters["inside_steps"] / np.maximum(p2, 1), np.nan)
-    speed = np.where(flown, counters["distance_m"] / np.maximum(active * dt_s, 1e-9), np.nan) * MPS_TO_KT
+    speed = (
+        np.where(flown, counters["distance_m"] / np.maximum(active * dt_s, 1e-9), np.nan)
+        * MPS_TO_KT
+    )
     i_s = np.where(flown, 100.0 * counters["los_sampled_steps"] / np.maximum(active, 1), np.nan)
     i_e = np.where(flown, 100.0 * counters["los_exact_steps"] / np.maximum(active, 1), np.nan)
     out = {
@@ -137,7 +140,11 @@ def completion_pct(finish_step: np.ndarray) -> float:
 def average_speed_kt(distance_m: np.ndarray, active_steps: np.ndarray, dt_s: float) -> float:
     """Mean over aircraft of distance flown / time in the air, in knots."""
     ok = active_steps > 0
-    return float(np.mean(distance_m[ok] / (active_steps[ok] * dt_s)) * MPS_TO_KT) if ok.any() else float("nan")
+    return (
+        float(np.mean(distance_m[ok] / (active_steps[ok] * dt_s)) * MPS_TO_KT)
+        if ok.any()
+        else float("nan")
+    )
 
 
 def intervention_pct(los: np.ndarray, active: np.ndarray) -> float:
@@ -148,7 +155,9 @@ def intervention_pct(los: np.ndarray, active: np.ndarray) -> float:
     return float(np.mean(100.0 * k[ok] / n[ok])) if ok.any() else float("nan")
 
 
-def throughput_per_min(exit_times_s: np.ndarray, t_grid_s: np.ndarray, window_s: float = 60.0) -> np.ndarray:
+def throughput_per_min(
+    exit_times_s: np.ndarray, t_grid_s: np.ndarray, window_s: float = 60.0
+) -> np.ndarray:
     """Exits per minute in a sliding window ending at each time of ``t_grid_s``."""
     t = np.sort(np.asarray(exit_times_s, dtype=float))
     hi = np.searchsorted(t, t_grid_s, side="right")
@@ -159,8 +168,12 @@ def throughput_per_min(exit_times_s: np.ndarray, t_grid_s: np.ndarray, window_s:
 def episode_metrics(rec: EpisodeRecord) -> dict[str, float]:
     """All per-episode metrics of one record (paper metrics plus extras)."""
     c = rec.counters()
-    s = summarize_counters({k: v[None] for k, v in c.items()}, (rec.finish_step >= 0)[None],
-                           (rec.spawn_step >= 0)[None], rec.dt_s)
+    s = summarize_counters(
+        {k: v[None] for k, v in c.items()},
+        (rec.finish_step >= 0)[None],
+        (rec.spawn_step >= 0)[None],
+        rec.dt_s,
+    )
     out = {k: float(v[0]) for k, v in s.items()}
     md = np.where(rec.active, rec.min_dist_exact_m, np.inf)
     out["min_separation_km"] = float(md.min() / 1000.0) if np.isfinite(md).any() else float("nan")

@@ -68,7 +68,9 @@ class Network:
     def __post_init__(self) -> None:
         self._index.update({c.id: i for i, c in enumerate(self.corridors)})
         if not self.route_names:
-            object.__setattr__(self, "route_names", tuple(f"R{i + 1}" for i in range(len(self.routes))))
+            object.__setattr__(
+                self, "route_names", tuple(f"R{i + 1}" for i in range(len(self.routes)))
+            )
 
     def corridor(self, corridor_id: str) -> Corridor:
         try:
@@ -101,8 +103,10 @@ class Network:
         ids = self.routes[route] if isinstance(route, int) else tuple(route)
         c = self.corridor(ids[-1])
         h = c.heading_rad
-        return (c.exit_km[0] + self.goal_offset_km * math.cos(h),
-                c.exit_km[1] + self.goal_offset_km * math.sin(h))
+        return (
+            c.exit_km[0] + self.goal_offset_km * math.cos(h),
+            c.exit_km[1] + self.goal_offset_km * math.sin(h),
+        )
 
 
 def _number(value: Any, where: str) -> float:
@@ -122,11 +126,15 @@ def _point(value: Any, where: str) -> tuple[float, float]:
 def network_from_dict(data: Any, source: str = "<dict>") -> Network:
     """Build and validate a :class:`Network` from parsed YAML; errors name the field."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: a network file must be a mapping with keys name, corridors, routes")
+        raise ConfigError(
+            f"{source}: a network file must be a mapping with keys name, corridors, routes"
+        )
     allowed = {"name", "corridors", "routes", "goal_offset_km", "randomized", "description"}
     unknown = set(data) - allowed
     if unknown:
-        raise ConfigError(f"{source}: unknown keys {sorted(unknown)}; allowed keys {sorted(allowed)}")
+        raise ConfigError(
+            f"{source}: unknown keys {sorted(unknown)}; allowed keys {sorted(allowed)}"
+        )
     name = data.get("name")
     if not isinstance(name, str) or not name:
         raise ConfigError(f"{source}: 'name' must be a non-empty string")
@@ -141,7 +149,9 @@ def network_from_dict(data: Any, source: str = "<dict>") -> Network:
             raise ConfigError(f"{where} must be a mapping with keys id, entry, exit[, width_km]")
         extra = set(rc) - {"id", "entry", "exit", "width_km"}
         if extra:
-            raise ConfigError(f"{where}: unknown keys {sorted(extra)}; allowed id, entry, exit, width_km")
+            raise ConfigError(
+                f"{where}: unknown keys {sorted(extra)}; allowed id, entry, exit, width_km"
+            )
         if "id" not in rc or rc["id"] is None or str(rc["id"]) == "":
             raise ConfigError(f"{where}.id is missing")
         cid = str(rc["id"])

@@ -96,8 +96,9 @@ def build_observation(
     kin = np.stack([x, y, v * c, v * s], axis=-1)  # (E, N, 4) position and velocity
     far = sensing_radius_m
     fill = np.array([-far, 0.0, 0.0, 0.0, far])
-    neighbors, mask, order = neighbor_kernel(kin, th, active, max_neighbors, far, fill,
-                                             _FEATURE_SCALE)
+    neighbors, mask, order = neighbor_kernel(
+        kin, th, active, max_neighbors, far, fill, _FEATURE_SCALE
+    )
     n1, n2 = neighbors[..., 0, :], neighbors[..., 1, :]
     # closing rate / V_REF = -(r . v_rel) / |r| with r in km and v_rel in V_REF units
     closing = -(n1[..., 0] * n1[..., 2] + n1[..., 1] * n1[..., 3]) / np.maximum(n1[..., 4], 1e-9)

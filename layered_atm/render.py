@@ -27,10 +27,26 @@ def render_frame(network: Network, sim, env_index: int = 0, size_px: int = 480) 
     st = sim.state[e]
     act = sim.active[e]
     if act.any():
-        sc = ax.scatter(st[act, 0] * M_TO_KM, st[act, 1] * M_TO_KM, c=st[act, 3] * MPS_TO_KT,
-                        cmap="viridis_r", vmin=60, vmax=175, s=14, zorder=3)
-        ax.quiver(st[act, 0] * M_TO_KM, st[act, 1] * M_TO_KM, np.cos(st[act, 2]), np.sin(st[act, 2]),
-                  angles="xy", scale=30, width=0.004, zorder=3)
+        sc = ax.scatter(
+            st[act, 0] * M_TO_KM,
+            st[act, 1] * M_TO_KM,
+            c=st[act, 3] * MPS_TO_KT,
+            cmap="viridis_r",
+            vmin=60,
+            vmax=175,
+            s=14,
+            zorder=3,
+        )
+        ax.quiver(
+            st[act, 0] * M_TO_KM,
+            st[act, 1] * M_TO_KM,
+            np.cos(st[act, 2]),
+            np.sin(st[act, 2]),
+            angles="xy",
+            scale=30,
+            width=0.004,
+            zorder=3,
+        )
         fig.colorbar(sc, ax=ax, label="speed (kt)", fraction=0.046)
     ax.set_aspect("equal")
     ax.set_xlabel("x (km)")

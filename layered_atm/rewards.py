@@ -29,8 +29,17 @@ import numpy as np
 from layered_atm.corridor_frame import IN, POST, PRE, CorridorFrame, PhaseEvents
 from layered_atm.observations import V_REF_MPS
 
-TERMS = ("approach", "progress", "alignment", "boundary", "phase_bonus", "phase_penalty",
-         "goal", "separation", "collision")
+TERMS = (
+    "approach",
+    "progress",
+    "alignment",
+    "boundary",
+    "phase_bonus",
+    "phase_penalty",
+    "goal",
+    "separation",
+    "collision",
+)
 
 
 @dataclass(frozen=True)
@@ -86,15 +95,24 @@ class CurriculumSchedule:
     def weights_at(self, progress: float) -> RewardWeights:
         rs = _ramp(progress, self.separation_window)
         rc = _ramp(progress, self.collision_window)
-        sep = self.final.separation * (self.separation_start_scale + (1 - self.separation_start_scale) * rs)
-        col = self.final.collision * (self.collision_start_scale + (1 - self.collision_start_scale) * rc)
+        sep = self.final.separation * (
+            self.separation_start_scale + (1 - self.separation_start_scale) * rs
+        )
+        col = self.final.collision * (
+            self.collision_start_scale + (1 - self.collision_start_scale) * rc
+        )
         return dataclasses.replace(self.final, separation=sep, collision=col)
 
     @classmethod
     def constant(cls, weights: RewardWeights | None = None) -> CurriculumSchedule:
         """No curriculum: final weights from the start (for ablations)."""
-        return cls(final=weights or RewardWeights(), separation_window=(0.0, 0.0),
-                   separation_start_scale=1.0, collision_window=(0.0, 0.0), collision_start_scale=1.0)
+        return cls(
+            final=weights or RewardWeights(),
+            separation_window=(0.0, 0.0),
+            separation_start_scale=1.0,
+            collision_window=(0.0, 0.0),
+            collision_start_scale=1.0,
+        )
 
 
 def reward_terms(
@@ -126,7 +144,9 @@ def reward_terms(
 
     approach = np.where(phase == PRE, toward(entry[..., 0], entry[..., 1]), 0.0)
     along = (vx * axis[..., 0] + vy * axis[..., 1]) / V_REF_MPS
-    progress = np.where(phase == IN, along, np.where(phase == POST, toward(goal[..., 0], goal[..., 1]), 0.0))
+    progress = np.where(
+        phase == IN, along, np.where(phase == POST, toward(goal[..., 0], goal[..., 1]), 0.0)
+    )
     cos_rel = c * axis[..., 0] + s * axis[..., 1]
     lateral = np.minimum((2.0 * frame.d_center / width) ** 2, 1.0)
     alignment = np.where(phase == IN, cos_rel - 1.0 - lateral, 0.0)

@@ -67,11 +67,15 @@ def run_episode(
         cmd = stack.act(obs)
         res = sim.step(cmd)
         info = res.info
-        flog.add(stack.last_filter_info and {k: np.asarray(v)[0] for k, v in
-                                             stack.last_filter_info.items()
-                                             if k in ("intervened", "infeasible",
-                                                      "delta_omega", "delta_a")},
-                 info["active"][0])
+        flog.add(
+            stack.last_filter_info
+            and {
+                k: np.asarray(v)[0]
+                for k, v in stack.last_filter_info.items()
+                if k in ("intervened", "infeasible", "delta_omega", "delta_a")
+            },
+            info["active"][0],
+        )
         for k in keys:
             buf[k].append(np.asarray(info[k][0]))
         pos.append(sim.state[0, :, :2].copy())
@@ -84,13 +88,19 @@ def run_episode(
     rlen = np.array([network.route_length_km(routes[r]) for r in sim.route_id[0]]) * KM_TO_M
     rec = EpisodeRecord(
         dt_s=cfg.dynamics.dt_s,
-        pos=np.array(pos), speed=np.array(speed),
-        active=np.array(buf["active"]), phase=np.array(buf["phase"]),
-        inside=np.array(buf["inside"]), leg=np.array(buf["leg"]),
-        los_sampled=np.array(buf["los_sampled"]), los_exact=np.array(buf["los_exact"]),
+        pos=np.array(pos),
+        speed=np.array(speed),
+        active=np.array(buf["active"]),
+        phase=np.array(buf["phase"]),
+        inside=np.array(buf["inside"]),
+        leg=np.array(buf["leg"]),
+        los_sampled=np.array(buf["los_sampled"]),
+        los_exact=np.array(buf["los_exact"]),
         min_dist_exact_m=np.array(mind),
-        spawn_step=sim.spawn_step[0].copy(), finish_step=sim.finish_step[0].copy(),
-        route_id=sim.route_id[0].copy(), v_max_mps=sim.v_max[0].copy(),
+        spawn_step=sim.spawn_step[0].copy(),
+        finish_step=sim.finish_step[0].copy(),
+        route_id=sim.route_id[0].copy(),
+        v_max_mps=sim.v_max[0].copy(),
         route_length_m=rlen if not network.randomized else np.full(N, np.nan),
         spawn_pos=spawn_pos,
     )

@@ -28,9 +28,7 @@ def pairwise_distance(pos: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.where(pair_ok, dist, np.inf)
 
 
-def segment_min_distance(
-    pos0: np.ndarray, pos1: np.ndarray, valid: np.ndarray
-) -> np.ndarray:
+def segment_min_distance(pos0: np.ndarray, pos1: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Exact minimum pairwise distance ``(E, N, N)`` during a step in which each aircraft
     moves on the straight segment ``pos0 -> pos1``; ``inf`` for invalid pairs."""
     r0 = pairwise_delta(pos0)

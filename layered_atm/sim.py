@@ -42,8 +42,14 @@ from layered_atm.rewards import (
 from layered_atm.traffic import EpisodePlan, plan_network
 from layered_atm.validation import ConfigError
 
-COUNTERS = ("active_steps", "phase2_steps", "inside_steps", "los_sampled_steps",
-            "los_exact_steps", "distance_m")
+COUNTERS = (
+    "active_steps",
+    "phase2_steps",
+    "inside_steps",
+    "los_sampled_steps",
+    "los_exact_steps",
+    "distance_m",
+)
 
 
 @dataclass
@@ -158,8 +164,9 @@ class BatchedCorridorSim:
             self.rng = np.random.default_rng(seed)
         if route_ids is not None:
             self.route_ids = np.asarray(route_ids)
-        plan = plan_network(self.network, self.num_envs, self.num_agents, self.config, self.rng,
-                            self.route_ids)
+        plan = plan_network(
+            self.network, self.num_envs, self.num_agents, self.config, self.rng, self.route_ids
+        )
         if not self._allocated:
             self._allocate(plan)
         self._load_plan(np.arange(self.num_envs), plan)
@@ -170,8 +177,9 @@ class BatchedCorridorSim:
         return self._observe(frame, geom)
 
     def _reset_envs(self, envs: np.ndarray) -> None:
-        plan = plan_network(self.network, len(envs), self.num_agents, self.config, self.rng,
-                            self.route_ids)
+        plan = plan_network(
+            self.network, len(envs), self.num_agents, self.config, self.rng, self.route_ids
+        )
         self._load_plan(envs, plan)
 
     # ------------------------------------------------------------------ helpers
@@ -185,8 +193,11 @@ class BatchedCorridorSim:
         e = self._eidx
         cidx = self.route[e, self._nidx, self.leg]
         self.geom = (
-            self.c_entry[e, cidx], self.c_axis[e, cidx], self.c_length[e, cidx],
-            self.c_width[e, cidx], self.leg_goal[e, self._nidx, self.leg],
+            self.c_entry[e, cidx],
+            self.c_axis[e, cidx],
+            self.c_length[e, cidx],
+            self.c_width[e, cidx],
+            self.leg_goal[e, self._nidx, self.leg],
             self.leg >= self.route_len - 1,
         )
 
@@ -201,8 +212,19 @@ class BatchedCorridorSim:
     def _observe(self, frame, geom) -> Observation:
         entry, axis, length, width, goal, last = geom
         return build_observation(
-            self.state, self._cos_sin, self.active, self.v_max, entry, axis, length, width, goal, last, frame,
-            self.config.max_neighbors, self.config.sensing_radius_km * 1000.0,
+            self.state,
+            self._cos_sin,
+            self.active,
+            self.v_max,
+            entry,
+            axis,
+            length,
+            width,
+            goal,
+            last,
+            frame,
+            self.config.max_neighbors,
+            self.config.sensing_radius_km * 1000.0,
         )
 
     def _spawn(self) -> np.ndarray:
@@ -250,8 +272,13 @@ class BatchedCorridorSim:
         c, s = self._cos_sin
         vel = np.stack([self.state[..., 3] * c, self.state[..., 3] * s], axis=-1)
         min_sampled, min_exact, n_collide, sep_severity = pair_kernel(
-            pos0, self.state[..., :2], vel, act, cfg.separation_m,
-            self.reward_config.separation_radius_km * 1000.0, self.reward_config.closing_gain,
+            pos0,
+            self.state[..., :2],
+            vel,
+            act,
+            cfg.separation_m,
+            self.reward_config.separation_radius_km * 1000.0,
+            self.reward_config.closing_gain,
         )
         sep = cfg.separation_m
         los_sampled = act & (min_sampled < sep)
@@ -275,8 +302,20 @@ class BatchedCorridorSim:
         gd = np.hypot(self.state[..., 0] - goal[..., 0], self.state[..., 1] - goal[..., 1])
         reached = act & last & (frame.phase == POST) & (gd <= cfg.goal_threshold_km * 1000.0)
 
-        terms = reward_terms(self.state, self._cos_sin, act, geom[0], geom[1], geom[3], goal, frame, events,
-                             reached, sep_severity, n_collide)
+        terms = reward_terms(
+            self.state,
+            self._cos_sin,
+            act,
+            geom[0],
+            geom[1],
+            geom[3],
+            goal,
+            frame,
+            events,
+            reached,
+            sep_severity,
+            n_collide,
+        )
         reward = combine(terms, self.weights)
         self.episode_return += reward
 
@@ -331,6 +370,9 @@ class BatchedCorridorSim:
 
         c = {k: v[envs] for k, v in self.counters.items()}
         return summarize_counters(
-            c, self.done[envs], self.spawned[envs], self.config.dynamics.dt_s,
+            c,
+            self.done[envs],
+            self.spawned[envs],
+            self.config.dynamics.dt_s,
             episode_return=self.episode_return[envs],
         )

@@ -34,18 +34,18 @@ from layered_atm.validation import ConfigError
 class EpisodePlan:
     """Arrays with a leading episode axis ``M``; ``C`` corridors, ``R`` max route length."""
 
-    entry: np.ndarray        # (M, C, 2) m
-    axis: np.ndarray         # (M, C, 2) unit vectors
-    length: np.ndarray       # (M, C) m
-    width: np.ndarray        # (M, C) m
-    route: np.ndarray        # (M, N, R) corridor indices (padded with the last)
-    route_len: np.ndarray    # (M, N) number of legs
-    route_id: np.ndarray     # (M, N) index into network.routes
-    leg_goal: np.ndarray     # (M, N, R, 2) m, goal observed on each leg
+    entry: np.ndarray  # (M, C, 2) m
+    axis: np.ndarray  # (M, C, 2) unit vectors
+    length: np.ndarray  # (M, C) m
+    width: np.ndarray  # (M, C) m
+    route: np.ndarray  # (M, N, R) corridor indices (padded with the last)
+    route_len: np.ndarray  # (M, N) number of legs
+    route_id: np.ndarray  # (M, N) index into network.routes
+    leg_goal: np.ndarray  # (M, N, R, 2) m, goal observed on each leg
     spawn_state: np.ndarray  # (M, N, 4)
-    spawn_time: np.ndarray   # (M, N) s
-    entry_id: np.ndarray     # (M, N) entry point index (for spawn clearance)
-    v_max: np.ndarray        # (M, N) m/s
+    spawn_time: np.ndarray  # (M, N) s
+    entry_id: np.ndarray  # (M, N) entry point index (for spawn clearance)
+    v_max: np.ndarray  # (M, N) m/s
 
 
 def _corridor_arrays(network: Network) -> tuple[np.ndarray, ...]:
@@ -84,7 +84,9 @@ def plan_single(
     back = r.first_gap_km * KM_TO_M + np.cumsum(gaps, axis=1) - gaps[:, :1]
     lat = rng.uniform(-r.lateral_offset_km_max, r.lateral_offset_km_max, (m, n)) * KM_TO_M
     pos = entry[:, None] - back[..., None] * axis[:, None] + lat[..., None] * normal[:, None]
-    heading = ori[:, None] + np.deg2rad(rng.uniform(-r.heading_offset_deg_max, r.heading_offset_deg_max, (m, n)))
+    heading = ori[:, None] + np.deg2rad(
+        rng.uniform(-r.heading_offset_deg_max, r.heading_offset_deg_max, (m, n))
+    )
     speed = rng.uniform(r.initial_speed_kt_min, r.initial_speed_kt_max, (m, n)) * KT_TO_MPS
     v_max_kt = np.where(rng.random((m, n)) < r.slow_share, r.slow_v_max_kt, cfg.dynamics.v_max_kt)
     v_max_kt = np.where(_slow_mask(m, n, cfg.num_slow, rng), cfg.slow_v_max_kt, v_max_kt)
@@ -94,12 +96,17 @@ def plan_single(
     goal = exit_ + r.goal_offset_km * KM_TO_M * np.stack([np.cos(goal_ang), np.sin(goal_ang)], -1)
     state = np.stack([pos[..., 0], pos[..., 1], np.angle(np.exp(1j * heading)), speed], -1)
     return EpisodePlan(
-        entry=entry[:, None], axis=axis[:, None], length=length[:, None],
+        entry=entry[:, None],
+        axis=axis[:, None],
+        length=length[:, None],
         width=np.full((m, 1), network.corridors[0].width_km * KM_TO_M),
-        route=np.zeros((m, n, 1), dtype=np.int64), route_len=np.ones((m, n), dtype=np.int64),
+        route=np.zeros((m, n, 1), dtype=np.int64),
+        route_len=np.ones((m, n), dtype=np.int64),
         route_id=np.zeros((m, n), dtype=np.int64),
         leg_goal=np.broadcast_to(goal[:, None, None, :], (m, n, 1, 2)).copy(),
-        spawn_state=state, spawn_time=np.zeros((m, n)), entry_id=np.zeros((m, n), dtype=np.int64),
+        spawn_state=state,
+        spawn_time=np.zeros((m, n)),
+        entry_id=np.zeros((m, n), dtype=np.int64),
         v_max=v_max,
     )
 
@@ -120,31 +127,40 @@ def plan_network(
     if route_ids is not None:
         rid = np.broadcast_to(np.asarray(route_ids, dtype=np.int64), (m, n)).copy()
         if rid.min() < 0 or rid.max() >= n_routes:
-            raise ConfigError(f"route ids must lie in [0, {n_routes - 1}] for network {network.name!r}")
+            raise ConfigError(
+                f"route ids must lie in [0, {n_routes - 1}] for network {network.name!r}"
+            )
     elif cfg.route_assignment == "round_robin":
         rid = np.broadcast_to(np.arange(n) % n_routes, (m, n)).copy()
     else:
         rid = rng.integers(0, n_routes, (m, n))
     rmax = max(len(r) for r in network.routes)
-    route_tab = np.array([[network.corridor_index(c) for c in r] + [network.corridor_index(r[-1])] * (rmax - len(r))
-                          for r in network.routes])
+    route_tab = np.array(
+        [
+            [network.corridor_index(c) for c in r]
+            + [network.corridor_index(r[-1])] * (rmax - len(r))
+            for r in network.routes
+        ]
+    )
     rlen_tab = np.array([len(r) for r in network.routes])
     goal_tab = np.zeros((n_routes, rmax, 2))
     for k, r in enumerate(network.routes):
         idx = route_tab[k]
-        goal_tab[k, : len(r) - 1] = entry[idx[1: len(r)]]
-        goal_tab[k, len(r) - 1:] = np.array(network.final_goal_km(k)) * KM_TO_M
+        goal_tab[k, : len(r) - 1] = entry[idx[1 : len(r)]]
+        goal_tab[k, len(r) - 1 :] = np.array(network.final_goal_km(k)) * KM_TO_M
     entries = network.entry_corridors
     entry_of_route = np.array([entries.index(r[0]) for r in network.routes])
     first_corr = route_tab[rid, 0]
     eid = entry_of_route[rid]
     # k-th aircraft at each entry point (by aircraft index)
-    same = (eid[:, :, None] == eid[:, None, :]) & (np.arange(n)[None, None, :] < np.arange(n)[None, :, None])
+    same = (eid[:, :, None] == eid[:, None, :]) & (
+        np.arange(n)[None, None, :] < np.arange(n)[None, :, None]
+    )
     k_at_entry = same.sum(-1)
     ax = axis[first_corr]
     spawn_speed = cfg.spawn_speed_kt * KT_TO_MPS
     if cfg.spawn == "queue":
-        back = (cfg.approach_km * KM_TO_M + k_at_entry * cfg.queue_gap_km * KM_TO_M)
+        back = cfg.approach_km * KM_TO_M + k_at_entry * cfg.queue_gap_km * KM_TO_M
         t_spawn = np.zeros((m, n))
     else:
         back = np.full((m, n), cfg.approach_km * KM_TO_M)
@@ -159,6 +175,12 @@ def plan_network(
         axis=np.broadcast_to(axis, (m, *axis.shape)).copy(),
         length=np.broadcast_to(length, (m, *length.shape)).copy(),
         width=np.broadcast_to(width, (m, *width.shape)).copy(),
-        route=route_tab[rid], route_len=rlen_tab[rid], route_id=rid,
-        leg_goal=goal_tab[rid], spawn_state=state, spawn_time=t_spawn, entry_id=eid, v_max=v_max,
+        route=route_tab[rid],
+        route_len=rlen_tab[rid],
+        route_id=rid,
+        leg_goal=goal_tab[rid],
+        spawn_state=state,
+        spawn_time=t_spawn,
+        entry_id=eid,
+        v_max=v_max,
     )

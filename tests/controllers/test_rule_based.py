@@ -12,8 +12,14 @@ from layered_atm.rollout import run_episode
 @pytest.mark.parametrize("route", [0, 2, 4])
 def test_single_aircraft_completes_combined_routes_in_conformance(profile, route):
     dyn = DynamicsConfig.from_profile(profile)
-    rec, _ = run_episode(load_network("combined"), Stack(RuleBasedController(dyn)), 1,
-                         EnvConfig(dynamics=dyn, episode_s=500), seed=0, route_ids=np.array([route]))
+    rec, _ = run_episode(
+        load_network("combined"),
+        Stack(RuleBasedController(dyn)),
+        1,
+        EnvConfig(dynamics=dyn, episode_s=500),
+        seed=0,
+        route_ids=np.array([route]),
+    )
     m = episode_metrics(rec)
     assert m["completion_pct"] == 100.0
     assert m["conformance_pct"] == 100.0

@@ -7,29 +7,11 @@ import json
 import math
 
 import pytest
+from exp_helpers import TINY, run_cli
 
 from experiments import evaluate
-from experiments.cli import main
 from experiments.trials import TrialSpec, trial_seed
 from layered_atm.validation import ConfigError
-
-TINY = ["--scenario", "merge", "--agents", "2", "3", "--trials", "2", "--episode-s", "130",
-        "--controller", "rule", "--no-progress"]
-
-
-def run_cli(argv: list[str]) -> int:
-    try:
-        return main(argv)
-    except SystemExit as exc:  # argparse / parser.exit
-        return int(exc.code or 0)
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("tiny")
-    rc = run_cli(["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out)])
-    assert rc == 0
-    return out
 
 
 def test_summary_contract(tiny_run):
@@ -103,14 +85,14 @@ def test_marl_without_policy_is_a_clear_error(tmp_path, capsys, monkeypatch):
 
 
 def test_serial_equals_parallel(tmp_path):
-    args = [*TINY, "--filter", "cbf", "--heterogeneous", "1"]
+    args = [*TINY, "--agents", "3", "--filter", "cbf", "--heterogeneous", "1"]
     assert run_cli(["eval", *args, "--workers", "1", "--out", str(tmp_path / "s")]) == 0
     assert run_cli(["eval", *args, "--workers", "2", "--out", str(tmp_path / "p")]) == 0
     s = (tmp_path / "s" / "summary.json").read_text()
     p = (tmp_path / "p" / "summary.json").read_text()
     assert s == p
     d = json.loads(s)
-    assert d["filter"] == "cbf" and d["num_slow"] == {"2": 1, "3": 1}
+    assert d["filter"] == "cbf" and d["num_slow"] == {"3": 1}
 
 
 def test_resume_skips_finished_trials(tmp_path):

@@ -9,10 +9,19 @@ def test_frame_quantities_in_a_rotated_corridor():
     axis = np.array([[np.cos(ang), np.sin(ang)]])
     length, width = np.array([1000.0]), np.array([200.0])
     normal = np.array([-axis[0, 1], axis[0, 0]])
-    pts = [entry[0] - 50 * axis[0], entry[0] + 500 * axis[0] + 99 * normal,
-           entry[0] + 500 * axis[0] - 101 * normal, entry[0] + 1200 * axis[0]]
-    f = corridor_frame(np.array(pts), np.repeat(entry, 4, 0), np.repeat(axis, 4, 0),
-                       np.repeat(length, 4), np.repeat(width, 4))
+    pts = [
+        entry[0] - 50 * axis[0],
+        entry[0] + 500 * axis[0] + 99 * normal,
+        entry[0] + 500 * axis[0] - 101 * normal,
+        entry[0] + 1200 * axis[0],
+    ]
+    f = corridor_frame(
+        np.array(pts),
+        np.repeat(entry, 4, 0),
+        np.repeat(axis, 4, 0),
+        np.repeat(length, 4),
+        np.repeat(width, 4),
+    )
     np.testing.assert_allclose(f.s, [-50, 500, 500, 1200])
     np.testing.assert_allclose(f.d_center, [0, 99, -101, 0], atol=1e-9)
     np.testing.assert_array_equal(f.phase, [PRE, IN, IN, POST])

@@ -14,36 +14,62 @@ PRE, IN, POST = 1, 2, 3
 
 
 def straight_net(length_km: float = 2.0, goal_km: float = 0.6):
-    return network_from_dict({
-        "name": "line", "goal_offset_km": goal_km,
-        "corridors": [{"id": "A", "entry": [0.0, 0.0], "exit": [length_km, 0.0]}],
-        "routes": [["A"]],
-    })
+    return network_from_dict(
+        {
+            "name": "line",
+            "goal_offset_km": goal_km,
+            "corridors": [{"id": "A", "entry": [0.0, 0.0], "exit": [length_km, 0.0]}],
+            "routes": [["A"]],
+        }
+    )
 
 
 def two_leg_net():
     # A: (0,0)->(1,0), gap 0.5 km, B: (1.5,0)->(3.5,0); shortest = 1 + 0.5 + 2 = 3.5 km
-    return network_from_dict({
-        "name": "two", "goal_offset_km": 0.5,
-        "corridors": [{"id": "A", "entry": [0.0, 0.0], "exit": [1.0, 0.0]},
-                      {"id": "B", "entry": [1.5, 0.0], "exit": [3.5, 0.0]}],
-        "routes": [["A", "B"]],
-    })
+    return network_from_dict(
+        {
+            "name": "two",
+            "goal_offset_km": 0.5,
+            "corridors": [
+                {"id": "A", "entry": [0.0, 0.0], "exit": [1.0, 0.0]},
+                {"id": "B", "entry": [1.5, 0.0], "exit": [3.5, 0.0]},
+            ],
+            "routes": [["A", "B"]],
+        }
+    )
 
 
-def make_record(pos, active, spawn_pos, spawn_step, finish_step, phase=None, leg=None,
-                route_id=None, v_max=90.0, dt=1.0):
+def make_record(
+    pos,
+    active,
+    spawn_pos,
+    spawn_step,
+    finish_step,
+    phase=None,
+    leg=None,
+    route_id=None,
+    v_max=90.0,
+    dt=1.0,
+):
     pos = np.asarray(pos, float)
     T, N = pos.shape[:2]
     z = np.zeros((T, N), bool)
     return EpisodeRecord(
-        dt_s=dt, pos=pos, speed=np.zeros((T, N)), active=np.asarray(active, bool),
+        dt_s=dt,
+        pos=pos,
+        speed=np.zeros((T, N)),
+        active=np.asarray(active, bool),
         phase=np.ones((T, N), np.int8) if phase is None else np.asarray(phase, np.int8),
-        inside=z, leg=np.zeros((T, N), np.int64) if leg is None else np.asarray(leg),
-        los_sampled=z, los_exact=z, min_dist_exact_m=np.full((T, N), np.inf),
-        spawn_step=np.asarray(spawn_step), finish_step=np.asarray(finish_step),
+        inside=z,
+        leg=np.zeros((T, N), np.int64) if leg is None else np.asarray(leg),
+        los_sampled=z,
+        los_exact=z,
+        min_dist_exact_m=np.full((T, N), np.inf),
+        spawn_step=np.asarray(spawn_step),
+        finish_step=np.asarray(finish_step),
         route_id=np.zeros(N, np.int64) if route_id is None else np.asarray(route_id),
-        v_max_mps=np.full(N, v_max), route_length_m=np.full(N, np.nan),
+        v_max_mps=np.full(N, v_max),
+        route_length_m=np.full(N, np.nan),
         spawn_pos=np.asarray(spawn_pos, float),
     )
 
@@ -104,8 +130,9 @@ def test_free_flow_time_constant_speed_and_with_acceleration():
 
 
 def test_travel_time_and_exit_times():
-    rec = make_record(np.zeros((5, 3, 2)), np.ones((5, 3)), np.zeros((3, 2)),
-                      [0, 2, 1], [4, 5, -1], dt=2.0)
+    rec = make_record(
+        np.zeros((5, 3, 2)), np.ones((5, 3)), np.zeros((3, 2)), [0, 2, 1], [4, 5, -1], dt=2.0
+    )
     tt = fm.travel_time_s(rec)
     assert tt[0] == 8.0 and tt[1] == 6.0 and np.isnan(tt[2])
     np.testing.assert_allclose(fm.exit_times_s(rec), [8.0, 10.0])
@@ -138,8 +165,17 @@ def _fly_straight(x0: float, v: float, steps: int, net, dt: float = 1.0):
         leg[i] = k
         s = x - c.entry_km[0] * 1000
         phase[i] = PRE if s < 0 else (IN if s <= c.length_km * 1000 else POST)
-    return make_record(pos, np.ones((steps, 1)), [[x0, 0.0]], [0], [steps],
-                       phase=phase[:, None], leg=leg[:, None], v_max=v, dt=dt)
+    return make_record(
+        pos,
+        np.ones((steps, 1)),
+        [[x0, 0.0]],
+        [0],
+        [steps],
+        phase=phase[:, None],
+        leg=leg[:, None],
+        v_max=v,
+        dt=dt,
+    )
 
 
 def test_route_stretch_interpolates_gate_crossings():

@@ -32,11 +32,22 @@ def _record():
     los = np.zeros((T, N), bool)
     los[4:6, :] = True
     return EpisodeRecord(
-        dt_s=1.0, pos=pos, speed=np.where(active, [v0, v1], 0.0), active=active, phase=phase,
-        inside=inside, leg=np.zeros((T, N), int), los_sampled=los, los_exact=los | (np.arange(T) == 6)[:, None],
-        min_dist_exact_m=np.where(los, 100.0, 1000.0), spawn_step=np.array([0, 4]),
-        finish_step=np.array([9, -1]), route_id=np.zeros(2, int), v_max_mps=np.full(2, 90.0),
-        route_length_m=np.full(2, 1000.0), spawn_pos=np.array([[0.0, 0.0], [0.0, 500.0]]),
+        dt_s=1.0,
+        pos=pos,
+        speed=np.where(active, [v0, v1], 0.0),
+        active=active,
+        phase=phase,
+        inside=inside,
+        leg=np.zeros((T, N), int),
+        los_sampled=los,
+        los_exact=los | (np.arange(T) == 6)[:, None],
+        min_dist_exact_m=np.where(los, 100.0, 1000.0),
+        spawn_step=np.array([0, 4]),
+        finish_step=np.array([9, -1]),
+        route_id=np.zeros(2, int),
+        v_max_mps=np.full(2, 90.0),
+        route_length_m=np.full(2, 1000.0),
+        spawn_pos=np.array([[0.0, 0.0], [0.0, 500.0]]),
     )
 
 

@@ -15,17 +15,23 @@ def _transformed(net, angle, shift):
     def tf(p):
         return [c * p[0] - s * p[1] + shift[0], s * p[0] + c * p[1] + shift[1]]
 
-    return network_from_dict({
-        "name": net.name,
-        "goal_offset_km": net.goal_offset_km,
-        "corridors": [{"id": k.id, "entry": tf(k.entry_km), "exit": tf(k.exit_km),
-                       "width_km": k.width_km} for k in net.corridors],
-        "routes": [list(r) for r in net.routes],
-    })
+    return network_from_dict(
+        {
+            "name": net.name,
+            "goal_offset_km": net.goal_offset_km,
+            "corridors": [
+                {"id": k.id, "entry": tf(k.entry_km), "exit": tf(k.exit_km), "width_km": k.width_km}
+                for k in net.corridors
+            ],
+            "routes": [list(r) for r in net.routes],
+        }
+    )
 
 
 @pytest.mark.parametrize("name", ["merge", "combined"])
-@pytest.mark.parametrize("angle, shift", [(0.7, (3.0, -2.0)), (math.pi, (0.0, 0.0)), (-2.1, (-7.5, 11.0))])
+@pytest.mark.parametrize(
+    "angle, shift", [(0.7, (3.0, -2.0)), (math.pi, (0.0, 0.0)), (-2.1, (-7.5, 11.0))]
+)
 def test_observation_invariant_to_world_rotation_and_translation(name, angle, shift):
     base = load_network(name)
     moved = _transformed(base, angle, shift)

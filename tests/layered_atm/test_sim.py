@@ -13,8 +13,10 @@ def _run(sim, steps, seed=0):
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(steps):
-        a = np.stack([rng.uniform(-0.1, 0.1, sim.state.shape[:2]),
-                      rng.uniform(-1, 2, sim.state.shape[:2])], -1)
+        a = np.stack(
+            [rng.uniform(-0.1, 0.1, sim.state.shape[:2]), rng.uniform(-1, 2, sim.state.shape[:2])],
+            -1,
+        )
         r = sim.step(a)
         out.append((sim.state.copy(), r.reward.copy(), r.obs.vector.copy()))
     return out
@@ -33,9 +35,11 @@ def test_same_seed_same_episode(name):
         np.testing.assert_array_equal(o1, o2)
     first = BatchedCorridorSim(load_network(name), 6, 3, config=cfg, seed=42)
     other = BatchedCorridorSim(load_network(name), 6, 3, config=cfg, seed=43)
-    assert not (np.array_equal(other.route_id, first.route_id)
-                and np.array_equal(other.v_max, first.v_max)
-                and np.array_equal(other.spawn_state, first.spawn_state))
+    assert not (
+        np.array_equal(other.route_id, first.route_id)
+        and np.array_equal(other.v_max, first.v_max)
+        and np.array_equal(other.spawn_state, first.spawn_state)
+    )
 
 
 def test_episodes_reset_independently():
@@ -53,8 +57,9 @@ def test_single_aircraft_flies_route_and_reveals_corridors_in_order():
 
     dyn = DynamicsConfig.from_profile("authors_code")
     net = load_network("combined")
-    sim = BatchedCorridorSim(net, 1, 1, config=EnvConfig(dynamics=dyn, episode_s=400), seed=0,
-                             autoreset=False)
+    sim = BatchedCorridorSim(
+        net, 1, 1, config=EnvConfig(dynamics=dyn, episode_s=400), seed=0, autoreset=False
+    )
     obs = sim.reset(0, route_ids=np.array([2]))
     ctl = RuleBasedController(dyn)
     legs = [0]
@@ -134,8 +139,13 @@ def test_exact_check_catches_crossing_between_steps():
     flags = []
     for _ in range(4):
         r = sim.step(np.zeros((1, 2, 2)))
-        flags.append((r.info["los_sampled"][0].copy(), r.info["los_exact"][0].copy(),
-                      r.info["min_dist_exact_m"][0].copy()))
+        flags.append(
+            (
+                r.info["los_sampled"][0].copy(),
+                r.info["los_exact"][0].copy(),
+                r.info["min_dist_exact_m"][0].copy(),
+            )
+        )
     sampled_any = np.array([f[0] for f in flags]).any()
     exact_any = np.array([f[1] for f in flags]).any()
     assert exact_any and min(f[2].min() for f in flags) < 1e-6

@@ -1,0 +1,185 @@
+"""``layered-atm reproduce --out DIR``: the paper's whole evaluation into one Markdown report.
+
+All five scenarios (single, merge, double_merge, split_merge, combined) x 10/20/30/40
+aircraft x the paper's trial counts (50 for 10-30, 10 for 40) x homogeneous and
+heterogeneous traffic (``--heterogeneous 0.3``: round(0.3 N) aircraft at 140 kt, the
+paper's "3 of 10") x without and with the CBF filter. Each combination is an ordinary
+``eval`` folder ``DIR/<scenario>_<hom|het>_<filter>/`` (so interrupted runs resume); all
+trials of all combinations share one process pool. Then ``DIR/report.md`` (+ ``.tex``) is
+written with the tables of :mod:`experiments.report`, figures of the combined network
+(:mod:`experiments.plots`) and the measured times.
+
+``--quick`` runs a reduced version (10 and 20 aircraft, 2 trials each) to check the
+pipeline in a few minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from experiments import evaluate, plots, report
+from experiments.trials import TrialStore, atomic_write_text
+
+SCENARIOS = ("single", "merge", "double_merge", "split_merge", "combined")
+TRAFFIC = ("hom", "het")
+FILTERS = ("none", "cbf")
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("reproduce", help="the paper's whole evaluation into one report",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--quick", action="store_true",
+                   help="reduced run: 10 and 20 aircraft, 2 trials each")
+    p.add_argument("--scenarios", nargs="+", choices=SCENARIOS, default=list(SCENARIOS))
+    p.add_argument("--agents", type=int, nargs="+", default=None, metavar="N")
+    p.add_argument("--trials", type=int, default=None,
+                   help="trials per count (default: the paper's; 2 with --quick)")
+    p.add_argument("--filters", nargs="+", choices=FILTERS, default=list(FILTERS))
+    p.add_argument("--traffic", nargs="+", choices=TRAFFIC, default=list(TRAFFIC))
+    p.add_argument("--heterogeneous", default="0.3", metavar="K",
+                   help="slow aircraft in the heterogeneous runs (default 0.3 = 3 of 10)")
+    p.add_argument("--controller", choices=("marl", "rule"), default=None)
+    p.add_argument("--policy", default=None, metavar="PATH")
+    p.add_argument("--dynamics", choices=("paper", "authors_code"), default="paper")
+    p.add_argument("--spawn", choices=("metered", "queue"), default="metered")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=main)
+    return p
+
+
+def eval_args(args: argparse.Namespace, scenario: str, traffic: str, filt: str,
+              out: Path) -> argparse.Namespace:
+    agents = args.agents or ([10, 20] if args.quick else [10, 20, 30, 40])
+    trials = args.trials or (2 if args.quick else None)
+    return argparse.Namespace(
+        scenario=scenario, agents=agents, trials=trials, filter=filt,
+        controller=args.controller, policy=args.policy,
+        heterogeneous=args.heterogeneous if traffic == "het" else None,
+        dynamics=args.dynamics, spawn=args.spawn, route_assignment="round_robin",
+        episode_s=None, seed=args.seed, workers=args.workers, backend="local", address=None,
+        nmac_km=0.1, save_episodes=1, no_progress=args.no_progress,
+        out=str(out / f"{scenario}_{traffic}_{filt}"),
+    )
+
+
+def run_all(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    runs = []
+    for sc in args.scenarios:
+        for tr in args.traffic:
+            for f in args.filters:
+                ea = eval_args(args, sc, tr, f, out)
+                specs, run = evaluate.plan_specs(ea)
+                d = Path(ea.out)
+                d.mkdir(parents=True, exist_ok=True)
+                evaluate.check_run_dir(d, run)
+                atomic_write_text(d / "run.json", json.dumps(run, indent=1, default=str) + "\n")
+                runs.append((d, specs, run, TrialStore(d)))
+    todo, owner = [], {}
+    for d, specs, _, store in runs:
+        _, missing = store.split(specs)
+        for s in missing:
+            todo.append((s, d))
+            owner[(str(d), s.key)] = store
+    total = sum(len(r[1]) for r in runs)
+    log(f"reproduce: {len(runs)} runs, {total} trials ({total - len(todo)} already done)")
+    # one pool for everything; each trial's episode file goes to its own run folder
+    by_dir: dict[Path, list] = {}
+    for s, d in todo:
+        by_dir.setdefault(d, []).append(s)
+    workers = args.workers or evaluate.cpu_count()
+    t_trials = time.perf_counter()
+    flat = [(s, d) for d, ss in by_dir.items() for s in ss]
+    _run_mixed(flat, workers, owner, not args.no_progress)
+    t_trials = time.perf_counter() - t_trials
+    for d, specs, run, store in runs:
+        results = [store.load(s) for s in specs]
+        evaluate.write_outputs(d, run, results)
+    t_plot = time.perf_counter()
+    figures: list[Path] = []
+    if not args.no_plots:
+        for d, _, run, _ in runs:
+            if run["network"] == "combined":
+                figures += plots.plot_dir(d, out / "figures",
+                                          gif="first" if "hom_cbf" in d.name else "none")
+    t_plot = time.perf_counter() - t_plot
+    elapsed = time.perf_counter() - t0
+    timing = {"elapsed_s": elapsed, "trials_s": t_trials, "plots_s": t_plot,
+              "trials_total": total, "trials_run": len(todo), "workers": workers,
+              "quick": bool(args.quick)}
+    atomic_write_text(out / "timing.json", json.dumps(timing, indent=1) + "\n")
+    extra = _figures_md(out, figures) + _timing_md(timing)
+    report.write_report(out, out / "report", ("md", "tex"), extra_md=extra)
+    return timing
+
+
+def _run_mixed(flat: list, workers: int, owner: dict, progress: bool) -> None:
+    """Run trials of several eval folders in one pool (episodes saved per folder)."""
+    if not flat:
+        return
+    # group by folder so that each call knows its episode folder; one pool per call would
+    # cost a start-up each, so run them all through one executor via run_trials' pool
+    from experiments import trials as tr
+
+    def save(res: dict[str, Any], d: Path) -> None:
+        owner[(str(d), tr.TrialSpec(**res["spec"]).key)].save(res)
+
+    if workers <= 1:
+        bar = tr._progress(len(flat), progress)
+        for s, d in flat:
+            save(tr.run_trial(s, str(d / "episodes")), d)
+            bar.update(1)
+        bar.close()
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+    order = sorted(flat, key=lambda sd: (-sd[0].agents * sd[0].episode_s, str(sd[1])))
+    bar = tr._progress(len(flat), progress)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                             initializer=tr._worker_init) as ex:
+        futs = {ex.submit(tr._pool_run, (s, str(d / "episodes"))): d for s, d in order}
+        try:
+            for f in as_completed(futs):
+                save(f.result(), futs[f])
+                bar.update(1)
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
+        finally:
+            bar.close()
+
+
+def _figures_md(out: Path, figures: list[Path]) -> str:
+    if not figures:
+        return ""
+    lines = ["## Figures (combined network)\n"]
+    for f in figures:
+        rel = f.relative_to(out) if f.is_relative_to(out) else f
+        lines.append(f"![{f.stem}]({rel})\n")
+    return "\n".join(lines) + "\n"
+
+
+def _timing_md(t: dict[str, Any]) -> str:
+    return ("## Timing\n\n"
+            f"{t['trials_total']} trials ({t['trials_run']} run now) on {t['workers']} workers: "
+            f"trials {t['trials_s']:.0f} s, plots {t['plots_s']:.0f} s, total "
+            f"{t['elapsed_s']:.0f} s{' (--quick)' if t['quick'] else ''}.\n")
+
+
+def main(args: argparse.Namespace) -> int:
+    timing = run_all(args)
+    print(f"wrote {Path(args.out) / 'report.md'} in {timing['elapsed_s']:.0f} s")
+    return 0

@@ -1,0 +1,107 @@
+"""Trainer: a tiny run writes checkpoints/logs, resume continues identically, config errors."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+import torch
+
+from controllers.mappo import TrainConfig, train
+from controllers.policy import load_policy
+from controllers.train_cli import load_train_config
+from layered_atm.validation import ConfigError
+
+
+def tiny_config(**kw) -> TrainConfig:
+    base = dict(total_steps=16 * 8 * 4, num_envs=16, rollout_steps=8, num_minibatches=2,
+                update_epochs=2, eval_every=2, eval_episodes=4, checkpoint_every=2,
+                episode_s=40.0, tensorboard=False, progress_bar=False, hidden=16, embed=8)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full")
+    return train(tiny_config(), out), out
+
+
+def test_tiny_run_writes_checkpoints_and_logs(full_run):
+    res, out = full_run
+    for name in ("progress.csv", "best.pt", "last.pt", "train_state.pkl", "train_config.json"):
+        assert (out / name).exists(), name
+    rows = list(csv.DictReader(open(out / "progress.csv")))
+    assert [int(r["update"]) for r in rows] == [1, 2, 3, 4]
+    assert rows[-1]["val_S"] != "" and float(rows[-1]["env_steps"]) == 16 * 8 * 4
+    # curriculum is logged: separation weight ramps up, collision raised last
+    w_sep = [float(r["w_separation"]) for r in rows]
+    assert w_sep[0] <= w_sep[-1]
+    assert all(torch.isfinite(p).all() for p in res.actor.parameters())
+
+
+def test_resume_gives_identical_continuation(full_run, tmp_path):
+    res_full, _ = full_run
+    cfg = tiny_config()
+    part = train(cfg, tmp_path, stop_after_updates=2)
+    assert len(part.losses) == 2
+    res = train(cfg, tmp_path, resume=True)
+    assert res.losses == res_full.losses
+    for a, b in zip(res.actor.state_dict().values(), res_full.actor.state_dict().values()):
+        assert torch.equal(a, b)
+    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    assert [int(r["update"]) for r in rows] == [1, 2, 3, 4]
+    # the checkpoint written at the end loads into the same network
+    pol = load_policy(tmp_path / "last.pt")
+    for a, b in zip(pol.actor.state_dict().values(), res_full.actor.state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_resume_with_changed_config_is_refused(full_run, tmp_path):
+    train(tiny_config(total_steps=16 * 8), tmp_path)
+    with pytest.raises(ConfigError, match="differs"):
+        train(tiny_config(total_steps=16 * 8, lr=1e-3), tmp_path, resume=True)
+    with pytest.raises(ConfigError, match="no training state"):
+        train(tiny_config(), tmp_path / "empty", resume=True)
+
+
+def test_config_validation(tmp_path):
+    with pytest.raises(ConfigError, match="unknown TrainConfig fields"):
+        TrainConfig.from_dict({"learning_rate": 1e-3})
+    with pytest.raises(ConfigError, match="unknown single fields"):
+        TrainConfig.from_dict({"single": {"gap": 1.0}})
+    with pytest.raises(ConfigError, match="activation"):
+        TrainConfig.from_dict({"activation": "sigmoid"})
+    with pytest.raises(ConfigError, match="dynamics.profile"):
+        TrainConfig.from_dict({"dynamics_profile": "fast"})
+    with pytest.raises(ConfigError, match="unknown reward_weights"):
+        TrainConfig.from_dict({"reward_weights": {"speed": 1.0}})
+    p = tmp_path / "c.yaml"
+    p.write_text("num_envs: 8\nbogus: 1\n")
+    with pytest.raises(ConfigError, match="bogus"):
+        load_train_config(p)
+    p.write_text("num_envs: 8\nsingle: {spawn_gap_km_min: 0.4}\n")
+    cfg = load_train_config(p, {"seed": 7})
+    assert cfg.seed == 7 and cfg.num_envs == 8 and cfg.single["spawn_gap_km_min"] == 0.4
+    assert cfg.single["initial_speed_kt_max"] == 175.0  # rest of the dense defaults kept
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_cli_train_and_errors(tmp_path, capsys):
+    from experiments.cli import main
+
+    p = tmp_path / "c.yaml"
+    p.write_text("total_steps: 128\nnum_envs: 16\nrollout_steps: 8\nnum_minibatches: 2\n"
+                 "update_epochs: 1\nepisode_s: 20.0\neval_episodes: 2\ntensorboard: false\n"
+                 "hidden: 16\nembed: 8\n")
+    assert main(["train", "--config", str(p), "--out", str(tmp_path / "o"), "--no-progress",
+                 "--seed", "3"]) == 0
+    assert (tmp_path / "o" / "best.pt").exists()
+    assert load_policy(tmp_path / "o" / "best.pt").train_config.seed == 3
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--config", str(p), "--out", str(tmp_path / "o"), "--no-progress"])
+    assert e.value.code == 2
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--config", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "x")])
+    assert e.value.code == 2
+    assert "does not exist" in capsys.readouterr().err

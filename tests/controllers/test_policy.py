@@ -1,0 +1,148 @@
+"""Policy execution and checkpoints: exact rebuild, clear errors, bounds, invariance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import layered_atm
+from controllers.mappo import Actor, ModelConfig, TrainConfig, save_policy_checkpoint, train
+from controllers.policy import MARLPolicy, load_policy
+from layered_atm import BatchedCorridorSim, Corridor, EnvConfig, Network, load_network
+from layered_atm.config import DynamicsConfig
+from layered_atm.validation import ConfigError
+
+
+def _policy(activation: str = "tanh", profile: str = "paper", seed: int = 0) -> MARLPolicy:
+    torch.manual_seed(seed)
+    tc = TrainConfig(activation=activation, dynamics_profile=profile, hidden=32, embed=16)
+    mc = ModelConfig.from_train_config(tc)
+    actor = Actor(mc)
+    with torch.no_grad():  # move away from the near-uniform initial head
+        actor.head[-1].weight.normal_(0.0, 0.5)
+    return MARLPolicy(actor, mc, tc)
+
+
+def _obs(network: str = "merge", n: int = 8, steps: int = 25, seed: int = 0):
+    sim = BatchedCorridorSim(load_network(network), n, 2, config=EnvConfig(), seed=seed)
+    obs = sim.reset(seed)
+    for _ in range(steps):
+        cmd = np.zeros((2, n, 2))
+        cmd[..., 1] = 1.0
+        obs = sim.step(cmd).obs
+    return obs
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    cfg = TrainConfig(total_steps=16 * 8 * 2, num_envs=16, rollout_steps=8, num_minibatches=2,
+                      update_epochs=1, eval_every=2, eval_episodes=2, checkpoint_every=2,
+                      episode_s=30.0, tensorboard=False, progress_bar=False, hidden=16, embed=8,
+                      activation="elu", attn_layers=2)
+    return train(cfg, out), out
+
+
+def test_loaded_policy_equals_in_memory_trained(trained):
+    res, out = trained
+    obs = _obs()
+    mem = MARLPolicy(res.actor, res.model_config, res.train_config)
+    for name in ("best.pt", "last.pt"):
+        loaded = load_policy(out / name)
+        assert loaded.model_config == res.model_config
+        assert loaded.train_config == res.train_config
+        # the rebuilt network uses the trained activation (ELU), not a default
+        assert any(isinstance(m, torch.nn.ELU) for m in loaded.actor.modules())
+        assert not any(isinstance(m, torch.nn.Tanh) for m in loaded.actor.modules())
+        np.testing.assert_array_equal(loaded.act(obs), mem.act(obs))
+
+
+def test_checkpoint_roundtrip_preserves_activation(tmp_path):
+    obs = _obs()
+    for act in ("relu", "silu"):
+        pol = _policy(act)
+        pol.save(tmp_path / f"{act}.pt")
+        np.testing.assert_array_equal(load_policy(tmp_path / f"{act}.pt").act(obs), pol.act(obs))
+    # the same weights under another activation would act differently: so equality
+    # above really pins the activation
+    a = _policy("relu").act(obs)
+    b = _policy("silu").act(obs)
+    assert not np.allclose(a, b)
+
+
+def test_corrupt_missing_and_mismatched_checkpoints(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_policy(tmp_path / "nope.pt")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x00garbage" * 10)
+    with pytest.raises(ConfigError, match="corrupt"):
+        load_policy(bad)
+    pol = _policy()
+    good = tmp_path / "good.pt"
+    pol.save(good)
+    ck = torch.load(good, weights_only=True)
+    ck2 = dict(ck, obs_spec_version=ck["obs_spec_version"] + 1)
+    torch.save(ck2, tmp_path / "spec.pt")
+    with pytest.raises(ConfigError, match="observation spec version"):
+        load_policy(tmp_path / "spec.pt")
+    ck3 = dict(ck, model_config=dict(ck["model_config"], hidden=48))
+    torch.save(ck3, tmp_path / "shape.pt")
+    with pytest.raises(ConfigError, match="do not match"):
+        load_policy(tmp_path / "shape.pt")
+    torch.save({"state_dict": ck["state_dict"]}, tmp_path / "nofmt.pt")
+    with pytest.raises(ConfigError, match="not a layered-atm policy"):
+        load_policy(tmp_path / "nofmt.pt")
+    raw = good.read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ConfigError, match="corrupt"):
+        load_policy(tmp_path / "trunc.pt")
+
+
+@pytest.mark.parametrize("profile", ["paper", "authors_code"])
+def test_actions_within_actuator_bounds(profile):
+    dyn = DynamicsConfig.from_profile(profile)
+    pol = _policy(profile=profile)
+    obs = _obs("combined", n=12)
+    for det in (True, False):
+        u = pol.act(obs, deterministic=det)
+        assert u.shape == (2, 12, 2) and u.dtype == np.float64
+        assert np.all(np.abs(u[..., 0]) <= dyn.omega_max_radps + 1e-12)
+        assert np.all((u[..., 1] >= dyn.a_min_mps2 - 1e-12) & (u[..., 1] <= dyn.a_max_mps2 + 1e-12))
+        assert np.all(u[~obs.active] == 0.0)
+
+
+def _transformed(net: Network, angle: float, shift: tuple[float, float]) -> Network:
+    c, s = math.cos(angle), math.sin(angle)
+
+    def tf(p):
+        return (c * p[0] - s * p[1] + shift[0], s * p[0] + c * p[1] + shift[1])
+
+    cors = tuple(Corridor(k.id, tf(k.entry_km), tf(k.exit_km), k.width_km) for k in net.corridors)
+    return Network(net.name + "_rot", cors, net.routes, net.route_names, net.goal_offset_km)
+
+
+def test_rotation_translation_invariance():
+    pol = _policy()
+    base = load_network("merge")
+    rot = _transformed(base, 1.1, (3.0, -2.0))
+    sims = [BatchedCorridorSim(n, 6, 1, config=EnvConfig(), seed=3) for n in (base, rot)]
+    obs = [s.reset(3) for s in sims]
+    for _ in range(30):
+        u = [pol.act(o) for o in obs]
+        np.testing.assert_allclose(u[0], u[1], atol=2e-4)
+        obs = [s.step(uu).obs for s, uu in zip(sims, u)]
+    assert obs[0].active.any()
+
+
+def test_shipped_default_policy_loads():
+    pol = layered_atm.load_policy("default")
+    assert isinstance(pol, MARLPolicy)
+    assert pol.dynamics_profile == "paper"
+    obs = _obs("single", n=5)
+    u = pol.act(obs)
+    dyn = DynamicsConfig.from_profile("paper")
+    assert np.all(np.abs(u[..., 0]) <= dyn.omega_max_radps + 1e-12)
+    assert np.isfinite(u).all()

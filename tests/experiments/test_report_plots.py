@@ -1,0 +1,54 @@
+"""`layered-atm report` / `plot` / ablations on the shared tiny runs."""
+
+from __future__ import annotations
+
+from exp_helpers import run_cli
+
+from experiments.ablations import curriculum, filter_vs_none
+
+
+def test_report_side_by_side(tiny_run, tiny_cbf_run):
+    root = tiny_run.parent
+    assert run_cli(["report", str(root)]) == 0
+    md = (root / "report.md").read_text()
+    assert "C% [none]" in md and "C% [cbf]" in md and "C% [paper]" in md
+    assert "cf. Table II" in md and "cf. Table VI" in md
+    tex = (root / "report.tex").read_text()
+    assert r"\begin{tabular}" in tex and r"C\% [cbf]" in tex
+    # a single folder works too
+    assert run_cli(["report", str(tiny_run), "--format", "md"]) == 0
+    assert "C% [cbf]" not in (tiny_run / "report.md").read_text()
+
+
+def test_report_and_plot_bad_dir(tmp_path, capsys):
+    assert run_cli(["report", str(tmp_path / "nothing")]) == 2
+    assert run_cli(["plot", str(tmp_path)]) == 2
+    assert "no eval output" in capsys.readouterr().err
+
+
+def test_plot_writes_pngs_and_gif(tiny_run, tmp_path):
+    out = tmp_path / "fig"
+    assert run_cli(["plot", str(tiny_run), "--out", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    for suffix in ("_traj.png", "_heatmap.png", "_throughput.png"):
+        assert any(n.endswith(suffix) for n in names), names
+    gifs = [n for n in names if n.endswith(".gif")]
+    assert len(gifs) == 1
+    from PIL import Image
+
+    with Image.open(out / gifs[0]) as im:
+        assert im.n_frames > 5
+    with Image.open(out / [n for n in names if n.endswith("_traj.png")][0]) as im:
+        assert im.size[0] > 300
+
+
+def test_ablation_filter_vs_none(tmp_path):
+    text = filter_vs_none.run(["--agents", "2", "--trials", "1", "--episode-s", "130",
+                               "--controller", "rule", "--workers", "1", "--no-progress",
+                               "--out", str(tmp_path)])
+    assert "| 2 | conformance_pct |" in text and "cbf - none" in text
+    assert (tmp_path / "comparison.md").is_file()
+
+
+def test_ablation_curriculum_skips_without_checkpoints(tmp_path):
+    assert curriculum.run(["--out", str(tmp_path)]).startswith("skipped")
