@@ -36,6 +36,7 @@ import os
 import pickle
 import random
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -100,6 +101,8 @@ class TrainConfig:
     max_neighbors: int = 6
     sensing_radius_km: float = 3.0
     single: dict[str, float] = field(default_factory=_dense_single)
+    dense_share: float = 0.5  # share of episodes drawn from `single`; the rest from
+    plain_single: dict[str, float] = field(default_factory=dict)  # paper Table I (+ overrides)
     # --- reward and curriculum (final weights; separation ramps, collision last)
     reward_weights: dict[str, float] = field(default_factory=dict)
     separation_radius_km: float = 0.3
@@ -132,6 +135,7 @@ class TrainConfig:
     eval_episodes: int = 64
     eval_seed: int = 10_000
     checkpoint_every: int = 20
+    log_window_episodes: int = 512  # training metrics: mean over the last ended episodes
     tensorboard: bool = True
     progress_bar: bool = True
 
@@ -164,23 +168,34 @@ class TrainConfig:
         if unknown:
             raise ConfigError(f"unknown reward_weights {sorted(unknown)}; allowed "
                               f"{[f.name for f in dataclasses.fields(RewardWeights)]}")
+        if not 0.0 <= self.dense_share <= 1.0:
+            raise ConfigError(f"dense_share={self.dense_share!r} must lie in [0, 1]")
         self.env_config()  # validates the environment fields
+        self.env_config(plain=True)
 
     def dynamics(self) -> DynamicsConfig:
         return DynamicsConfig.from_profile(self.dynamics_profile)
 
-    def env_config(self) -> EnvConfig:
+    def env_config(self, plain: bool = False) -> EnvConfig:
+        """Training environment: the dense randomization ``single`` or (``plain``) the
+        paper's Table I ranges with the ``plain_single`` overrides."""
         known = {f.name for f in dataclasses.fields(SingleCorridorRandomization)}
-        unknown = set(self.single) - known
+        ranges = self.plain_single if plain else self.single
+        name = "plain_single" if plain else "single"
+        unknown = set(ranges) - known
         if unknown:
-            raise ConfigError(f"unknown single fields {sorted(unknown)}; allowed {sorted(known)}")
+            raise ConfigError(f"unknown {name} fields {sorted(unknown)}; allowed {sorted(known)}")
         cfg = EnvConfig(
             dynamics=self.dynamics(), episode_s=self.episode_s, separation_km=self.separation_km,
             max_neighbors=self.max_neighbors, sensing_radius_km=self.sensing_radius_km,
-            single=SingleCorridorRandomization(**self.single),
+            single=SingleCorridorRandomization(**ranges),
         )
         cfg.validate()
         return cfg
+
+    @property
+    def num_dense_envs(self) -> int:
+        return int(round(self.dense_share * self.num_envs))
 
     def curriculum(self) -> CurriculumSchedule:
         return CurriculumSchedule(
@@ -452,12 +467,15 @@ def select_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def obs_tensors(obs: Observation, device: torch.device) -> tuple[torch.Tensor, ...]:
-    """(vector, neighbors, mask, active) as tensors of shapes (E,N,16), (E,N,K,5), (E,N,K), (E,N)."""
-    return (torch.as_tensor(obs.vector, device=device),
-            torch.as_tensor(obs.neighbors, dtype=torch.float32, device=device),
-            torch.as_tensor(obs.neighbor_mask, device=device),
-            torch.as_tensor(obs.active, device=device))
+def obs_tensors(obs: Observation | dict[str, np.ndarray],
+                device: torch.device) -> tuple[torch.Tensor, ...]:
+    """(vector, neighbors, mask, active) as tensors of shapes (E,N,16), (E,N,K,5), (E,N,K),
+    (E,N), from an :class:`Observation` or a dict of those four arrays."""
+    get = obs.get if isinstance(obs, dict) else lambda k: getattr(obs, k)
+    return (torch.as_tensor(get("vector"), device=device),
+            torch.as_tensor(get("neighbors"), dtype=torch.float32, device=device),
+            torch.as_tensor(get("neighbor_mask"), device=device),
+            torch.as_tensor(get("active"), device=device))
 
 
 def save_policy_checkpoint(path: str | Path, actor: Actor, model_config: ModelConfig,
@@ -486,6 +504,53 @@ def _set_rng_state(s: dict[str, Any]) -> None:
     torch.set_rng_state(s["torch"])
     np.random.set_state(s["numpy"])
     random.setstate(s["python"])
+
+
+class MixedSim:
+    """The training environment: ``num_dense_envs`` episodes of the dense randomization
+    and the rest of the paper's plain ranges, two batched simulators stepped together
+    and concatenated along the episode axis (each episode auto-resets on its own)."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        net = load_network(cfg.network)
+        kw = dict(reward_config=cfg.reward_config(), curriculum=cfg.curriculum())
+        nd = cfg.num_dense_envs
+        self.sims = []
+        if nd:
+            self.sims.append(BatchedCorridorSim(net, cfg.num_agents, nd, config=cfg.env_config(),
+                                                seed=cfg.seed, **kw))
+        if cfg.num_envs - nd:
+            self.sims.append(BatchedCorridorSim(net, cfg.num_agents, cfg.num_envs - nd,
+                                                config=cfg.env_config(plain=True),
+                                                seed=cfg.seed + 7919, **kw))
+        self.obs = self._cat([s.reset(s_seed) for s, s_seed in
+                              zip(self.sims, (cfg.seed, cfg.seed + 7919))])
+
+    @staticmethod
+    def _cat(obs: list[Observation]) -> dict[str, np.ndarray]:
+        keys = ("vector", "neighbors", "neighbor_mask", "active")
+        return {k: np.concatenate([getattr(o, k) for o in obs]) for k in keys}
+
+    def set_training_progress(self, progress: float) -> None:
+        for s in self.sims:
+            s.set_training_progress(progress)
+
+    @property
+    def weights(self) -> RewardWeights:
+        return self.sims[0].weights
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Commands ``(E, N, 2)`` -> (reward, done, episode_end, list of episode stats)."""
+        out, start, stats = [], 0, []
+        for s in self.sims:
+            res = s.step(action[start:start + s.num_envs])
+            start += s.num_envs
+            out.append(res)
+            if "episode_stats" in res.info:
+                stats.append(res.info["episode_stats"])
+        self.obs = self._cat([r.obs for r in out])
+        return (np.concatenate([r.reward for r in out]), np.concatenate([r.done for r in out]),
+                np.concatenate([r.episode_end for r in out]), stats)
 
 
 # ============================================================================ validation
@@ -543,13 +608,6 @@ class TrainResult:
     losses: list[dict[str, float]]
 
 
-def _paper_single_env(cfg: TrainConfig) -> EnvConfig:
-    """The paper's plain single corridor (Table I) under the training dynamics."""
-    return EnvConfig(dynamics=cfg.dynamics(), episode_s=cfg.episode_s,
-                     separation_km=cfg.separation_km, max_neighbors=cfg.max_neighbors,
-                     sensing_radius_km=cfg.sensing_radius_km)
-
-
 def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
           stop_after_updates: int | None = None) -> TrainResult:
     """Train the policy; write checkpoints and logs to ``out_dir``.
@@ -577,6 +635,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     state_path = out / TRAIN_STATE_FILE
     start_update, best_score, elapsed0 = 0, -math.inf, 0.0
     losses_hist: list[dict[str, float]] = []
+    # recent ended episodes (training-env metrics of the log / progress bar)
+    recent: dict[str, deque] = {k: deque(maxlen=64) for k in
+                                ("conformance_pct", "completion_pct", "avg_speed_kt",
+                                 "intervention_pct", "intervention_exact_pct", "episode_return")}
     if resume:
         if not state_path.exists():
             raise ConfigError(f"--resume: no training state at {state_path}")
@@ -589,16 +651,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
         critic.load_state_dict(st["critic"])
         optim.load_state_dict(st["optim"])
         vnorm.__dict__.update(st["vnorm"])
-        sim, obs = st["sim"], st["obs"]
+        sim = st["sim"]
         start_update, best_score, elapsed0 = st["update"], st["best_score"], st["elapsed_s"]
-        losses_hist = st["losses"]
+        losses_hist, recent = st["losses"], st["recent"]
         _set_rng_state(st["rng"])
         _truncate_csv(out / "progress.csv", start_update)
     else:
-        sim = BatchedCorridorSim(load_network(cfg.network), N, E, config=cfg.env_config(),
-                                 seed=cfg.seed, reward_config=cfg.reward_config(),
-                                 curriculum=cfg.curriculum())
-        obs = sim.reset(cfg.seed)
+        sim = MixedSim(cfg)
         with open(out / "progress.csv", "w", newline="") as f:
             csv.DictWriter(f, LOG_FIELDS).writeheader()
     (out / "train_config.json").write_text(_json(cfg.to_dict()))
@@ -632,14 +691,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
         lr = cfg.lr * (1.0 - progress) if cfg.anneal_lr else cfg.lr
         for g in optim.param_groups:
             g["lr"] = lr
-        ep_stats: dict[str, list[np.ndarray]] = {}
 
         # ------------------------------------------------------------ rollout
         actor.eval()
         critic.eval()
         with torch.no_grad():
             for t in range(T):
-                v, nb, m, act = obs_tensors(obs, device)
+                v, nb, m, act = obs_tensors(sim.obs, device)
                 b_vec[t], b_nb[t], b_mask[t], b_act[t] = v, nb, m, act
                 d = actor.dist(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1))
                 x = d.sample().clamp(1e-6, 1.0 - 1e-6)
@@ -647,14 +705,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 b_logp[t] = d.log_prob(x).sum(-1).view(E, N)
                 b_val[t] = vnorm.denormalize(critic(v, nb, m, act).cpu().numpy())
                 cmd = actor.to_command(x).view(E, N, 2) * act.unsqueeze(-1)
-                res = sim.step(cmd.cpu().numpy().astype(np.float64))
-                b_rew[t] = res.reward
-                b_term[t] = res.done | res.episode_end[:, None]
-                if "episode_stats" in res.info:
-                    for k, a in res.info["episode_stats"].items():
-                        ep_stats.setdefault(k, []).append(a)
-                obs = res.obs
-            v, nb, m, act = obs_tensors(obs, device)
+                rew, done, ep_end, stats_list = sim.step(cmd.cpu().numpy().astype(np.float64))
+                b_rew[t] = rew
+                b_term[t] = done | ep_end[:, None]
+                for est in stats_list:
+                    for k, a in est.items():
+                        recent[k].append(a)
+            v, nb, m, act = obs_tensors(sim.obs, device)
             next_val = vnorm.denormalize(critic(v, nb, m, act).cpu().numpy())
 
         # ------------------------------------------------------------ GAE (per agent)
@@ -736,8 +793,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                    sps_agent=round(n_done * cfg.batch_steps * N / max(elapsed, 1e-9)), lr=lr,
                    progress=round(progress, 5), w_separation=w.separation, w_collision=w.collision,
                    explained_var=expl, **mean_stats)
-        if ep_stats:
-            cat = {k: np.concatenate(v) for k, v in ep_stats.items()}
+        if recent["completion_pct"]:
+            cat = {k: np.concatenate(list(v))[-cfg.log_window_episodes:] for k, v in recent.items()}
             row.update(episode_return=float(np.nanmean(cat["episode_return"])),
                        train_C=float(np.nanmean(cat["conformance_pct"])),
                        train_S=float(np.nanmean(cat["completion_pct"])),
@@ -748,7 +805,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
         if n_done % cfg.eval_every == 0 or is_last:
             actor.eval()
             val = validate_policy(actor, cfg, device)
-            valp = validate_policy(actor, cfg, device, env_config=_paper_single_env(cfg))
+            valp = validate_policy(actor, cfg, device, env_config=cfg.env_config(plain=True))
             row.update(val_C=val["C"], val_S=val["S"], val_I=val["I"], val_speed_kt=val["speed_kt"],
                        val_score=val["score"], val_paper_C=valp["C"], val_paper_S=valp["S"],
                        val_paper_I=valp["I"], val_paper_speed_kt=valp["speed_kt"])
@@ -778,8 +835,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 "update": n_done, "best_score": best_score, "elapsed_s": elapsed,
                 "train_config": cfg.to_dict(), "actor": actor.state_dict(),
                 "critic": critic.state_dict(), "optim": optim.state_dict(),
-                "vnorm": dict(vnorm.__dict__), "sim": sim, "obs": obs, "rng": _rng_state(),
-                "losses": losses_hist,
+                "vnorm": dict(vnorm.__dict__), "sim": sim, "rng": _rng_state(),
+                "losses": losses_hist, "recent": recent,
             }
             tmp = state_path.with_suffix(".tmp")
             with open(tmp, "wb") as f:

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import layered_atm
-from controllers.mappo import Actor, ModelConfig, TrainConfig, save_policy_checkpoint, train
+from controllers.mappo import Actor, ModelConfig, TrainConfig, train
 from controllers.policy import MARLPolicy, load_policy
 from layered_atm import BatchedCorridorSim, Corridor, EnvConfig, Network, load_network
 from layered_atm.config import DynamicsConfig
