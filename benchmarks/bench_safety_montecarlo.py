@@ -95,6 +95,10 @@ def run(args: argparse.Namespace) -> None:
     filters = {"none": None}
     for name in ("closest_approach", "hocbf_distance"):
         filters[name] = CBFFilter(CBFConfig(dynamics=dyn, barrier=name))
+        # warm-up (compiled kernels load or compile on the first call; not timed)
+        warm = np.array([[[0.0, 0.0, 0.0, 60.0], [600.0, 0.0, np.pi, 60.0]]])
+        filters[name].filter_world(warm, np.ones((1, 2), bool), np.zeros((1, 2, 2)),
+                                   np.full((1, 2), dyn.v_max_mps))
     n = args.aircraft
     print(f"Monte-Carlo: {n} aircraft, {args.episodes} episodes x {args.steps} s, "
           f"profile={args.profile}, area {args.area_km} km")

@@ -387,3 +387,99 @@ def get_barrier_model(name: str, backend: str = "auto") -> BarrierModel:
     if key not in _MODEL_CACHE:
         _MODEL_CACHE[key] = BarrierModel(name, backend=backend)
     return _MODEL_CACHE[key]
+
+
+# ----------------------------------------------------------------------------- corridor walls
+WALL_IN = STATE_DIM + 6 + INPUT_DIM
+"""Wall input z = (x_i [4], entry [2], axis [2], length, width, u_bar_i [2])."""
+WALL_PARAM_NAMES = ("margin_m", "horizon_s", "dt_s", "gamma")
+WALL_OUT = ("h_left", "c0_left", "delta_left", "g_omega_left", "g_a_left",
+            "h_right", "c0_right", "delta_right", "g_omega_right", "g_a_right")
+EPS_V = 1e-3
+"""Regulariser of the along-axis speed in the time to the exit gate (m/s)."""
+
+
+def corridor_wall_barriers(x: ca.SX, geo: ca.SX, prm: dict[str, ca.SX]) -> tuple[ca.SX, ca.SX]:
+    """Left / right wall barriers (dimensionless) of an aircraft in its corridor.
+
+    With r = p - entry, s = r . a (along the axis a), d = r . n (n = [-a_y, a_x], left
+    positive), velocity components v_s = V . a, v_d = V . n, the predicted lateral
+    deviation at the look-ahead t_w = clip((L - s) / v_s, 0, T) (straight flight up to the
+    horizon T or the exit gate line, whichever comes first) is d_p = d + t_w v_d and::
+
+        h_left  = (w/2 - margin - d_p) / (w/2),    h_right = (w/2 - margin + d_p) / (w/2)
+
+    The lateral position has relative degree 2 in omega; the predicted deviation has
+    relative degree 1 (the same look-ahead construction as ``closest_approach``). Each
+    Euler step is straight, so with t_w >= dt the deviation at k+1 lies between d_k and
+    d_p: h >= 0 now and at k+1 keeps the sampled and the between-step deviation inside.
+    """
+    a = geo[2:4]
+    n = ca.vertcat(-a[1], a[0])
+    r = x[0:2] - geo[0:2]
+    s = ca.dot(r, a)
+    d = ca.dot(r, n)
+    vel = velocity(x)
+    v_s = ca.dot(vel, a)
+    v_d = ca.dot(vel, n)
+    t_exit = (geo[4] - s) / ca.fmax(v_s, EPS_V)
+    t_w = ca.fmin(ca.fmax(t_exit, 0.0), prm["horizon_s"])
+    d_p = d + t_w * v_d
+    half = 0.5 * geo[5]
+    return (half - prm["margin_m"] - d_p) / half, (half - prm["margin_m"] + d_p) / half
+
+
+class WallModel:
+    """Corridor-wall rows: for each wall the discrete condition (relative degree 1)
+    c(x, u) = h(F(x, u)) - (1 - gamma) h(x) >= 0, its value at u = 0 (c0), the own effect
+    Delta(u_bar) = c(x, u_bar) - c0 and the gradient dc/du at u_bar. A wall is not shared
+    with anyone: the aircraft takes full responsibility (row g . u >= g . u_bar - c(u_bar)).
+    """
+
+    def __init__(self, backend: str = "auto") -> None:
+        x = ca.SX.sym("x", STATE_DIM)
+        geo = ca.SX.sym("geo", 6)
+        u = ca.SX.sym("u", INPUT_DIM)
+        p = ca.SX.sym("p", len(WALL_PARAM_NAMES))
+        prm = {n: p[k] for k, n in enumerate(WALL_PARAM_NAMES)}
+        x1 = unicycle_step(x, u, prm["dt_s"])
+        h_next = corridor_wall_barriers(x1, geo, prm)
+        if not ca.depends_on(ca.vertcat(*h_next), u):  # relative degree 1 (discrete)
+            raise ConfigError("corridor wall barrier does not depend on u at the next step")
+        h_now = corridor_wall_barriers(x, geo, prm)
+        zero = ca.DM.zeros(INPUT_DIM)
+        outs = []
+        for k in range(2):
+            c = h_next[k] - (1.0 - prm["gamma"]) * h_now[k]
+            c0 = ca.substitute(c, u, zero)
+            outs += [h_now[k], c0, c - c0, ca.jacobian(c, u).T]
+        z = ca.vertcat(x, geo, u)
+        self.function = ca.Function("corridor_walls", [z, p], [ca.vertcat(*outs)])
+        self.condition_function = ca.Function(
+            "corridor_wall_cond", [x, geo, u, p],
+            [ca.vertcat(*[h_next[k] - (1.0 - prm["gamma"]) * h_now[k] for k in range(2)])])
+        self._evaluator = _make_evaluator(self.function, backend)
+
+    @property
+    def backend(self) -> str:
+        return self._evaluator.backend
+
+    def evaluate(self, z: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """Wall terms ``(Q, 10)`` (WALL_OUT) for inputs ``z (Q, 12)``."""
+        z = np.ascontiguousarray(z, dtype=np.float64)
+        params = np.ascontiguousarray(params, dtype=np.float64)
+        if z.ndim != 2 or z.shape[1] != WALL_IN:
+            raise ConfigError(f"wall inputs have shape {z.shape}; expected (Q, {WALL_IN})")
+        if z.shape[0] == 0:
+            return np.zeros((0, len(WALL_OUT)))
+        return self._evaluator(z, params)
+
+
+_WALL_CACHE: dict[str, WallModel] = {}
+
+
+def get_wall_model(backend: str = "auto") -> WallModel:
+    """Shared, cached :class:`WallModel`."""
+    if backend not in _WALL_CACHE:
+        _WALL_CACHE[backend] = WallModel(backend)
+    return _WALL_CACHE[backend]

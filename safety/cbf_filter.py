@@ -29,6 +29,22 @@ Separation used by the barriers: ``s = separation + margin`` for ``closest_appro
 Rows that no box-feasible command can violate (min over the box of g . u >= lb) are
 dropped exactly; at most ``max_rows`` remaining rows (the most violated at u_bar) are kept
 per aircraft.
+
+Corridor walls (``corridor_walls=True``, off by default; geometry from the ``corridor``
+argument of :meth:`CBFFilter.filter_world`). An aircraft inside its corridor (between the
+gate lines, inside the walls) gets two more rows, one per wall, from the predicted
+lateral deviation d_p = d + t_w v_d (straight flight up to ``wall_horizon_s`` or the exit
+gate line; :func:`safety.barriers.corridor_wall_barriers`): h = (w/2 - margin -+ d_p)/(w/2).
+The lateral position itself has relative degree 2 in omega; the look-ahead makes it
+relative degree 1, as for the separation barrier (no HOCBF). Same discrete condition
+c = h(F(x, u)) - (1 - gamma) h(x) >= 0 and linearisation, but no reciprocal split (the
+aircraft takes the whole wall condition: lb = g . u_bar - c(u_bar)); soft through the same
+slack, so a wall that cannot be met is reported as ``infeasible``, never NaN.
+
+Implementation. The fast path evaluates the pair (and wall) terms with the compiled
+casadi function, then runs one fused compiled pass per SQP iteration
+(:func:`safety.qp.solve_pass`: row assembly, redundant-row drop, row selection, QP); the
+cvxpy path assembles the same rows with numpy and solves them one QP at a time.
 """
 
 from __future__ import annotations
@@ -38,11 +54,20 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from layered_atm.config import DynamicsConfig
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import ConfigError, require_choice, require_positive, require_range
-from safety.barriers import BARRIERS, PARAM_NAMES, BarrierModel, get_barrier_model
+from safety.barriers import (
+    BARRIERS,
+    PARAM_NAMES,
+    WALL_PARAM_NAMES,
+    BarrierModel,
+    WallModel,
+    get_barrier_model,
+    get_wall_model,
+)
 from safety.qp import (
     STATUS_INACTIVE,
     STATUS_NOMINAL,
@@ -51,6 +76,7 @@ from safety.qp import (
     QPSolution,
     ReferenceSolver,
     solve_batch,
+    solve_pass,
 )
 
 SOLVERS = ("fast", "cvxpy")
@@ -80,6 +106,8 @@ class CBFConfig:
     backend: str = "auto"
     intervention_tol: float = 1e-6
     corridor_walls: bool = False
+    wall_margin_m: float = 10.0
+    wall_horizon_s: float = 10.0
 
     def validate(self) -> None:
         self.dynamics.validate()
@@ -115,8 +143,12 @@ class CBFConfig:
                 f"sensing_range_km={self.sensing_range_km} is shorter than the barrier look-ahead "
                 f"needs ({need / KM_TO_M:.2f} km = 2 v_max (horizon_s + dt) + separation)"
             )
-        if self.corridor_walls:
-            raise ConfigError("corridor_walls=True is not implemented yet (off by default)")
+        if not isinstance(self.corridor_walls, bool):
+            raise ConfigError(f"corridor_walls={self.corridor_walls!r} must be a bool")
+        require_positive("wall_margin_m", self.wall_margin_m, allow_zero=True)
+        require_positive("wall_horizon_s", self.wall_horizon_s)
+        if self.wall_horizon_s < self.dynamics.dt_s:
+            raise ConfigError(f"wall_horizon_s={self.wall_horizon_s} must be >= dynamics.dt_s")
 
     @property
     def separation_m(self) -> float:
@@ -139,6 +171,11 @@ class CBFConfig:
         d = self.dynamics
         return np.array([self.weight_omega / d.omega_max_radps ** 2,
                          self.weight_accel / (d.a_max_mps2 - d.a_min_mps2) ** 2])
+
+    def wall_params(self) -> np.ndarray:
+        vals = {"margin_m": self.wall_margin_m, "horizon_s": self.wall_horizon_s,
+                "dt_s": self.dynamics.dt_s, "gamma": self.gamma}
+        return np.array([vals[n] for n in WALL_PARAM_NAMES], dtype=np.float64)
 
     def barrier_params(self) -> np.ndarray:
         vals = {"sep_m": self.barrier_separation_m, "horizon_s": self.horizon_s,
@@ -174,6 +211,10 @@ class CBFFilter:
         self.config.validate()
         self.model: BarrierModel = get_barrier_model(self.config.barrier, self.config.backend)
         self.params = self.config.barrier_params()
+        self.wall_model: WallModel | None = None
+        if self.config.corridor_walls:
+            self.wall_model = get_wall_model(self.config.backend)
+        self.wall_params = self.config.wall_params()
         self._reference: ReferenceSolver | None = None
 
     # ------------------------------------------------------------------ public API
@@ -184,13 +225,15 @@ class CBFFilter:
         neighbors: np.ndarray,
         neighbor_mask: np.ndarray | None = None,
         v_max_mps: np.ndarray | float | None = None,
+        corridor: dict[str, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Batched per-aircraft call on observed neighbour sets.
 
         ``own (B,4)`` states [m, m, rad, m/s], ``nominal (B,2)`` [rad/s, m/s^2],
         ``neighbors (B,M,4)`` observed neighbour states, ``neighbor_mask (B,M)`` (True =
         observed; default all), ``v_max_mps`` scalar or ``(B,)`` (default dynamics v_max).
-        Neighbours beyond ``sensing_range_km`` are ignored. Returns ``(safe (B,2), info)``.
+        Neighbours beyond ``sensing_range_km`` are ignored. ``corridor``: as in
+        :meth:`filter_world` with shapes ``(B, 2)`` / ``(B,)``. Returns ``(safe (B,2), info)``.
         """
         own = _array("own", own, (None, 4))
         B = own.shape[0]
@@ -210,15 +253,24 @@ class CBFFilter:
         d = np.hypot(nb[..., 0] - own[:, None, 0], nb[..., 1] - own[:, None, 1])
         mask = mask & (d <= self.config.sensing_range_m)
         bi, bk = np.nonzero(mask)
-        return self._filter_pairs(own, nominal, vmax, bi, nb[bi, bk])
+        walls = None
+        if corridor is not None and self.wall_model is not None:
+            walls = self._wall_inputs(own, _corridor_geometry(corridor, (B,)))
+        return self._filter_pairs(own, nominal, vmax, bi, nb[bi, bk], walls=walls)
 
     def filter_world(
-        self, state: np.ndarray, active: np.ndarray, nominal: np.ndarray, v_max_mps: np.ndarray
+        self, state: np.ndarray, active: np.ndarray, nominal: np.ndarray, v_max_mps: np.ndarray,
+        corridor: dict[str, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """``state (E,N,4)``, ``active (E,N)``, ``nominal (E,N,2)``, ``v_max_mps (E,N)``.
 
-        Inactive aircraft are ignored as neighbours and their command is returned unchanged.
-        Info arrays are ``(E, N)`` (``nominal``/``certified`` are ``(E, N, 2)``).
+        ``corridor`` (optional): each aircraft's current corridor, a dict with ``entry
+        (E,N,2)`` m, ``axis (E,N,2)`` unit vectors, ``length (E,N)`` m, ``width (E,N)`` m.
+        With ``corridor_walls=True`` an aircraft inside its corridor (between the gate lines,
+        inside the walls) gets the two wall rows; without ``corridor`` (or with walls off)
+        there are none. Inactive aircraft are ignored as neighbours and their command is
+        returned unchanged. Info arrays are ``(E, N)`` (``nominal``/``certified`` are
+        ``(E, N, 2)``).
         """
         state = np.asarray(state, dtype=np.float64)
         if state.ndim != 3 or state.shape[2] != 4:
@@ -238,19 +290,14 @@ class CBFFilter:
         flat = np.flatnonzero(active.ravel())
         own = state.reshape(-1, 4)[flat]
         # neighbour pairs among active aircraft of the same environment, within range
-        pos = state[..., :2]
-        diff = pos[:, :, None, :] - pos[:, None, :, :]
-        dist2 = np.einsum("eijk,eijk->eij", diff, diff)
-        pair = active[:, :, None] & active[:, None, :] & (dist2 <= self.config.sensing_range_m ** 2)
-        pair[:, np.arange(N), np.arange(N)] = False
-        e, i, j = np.nonzero(pair)
-        to_compact = np.full(E * N, -1, dtype=np.intp)
-        to_compact[flat] = np.arange(flat.size)
-        own_idx = to_compact[e * N + i]
+        own_idx, z = _world_pairs(state, active, self.config.sensing_range_m ** 2)
+        walls = None
+        if corridor is not None and self.wall_model is not None:
+            geo = _corridor_geometry(corridor, (E, N)).reshape(-1, 6)[flat]
+            walls = self._wall_inputs(own, geo)
         safe_c, info_c = self._filter_pairs(
-            own, nominal.reshape(-1, 2)[flat], vmax.ravel()[flat], own_idx,
-            state.reshape(-1, 4)[e * N + j],
-        )
+            own, nominal.reshape(-1, 2)[flat], vmax.ravel()[flat], own_idx, z[:, 4:8], z=z,
+            walls=walls)
         safe = nominal.copy()
         safe.reshape(-1, 2)[flat] = safe_c
         info: dict[str, np.ndarray] = {}
@@ -274,6 +321,31 @@ class CBFFilter:
         if not np.isfinite(v).all() or np.any(v < self.config.dynamics.v_min_mps):
             raise ConfigError("v_max_mps must be finite and >= dynamics v_min")
         return np.array(v)
+
+    def _wall_inputs(self, own: np.ndarray, geo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Aircraft inside their corridor (0 <= s <= L, |d| <= w/2) and their wall inputs
+        ``(own index (Q,), z (Q, 12))`` (u_bar columns filled per pass)."""
+        ok = np.isfinite(geo).all(axis=1) & (geo[:, 5] > 0)
+        rel = own[:, :2] - np.where(ok[:, None], geo[:, 0:2], 0.0)
+        s = rel[:, 0] * geo[:, 2] + rel[:, 1] * geo[:, 3]
+        d = rel[:, 1] * geo[:, 2] - rel[:, 0] * geo[:, 3]
+        with np.errstate(invalid="ignore"):
+            inside = ok & (s >= 0) & (s <= geo[:, 4]) & (np.abs(d) <= 0.5 * geo[:, 5])
+        idx = np.flatnonzero(inside).astype(np.int64)
+        z = np.zeros((idx.size, 12))
+        z[:, 0:4] = own[idx]
+        z[:, 4:10] = geo[idx]
+        return idx, z
+
+    def _wall_terms(self, walls: tuple[np.ndarray, np.ndarray], u_bar: np.ndarray,
+                    sel: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Wall rows at u_bar as pair-like terms: own index (2Q,), terms (2Q, 5)."""
+        idx, z = walls
+        if sel is not None:
+            idx, z = idx[sel], z[sel]
+        z[:, 10:12] = u_bar[idx]
+        out = self.wall_model.evaluate(z, self.wall_params)
+        return np.repeat(idx, 2), out.reshape(-1, 5)
 
     def _rows(self, own: np.ndarray, u_bar: np.ndarray, own_idx: np.ndarray,
               nb_states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -316,31 +388,97 @@ class CBFFilter:
             self._reference = ReferenceSolver(qp.weights, qp.slack_linear, qp.slack_quadratic)
         return self._reference.solve(qp)
 
-    def _filter_pairs(self, own: np.ndarray, nominal: np.ndarray, vmax: np.ndarray,
-                      own_idx: np.ndarray, nb_states: np.ndarray
-                      ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def _passes_fast(self, own, nominal, lo, hi, u_bar, own_idx, nb_states, z=None,
+                     walls=None):
+        """SQP passes with the fused compiled kernel (:func:`safety.qp.solve_pass`): the
+        same rows, row selection and QP as :meth:`_passes_reference` with ``solve_batch``."""
         cfg = self.config
         B = own.shape[0]
-        lo, hi = input_box(own, cfg.dynamics, vmax)
-        u_bar = np.clip(nominal, lo, hi)
         u = u_bar.copy()
         s = np.zeros(B)
         status = np.full(B, STATUS_NOMINAL, dtype=np.int64)
         active = np.zeros(B, dtype=np.int64)
         n_rows = np.zeros(B, dtype=np.int64)
         h_min = np.full(B, np.inf)
+        wall_h = np.full(B, np.inf)
+        if z is None or (own_idx.size and np.any(own_idx[1:] < own_idx[:-1])):
+            order = np.argsort(own_idx, kind="stable")
+            own_idx = own_idx[order]
+            z = np.empty((own_idx.size, 10))
+            z[:, 0:4] = own[own_idx]
+            z[:, 4:8] = nb_states[order]
+        own_idx = own_idx.astype(np.int64, copy=False)
+        sw = np.sqrt(cfg.weights)
+        work = np.arange(B, dtype=np.int64)
+        pair_own = own_idx
+        wsel = np.arange(walls[0].size) if walls is not None else np.zeros(0, dtype=np.int64)
+        for it in range(cfg.sqp_iterations):
+            if work.size == 0 or pair_own.size + wsel.size == 0:
+                break
+            z[:, 8:10] = u_bar[pair_own]
+            terms = self.model.evaluate_pairs(z, self.params)
+            row_own = pair_own
+            resp = np.full(pair_own.size, cfg.responsibility)
+            if wsel.size:
+                w_own, w_terms = self._wall_terms(walls, u_bar, wsel)
+                if it == 0:
+                    np.minimum.at(wall_h, w_own, w_terms[:, 0])
+                w_terms[:, 0] = np.inf  # h_min reports the separation barrier
+                row_own = np.concatenate((pair_own, w_own))
+                terms = np.concatenate((terms, w_terms))
+                resp = np.concatenate((resp, np.ones(w_own.size)))
+                order = np.argsort(row_own, kind="stable")
+                row_own, terms, resp = row_own[order], terms[order], resp[order]
+            ptr = np.searchsorted(row_own, np.arange(B + 1))
+            moved = solve_pass(work, ptr, terms, resp, u_bar, lo, hi, nominal, sw,
+                               cfg.slack_linear, cfg.slack_quadratic, cfg.max_rows, it == 0,
+                               u, s, status, active, n_rows, h_min)
+            work = work[moved]
+            u_bar[work] = u[work]
+            if it + 1 < cfg.sqp_iterations and work.size:
+                in_work = np.zeros(B, dtype=bool)
+                in_work[work] = True
+                keep = in_work[pair_own]
+                pair_own = pair_own[keep]
+                z = z[keep]
+                if wsel.size:
+                    wsel = wsel[in_work[walls[0][wsel]]]
+        return u, s, status, active, n_rows, h_min, wall_h
+
+    def _passes_reference(self, own, nominal, lo, hi, u_bar, own_idx, nb_states, walls=None):
+        """SQP passes written with numpy row assembly and :class:`QPBatch` solves (the
+        cvxpy reference, or ``solve_batch`` batch-wise)."""
+        cfg = self.config
+        B = own.shape[0]
+        u = u_bar.copy()
+        s = np.zeros(B)
+        status = np.full(B, STATUS_NOMINAL, dtype=np.int64)
+        active = np.zeros(B, dtype=np.int64)
+        n_rows = np.zeros(B, dtype=np.int64)
+        h_min = np.full(B, np.inf)
+        wall_h = np.full(B, np.inf)
         work = np.arange(B)  # aircraft (re)linearised in this pass
         pidx = np.arange(own_idx.size)  # their pairs
+        wsel = np.arange(walls[0].size) if walls is not None else np.zeros(0, dtype=np.int64)
         for it in range(cfg.sqp_iterations):
-            if work.size == 0 or pidx.size == 0:
+            if work.size == 0 or pidx.size + wsel.size == 0:
                 break
             g, lb, h = self._rows(own, u_bar, own_idx[pidx], nb_states[pidx])
+            row_own = own_idx[pidx]
             if it == 0:
                 np.minimum.at(h_min, own_idx, h)
+            if wsel.size:
+                w_own, w_terms = self._wall_terms(walls, u_bar, wsel)
+                if it == 0:
+                    np.minimum.at(wall_h, w_own, w_terms[:, 0])
+                g_w = w_terms[:, 3:5]
+                lb_w = np.einsum("pj,pj->p", g_w, u_bar[w_own]) - w_terms[:, 2] - w_terms[:, 1]
+                g, lb = np.concatenate((g, g_w)), np.concatenate((lb, lb_w))
+                row_own = np.concatenate((row_own, w_own))
             # compact numbering of the aircraft in `work`
             local = np.full(B, -1, dtype=np.intp)
             local[work] = np.arange(work.size)
-            li = local[own_idx[pidx]]
+            li = local[row_own]
             G, LB, mask, nr = self._assemble(work.size, li, g, lb, lo[work], hi[work],
                                              u_bar[work])
             if it == 0:
@@ -360,6 +498,26 @@ class CBFFilter:
             in_work = np.zeros(B, dtype=bool)
             in_work[work] = True
             pidx = np.flatnonzero(in_work[own_idx])
+            if wsel.size:
+                wsel = wsel[in_work[walls[0][wsel]]]
+        return u, s, status, active, n_rows, h_min, wall_h
+
+    def _filter_pairs(self, own: np.ndarray, nominal: np.ndarray, vmax: np.ndarray,
+                      own_idx: np.ndarray, nb_states: np.ndarray, z: np.ndarray | None = None,
+                      walls: tuple[np.ndarray, np.ndarray] | None = None
+                      ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Filter B aircraft from their directed pairs (own_idx (P,), nb_states (P,4));
+        ``z (P,10)``, if given, already holds (own state, neighbour state, -) per pair;
+        ``walls`` = (aircraft index (Q,), wall inputs (Q,12)) of :meth:`_wall_inputs`."""
+        cfg = self.config
+        lo, hi = input_box(own, cfg.dynamics, vmax)
+        u_bar = np.clip(nominal, lo, hi)
+        if cfg.solver == "fast":
+            u, s, status, active, n_rows, h_min, wall_h = self._passes_fast(
+                own, nominal, lo, hi, u_bar, own_idx, nb_states, z, walls)
+        else:
+            u, s, status, active, n_rows, h_min, wall_h = self._passes_reference(
+                own, nominal, lo, hi, u_bar, own_idx, nb_states, walls)
         u = np.where(np.isfinite(u), u, np.clip(nominal, lo, hi))  # never NaN
         d_omega = u[:, 0] - nominal[:, 0]
         d_a = u[:, 1] - nominal[:, 1]
@@ -376,10 +534,64 @@ class CBFFilter:
             "infeasible": status == STATUS_SLACK,
             "status": status,
             "h_min": h_min,
+            "wall_h_min": wall_h,
             "nominal": nominal.copy(),
             "certified": u.copy(),
         }
         return u, info
+
+
+@njit(cache=True)
+def _world_pairs(state, active, r2):  # pragma: no cover - compiled
+    """Directed pairs (i, j), i != j, of active aircraft of one environment with
+    |p_i - p_j|^2 <= r2, in (e, i, j) order: ``own_idx (P,)`` (i among the active aircraft
+    in flat order) and ``z (P, 10)`` = (x_i, x_j, 0, 0)."""
+    E, N = active.shape
+    count = 0
+    for e in range(E):
+        for i in range(N):
+            if not active[e, i]:
+                continue
+            for j in range(N):
+                if j != i and active[e, j]:
+                    dx = state[e, i, 0] - state[e, j, 0]
+                    dy = state[e, i, 1] - state[e, j, 1]
+                    if dx * dx + dy * dy <= r2:
+                        count += 1
+    own_idx = np.empty(count, dtype=np.int64)
+    z = np.zeros((count, 10))
+    p = 0
+    c = 0
+    for e in range(E):
+        for i in range(N):
+            if not active[e, i]:
+                continue
+            for j in range(N):
+                if j != i and active[e, j]:
+                    dx = state[e, i, 0] - state[e, j, 0]
+                    dy = state[e, i, 1] - state[e, j, 1]
+                    if dx * dx + dy * dy <= r2:
+                        own_idx[p] = c
+                        for k in range(4):
+                            z[p, k] = state[e, i, k]
+                            z[p, 4 + k] = state[e, j, k]
+                        p += 1
+            c += 1
+    return own_idx, z
+
+
+def _corridor_geometry(corridor: dict[str, np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
+    """Stack the corridor dict into ``shape + (6,)``: entry (2), axis (2), length, width."""
+    if not isinstance(corridor, dict) or set(corridor) != {"entry", "axis", "length", "width"}:
+        raise ConfigError("corridor must be a dict with keys entry, axis, length, width")
+    geo = np.empty(shape + (6,))
+    for key, sl, tail in (("entry", slice(0, 2), (2,)), ("axis", slice(2, 4), (2,)),
+                          ("length", slice(4, 5), ()), ("width", slice(5, 6), ())):
+        arr = np.asarray(corridor[key], dtype=np.float64)
+        if arr.shape != shape + tail:
+            raise ConfigError(f"corridor[{key!r}] has shape {arr.shape}; expected {shape + tail}")
+        geo[..., sl] = arr.reshape(shape + (sl.stop - sl.start,))
+    return geo
 
 
 def _array(name: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:

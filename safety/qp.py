@@ -12,21 +12,27 @@ rows v_min <= v + dt a <= v_max (see :func:`safety.cbf_filter.input_box`). The l
 slack weight rho_1 makes the penalty exact: s = 0 whenever the barrier rows can be met
 with multipliers summing to at most rho_1.
 
-Fast path (:func:`solve_batch`): exact active-set enumeration, vectorised over aircraft.
-In scaled coordinates y = sqrt(w) u the objective is a squared Euclidean distance.
+Fast path (:func:`solve_batch`; fused into the filter as :func:`solve_pass`): exact, one
+aircraft at a time in compiled (numba) scalar code, :func:`qp_one`. In scaled coordinates
+y = sqrt(w) u the objective is a squared Euclidean distance.
 
 1. y0 = clip(y_nom, lo, hi); if every row holds at y0 the answer is (u0, s = 0).
 2. Otherwise, with s = 0: the optimum of a strictly convex QP in 2 variables is the
    projection of y_nom onto one constraint line or a vertex of two; enumerate all of them,
    keep the feasible one of least cost. It is optimal for the full problem iff the KKT
    multiplier of s >= 0, rho_1 - sum_k lambda_k, is >= 0.
-3. Otherwise s > 0 at the optimum: enumerate active sets of 1..3 rows of the
-   3-variable problem (equality-constrained QP by its KKT system), keep the feasible
-   candidate (s >= 0 included) of least cost.
+3. Otherwise s > 0 at the optimum: the 3-variable problem (y, s), strictly convex
+   (rho_2 > 0), is solved by a primal active-set method (working sets of <= 3 independent
+   rows, each an equality-constrained QP solved through its KKT system); it stops at the
+   KKT point, i.e. the unique optimum. On an iteration cap or a singular working set
+   (not met in the tests) it falls back to enumerating the active sets of 1..3 rows
+   (least-cost feasible candidate, with exact subset-cost pruning).
 
-Every candidate is the exact optimum of an equality-constrained sub-problem; the optimum
-of the QP is one of them, and no feasible point costs less, so the least-cost feasible
-candidate is the optimum (no iteration, no tolerance other than the feasibility check).
+Every candidate of steps 2/3 is the exact optimum of an equality-constrained sub-problem;
+the optimum of the QP is one of them, and no feasible point costs less, so the least-cost
+feasible candidate is the optimum (no iteration, no tolerance other than the feasibility
+check). :func:`solve_batch_numpy` is the vectorised numpy transcription of steps 1-3 (all
+candidates of step 3 enumerated); the tests check the compiled path against it.
 
 Reference path (:class:`ReferenceSolver`): the same problem as a parameterised cvxpy
 problem (compiled once per row count, DPP) solved by OSQP at tight tolerances.
@@ -35,10 +41,12 @@ problem (compiled once per row count, DPP) solved by OSQP at tight tolerances.
 from __future__ import annotations
 
 import itertools
+import math
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from layered_atm.validation import ConfigError
 
@@ -132,8 +140,8 @@ def _combos(n: int, k: int) -> np.ndarray:
     return cache[n]
 
 
-def solve_batch(p: QPBatch) -> QPSolution:
-    """Exact batched solve of all QPs (module docstring, steps 1-3)."""
+def solve_batch_numpy(p: QPBatch) -> QPSolution:
+    """Vectorised numpy transcription of steps 1-3 (kept as the cross-check of the kernel)."""
     B, K = p.lb.shape
     sw = np.sqrt(p.weights)
     u = np.clip(p.nominal, p.lo, p.hi)
@@ -277,6 +285,449 @@ def _solve_with_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarra
         s[bad] = np.maximum(gap.max(axis=1), 0.0)
     u = np.clip(u, p.lo, p.hi)
     return u, s, ok
+
+
+# ----------------------------------------------------------------------------- compiled path
+# One aircraft's QP (steps 1-3 of the module docstring) in scalar code: the same candidates
+# in the same order as :func:`solve_batch_numpy`, the same tolerances, first least-cost
+# feasible candidate wins (np.argmin semantics). A candidate whose cost is not below the
+# best so far is not checked for feasibility (it could not win anyway).
+
+
+@njit(cache=True)
+def _feasible2(An, bn, valid, R, y0, y1):  # pragma: no cover - compiled
+    for r in range(R):
+        if valid[r] and An[r, 0] * y0 + An[r, 1] * y1 < bn[r] - FEAS_TOL * (1.0 + abs(bn[r])):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _feasible3(An, bn, R, z0, z1, z2):  # pragma: no cover - compiled
+    if z2 < -FEAS_TOL:
+        return False
+    for r in range(R):
+        if An[r, 0] * z0 + An[r, 1] * z1 + An[r, 2] * z2 < bn[r] - FEAS_TOL * (1.0 + abs(bn[r])):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _solve_small(S, rhs, m, lam, M):  # pragma: no cover - compiled
+    """Solve S lam = rhs (m <= 3) by Gaussian elimination with partial pivoting (as LAPACK
+    getrf/getrs; M (3, 4) is scratch); returns det(S), lam only set if det != 0."""
+    for i in range(m):
+        for j in range(m):
+            M[i, j] = S[i, j]
+        M[i, 3] = rhs[i]
+    det = 1.0
+    for c in range(m):
+        piv = c
+        for r in range(c + 1, m):
+            if abs(M[r, c]) > abs(M[piv, c]):
+                piv = r
+        if piv != c:
+            det = -det
+            for j in range(c, m):
+                M[c, j], M[piv, j] = M[piv, j], M[c, j]
+            M[c, 3], M[piv, 3] = M[piv, 3], M[c, 3]
+        det *= M[c, c]
+        if M[c, c] == 0.0:
+            return 0.0
+        for r in range(c + 1, m):
+            f = M[r, c] / M[c, c]
+            for j in range(c + 1, m):
+                M[r, j] -= f * M[c, j]
+            M[r, 3] -= f * M[c, 3]
+    for i in range(m - 1, -1, -1):
+        acc = M[i, 3]
+        for j in range(i + 1, m):
+            acc -= M[i, j] * lam[j]
+        lam[i] = acc / M[i, i]
+    return det
+
+
+@njit(cache=True)
+def _eq_candidate(An, bn, idx, m, zf, hv, yn0, yn1, rho1, rho2, S, rhs, lam, M, zc
+                  ):  # pragma: no cover - compiled
+    """Optimum of the step-3 objective with rows ``idx[:m]`` active (KKT system
+    S lam = b - A z_free, S = A H^-1 A^T); writes it to ``zc`` and returns its cost
+    (inf if |det S| <= 1e-12)."""
+    for i in range(m):
+        ri = idx[i]
+        for j in range(m):
+            rj = idx[j]
+            S[i, j] = (An[ri, 0] * hv[0] * An[rj, 0] + An[ri, 1] * hv[1] * An[rj, 1]
+                       + An[ri, 2] * hv[2] * An[rj, 2])
+        rhs[i] = bn[ri] - (An[ri, 0] * zf[0] + An[ri, 1] * zf[1] + An[ri, 2] * zf[2])
+    det = _solve_small(S, rhs, m, lam, M)
+    if not abs(det) > 1e-12:
+        return np.inf
+    for c in range(3):
+        acc = 0.0
+        for i in range(m):
+            acc += An[idx[i], c] * lam[i]
+        zc[c] = zf[c] + hv[c] * acc
+    return (zc[0] - yn0) ** 2 + (zc[1] - yn1) ** 2 + rho1 * zc[2] + rho2 * zc[2] ** 2
+
+
+@njit(cache=True)
+def _step3_enumerate(An3, bn3, R, zf, hv, yn0, yn1, rho1, rho2):  # pragma: no cover - compiled
+    """Step 3 by enumeration of the active sets of 1..3 rows (singles, pairs, triples in
+    itertools.combinations order, first least-cost feasible candidate). Exact pruning: the
+    optimum on an active set costs at least as much as on any of its subsets, so a set
+    whose subsets already reach the best feasible cost is not solved."""
+    idx = np.empty(3, dtype=np.int64)
+    S = np.empty((3, 3))
+    rhs = np.empty(3)
+    lam = np.empty(3)
+    M = np.empty((3, 4))
+    zc = np.empty(3)
+    c1 = np.empty(R)
+    c2 = np.empty((R, R))
+    best = np.inf
+    bz0 = 0.0
+    bz1 = 0.0
+    bz2 = 0.0
+    found = False
+    for p in range(R):
+        idx[0] = p
+        c1[p] = _eq_candidate(An3, bn3, idx, 1, zf, hv, yn0, yn1, rho1, rho2,
+                              S, rhs, lam, M, zc)
+        if c1[p] < best and _feasible3(An3, bn3, R, zc[0], zc[1], zc[2]):
+            best, bz0, bz1, bz2, found = c1[p], zc[0], zc[1], zc[2], True
+    for p in range(R):
+        for q in range(p + 1, R):
+            bound = max(c1[p], c1[q])
+            c2[p, q] = bound
+            if not bound < best:
+                continue
+            idx[0], idx[1] = p, q
+            cost = _eq_candidate(An3, bn3, idx, 2, zf, hv, yn0, yn1, rho1, rho2,
+                                 S, rhs, lam, M, zc)
+            if cost < np.inf:
+                c2[p, q] = cost
+            if cost < best and _feasible3(An3, bn3, R, zc[0], zc[1], zc[2]):
+                best, bz0, bz1, bz2, found = cost, zc[0], zc[1], zc[2], True
+    for p in range(R):
+        for q in range(p + 1, R):
+            for t in range(q + 1, R):
+                if not max(c2[p, q], c2[p, t], c2[q, t]) < best:
+                    continue
+                idx[0], idx[1], idx[2] = p, q, t
+                cost = _eq_candidate(An3, bn3, idx, 3, zf, hv, yn0, yn1, rho1,
+                                     rho2, S, rhs, lam, M, zc)
+                if cost < best and _feasible3(An3, bn3, R, zc[0], zc[1], zc[2]):
+                    best, bz0, bz1, bz2, found = cost, zc[0], zc[1], zc[2], True
+    return found, bz0, bz1, bz2
+
+
+@njit(cache=True)
+def _step3_active_set(An3, bn3, R, A, b, zf, hv, yn0, yn1, rho1, rho2, ylo0, yhi0, ylo1, yhi1
+                      ):  # pragma: no cover - compiled
+    """Step 3 by a primal active-set method (exact: it ends at a KKT point of the strictly
+    convex problem, i.e. its unique optimum). Start: y = clipped y_nom, s = largest
+    barrier-row violation (feasible). Each iteration solves the equality-constrained
+    problem on the working set W (|W| <= 3, independent rows), steps towards it until a
+    row blocks (added to W) or, at the sub-problem optimum, drops the row with the most
+    negative multiplier; all multipliers >= 0 is optimal. Returns found = False (caller
+    enumerates) on an iteration cap, a singular working set or a final infeasibility."""
+    RR = R + 1  # rows 0..R-1 and s >= 0
+    z = np.empty(3)
+    z[0] = min(max(yn0, ylo0), yhi0)
+    z[1] = min(max(yn1, ylo1), yhi1)
+    sv = 0.0
+    for r in range(R):
+        if A[r, 2] != 0.0:
+            sv = max(sv, b[r] - (A[r, 0] * z[0] + A[r, 1] * z[1]))
+    z[2] = sv
+    W = np.empty(3, dtype=np.int64)
+    inW = np.zeros(RR, dtype=np.bool_)
+    m = 0
+    S = np.empty((3, 3))
+    rhs = np.empty(3)
+    lam = np.zeros(3)
+    M = np.empty((3, 4))
+    zc = np.empty(3)
+    for _ in range(60):
+        if m == 0:
+            zc[0], zc[1], zc[2] = zf[0], zf[1], zf[2]
+        else:
+            cost = _eq_candidate(An3, bn3, W, m, zf, hv, yn0, yn1, rho1, rho2, S, rhs, lam,
+                                 M, zc)
+            if cost == np.inf:
+                return False, 0.0, 0.0, 0.0
+        p0, p1, p2 = zc[0] - z[0], zc[1] - z[1], zc[2] - z[2]
+        scale = 1.0 + abs(z[0]) + abs(z[1]) + abs(z[2])
+        if abs(p0) + abs(p1) + abs(p2) <= 1e-13 * scale:
+            # at the optimum of the working set: check the multipliers
+            worst = -1
+            lmin = -1e-10
+            for i in range(m):
+                if lam[i] < lmin:
+                    lmin, worst = lam[i], i
+            if worst < 0:
+                z[0], z[1], z[2] = zc[0], zc[1], zc[2]
+                if _feasible3(An3, bn3, R, z[0], z[1], z[2]):
+                    return True, z[0], z[1], z[2]
+                return False, 0.0, 0.0, 0.0
+            inW[W[worst]] = False
+            for i in range(worst, m - 1):
+                W[i] = W[i + 1]
+            m -= 1
+            continue
+        alpha = 1.0
+        block = -1
+        for r in range(RR):
+            if inW[r]:
+                continue
+            ap = An3[r, 0] * p0 + An3[r, 1] * p1 + An3[r, 2] * p2
+            if ap < 0.0:
+                dist = (bn3[r] - (An3[r, 0] * z[0] + An3[r, 1] * z[1] + An3[r, 2] * z[2])) / ap
+                if dist < alpha:
+                    alpha, block = max(dist, 0.0), r
+        if block < 0:
+            z[0], z[1], z[2] = zc[0], zc[1], zc[2]
+        else:
+            z[0] += alpha * p0
+            z[1] += alpha * p1
+            z[2] += alpha * p2
+            if m == 3:
+                return False, 0.0, 0.0, 0.0
+            W[m] = block
+            inW[block] = True
+            m += 1
+    return False, 0.0, 0.0, 0.0
+
+
+@njit(cache=True)
+def qp_one(G, lb, k, lo0, lo1, hi0, hi1, nom0, nom1, sw0, sw1, rho1, rho2
+           ):  # pragma: no cover - compiled
+    """One QP with barrier rows ``G[:k], lb[:k]``; returns (u0, u1, s, status, active)."""
+    # step 1: clipped nominal
+    u0 = min(max(nom0, lo0), hi0)
+    u1 = min(max(nom1, lo1), hi1)
+    need = False
+    for r in range(k):
+        if G[r, 0] * u0 + G[r, 1] * u1 < lb[r] - FEAS_TOL:
+            need = True
+            break
+    s = 0.0
+    status = STATUS_NOMINAL
+    if need:
+        R = k + 4
+        A = np.zeros((R, 3))
+        b = np.empty(R)
+        for r in range(k):
+            A[r, 0] = G[r, 0] / sw0
+            A[r, 1] = G[r, 1] / sw1
+            A[r, 2] = 1.0
+            b[r] = lb[r]
+        A[k, 0] = 1.0
+        A[k + 1, 0] = -1.0
+        A[k + 2, 1] = 1.0
+        A[k + 3, 1] = -1.0
+        b[k], b[k + 1] = lo0 * sw0, -hi0 * sw0
+        b[k + 2], b[k + 3] = lo1 * sw1, -hi1 * sw1
+        yn0 = nom0 * sw0
+        yn1 = nom1 * sw1
+        # ---- step 2: s = 0, singles and vertices in 2-D
+        An = np.empty((R, 2))
+        bn = np.empty(R)
+        nz = np.empty(R)
+        valid = np.empty(R, dtype=np.bool_)
+        dead = False
+        for r in range(R):
+            nrm = math.sqrt(A[r, 0] * A[r, 0] + A[r, 1] * A[r, 1])
+            valid[r] = nrm > 1e-12
+            if not valid[r] and b[r] > FEAS_TOL:
+                dead = True
+            nz[r] = nrm if valid[r] else 1.0
+            An[r, 0] = A[r, 0] / nz[r]
+            An[r, 1] = A[r, 1] / nz[r]
+            bn[r] = b[r] / nz[r]
+        best = np.inf
+        by0 = 0.0
+        by1 = 0.0
+        bp = -1
+        bq = -1
+        bdet = 1.0
+        for r in range(R):
+            if not valid[r]:
+                continue
+            res = bn[r] - (An[r, 0] * yn0 + An[r, 1] * yn1)
+            y0 = yn0 + An[r, 0] * res
+            y1 = yn1 + An[r, 1] * res
+            cost = (y0 - yn0) ** 2 + (y1 - yn1) ** 2
+            if cost < best and _feasible2(An, bn, valid, R, y0, y1):
+                best, by0, by1, bp, bq = cost, y0, y1, r, -1
+        for p in range(R):
+            if not valid[p]:
+                continue
+            for q in range(p + 1, R):
+                if not valid[q]:
+                    continue
+                det = An[p, 0] * An[q, 1] - An[p, 1] * An[q, 0]
+                if not abs(det) > 1e-10:
+                    continue
+                y0 = (bn[p] * An[q, 1] - bn[q] * An[p, 1]) / det
+                y1 = (An[p, 0] * bn[q] - An[q, 0] * bn[p]) / det
+                cost = (y0 - yn0) ** 2 + (y1 - yn1) ** 2
+                if cost < best and _feasible2(An, bn, valid, R, y0, y1):
+                    best, by0, by1, bp, bq, bdet = cost, y0, y1, p, q, det
+        ok2 = False
+        if bp >= 0 and not dead:
+            gx = 2.0 * (by0 - yn0)
+            gy = 2.0 * (by1 - yn1)
+            lam_sum = 0.0
+            if bq < 0:
+                if bp < k:
+                    lam_sum = (gx * An[bp, 0] + gy * An[bp, 1]) / nz[bp]
+            else:
+                if bp < k:
+                    lam_sum += (gx * An[bq, 1] - gy * An[bq, 0]) / bdet / nz[bp]
+                if bq < k:
+                    lam_sum += (An[bp, 0] * gy - An[bp, 1] * gx) / bdet / nz[bq]
+            ok2 = lam_sum <= rho1 * (1.0 + 1e-9)
+        if ok2:
+            u0 = by0 / sw0
+            u1 = by1 / sw1
+            status = STATUS_SOLVED
+        else:
+            # ---- step 3: s free (3-D problem); rows normalised, plus s >= 0 as row R
+            h2 = 0.5 / rho2
+            zf = np.array((yn0, yn1, -h2 * rho1))
+            hv = np.array((0.5, 0.5, h2))
+            An3 = np.zeros((R + 1, 3))
+            bn3 = np.zeros(R + 1)
+            for r in range(R):
+                nrm = math.sqrt(A[r, 0] ** 2 + A[r, 1] ** 2 + A[r, 2] ** 2)
+                # every row has |A_r| >= 1 here (barrier rows carry the slack column)
+                An3[r, 0] = A[r, 0] / nrm
+                An3[r, 1] = A[r, 1] / nrm
+                An3[r, 2] = A[r, 2] / nrm
+                bn3[r] = b[r] / nrm
+            An3[R, 2] = 1.0
+            found, bz0, bz1, bz2 = _step3_active_set(An3, bn3, R, A, b, zf, hv, yn0, yn1,
+                                                      rho1, rho2, lo0 * sw0, hi0 * sw0,
+                                                      lo1 * sw1, hi1 * sw1)
+            if not found:
+                found, bz0, bz1, bz2 = _step3_enumerate(An3, bn3, R, zf, hv, yn0, yn1,
+                                                         rho1, rho2)
+            if found:
+                u0 = bz0 / sw0
+                u1 = bz1 / sw1
+                s = max(bz2, 0.0)
+                status = STATUS_SLACK if s > SLACK_TOL else STATUS_SOLVED
+            else:  # numerical failure only: clipped nominal, slack = largest violation
+                u0 = min(max(nom0, lo0), hi0)
+                u1 = min(max(nom1, lo1), hi1)
+                for r in range(k):
+                    s = max(s, lb[r] - (G[r, 0] * u0 + G[r, 1] * u1))
+                status = STATUS_FALLBACK
+            u0 = min(max(u0, lo0), hi0)
+            u1 = min(max(u1, lo1), hi1)
+    active = 0
+    for r in range(k):
+        if abs(G[r, 0] * u0 + G[r, 1] * u1 + s - lb[r]) <= 1e-7 * (1.0 + abs(lb[r])):
+            active += 1
+    return u0, u1, s, status, active
+
+
+@njit(cache=True)
+def _solve_batch_kernel(G, lb, mask, lo, hi, nominal, sw, rho1, rho2
+                        ):  # pragma: no cover - compiled
+    B, K = lb.shape
+    u = np.empty((B, 2))
+    s = np.empty(B)
+    status = np.empty(B, dtype=np.int64)
+    active = np.empty(B, dtype=np.int64)
+    Gb = np.empty((max(K, 1), 2))
+    lbb = np.empty(max(K, 1))
+    for b in range(B):
+        k = 0
+        for r in range(K):
+            if mask[b, r]:
+                Gb[k, 0], Gb[k, 1], lbb[k] = G[b, r, 0], G[b, r, 1], lb[b, r]
+                k += 1
+        u[b, 0], u[b, 1], s[b], status[b], active[b] = qp_one(
+            Gb, lbb, k, lo[b, 0], lo[b, 1], hi[b, 0], hi[b, 1], nominal[b, 0], nominal[b, 1],
+            sw[0], sw[1], rho1, rho2)
+    return u, s, status, active
+
+
+@njit(cache=True)
+def solve_pass(work, ptr, terms, resp, u_bar, lo, hi, nominal, sw, rho1, rho2,
+               max_rows, first, u, s, status, active, n_rows, h_min
+               ):  # pragma: no cover - compiled
+    """One SQP pass of the filter for the aircraft ``work``, fused: rows from the pair terms,
+    redundant-row drop, the ``max_rows`` most violated rows, QP (:func:`qp_one`).
+
+    ``terms (P, 5)`` are the row terms (h, c0, delta, g_omega, g_a) of this pass (pairs and
+    corridor walls) grouped by own aircraft: aircraft ``b`` owns rows ``ptr[b]:ptr[b+1]``.
+    Row ``g . u >= lb``, ``lb = g . u_bar - delta - resp * c0`` (safety.cbf_filter; ``resp``
+    per row: the reciprocal share for pairs, 1 for walls, whose h is passed as +inf so
+    that ``h_min`` is the separation barrier's).
+    Results are written into ``u, s, status, active`` (and, on the first pass, ``n_rows``,
+    ``h_min``); on later passes an aircraft whose QP reports the nominal keeps its previous
+    iterate. Returns ``moved (W,)``: status != nominal.
+    """
+    W = work.size
+    moved = np.zeros(W, dtype=np.bool_)
+    G = np.empty((max_rows, 2))
+    LB = np.empty(max_rows)
+    viol_k = np.empty(max_rows)
+    for w in range(W):
+        b = work[w]
+        ub0, ub1 = u_bar[b, 0], u_bar[b, 1]
+        lo0, lo1, hi0, hi1 = lo[b, 0], lo[b, 1], hi[b, 0], hi[b, 1]
+        nk = 0
+        nr = 0
+        hm = np.inf
+        for p in range(ptr[b], ptr[b + 1]):
+            if terms[p, 0] < hm:
+                hm = terms[p, 0]
+            g0, g1 = terms[p, 3], terms[p, 4]
+            lbp = (g0 * ub0 + g1 * ub1) - terms[p, 2] - resp[p] * terms[p, 1]
+            gmin = min(g0 * lo0, g0 * hi0) + min(g1 * lo1, g1 * hi1)
+            if not gmin < lbp:
+                continue  # no box-feasible command can violate this row
+            nr += 1
+            viol = lbp - (g0 * ub0 + g1 * ub1)
+            # insertion into the rows kept so far, most violated first (ties: pair order)
+            if nk < max_rows:
+                pos = nk
+                nk += 1
+            elif viol > viol_k[max_rows - 1]:
+                pos = max_rows - 1
+            else:
+                continue
+            while pos > 0 and viol_k[pos - 1] < viol:
+                G[pos, 0], G[pos, 1] = G[pos - 1, 0], G[pos - 1, 1]
+                LB[pos], viol_k[pos] = LB[pos - 1], viol_k[pos - 1]
+                pos -= 1
+            G[pos, 0], G[pos, 1], LB[pos], viol_k[pos] = g0, g1, lbp, viol
+        if first:
+            n_rows[b] = nr
+            h_min[b] = hm
+        r0, r1, rs, rst, ra = qp_one(G, LB, nk, lo0, lo1, hi0, hi1, nominal[b, 0],
+                                      nominal[b, 1], sw[0], sw[1], rho1, rho2)
+        if first or rst != STATUS_NOMINAL:
+            u[b, 0], u[b, 1], s[b], status[b], active[b] = r0, r1, rs, rst, ra
+        moved[w] = rst != STATUS_NOMINAL
+    return moved
+
+
+def solve_batch(p: QPBatch) -> QPSolution:
+    """Exact solve of all QPs (module docstring, steps 1-3), compiled, one aircraft at a time."""
+    sw = np.sqrt(np.asarray(p.weights, dtype=np.float64))
+    u, s, status, active = _solve_batch_kernel(
+        np.ascontiguousarray(p.G, dtype=np.float64).reshape(p.lb.shape + (2,)),
+        np.ascontiguousarray(p.lb, dtype=np.float64), np.ascontiguousarray(p.mask, dtype=bool),
+        np.ascontiguousarray(p.lo, dtype=np.float64), np.ascontiguousarray(p.hi, dtype=np.float64),
+        np.ascontiguousarray(p.nominal, dtype=np.float64), sw, float(p.slack_linear),
+        float(p.slack_quadratic))
+    return QPSolution(u, s, status, active)
 
 
 class ReferenceSolver:
