@@ -20,19 +20,24 @@ float32; empty slots hold ``fill * scale``.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 from numba import njit, prange
 
+KERNEL_THREADS = int(os.environ.get("LAYERED_ATM_KERNEL_THREADS", "1"))
+"""Threads the kernels may use (environment ``LAYERED_ATM_KERNEL_THREADS``, default 1).
+One thread is the default: on a 2-core machine shared with a trainer or a process
+pool, numba's thread pool contends for the cores and runs 10x slower, not faster."""
 PARALLEL_MIN_AIRCRAFT = 4096
-"""Batches with fewer aircraft (E x N) than this run the kernels on one thread: the
-thread pool's start-up costs more than it saves there."""
+"""Batches with fewer aircraft (E x N) than this always run on one thread."""
 
 
 def _threads_for(num_aircraft: int) -> None:
     import numba
 
-    want = numba.config.NUMBA_NUM_THREADS if num_aircraft >= PARALLEL_MIN_AIRCRAFT else 1
+    want = KERNEL_THREADS if num_aircraft >= PARALLEL_MIN_AIRCRAFT else 1
+    want = max(1, min(want, numba.config.NUMBA_NUM_THREADS))
     if numba.get_num_threads() != want:
         numba.set_num_threads(want)
 
