@@ -48,10 +48,14 @@ def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):
     return _pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain)
 
 
-def neighbor_kernel(kin, heading, act, K, radius, fill, scale):
-    """See the module docstring; returns ``features (E, N, K, 5) float32, mask, index``."""
+def neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec):
+    """See the module docstring; returns ``features (E, N, K, 5) float32, mask, index``.
+
+    Also writes the neighbour entries of the observation vector ``vec (E, N, 16)`` in
+    place (5-8: two nearest positions, 13: nearest distance, 14: closing rate, all in
+    the scaled units) and zeroes the rows and features of inactive aircraft."""
     _threads_for(act.size)
-    return _neighbor_kernel(kin, heading, act, K, radius, fill, scale)
+    return _neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec)
 
 
 @njit(cache=True, parallel=True)
@@ -105,20 +109,22 @@ def _pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no
 
 
 @njit(cache=True, parallel=True)
-def _neighbor_kernel(kin, heading, act, K, radius, fill, scale):  # pragma: no cover - compiled
+def _neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec):  # pragma: no cover
     E, N = act.shape
-    feat = np.empty((E, N, K, 5), dtype=np.float32)
+    feat = np.zeros((E, N, K, 5), dtype=np.float32)
     mask = np.zeros((E, N, K), dtype=np.bool_)
     index = np.zeros((E, N, K), dtype=np.int64)
     for e in prange(E):
         best_d = np.empty(K)
         best_j = np.empty(K, dtype=np.int64)
         for i in range(N):
+            if not act[e, i]:
+                for f in range(vec.shape[2]):
+                    vec[e, i, f] = 0.0
+                continue
             for k in range(K):
                 for f in range(5):
                     feat[e, i, k, f] = fill[f] * scale[f]
-            if not act[e, i]:
-                continue
             n = 0
             for j in range(N):
                 if j == i or not act[e, j]:
@@ -157,6 +163,16 @@ def _neighbor_kernel(kin, heading, act, K, radius, fill, scale):  # pragma: no c
                 feat[e, i, k, 4] = best_d[k] * scale[4]
                 mask[e, i, k] = True
                 index[e, i, k] = j
+            # observation-vector entries 5..8 (two nearest), 13 (distance), 14 (closing)
+            vec[e, i, 5] = feat[e, i, 0, 0]
+            vec[e, i, 6] = feat[e, i, 0, 1]
+            vec[e, i, 7] = feat[e, i, 1, 0]
+            vec[e, i, 8] = feat[e, i, 1, 1]
+            vec[e, i, 13] = feat[e, i, 0, 4]
+            r = max(feat[e, i, 0, 4], 1e-9)
+            vec[e, i, 14] = (
+                -(feat[e, i, 0, 0] * feat[e, i, 0, 2] + feat[e, i, 0, 1] * feat[e, i, 0, 3]) / r
+            )
     return feat, mask, index
 
 
@@ -165,4 +181,7 @@ def warm_up() -> None:
     p = np.zeros((1, 2, 2))
     a = np.ones((1, 2), dtype=np.bool_)
     pair_kernel(p, p + 1.0, p, a, 150.0, 300.0, 1.0)
-    neighbor_kernel(np.zeros((1, 2, 4)), np.zeros((1, 2)), a, 2, 1000.0, np.zeros(5), np.ones(5))
+    vec = np.zeros((1, 2, 16), dtype=np.float32)
+    neighbor_kernel(
+        np.zeros((1, 2, 4)), np.zeros((1, 2)), a, 2, 1000.0, np.zeros(5), np.ones(5), vec
+    )

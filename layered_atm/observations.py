@@ -96,12 +96,6 @@ def build_observation(
     kin = np.stack([x, y, v * c, v * s], axis=-1)  # (E, N, 4) position and velocity
     far = sensing_radius_m
     fill = np.array([-far, 0.0, 0.0, 0.0, far])
-    neighbors, mask, order = neighbor_kernel(
-        kin, th, active, max_neighbors, far, fill, _FEATURE_SCALE
-    )
-    n1, n2 = neighbors[..., 0, :], neighbors[..., 1, :]
-    # closing rate / V_REF = -(r . v_rel) / |r| with r in km and v_rel in V_REF units
-    closing = -(n1[..., 0] * n1[..., 2] + n1[..., 1] * n1[..., 3]) / np.maximum(n1[..., 4], 1e-9)
     gx, gy = _to_ego(goal[..., 0] - x, goal[..., 1] - y, c, s)
     vec = np.empty((E, N, OBS_DIM), dtype=np.float32)
     vec[..., 0] = c * axis[..., 0] + s * axis[..., 1]  # cos(theta - theta_axis)
@@ -109,17 +103,15 @@ def build_observation(
     vec[..., 2] = v / V_REF_MPS
     vec[..., 3] = gx * M_TO_KM
     vec[..., 4] = gy * M_TO_KM
-    vec[..., 5:7] = n1[..., 0:2]
-    vec[..., 7:9] = n2[..., 0:2]
     vec[..., 9] = frame.s / length
     vec[..., 10] = frame.d_center / width
     vec[..., 11] = frame.d_entrance / length
     vec[..., 12] = frame.d_exit / length
-    vec[..., 13] = n1[..., 4]
-    vec[..., 14] = closing
     vec[..., 15] = frame.phase
-    vec *= active[..., None]
-    neighbors *= active[..., None, None]
+    # entries 5-8, 13, 14 (neighbours) and the zeroing of inactive aircraft: in the kernel
+    neighbors, mask, order = neighbor_kernel(
+        kin, th, active, max_neighbors, far, fill, _FEATURE_SCALE, vec
+    )
     return Observation(
         vector=vec,
         neighbors=neighbors,
