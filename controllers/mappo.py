@@ -111,6 +111,18 @@ class TrainConfig:
     separation_start_scale: float = 0.0
     collision_window: tuple[float, float] = (0.4, 0.8)
     collision_start_scale: float = 0.1
+    # trainer-side shaping, added to the simulator's reward: minus this per active
+    # aircraft-step. The simulator's progress terms pay per distance flown, so without
+    # it flying slowly costs nothing but discounting (observed: the queue slows to
+    # ~70 kt and times out once the separation penalty ramps in).
+    time_penalty: float = 0.3
+    # minus this x min(|d_center| / w, lateral_cap) per aircraft-step in phases 1 and 2
+    # (before the exit gate line): the simulator's alignment term saturates at the wall,
+    # so once outside the corridor there is no gradient back into it (observed: the
+    # policy flies the corridor length parallel to it, outside the walls, straight at an
+    # off-axis goal). Phase 1 is included so that staying before the gate never pays.
+    lateral_penalty: float = 0.3
+    lateral_cap: float = 5.0
     # --- model
     hidden: int = 64
     embed: int = 32
@@ -142,7 +154,8 @@ class TrainConfig:
     # ------------------------------------------------------------------ helpers
     def validate(self) -> None:
         if self.network != "single":
-            raise ConfigError("network must be 'single' (the policy is trained on the single corridor)")
+            raise ConfigError("network must be 'single' (the policy is trained on the single "
+                              "corridor)")
         for name in ("total_steps", "num_agents", "num_envs", "rollout_steps", "update_epochs",
                      "num_minibatches", "hidden", "embed", "attn_heads", "eval_every",
                      "eval_episodes", "checkpoint_every", "torch_threads", "sim_threads"):
@@ -152,9 +165,11 @@ class TrainConfig:
         if not isinstance(self.attn_layers, int) or self.attn_layers < 0:
             raise ConfigError(f"attn_layers={self.attn_layers!r} must be an integer >= 0")
         if self.embed % self.attn_heads:
-            raise ConfigError(f"embed={self.embed} must be divisible by attn_heads={self.attn_heads}")
+            raise ConfigError(f"embed={self.embed} must be divisible by "
+                              f"attn_heads={self.attn_heads}")
         if self.activation not in ACTIVATIONS:
-            raise ConfigError(f"activation={self.activation!r}; choose one of {sorted(ACTIVATIONS)}")
+            raise ConfigError(f"activation={self.activation!r}; choose one of "
+                              f"{sorted(ACTIVATIONS)}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device={self.device!r}; choose one of ['auto', 'cpu', 'cuda']")
         if (self.num_envs * self.rollout_steps) % self.num_minibatches:
@@ -232,7 +247,8 @@ class TrainConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ConfigError(f"unknown TrainConfig fields {sorted(unknown)}; allowed {sorted(known)}")
+            raise ConfigError(f"unknown TrainConfig fields {sorted(unknown)}; "
+                              f"allowed {sorted(known)}")
         data = dict(data)
         for k in ("separation_window", "collision_window"):
             if k in data:
@@ -340,7 +356,8 @@ class GraphEncoder(nn.Module):
         self.act = act()
         self.out_dim = 2 * mc.hidden
 
-    def forward(self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, vector: torch.Tensor, neighbors: torch.Tensor,
+                mask: torch.Tensor) -> torch.Tensor:
         e = self.ego(_input_features(vector))
         if not self.layers:
             return torch.cat([e, torch.zeros_like(e)], -1)
@@ -368,7 +385,8 @@ class Actor(nn.Module):
         self.mc = mc
         self.encoder = GraphEncoder(mc)
         act = ACTIVATIONS[mc.activation]
-        self.head = nn.Sequential(_mlp([self.encoder.out_dim, mc.hidden], act), nn.Linear(mc.hidden, 4))
+        self.head = nn.Sequential(_mlp([self.encoder.out_dim, mc.hidden], act),
+                                  nn.Linear(mc.hidden, 4))
         nn.init.orthogonal_(self.head[-1].weight, 0.01)
         nn.init.zeros_(self.head[-1].bias)
         self.register_buffer("low", torch.tensor(mc.action_low, dtype=torch.float32))
@@ -393,26 +411,30 @@ class Actor(nn.Module):
 class Critic(nn.Module):
     """Centralized critic (training only): each agent's own embedding, the mean- and
     max-pooled embeddings of all aircraft active in the same episode (the global
-    state, permutation invariant) and the share of aircraft still active. Inputs are
-    grouped per episode ``(B, N, ...)``; ``neighbors``/``mask`` are accepted for
-    interface symmetry with the actor (the pooled context already covers them)."""
+    state, permutation invariant), the share of aircraft still active and the elapsed
+    share of the episode (so time-outs are predictable and can be treated as terminal).
+    Inputs are grouped per episode ``(B, N, ...)``; ``neighbors``/``mask`` are accepted
+    for interface symmetry with the actor (the pooled context already covers them)."""
 
     def __init__(self, mc: ModelConfig) -> None:
         super().__init__()
         act = ACTIVATIONS[mc.activation]
         self.ego = _mlp([mc.obs_dim + 2, mc.hidden, mc.hidden], act)
-        self.head = nn.Sequential(_mlp([3 * mc.hidden + 1, mc.hidden], act), nn.Linear(mc.hidden, 1))
+        self.head = nn.Sequential(_mlp([3 * mc.hidden + 2, mc.hidden], act),
+                                  nn.Linear(mc.hidden, 1))
         nn.init.orthogonal_(self.head[-1].weight, 1.0)
 
     def forward(self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor,
-                active: torch.Tensor) -> torch.Tensor:
+                active: torch.Tensor, time_frac: torch.Tensor) -> torch.Tensor:
         N = vector.shape[1]
         z = self.ego(_input_features(vector))  # (B, N, H)
         a = active.float().unsqueeze(-1)
         cnt = a.sum(1, keepdim=True)
         mean = (z * a).sum(1, keepdim=True) / cnt.clamp(min=1.0)
         mx = torch.where(a > 0, z, torch.full_like(z, -1.0)).amax(1, keepdim=True)  # tanh range
-        g = torch.cat([z, mean.expand_as(z), mx.expand_as(z), (cnt / N).expand(*z.shape[:2], 1)], -1)
+        share = (cnt / N).expand(*z.shape[:2], 1)
+        tf = time_frac.view(-1, 1, 1).expand(*z.shape[:2], 1)
+        g = torch.cat([z, mean.expand_as(z), mx.expand_as(z), share, tf], -1)
         return self.head(g).squeeze(-1)
 
 
@@ -479,7 +501,8 @@ def obs_tensors(obs: Observation | dict[str, np.ndarray],
 
 
 def save_policy_checkpoint(path: str | Path, actor: Actor, model_config: ModelConfig,
-                           train_config: TrainConfig, metrics: dict[str, Any] | None = None) -> None:
+                           train_config: TrainConfig,
+                           metrics: dict[str, Any] | None = None) -> None:
     """Write a policy checkpoint: actor weights + model config + train config + spec version."""
     ckpt = {
         "format": CHECKPOINT_FORMAT,
@@ -497,7 +520,8 @@ def save_policy_checkpoint(path: str | Path, actor: Actor, model_config: ModelCo
 
 
 def _rng_state() -> dict[str, Any]:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
+            "python": random.getstate()}
 
 
 def _set_rng_state(s: dict[str, Any]) -> None:
@@ -531,6 +555,11 @@ class MixedSim:
         keys = ("vector", "neighbors", "neighbor_mask", "active")
         return {k: np.concatenate([getattr(o, k) for o in obs]) for k in keys}
 
+    @property
+    def time_frac(self) -> np.ndarray:
+        """Elapsed share of each episode ``(E,)`` (critic input)."""
+        return np.concatenate([s.t / s.config.num_steps for s in self.sims]).astype(np.float32)
+
     def set_training_progress(self, progress: float) -> None:
         for s in self.sims:
             s.set_training_progress(progress)
@@ -551,6 +580,15 @@ class MixedSim:
         self.obs = self._cat([r.obs for r in out])
         return (np.concatenate([r.reward for r in out]), np.concatenate([r.done for r in out]),
                 np.concatenate([r.episode_end for r in out]), stats)
+
+
+def shaping(vector: torch.Tensor, active: torch.Tensor, cfg: TrainConfig) -> torch.Tensor:
+    """Trainer-side penalty ``(E, N)`` for the step taken from observation ``vector``:
+    ``time_penalty`` per active aircraft plus, in phases 1 and 2 (before the exit gate
+    line), ``lateral_penalty * min(|d_center / w|, lateral_cap)``."""
+    in_corridor = ((vector[..., 15] == 1) | (vector[..., 15] == 2)).float()
+    lateral = vector[..., 10].abs().clamp(max=cfg.lateral_cap) * in_corridor
+    return (cfg.time_penalty + cfg.lateral_penalty * lateral) * active.float()
 
 
 # ============================================================================ validation
@@ -679,6 +717,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     b_act = torch.zeros((T, E, N), dtype=torch.bool, device=device)
     b_x = torch.zeros((T, E, N, 2), device=device)
     b_logp = torch.zeros((T, E, N), device=device)
+    b_time = torch.zeros((T, E), device=device)
     b_val = np.zeros((T, E, N), dtype=np.float32)
     b_rew = np.zeros((T, E, N), dtype=np.float32)
     b_term = np.zeros((T, E, N), dtype=np.float32)  # 1 when the agent's trajectory ends at t
@@ -699,20 +738,22 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
             for t in range(T):
                 v, nb, m, act = obs_tensors(sim.obs, device)
                 b_vec[t], b_nb[t], b_mask[t], b_act[t] = v, nb, m, act
+                b_time[t] = tf = torch.as_tensor(sim.time_frac, device=device)
                 d = actor.dist(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1))
                 x = d.sample().clamp(1e-6, 1.0 - 1e-6)
                 b_x[t] = x.view(E, N, 2)
                 b_logp[t] = d.log_prob(x).sum(-1).view(E, N)
-                b_val[t] = vnorm.denormalize(critic(v, nb, m, act).cpu().numpy())
+                b_val[t] = vnorm.denormalize(critic(v, nb, m, act, tf).cpu().numpy())
                 cmd = actor.to_command(x).view(E, N, 2) * act.unsqueeze(-1)
                 rew, done, ep_end, stats_list = sim.step(cmd.cpu().numpy().astype(np.float64))
-                b_rew[t] = rew
+                b_rew[t] = rew - shaping(v, act, cfg).cpu().numpy()
                 b_term[t] = done | ep_end[:, None]
                 for est in stats_list:
                     for k, a in est.items():
                         recent[k].append(a)
             v, nb, m, act = obs_tensors(sim.obs, device)
-            next_val = vnorm.denormalize(critic(v, nb, m, act).cpu().numpy())
+            tf = torch.as_tensor(sim.time_frac, device=device)
+            next_val = vnorm.denormalize(critic(v, nb, m, act, tf).cpu().numpy())
 
         # ------------------------------------------------------------ GAE (per agent)
         active_np = b_act.cpu().numpy()
@@ -736,6 +777,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
         G = T * E  # groups of N agents (one episode at one time step)
         f_vec, f_nb, f_mask, f_act = (b_vec.flatten(0, 1), b_nb.flatten(0, 1), b_mask.flatten(0, 1),
                                       b_act.flatten(0, 1))
+        f_time = b_time.flatten(0, 1)
         f_x, f_logp, f_adv, f_ret = (b_x.flatten(0, 1), b_logp.flatten(0, 1), t_adv.flatten(0, 1),
                                      t_ret_n.flatten(0, 1))
         mb = G // cfg.num_minibatches
@@ -758,8 +800,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 a = (a - a.mean()) / (a.std() + 1e-8)
                 log_ratio = logp - old
                 ratio = log_ratio.exp()
-                pg = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
-                value = critic(vv, nn_, mm, a_mask).reshape(-1)[sel]
+                clipped = ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)
+                pg = torch.max(-a * ratio, -a * clipped).mean()
+                value = critic(vv, nn_, mm, a_mask, f_time[idx]).reshape(-1)[sel]
                 v_loss = 0.5 * ((value - f_ret[idx].reshape(-1)[sel]) ** 2).mean()
                 loss = pg - cfg.ent_coef * ent.mean() + cfg.vf_coef * v_loss
                 optim.zero_grad(set_to_none=True)
@@ -772,7 +815,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                     stats["v_loss"].append(v_loss.item())
                     stats["entropy"].append(ent.mean().item())
                     stats["approx_kl"].append(kl)
-                    stats["clipfrac"].append(((ratio - 1).abs() > cfg.clip_coef).float().mean().item())
+                    clipfrac = ((ratio - 1).abs() > cfg.clip_coef).float().mean().item()
+                    stats["clipfrac"].append(clipfrac)
                 if cfg.target_kl is not None and kl > cfg.target_kl:
                     kl_stop = True
                     break

@@ -81,7 +81,8 @@ class MARLPolicy:
         nb = torch.as_tensor(np.asarray(obs.neighbors, dtype=np.float32), device=self.device)
         mask = torch.as_tensor(np.asarray(obs.neighbor_mask, dtype=bool), device=self.device)
         shape = vec.shape[:-1]
-        v, n, m = vec.reshape(-1, vec.shape[-1]), nb.reshape(-1, *nb.shape[-2:]), mask.reshape(-1, mask.shape[-1])
+        v = vec.reshape(-1, vec.shape[-1])
+        n, m = nb.reshape(-1, *nb.shape[-2:]), mask.reshape(-1, mask.shape[-1])
         if det:
             cmd = self.actor.deterministic(v, n, m)
         else:
@@ -120,17 +121,20 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
+        first = str(exc).splitlines()[0] if str(exc) else ""
         raise ConfigError(f"policy checkpoint {str(path)!r} is corrupt or not a checkpoint "
-                          f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+                          f"({type(exc).__name__}: {first})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise ConfigError(f"policy checkpoint {str(path)!r} is not a layered-atm policy file "
                           f"(missing format tag {CHECKPOINT_FORMAT!r})")
     if ckpt.get("format_version") != CHECKPOINT_FORMAT_VERSION:
         raise ConfigError(f"policy checkpoint {str(path)!r} has format_version "
-                          f"{ckpt.get('format_version')!r}; this code reads {CHECKPOINT_FORMAT_VERSION}")
+                          f"{ckpt.get('format_version')!r}; this code reads "
+                          f"{CHECKPOINT_FORMAT_VERSION}")
     if ckpt.get("obs_spec_version") != OBS_SPEC_VERSION:
-        raise ConfigError(f"policy checkpoint {str(path)!r} was trained with observation spec version "
-                          f"{ckpt.get('obs_spec_version')!r}, but the simulator produces version "
+        raise ConfigError(f"policy checkpoint {str(path)!r} was trained with observation spec "
+                          f"version {ckpt.get('obs_spec_version')!r}, but the simulator produces "
+                          f"version "
                           f"{OBS_SPEC_VERSION}; retrain the policy")
     for key in ("model_config", "train_config", "state_dict"):
         if not isinstance(ckpt.get(key), dict):
@@ -151,14 +155,16 @@ def load_policy(name_or_path: str | Path = "default", device: str = "cpu",
     try:
         mc = ModelConfig.from_dict(ckpt["model_config"])
     except (TypeError, ConfigError) as exc:
-        raise ConfigError(f"policy checkpoint {str(path)!r} has an invalid model_config: {exc}") from None
+        raise ConfigError(f"policy checkpoint {str(path)!r} has an invalid model_config: "
+                          f"{exc}") from None
     if mc.obs_spec_version != OBS_SPEC_VERSION:
         raise ConfigError(f"policy checkpoint {str(path)!r}: model_config.obs_spec_version="
                           f"{mc.obs_spec_version} differs from the simulator's {OBS_SPEC_VERSION}")
     try:
         tc = TrainConfig.from_dict(ckpt["train_config"])
     except ConfigError as exc:
-        raise ConfigError(f"policy checkpoint {str(path)!r} has an invalid train_config: {exc}") from None
+        raise ConfigError(f"policy checkpoint {str(path)!r} has an invalid train_config: "
+                          f"{exc}") from None
     try:
         actor = Actor(mc)
     except KeyError as exc:
@@ -168,4 +174,5 @@ def load_policy(name_or_path: str | Path = "default", device: str = "cpu",
     except RuntimeError as exc:
         raise ConfigError(f"policy checkpoint {str(path)!r}: weights do not match the network "
                           f"described by its model_config ({str(exc).splitlines()[0]})") from None
-    return MARLPolicy(actor, mc, tc, ckpt.get("metrics", {}), deterministic=deterministic, device=device)
+    return MARLPolicy(actor, mc, tc, ckpt.get("metrics", {}), deterministic=deterministic,
+                      device=device)

@@ -65,7 +65,8 @@ def _run(args: argparse.Namespace) -> int:
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``train`` with the ``layered-atm`` command line."""
     p = subparsers.add_parser("train", help="train the graph-MAPPO flow-shaping policy",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", required=True, help="YAML file of TrainConfig fields")
     p.add_argument("--out", required=True, help="output folder (checkpoints, logs)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
