@@ -52,5 +52,6 @@ def require_array(field: str, value: Any, shape: tuple[int | None, ...]) -> np.n
         want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
         raise ConfigError(f"{field} has shape {arr.shape}; expected {want}")
     if not np.all(np.isfinite(arr)):
-        raise ConfigError(f"{field} contains NaN or infinite values")
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
+        raise ConfigError(f"{field} contains NaN or infinite values (first at index {bad})")
     return arr

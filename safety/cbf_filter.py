@@ -58,7 +58,13 @@ from numba import njit
 
 from layered_atm.config import DynamicsConfig
 from layered_atm.units import KM_TO_M
-from layered_atm.validation import ConfigError, require_choice, require_positive, require_range
+from layered_atm.validation import (
+    ConfigError,
+    require_array,
+    require_choice,
+    require_positive,
+    require_range,
+)
 from safety.barriers import (
     BARRIERS,
     PARAM_NAMES,
@@ -235,9 +241,9 @@ class CBFFilter:
         Neighbours beyond ``sensing_range_km`` are ignored. ``corridor``: as in
         :meth:`filter_world` with shapes ``(B, 2)`` / ``(B,)``. Returns ``(safe (B,2), info)``.
         """
-        own = _array("own", own, (None, 4))
+        own = require_array("own", own, (None, 4))
         B = own.shape[0]
-        nominal = _array("nominal", nominal, (B, 2))
+        nominal = require_array("nominal", nominal, (B, 2))
         nb = np.asarray(neighbors, dtype=np.float64)
         if nb.ndim != 3 or nb.shape[0] != B or nb.shape[2] != 4:
             raise ConfigError(f"neighbors has shape {nb.shape}; expected ({B}, M, 4)")
@@ -594,14 +600,3 @@ def _corridor_geometry(corridor: dict[str, np.ndarray], shape: tuple[int, ...]) 
     return geo
 
 
-def _array(name: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    ok = arr.ndim == len(shape) and all(s is None or s == n for s, n in zip(shape, arr.shape))
-    if not ok:
-        want = "(" + ", ".join("B" if s is None else str(s) for s in shape) + ")"
-        raise ConfigError(f"{name} has shape {arr.shape}; expected {want}")
-    if not np.isfinite(arr).all():
-        bad = np.argwhere(~np.isfinite(arr))[0]
-        raise ConfigError(f"{name} contains NaN or infinite values (first at index "
-                          f"{tuple(int(i) for i in bad)})")
-    return arr
