@@ -29,7 +29,7 @@ plain_single: {}              # paper Table I ranges
 # reward curriculum: separation ramps over 15-50% of training, collision to full over 40-80%
 reward_weights:               # final weights; others keep layered_atm.rewards.RewardWeights
   goal: 40.0                  # default 20: finishing must outweigh queueing penalties
-  boundary: 3.0               # default 2: conformance (phase 2 outside the walls, per step)
+  boundary: 3.0               # default 2: conformance
   separation: 1.0             # default 2: stops the whole queue from slowing to a crawl
 separation_radius_km: 0.3
 closing_gain: 1.0
@@ -38,7 +38,7 @@ separation_start_scale: 0.0
 collision_window: [0.4, 0.8]
 collision_start_scale: 0.1
 time_penalty: 0.3            # per active aircraft-step (trainer-side shaping, see TrainConfig)
-lateral_penalty: 0.3         # x min(|d_center|/w, lateral_cap) per step in phases 1-2 (shaping)
+lateral_penalty: 0.0         # off (tried 1.0 and 0.3; see docs/policy.md)
 lateral_cap: 5.0
 # model
 hidden: 64

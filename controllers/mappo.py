@@ -101,8 +101,10 @@ class TrainConfig:
     max_neighbors: int = 6
     sensing_radius_km: float = 3.0
     single: dict[str, float] = field(default_factory=_dense_single)
-    dense_share: float = 0.5  # share of episodes drawn from `single`; the rest from
-    plain_single: dict[str, float] = field(default_factory=dict)  # paper Table I (+ overrides)
+    # share of the episodes drawn from `single`; the rest from `plain_single` (overrides
+    # of the paper's Table I ranges, SingleCorridorRandomization defaults)
+    dense_share: float = 0.5
+    plain_single: dict[str, float] = field(default_factory=dict)
     # --- reward and curriculum (final weights; separation ramps, collision last)
     reward_weights: dict[str, float] = field(default_factory=dict)
     separation_radius_km: float = 0.3
@@ -121,7 +123,7 @@ class TrainConfig:
     # so once outside the corridor there is no gradient back into it (observed: the
     # policy flies the corridor length parallel to it, outside the walls, straight at an
     # off-axis goal). Phase 1 is included so that staying before the gate never pays.
-    lateral_penalty: float = 0.3
+    lateral_penalty: float = 0.0  # off in the shipped default (tried 1.0 / 0.3, see docs)
     lateral_cap: float = 5.0
     # --- model
     hidden: int = 64
@@ -582,13 +584,16 @@ class MixedSim:
                 np.concatenate([r.episode_end for r in out]), stats)
 
 
-def shaping(vector: torch.Tensor, active: torch.Tensor, cfg: TrainConfig) -> torch.Tensor:
-    """Trainer-side penalty ``(E, N)`` for the step taken from observation ``vector``:
-    ``time_penalty`` per active aircraft plus, in phases 1 and 2 (before the exit gate
-    line), ``lateral_penalty * min(|d_center / w|, lateral_cap)``."""
-    in_corridor = ((vector[..., 15] == 1) | (vector[..., 15] == 2)).float()
-    lateral = vector[..., 10].abs().clamp(max=cfg.lateral_cap) * in_corridor
-    return (cfg.time_penalty + cfg.lateral_penalty * lateral) * active.float()
+def shaping(vector: np.ndarray, active: np.ndarray, cfg: TrainConfig) -> np.ndarray:
+    """Trainer-side penalty ``(E, N)`` (float64) for the step taken from observation
+    ``vector``: ``time_penalty`` per active aircraft plus, if ``lateral_penalty`` is set,
+    ``lateral_penalty * min(|d_center / w|, lateral_cap)`` in phases 1 and 2."""
+    pen = cfg.time_penalty * active
+    if cfg.lateral_penalty:
+        phase = vector[..., 15]
+        lateral = np.minimum(np.abs(vector[..., 10].astype(np.float64)), cfg.lateral_cap)
+        pen = pen + cfg.lateral_penalty * lateral * ((phase == 1) | (phase == 2)) * active
+    return pen
 
 
 # ============================================================================ validation
@@ -736,7 +741,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
         critic.eval()
         with torch.no_grad():
             for t in range(T):
-                v, nb, m, act = obs_tensors(sim.obs, device)
+                pre = sim.obs  # observation the action is taken from
+                v, nb, m, act = obs_tensors(pre, device)
                 b_vec[t], b_nb[t], b_mask[t], b_act[t] = v, nb, m, act
                 b_time[t] = tf = torch.as_tensor(sim.time_frac, device=device)
                 d = actor.dist(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1))
@@ -746,7 +752,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 b_val[t] = vnorm.denormalize(critic(v, nb, m, act, tf).cpu().numpy())
                 cmd = actor.to_command(x).view(E, N, 2) * act.unsqueeze(-1)
                 rew, done, ep_end, stats_list = sim.step(cmd.cpu().numpy().astype(np.float64))
-                b_rew[t] = rew - shaping(v, act, cfg).cpu().numpy()
+                b_rew[t] = rew - shaping(pre["vector"], pre["active"], cfg)
                 b_term[t] = done | ep_end[:, None]
                 for est in stats_list:
                     for k, a in est.items():
