@@ -14,58 +14,31 @@ numpy definitions the kernels are tested against.
 ``neighbor_kernel`` - for active aircraft, the ``K`` nearest active aircraft within the
 sensing radius, nearest first, as ego-frame features (relative x, y in m; relative
 velocity x, y in m/s; distance in m), each multiplied by ``scale`` and stored as
-float32; empty slots hold ``fill * scale``.
+float32; empty slots hold ``fill * scale``. It also writes the neighbour entries of the
+observation vector ``vec (E, N, 16)`` in place (5-8: two nearest positions, 13: nearest
+distance, 14: closing rate, in the scaled units) and zeroes the rows and features of
+inactive aircraft.
+
+The kernels run on one thread: numba's OpenMP pool spins between calls and, next to
+torch on a 2-core machine, slowed policy inference 80x (117 ms vs 1.4 ms per step).
 """
 
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
-from numba import njit, prange
-
-KERNEL_THREADS = int(os.environ.get("LAYERED_ATM_KERNEL_THREADS", "1"))
-"""Threads the kernels may use (environment ``LAYERED_ATM_KERNEL_THREADS``, default 1).
-One thread is the default: on a 2-core machine shared with a trainer or a process
-pool, numba's thread pool contends for the cores and runs 10x slower, not faster."""
-PARALLEL_MIN_AIRCRAFT = 4096
-"""Batches with fewer aircraft (E x N) than this always run on one thread."""
+from numba import njit
 
 
-def _threads_for(num_aircraft: int) -> None:
-    import numba
-
-    want = KERNEL_THREADS if num_aircraft >= PARALLEL_MIN_AIRCRAFT else 1
-    want = max(1, min(want, numba.config.NUMBA_NUM_THREADS))
-    if numba.get_num_threads() != want:
-        numba.set_num_threads(want)
-
-
-def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):
-    """See the module docstring; returns ``min_sampled, min_exact, n_collide, sep_penalty``."""
-    _threads_for(act.size)
-    return _pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain)
-
-
-def neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec):
-    """See the module docstring; returns ``features (E, N, K, 5) float32, mask, index``.
-
-    Also writes the neighbour entries of the observation vector ``vec (E, N, 16)`` in
-    place (5-8: two nearest positions, 13: nearest distance, 14: closing rate, all in
-    the scaled units) and zeroes the rows and features of inactive aircraft."""
-    _threads_for(act.size)
-    return _neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec)
-
-
-@njit(cache=True, parallel=True)
-def _pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no cover - compiled
+@njit(cache=True)
+def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no cover - compiled
     E, N = act.shape
     min_s = np.full((E, N), np.inf)
     min_e = np.full((E, N), np.inf)
     n_col = np.zeros((E, N))
     pen = np.zeros((E, N))
-    for e in prange(E):
+    for e in range(E):
         for i in range(N):
             if not act[e, i]:
                 continue
@@ -108,13 +81,13 @@ def _pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no
     return min_s, min_e, n_col, pen
 
 
-@njit(cache=True, parallel=True)
-def _neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec):  # pragma: no cover
+@njit(cache=True)
+def neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec):  # pragma: no cover
     E, N = act.shape
     feat = np.zeros((E, N, K, 5), dtype=np.float32)
     mask = np.zeros((E, N, K), dtype=np.bool_)
     index = np.zeros((E, N, K), dtype=np.int64)
-    for e in prange(E):
+    for e in range(E):
         best_d = np.empty(K)
         best_j = np.empty(K, dtype=np.int64)
         for i in range(N):
