@@ -89,7 +89,7 @@ class TrainConfig:
     seed: int = 1
     total_steps: int = 4_000_000
     torch_threads: int = 1  # 1: on 2 shared cores, 2 intra-op threads spin and run ~50x slower
-    sim_threads: int = 1  # numba threads of the simulator kernels (see set_threads)
+    sim_threads: int = 1  # kept for checkpoint compatibility; the sim kernels run on 1 thread
     device: str = "auto"  # "auto" (cuda if available), "cpu", "cuda"
     # --- environment (paper Table I single corridor, randomized per episode)
     network: str = "single"
@@ -468,19 +468,15 @@ class ValueNorm:
 
 # ============================================================================ helpers
 def set_threads(torch_threads: int = 1, sim_threads: int = 1) -> None:
-    """Thread counts for torch and for the simulator's numba kernels.
+    """Thread count for torch (``sim_threads`` is accepted for old configs; the
+    simulator's kernels are single-threaded).
 
-    On the 2-core machines, numba's OpenMP worker threads keep spinning after each
-    parallel kernel and starve torch: small torch ops then run ~100x slower (measured:
-    tanh on 960x64 from 0.04 ms to 7 ms). One thread each avoids it.
+    On the 2-core machines two intra-op torch threads next to the simulator run ~50x
+    slower than one; numba's thread pool is never started (its spinning OpenMP threads
+    slowed small torch ops ~100x: tanh on 960x64 from 0.04 ms to 7 ms).
     """
+    del sim_threads
     torch.set_num_threads(torch_threads)
-    try:
-        import numba
-
-        numba.set_num_threads(max(1, min(sim_threads, numba.config.NUMBA_NUM_THREADS)))
-    except Exception:  # pragma: no cover - numba missing or threading layer not started
-        pass
 
 
 def select_device(name: str) -> torch.device:

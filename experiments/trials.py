@@ -122,14 +122,10 @@ def json_safe(obj: Any) -> Any:
 
 
 def limit_threads() -> None:
-    """One thread per worker process (the simulator's numba kernels run in parallel)."""
+    """One torch thread per worker process: the pool already fills the cores. (Do not
+    touch numba's thread count: that starts its OpenMP pool, whose spinning threads
+    slow torch down ~80x; the simulator's kernels are single-threaded anyway.)"""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        import numba
-
-        numba.set_num_threads(1)
-    except Exception:  # noqa: BLE001 - numba missing or layer already initialised
-        pass
     import sys
 
     if "torch" in sys.modules:
