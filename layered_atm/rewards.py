@@ -167,7 +167,8 @@ def reward_terms(
         "separation": separation,
         "collision": collision,
     }
-    for k in terms:
+    # the event, goal and pairwise terms are already zero for inactive aircraft
+    for k in ("approach", "progress", "alignment", "boundary"):
         terms[k] = terms[k] * active
     return terms
 

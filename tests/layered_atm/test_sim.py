@@ -150,3 +150,16 @@ def test_exact_check_catches_crossing_between_steps():
     exact_any = np.array([f[1] for f in flags]).any()
     assert exact_any and min(f[2].min() for f in flags) < 1e-6
     assert not sampled_any or exact_any
+
+
+def test_reward_terms_are_zero_for_aircraft_not_in_the_air():
+    sim = BatchedCorridorSim(load_network("merge"), 8, 3, seed=0)
+    seen_inactive = 0
+    for _ in range(60):
+        r = sim.step(np.stack([np.full((3, 8), 0.02), np.full((3, 8), 1.0)], -1))
+        inactive = ~r.info["active"]
+        seen_inactive += int(inactive.sum())
+        for name, value in r.reward_terms.items():
+            assert np.all(value[inactive] == 0.0), name
+        assert np.all(r.reward[inactive] == 0.0)
+    assert seen_inactive > 0
