@@ -130,6 +130,20 @@ def _norm(recs: list[Any]):  # noqa: ANN202
     return Normalize(vmin=lo, vmax=max(vmax, lo + 1.0))
 
 
+def _finish_map(plt: Any, fig: Any, ax: Any, mappable: Any, label: str, title: str,
+                path: Path) -> None:
+    """Colour bar, equal-aspect km axes, title; save the map figure and close it."""
+    fig.colorbar(mappable, ax=ax, shrink=0.8, label=label)
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x (km)")
+    ax.set_ylabel("y (km)")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
 def plot_trajectories(path: Path, net: Any, rec: Any, title: str) -> None:
     from matplotlib.collections import LineCollection
 
@@ -155,16 +169,8 @@ def plot_trajectories(path: Path, net: Any, rec: Any, title: str) -> None:
         ax.scatter(*(rec.spawn_pos[slow] / 1000.0).T, marker="s", c="k", s=25, zorder=5,
                    label="slow aircraft start")
         ax.legend(loc="best", fontsize=7)
-    sm = plt.cm.ScalarMappable(norm=norm, cmap="viridis_r")
-    fig.colorbar(sm, ax=ax, shrink=0.8, label="speed (kt)")
-    ax.set_aspect("equal")
-    ax.autoscale_view()
-    ax.set_xlabel("x (km)")
-    ax.set_ylabel("y (km)")
-    ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _finish_map(plt, fig, ax, plt.cm.ScalarMappable(norm=norm, cmap="viridis_r"), "speed (kt)",
+                title, path)
 
 
 def plot_heatmap(path: Path, net: Any, recs: list[Any], title: str,
@@ -187,16 +193,8 @@ def plot_heatmap(path: Path, net: Any, recs: list[Any], title: str,
         if s["kind"] == "corridor" and np.isfinite(v):
             m = (a + b) / 2
             ax.annotate(f"{s['name']}\n{v:.0f}", m, fontsize=5.5, ha="center", va="center")
-    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
-    fig.colorbar(sm, ax=ax, shrink=0.8, label="average speed (kt)")
-    ax.set_aspect("equal")
-    ax.autoscale_view()
-    ax.set_xlabel("x (km)")
-    ax.set_ylabel("y (km)")
-    ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _finish_map(plt, fig, ax, plt.cm.ScalarMappable(norm=norm, cmap=cmap), "average speed (kt)",
+                title, path)
 
 
 def plot_throughput(path: Path, net: Any, rec: Any, spec: dict[str, Any], title: str) -> None:
