@@ -2,7 +2,7 @@
 # Fields of controllers.mappo.TrainConfig; anything not listed keeps its default.
 # Command: layered-atm train --config configs/train_default.yaml --out runs/default
 seed: 1
-total_steps: 4096000          # environment steps (500 updates x 256 episodes x 32 steps)
+total_steps: 5120000          # environment steps (625 updates x 256 episodes x 32 steps)
 torch_threads: 1
 sim_threads: 1
 device: auto
@@ -24,11 +24,16 @@ single:                       # dense randomization
   slow_share: 0.2
   slow_v_max_kt: 140.0
   heading_offset_deg_max: 90.0
-  goal_angle_deg_max: 90.0
+  goal_angle_deg_max: 45.0
+  goal_offset_km_min: 0.5
+  goal_heading_turn_ratio: 2.0
+  goal_heading_jitter_deg: 15.0
+  goal_heading_tolerance_deg: 25.0
 plain_single: {}              # paper Table I ranges
 # reward curriculum: separation ramps over 15-50% of training, collision to full over 40-80%
 reward_weights:               # final weights; others keep layered_atm.rewards.RewardWeights
   goal: 40.0                  # default 20: finishing must outweigh queueing penalties
+  goal_alignment: 20.0        # default 10: arriving 90 deg off the goal heading costs half the goal
   boundary: 3.0               # default 2: conformance
   separation: 1.0             # default 2: stops the whole queue from slowing to a crawl
 separation_radius_km: 0.3

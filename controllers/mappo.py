@@ -6,7 +6,7 @@ CleanRL style: read it top to bottom.
    the reward curriculum and the dynamics profile. Saved with every checkpoint.
 2. :class:`ModelConfig` and the networks.
 
-   * **Actor** (shared by all aircraft, decentralized): the 16-number rotation-invariant
+   * **Actor** (shared by all aircraft, decentralized): the 18-number rotation-invariant
      observation (phase one-hot encoded) through an ego MLP; the ego-frame neighbour
      set (variable size, masked) through a small attention encoder in the spirit of
      InforMARL (query = ego embedding, keys/values = neighbour embeddings); both into a
@@ -63,7 +63,10 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU,
 def _dense_single() -> dict[str, float]:
     """Training randomization (the issue's dense variant): queue gaps down to 0.3 km,
     initial speeds 60-175 kt, 20% of aircraft limited to 140 kt, heading offsets up to
-    90 deg and a post-exit goal direction up to 90 deg off the axis (turn slowdown)."""
+    90 deg (turns onto the axis), and a goal 0.5-1.25 km past the exit at up to 45 deg off
+    the axis whose heading turns twice that, +-15 deg: a junction's geometry, so that the
+    policy learns to slow down before the turn that follows a corridor. (The shipped
+    ``paper`` config also requires arriving within 25 deg of that heading.)"""
     return {
         "spawn_gap_km_min": 0.3,
         "spawn_gap_km_max": 1.7,
@@ -72,7 +75,10 @@ def _dense_single() -> dict[str, float]:
         "slow_share": 0.2,
         "slow_v_max_kt": 140.0,
         "heading_offset_deg_max": 90.0,
-        "goal_angle_deg_max": 90.0,
+        "goal_angle_deg_max": 45.0,
+        "goal_offset_km_min": 0.5,
+        "goal_heading_turn_ratio": 2.0,
+        "goal_heading_jitter_deg": 15.0,
     }
 
 
@@ -316,11 +322,11 @@ class ModelConfig:
 
 # ============================================================================ networks
 def _input_features(vector: torch.Tensor) -> torch.Tensor:
-    """Observation vector (..., 16) -> network input (..., 18): the phase number (last
-    entry, 1/2/3, 0 when inactive) becomes a one-hot of the three phases."""
+    """Observation vector (..., 18) -> network input (..., 20): the phase number
+    (entry 15, 1/2/3, 0 when inactive) becomes a one-hot of the three phases."""
     phase = vector[..., 15:16]
     onehot = torch.cat([(phase == 1).float(), (phase == 2).float(), (phase == 3).float()], -1)
-    return torch.cat([vector[..., :15], onehot], -1)
+    return torch.cat([vector[..., :15], onehot, vector[..., 16:]], -1)
 
 
 def _mlp(sizes: list[int], act: type[nn.Module], last_act: bool = True) -> nn.Sequential:

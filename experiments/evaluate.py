@@ -42,10 +42,12 @@ from typing import Any
 import numpy as np
 
 from experiments.trials import (
+    SHIPPED_POLICIES,
     TrialSpec,
     TrialStore,
     atomic_write_text,
     check_policy,
+    default_policy_for,
     json_safe,
     paper_trials,
     resolve_controller,
@@ -150,7 +152,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="flow-shaping policy (default: marl once the shipped checkpoint "
                         "controllers/checkpoints/default.pt exists, else rule)")
     p.add_argument("--policy", default=None, metavar="PATH",
-                   help="checkpoint of the learned policy (implies --controller marl)")
+                   help="learned policy: a shipped name (default, authors_code) or a checkpoint "
+                        "file (implies --controller marl; without it, the shipped policy "
+                        "trained for --dynamics)")
     p.add_argument("--heterogeneous", default=None, metavar="K",
                    help="K aircraft per episode limited to 140 kt, or a fraction (0.3 = "
                         "round(0.3 N))")
@@ -213,8 +217,13 @@ def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any
         raise ConfigError("--policy is only used with --controller marl")
     policy = None
     if controller == "marl":
-        policy = str(Path(args.policy).resolve()) if args.policy else "default"
-        check_policy(policy)
+        if args.policy in SHIPPED_POLICIES:
+            policy = args.policy
+        elif args.policy:
+            policy = str(Path(args.policy).resolve())
+        else:
+            policy = default_policy_for(args.dynamics)
+        check_policy(policy, args.dynamics)
     scenario = args.scenario
     network = load_network(scenario)
     if scenario not in BUILTIN_NETWORKS:

@@ -16,6 +16,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -149,17 +150,34 @@ def resolve_controller(controller: str | None, policy: str | None) -> str:
     return "marl" if DEFAULT_CHECKPOINT.is_file() and policy_available() else "rule"
 
 
-def check_policy(policy: str | None) -> None:
-    """Fail early (ConfigError) when the learned policy cannot be loaded."""
-    if policy not in (None, "default") and not Path(policy).is_file():
-        raise ConfigError(f"--policy {policy!r}: file not found")
+SHIPPED_POLICIES = ("default", "authors_code")
+
+
+def default_policy_for(dynamics: str) -> str:
+    """Shipped policy trained for a dynamics profile: ``authors_code`` for that profile
+    when its checkpoint is installed, else ``default`` (trained under ``paper``)."""
+    if dynamics == "authors_code" and (DEFAULT_CHECKPOINT.parent / "authors_code.pt").is_file():
+        return "authors_code"
+    return "default"
+
+
+def check_policy(policy: str | None, dynamics: str | None = None) -> None:
+    """Fail early (ConfigError) when the learned policy cannot be loaded; warn on stderr
+    when it was trained under another dynamics profile than the one evaluated."""
+    name = policy or "default"
+    if name not in SHIPPED_POLICIES and not Path(name).is_file():
+        raise ConfigError(f"--policy {policy!r}: file not found "
+                          f"(shipped names: {', '.join(SHIPPED_POLICIES)})")
     if not policy_available():
         raise ConfigError("--controller marl needs the learned policy (controllers.policy), "
                           "which is not installed in this checkout; use --controller rule")
-    if policy in (None, "default") and not DEFAULT_CHECKPOINT.is_file():
+    if name == "default" and not DEFAULT_CHECKPOINT.is_file():
         raise ConfigError(f"--controller marl: no shipped checkpoint at {DEFAULT_CHECKPOINT}; "
                           "pass --policy PATH or use --controller rule")
-    _load_policy(policy or "default")
+    trained = _load_policy(name).dynamics_profile
+    if dynamics is not None and trained is not None and trained != dynamics:
+        print(f"warning: policy {name!r} was trained under the {trained!r} dynamics profile "
+              f"but is evaluated under {dynamics!r}", file=sys.stderr)
 
 
 # ---------------------------------------------------------------------------- one trial

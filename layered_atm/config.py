@@ -79,6 +79,15 @@ class SingleCorridorRandomization:
 
     Defaults follow the paper's training setup (Table I and the authors' runs);
     the dense variant used for training lowers ``spawn_gap_km_min`` and widens speeds.
+
+    The goal lies ``goal_offset_km_min``-``goal_offset_km`` beyond the exit gate, at an
+    angle of up to ``goal_angle_deg_max`` off the axis. Its *heading* (the direction the
+    aircraft should fly on reaching it, observed and rewarded like the axis of a next
+    corridor) is ``goal_heading_turn_ratio`` x that angle, plus up to
+    ``goal_heading_jitter_deg``: a ratio of 2 is the geometry of a junction, whose gap
+    bisects the turn from one corridor's axis to the next one's. The goal counts as
+    reached only with the heading within ``goal_heading_tolerance_deg`` of the goal's
+    (180: any heading), as an aircraft must arrive at a next corridor's gate aligned.
     """
 
     length_km_min: float = 1.2
@@ -94,7 +103,11 @@ class SingleCorridorRandomization:
     slow_v_max_kt: float = 140.0
     first_gap_km: float = 0.6
     goal_offset_km: float = 1.25
+    goal_offset_km_min: float = 1.25
     goal_angle_deg_max: float = 0.0
+    goal_heading_turn_ratio: float = 0.0
+    goal_heading_jitter_deg: float = 0.0
+    goal_heading_tolerance_deg: float = 180.0
 
     def validate(self) -> None:
         p = "single."
@@ -114,7 +127,14 @@ class SingleCorridorRandomization:
         require_positive(p + "lateral_offset_km_max", self.lateral_offset_km_max, allow_zero=True)
         require_range(p + "slow_share", self.slow_share, 0.0, 1.0)
         require_positive(p + "slow_v_max_kt", self.slow_v_max_kt)
-        require_positive(p + "goal_offset_km", self.goal_offset_km)
+        require_positive(p + "goal_offset_km_min", self.goal_offset_km_min)
+        if require_finite(p + "goal_offset_km", self.goal_offset_km) < self.goal_offset_km_min:
+            raise ConfigError(f"{p}goal_offset_km must be >= {p}goal_offset_km_min")
+        require_range(p + "goal_heading_turn_ratio", self.goal_heading_turn_ratio, 0.0, 2.0)
+        require_range(p + "goal_heading_jitter_deg", self.goal_heading_jitter_deg, 0.0, 90.0)
+        require_range(
+            p + "goal_heading_tolerance_deg", self.goal_heading_tolerance_deg, 1.0, 180.0
+        )
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,7 @@ class PhaseEvents:
     ``entered``: 1 -> 2 through the entry gate (|d| <= w/2 at the crossing);
     ``gate_missed``: 1 -> 2 outside the entry gate (flew in through a wall);
     ``exited``: 2 -> 3 (left through the exit gate line);
+    ``exit_missed``: 2 -> 3 outside the exit gate (left through a wall's end);
     ``skipped``: 1 -> 3 in one step (never in the corridor);
     ``reversed``: any transition to a lower phase (2 -> 1, 3 -> 2, 3 -> 1).
     """
@@ -62,6 +63,7 @@ class PhaseEvents:
     entered: np.ndarray
     gate_missed: np.ndarray
     exited: np.ndarray
+    exit_missed: np.ndarray
     skipped: np.ndarray
     reversed: np.ndarray
 
@@ -71,11 +73,13 @@ def phase_events(
 ) -> PhaseEvents:
     """Classify the transition ``prev_phase -> new_phase`` of one step."""
     up12 = (prev_phase == PRE) & (new_phase == IN)
+    up23 = (prev_phase == IN) & (new_phase == POST)
     through_gate = np.abs(d_center) <= 0.5 * width
     return PhaseEvents(
         entered=up12 & through_gate,
         gate_missed=up12 & ~through_gate,
-        exited=(prev_phase == IN) & (new_phase == POST),
+        exited=up23,
+        exit_missed=up23 & ~through_gate,
         skipped=(prev_phase == PRE) & (new_phase == POST),
         reversed=new_phase < prev_phase,
     )

@@ -1,7 +1,7 @@
 """Per-aircraft observations (paper eq. 2) and the neighbour set for graph policies.
 
-The observation vector (``OBS_DIM = 16`` numbers, in the paper's order, the heading
-given as cos/sin to avoid the wrap at 180 degrees):
+The observation vector (``OBS_DIM = 18`` numbers: the paper's 15 in its order, the
+heading given as cos/sin to avoid the wrap at 180 degrees, then the goal's heading):
 
     0, 1   cos, sin of heading relative to the corridor axis (entry -> exit)
     2      speed / V_REF                                   (V_REF = 175 kt)
@@ -15,6 +15,10 @@ given as cos/sin to avoid the wrap at 180 degrees):
     13     nearest-neighbour distance (km)
     14     nearest-neighbour closing rate / V_REF (positive when closing)
     15     phase 1 / 2 / 3
+    16, 17 cos, sin of the goal's heading relative to the corridor axis: on intermediate
+           legs the next corridor's axis, on the last leg the direction from the exit
+           gate to the final goal. This is the preview of the coming turn that lets a
+           policy slow down for it under the ``paper`` dynamics.
 
 Missing neighbours (fewer than two other aircraft within ``sensing_radius_km``) are
 reported at the sensing radius straight behind, with zero closing rate. Ego frame:
@@ -37,9 +41,9 @@ from layered_atm.corridor_frame import CorridorFrame
 from layered_atm.kernels import neighbor_kernel
 from layered_atm.units import KT_TO_MPS, M_TO_KM
 
-OBS_DIM = 16
+OBS_DIM = 18
 NEIGHBOR_DIM = 5
-OBS_SPEC_VERSION = 1
+OBS_SPEC_VERSION = 2
 V_REF_MPS = 175.0 * KT_TO_MPS
 _FEATURE_SCALE = np.array([M_TO_KM, M_TO_KM, 1.0 / V_REF_MPS, 1.0 / V_REF_MPS, M_TO_KM])
 
@@ -48,7 +52,7 @@ _FEATURE_SCALE = np.array([M_TO_KM, M_TO_KM, 1.0 / V_REF_MPS, 1.0 / V_REF_MPS, M
 class Observation:
     """Batched observation of ``E`` episodes x ``N`` aircraft.
 
-    ``vector (E, N, 16)`` and ``neighbors (E, N, K, 5)`` / ``neighbor_mask (E, N, K)`` are
+    ``vector (E, N, 18)`` and ``neighbors (E, N, K, 5)`` / ``neighbor_mask (E, N, K)`` are
     what a learned policy sees. The remaining fields are each aircraft's own state and
     current corridor (SI), used by the rule-based controller and the safety filter,
     which only ever combine an aircraft's own data with its observed neighbours.
@@ -66,6 +70,7 @@ class Observation:
     corridor_length: np.ndarray
     corridor_width: np.ndarray
     goal: np.ndarray
+    goal_heading: np.ndarray
     last_leg: np.ndarray
 
 
@@ -83,13 +88,15 @@ def build_observation(
     length: np.ndarray,
     width: np.ndarray,
     goal: np.ndarray,
+    goal_heading: np.ndarray,
     last_leg: np.ndarray,
     frame: CorridorFrame,
     max_neighbors: int,
     sensing_radius_m: float,
 ) -> Observation:
     """Assemble the observation from the simulator's arrays (SI, world frame);
-    ``cos_sin`` holds the cosine and sine of the headings ``state[..., 2]``."""
+    ``cos_sin`` holds the cosine and sine of the headings ``state[..., 2]``,
+    ``goal_heading (E, N, 2)`` the unit heading wanted at the goal."""
     E, N = state.shape[:2]
     x, y, th, v = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
     c, s = cos_sin
@@ -108,6 +115,9 @@ def build_observation(
     vec[..., 11] = frame.d_entrance / length
     vec[..., 12] = frame.d_exit / length
     vec[..., 15] = frame.phase
+    hx, hy = goal_heading[..., 0], goal_heading[..., 1]
+    vec[..., 16] = hx * axis[..., 0] + hy * axis[..., 1]
+    vec[..., 17] = hy * axis[..., 0] - hx * axis[..., 1]
     # entries 5-8, 13, 14 (neighbours) and the zeroing of inactive aircraft: in the kernel
     neighbors, mask, order = neighbor_kernel(
         kin, th, active, max_neighbors, far, fill, _FEATURE_SCALE, vec
@@ -125,5 +135,6 @@ def build_observation(
         corridor_length=length,
         corridor_width=width,
         goal=goal,
+        goal_heading=goal_heading,
         last_leg=last_leg,
     )

@@ -8,9 +8,10 @@ Terms (0 for inactive aircraft):
     progress       phase 2: velocity along the axis / V_REF; phase 3: toward the goal
     alignment      phase 2: (cos(heading - axis) - 1) - min((2 d_center / w)^2, 1)   <= 0
     boundary       phase 2 outside the corridor walls: -1
-    phase_bonus    +1 for each correct transition (entered through the gate, exited)
-    phase_penalty  -1 for a skipped, reversed or gate-missed transition
+    phase_bonus    +1 for each correct transition (entered / exited through the gate)
+    phase_penalty  -1 for a skipped, reversed, gate-missed or exit-missed transition
     goal           +1 on reaching the goal, only after traversing the last corridor
+    goal_alignment on reaching the goal: cos(heading - goal heading) - 1          in [-2, 0]
     separation     -sum_j (1 - d_ij / d_r) (1 + closing_gain [closing_ij > 0]) over d_ij < d_r
     collision      -(number of aircraft closer than the minimum separation, exact in-step)
 
@@ -37,6 +38,7 @@ TERMS = (
     "phase_bonus",
     "phase_penalty",
     "goal",
+    "goal_alignment",
     "separation",
     "collision",
 )
@@ -53,6 +55,7 @@ class RewardWeights:
     phase_bonus: float = 5.0
     phase_penalty: float = 10.0
     goal: float = 20.0
+    goal_alignment: float = 10.0
     separation: float = 2.0
     collision: float = 20.0
 
@@ -123,6 +126,7 @@ def reward_terms(
     axis: np.ndarray,
     width: np.ndarray,
     goal: np.ndarray,
+    goal_heading: np.ndarray,
     frame: CorridorFrame,
     events: PhaseEvents,
     reached_goal: np.ndarray,
@@ -131,7 +135,8 @@ def reward_terms(
 ) -> dict[str, np.ndarray]:
     """Unweighted reward terms ``(E, N)`` each. ``separation_severity`` and
     ``n_collisions`` come from :func:`layered_atm.kernels.pair_kernel` (the pairwise
-    sums in the module docstring); ``cos_sin`` the cosine and sine of the headings."""
+    sums in the module docstring); ``cos_sin`` the cosine and sine of the headings;
+    ``goal_heading (E, N, 2)`` the unit heading wanted at the goal."""
     v = state[..., 3]
     c, s = cos_sin
     vx, vy = v * c, v * s
@@ -151,8 +156,12 @@ def reward_terms(
     lateral = np.minimum((2.0 * frame.d_center / width) ** 2, 1.0)
     alignment = np.where(phase == IN, cos_rel - 1.0 - lateral, 0.0)
     boundary = -((phase == IN) & ~frame.inside).astype(np.float64)
-    phase_bonus = (events.entered | events.exited).astype(np.float64)
-    phase_penalty = -(events.skipped | events.reversed | events.gate_missed).astype(np.float64)
+    phase_bonus = (events.entered | (events.exited & ~events.exit_missed)).astype(np.float64)
+    phase_penalty = -(
+        events.skipped | events.reversed | events.gate_missed | events.exit_missed
+    ).astype(np.float64)
+    cos_goal = c * goal_heading[..., 0] + s * goal_heading[..., 1]
+    goal_alignment = np.where(reached_goal, cos_goal - 1.0, 0.0)
 
     separation = -separation_severity
     collision = -n_collisions
@@ -164,6 +173,7 @@ def reward_terms(
         "phase_bonus": phase_bonus,
         "phase_penalty": phase_penalty,
         "goal": reached_goal.astype(np.float64),
+        "goal_alignment": goal_alignment,
         "separation": separation,
         "collision": collision,
     }

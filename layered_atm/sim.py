@@ -9,7 +9,9 @@ State ``(E, N, 4)`` = x, y (m), heading (rad), speed (m/s). One :meth:`BatchedCo
 3. compute the corridor frame on each aircraft's current leg, classify the phase
    transition, and reveal the next corridor when the aircraft leaves the current one
    (passes its exit gate line); an aircraft is done when, after its last corridor, it is
-   within ``goal_threshold_km`` of its final goal, and is then removed from interaction;
+   within ``goal_threshold_km`` of its final goal (and, on the randomized single
+   corridor, heads within ``goal_heading_tolerance_deg`` of the goal's heading), and is
+   then removed from interaction;
 4. reward terms (:mod:`layered_atm.rewards`), per-aircraft counters for the metrics;
 5. spawn aircraft whose entry time has come and whose approach point is clear;
 6. end episodes that ran ``episode_s`` or whose aircraft are all done; with
@@ -114,6 +116,8 @@ class BatchedCorridorSim:
         self.route_len = np.ones((E, N), dtype=np.int64)
         self.route_id = np.zeros((E, N), dtype=np.int64)
         self.leg_goal = np.zeros((E, N, R, 2))
+        self.leg_goal_heading = np.zeros((E, N, R, 2))
+        self.goal_cos_tolerance = np.full(E, -np.inf)
         self.spawn_state = np.zeros((E, N, 4))
         self.spawn_time = np.zeros((E, N))
         self.entry_id = np.zeros((E, N), dtype=np.int64)
@@ -141,6 +145,8 @@ class BatchedCorridorSim:
         self.route_len[envs] = plan.route_len
         self.route_id[envs] = plan.route_id
         self.leg_goal[envs] = plan.leg_goal
+        self.leg_goal_heading[envs] = plan.leg_goal_heading
+        self.goal_cos_tolerance[envs] = plan.goal_cos_tolerance
         self.spawn_state[envs] = plan.spawn_state
         self.spawn_time[envs] = plan.spawn_time
         self.entry_id[envs] = plan.entry_id
@@ -199,6 +205,7 @@ class BatchedCorridorSim:
             self.c_width[e, cidx],
             self.leg_goal[e, self._nidx, self.leg],
             self.leg >= self.route_len - 1,
+            self.leg_goal_heading[e, self._nidx, self.leg],
         )
 
     def _frame(self):
@@ -210,7 +217,7 @@ class BatchedCorridorSim:
         self._cos_sin = (np.cos(th), np.sin(th))
 
     def _observe(self, frame, geom) -> Observation:
-        entry, axis, length, width, goal, last = geom
+        entry, axis, length, width, goal, last, goal_heading = geom
         return build_observation(
             self.state,
             self._cos_sin,
@@ -221,6 +228,7 @@ class BatchedCorridorSim:
             length,
             width,
             goal,
+            goal_heading,
             last,
             frame,
             self.config.max_neighbors,
@@ -288,7 +296,7 @@ class BatchedCorridorSim:
         frame, geom = self._frame()
         width = geom[3]
         events = phase_events(self.phase, frame.phase, frame.d_center, width)
-        for name in ("entered", "gate_missed", "exited", "skipped", "reversed"):
+        for name in ("entered", "gate_missed", "exited", "exit_missed", "skipped", "reversed"):
             setattr(events, name, getattr(events, name) & act)
         advance = act & (frame.phase == POST) & ~geom[5]
         if advance.any():
@@ -300,7 +308,12 @@ class BatchedCorridorSim:
         self.phase = np.where(act, frame.phase, self.phase)
         goal, last = geom[4], geom[5]
         gd = np.hypot(self.state[..., 0] - goal[..., 0], self.state[..., 1] - goal[..., 1])
-        reached = act & last & (frame.phase == POST) & (gd <= cfg.goal_threshold_km * 1000.0)
+        hdg = geom[6]
+        cos_err = self._cos_sin[0] * hdg[..., 0] + self._cos_sin[1] * hdg[..., 1]
+        aligned = cos_err >= self.goal_cos_tolerance[:, None]
+        reached = (
+            act & last & (frame.phase == POST) & (gd <= cfg.goal_threshold_km * 1000.0) & aligned
+        )
 
         terms = reward_terms(
             self.state,
@@ -310,6 +323,7 @@ class BatchedCorridorSim:
             geom[1],
             geom[3],
             goal,
+            geom[6],
             frame,
             events,
             reached,

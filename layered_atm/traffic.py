@@ -3,7 +3,9 @@
 A plan holds, for ``M`` episodes of ``N`` aircraft (SI units, world frame):
 corridor geometry per episode, each aircraft's route (corridor indices), the goal it
 observes on each leg (the next corridor's entry gate, or the final goal on the last
-leg), its speed ceiling, and where and when it enters.
+leg) with the goal's heading (the next corridor's axis, or on the last leg the
+direction from the exit gate to the final goal), its speed ceiling, and where and when
+it enters.
 
 Spawn modes (:class:`~layered_atm.config.EnvConfig.spawn`):
 
@@ -42,6 +44,8 @@ class EpisodePlan:
     route_len: np.ndarray  # (M, N) number of legs
     route_id: np.ndarray  # (M, N) index into network.routes
     leg_goal: np.ndarray  # (M, N, R, 2) m, goal observed on each leg
+    leg_goal_heading: np.ndarray  # (M, N, R, 2) unit vectors, heading wanted at that goal
+    goal_cos_tolerance: np.ndarray  # (M,) final goal reached only if cos(heading error) >= it
     spawn_state: np.ndarray  # (M, N, 4)
     spawn_time: np.ndarray  # (M, N) s
     entry_id: np.ndarray  # (M, N) entry point index (for spawn clearance)
@@ -92,8 +96,13 @@ def plan_single(
     v_max_kt = np.where(_slow_mask(m, n, cfg.num_slow, rng), cfg.slow_v_max_kt, v_max_kt)
     v_max = v_max_kt * KT_TO_MPS
     speed = np.clip(speed, cfg.dynamics.v_min_mps, v_max)
-    goal_ang = ori + np.deg2rad(rng.uniform(-r.goal_angle_deg_max, r.goal_angle_deg_max, m))
-    goal = exit_ + r.goal_offset_km * KM_TO_M * np.stack([np.cos(goal_ang), np.sin(goal_ang)], -1)
+    goal_off = np.deg2rad(rng.uniform(-r.goal_angle_deg_max, r.goal_angle_deg_max, m))
+    goal_ang = ori + goal_off
+    goal_dist = rng.uniform(r.goal_offset_km_min, r.goal_offset_km, m) * KM_TO_M
+    goal = exit_ + goal_dist[:, None] * np.stack([np.cos(goal_ang), np.sin(goal_ang)], -1)
+    jitter = np.deg2rad(rng.uniform(-r.goal_heading_jitter_deg, r.goal_heading_jitter_deg, m))
+    goal_hdg = ori + r.goal_heading_turn_ratio * goal_off + jitter
+    goal_dir = np.stack([np.cos(goal_hdg), np.sin(goal_hdg)], -1)
     state = np.stack([pos[..., 0], pos[..., 1], np.angle(np.exp(1j * heading)), speed], -1)
     return EpisodePlan(
         entry=entry[:, None],
@@ -104,6 +113,13 @@ def plan_single(
         route_len=np.ones((m, n), dtype=np.int64),
         route_id=np.zeros((m, n), dtype=np.int64),
         leg_goal=np.broadcast_to(goal[:, None, None, :], (m, n, 1, 2)).copy(),
+        leg_goal_heading=np.broadcast_to(goal_dir[:, None, None, :], (m, n, 1, 2)).copy(),
+        goal_cos_tolerance=np.full(
+            m,
+            -np.inf
+            if r.goal_heading_tolerance_deg >= 180.0
+            else np.cos(np.deg2rad(r.goal_heading_tolerance_deg)),
+        ),
         spawn_state=state,
         spawn_time=np.zeros((m, n)),
         entry_id=np.zeros((m, n), dtype=np.int64),
@@ -144,10 +160,13 @@ def plan_network(
     )
     rlen_tab = np.array([len(r) for r in network.routes])
     goal_tab = np.zeros((n_routes, rmax, 2))
+    heading_tab = np.zeros((n_routes, rmax, 2))
     for k, r in enumerate(network.routes):
         idx = route_tab[k]
         goal_tab[k, : len(r) - 1] = entry[idx[1 : len(r)]]
+        heading_tab[k, : len(r) - 1] = axis[idx[1 : len(r)]]
         goal_tab[k, len(r) - 1 :] = np.array(network.final_goal_km(k)) * KM_TO_M
+        heading_tab[k, len(r) - 1 :] = axis[idx[-1]]  # the final goal lies on the last axis
     entries = network.entry_corridors
     entry_of_route = np.array([entries.index(r[0]) for r in network.routes])
     first_corr = route_tab[rid, 0]
@@ -179,6 +198,8 @@ def plan_network(
         route_len=rlen_tab[rid],
         route_id=rid,
         leg_goal=goal_tab[rid],
+        leg_goal_heading=heading_tab[rid],
+        goal_cos_tolerance=np.full(m, -np.inf),  # a network's final goal: any heading
         spawn_state=state,
         spawn_time=t_spawn,
         entry_id=eid,

@@ -137,12 +137,14 @@ def test_rotation_translation_invariance():
     assert obs[0].active.any()
 
 
-def test_shipped_default_policy_loads():
-    pol = layered_atm.load_policy("default")
+@pytest.mark.parametrize("name, profile", [("default", "paper"), ("authors_code", "authors_code")])
+def test_shipped_policies_load_for_their_profile(name, profile):
+    pol = layered_atm.load_policy(name)
     assert isinstance(pol, MARLPolicy)
-    assert pol.dynamics_profile == "paper"
+    assert pol.dynamics_profile == profile
     obs = _obs("single", n=5)
     u = pol.act(obs)
-    dyn = DynamicsConfig.from_profile("paper")
+    dyn = DynamicsConfig.from_profile(profile)
     assert np.all(np.abs(u[..., 0]) <= dyn.omega_max_radps + 1e-12)
+    assert np.all((u[..., 1] >= dyn.a_min_mps2 - 1e-12) & (u[..., 1] <= dyn.a_max_mps2 + 1e-12))
     assert np.isfinite(u).all()

@@ -84,6 +84,17 @@ def test_marl_without_policy_is_a_clear_error(tmp_path, capsys, monkeypatch):
     assert "controller marl" in capsys.readouterr().err
 
 
+def test_each_dynamics_profile_gets_the_policy_trained_for_it(capsys):
+    from experiments import trials
+
+    assert trials.default_policy_for("paper") == "default"
+    assert trials.default_policy_for("authors_code") == "authors_code"
+    trials.check_policy("authors_code", "authors_code")
+    assert "warning" not in capsys.readouterr().err
+    trials.check_policy("default", "authors_code")
+    assert "trained under the 'paper' dynamics profile" in capsys.readouterr().err
+
+
 def test_serial_equals_parallel(tmp_path):
     args = [*TINY, "--agents", "3", "--filter", "cbf", "--heterogeneous", "1"]
     assert run_cli(["eval", *args, "--workers", "1", "--out", str(tmp_path / "s")]) == 0

@@ -31,13 +31,14 @@ def test_frame_quantities_in_a_rotated_corridor():
 
 
 def test_phase_transitions_are_classified():
-    prev = np.array([PRE, PRE, IN, PRE, IN, POST, IN])
-    new = np.array([IN, IN, POST, POST, PRE, IN, IN])
-    d = np.array([10.0, 150.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    w = np.full(7, 200.0)
+    prev = np.array([PRE, PRE, IN, PRE, IN, POST, IN, IN])
+    new = np.array([IN, IN, POST, POST, PRE, IN, IN, POST])
+    d = np.array([10.0, 150.0, 0.0, 0.0, 0.0, 0.0, 0.0, -120.0])
+    w = np.full(8, 200.0)
     ev = phase_events(prev, new, d, w)
-    np.testing.assert_array_equal(ev.entered, [1, 0, 0, 0, 0, 0, 0])
-    np.testing.assert_array_equal(ev.gate_missed, [0, 1, 0, 0, 0, 0, 0])
-    np.testing.assert_array_equal(ev.exited, [0, 0, 1, 0, 0, 0, 0])
-    np.testing.assert_array_equal(ev.skipped, [0, 0, 0, 1, 0, 0, 0])
-    np.testing.assert_array_equal(ev.reversed, [0, 0, 0, 0, 1, 1, 0])
+    np.testing.assert_array_equal(ev.entered, [1, 0, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(ev.gate_missed, [0, 1, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(ev.exited, [0, 0, 1, 0, 0, 0, 0, 1])
+    np.testing.assert_array_equal(ev.exit_missed, [0, 0, 0, 0, 0, 0, 0, 1])
+    np.testing.assert_array_equal(ev.skipped, [0, 0, 0, 1, 0, 0, 0, 0])
+    np.testing.assert_array_equal(ev.reversed, [0, 0, 0, 0, 1, 1, 0, 0])

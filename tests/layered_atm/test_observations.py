@@ -85,3 +85,19 @@ def test_nearest_neighbours_sorted_and_within_radius():
                 np.testing.assert_allclose(obs.vector[e, i, 13], nearest, atol=1e-4)
             else:
                 assert not m[e, i, 0]
+
+
+def test_goal_heading_entries_preview_the_next_corridor():
+    net = load_network("combined")
+    sim = BatchedCorridorSim(net, 1, 1, config=EnvConfig(), seed=0, autoreset=False)
+    obs = sim.reset(0, route_ids=np.array([0]))  # R1: T0 -> T1 -> ...
+    t0, t1 = net.corridor("T0").heading_rad, net.corridor("T1").heading_rad
+    v = obs.vector[0, 0]
+    np.testing.assert_allclose(v[16:18], [math.cos(t1 - t0), math.sin(t1 - t0)], atol=1e-5)
+    last = net.corridor(net.routes[0][-1])
+    sim.leg[:] = len(net.routes[0]) - 1  # on the last leg the goal lies on the axis
+    sim._refresh_geometry()
+    frame, geom = sim._frame()
+    np.testing.assert_allclose(sim._observe(frame, geom).vector[0, 0, 16:18], [1.0, 0.0],
+                               atol=1e-6)
+    assert last.id == "T16"

@@ -163,3 +163,23 @@ def test_reward_terms_are_zero_for_aircraft_not_in_the_air():
             assert np.all(value[inactive] == 0.0), name
         assert np.all(r.reward[inactive] == 0.0)
     assert seen_inactive > 0
+
+
+def test_single_goal_with_heading_tolerance_needs_an_aligned_arrival():
+    from layered_atm.config import SingleCorridorRandomization
+
+    single = SingleCorridorRandomization(goal_heading_tolerance_deg=30.0)
+    sim = BatchedCorridorSim(load_network("single"), 1, 2, config=EnvConfig(single=single),
+                             seed=0, autoreset=False)
+    sim.reset(0)
+    goal, hdg = sim.leg_goal[:, 0, 0], sim.leg_goal_heading[:, 0, 0]
+    ang = np.arctan2(hdg[:, 1], hdg[:, 0])
+    # both 10 m behind the goal, beyond the exit; episode 0 aligned, episode 1 at 60 deg
+    heading = ang + np.array([0.0, np.pi / 3])
+    sim.state[:, 0, :2] = goal - 10.0 * hdg
+    sim.state[:, 0, 2] = heading
+    sim.state[:, 0, 3] = 40.0
+    sim.phase[:] = 3
+    sim._update_cos_sin()
+    r = sim.step(np.zeros((2, 1, 2)))
+    np.testing.assert_array_equal(r.info["reached_goal"][:, 0], [True, False])

@@ -1,0 +1,131 @@
+"""Scorecard of a learned policy against its targets, side by side with the rule-based
+controller on the same seeds, without the safety filter.
+
+* ``single`` with 5 aircraft on ``--seeds`` seeds, in two variants: ``plain`` (the
+  paper's Table I ranges) and ``dense`` (the policy's own training randomization);
+* zero-shot on the paper's networks with ``--agents`` aircraft (default metered spawn,
+  which is deterministic: one episode per size) and with 20 aircraft of which 4 are
+  limited to 140 kt (``--het-seeds`` seeds);
+* the free-flight bound: one aircraft alone on each route, flown by the rule-based
+  controller (:mod:`experiments.free_flight`), and each controller's speed over it.
+
+Every run uses the dynamics profile the policy was trained under.
+
+    python -m experiments.policy_report [--policy default] [--out report.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.policy import load_policy
+from controllers.rule_based import RuleBasedController
+from experiments.free_flight import free_flight
+from experiments.trials import atomic_write_text, json_safe
+from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
+from layered_atm.metrics import episode_metrics
+from layered_atm.network import load_network
+from layered_atm.rollout import run_episode
+from layered_atm.stack import Stack
+from layered_atm.validation import ConfigError
+
+NETWORKS = {"merge": 400.0, "double_merge": 400.0, "split_merge": 500.0, "combined": 500.0}
+METRICS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct")
+
+
+def _mean_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
+    return {k: float(np.nanmean([r[k] for r in rows])) for k in (*METRICS, "min_separation_km")}
+
+
+def _episodes(network: str, controller: Any, n: int, cfg: EnvConfig, seeds: range) -> dict:
+    net = load_network(network)
+    rows = [episode_metrics(run_episode(net, Stack(controller), n, cfg, seed=s)[0]) for s in seeds]
+    return _mean_metrics(rows)
+
+
+def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ...] = (10, 20, 40),
+           het_seeds: int = 2) -> dict[str, Any]:
+    """All scorecard numbers as a JSON-safe dict (see the module docstring)."""
+    pol = load_policy(policy_name)
+    tc = pol.train_config
+    if tc is None:
+        raise ConfigError(f"policy {policy_name!r} carries no training config")
+    dyn = DynamicsConfig.from_profile(tc.dynamics_profile)
+    ctrls = {"marl": pol, "rule": RuleBasedController(dyn)}
+    out: dict[str, Any] = {"policy": policy_name, "dynamics": dyn.profile, "single": {},
+                           "networks": {}, "free_flight_kt": {}}
+    variants = {"plain": SingleCorridorRandomization(), "dense": tc.env_config().single}
+    for variant, rnd in variants.items():
+        cfg = EnvConfig(dynamics=dyn, episode_s=tc.episode_s, single=rnd)
+        out["single"][variant] = {
+            name: _episodes("single", c, tc.num_agents, cfg, range(seeds))
+            for name, c in ctrls.items()
+        }
+    for net, episode_s in NETWORKS.items():
+        ff = free_flight(load_network(net), dyn)
+        out["free_flight_kt"][net] = float(np.mean([r["avg_speed_kt"] for r in ff]))
+        cfg = EnvConfig(dynamics=dyn, episode_s=episode_s)
+        table: dict[str, dict] = {}
+        for n in agents:
+            table[str(n)] = {name: _episodes(net, c, n, cfg, range(1)) for name, c in ctrls.items()}
+        het = cfg.with_updates(num_slow=4)
+        table["20_het4"] = {name: _episodes(net, c, 20, het, range(het_seeds))
+                            for name, c in ctrls.items()}
+        out["networks"][net] = table
+    return json_safe(out)
+
+
+def _cell(m: dict[str, float], ff: float | None = None) -> str:
+    s = (f"{m['conformance_pct']:.1f} / {m['completion_pct']:.1f} / {m['avg_speed_kt']:.1f} / "
+         f"{m['intervention_pct']:.2f}")
+    return s + (f" ({100 * m['avg_speed_kt'] / ff:.0f}%)" if ff else "")
+
+
+def markdown(rep: dict[str, Any]) -> str:
+    """The scorecard as markdown tables: C% / S% / speed kt / I% per cell."""
+    lines = [f"Policy `{rep['policy']}`, dynamics `{rep['dynamics']}`, no safety filter. "
+             "Cells: C% / S% / speed kt / I% (speed as % of the free-flight bound).", "",
+             "| single, 5 aircraft | MARL | rule |", "|---|---|---|"]
+    for variant, r in rep["single"].items():
+        lines.append(f"| {variant} | {_cell(r['marl'])} | {_cell(r['rule'])} |")
+    lines += ["", "| network | N | MARL | rule |", "|---|---|---|---|"]
+    for net, table in rep["networks"].items():
+        ff = rep["free_flight_kt"][net]
+        for n, r in table.items():
+            lines.append(f"| {net} (free flight {ff:.1f} kt) | {n} | {_cell(r['marl'], ff)} | "
+                         f"{_cell(r['rule'], ff)} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--policy", default="default", help="shipped name or checkpoint path")
+    ap.add_argument("--seeds", type=int, default=100, help="single-corridor seeds (default 100)")
+    ap.add_argument("--agents", type=int, nargs="+", default=[10, 20, 40])
+    ap.add_argument("--het-seeds", type=int, default=2)
+    ap.add_argument("--out", default=None, help="also write the numbers as JSON here")
+    args = ap.parse_args(argv)
+    try:
+        if args.seeds < 1 or args.het_seeds < 1 or min(args.agents) < 1:
+            raise ConfigError("--seeds, --het-seeds and --agents must be >= 1")
+        t0 = time.perf_counter()
+        rep = report(args.policy, args.seeds, tuple(args.agents), args.het_seeds)
+        rep["wall_s"] = time.perf_counter() - t0
+    except ConfigError as exc:
+        print(f"policy_report: error: {exc}", file=sys.stderr)
+        return 2
+    print(markdown(rep))
+    if args.out:
+        atomic_write_text(Path(args.out), json.dumps(rep, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,24 @@
+from experiments.policy_report import main, markdown
+
+
+def _m(c, s, v, i):
+    return {"conformance_pct": c, "completion_pct": s, "avg_speed_kt": v, "intervention_pct": i,
+            "min_separation_km": 0.2}
+
+
+def test_markdown_reads_speed_against_the_free_flight_bound():
+    rep = {"policy": "default", "dynamics": "paper",
+           "single": {"plain": {"marl": _m(99, 100, 150, 0.5), "rule": _m(90, 100, 147, 0)}},
+           "networks": {"merge": {"10": {"marl": _m(98, 100, 110, 1.0),
+                                         "rule": _m(100, 100, 90, 3.0)}}},
+           "free_flight_kt": {"merge": 100.0}}
+    text = markdown(rep)
+    assert "| plain | 99.0 / 100.0 / 150.0 / 0.50 | 90.0 / 100.0 / 147.0 / 0.00 |" in text
+    assert "| merge (free flight 100.0 kt) | 10 | 98.0 / 100.0 / 110.0 / 1.00 (110%) |" in text
+
+
+def test_bad_counts_are_a_clear_error(capsys):
+    assert main(["--seeds", "0"]) == 2
+    assert "--seeds" in capsys.readouterr().err
+    assert main(["--policy", "/no/such.pt", "--seeds", "1"]) == 2
+    assert "does not exist" in capsys.readouterr().err
