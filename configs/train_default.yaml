@@ -28,12 +28,11 @@ single:                       # dense randomization
   goal_offset_km_min: 0.5
   goal_heading_turn_ratio: 2.0
   goal_heading_jitter_deg: 15.0
-  goal_heading_tolerance_deg: 25.0
 plain_single: {}              # paper Table I ranges
 # reward curriculum: separation ramps over 15-50% of training, collision to full over 40-80%
 reward_weights:               # final weights; others keep layered_atm.rewards.RewardWeights
   goal: 40.0                  # default 20: finishing must outweigh queueing penalties
-  goal_alignment: 20.0        # default 10: arriving 90 deg off the goal heading costs half the goal
+  goal_alignment: 150.0       # default 10: arriving 45 deg off the goal heading costs more than the goal
   boundary: 3.0               # default 2: conformance
   separation: 1.0             # default 2: stops the whole queue from slowing to a crawl
 separation_radius_km: 0.3

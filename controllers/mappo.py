@@ -6,7 +6,7 @@ CleanRL style: read it top to bottom.
    the reward curriculum and the dynamics profile. Saved with every checkpoint.
 2. :class:`ModelConfig` and the networks.
 
-   * **Actor** (shared by all aircraft, decentralized): the 18-number rotation-invariant
+   * **Actor** (shared by all aircraft, decentralized): the 20-number rotation-invariant
      observation (phase one-hot encoded) through an ego MLP; the ego-frame neighbour
      set (variable size, masked) through a small attention encoder in the spirit of
      InforMARL (query = ego embedding, keys/values = neighbour embeddings); both into a
@@ -322,7 +322,7 @@ class ModelConfig:
 
 # ============================================================================ networks
 def _input_features(vector: torch.Tensor) -> torch.Tensor:
-    """Observation vector (..., 18) -> network input (..., 20): the phase number
+    """Observation vector (..., 20) -> network input (..., 22): the phase number
     (entry 15, 1/2/3, 0 when inactive) becomes a one-hot of the three phases."""
     phase = vector[..., 15:16]
     onehot = torch.cat([(phase == 1).float(), (phase == 2).float(), (phase == 3).float()], -1)

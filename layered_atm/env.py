@@ -3,7 +3,7 @@
 ``CorridorEnv(network, num_agents=..., seed=...)``: agents are ``"aircraft_<i>"``; an
 agent is present (in ``env.agents``) from its entry into the airspace until it reaches
 its goal (terminated) or the episode runs out (truncated). Observations are dicts
-``{"vector": (18,), "neighbors": (K, 5), "neighbor_mask": (K,)}`` (see
+``{"vector": (20,), "neighbors": (K, 5), "neighbor_mask": (K,)}`` (see
 :mod:`layered_atm.observations`); actions are ``[turn rate rad/s, acceleration m/s^2]``
 within the dynamics profile's limits. Each step's ``info`` carries every reward term
 under ``reward/<term>`` and the separation flags.

@@ -1,7 +1,8 @@
 """Per-aircraft observations (paper eq. 2) and the neighbour set for graph policies.
 
-The observation vector (``OBS_DIM = 18`` numbers: the paper's 15 in its order, the
-heading given as cos/sin to avoid the wrap at 180 degrees, then the goal's heading):
+The observation vector (``OBS_DIM = 20`` numbers: the paper's 15 in its order, the
+heading given as cos/sin to avoid the wrap at 180 degrees, then the next alignment
+gate):
 
     0, 1   cos, sin of heading relative to the corridor axis (entry -> exit)
     2      speed / V_REF                                   (V_REF = 175 kt)
@@ -15,10 +16,17 @@ heading given as cos/sin to avoid the wrap at 180 degrees, then the goal's headi
     13     nearest-neighbour distance (km)
     14     nearest-neighbour closing rate / V_REF (positive when closing)
     15     phase 1 / 2 / 3
-    16, 17 cos, sin of the goal's heading relative to the corridor axis: on intermediate
-           legs the next corridor's axis, on the last leg the direction from the exit
-           gate to the final goal. This is the preview of the coming turn that lets a
-           policy slow down for it under the ``paper`` dynamics.
+    16, 17 cos, sin of the heading to align with next, relative to the aircraft's own
+           heading, and
+    18, 19 the point where (km, ego frame): before the entry gate (phase 1) the
+           current corridor's axis at its entry gate; from the gate line on, the goal's
+           heading at the goal (the next corridor's axis at its entry gate, or on the
+           last leg the final goal's heading, which is the last axis on a network).
+
+Entries 16-19 make the turn onto the current corridor and the turn onto the next one
+the same situation, so the skill learnt on the single corridor's approach (slow down
+early enough for a sharp turn, which the ``paper`` dynamics require) is the one a
+junction needs, seen while still inside the corridor before it.
 
 Missing neighbours (fewer than two other aircraft within ``sensing_radius_km``) are
 reported at the sensing radius straight behind, with zero closing rate. Ego frame:
@@ -41,7 +49,7 @@ from layered_atm.corridor_frame import CorridorFrame
 from layered_atm.kernels import neighbor_kernel
 from layered_atm.units import KT_TO_MPS, M_TO_KM
 
-OBS_DIM = 18
+OBS_DIM = 20
 NEIGHBOR_DIM = 5
 OBS_SPEC_VERSION = 2
 V_REF_MPS = 175.0 * KT_TO_MPS
@@ -52,7 +60,7 @@ _FEATURE_SCALE = np.array([M_TO_KM, M_TO_KM, 1.0 / V_REF_MPS, 1.0 / V_REF_MPS, M
 class Observation:
     """Batched observation of ``E`` episodes x ``N`` aircraft.
 
-    ``vector (E, N, 18)`` and ``neighbors (E, N, K, 5)`` / ``neighbor_mask (E, N, K)`` are
+    ``vector (E, N, 20)`` and ``neighbors (E, N, K, 5)`` / ``neighbor_mask (E, N, K)`` are
     what a learned policy sees. The remaining fields are each aircraft's own state and
     current corridor (SI), used by the rule-based controller and the safety filter,
     which only ever combine an aircraft's own data with its observed neighbours.
@@ -115,9 +123,14 @@ def build_observation(
     vec[..., 11] = frame.d_entrance / length
     vec[..., 12] = frame.d_exit / length
     vec[..., 15] = frame.phase
-    hx, hy = goal_heading[..., 0], goal_heading[..., 1]
-    vec[..., 16] = hx * axis[..., 0] + hy * axis[..., 1]
-    vec[..., 17] = hy * axis[..., 0] - hx * axis[..., 1]
+    pre = (frame.phase == 1)[..., None]
+    target = np.where(pre, entry, goal)
+    hdg = np.where(pre, axis, goal_heading)
+    vec[..., 16] = c * hdg[..., 0] + s * hdg[..., 1]  # cos(theta_next - theta)
+    vec[..., 17] = c * hdg[..., 1] - s * hdg[..., 0]  # sin(theta_next - theta)
+    tx, ty = _to_ego(target[..., 0] - x, target[..., 1] - y, c, s)
+    vec[..., 18] = tx * M_TO_KM
+    vec[..., 19] = ty * M_TO_KM
     # entries 5-8, 13, 14 (neighbours) and the zeroing of inactive aircraft: in the kernel
     neighbors, mask, order = neighbor_kernel(
         kin, th, active, max_neighbors, far, fill, _FEATURE_SCALE, vec

@@ -91,13 +91,30 @@ def test_goal_heading_entries_preview_the_next_corridor():
     net = load_network("combined")
     sim = BatchedCorridorSim(net, 1, 1, config=EnvConfig(), seed=0, autoreset=False)
     obs = sim.reset(0, route_ids=np.array([0]))  # R1: T0 -> T1 -> ...
-    t0, t1 = net.corridor("T0").heading_rad, net.corridor("T1").heading_rad
+    t0, t1 = net.corridor("T0"), net.corridor("T1")
+    # spawned on T0's axis, heading along it, before its gate: align with T0 at its gate
     v = obs.vector[0, 0]
-    np.testing.assert_allclose(v[16:18], [math.cos(t1 - t0), math.sin(t1 - t0)], atol=1e-5)
+    np.testing.assert_allclose(v[16:20], [1.0, 0.0, sim.config.approach_km, 0.0], atol=1e-5)
+    # inside T0 (on the axis, heading along it): align with T1's axis at T1's entry gate
+    h0, h1 = t0.heading_rad, t1.heading_rad
+    mid = np.add(t0.entry_km, t0.exit_km) / 2
+    sim.state[0, 0, :3] = [mid[0] * 1000, mid[1] * 1000, h0]
+    sim._update_cos_sin()
+    frame, geom = sim._frame()
+    v = sim._observe(frame, geom).vector[0, 0]
+    np.testing.assert_allclose(v[16:18], [math.cos(h1 - h0), math.sin(h1 - h0)], atol=1e-5)
+    d = np.subtract(t1.entry_km, mid)
+    ego = [d[0] * math.cos(h0) + d[1] * math.sin(h0), -d[0] * math.sin(h0) + d[1] * math.cos(h0)]
+    np.testing.assert_allclose(v[18:20], ego, atol=1e-5)
+    # on the last leg the final goal lies on the axis: align with the axis itself
+    sim.leg[:] = len(net.routes[0]) - 1
     last = net.corridor(net.routes[0][-1])
-    sim.leg[:] = len(net.routes[0]) - 1  # on the last leg the goal lies on the axis
+    mid = np.add(last.entry_km, last.exit_km) / 2
+    sim.state[0, 0, :3] = [mid[0] * 1000, mid[1] * 1000, last.heading_rad]
+    sim._update_cos_sin()
     sim._refresh_geometry()
     frame, geom = sim._frame()
-    np.testing.assert_allclose(sim._observe(frame, geom).vector[0, 0, 16:18], [1.0, 0.0],
-                               atol=1e-6)
-    assert last.id == "T16"
+    v = sim._observe(frame, geom).vector[0, 0]
+    np.testing.assert_allclose(v[16:18], [1.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose(v[18:20], [last.length_km / 2 + net.goal_offset_km, 0.0],
+                               atol=1e-5)
