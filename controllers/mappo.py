@@ -65,8 +65,7 @@ def _dense_single() -> dict[str, float]:
     initial speeds 60-175 kt, 20% of aircraft limited to 140 kt, heading offsets up to
     90 deg (turns onto the axis), and a goal 0.5-1.25 km past the exit at up to 45 deg off
     the axis whose heading turns twice that, +-15 deg: a junction's geometry, so that the
-    policy learns to slow down before the turn that follows a corridor. (The shipped
-    ``paper`` config also requires arriving within 25 deg of that heading.)"""
+    policy learns to slow down before the turn that follows a corridor."""
     return {
         "spawn_gap_km_min": 0.3,
         "spawn_gap_km_max": 1.7,

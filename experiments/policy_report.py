@@ -2,7 +2,8 @@
 controller on the same seeds, without the safety filter.
 
 * ``single`` with 5 aircraft on ``--seeds`` seeds, in two variants: ``plain`` (the
-  paper's Table I ranges) and ``dense`` (the policy's own training randomization);
+  paper's Table I ranges) and ``dense`` (the policy's own training randomization),
+  with C% also per queue position (the lead aircraft's approach is the hard one);
 * zero-shot on the paper's networks with ``--agents`` aircraft (default metered spawn,
   which is deterministic: one episode per size) and with 20 aircraft of which 4 are
   limited to 140 kt (``--het-seeds`` seeds);
@@ -44,10 +45,22 @@ def _mean_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.nanmean([r[k] for r in rows])) for k in (*METRICS, "min_separation_km")}
 
 
-def _episodes(network: str, controller: Any, n: int, cfg: EnvConfig, seeds: range) -> dict:
+def _episodes(network: str, controller: Any, n: int, cfg: EnvConfig, seeds: range,
+              by_position: bool = False) -> dict:
+    """Mean metrics over the seeds; with ``by_position`` also C% per aircraft index (on
+    the single corridor, the queue position, lead first)."""
     net = load_network(network)
-    rows = [episode_metrics(run_episode(net, Stack(controller), n, cfg, seed=s)[0]) for s in seeds]
-    return _mean_metrics(rows)
+    rows, conf = [], []
+    for s in seeds:
+        rec = run_episode(net, Stack(controller), n, cfg, seed=s)[0]
+        rows.append(episode_metrics(rec))
+        c = rec.counters()
+        p2 = c["phase2_steps"]
+        conf.append(np.where(p2 > 0, 100.0 * c["inside_steps"] / np.maximum(p2, 1), np.nan))
+    out = _mean_metrics(rows)
+    if by_position:
+        out["conformance_by_queue_position_pct"] = np.nanmean(conf, axis=0).tolist()
+    return out
 
 
 def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ...] = (10, 20, 40),
@@ -65,7 +78,7 @@ def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ..
     for variant, rnd in variants.items():
         cfg = EnvConfig(dynamics=dyn, episode_s=tc.episode_s, single=rnd)
         out["single"][variant] = {
-            name: _episodes("single", c, tc.num_agents, cfg, range(seeds))
+            name: _episodes("single", c, tc.num_agents, cfg, range(seeds), by_position=True)
             for name, c in ctrls.items()
         }
     for net, episode_s in NETWORKS.items():
@@ -95,6 +108,12 @@ def markdown(rep: dict[str, Any]) -> str:
              "| single, 5 aircraft | MARL | rule |", "|---|---|---|"]
     for variant, r in rep["single"].items():
         lines.append(f"| {variant} | {_cell(r['marl'])} | {_cell(r['rule'])} |")
+    for variant, r in rep["single"].items():
+        if "conformance_by_queue_position_pct" in r["marl"]:
+            pos = {k: " / ".join(f"{v:.1f}" for v in r[k]["conformance_by_queue_position_pct"])
+                   for k in ("marl", "rule")}
+            lines.append(f"| {variant}: C% by queue position, lead first | {pos['marl']} | "
+                         f"{pos['rule']} |")
     lines += ["", "| network | N | MARL | rule |", "|---|---|---|---|"]
     for net, table in rep["networks"].items():
         ff = rep["free_flight_kt"][net]

@@ -16,12 +16,12 @@ gate):
     13     nearest-neighbour distance (km)
     14     nearest-neighbour closing rate / V_REF (positive when closing)
     15     phase 1 / 2 / 3
-    16, 17 cos, sin of the heading to align with next, relative to the aircraft's own
-           heading, and
-    18, 19 the point where (km, ego frame): before the entry gate (phase 1) the
-           current corridor's axis at its entry gate; from the gate line on, the goal's
-           heading at the goal (the next corridor's axis at its entry gate, or on the
-           last leg the final goal's heading, which is the last axis on a network).
+    16, 17 cos, sin of the next heading to align with, relative to the aircraft's own
+    18, 19 the point where it must be aligned (km, ego frame)
+           Before the entry gate (phase 1): the current corridor's axis, at its entry
+           gate. From the gate line on: the goal's heading, at the goal (the next
+           corridor's axis at its entry gate; on the last leg the final goal's heading,
+           which on a network is the last corridor's axis).
 
 Entries 16-19 make the turn onto the current corridor and the turn onto the next one
 the same situation, so the skill learnt on the single corridor's approach (slow down

@@ -8,12 +8,16 @@ def _m(c, s, v, i):
 
 def test_markdown_reads_speed_against_the_free_flight_bound():
     rep = {"policy": "default", "dynamics": "paper",
-           "single": {"plain": {"marl": _m(99, 100, 150, 0.5), "rule": _m(90, 100, 147, 0)}},
+           "single": {"plain": {"marl": {**_m(99, 100, 150, 0.5),
+                                         "conformance_by_queue_position_pct": [95.0, 100.0]},
+                                "rule": {**_m(90, 100, 147, 0),
+                                         "conformance_by_queue_position_pct": [80.0, 100.0]}}},
            "networks": {"merge": {"10": {"marl": _m(98, 100, 110, 1.0),
                                          "rule": _m(100, 100, 90, 3.0)}}},
            "free_flight_kt": {"merge": 100.0}}
     text = markdown(rep)
     assert "| plain | 99.0 / 100.0 / 150.0 / 0.50 | 90.0 / 100.0 / 147.0 / 0.00 |" in text
+    assert "| plain: C% by queue position, lead first | 95.0 / 100.0 | 80.0 / 100.0 |" in text
     assert "| merge (free flight 100.0 kt) | 10 | 98.0 / 100.0 / 110.0 / 1.00 (110%) |" in text
 
 
