@@ -21,7 +21,8 @@ CleanRL style: read it top to bottom.
    annealing, curriculum progress = update / num_updates, validation on held-out seeds
    with the deterministic policy, best checkpoint by validation score, checkpoints every
    ``checkpoint_every`` updates, exact resume (``train_state.pkl`` holds the simulator,
-   every RNG and the optimizer), CSV + optional TensorBoard logs, tqdm progress bar.
+   every RNG and the optimizer), CSV + optional TensorBoard logs (each reward term,
+   weighted, per aircraft-step as ``reward/<term>``), tqdm progress bar.
 
 Units: the policy outputs SI commands (rad/s, m/s^2); distances in configs are km,
 speeds kt, times s.
@@ -49,7 +50,7 @@ import torch.nn.functional as F
 from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
 from layered_atm.network import load_network
 from layered_atm.observations import NEIGHBOR_DIM, OBS_DIM, OBS_SPEC_VERSION, Observation
-from layered_atm.rewards import CurriculumSchedule, RewardConfig, RewardWeights
+from layered_atm.rewards import TERMS, CurriculumSchedule, RewardConfig, RewardWeights
 from layered_atm.sim import BatchedCorridorSim
 from layered_atm.validation import ConfigError
 
@@ -571,18 +572,23 @@ class MixedSim:
     def weights(self) -> RewardWeights:
         return self.sims[0].weights
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Commands ``(E, N, 2)`` -> (reward, done, episode_end, list of episode stats)."""
+    def step(self, action: np.ndarray) -> tuple[Any, ...]:
+        """Commands ``(E, N, 2)`` -> (reward, done, episode_end, list of episode stats,
+        weighted sum of each reward term over all aircraft of the step)."""
         out, start, stats = [], 0, []
+        term_sums = dict.fromkeys(TERMS, 0.0)
+        w = self.weights.as_dict()
         for s in self.sims:
             res = s.step(action[start:start + s.num_envs])
             start += s.num_envs
             out.append(res)
             if "episode_stats" in res.info:
                 stats.append(res.info["episode_stats"])
+            for k, v in res.reward_terms.items():
+                term_sums[k] += w[k] * float(v.sum())
         self.obs = self._cat([r.obs for r in out])
         return (np.concatenate([r.reward for r in out]), np.concatenate([r.done for r in out]),
-                np.concatenate([r.episode_end for r in out]), stats)
+                np.concatenate([r.episode_end for r in out]), stats, term_sums)
 
 
 def shaping(vector: np.ndarray, active: np.ndarray, cfg: TrainConfig) -> np.ndarray:
@@ -637,6 +643,8 @@ LOG_FIELDS = [
     "train_speed_kt", "episodes", "pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac",
     "explained_var", "val_C", "val_S", "val_I", "val_speed_kt", "val_score",
     "val_paper_C", "val_paper_S", "val_paper_I", "val_paper_speed_kt", "best_score",
+    # each reward term (weighted, as trained on) per active aircraft-step of the rollout
+    *(f"reward/{k}" for k in TERMS), "reward/time_penalty",
 ]
 
 
@@ -740,6 +748,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
         # ------------------------------------------------------------ rollout
         actor.eval()
         critic.eval()
+        term_sum = dict.fromkeys((*TERMS, "time_penalty"), 0.0)
         with torch.no_grad():
             for t in range(T):
                 pre = sim.obs  # observation the action is taken from
@@ -752,8 +761,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 b_logp[t] = d.log_prob(x).sum(-1).view(E, N)
                 b_val[t] = vnorm.denormalize(critic(v, nb, m, act, tf).cpu().numpy())
                 cmd = actor.to_command(x).view(E, N, 2) * act.unsqueeze(-1)
-                rew, done, ep_end, stats_list = sim.step(cmd.cpu().numpy().astype(np.float64))
-                b_rew[t] = rew - shaping(pre["vector"], pre["active"], cfg)
+                rew, done, ep_end, stats_list, sums = sim.step(
+                    cmd.cpu().numpy().astype(np.float64))
+                pen = shaping(pre["vector"], pre["active"], cfg)
+                b_rew[t] = rew - pen
+                for k, v in sums.items():
+                    term_sum[k] += v
+                term_sum["time_penalty"] -= float(pen.sum())
                 b_term[t] = done | ep_end[:, None]
                 for est in stats_list:
                     for k, a in est.items():
@@ -844,6 +858,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                    sps_agent=round(n_done * cfg.batch_steps * N / max(elapsed, 1e-9)), lr=lr,
                    progress=round(progress, 5), w_separation=w.separation, w_collision=w.collision,
                    explained_var=expl, **mean_stats)
+        n_act = max(int(active_np.sum()), 1)
+        row.update({f"reward/{k}": v / n_act for k, v in term_sum.items()})
         if recent["completion_pct"]:
             cat = {k: np.concatenate(list(v))[-cfg.log_window_episodes:] for k, v in recent.items()}
             row.update(episode_return=float(np.nanmean(cat["episode_return"])),

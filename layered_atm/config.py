@@ -88,6 +88,12 @@ class SingleCorridorRandomization:
     bisects the turn from one corridor's axis to the next one's. The goal counts as
     reached only with the heading within ``goal_heading_tolerance_deg`` of the goal's
     (180: any heading), as an aircraft must arrive at a next corridor's gate aligned.
+
+    With ``goal_gate`` the goal is a gate, like a next corridor's entry: it is reached on
+    crossing the line through the goal point perpendicular to the goal heading, within
+    ``goal_threshold_km`` of the point, instead of on entering the ``goal_threshold_km``
+    circle. The heading (rewarded and observed) is then judged where a next corridor's
+    walls would begin, not partway through the turn onto it.
     """
 
     length_km_min: float = 1.2
@@ -108,9 +114,12 @@ class SingleCorridorRandomization:
     goal_heading_turn_ratio: float = 0.0
     goal_heading_jitter_deg: float = 0.0
     goal_heading_tolerance_deg: float = 180.0
+    goal_gate: bool = False
 
     def validate(self) -> None:
         p = "single."
+        if not isinstance(self.goal_gate, bool):
+            raise ConfigError(f"{p}goal_gate must be true or false, got {self.goal_gate!r}")
         for name in ("length_km_min", "spawn_gap_km_min", "first_gap_km"):
             require_positive(p + name, getattr(self, name))
         pairs = [

@@ -12,8 +12,21 @@ Terms (0 for inactive aircraft):
     phase_penalty  -1 for a skipped, reversed, gate-missed or exit-missed transition
     goal           +1 on reaching the goal, only after traversing the last corridor
     goal_alignment on reaching the goal: cos(heading - goal heading) - 1          in [-2, 0]
+    turn_speed     -(v - v_flyable)+ / V_REF: speed above the turn envelope      <= 0
     separation     -sum_j (1 - d_ij / d_r) (1 + closing_gain [closing_ij > 0]) over d_ij < d_r
     collision      -(number of aircraft closer than the minimum separation, exact in-step)
+
+**Turn envelope.** The next turn is the one onto the next alignment gate (the point
+``q`` and heading ``h`` of observation entries 16-19: before the entry gate the current
+corridor's gate and axis, afterwards the next corridor's gate and axis or the goal).
+It starts at ``p0`` with heading ``h0``: inside a corridor at its exit with the axis
+(the walls forbid turning earlier), elsewhere at the aircraft with its heading. A
+circular arc from ``p0`` to ``q`` that turns ``h0`` into ``h`` has radius
+``R = |q - p0| / (2 sin(phi / 2))``, ``phi`` the angle between ``h0`` and ``h``, and is
+flyable at ``v <= omega_max R``. With ``D`` metres of straight flight left before the
+turn (the distance to the exit inside a corridor, else 0) and braking at ``|a_min|``,
+the fastest speed from which the turn is still flyable is
+``v_flyable = sqrt((omega_max R)^2 + 2 |a_min| D)``.
 
 Early training weighs corridor adherence and phase progression; the separation
 penalty ramps up later and the collision penalty is raised to its final magnitude
@@ -39,6 +52,7 @@ TERMS = (
     "phase_penalty",
     "goal",
     "goal_alignment",
+    "turn_speed",
     "separation",
     "collision",
 )
@@ -56,6 +70,7 @@ class RewardWeights:
     phase_penalty: float = 10.0
     goal: float = 20.0
     goal_alignment: float = 10.0
+    turn_speed: float = 0.0
     separation: float = 2.0
     collision: float = 20.0
 
@@ -132,11 +147,16 @@ def reward_terms(
     reached_goal: np.ndarray,
     separation_severity: np.ndarray,
     n_collisions: np.ndarray,
+    length: np.ndarray,
+    omega_max_radps: float,
+    brake_mps2: float,
 ) -> dict[str, np.ndarray]:
     """Unweighted reward terms ``(E, N)`` each. ``separation_severity`` and
     ``n_collisions`` come from :func:`layered_atm.kernels.pair_kernel` (the pairwise
     sums in the module docstring); ``cos_sin`` the cosine and sine of the headings;
-    ``goal_heading (E, N, 2)`` the unit heading wanted at the goal."""
+    ``goal_heading (E, N, 2)`` the unit heading wanted at the goal; ``length (E, N)`` m
+    of the current corridor; ``omega_max_radps`` and ``brake_mps2`` (``|a_min|``) the
+    dynamics bounds of the turn envelope."""
     v = state[..., 3]
     c, s = cos_sin
     vx, vy = v * c, v * s
@@ -162,6 +182,9 @@ def reward_terms(
     ).astype(np.float64)
     cos_goal = c * goal_heading[..., 0] + s * goal_heading[..., 1]
     goal_alignment = np.where(reached_goal, cos_goal - 1.0, 0.0)
+    v_fly = flyable_speed(state, cos_sin, entry, axis, length, goal, goal_heading, frame,
+                          omega_max_radps, brake_mps2)
+    turn_speed = -np.maximum(v - v_fly, 0.0) / V_REF_MPS
 
     separation = -separation_severity
     collision = -n_collisions
@@ -174,13 +197,45 @@ def reward_terms(
         "phase_penalty": phase_penalty,
         "goal": reached_goal.astype(np.float64),
         "goal_alignment": goal_alignment,
+        "turn_speed": turn_speed,
         "separation": separation,
         "collision": collision,
     }
     # the event, goal and pairwise terms are already zero for inactive aircraft
-    for k in ("approach", "progress", "alignment", "boundary"):
+    for k in ("approach", "progress", "alignment", "boundary", "turn_speed"):
         terms[k] = terms[k] * active
     return terms
+
+
+def flyable_speed(
+    state: np.ndarray,
+    cos_sin: tuple[np.ndarray, np.ndarray],
+    entry: np.ndarray,
+    axis: np.ndarray,
+    length: np.ndarray,
+    goal: np.ndarray,
+    goal_heading: np.ndarray,
+    frame: CorridorFrame,
+    omega_max_radps: float,
+    brake_mps2: float,
+) -> np.ndarray:
+    """``v_flyable (E, N)`` m/s of the turn envelope (module docstring): the fastest
+    speed from which the turn onto the next alignment gate can still be flown."""
+    phase = frame.phase
+    pre, inside = (phase == PRE)[..., None], (phase == IN)[..., None]
+    pos = state[..., :2]
+    own = np.stack(cos_sin, -1)
+    exit_ = entry + length[..., None] * axis
+    q = np.where(pre, entry, goal)
+    h = np.where(pre, axis, goal_heading)
+    p0 = np.where(inside, exit_, pos)
+    h0 = np.where(inside, axis, own)
+    chord = np.hypot(q[..., 0] - p0[..., 0], q[..., 1] - p0[..., 1])
+    cos_phi = np.clip(h0[..., 0] * h[..., 0] + h0[..., 1] * h[..., 1], -1.0, 1.0)
+    half_sin = np.sqrt(0.5 * (1.0 - cos_phi))  # sin(phi / 2)
+    radius = chord / np.maximum(2.0 * half_sin, 1e-9)
+    straight = np.where(inside[..., 0], frame.d_exit, 0.0)
+    return np.sqrt((omega_max_radps * radius) ** 2 + 2.0 * brake_mps2 * straight)
 
 
 def combine(terms: dict[str, np.ndarray], weights: RewardWeights) -> np.ndarray:

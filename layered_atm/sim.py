@@ -9,9 +9,10 @@ State ``(E, N, 4)`` = x, y (m), heading (rad), speed (m/s). One :meth:`BatchedCo
 3. compute the corridor frame on each aircraft's current leg, classify the phase
    transition, and reveal the next corridor when the aircraft leaves the current one
    (passes its exit gate line); an aircraft is done when, after its last corridor, it is
-   within ``goal_threshold_km`` of its final goal (and, on the randomized single
-   corridor, heads within ``goal_heading_tolerance_deg`` of the goal's heading), and is
-   then removed from interaction;
+   within ``goal_threshold_km`` of its final goal (on the randomized single corridor
+   optionally: heads within ``goal_heading_tolerance_deg`` of the goal's heading; crosses
+   the goal gate, the line through the goal perpendicular to its heading, within
+   ``goal_threshold_km`` of the goal), and is then removed from interaction;
 4. reward terms (:mod:`layered_atm.rewards`), per-aircraft counters for the metrics;
 5. spawn aircraft whose entry time has come and whose approach point is clear;
 6. end episodes that ran ``episode_s`` or whose aircraft are all done; with
@@ -118,6 +119,7 @@ class BatchedCorridorSim:
         self.leg_goal = np.zeros((E, N, R, 2))
         self.leg_goal_heading = np.zeros((E, N, R, 2))
         self.goal_cos_tolerance = np.full(E, -np.inf)
+        self.goal_gate = np.zeros(E, dtype=bool)
         self.spawn_state = np.zeros((E, N, 4))
         self.spawn_time = np.zeros((E, N))
         self.entry_id = np.zeros((E, N), dtype=np.int64)
@@ -147,6 +149,7 @@ class BatchedCorridorSim:
         self.leg_goal[envs] = plan.leg_goal
         self.leg_goal_heading[envs] = plan.leg_goal_heading
         self.goal_cos_tolerance[envs] = plan.goal_cos_tolerance
+        self.goal_gate[envs] = plan.goal_gate
         self.spawn_state[envs] = plan.spawn_state
         self.spawn_time[envs] = plan.spawn_time
         self.entry_id[envs] = plan.entry_id
@@ -306,14 +309,17 @@ class BatchedCorridorSim:
             events.reversed &= ~advance
             frame, geom = frame2, geom2
         self.phase = np.where(act, frame.phase, self.phase)
-        goal, last = geom[4], geom[5]
-        gd = np.hypot(self.state[..., 0] - goal[..., 0], self.state[..., 1] - goal[..., 1])
-        hdg = geom[6]
+        goal, last, hdg = geom[4], geom[5], geom[6]
+        dx, dy = self.state[..., 0] - goal[..., 0], self.state[..., 1] - goal[..., 1]
+        thr = cfg.goal_threshold_km * 1000.0
+        in_circle = np.hypot(dx, dy) <= thr
+        past_gate = (dx * hdg[..., 0] + dy * hdg[..., 1] >= 0.0) & (
+            np.abs(dx * hdg[..., 1] - dy * hdg[..., 0]) <= thr
+        )
+        at_goal = np.where(self.goal_gate[:, None], past_gate, in_circle)
         cos_err = self._cos_sin[0] * hdg[..., 0] + self._cos_sin[1] * hdg[..., 1]
         aligned = cos_err >= self.goal_cos_tolerance[:, None]
-        reached = (
-            act & last & (frame.phase == POST) & (gd <= cfg.goal_threshold_km * 1000.0) & aligned
-        )
+        reached = act & last & (frame.phase == POST) & at_goal & aligned
 
         terms = reward_terms(
             self.state,
@@ -329,6 +335,9 @@ class BatchedCorridorSim:
             reached,
             sep_severity,
             n_collide,
+            geom[2],
+            cfg.dynamics.omega_max_radps,
+            -cfg.dynamics.a_min_mps2,
         )
         reward = combine(terms, self.weights)
         self.episode_return += reward

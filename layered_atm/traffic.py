@@ -46,6 +46,7 @@ class EpisodePlan:
     leg_goal: np.ndarray  # (M, N, R, 2) m, goal observed on each leg
     leg_goal_heading: np.ndarray  # (M, N, R, 2) unit vectors, heading wanted at that goal
     goal_cos_tolerance: np.ndarray  # (M,) final goal reached only if cos(heading error) >= it
+    goal_gate: np.ndarray  # (M,) bool, final goal is a gate line (else a circle)
     spawn_state: np.ndarray  # (M, N, 4)
     spawn_time: np.ndarray  # (M, N) s
     entry_id: np.ndarray  # (M, N) entry point index (for spawn clearance)
@@ -120,6 +121,7 @@ def plan_single(
             if r.goal_heading_tolerance_deg >= 180.0
             else np.cos(np.deg2rad(r.goal_heading_tolerance_deg)),
         ),
+        goal_gate=np.full(m, r.goal_gate),
         spawn_state=state,
         spawn_time=np.zeros((m, n)),
         entry_id=np.zeros((m, n), dtype=np.int64),
@@ -200,6 +202,7 @@ def plan_network(
         leg_goal=goal_tab[rid],
         leg_goal_heading=heading_tab[rid],
         goal_cos_tolerance=np.full(m, -np.inf),  # a network's final goal: any heading
+        goal_gate=np.zeros(m, dtype=bool),  # and the paper's goal circle
         spawn_state=state,
         spawn_time=t_spawn,
         entry_id=eid,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pytest
 import torch
 
@@ -37,6 +38,14 @@ def test_tiny_run_writes_checkpoints_and_logs(full_run):
     # curriculum is logged: separation weight ramps up, collision raised last
     w_sep = [float(r["w_separation"]) for r in rows]
     assert w_sep[0] <= w_sep[-1]
+    # every reward term is logged on its own; the trainer's time penalty is exactly its
+    # weight per aircraft-step, and the terms the early policy earns are not all zero
+    from layered_atm.rewards import TERMS
+
+    assert all(f"reward/{k}" in rows[0] for k in TERMS)
+    cfg = tiny_config()
+    np.testing.assert_allclose([float(r["reward/time_penalty"]) for r in rows], -cfg.time_penalty)
+    assert any(float(rows[0][f"reward/{k}"]) != 0.0 for k in ("approach", "progress"))
     assert all(torch.isfinite(p).all() for p in res.actor.parameters())
 
 

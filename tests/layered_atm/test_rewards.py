@@ -1,10 +1,11 @@
 import numpy as np
 
 from layered_atm.corridor_frame import IN, POST, corridor_frame, phase_events
+from layered_atm.observations import V_REF_MPS
 from layered_atm.rewards import TERMS, CurriculumSchedule, RewardWeights, combine, reward_terms
 
 
-def _terms(state, prev_phase, reached, goal_heading):
+def _terms(state, prev_phase, reached, goal_heading, goal=None):
     n = state.shape[0]
     entry = np.zeros((n, 2))
     axis = np.tile([1.0, 0.0], (n, 1))
@@ -12,9 +13,12 @@ def _terms(state, prev_phase, reached, goal_heading):
     frame = corridor_frame(state[:, :2], entry, axis, length, width)
     events = phase_events(prev_phase, frame.phase, frame.d_center, width)
     cs = (np.cos(state[:, 2]), np.sin(state[:, 2]))
-    goal = np.tile([2000.0, 0.0], (n, 1))
+    goal = np.tile([2000.0, 0.0], (n, 1)) if goal is None else goal
     return reward_terms(state, cs, np.ones(n, bool), entry, axis, width, goal, goal_heading,
-                        frame, events, reached, np.zeros(n), np.zeros(n))
+                        frame, events, reached, np.zeros(n), np.zeros(n), length, OMEGA, BRAKE)
+
+
+OMEGA, BRAKE = 0.075, 1.0
 
 
 def test_goal_alignment_scores_the_heading_on_arrival_only():
@@ -41,3 +45,24 @@ def test_every_term_is_weighted_and_the_curriculum_ramps_separation_then_collisi
     assert early.collision < mid.collision < late.collision
     terms = {k: np.ones(1) for k in TERMS}
     np.testing.assert_allclose(combine(terms, late), sum(late.as_dict().values()))
+
+
+def test_turn_speed_penalizes_only_speeds_from_which_the_coming_turn_cannot_be_flown():
+    # corridor along x to 1000 m; next gate 400 m past the exit, 45 deg off the axis,
+    # heading turned 90 deg: an arc of radius 400 / (2 sin 45) = 283 m, 21.2 m/s at 0.075
+    gate = np.array([1000.0, 0.0]) + 400.0 * np.array([np.cos(np.pi / 4), np.sin(np.pi / 4)])
+    turn = np.tile([0.0, 1.0], (4, 1))
+    r = 400.0 / (2 * np.sin(np.pi / 4))
+    v_turn = OMEGA * r
+    # 1) at the exit, slower than v_turn; 2) at the exit, 10 m/s faster; 3) 600 m before
+    # the exit at the speed from which braking at 1 m/s^2 just reaches v_turn; 4) same
+    # place, 10 m/s faster
+    v_brake = np.sqrt(v_turn**2 + 2 * BRAKE * 600.0)
+    state = np.array([[1000.0, 0, 0, v_turn - 1], [1000.0, 0, 0, v_turn + 10],
+                      [400.0, 0, 0, v_brake], [400.0, 0, 0, v_brake + 10]])
+    t = _terms(state, np.full(4, IN), np.zeros(4, bool), turn, goal=np.tile(gate, (4, 1)))
+    np.testing.assert_allclose(t["turn_speed"], [0.0, -10 / V_REF_MPS, 0.0, -10 / V_REF_MPS],
+                               atol=0.02 / V_REF_MPS)
+    # a straight continuation (next gate on the axis, same heading) sets no limit
+    t = _terms(state, np.full(4, IN), np.zeros(4, bool), np.tile([1.0, 0.0], (4, 1)))
+    np.testing.assert_array_equal(t["turn_speed"], 0.0)

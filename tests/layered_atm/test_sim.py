@@ -183,3 +183,38 @@ def test_single_goal_with_heading_tolerance_needs_an_aligned_arrival():
     sim._update_cos_sin()
     r = sim.step(np.zeros((2, 1, 2)))
     np.testing.assert_array_equal(r.info["reached_goal"][:, 0], [True, False])
+
+
+def test_single_goal_gate_is_reached_on_crossing_its_line_not_on_entering_the_circle():
+    from layered_atm.config import SingleCorridorRandomization
+
+    single = SingleCorridorRandomization(goal_gate=True)
+    sim = BatchedCorridorSim(load_network("single"), 1, 3, config=EnvConfig(single=single),
+                             seed=0, autoreset=False)
+    sim.reset(0)
+    goal, hdg = sim.leg_goal[:, 0, 0], sim.leg_goal_heading[:, 0, 0]
+    normal = np.stack([-hdg[:, 1], hdg[:, 0]], -1)
+    ang = np.arctan2(hdg[:, 1], hdg[:, 0])
+    # one 40 m/s step along the goal heading from: 0) 30 m before the line (crosses it),
+    # 1) 100 m before it (inside the 0.35 km circle, stays before the line),
+    # 2) 30 m before it but 0.4 km to the side (crosses the line outside the gate)
+    back = np.array([30.0, 100.0, 30.0])[:, None]
+    side = np.array([0.0, 0.0, 400.0])[:, None]
+    sim.state[:, 0, :2] = goal - back * hdg + side * normal
+    sim.state[:, 0, 2] = ang
+    sim.state[:, 0, 3] = 40.0
+    sim.phase[:] = 3
+    sim._update_cos_sin()
+    r = sim.step(np.zeros((3, 1, 2)))
+    np.testing.assert_array_equal(r.info["reached_goal"][:, 0], [True, False, False])
+
+    circle = BatchedCorridorSim(load_network("single"), 1, 3, config=EnvConfig(), seed=0,
+                                autoreset=False)
+    circle.reset(0)
+    goal, hdg = circle.leg_goal[:, 0, 0], circle.leg_goal_heading[:, 0, 0]
+    circle.state[:, 0, :2] = goal - 100.0 * hdg
+    circle.state[:, 0, 2] = np.arctan2(hdg[:, 1], hdg[:, 0])
+    circle.state[:, 0, 3] = 40.0
+    circle.phase[:] = 3
+    circle._update_cos_sin()
+    assert circle.step(np.zeros((3, 1, 2))).info["reached_goal"][:, 0].all()

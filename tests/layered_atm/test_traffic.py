@@ -48,3 +48,5 @@ def test_goal_offset_range_is_validated():
         SingleCorridorRandomization(goal_offset_km=1.0).validate()
     with pytest.raises(ConfigError, match="goal_heading_turn_ratio"):
         SingleCorridorRandomization(goal_heading_turn_ratio=3.0).validate()
+    with pytest.raises(ConfigError, match="single.goal_gate must be true or false"):
+        SingleCorridorRandomization(goal_gate="yes").validate()
