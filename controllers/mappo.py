@@ -49,7 +49,13 @@ import torch.nn.functional as F
 
 from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
 from layered_atm.network import load_network
-from layered_atm.observations import NEIGHBOR_DIM, OBS_DIM, OBS_SPEC_VERSION, Observation
+from layered_atm.observations import (
+    NEIGHBOR_DIM,
+    OBS_DIM,
+    OBS_SPEC_VERSION,
+    V_REF_MPS,
+    Observation,
+)
 from layered_atm.rewards import TERMS, CurriculumSchedule, RewardConfig, RewardWeights
 from layered_atm.sim import BatchedCorridorSim
 from layered_atm.validation import ConfigError
@@ -58,6 +64,7 @@ CHECKPOINT_FORMAT = "layered-atm-policy"
 CHECKPOINT_FORMAT_VERSION = 1
 TRAIN_STATE_FILE = "train_state.pkl"
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU, "gelu": nn.GELU}
+SPEED_ACTIONS = ("acceleration", "setpoint")
 
 
 # ============================================================================ config
@@ -137,6 +144,9 @@ class TrainConfig:
     attn_layers: int = 1
     attn_heads: int = 2
     activation: str = "tanh"
+    # what the second action means (ModelConfig.speed_action): "acceleration" (the
+    # command itself) or "setpoint" (a target speed, flown by a proportional throttle)
+    speed_action: str = "acceleration"
     # --- PPO
     rollout_steps: int = 32
     gamma: float = 0.99
@@ -178,6 +188,9 @@ class TrainConfig:
         if self.activation not in ACTIVATIONS:
             raise ConfigError(f"activation={self.activation!r}; choose one of "
                               f"{sorted(ACTIVATIONS)}")
+        if self.speed_action not in SPEED_ACTIONS:
+            raise ConfigError(f"speed_action={self.speed_action!r}; choose one of "
+                              f"{list(SPEED_ACTIONS)}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device={self.device!r}; choose one of ['auto', 'cpu', 'cuda']")
         if (self.num_envs * self.rollout_steps) % self.num_minibatches:
@@ -281,6 +294,15 @@ class ModelConfig:
     """Everything needed to rebuild the actor/critic exactly (saved in checkpoints).
 
     ``action_low``/``action_high`` = (omega rad/s, a m/s^2) bounds of the dynamics profile.
+
+    ``speed_action`` says what the second action ``x`` in [0, 1] means:
+
+    * ``"acceleration"``: ``a = a_min + x (a_max - a_min)``;
+    * ``"setpoint"``: a target speed ``v* = v_min + x (v_max - v_min)`` (``speed_range``,
+      m/s), flown by a proportional throttle ``a = clip(speed_gain (v* - v), a_min,
+      a_max)``, ``v`` the aircraft's speed (observation entry 2). Braking for a turn
+      is then one choice among many, not the edge of the range, and holding a speed
+      needs no exact balance of the command.
     """
 
     obs_dim: int = OBS_DIM
@@ -293,6 +315,9 @@ class ModelConfig:
     action_low: tuple[float, float] = (-0.075, -1.0)
     action_high: tuple[float, float] = (0.075, 2.0)
     obs_spec_version: int = OBS_SPEC_VERSION
+    speed_action: str = "acceleration"
+    speed_range: tuple[float, float] = (0.0, 0.0)  # (v_min, v_max) m/s, for "setpoint"
+    speed_gain: float = 1.0  # 1/s, for "setpoint"
 
     @classmethod
     def from_train_config(cls, cfg: TrainConfig) -> ModelConfig:
@@ -300,11 +325,14 @@ class ModelConfig:
         return cls(hidden=cfg.hidden, embed=cfg.embed, attn_layers=cfg.attn_layers,
                    attn_heads=cfg.attn_heads, activation=cfg.activation,
                    action_low=(-dyn.omega_max_radps, dyn.a_min_mps2),
-                   action_high=(dyn.omega_max_radps, dyn.a_max_mps2))
+                   action_high=(dyn.omega_max_radps, dyn.a_max_mps2),
+                   speed_action=cfg.speed_action,
+                   speed_range=(dyn.v_min_mps, dyn.v_max_mps))
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["action_low"], d["action_high"] = list(self.action_low), list(self.action_high)
+        d["speed_range"] = list(self.speed_range)
         return d
 
     @classmethod
@@ -314,10 +342,14 @@ class ModelConfig:
         if unknown:
             raise ConfigError(f"unknown ModelConfig fields {sorted(unknown)}")
         d = dict(data)
-        for k in ("action_low", "action_high"):
+        for k in ("action_low", "action_high", "speed_range"):
             if k in d:
                 d[k] = tuple(float(x) for x in d[k])
-        return cls(**d)
+        mc = cls(**d)
+        if mc.speed_action not in SPEED_ACTIONS:
+            raise ConfigError(f"speed_action={mc.speed_action!r}; choose one of "
+                              f"{list(SPEED_ACTIONS)}")
+        return mc
 
 
 # ============================================================================ networks
@@ -399,6 +431,9 @@ class Actor(nn.Module):
         nn.init.zeros_(self.head[-1].bias)
         self.register_buffer("low", torch.tensor(mc.action_low, dtype=torch.float32))
         self.register_buffer("high", torch.tensor(mc.action_high, dtype=torch.float32))
+        self.setpoint = mc.speed_action == "setpoint"
+        self.v_lo, self.v_hi = mc.speed_range
+        self.speed_gain = mc.speed_gain
 
     def dist(self, vector: torch.Tensor, neighbors: torch.Tensor,
              mask: torch.Tensor) -> torch.distributions.Beta:
@@ -406,14 +441,21 @@ class Actor(nn.Module):
         ab = 1.0 + F.softplus(out + 0.5413)  # softplus(0.5413) = 1: alpha = beta = 2 at init
         return torch.distributions.Beta(ab[..., :2], ab[..., 2:])
 
-    def to_command(self, x: torch.Tensor) -> torch.Tensor:
-        """Unit-interval sample ``(..., 2)`` -> SI command (omega rad/s, a m/s^2)."""
-        return self.low + x * (self.high - self.low)
+    def to_command(self, x: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
+        """Unit-interval sample ``(..., 2)`` -> SI command (omega rad/s, a m/s^2), for the
+        aircraft whose observation is ``vector (..., OBS_DIM)`` (see ``speed_action``)."""
+        cmd = self.low + x * (self.high - self.low)
+        if not self.setpoint:
+            return cmd
+        target = self.v_lo + x[..., 1] * (self.v_hi - self.v_lo)
+        speed = vector[..., 2] * V_REF_MPS
+        accel = torch.clamp(self.speed_gain * (target - speed), self.low[1], self.high[1])
+        return torch.stack([cmd[..., 0], accel], -1)
 
     def deterministic(self, vector: torch.Tensor, neighbors: torch.Tensor,
                       mask: torch.Tensor) -> torch.Tensor:
         """Mean of the Beta, mapped onto the actuator bounds (SI)."""
-        return self.to_command(self.dist(vector, neighbors, mask).mean)
+        return self.to_command(self.dist(vector, neighbors, mask).mean, vector)
 
 
 class Critic(nn.Module):
@@ -760,7 +802,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 b_x[t] = x.view(E, N, 2)
                 b_logp[t] = d.log_prob(x).sum(-1).view(E, N)
                 b_val[t] = vnorm.denormalize(critic(v, nb, m, act, tf).cpu().numpy())
-                cmd = actor.to_command(x).view(E, N, 2) * act.unsqueeze(-1)
+                cmd = actor.to_command(x, v.flatten(0, 1)).view(E, N, 2) * act.unsqueeze(-1)
                 rew, done, ep_end, stats_list, sums = sim.step(
                     cmd.cpu().numpy().astype(np.float64))
                 pen = shaping(pre["vector"], pre["active"], cfg)

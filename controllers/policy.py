@@ -87,7 +87,7 @@ class MARLPolicy:
             cmd = self.actor.deterministic(v, n, m)
         else:
             d = self.actor.dist(v, n, m)
-            cmd = self.actor.to_command(d.sample())
+            cmd = self.actor.to_command(d.sample(), v)
         cmd = cmd.reshape(*shape, 2).cpu().numpy().astype(np.float64)
         cmd = np.clip(cmd, self.action_low, self.action_high)
         return np.where(np.asarray(obs.active)[..., None], cmd, 0.0)

@@ -26,7 +26,9 @@ circular arc from ``p0`` to ``q`` that turns ``h0`` into ``h`` has radius
 flyable at ``v <= omega_max R``. With ``D`` metres of straight flight left before the
 turn (the distance to the exit inside a corridor, else 0) and braking at ``|a_min|``,
 the fastest speed from which the turn is still flyable is
-``v_flyable = sqrt((omega_max R)^2 + 2 |a_min| D)``.
+``v_flyable = max(sqrt((omega_max R)^2 + 2 |a_min| D), v_min)``: where even the minimum
+speed cannot fly the turn, flying it at ``v_min`` costs nothing (the term penalizes
+speed, not geometry).
 
 Early training weighs corridor adherence and phase progression; the separation
 penalty ramps up later and the collision penalty is raised to its final magnitude
@@ -150,13 +152,14 @@ def reward_terms(
     length: np.ndarray,
     omega_max_radps: float,
     brake_mps2: float,
+    v_min_mps: float,
 ) -> dict[str, np.ndarray]:
     """Unweighted reward terms ``(E, N)`` each. ``separation_severity`` and
     ``n_collisions`` come from :func:`layered_atm.kernels.pair_kernel` (the pairwise
     sums in the module docstring); ``cos_sin`` the cosine and sine of the headings;
     ``goal_heading (E, N, 2)`` the unit heading wanted at the goal; ``length (E, N)`` m
-    of the current corridor; ``omega_max_radps`` and ``brake_mps2`` (``|a_min|``) the
-    dynamics bounds of the turn envelope."""
+    of the current corridor; ``omega_max_radps``, ``brake_mps2`` (``|a_min|``) and
+    ``v_min_mps`` the dynamics bounds of the turn envelope."""
     v = state[..., 3]
     c, s = cos_sin
     vx, vy = v * c, v * s
@@ -183,7 +186,7 @@ def reward_terms(
     cos_goal = c * goal_heading[..., 0] + s * goal_heading[..., 1]
     goal_alignment = np.where(reached_goal, cos_goal - 1.0, 0.0)
     v_fly = flyable_speed(state, cos_sin, entry, axis, length, goal, goal_heading, frame,
-                          omega_max_radps, brake_mps2)
+                          omega_max_radps, brake_mps2, v_min_mps)
     turn_speed = -np.maximum(v - v_fly, 0.0) / V_REF_MPS
 
     separation = -separation_severity
@@ -218,6 +221,7 @@ def flyable_speed(
     frame: CorridorFrame,
     omega_max_radps: float,
     brake_mps2: float,
+    v_min_mps: float,
 ) -> np.ndarray:
     """``v_flyable (E, N)`` m/s of the turn envelope (module docstring): the fastest
     speed from which the turn onto the next alignment gate can still be flown."""
@@ -235,7 +239,8 @@ def flyable_speed(
     half_sin = np.sqrt(0.5 * (1.0 - cos_phi))  # sin(phi / 2)
     radius = chord / np.maximum(2.0 * half_sin, 1e-9)
     straight = np.where(inside[..., 0], frame.d_exit, 0.0)
-    return np.sqrt((omega_max_radps * radius) ** 2 + 2.0 * brake_mps2 * straight)
+    v = np.sqrt((omega_max_radps * radius) ** 2 + 2.0 * brake_mps2 * straight)
+    return np.maximum(v, v_min_mps)
 
 
 def combine(terms: dict[str, np.ndarray], weights: RewardWeights) -> np.ndarray:

@@ -338,6 +338,7 @@ class BatchedCorridorSim:
             geom[2],
             cfg.dynamics.omega_max_radps,
             -cfg.dynamics.a_min_mps2,
+            cfg.dynamics.v_min_mps,
         )
         reward = combine(terms, self.weights)
         self.episode_return += reward

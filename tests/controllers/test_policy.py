@@ -16,9 +16,11 @@ from layered_atm.config import DynamicsConfig
 from layered_atm.validation import ConfigError
 
 
-def _policy(activation: str = "tanh", profile: str = "paper", seed: int = 0) -> MARLPolicy:
+def _policy(activation: str = "tanh", profile: str = "paper", seed: int = 0,
+            speed_action: str = "acceleration") -> MARLPolicy:
     torch.manual_seed(seed)
-    tc = TrainConfig(activation=activation, dynamics_profile=profile, hidden=32, embed=16)
+    tc = TrainConfig(activation=activation, dynamics_profile=profile, hidden=32, embed=16,
+                     speed_action=speed_action)
     mc = ModelConfig.from_train_config(tc)
     actor = Actor(mc)
     with torch.no_grad():  # move away from the near-uniform initial head
@@ -101,10 +103,11 @@ def test_corrupt_missing_and_mismatched_checkpoints(tmp_path):
         load_policy(tmp_path / "trunc.pt")
 
 
+@pytest.mark.parametrize("speed_action", ["acceleration", "setpoint"])
 @pytest.mark.parametrize("profile", ["paper", "authors_code"])
-def test_actions_within_actuator_bounds(profile):
+def test_actions_within_actuator_bounds(profile, speed_action):
     dyn = DynamicsConfig.from_profile(profile)
-    pol = _policy(profile=profile)
+    pol = _policy(profile=profile, speed_action=speed_action)
     obs = _obs("combined", n=12)
     for det in (True, False):
         u = pol.act(obs, deterministic=det)
@@ -112,6 +115,35 @@ def test_actions_within_actuator_bounds(profile):
         assert np.all(np.abs(u[..., 0]) <= dyn.omega_max_radps + 1e-12)
         assert np.all((u[..., 1] >= dyn.a_min_mps2 - 1e-12) & (u[..., 1] <= dyn.a_max_mps2 + 1e-12))
         assert np.all(u[~obs.active] == 0.0)
+
+
+def test_speed_setpoint_action_flies_a_target_speed_with_a_proportional_throttle(tmp_path):
+    from layered_atm.observations import V_REF_MPS
+
+    pol = _policy(speed_action="setpoint")
+    dyn = DynamicsConfig.from_profile("paper")
+    lo, hi = dyn.v_min_mps, dyn.v_max_mps
+    vector = torch.zeros((4, pol.model_config.obs_dim))
+    # speeds: at the minimum, 50 m/s, 50 m/s, at the maximum
+    vector[:, 2] = torch.tensor([lo, 50.0, 50.0, hi]) / V_REF_MPS
+    # targets: maximum (full throttle), 50.5 m/s (a gentle 0.5), 30 m/s (full brake), minimum
+    x = torch.tensor([[0.5, 1.0], [0.5, (50.5 - lo) / (hi - lo)],
+                      [0.5, (30.0 - lo) / (hi - lo)], [0.5, 0.0]])
+    a = pol.actor.to_command(x, vector)[:, 1].numpy()
+    np.testing.assert_allclose(a, [dyn.a_max_mps2, 0.5, dyn.a_min_mps2, dyn.a_min_mps2],
+                               atol=1e-5)
+    # the parameterization is part of the checkpoint: a reload acts the same
+    obs = _obs()
+    pol.save(tmp_path / "sp.pt")
+    loaded = load_policy(tmp_path / "sp.pt")
+    assert loaded.model_config.speed_action == "setpoint"
+    np.testing.assert_array_equal(loaded.act(obs), pol.act(obs))
+    assert not np.allclose(_policy().act(obs), pol.act(obs))
+
+
+def test_unknown_speed_action_is_refused():
+    with pytest.raises(ConfigError, match=r"speed_action='throttle'; choose one of"):
+        TrainConfig(speed_action="throttle").validate()
 
 
 def _transformed(net: Network, angle: float, shift: tuple[float, float]) -> Network:

@@ -15,10 +15,11 @@ def _terms(state, prev_phase, reached, goal_heading, goal=None):
     cs = (np.cos(state[:, 2]), np.sin(state[:, 2]))
     goal = np.tile([2000.0, 0.0], (n, 1)) if goal is None else goal
     return reward_terms(state, cs, np.ones(n, bool), entry, axis, width, goal, goal_heading,
-                        frame, events, reached, np.zeros(n), np.zeros(n), length, OMEGA, BRAKE)
+                        frame, events, reached, np.zeros(n), np.zeros(n), length, OMEGA, BRAKE,
+                        V_MIN)
 
 
-OMEGA, BRAKE = 0.075, 1.0
+OMEGA, BRAKE, V_MIN = 0.075, 1.0, 15.0
 
 
 def test_goal_alignment_scores_the_heading_on_arrival_only():
@@ -66,3 +67,9 @@ def test_turn_speed_penalizes_only_speeds_from_which_the_coming_turn_cannot_be_f
     # a straight continuation (next gate on the axis, same heading) sets no limit
     t = _terms(state, np.full(4, IN), np.zeros(4, bool), np.tile([1.0, 0.0], (4, 1)))
     np.testing.assert_array_equal(t["turn_speed"], 0.0)
+    # where even the minimum speed cannot fly the turn, flying at it costs nothing
+    # (a reversal 10 m past the exit: radius 5 m, 0.4 m/s at 0.075 rad/s)
+    sharp = _terms(np.array([[1000.0, 0, 0, V_MIN], [1000.0, 0, 0, V_MIN + 10]]),
+                   np.full(2, IN), np.zeros(2, bool), np.tile([-1.0, 0.0], (2, 1)),
+                   goal=np.tile([1010.0, 0.0], (2, 1)))
+    np.testing.assert_allclose(sharp["turn_speed"], [0.0, -10 / V_REF_MPS], atol=1e-12)
