@@ -1,9 +1,10 @@
 """Training curve of a ``layered-atm train`` run, drawn from its ``progress.csv``.
 
-Four panels against environment steps: the training episode return (under the
+Panels against environment steps: the training episode return (under the
 curriculum's weights at the time), C% and S% on the training episodes and on the two
-validation sets (dense and plain single corridor), I%, and the curriculum's separation
-and collision weights.
+validation sets (dense and plain single corridor), I%, the curriculum's separation
+and collision weights, and (for runs that log them) each reward term as trained on,
+per aircraft-step (``reward/<term>``), so the curriculum can be read off the plot.
 
     python -m experiments.training_curve RUN_DIR [--out RUN_DIR/training_curve.png]
 """
@@ -34,12 +35,13 @@ def read_progress(path: Path) -> dict[str, np.ndarray]:
     missing = [c for c in COLUMNS if c not in rows[0]]
     if missing:
         raise ConfigError(f"{str(path)!r} lacks the columns {missing}")
+    terms = [c for c in rows[0] if c.startswith("reward/")]
     return {c: np.array([float(r[c]) if r[c] not in ("", None) else np.nan for r in rows])
-            for c in COLUMNS}
+            for c in (*COLUMNS, *terms)}
 
 
 def plot_training_curve(progress_csv: Path, out: Path, title: str) -> None:
-    """Write the four-panel figure of one run to ``out`` (PNG)."""
+    """Write the figure of one run to ``out`` (PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -48,7 +50,10 @@ def plot_training_curve(progress_csv: Path, out: Path, title: str) -> None:
     d = read_progress(progress_csv)
     x = d["env_steps"] / 1e6
     val = np.isfinite(d["val_C"])
-    fig, axs = plt.subplots(2, 2, figsize=(11, 7.5))
+    terms = [c for c in d if c.startswith("reward/")]
+    fig = plt.figure(figsize=(11, 11 if terms else 7.5))
+    grid = fig.add_gridspec(3 if terms else 2, 2)
+    axs = np.array([[fig.add_subplot(grid[i, j]) for j in range(2)] for i in range(2)])
     ax = axs[0, 0]
     ax.plot(x, d["episode_return"], label="train episode return (curriculum weights)")
     ax.set_ylabel("return per aircraft")
@@ -68,7 +73,16 @@ def plot_training_curve(progress_csv: Path, out: Path, title: str) -> None:
     ax.plot(x, d["w_separation"], label="separation weight")
     ax.plot(x, d["w_collision"], label="collision weight")
     ax.set_ylabel("curriculum weight")
-    for ax in axs.ravel():
+    panels = list(axs.ravel())
+    if terms:
+        ax = fig.add_subplot(grid[2, :])
+        ax.set_prop_cycle(color=plt.cm.tab20(np.linspace(0.0, 1.0, 20))[:len(terms)])
+        for key in terms:
+            ax.plot(x, d[key], label=key, lw=1)
+        ax.set_ylabel("weighted reward per aircraft-step")
+        ax.legend(fontsize=7, ncol=4)
+        panels.append(ax)
+    for ax in panels:
         ax.set_xlabel("environment steps (M)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
