@@ -1,7 +1,7 @@
 # Training config of the shipped authors_code policy (controllers/checkpoints/authors_code.pt):
 # the default config under the dynamics the paper's published runs simulated.
 # Fields of controllers.mappo.TrainConfig; anything not listed keeps its default.
-# Command: layered-atm train --config configs/train_default.yaml --out runs/authors_code
+# Command: layered-atm train --config configs/train_authors_code.yaml --out runs/authors_code
 seed: 1
 total_steps: 5120000          # environment steps (625 updates x 256 episodes x 32 steps)
 torch_threads: 1

@@ -48,6 +48,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
+from layered_atm.junction_chains import junction_chains
 from layered_atm.network import load_network
 from layered_atm.observations import (
     NEIGHBOR_DIM,
@@ -164,6 +165,16 @@ class TrainConfig:
     eval_every: int = 10
     eval_episodes: int = 64
     eval_seed: int = 10_000
+    # best.pt is chosen by "dense": S + C - 10 I on the dense single-corridor set, or by
+    # "transfer": the same score, zero-shot on `transfer_chains` held-out junction chains
+    # (layered_atm.junction_chains, drawn from `transfer_seed`; not the paper's networks)
+    # with `transfer_agents` metered aircraft each. Transfer validation runs only once
+    # the curriculum has reached its final weights (when best.pt can be chosen).
+    select_by: str = "dense"
+    transfer_chains: int = 8
+    transfer_agents: int = 10
+    transfer_episode_s: float = 400.0
+    transfer_seed: int = 20_000
     checkpoint_every: int = 20
     log_window_episodes: int = 512  # training metrics: mean over the last ended episodes
     tensorboard: bool = True
@@ -188,6 +199,15 @@ class TrainConfig:
         if self.activation not in ACTIVATIONS:
             raise ConfigError(f"activation={self.activation!r}; choose one of "
                               f"{sorted(ACTIVATIONS)}")
+        if self.select_by not in ("dense", "transfer"):
+            raise ConfigError(f"select_by={self.select_by!r}; choose one of "
+                              "['dense', 'transfer']")
+        for name in ("transfer_chains", "transfer_agents"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"{name}={v!r} must be an integer >= 1")
+        if not self.transfer_episode_s > 0:
+            raise ConfigError(f"transfer_episode_s={self.transfer_episode_s!r} must be > 0")
         if self.speed_action not in SPEED_ACTIONS:
             raise ConfigError(f"speed_action={self.speed_action!r}; choose one of "
                               f"{list(SPEED_ACTIONS)}")
@@ -646,28 +666,19 @@ def shaping(vector: np.ndarray, active: np.ndarray, cfg: TrainConfig) -> np.ndar
 
 
 # ============================================================================ validation
-@torch.no_grad()
-def validate_policy(actor: Actor, cfg: TrainConfig, device: torch.device,
-                    env_config: EnvConfig | None = None, episodes: int | None = None,
-                    seed: int | None = None) -> dict[str, float]:
-    """Deterministic policy on held-out single-corridor episodes (batched, no autoreset).
-
-    Returns mean C%, S%, average speed (kt), I% and ``score = S + C - 10 I``.
-    """
-    env_cfg = env_config or cfg.env_config()
-    n_ep = episodes or cfg.eval_episodes
-    sim = BatchedCorridorSim(load_network(cfg.network), cfg.num_agents, n_ep, config=env_cfg,
-                             seed=seed if seed is not None else cfg.eval_seed, autoreset=False)
-    obs = sim.reset(seed if seed is not None else cfg.eval_seed)
-    for _ in range(env_cfg.num_steps):
+def _scores(sim: BatchedCorridorSim, obs: Observation, actor: Actor, device: torch.device,
+            steps: int) -> dict[str, float]:
+    """Fly the deterministic policy on ``sim`` (no autoreset) from its reset observation
+    ``obs`` for up to ``steps`` steps; mean C%, S%, speed (kt), I% and
+    ``score = S + C - 10 I`` over its episodes."""
+    for _ in range(steps):
         v, nb, m, act = obs_tensors(obs, device)
         cmd = actor.deterministic(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1))
         cmd = cmd.view(*act.shape, 2) * act.unsqueeze(-1)
-        res = sim.step(cmd.cpu().numpy().astype(np.float64))
-        obs = res.obs
-        if not sim.active.any():
+        obs = sim.step(cmd.cpu().numpy().astype(np.float64)).obs
+        if not sim.active.any() and sim.spawned.all():
             break
-    st = sim.episode_statistics(np.ones(n_ep, dtype=bool))
+    st = sim.episode_statistics(np.ones(sim.num_envs, dtype=bool))
     out = {
         "C": float(np.nanmean(st["conformance_pct"])),
         "S": float(np.nanmean(st["completion_pct"])),
@@ -678,13 +689,49 @@ def validate_policy(actor: Actor, cfg: TrainConfig, device: torch.device,
     return out
 
 
+@torch.no_grad()
+def validate_policy(actor: Actor, cfg: TrainConfig, device: torch.device,
+                    env_config: EnvConfig | None = None, episodes: int | None = None,
+                    seed: int | None = None) -> dict[str, float]:
+    """Deterministic policy on held-out single-corridor episodes (batched, no autoreset).
+
+    Returns mean C%, S%, average speed (kt), I% and ``score = S + C - 10 I``.
+    """
+    env_cfg = env_config or cfg.env_config()
+    n_ep = episodes or cfg.eval_episodes
+    sd = seed if seed is not None else cfg.eval_seed
+    sim = BatchedCorridorSim(load_network(cfg.network), cfg.num_agents, n_ep, config=env_cfg,
+                             seed=sd, autoreset=False)
+    return _scores(sim, sim.reset(sd), actor, device, env_cfg.num_steps)
+
+
+@torch.no_grad()
+def validate_transfer(actor: Actor, cfg: TrainConfig, device: torch.device) -> dict[str, float]:
+    """Zero-shot validation: the deterministic policy on ``cfg.transfer_chains`` held-out
+    junction chains (:mod:`layered_atm.junction_chains`), ``cfg.transfer_agents``
+    metered aircraft each, under the training dynamics. Means over the chains of C%,
+    S%, speed (kt), I% and ``score = S + C - 10 I``."""
+    env_cfg = EnvConfig(dynamics=cfg.dynamics(), episode_s=cfg.transfer_episode_s,
+                        separation_km=cfg.separation_km, max_neighbors=cfg.max_neighbors,
+                        sensing_radius_km=cfg.sensing_radius_km)
+    rows = []
+    for net in junction_chains(cfg.transfer_chains, cfg.transfer_seed):
+        sim = BatchedCorridorSim(net, cfg.transfer_agents, 1, config=env_cfg,
+                                 seed=cfg.transfer_seed, autoreset=False)
+        rows.append(_scores(sim, sim.reset(cfg.transfer_seed), actor, device,
+                            env_cfg.num_steps))
+    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+
+
 # ============================================================================ training
 LOG_FIELDS = [
     "update", "env_steps", "agent_steps", "time_s", "sps_agent", "lr", "progress",
     "w_separation", "w_collision", "episode_return", "train_C", "train_S", "train_I",
     "train_speed_kt", "episodes", "pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac",
     "explained_var", "val_C", "val_S", "val_I", "val_speed_kt", "val_score",
-    "val_paper_C", "val_paper_S", "val_paper_I", "val_paper_speed_kt", "best_score",
+    "val_paper_C", "val_paper_S", "val_paper_I", "val_paper_speed_kt",
+    "val_transfer_C", "val_transfer_S", "val_transfer_I", "val_transfer_speed_kt",
+    "val_transfer_score", "best_score",
     # each reward term (weighted, as trained on) per active aircraft-step of the rollout
     *(f"reward/{k}" for k in TERMS), "reward/time_penalty",
 ]
@@ -919,12 +966,20 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                        val_score=val["score"], val_paper_C=valp["C"], val_paper_S=valp["S"],
                        val_paper_I=valp["I"], val_paper_speed_kt=valp["speed_kt"])
             # the score counts only once the curriculum has reached its final weights
-            if val["score"] > best_score and progress >= max(cfg.collision_window[1], 0.0) - 1e-9 \
-                    or (is_last and best_score == -math.inf):
-                best_score = val["score"]
-                save_policy_checkpoint(out / "best.pt", actor, mc, cfg,
-                                       {"update": n_done, "env_steps": n_done * cfg.batch_steps,
-                                        "validation_dense": val, "validation_paper": valp})
+            final = progress >= max(cfg.collision_window[1], 0.0) - 1e-9
+            metrics = {"update": n_done, "env_steps": n_done * cfg.batch_steps,
+                       "validation_dense": val, "validation_paper": valp}
+            score = val["score"]
+            if cfg.select_by == "transfer" and (final or is_last):
+                valt = validate_transfer(actor, cfg, device)
+                row.update(val_transfer_C=valt["C"], val_transfer_S=valt["S"],
+                           val_transfer_I=valt["I"], val_transfer_speed_kt=valt["speed_kt"],
+                           val_transfer_score=valt["score"])
+                metrics["validation_transfer"] = valt
+                score = valt["score"]
+            if score > best_score and final or (is_last and best_score == -math.inf):
+                best_score = score
+                save_policy_checkpoint(out / "best.pt", actor, mc, cfg, metrics)
         row["best_score"] = best_score if math.isfinite(best_score) else ""
         with open(out / "progress.csv", "a", newline="") as f:
             csv.DictWriter(f, LOG_FIELDS).writerow(row)

@@ -114,3 +114,19 @@ def test_cli_train_and_errors(tmp_path, capsys):
         main(["train", "--config", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "x")])
     assert e.value.code == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_best_checkpoint_can_be_selected_on_held_out_junction_chains(tmp_path):
+    cfg = tiny_config(select_by="transfer", transfer_chains=1, transfer_agents=2,
+                      transfer_episode_s=30.0, collision_window=[0.0, 0.25])
+    train(cfg, tmp_path)
+    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    # transfer validation runs only where best.pt can be chosen (after the curriculum)
+    logged = [r["update"] for r in rows if r["val_transfer_score"] != ""]
+    assert logged == ["2", "4"]
+    best = load_policy(tmp_path / "best.pt").metrics
+    scores = {r["update"]: float(r["val_transfer_score"]) for r in rows if r["update"] in logged}
+    assert best["validation_transfer"]["score"] == max(scores.values())
+    assert str(best["update"]) == max(scores, key=scores.get)
+    with pytest.raises(ConfigError, match="select_by='val'; choose one of"):
+        tiny_config(select_by="val").validate()
