@@ -8,7 +8,10 @@ controller on the same seeds, without the safety filter.
   which is deterministic: one episode per size) and with 20 aircraft of which 4 are
   limited to 140 kt (``--het-seeds`` seeds);
 * the free-flight bound: one aircraft alone on each route, flown by the rule-based
-  controller (:mod:`experiments.free_flight`), and each controller's speed over it.
+  controller (:mod:`experiments.free_flight`), and each controller's speed over it;
+* zero-shot on ``--chains`` held-out junction chains (:mod:`layered_atm.junction_chains`,
+  seed ``CHAINS_SEED``, not the chains a run may select its checkpoint on) with 10
+  metered aircraft each: networks outside the repository's, as a check of transfer.
 
 Every run uses the dynamics profile the policy was trained under.
 
@@ -31,6 +34,7 @@ from controllers.rule_based import RuleBasedController
 from experiments.free_flight import free_flight
 from experiments.trials import atomic_write_text, json_safe
 from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
+from layered_atm.junction_chains import junction_chains
 from layered_atm.metrics import episode_metrics
 from layered_atm.network import load_network
 from layered_atm.rollout import run_episode
@@ -38,6 +42,8 @@ from layered_atm.stack import Stack
 from layered_atm.validation import ConfigError
 
 NETWORKS = {"merge": 400.0, "double_merge": 400.0, "split_merge": 500.0, "combined": 500.0}
+CHAINS_SEED = 2026  # differs from TrainConfig.transfer_seed (selection) on purpose
+CHAIN_AGENTS, CHAIN_EPISODE_S = 10, 400.0
 METRICS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct")
 
 
@@ -64,7 +70,7 @@ def _episodes(network: str, controller: Any, n: int, cfg: EnvConfig, seeds: rang
 
 
 def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ...] = (10, 20, 40),
-           het_seeds: int = 2) -> dict[str, Any]:
+           het_seeds: int = 2, chains: int = 16) -> dict[str, Any]:
     """All scorecard numbers as a JSON-safe dict (see the module docstring)."""
     pol = load_policy(policy_name)
     tc = pol.train_config
@@ -92,6 +98,13 @@ def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ..
         table["20_het4"] = {name: _episodes(net, c, 20, het, range(het_seeds))
                             for name, c in ctrls.items()}
         out["networks"][net] = table
+    chain_cfg = EnvConfig(dynamics=dyn, episode_s=CHAIN_EPISODE_S)
+    nets = junction_chains(chains, CHAINS_SEED)
+    out["junction_chains"] = {"count": chains, "seed": CHAINS_SEED}
+    for name, c in ctrls.items():
+        rows = [episode_metrics(run_episode(net, Stack(c), CHAIN_AGENTS, chain_cfg, seed=0)[0])
+                for net in nets]
+        out["junction_chains"][name] = _mean_metrics(rows)
     return json_safe(out)
 
 
@@ -120,6 +133,10 @@ def markdown(rep: dict[str, Any]) -> str:
         for n, r in table.items():
             lines.append(f"| {net} (free flight {ff:.1f} kt) | {n} | {_cell(r['marl'], ff)} | "
                          f"{_cell(r['rule'], ff)} |")
+    ch = rep.get("junction_chains")
+    if ch:
+        lines.append(f"| {ch['count']} held-out junction chains (seed {ch['seed']}) | "
+                     f"{CHAIN_AGENTS} | {_cell(ch['marl'])} | {_cell(ch['rule'])} |")
     return "\n".join(lines)
 
 
@@ -129,13 +146,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=100, help="single-corridor seeds (default 100)")
     ap.add_argument("--agents", type=int, nargs="+", default=[10, 20, 40])
     ap.add_argument("--het-seeds", type=int, default=2)
+    ap.add_argument("--chains", type=int, default=16, help="held-out junction chains")
     ap.add_argument("--out", default=None, help="also write the numbers as JSON here")
     args = ap.parse_args(argv)
     try:
-        if args.seeds < 1 or args.het_seeds < 1 or min(args.agents) < 1:
-            raise ConfigError("--seeds, --het-seeds and --agents must be >= 1")
+        if args.seeds < 1 or args.het_seeds < 1 or min(args.agents) < 1 or args.chains < 1:
+            raise ConfigError("--seeds, --het-seeds, --agents and --chains must be >= 1")
         t0 = time.perf_counter()
-        rep = report(args.policy, args.seeds, tuple(args.agents), args.het_seeds)
+        rep = report(args.policy, args.seeds, tuple(args.agents), args.het_seeds, args.chains)
         rep["wall_s"] = time.perf_counter() - t0
     except ConfigError as exc:
         print(f"policy_report: error: {exc}", file=sys.stderr)

@@ -14,11 +14,15 @@ def test_markdown_reads_speed_against_the_free_flight_bound():
                                          "conformance_by_queue_position_pct": [80.0, 100.0]}}},
            "networks": {"merge": {"10": {"marl": _m(98, 100, 110, 1.0),
                                          "rule": _m(100, 100, 90, 3.0)}}},
-           "free_flight_kt": {"merge": 100.0}}
+           "free_flight_kt": {"merge": 100.0},
+           "junction_chains": {"count": 16, "seed": 2026, "marl": _m(80, 100, 120, 0),
+                               "rule": _m(97, 100, 115, 0)}}
     text = markdown(rep)
     assert "| plain | 99.0 / 100.0 / 150.0 / 0.50 | 90.0 / 100.0 / 147.0 / 0.00 |" in text
     assert "| plain: C% by queue position, lead first | 95.0 / 100.0 | 80.0 / 100.0 |" in text
     assert "| merge (free flight 100.0 kt) | 10 | 98.0 / 100.0 / 110.0 / 1.00 (110%) |" in text
+    assert ("| 16 held-out junction chains (seed 2026) | 10 | 80.0 / 100.0 / 120.0 / 0.00 | "
+            "97.0 / 100.0 / 115.0 / 0.00 |") in text
 
 
 def test_bad_counts_are_a_clear_error(capsys):
