@@ -9,6 +9,10 @@ controller on the same seeds, without the safety filter.
   limited to 140 kt (``--het-seeds`` seeds);
 * the free-flight bound: one aircraft alone on each route, flown by the rule-based
   controller (:mod:`experiments.free_flight`), and each controller's speed over it;
+* speed management before turns: on the dense single corridor with every aircraft
+  spawning at 60 kt, the speed at the exit gate and the heading error on reaching the
+  goal, by the turn from the corridor axis to the goal heading (the single corridor's
+  stand-in for a junction; under ``paper`` a sharp one needs a slower exit);
 * zero-shot on ``--chains`` held-out junction chains (:mod:`layered_atm.junction_chains`,
   seed ``CHAINS_SEED``, not the chains a run may select its checkpoint on) with 10
   metered aircraft each: networks outside the repository's, as a check of transfer.
@@ -38,12 +42,51 @@ from layered_atm.junction_chains import junction_chains
 from layered_atm.metrics import episode_metrics
 from layered_atm.network import load_network
 from layered_atm.rollout import run_episode
+from layered_atm.sim import BatchedCorridorSim
 from layered_atm.stack import Stack
+from layered_atm.units import MPS_TO_KT
 from layered_atm.validation import ConfigError
 
 NETWORKS = {"merge": 400.0, "double_merge": 400.0, "split_merge": 500.0, "combined": 500.0}
 CHAINS_SEED = 2026  # differs from TrainConfig.transfer_seed (selection) on purpose
 CHAIN_AGENTS, CHAIN_EPISODE_S = 10, 400.0
+TURN_BINS_DEG = ((0, 20), (20, 45), (45, 70), (70, 105))
+
+
+def exit_speed_by_turn(controller: Any, cfg: EnvConfig, episodes: int = 256,
+                       seed: int = 123) -> list[dict[str, float]]:
+    """Per bin of the coming turn (deg): mean exit-gate speed (kt), heading error on
+    reaching the goal (deg) and share reaching it, on ``episodes`` dense single-corridor
+    episodes of ``cfg`` with 5 aircraft, all spawning at 60 kt (batched, no autoreset)."""
+    import dataclasses
+
+    single = dataclasses.replace(cfg.single, initial_speed_kt_max=cfg.single.initial_speed_kt_min)
+    cfg = dataclasses.replace(cfg, single=single)
+    sim = BatchedCorridorSim(load_network("single"), 5, episodes, config=cfg, seed=seed,
+                             autoreset=False)
+    obs = sim.reset(seed)
+    axis, goal_dir = sim.c_axis[:, 0], sim.leg_goal_heading[:, 0, 0]
+    turn = np.degrees(np.abs(np.arctan2(axis[:, 0] * goal_dir[:, 1] - axis[:, 1] * goal_dir[:, 0],
+                                        (axis * goal_dir).sum(-1))))
+    goal_heading = np.arctan2(goal_dir[:, 1], goal_dir[:, 0])[:, None]
+    exit_kt = np.full((episodes, 5), np.nan)
+    err_deg = np.full((episodes, 5), np.nan)
+    for _ in range(cfg.num_steps):
+        res = sim.step(controller.act(obs))
+        obs = res.obs
+        exit_kt = np.where(res.info["events"].exited, sim.state[..., 3] * MPS_TO_KT, exit_kt)
+        err = np.degrees(np.abs(np.angle(np.exp(1j * (sim.state[..., 2] - goal_heading)))))
+        err_deg = np.where(res.info["reached_goal"], err, err_deg)
+        if not sim.active.any():
+            break
+    rows = []
+    for lo, hi in TURN_BINS_DEG:
+        sel = (turn >= lo) & (turn < hi)
+        rows.append({"turn_deg": [lo, hi], "episodes": int(sel.sum()),
+                     "exit_speed_kt": float(np.nanmean(exit_kt[sel])),
+                     "goal_heading_error_deg": float(np.nanmean(err_deg[sel])),
+                     "reached_pct": float(100.0 * np.mean(~np.isnan(err_deg[sel])))})
+    return rows
 METRICS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct")
 
 
@@ -87,6 +130,8 @@ def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ..
             name: _episodes("single", c, tc.num_agents, cfg, range(seeds), by_position=True)
             for name, c in ctrls.items()
         }
+    dense = EnvConfig(dynamics=dyn, episode_s=tc.episode_s, single=variants["dense"])
+    out["exit_speed_by_turn"] = {name: exit_speed_by_turn(c, dense) for name, c in ctrls.items()}
     for net, episode_s in NETWORKS.items():
         ff = free_flight(load_network(net), dyn)
         out["free_flight_kt"][net] = float(np.mean([r["avg_speed_kt"] for r in ff]))
@@ -127,6 +172,14 @@ def markdown(rep: dict[str, Any]) -> str:
                    for k in ("marl", "rule")}
             lines.append(f"| {variant}: C% by queue position, lead first | {pos['marl']} | "
                          f"{pos['rule']} |")
+    if "exit_speed_by_turn" in rep:
+        lines += ["", "| dense single, 60 kt spawns: coming turn | MARL exit kt / heading error "
+                  "at goal | rule exit kt / heading error at goal |", "|---|---|---|"]
+        for m, r in zip(rep["exit_speed_by_turn"]["marl"], rep["exit_speed_by_turn"]["rule"]):
+            lo, hi = m["turn_deg"]
+            lines.append(f"| {lo}-{hi} deg | {m['exit_speed_kt']:.1f} / "
+                         f"{m['goal_heading_error_deg']:.1f} deg | {r['exit_speed_kt']:.1f} / "
+                         f"{r['goal_heading_error_deg']:.1f} deg |")
     lines += ["", "| network | N | MARL | rule |", "|---|---|---|---|"]
     for net, table in rep["networks"].items():
         ff = rep["free_flight_kt"][net]
