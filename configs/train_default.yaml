@@ -35,13 +35,14 @@ reward_weights:               # final weights; others keep layered_atm.rewards.R
   goal_alignment: 150.0       # default 10: arriving 45 deg off the goal heading costs more than the goal
   boundary: 3.0               # default 2: conformance
   separation: 1.0             # default 2: stops the whole queue from slowing to a crawl
+  turn_speed: 5.0             # default 0: speed above the turn envelope (brake before sharp turns)
 separation_radius_km: 0.3
 closing_gain: 1.0
 separation_window: [0.15, 0.5]
 separation_start_scale: 0.0
 collision_window: [0.4, 0.8]
 collision_start_scale: 0.1
-time_penalty: 0.3            # per active aircraft-step (trainer-side shaping, see TrainConfig)
+time_penalty: 0.5            # per active aircraft-step (trainer-side shaping, see TrainConfig)
 lateral_penalty: 0.0         # off (tried 1.0 and 0.3; see docs/policy.md)
 lateral_cap: 5.0
 # model
@@ -50,13 +51,14 @@ embed: 32
 attn_layers: 1
 attn_heads: 2
 activation: tanh
+speed_action: setpoint       # second action = target speed, flown by a proportional throttle
 # PPO
 rollout_steps: 32
 gamma: 0.995
 gae_lambda: 0.95
 lr: 0.0005
 anneal_lr: true
-update_epochs: 3
+update_epochs: 2
 num_minibatches: 4
 clip_coef: 0.2
 vf_coef: 0.5
@@ -66,6 +68,7 @@ max_grad_norm: 0.5
 eval_every: 15
 eval_episodes: 64
 eval_seed: 10000
+select_by: transfer          # best.pt by zero-shot score on 8 held-out junction chains
 checkpoint_every: 15
 log_window_episodes: 512
 tensorboard: true

@@ -96,19 +96,21 @@ def _mean_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
 
 def _episodes(network: str, controller: Any, n: int, cfg: EnvConfig, seeds: range,
               by_position: bool = False) -> dict:
-    """Mean metrics over the seeds; with ``by_position`` also C% per aircraft index (on
-    the single corridor, the queue position, lead first)."""
+    """Mean metrics over the seeds; with ``by_position`` also C% and S% per aircraft index
+    (on the single corridor, the queue position, lead first)."""
     net = load_network(network)
-    rows, conf = [], []
+    rows, conf, done = [], [], []
     for s in seeds:
         rec = run_episode(net, Stack(controller), n, cfg, seed=s)[0]
         rows.append(episode_metrics(rec))
         c = rec.counters()
         p2 = c["phase2_steps"]
         conf.append(np.where(p2 > 0, 100.0 * c["inside_steps"] / np.maximum(p2, 1), np.nan))
+        done.append(100.0 * (rec.finish_step >= 0))
     out = _mean_metrics(rows)
     if by_position:
         out["conformance_by_queue_position_pct"] = np.nanmean(conf, axis=0).tolist()
+        out["completion_by_queue_position_pct"] = np.mean(done, axis=0).tolist()
     return out
 
 
@@ -167,11 +169,12 @@ def markdown(rep: dict[str, Any]) -> str:
     for variant, r in rep["single"].items():
         lines.append(f"| {variant} | {_cell(r['marl'])} | {_cell(r['rule'])} |")
     for variant, r in rep["single"].items():
-        if "conformance_by_queue_position_pct" in r["marl"]:
-            pos = {k: " / ".join(f"{v:.1f}" for v in r[k]["conformance_by_queue_position_pct"])
-                   for k in ("marl", "rule")}
-            lines.append(f"| {variant}: C% by queue position, lead first | {pos['marl']} | "
-                         f"{pos['rule']} |")
+        for key, name in (("conformance_by_queue_position_pct", "C%"),
+                          ("completion_by_queue_position_pct", "S%")):
+            if key in r["marl"]:
+                pos = {k: " / ".join(f"{v:.1f}" for v in r[k][key]) for k in ("marl", "rule")}
+                lines.append(f"| {variant}: {name} by queue position, lead first | "
+                             f"{pos['marl']} | {pos['rule']} |")
     if "exit_speed_by_turn" in rep:
         lines += ["", "| dense single, 60 kt spawns: coming turn | MARL exit kt / heading error "
                   "at goal | rule exit kt / heading error at goal |", "|---|---|---|"]

@@ -3,7 +3,8 @@
 Panels against environment steps: the training episode return (under the
 curriculum's weights at the time), C% and S% on the training episodes and on the two
 validation sets (dense and plain single corridor), I%, the curriculum's separation
-and collision weights, and (for runs that log them) each reward term as trained on,
+and collision weights, the zero-shot C% and S% on held-out junction chains (runs with
+``select_by: transfer``), and (for runs that log them) each reward term as trained on,
 per aircraft-step (``reward/<term>``), so the curriculum can be read off the plot.
 
     python -m experiments.training_curve RUN_DIR [--out RUN_DIR/training_curve.png]
@@ -35,9 +36,9 @@ def read_progress(path: Path) -> dict[str, np.ndarray]:
     missing = [c for c in COLUMNS if c not in rows[0]]
     if missing:
         raise ConfigError(f"{str(path)!r} lacks the columns {missing}")
-    terms = [c for c in rows[0] if c.startswith("reward/")]
+    extra = [c for c in rows[0] if c.startswith("reward/") or c.startswith("val_transfer_")]
     return {c: np.array([float(r[c]) if r[c] not in ("", None) else np.nan for r in rows])
-            for c in (*COLUMNS, *terms)}
+            for c in (*COLUMNS, *extra)}
 
 
 def plot_training_curve(progress_csv: Path, out: Path, title: str) -> None:
@@ -63,6 +64,11 @@ def plot_training_curve(progress_csv: Path, out: Path, title: str) -> None:
     for key, label in (("val_C", "val dense C%"), ("val_S", "val dense S%"),
                        ("val_paper_C", "val plain C%"), ("val_paper_S", "val plain S%")):
         ax.plot(x[val], d[key][val], ".-", label=label)
+    for key, label in (("val_transfer_C", "val junction chains C%"),
+                       ("val_transfer_S", "val junction chains S%")):
+        if key in d and np.isfinite(d[key]).any():
+            ok = np.isfinite(d[key])
+            ax.plot(x[ok], d[key][ok], "s-", ms=3, label=label)
     ax.set_ylabel("%")
     ax = axs[1, 0]
     ax.plot(x, d["train_I"], alpha=0.5, label="train I%")

@@ -77,6 +77,14 @@ def trial_seed(base_seed: int, agents: int, trial: int) -> int:
 
 
 # ---------------------------------------------------------------------------- helpers
+def _umask_mode() -> int:
+    """Permissions a plainly created file gets (0o666 minus the umask); ``mkstemp``
+    creates its files 0o600, which would hide results from other users."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_text(path: Path | str, text: str) -> None:
     """Write ``text`` to ``path`` atomically (temporary file in the same folder + replace)."""
     path = Path(path)
@@ -85,6 +93,7 @@ def atomic_write_text(path: Path | str, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
+        os.chmod(tmp, _umask_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -99,6 +108,7 @@ def atomic_savez(path: Path | str, **arrays: Any) -> None:
     os.close(fd)
     try:
         np.savez_compressed(tmp, **arrays)
+        os.chmod(tmp, _umask_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
