@@ -130,3 +130,17 @@ def test_best_checkpoint_can_be_selected_on_held_out_junction_chains(tmp_path):
     assert str(best["update"]) == max(scores, key=scores.get)
     with pytest.raises(ConfigError, match="select_by='val'; choose one of"):
         tiny_config(select_by="val").validate()
+
+
+def test_training_with_the_speed_setpoint_action_keeps_it_in_the_checkpoint(tmp_path):
+    from controllers.policy import MARLPolicy
+    from layered_atm import BatchedCorridorSim, EnvConfig, load_network
+
+    res = train(tiny_config(speed_action="setpoint"), tmp_path)
+    assert res.model_config.speed_action == "setpoint"
+    loaded = load_policy(tmp_path / "last.pt")
+    assert loaded.model_config == res.model_config
+    sim = BatchedCorridorSim(load_network("merge"), 6, 2, config=EnvConfig(), seed=0)
+    obs = sim.reset(0)
+    mem = MARLPolicy(res.actor, res.model_config, res.train_config)
+    np.testing.assert_array_equal(loaded.act(obs), mem.act(obs))
