@@ -59,7 +59,7 @@ from layered_atm.observations import (
 )
 from layered_atm.rewards import TERMS, CurriculumSchedule, RewardConfig, RewardWeights
 from layered_atm.sim import BatchedCorridorSim
-from layered_atm.validation import ConfigError
+from layered_atm.validation import ConfigError, require_choice
 
 CHECKPOINT_FORMAT = "layered-atm-policy"
 CHECKPOINT_FORMAT_VERSION = 1
@@ -199,18 +199,14 @@ class TrainConfig:
         if self.activation not in ACTIVATIONS:
             raise ConfigError(f"activation={self.activation!r}; choose one of "
                               f"{sorted(ACTIVATIONS)}")
-        if self.select_by not in ("dense", "transfer"):
-            raise ConfigError(f"select_by={self.select_by!r}; choose one of "
-                              "['dense', 'transfer']")
+        require_choice("select_by", self.select_by, ("dense", "transfer"))
         for name in ("transfer_chains", "transfer_agents"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name}={v!r} must be an integer >= 1")
         if not self.transfer_episode_s > 0:
             raise ConfigError(f"transfer_episode_s={self.transfer_episode_s!r} must be > 0")
-        if self.speed_action not in SPEED_ACTIONS:
-            raise ConfigError(f"speed_action={self.speed_action!r}; choose one of "
-                              f"{list(SPEED_ACTIONS)}")
+        require_choice("speed_action", self.speed_action, SPEED_ACTIONS)
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device={self.device!r}; choose one of ['auto', 'cpu', 'cuda']")
         if (self.num_envs * self.rollout_steps) % self.num_minibatches:
@@ -366,9 +362,7 @@ class ModelConfig:
             if k in d:
                 d[k] = tuple(float(x) for x in d[k])
         mc = cls(**d)
-        if mc.speed_action not in SPEED_ACTIONS:
-            raise ConfigError(f"speed_action={mc.speed_action!r}; choose one of "
-                              f"{list(SPEED_ACTIONS)}")
+        require_choice("speed_action", mc.speed_action, SPEED_ACTIONS)
         return mc
 
 
@@ -854,8 +848,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                     cmd.cpu().numpy().astype(np.float64))
                 pen = shaping(pre["vector"], pre["active"], cfg)
                 b_rew[t] = rew - pen
-                for k, v in sums.items():
-                    term_sum[k] += v
+                for k, total in sums.items():
+                    term_sum[k] += total
                 term_sum["time_penalty"] -= float(pen.sum())
                 b_term[t] = done | ep_end[:, None]
                 for est in stats_list:

@@ -25,6 +25,7 @@ Every run uses the dynamics profile the policy was trained under.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -58,8 +59,6 @@ def exit_speed_by_turn(controller: Any, cfg: EnvConfig, episodes: int = 256,
     """Per bin of the coming turn (deg): mean exit-gate speed (kt), heading error on
     reaching the goal (deg) and share reaching it, on ``episodes`` dense single-corridor
     episodes of ``cfg`` with 5 aircraft, all spawning at 60 kt (batched, no autoreset)."""
-    import dataclasses
-
     single = dataclasses.replace(cfg.single, initial_speed_kt_max=cfg.single.initial_speed_kt_min)
     cfg = dataclasses.replace(cfg, single=single)
     sim = BatchedCorridorSim(load_network("single"), 5, episodes, config=cfg, seed=seed,

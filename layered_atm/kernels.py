@@ -1,4 +1,4 @@
-"""Compiled (numba) kernels for the pairwise work of a simulator step.
+"""Compiled (numba) kernels for the hot per-step work of the simulator.
 
 Pairwise loops over ``N x N`` aircraft of every episode are the simulator's hot path;
 written as array expressions they cost dozens of temporaries of shape (E, N, N). These
@@ -18,6 +18,10 @@ float32; empty slots hold ``fill * scale``. It also writes the neighbour entries
 observation vector ``vec (E, N, 16)`` in place (5-8: two nearest positions, 13: nearest
 distance, 14: closing rate, in the scaled units) and zeroes the rows and features of
 inactive aircraft.
+
+``turn_envelope_kernel`` - per aircraft, the turn-envelope speed of the ``turn_speed``
+reward term, fused into one pass; :func:`layered_atm.rewards.flyable_speed` is its
+numpy definition (the math is in :mod:`layered_atm.rewards`).
 
 The kernels run on one thread: numba's OpenMP pool spins between calls and, next to
 torch on a 2-core machine, slowed policy inference 80x (117 ms vs 1.4 ms per step).
@@ -149,11 +153,46 @@ def neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec):  # pragma: 
     return feat, mask, index
 
 
+@njit(cache=True)
+def turn_envelope_kernel(pos, cos_h, sin_h, phase, entry, axis, length, goal, goal_heading,
+                         d_exit, omega_max, brake, v_min):  # pragma: no cover - compiled
+    E, N = phase.shape
+    out = np.empty((E, N))
+    for e in range(E):
+        for i in range(N):
+            ax = axis[e, i, 0]
+            ay = axis[e, i, 1]
+            if phase[e, i] == 1:  # before the entry gate: onto the axis at the gate
+                qx, qy, hx, hy = entry[e, i, 0], entry[e, i, 1], ax, ay
+            else:
+                qx, qy = goal[e, i, 0], goal[e, i, 1]
+                hx, hy = goal_heading[e, i, 0], goal_heading[e, i, 1]
+            straight = 0.0
+            if phase[e, i] == 2:  # inside: the turn starts at the exit, on the axis
+                p0x = entry[e, i, 0] + length[e, i] * ax
+                p0y = entry[e, i, 1] + length[e, i] * ay
+                h0x, h0y = ax, ay
+                straight = d_exit[e, i]
+            else:
+                p0x, p0y = pos[e, i, 0], pos[e, i, 1]
+                h0x, h0y = cos_h[e, i], sin_h[e, i]
+            chord = math.hypot(qx - p0x, qy - p0y)
+            cos_phi = min(max(h0x * hx + h0y * hy, -1.0), 1.0)
+            half_sin = math.sqrt(0.5 * (1.0 - cos_phi))
+            radius = chord / max(2.0 * half_sin, 1e-9)
+            v = math.sqrt((omega_max * radius) ** 2 + 2.0 * brake * straight)
+            out[e, i] = max(v, v_min)
+    return out
+
+
 def warm_up() -> None:
-    """Compile (or load from cache) both kernels on tiny inputs."""
+    """Compile (or load from cache) the kernels on tiny inputs."""
     p = np.zeros((1, 2, 2))
     a = np.ones((1, 2), dtype=np.bool_)
     pair_kernel(p, p + 1.0, p, a, 150.0, 300.0, 1.0)
+    z = np.zeros((1, 2))
+    turn_envelope_kernel(p, z, z, np.ones((1, 2), dtype=np.int8), p, p, z, p, p, z,
+                         0.075, 1.0, 30.0)
     vec = np.zeros((1, 2, 16), dtype=np.float32)
     neighbor_kernel(
         np.zeros((1, 2, 4)), np.zeros((1, 2)), a, 2, 1000.0, np.zeros(5), np.ones(5), vec

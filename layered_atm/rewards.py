@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from layered_atm.corridor_frame import IN, POST, PRE, CorridorFrame, PhaseEvents
+from layered_atm.kernels import turn_envelope_kernel
 from layered_atm.observations import V_REF_MPS
 
 TERMS = (
@@ -185,8 +186,12 @@ def reward_terms(
     ).astype(np.float64)
     cos_goal = c * goal_heading[..., 0] + s * goal_heading[..., 1]
     goal_alignment = np.where(reached_goal, cos_goal - 1.0, 0.0)
-    v_fly = flyable_speed(state, cos_sin, entry, axis, length, goal, goal_heading, frame,
-                          omega_max_radps, brake_mps2, v_min_mps)
+    flat, vec2 = (lambda a: a.reshape(1, -1)), (lambda a: a.reshape(1, -1, a.shape[-1]))
+    v_fly = turn_envelope_kernel(
+        vec2(state), flat(c), flat(s), flat(phase), vec2(entry), vec2(axis), flat(length),
+        vec2(goal), vec2(goal_heading), flat(frame.d_exit), omega_max_radps, brake_mps2,
+        v_min_mps,
+    ).reshape(v.shape)
     turn_speed = -np.maximum(v - v_fly, 0.0) / V_REF_MPS
 
     separation = -separation_severity
@@ -224,21 +229,26 @@ def flyable_speed(
     v_min_mps: float,
 ) -> np.ndarray:
     """``v_flyable (E, N)`` m/s of the turn envelope (module docstring): the fastest
-    speed from which the turn onto the next alignment gate can still be flown."""
-    phase = frame.phase
-    pre, inside = (phase == PRE)[..., None], (phase == IN)[..., None]
-    pos = state[..., :2]
-    own = np.stack(cos_sin, -1)
-    exit_ = entry + length[..., None] * axis
-    q = np.where(pre, entry, goal)
-    h = np.where(pre, axis, goal_heading)
-    p0 = np.where(inside, exit_, pos)
-    h0 = np.where(inside, axis, own)
-    chord = np.hypot(q[..., 0] - p0[..., 0], q[..., 1] - p0[..., 1])
-    cos_phi = np.clip(h0[..., 0] * h[..., 0] + h0[..., 1] * h[..., 1], -1.0, 1.0)
+    speed from which the turn onto the next alignment gate can still be flown. The numpy
+    definition of :func:`layered_atm.kernels.turn_envelope_kernel`, which the simulator
+    runs."""
+    pre, inside = frame.phase == PRE, frame.phase == IN
+    ax, ay = axis[..., 0], axis[..., 1]
+    # gate q and its heading h; turn start p0 and its heading h0 (componentwise: this
+    # runs every step of every aircraft)
+    qx = np.where(pre, entry[..., 0], goal[..., 0])
+    qy = np.where(pre, entry[..., 1], goal[..., 1])
+    hx = np.where(pre, ax, goal_heading[..., 0])
+    hy = np.where(pre, ay, goal_heading[..., 1])
+    p0x = np.where(inside, entry[..., 0] + length * ax, state[..., 0])
+    p0y = np.where(inside, entry[..., 1] + length * ay, state[..., 1])
+    h0x = np.where(inside, ax, cos_sin[0])
+    h0y = np.where(inside, ay, cos_sin[1])
+    chord = np.hypot(qx - p0x, qy - p0y)
+    cos_phi = np.clip(h0x * hx + h0y * hy, -1.0, 1.0)
     half_sin = np.sqrt(0.5 * (1.0 - cos_phi))  # sin(phi / 2)
     radius = chord / np.maximum(2.0 * half_sin, 1e-9)
-    straight = np.where(inside[..., 0], frame.d_exit, 0.0)
+    straight = np.where(inside, frame.d_exit, 0.0)
     v = np.sqrt((omega_max_radps * radius) ** 2 + 2.0 * brake_mps2 * straight)
     return np.maximum(v, v_min_mps)
 

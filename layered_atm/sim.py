@@ -312,11 +312,12 @@ class BatchedCorridorSim:
         goal, last, hdg = geom[4], geom[5], geom[6]
         dx, dy = self.state[..., 0] - goal[..., 0], self.state[..., 1] - goal[..., 1]
         thr = cfg.goal_threshold_km * 1000.0
-        in_circle = np.hypot(dx, dy) <= thr
-        past_gate = (dx * hdg[..., 0] + dy * hdg[..., 1] >= 0.0) & (
-            np.abs(dx * hdg[..., 1] - dy * hdg[..., 0]) <= thr
-        )
-        at_goal = np.where(self.goal_gate[:, None], past_gate, in_circle)
+        at_goal = np.hypot(dx, dy) <= thr
+        if self.goal_gate.any():  # training option; the paper's goal is the circle
+            past_gate = (dx * hdg[..., 0] + dy * hdg[..., 1] >= 0.0) & (
+                np.abs(dx * hdg[..., 1] - dy * hdg[..., 0]) <= thr
+            )
+            at_goal = np.where(self.goal_gate[:, None], past_gate, at_goal)
         cos_err = self._cos_sin[0] * hdg[..., 0] + self._cos_sin[1] * hdg[..., 1]
         aligned = cos_err >= self.goal_cos_tolerance[:, None]
         reached = act & last & (frame.phase == POST) & at_goal & aligned

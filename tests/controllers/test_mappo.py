@@ -128,7 +128,7 @@ def test_best_checkpoint_can_be_selected_on_held_out_junction_chains(tmp_path):
     scores = {r["update"]: float(r["val_transfer_score"]) for r in rows if r["update"] in logged}
     assert best["validation_transfer"]["score"] == max(scores.values())
     assert str(best["update"]) == max(scores, key=scores.get)
-    with pytest.raises(ConfigError, match="select_by='val'; choose one of"):
+    with pytest.raises(ConfigError, match="select_by='val' is not allowed; choose one of"):
         tiny_config(select_by="val").validate()
 
 

@@ -142,7 +142,7 @@ def test_speed_setpoint_action_flies_a_target_speed_with_a_proportional_throttle
 
 
 def test_unknown_speed_action_is_refused():
-    with pytest.raises(ConfigError, match=r"speed_action='throttle'; choose one of"):
+    with pytest.raises(ConfigError, match=r"speed_action='throttle' is not allowed; choose one of"):
         TrainConfig(speed_action="throttle").validate()
 
 

@@ -73,3 +73,29 @@ def test_turn_speed_penalizes_only_speeds_from_which_the_coming_turn_cannot_be_f
                    np.full(2, IN), np.zeros(2, bool), np.tile([-1.0, 0.0], (2, 1)),
                    goal=np.tile([1010.0, 0.0], (2, 1)))
     np.testing.assert_allclose(sharp["turn_speed"], [0.0, -10 / V_REF_MPS], atol=1e-12)
+
+
+def test_turn_envelope_kernel_equals_its_numpy_definition_in_every_phase():
+    from layered_atm.kernels import turn_envelope_kernel
+    from layered_atm.rewards import flyable_speed
+
+    rng = np.random.default_rng(4)
+    E, N = 7, 9
+    state = np.concatenate([rng.uniform(-1500, 3500, (E, N, 2)), rng.uniform(-3, 3, (E, N, 1)),
+                            rng.uniform(30, 90, (E, N, 1))], -1)
+    ang = rng.uniform(-np.pi, np.pi, (E, N))
+    axis = np.stack([np.cos(ang), np.sin(ang)], -1)
+    entry = rng.uniform(-200, 200, (E, N, 2))
+    length = rng.uniform(1200, 2000, (E, N))
+    g = rng.uniform(-np.pi, np.pi, (E, N))
+    goal_heading = np.stack([np.cos(g), np.sin(g)], -1)
+    goal = entry + (length + 500.0)[..., None] * axis
+    frame = corridor_frame(state[..., :2], entry, axis, length, np.full((E, N), 200.0))
+    assert set(np.unique(frame.phase)) == {1, 2, 3}
+    cs = (np.cos(state[..., 2]), np.sin(state[..., 2]))
+    ref = flyable_speed(state, cs, entry, axis, length, goal, goal_heading, frame,
+                        OMEGA, BRAKE, 60.0)
+    got = turn_envelope_kernel(state, cs[0], cs[1], frame.phase, entry, axis, length, goal,
+                               goal_heading, frame.d_exit, OMEGA, BRAKE, 60.0)
+    np.testing.assert_array_equal(got, ref)  # same operations, same rounding
+    assert (ref > 60.0).any() and (ref == 60.0).any()  # both branches exercised
