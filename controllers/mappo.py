@@ -65,7 +65,7 @@ CHECKPOINT_FORMAT = "layered-atm-policy"
 CHECKPOINT_FORMAT_VERSION = 1
 TRAIN_STATE_FILE = "train_state.pkl"
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU, "gelu": nn.GELU}
-SPEED_ACTIONS = ("acceleration", "setpoint")
+SPEED_ACTIONS = ("acceleration", "setpoint", "envelope")
 
 
 # ============================================================================ config
@@ -146,8 +146,10 @@ class TrainConfig:
     attn_heads: int = 2
     activation: str = "tanh"
     # what the second action means (ModelConfig.speed_action): "acceleration" (the
-    # command itself) or "setpoint" (a target speed, flown by a proportional throttle)
+    # command itself), "setpoint" (a target speed, flown by a proportional throttle) or
+    # "envelope" (a target speed between v_min and envelope_margin x the turn envelope)
     speed_action: str = "acceleration"
+    envelope_margin: float = 1.0
     # --- PPO
     rollout_steps: int = 32
     gamma: float = 0.99
@@ -207,6 +209,8 @@ class TrainConfig:
         if not self.transfer_episode_s > 0:
             raise ConfigError(f"transfer_episode_s={self.transfer_episode_s!r} must be > 0")
         require_choice("speed_action", self.speed_action, SPEED_ACTIONS)
+        if not self.envelope_margin > 0:
+            raise ConfigError(f"envelope_margin={self.envelope_margin!r} must be > 0")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device={self.device!r}; choose one of ['auto', 'cpu', 'cuda']")
         if (self.num_envs * self.rollout_steps) % self.num_minibatches:
@@ -319,6 +323,12 @@ class ModelConfig:
       a_max)``, ``v`` the aircraft's speed (observation entry 2). Braking for a turn
       is then one choice among many, not the edge of the range, and holding a speed
       needs no exact balance of the command.
+    * ``"envelope"``: as ``"setpoint"``, with the top of the range at the aircraft's turn
+      envelope: ``v* = v_min + x (v_cap - v_min)``, ``v_cap = clip(envelope_margin
+      v_env, v_min, v_max)``, ``v_env`` the fastest speed from which the turn onto the
+      next alignment gate can still be flown (``Observation.turn_envelope_mps``, from the
+      aircraft's own state and corridor). The policy chooses how much slower than the
+      envelope to fly (queueing, merging); it cannot choose to overshoot a turn.
     """
 
     obs_dim: int = OBS_DIM
@@ -333,7 +343,8 @@ class ModelConfig:
     obs_spec_version: int = OBS_SPEC_VERSION
     speed_action: str = "acceleration"
     speed_range: tuple[float, float] = (0.0, 0.0)  # (v_min, v_max) m/s, for "setpoint"
-    speed_gain: float = 1.0  # 1/s, for "setpoint"
+    speed_gain: float = 1.0  # 1/s, for "setpoint" and "envelope"
+    envelope_margin: float = 1.0  # for "envelope"
 
     @classmethod
     def from_train_config(cls, cfg: TrainConfig) -> ModelConfig:
@@ -343,7 +354,8 @@ class ModelConfig:
                    action_low=(-dyn.omega_max_radps, dyn.a_min_mps2),
                    action_high=(dyn.omega_max_radps, dyn.a_max_mps2),
                    speed_action=cfg.speed_action,
-                   speed_range=(dyn.v_min_mps, dyn.v_max_mps))
+                   speed_range=(dyn.v_min_mps, dyn.v_max_mps),
+                   envelope_margin=cfg.envelope_margin)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -445,9 +457,10 @@ class Actor(nn.Module):
         nn.init.zeros_(self.head[-1].bias)
         self.register_buffer("low", torch.tensor(mc.action_low, dtype=torch.float32))
         self.register_buffer("high", torch.tensor(mc.action_high, dtype=torch.float32))
-        self.setpoint = mc.speed_action == "setpoint"
+        self.speed_action = mc.speed_action
         self.v_lo, self.v_hi = mc.speed_range
         self.speed_gain = mc.speed_gain
+        self.envelope_margin = mc.envelope_margin
 
     def dist(self, vector: torch.Tensor, neighbors: torch.Tensor,
              mask: torch.Tensor) -> torch.distributions.Beta:
@@ -455,21 +468,29 @@ class Actor(nn.Module):
         ab = 1.0 + F.softplus(out + 0.5413)  # softplus(0.5413) = 1: alpha = beta = 2 at init
         return torch.distributions.Beta(ab[..., :2], ab[..., 2:])
 
-    def to_command(self, x: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
+    def to_command(self, x: torch.Tensor, vector: torch.Tensor,
+                   turn_envelope: torch.Tensor | None = None) -> torch.Tensor:
         """Unit-interval sample ``(..., 2)`` -> SI command (omega rad/s, a m/s^2), for the
-        aircraft whose observation is ``vector (..., OBS_DIM)`` (see ``speed_action``)."""
+        aircraft whose observation is ``vector (..., OBS_DIM)`` and turn envelope
+        ``turn_envelope (...)`` m/s (needed by ``speed_action="envelope"`` only)."""
         cmd = self.low + x * (self.high - self.low)
-        if not self.setpoint:
+        if self.speed_action == "acceleration":
             return cmd
-        target = self.v_lo + x[..., 1] * (self.v_hi - self.v_lo)
+        v_hi = self.v_hi
+        if self.speed_action == "envelope":
+            if turn_envelope is None:
+                raise ConfigError('speed_action="envelope" needs the turn envelope '
+                                  "(Observation.turn_envelope_mps)")
+            v_hi = torch.clamp(self.envelope_margin * turn_envelope, self.v_lo, self.v_hi)
+        target = self.v_lo + x[..., 1] * (v_hi - self.v_lo)
         speed = vector[..., 2] * V_REF_MPS
         accel = torch.clamp(self.speed_gain * (target - speed), self.low[1], self.high[1])
         return torch.stack([cmd[..., 0], accel], -1)
 
-    def deterministic(self, vector: torch.Tensor, neighbors: torch.Tensor,
-                      mask: torch.Tensor) -> torch.Tensor:
+    def deterministic(self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor,
+                      turn_envelope: torch.Tensor | None = None) -> torch.Tensor:
         """Mean of the Beta, mapped onto the actuator bounds (SI)."""
-        return self.to_command(self.dist(vector, neighbors, mask).mean, vector)
+        return self.to_command(self.dist(vector, neighbors, mask).mean, vector, turn_envelope)
 
 
 class Critic(nn.Module):
@@ -612,7 +633,7 @@ class MixedSim:
 
     @staticmethod
     def _cat(obs: list[Observation]) -> dict[str, np.ndarray]:
-        keys = ("vector", "neighbors", "neighbor_mask", "active")
+        keys = ("vector", "neighbors", "neighbor_mask", "active", "turn_envelope_mps")
         return {k: np.concatenate([getattr(o, k) for o in obs]) for k in keys}
 
     @property
@@ -667,7 +688,9 @@ def _scores(sim: BatchedCorridorSim, obs: Observation, actor: Actor, device: tor
     ``score = S + C - 10 I`` over its episodes."""
     for _ in range(steps):
         v, nb, m, act = obs_tensors(obs, device)
-        cmd = actor.deterministic(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1))
+        env_v = torch.as_tensor(obs.turn_envelope_mps, dtype=torch.float32,
+                                device=device).flatten()
+        cmd = actor.deterministic(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1), env_v)
         cmd = cmd.view(*act.shape, 2) * act.unsqueeze(-1)
         obs = sim.step(cmd.cpu().numpy().astype(np.float64)).obs
         if not sim.active.any() and sim.spawned.all():
@@ -843,7 +866,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 b_x[t] = x.view(E, N, 2)
                 b_logp[t] = d.log_prob(x).sum(-1).view(E, N)
                 b_val[t] = vnorm.denormalize(critic(v, nb, m, act, tf).cpu().numpy())
-                cmd = actor.to_command(x, v.flatten(0, 1)).view(E, N, 2) * act.unsqueeze(-1)
+                env_v = torch.as_tensor(pre["turn_envelope_mps"], dtype=torch.float32,
+                                        device=device).flatten()
+                cmd = actor.to_command(x, v.flatten(0, 1), env_v).view(E, N, 2)
+                cmd = cmd * act.unsqueeze(-1)
                 rew, done, ep_end, stats_list, sums = sim.step(
                     cmd.cpu().numpy().astype(np.float64))
                 pen = shaping(pre["vector"], pre["active"], cfg)

@@ -83,11 +83,13 @@ class MARLPolicy:
         shape = vec.shape[:-1]
         v = vec.reshape(-1, vec.shape[-1])
         n, m = nb.reshape(-1, *nb.shape[-2:]), mask.reshape(-1, mask.shape[-1])
+        env_v = torch.as_tensor(np.asarray(obs.turn_envelope_mps, dtype=np.float32),
+                                device=self.device).reshape(-1)
         if det:
-            cmd = self.actor.deterministic(v, n, m)
+            cmd = self.actor.deterministic(v, n, m, env_v)
         else:
             d = self.actor.dist(v, n, m)
-            cmd = self.actor.to_command(d.sample(), v)
+            cmd = self.actor.to_command(d.sample(), v, env_v)
         cmd = cmd.reshape(*shape, 2).cpu().numpy().astype(np.float64)
         cmd = np.clip(cmd, self.action_low, self.action_high)
         return np.where(np.asarray(obs.active)[..., None], cmd, 0.0)

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from layered_atm.corridor_frame import CorridorFrame
-from layered_atm.kernels import neighbor_kernel
+from layered_atm.kernels import neighbor_kernel, turn_envelope_kernel
 from layered_atm.units import KT_TO_MPS, M_TO_KM
 
 OBS_DIM = 20
@@ -64,6 +64,9 @@ class Observation:
     what a learned policy sees. The remaining fields are each aircraft's own state and
     current corridor (SI), used by the rule-based controller and the safety filter,
     which only ever combine an aircraft's own data with its observed neighbours.
+    ``turn_envelope_mps (E, N)`` is the aircraft's turn envelope (m/s): the fastest speed
+    from which the turn onto its next alignment gate can still be flown
+    (:func:`layered_atm.rewards.flyable_speed`), from its own state and corridor only.
     """
 
     vector: np.ndarray
@@ -80,6 +83,7 @@ class Observation:
     goal: np.ndarray
     goal_heading: np.ndarray
     last_leg: np.ndarray
+    turn_envelope_mps: np.ndarray
 
 
 def _to_ego(dx: np.ndarray, dy: np.ndarray, c: np.ndarray, s: np.ndarray) -> tuple:
@@ -101,10 +105,15 @@ def build_observation(
     frame: CorridorFrame,
     max_neighbors: int,
     sensing_radius_m: float,
+    omega_max_radps: float,
+    brake_mps2: float,
+    v_min_mps: float,
 ) -> Observation:
     """Assemble the observation from the simulator's arrays (SI, world frame);
     ``cos_sin`` holds the cosine and sine of the headings ``state[..., 2]``,
-    ``goal_heading (E, N, 2)`` the unit heading wanted at the goal."""
+    ``goal_heading (E, N, 2)`` the unit heading wanted at the goal; ``omega_max_radps``,
+    ``brake_mps2`` (``|a_min|``) and ``v_min_mps`` the dynamics bounds of the turn
+    envelope."""
     E, N = state.shape[:2]
     x, y, th, v = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
     c, s = cos_sin
@@ -150,4 +159,8 @@ def build_observation(
         goal=goal,
         goal_heading=goal_heading,
         last_leg=last_leg,
+        turn_envelope_mps=turn_envelope_kernel(
+            state, c, s, frame.phase, entry, axis, length, goal, goal_heading, frame.d_exit,
+            omega_max_radps, brake_mps2, v_min_mps,
+        ),
     )

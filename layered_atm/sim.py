@@ -236,6 +236,9 @@ class BatchedCorridorSim:
             frame,
             self.config.max_neighbors,
             self.config.sensing_radius_km * 1000.0,
+            self.config.dynamics.omega_max_radps,
+            -self.config.dynamics.a_min_mps2,
+            self.config.dynamics.v_min_mps,
         )
 
     def _spawn(self) -> np.ndarray:

@@ -141,6 +141,40 @@ def test_speed_setpoint_action_flies_a_target_speed_with_a_proportional_throttle
     assert not np.allclose(_policy().act(obs), pol.act(obs))
 
 
+def test_envelope_action_caps_the_target_speed_at_the_turn_envelope(tmp_path):
+    from layered_atm.observations import V_REF_MPS
+
+    pol = _policy(speed_action="envelope")
+    assert pol.model_config.envelope_margin == 1.0
+    dyn = DynamicsConfig.from_profile("paper")
+    lo, hi = dyn.v_min_mps, dyn.v_max_mps
+    vector = torch.zeros((4, pol.model_config.obs_dim))
+    vector[:, 2] = 50.0 / V_REF_MPS  # 50 m/s, above v_min
+    # envelopes: below v_min (clipped up to it), 55 m/s, 55 m/s, above v_max (clipped)
+    envelope = torch.tensor([10.0, 55.0, 55.0, 1e10])
+    x = torch.tensor([[0.5, 1.0], [0.5, 1.0], [0.5, 0.0], [0.5, 1.0]])
+    a = pol.actor.to_command(x, vector, envelope)[:, 1].numpy()
+    np.testing.assert_allclose(a, [dyn.a_min_mps2, dyn.a_max_mps2, dyn.a_min_mps2,
+                                   dyn.a_max_mps2], atol=1e-5)
+    x = torch.tensor([[0.5, 0.5]] * 4)
+    a = pol.actor.to_command(x, vector, envelope)[:, 1].numpy()
+    np.testing.assert_allclose(a, np.clip(0.5 * (np.array([lo, 55.0, 55.0, hi]) + lo) - 50.0,
+                                          dyn.a_min_mps2, dyn.a_max_mps2), atol=1e-5)
+    with pytest.raises(ConfigError, match="turn envelope"):
+        pol.actor.to_command(x, vector)
+    # executed on a real observation the target never exceeds the envelope
+    obs = _obs("combined", n=12, steps=60)
+    cmd = pol.act(obs)
+    v = obs.state[..., 3]
+    cap = np.clip(obs.turn_envelope_mps, lo, hi)
+    assert (cmd[..., 1][obs.active] <= np.clip(cap - v, dyn.a_min_mps2, None)[obs.active]
+            + 1e-4).all()
+    pol.save(tmp_path / "env.pt")
+    loaded = load_policy(tmp_path / "env.pt")
+    assert loaded.model_config.speed_action == "envelope"
+    np.testing.assert_array_equal(loaded.act(obs), pol.act(obs))
+
+
 def test_unknown_speed_action_is_refused():
     with pytest.raises(ConfigError, match=r"speed_action='throttle' is not allowed; choose one of"):
         TrainConfig(speed_action="throttle").validate()

@@ -6,6 +6,7 @@ import pytest
 from layered_atm.config import EnvConfig
 from layered_atm.network import load_network, network_from_dict
 from layered_atm.observations import OBS_DIM
+from layered_atm.rewards import flyable_speed
 from layered_atm.sim import BatchedCorridorSim
 
 
@@ -44,11 +45,35 @@ def test_observation_invariant_to_world_rotation_and_translation(name, angle, sh
         np.testing.assert_allclose(oa.vector, ob.vector, atol=2e-4)
         np.testing.assert_allclose(oa.neighbors, ob.neighbors, atol=2e-4)
         np.testing.assert_array_equal(oa.neighbor_mask, ob.neighbor_mask)
+        # the envelope, up to v_max (a straight path's is unbounded, ~1e10 m/s by round-off)
+        v_max = a.config.dynamics.v_max_mps
+        np.testing.assert_allclose(np.minimum(oa.turn_envelope_mps, v_max)[oa.active],
+                                   np.minimum(ob.turn_envelope_mps, v_max)[ob.active], rtol=1e-6)
         act = np.stack([rng.uniform(-0.075, 0.075, (1, 12)), rng.uniform(-1, 2, (1, 12))], -1)
         ra, rb = a.step(act), b.step(act)
         np.testing.assert_allclose(ra.reward, rb.reward, atol=1e-6)
         oa, ob = ra.obs, rb.obs
     assert oa.active.sum() > 3
+
+
+def test_turn_envelope_is_the_flyable_speed_of_each_aircraft():
+    # what the observation reports is the turn envelope of the aircraft's own state and
+    # corridor (the reward's definition), in every phase, on a network with junctions
+    sim = BatchedCorridorSim(load_network("combined"), 16, 2, seed=4, autoreset=False)
+    obs = sim.reset(4)
+    dyn = sim.config.dynamics
+    rng = np.random.default_rng(1)
+    phases = set()
+    for _ in range(150):
+        act = np.stack([rng.uniform(-0.02, 0.02, (2, 16)), rng.uniform(0, 2, (2, 16))], -1)
+        obs = sim.step(act).obs
+        frame, (entry, axis, length, _, goal, _, goal_heading) = sim._frame()
+        ref = flyable_speed(sim.state, sim._cos_sin, entry, axis, length, goal, goal_heading,
+                            frame, dyn.omega_max_radps, -dyn.a_min_mps2, dyn.v_min_mps)
+        np.testing.assert_array_equal(obs.turn_envelope_mps[obs.active], ref[obs.active])
+        phases |= set(frame.phase[obs.active].tolist())
+    assert phases == {1, 2, 3}
+    assert (obs.turn_envelope_mps >= dyn.v_min_mps).all()
 
 
 def test_observation_layout_and_missing_neighbours():
