@@ -163,6 +163,19 @@ class TrainConfig:
     ent_coef: float = 0.003
     max_grad_norm: float = 0.5
     target_kl: float | None = None
+    # --- warm start by behaviour cloning of the rule-based controller (0 = off): before
+    # PPO, `bc_steps` steps of all `num_envs` training episodes flown by the rule-based
+    # controller with Gaussian noise of `bc_noise` x half the actuator range on the
+    # executed command (labels are the noise-free commands, so the recoveries are in the
+    # data), then `bc_epochs` epochs of maximum likelihood of the labels under the
+    # actor's Beta. The first `critic_warmup_updates` PPO updates train the critic only.
+    bc_steps: int = 0
+    bc_noise: float = 0.3
+    bc_epochs: int = 10
+    bc_minibatch: int = 512
+    bc_lr: float = 1e-3
+    bc_nll: float = 0.0
+    critic_warmup_updates: int = 0
     # --- validation, checkpoints, logs
     eval_every: int = 10
     eval_episodes: int = 64
@@ -211,6 +224,17 @@ class TrainConfig:
         require_choice("speed_action", self.speed_action, SPEED_ACTIONS)
         if not self.envelope_margin > 0:
             raise ConfigError(f"envelope_margin={self.envelope_margin!r} must be > 0")
+        for name in ("bc_steps", "critic_warmup_updates"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ConfigError(f"{name}={v!r} must be an integer >= 0")
+        for name in ("bc_epochs", "bc_minibatch"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"{name}={v!r} must be an integer >= 1")
+        if not (self.bc_noise >= 0 and self.bc_lr > 0):
+            raise ConfigError(f"bc_noise={self.bc_noise!r} must be >= 0 and "
+                              f"bc_lr={self.bc_lr!r} > 0")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device={self.device!r}; choose one of ['auto', 'cpu', 'cuda']")
         if (self.num_envs * self.rollout_steps) % self.num_minibatches:
@@ -487,6 +511,23 @@ class Actor(nn.Module):
         accel = torch.clamp(self.speed_gain * (target - speed), self.low[1], self.high[1])
         return torch.stack([cmd[..., 0], accel], -1)
 
+    def to_unit(self, cmd: torch.Tensor, vector: torch.Tensor,
+                turn_envelope: torch.Tensor | None = None) -> torch.Tensor:
+        """Inverse of :meth:`to_command`: the unit-interval action ``(..., 2)`` that
+        :meth:`to_command` maps onto the SI command ``cmd (..., 2)`` (clipped to [0, 1];
+        exact wherever the command is reachable)."""
+        x = (cmd - self.low) / (self.high - self.low)
+        if self.speed_action != "acceleration":
+            v_hi = self.v_hi
+            if self.speed_action == "envelope":
+                if turn_envelope is None:
+                    raise ConfigError('speed_action="envelope" needs the turn envelope '
+                                      "(Observation.turn_envelope_mps)")
+                v_hi = torch.clamp(self.envelope_margin * turn_envelope, self.v_lo, self.v_hi)
+            target = vector[..., 2] * V_REF_MPS + cmd[..., 1] / self.speed_gain
+            x = torch.stack([x[..., 0], (target - self.v_lo) / (v_hi - self.v_lo)], -1)
+        return x.clamp(0.0, 1.0)
+
     def deterministic(self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor,
                       turn_envelope: torch.Tensor | None = None) -> torch.Tensor:
         """Mean of the Beta, mapped onto the actuator bounds (SI)."""
@@ -628,8 +669,9 @@ class MixedSim:
             self.sims.append(BatchedCorridorSim(net, cfg.num_agents, cfg.num_envs - nd,
                                                 config=cfg.env_config(plain=True),
                                                 seed=cfg.seed + 7919, **kw))
-        self.obs = self._cat([s.reset(s_seed) for s, s_seed in
-                              zip(self.sims, (cfg.seed, cfg.seed + 7919))])
+        self.observations = [s.reset(s_seed) for s, s_seed in
+                             zip(self.sims, (cfg.seed, cfg.seed + 7919))]
+        self.obs = self._cat(self.observations)
 
     @staticmethod
     def _cat(obs: list[Observation]) -> dict[str, np.ndarray]:
@@ -663,7 +705,8 @@ class MixedSim:
                 stats.append(res.info["episode_stats"])
             for k, v in res.reward_terms.items():
                 term_sums[k] += w[k] * float(v.sum())
-        self.obs = self._cat([r.obs for r in out])
+        self.observations = [r.obs for r in out]
+        self.obs = self._cat(self.observations)
         return (np.concatenate([r.reward for r in out]), np.concatenate([r.done for r in out]),
                 np.concatenate([r.episode_end for r in out]), stats, term_sums)
 
@@ -738,6 +781,66 @@ def validate_transfer(actor: Actor, cfg: TrainConfig, device: torch.device) -> d
         rows.append(_scores(sim, sim.reset(cfg.transfer_seed), actor, device,
                             env_cfg.num_steps))
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+
+
+# ============================================================================ warm start
+BC_SEED_OFFSET = 104_729  # the cloning episodes are not the PPO episodes
+BC_MSE_SCALE = 0.01  # squared error of the Beta mean, in units of 0.1 of the unit range
+
+
+def behaviour_clone(actor: Actor, cfg: TrainConfig, device: torch.device) -> dict[str, Any]:
+    """Warm-start ``actor`` by cloning the rule-based controller (``bc_*`` fields of
+    :class:`TrainConfig`); returns the loss per epoch and the validation afterwards.
+
+    Data: the training distribution (:class:`MixedSim`, own seeds) flown by
+    :class:`~controllers.rule_based.RuleBasedController` plus noise, labelled with the
+    controller's noise-free command mapped into the actor's unit action space
+    (:meth:`Actor.to_unit`). Loss: ``-log Beta(x_label)`` with labels kept inside
+    [0.01, 0.99], Adam on the actor only.
+    """
+    from controllers.rule_based import RuleBasedController
+
+    rule = RuleBasedController(cfg.dynamics())
+    sim = MixedSim(dataclasses.replace(cfg, seed=cfg.seed + BC_SEED_OFFSET))
+    rng = np.random.default_rng(cfg.seed + BC_SEED_OFFSET)
+    low, high = np.asarray(actor.mc.action_low), np.asarray(actor.mc.action_high)
+    data: dict[str, list[torch.Tensor]] = {"vec": [], "nb": [], "mask": [], "x": []}
+    for _ in range(cfg.bc_steps):
+        cmd = np.concatenate([rule.act(o) for o in sim.observations])
+        v, nb, m, act = obs_tensors(sim.obs, device)
+        env_v = torch.as_tensor(sim.obs["turn_envelope_mps"], dtype=torch.float32, device=device)
+        label = actor.to_unit(torch.as_tensor(cmd, dtype=torch.float32, device=device), v, env_v)
+        for k, t in (("vec", v), ("nb", nb), ("mask", m), ("x", label)):
+            data[k].append(t[act])
+        noisy = cmd + rng.normal(0.0, cfg.bc_noise, cmd.shape) * 0.5 * (high - low)
+        sim.step(np.clip(noisy, low, high) * sim.obs["active"][..., None])
+    vec, nb, mask, x = (torch.cat(data[k]) for k in ("vec", "nb", "mask", "x"))
+    x = x.clamp(0.01, 0.99)
+    optim = torch.optim.Adam(actor.parameters(), lr=cfg.bc_lr)
+    gen = torch.Generator(device="cpu").manual_seed(cfg.seed + BC_SEED_OFFSET)
+    losses = []
+    actor.train()
+    for _epoch in range(cfg.bc_epochs):
+        perm = torch.randperm(len(x), generator=gen).to(device)
+        total = 0.0
+        for i in range(0, len(x), cfg.bc_minibatch):
+            idx = perm[i:i + cfg.bc_minibatch]
+            d = actor.dist(vec[idx], nb[idx], mask[idx])
+            loss = ((d.mean - x[idx]) ** 2).sum(-1).mean() / BC_MSE_SCALE
+            if cfg.bc_nll:
+                loss = loss - cfg.bc_nll * d.log_prob(x[idx]).sum(-1).mean()
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm)
+            optim.step()
+            total += loss.item() * len(idx)
+        losses.append(total / len(x))
+    actor.eval()
+    out: dict[str, Any] = {"samples": len(x), "loss_per_epoch": losses,
+                           "validation_dense": validate_policy(actor, cfg, device)}
+    if cfg.select_by == "transfer":
+        out["validation_transfer"] = validate_transfer(actor, cfg, device)
+    return out
 
 
 # ============================================================================ training
@@ -815,6 +918,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
         _set_rng_state(st["rng"])
         _truncate_csv(out / "progress.csv", start_update)
     else:
+        if cfg.bc_steps:
+            bc = behaviour_clone(actor, cfg, device)
+            (out / "behaviour_cloning.json").write_text(_json(bc))
         sim = MixedSim(cfg)
         with open(out / "progress.csv", "w", newline="") as f:
             csv.DictWriter(f, LOG_FIELDS).writeheader()
@@ -935,6 +1041,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 value = critic(vv, nn_, mm, a_mask, f_time[idx]).reshape(-1)[sel]
                 v_loss = 0.5 * ((value - f_ret[idx].reshape(-1)[sel]) ** 2).mean()
                 loss = pg - cfg.ent_coef * ent.mean() + cfg.vf_coef * v_loss
+                if update < cfg.critic_warmup_updates:  # the actor waits for the critic
+                    loss = cfg.vf_coef * v_loss
                 optim.zero_grad(set_to_none=True)
                 loss.backward()
                 nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)

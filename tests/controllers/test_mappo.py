@@ -144,3 +144,82 @@ def test_training_with_the_speed_setpoint_action_keeps_it_in_the_checkpoint(tmp_
     obs = sim.reset(0)
     mem = MARLPolicy(res.actor, res.model_config, res.train_config)
     np.testing.assert_array_equal(loaded.act(obs), mem.act(obs))
+
+
+@pytest.mark.parametrize("speed_action", ["acceleration", "setpoint", "envelope"])
+def test_to_unit_inverts_to_command(speed_action):
+    from controllers.mappo import Actor, ModelConfig
+
+    actor = Actor(ModelConfig.from_train_config(tiny_config(speed_action=speed_action)))
+    gen = torch.Generator().manual_seed(0)
+    x = torch.rand((64, 2), generator=gen) * 0.9 + 0.05
+    vector = torch.zeros((64, 20))
+    vector[:, 2] = torch.rand(64, generator=gen) * 0.5 + 0.3  # speed / V_REF
+    envelope = torch.rand(64, generator=gen) * 60.0 + 40.0  # m/s
+    cmd = actor.to_command(x, vector, envelope)
+    back = actor.to_command(actor.to_unit(cmd, vector, envelope), vector, envelope)
+    torch.testing.assert_close(back, cmd, atol=1e-5, rtol=0)
+    if speed_action == "acceleration":  # a one-to-one map: the unit action itself returns
+        torch.testing.assert_close(actor.to_unit(cmd, vector, envelope), x)
+
+
+def test_behaviour_cloning_fits_the_rule_based_controller():
+    import dataclasses
+
+    from controllers.mappo import Actor, MixedSim, ModelConfig, behaviour_clone, obs_tensors
+    from controllers.rule_based import RuleBasedController
+
+    cfg = tiny_config(speed_action="setpoint", bc_steps=40, bc_epochs=30, bc_minibatch=256,
+                      bc_lr=3e-3)
+    torch.manual_seed(0)
+    actor = Actor(ModelConfig.from_train_config(cfg))
+    # held-out states (another seed) flown by the rule-based controller
+    sim = MixedSim(dataclasses.replace(cfg, seed=99))
+    rule = RuleBasedController(cfg.dynamics())
+    for _ in range(15):
+        sim.step(np.concatenate([rule.act(o) for o in sim.observations]))
+    label = np.concatenate([rule.act(o) for o in sim.observations])
+    v, nb, m, act = obs_tensors(sim.obs, torch.device("cpu"))
+    env_v = torch.as_tensor(sim.obs["turn_envelope_mps"], dtype=torch.float32)
+
+    def error() -> np.ndarray:  # mean |command - rule's command| per actuator
+        with torch.no_grad():
+            cmd = actor.deterministic(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1),
+                                      env_v.flatten()).view(*act.shape, 2).numpy()
+        return np.abs(cmd - label)[act.numpy()].mean(0)
+
+    before = error()
+    info = behaviour_clone(actor, cfg, torch.device("cpu"))
+    assert info["samples"] > 500 and info["loss_per_epoch"][-1] < 0.5 * info["loss_per_epoch"][0]
+    after = error()
+    # at this size the larger error (the throttle) is what the fit removes first
+    assert after[1] < 0.75 * before[1] and after[0] < 1.05 * before[0]
+    assert set(info) >= {"validation_dense", "loss_per_epoch"}
+
+
+def test_critic_warmup_leaves_the_actor_alone(tmp_path):
+    from controllers.mappo import Actor, ModelConfig
+
+    cfg = tiny_config(critic_warmup_updates=2, total_steps=16 * 8 * 2)
+    res = train(cfg, tmp_path)
+    torch.manual_seed(cfg.seed)
+    init = Actor(ModelConfig.from_train_config(cfg))
+    for a, b in zip(res.actor.state_dict().values(), init.state_dict().values()):
+        assert torch.equal(a, b)
+    assert np.isfinite(res.losses[-1]["v_loss"])
+    moved = train(tiny_config(total_steps=16 * 8 * 2), tmp_path / "no_warmup").actor
+    assert not all(torch.equal(a, b) for a, b in zip(moved.state_dict().values(),
+                                                      init.state_dict().values()))
+
+
+def test_behaviour_cloning_warm_start_is_recorded_and_deterministic(tmp_path):
+    import json
+
+    cfg = tiny_config(bc_steps=10, bc_epochs=2, bc_minibatch=256, total_steps=16 * 8 * 2)
+    a = train(cfg, tmp_path / "a")
+    b = train(cfg, tmp_path / "b")
+    rec = json.loads((tmp_path / "a" / "behaviour_cloning.json").read_text())
+    assert rec["samples"] > 0 and len(rec["loss_per_epoch"]) == 2
+    assert rec == json.loads((tmp_path / "b" / "behaviour_cloning.json").read_text())
+    for x, y in zip(a.actor.state_dict().values(), b.actor.state_dict().values()):
+        assert torch.equal(x, y)
