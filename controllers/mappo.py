@@ -47,6 +47,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from controllers.rule_based import RuleBasedController
 from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
 from layered_atm.junction_chains import junction_chains
 from layered_atm.network import load_network
@@ -169,6 +170,9 @@ class TrainConfig:
     # executed command (labels are the noise-free commands, so the recoveries are in the
     # data), then `bc_epochs` epochs of maximum likelihood of the labels under the
     # actor's Beta. The first `critic_warmup_updates` PPO updates train the critic only.
+    # `bc_coef` > 0 keeps imitation in the PPO loss (demonstration-augmented policy
+    # gradient): plus bc_coef x the squared error of the Beta mean to the rule-based
+    # controller's command on the rollout's own states (units of BC_MSE_SCALE).
     bc_steps: int = 0
     bc_noise: float = 0.3
     bc_epochs: int = 10
@@ -176,6 +180,7 @@ class TrainConfig:
     bc_lr: float = 1e-3
     bc_nll: float = 0.0
     critic_warmup_updates: int = 0
+    bc_coef: float = 0.0
     # --- validation, checkpoints, logs
     eval_every: int = 10
     eval_episodes: int = 64
@@ -232,9 +237,9 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name}={v!r} must be an integer >= 1")
-        if not (self.bc_noise >= 0 and self.bc_lr > 0):
-            raise ConfigError(f"bc_noise={self.bc_noise!r} must be >= 0 and "
-                              f"bc_lr={self.bc_lr!r} > 0")
+        if not (self.bc_noise >= 0 and self.bc_lr > 0 and self.bc_coef >= 0):
+            raise ConfigError(f"bc_noise={self.bc_noise!r} and bc_coef={self.bc_coef!r} must be "
+                              f">= 0, bc_lr={self.bc_lr!r} > 0")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device={self.device!r}; choose one of ['auto', 'cpu', 'cuda']")
         if (self.num_envs * self.rollout_steps) % self.num_minibatches:
@@ -798,8 +803,6 @@ def behaviour_clone(actor: Actor, cfg: TrainConfig, device: torch.device) -> dic
     (:meth:`Actor.to_unit`). Loss: ``-log Beta(x_label)`` with labels kept inside
     [0.01, 0.99], Adam on the actor only.
     """
-    from controllers.rule_based import RuleBasedController
-
     rule = RuleBasedController(cfg.dynamics())
     sim = MixedSim(dataclasses.replace(cfg, seed=cfg.seed + BC_SEED_OFFSET))
     rng = np.random.default_rng(cfg.seed + BC_SEED_OFFSET)
@@ -942,12 +945,14 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     b_mask = torch.zeros((T, E, N, K), dtype=torch.bool, device=device)
     b_act = torch.zeros((T, E, N), dtype=torch.bool, device=device)
     b_x = torch.zeros((T, E, N, 2), device=device)
+    b_label = torch.zeros((T, E, N, 2), device=device) if cfg.bc_coef else None
     b_logp = torch.zeros((T, E, N), device=device)
     b_time = torch.zeros((T, E), device=device)
     b_val = np.zeros((T, E, N), dtype=np.float32)
     b_rew = np.zeros((T, E, N), dtype=np.float32)
     b_term = np.zeros((T, E, N), dtype=np.float32)  # 1 when the agent's trajectory ends at t
 
+    rule = RuleBasedController(cfg.dynamics()) if cfg.bc_coef else None
     t_start = time.time()
     row: dict[str, Any] = {}
     for update in range(start_update, stop):
@@ -976,6 +981,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                                         device=device).flatten()
                 cmd = actor.to_command(x, v.flatten(0, 1), env_v).view(E, N, 2)
                 cmd = cmd * act.unsqueeze(-1)
+                if b_label is not None:  # the rule-based controller's command, as a label
+                    rule_cmd = np.concatenate([rule.act(o) for o in sim.observations])
+                    b_label[t] = actor.to_unit(torch.as_tensor(rule_cmd, dtype=torch.float32,
+                                                               device=device), v,
+                                               env_v.view(E, N))
                 rew, done, ep_end, stats_list, sums = sim.step(
                     cmd.cpu().numpy().astype(np.float64))
                 pen = shaping(pre["vector"], pre["active"], cfg)
@@ -1014,6 +1024,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
         f_vec, f_nb, f_mask, f_act = (b_vec.flatten(0, 1), b_nb.flatten(0, 1), b_mask.flatten(0, 1),
                                       b_act.flatten(0, 1))
         f_time = b_time.flatten(0, 1)
+        f_label = b_label.flatten(0, 1) if b_label is not None else None
         f_x, f_logp, f_adv, f_ret = (b_x.flatten(0, 1), b_logp.flatten(0, 1), t_adv.flatten(0, 1),
                                      t_ret_n.flatten(0, 1))
         mb = G // cfg.num_minibatches
@@ -1041,6 +1052,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 value = critic(vv, nn_, mm, a_mask, f_time[idx]).reshape(-1)[sel]
                 v_loss = 0.5 * ((value - f_ret[idx].reshape(-1)[sel]) ** 2).mean()
                 loss = pg - cfg.ent_coef * ent.mean() + cfg.vf_coef * v_loss
+                if f_label is not None:
+                    imitation = ((d.mean - f_label[idx].flatten(0, 1)[sel]) ** 2).sum(-1).mean()
+                    loss = loss + cfg.bc_coef * imitation / BC_MSE_SCALE
                 if update < cfg.critic_warmup_updates:  # the actor waits for the critic
                     loss = cfg.vf_coef * v_loss
                 optim.zero_grad(set_to_none=True)

@@ -223,3 +223,18 @@ def test_behaviour_cloning_warm_start_is_recorded_and_deterministic(tmp_path):
     assert rec == json.loads((tmp_path / "b" / "behaviour_cloning.json").read_text())
     for x, y in zip(a.actor.state_dict().values(), b.actor.state_dict().values()):
         assert torch.equal(x, y)
+
+
+def test_imitation_term_pulls_ppo_toward_the_rule_based_controller(tmp_path):
+    # the same run with and without the imitation term: both train, and the term changes
+    # the update (it is in the loss), deterministically
+    base = dict(speed_action="setpoint", total_steps=16 * 8 * 2)
+    plain = train(tiny_config(**base), tmp_path / "plain").actor
+    a = train(tiny_config(bc_coef=1.0, **base), tmp_path / "a").actor
+    b = train(tiny_config(bc_coef=1.0, **base), tmp_path / "b").actor
+    pairs = list(zip(a.state_dict().values(), plain.state_dict().values()))
+    assert not all(torch.equal(x, y) for x, y in pairs)
+    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(),
+                                                  b.state_dict().values()))
+    with pytest.raises(ConfigError, match="bc_coef"):
+        tiny_config(bc_coef=-1.0).validate()
