@@ -497,6 +497,16 @@ class Actor(nn.Module):
         ab = 1.0 + F.softplus(out + 0.5413)  # softplus(0.5413) = 1: alpha = beta = 2 at init
         return torch.distributions.Beta(ab[..., :2], ab[..., 2:])
 
+    def _top_speed(self, turn_envelope: torch.Tensor | None) -> torch.Tensor | float:
+        """Top of the target-speed range (m/s): v_max, or for ``"envelope"`` the clipped
+        turn envelope ``turn_envelope (...)``."""
+        if self.speed_action != "envelope":
+            return self.v_hi
+        if turn_envelope is None:
+            raise ConfigError('speed_action="envelope" needs the turn envelope '
+                              "(Observation.turn_envelope_mps)")
+        return torch.clamp(self.envelope_margin * turn_envelope, self.v_lo, self.v_hi)
+
     def to_command(self, x: torch.Tensor, vector: torch.Tensor,
                    turn_envelope: torch.Tensor | None = None) -> torch.Tensor:
         """Unit-interval sample ``(..., 2)`` -> SI command (omega rad/s, a m/s^2), for the
@@ -505,13 +515,7 @@ class Actor(nn.Module):
         cmd = self.low + x * (self.high - self.low)
         if self.speed_action == "acceleration":
             return cmd
-        v_hi = self.v_hi
-        if self.speed_action == "envelope":
-            if turn_envelope is None:
-                raise ConfigError('speed_action="envelope" needs the turn envelope '
-                                  "(Observation.turn_envelope_mps)")
-            v_hi = torch.clamp(self.envelope_margin * turn_envelope, self.v_lo, self.v_hi)
-        target = self.v_lo + x[..., 1] * (v_hi - self.v_lo)
+        target = self.v_lo + x[..., 1] * (self._top_speed(turn_envelope) - self.v_lo)
         speed = vector[..., 2] * V_REF_MPS
         accel = torch.clamp(self.speed_gain * (target - speed), self.low[1], self.high[1])
         return torch.stack([cmd[..., 0], accel], -1)
@@ -523,14 +527,9 @@ class Actor(nn.Module):
         exact wherever the command is reachable)."""
         x = (cmd - self.low) / (self.high - self.low)
         if self.speed_action != "acceleration":
-            v_hi = self.v_hi
-            if self.speed_action == "envelope":
-                if turn_envelope is None:
-                    raise ConfigError('speed_action="envelope" needs the turn envelope '
-                                      "(Observation.turn_envelope_mps)")
-                v_hi = torch.clamp(self.envelope_margin * turn_envelope, self.v_lo, self.v_hi)
             target = vector[..., 2] * V_REF_MPS + cmd[..., 1] / self.speed_gain
-            x = torch.stack([x[..., 0], (target - self.v_lo) / (v_hi - self.v_lo)], -1)
+            top = self._top_speed(turn_envelope)
+            x = torch.stack([x[..., 0], (target - self.v_lo) / (top - self.v_lo)], -1)
         return x.clamp(0.0, 1.0)
 
     def deterministic(self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor,
