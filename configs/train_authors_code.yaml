@@ -64,6 +64,11 @@ clip_coef: 0.2
 vf_coef: 0.5
 ent_coef: 0.003
 max_grad_norm: 0.5
+# warm start: behaviour cloning of the rule-based controller before PPO
+bc_steps: 300                # steps of the 256 training episodes flown by the rule (+ noise)
+bc_epochs: 20
+bc_nll: 0.05                 # + 0.05 x Beta log-likelihood (sets the initial exploration)
+critic_warmup_updates: 10    # the first 10 PPO updates train the critic only
 # validation / checkpoints / logs
 eval_every: 15
 eval_episodes: 64
