@@ -168,8 +168,9 @@ class TrainConfig:
     # PPO, `bc_steps` steps of all `num_envs` training episodes flown by the rule-based
     # controller with Gaussian noise of `bc_noise` x half the actuator range on the
     # executed command (labels are the noise-free commands, so the recoveries are in the
-    # data), then `bc_epochs` epochs of maximum likelihood of the labels under the
-    # actor's Beta. The first `critic_warmup_updates` PPO updates train the critic only.
+    # data), then `bc_epochs` epochs fitting the actor's Beta to the labels: squared
+    # error of its mean plus `bc_nll` x its negative log-likelihood. The first
+    # `critic_warmup_updates` PPO updates train the critic only.
     # `bc_coef` > 0 keeps imitation in the PPO loss (demonstration-augmented policy
     # gradient): plus bc_coef x the squared error of the Beta mean to the rule-based
     # controller's command on the rollout's own states (units of BC_MSE_SCALE).
@@ -207,7 +208,8 @@ class TrainConfig:
                               "corridor)")
         for name in ("total_steps", "num_agents", "num_envs", "rollout_steps", "update_epochs",
                      "num_minibatches", "hidden", "embed", "attn_heads", "eval_every",
-                     "eval_episodes", "checkpoint_every", "torch_threads", "sim_threads"):
+                     "eval_episodes", "checkpoint_every", "torch_threads", "sim_threads",
+                     "transfer_chains", "transfer_agents", "bc_epochs", "bc_minibatch"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name}={v!r} must be an integer >= 1")
@@ -220,10 +222,6 @@ class TrainConfig:
             raise ConfigError(f"activation={self.activation!r}; choose one of "
                               f"{sorted(ACTIVATIONS)}")
         require_choice("select_by", self.select_by, ("dense", "transfer"))
-        for name in ("transfer_chains", "transfer_agents"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ConfigError(f"{name}={v!r} must be an integer >= 1")
         if not self.transfer_episode_s > 0:
             raise ConfigError(f"transfer_episode_s={self.transfer_episode_s!r} must be > 0")
         require_choice("speed_action", self.speed_action, SPEED_ACTIONS)
@@ -233,13 +231,11 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ConfigError(f"{name}={v!r} must be an integer >= 0")
-        for name in ("bc_epochs", "bc_minibatch"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ConfigError(f"{name}={v!r} must be an integer >= 1")
-        if not (self.bc_noise >= 0 and self.bc_lr > 0 and self.bc_coef >= 0):
-            raise ConfigError(f"bc_noise={self.bc_noise!r} and bc_coef={self.bc_coef!r} must be "
-                              f">= 0, bc_lr={self.bc_lr!r} > 0")
+        for name in ("bc_noise", "bc_nll", "bc_coef"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be >= 0")
+        if not self.bc_lr > 0:
+            raise ConfigError(f"bc_lr={self.bc_lr!r} must be > 0")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device={self.device!r}; choose one of ['auto', 'cpu', 'cuda']")
         if (self.num_envs * self.rollout_steps) % self.num_minibatches:
@@ -528,8 +524,10 @@ class Actor(nn.Module):
         x = (cmd - self.low) / (self.high - self.low)
         if self.speed_action != "acceleration":
             target = vector[..., 2] * V_REF_MPS + cmd[..., 1] / self.speed_gain
-            top = self._top_speed(turn_envelope)
-            x = torch.stack([x[..., 0], (target - self.v_lo) / (top - self.v_lo)], -1)
+            # an envelope at v_min leaves one reachable target: any x maps onto it
+            span = torch.clamp(torch.as_tensor(self._top_speed(turn_envelope) - self.v_lo),
+                               min=1e-6)
+            x = torch.stack([x[..., 0], (target - self.v_lo) / span], -1)
         return x.clamp(0.0, 1.0)
 
     def deterministic(self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor,
@@ -799,8 +797,9 @@ def behaviour_clone(actor: Actor, cfg: TrainConfig, device: torch.device) -> dic
     Data: the training distribution (:class:`MixedSim`, own seeds) flown by
     :class:`~controllers.rule_based.RuleBasedController` plus noise, labelled with the
     controller's noise-free command mapped into the actor's unit action space
-    (:meth:`Actor.to_unit`). Loss: ``-log Beta(x_label)`` with labels kept inside
-    [0.01, 0.99], Adam on the actor only.
+    (:meth:`Actor.to_unit`), kept inside [0.01, 0.99]. Loss: squared error of the Beta
+    mean (per ``BC_MSE_SCALE``) plus ``bc_nll`` x ``-log Beta(x_label)``; Adam on the
+    actor only.
     """
     rule = RuleBasedController(cfg.dynamics())
     sim = MixedSim(dataclasses.replace(cfg, seed=cfg.seed + BC_SEED_OFFSET))

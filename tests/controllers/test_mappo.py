@@ -156,8 +156,11 @@ def test_to_unit_inverts_to_command(speed_action):
     vector = torch.zeros((64, 20))
     vector[:, 2] = torch.rand(64, generator=gen) * 0.5 + 0.3  # speed / V_REF
     envelope = torch.rand(64, generator=gen) * 60.0 + 40.0  # m/s
+    envelope[:8] = 10.0  # below v_min: the target range shrinks to v_min itself
     cmd = actor.to_command(x, vector, envelope)
-    back = actor.to_command(actor.to_unit(cmd, vector, envelope), vector, envelope)
+    unit = actor.to_unit(cmd, vector, envelope)
+    assert torch.isfinite(unit).all()
+    back = actor.to_command(unit, vector, envelope)
     torch.testing.assert_close(back, cmd, atol=1e-5, rtol=0)
     if speed_action == "acceleration":  # a one-to-one map: the unit action itself returns
         torch.testing.assert_close(actor.to_unit(cmd, vector, envelope), x)
@@ -238,3 +241,7 @@ def test_imitation_term_pulls_ppo_toward_the_rule_based_controller(tmp_path):
                                                   b.state_dict().values()))
     with pytest.raises(ConfigError, match="bc_coef"):
         tiny_config(bc_coef=-1.0).validate()
+    for field, bad in (("bc_nll", -0.1), ("bc_noise", -1.0), ("bc_lr", 0.0), ("bc_epochs", 0),
+                       ("critic_warmup_updates", -1)):
+        with pytest.raises(ConfigError, match=field):
+            tiny_config(**{field: bad}).validate()
