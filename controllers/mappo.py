@@ -171,6 +171,10 @@ class TrainConfig:
     # data), then `bc_epochs` epochs fitting the actor's Beta to the labels: squared
     # error of its mean plus `bc_nll` x its negative log-likelihood. The first
     # `critic_warmup_updates` PPO updates train the critic only.
+    # `bc_dagger_rounds` > 0 adds DAgger rounds after that fit: `bc_steps` more steps of
+    # fresh training episodes flown by the cloned actor itself (sampled from its Beta,
+    # as PPO will), labelled by the rule-based controller, added to the data, and
+    # `bc_dagger_epochs` epochs refitting on all of it.
     # `bc_coef` > 0 keeps imitation in the PPO loss (demonstration-augmented policy
     # gradient): plus bc_coef x the squared error of the Beta mean to the rule-based
     # controller's command on the rollout's own states (units of BC_MSE_SCALE).
@@ -181,6 +185,8 @@ class TrainConfig:
     bc_lr: float = 1e-3
     bc_nll: float = 0.0
     critic_warmup_updates: int = 0
+    bc_dagger_rounds: int = 0
+    bc_dagger_epochs: int = 10
     bc_coef: float = 0.0
     # --- validation, checkpoints, logs
     eval_every: int = 10
@@ -209,7 +215,8 @@ class TrainConfig:
         for name in ("total_steps", "num_agents", "num_envs", "rollout_steps", "update_epochs",
                      "num_minibatches", "hidden", "embed", "attn_heads", "eval_every",
                      "eval_episodes", "checkpoint_every", "torch_threads", "sim_threads",
-                     "transfer_chains", "transfer_agents", "bc_epochs", "bc_minibatch"):
+                     "transfer_chains", "transfer_agents", "bc_epochs", "bc_minibatch",
+                     "bc_dagger_epochs"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name}={v!r} must be an integer >= 1")
@@ -227,7 +234,7 @@ class TrainConfig:
         require_choice("speed_action", self.speed_action, SPEED_ACTIONS)
         if not self.envelope_margin > 0:
             raise ConfigError(f"envelope_margin={self.envelope_margin!r} must be > 0")
-        for name in ("bc_steps", "critic_warmup_updates"):
+        for name in ("bc_steps", "critic_warmup_updates", "bc_dagger_rounds"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ConfigError(f"{name}={v!r} must be an integer >= 0")
@@ -799,49 +806,82 @@ def behaviour_clone(actor: Actor, cfg: TrainConfig, device: torch.device) -> dic
     controller's noise-free command mapped into the actor's unit action space
     (:meth:`Actor.to_unit`), kept inside [0.01, 0.99]. Loss: squared error of the Beta
     mean (per ``BC_MSE_SCALE``) plus ``bc_nll`` x ``-log Beta(x_label)``; Adam on the
-    actor only.
+    actor only. Each of the ``bc_dagger_rounds`` DAgger rounds then flies fresh episodes
+    with the actor's own sampled actions, labels them by the rule, adds them to the data
+    and refits on all of it for ``bc_dagger_epochs`` epochs.
     """
     rule = RuleBasedController(cfg.dynamics())
-    sim = MixedSim(dataclasses.replace(cfg, seed=cfg.seed + BC_SEED_OFFSET))
     rng = np.random.default_rng(cfg.seed + BC_SEED_OFFSET)
+    gen = torch.Generator(device="cpu").manual_seed(cfg.seed + BC_SEED_OFFSET)
     low, high = np.asarray(actor.mc.action_low), np.asarray(actor.mc.action_high)
     data: dict[str, list[torch.Tensor]] = {"vec": [], "nb": [], "mask": [], "x": []}
-    for _ in range(cfg.bc_steps):
-        cmd = np.concatenate([rule.act(o) for o in sim.observations])
-        v, nb, m, act = obs_tensors(sim.obs, device)
-        env_v = torch.as_tensor(sim.obs["turn_envelope_mps"], dtype=torch.float32, device=device)
-        label = actor.to_unit(torch.as_tensor(cmd, dtype=torch.float32, device=device), v, env_v)
-        for k, t in (("vec", v), ("nb", nb), ("mask", m), ("x", label)):
-            data[k].append(t[act])
-        noisy = cmd + rng.normal(0.0, cfg.bc_noise, cmd.shape) * 0.5 * (high - low)
-        sim.step(np.clip(noisy, low, high) * sim.obs["active"][..., None])
-    vec, nb, mask, x = (torch.cat(data[k]) for k in ("vec", "nb", "mask", "x"))
-    x = x.clamp(0.01, 0.99)
+
+    def collect(seed: int, by_actor: bool) -> None:
+        """Add ``bc_steps`` steps of fresh episodes, flown by the rule plus noise or by
+        the actor's samples, each state labelled by the rule."""
+        sim = MixedSim(dataclasses.replace(cfg, seed=seed))
+        for _ in range(cfg.bc_steps):
+            cmd = np.concatenate([rule.act(o) for o in sim.observations])
+            v, nb, m, act = obs_tensors(sim.obs, device)
+            env_v = torch.as_tensor(sim.obs["turn_envelope_mps"], dtype=torch.float32,
+                                    device=device)
+            label = actor.to_unit(torch.as_tensor(cmd, dtype=torch.float32, device=device),
+                                  v, env_v)
+            for k, t in (("vec", v), ("nb", nb), ("mask", m), ("x", label)):
+                data[k].append(t[act])
+            if by_actor:
+                with torch.no_grad():
+                    vf = v.flatten(0, 1)
+                    x = actor.dist(vf, nb.flatten(0, 1), m.flatten(0, 1)).sample()
+                    flown = actor.to_command(x.clamp(1e-6, 1.0 - 1e-6), vf, env_v.flatten())
+                    flown = flown.view(cmd.shape).cpu().numpy().astype(np.float64)
+            else:
+                flown = cmd + rng.normal(0.0, cfg.bc_noise, cmd.shape) * 0.5 * (high - low)
+            sim.step(np.clip(flown, low, high) * sim.obs["active"][..., None])
+
     optim = torch.optim.Adam(actor.parameters(), lr=cfg.bc_lr)
-    gen = torch.Generator(device="cpu").manual_seed(cfg.seed + BC_SEED_OFFSET)
-    losses = []
-    actor.train()
-    for _epoch in range(cfg.bc_epochs):
-        perm = torch.randperm(len(x), generator=gen).to(device)
-        total = 0.0
-        for i in range(0, len(x), cfg.bc_minibatch):
-            idx = perm[i:i + cfg.bc_minibatch]
-            d = actor.dist(vec[idx], nb[idx], mask[idx])
-            loss = ((d.mean - x[idx]) ** 2).sum(-1).mean() / BC_MSE_SCALE
-            if cfg.bc_nll:
-                loss = loss - cfg.bc_nll * d.log_prob(x[idx]).sum(-1).mean()
-            optim.zero_grad(set_to_none=True)
-            loss.backward()
-            nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm)
-            optim.step()
-            total += loss.item() * len(idx)
-        losses.append(total / len(x))
-    actor.eval()
-    out: dict[str, Any] = {"samples": len(x), "loss_per_epoch": losses,
-                           "validation_dense": validate_policy(actor, cfg, device)}
-    if cfg.select_by == "transfer":
-        out["validation_transfer"] = validate_transfer(actor, cfg, device)
-    return out
+
+    def fit(epochs: int) -> list[float]:
+        vec, nb, mask, x = (torch.cat(data[k]) for k in ("vec", "nb", "mask", "x"))
+        x = x.clamp(0.01, 0.99)
+        losses = []
+        actor.train()
+        for _epoch in range(epochs):
+            perm = torch.randperm(len(x), generator=gen).to(device)
+            total = 0.0
+            for i in range(0, len(x), cfg.bc_minibatch):
+                idx = perm[i:i + cfg.bc_minibatch]
+                d = actor.dist(vec[idx], nb[idx], mask[idx])
+                loss = ((d.mean - x[idx]) ** 2).sum(-1).mean() / BC_MSE_SCALE
+                if cfg.bc_nll:
+                    loss = loss - cfg.bc_nll * d.log_prob(x[idx]).sum(-1).mean()
+                optim.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm)
+                optim.step()
+                total += loss.item() * len(idx)
+            losses.append(total / len(x))
+        actor.eval()
+        return losses
+
+    def validation() -> dict[str, Any]:
+        out: dict[str, Any] = {"validation_dense": validate_policy(actor, cfg, device)}
+        if cfg.select_by == "transfer":
+            out["validation_transfer"] = validate_transfer(actor, cfg, device)
+        return out
+
+    collect(cfg.seed + BC_SEED_OFFSET, by_actor=False)
+    losses = fit(cfg.bc_epochs)
+    out: dict[str, Any] = {"samples": sum(len(t) for t in data["x"]), "loss_per_epoch": losses}
+    if cfg.bc_dagger_rounds:
+        rounds = [{"samples": out["samples"], "loss_per_epoch": losses, **validation()}]
+        for r in range(1, cfg.bc_dagger_rounds + 1):
+            collect(cfg.seed + BC_SEED_OFFSET + r, by_actor=True)
+            rounds.append({"samples": sum(len(t) for t in data["x"]),
+                           "loss_per_epoch": fit(cfg.bc_dagger_epochs), **validation()})
+        out.update(dagger_rounds=rounds, samples=rounds[-1]["samples"])
+        return {**out, **{k: v for k, v in rounds[-1].items() if k.startswith("validation")}}
+    return {**out, **validation()}
 
 
 # ============================================================================ training

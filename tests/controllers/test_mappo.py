@@ -228,6 +228,27 @@ def test_behaviour_cloning_warm_start_is_recorded_and_deterministic(tmp_path):
         assert torch.equal(x, y)
 
 
+def test_dagger_rounds_refit_on_the_actors_own_states(tmp_path):
+    import json
+
+    base = dict(bc_steps=10, bc_epochs=2, bc_minibatch=256, total_steps=16 * 8 * 2)
+    plain = train(tiny_config(**base), tmp_path / "plain").actor
+    cfg = tiny_config(bc_dagger_rounds=2, bc_dagger_epochs=3, **base)
+    a, b = train(cfg, tmp_path / "a").actor, train(cfg, tmp_path / "b").actor
+    rec = json.loads((tmp_path / "a" / "behaviour_cloning.json").read_text())
+    rounds = rec["dagger_rounds"]
+    assert len(rounds) == 3 and [len(r["loss_per_epoch"]) for r in rounds] == [2, 3, 3]
+    # every round adds bc_steps of fresh states and refits on all of them
+    assert 0 < rounds[0]["samples"] < rounds[1]["samples"] < rounds[2]["samples"]
+    assert rec["samples"] == rounds[2]["samples"]
+    assert rec["validation_dense"] == rounds[2]["validation_dense"]
+    assert rec == json.loads((tmp_path / "b" / "behaviour_cloning.json").read_text())
+    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(),
+                                                  b.state_dict().values()))
+    assert not all(torch.equal(x, y) for x, y in zip(a.state_dict().values(),
+                                                      plain.state_dict().values()))
+
+
 def test_imitation_term_pulls_ppo_toward_the_rule_based_controller(tmp_path):
     # the same run with and without the imitation term: both train, and the term changes
     # the update (it is in the loss), deterministically
@@ -242,6 +263,7 @@ def test_imitation_term_pulls_ppo_toward_the_rule_based_controller(tmp_path):
     with pytest.raises(ConfigError, match="bc_coef"):
         tiny_config(bc_coef=-1.0).validate()
     for field, bad in (("bc_nll", -0.1), ("bc_noise", -1.0), ("bc_lr", 0.0), ("bc_epochs", 0),
-                       ("critic_warmup_updates", -1)):
+                       ("critic_warmup_updates", -1), ("bc_dagger_rounds", -1),
+                       ("bc_dagger_epochs", 0)):
         with pytest.raises(ConfigError, match=field):
             tiny_config(**{field: bad}).validate()
