@@ -164,6 +164,12 @@ class TrainConfig:
     ent_coef: float = 0.003
     max_grad_norm: float = 0.5
     target_kl: float | None = None
+    # the episode's time limit as a truncation, not a terminal state: aircraft still
+    # flying when it ends bootstrap from the critic's value of their last observation,
+    # and the critic gets no time input (the actor cannot see the clock either, so what
+    # it should learn is the return without a deadline). Off: the time limit ends the
+    # return, and the critic sees the elapsed share of the episode.
+    bootstrap_time_limit: bool = False
     # --- warm start by behaviour cloning of the rule-based controller (0 = off): before
     # PPO, `bc_steps` steps of all `num_envs` training episodes flown by the rule-based
     # controller with Gaussian noise of `bc_noise` x half the actuator range on the
@@ -668,7 +674,9 @@ class MixedSim:
 
     def __init__(self, cfg: TrainConfig) -> None:
         net = load_network(cfg.network)
-        kw = dict(reward_config=cfg.reward_config(), curriculum=cfg.curriculum())
+        kw = dict(reward_config=cfg.reward_config(), curriculum=cfg.curriculum(),
+                  final_obs=cfg.bootstrap_time_limit)
+        self.bootstrap = cfg.bootstrap_time_limit
         nd = cfg.num_dense_envs
         self.sims = []
         if nd:
@@ -681,6 +689,7 @@ class MixedSim:
         self.observations = [s.reset(s_seed) for s, s_seed in
                              zip(self.sims, (cfg.seed, cfg.seed + 7919))]
         self.obs = self._cat(self.observations)
+        self.final_obs = self.obs
 
     @staticmethod
     def _cat(obs: list[Observation]) -> dict[str, np.ndarray]:
@@ -689,8 +698,10 @@ class MixedSim:
 
     @property
     def time_frac(self) -> np.ndarray:
-        """Elapsed share of each episode ``(E,)`` (critic input)."""
-        return np.concatenate([s.t / s.config.num_steps for s in self.sims]).astype(np.float32)
+        """Elapsed share of each episode ``(E,)`` (critic input; zeros with
+        ``bootstrap_time_limit``)."""
+        t = np.concatenate([s.t / s.config.num_steps for s in self.sims]).astype(np.float32)
+        return np.zeros_like(t) if self.bootstrap else t
 
     def set_training_progress(self, progress: float) -> None:
         for s in self.sims:
@@ -702,7 +713,9 @@ class MixedSim:
 
     def step(self, action: np.ndarray) -> tuple[Any, ...]:
         """Commands ``(E, N, 2)`` -> (reward, done, episode_end, list of episode stats,
-        weighted sum of each reward term over all aircraft of the step)."""
+        weighted sum of each reward term over all aircraft of the step). With
+        ``bootstrap_time_limit``, ``final_obs`` is then the observation before each ended
+        episode's restart (the new one for the others)."""
         out, start, stats = [], 0, []
         term_sums = dict.fromkeys(TERMS, 0.0)
         w = self.weights.as_dict()
@@ -716,8 +729,21 @@ class MixedSim:
                 term_sums[k] += w[k] * float(v.sum())
         self.observations = [r.obs for r in out]
         self.obs = self._cat(self.observations)
+        if self.bootstrap:
+            self.final_obs = self._cat([r.info.get("final_obs", r.obs) for r in out])
         return (np.concatenate([r.reward for r in out]), np.concatenate([r.done for r in out]),
                 np.concatenate([r.episode_end for r in out]), stats, term_sums)
+
+
+def bootstrap_truncated(reward: np.ndarray, active: np.ndarray, done: np.ndarray,
+                        episode_end: np.ndarray, last_value: np.ndarray,
+                        gamma: float) -> np.ndarray:
+    """Rewards ``(E, N)`` of a step whose ended episodes are cut off, not finished:
+    ``r + gamma V(s_last)`` for each aircraft active during the step, not done by it, in
+    an episode that ended (``episode_end (E,)``); ``r`` elsewhere. The transition then
+    counts as terminal, so the return is ``r + gamma V(s_last)`` (time-limit bootstrap)."""
+    cut = active & ~done & episode_end[:, None]
+    return np.where(cut, reward + gamma * last_value, reward).astype(reward.dtype)
 
 
 def shaping(vector: np.ndarray, active: np.ndarray, cfg: TrainConfig) -> np.ndarray:
@@ -1032,6 +1058,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                     term_sum[k] += total
                 term_sum["time_penalty"] -= float(pen.sum())
                 b_term[t] = done | ep_end[:, None]
+                if cfg.bootstrap_time_limit and ep_end.any():
+                    fv, fnb, fm, fact = obs_tensors(sim.final_obs, device)
+                    v_last = vnorm.denormalize(critic(fv, fnb, fm, fact, tf).cpu().numpy())
+                    b_rew[t] = bootstrap_truncated(b_rew[t], act.cpu().numpy(), done, ep_end,
+                                                   v_last, cfg.gamma)
                 for est in stats_list:
                     for k, a in est.items():
                         recent[k].append(a)

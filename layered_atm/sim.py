@@ -17,7 +17,9 @@ State ``(E, N, 4)`` = x, y (m), heading (rad), speed (m/s). One :meth:`BatchedCo
 5. spawn aircraft whose entry time has come and whose approach point is clear;
 6. end episodes that ran ``episode_s`` or whose aircraft are all done; with
    ``autoreset`` each ended episode restarts on its own at once (no waiting for the
-   slowest episode of the batch).
+   slowest episode of the batch); with ``final_obs`` too, ``info["final_obs"]`` then holds
+   the observation of every episode before that restart (for value bootstrapping at the
+   time limit).
 
 No Python loop runs over aircraft on this path.
 """
@@ -80,6 +82,7 @@ class BatchedCorridorSim:
         autoreset: bool = True,
         reward_config: RewardConfig | None = None,
         curriculum: CurriculumSchedule | None = None,
+        final_obs: bool = False,
     ) -> None:
         if not isinstance(num_agents, (int, np.integer)) or num_agents < 1:
             raise ConfigError(f"num_agents={num_agents!r} must be an integer >= 1")
@@ -91,6 +94,7 @@ class BatchedCorridorSim:
         self.num_agents = int(num_agents)
         self.num_envs = int(num_envs)
         self.autoreset = autoreset
+        self.final_obs = final_obs
         self.reward_config = reward_config or RewardConfig()
         self.curriculum = curriculum or CurriculumSchedule()
         self.weights: RewardWeights = self.curriculum.weights_at(1.0)
@@ -378,6 +382,10 @@ class BatchedCorridorSim:
         if episode_end.any():
             info["episode_stats"] = self.episode_statistics(episode_end)
             if self.autoreset:
+                if self.final_obs:
+                    if moved:
+                        self._update_cos_sin()
+                    info["final_obs"] = self._observe(*self._frame())
                 self._reset_envs(np.flatnonzero(episode_end))
                 self._spawn()
                 moved = True

@@ -249,6 +249,46 @@ def test_dagger_rounds_refit_on_the_actors_own_states(tmp_path):
                                                       plain.state_dict().values()))
 
 
+def test_bootstrap_adds_the_discounted_last_value_to_cut_off_aircraft_only():
+    from controllers.mappo import bootstrap_truncated
+
+    reward = np.full((2, 3), 1.0, dtype=np.float32)
+    active = np.array([[True, True, False], [True, True, True]])
+    done = np.array([[False, True, False], [False, False, False]])
+    ended = np.array([True, False])
+    value = np.array([[10.0, 20.0, 30.0], [40.0, 50.0, 60.0]])
+    out = bootstrap_truncated(reward, active, done, ended, value, 0.9)
+    # only env 0 ended; there agent 1 finished and agent 2 was not flying
+    np.testing.assert_allclose(out, [[10.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
+    assert out.dtype == np.float32
+
+
+def test_time_limit_bootstrap_changes_the_update_deterministically(tmp_path):
+    # 20 s episodes inside 32 rollout steps: aircraft are cut off by the time limit
+    base = dict(episode_s=20.0, total_steps=16 * 8 * 4)
+    cut = train(tiny_config(**base), tmp_path / "cut")
+    a = train(tiny_config(bootstrap_time_limit=True, **base), tmp_path / "a")
+    b = train(tiny_config(bootstrap_time_limit=True, **base), tmp_path / "b")
+    assert all(torch.equal(x, y) for x, y in zip(a.actor.state_dict().values(),
+                                                  b.actor.state_dict().values()))
+    assert not all(torch.equal(x, y) for x, y in zip(a.actor.state_dict().values(),
+                                                      cut.actor.state_dict().values()))
+    assert np.isfinite(a.losses[-1]["v_loss"])
+
+
+def test_mixed_sim_hides_the_clock_and_keeps_the_last_observation_when_bootstrapping():
+    from controllers.mappo import MixedSim
+
+    sim = MixedSim(tiny_config(bootstrap_time_limit=True, episode_s=10.0))
+    for t in range(1, 11):
+        *_, ep_end, _, _ = sim.step(np.zeros((16, 5, 2)))
+        assert not sim.time_frac.any()
+        assert ep_end.all() == (t == 10)
+    # every episode restarted: the observation is the new one, final_obs the last one
+    assert not np.array_equal(sim.final_obs["vector"], sim.obs["vector"])
+    assert sim.final_obs["active"].any()
+
+
 def test_imitation_term_pulls_ppo_toward_the_rule_based_controller(tmp_path):
     # the same run with and without the imitation term: both train, and the term changes
     # the update (it is in the loss), deterministically

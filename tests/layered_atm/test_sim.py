@@ -218,3 +218,18 @@ def test_single_goal_gate_is_reached_on_crossing_its_line_not_on_entering_the_ci
     circle.phase[:] = 3
     circle._update_cos_sin()
     assert circle.step(np.zeros((3, 1, 2))).info["reached_goal"][:, 0].all()
+
+
+def test_final_obs_is_the_observation_before_the_autoreset():
+    net = load_network("single")
+    cfg = EnvConfig(episode_s=12.0)
+    keep = BatchedCorridorSim(net, 5, 3, config=cfg, seed=4, autoreset=False)
+    auto = BatchedCorridorSim(net, 5, 3, config=cfg, seed=4, final_obs=True)
+    action = np.zeros((3, 5, 2))
+    for _ in range(cfg.num_steps):
+        a, b = keep.step(action), auto.step(action)
+    assert a.episode_end.all() and b.episode_end.all() and "final_obs" in b.info
+    for k in ("vector", "neighbors", "neighbor_mask", "active", "turn_envelope_mps"):
+        np.testing.assert_array_equal(getattr(b.info["final_obs"], k), getattr(a.obs, k))
+    # the returned observation is the restarted episode's
+    assert not np.array_equal(b.obs.vector, a.obs.vector)
