@@ -240,6 +240,9 @@ class TrainConfig:
         require_choice("speed_action", self.speed_action, SPEED_ACTIONS)
         if not self.envelope_margin > 0:
             raise ConfigError(f"envelope_margin={self.envelope_margin!r} must be > 0")
+        for name in ("anneal_lr", "bootstrap_time_limit", "tensorboard", "progress_bar"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be true or false")
         for name in ("bc_steps", "critic_warmup_updates", "bc_dagger_rounds"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:

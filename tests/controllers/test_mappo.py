@@ -263,11 +263,23 @@ def test_bootstrap_adds_the_discounted_last_value_to_cut_off_aircraft_only():
     assert out.dtype == np.float32
 
 
-def test_time_limit_bootstrap_changes_the_update_deterministically(tmp_path):
+def test_time_limit_bootstrap_changes_the_update_deterministically(tmp_path, monkeypatch):
+    import controllers.mappo as mappo
+
     # 20 s episodes inside 32 rollout steps: aircraft are cut off by the time limit
     base = dict(episode_s=20.0, total_steps=16 * 8 * 4)
     cut = train(tiny_config(**base), tmp_path / "cut")
+    original, added = mappo.bootstrap_truncated, []  # what the rollout adds, per call
+
+    def spy(reward, *args):
+        out = original(reward, *args)
+        added.append(float(np.abs(out - reward).sum()))
+        return out
+
+    monkeypatch.setattr(mappo, "bootstrap_truncated", spy)
     a = train(tiny_config(bootstrap_time_limit=True, **base), tmp_path / "a")
+    assert added and sum(added) > 0  # wired into the rollout, and it changed rewards
+    monkeypatch.undo()
     b = train(tiny_config(bootstrap_time_limit=True, **base), tmp_path / "b")
     assert all(torch.equal(x, y) for x, y in zip(a.actor.state_dict().values(),
                                                   b.actor.state_dict().values()))
@@ -304,6 +316,6 @@ def test_imitation_term_pulls_ppo_toward_the_rule_based_controller(tmp_path):
         tiny_config(bc_coef=-1.0).validate()
     for field, bad in (("bc_nll", -0.1), ("bc_noise", -1.0), ("bc_lr", 0.0), ("bc_epochs", 0),
                        ("critic_warmup_updates", -1), ("bc_dagger_rounds", -1),
-                       ("bc_dagger_epochs", 0)):
+                       ("bc_dagger_epochs", 0), ("bootstrap_time_limit", "yes")):
         with pytest.raises(ConfigError, match=field):
             tiny_config(**{field: bad}).validate()
