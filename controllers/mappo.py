@@ -49,8 +49,8 @@ import torch.nn.functional as F
 
 from controllers.rule_based import RuleBasedController
 from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
-from layered_atm.junction_chains import junction_chains
-from layered_atm.network import load_network
+from layered_atm.junction_chains import junction_chains, junction_merges
+from layered_atm.network import Network, load_network
 from layered_atm.observations import (
     NEIGHBOR_DIM,
     OBS_DIM,
@@ -201,11 +201,16 @@ class TrainConfig:
     # best.pt is chosen by "dense": S + C - 10 I on the dense single-corridor set, or by
     # "transfer": the same score, zero-shot on `transfer_chains` held-out junction chains
     # (layered_atm.junction_chains, drawn from `transfer_seed`; not the paper's networks)
-    # with `transfer_agents` metered aircraft each. Transfer validation runs only once
-    # the curriculum has reached its final weights (when best.pt can be chosen).
+    # with `transfer_agents` metered aircraft each, and `transfer_merges` held-out merges
+    # (junction_merges, same seed) with `transfer_merge_agents` each: the chains have no
+    # merge, so without merges the score cannot see I% at converging traffic. Transfer
+    # validation runs only once the curriculum has reached its final weights (when
+    # best.pt can be chosen).
     select_by: str = "dense"
     transfer_chains: int = 8
     transfer_agents: int = 10
+    transfer_merges: int = 0
+    transfer_merge_agents: int = 20
     transfer_episode_s: float = 400.0
     transfer_seed: int = 20_000
     checkpoint_every: int = 20
@@ -221,11 +226,14 @@ class TrainConfig:
         for name in ("total_steps", "num_agents", "num_envs", "rollout_steps", "update_epochs",
                      "num_minibatches", "hidden", "embed", "attn_heads", "eval_every",
                      "eval_episodes", "checkpoint_every", "torch_threads", "sim_threads",
-                     "transfer_chains", "transfer_agents", "bc_epochs", "bc_minibatch",
-                     "bc_dagger_epochs"):
+                     "transfer_chains", "transfer_agents", "transfer_merge_agents", "bc_epochs",
+                     "bc_minibatch", "bc_dagger_epochs"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name}={v!r} must be an integer >= 1")
+        if not isinstance(self.transfer_merges, int) or isinstance(self.transfer_merges, bool) \
+                or self.transfer_merges < 0:
+            raise ConfigError(f"transfer_merges={self.transfer_merges!r} must be an integer >= 0")
         if not isinstance(self.attn_layers, int) or self.attn_layers < 0:
             raise ConfigError(f"attn_layers={self.attn_layers!r} must be an integer >= 0")
         if self.embed % self.attn_heads:
@@ -806,19 +814,32 @@ def validate_policy(actor: Actor, cfg: TrainConfig, device: torch.device,
 @torch.no_grad()
 def validate_transfer(actor: Actor, cfg: TrainConfig, device: torch.device) -> dict[str, float]:
     """Zero-shot validation: the deterministic policy on ``cfg.transfer_chains`` held-out
-    junction chains (:mod:`layered_atm.junction_chains`), ``cfg.transfer_agents``
-    metered aircraft each, under the training dynamics. Means over the chains of C%,
-    S%, speed (kt), I% and ``score = S + C - 10 I``."""
+    junction chains with ``cfg.transfer_agents`` metered aircraft each and
+    ``cfg.transfer_merges`` held-out merges with ``cfg.transfer_merge_agents`` each
+    (:mod:`layered_atm.junction_chains`), under the training dynamics. Means over all
+    these networks of C%, S%, speed (kt), I% and ``score = S + C - 10 I``; with merges,
+    also ``chains_score``, ``merges_score`` and ``merges_I``."""
     env_cfg = EnvConfig(dynamics=cfg.dynamics(), episode_s=cfg.transfer_episode_s,
                         separation_km=cfg.separation_km, max_neighbors=cfg.max_neighbors,
                         sensing_radius_km=cfg.sensing_radius_km)
-    rows = []
-    for net in junction_chains(cfg.transfer_chains, cfg.transfer_seed):
-        sim = BatchedCorridorSim(net, cfg.transfer_agents, 1, config=env_cfg,
-                                 seed=cfg.transfer_seed, autoreset=False)
-        rows.append(_scores(sim, sim.reset(cfg.transfer_seed), actor, device,
-                            env_cfg.num_steps))
-    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+
+    def scores(net: Network, n_agents: int) -> dict[str, float]:
+        sim = BatchedCorridorSim(net, n_agents, 1, config=env_cfg, seed=cfg.transfer_seed,
+                                 autoreset=False)
+        return _scores(sim, sim.reset(cfg.transfer_seed), actor, device, env_cfg.num_steps)
+
+    chains = [scores(net, cfg.transfer_agents)
+              for net in junction_chains(cfg.transfer_chains, cfg.transfer_seed)]
+    merges = ([scores(net, cfg.transfer_merge_agents)
+               for net in junction_merges(cfg.transfer_merges, cfg.transfer_seed)]
+              if cfg.transfer_merges else [])
+    rows = chains + merges
+    out = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+    if merges:
+        out.update(chains_score=float(np.mean([r["score"] for r in chains])),
+                   merges_score=float(np.mean([r["score"] for r in merges])),
+                   merges_I=float(np.mean([r["I"] for r in merges])))
+    return out
 
 
 # ============================================================================ warm start

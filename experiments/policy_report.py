@@ -15,7 +15,9 @@ controller on the same seeds, without the safety filter.
   stand-in for a junction; under ``paper`` a sharp one needs a slower exit);
 * zero-shot on ``--chains`` held-out junction chains (:mod:`layered_atm.junction_chains`,
   seed ``CHAINS_SEED``, not the chains a run may select its checkpoint on) with 10
-  metered aircraft each: networks outside the repository's, as a check of transfer.
+  metered aircraft each, and on ``--merges`` held-out merges (two or three streams onto
+  one trunk, same seed) with 20 each: networks outside the repository's, as a check of
+  transfer; the merges, unlike the chains, have converging traffic, so they show I%.
 
 Every run uses the dynamics profile the policy was trained under.
 
@@ -39,7 +41,7 @@ from controllers.rule_based import RuleBasedController
 from experiments.free_flight import free_flight
 from experiments.trials import atomic_write_text, json_safe
 from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
-from layered_atm.junction_chains import junction_chains
+from layered_atm.junction_chains import junction_chains, junction_merges
 from layered_atm.metrics import episode_metrics
 from layered_atm.network import load_network
 from layered_atm.rollout import run_episode
@@ -51,6 +53,7 @@ from layered_atm.validation import ConfigError
 NETWORKS = {"merge": 400.0, "double_merge": 400.0, "split_merge": 500.0, "combined": 500.0}
 CHAINS_SEED = 2026  # differs from TrainConfig.transfer_seed (selection) on purpose
 CHAIN_AGENTS, CHAIN_EPISODE_S = 10, 400.0
+MERGE_AGENTS = 20
 TURN_BINS_DEG = ((0, 20), (20, 45), (45, 70), (70, 105))
 
 
@@ -114,7 +117,7 @@ def _episodes(network: str, controller: Any, n: int, cfg: EnvConfig, seeds: rang
 
 
 def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ...] = (10, 20, 40),
-           het_seeds: int = 2, chains: int = 16) -> dict[str, Any]:
+           het_seeds: int = 2, chains: int = 16, merges: int = 16) -> dict[str, Any]:
     """All scorecard numbers as a JSON-safe dict (see the module docstring)."""
     pol = load_policy(policy_name)
     tc = pol.train_config
@@ -151,6 +154,12 @@ def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ..
         rows = [episode_metrics(run_episode(net, Stack(c), CHAIN_AGENTS, chain_cfg, seed=0)[0])
                 for net in nets]
         out["junction_chains"][name] = _mean_metrics(rows)
+    mnets = junction_merges(merges, CHAINS_SEED)
+    out["junction_merges"] = {"count": merges, "seed": CHAINS_SEED}
+    for name, c in ctrls.items():
+        rows = [episode_metrics(run_episode(net, Stack(c), MERGE_AGENTS, chain_cfg, seed=0)[0])
+                for net in mnets]
+        out["junction_merges"][name] = _mean_metrics(rows)
     return json_safe(out)
 
 
@@ -192,6 +201,10 @@ def markdown(rep: dict[str, Any]) -> str:
     if ch:
         lines.append(f"| {ch['count']} held-out junction chains (seed {ch['seed']}) | "
                      f"{CHAIN_AGENTS} | {_cell(ch['marl'])} | {_cell(ch['rule'])} |")
+    mg = rep.get("junction_merges")
+    if mg:
+        lines.append(f"| {mg['count']} held-out merges (seed {mg['seed']}) | "
+                     f"{MERGE_AGENTS} | {_cell(mg['marl'])} | {_cell(mg['rule'])} |")
     return "\n".join(lines)
 
 
@@ -202,13 +215,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--agents", type=int, nargs="+", default=[10, 20, 40])
     ap.add_argument("--het-seeds", type=int, default=2)
     ap.add_argument("--chains", type=int, default=16, help="held-out junction chains")
+    ap.add_argument("--merges", type=int, default=16, help="held-out merges")
     ap.add_argument("--out", default=None, help="also write the numbers as JSON here")
     args = ap.parse_args(argv)
     try:
-        if args.seeds < 1 or args.het_seeds < 1 or min(args.agents) < 1 or args.chains < 1:
-            raise ConfigError("--seeds, --het-seeds, --agents and --chains must be >= 1")
+        if args.seeds < 1 or args.het_seeds < 1 or min(args.agents) < 1 or args.chains < 1 \
+                or args.merges < 1:
+            raise ConfigError("--seeds, --het-seeds, --agents, --chains and --merges must be >= 1")
         t0 = time.perf_counter()
-        rep = report(args.policy, args.seeds, tuple(args.agents), args.het_seeds, args.chains)
+        rep = report(args.policy, args.seeds, tuple(args.agents), args.het_seeds, args.chains,
+                     args.merges)
         rep["wall_s"] = time.perf_counter() - t0
     except ConfigError as exc:
         print(f"policy_report: error: {exc}", file=sys.stderr)

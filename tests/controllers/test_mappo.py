@@ -132,6 +132,24 @@ def test_best_checkpoint_can_be_selected_on_held_out_junction_chains(tmp_path):
         tiny_config(select_by="val").validate()
 
 
+def test_transfer_validation_with_merges_averages_chains_and_merges():
+    from controllers.mappo import Actor, ModelConfig, validate_transfer
+
+    kw = dict(transfer_chains=2, transfer_agents=2, transfer_episode_s=30.0)
+    cfg = tiny_config(**kw)
+    actor = Actor(ModelConfig.from_train_config(cfg)).eval()
+    chains = validate_transfer(actor, cfg, torch.device("cpu"))
+    assert "merges_I" not in chains
+    both = validate_transfer(actor, tiny_config(transfer_merges=1, transfer_merge_agents=4, **kw),
+                             torch.device("cpu"))
+    assert both["chains_score"] == pytest.approx(chains["score"])
+    assert both["score"] == pytest.approx((2 * chains["score"] + both["merges_score"]) / 3)
+    assert both["I"] == pytest.approx((2 * chains["I"] + both["merges_I"]) / 3)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ConfigError, match="transfer_merges="):
+            tiny_config(transfer_merges=bad).validate()
+
+
 def test_training_with_the_speed_setpoint_action_keeps_it_in_the_checkpoint(tmp_path):
     from controllers.policy import MARLPolicy
     from layered_atm import BatchedCorridorSim, EnvConfig, load_network
