@@ -812,27 +812,34 @@ def validate_policy(actor: Actor, cfg: TrainConfig, device: torch.device,
 
 
 @torch.no_grad()
-def validate_transfer(actor: Actor, cfg: TrainConfig, device: torch.device) -> dict[str, float]:
-    """Zero-shot validation: the deterministic policy on ``cfg.transfer_chains`` held-out
-    junction chains with ``cfg.transfer_agents`` metered aircraft each and
-    ``cfg.transfer_merges`` held-out merges with ``cfg.transfer_merge_agents`` each
-    (:mod:`layered_atm.junction_chains`), under the training dynamics. Means over all
-    these networks of C%, S%, speed (kt), I% and ``score = S + C - 10 I``; with merges,
-    also ``chains_score``, ``merges_score`` and ``merges_I``."""
+def held_out_scores(actor: Actor, cfg: TrainConfig, networks: list[Network], num_agents: int,
+                    device: torch.device) -> list[dict[str, float]]:
+    """The deterministic policy flies one metered episode of ``cfg.transfer_episode_s``
+    with ``num_agents`` aircraft on each network, under the training dynamics, seeded by
+    ``cfg.transfer_seed``: C%, S%, speed (kt), I% and ``score = S + C - 10 I`` per network."""
     env_cfg = EnvConfig(dynamics=cfg.dynamics(), episode_s=cfg.transfer_episode_s,
                         separation_km=cfg.separation_km, max_neighbors=cfg.max_neighbors,
                         sensing_radius_km=cfg.sensing_radius_km)
-
-    def scores(net: Network, n_agents: int) -> dict[str, float]:
-        sim = BatchedCorridorSim(net, n_agents, 1, config=env_cfg, seed=cfg.transfer_seed,
+    rows = []
+    for net in networks:
+        sim = BatchedCorridorSim(net, num_agents, 1, config=env_cfg, seed=cfg.transfer_seed,
                                  autoreset=False)
-        return _scores(sim, sim.reset(cfg.transfer_seed), actor, device, env_cfg.num_steps)
+        rows.append(_scores(sim, sim.reset(cfg.transfer_seed), actor, device,
+                            env_cfg.num_steps))
+    return rows
 
-    chains = [scores(net, cfg.transfer_agents)
-              for net in junction_chains(cfg.transfer_chains, cfg.transfer_seed)]
-    merges = ([scores(net, cfg.transfer_merge_agents)
-               for net in junction_merges(cfg.transfer_merges, cfg.transfer_seed)]
-              if cfg.transfer_merges else [])
+
+def validate_transfer(actor: Actor, cfg: TrainConfig, device: torch.device) -> dict[str, float]:
+    """Zero-shot validation (:func:`held_out_scores`) on ``cfg.transfer_chains`` held-out
+    junction chains with ``cfg.transfer_agents`` aircraft each and ``cfg.transfer_merges``
+    held-out merges with ``cfg.transfer_merge_agents`` each
+    (:mod:`layered_atm.junction_chains`). Means over all these networks of C%, S%, speed
+    (kt), I% and the score; with merges, also ``chains_score``, ``merges_score`` and
+    ``merges_I``."""
+    chains = held_out_scores(actor, cfg, junction_chains(cfg.transfer_chains, cfg.transfer_seed),
+                             cfg.transfer_agents, device)
+    merges = (held_out_scores(actor, cfg, junction_merges(cfg.transfer_merges, cfg.transfer_seed),
+                              cfg.transfer_merge_agents, device) if cfg.transfer_merges else [])
     rows = chains + merges
     out = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
     if merges:
