@@ -1,7 +1,7 @@
 # Training config of the shipped default policy (controllers/checkpoints/default.pt).
 # Fields of controllers.mappo.TrainConfig; anything not listed keeps its default.
 # Command: layered-atm train --config configs/train_default.yaml --out runs/default
-seed: 1
+seed: 2
 total_steps: 5120000          # environment steps (625 updates x 256 episodes x 32 steps)
 torch_threads: 1
 sim_threads: 1
@@ -17,7 +17,7 @@ max_neighbors: 6
 sensing_radius_km: 3.0
 dense_share: 0.4              # 40% of the episodes dense (below), 60% paper Table I
 single:                       # dense randomization
-  spawn_gap_km_min: 0.3
+  spawn_gap_km_min: 0.05      # down to 0.05 km: arrivals as close as at a merge
   spawn_gap_km_max: 1.7
   initial_speed_kt_min: 60.0
   initial_speed_kt_max: 175.0
@@ -35,7 +35,7 @@ reward_weights:               # final weights; others keep layered_atm.rewards.R
   goal_alignment: 150.0       # default 10: arriving 45 deg off the goal heading costs more than the goal
   boundary: 3.0               # default 2: conformance
   separation: 1.0             # default 2: stops the whole queue from slowing to a crawl
-  turn_speed: 5.0             # default 0: speed above the turn envelope (brake before sharp turns)
+  turn_speed: 8.0             # default 0: speed above the turn envelope (brake before sharp turns)
 separation_radius_km: 0.3
 closing_gain: 1.0
 separation_window: [0.15, 0.5]
@@ -69,11 +69,15 @@ bc_steps: 300                # steps of the 256 training episodes flown by the r
 bc_epochs: 20
 bc_nll: 0.05                 # + 0.05 x Beta log-likelihood (sets the initial exploration)
 critic_warmup_updates: 10    # the first 10 PPO updates train the critic only
+bc_dagger_rounds: 2          # then 2 DAgger rounds: fly the clone, label by the rule, refit
+bc_dagger_epochs: 10
 # validation / checkpoints / logs
 eval_every: 15
 eval_episodes: 64
 eval_seed: 10000
-select_by: transfer          # best.pt by zero-shot score on 8 held-out junction chains
+select_by: transfer          # best.pt by zero-shot score on held-out networks:
+transfer_merges: 8           # 8 junction chains (10 aircraft) + 8 merges (20 aircraft)
+transfer_merge_agents: 20
 checkpoint_every: 15
 log_window_episodes: 512
 tensorboard: true
