@@ -148,18 +148,14 @@ def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ..
                             for name, c in ctrls.items()}
         out["networks"][net] = table
     chain_cfg = EnvConfig(dynamics=dyn, episode_s=CHAIN_EPISODE_S)
-    nets = junction_chains(chains, CHAINS_SEED)
-    out["junction_chains"] = {"count": chains, "seed": CHAINS_SEED}
-    for name, c in ctrls.items():
-        rows = [episode_metrics(run_episode(net, Stack(c), CHAIN_AGENTS, chain_cfg, seed=0)[0])
-                for net in nets]
-        out["junction_chains"][name] = _mean_metrics(rows)
-    mnets = junction_merges(merges, CHAINS_SEED)
-    out["junction_merges"] = {"count": merges, "seed": CHAINS_SEED}
-    for name, c in ctrls.items():
-        rows = [episode_metrics(run_episode(net, Stack(c), MERGE_AGENTS, chain_cfg, seed=0)[0])
-                for net in mnets]
-        out["junction_merges"][name] = _mean_metrics(rows)
+    held_out = {"junction_chains": (junction_chains(chains, CHAINS_SEED), CHAIN_AGENTS),
+                "junction_merges": (junction_merges(merges, CHAINS_SEED), MERGE_AGENTS)}
+    for key, (nets, n_agents) in held_out.items():
+        out[key] = {"count": len(nets), "seed": CHAINS_SEED}
+        for name, c in ctrls.items():
+            rows = [episode_metrics(run_episode(net, Stack(c), n_agents, chain_cfg, seed=0)[0])
+                    for net in nets]
+            out[key][name] = _mean_metrics(rows)
     return json_safe(out)
 
 

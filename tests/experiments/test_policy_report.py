@@ -58,3 +58,15 @@ def test_exit_speed_by_turn_bins_the_dense_episodes_by_their_coming_turn():
     for r in rows:
         if r["episodes"]:
             assert 60.0 <= r["exit_speed_kt"] <= 175.0 and 0.0 <= r["reached_pct"] <= 100.0
+
+
+def test_small_report_covers_every_section_and_both_controllers():
+    from experiments.policy_report import report
+
+    rep = report("default", seeds=1, agents=(2,), het_seeds=1, chains=1, merges=2)
+    assert set(rep["networks"]) == {"merge", "double_merge", "split_merge", "combined"}
+    assert rep["junction_merges"]["count"] == 2 and rep["junction_chains"]["count"] == 1
+    for key in ("junction_chains", "junction_merges"):
+        for ctrl in ("marl", "rule"):
+            assert 0.0 <= rep[key][ctrl]["completion_pct"] <= 100.0
+    assert "held-out merges (seed 2026) | 20 |" in markdown(rep)
