@@ -129,9 +129,12 @@ class JunctionMergeRanges:
                             turn_deg=self.turn_deg, width_km=self.width_km).validate()
 
 
-def _segments_cross(p1, p2, q1, q2) -> bool:
+Point = tuple[float, float]
+
+
+def _segments_cross(p1: Point, p2: Point, q1: Point, q2: Point) -> bool:
     """Whether segments p1-p2 and q1-q2 properly intersect (km points)."""
-    def orient(a, b, c) -> float:
+    def orient(a: Point, b: Point, c: Point) -> float:
         return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
     d1, d2 = orient(q1, q2, p1), orient(q1, q2, p2)
     d3, d4 = orient(p1, p2, q1), orient(p1, p2, q2)
