@@ -55,19 +55,20 @@ class JunctionChainRanges:
     turn_deg: tuple[float, float] = (0.0, 90.0)
     width_km: tuple[float, float] = (0.2, 0.3)
 
-    def validate(self) -> None:
+    def validate(self, where: str = "junction_chains") -> None:
+        """Check the ranges; errors name the field as ``<where>.<field>``."""
         if not isinstance(self.legs, int) or self.legs < 2:
-            raise ConfigError(f"junction_chains.legs={self.legs!r} must be an integer >= 2")
+            raise ConfigError(f"{where}.legs={self.legs!r} must be an integer >= 2")
         for name in ("length_km", "gap_km", "turn_deg", "width_km"):
             lo, hi = getattr(self, name)
             if name == "turn_deg":
                 if not 0.0 <= lo <= hi <= 180.0:
-                    raise ConfigError(f"junction_chains.turn_deg={[lo, hi]} must satisfy "
+                    raise ConfigError(f"{where}.turn_deg={[lo, hi]} must satisfy "
                                       "0 <= low <= high <= 180")
                 continue
-            require_positive(f"junction_chains.{name}[0]", lo)
+            require_positive(f"{where}.{name}[0]", lo)
             if hi < lo:
-                raise ConfigError(f"junction_chains.{name}={[lo, hi]}: high must be >= low")
+                raise ConfigError(f"{where}.{name}={[lo, hi]}: high must be >= low")
 
 
 def junction_chain(rng: np.random.Generator, ranges: JunctionChainRanges | None = None,
@@ -91,11 +92,15 @@ def junction_chain(rng: np.random.Generator, ranges: JunctionChainRanges | None 
     return Network(name, tuple(corridors), (tuple(c.id for c in corridors),))
 
 
+def _require_count(count: int) -> None:
+    if not isinstance(count, int) or isinstance(count, bool) or count < 1:
+        raise ConfigError(f"count={count!r} must be an integer >= 1")
+
+
 def junction_chains(count: int, seed: int,
                     ranges: JunctionChainRanges | None = None) -> list[Network]:
     """``count`` chains, the same for the same ``seed``."""
-    if not isinstance(count, int) or count < 1:
-        raise ConfigError(f"count={count!r} must be an integer >= 1")
+    _require_count(count)
     rng = np.random.default_rng(seed)
     return [junction_chain(rng, ranges, name=f"junction_chain_{seed}_{k}") for k in range(count)]
 
@@ -125,8 +130,13 @@ class JunctionMergeRanges:
         if not 0.0 < lo <= hi <= 120.0:
             raise ConfigError(f"junction_merges.approach_deg={[lo, hi]} must satisfy "
                               "0 < low <= high <= 120")
-        JunctionChainRanges(legs=self.trunk_legs, length_km=self.length_km, gap_km=self.gap_km,
-                            turn_deg=self.turn_deg, width_km=self.width_km).validate()
+        self.trunk().validate("junction_merges")
+
+    def trunk(self) -> JunctionChainRanges:
+        """The ranges of the trunk chain."""
+        return JunctionChainRanges(legs=self.trunk_legs, length_km=self.length_km,
+                                   gap_km=self.gap_km, turn_deg=self.turn_deg,
+                                   width_km=self.width_km)
 
 
 Point = tuple[float, float]
@@ -153,9 +163,7 @@ def _stream(sid: str, trunk: Corridor, phi: float, length: float, gap: float,
 
 def _draw_merge(rng: np.random.Generator, r: JunctionMergeRanges, name: str) -> Network | None:
     """One draw of a merge; None if two corridor axes cross."""
-    trunk_net = junction_chain(rng, JunctionChainRanges(
-        legs=r.trunk_legs, length_km=r.length_km, gap_km=r.gap_km, turn_deg=r.turn_deg,
-        width_km=r.width_km))
+    trunk_net = junction_chain(rng, r.trunk())
     width = trunk_net.corridors[0].width_km
     trunk = tuple(Corridor(f"T{i}", c.entry_km, c.exit_km, width)
                   for i, c in enumerate(trunk_net.corridors))
@@ -194,7 +202,6 @@ def junction_merge(rng: np.random.Generator, ranges: JunctionMergeRanges | None 
 def junction_merges(count: int, seed: int,
                     ranges: JunctionMergeRanges | None = None) -> list[Network]:
     """``count`` merges, the same for the same ``seed``."""
-    if not isinstance(count, int) or count < 1:
-        raise ConfigError(f"count={count!r} must be an integer >= 1")
+    _require_count(count)
     rng = np.random.default_rng(seed)
     return [junction_merge(rng, ranges, name=f"junction_merge_{seed}_{k}") for k in range(count)]

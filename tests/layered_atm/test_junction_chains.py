@@ -100,7 +100,9 @@ def test_bad_merge_ranges_name_the_field():
         JunctionMergeRanges(trunk_legs=1).validate()
     with pytest.raises(ConfigError, match="junction_merges.approach_deg"):
         JunctionMergeRanges(approach_deg=(0.0, 40.0)).validate()
-    with pytest.raises(ConfigError, match="junction_chains.gap_km"):
+    with pytest.raises(ConfigError, match=r"junction_merges\.gap_km"):
         JunctionMergeRanges(gap_km=(0.5, 0.1)).validate()
+    with pytest.raises(ConfigError, match=r"junction_merges\.turn_deg"):
+        JunctionMergeRanges(turn_deg=(0.0, 200.0)).validate()
     with pytest.raises(ConfigError, match="count"):
         junction_merges(0, 1)
