@@ -515,7 +515,9 @@ class Actor(nn.Module):
              mask: torch.Tensor) -> torch.distributions.Beta:
         out = self.head(self.encoder(vector, neighbors, mask))
         ab = 1.0 + F.softplus(out + 0.5413)  # softplus(0.5413) = 1: alpha = beta = 2 at init
-        return torch.distributions.Beta(ab[..., :2], ab[..., 2:])
+        # alpha, beta > 1 by construction and every scored value lies inside (0, 1), so
+        # torch's argument checks are skipped: same numbers, a tenth faster to fit
+        return torch.distributions.Beta(ab[..., :2], ab[..., 2:], validate_args=False)
 
     def _top_speed(self, turn_envelope: torch.Tensor | None) -> torch.Tensor | float:
         """Top of the target-speed range (m/s): v_max, or for ``"envelope"`` the clipped
@@ -770,29 +772,40 @@ def shaping(vector: np.ndarray, active: np.ndarray, cfg: TrainConfig) -> np.ndar
 
 
 # ============================================================================ validation
-def _scores(sim: BatchedCorridorSim, obs: Observation, actor: Actor, device: torch.device,
-            steps: int) -> dict[str, float]:
-    """Fly the deterministic policy on ``sim`` (no autoreset) from its reset observation
-    ``obs`` for up to ``steps`` steps; mean C%, S%, speed (kt), I% and
-    ``score = S + C - 10 I`` over its episodes."""
+def _scores(sims: list[BatchedCorridorSim], obs: list[Observation], actor: Actor,
+            device: torch.device, steps: int) -> list[dict[str, float]]:
+    """Fly the deterministic policy on each of ``sims`` (no autoreset) from its reset
+    observation in ``obs`` for up to ``steps`` steps, all in lockstep with one actor call
+    per step (so all the sims need the same number of aircraft per episode); per sim, the
+    mean C%, S%, speed (kt), I% and ``score = S + C - 10 I`` over its episodes."""
+    live = list(range(len(sims)))
     for _ in range(steps):
-        v, nb, m, act = obs_tensors(obs, device)
-        env_v = torch.as_tensor(obs.turn_envelope_mps, dtype=torch.float32,
-                                device=device).flatten()
+        v, nb, m, act = (torch.cat(t) for t in zip(*(obs_tensors(obs[i], device)
+                                                     for i in live)))
+        env_v = torch.as_tensor(np.concatenate([obs[i].turn_envelope_mps for i in live]),
+                                dtype=torch.float32, device=device).flatten()
         cmd = actor.deterministic(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1), env_v)
-        cmd = cmd.view(*act.shape, 2) * act.unsqueeze(-1)
-        obs = sim.step(cmd.cpu().numpy().astype(np.float64)).obs
-        if not sim.active.any() and sim.spawned.all():
+        cmd = (cmd.view(*act.shape, 2) * act.unsqueeze(-1)).cpu().numpy().astype(np.float64)
+        start = 0
+        for i in live:
+            n = sims[i].num_envs
+            obs[i] = sims[i].step(cmd[start:start + n]).obs
+            start += n
+        live = [i for i in live if sims[i].active.any() or not sims[i].spawned.all()]
+        if not live:
             break
-    st = sim.episode_statistics(np.ones(sim.num_envs, dtype=bool))
-    out = {
-        "C": float(np.nanmean(st["conformance_pct"])),
-        "S": float(np.nanmean(st["completion_pct"])),
-        "speed_kt": float(np.nanmean(st["avg_speed_kt"])),
-        "I": float(np.nanmean(st["intervention_pct"])),
-    }
-    out["score"] = out["S"] + out["C"] - 10.0 * out["I"]
-    return out
+    rows = []
+    for sim in sims:
+        st = sim.episode_statistics(np.ones(sim.num_envs, dtype=bool))
+        out = {
+            "C": float(np.nanmean(st["conformance_pct"])),
+            "S": float(np.nanmean(st["completion_pct"])),
+            "speed_kt": float(np.nanmean(st["avg_speed_kt"])),
+            "I": float(np.nanmean(st["intervention_pct"])),
+        }
+        out["score"] = out["S"] + out["C"] - 10.0 * out["I"]
+        rows.append(out)
+    return rows
 
 
 @torch.no_grad()
@@ -808,7 +821,7 @@ def validate_policy(actor: Actor, cfg: TrainConfig, device: torch.device,
     sd = seed if seed is not None else cfg.eval_seed
     sim = BatchedCorridorSim(load_network(cfg.network), cfg.num_agents, n_ep, config=env_cfg,
                              seed=sd, autoreset=False)
-    return _scores(sim, sim.reset(sd), actor, device, env_cfg.num_steps)
+    return _scores([sim], [sim.reset(sd)], actor, device, env_cfg.num_steps)[0]
 
 
 @torch.no_grad()
@@ -820,13 +833,10 @@ def held_out_scores(actor: Actor, cfg: TrainConfig, networks: list[Network], num
     env_cfg = EnvConfig(dynamics=cfg.dynamics(), episode_s=cfg.transfer_episode_s,
                         separation_km=cfg.separation_km, max_neighbors=cfg.max_neighbors,
                         sensing_radius_km=cfg.sensing_radius_km)
-    rows = []
-    for net in networks:
-        sim = BatchedCorridorSim(net, num_agents, 1, config=env_cfg, seed=cfg.transfer_seed,
-                                 autoreset=False)
-        rows.append(_scores(sim, sim.reset(cfg.transfer_seed), actor, device,
-                            env_cfg.num_steps))
-    return rows
+    sims = [BatchedCorridorSim(net, num_agents, 1, config=env_cfg, seed=cfg.transfer_seed,
+                               autoreset=False) for net in networks]
+    return _scores(sims, [sim.reset(cfg.transfer_seed) for sim in sims], actor, device,
+                   env_cfg.num_steps)
 
 
 def validate_transfer(actor: Actor, cfg: TrainConfig, device: torch.device) -> dict[str, float]:
