@@ -150,6 +150,21 @@ def test_transfer_validation_with_merges_averages_chains_and_merges():
             tiny_config(transfer_merges=bad).validate()
 
 
+
+def test_held_out_networks_flown_in_lockstep_score_as_flown_one_by_one():
+    from controllers.mappo import held_out_scores
+    from layered_atm.junction_chains import junction_chains, junction_merges
+
+    pol = load_policy("default")
+    cfg = TrainConfig.from_dict({**pol.train_config.to_dict(), "transfer_episode_s": 300.0})
+    nets = junction_chains(2, 5) + junction_merges(2, 5)
+    together = held_out_scores(pol.actor, cfg, nets, 3, pol.device)
+    alone = [held_out_scores(pol.actor, cfg, [n], 3, pol.device)[0] for n in nets]
+    assert len(together) == len(nets)
+    for t, a in zip(together, alone):
+        assert t == pytest.approx(a, rel=1e-6)
+    assert len({round(r["speed_kt"], 3) for r in together}) == len(nets)  # distinct networks
+
 def test_training_with_the_speed_setpoint_action_keeps_it_in_the_checkpoint(tmp_path):
     from controllers.policy import MARLPolicy
     from layered_atm import BatchedCorridorSim, EnvConfig, load_network
