@@ -75,7 +75,8 @@ EXTRA_METRICS = (
 METRICS = PAPER_METRICS + EXTRA_METRICS
 ROUTE_METRICS = ("shortest_km", "actual_km", "speed_kt")
 SPEC_COLUMNS = ("scenario", "agents", "trial", "seed", "controller", "policy", "filter",
-                "dynamics", "spawn", "episode_s", "num_slow", "route_assignment", "nmac_km")
+                "filter_walls", "dynamics", "spawn", "episode_s", "num_slow",
+                "route_assignment", "nmac_km")
 V_REF_MPS = 45.0
 SUMMARY_VERSION = 1
 
@@ -148,6 +149,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "10 for 40 or more)")
     p.add_argument("--filter", choices=("cbf", "none"), default="cbf",
                    help="tactical safety layer (default: cbf)")
+    p.add_argument("--filter-walls", action="store_true",
+                   help="with --filter cbf: add the corridor-wall barrier, which keeps aircraft "
+                        "inside their corridor where separation allows "
+                        "(safety.CBFConfig.corridor_walls)")
     p.add_argument("--controller", choices=("marl", "rule"), default=None,
                    help="flow-shaping policy (default: marl once the shipped checkpoint "
                         "controllers/checkpoints/default.pt exists, else rule)")
@@ -211,6 +216,9 @@ def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any
         raise ConfigError(f"--save-episodes {args.save_episodes}: must be >= 0")
     if args.address and args.backend != "ray":
         raise ConfigError("--address is only used with --backend ray")
+    walls = bool(getattr(args, "filter_walls", False))
+    if walls and args.filter != "cbf":
+        raise ConfigError(f"--filter-walls needs --filter cbf (got --filter {args.filter})")
     het = parse_heterogeneous(args.heterogeneous)
     controller = resolve_controller(args.controller, args.policy)
     if controller == "rule" and args.policy is not None:
@@ -241,14 +249,15 @@ def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any
         for t in range(n_trials):
             specs.append(TrialSpec(
                 scenario=scenario, agents=n, trial=t, seed=trial_seed(args.seed, n, t),
-                controller=controller, policy=policy, filter=args.filter,
+                controller=controller, policy=policy, filter=args.filter, filter_walls=walls,
                 dynamics=args.dynamics, spawn=args.spawn, episode_s=float(ep), num_slow=k,
                 route_assignment=args.route_assignment, nmac_km=float(args.nmac_km),
                 save_episode=t < args.save_episodes,
             ))
     run = {
         "scenario": scenario, "network": network.name, "controller": controller,
-        "policy": policy, "filter": args.filter, "dynamics": args.dynamics,
+        "policy": policy, "filter": args.filter, "filter_walls": walls,
+        "dynamics": args.dynamics,
         "spawn": args.spawn, "route_assignment": args.route_assignment,
         "heterogeneous": het, "seed": int(args.seed), "nmac_km": float(args.nmac_km),
         "episode_s_override": args.episode_s,
@@ -259,8 +268,10 @@ def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any
     return specs, run
 
 
-_RUN_IDENTITY = ("scenario", "controller", "policy", "filter", "dynamics", "spawn",
-                 "route_assignment", "heterogeneous", "seed", "nmac_km", "episode_s_override")
+_RUN_IDENTITY = ("scenario", "controller", "policy", "filter", "filter_walls", "dynamics",
+                 "spawn", "route_assignment", "heterogeneous", "seed", "nmac_km",
+                 "episode_s_override")
+_RUN_DEFAULTS = {"filter_walls": False}  # what a run.json written before the key meant
 
 
 def check_run_dir(out: Path, run: dict[str, Any]) -> None:
@@ -272,7 +283,7 @@ def check_run_dir(out: Path, run: dict[str, Any]) -> None:
         old = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError):
         return
-    diff = [k for k in _RUN_IDENTITY if old.get(k) != run.get(k)]
+    diff = [k for k in _RUN_IDENTITY if old.get(k, _RUN_DEFAULTS.get(k)) != run.get(k)]
     if diff:
         raise ConfigError(f"{out} holds a run with other settings ({', '.join(diff)} differ); "
                           "use another --out or delete the folder")
@@ -320,6 +331,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
         "scenario": run["scenario"],
         "controller": run["controller"],
         "filter": run["filter"],
+        "filter_walls": bool(run.get("filter_walls", False)),
         "dynamics": run["dynamics"],
         "trials": run["trials"],
         "seed": run["seed"],
@@ -353,6 +365,10 @@ def validate_summary(d: Any) -> None:
         errs.append("'controller' must be 'marl' or 'rule'")
     if d.get("filter") not in ("cbf", "none"):
         errs.append("'filter' must be 'cbf' or 'none'")
+    if "filter_walls" in d and not isinstance(d["filter_walls"], bool):
+        errs.append("'filter_walls' must be true or false")
+    elif d.get("filter_walls") and d.get("filter") != "cbf":
+        errs.append("'filter_walls' is only true with 'filter' 'cbf'")
     if d.get("dynamics") not in ("paper", "authors_code"):
         errs.append("'dynamics' must be 'paper' or 'authors_code'")
     for n, metrics in (d.get("results") or {}).items():
@@ -418,10 +434,15 @@ def write_outputs(out: Path, run: dict[str, Any], results: Sequence[dict[str, An
     return summary
 
 
+def filter_label(summary: dict[str, Any]) -> str:
+    """``"none"``, ``"cbf"``, or ``"cbf+walls"`` for a run with ``--filter-walls``."""
+    return summary["filter"] + ("+walls" if summary.get("filter_walls") else "")
+
+
 def format_table(summary: dict[str, Any]) -> str:
     head = (f"{'N':>4} {'C%':>12} {'S%':>12} {'speed kt':>12} {'I%':>12} {'filter I%':>10} "
             f"{'min sep km':>10}")
-    lines = [f"{summary['scenario']} | {summary['controller']} | filter {summary['filter']} | "
+    lines = [f"{summary['scenario']} | {summary['controller']} | filter {filter_label(summary)} | "
              f"{summary['dynamics']} | het {summary.get('heterogeneous', 0)}", head]
 
     def f(st: dict[str, Any], w: int = 12) -> str:

@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from experiments.evaluate import load_summary
+from experiments.evaluate import filter_label, load_summary
 from experiments.trials import atomic_write_text
 from layered_atm.validation import ConfigError
 
@@ -57,7 +57,7 @@ EXTRAS = (("intervention_exact_pct", "I% exact", 2), ("min_separation_km", "min 
           ("throughput_bound_peak_per_min", "bound exits/min", 1))
 ROUTE_COLS = (("shortest_km", "shortest (km)", 2), ("actual_km", "actual (km)", 2),
               ("speed_kt", "speed (kt)", 1))
-FILTER_ORDER = ("none", "cbf")
+FILTER_ORDER = ("none", "cbf", "cbf+walls")
 SCENARIO_ORDER = ("single", "merge", "double_merge", "split_merge", "combined")
 
 
@@ -95,8 +95,8 @@ def group_runs(items: Sequence[tuple[Path, dict[str, Any]]]) -> list[dict[str, A
     for path, s in items:
         g = groups.setdefault(group_key(s), {"title": group_title(s), "runs": {}, "paths": {},
                                              "first": s})
-        g["runs"][s["filter"]] = s
-        g["paths"][s["filter"]] = path
+        g["runs"][filter_label(s)] = s
+        g["paths"][filter_label(s)] = path
     for g in groups.values():
         g["filters"] = [f for f in FILTER_ORDER if f in g["runs"]]
 
@@ -226,7 +226,8 @@ def render(groups: Sequence[dict[str, Any]], fmt: str) -> str:
     parts: list[str] = []
     if not tex:
         parts.append("# Evaluation report\n\nValues are mean ± std over trials; [none] and "
-                     "[cbf] are the runs without and with the CBF-QP safety filter, [paper] "
+                     "[cbf] are the runs without and with the CBF-QP safety filter "
+                     "([cbf+walls]: with its corridor-wall barrier, `--filter-walls`), [paper] "
                      "the paper's numbers (learned policy, no filter, homogeneous).\n")
     for g in groups:
         title = g["title"]

@@ -48,6 +48,7 @@ class TrialSpec:
     controller: str = "rule"
     policy: str | None = None
     filter: str = "none"
+    filter_walls: bool = False
     dynamics: str = "paper"
     spawn: str = "metered"
     episode_s: float = 300.0
@@ -236,12 +237,13 @@ def build_stack(spec: TrialSpec, cfg) -> Any:  # noqa: ANN001
         policy = _load_policy(spec.policy or "default")
     filt = None
     if spec.filter == "cbf":
-        key = (cfg.dynamics, cfg.separation_km)
+        key = (cfg.dynamics, cfg.separation_km, spec.filter_walls)
         if key not in _FILTERS:
             from safety import CBFConfig, CBFFilter
 
             _FILTERS[key] = CBFFilter(CBFConfig(dynamics=cfg.dynamics,
-                                                separation_km=cfg.separation_km))
+                                                separation_km=cfg.separation_km,
+                                                corridor_walls=spec.filter_walls))
         filt = _FILTERS[key]
     return Stack(policy, filt)
 
@@ -428,6 +430,7 @@ class TrialStore:
         stored = TrialSpec(**res["spec"])
         if stored.identity() != spec.identity():
             return None
+        res["spec"] = stored.to_dict()  # with the fields added since it was written
         return res
 
     def save(self, res: dict[str, Any]) -> None:

@@ -163,3 +163,44 @@ def test_ray_backend_matches_local(tmp_path):
                     "--out", str(tmp_path / "r")]) == 0
     assert (tmp_path / "s" / "summary.json").read_text() == \
         (tmp_path / "r" / "summary.json").read_text()
+
+
+def test_filter_walls_flag_reaches_the_filter_and_the_records(tmp_path, capsys):
+    from experiments import trials
+
+    rc = run_cli(["eval", *TINY, "--filter", "none", "--filter-walls", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "--filter-walls needs --filter cbf" in capsys.readouterr().err
+    out = tmp_path / "walls"
+    argv = ["eval", *TINY, "--agents", "3", "--trials", "1", "--filter", "cbf", "--filter-walls",
+            "--workers", "1", "--out", str(out)]
+    assert run_cli(argv) == 0
+    d = json.loads((out / "summary.json").read_text())
+    assert d["filter"] == "cbf" and d["filter_walls"] is True
+    assert evaluate.filter_label(d) == "cbf+walls"
+    assert list(csv.DictReader((out / "trials.csv").open()))[0]["filter_walls"] == "True"
+    spec = TrialSpec(**json.loads((out / "trials" / "N003_t0000.json").read_text())["spec"])
+    cfg = trials.env_config(spec)
+    assert trials.build_stack(spec, cfg).safety_filter.config.corridor_walls is True
+    plain = TrialSpec(**{**spec.to_dict(), "filter_walls": False})
+    assert trials.build_stack(plain, cfg).safety_filter.config.corridor_walls is False
+    # walls on and off are different runs: the folder is not reused for the other one
+    assert run_cli([a for a in argv if a != "--filter-walls"]) == 2
+    bad = {**d, "filter": "none"}
+    with pytest.raises(ConfigError, match="'filter_walls' is only true with 'filter' 'cbf'"):
+        evaluate.validate_summary(bad)
+
+
+def test_a_run_folder_from_before_filter_walls_resumes(tmp_path):
+    out = tmp_path / "old"
+    argv = ["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out)]
+    assert run_cli(argv) == 0
+    run = json.loads((out / "run.json").read_text())
+    run.pop("filter_walls")
+    (out / "run.json").write_text(json.dumps(run))
+    for p in (out / "trials").glob("*.json"):
+        res = json.loads(p.read_text())
+        res["spec"].pop("filter_walls")
+        p.write_text(json.dumps(res))
+    assert run_cli(argv) == 0
+    assert json.loads((out / "timing.json").read_text())["trials_run"] == 0

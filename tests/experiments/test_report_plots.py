@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
+
 from exp_helpers import run_cli
 
-from experiments.ablations import curriculum, filter_vs_none
+from experiments.ablations import curriculum, filter_vs_none, filter_walls
 
 
 def test_report_side_by_side(tiny_run, tiny_cbf_run):
@@ -48,6 +50,18 @@ def test_ablation_filter_vs_none(tmp_path):
                                "--out", str(tmp_path)])
     assert "| 2 | conformance_pct |" in text and "cbf - none" in text
     assert (tmp_path / "comparison.md").is_file()
+
+
+def test_ablation_filter_walls(tmp_path):
+    text = filter_walls.run(["--agents", "3", "--trials", "1", "--episode-s", "130",
+                             "--controller", "rule", "--workers", "1", "--no-progress",
+                             "--out", str(tmp_path)])
+    assert "| 3 | conformance_pct |" in text and "cbf_walls - cbf" in text
+    assert json.loads((tmp_path / "cbf_walls" / "summary.json").read_text())["filter_walls"]
+    assert not json.loads((tmp_path / "cbf" / "summary.json").read_text())["filter_walls"]
+    assert run_cli(["report", str(tmp_path), "--format", "md"]) == 0
+    md = (tmp_path / "report.md").read_text()
+    assert "C% [cbf]" in md and "C% [cbf+walls]" in md
 
 
 def test_ablation_curriculum_skips_without_checkpoints(tmp_path):
