@@ -41,6 +41,12 @@ c = h(F(x, u)) - (1 - gamma) h(x) >= 0 and linearisation, but no reciprocal spli
 aircraft takes the whole wall condition: lb = g . u_bar - c(u_bar)); soft through the same
 slack, so a wall that cannot be met is reported as ``infeasible``, never NaN.
 
+Wall priority (``wall_row_scale`` = kappa in (0, 1]). The wall rows enter the QP scaled,
+kappa g_w . u + s >= kappa lb_w: the same constraint wherever the rows can all be met, but
+a slack s relaxes a wall by s / kappa and a separation row by s only. With kappa = 1
+(default) walls and separation give way alike; with kappa < 1 a wall gives way first
+where it conflicts with separation.
+
 Implementation. The fast path evaluates the pair (and wall) terms with the compiled
 casadi function, then runs one fused compiled pass per SQP iteration
 (:func:`safety.qp.solve_pass`: row assembly, redundant-row drop, row selection, QP); the
@@ -114,6 +120,7 @@ class CBFConfig:
     corridor_walls: bool = False
     wall_margin_m: float = 10.0
     wall_horizon_s: float = 10.0
+    wall_row_scale: float = 1.0
 
     def validate(self) -> None:
         self.dynamics.validate()
@@ -155,6 +162,9 @@ class CBFConfig:
         require_positive("wall_horizon_s", self.wall_horizon_s)
         if self.wall_horizon_s < self.dynamics.dt_s:
             raise ConfigError(f"wall_horizon_s={self.wall_horizon_s} must be >= dynamics.dt_s")
+        require_range("wall_row_scale", self.wall_row_scale, 0.0, 1.0)
+        if self.wall_row_scale <= 0.0:
+            raise ConfigError(f"wall_row_scale={self.wall_row_scale!r} must be in (0, 1]")
 
     @property
     def separation_m(self) -> float:
@@ -345,13 +355,15 @@ class CBFFilter:
 
     def _wall_terms(self, walls: tuple[np.ndarray, np.ndarray], u_bar: np.ndarray,
                     sel: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Wall rows at u_bar as pair-like terms: own index (2Q,), terms (2Q, 5)."""
+        """Wall rows at u_bar as pair-like terms: own index (2Q,), terms (2Q, 5) = (h, c0,
+        Delta, g), the row terms (c0, Delta, g) scaled by ``wall_row_scale``."""
         idx, z = walls
         if sel is not None:
             idx, z = idx[sel], z[sel]
         z[:, 10:12] = u_bar[idx]
-        out = self.wall_model.evaluate(z, self.wall_params)
-        return np.repeat(idx, 2), out.reshape(-1, 5)
+        terms = self.wall_model.evaluate(z, self.wall_params).reshape(-1, 5)
+        terms[:, 1:] *= self.config.wall_row_scale
+        return np.repeat(idx, 2), terms
 
     def _rows(self, own: np.ndarray, u_bar: np.ndarray, own_idx: np.ndarray,
               nb_states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

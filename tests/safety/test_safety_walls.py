@@ -1,5 +1,6 @@
 """Corridor-wall barrier (``CBFConfig(corridor_walls=True)``): stays inside, off changes
-nothing, never NaN; the compiled QP kernel against its numpy transcription."""
+nothing, gives way to separation with a small ``wall_row_scale``, never NaN; the compiled
+QP kernel against its numpy transcription."""
 
 from __future__ import annotations
 
@@ -48,12 +49,14 @@ def fly(state: np.ndarray, nominal: np.ndarray, dyn: DynamicsConfig, steps: int,
 
 
 @pytest.mark.parametrize("profile", PROFILES)
-def test_walls_keep_an_aircraft_steering_out_inside(profile):
+@pytest.mark.parametrize("wall_row_scale", (1.0, 0.1))
+def test_walls_keep_an_aircraft_steering_out_inside(profile, wall_row_scale):
     """Random recoverable starts (predicted deviation inside the walls, h >= 0) and a nominal
     turn towards a wall: without the wall rows it leaves through the wall, with them it
-    never does, without slack."""
+    never does, without slack (also with the walls giving way first, where nothing
+    conflicts with them)."""
     dyn = DynamicsConfig.from_profile(profile)
-    cfg = CBFConfig(dynamics=dyn, corridor_walls=True)
+    cfg = CBFConfig(dynamics=dyn, corridor_walls=True, wall_row_scale=wall_row_scale)
     filt = CBFFilter(cfg)
     rng = np.random.default_rng(11)
     half = 0.5 * WIDTH_M - cfg.wall_margin_m
@@ -92,6 +95,32 @@ def test_walls_off_or_no_corridor_change_nothing():
         assert np.isinf(inf2["wall_h_min"]).all()
     safe_on, info_on = on.filter_world(state, act, nominal, vmax, corridor=corridor(n))
     assert np.isfinite(info_on["wall_h_min"]).all()  # all inside: the rows were there
+
+
+@pytest.mark.parametrize("solver", ("fast", "cvxpy"))
+def test_walls_give_way_to_separation_with_a_small_wall_row_scale(solver):
+    """Head-on traffic 800 m ahead of an aircraft 15 m inside the left wall's margin: without
+    walls it dodges towards the wall with no slack; the wall rows (scale 1) take the dodge
+    away and need slack; with wall_row_scale 0.01 the separation wins again: almost the
+    no-wall command and almost no slack."""
+    dyn = DynamicsConfig.from_profile("paper")
+    own = np.array([[0.0, 85.0, 0.0, 60.0]])
+    traffic = np.array([[[800.0, 20.0, np.pi, 60.0]]])
+    cor = {k: v[0] for k, v in corridor(1).items()}
+    out = {}
+    for walls, scale in ((False, 1.0), (True, 1.0), (True, 0.01)):
+        filt = CBFFilter(CBFConfig(dynamics=dyn, corridor_walls=walls, wall_row_scale=scale,
+                                   solver=solver))
+        out[walls, scale] = filt.filter(own, np.zeros((1, 2)), traffic, corridor=cor)
+    free, info_free = out[False, 1.0]
+    assert info_free["slack"][0] < 1e-9 and free[0, 0] > 0.05  # dodges left, to the wall
+    walled, info_walled = out[True, 1.0]
+    assert info_walled["infeasible"][0] and info_walled["slack"][0] > 0.05
+    yielded, info_yielded = out[True, 0.01]
+    assert info_yielded["slack"][0] < 0.1 * info_walled["slack"][0]
+    assert abs(yielded[0, 0] - free[0, 0]) < 0.1 * abs(walled[0, 0] - free[0, 0])
+    with pytest.raises(ConfigError, match="wall_row_scale"):
+        CBFConfig(wall_row_scale=0.0).validate()
 
 
 @pytest.mark.parametrize("solver", ("fast", "cvxpy"))
