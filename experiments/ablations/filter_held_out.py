@@ -1,0 +1,137 @@
+"""Ablation: safety-filter settings on held-out merges (networks not in the repository).
+
+The paper's networks are few, and every trial of the learned policy on them with
+homogeneous metered traffic is the same episode. This flies the same controller on
+``--merges`` randomly drawn merges per seed (:func:`layered_atm.junction_merges`; two or
+three streams onto one trunk, where separation is lost) with each of ``--agents``
+aircraft counts, once per filter setting:
+
+* ``none`` - no filter;
+* ``cbf`` - the CBF-QP filter as the eval CLI builds it;
+* ``cbf+walls`` - with its corridor-wall barrier (``--filter-walls``);
+* ``cbf+walls@K`` - with the walls' rows scaled by ``K`` = ``--wall-row-scale`` (a wall
+  gives way to separation first, :class:`safety.CBFConfig`).
+
+Per setting and aircraft count: mean C%, S%, speed (kt), I% (sampled and exact), the
+filter's activity and infeasible QPs per episode, the minimum separation over all
+episodes and the number of episodes whose minimum separation is below the 0.15 km
+standard.
+
+    python -m experiments.ablations.filter_held_out [--policy default] [--out F.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.trials import atomic_write_text, json_safe
+from layered_atm.validation import ConfigError
+
+HELD_OUT_SEEDS = (2026, 2027, 2028)
+MEANS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct",
+         "intervention_exact_pct", "filter_intervention_pct", "filter_infeasible_count")
+
+
+def settings(wall_row_scales: tuple[float, ...]) -> dict[str, dict[str, Any] | None]:
+    """Filter settings by label: ``None`` = no filter, else :class:`safety.CBFConfig` fields."""
+    out: dict[str, dict[str, Any] | None] = {"none": None, "cbf": {},
+                                             "cbf+walls": {"corridor_walls": True}}
+    for k in wall_row_scales:
+        out[f"cbf+walls@{k:g}"] = {"corridor_walls": True, "wall_row_scale": float(k)}
+    return out
+
+
+def compare_filters(policy: str = "default", merges: int = 16,
+                    seeds: tuple[int, ...] = HELD_OUT_SEEDS, agents: tuple[int, ...] = (20, 40),
+                    episode_s: float = 600.0, wall_row_scales: tuple[float, ...] = (0.1,),
+                    ) -> dict[str, Any]:
+    """Every filter setting on the same held-out merges (see the module docstring)."""
+    from layered_atm import Stack, load_policy
+    from layered_atm.config import DynamicsConfig, EnvConfig
+    from layered_atm.junction_chains import junction_merges
+    from layered_atm.metrics import episode_metrics
+    from layered_atm.rollout import run_episode
+    from safety import CBFConfig, CBFFilter
+
+    for name, v in (("merges", merges), ("agents", min(agents, default=0))):
+        if v < 1:
+            raise ConfigError(f"--{name}={v} must be >= 1")
+    if not seeds:
+        raise ConfigError("--seeds needs at least one seed")
+    if not episode_s > 0:
+        raise ConfigError(f"--episode-s={episode_s} must be > 0")
+    for k in wall_row_scales:
+        if not 0.0 < k <= 1.0:
+            raise ConfigError(f"--wall-row-scale {k} must be in (0, 1]")
+    pol = load_policy(policy)
+    profile = pol.dynamics_profile or "paper"
+    dyn = DynamicsConfig.from_profile(profile)
+    env = EnvConfig(dynamics=dyn, episode_s=episode_s)
+    nets = [(seed, net) for seed in seeds for net in junction_merges(merges, seed)]
+    results: dict[str, dict[str, Any]] = {}
+    for label, fields in settings(tuple(wall_row_scales)).items():
+        results[label] = {}
+        for n in agents:
+            rows = []
+            for seed, net in nets:
+                filt = None if fields is None else CBFFilter(CBFConfig(dynamics=dyn, **fields))
+                rec, flog = run_episode(net, Stack(pol, filt), n, env, seed=seed)
+                rows.append({**episode_metrics(rec), **(flog.summary() if filt else {})})
+            sep = np.array([r["min_separation_km"] for r in rows])
+            results[label][str(n)] = {
+                **{k: float(np.mean([r.get(k, 0.0) for r in rows])) for k in MEANS},
+                "min_separation_km": float(sep.min()),
+                "episodes_below_separation": int((sep < 0.15).sum()),
+                "episodes": len(rows),
+            }
+    return {"policy": str(policy), "dynamics": profile, "merges_per_seed": merges,
+            "seeds": list(seeds), "episode_s": episode_s, "results": results}
+
+
+def markdown(res: dict[str, Any]) -> str:
+    """One row per (setting, aircraft count)."""
+    lines = ["| filter | N | C% | S% | kt | I% | I% exact | min sep km | episodes < 0.15 km "
+             "| filter active % | infeasible QPs / episode |", "|---" * 11 + "|"]
+    for label, by_n in res["results"].items():
+        for n, m in by_n.items():
+            lines.append(
+                f"| {label} | {n} | {m['conformance_pct']:.2f} | {m['completion_pct']:.1f} | "
+                f"{m['avg_speed_kt']:.1f} | {m['intervention_pct']:.3f} | "
+                f"{m['intervention_exact_pct']:.3f} | {m['min_separation_km']:.3f} | "
+                f"{m['episodes_below_separation']} of {m['episodes']} | "
+                f"{m['filter_intervention_pct']:.1f} | {m['filter_infeasible_count']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.ablations.filter_held_out",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("--policy", default="default", help="shipped name or checkpoint path")
+    ap.add_argument("--merges", type=int, default=16, help="merges per seed (default 16)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=list(HELD_OUT_SEEDS))
+    ap.add_argument("--agents", type=int, nargs="+", default=[20, 40])
+    ap.add_argument("--episode-s", type=float, default=600.0)
+    ap.add_argument("--wall-row-scale", type=float, nargs="*", default=[0.1], metavar="K",
+                    help="wall row scales to try besides 1 (default 0.1)")
+    ap.add_argument("--out", default=None, help="also write the results as JSON here")
+    args = ap.parse_args(argv)
+    try:
+        res = compare_filters(args.policy, args.merges, tuple(args.seeds), tuple(args.agents),
+                              args.episode_s, tuple(args.wall_row_scale))
+    except (ConfigError, FileNotFoundError) as exc:
+        print(f"filter_held_out: error: {exc}", file=sys.stderr)
+        return 2
+    print(markdown(res))
+    if args.out:
+        atomic_write_text(Path(args.out), json.dumps(json_safe(res), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

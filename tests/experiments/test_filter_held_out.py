@@ -1,0 +1,48 @@
+"""`experiments.ablations.filter_held_out`: filter settings on held-out merges."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from experiments.ablations.filter_held_out import compare_filters, main
+
+SMALL = dict(merges=1, seeds=(5,), agents=(3,), episode_s=150.0)
+
+
+def test_settings_fly_the_same_merges_and_scale_one_is_the_plain_walls():
+    from layered_atm import Stack, load_policy
+    from layered_atm.config import DynamicsConfig, EnvConfig
+    from layered_atm.junction_chains import junction_merges
+    from layered_atm.metrics import episode_metrics
+    from layered_atm.rollout import run_episode
+    from safety import CBFConfig, CBFFilter
+
+    res = compare_filters("default", wall_row_scales=(1.0, 0.1), **SMALL)
+    r = res["results"]
+    assert list(r) == ["none", "cbf", "cbf+walls", "cbf+walls@1", "cbf+walls@0.1"]
+    assert r["none"]["3"]["filter_intervention_pct"] == 0.0
+    assert r["cbf+walls@1"] == r["cbf+walls"]
+    assert all(m["3"]["episodes"] == 1 for m in r.values())
+    dyn = DynamicsConfig.from_profile("paper")
+    rec, flog = run_episode(junction_merges(1, 5)[0],
+                            Stack(load_policy("default"), CBFFilter(CBFConfig(dynamics=dyn))),
+                            3, EnvConfig(dynamics=dyn, episode_s=150.0), seed=5)
+    want = {**episode_metrics(rec), **flog.summary()}
+    for k in ("conformance_pct", "intervention_exact_pct", "filter_intervention_pct"):
+        assert r["cbf"]["3"][k] == pytest.approx(want[k])
+    assert r["cbf"]["3"]["min_separation_km"] == pytest.approx(want["min_separation_km"])
+
+
+def test_cli_writes_markdown_and_json_and_names_bad_flags(tmp_path, capsys):
+    out = tmp_path / "filters.json"
+    argv = ["--merges", "1", "--seeds", "5", "--agents", "3", "--episode-s", "100",
+            "--wall-row-scale", "--out", str(out)]
+    assert main(argv) == 0
+    assert "| cbf+walls | 3 |" in capsys.readouterr().out
+    assert list(json.loads(out.read_text())["results"]) == ["none", "cbf", "cbf+walls"]
+    assert main(["--merges", "0"]) == 2
+    assert "--merges=0 must be >= 1" in capsys.readouterr().err
+    assert main(["--wall-row-scale", "1.5"]) == 2
+    assert "--wall-row-scale 1.5 must be in (0, 1]" in capsys.readouterr().err
