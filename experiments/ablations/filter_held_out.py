@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         res = compare_filters(args.policy, args.merges, tuple(args.seeds), tuple(args.agents),
                               args.episode_s, tuple(args.wall_row_scale))
-    except (ConfigError, FileNotFoundError) as exc:
+    except ConfigError as exc:
         print(f"filter_held_out: error: {exc}", file=sys.stderr)
         return 2
     print(markdown(res))

@@ -46,3 +46,5 @@ def test_cli_writes_markdown_and_json_and_names_bad_flags(tmp_path, capsys):
     assert "--merges=0 must be >= 1" in capsys.readouterr().err
     assert main(["--wall-row-scale", "1.5"]) == 2
     assert "--wall-row-scale 1.5 must be in (0, 1]" in capsys.readouterr().err
+    assert main(["--policy", "/no/such.pt"]) == 2
+    assert "does not exist" in capsys.readouterr().err
