@@ -42,10 +42,11 @@ aircraft takes the whole wall condition: lb = g . u_bar - c(u_bar)); soft throug
 slack, so a wall that cannot be met is reported as ``infeasible``, never NaN.
 
 Wall priority (``wall_row_scale`` = kappa in (0, 1]). The wall rows enter the QP scaled,
-kappa g_w . u + s >= kappa lb_w: the same constraint wherever the rows can all be met, but
-a slack s relaxes a wall by s / kappa and a separation row by s only. With kappa = 1
-(default) walls and separation give way alike; with kappa < 1 a wall gives way first
-where it conflicts with separation.
+kappa g_w . u + s >= kappa lb_w: the same feasible set at s = 0, but a slack s relaxes a
+wall by s / kappa and a separation row by s only. With kappa = 1 (default) walls and
+separation give way alike; with kappa < 1 a wall gives way first where it conflicts with
+separation. A wall's multiplier also counts 1 / kappa times against rho_1, so a small
+kappa can let a wall go where keeping it would take a large command change.
 
 Implementation. The fast path evaluates the pair (and wall) terms with the compiled
 casadi function, then runs one fused compiled pass per SQP iteration
