@@ -5,6 +5,8 @@ Outputs under ``--out DIR``:
 * ``trials/N010_t0000.json`` - one file per finished trial (the resume store);
 * ``trials.csv`` - one row per trial: its spec (scenario, agents, trial, seed, filter, ...)
   and every metric; ``routes.csv`` - one row per trial and route (Table VI);
+  ``corridors.csv`` - one row per trial and corridor: time in it and % of that outside
+  its walls (where C% is lost);
 * ``episodes/N010_t0000.npz`` - per-step records of the first ``--save-episodes`` trials of
   each aircraft count (for ``layered-atm plot``);
 * ``summary.json`` - the contract read by other tools (see :func:`build_summary`), with
@@ -303,15 +305,18 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
 
     ``{"scenario", "controller", "filter", "dynamics", "trials", "seed", "results":
     {"<N>": {"<metric>": {"mean", "std"}}}}`` plus informative keys (``heterogeneous``,
-    ``spawn``, ``trials_by_agents``, ``episode_s``, ``num_slow``, ``routes``, ...). Means and
-    sample standard deviations (ddof=1; 0 for one trial) are over trials; a metric that is
-    undefined in every trial is ``null``.
+    ``spawn``, ``trials_by_agents``, ``episode_s``, ``num_slow``, ``routes``, ``corridors``,
+    ...). Means and sample standard deviations (ddof=1; 0 for one trial) are over trials; a
+    metric that is undefined in every trial is ``null``. ``corridors`` pools each corridor's
+    time over the trials: ``{"<N>": {"<corridor>": {"in_corridor_s", "outside_pct"}}}``,
+    the time per trial and the share of all of it outside the walls.
     """
     by_n: dict[int, list[dict[str, Any]]] = {}
     for r in results:
         by_n.setdefault(int(r["spec"]["agents"]), []).append(r)
     res_out: dict[str, Any] = {}
     routes_out: dict[str, Any] = {}
+    corridors_out: dict[str, Any] = {}
     for n in sorted(by_n):
         rows = sorted(by_n[n], key=lambda r: r["spec"]["trial"])
         res_out[str(n)] = {m: _stats([r["row"].get(m) for r in rows]) for m in METRICS}
@@ -326,6 +331,18 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
                        "finished": int(sum(x["finished"] for x in lst))}
                 for name, lst in per_route.items()
             }
+        per_corridor: dict[str, list[dict[str, Any]]] = {}
+        for r in rows:
+            for c in r.get("corridors", []):
+                per_corridor.setdefault(c["corridor"], []).append(c)
+        if per_corridor:
+            corridors_out[str(n)] = {}
+            for cid, lst in per_corridor.items():
+                t = sum(c["in_corridor_s"] for c in lst)
+                out_s = sum(c["in_corridor_s"] * c["outside_pct"] / 100.0 for c in lst
+                            if c["in_corridor_s"])
+                corridors_out[str(n)][cid] = {"in_corridor_s": t / len(lst),
+                                              "outside_pct": 100.0 * out_s / t if t else None}
     agents = run["agents"]
     return json_safe({
         "scenario": run["scenario"],
@@ -347,6 +364,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
         "episode_s": {k: v["episode_s"] for k, v in agents.items()},
         "num_slow": {k: v["num_slow"] for k, v in agents.items()},
         "routes": routes_out,
+        "corridors": corridors_out,
     })
 
 
@@ -415,19 +433,24 @@ def _csv_text(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
 
 
 def write_outputs(out: Path, run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dict:
-    trial_rows, route_rows = [], []
+    trial_rows, route_rows, corridor_rows = [], [], []
     for r in results:
         s = r["spec"]
         base = {k: s[k] for k in SPEC_COLUMNS}
         trial_rows.append({**base, **r["row"], "wall_s": r["wall_s"]})
         for rt in r["routes"]:
             route_rows.append({**base, **rt})
+        for c in r.get("corridors", []):  # absent in trial files of older versions
+            corridor_rows.append({**base, **c})
     cols = list(SPEC_COLUMNS) + list(METRICS) + ["wall_s"]
     atomic_write_text(out / "trials.csv", _csv_text(trial_rows, cols))
     if route_rows:
         rcols = list(SPEC_COLUMNS) + ["route", "route_index", "aircraft", "finished",
                                       *ROUTE_METRICS]
         atomic_write_text(out / "routes.csv", _csv_text(route_rows, rcols))
+    if corridor_rows:
+        ccols = list(SPEC_COLUMNS) + ["corridor", "aircraft", "in_corridor_s", "outside_pct"]
+        atomic_write_text(out / "corridors.csv", _csv_text(corridor_rows, ccols))
     summary = build_summary(run, results)
     validate_summary(summary)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")

@@ -249,8 +249,9 @@ def build_stack(spec: TrialSpec, cfg) -> Any:  # noqa: ANN001
 
 
 def run_trial(spec: TrialSpec, episode_dir: str | None = None) -> dict[str, Any]:
-    """Fly one trial; return ``{"spec", "row", "routes", "wall_s"}`` (JSON-safe)."""
-    from layered_atm.flow_metrics import flow_metrics, route_statistics
+    """Fly one trial; return ``{"spec", "row", "routes", "corridors", "wall_s"}``
+    (JSON-safe)."""
+    from layered_atm.flow_metrics import corridor_conformance, flow_metrics, route_statistics
     from layered_atm.metrics import episode_metrics
     from layered_atm.rollout import run_episode
 
@@ -269,6 +270,7 @@ def run_trial(spec: TrialSpec, episode_dir: str | None = None) -> dict[str, Any]
     if spec.save_episode and episode_dir is not None:
         save_episode(Path(episode_dir) / f"{spec.key}.npz", rec, spec)
     return json_safe({"spec": spec.to_dict(), "row": row, "routes": routes,
+                      "corridors": corridor_conformance(net, rec),
                       "wall_s": time.perf_counter() - t0})
 
 

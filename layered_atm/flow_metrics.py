@@ -27,6 +27,9 @@ Definitions (the paper's wording where it has one, Sec. V-VI):
   distance (entry gate of the first corridor to the exit gate of the last), actual
   distance flown between the same two gate crossings (interpolated within the step) and
   the average speed over that stretch (actual distance / time between the crossings).
+* **Conformance by corridor** - where C% is lost: per corridor, the aircraft-time spent
+  in it (phase 2, between its entry gate and its exit) and the share of that time
+  outside its walls.
 """
 
 from __future__ import annotations
@@ -252,6 +255,32 @@ def route_statistics(network: Network, rec: EpisodeRecord) -> list[dict[str, flo
             }
         )
     return rows
+
+
+def corridor_conformance(network: Network, rec: EpisodeRecord) -> list[dict[str, float]]:
+    """One row per corridor of the network, in file order: ``aircraft`` that flew in it,
+    ``in_corridor_s`` (aircraft-seconds in phase 2 on it) and ``outside_pct`` (the share
+    of those outside the walls; NaN where nobody flew it). Empty for a randomized
+    network."""
+    from layered_atm.corridor_frame import IN
+
+    if network.randomized:
+        return []
+    ids = [c.id for c in network.corridors]
+    longest = max(len(r) for r in network.routes)
+    table = np.array([[ids.index(r[min(k, len(r) - 1)]) for k in range(longest)]
+                      for r in network.routes])  # (routes, legs) -> corridor index
+    leg = np.clip(rec.leg, 0, longest - 1)
+    corridor = table[rec.route_id[None, :], leg]  # (T, N)
+    in_phase = rec.active & (rec.phase == IN)
+    steps = np.bincount(corridor[in_phase], minlength=len(ids))
+    outside = np.bincount(corridor[in_phase & ~rec.inside], minlength=len(ids))
+    flew = np.zeros((len(ids), rec.pos.shape[1]), dtype=bool)
+    flew[corridor[in_phase], np.nonzero(in_phase)[1]] = True
+    return [{"corridor": cid, "aircraft": int(flew[i].sum()),
+             "in_corridor_s": float(steps[i] * rec.dt_s),
+             "outside_pct": float(100.0 * outside[i] / steps[i]) if steps[i] else float("nan")}
+            for i, cid in enumerate(ids)]
 
 
 def flow_metrics(

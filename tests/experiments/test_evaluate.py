@@ -204,3 +204,19 @@ def test_a_run_folder_from_before_filter_walls_resumes(tmp_path):
         p.write_text(json.dumps(res))
     assert run_cli(argv) == 0
     assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
+
+
+def test_corridor_conformance_is_recorded_per_trial_and_pooled_in_the_summary(tiny_run):
+    rows = list(csv.DictReader((tiny_run / "corridors.csv").open()))
+    d = json.loads((tiny_run / "summary.json").read_text())
+    corridors = [c for c in d["corridors"]["2"]]
+    assert {r["corridor"] for r in rows} == set(corridors)
+    for n in ("2", "3"):
+        for cid, st in d["corridors"][n].items():
+            mine = [r for r in rows if r["agents"] == n and r["corridor"] == cid]
+            t = [float(r["in_corridor_s"]) for r in mine]
+            assert st["in_corridor_s"] == pytest.approx(sum(t) / len(t))
+            if sum(t):
+                out = sum(float(r["in_corridor_s"]) * float(r["outside_pct"]) / 100
+                          for r in mine if float(r["in_corridor_s"]))
+                assert st["outside_pct"] == pytest.approx(100 * out / sum(t))

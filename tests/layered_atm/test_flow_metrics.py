@@ -217,3 +217,22 @@ def test_flow_metrics_keys_and_unfinished():
     assert np.isnan(out["travel_time_s"]) and np.isnan(out["travel_time_ratio"])
     assert out["throughput_peak_per_min"] == 0.0
     assert out["throughput_bound_peak_per_min"] == 1.0
+
+
+def test_corridor_conformance_puts_the_time_outside_on_the_corridor_it_was_lost_in():
+    net = two_leg_net()
+    rec = _fly_straight(-200.0, 50.0, 90, net)
+    in_a = (rec.phase[:, 0] == IN) & (rec.leg[:, 0] == 0)
+    in_b = (rec.phase[:, 0] == IN) & (rec.leg[:, 0] == 1)
+    rec.inside[:, 0] = rec.phase[:, 0] == IN
+    rec.inside[np.flatnonzero(in_b)[:8], 0] = False  # 8 s outside B's walls after its gate
+    rows = {r["corridor"]: r for r in fm.corridor_conformance(net, rec)}
+    assert list(rows) == ["A", "B"]
+    assert rows["A"]["in_corridor_s"] == in_a.sum() == 21  # 0-1000 m in steps of 50 m
+    assert rows["A"]["outside_pct"] == 0.0
+    assert rows["B"]["in_corridor_s"] == in_b.sum() == 41  # 1500-3500 m
+    assert rows["B"]["outside_pct"] == pytest.approx(100.0 * 8 / 41)
+    assert rows["A"]["aircraft"] == rows["B"]["aircraft"] == 1
+    rec.active[:] = False
+    assert all(np.isnan(r["outside_pct"]) and r["aircraft"] == 0
+               for r in fm.corridor_conformance(net, rec))
