@@ -52,7 +52,9 @@ from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomiz
 from layered_atm.junction_chains import junction_chains, junction_merges
 from layered_atm.network import Network, load_network
 from layered_atm.observations import (
+    MIRROR_SIGN,
     NEIGHBOR_DIM,
+    NEIGHBOR_MIRROR_SIGN,
     OBS_DIM,
     OBS_SPEC_VERSION,
     V_REF_MPS,
@@ -151,6 +153,9 @@ class TrainConfig:
     # "envelope" (a target speed between v_min and envelope_margin x the turn envelope)
     speed_action: str = "acceleration"
     envelope_margin: float = 1.0
+    # an actor exactly equivariant to mirroring the world (ModelConfig.reflection_symmetric;
+    # two passes of the network per decision)
+    reflection_symmetric: bool = False
     # --- PPO
     rollout_steps: int = 32
     gamma: float = 0.99
@@ -248,7 +253,8 @@ class TrainConfig:
         require_choice("speed_action", self.speed_action, SPEED_ACTIONS)
         if not self.envelope_margin > 0:
             raise ConfigError(f"envelope_margin={self.envelope_margin!r} must be > 0")
-        for name in ("anneal_lr", "bootstrap_time_limit", "tensorboard", "progress_bar"):
+        for name in ("anneal_lr", "bootstrap_time_limit", "tensorboard", "progress_bar",
+                     "reflection_symmetric"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name}={getattr(self, name)!r} must be true or false")
         for name in ("bc_steps", "critic_warmup_updates", "bc_dagger_rounds"):
@@ -378,6 +384,12 @@ class ModelConfig:
       next alignment gate can still be flown (``Observation.turn_envelope_mps``, from the
       aircraft's own state and corridor). The policy chooses how much slower than the
       envelope to fly (queueing, merging); it cannot choose to overshoot a turn.
+
+    ``reflection_symmetric``: the actor is made exactly equivariant to mirroring the world
+    (:data:`layered_atm.observations.MIRROR_SIGN`): its Beta logits are the mean of the
+    network's logits for the observation and, mirrored back (the turn rate's alpha and
+    beta swapped, which maps omega onto -omega), for the mirrored observation. A left turn
+    is then flown as the mirror image of the same right turn.
     """
 
     obs_dim: int = OBS_DIM
@@ -394,6 +406,7 @@ class ModelConfig:
     speed_range: tuple[float, float] = (0.0, 0.0)  # (v_min, v_max) m/s, for "setpoint"
     speed_gain: float = 1.0  # 1/s, for "setpoint" and "envelope"
     envelope_margin: float = 1.0  # for "envelope"
+    reflection_symmetric: bool = False
 
     @classmethod
     def from_train_config(cls, cfg: TrainConfig) -> ModelConfig:
@@ -404,7 +417,8 @@ class ModelConfig:
                    action_high=(dyn.omega_max_radps, dyn.a_max_mps2),
                    speed_action=cfg.speed_action,
                    speed_range=(dyn.v_min_mps, dyn.v_max_mps),
-                   envelope_margin=cfg.envelope_margin)
+                   envelope_margin=cfg.envelope_margin,
+                   reflection_symmetric=cfg.reflection_symmetric)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -424,6 +438,8 @@ class ModelConfig:
                 d[k] = tuple(float(x) for x in d[k])
         mc = cls(**d)
         require_choice("speed_action", mc.speed_action, SPEED_ACTIONS)
+        if not isinstance(mc.reflection_symmetric, bool):
+            raise ConfigError(f"reflection_symmetric={mc.reflection_symmetric!r} must be a bool")
         return mc
 
 
@@ -510,10 +526,28 @@ class Actor(nn.Module):
         self.v_lo, self.v_hi = mc.speed_range
         self.speed_gain = mc.speed_gain
         self.envelope_margin = mc.envelope_margin
+        if mc.reflection_symmetric and mc.action_low[0] != -mc.action_high[0]:
+            raise ConfigError("reflection_symmetric needs a turn-rate range symmetric about 0, "
+                              f"got {mc.action_low[0]} .. {mc.action_high[0]}")
+        self.register_buffer("mirror", torch.from_numpy(MIRROR_SIGN.copy()), persistent=False)
+        self.register_buffer("mirror_nb", torch.from_numpy(NEIGHBOR_MIRROR_SIGN.copy()),
+                             persistent=False)
+
+    def logits(self, vector: torch.Tensor, neighbors: torch.Tensor,
+               mask: torch.Tensor) -> torch.Tensor:
+        """Pre-softplus Beta parameters ``(B, 4)``: alpha (turn, speed), beta (turn, speed);
+        for ``reflection_symmetric`` the mean over the observation and its mirror image."""
+        if not self.mc.reflection_symmetric:
+            return self.head(self.encoder(vector, neighbors, mask))
+        both = self.head(self.encoder(torch.cat([vector, vector * self.mirror]),
+                                      torch.cat([neighbors, neighbors * self.mirror_nb]),
+                                      torch.cat([mask, mask])))
+        own, mirrored = both.chunk(2)
+        return 0.5 * (own + mirrored[..., [2, 1, 0, 3]])
 
     def dist(self, vector: torch.Tensor, neighbors: torch.Tensor,
              mask: torch.Tensor) -> torch.distributions.Beta:
-        out = self.head(self.encoder(vector, neighbors, mask))
+        out = self.logits(vector, neighbors, mask)
         ab = 1.0 + F.softplus(out + 0.5413)  # softplus(0.5413) = 1: alpha = beta = 2 at init
         # alpha, beta > 1 by construction and every scored value lies inside (0, 1), so
         # torch's argument checks are skipped: same numbers, a tenth faster to fit

@@ -37,6 +37,12 @@ the world.
 The neighbour set holds up to ``max_neighbors`` aircraft within the sensing radius,
 nearest first, ``NEIGHBOR_DIM = 5`` features each: ego-frame relative position (km,
 2), ego-frame relative velocity (/ V_REF, 2), distance (km); with a boolean mask.
+
+Reflection. Mirroring the whole world (network and traffic) across a line maps each
+aircraft's vector onto ``vector * MIRROR_SIGN`` and its neighbour features onto
+``neighbors * NEIGHBOR_MIRROR_SIGN`` (every lateral ego-frame coordinate and every
+relative heading changes sign; the turn envelope is unchanged), and its turn rate
+omega onto -omega.
 """
 
 from __future__ import annotations
@@ -51,6 +57,9 @@ from layered_atm.units import KT_TO_MPS, M_TO_KM
 
 OBS_DIM = 20
 NEIGHBOR_DIM = 5
+MIRROR_SIGN = np.array([1, -1, 1, 1, -1, 1, -1, 1, -1, 1, -1, 1, 1, 1, 1, 1, 1, -1, 1, -1],
+                       dtype=np.float32)
+NEIGHBOR_MIRROR_SIGN = np.array([1, -1, 1, -1, 1], dtype=np.float32)
 OBS_SPEC_VERSION = 2
 V_REF_MPS = 175.0 * KT_TO_MPS
 _FEATURE_SCALE = np.array([M_TO_KM, M_TO_KM, 1.0 / V_REF_MPS, 1.0 / V_REF_MPS, M_TO_KM])

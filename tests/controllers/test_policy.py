@@ -203,6 +203,42 @@ def test_rotation_translation_invariance():
     assert obs[0].active.any()
 
 
+def test_reflection_symmetric_actor_is_exactly_equivariant_and_keeps_its_flag(tmp_path):
+    """The mirrored observation gets the mirrored distribution (turn alpha and beta
+    swapped, speed unchanged), so the mirrored command; the plain actor is not
+    equivariant; the flag survives a checkpoint round trip and leaves the weights alone."""
+    from layered_atm.observations import MIRROR_SIGN, NEIGHBOR_MIRROR_SIGN
+
+    obs = _obs("combined", n=8)
+    v = torch.as_tensor(obs.vector, dtype=torch.float32).flatten(0, 1)
+    nb = torch.as_tensor(obs.neighbors, dtype=torch.float32).flatten(0, 1)
+    m = torch.as_tensor(obs.neighbor_mask).flatten(0, 1)
+    vm, nbm = v * torch.from_numpy(MIRROR_SIGN), nb * torch.from_numpy(NEIGHBOR_MIRROR_SIGN)
+    plain = _policy(speed_action="setpoint").actor
+    mc = ModelConfig.from_dict({**plain.mc.to_dict(), "reflection_symmetric": True})
+    sym = Actor(mc)
+    sym.load_state_dict(plain.state_dict())
+    with torch.no_grad():
+        d, dm = sym.dist(v, nb, m), sym.dist(vm, nbm, m)
+        torch.testing.assert_close(dm.concentration1[:, 0], d.concentration0[:, 0])
+        torch.testing.assert_close(dm.concentration0[:, 0], d.concentration1[:, 0])
+        torch.testing.assert_close(dm.concentration1[:, 1], d.concentration1[:, 1])
+        u, um = sym.deterministic(v, nb, m), sym.deterministic(vm, nbm, m)
+        torch.testing.assert_close(um, u * torch.tensor([-1.0, 1.0]), atol=1e-6, rtol=1e-5)
+        p, pm = plain.deterministic(v, nb, m), plain.deterministic(vm, nbm, m)
+        assert not torch.allclose(pm, p * torch.tensor([-1.0, 1.0]), atol=1e-3)
+    pol = MARLPolicy(sym, mc, TrainConfig(speed_action="setpoint", reflection_symmetric=True))
+    pol.save(tmp_path / "sym.pt")
+    back = load_policy(tmp_path / "sym.pt")
+    assert back.model_config.reflection_symmetric is True
+    np.testing.assert_array_equal(back.act(obs), pol.act(obs))
+    assert set(sym.state_dict()) == set(plain.state_dict())
+    with pytest.raises(ConfigError, match="reflection_symmetric"):
+        ModelConfig.from_dict({**mc.to_dict(), "reflection_symmetric": "yes"})
+    with pytest.raises(ConfigError, match="reflection_symmetric"):
+        TrainConfig(reflection_symmetric=1).validate()
+
+
 @pytest.mark.parametrize("name, profile", [("default", "paper"), ("authors_code", "authors_code")])
 def test_shipped_policies_load_for_their_profile(name, profile):
     pol = layered_atm.load_policy(name)

@@ -5,16 +5,19 @@ import pytest
 
 from layered_atm.config import EnvConfig
 from layered_atm.network import load_network, network_from_dict
-from layered_atm.observations import OBS_DIM
+from layered_atm.observations import MIRROR_SIGN, NEIGHBOR_MIRROR_SIGN, OBS_DIM
 from layered_atm.rewards import flyable_speed
 from layered_atm.sim import BatchedCorridorSim
 
 
-def _transformed(net, angle, shift):
+def _transformed(net, angle, shift, mirror=False):
+    """The network rotated by ``angle`` and shifted; with ``mirror``, first reflected
+    across the x axis."""
     c, s = math.cos(angle), math.sin(angle)
 
     def tf(p):
-        return [c * p[0] - s * p[1] + shift[0], s * p[0] + c * p[1] + shift[1]]
+        x, y = p[0], -p[1] if mirror else p[1]
+        return [c * x - s * y + shift[0], s * x + c * y + shift[1]]
 
     return network_from_dict(
         {
@@ -54,6 +57,32 @@ def test_observation_invariant_to_world_rotation_and_translation(name, angle, sh
         np.testing.assert_allclose(ra.reward, rb.reward, atol=1e-6)
         oa, ob = ra.obs, rb.obs
     assert oa.active.sum() > 3
+
+
+@pytest.mark.parametrize("name", ["split_merge", "combined"])
+def test_mirrored_world_gives_the_mirrored_observation(name):
+    """Reflect the network (and rotate it, for good measure); fly the reflected commands
+    (omega -> -omega): every observation is the original times MIRROR_SIGN, every
+    neighbour feature times NEIGHBOR_MIRROR_SIGN, the turn envelope and rewards equal."""
+    base = load_network(name)
+    mirrored = _transformed(base, 0.4, (1.0, 2.0), mirror=True)
+    cfg = EnvConfig(metering_interval_s=5.0)
+    a = BatchedCorridorSim(base, 10, 1, config=cfg, seed=4, autoreset=False)
+    b = BatchedCorridorSim(mirrored, 10, 1, config=cfg, seed=4, autoreset=False)
+    oa, ob = a.reset(4), b.reset(4)
+    rng = np.random.default_rng(1)
+    v_max = a.config.dynamics.v_max_mps
+    for _ in range(120):
+        np.testing.assert_allclose(oa.vector * MIRROR_SIGN, ob.vector, atol=2e-4)
+        np.testing.assert_allclose(oa.neighbors * NEIGHBOR_MIRROR_SIGN, ob.neighbors, atol=2e-4)
+        np.testing.assert_array_equal(oa.neighbor_mask, ob.neighbor_mask)
+        np.testing.assert_allclose(np.minimum(oa.turn_envelope_mps, v_max)[oa.active],
+                                   np.minimum(ob.turn_envelope_mps, v_max)[ob.active], rtol=1e-6)
+        act = np.stack([rng.uniform(-0.075, 0.075, (1, 10)), rng.uniform(-1, 2, (1, 10))], -1)
+        ra, rb = a.step(act), b.step(act * np.array([-1.0, 1.0]))
+        np.testing.assert_allclose(ra.reward, rb.reward, atol=1e-6)
+        oa, ob = ra.obs, rb.obs
+    assert oa.active.sum() > 3 and (oa.vector[..., 1] != 0).any()
 
 
 def test_turn_envelope_is_the_flyable_speed_of_each_aircraft():
