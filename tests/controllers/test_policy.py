@@ -250,3 +250,20 @@ def test_shipped_policies_load_for_their_profile(name, profile):
     assert np.all(np.abs(u[..., 0]) <= dyn.omega_max_radps + 1e-12)
     assert np.all((u[..., 1] >= dyn.a_min_mps2 - 1e-12) & (u[..., 1] <= dyn.a_max_mps2 + 1e-12))
     assert np.isfinite(u).all()
+
+
+def test_symmetrize_writes_the_same_weights_with_the_flag_and_its_source(tmp_path, capsys):
+    from controllers.symmetrize import main
+
+    src = tmp_path / "plain.pt"
+    _policy(speed_action="setpoint").save(src)
+    dst = tmp_path / "sym.pt"
+    assert main([str(src), str(dst)]) == 0
+    plain, sym = load_policy(src), load_policy(dst)
+    assert sym.model_config.reflection_symmetric and not plain.model_config.reflection_symmetric
+    assert sym.metrics["symmetrized_from"] == str(src)
+    for k, v in plain.actor.state_dict().items():
+        assert torch.equal(sym.actor.state_dict()[k], v)
+    assert sym.train_config == plain.train_config
+    assert main([str(tmp_path / "none.pt"), str(dst)]) == 2
+    assert "does not exist" in capsys.readouterr().err
