@@ -1,8 +1,9 @@
 # Training config of the shipped default policy (controllers/checkpoints/default.pt).
 # Fields of controllers.mappo.TrainConfig; anything not listed keeps its default.
-# Command: layered-atm train --config configs/train_default.yaml --out runs/default
+# Commands: layered-atm train --config configs/train_default.yaml --out runs/default
+#           python -m controllers.symmetrize runs/default/best.pt controllers/checkpoints/default.pt
 seed: 2
-total_steps: 5120000          # environment steps (625 updates x 256 episodes x 32 steps)
+total_steps: 5767168          # environment steps (704 updates x 256 episodes x 32 steps)
 torch_threads: 1
 sim_threads: 1
 device: auto

@@ -267,3 +267,17 @@ def test_symmetrize_writes_the_same_weights_with_the_flag_and_its_source(tmp_pat
     assert sym.train_config == plain.train_config
     assert main([str(tmp_path / "none.pt"), str(dst)]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name, config", [("default", "train_default.yaml"),
+                                          ("authors_code", "train_authors_code.yaml")])
+def test_shipped_policies_were_trained_by_the_shipped_configs(name, config):
+    """The checkpoint records the config it was trained with: it must be the file that
+    the docs give as the command's --config (reproducing the policy starts there)."""
+    from pathlib import Path
+
+    from controllers.train_cli import load_train_config
+
+    root = Path(__file__).resolve().parents[2]
+    assert layered_atm.load_policy(name).train_config == load_train_config(
+        root / "configs" / config)
