@@ -7,16 +7,14 @@
 logits for the observation and, mirrored back, for its mirror image, so a left turn is
 flown as the mirror image of the same right turn. The weights, the training config (the
 run as it was trained) and the metrics are kept; ``metrics["symmetrized_from"]`` names
-the source file. Written atomically.
+the source file. Written atomically (:func:`controllers.mappo.save_policy_checkpoint`).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from controllers.mappo import Actor
@@ -33,16 +31,8 @@ def symmetrize(src: str | Path, dst: str | Path) -> MARLPolicy:
     actor.load_state_dict(pol.actor.state_dict(), strict=True)
     out = MARLPolicy(actor, mc, pol.train_config,
                      {**pol.metrics, "symmetrized_from": str(src)})
-    dst = Path(dst)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
-    os.close(fd)
-    try:
-        out.save(tmp)
-        os.replace(tmp, dst)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    Path(dst).parent.mkdir(parents=True, exist_ok=True)
+    out.save(dst)
     return out
 
 

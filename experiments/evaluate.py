@@ -218,7 +218,7 @@ def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any
         raise ConfigError(f"--save-episodes {args.save_episodes}: must be >= 0")
     if args.address and args.backend != "ray":
         raise ConfigError("--address is only used with --backend ray")
-    walls = bool(getattr(args, "filter_walls", False))
+    walls = args.filter_walls
     if walls and args.filter != "cbf":
         raise ConfigError(f"--filter-walls needs --filter cbf (got --filter {args.filter})")
     het = parse_heterogeneous(args.heterogeneous)

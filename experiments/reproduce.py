@@ -60,7 +60,7 @@ def eval_args(args: argparse.Namespace, scenario: str, traffic: str, filt: str,
     agents = args.agents or ([10, 20] if args.quick else [10, 20, 30, 40])
     trials = args.trials or (2 if args.quick else None)
     return argparse.Namespace(
-        scenario=scenario, agents=agents, trials=trials, filter=filt,
+        scenario=scenario, agents=agents, trials=trials, filter=filt, filter_walls=False,
         controller=args.controller, policy=args.policy,
         heterogeneous=args.heterogeneous if traffic == "het" else None,
         dynamics=args.dynamics, spawn=args.spawn, route_assignment="round_robin",

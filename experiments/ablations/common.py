@@ -39,6 +39,7 @@ def base_parser(name: str, doc: str) -> argparse.ArgumentParser:
 def eval_namespace(args: argparse.Namespace, out: Path, **overrides: Any) -> argparse.Namespace:
     ns = argparse.Namespace(
         scenario=args.scenario, agents=args.agents, trials=args.trials, filter="cbf",
+        filter_walls=False,
         controller=getattr(args, "controller", None), policy=getattr(args, "policy", None),
         heterogeneous=getattr(args, "heterogeneous", None), dynamics=args.dynamics,
         spawn=args.spawn, route_assignment="round_robin", episode_s=args.episode_s,
