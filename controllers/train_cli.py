@@ -18,8 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from layered_atm.input_files import load_yaml, read_text
 from layered_atm.validation import ConfigError
 
 
@@ -28,12 +27,7 @@ def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None)
     from controllers.mappo import TrainConfig
 
     path = Path(path)
-    if not path.exists():
-        raise ConfigError(f"--config: file {str(path)!r} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"--config: {str(path)!r} is not valid YAML ({exc})") from None
+    data = load_yaml(read_text(path, "--config"), f"--config {str(path)!r}") or {}
     if not isinstance(data, dict):
         raise ConfigError(f"--config: {str(path)!r} must hold a mapping of TrainConfig fields")
     data.update({k: v for k, v in (overrides or {}).items() if v is not None})

@@ -25,8 +25,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from layered_atm.input_files import load_yaml, read_text
 from layered_atm.validation import ConfigError
 
 DEFAULT_WIDTH_KM = 0.2
@@ -214,9 +213,5 @@ def load_network(name_or_path: str | Path) -> Network:
                 f"network {source!r} is neither a built-in ({', '.join(BUILTIN_NETWORKS)}) "
                 "nor an existing YAML file"
             )
-        text = path.read_text()
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{source}: invalid YAML: {exc}") from None
-    return network_from_dict(data, source)
+        text = read_text(path, "network")
+    return network_from_dict(load_yaml(text, source), source)
