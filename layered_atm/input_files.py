@@ -52,7 +52,10 @@ def load_yaml(text: str, source: str) -> Any:  # noqa: ANN401 - any YAML documen
     try:
         return loader.get_single_data()
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{source}: invalid YAML: {short(exc, 400)}") from None
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or " ".join(str(exc).split())
+        raise ConfigError(f"{source}: invalid YAML{where}: {short(problem)}") from None
     finally:
         loader.dispose()
 
@@ -81,7 +84,7 @@ def read_text(path: str | Path, what: str) -> str:
 
 
 def short(value: Any, limit: int = MAX_MESSAGE_VALUE_CHARS) -> str:  # noqa: ANN401
-    """An exception's text or a value's ``repr``, cut to ``limit`` characters, for
+    """A message (``str``) or a value's ``repr``, cut to ``limit`` characters, for
     error messages."""
-    text = str(value) if isinstance(value, BaseException) else repr(value)
+    text = value if isinstance(value, str) else repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."
