@@ -14,18 +14,27 @@ below it), writes PNG files to ``--out`` (default ``DIR/plots``):
 * ``*.gif`` - an animation of the episode (the first episode per folder by default).
 
 Matplotlib with the Agg backend; the GIF is written with Pillow.
+
+An eval folder whose ``summary.json``, or an episode file, cannot be read is skipped with
+a warning naming it, as long as something else can be plotted. Each figure is written
+atomically; the figure folder is created only to write to it, and a run that fails
+removes what it wrote.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import os
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from experiments.trials import load_episode
+from experiments.report import check_out_folder, input_folder, keep_good, read_summary
+from experiments.trials import TrialSpec, env_config, load_episode
 from layered_atm.validation import ConfigError
 
 V_SLOW_KT = 110.0  # colour scale bottom (paper Figs. 6-7: yellow = 110 kt)
@@ -197,12 +206,11 @@ def plot_heatmap(path: Path, net: Any, recs: list[Any], title: str,
                 title, path)
 
 
-def plot_throughput(path: Path, net: Any, rec: Any, spec: dict[str, Any], title: str) -> None:
-    from experiments.trials import TrialSpec, env_config
+def plot_throughput(path: Path, net: Any, rec: Any, cfg: Any, title: str) -> None:
+    """Exits per minute against the upper bound; ``cfg`` is the episode's EnvConfig."""
     from layered_atm.flow_metrics import free_flow_time_s, throughput_curves
     from layered_atm.units import KT_TO_MPS
 
-    cfg = env_config(TrialSpec(**spec))
     ff = free_flow_time_s(net, rec, cfg.goal_threshold_km, 175.0 * KT_TO_MPS,
                           cfg.spawn_speed_kt * KT_TO_MPS, cfg.dynamics.a_max_mps2)
     t, actual, bound = throughput_curves(rec, ff, 60.0)
@@ -249,16 +257,12 @@ def animate(path: Path, net: Any, rec: Any, title: str, max_frames: int = 120,
         return sc, txt
 
     anim = FuncAnimation(fig, update, frames=frames, blit=False)
-    tmp = path.with_name("." + path.name + ".tmp.gif")
-    anim.save(tmp, writer=PillowWriter(fps=fps))
-    tmp.replace(path)
+    anim.save(path, writer=PillowWriter(fps=fps))
     plt.close(fig)
 
 
 def eval_dirs(root: Path) -> list[Path]:
-    root = Path(root)
-    if not root.exists():
-        raise ConfigError(f"{root}: no such folder")
+    root = input_folder(root)
     if (root / "summary.json").is_file():
         return [root]
     dirs = sorted(p.parent for p in root.rglob("summary.json"))
@@ -267,44 +271,105 @@ def eval_dirs(root: Path) -> list[Path]:
     return dirs
 
 
-def plot_dir(root: Path, out: Path | None = None, gif: str = "first",
-             heatmap_all: bool = True) -> list[Path]:
-    """Plot every saved episode under ``root``; returns the files written."""
+def _episode(ep: Path, summary: dict[str, Any], net: Any) -> tuple[Any, dict[str, Any], Any]:
+    """``(record, spec, EnvConfig)`` of an episode file of the eval folder of ``summary``;
+    ConfigError naming the file when it cannot be plotted."""
+    rec, spec = load_episode(ep)
+    if spec["scenario"] != summary["scenario"]:
+        raise ConfigError(f"{ep}: an episode of {spec['scenario']!r} in an eval folder of "
+                          f"{summary['scenario']!r}")
+    if not net.randomized and not (0 <= rec.route_id.min() <= rec.route_id.max()
+                                   < len(net.routes)):
+        raise ConfigError(f"{ep}: route ids outside the {len(net.routes)} routes of "
+                          f"{summary['scenario']!r}")
+    try:
+        cfg = env_config(TrialSpec(**spec))
+    except ConfigError as exc:
+        raise ConfigError(f"{ep}: {exc}") from None
+    return rec, spec, cfg
+
+
+def _figures(d: Path, root: Path, odir: Path, gif: str, problems: list[str]
+             ) -> list[tuple[Path, Callable[[Path], None]]]:
+    """``(file, draw(path))`` of every figure of eval folder ``d``; what cannot be read
+    is added to ``problems``."""
     from layered_atm import load_network
 
-    written: list[Path] = []
-    for d in eval_dirs(root):
-        eps = sorted((d / "episodes").glob("*.npz"))
-        if not eps:
+    eps = sorted((d / "episodes").glob("*.npz"))
+    if not eps:
+        return []
+    try:
+        summary = read_summary(d / "summary.json")
+        try:
+            net = load_network(summary["scenario"])
+        except ConfigError as exc:
+            raise ConfigError(f"{d / 'summary.json'}: {exc}") from None
+    except ConfigError as exc:
+        problems.append(str(exc))
+        return []
+    tag = d.name if d != root else (summary.get("network") or "eval")
+    figs: list[tuple[Path, Callable[[Path], None]]] = []
+    for ep in eps:
+        try:
+            rec, spec, cfg = _episode(ep, summary, net)
+        except ConfigError as exc:
+            problems.append(str(exc))
             continue
-        summary = json.loads((d / "summary.json").read_text())
-        net = load_network(summary["scenario"])
-        tag = d.name if d != Path(root) else (summary.get("network") or "eval")
-        odir = Path(out) if out else Path(root) / "plots"
+        stem = f"{tag}_{ep.stem}"
+        title = (f"{summary.get('network')} N={spec['agents']} {spec['controller']} "
+                 f"filter={spec['filter']} slow={spec['num_slow']}")
+        first = not any(f.suffix == ".gif" for f, _ in figs)
+        figs.append((odir / f"{stem}_traj.png",
+                     partial(plot_trajectories, net=net, rec=rec, title=title)))
+        if not net.randomized:
+            figs.append((odir / f"{stem}_throughput.png",
+                         partial(plot_throughput, net=net, rec=rec, cfg=cfg, title=title)))
+            figs.append((odir / f"{stem}_heatmap.png",
+                         partial(plot_heatmap, net=net, recs=[rec], title=title)))
+        if gif == "all" or (gif == "first" and first):
+            figs.append((odir / f"{stem}.gif", partial(animate, net=net, rec=rec, title=title)))
+    return figs
+
+
+@contextmanager
+def _atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` (same suffix) that replaces it on success."""
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    try:
+        yield tmp
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def plot_dir(root: Path, out: Path | None = None, gif: str = "first") -> list[Path]:
+    """Plot every saved episode under ``root`` into ``out`` (default ``root/plots``);
+    returns the files written. Inputs and the output folder are checked before anything
+    is written (see the module docstring)."""
+    root = Path(root)
+    dirs = eval_dirs(root)
+    odir = Path(out) if out else root / "plots"
+    check_out_folder(odir, f"--out {str(odir)!r}" if out
+                     else f"{str(odir)!r} (the default --out)")
+    problems: list[str] = []
+    figs = [f for d in dirs for f in _figures(d, root, odir, gif, problems)]
+    keep_good(figs, problems, f"{root}: no episode could be plotted" if problems else
+              f"{root}: no saved episodes (eval --save-episodes K, K >= 1)")
+    created = [p for p in (odir, *odir.parents) if not os.path.lexists(p)]
+    written: list[Path] = []
+    try:
         odir.mkdir(parents=True, exist_ok=True)
-        recs_by_n: dict[int, list[Any]] = {}
-        for i, ep in enumerate(eps):
-            rec, spec = load_episode(ep)
-            recs_by_n.setdefault(spec["agents"], []).append(rec)
-            stem = f"{tag}_{ep.stem}"
-            title = (f"{summary.get('network')} N={spec['agents']} {spec['controller']} "
-                     f"filter={spec['filter']} slow={spec['num_slow']}")
-            p = odir / f"{stem}_traj.png"
-            plot_trajectories(p, net, rec, title)
-            written.append(p)
-            if not net.randomized:
-                p = odir / f"{stem}_throughput.png"
-                plot_throughput(p, net, rec, spec, title)
-                written.append(p)
-                p = odir / f"{stem}_heatmap.png"
-                plot_heatmap(p, net, [rec], title)
-                written.append(p)
-            if gif == "all" or (gif == "first" and i == 0):
-                p = odir / f"{stem}.gif"
-                animate(p, net, rec, title)
-                written.append(p)
-    if not written:
-        raise ConfigError(f"{root}: no saved episodes (eval --save-episodes K, K >= 1)")
+        for path, draw in figs:
+            with _atomic_path(path) as tmp:
+                draw(tmp)
+            written.append(path)
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        for d in created:  # deepest first
+            if d.is_dir() and not any(d.iterdir()):
+                d.rmdir()
+        raise
     return written
 
 

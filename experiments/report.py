@@ -11,18 +11,22 @@ by side. Per group of runs:
 * per route (Table VI) for the largest aircraft count: shortest and actual distance and
   average speed.
 
-Values are ``mean ± std`` over trials.
+Values are ``mean ± std`` over trials. A ``summary.json`` that is not a valid summary is
+skipped with a warning naming it, as long as another one is valid.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
-from experiments.evaluate import filter_label, load_summary
+from experiments.evaluate import filter_label, validate_summary
 from experiments.trials import atomic_write_text
 from layered_atm.validation import ConfigError
 
@@ -59,17 +63,106 @@ ROUTE_COLS = (("shortest_km", "shortest (km)", 2), ("actual_km", "actual (km)", 
               ("speed_kt", "speed (kt)", 1))
 FILTER_ORDER = ("none", "cbf", "cbf+walls")
 SCENARIO_ORDER = ("single", "merge", "double_merge", "split_merge", "combined")
+T = TypeVar("T")
 
 
-def find_summaries(root: Path) -> list[tuple[Path, dict[str, Any]]]:
+def _is_stat(st: Any) -> bool:
+    return isinstance(st, dict) and set(st) == {"mean", "std"} and all(
+        v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v))
+        for v in st.values())
+
+
+def _report_key_errors(d: dict[str, Any]) -> list[str]:
+    """What is wrong with the optional summary keys the report reads (validate_summary
+    checks the contract's own)."""
+    errs = [f"{k!r} must be a string" for k in ("network", "spawn", "route_assignment")
+            if d.get(k) is not None and not isinstance(d[k], str)]
+    if d.get("num_slow") is not None and not isinstance(d["num_slow"], dict):
+        errs.append("'num_slow' must be an object")
+    routes = d.get("routes") or {}
+    if not (isinstance(routes, dict) and all(
+            isinstance(by_route, dict) and all(
+                isinstance(r, dict) and all(_is_stat(r[k]) for k, _, _ in ROUTE_COLS if k in r)
+                for r in by_route.values())
+            for by_route in routes.values())):
+        errs.append("'routes' must map aircraft counts to routes to {'mean', 'std'} statistics")
+    return errs
+
+
+def read_summary(path: Path) -> dict[str, Any]:
+    """The summary in ``path``; ConfigError naming the file when it cannot be read, is not
+    JSON (e.g. truncated) or is not a valid summary."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc.strerror or type(exc).__name__})") \
+            from None
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise ConfigError(f"{path}: not valid JSON ({exc})") from None
+    try:
+        validate_summary(d)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    errs = _report_key_errors(d)
+    if errs:
+        raise ConfigError(f"{path}: invalid summary: " + "; ".join(errs))
+    return d
+
+
+def keep_good(good: list[T], problems: Sequence[str], nothing: str) -> list[T]:
+    """``good``, after a warning on stderr for each of ``problems`` (inputs skipped); when
+    nothing is good, ConfigError on one line: the problem when there is one, else
+    ``nothing`` with how many were skipped and the first."""
+    if good:
+        for msg in problems:
+            print(f"warning: skipping {msg}", file=sys.stderr)
+        return good
+    if len(problems) == 1:
+        raise ConfigError(problems[0])
+    if problems:
+        raise ConfigError(f"{nothing} ({len(problems)} skipped, the first: {problems[0]})")
+    raise ConfigError(nothing)
+
+
+def input_folder(root: Path) -> Path:
+    """``root``, when it is an existing folder (ConfigError otherwise)."""
     root = Path(root)
     if not root.exists():
         raise ConfigError(f"{root}: no such folder")
+    if not root.is_dir():
+        raise ConfigError(f"{root}: not a folder (give an eval output folder or one above "
+                          "several)")
+    return root
+
+
+def check_out_folder(path: Path, what: str) -> None:
+    """ConfigError naming ``what`` unless ``path`` is a folder or can be created as one
+    (nothing is created): not an existing file, not under one, and writable."""
+    path = Path(path)
+    existing = path
+    while not os.path.lexists(existing) and existing.parent != existing:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ConfigError(f"{what}: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what}: no permission to write in {existing}")
+
+
+def find_summaries(root: Path) -> list[tuple[Path, dict[str, Any]]]:
+    """``(run folder, summary)`` of ``root`` when it is an eval folder, else of every eval
+    folder below it; one whose summary.json is not valid is skipped (see :func:`keep_good`)."""
+    root = input_folder(root)
     paths = [root / "summary.json"] if (root / "summary.json").is_file() else \
         sorted(root.rglob("summary.json"))
     if not paths:
         raise ConfigError(f"{root}: no summary.json found (run layered-atm eval first)")
-    return [(p.parent, load_summary(p)) for p in paths]
+    good, problems = [], []
+    for p in paths:
+        try:
+            good.append((p.parent, read_summary(p)))
+        except ConfigError as exc:
+            problems.append(str(exc))
+    return keep_good(good, problems, f"{root}: no valid summary.json")
 
 
 def scenario_name(summary: dict[str, Any]) -> str:
@@ -112,6 +205,8 @@ def group_runs(items: Sequence[tuple[Path, dict[str, Any]]]) -> list[dict[str, A
 def _fmt(st: dict[str, Any] | None, digits: int, tex: bool = False) -> str:
     if not st or st.get("mean") is None:
         return "--" if tex else "n/a"
+    if st.get("std") is None:
+        return f"{st['mean']:.{digits}f}"
     pm = r" $\pm$ " if tex else " ± "
     return f"{st['mean']:.{digits}f}{pm}{st['std']:.{digits}f}"
 
@@ -257,19 +352,39 @@ def render(groups: Sequence[dict[str, Any]], fmt: str) -> str:
     return "\n".join(parts) + "\n"
 
 
+def report_paths(prefix: Path, formats: Sequence[str], what: str) -> dict[str, Path]:
+    """``{format: PREFIX.md / PREFIX.tex}``; ConfigError naming ``what`` when they cannot be
+    written: the prefix is a folder or an existing file other than those, one of them is
+    a folder, or their folder cannot be created or written."""
+    prefix = Path(prefix)
+    if prefix.is_dir() or prefix.name in ("", ".", ".."):
+        raise ConfigError(f"{what} is a folder; --out takes a file prefix (PREFIX.md, "
+                          "PREFIX.tex are written)")
+    paths = {fmt: prefix.with_suffix(".md" if fmt == "md" else ".tex") for fmt in formats}
+    if os.path.lexists(prefix) and prefix not in paths.values():
+        raise ConfigError(f"{what} is an existing file; --out takes a file prefix "
+                          "(PREFIX.md, PREFIX.tex are written)")
+    for p in paths.values():
+        if os.path.lexists(p) and not p.is_file():
+            raise ConfigError(f"{what}: {p} exists and is not a file")
+    check_out_folder(prefix.parent, what)
+    return paths
+
+
 def write_report(root: Path, out_prefix: Path | None = None, formats: Sequence[str] = ("md", "tex"),
                  extra_md: str = "") -> dict[str, Path]:
+    """Write the report of the eval folders under ``root`` to ``out_prefix`` (default
+    ``root/report``) ``.md`` / ``.tex``; every input and output is checked first."""
     groups = group_runs(find_summaries(root))
-    prefix = out_prefix or (Path(root) / "report")
-    written = {}
-    for fmt in formats:
-        text = render(groups, fmt)
-        if fmt == "md" and extra_md:
-            text += "\n" + extra_md
-        p = prefix.with_suffix(".md" if fmt == "md" else ".tex")
-        atomic_write_text(p, text)
-        written[fmt] = p
-    return written
+    prefix = Path(out_prefix) if out_prefix else Path(root) / "report"
+    paths = report_paths(prefix, formats, f"--out {str(prefix)!r}" if out_prefix
+                         else f"{str(prefix)!r} (the default --out)")
+    texts = {fmt: render(groups, fmt) for fmt in formats}
+    if "md" in texts and extra_md:
+        texts["md"] += "\n" + extra_md
+    for fmt, p in paths.items():
+        atomic_write_text(p, texts[fmt])
+    return paths
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
