@@ -65,6 +65,7 @@ EXTRA_METRICS = (
     "nmac_count",
     "filter_intervention_pct",
     "filter_infeasible_count",
+    "filter_infeasible_pct",
     "filter_mean_abs_delta_omega_radps",
     "filter_mean_abs_delta_a_mps2",
     "travel_time_s",
@@ -81,6 +82,11 @@ SPEC_COLUMNS = ("scenario", "agents", "trial", "seed", "controller", "policy", "
                 "route_assignment", "nmac_km")
 V_REF_MPS = 45.0
 SUMMARY_VERSION = 1
+# memory per trial (see estimate_trial_bytes): per aircraft-step of the episode record
+# and the simulator's step, and per aircraft pair (the metered spawn's pairwise checks)
+RECORD_BYTES_PER_AIRCRAFT_STEP = 64
+PAIR_BYTES = 48
+TRIAL_BASE_BYTES = 400 * 2**20
 
 
 def cpu_count() -> int:
@@ -114,6 +120,47 @@ def default_episode_s(network: Any, agents: int, cfg: Any) -> float:
             span = (k - 1) * cfg.queue_gap_km * 1000.0 / V_REF_MPS
     t = 1.25 * (length_km * 1000.0 / V_REF_MPS + span)
     return float(max(200.0, 50.0 * math.ceil(t / 50.0)))
+
+
+def estimate_trial_bytes(agents: int, episode_s: float, dt_s: float = 1.0) -> int:
+    """Memory one trial of ``agents`` aircraft needs (bytes, an upper estimate): the
+    per-step episode record, the pairwise arrays of a simulator step and the fixed cost
+    of a worker process (interpreter, torch, compiled kernels)."""
+    steps = int(math.ceil(episode_s / dt_s))
+    return (TRIAL_BASE_BYTES + RECORD_BYTES_PER_AIRCRAFT_STEP * steps * agents
+            + PAIR_BYTES * agents * agents)
+
+
+def available_memory_bytes() -> int | None:
+    """Memory available to new work now (Linux ``MemAvailable``), else None."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _gib(x: float) -> str:
+    return f"{x / 2**30:,.1f} GiB"
+
+
+def check_memory(agents: int, episode_s: float, parallel: int) -> None:
+    """Refuse (ConfigError, naming ``--agents``) a run whose trials cannot fit in memory."""
+    need = estimate_trial_bytes(agents, episode_s)
+    have = available_memory_bytes()
+    if have is None:
+        return
+    if need > have:
+        raise ConfigError(f"--agents {agents}: one trial needs about {_gib(need)} of memory "
+                          f"({episode_s:.0f} s episode), this machine has {_gib(have)} "
+                          "available; use fewer aircraft")
+    if parallel > 1 and need * parallel > have:
+        raise ConfigError(f"--agents {agents}: {parallel} parallel trials need about "
+                          f"{_gib(need * parallel)} of memory, this machine has {_gib(have)} "
+                          f"available; use --workers {max(1, have // need)}")
 
 
 def parse_heterogeneous(value: str | None) -> float:
@@ -197,7 +244,7 @@ def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any
     """Validate the arguments and return the trial specs and the run settings."""
     from layered_atm import load_network
     from layered_atm.config import DynamicsConfig, EnvConfig
-    from layered_atm.network import BUILTIN_NETWORKS
+    from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts
 
     if not args.agents:
         raise ConfigError("--agents needs at least one aircraft count")
@@ -206,6 +253,8 @@ def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any
             raise ConfigError(f"--agents {n}: aircraft counts must be >= 1")
     if len(set(args.agents)) != len(args.agents):
         raise ConfigError(f"--agents {args.agents}: repeated aircraft count")
+    if args.seed < 0:
+        raise ConfigError(f"--seed {args.seed}: must be an integer >= 0")
     if args.trials is not None and args.trials < 1:
         raise ConfigError(f"--trials {args.trials}: must be >= 1")
     if args.workers is not None and args.workers < 1:
@@ -240,6 +289,7 @@ def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any
         scenario = str(Path(scenario).resolve())
     base = EnvConfig(dynamics=DynamicsConfig.from_profile(args.dynamics), spawn=args.spawn,
                      route_assignment=args.route_assignment)
+    net_warnings = entry_conflicts(network, base.separation_km, base.approach_km)
     specs: list[TrialSpec] = []
     per_n: dict[str, dict[str, Any]] = {}
     for n in args.agents:
@@ -247,6 +297,7 @@ def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any
         ep = args.episode_s or default_episode_s(network, n, base)
         k = num_slow_for(het, n)
         base.with_updates(episode_s=ep, num_slow=k)  # validates
+        check_memory(n, ep, min(args.workers or cpu_count(), n_trials))
         per_n[str(n)] = {"trials": n_trials, "episode_s": ep, "num_slow": k}
         for t in range(n_trials):
             specs.append(TrialSpec(
@@ -266,6 +317,7 @@ def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any
         "trials": int(args.trials or max(paper_trials(n) for n in args.agents)),
         "agents": {k: v for k, v in per_n.items()},
         "env_config": base.to_dict(),
+        "network_warnings": net_warnings,
     }
     return specs, run
 
@@ -283,8 +335,12 @@ def check_run_dir(out: Path, run: dict[str, Any]) -> None:
         return
     try:
         old = json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError):
-        return
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        old = exc
+    if not isinstance(old, dict):
+        raise ConfigError(f"{p} is unreadable or corrupt, so the trials in {out} cannot be "
+                          "matched to these settings; to start over, delete the folder or "
+                          "use another --out")
     diff = [k for k in _RUN_IDENTITY if old.get(k, _RUN_DEFAULTS.get(k)) != run.get(k)]
     if diff:
         raise ConfigError(f"{out} holds a run with other settings ({', '.join(diff)} differ); "
@@ -365,6 +421,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
         "num_slow": {k: v["num_slow"] for k, v in agents.items()},
         "routes": routes_out,
         "corridors": corridors_out,
+        "network_warnings": list(run.get("network_warnings") or []),
     })
 
 
@@ -462,21 +519,31 @@ def filter_label(summary: dict[str, Any]) -> str:
     return summary["filter"] + ("+walls" if summary.get("filter_walls") else "")
 
 
+TABLE_LEGEND = ("filter mod%: share of aircraft-steps whose command the filter changed; "
+                "infeas%: share where its QP was infeasible (slack used)")
+
+
 def format_table(summary: dict[str, Any]) -> str:
-    head = (f"{'N':>4} {'C%':>12} {'S%':>12} {'speed kt':>12} {'I%':>12} {'filter I%':>10} "
-            f"{'min sep km':>10}")
+    """The table ``eval`` prints: paper metrics, the filter's activity, minimum separation."""
+    head = (f"{'N':>4} {'C%':>12} {'S%':>12} {'speed kt':>12} {'I%':>12} {'filter mod%':>12} "
+            f"{'infeas%':>10} {'min sep km':>10}")
     lines = [f"{summary['scenario']} | {summary['controller']} | filter {filter_label(summary)} | "
              f"{summary['dynamics']} | het {summary.get('heterogeneous', 0)}", head]
+    for message in summary.get("network_warnings") or []:
+        lines.insert(1, f"warning: {message}")
 
-    def f(st: dict[str, Any], w: int = 12) -> str:
-        if st["mean"] is None:
+    def f(st: dict[str, Any] | None, w: int = 12) -> str:
+        if st is None or st["mean"] is None:
             return f"{'n/a':>{w}}"
         return f"{st['mean']:7.2f}±{st['std']:<4.2f}".rjust(w)
 
     for n, m in summary["results"].items():
         lines.append(f"{n:>4} {f(m['conformance_pct'])} {f(m['completion_pct'])} "
                      f"{f(m['avg_speed_kt'])} {f(m['intervention_pct'])} "
-                     f"{f(m['filter_intervention_pct'], 10)} {f(m['min_separation_km'], 10)}")
+                     f"{f(m.get('filter_intervention_pct'))} "
+                     f"{f(m.get('filter_infeasible_pct'), 10)} {f(m['min_separation_km'], 10)}")
+    if summary["filter"] != "none":
+        lines.append(TABLE_LEGEND)
     return "\n".join(lines)
 
 
@@ -485,7 +552,6 @@ def run_eval(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
     """Plan, run (resuming), and write everything; returns the summary."""
     specs, run = plan_specs(args)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     check_run_dir(out, run)
     atomic_write_text(out / "run.json", json.dumps(json_safe(run), indent=1) + "\n")
     store = TrialStore(out)

@@ -58,7 +58,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def eval_args(args: argparse.Namespace, scenario: str, traffic: str, filt: str,
               out: Path) -> argparse.Namespace:
     agents = args.agents or ([10, 20] if args.quick else [10, 20, 30, 40])
-    trials = args.trials or (2 if args.quick else None)
+    trials = args.trials if args.trials is not None else (2 if args.quick else None)
     return argparse.Namespace(
         scenario=scenario, agents=agents, trials=trials, filter=filt, filter_walls=False,
         controller=args.controller, policy=args.policy,
@@ -72,19 +72,18 @@ def eval_args(args: argparse.Namespace, scenario: str, traffic: str, filt: str,
 
 def run_all(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     runs = []
-    for sc in args.scenarios:
+    for sc in args.scenarios:  # plan and check everything before writing anything
         for tr in args.traffic:
             for f in args.filters:
                 ea = eval_args(args, sc, tr, f, out)
                 specs, run = evaluate.plan_specs(ea)
                 d = Path(ea.out)
-                d.mkdir(parents=True, exist_ok=True)
                 evaluate.check_run_dir(d, run)
-                atomic_write_text(d / "run.json", json.dumps(run, indent=1, default=str) + "\n")
                 runs.append((d, specs, run, TrialStore(d)))
+    for d, _, run, _ in runs:
+        atomic_write_text(d / "run.json", json.dumps(run, indent=1, default=str) + "\n")
     todo, owner = [], {}
     for d, specs, _, store in runs:
         _, missing = store.split(specs)
@@ -127,39 +126,25 @@ def _run_mixed(flat: list, workers: int, owner: dict, progress: bool) -> None:
     """Run trials of several eval folders in one pool (episodes saved per folder)."""
     if not flat:
         return
-    # group by folder so that each call knows its episode folder; one pool per call would
-    # cost a start-up each, so run them all through one executor via run_trials' pool
     from experiments import trials as tr
 
     def save(res: dict[str, Any], d: Path) -> None:
         owner[(str(d), tr.TrialSpec(**res["spec"]).key)].save(res)
 
-    if workers <= 1:
-        bar = tr._progress(len(flat), progress)
-        for s, d in flat:
-            save(tr.run_trial(s, str(d / "episodes")), d)
-            bar.update(1)
-        bar.close()
-        return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-    order = sorted(flat, key=lambda sd: (-sd[0].agents * sd[0].episode_s, str(sd[1])))
     bar = tr._progress(len(flat), progress)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                             initializer=tr._worker_init) as ex:
-        futs = {ex.submit(tr._pool_run, (s, str(d / "episodes"))): d for s, d in order}
-        try:
-            for f in as_completed(futs):
-                save(f.result(), futs[f])
+    try:
+        if workers <= 1:
+            for s, d in flat:
+                save(tr.run_trial(s, str(d / "episodes")), d)
                 bar.update(1)
-        except BaseException:
-            for f in futs:
-                f.cancel()
-            raise
-        finally:
-            bar.close()
+        else:
+            def done(res: dict[str, Any], episode_dir: str | None) -> None:
+                save(res, Path(episode_dir).parent)
+                bar.update(1)
+
+            tr.run_pool([(s, str(d / "episodes")) for s, d in flat], workers, done)
+    finally:
+        bar.close()
 
 
 def _figures_md(out: Path, figures: list[Path]) -> str:

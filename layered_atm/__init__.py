@@ -20,8 +20,19 @@ def load_policy(name_or_path: str = "default"):  # noqa: ANN201 - returns contro
     return _load(name_or_path)
 
 
+def __getattr__(name: str):  # noqa: ANN202 - module attribute
+    """``CorridorEnv`` (the PettingZoo environment) is imported on first use: it pulls in
+    pettingzoo and gymnasium, which the batched simulator does not need."""
+    if name == "CorridorEnv":
+        from layered_atm.env import CorridorEnv
+
+        return CorridorEnv
+    raise AttributeError(f"module 'layered_atm' has no attribute {name!r}")
+
+
 __all__ = [
     "load_policy",
+    "CorridorEnv",
     "BatchedCorridorSim",
     "ConfigError",
     "Corridor",

@@ -34,6 +34,10 @@ import math
 import numpy as np
 from numba import njit
 
+from layered_atm import kernel_cache
+
+kernel_cache.configure()
+
 
 @njit(cache=True)
 def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no cover - compiled

@@ -19,6 +19,7 @@ Spawn and metering are chosen per run (:class:`layered_atm.config.EnvConfig`).
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -106,6 +107,62 @@ class Network:
             c.exit_km[0] + self.goal_offset_km * math.cos(h),
             c.exit_km[1] + self.goal_offset_km * math.sin(h),
         )
+
+
+class NetworkWarning(UserWarning):
+    """A network that loads but will give degenerate traffic (see :func:`entry_conflicts`)."""
+
+
+def _point_segment_km(p: tuple[float, float], a: tuple[float, float],
+                      b: tuple[float, float]) -> float:
+    ax, ay = b[0] - a[0], b[1] - a[1]
+    n2 = ax * ax + ay * ay
+    t = 0.0 if n2 == 0 else min(1.0, max(0.0, ((p[0] - a[0]) * ax + (p[1] - a[1]) * ay) / n2))
+    return math.dist(p, (a[0] + t * ax, a[1] + t * ay))
+
+
+def _segments_km(a0: tuple[float, float], a1: tuple[float, float], b0: tuple[float, float],
+                 b1: tuple[float, float]) -> float:
+    """Minimum distance between segments a0-a1 and b0-b1 (km)."""
+
+    def cross(o: tuple[float, float], p: tuple[float, float], q: tuple[float, float]) -> float:
+        return (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
+
+    d1, d2 = cross(b0, b1, a0), cross(b0, b1, a1)
+    d3, d4 = cross(a0, a1, b0), cross(a0, a1, b1)
+    if d1 * d2 < 0 and d3 * d4 < 0:
+        return 0.0
+    return min(_point_segment_km(a0, b0, b1), _point_segment_km(a1, b0, b1),
+               _point_segment_km(b0, a0, a1), _point_segment_km(b1, a0, a1))
+
+
+def entry_conflicts(network: Network, separation_km: float = 0.15,
+                    approach_km: float = 1.0) -> list[str]:
+    """Entry corridors whose traffic would meet before it is in the network: pairs whose
+    geometry coincides (same entry and exit gates), or whose approaches (the last
+    ``approach_km`` before the entry gate, on the corridor axis, where aircraft spawn)
+    come closer than ``separation_km``. Aircraft spawned at two such entries are in loss
+    of separation from their first step; with queued spawn two of them can sit on one
+    point for the whole episode. One message per pair; empty for a sound network."""
+    out: list[str] = []
+    entries = [network.corridor(c) for c in network.entry_corridors]
+    for i, a in enumerate(entries):
+        for b in entries[i + 1:]:
+            if a.entry_km == b.entry_km and a.exit_km == b.exit_km:
+                out.append(f"{network.name}: entry corridors {a.id} and {b.id} coincide "
+                           "(same entry and exit gates): their aircraft spawn on each other")
+                continue
+            ha, hb = a.heading_rad, b.heading_rad
+            a0 = (a.entry_km[0] - approach_km * math.cos(ha),
+                  a.entry_km[1] - approach_km * math.sin(ha))
+            b0 = (b.entry_km[0] - approach_km * math.cos(hb),
+                  b.entry_km[1] - approach_km * math.sin(hb))
+            d = _segments_km(a0, a.entry_km, b0, b.entry_km)
+            if d < separation_km:
+                out.append(f"{network.name}: the approaches to entry corridors {a.id} and "
+                           f"{b.id} come {d:.3f} km close (less than the {separation_km} km "
+                           "separation): their aircraft spawn in conflict")
+    return out
 
 
 def _number(value: Any, where: str) -> float:
@@ -196,7 +253,10 @@ def network_from_dict(data: Any, source: str = "<dict>") -> Network:
         raise ConfigError(f"{source}: randomized must be true or false, got {randomized!r}")
     if randomized and (len(corridors) != 1 or len(routes) != 1):
         raise ConfigError(f"{source}: randomized networks must have exactly one corridor and route")
-    return Network(name, tuple(corridors), tuple(routes), tuple(names), goal, randomized)
+    net = Network(name, tuple(corridors), tuple(routes), tuple(names), goal, randomized)
+    for message in entry_conflicts(net):
+        warnings.warn(message, NetworkWarning, stacklevel=2)
+    return net
 
 
 def load_network(name_or_path: str | Path) -> Network:

@@ -40,6 +40,7 @@ class FilterLog:
         return {
             "filter_intervention_pct": 100.0 * self.intervened / n,
             "filter_infeasible_count": float(self.infeasible),
+            "filter_infeasible_pct": 100.0 * self.infeasible / n,
             "filter_mean_abs_delta_omega_radps": self.delta_omega_sum / n,
             "filter_mean_abs_delta_a_mps2": self.delta_a_sum / n,
         }

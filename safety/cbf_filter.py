@@ -63,6 +63,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from layered_atm import kernel_cache
 from layered_atm.config import DynamicsConfig
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import (
@@ -91,6 +92,8 @@ from safety.qp import (
     solve_batch,
     solve_pass,
 )
+
+kernel_cache.configure()
 
 SOLVERS = ("fast", "cvxpy")
 

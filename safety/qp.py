@@ -48,7 +48,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from layered_atm import kernel_cache
 from layered_atm.validation import ConfigError
+
+kernel_cache.configure()
 
 STATUS_NOMINAL = 0
 """No row binds: command is the (box-clipped) nominal."""

@@ -46,3 +46,16 @@ def test_bad_action_names_and_shapes():
         env.step({"aircraft_9": np.zeros(2)})
     with pytest.raises(ConfigError, match="shape"):
         env.step({"aircraft_0": np.zeros(3)})
+
+
+def test_corridor_env_importable_from_package_top_level():
+    import layered_atm
+    from layered_atm import CorridorEnv as TopLevel
+
+    assert TopLevel is CorridorEnv
+    assert "CorridorEnv" in layered_atm.__all__
+    env = layered_atm.CorridorEnv("merge", num_agents=2, seed=3)
+    obs, _ = env.reset(seed=3)
+    assert set(obs) <= set(env.possible_agents)
+    with pytest.raises(AttributeError, match="no attribute 'NotAThing'"):
+        layered_atm.NotAThing  # noqa: B018
