@@ -1,0 +1,56 @@
+"""Compiled kernels are cached in a user folder, never inside the package."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+PROBE = """
+import json, numba.core.config as nc
+import layered_atm.kernels as k, safety.qp as q, safety.cbf_filter as f
+paths = [k.pair_kernel._cache._cache_path, q.solve_pass._cache._cache_path,
+         f._world_pairs._cache._cache_path]
+print(json.dumps({"config": nc.CACHE_DIR, "paths": paths}))
+"""
+
+
+def probe(env_updates: dict[str, str | None], code: str = PROBE) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
+    env.update({k: v for k, v in env_updates.items() if v is not None})
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, check=True,
+                         capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_default_cache_is_the_user_cache_folder(tmp_path):
+    res = probe({"HOME": str(tmp_path)})
+    want = tmp_path / ".cache" / "layered_atm" / "numba"
+    assert Path(res["config"]) == want
+    for p in res["paths"]:
+        assert Path(p).is_relative_to(want)
+        assert not Path(p).is_relative_to(ROOT)
+
+
+def test_xdg_cache_home_and_numba_cache_dir_are_respected(tmp_path):
+    res = probe({"HOME": str(tmp_path), "XDG_CACHE_HOME": str(tmp_path / "xdg")})
+    assert Path(res["config"]) == tmp_path / "xdg" / "layered_atm" / "numba"
+    res = probe({"HOME": str(tmp_path), "NUMBA_CACHE_DIR": str(tmp_path / "mine")})
+    assert Path(res["config"]) == tmp_path / "mine"
+    assert all(Path(p).is_relative_to(tmp_path / "mine") for p in res["paths"])
+
+
+def test_numba_imported_first_still_gets_the_user_folder(tmp_path):
+    res = probe({"HOME": str(tmp_path)}, "import numba\n" + PROBE)
+    assert all(Path(p).is_relative_to(tmp_path / ".cache") for p in res["paths"])
+
+
+def test_an_unwritable_home_falls_back_to_the_temp_folder(tmp_path):
+    home = tmp_path / "file-not-folder"
+    home.write_text("")
+    res = probe({"HOME": str(home), "TMPDIR": str(tmp_path)})
+    assert Path(res["config"]).parent == tmp_path
+    assert Path(res["config"]).name.startswith("layered_atm-numba-")
