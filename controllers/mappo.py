@@ -20,9 +20,27 @@ CleanRL style: read it top to bottom.
    normalization, clipped PPO objective, entropy bonus, gradient clipping, linear LR
    annealing, curriculum progress = update / num_updates, validation on held-out seeds
    with the deterministic policy, best checkpoint by validation score, checkpoints every
-   ``checkpoint_every`` updates, exact resume (``train_state.pkl`` holds the simulator,
-   every RNG and the optimizer), CSV + optional TensorBoard logs (each reward term,
-   weighted, per aircraft-step as ``reward/<term>``), tqdm progress bar.
+   ``checkpoint_every`` updates, exact resume (``train_state.pt``, below), CSV + optional
+   TensorBoard logs (each reward term, weighted, per aircraft-step as ``reward/<term>``),
+   tqdm progress bar.
+
+The training state ``train_state.pt`` (written atomically at every checkpoint, read by
+``resume``) is a ``torch.save`` of plain data only, read back with
+``torch.load(weights_only=True)``, which builds tensors and Python containers and runs no
+code from the file: ``format`` / ``format_version`` (:data:`TRAIN_STATE_FORMAT`), the
+update count, best score, elapsed seconds, the train config (``to_dict``), the actor's,
+critic's and optimizer's state dicts, the value normalizer (floats), the simulator's
+mutable state (:meth:`MixedSim.state_dict`: arrays as tensors, its generators' states
+as dicts of ints), the torch / numpy / Python global RNG states, the loss history and
+the recent episodes' metrics (tensors). On resume the simulator is rebuilt from the
+config and its state restored into it. A ``train_state.pkl`` (the pickle of earlier
+versions) is never read.
+
+Typed configs: :meth:`TrainConfig.validate` and :meth:`ModelConfig.validate` check every
+field against its declared type (int; float: an int or float, finite; bool, never a
+number; str; ``X | None``; fixed-length tuples, given as lists; mappings of a
+dataclass's fields, ``Annotated[dict, C]``) before the range checks, so a bad value is
+named (dotted path where nested) before anything is built from it.
 
 Units: the policy outputs SI commands (rad/s, m/s^2); distances in configs are km,
 speeds kt, times s.
@@ -33,14 +51,17 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import numbers
 import os
-import pickle
 import random
+import reprlib
 import time
+import types
+import typing
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import torch
@@ -66,9 +87,81 @@ from layered_atm.validation import ConfigError, require_choice
 
 CHECKPOINT_FORMAT = "layered-atm-policy"
 CHECKPOINT_FORMAT_VERSION = 1
-TRAIN_STATE_FILE = "train_state.pkl"
+TRAIN_STATE_FILE = "train_state.pt"
+LEGACY_TRAIN_STATE_FILE = "train_state.pkl"  # earlier versions' pickle: refused, never read
+TRAIN_STATE_FORMAT = "layered-atm-train-state"
+TRAIN_STATE_FORMAT_VERSION = 1
+# model sizes a checkpoint may ask for (larger is refused before any allocation): layer
+# width (features) of the MLPs and of the neighbour embedding, attention layers, heads
+MAX_WIDTH = 4096
+MAX_ATTN_LAYERS = 16
+MAX_ATTN_HEADS = 64
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU, "gelu": nn.GELU}
 SPEED_ACTIONS = ("acceleration", "setpoint", "envelope")
+
+
+# ============================================================================ typed checks
+_TYPE_WORDS = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+
+
+def _check_scalar(name: str, value: Any, tp: type, alternative: str = "") -> None:
+    """``value`` is a ``tp`` (bool, int, float or str): an int counts as a float, a bool
+    never as a number, a float must be finite; ``alternative`` extends the message."""
+    if tp is bool:
+        ok = isinstance(value, bool)
+    elif tp is int:
+        ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    elif tp is float:
+        ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    else:
+        ok = isinstance(value, tp)
+    if not ok:
+        raise ConfigError(f"{name}={reprlib.repr(value)} must be {_TYPE_WORDS[tp]}{alternative}")
+    if tp is float and not math.isfinite(value):
+        raise ConfigError(f"{name}={value!r} must be finite")
+
+
+def _check_value(name: str, value: Any, tp: Any) -> None:
+    """Raise :class:`ConfigError` naming ``name`` (a dotted path) and the expected type
+    unless ``value`` fits the declared type ``tp``: bool, int, float, str, ``X | None``,
+    a fixed-length ``tuple[...]`` (a list or tuple) or ``Annotated[dict[...], C]`` (a
+    mapping of fields of the dataclass ``C``)."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is types.UnionType:  # X | None
+        if value is not None:
+            (inner,) = (a for a in args if a is not type(None))
+            _check_scalar(name, value, inner, " or null")
+    elif origin is tuple:
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise ConfigError(f"{name}={reprlib.repr(value)} must be a list of {len(args)} "
+                              "values")
+        for i, (v, a) in enumerate(zip(value, args)):
+            _check_value(f"{name}[{i}]", v, a)
+    elif origin is Annotated:
+        _check_fields(value, args[1], name)
+    else:
+        _check_scalar(name, value, tp)
+
+
+def _check_fields(data: Any, cls: type, path: str = "") -> None:
+    """``data`` is a mapping of some fields of the dataclass ``cls``, each of its declared
+    type; ``path`` names the mapping in messages (a nested field's dotted path)."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    label = path or cls.__name__
+    if not isinstance(data, dict):
+        raise ConfigError(f"{label}={reprlib.repr(data)} must be a mapping of {cls.__name__} "
+                          "fields")
+    unknown = set(data) - set(hints)
+    if unknown:
+        raise ConfigError(f"unknown {label} fields {sorted(unknown, key=str)}; allowed "
+                          f"{sorted(hints)}")
+    for k, v in data.items():
+        _check_value(f"{path}.{k}" if path else k, v, hints[k])
+
+
+def _check_types(obj: Any) -> None:
+    """Every field of the dataclass instance ``obj`` is of its declared type."""
+    _check_fields({f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}, type(obj))
 
 
 # ============================================================================ config
@@ -117,13 +210,15 @@ class TrainConfig:
     separation_km: float = 0.15
     max_neighbors: int = 6
     sensing_radius_km: float = 3.0
-    single: dict[str, float] = field(default_factory=_dense_single)
+    single: Annotated[dict[str, Any], SingleCorridorRandomization] = field(
+        default_factory=_dense_single)
     # share of the episodes drawn from `single`; the rest from `plain_single` (overrides
     # of the paper's Table I ranges, SingleCorridorRandomization defaults)
     dense_share: float = 0.5
-    plain_single: dict[str, float] = field(default_factory=dict)
+    plain_single: Annotated[dict[str, Any], SingleCorridorRandomization] = field(
+        default_factory=dict)
     # --- reward and curriculum (final weights; separation ramps, collision last)
-    reward_weights: dict[str, float] = field(default_factory=dict)
+    reward_weights: Annotated[dict[str, float], RewardWeights] = field(default_factory=dict)
     separation_radius_km: float = 0.3
     closing_gain: float = 1.0
     separation_window: tuple[float, float] = (0.15, 0.5)
@@ -225,64 +320,45 @@ class TrainConfig:
 
     # ------------------------------------------------------------------ helpers
     def validate(self) -> None:
+        """Raise :class:`ConfigError` naming the first bad field: not of its declared type
+        (see the module docstring), or out of range. Seeds lie in [0, 2^32 - 1] (numpy's
+        global seeding); the model fields are checked by :meth:`ModelConfig.validate`."""
+        _check_types(self)
         if self.network != "single":
             raise ConfigError("network must be 'single' (the policy is trained on the single "
                               "corridor)")
         for name in ("total_steps", "num_agents", "num_envs", "rollout_steps", "update_epochs",
-                     "num_minibatches", "hidden", "embed", "attn_heads", "eval_every",
-                     "eval_episodes", "checkpoint_every", "torch_threads", "sim_threads",
-                     "transfer_chains", "transfer_agents", "transfer_merge_agents", "bc_epochs",
-                     "bc_minibatch", "bc_dagger_epochs"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ConfigError(f"{name}={v!r} must be an integer >= 1")
-        if not isinstance(self.transfer_merges, int) or isinstance(self.transfer_merges, bool) \
-                or self.transfer_merges < 0:
-            raise ConfigError(f"transfer_merges={self.transfer_merges!r} must be an integer >= 0")
-        if not isinstance(self.attn_layers, int) or self.attn_layers < 0:
-            raise ConfigError(f"attn_layers={self.attn_layers!r} must be an integer >= 0")
-        if self.embed % self.attn_heads:
-            raise ConfigError(f"embed={self.embed} must be divisible by "
-                              f"attn_heads={self.attn_heads}")
-        if self.activation not in ACTIVATIONS:
-            raise ConfigError(f"activation={self.activation!r}; choose one of "
-                              f"{sorted(ACTIVATIONS)}")
-        require_choice("select_by", self.select_by, ("dense", "transfer"))
-        if not self.transfer_episode_s > 0:
-            raise ConfigError(f"transfer_episode_s={self.transfer_episode_s!r} must be > 0")
-        require_choice("speed_action", self.speed_action, SPEED_ACTIONS)
-        if not self.envelope_margin > 0:
-            raise ConfigError(f"envelope_margin={self.envelope_margin!r} must be > 0")
-        for name in ("anneal_lr", "bootstrap_time_limit", "tensorboard", "progress_bar",
-                     "reflection_symmetric"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"{name}={getattr(self, name)!r} must be true or false")
-        for name in ("bc_steps", "critic_warmup_updates", "bc_dagger_rounds"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-                raise ConfigError(f"{name}={v!r} must be an integer >= 0")
-        for name in ("bc_noise", "bc_nll", "bc_coef"):
+                     "num_minibatches", "eval_every", "eval_episodes", "checkpoint_every",
+                     "torch_threads", "sim_threads", "transfer_chains", "transfer_agents",
+                     "transfer_merge_agents", "bc_epochs", "bc_minibatch", "bc_dagger_epochs",
+                     "log_window_episodes"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be an integer >= 1")
+        for name in ("transfer_merges", "bc_steps", "critic_warmup_updates", "bc_dagger_rounds"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be an integer >= 0")
+        for name in ("seed", "eval_seed", "transfer_seed"):
+            if not 0 <= getattr(self, name) <= 2**32 - 1:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must lie in [0, 2**32 - 1]")
+        for name in ("lr", "bc_lr", "clip_coef", "max_grad_norm", "transfer_episode_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be > 0")
+        if self.target_kl is not None and not self.target_kl > 0:
+            raise ConfigError(f"target_kl={self.target_kl!r} must be > 0 or null (no early "
+                              "stop)")
+        for name in ("vf_coef", "ent_coef", "bc_noise", "bc_nll", "bc_coef"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}={getattr(self, name)!r} must be >= 0")
-        if not self.bc_lr > 0:
-            raise ConfigError(f"bc_lr={self.bc_lr!r} must be > 0")
-        if self.device not in ("auto", "cpu", "cuda"):
-            raise ConfigError(f"device={self.device!r}; choose one of ['auto', 'cpu', 'cuda']")
-        if (self.num_envs * self.rollout_steps) % self.num_minibatches:
-            raise ConfigError("num_envs * rollout_steps must be divisible by num_minibatches")
-        for name in ("gamma", "gae_lambda"):
+        for name in ("gamma", "gae_lambda", "dense_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name}={getattr(self, name)!r} must lie in [0, 1]")
-        if self.lr <= 0:
-            raise ConfigError(f"lr={self.lr!r} must be > 0")
-        unknown = set(self.reward_weights) - {f.name for f in dataclasses.fields(RewardWeights)}
-        if unknown:
-            raise ConfigError(f"unknown reward_weights {sorted(unknown)}; allowed "
-                              f"{[f.name for f in dataclasses.fields(RewardWeights)]}")
-        if not 0.0 <= self.dense_share <= 1.0:
-            raise ConfigError(f"dense_share={self.dense_share!r} must lie in [0, 1]")
+        require_choice("select_by", self.select_by, ("dense", "transfer"))
+        require_choice("device", self.device, ("auto", "cpu", "cuda"))
+        if (self.num_envs * self.rollout_steps) % self.num_minibatches:
+            raise ConfigError("num_envs * rollout_steps must be divisible by num_minibatches")
         self.env_config()  # validates the environment fields
         self.env_config(plain=True)
+        ModelConfig.from_train_config(self).validate()
 
     def dynamics(self) -> DynamicsConfig:
         return DynamicsConfig.from_profile(self.dynamics_profile)
@@ -290,12 +366,7 @@ class TrainConfig:
     def env_config(self, plain: bool = False) -> EnvConfig:
         """Training environment: the dense randomization ``single`` or (``plain``) the
         paper's Table I ranges with the ``plain_single`` overrides."""
-        known = {f.name for f in dataclasses.fields(SingleCorridorRandomization)}
         ranges = self.plain_single if plain else self.single
-        name = "plain_single" if plain else "single"
-        unknown = set(ranges) - known
-        if unknown:
-            raise ConfigError(f"unknown {name} fields {sorted(unknown)}; allowed {sorted(known)}")
         cfg = EnvConfig(
             dynamics=self.dynamics(), episode_s=self.episode_s, separation_km=self.separation_km,
             max_neighbors=self.max_neighbors, sensing_radius_km=self.sensing_radius_km,
@@ -338,28 +409,15 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """A validated config from a mapping of fields (a YAML file, :meth:`to_dict`):
+        missing fields keep their defaults, ``single`` overrides the dense defaults
+        (:func:`_dense_single`) key by key, pairs may be lists."""
         if not isinstance(data, dict):
             raise ConfigError(f"training config must be a mapping, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ConfigError(f"unknown TrainConfig fields {sorted(unknown)}; "
-                              f"allowed {sorted(known)}")
-        data = dict(data)
-        for k in ("separation_window", "collision_window"):
-            if k in data:
-                w = data[k]
-                if not isinstance(w, (list, tuple)) or len(w) != 2:
-                    raise ConfigError(f"{k}={w!r} must be a pair [start, end] of progress values")
-                data[k] = (float(w[0]), float(w[1]))
-        if "single" in data:
-            merged = _dense_single()
-            merged.update(data["single"] or {})
-            data["single"] = merged
-        try:
-            cfg = cls(**data)
-        except TypeError as exc:  # pragma: no cover - guarded by the unknown-key check
-            raise ConfigError(str(exc)) from None
+        _check_fields(data, cls)
+        data = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        data["single"] = {**_dense_single(), **data.get("single", {})}
+        cfg = cls(**data)
         cfg.validate()
         return cfg
 
@@ -390,6 +448,11 @@ class ModelConfig:
     network's logits for the observation and, mirrored back (the turn rate's alpha and
     beta swapped, which maps omega onto -omega), for the mirrored observation. A left turn
     is then flown as the mirror image of the same right turn.
+
+    Sizes are bounded (:meth:`validate`): ``hidden`` and ``embed`` (features) at most
+    :data:`MAX_WIDTH`, ``attn_layers`` at most :data:`MAX_ATTN_LAYERS`, ``attn_heads`` at
+    most :data:`MAX_ATTN_HEADS`; ``obs_dim``, ``neighbor_dim`` and ``obs_spec_version``
+    must be this code's observation layout.
     """
 
     obs_dim: int = OBS_DIM
@@ -428,19 +491,48 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ConfigError(f"unknown ModelConfig fields {sorted(unknown)}")
-        d = dict(data)
-        for k in ("action_low", "action_high", "speed_range"):
-            if k in d:
-                d[k] = tuple(float(x) for x in d[k])
-        mc = cls(**d)
-        require_choice("speed_action", mc.speed_action, SPEED_ACTIONS)
-        if not isinstance(mc.reflection_symmetric, bool):
-            raise ConfigError(f"reflection_symmetric={mc.reflection_symmetric!r} must be a bool")
+        """A validated model config from :meth:`to_dict` (a checkpoint's
+        ``model_config``); missing fields keep their defaults, pairs may be lists."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"model_config must be a mapping, got {type(data).__name__}")
+        _check_fields(data, cls)
+        mc = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        mc.validate()
         return mc
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` naming the first field not of its declared type or
+        out of range (sizes: see the class docstring), before any network is built."""
+        _check_types(self)
+        for name, want in (("obs_dim", OBS_DIM), ("neighbor_dim", NEIGHBOR_DIM),
+                           ("obs_spec_version", OBS_SPEC_VERSION)):
+            if getattr(self, name) != want:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be {want}, the "
+                                  "observation layout of this code (layered_atm.observations)")
+        for name, lo, hi in (("hidden", 1, MAX_WIDTH), ("embed", 1, MAX_WIDTH),
+                             ("attn_layers", 0, MAX_ATTN_LAYERS),
+                             ("attn_heads", 1, MAX_ATTN_HEADS)):
+            if not lo <= getattr(self, name) <= hi:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be an integer in "
+                                  f"[{lo}, {hi}]")
+        if self.embed % self.attn_heads:
+            raise ConfigError(f"embed={self.embed} must be divisible by "
+                              f"attn_heads={self.attn_heads}")
+        require_choice("activation", self.activation, sorted(ACTIVATIONS))
+        require_choice("speed_action", self.speed_action, SPEED_ACTIONS)
+        if not all(lo < hi for lo, hi in zip(self.action_low, self.action_high)):
+            raise ConfigError(f"action_low={list(self.action_low)} must lie below "
+                              f"action_high={list(self.action_high)} in each component")
+        if not 0.0 <= self.speed_range[0] <= self.speed_range[1]:
+            raise ConfigError(f"speed_range={list(self.speed_range)} must be [v_min, v_max] "
+                              "m/s with 0 <= v_min <= v_max")
+        for name in ("speed_gain", "envelope_margin"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be > 0")
+        if self.reflection_symmetric and self.action_low[0] != -self.action_high[0]:
+            raise ConfigError("reflection_symmetric needs a turn-rate range symmetric about 0, "
+                              f"got action_low[0]={self.action_low[0]}, "
+                              f"action_high[0]={self.action_high[0]}")
 
 
 # ============================================================================ networks
@@ -513,6 +605,7 @@ class Actor(nn.Module):
 
     def __init__(self, mc: ModelConfig) -> None:
         super().__init__()
+        mc.validate()
         self.mc = mc
         self.encoder = GraphEncoder(mc)
         act = ACTIVATIONS[mc.activation]
@@ -526,9 +619,6 @@ class Actor(nn.Module):
         self.v_lo, self.v_hi = mc.speed_range
         self.speed_gain = mc.speed_gain
         self.envelope_margin = mc.envelope_margin
-        if mc.reflection_symmetric and mc.action_low[0] != -mc.action_high[0]:
-            raise ConfigError("reflection_symmetric needs a turn-rate range symmetric about 0, "
-                              f"got {mc.action_low[0]} .. {mc.action_high[0]}")
         self.register_buffer("mirror", torch.from_numpy(MIRROR_SIGN.copy()), persistent=False)
         self.register_buffer("mirror_nb", torch.from_numpy(NEIGHBOR_MIRROR_SIGN.copy()),
                              persistent=False)
@@ -606,6 +696,7 @@ class Critic(nn.Module):
 
     def __init__(self, mc: ModelConfig) -> None:
         super().__init__()
+        mc.validate()
         act = ACTIVATIONS[mc.activation]
         self.ego = _mlp([mc.obs_dim + 2, mc.hidden, mc.hidden], act)
         self.head = nn.Sequential(_mlp([3 * mc.hidden + 2, mc.hidden], act),
@@ -704,14 +795,44 @@ def save_policy_checkpoint(path: str | Path, actor: Actor, model_config: ModelCo
 
 
 def _rng_state() -> dict[str, Any]:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
-            "python": random.getstate()}
+    """The global random generators' states as plain data: torch's (a byte tensor),
+    numpy's legacy one (a dict, its key as a tensor) and Python's (version, the 625 ints
+    of its state, the cached Gaussian)."""
+    version, internal, gauss = random.getstate()
+    return {"torch": torch.get_rng_state(),
+            "numpy": _tensors(np.random.get_state(legacy=False)),
+            "python": [version, list(internal), gauss]}
 
 
 def _set_rng_state(s: dict[str, Any]) -> None:
+    """Restore :func:`_rng_state`."""
     torch.set_rng_state(s["torch"])
-    np.random.set_state(s["numpy"])
-    random.setstate(s["python"])
+    np.random.set_state(_arrays(s["numpy"]))
+    version, internal, gauss = s["python"]
+    random.setstate((version, tuple(internal), gauss))
+
+
+def _tensors(tree: Any) -> Any:
+    """``tree`` (nested dicts and lists) with each numpy array as a tensor (dtype and
+    values kept), so that ``torch.load(weights_only=True)`` reads it back."""
+    if isinstance(tree, np.ndarray):
+        return torch.from_numpy(tree.copy())
+    if isinstance(tree, dict):
+        return {k: _tensors(v) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [_tensors(v) for v in tree]
+    return tree
+
+
+def _arrays(tree: Any) -> Any:
+    """Inverse of :func:`_tensors`: each tensor in ``tree`` as a numpy array."""
+    if isinstance(tree, torch.Tensor):
+        return tree.numpy()
+    if isinstance(tree, dict):
+        return {k: _arrays(v) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [_arrays(v) for v in tree]
+    return tree
 
 
 class MixedSim:
@@ -753,6 +874,24 @@ class MixedSim:
     def set_training_progress(self, progress: float) -> None:
         for s in self.sims:
             s.set_training_progress(progress)
+
+    def state_dict(self) -> dict[str, Any]:
+        """The mutable state: each batched simulator's
+        :meth:`~layered_atm.sim.BatchedCorridorSim.state_dict` (numpy arrays, generator
+        states as dicts of ints). ``final_obs`` is not included: every step rewrites it
+        before it is read."""
+        return {"sims": [s.state_dict() for s in self.sims]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` taken from a ``MixedSim`` of the same config;
+        :class:`ConfigError` if it does not fit."""
+        sims = state.get("sims") if isinstance(state, dict) else None
+        if not isinstance(sims, list) or len(sims) != len(self.sims):
+            raise ConfigError(f"training environment state must hold {len(self.sims)} "
+                              "simulator states")
+        self.observations = [s.load_state_dict(st) for s, st in zip(self.sims, sims)]
+        self.obs = self._cat(self.observations)
+        self.final_obs = self.obs
 
     @property
     def weights(self) -> RewardWeights:
@@ -999,6 +1138,45 @@ LOG_FIELDS = [
 ]
 
 
+RECENT_KEYS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct",
+               "intervention_exact_pct", "episode_return")
+# entries of the training state file and their types (module docstring)
+TRAIN_STATE_ENTRIES = {
+    "update": int, "best_score": float, "elapsed_s": float, "train_config": dict,
+    "actor": dict, "critic": dict, "optim": dict, "vnorm": dict, "sim": dict, "rng": dict,
+    "losses": list, "recent": dict,
+}
+
+
+def _read_train_state(out: Path) -> dict[str, Any]:
+    """The training state in ``out`` (:data:`TRAIN_STATE_FILE`), read without running code
+    from it (``weights_only=True``); :class:`ConfigError` naming the file if it is
+    missing, unreadable, not a training state, or only the old pickle is there."""
+    path = out / TRAIN_STATE_FILE
+    if not path.exists():
+        if (out / LEGACY_TRAIN_STATE_FILE).exists():
+            raise ConfigError(f"--resume: {str(out / LEGACY_TRAIN_STATE_FILE)!r} is in the old "
+                              "pickle format, which is never loaded (a pickle can run code); the "
+                              "training state format changed: start the run anew with "
+                              "--overwrite")
+        raise ConfigError(f"--resume: no training state at {path}")
+    try:
+        st = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        raise ConfigError(f"--resume: training state {str(path)!r} is corrupt or not a "
+                          f"training state ({type(exc).__name__}: {first})") from None
+    if not isinstance(st, dict) or st.get("format") != TRAIN_STATE_FORMAT \
+            or st.get("format_version") != TRAIN_STATE_FORMAT_VERSION:
+        raise ConfigError(f"--resume: {str(path)!r} is not a training state of this version "
+                          f"(format {TRAIN_STATE_FORMAT!r} version {TRAIN_STATE_FORMAT_VERSION})")
+    for k, tp in TRAIN_STATE_ENTRIES.items():
+        if not isinstance(st.get(k), tp):
+            raise ConfigError(f"--resume: training state {str(path)!r} lacks {k!r} "
+                              f"(a {tp.__name__})")
+    return st
+
+
 @dataclass
 class TrainResult:
     """What :func:`train` returns: the trained actor, configs and the last log row."""
@@ -1015,7 +1193,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
           stop_after_updates: int | None = None) -> TrainResult:
     """Train the policy; write checkpoints and logs to ``out_dir``.
 
-    ``resume``: continue from ``out_dir/train_state.pkl`` exactly where it stopped.
+    ``resume``: continue from ``out_dir/train_state.pt`` (module docstring) exactly where
+    it stopped; :class:`ConfigError` if it is missing, unreadable, from another config, or
+    only the old ``train_state.pkl`` is there (never unpickled: start anew).
     ``stop_after_updates``: stop (after checkpointing) once this many updates in total
     are done (used to test interruption and resume).
     """
@@ -1039,27 +1219,32 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     start_update, best_score, elapsed0 = 0, -math.inf, 0.0
     losses_hist: list[dict[str, float]] = []
     # recent ended episodes (training-env metrics of the log / progress bar)
-    recent: dict[str, deque] = {k: deque(maxlen=64) for k in
-                                ("conformance_pct", "completion_pct", "avg_speed_kt",
-                                 "intervention_pct", "intervention_exact_pct", "episode_return")}
+    recent: dict[str, deque] = {k: deque(maxlen=64) for k in RECENT_KEYS}
     if resume:
-        if not state_path.exists():
-            raise ConfigError(f"--resume: no training state at {state_path}")
-        with open(state_path, "rb") as f:
-            st = pickle.load(f)
+        st = _read_train_state(out)
         if st["train_config"] != cfg.to_dict():
             diff = sorted(k for k in cfg.to_dict() if st["train_config"].get(k) != cfg.to_dict()[k])
             raise ConfigError(f"--resume: config differs from the interrupted run in {diff}")
-        actor.load_state_dict(st["actor"])
-        critic.load_state_dict(st["critic"])
-        optim.load_state_dict(st["optim"])
-        vnorm.__dict__.update(st["vnorm"])
-        sim = st["sim"]
+        sim = MixedSim(cfg)
+        try:
+            actor.load_state_dict(st["actor"])
+            critic.load_state_dict(st["critic"])
+            optim.load_state_dict(st["optim"])
+            vnorm.mean, vnorm.var, vnorm.count = (float(st["vnorm"][k])
+                                                  for k in ("mean", "var", "count"))
+            sim.load_state_dict(_arrays(st["sim"]))
+            for k in RECENT_KEYS:
+                recent[k].extend(_arrays(st["recent"][k]))
+            _set_rng_state(st["rng"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            first = str(exc).splitlines()[0] if str(exc) else ""
+            raise ConfigError(f"--resume: training state {str(state_path)!r} does not fit this "
+                              f"run ({type(exc).__name__}: {first})") from None
         start_update, best_score, elapsed0 = st["update"], st["best_score"], st["elapsed_s"]
-        losses_hist, recent = st["losses"], st["recent"]
-        _set_rng_state(st["rng"])
+        losses_hist = st["losses"]
         _truncate_csv(out / "progress.csv", start_update)
     else:
+        (out / LEGACY_TRAIN_STATE_FILE).unlink(missing_ok=True)  # a new run replaces the old
         if cfg.bc_steps:
             bc = behaviour_clone(actor, cfg, device)
             (out / "behaviour_cloning.json").write_text(_json(bc))
@@ -1282,15 +1467,16 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
         if n_done % cfg.checkpoint_every == 0 or is_last or n_done == stop:
             save_policy_checkpoint(out / "last.pt", actor, mc, cfg, {"update": n_done})
             state = {
+                "format": TRAIN_STATE_FORMAT, "format_version": TRAIN_STATE_FORMAT_VERSION,
                 "update": n_done, "best_score": best_score, "elapsed_s": elapsed,
                 "train_config": cfg.to_dict(), "actor": actor.state_dict(),
                 "critic": critic.state_dict(), "optim": optim.state_dict(),
-                "vnorm": dict(vnorm.__dict__), "sim": sim, "rng": _rng_state(),
-                "losses": losses_hist, "recent": recent,
+                "vnorm": {"mean": vnorm.mean, "var": vnorm.var, "count": vnorm.count},
+                "sim": _tensors(sim.state_dict()), "rng": _rng_state(), "losses": losses_hist,
+                "recent": {k: _tensors(list(v)) for k, v in recent.items()},
             }
-            tmp = state_path.with_suffix(".tmp")
-            with open(tmp, "wb") as f:
-                pickle.dump(state, f)
+            tmp = state_path.with_suffix(state_path.suffix + ".tmp")
+            torch.save(state, tmp)
             os.replace(tmp, state_path)
     if bar is not None:
         bar.close()

@@ -6,11 +6,17 @@ A checkpoint (``torch.save`` of a plain dict, loaded with ``weights_only=True``)
 * ``obs_spec_version`` - the :data:`layered_atm.observations.OBS_SPEC_VERSION` it was
   trained with (a mismatch is refused: the observation layout changed);
 * ``model_config`` - every architectural choice (sizes, activation, action bounds), from
-  which :func:`load_policy` rebuilds exactly the trained network;
+  which :func:`load_policy` rebuilds exactly the trained network (type- and
+  range-checked first, :meth:`controllers.mappo.ModelConfig.validate`: a wrong type or
+  an absurd size is refused before anything is allocated);
 * ``train_config`` - the full :class:`controllers.mappo.TrainConfig` of the run;
 * ``state_dict`` - the actor's weights (must match the rebuilt network key by key and
   shape by shape, ``strict=True``);
 * ``metrics`` - validation metrics and provenance.
+
+Nothing in a checkpoint file is executed: ``torch.load(weights_only=True)`` builds only
+tensors and plain containers, and refuses (a :class:`ConfigError` naming the file) a
+pickle that would call anything else.
 
 ``load_policy("default")`` loads ``controllers/checkpoints/default.pt`` (trained under
 the ``paper`` dynamics profile); ``load_policy("authors_code")`` the one trained under
@@ -140,7 +146,9 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
                           f"{OBS_SPEC_VERSION}; retrain the policy")
     for key in ("model_config", "train_config", "state_dict"):
         if not isinstance(ckpt.get(key), dict):
-            raise ConfigError(f"policy checkpoint {str(path)!r} lacks {key!r}")
+            raise ConfigError(f"policy checkpoint {str(path)!r} lacks {key!r} (a mapping)")
+    if not isinstance(ckpt.get("metrics", {}), dict):
+        raise ConfigError(f"policy checkpoint {str(path)!r}: 'metrics' must be a mapping")
     return ckpt
 
 
@@ -156,21 +164,15 @@ def load_policy(name_or_path: str | Path = "default", device: str = "cpu",
     ckpt = read_checkpoint(path)
     try:
         mc = ModelConfig.from_dict(ckpt["model_config"])
-    except (TypeError, ConfigError) as exc:
+    except ConfigError as exc:
         raise ConfigError(f"policy checkpoint {str(path)!r} has an invalid model_config: "
                           f"{exc}") from None
-    if mc.obs_spec_version != OBS_SPEC_VERSION:
-        raise ConfigError(f"policy checkpoint {str(path)!r}: model_config.obs_spec_version="
-                          f"{mc.obs_spec_version} differs from the simulator's {OBS_SPEC_VERSION}")
     try:
         tc = TrainConfig.from_dict(ckpt["train_config"])
     except ConfigError as exc:
         raise ConfigError(f"policy checkpoint {str(path)!r} has an invalid train_config: "
                           f"{exc}") from None
-    try:
-        actor = Actor(mc)
-    except KeyError as exc:
-        raise ConfigError(f"policy checkpoint {str(path)!r}: unknown activation {exc}") from None
+    actor = Actor(mc)
     try:
         actor.load_state_dict(ckpt["state_dict"], strict=True)
     except RuntimeError as exc:

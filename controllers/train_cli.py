@@ -3,10 +3,14 @@
     layered-atm train --config configs/train_default.yaml --out runs/default [--resume] [--seed S]
 
 The YAML file is a mapping of :class:`controllers.mappo.TrainConfig` fields (unknown
-keys are an error). ``--seed``, ``--total-steps`` and ``--device`` override the file.
-The output folder receives ``progress.csv``, ``tb/`` (TensorBoard), ``best.pt`` (best
-validation score after the curriculum reached its final weights), ``last.pt``,
-``train_state.pkl`` (for ``--resume``) and ``train_config.json``.
+keys, and values not of the field's type or out of range, are an error, reported on one
+line before anything is trained). ``--seed``, ``--total-steps`` and ``--device``
+override the file. The output folder receives ``progress.csv``, ``tb/`` (TensorBoard),
+``best.pt`` (best validation score after the curriculum reached its final weights),
+``last.pt``, ``train_state.pt`` (for ``--resume``; tensors and plain data, read without
+running code from it, see :mod:`controllers.mappo`) and ``train_config.json``. A
+``train_state.pkl`` left by an earlier version is never read: such a run is started
+anew with ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -38,14 +42,15 @@ def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from controllers.mappo import train
+    from controllers.mappo import LEGACY_TRAIN_STATE_FILE, TRAIN_STATE_FILE, train
 
     cfg = load_train_config(args.config, {"seed": args.seed, "total_steps": args.total_steps,
                                           "device": args.device})
     if args.no_progress:
         cfg = dataclasses.replace(cfg, progress_bar=False)
     out = Path(args.out)
-    if not args.resume and (out / "train_state.pkl").exists() and not args.overwrite:
+    held = any((out / f).exists() for f in (TRAIN_STATE_FILE, LEGACY_TRAIN_STATE_FILE))
+    if not args.resume and held and not args.overwrite:
         raise ConfigError(f"--out {str(out)!r} already holds a training run; pass --resume to "
                           "continue it or --overwrite to start anew")
     t0 = time.time()

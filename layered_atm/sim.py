@@ -22,6 +22,11 @@ State ``(E, N, 4)`` = x, y (m), heading (rad), speed (m/s). One :meth:`BatchedCo
    time limit).
 
 No Python loop runs over aircraft on this path.
+
+:meth:`BatchedCorridorSim.state_dict` / :meth:`~BatchedCorridorSim.load_state_dict` save
+and restore the mutable state as plain data (numpy arrays, the random generator's state
+as a dict of ints, the reward weights as floats), so that a simulator rebuilt from the
+same arguments continues exactly (resuming a training run without pickling objects).
 """
 
 from __future__ import annotations
@@ -54,6 +59,34 @@ COUNTERS = (
     "los_sampled_steps",
     "los_exact_steps",
     "distance_m",
+)
+# the per-episode arrays of the mutable state (besides COUNTERS): the episode plans
+# (SI units, as in EpisodePlan) and the aircraft's progress through them
+STATE_ARRAYS = (
+    "c_entry",
+    "c_axis",
+    "c_length",
+    "c_width",
+    "route",
+    "route_len",
+    "route_id",
+    "leg_goal",
+    "leg_goal_heading",
+    "goal_cos_tolerance",
+    "goal_gate",
+    "spawn_state",
+    "spawn_time",
+    "entry_id",
+    "v_max",
+    "state",
+    "spawned",
+    "done",
+    "leg",
+    "phase",
+    "t",
+    "spawn_step",
+    "finish_step",
+    "episode_return",
 )
 
 
@@ -398,6 +431,52 @@ class BatchedCorridorSim:
         obs = self._observe(frame, geom)
         return StepResult(obs, reward, terms, reached, episode_end, info)
 
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        """A copy of the mutable state, as plain data: ``arrays`` (each of
+        :data:`STATE_ARRAYS`, units as held: m, rad, m/s, s, steps), ``counters``
+        (:data:`COUNTERS`), ``rng`` (the generator's ``bit_generator.state``, a dict of
+        ints), ``weights`` (the current reward weights) and ``route_ids`` (None or the
+        fixed route of each aircraft). Caches (current-leg geometry, heading cos/sin)
+        are derived from these and not included."""
+        return {
+            "arrays": {k: getattr(self, k).copy() for k in STATE_ARRAYS},
+            "counters": {k: v.copy() for k, v in self.counters.items()},
+            "rng": self.rng.bit_generator.state,
+            "weights": self.weights.as_dict(),
+            "route_ids": None if self.route_ids is None else self.route_ids.copy(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> Observation:
+        """Restore a :meth:`state_dict` taken from a simulator built with the same
+        arguments; return the current observation (what the last :meth:`step` or
+        :meth:`reset` returned). Raises :class:`ConfigError` naming the entry (dotted
+        path) that is missing or does not fit this simulator (shape, dtype)."""
+        keys = {"arrays", "counters", "rng", "weights", "route_ids"}
+        if not isinstance(state, dict) or set(state) != keys:
+            raise ConfigError(f"simulator state must be a mapping of exactly {sorted(keys)}")
+        current = {k: getattr(self, k) for k in STATE_ARRAYS}
+        arrays = _checked_arrays("arrays", state["arrays"], current)
+        counters = _checked_arrays("counters", state["counters"], self.counters)
+        rng = np.random.default_rng()
+        try:
+            rng.bit_generator.state = state["rng"]
+            weights = RewardWeights(**state["weights"])
+        except (TypeError, ValueError, KeyError) as exc:
+            raise ConfigError(f"simulator state: rng or weights unusable ({exc})") from None
+        route_ids = state["route_ids"]
+        if route_ids is not None and not (
+            isinstance(route_ids, np.ndarray) and route_ids.dtype.kind in "iu"
+        ):
+            raise ConfigError("simulator state: route_ids must be None or an integer array")
+        for k, v in arrays.items():
+            setattr(self, k, v)
+        self.counters = counters
+        self.rng, self.weights, self.route_ids = rng, weights, route_ids
+        self._refresh_geometry()
+        self._update_cos_sin()
+        return self._observe(*self._frame())
+
     # ------------------------------------------------------------------ stats
     def episode_statistics(self, envs: np.ndarray) -> dict[str, np.ndarray]:
         """Per-episode metrics of the selected (boolean mask) episodes, from the
@@ -412,3 +491,20 @@ class BatchedCorridorSim:
             self.config.dynamics.dt_s,
             episode_return=self.episode_return[envs],
         )
+
+
+def _checked_arrays(name: str, saved: Any, current: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Copies of the arrays ``saved[k]`` for each ``k`` of ``current``, each of the same
+    shape and dtype as ``current[k]``; :class:`ConfigError` naming ``name.k`` otherwise."""
+    if not isinstance(saved, dict) or set(saved) != set(current):
+        raise ConfigError(f"simulator state: {name} must hold exactly {sorted(current)}")
+    out = {}
+    for k, cur in current.items():
+        v = saved[k]
+        if not isinstance(v, np.ndarray) or v.shape != cur.shape or v.dtype != cur.dtype:
+            got = f"{v.dtype}{v.shape}" if isinstance(v, np.ndarray) else type(v).__name__
+            raise ConfigError(
+                f"simulator state: {name}.{k} is {got}; this simulator holds {cur.dtype}{cur.shape}"
+            )
+        out[k] = v.copy()
+    return out

@@ -30,7 +30,7 @@ def full_run(tmp_path_factory):
 
 def test_tiny_run_writes_checkpoints_and_logs(full_run):
     res, out = full_run
-    for name in ("progress.csv", "best.pt", "last.pt", "train_state.pkl", "train_config.json"):
+    for name in ("progress.csv", "best.pt", "last.pt", "train_state.pt", "train_config.json"):
         assert (out / name).exists(), name
     rows = list(csv.DictReader(open(out / "progress.csv")))
     assert [int(r["update"]) for r in rows] == [1, 2, 3, 4]
