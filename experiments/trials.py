@@ -72,8 +72,21 @@ class TrialSpec:
 
 
 def trial_seed(base_seed: int, agents: int, trial: int) -> int:
-    """Deterministic 32-bit seed of trial ``trial`` at ``agents`` aircraft."""
-    ss = np.random.SeedSequence([int(base_seed) & 0xFFFFFFFF, int(agents), int(trial)])
+    """Deterministic 32-bit seed of trial ``trial`` at ``agents`` aircraft.
+
+    The whole base seed is used (any integer >= 0): its low 32 bits come first, its
+    higher 32-bit words after ``(agents, trial)``, so seeds below 2**32 keep the values
+    they always had and no two base seeds share a trial's episodes.
+    """
+    base = int(base_seed)
+    if base < 0:
+        raise ConfigError(f"--seed {base}: must be an integer >= 0")
+    words = [base & 0xFFFFFFFF, int(agents), int(trial)]
+    high = base >> 32
+    while high:
+        words.append(high & 0xFFFFFFFF)
+        high >>= 32
+    ss = np.random.SeedSequence(words)
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 
 
@@ -282,18 +295,106 @@ def save_episode(path: Path, rec: Any, spec: TrialSpec) -> None:
 
 
 def load_episode(path: Path | str) -> tuple[Any, dict[str, Any]]:
-    """``(EpisodeRecord, spec dict)`` from a file written by :func:`save_episode`."""
+    """``(EpisodeRecord, spec dict)`` from a file written by :func:`save_episode`.
+
+    A file that cannot be read, is empty, truncated or corrupt, or lacks an array or has
+    one of the wrong shape or type raises :class:`ConfigError` naming the file. The spec
+    has every field (those added since the file was written take their defaults).
+    """
+    import zipfile
+    import zlib
+
     from layered_atm.metrics import EpisodeRecord
 
-    with np.load(path, allow_pickle=False) as z:
-        spec = json.loads(str(z["spec_json"]))
-        names = {f.name for f in dataclasses.fields(EpisodeRecord)}
-        kw = {k: (float(z[k]) if k == "dt_s" else z[k]) for k in z.files if k in names}
-    return EpisodeRecord(**kw), spec
+    path = Path(path)
+
+    def bad(why: str) -> ConfigError:
+        return ConfigError(f"{path}: not a readable episode file ({why})")
+
+    try:
+        with path.open("rb") as fh:
+            magic = fh.read(4)
+        archive = magic in (b"PK\x03\x04", b"PK\x05\x06")  # a zip file, as npz are
+        if archive:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+    except OSError as exc:
+        raise bad(exc.strerror or type(exc).__name__) from None
+    except (EOFError, ValueError, zipfile.BadZipFile, zlib.error) as exc:
+        raise bad(f"truncated or corrupt: {exc}") from None
+    if not archive:
+        raise bad("empty file" if not magic else "not an .npz archive")
+    if "spec_json" not in arrays:
+        raise bad("no array 'spec_json'")
+    try:
+        spec = TrialStore.parse_spec(json.loads(str(arrays.pop("spec_json"))))
+    except ValueError as exc:  # not JSON, or not a spec (ConfigError)
+        raise bad(f"spec_json: {exc}") from None
+    fields = {f.name: f for f in dataclasses.fields(EpisodeRecord)}
+    missing = [n for n, f in fields.items() if n not in arrays and f.default is dataclasses.MISSING]
+    if missing:
+        raise bad("no array " + ", ".join(repr(n) for n in missing))
+    kw = {k: v for k, v in arrays.items() if k in fields}
+    shape = kw["pos"].shape
+    if len(shape) != 3 or shape[2] != 2 or 0 in shape:
+        raise bad(f"array 'pos' has shape {shape}, not (steps >= 1, aircraft >= 1, 2)")
+    steps, each = shape[:2], shape[1:2]
+    want = {  # array: (shape, dtype kinds)
+        "dt_s": ((), "iuf"), "pos": ((*steps, 2), "iuf"), "spawn_pos": ((*each, 2), "iuf"),
+        "speed": (steps, "iuf"), "min_dist_exact_m": (steps, "iuf"), "active": (steps, "b"),
+        "inside": (steps, "b"), "los_sampled": (steps, "b"), "los_exact": (steps, "b"),
+        "phase": (steps, "iu"), "leg": (steps, "iu"), "spawn_step": (each, "iu"),
+        "finish_step": (each, "iu"), "route_id": (each, "iu"), "v_max_mps": (each, "iuf"),
+        "route_length_m": (each, "iuf"), "free_flow_time_s": (each, "iuf"),
+    }
+    kind_names = {"iuf": "numbers", "iu": "integers", "b": "booleans"}
+    for k, (k_shape, kinds) in want.items():
+        if k in kw and kw[k].shape != k_shape:
+            raise bad(f"array {k!r} has shape {kw[k].shape}, not {k_shape}")
+        if k in kw and kw[k].dtype.kind not in kinds:
+            raise bad(f"array {k!r} holds {kw[k].dtype}, not {kind_names[kinds]}")
+    kw["dt_s"] = float(kw["dt_s"])
+    if not (math.isfinite(kw["dt_s"]) and kw["dt_s"] > 0):
+        raise bad(f"dt_s {kw['dt_s']} is not > 0")
+    return EpisodeRecord(**kw), spec.to_dict()
 
 
 # ---------------------------------------------------------------------------- execution
-def _worker_init() -> None:
+def _exit_with_parent(parent: int) -> None:
+    """End this worker when the evaluation that started it dies, even by SIGKILL.
+
+    On Linux the kernel sends SIGKILL once the parent is gone (``PR_SET_PDEATHSIG``);
+    elsewhere a daemon thread ends the process once it has been re-parented. Workers
+    are therefore spawned by the evaluation itself, never by a forkserver: a forkserver
+    lives as long as any of its workers, and its workers as long as it does.
+    """
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        if libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0) == 0:
+            if os.getppid() != parent:  # the parent died before the signal was armed
+                os._exit(1)
+            return
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def _worker_init(parent: int) -> None:
+    """Pool worker set-up: one thread, Ctrl-C left to the parent (which stops the pool),
+    and exit with the parent (process id ``parent``)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _exit_with_parent(parent)
     limit_threads()
 
 
@@ -334,30 +435,43 @@ def run_trials(
             for s in specs:
                 done(run_trial(s, episode_dir))
         else:
-            _run_pool(specs, workers, episode_dir, done)
+            run_pool([(s, episode_dir) for s in specs], workers, lambda r, _d: done(r))
     finally:
         bar.close()
     return [results[s.key] for s in specs]
 
 
-def _run_pool(specs: Sequence[TrialSpec], workers: int, episode_dir: str | None,
-              done: Callable[[dict[str, Any]], None]) -> None:
+def run_pool(items: Sequence[tuple[TrialSpec, str | None]], workers: int,
+             done: Callable[[dict[str, Any], str | None], None]) -> None:
+    """Run ``(spec, episode folder)`` items on a local process pool of ``workers``;
+    ``done(result, episode folder)`` is called in this process as each one finishes.
+
+    Workers are fresh interpreters (spawn: numba's threading layer does not survive
+    fork), ignore Ctrl-C (this process stops them) and exit when this process dies.
+    Longest trials go first, which keeps the pool busy until the end.
+    """
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    # forkserver/spawn: fresh interpreters (numba's threading layer does not survive fork)
-    ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-    # longest trials first keeps the pool busy until the end
-    order = sorted(specs, key=lambda s: (-s.agents, s.trial))
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as ex:
-        futs = [ex.submit(_pool_run, (s, episode_dir)) for s in order]
-        try:
-            for f in as_completed(futs):
-                done(f.result())
-        except BaseException:
-            for f in futs:
-                f.cancel()
-            raise
+    ctx = mp.get_context("spawn")
+    order = sorted(items, key=lambda it: (-it[0].agents * it[0].episode_s, it[0].trial,
+                                          str(it[1])))
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                             initargs=(os.getpid(),))
+    try:
+        futs = {ex.submit(_pool_run, it): it[1] for it in order}
+        for f in as_completed(futs):
+            done(f.result(), futs[f])
+    except BaseException:
+        # Ctrl-C or a failed trial: do not wait for the trials still running
+        procs = list((getattr(ex, "_processes", None) or {}).values())
+        ex.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            proc.join(timeout=5)
+        raise
+    ex.shutdown(wait=True)
 
 
 def _run_ray(specs: Sequence[TrialSpec], address: str | None, episode_dir: str | None,
@@ -412,7 +526,12 @@ def _progress(total: int, enabled: bool) -> Any:
 
 # ---------------------------------------------------------------------------- resume store
 class TrialStore:
-    """One JSON file per finished trial under ``root/trials``; resume-aware."""
+    """One JSON file per finished trial under ``root/trials``; resume-aware.
+
+    A trial file that is not a valid result (unreadable, not JSON, or lacking or
+    mistyping a part of one) counts as not done: a warning names it, and the trial runs
+    again and overwrites it.
+    """
 
     def __init__(self, root: Path | str) -> None:
         self.root = Path(root)
@@ -421,18 +540,81 @@ class TrialStore:
     def path(self, spec: TrialSpec) -> Path:
         return self.dir / f"{spec.key}.json"
 
+    @staticmethod
+    def parse_spec(d: Any) -> TrialSpec:
+        """The :class:`TrialSpec` of a spec dict as trial and episode files store it
+        (fields added since it was written take their defaults); ConfigError naming the
+        first unknown, missing or mistyped field."""
+        import typing
+
+        if not isinstance(d, dict):
+            raise ConfigError("the spec is not an object")
+        hints = typing.get_type_hints(TrialSpec)
+        required = [f.name for f in dataclasses.fields(TrialSpec)
+                    if f.default is dataclasses.MISSING]
+        unknown = sorted(set(d) - set(hints))
+        if unknown:
+            raise ConfigError(f"unknown spec field {unknown[0]!r}")
+        for name in required:
+            if name not in d:
+                raise ConfigError(f"spec lacks {name!r}")
+        for name, v in d.items():
+            hint = hints[name]
+            ok = isinstance(v, (int, float) if hint is float else hint)
+            if not ok or (isinstance(v, bool) and hint is not bool):
+                raise ConfigError(f"spec field {name!r} must be {getattr(hint, '__name__', hint)}")
+        return TrialSpec(**d)
+
+    @classmethod
+    def read(cls, path: Path) -> tuple[dict[str, Any], TrialSpec]:
+        """``(result, its spec)`` from a trial file; ConfigError naming the file when it is
+        not a valid result. The result's spec has every field."""
+
+        def bad(why: str) -> ConfigError:
+            return ConfigError(f"{path}: not a valid trial result ({why})")
+
+        try:
+            res = json.loads(path.read_text())
+        except OSError as exc:
+            raise bad(exc.strerror or type(exc).__name__) from None
+        except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
+            raise bad(f"not JSON: {exc}") from None
+        if not isinstance(res, dict):
+            raise bad("not a JSON object")
+        for key in ("spec", "row", "routes", "wall_s"):
+            if key not in res:
+                raise bad(f"no {key!r}")
+        try:
+            spec = cls.parse_spec(res["spec"])
+        except ConfigError as exc:
+            raise bad(str(exc)) from None
+        number = (int, float)
+        row, wall = res["row"], res["wall_s"]
+        if not (isinstance(row, dict) and all(v is None or isinstance(v, number)
+                                              for v in row.values())):
+            raise bad("'row' must map metric names to numbers")
+        for key in ("routes", "corridors"):  # corridors: absent in files of older versions
+            if not (isinstance(res.get(key, []), list)
+                    and all(isinstance(x, dict) for x in res.get(key, []))):
+                raise bad(f"{key!r} must be a list of objects")
+        if isinstance(wall, bool) or not isinstance(wall, number):
+            raise bad("'wall_s' must be a number")
+        res["spec"] = spec.to_dict()
+        return res, spec
+
     def load(self, spec: TrialSpec) -> dict[str, Any] | None:
+        """The stored result of ``spec``, or None: not run yet, run with another spec, or
+        a file that is not a valid result (see the class)."""
         p = self.path(spec)
         if not p.is_file():
             return None
         try:
-            res = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError):
+            res, stored = self.read(p)
+        except ConfigError as exc:
+            print(f"warning: {exc}; running the trial again", file=sys.stderr)
             return None
-        stored = TrialSpec(**res["spec"])
         if stored.identity() != spec.identity():
             return None
-        res["spec"] = stored.to_dict()  # with the fields added since it was written
         return res
 
     def save(self, res: dict[str, Any]) -> None:
