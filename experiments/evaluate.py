@@ -468,17 +468,6 @@ def validate_summary(d: Any) -> None:
         raise ConfigError("invalid summary: " + "; ".join(errs))
 
 
-def load_summary(path: Path | str) -> dict[str, Any]:
-    p = Path(path)
-    if p.is_dir():
-        p = p / "summary.json"
-    if not p.is_file():
-        raise ConfigError(f"{p}: no summary.json (run layered-atm eval first)")
-    d = json.loads(p.read_text())
-    validate_summary(d)
-    return d
-
-
 # ---------------------------------------------------------------------------- outputs
 def _csv_text(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
     buf = io.StringIO()
