@@ -52,7 +52,8 @@ PAPER_TABLE_NO = {"merge": "II", "double_merge": "III", "split_merge": "IV", "co
 MAIN = (("conformance_pct", "C%", 1), ("completion_pct", "S%", 1),
         ("avg_speed_kt", "Avg. speed (kt)", 1), ("intervention_pct", "I%", 2))
 EXTRAS = (("intervention_exact_pct", "I% exact", 2), ("min_separation_km", "min sep (km)", 3),
-          ("nmac_count", "NMAC", 2), ("filter_intervention_pct", "filter active %", 1),
+          ("nmac_count", "NMAC", 2), ("filter_intervention_pct", "filter mod %", 1),
+          ("filter_infeasible_pct", "filter infeasible %", 2),
           ("filter_infeasible_count", "infeasible QPs", 1),
           ("filter_mean_abs_delta_omega_radps", "mean abs dω (rad/s)", 4),
           ("filter_mean_abs_delta_a_mps2", "mean abs da (m/s²)", 3),
