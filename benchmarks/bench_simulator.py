@@ -6,7 +6,7 @@
 (b) one 450 s, 40-aircraft `combined` episode flown by the rule-based controller
     (controller included), per dynamics profile.
 
-For scale (issue #2): the authors' simulator runs ~1,000 agent-steps/s at 10 aircraft,
+For scale: the authors' simulator runs ~1,000 agent-steps/s at 10 aircraft,
 ~500 at 40, and ~38 s for a 450 s, 40-aircraft combined episode on a 2-core machine.
 Targets: (a) >= 1e6 agent-steps/s at 256 x 5 and >= 2e6 at 1024 x 5; (b) < 0.4 s.
 

@@ -1,7 +1,7 @@
 """Paper metrics (Sec. V-A), computed from the simulator's per-step records.
 
 Definitions, following the paper's text (where the authors' public code differs,
-see ``shared/reference-networks.md``, we follow the text):
+see ``docs/paper-fidelity.md``, we follow the text):
 
 * **C% (conformance)** - "the average percentage of time an aircraft remains within
   the boundary while traversing through the corridor, while in phase 2": per aircraft,

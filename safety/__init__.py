@@ -1,4 +1,4 @@
-"""Tactical safety layer: decentralised discrete-time CBF-QP filter (issue 3).
+"""Tactical safety layer: decentralised discrete-time CBF-QP filter.
 
 ``CBFFilter(CBFConfig(...))`` minimally modifies nominal (omega, a) commands so that no
 pair of aircraft comes closer than ``separation_km`` (0.15 km), between steps included.

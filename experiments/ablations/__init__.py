@@ -1,1 +1,1 @@
-"""Ablations: matched-seed comparisons of two settings, printed as a table (issue 5)."""
+"""Ablations: matched-seed comparisons of two settings, printed as a table."""
