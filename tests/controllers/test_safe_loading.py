@@ -77,14 +77,20 @@ def test_cli_resume_of_an_old_pickle_run_says_to_start_anew(tmp_path, capsys):
     marker = tmp_path / "marker"
     (tmp_path / "train_state.pkl").write_bytes(_malicious_bytes(marker, "pickle"))
     cfg = tmp_path / "c.yaml"
-    cfg.write_text("num_envs: 16\n")
+    cfg.write_text("total_steps: 128\nnum_envs: 16\nrollout_steps: 8\nnum_minibatches: 2\n"
+                   "update_epochs: 1\nepisode_s: 20.0\neval_episodes: 2\ntensorboard: false\n"
+                   "hidden: 16\nembed: 8\n")
+    args = ["train", "--config", str(cfg), "--out", str(tmp_path), "--no-progress"]
     for extra in (["--resume"], []):
         with pytest.raises(SystemExit) as e:
-            main(["train", "--config", str(cfg), "--out", str(tmp_path), "--no-progress", *extra])
+            main([*args, *extra])
         assert e.value.code == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "Traceback" not in err
         assert "--overwrite" in err
+    assert main([*args, "--overwrite"]) == 0  # the new run replaces the old pickle
+    assert not (tmp_path / "train_state.pkl").exists()
+    assert (tmp_path / "train_state.pt").exists()
     assert not marker.exists()
 
 
