@@ -7,7 +7,8 @@ one line on stderr that names the input, never a traceback:
 * bad arguments and bad input files (:class:`~layered_atm.validation.ConfigError`), an
   output location that cannot be written, a file that cannot be read: exit code 2;
 * Ctrl-C: exit code 130, "interrupted; rerun the same command to resume" (every job
-  writes its results atomically and resumes where it stopped);
+  writes its results atomically and resumes where it stopped; ``train`` resumes with
+  ``--resume``);
 * warnings (e.g. a network whose entry corridors coincide) are printed as
   ``layered-atm CMD: warning: ...`` lines and the job goes on.
 """
@@ -39,6 +40,9 @@ OUT_KIND = {"train": "dir", "eval": "dir", "plot": "dir", "reproduce": "dir",
             "report": "prefix"}
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+# how to go on after Ctrl-C (default: the same command resumes)
+RESUME_HINT = {"train": "rerun it with --resume to continue from the last checkpoint",
+               "simulate": "rerun the same command"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -102,7 +106,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         parser.exit(EXIT_USAGE, f"{prog}: error: {_os_error_message(exc)}\n")
     except KeyboardInterrupt:
-        parser.exit(EXIT_INTERRUPTED, f"{prog}: interrupted; rerun the same command to resume\n")
+        hint = RESUME_HINT.get(args.command, "rerun the same command to resume")
+        parser.exit(EXIT_INTERRUPTED, f"{prog}: interrupted; {hint}\n")
     return 0
 
 
