@@ -1,8 +1,19 @@
-"""Input checks that name the offending field and the allowed values."""
+"""Input checks that name the offending field and the allowed values.
+
+Two kinds: ``require_*`` check one value; :func:`check_fields` and :func:`build` check
+a whole (nested) config dataclass from its declared field types and the bounds its
+fields declare with :func:`spec`, naming a bad field by its dotted path
+(``env.dynamics.dt_s=-1 must be > 0``).
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import numbers
+import reprlib
+import types
+import typing
 from collections.abc import Iterable
 from typing import Any
 
@@ -55,3 +66,153 @@ def require_array(field: str, value: Any, shape: tuple[int | None, ...]) -> np.n
         bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
         raise ConfigError(f"{field} contains NaN or infinite values (first at index {bad})")
     return arr
+
+
+# ---------------------------------------------------------------------------- typed fields
+_TYPE_WORDS = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+_BOUND_TEXT = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+
+
+def spec(default: Any = dataclasses.MISSING, *, default_factory: Any = dataclasses.MISSING,
+         gt: float | None = None, ge: float | None = None, lt: float | None = None,
+         le: float | None = None, choices: Iterable[Any] | None = None) -> Any:  # noqa: ANN401
+    """A dataclass field whose value :func:`check_fields` bounds (``gt``, ``ge``, ``lt``,
+    ``le``) or restricts to ``choices``, besides checking its declared type."""
+    meta = {k: v for k, v in (("gt", gt), ("ge", ge), ("lt", lt), ("le", le)) if v is not None}
+    if choices is not None:
+        meta["choices"] = tuple(choices)
+    return dataclasses.field(default=default, default_factory=default_factory, metadata=meta)
+
+
+def _short(value: Any) -> str:  # noqa: ANN401
+    return reprlib.repr(value)
+
+
+def check_scalar(name: str, value: Any, tp: type, alternative: str = "") -> None:  # noqa: ANN401
+    """``value`` is a ``tp`` (bool, int, float or str): an int counts as a float, a bool
+    never as a number, a float must be finite; ``alternative`` extends the message."""
+    if tp is bool:
+        ok = isinstance(value, bool)
+    elif tp is int:
+        ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    elif tp is float:
+        ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    elif tp in _TYPE_WORDS:
+        ok = isinstance(value, tp)
+    else:
+        ok = isinstance(value, tp)
+        if not ok:
+            raise ConfigError(f"{name}={_short(value)} must be a {tp.__name__}{alternative}")
+    if not ok:
+        raise ConfigError(f"{name}={_short(value)} must be {_TYPE_WORDS[tp]}{alternative}")
+    if tp is float and not math.isfinite(value):
+        raise ConfigError(f"{name}={value!r} must be finite")
+
+
+def check_value(name: str, value: Any, tp: Any) -> None:  # noqa: ANN401
+    """Raise :class:`ConfigError` naming ``name`` (a dotted path) and the expected type
+    unless ``value`` fits the declared type ``tp``: bool, int, float, str, ``X | None``,
+    ``Literal[...]``, ``tuple[X, Y]`` (fixed length) or ``tuple[X, ...]``,
+    ``dict[str, X]``, or a dataclass (its fields checked in turn, :func:`check_fields`)."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (types.UnionType, typing.Union):
+        if value is None and type(None) in args:
+            return
+        inner = [a for a in args if a is not type(None)]
+        if len(inner) != 1:
+            raise TypeError(f"{name}: only 'X | None' unions are supported, not {tp}")
+        if dataclasses.is_dataclass(inner[0]):
+            check_value(name, value, inner[0])
+        elif typing.get_origin(inner[0]) is None:
+            check_scalar(name, value, inner[0], " or null")
+        else:
+            check_value(name, value, inner[0])
+    elif origin is typing.Literal:
+        if value not in args or isinstance(value, bool) != any(isinstance(a, bool) for a in args):
+            raise ConfigError(f"{name}={_short(value)} is not allowed; choose one of {list(args)}")
+    elif origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{name}={_short(value)} must be a list")
+        if len(args) == 2 and args[1] is Ellipsis:
+            for i, v in enumerate(value):
+                check_value(f"{name}[{i}]", v, args[0])
+            return
+        if len(value) != len(args):
+            raise ConfigError(f"{name}={_short(value)} must be a list of {len(args)} values")
+        for i, (v, a) in enumerate(zip(value, args)):
+            check_value(f"{name}[{i}]", v, a)
+    elif origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{name}={_short(value)} must be a mapping")
+        for k, v in value.items():
+            check_scalar(f"{name} key {k!r}", k, args[0])
+            check_value(f"{name}.{k}", v, args[1])
+    elif dataclasses.is_dataclass(tp):
+        if not isinstance(value, tp):
+            raise ConfigError(f"{name}={_short(value)} must be a mapping of {tp.__name__} "
+                              "fields")
+        check_fields(value, name)
+    else:
+        check_scalar(name, value, tp)
+
+
+def _check_metadata(name: str, value: Any, meta: Any) -> None:  # noqa: ANN401
+    if value is None:
+        return
+    if "choices" in meta and value not in meta["choices"]:
+        raise ConfigError(f"{name}={_short(value)} is not allowed; choose one of "
+                          f"{list(meta['choices'])}")
+    for key, op in _BOUND_TEXT.items():
+        if key not in meta:
+            continue
+        bound = meta[key]
+        ok = {"gt": value > bound, "ge": value >= bound, "lt": value < bound,
+              "le": value <= bound}[key]
+        if not ok:
+            raise ConfigError(f"{name}={value!r} must be {op} {bound}")
+
+
+def check_fields(obj: Any, path: str = "") -> None:  # noqa: ANN401
+    """Every field of the dataclass instance ``obj`` is of its declared type and within
+    the bounds or choices its :func:`spec` declares; nested dataclass fields are checked
+    in turn. Messages name the field by its dotted path (``path`` prefixes them)."""
+    hints = typing.get_type_hints(type(obj))
+    for f in dataclasses.fields(obj):
+        name = f"{path}.{f.name}" if path else f.name
+        value = getattr(obj, f.name)
+        check_value(name, value, hints[f.name])
+        _check_metadata(name, value, f.metadata)
+
+
+def build(cls: type, data: Any, path: str = "") -> Any:  # noqa: ANN401
+    """The dataclass ``cls`` from a mapping (parsed YAML or JSON): unknown keys are an
+    error, nested dataclass fields are built from nested mappings, lists become tuples
+    where a tuple is declared, every field is checked (:func:`check_fields`) and then
+    the instance's own ``validate()`` (cross-field checks) runs. Messages name the
+    field by its dotted path, prefixed by ``path``."""
+    label = path or cls.__name__
+    if not isinstance(data, dict):
+        raise ConfigError(f"{label}={_short(data)} must be a mapping of {cls.__name__} fields")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        raise ConfigError(f"unknown {label} field {unknown[0]!r}; allowed {names}")
+    kwargs = {}
+    for k, v in data.items():
+        name = f"{path}.{k}" if path else k
+        tp = hints[k]
+        inner = [a for a in typing.get_args(tp) if a is not type(None)]
+        target = tp if dataclasses.is_dataclass(tp) else (
+            inner[0] if len(inner) == 1 and dataclasses.is_dataclass(inner[0]) else None)
+        if target is not None and isinstance(v, dict):
+            v = build(target, v, name)
+        elif typing.get_origin(tp) is tuple and isinstance(v, list):
+            v = tuple(v)
+        kwargs[k] = v
+    obj = cls(**kwargs)
+    check_fields(obj, path)
+    validate = getattr(obj, "validate", None)
+    if callable(validate):
+        validate()
+    return obj
