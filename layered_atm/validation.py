@@ -184,20 +184,33 @@ def check_fields(obj: Any, path: str = "") -> None:  # noqa: ANN401
         _check_metadata(name, value, f.metadata)
 
 
-def build(cls: type, data: Any, path: str = "") -> Any:  # noqa: ANN401
+def _default_of(f: dataclasses.Field) -> Any:  # noqa: ANN401
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
+def build(cls: type, data: Any, path: str = "", base: Any = None) -> Any:  # noqa: ANN401
     """The dataclass ``cls`` from a mapping (parsed YAML or JSON): unknown keys are an
     error, nested dataclass fields are built from nested mappings, lists become tuples
     where a tuple is declared, every field is checked (:func:`check_fields`) and then
     the instance's own ``validate()`` (cross-field checks) runs. Messages name the
-    field by its dotted path, prefixed by ``path``."""
+    field by its dotted path, prefixed by ``path``.
+
+    A mapping overrides ``base`` (an instance of ``cls``) where given, else the class
+    defaults; a nested mapping overrides the enclosing class's default for that field,
+    so ``{"env": {"episode_s": 60}}`` keeps every other setting of the default ``env``.
+    """
     label = path or cls.__name__
     if not isinstance(data, dict):
         raise ConfigError(f"{label}={_short(data)} must be a mapping of {cls.__name__} fields")
     hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls) if f.init]
-    unknown = [k for k in data if k not in names]
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = [k for k in data if k not in fields]
     if unknown:
-        raise ConfigError(f"unknown {label} field {unknown[0]!r}; allowed {names}")
+        raise ConfigError(f"unknown {label} field {unknown[0]!r}; allowed {list(fields)}")
     kwargs = {}
     for k, v in data.items():
         name = f"{path}.{k}" if path else k
@@ -206,11 +219,11 @@ def build(cls: type, data: Any, path: str = "") -> Any:  # noqa: ANN401
         target = tp if dataclasses.is_dataclass(tp) else (
             inner[0] if len(inner) == 1 and dataclasses.is_dataclass(inner[0]) else None)
         if target is not None and isinstance(v, dict):
-            v = build(target, v, name)
+            v = build(target, v, name, base=_default_of(fields[k]))
         elif typing.get_origin(tp) is tuple and isinstance(v, list):
             v = tuple(v)
         kwargs[k] = v
-    obj = cls(**kwargs)
+    obj = dataclasses.replace(base, **kwargs) if isinstance(base, cls) else cls(**kwargs)
     check_fields(obj, path)
     validate = getattr(obj, "validate", None)
     if callable(validate):

@@ -78,3 +78,14 @@ def test_huge_values_are_cut_in_messages():
     with pytest.raises(ConfigError) as exc:
         build(Outer, {"inner": {"label": list(range(10**5))}})
     assert len(str(exc.value)) < 200
+
+
+@dataclass(frozen=True)
+class WithDefault:
+    inner: Inner = field(default_factory=lambda: Inner(rate_s=5.0, count=3))
+
+
+def test_a_nested_mapping_overrides_the_enclosing_default():
+    o = build(WithDefault, {"inner": {"count": 4}})
+    assert o.inner == Inner(rate_s=5.0, count=4)
+    assert build(WithDefault, {}).inner == Inner(rate_s=5.0, count=3)
