@@ -1,0 +1,87 @@
+"""Whole episodes match arrays saved before a refactor, bit for bit.
+
+``data/episodes_before.npz`` holds, for the rule-based controller on ``merge`` and
+``combined`` with seeds 0 and 1:
+
+* ``<network>/<seed>/record/<field>``: every array of the
+  :class:`~layered_atm.metrics.EpisodeRecord` that :func:`layered_atm.rollout.run_episode`
+  returns (no safety filter);
+* ``<network>/<seed>/sim/<name>``: a batched, auto-resetting simulator (2 episodes)
+  flown by the same controller: per step the total reward, each reward term, the
+  observation vector, the neighbour features and mask and the turn envelope.
+
+Refactors that must not change behaviour keep these equal. Regenerate (only after a
+deliberate change of behaviour) with ``python tests/layered_atm/test_episodes_unchanged.py``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controllers.rule_based import RuleBasedController
+from layered_atm.config import EnvConfig
+from layered_atm.network import load_network
+from layered_atm.rollout import run_episode
+from layered_atm.sim import BatchedCorridorSim
+from layered_atm.stack import Stack
+
+FIXTURE = Path(__file__).parent / "data" / "episodes_before.npz"
+CASES = [(name, seed) for name in ("merge", "combined") for seed in (0, 1)]
+NUM_AGENTS = 6
+EPISODE_S = 200.0  # 200 steps of 1 s
+SIM_STEPS = 120
+# the reward terms of the simulator when the fixture was saved
+SAVED_TERMS = (
+    "approach", "progress", "alignment", "boundary", "phase_bonus", "phase_penalty", "goal",
+    "goal_alignment", "turn_speed", "separation", "collision",
+)
+
+
+def episode_arrays(name: str, seed: int) -> dict[str, np.ndarray]:
+    """The arrays of one case, keyed as in the module docstring."""
+    cfg = EnvConfig(episode_s=EPISODE_S)
+    net = load_network(name)
+    ctl = RuleBasedController(cfg.dynamics)
+    rec, _ = run_episode(net, Stack(ctl), NUM_AGENTS, config=cfg, seed=seed)
+    out = {
+        f"{name}/{seed}/record/{f.name}": np.asarray(getattr(rec, f.name))
+        for f in dataclasses.fields(rec)
+        if getattr(rec, f.name) is not None
+    }
+    sim = BatchedCorridorSim(net, NUM_AGENTS, 2, config=cfg, seed=seed)
+    obs = sim.reset(seed)
+    steps: dict[str, list[np.ndarray]] = {}
+    for _ in range(SIM_STEPS):
+        res = sim.step(ctl.act(obs))
+        obs = res.obs
+        row = {"reward": res.reward, "vector": obs.vector, "neighbors": obs.neighbors,
+               "neighbor_mask": obs.neighbor_mask, "turn_envelope_mps": obs.turn_envelope_mps}
+        row.update({f"term_{k}": res.reward_terms[k] for k in SAVED_TERMS})
+        for k, v in row.items():
+            steps.setdefault(k, []).append(np.array(v))
+    out.update({f"{name}/{seed}/sim/{k}": np.stack(v) for k, v in steps.items()})
+    return out
+
+
+@pytest.mark.parametrize(("name", "seed"), CASES)
+def test_episode_matches_saved(name, seed):
+    with np.load(FIXTURE) as saved:
+        want = {k: saved[k] for k in saved.files if k.startswith(f"{name}/{seed}/")}
+    got = episode_arrays(name, seed)
+    assert set(got) == set(want)
+    for k, v in want.items():
+        assert got[k].dtype == v.dtype and got[k].shape == v.shape, k
+        np.testing.assert_array_equal(got[k], v, err_msg=k, strict=True)
+
+
+if __name__ == "__main__":
+    FIXTURE.parent.mkdir(exist_ok=True)
+    arrays: dict[str, np.ndarray] = {}
+    for case in CASES:
+        arrays.update(episode_arrays(*case))
+    np.savez_compressed(FIXTURE, **arrays)
+    print(f"wrote {FIXTURE} ({FIXTURE.stat().st_size} bytes, {len(arrays)} arrays)")
