@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.eval_config import EvalConfig, add_eval_arguments
 from experiments.trials import (
     SHIPPED_POLICIES,
     TrialSpec,
@@ -56,6 +57,8 @@ from experiments.trials import (
     run_trials,
     trial_seed,
 )
+from layered_atm.config import DynamicsConfig, EnvConfig
+from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts, load_network
 from layered_atm.validation import ConfigError
 
 PAPER_METRICS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct")
@@ -163,21 +166,6 @@ def check_memory(agents: int, episode_s: float, parallel: int) -> None:
                           f"available; use --workers {max(1, have // need)}")
 
 
-def parse_heterogeneous(value: str | None) -> float:
-    """``K`` (int >= 0) or a fraction ``0 < x < 1``; returned as a float."""
-    if value is None:
-        return 0.0
-    try:
-        x = float(value)
-    except ValueError:
-        raise ConfigError(f"--heterogeneous {value!r} must be an integer K >= 0 "
-                          "or a fraction 0 < x < 1") from None
-    if not math.isfinite(x) or x < 0 or (x >= 1 and not x.is_integer()):
-        raise ConfigError(f"--heterogeneous {value!r} must be an integer K >= 0 "
-                          "or a fraction 0 < x < 1")
-    return x
-
-
 def num_slow_for(het: float, agents: int) -> int:
     """Slow aircraft per episode: ``K`` or ``round(x N)`` for a fraction ``x``."""
     k = int(math.floor(het * agents + 0.5)) if 0 < het < 1 else int(het)
@@ -188,47 +176,8 @@ def num_slow_for(het: float, agents: int) -> int:
 
 # ---------------------------------------------------------------------------- parser
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", required=True,
-                   help="built-in network (single, merge, double_merge, split_merge, combined) "
-                        "or a network YAML file")
-    p.add_argument("--agents", type=int, nargs="+", default=[10, 20, 30, 40], metavar="N",
-                   help="aircraft counts (default: 10 20 30 40)")
-    p.add_argument("--trials", type=int, default=None,
-                   help="trials per aircraft count (default: the paper's, 50 for 10-30, "
-                        "10 for 40 or more)")
-    p.add_argument("--filter", choices=("cbf", "none"), default="cbf",
-                   help="tactical safety layer (default: cbf)")
-    p.add_argument("--filter-walls", action="store_true",
-                   help="with --filter cbf: add the corridor-wall barrier, which keeps aircraft "
-                        "inside their corridor where separation allows "
-                        "(safety.CBFConfig.corridor_walls)")
-    p.add_argument("--controller", choices=("marl", "rule"), default=None,
-                   help="flow-shaping policy (default: marl once the shipped checkpoint "
-                        "controllers/checkpoints/default.pt exists, else rule)")
-    p.add_argument("--policy", default=None, metavar="PATH",
-                   help="learned policy: a shipped name (default, authors_code) or a checkpoint "
-                        "file (implies --controller marl; without it, the shipped policy "
-                        "trained for --dynamics)")
-    p.add_argument("--heterogeneous", default=None, metavar="K",
-                   help="K aircraft per episode limited to 140 kt, or a fraction (0.3 = "
-                        "round(0.3 N))")
-    p.add_argument("--dynamics", choices=("paper", "authors_code"), default="paper")
-    p.add_argument("--spawn", choices=("metered", "queue"), default="metered")
-    p.add_argument("--route-assignment", choices=("round_robin", "random"),
-                   default="round_robin")
-    p.add_argument("--episode-s", type=float, default=None, metavar="S",
-                   help="episode length in s (default: per scenario and count, see docs)")
-    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
-    p.add_argument("--workers", type=int, default=None, metavar="W",
-                   help="parallel worker processes (default: all cores)")
-    p.add_argument("--backend", choices=("local", "ray"), default="local")
-    p.add_argument("--address", default=None, help="Ray cluster address (--backend ray)")
-    p.add_argument("--nmac-km", type=float, default=0.1,
-                   help="NMAC distance for the NMAC count (default 0.1 km)")
-    p.add_argument("--save-episodes", type=int, default=1, metavar="K",
-                   help="keep per-step records of the first K trials per count (default 1)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    """The flags of ``layered-atm eval``: every :class:`EvalConfig` field."""
+    add_eval_arguments(p, required=("scenario", "out"))
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -240,81 +189,53 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 # ---------------------------------------------------------------------------- planning
-def plan_specs(args: argparse.Namespace) -> tuple[list[TrialSpec], dict[str, Any]]:
-    """Validate the arguments and return the trial specs and the run settings."""
-    from layered_atm import load_network
-    from layered_atm.config import DynamicsConfig, EnvConfig
-    from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts
-
-    if not args.agents:
-        raise ConfigError("--agents needs at least one aircraft count")
-    for n in args.agents:
-        if n < 1:
-            raise ConfigError(f"--agents {n}: aircraft counts must be >= 1")
-    if len(set(args.agents)) != len(args.agents):
-        raise ConfigError(f"--agents {args.agents}: repeated aircraft count")
-    if args.seed < 0:
-        raise ConfigError(f"--seed {args.seed}: must be an integer >= 0")
-    if args.trials is not None and args.trials < 1:
-        raise ConfigError(f"--trials {args.trials}: must be >= 1")
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError(f"--workers {args.workers}: must be >= 1")
-    if args.episode_s is not None and not (math.isfinite(args.episode_s) and args.episode_s > 0):
-        raise ConfigError(f"--episode-s {args.episode_s}: must be > 0")
-    if not (math.isfinite(args.nmac_km) and args.nmac_km > 0):
-        raise ConfigError(f"--nmac-km {args.nmac_km}: must be > 0")
-    if args.save_episodes < 0:
-        raise ConfigError(f"--save-episodes {args.save_episodes}: must be >= 0")
-    if args.address and args.backend != "ray":
-        raise ConfigError("--address is only used with --backend ray")
-    walls = args.filter_walls
-    if walls and args.filter != "cbf":
-        raise ConfigError(f"--filter-walls needs --filter cbf (got --filter {args.filter})")
-    het = parse_heterogeneous(args.heterogeneous)
-    controller = resolve_controller(args.controller, args.policy)
-    if controller == "rule" and args.policy is not None:
-        raise ConfigError("--policy is only used with --controller marl")
+def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
+    """Check the config and return the trial specs and the run settings (``run.json``)."""
+    cfg = cfg.checked()
+    het = cfg.heterogeneous
+    controller = resolve_controller(cfg.controller, cfg.policy)
     policy = None
     if controller == "marl":
-        if args.policy in SHIPPED_POLICIES:
-            policy = args.policy
-        elif args.policy:
-            policy = str(Path(args.policy).resolve())
+        if cfg.policy in SHIPPED_POLICIES:
+            policy = cfg.policy
+        elif cfg.policy:
+            policy = str(Path(cfg.policy).resolve())
         else:
-            policy = default_policy_for(args.dynamics)
-        check_policy(policy, args.dynamics)
-    scenario = args.scenario
+            policy = default_policy_for(cfg.dynamics)
+        check_policy(policy, cfg.dynamics)
+    scenario = cfg.scenario
     network = load_network(scenario)
     if scenario not in BUILTIN_NETWORKS:
         scenario = str(Path(scenario).resolve())
-    base = EnvConfig(dynamics=DynamicsConfig.from_profile(args.dynamics), spawn=args.spawn,
-                     route_assignment=args.route_assignment)
+    base = EnvConfig(dynamics=DynamicsConfig.from_profile(cfg.dynamics), spawn=cfg.spawn,
+                     route_assignment=cfg.route_assignment)
     net_warnings = entry_conflicts(network, base.separation_km, base.approach_km)
     specs: list[TrialSpec] = []
     per_n: dict[str, dict[str, Any]] = {}
-    for n in args.agents:
-        n_trials = args.trials or paper_trials(n)
-        ep = args.episode_s or default_episode_s(network, n, base)
+    for n in cfg.agents:
+        n_trials = cfg.trials or paper_trials(n)
+        ep = cfg.episode_s or default_episode_s(network, n, base)
         k = num_slow_for(het, n)
         base.with_updates(episode_s=ep, num_slow=k)  # validates
-        check_memory(n, ep, min(args.workers or cpu_count(), n_trials))
+        check_memory(n, ep, min(cfg.workers or cpu_count(), n_trials))
         per_n[str(n)] = {"trials": n_trials, "episode_s": ep, "num_slow": k}
         for t in range(n_trials):
             specs.append(TrialSpec(
-                scenario=scenario, agents=n, trial=t, seed=trial_seed(args.seed, n, t),
-                controller=controller, policy=policy, filter=args.filter, filter_walls=walls,
-                dynamics=args.dynamics, spawn=args.spawn, episode_s=float(ep), num_slow=k,
-                route_assignment=args.route_assignment, nmac_km=float(args.nmac_km),
-                save_episode=t < args.save_episodes,
+                scenario=scenario, agents=n, trial=t, seed=trial_seed(cfg.seed, n, t),
+                controller=controller, policy=policy, filter=cfg.filter,
+                filter_walls=cfg.filter_walls,
+                dynamics=cfg.dynamics, spawn=cfg.spawn, episode_s=float(ep), num_slow=k,
+                route_assignment=cfg.route_assignment, nmac_km=float(cfg.nmac_km),
+                save_episode=t < cfg.save_episodes,
             ))
     run = {
         "scenario": scenario, "network": network.name, "controller": controller,
-        "policy": policy, "filter": args.filter, "filter_walls": walls,
-        "dynamics": args.dynamics,
-        "spawn": args.spawn, "route_assignment": args.route_assignment,
-        "heterogeneous": het, "seed": int(args.seed), "nmac_km": float(args.nmac_km),
-        "episode_s_override": args.episode_s,
-        "trials": int(args.trials or max(paper_trials(n) for n in args.agents)),
+        "policy": policy, "filter": cfg.filter, "filter_walls": cfg.filter_walls,
+        "dynamics": cfg.dynamics,
+        "spawn": cfg.spawn, "route_assignment": cfg.route_assignment,
+        "heterogeneous": het, "seed": int(cfg.seed), "nmac_km": float(cfg.nmac_km),
+        "episode_s_override": cfg.episode_s,
+        "trials": int(cfg.trials or max(paper_trials(n) for n in cfg.agents)),
         "agents": {k: v for k, v in per_n.items()},
         "env_config": base.to_dict(),
         "network_warnings": net_warnings,
@@ -537,23 +458,23 @@ def format_table(summary: dict[str, Any]) -> str:
 
 
 # ---------------------------------------------------------------------------- entry
-def run_eval(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
+def run_eval(cfg: EvalConfig, log: Any = print) -> dict[str, Any]:
     """Plan, run (resuming), and write everything; returns the summary."""
-    specs, run = plan_specs(args)
-    out = Path(args.out)
+    specs, run = plan_specs(cfg)
+    out = Path(cfg.out)
     check_run_dir(out, run)
     atomic_write_text(out / "run.json", json.dumps(json_safe(run), indent=1) + "\n")
     store = TrialStore(out)
     have, todo = store.split(specs)
-    if args.controller is None and run["controller"] == "rule":
+    if cfg.controller is None and run["controller"] == "rule":
         log("note: no shipped learned policy yet; using --controller rule")
-    workers = args.workers or cpu_count()
+    workers = cfg.workers or cpu_count()
     if have:
         log(f"resuming: {len(have)} of {len(specs)} trials already done in {out}")
     t0 = time.perf_counter()
-    run_trials(todo, workers=workers, backend=args.backend, address=args.address,
+    run_trials(todo, workers=workers, backend=cfg.backend, address=cfg.address,
                episode_dir=str(out / "episodes"), on_result=store.save,
-               progress=not args.no_progress)
+               progress=cfg.progress)
     elapsed = time.perf_counter() - t0
     results = []
     for s in specs:
@@ -563,14 +484,15 @@ def run_eval(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
         results.append(r)
     summary = write_outputs(out, run, results)
     timing = {"elapsed_s": elapsed, "trials_run": len(todo), "trials_resumed": len(have),
-              "workers": workers, "backend": args.backend,
+              "workers": workers, "backend": cfg.backend,
               "trial_wall_s_total": float(sum(r["wall_s"] for r in results))}
     atomic_write_text(out / "timing.json", json.dumps(timing, indent=1) + "\n")
     return summary
 
 
 def main(args: argparse.Namespace) -> int:
-    summary = run_eval(args)
+    cfg = EvalConfig.from_namespace(args)
+    summary = run_eval(cfg)
     print(format_table(summary))
-    print(f"wrote {Path(args.out) / 'summary.json'}")
+    print(f"wrote {Path(cfg.out) / 'summary.json'}")
     return 0

@@ -16,17 +16,18 @@ pipeline in a few minutes.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
 from typing import Any
 
 from experiments import evaluate, plots, report
+from experiments.eval_config import FILTERS, EvalConfig, add_eval_arguments, parse_heterogeneous
 from experiments.trials import TrialStore, atomic_write_text
 
 SCENARIOS = ("single", "merge", "double_merge", "split_merge", "combined")
 TRAFFIC = ("hom", "het")
-FILTERS = ("none", "cbf")
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -36,50 +37,46 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="reduced run: 10 and 20 aircraft, 2 trials each")
     p.add_argument("--scenarios", nargs="+", choices=SCENARIOS, default=list(SCENARIOS))
-    p.add_argument("--agents", type=int, nargs="+", default=None, metavar="N")
-    p.add_argument("--trials", type=int, default=None,
-                   help="trials per count (default: the paper's; 2 with --quick)")
-    p.add_argument("--filters", nargs="+", choices=FILTERS, default=list(FILTERS))
+    p.add_argument("--filters", nargs="+", choices=FILTERS, default=["none", "cbf"])
     p.add_argument("--traffic", nargs="+", choices=TRAFFIC, default=list(TRAFFIC))
     p.add_argument("--heterogeneous", default="0.3", metavar="K",
                    help="slow aircraft in the heterogeneous runs (default 0.3 = 3 of 10)")
-    p.add_argument("--controller", choices=("marl", "rule"), default=None)
-    p.add_argument("--policy", default=None, metavar="PATH")
-    p.add_argument("--dynamics", choices=("paper", "authors_code"), default="paper")
-    p.add_argument("--spawn", choices=("metered", "queue"), default="metered")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=None)
+    add_eval_arguments(p, ("agents", "trials", "controller", "policy", "dynamics", "spawn",
+                           "seed", "workers", "progress"), agents=None)
     p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=main)
     return p
 
 
-def eval_args(args: argparse.Namespace, scenario: str, traffic: str, filt: str,
-              out: Path) -> argparse.Namespace:
+def base_config(args: argparse.Namespace) -> EvalConfig:
+    """The evaluation every run of ``reproduce`` starts from (scenario, filter, traffic
+    and folder are set per run)."""
     agents = args.agents or ([10, 20] if args.quick else [10, 20, 30, 40])
     trials = args.trials if args.trials is not None else (2 if args.quick else None)
-    return argparse.Namespace(
-        scenario=scenario, agents=agents, trials=trials, filter=filt, filter_walls=False,
-        controller=args.controller, policy=args.policy,
-        heterogeneous=args.heterogeneous if traffic == "het" else None,
-        dynamics=args.dynamics, spawn=args.spawn, route_assignment="round_robin",
-        episode_s=None, seed=args.seed, workers=args.workers, backend="local", address=None,
-        nmac_km=0.1, save_episodes=1, no_progress=args.no_progress,
-        out=str(out / f"{scenario}_{traffic}_{filt}"),
-    )
+    return EvalConfig.from_namespace(args, scenario=SCENARIOS[0], out=str(args.out),
+                                     agents=agents, trials=trials, heterogeneous=None)
+
+
+def run_config(base: EvalConfig, args: argparse.Namespace, scenario: str, traffic: str,
+               filt: str) -> EvalConfig:
+    """The evaluation of one (scenario, traffic, filter) combination, in its own folder."""
+    het = parse_heterogeneous(args.heterogeneous) if traffic == "het" else 0.0
+    out = Path(args.out) / f"{scenario}_{traffic}_{filt}"
+    return dataclasses.replace(base, scenario=scenario, filter=filt, heterogeneous=het,
+                               out=str(out)).checked()
 
 
 def run_all(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
     out = Path(args.out)
     t0 = time.perf_counter()
+    base = base_config(args)
     runs = []
     for sc in args.scenarios:  # plan and check everything before writing anything
         for tr in args.traffic:
             for f in args.filters:
-                ea = eval_args(args, sc, tr, f, out)
-                specs, run = evaluate.plan_specs(ea)
-                d = Path(ea.out)
+                cfg = run_config(base, args, sc, tr, f)
+                specs, run = evaluate.plan_specs(cfg)
+                d = Path(cfg.out)
                 evaluate.check_run_dir(d, run)
                 runs.append((d, specs, run, TrialStore(d)))
     for d, _, run, _ in runs:
@@ -99,7 +96,7 @@ def run_all(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
     workers = args.workers or evaluate.cpu_count()
     t_trials = time.perf_counter()
     flat = [(s, d) for d, ss in by_dir.items() for s in ss]
-    _run_mixed(flat, workers, owner, not args.no_progress)
+    _run_mixed(flat, workers, owner, args.progress)
     t_trials = time.perf_counter() - t_trials
     for d, specs, run, store in runs:
         results = [store.load(s) for s in specs]

@@ -10,10 +10,12 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from experiments import evaluate
+from experiments.eval_config import EvalConfig, add_eval_arguments
 from layered_atm.validation import ConfigError
 
 ROWS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct",
@@ -21,34 +23,21 @@ ROWS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct",
         "travel_time_ratio", "throughput_peak_per_min")
 
 
-def base_parser(name: str, doc: str) -> argparse.ArgumentParser:
+def base_parser(name: str, doc: str, extra: tuple[str, ...] = (),
+                **defaults: Any) -> argparse.ArgumentParser:  # noqa: ANN401
+    """The flags every ablation takes, plus the :class:`EvalConfig` flags ``extra``;
+    ``defaults`` override the flags' defaults."""
     p = argparse.ArgumentParser(prog=f"python -m experiments.ablations.{name}", description=doc)
-    p.add_argument("--scenario", default="merge")
-    p.add_argument("--agents", type=int, nargs="+", default=[10, 20])
-    p.add_argument("--trials", type=int, default=5)
-    p.add_argument("--episode-s", type=float, default=None)
-    p.add_argument("--dynamics", choices=("paper", "authors_code"), default="paper")
-    p.add_argument("--spawn", choices=("metered", "queue"), default="metered")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--out", default=f"runs/ablations/{name}")
-    p.add_argument("--no-progress", action="store_true")
+    add_eval_arguments(p, ("scenario", "agents", "trials", "episode_s", "dynamics", "spawn",
+                           "seed", "workers", "out", "progress", *extra),
+                       **{"scenario": "merge", "agents": (10, 20), "trials": 5,
+                          "out": f"runs/ablations/{name}", **defaults})
     return p
 
 
-def eval_namespace(args: argparse.Namespace, out: Path, **overrides: Any) -> argparse.Namespace:
-    ns = argparse.Namespace(
-        scenario=args.scenario, agents=args.agents, trials=args.trials, filter="cbf",
-        filter_walls=False,
-        controller=getattr(args, "controller", None), policy=getattr(args, "policy", None),
-        heterogeneous=getattr(args, "heterogeneous", None), dynamics=args.dynamics,
-        spawn=args.spawn, route_assignment="round_robin", episode_s=args.episode_s,
-        seed=args.seed, workers=args.workers, backend="local", address=None, nmac_km=0.1,
-        save_episodes=1, no_progress=args.no_progress, out=str(out),
-    )
-    for k, v in overrides.items():
-        setattr(ns, k, v)
-    return ns
+def base_config(args: argparse.Namespace) -> EvalConfig:
+    """The evaluation both arms start from (the ablated setting is set per arm)."""
+    return EvalConfig.from_namespace(args)
 
 
 def _fmt(st: dict[str, Any] | None) -> str:
@@ -74,9 +63,14 @@ def comparison_table(label_a: str, a: dict[str, Any], label_b: str, b: dict[str,
 
 def compare(args: argparse.Namespace, label_a: str, over_a: dict[str, Any], label_b: str,
             over_b: dict[str, Any]) -> str:
-    out = Path(args.out)
-    a = evaluate.run_eval(eval_namespace(args, out / label_a, **over_a), log=lambda *_: None)
-    b = evaluate.run_eval(eval_namespace(args, out / label_b, **over_b), log=lambda *_: None)
+    """Run both arms (the base config with ``over_a`` / ``over_b``, EvalConfig fields)
+    and return the comparison table, also written to ``OUT/comparison.md``."""
+    base = base_config(args)
+    out = Path(base.out)
+    a = evaluate.run_eval(replace(base, out=str(out / label_a), **over_a),
+                          log=lambda *_: None)
+    b = evaluate.run_eval(replace(base, out=str(out / label_b), **over_b),
+                          log=lambda *_: None)
     table = comparison_table(label_a, a, label_b, b)
     head = (f"# Ablation: {label_a} vs {label_b} - {args.scenario}, trials {args.trials}, "
             f"seed {args.seed} (matched)\n")

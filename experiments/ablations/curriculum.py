@@ -15,19 +15,16 @@ from experiments.ablations.common import base_parser, compare, run_main
 
 
 def run(argv=None) -> str:  # noqa: ANN001
-    p = base_parser("curriculum", __doc__)
+    p = base_parser("curriculum", __doc__, ("filter",), filter="none")
     p.add_argument("--with-curriculum", default=None, metavar="PATH")
     p.add_argument("--without-curriculum", default=None, metavar="PATH")
-    p.add_argument("--filter", choices=("cbf", "none"), default="none")
     args = p.parse_args(argv)
     paths = [args.with_curriculum, args.without_curriculum]
     if not all(x and Path(x).is_file() for x in paths):
         return ("skipped: the curriculum ablation needs two trained checkpoints "
                 "(--with-curriculum PATH --without-curriculum PATH)")
-    return compare(args, "curriculum", {"controller": "marl", "policy": args.with_curriculum,
-                                        "filter": args.filter},
-                   "no_curriculum", {"controller": "marl", "policy": args.without_curriculum,
-                                     "filter": args.filter})
+    return compare(args, "curriculum", {"controller": "marl", "policy": args.with_curriculum},
+                   "no_curriculum", {"controller": "marl", "policy": args.without_curriculum})
 
 
 if __name__ == "__main__":

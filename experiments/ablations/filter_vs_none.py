@@ -8,10 +8,7 @@ from experiments.ablations.common import base_parser, compare, run_main
 
 
 def run(argv=None) -> str:  # noqa: ANN001
-    p = base_parser("filter_vs_none", __doc__)
-    p.add_argument("--controller", choices=("marl", "rule"), default=None)
-    p.add_argument("--policy", default=None)
-    p.add_argument("--heterogeneous", default=None)
+    p = base_parser("filter_vs_none", __doc__, ("controller", "policy", "heterogeneous"))
     args = p.parse_args(argv)
     return compare(args, "none", {"filter": "none"}, "cbf", {"filter": "cbf"})
 

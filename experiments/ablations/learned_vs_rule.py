@@ -11,13 +11,11 @@ from experiments.ablations.common import base_parser, compare, run_main
 
 
 def run(argv=None) -> str:  # noqa: ANN001
-    p = base_parser("learned_vs_rule", __doc__)
-    p.add_argument("--filter", choices=("cbf", "none"), default="none")
-    p.add_argument("--policy", default=None)
-    p.add_argument("--heterogeneous", default=None)
+    p = base_parser("learned_vs_rule", __doc__, ("filter", "policy", "heterogeneous"),
+                    filter="none")
     args = p.parse_args(argv)
-    return compare(args, "rule", {"controller": "rule", "policy": None, "filter": args.filter},
-                   "marl", {"controller": "marl", "filter": args.filter})
+    return compare(args, "rule", {"controller": "rule", "policy": None},
+                   "marl", {"controller": "marl"})
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ import pytest
 from exp_helpers import TINY, run_cli
 
 from experiments import evaluate
+from experiments.eval_config import parse_heterogeneous
 from experiments.trials import TrialSpec, trial_seed
 from layered_atm.validation import ConfigError
 
@@ -140,9 +141,9 @@ def test_heterogeneous_fraction_and_episode_defaults():
     from layered_atm import load_network
     from layered_atm.config import EnvConfig
 
-    assert evaluate.num_slow_for(evaluate.parse_heterogeneous("0.3"), 10) == 3
-    assert evaluate.num_slow_for(evaluate.parse_heterogeneous("0.25"), 10) == 3  # round half up
-    assert evaluate.num_slow_for(evaluate.parse_heterogeneous("4"), 10) == 4
+    assert evaluate.num_slow_for(parse_heterogeneous("0.3"), 10) == 3
+    assert evaluate.num_slow_for(parse_heterogeneous("0.25"), 10) == 3  # round half up
+    assert evaluate.num_slow_for(parse_heterogeneous("4"), 10) == 4
     cfg = EnvConfig()
     for name in ("merge", "double_merge", "split_merge", "combined"):
         net = load_network(name)
