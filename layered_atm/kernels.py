@@ -15,9 +15,10 @@ numpy definitions the kernels are tested against.
 sensing radius, nearest first, as ego-frame features (relative x, y in m; relative
 velocity x, y in m/s; distance in m), each multiplied by ``scale`` and stored as
 float32; empty slots hold ``fill * scale``. It also writes the neighbour entries of the
-observation vector ``vec (E, N, 16)`` in place (5-8: two nearest positions, 13: nearest
-distance, 14: closing rate, in the scaled units) and zeroes the rows and features of
-inactive aircraft.
+observation vector ``vec (E, N, D)`` in place, at the indices ``entries`` (6: x, y of
+the nearest, x, y of the second nearest, nearest distance, closing rate, in the scaled
+units; :data:`layered_atm.observations.OBS` names them) and zeroes the rows and features
+of inactive aircraft.
 
 ``turn_envelope_kernel`` - per aircraft, the turn-envelope speed of the ``turn_speed``
 reward term, fused into one pass; :func:`layered_atm.rewards.flyable_speed` is its
@@ -90,7 +91,7 @@ def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no 
 
 
 @njit(cache=True)
-def neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec):  # pragma: no cover
+def neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec, entries):  # pragma: no cover
     E, N = act.shape
     feat = np.zeros((E, N, K, 5), dtype=np.float32)
     mask = np.zeros((E, N, K), dtype=np.bool_)
@@ -144,14 +145,14 @@ def neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec):  # pragma: 
                 feat[e, i, k, 4] = best_d[k] * scale[4]
                 mask[e, i, k] = True
                 index[e, i, k] = j
-            # observation-vector entries 5..8 (two nearest), 13 (distance), 14 (closing)
-            vec[e, i, 5] = feat[e, i, 0, 0]
-            vec[e, i, 6] = feat[e, i, 0, 1]
-            vec[e, i, 7] = feat[e, i, 1, 0]
-            vec[e, i, 8] = feat[e, i, 1, 1]
-            vec[e, i, 13] = feat[e, i, 0, 4]
+            # observation-vector entries: two nearest positions, distance, closing rate
+            vec[e, i, entries[0]] = feat[e, i, 0, 0]
+            vec[e, i, entries[1]] = feat[e, i, 0, 1]
+            vec[e, i, entries[2]] = feat[e, i, 1, 0]
+            vec[e, i, entries[3]] = feat[e, i, 1, 1]
+            vec[e, i, entries[4]] = feat[e, i, 0, 4]
             r = max(feat[e, i, 0, 4], 1e-9)
-            vec[e, i, 14] = (
+            vec[e, i, entries[5]] = (
                 -(feat[e, i, 0, 0] * feat[e, i, 0, 2] + feat[e, i, 0, 1] * feat[e, i, 0, 3]) / r
             )
     return feat, mask, index
@@ -197,7 +198,8 @@ def warm_up() -> None:
     z = np.zeros((1, 2))
     turn_envelope_kernel(p, z, z, np.ones((1, 2), dtype=np.int8), p, p, z, p, p, z,
                          0.075, 1.0, 30.0)
-    vec = np.zeros((1, 2, 16), dtype=np.float32)
+    vec = np.zeros((1, 2, 20), dtype=np.float32)
     neighbor_kernel(
-        np.zeros((1, 2, 4)), np.zeros((1, 2)), a, 2, 1000.0, np.zeros(5), np.ones(5), vec
+        np.zeros((1, 2, 4)), np.zeros((1, 2)), a, 2, 1000.0, np.zeros(5), np.ones(5), vec,
+        np.arange(6, dtype=np.int64),
     )

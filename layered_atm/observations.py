@@ -2,31 +2,36 @@
 
 The observation vector (``OBS_DIM = 20`` numbers: the paper's 15 in its order, the
 heading given as cos/sin to avoid the wrap at 180 degrees, then the next alignment
-gate):
+gate); :data:`OBS` names each entry (an index) or pair (a slice), e.g.
+``vector[..., OBS.phase]``:
 
-    0, 1   cos, sin of heading relative to the corridor axis (entry -> exit)
-    2      speed / V_REF                                   (V_REF = 175 kt)
-    3, 4   goal position in the ego frame (km)
-    5, 6   nearest neighbour position in the ego frame (km)
-    7, 8   second nearest neighbour position in the ego frame (km)
-    9      s / L, progress along the corridor axis
-    10     d_center / w, lateral deviation over width
-    11     d_entrance / L, distance to the entry gate centre over length
-    12     d_exit / L, distance to the exit gate centre over length
-    13     nearest-neighbour distance (km)
-    14     nearest-neighbour closing rate / V_REF (positive when closing)
-    15     phase 1 / 2 / 3
-    16, 17 cos, sin of the next heading to align with, relative to the aircraft's own
-    18, 19 the point where it must be aligned (km, ego frame)
-           Before the entry gate (phase 1): the current corridor's axis, at its entry
-           gate. From the gate line on: the goal's heading, at the goal (the next
-           corridor's axis at its entry gate; on the last leg the final goal's heading,
-           which on a network is the last corridor's axis).
+    name              entries
+    heading_rel       0, 1    cos, sin of heading relative to the corridor axis (entry -> exit)
+    speed             2       speed / V_REF                             (V_REF = 175 kt)
+    goal              3, 4    goal position in the ego frame (km)
+    neighbor1         5, 6    nearest neighbour position in the ego frame (km)
+    neighbor2         7, 8    second nearest neighbour position in the ego frame (km)
+    progress          9       s / L, progress along the corridor axis
+    d_center          10      d_center / w, lateral deviation over width
+    d_entrance        11      d_entrance / L, distance to the entry gate centre over length
+    d_exit            12      d_exit / L, distance to the exit gate centre over length
+    nearest_distance  13      nearest-neighbour distance (km)
+    closing_rate      14      nearest-neighbour closing rate / V_REF (positive when closing)
+    phase             15      phase 1 / 2 / 3
+    next_heading      16, 17  cos, sin of the next heading to align with, relative to the
+                              aircraft's own
+    next_gate         18, 19  the point where it must be aligned (km, ego frame)
 
-Entries 16-19 make the turn onto the current corridor and the turn onto the next one
-the same situation, so the skill learnt on the single corridor's approach (slow down
-early enough for a sharp turn, which the ``paper`` dynamics require) is the one a
-junction needs, seen while still inside the corridor before it.
+``next_heading`` and ``next_gate``: before the entry gate (phase 1), the current
+corridor's axis, at its entry gate. From the gate line on: the goal's heading, at the
+goal (the next corridor's axis at its entry gate; on the last leg the final goal's
+heading, which on a network is the last corridor's axis).
+
+``next_heading`` and ``next_gate`` make the turn onto the current corridor and the
+turn onto the next one the same situation, so the skill learnt on the single
+corridor's approach (slow down early enough for a sharp turn, which the ``paper``
+dynamics require) is the one a junction needs, seen while still inside the corridor
+before it.
 
 Missing neighbours (fewer than two other aircraft within ``sensing_radius_km``) are
 reported at the sensing radius straight behind, with zero closing rate. Ego frame:
@@ -57,12 +62,60 @@ from layered_atm.units import KT_TO_MPS, M_TO_KM
 
 OBS_DIM = 20
 NEIGHBOR_DIM = 5
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Where each quantity sits in the observation vector (module docstring's table):
+    an ``int`` indexes one entry, a ``slice`` a pair (x then y, or cos then sin), so
+    ``vector[..., OBS.phase]`` has shape ``(E, N)`` and ``vector[..., OBS.goal]``
+    ``(E, N, 2)``."""
+
+    heading_rel: slice
+    speed: int
+    goal: slice
+    neighbor1: slice
+    neighbor2: slice
+    progress: int
+    d_center: int
+    d_entrance: int
+    d_exit: int
+    nearest_distance: int
+    closing_rate: int
+    phase: int
+    next_heading: slice
+    next_gate: slice
+
+
+OBS = ObservationLayout(
+    heading_rel=slice(0, 2),
+    speed=2,
+    goal=slice(3, 5),
+    neighbor1=slice(5, 7),
+    neighbor2=slice(7, 9),
+    progress=9,
+    d_center=10,
+    d_entrance=11,
+    d_exit=12,
+    nearest_distance=13,
+    closing_rate=14,
+    phase=15,
+    next_heading=slice(16, 18),
+    next_gate=slice(18, 20),
+)
 MIRROR_SIGN = np.array([1, -1, 1, 1, -1, 1, -1, 1, -1, 1, -1, 1, 1, 1, 1, 1, 1, -1, 1, -1],
                        dtype=np.float32)
 NEIGHBOR_MIRROR_SIGN = np.array([1, -1, 1, -1, 1], dtype=np.float32)
 OBS_SPEC_VERSION = 2
 V_REF_MPS = 175.0 * KT_TO_MPS
 _FEATURE_SCALE = np.array([M_TO_KM, M_TO_KM, 1.0 / V_REF_MPS, 1.0 / V_REF_MPS, M_TO_KM])
+# the vector entries the neighbour kernel writes, in its order (x, y of the nearest, x, y
+# of the second nearest, nearest distance, closing rate)
+_NEIGHBOR_ENTRIES = np.array(
+    [*range(OBS_DIM)[OBS.neighbor1], *range(OBS_DIM)[OBS.neighbor2], OBS.nearest_distance,
+     OBS.closing_rate],
+    dtype=np.int64,
+)
 
 
 @dataclass
@@ -131,27 +184,27 @@ def build_observation(
     fill = np.array([-far, 0.0, 0.0, 0.0, far])
     gx, gy = _to_ego(goal[..., 0] - x, goal[..., 1] - y, c, s)
     vec = np.empty((E, N, OBS_DIM), dtype=np.float32)
-    vec[..., 0] = c * axis[..., 0] + s * axis[..., 1]  # cos(theta - theta_axis)
-    vec[..., 1] = s * axis[..., 0] - c * axis[..., 1]  # sin(theta - theta_axis)
-    vec[..., 2] = v / V_REF_MPS
-    vec[..., 3] = gx * M_TO_KM
-    vec[..., 4] = gy * M_TO_KM
-    vec[..., 9] = frame.s / length
-    vec[..., 10] = frame.d_center / width
-    vec[..., 11] = frame.d_entrance / length
-    vec[..., 12] = frame.d_exit / length
-    vec[..., 15] = frame.phase
+    vec[..., OBS.heading_rel] = np.stack(  # cos, sin (theta - theta_axis)
+        [c * axis[..., 0] + s * axis[..., 1], s * axis[..., 0] - c * axis[..., 1]], axis=-1
+    )
+    vec[..., OBS.speed] = v / V_REF_MPS
+    vec[..., OBS.goal] = np.stack([gx, gy], axis=-1) * M_TO_KM
+    vec[..., OBS.progress] = frame.s / length
+    vec[..., OBS.d_center] = frame.d_center / width
+    vec[..., OBS.d_entrance] = frame.d_entrance / length
+    vec[..., OBS.d_exit] = frame.d_exit / length
+    vec[..., OBS.phase] = frame.phase
     pre = (frame.phase == 1)[..., None]
     target = np.where(pre, entry, goal)
     hdg = np.where(pre, axis, goal_heading)
-    vec[..., 16] = c * hdg[..., 0] + s * hdg[..., 1]  # cos(theta_next - theta)
-    vec[..., 17] = c * hdg[..., 1] - s * hdg[..., 0]  # sin(theta_next - theta)
+    vec[..., OBS.next_heading] = np.stack(  # cos, sin (theta_next - theta)
+        [c * hdg[..., 0] + s * hdg[..., 1], c * hdg[..., 1] - s * hdg[..., 0]], axis=-1
+    )
     tx, ty = _to_ego(target[..., 0] - x, target[..., 1] - y, c, s)
-    vec[..., 18] = tx * M_TO_KM
-    vec[..., 19] = ty * M_TO_KM
-    # entries 5-8, 13, 14 (neighbours) and the zeroing of inactive aircraft: in the kernel
+    vec[..., OBS.next_gate] = np.stack([tx, ty], axis=-1) * M_TO_KM
+    # the neighbour entries and the zeroing of inactive aircraft: in the kernel
     neighbors, mask, order = neighbor_kernel(
-        kin, th, active, max_neighbors, far, fill, _FEATURE_SCALE, vec
+        kin, th, active, max_neighbors, far, fill, _FEATURE_SCALE, vec, _NEIGHBOR_ENTRIES
     )
     return Observation(
         vector=vec,

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -5,7 +6,7 @@ import pytest
 
 from layered_atm.config import EnvConfig
 from layered_atm.network import load_network, network_from_dict
-from layered_atm.observations import MIRROR_SIGN, NEIGHBOR_MIRROR_SIGN, OBS_DIM
+from layered_atm.observations import MIRROR_SIGN, NEIGHBOR_MIRROR_SIGN, OBS, OBS_DIM
 from layered_atm.rewards import flyable_speed
 from layered_atm.sim import BatchedCorridorSim
 
@@ -82,7 +83,7 @@ def test_mirrored_world_gives_the_mirrored_observation(name):
         ra, rb = a.step(act), b.step(act * np.array([-1.0, 1.0]))
         np.testing.assert_allclose(ra.reward, rb.reward, atol=1e-6)
         oa, ob = ra.obs, rb.obs
-    assert oa.active.sum() > 3 and (oa.vector[..., 1] != 0).any()
+    assert oa.active.sum() > 3 and (oa.vector[..., OBS.heading_rel][..., 1] != 0).any()
 
 
 def test_turn_envelope_is_the_flyable_speed_of_each_aircraft():
@@ -105,16 +106,28 @@ def test_turn_envelope_is_the_flyable_speed_of_each_aircraft():
     assert (obs.turn_envelope_mps >= dyn.v_min_mps).all()
 
 
+def test_layout_names_each_entry_once_and_mirroring_flips_the_lateral_ones():
+    covered = np.concatenate(
+        [np.arange(OBS_DIM)[getattr(OBS, f.name)].reshape(-1) for f in dataclasses.fields(OBS)]
+    )
+    assert sorted(covered.tolist()) == list(range(OBS_DIM)) == list(range(len(MIRROR_SIGN)))
+    lateral = [OBS.heading_rel, OBS.goal, OBS.neighbor1, OBS.neighbor2, OBS.next_heading,
+               OBS.next_gate]  # each pair's second entry is lateral (y, or sin)
+    flipped = [np.arange(OBS_DIM)[pair][1] for pair in lateral] + [OBS.d_center]
+    assert sorted(np.flatnonzero(MIRROR_SIGN == -1).tolist()) == sorted(flipped)
+
+
 def test_observation_layout_and_missing_neighbours():
     sim = BatchedCorridorSim(load_network("single"), 1, 4, seed=0)
     obs = sim.reset(0)
     assert obs.vector.shape == (4, 1, OBS_DIM) and obs.vector.dtype == np.float32
     v = obs.vector[:, 0]
-    np.testing.assert_allclose(v[:, 0] ** 2 + v[:, 1] ** 2, 1.0, atol=1e-5)  # cos/sin heading
+    np.testing.assert_allclose((v[:, OBS.heading_rel] ** 2).sum(-1), 1.0, atol=1e-5)
     far = sim.config.sensing_radius_km
-    np.testing.assert_allclose(v[:, 5:9], np.tile([-far, 0, -far, 0], (4, 1)))
-    np.testing.assert_allclose(v[:, 13], far)
-    assert set(np.unique(v[:, 15])) <= {1.0, 2.0, 3.0}
+    for nb in (OBS.neighbor1, OBS.neighbor2):
+        np.testing.assert_allclose(v[:, nb], np.tile([-far, 0], (4, 1)))
+    np.testing.assert_allclose(v[:, OBS.nearest_distance], far)
+    assert set(np.unique(v[:, OBS.phase])) <= {1.0, 2.0, 3.0}
     assert not obs.neighbor_mask.any()
 
 
@@ -136,7 +149,8 @@ def test_nearest_neighbours_sorted_and_within_radius():
             nearest = dist.min()
             if nearest <= 1.5:
                 assert m[e, i, 0] and d[e, i, 0] == pytest.approx(nearest, abs=1e-4)
-                np.testing.assert_allclose(obs.vector[e, i, 13], nearest, atol=1e-4)
+                np.testing.assert_allclose(obs.vector[e, i, OBS.nearest_distance], nearest,
+                                           atol=1e-4)
             else:
                 assert not m[e, i, 0]
 
@@ -148,7 +162,8 @@ def test_goal_heading_entries_preview_the_next_corridor():
     t0, t1 = net.corridor("T0"), net.corridor("T1")
     # spawned on T0's axis, heading along it, before its gate: align with T0 at its gate
     v = obs.vector[0, 0]
-    np.testing.assert_allclose(v[16:20], [1.0, 0.0, sim.config.approach_km, 0.0], atol=1e-5)
+    np.testing.assert_allclose(v[OBS.next_heading], [1.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose(v[OBS.next_gate], [sim.config.approach_km, 0.0], atol=1e-5)
     # inside T0 (on the axis, heading along it): align with T1's axis at T1's entry gate
     h0, h1 = t0.heading_rad, t1.heading_rad
     mid = np.add(t0.entry_km, t0.exit_km) / 2
@@ -156,10 +171,11 @@ def test_goal_heading_entries_preview_the_next_corridor():
     sim._update_cos_sin()
     frame, geom = sim._frame()
     v = sim._observe(frame, geom).vector[0, 0]
-    np.testing.assert_allclose(v[16:18], [math.cos(h1 - h0), math.sin(h1 - h0)], atol=1e-5)
+    np.testing.assert_allclose(v[OBS.next_heading], [math.cos(h1 - h0), math.sin(h1 - h0)],
+                               atol=1e-5)
     d = np.subtract(t1.entry_km, mid)
     ego = [d[0] * math.cos(h0) + d[1] * math.sin(h0), -d[0] * math.sin(h0) + d[1] * math.cos(h0)]
-    np.testing.assert_allclose(v[18:20], ego, atol=1e-5)
+    np.testing.assert_allclose(v[OBS.next_gate], ego, atol=1e-5)
     # on the last leg the final goal lies on the axis: align with the axis itself
     sim.leg[:] = len(net.routes[0]) - 1
     last = net.corridor(net.routes[0][-1])
@@ -169,6 +185,6 @@ def test_goal_heading_entries_preview_the_next_corridor():
     sim._refresh_geometry()
     frame, geom = sim._frame()
     v = sim._observe(frame, geom).vector[0, 0]
-    np.testing.assert_allclose(v[16:18], [1.0, 0.0], atol=1e-5)
-    np.testing.assert_allclose(v[18:20], [last.length_km / 2 + net.goal_offset_km, 0.0],
+    np.testing.assert_allclose(v[OBS.next_heading], [1.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose(v[OBS.next_gate], [last.length_km / 2 + net.goal_offset_km, 0.0],
                                atol=1e-5)
