@@ -15,6 +15,16 @@ Terms (0 for inactive aircraft):
     turn_speed     -(v - v_flyable)+ / V_REF: speed above the turn envelope      <= 0
     separation     -sum_j (1 - d_ij / d_r) (1 + closing_gain [closing_ij > 0]) over d_ij < d_r
     collision      -(number of aircraft closer than the minimum separation, exact in-step)
+    time_penalty   -1 per step
+    lateral        phases 1 and 2: -min(|d_center / w|, lateral_cap)                <= 0
+
+``time_penalty`` prices time itself: the progress terms pay per distance flown, so
+without it flying slowly costs nothing but discounting. ``lateral`` keeps a gradient
+back into the corridor where ``alignment`` has saturated at the wall; phase 1 is
+included so that staying before the gate never pays. Both are read off the observation
+the step's action was taken from (``d_center / w`` and the phase of the observation
+vector, see :data:`layered_atm.observations.OBS`; ``d_center / w`` taken as float64),
+not off the state after the step. Their weights default to 0.
 
 **Turn envelope.** The next turn is the one onto the next alignment gate (the point
 ``q`` and heading ``h`` of observation entries 16-19: before the entry gate the current
@@ -32,7 +42,12 @@ speed, not geometry).
 
 Early training weighs corridor adherence and phase progression; the separation
 penalty ramps up later and the collision penalty is raised to its final magnitude
-last (:class:`CurriculumSchedule`).
+last (:class:`CurriculumSchedule`); the other terms keep their final weight throughout.
+
+**Total.** :func:`combine` adds ``weight x term`` in :data:`TERMS` order, except that
+``time_penalty`` and ``lateral`` are first added to each other and their sum is added
+last (as a trainer subtracting one per-step penalty from the other terms' reward does,
+so the total is the same to the bit).
 """
 
 from __future__ import annotations
@@ -44,7 +59,7 @@ import numpy as np
 
 from layered_atm.corridor_frame import IN, POST, PRE, CorridorFrame, PhaseEvents
 from layered_atm.kernels import turn_envelope_kernel
-from layered_atm.observations import V_REF_MPS
+from layered_atm.observations import OBS, V_REF_MPS
 
 TERMS = (
     "approach",
@@ -58,7 +73,11 @@ TERMS = (
     "turn_speed",
     "separation",
     "collision",
+    "time_penalty",
+    "lateral",
 )
+# the per-step penalties: summed with each other first, then added to the other terms
+STEP_PENALTIES = ("time_penalty", "lateral")
 
 
 @dataclass(frozen=True)
@@ -76,6 +95,8 @@ class RewardWeights:
     turn_speed: float = 0.0
     separation: float = 2.0
     collision: float = 20.0
+    time_penalty: float = 0.0
+    lateral: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -84,10 +105,12 @@ class RewardWeights:
 @dataclass(frozen=True)
 class RewardConfig:
     """Reward settings besides the weights: the separation-penalty radius (the
-    authors trained with 1000 ft) and how much more closing encounters cost."""
+    authors trained with 1000 ft), how much more closing encounters cost, and where the
+    ``lateral`` term saturates (in corridor widths)."""
 
     separation_radius_km: float = 0.3
     closing_gain: float = 1.0
+    lateral_cap: float = 5.0
 
 
 def _ramp(progress: float, window: tuple[float, float]) -> float:
@@ -101,7 +124,7 @@ def _ramp(progress: float, window: tuple[float, float]) -> float:
 class CurriculumSchedule:
     """Reward weights as a function of training progress in [0, 1].
 
-    Corridor and phase terms keep their final weight throughout; the separation
+    All terms but two keep their final weight throughout; the separation
     weight ramps from ``separation_start_scale`` x final to final over
     ``separation_window``; the collision weight from ``collision_start_scale`` x
     final over ``collision_window`` (later).
@@ -154,13 +177,18 @@ def reward_terms(
     omega_max_radps: float,
     brake_mps2: float,
     v_min_mps: float,
+    acted_on: np.ndarray,
+    lateral_cap: float,
 ) -> dict[str, np.ndarray]:
-    """Unweighted reward terms ``(E, N)`` each. ``separation_severity`` and
-    ``n_collisions`` come from :func:`layered_atm.kernels.pair_kernel` (the pairwise
-    sums in the module docstring); ``cos_sin`` the cosine and sine of the headings;
-    ``goal_heading (E, N, 2)`` the unit heading wanted at the goal; ``length (E, N)`` m
-    of the current corridor; ``omega_max_radps``, ``brake_mps2`` (``|a_min|``) and
-    ``v_min_mps`` the dynamics bounds of the turn envelope."""
+    """Unweighted reward terms ``(E, N)`` each, in :data:`TERMS` order.
+    ``separation_severity`` and ``n_collisions`` come from
+    :func:`layered_atm.kernels.pair_kernel` (the pairwise sums in the module docstring);
+    ``cos_sin`` the cosine and sine of the headings; ``goal_heading (E, N, 2)`` the unit
+    heading wanted at the goal; ``length (E, N)`` m of the current corridor;
+    ``omega_max_radps``, ``brake_mps2`` (``|a_min|``) and ``v_min_mps`` the dynamics
+    bounds of the turn envelope; ``acted_on (E, N, 20)`` the observation vector the
+    step's actions were taken from; ``lateral_cap`` (corridor widths) where ``lateral``
+    saturates."""
     v = state[..., 3]
     c, s = cos_sin
     vx, vy = v * c, v * s
@@ -196,6 +224,9 @@ def reward_terms(
 
     separation = -separation_severity
     collision = -n_collisions
+    acted_phase = acted_on[..., OBS.phase]
+    lateral_dev = -np.minimum(np.abs(acted_on[..., OBS.d_center].astype(np.float64)), lateral_cap)
+    lateral_dev = lateral_dev * ((acted_phase == PRE) | (acted_phase == IN))
     terms = {
         "approach": approach,
         "progress": progress,
@@ -208,9 +239,12 @@ def reward_terms(
         "turn_speed": turn_speed,
         "separation": separation,
         "collision": collision,
+        "time_penalty": -np.ones_like(v),
+        "lateral": lateral_dev,
     }
     # the event, goal and pairwise terms are already zero for inactive aircraft
-    for k in ("approach", "progress", "alignment", "boundary", "turn_speed"):
+    for k in ("approach", "progress", "alignment", "boundary", "turn_speed", "time_penalty",
+              "lateral"):
         terms[k] = terms[k] * active
     return terms
 
@@ -254,9 +288,14 @@ def flyable_speed(
 
 
 def combine(terms: dict[str, np.ndarray], weights: RewardWeights) -> np.ndarray:
-    """Weighted sum of the terms, ``(E, N)``."""
-    w = {name: getattr(weights, name) for name in terms}
+    """Weighted sum of the terms, ``(E, N)``: the terms in their order, the
+    :data:`STEP_PENALTIES` among them first summed with each other and added last
+    (module docstring, **Total**)."""
     total = np.zeros_like(terms["progress"])
+    penalty = np.zeros_like(total)
     for name, value in terms.items():
-        total += w[name] * value
-    return total
+        if name in STEP_PENALTIES:
+            penalty += getattr(weights, name) * value
+        else:
+            total += getattr(weights, name) * value
+    return total + penalty

@@ -13,7 +13,9 @@ State ``(E, N, 4)`` = x, y (m), heading (rad), speed (m/s). One :meth:`BatchedCo
    optionally: heads within ``goal_heading_tolerance_deg`` of the goal's heading; crosses
    the goal gate, the line through the goal perpendicular to its heading, within
    ``goal_threshold_km`` of the goal), and is then removed from interaction;
-4. reward terms (:mod:`layered_atm.rewards`), per-aircraft counters for the metrics;
+4. reward terms (:mod:`layered_atm.rewards`; ``time_penalty`` and ``lateral`` from the
+   observation the commands were taken from, the last one returned), per-aircraft
+   counters for the metrics;
 5. spawn aircraft whose entry time has come and whose approach point is clear;
 6. end episodes that ran ``episode_s`` or whose aircraft are all done; with
    ``autoreset`` each ended episode restarts on its own at once (no waiting for the
@@ -103,7 +105,10 @@ class StepResult:
 
 
 class BatchedCorridorSim:
-    """``num_envs`` independent episodes of ``num_agents`` aircraft on ``network``."""
+    """``num_envs`` independent episodes of ``num_agents`` aircraft on ``network``.
+
+    ``obs`` is the observation last returned (by :meth:`reset`, :meth:`step` or
+    :meth:`load_state_dict`): the one the next step's commands are taken from."""
 
     def __init__(
         self,
@@ -220,7 +225,8 @@ class BatchedCorridorSim:
         self._update_cos_sin()
         frame, geom = self._frame()
         self.phase[:] = np.where(self.active, frame.phase, PRE)
-        return self._observe(frame, geom)
+        self.obs = self._observe(frame, geom)
+        return self.obs
 
     def _reset_envs(self, envs: np.ndarray) -> None:
         plan = plan_network(
@@ -380,6 +386,8 @@ class BatchedCorridorSim:
             cfg.dynamics.omega_max_radps,
             -cfg.dynamics.a_min_mps2,
             cfg.dynamics.v_min_mps,
+            self.obs.vector,
+            self.reward_config.lateral_cap,
         )
         reward = combine(terms, self.weights)
         self.episode_return += reward
@@ -428,8 +436,8 @@ class BatchedCorridorSim:
         if moved:
             just_spawned = self.active & (self.spawn_step == self.t[:, None])
             self.phase = np.where(just_spawned, frame.phase, self.phase)
-        obs = self._observe(frame, geom)
-        return StepResult(obs, reward, terms, reached, episode_end, info)
+        self.obs = self._observe(frame, geom)
+        return StepResult(self.obs, reward, terms, reached, episode_end, info)
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
@@ -475,7 +483,8 @@ class BatchedCorridorSim:
         self.rng, self.weights, self.route_ids = rng, weights, route_ids
         self._refresh_geometry()
         self._update_cos_sin()
-        return self._observe(*self._frame())
+        self.obs = self._observe(*self._frame())
+        return self.obs
 
     # ------------------------------------------------------------------ stats
     def episode_statistics(self, envs: np.ndarray) -> dict[str, np.ndarray]:

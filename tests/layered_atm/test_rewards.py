@@ -1,8 +1,21 @@
-import numpy as np
+import dataclasses
 
+import numpy as np
+import pytest
+
+from layered_atm.config import EnvConfig
 from layered_atm.corridor_frame import IN, POST, corridor_frame, phase_events
-from layered_atm.observations import V_REF_MPS
-from layered_atm.rewards import TERMS, CurriculumSchedule, RewardWeights, combine, reward_terms
+from layered_atm.network import load_network
+from layered_atm.observations import OBS, OBS_DIM, V_REF_MPS
+from layered_atm.rewards import (
+    TERMS,
+    CurriculumSchedule,
+    RewardConfig,
+    RewardWeights,
+    combine,
+    reward_terms,
+)
+from layered_atm.sim import BatchedCorridorSim
 
 
 def _terms(state, prev_phase, reached, goal_heading, goal=None):
@@ -16,7 +29,7 @@ def _terms(state, prev_phase, reached, goal_heading, goal=None):
     goal = np.tile([2000.0, 0.0], (n, 1)) if goal is None else goal
     return reward_terms(state, cs, np.ones(n, bool), entry, axis, width, goal, goal_heading,
                         frame, events, reached, np.zeros(n), np.zeros(n), length, OMEGA, BRAKE,
-                        V_MIN)
+                        V_MIN, np.zeros((n, OBS_DIM), np.float32), 5.0)
 
 
 OMEGA, BRAKE, V_MIN = 0.075, 1.0, 15.0
@@ -99,3 +112,53 @@ def test_turn_envelope_kernel_equals_its_numpy_definition_in_every_phase():
                                goal_heading, frame.d_exit, OMEGA, BRAKE, 60.0)
     np.testing.assert_array_equal(got, ref)  # same operations, same rounding
     assert (ref > 60.0).any() and (ref == 60.0).any()  # both branches exercised
+
+
+def _old_trainer_penalty(vector, active, time_penalty, lateral_penalty, lateral_cap):
+    """The penalty a trainer subtracted from the simulator's reward before the
+    ``time_penalty`` and ``lateral`` terms existed (from the pre-step observation)."""
+    pen = time_penalty * active
+    if lateral_penalty:
+        phase = vector[..., 15]
+        lateral = np.minimum(np.abs(vector[..., 10].astype(np.float64)), lateral_cap)
+        pen = pen + lateral_penalty * lateral * ((phase == 1) | (phase == 2)) * active
+    return pen
+
+
+@pytest.mark.parametrize("lateral", [0.0, 0.3])
+def test_time_and_lateral_penalties_equal_the_old_trainer_side_shaping_to_the_bit(lateral):
+    final = RewardWeights(time_penalty=0.5, lateral=lateral)
+    base = dataclasses.replace(final, time_penalty=0.0, lateral=0.0)
+    cap = 1.5  # low enough that some aircraft saturate it
+    sims = [
+        BatchedCorridorSim(load_network("single"), 5, 12, config=EnvConfig(episode_s=40.0),
+                           seed=3, reward_config=RewardConfig(lateral_cap=cap),
+                           curriculum=CurriculumSchedule(final=w), final_obs=True)
+        for w in (final, base)
+    ]
+    for sim in sims:
+        sim.set_training_progress(0.45)  # separation and collision part-way up their ramps
+    assert sims[0].weights.time_penalty == 0.5 and sims[0].weights.lateral == lateral
+    rng = np.random.default_rng(0)
+    saturated = lateral_steps = 0
+    for _ in range(100):
+        pre = sims[0].obs
+        np.testing.assert_array_equal(pre.vector, sims[1].obs.vector)
+        act = np.stack([rng.uniform(-0.1, 0.1, (12, 5)), rng.uniform(-2, 2, (12, 5))], -1)
+        new, old = (sim.step(act) for sim in sims)
+        want = old.reward - _old_trainer_penalty(pre.vector, pre.active, 0.5, lateral, cap)
+        assert np.array_equal(new.reward, want)
+        np.testing.assert_array_equal(new.reward_terms["time_penalty"], -1.0 * pre.active)
+        d = np.abs(pre.vector[..., OBS.d_center].astype(np.float64))
+        saturated += int((new.reward_terms["lateral"] == -cap).sum())
+        lateral_steps += int((new.reward_terms["lateral"] < 0).sum())
+        assert (new.reward_terms["lateral"] >= -np.minimum(d, cap)).all()
+        assert list(new.reward_terms) == list(TERMS)
+    assert saturated > 0 and lateral_steps > saturated
+
+
+def test_the_curriculum_leaves_the_step_penalties_at_their_final_weight():
+    final = RewardWeights(time_penalty=0.3, lateral=1.0)
+    for p in (0.0, 0.45, 1.0):
+        w = CurriculumSchedule(final=final).weights_at(p)
+        assert (w.time_penalty, w.lateral) == (0.3, 1.0)
