@@ -35,18 +35,31 @@ import numpy as np
 
 from experiments.report import check_out_folder, input_folder, keep_good, read_summary
 from experiments.trials import TrialSpec, env_config, load_episode
+from layered_atm.flow_metrics import free_flow_time_s, step_start_positions, throughput_curves
+from layered_atm.network import load_network
+from layered_atm.units import KT_TO_MPS, MPS_TO_KT
 from layered_atm.validation import ConfigError
 
 V_SLOW_KT = 110.0  # colour scale bottom (paper Figs. 6-7: yellow = 110 kt)
 
 
-def _plt():
+def _mpl() -> Any:  # noqa: ANN401 - the matplotlib package
+    """matplotlib with the file-only Agg backend, loaded on first use: the one place this
+    module imports it (only plotting needs it, and loading it costs about 0.4 s)."""
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.animation
+    import matplotlib.collections
+    import matplotlib.colors
+    import matplotlib.patches
+    import matplotlib.pyplot  # noqa: F401 - registers the submodules on the package
 
-    return plt
+    return matplotlib
+
+
+def _plt() -> Any:  # noqa: ANN401 - matplotlib.pyplot
+    return _mpl().pyplot
 
 
 def corridor_polygon(c: Any) -> np.ndarray:
@@ -57,7 +70,7 @@ def corridor_polygon(c: Any) -> np.ndarray:
 
 
 def draw_network(ax: Any, net: Any, labels: bool = True) -> None:
-    from matplotlib.patches import Polygon
+    Polygon = _mpl().patches.Polygon
 
     if net is None or net.randomized:
         return
@@ -106,7 +119,6 @@ def _point_segment_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarr
 def segment_speeds(net: Any, recs: list[Any], approach_km: float = 1.0
                    ) -> list[dict[str, Any]]:
     """Mean speed (kt) of the samples nearest each segment (see module docstring)."""
-    from layered_atm.units import MPS_TO_KT
 
     segs = segments(net, recs[0], approach_km)
     pts, spd = [], []
@@ -127,9 +139,8 @@ def segment_speeds(net: Any, recs: list[Any], approach_km: float = 1.0
 
 
 def _norm(recs: list[Any]):  # noqa: ANN202
-    from matplotlib.colors import Normalize
+    Normalize = _mpl().colors.Normalize
 
-    from layered_atm.units import MPS_TO_KT
 
     vmax = max(float(np.max(r.v_max_mps)) for r in recs) * MPS_TO_KT
     vs = np.concatenate([r.speed[r.active] for r in recs]) * MPS_TO_KT
@@ -154,10 +165,8 @@ def _finish_map(plt: Any, fig: Any, ax: Any, mappable: Any, label: str, title: s
 
 
 def plot_trajectories(path: Path, net: Any, rec: Any, title: str) -> None:
-    from matplotlib.collections import LineCollection
+    LineCollection = _mpl().collections.LineCollection
 
-    from layered_atm.flow_metrics import step_start_positions
-    from layered_atm.units import MPS_TO_KT
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 6))
@@ -184,7 +193,7 @@ def plot_trajectories(path: Path, net: Any, rec: Any, title: str) -> None:
 
 def plot_heatmap(path: Path, net: Any, recs: list[Any], title: str,
                  approach_km: float = 1.0) -> None:
-    from matplotlib.patches import Polygon
+    Polygon = _mpl().patches.Polygon
 
     plt = _plt()
     segs = segment_speeds(net, recs, approach_km)
@@ -208,8 +217,6 @@ def plot_heatmap(path: Path, net: Any, recs: list[Any], title: str,
 
 def plot_throughput(path: Path, net: Any, rec: Any, cfg: Any, title: str) -> None:
     """Exits per minute against the upper bound; ``cfg`` is the episode's EnvConfig."""
-    from layered_atm.flow_metrics import free_flow_time_s, throughput_curves
-    from layered_atm.units import KT_TO_MPS
 
     ff = free_flow_time_s(net, rec, cfg.goal_threshold_km, 175.0 * KT_TO_MPS,
                           cfg.spawn_speed_kt * KT_TO_MPS, cfg.dynamics.a_max_mps2)
@@ -230,9 +237,8 @@ def plot_throughput(path: Path, net: Any, rec: Any, cfg: Any, title: str) -> Non
 
 def animate(path: Path, net: Any, rec: Any, title: str, max_frames: int = 120,
             fps: int = 10) -> None:
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    FuncAnimation, PillowWriter = _mpl().animation.FuncAnimation, _mpl().animation.PillowWriter
 
-    from layered_atm.units import MPS_TO_KT
 
     plt = _plt()
     T = rec.num_steps
@@ -293,7 +299,6 @@ def _figures(d: Path, root: Path, odir: Path, gif: str, problems: list[str]
              ) -> list[tuple[Path, Callable[[Path], None]]]:
     """``(file, draw(path))`` of every figure of eval folder ``d``; what cannot be read
     is added to ``problems``."""
-    from layered_atm import load_network
 
     eps = sorted((d / "episodes").glob("*.npz"))
     if not eps:

@@ -24,7 +24,14 @@ from typing import Any
 
 from experiments import evaluate, plots, report
 from experiments.eval_config import FILTERS, EvalConfig, add_eval_arguments, parse_heterogeneous
-from experiments.trials import TrialStore, atomic_write_text
+from experiments.trials import (
+    TrialSpec,
+    TrialStore,
+    atomic_write_text,
+    progress_bar,
+    run_pool,
+    run_trial,
+)
 
 SCENARIOS = ("single", "merge", "double_merge", "split_merge", "combined")
 TRAFFIC = ("hom", "het")
@@ -123,23 +130,21 @@ def _run_mixed(flat: list, workers: int, owner: dict, progress: bool) -> None:
     """Run trials of several eval folders in one pool (episodes saved per folder)."""
     if not flat:
         return
-    from experiments import trials as tr
-
     def save(res: dict[str, Any], d: Path) -> None:
-        owner[(str(d), tr.TrialSpec(**res["spec"]).key)].save(res)
+        owner[(str(d), TrialSpec(**res["spec"]).key)].save(res)
 
-    bar = tr._progress(len(flat), progress)
+    bar = progress_bar(len(flat), progress)
     try:
         if workers <= 1:
             for s, d in flat:
-                save(tr.run_trial(s, str(d / "episodes")), d)
+                save(run_trial(s, str(d / "episodes")), d)
                 bar.update(1)
         else:
             def done(res: dict[str, Any], episode_dir: str | None) -> None:
                 save(res, Path(episode_dir).parent)
                 bar.update(1)
 
-            tr.run_pool([(s, str(d / "episodes")) for s, d in flat], workers, done)
+            run_pool([(s, str(d / "episodes")) for s, d in flat], workers, done)
     finally:
         bar.close()
 

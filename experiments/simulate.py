@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from controllers.rule_based import RuleBasedController
 from layered_atm.config import DYNAMICS_PROFILES, SPAWN_MODES, DynamicsConfig, EnvConfig
 from layered_atm.metrics import episode_metrics
 from layered_atm.network import load_network
@@ -27,8 +28,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from controllers.rule_based import RuleBasedController
-
     if args.agents < 1:
         raise ConfigError(f"--agents={args.agents} must be >= 1")
     network = load_network(args.scenario)

@@ -12,21 +12,40 @@ whose file exists and whose spec matches.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import json
 import math
+import multiprocessing as mp
 import os
+import signal
 import sys
 import tempfile
+import threading
 import time
+import typing
+import zipfile
+import zlib
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+from tqdm import tqdm
 
+from controllers.policy import load_policy
+from controllers.rule_based import RuleBasedController
+from layered_atm import Stack
+from layered_atm.config import DynamicsConfig, EnvConfig
+from layered_atm.flow_metrics import corridor_conformance, flow_metrics, route_statistics
+from layered_atm.metrics import EpisodeRecord, episode_metrics
+from layered_atm.network import load_network
+from layered_atm.rollout import run_episode
 from layered_atm.validation import ConfigError
+from safety import CBFConfig, CBFFilter
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CHECKPOINT = ROOT / "controllers" / "checkpoints" / "default.pt"
@@ -151,18 +170,7 @@ def limit_threads() -> None:
     touch numba's thread count: that starts its OpenMP pool, whose spinning threads
     slow torch down ~80x; the simulator's kernels are single-threaded anyway.)"""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    import sys
-
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(1)
-
-
-def policy_available() -> bool:
-    try:
-        import controllers.policy  # noqa: F401
-    except ModuleNotFoundError:
-        return False
-    return True
+    torch.set_num_threads(1)
 
 
 def resolve_controller(controller: str | None, policy: str | None) -> str:
@@ -171,7 +179,7 @@ def resolve_controller(controller: str | None, policy: str | None) -> str:
         return controller
     if policy is not None:
         return "marl"
-    return "marl" if DEFAULT_CHECKPOINT.is_file() and policy_available() else "rule"
+    return "marl" if DEFAULT_CHECKPOINT.is_file() else "rule"
 
 
 SHIPPED_POLICIES = ("default", "authors_code")
@@ -192,9 +200,6 @@ def check_policy(policy: str | None, dynamics: str | None = None) -> None:
     if name not in SHIPPED_POLICIES and not Path(name).is_file():
         raise ConfigError(f"--policy {policy!r}: file not found "
                           f"(shipped names: {', '.join(SHIPPED_POLICIES)})")
-    if not policy_available():
-        raise ConfigError("--controller marl needs the learned policy (controllers.policy), "
-                          "which is not installed in this checkout; use --controller rule")
     if name == "default" and not DEFAULT_CHECKPOINT.is_file():
         raise ConfigError(f"--controller marl: no shipped checkpoint at {DEFAULT_CHECKPOINT}; "
                           "pass --policy PATH or use --controller rule")
@@ -212,8 +217,6 @@ _FILTERS: dict[tuple, Any] = {}
 
 def _load_policy(name: str) -> Any:
     if name not in _POLICIES:
-        from layered_atm import load_policy
-
         try:
             _POLICIES[name] = load_policy(name)
         except FileNotFoundError as exc:
@@ -223,15 +226,12 @@ def _load_policy(name: str) -> Any:
 
 def _network(scenario: str) -> Any:
     if scenario not in _NETWORKS:
-        from layered_atm import load_network
-
         _NETWORKS[scenario] = load_network(scenario)
     return _NETWORKS[scenario]
 
 
-def env_config(spec: TrialSpec):  # noqa: ANN201 - EnvConfig
-    from layered_atm.config import DynamicsConfig, EnvConfig
-
+def env_config(spec: TrialSpec) -> EnvConfig:
+    """The episode settings of a trial."""
     cfg = EnvConfig(dynamics=DynamicsConfig.from_profile(spec.dynamics), episode_s=spec.episode_s,
                     spawn=spec.spawn, num_slow=spec.num_slow,
                     route_assignment=spec.route_assignment)
@@ -239,12 +239,9 @@ def env_config(spec: TrialSpec):  # noqa: ANN201 - EnvConfig
     return cfg
 
 
-def build_stack(spec: TrialSpec, cfg) -> Any:  # noqa: ANN001
-    from layered_atm import Stack
-
+def build_stack(spec: TrialSpec, cfg: EnvConfig) -> Stack:
+    """The trial's policy and filter (loaded once per process and reused)."""
     if spec.controller == "rule":
-        from controllers.rule_based import RuleBasedController
-
         policy = RuleBasedController(cfg.dynamics)
     else:
         policy = _load_policy(spec.policy or "default")
@@ -252,8 +249,6 @@ def build_stack(spec: TrialSpec, cfg) -> Any:  # noqa: ANN001
     if spec.filter == "cbf":
         key = (cfg.dynamics, cfg.separation_km, spec.filter_walls)
         if key not in _FILTERS:
-            from safety import CBFConfig, CBFFilter
-
             _FILTERS[key] = CBFFilter(CBFConfig(dynamics=cfg.dynamics,
                                                 separation_km=cfg.separation_km,
                                                 corridor_walls=spec.filter_walls))
@@ -264,10 +259,6 @@ def build_stack(spec: TrialSpec, cfg) -> Any:  # noqa: ANN001
 def run_trial(spec: TrialSpec, episode_dir: str | None = None) -> dict[str, Any]:
     """Fly one trial; return ``{"spec", "row", "routes", "corridors", "wall_s"}``
     (JSON-safe)."""
-    from layered_atm.flow_metrics import corridor_conformance, flow_metrics, route_statistics
-    from layered_atm.metrics import episode_metrics
-    from layered_atm.rollout import run_episode
-
     t0 = time.perf_counter()
     net = _network(spec.scenario)
     cfg = env_config(spec)
@@ -301,10 +292,7 @@ def load_episode(path: Path | str) -> tuple[Any, dict[str, Any]]:
     one of the wrong shape or type raises :class:`ConfigError` naming the file. The spec
     has every field (those added since the file was written take their defaults).
     """
-    import zipfile
-    import zlib
 
-    from layered_atm.metrics import EpisodeRecord
 
     path = Path(path)
 
@@ -369,8 +357,6 @@ def _exit_with_parent(parent: int) -> None:
     lives as long as any of its workers, and its workers as long as it does.
     """
     if sys.platform.startswith("linux"):
-        import ctypes
-        import signal
 
         libc = ctypes.CDLL(None, use_errno=True)
         pr_set_pdeathsig = 1
@@ -378,7 +364,6 @@ def _exit_with_parent(parent: int) -> None:
             if os.getppid() != parent:  # the parent died before the signal was armed
                 os._exit(1)
             return
-    import threading
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -391,7 +376,6 @@ def _exit_with_parent(parent: int) -> None:
 def _worker_init(parent: int) -> None:
     """Pool worker set-up: one thread, Ctrl-C left to the parent (which stops the pool),
     and exit with the parent (process id ``parent``)."""
-    import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _exit_with_parent(parent)
@@ -418,7 +402,7 @@ def run_trials(
     """
     specs = list(specs)
     results: dict[str, dict[str, Any]] = {}
-    bar = _progress(len(specs), progress)
+    bar = progress_bar(len(specs), progress)
 
     def done(res: dict[str, Any]) -> None:
         results[TrialSpec(**res["spec"]).key] = res
@@ -450,8 +434,6 @@ def run_pool(items: Sequence[tuple[TrialSpec, str | None]], workers: int,
     fork), ignore Ctrl-C (this process stops them) and exit when this process dies.
     Longest trials go first, which keeps the pool busy until the end.
     """
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("spawn")
     order = sorted(items, key=lambda it: (-it[0].agents * it[0].episode_s, it[0].trial,
@@ -514,12 +496,9 @@ class _NoBar:
         pass
 
 
-def _progress(total: int, enabled: bool) -> Any:
+def progress_bar(total: int, enabled: bool) -> Any:  # noqa: ANN401 - tqdm or _NoBar
+    """A progress bar over ``total`` trials (tqdm), or one that shows nothing."""
     if not enabled or total == 0:
-        return _NoBar()
-    try:
-        from tqdm import tqdm
-    except ModuleNotFoundError:
         return _NoBar()
     return tqdm(total=total, unit="trial", desc="trials", dynamic_ncols=True)
 
@@ -545,7 +524,6 @@ class TrialStore:
         """The :class:`TrialSpec` of a spec dict as trial and episode files store it
         (fields added since it was written take their defaults); ConfigError naming the
         first unknown, missing or mistyped field."""
-        import typing
 
         if not isinstance(d, dict):
             raise ConfigError("the spec is not an object")

@@ -76,15 +76,6 @@ def test_bad_choice_flags_exit_2(tmp_path, capsys):
     assert run_cli(["eval", "--scenario", "merge", "--dynamics", "x", "--out", str(tmp_path)]) == 2
 
 
-def test_marl_without_policy_is_a_clear_error(tmp_path, capsys, monkeypatch):
-    from experiments import trials
-
-    monkeypatch.setattr(trials, "policy_available", lambda: False)
-    rc = run_cli(["eval", "--scenario", "merge", "--controller", "marl", "--out", str(tmp_path)])
-    assert rc == 2
-    assert "controller marl" in capsys.readouterr().err
-
-
 def test_each_dynamics_profile_gets_the_policy_trained_for_it(capsys):
     from experiments import trials
 
