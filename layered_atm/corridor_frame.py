@@ -10,6 +10,9 @@ For a corridor with entry gate centre ``e``, unit axis ``u`` (entry to exit), le
 
 The geometric phase only depends on the axis coordinate: an aircraft between the
 gate lines but outside the walls is in phase 2 and *not* conforming (paper Sec. V-A).
+
+:class:`LegGeometry` is what each aircraft flies on its current leg of the route: the
+corridor and the goal after it (the next corridor's entry gate, or the final goal).
 """
 
 from __future__ import annotations
@@ -19,6 +22,26 @@ from dataclasses import dataclass
 import numpy as np
 
 PRE, IN, POST = 1, 2, 3
+
+
+@dataclass(frozen=True)
+class LegGeometry:
+    """Each aircraft's current leg, world frame (SI), per aircraft of a batch ``(E, N)``:
+
+    ``entry (E, N, 2)`` m, the corridor's entry gate centre; ``axis (E, N, 2)`` its unit
+    axis (entry to exit); ``length (E, N)`` m and ``width (E, N)`` m; ``goal (E, N, 2)``
+    m, the point the leg leads to (the next corridor's entry gate, or the final goal);
+    ``last_leg (E, N)`` bool, whether it is the route's last corridor;
+    ``goal_heading (E, N, 2)`` the unit heading wanted at the goal.
+    """
+
+    entry: np.ndarray
+    axis: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    goal: np.ndarray
+    last_leg: np.ndarray
+    goal_heading: np.ndarray
 
 
 @dataclass

@@ -56,7 +56,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from layered_atm.corridor_frame import CorridorFrame
+from layered_atm.config import DynamicsConfig
+from layered_atm.corridor_frame import PRE, CorridorFrame, LegGeometry
 from layered_atm.kernels import neighbor_kernel, turn_envelope_kernel
 from layered_atm.units import KT_TO_MPS, M_TO_KM
 
@@ -148,37 +149,56 @@ class Observation:
     turn_envelope_mps: np.ndarray
 
 
+@dataclass(frozen=True)
+class Ownship:
+    """Each aircraft's own kinematics, per aircraft of a batch ``(E, N)``: ``state
+    (E, N, 4)`` x, y (m, world frame), heading (rad), speed (m/s); ``cos`` and ``sin``
+    of the heading; ``active`` (bool) in the air and not yet done; ``v_max_mps`` its
+    top speed (m/s)."""
+
+    state: np.ndarray
+    cos: np.ndarray
+    sin: np.ndarray
+    active: np.ndarray
+    v_max_mps: np.ndarray
+
+
+@dataclass(frozen=True)
+class TurnBounds:
+    """The dynamics bounds of the turn envelope (:mod:`layered_atm.rewards`): top turn
+    rate ``omega_max_radps`` (rad/s), braking ``brake_mps2`` (``|a_min|``, m/s^2) and
+    minimum speed ``v_min_mps`` (m/s)."""
+
+    omega_max_radps: float
+    brake_mps2: float
+    v_min_mps: float
+
+    @classmethod
+    def of(cls, dynamics: DynamicsConfig) -> TurnBounds:
+        """The bounds of a dynamics profile."""
+        return cls(dynamics.omega_max_radps, -dynamics.a_min_mps2, dynamics.v_min_mps)
+
+
 def _to_ego(dx: np.ndarray, dy: np.ndarray, c: np.ndarray, s: np.ndarray) -> tuple:
     return dx * c + dy * s, -dx * s + dy * c
 
 
 def build_observation(
-    state: np.ndarray,
-    cos_sin: tuple[np.ndarray, np.ndarray],
-    active: np.ndarray,
-    v_max_mps: np.ndarray,
-    entry: np.ndarray,
-    axis: np.ndarray,
-    length: np.ndarray,
-    width: np.ndarray,
-    goal: np.ndarray,
-    goal_heading: np.ndarray,
-    last_leg: np.ndarray,
+    own: Ownship,
+    leg: LegGeometry,
     frame: CorridorFrame,
     max_neighbors: int,
     sensing_radius_m: float,
-    omega_max_radps: float,
-    brake_mps2: float,
-    v_min_mps: float,
+    bounds: TurnBounds,
 ) -> Observation:
-    """Assemble the observation from the simulator's arrays (SI, world frame);
-    ``cos_sin`` holds the cosine and sine of the headings ``state[..., 2]``,
-    ``goal_heading (E, N, 2)`` the unit heading wanted at the goal; ``omega_max_radps``,
-    ``brake_mps2`` (``|a_min|``) and ``v_min_mps`` the dynamics bounds of the turn
-    envelope."""
+    """Assemble the observation of every aircraft from its own kinematics, its current
+    leg and corridor frame (SI, world frame), with up to ``max_neighbors`` neighbours
+    within ``sensing_radius_m`` (m)."""
+    state = own.state
     E, N = state.shape[:2]
     x, y, th, v = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
-    c, s = cos_sin
+    c, s = own.cos, own.sin
+    axis, length, goal = leg.axis, leg.length, leg.goal
     kin = np.stack([x, y, v * c, v * s], axis=-1)  # (E, N, 4) position and velocity
     far = sensing_radius_m
     fill = np.array([-far, 0.0, 0.0, 0.0, far])
@@ -190,13 +210,13 @@ def build_observation(
     vec[..., OBS.speed] = v / V_REF_MPS
     vec[..., OBS.goal] = np.stack([gx, gy], axis=-1) * M_TO_KM
     vec[..., OBS.progress] = frame.s / length
-    vec[..., OBS.d_center] = frame.d_center / width
+    vec[..., OBS.d_center] = frame.d_center / leg.width
     vec[..., OBS.d_entrance] = frame.d_entrance / length
     vec[..., OBS.d_exit] = frame.d_exit / length
     vec[..., OBS.phase] = frame.phase
-    pre = (frame.phase == 1)[..., None]
-    target = np.where(pre, entry, goal)
-    hdg = np.where(pre, axis, goal_heading)
+    pre = (frame.phase == PRE)[..., None]
+    target = np.where(pre, leg.entry, goal)
+    hdg = np.where(pre, axis, leg.goal_heading)
     vec[..., OBS.next_heading] = np.stack(  # cos, sin (theta_next - theta)
         [c * hdg[..., 0] + s * hdg[..., 1], c * hdg[..., 1] - s * hdg[..., 0]], axis=-1
     )
@@ -204,7 +224,7 @@ def build_observation(
     vec[..., OBS.next_gate] = np.stack([tx, ty], axis=-1) * M_TO_KM
     # the neighbour entries and the zeroing of inactive aircraft: in the kernel
     neighbors, mask, order = neighbor_kernel(
-        kin, th, active, max_neighbors, far, fill, _FEATURE_SCALE, vec, _NEIGHBOR_ENTRIES
+        kin, th, own.active, max_neighbors, far, fill, _FEATURE_SCALE, vec, _NEIGHBOR_ENTRIES
     )
     return Observation(
         vector=vec,
@@ -212,17 +232,17 @@ def build_observation(
         neighbor_mask=mask,
         neighbor_index=order,
         state=state,
-        active=active,
-        v_max_mps=v_max_mps,
-        corridor_entry=entry,
+        active=own.active,
+        v_max_mps=own.v_max_mps,
+        corridor_entry=leg.entry,
         corridor_axis=axis,
         corridor_length=length,
-        corridor_width=width,
+        corridor_width=leg.width,
         goal=goal,
-        goal_heading=goal_heading,
-        last_leg=last_leg,
+        goal_heading=leg.goal_heading,
+        last_leg=leg.last_leg,
         turn_envelope_mps=turn_envelope_kernel(
-            state, c, s, frame.phase, entry, axis, length, goal, goal_heading, frame.d_exit,
-            omega_max_radps, brake_mps2, v_min_mps,
+            state, c, s, frame.phase, leg.entry, axis, length, goal, leg.goal_heading,
+            frame.d_exit, bounds.omega_max_radps, bounds.brake_mps2, bounds.v_min_mps,
         ),
     )

@@ -21,14 +21,16 @@ Terms (0 for inactive aircraft):
 ``time_penalty`` prices time itself: the progress terms pay per distance flown, so
 without it flying slowly costs nothing but discounting. ``lateral`` keeps a gradient
 back into the corridor where ``alignment`` has saturated at the wall; phase 1 is
-included so that staying before the gate never pays. Both are read off the observation
-the step's action was taken from (``d_center / w`` and the phase of the observation
-vector, see :data:`layered_atm.observations.OBS`; ``d_center / w`` taken as float64),
-not off the state after the step. Their weights default to 0.
+included so that staying before the gate never pays; it is read off the observation
+the step's action was taken from (its ``d_center`` entry, taken as float64, and its
+``phase``, see :data:`layered_atm.observations.OBS`), not off the state after the step.
+Both count the aircraft active during the step (those active in that observation).
+Their weights default to 0, leaving the reward of the other terms as it is.
 
 **Turn envelope.** The next turn is the one onto the next alignment gate (the point
-``q`` and heading ``h`` of observation entries 16-19: before the entry gate the current
-corridor's gate and axis, afterwards the next corridor's gate and axis or the goal).
+``q`` and heading ``h`` of the observation's ``next_gate`` and ``next_heading``: before
+the entry gate the current corridor's gate and axis, afterwards the next corridor's
+gate and axis or the goal).
 It starts at ``p0`` with heading ``h0``: inside a corridor at its exit with the axis
 (the walls forbid turning earlier), elsewhere at the aircraft with its heading. A
 circular arc from ``p0`` to ``q`` that turns ``h0`` into ``h`` has radius
@@ -57,9 +59,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from layered_atm.corridor_frame import IN, POST, PRE, CorridorFrame, PhaseEvents
+from layered_atm.corridor_frame import IN, POST, PRE, CorridorFrame, LegGeometry, PhaseEvents
 from layered_atm.kernels import turn_envelope_kernel
-from layered_atm.observations import OBS, V_REF_MPS
+from layered_atm.observations import OBS, V_REF_MPS, Ownship, TurnBounds
 
 TERMS = (
     "approach",
@@ -160,37 +162,31 @@ class CurriculumSchedule:
 
 
 def reward_terms(
-    state: np.ndarray,
-    cos_sin: tuple[np.ndarray, np.ndarray],
-    active: np.ndarray,
-    entry: np.ndarray,
-    axis: np.ndarray,
-    width: np.ndarray,
-    goal: np.ndarray,
-    goal_heading: np.ndarray,
+    own: Ownship,
+    leg: LegGeometry,
     frame: CorridorFrame,
     events: PhaseEvents,
     reached_goal: np.ndarray,
     separation_severity: np.ndarray,
     n_collisions: np.ndarray,
-    length: np.ndarray,
-    omega_max_radps: float,
-    brake_mps2: float,
-    v_min_mps: float,
+    bounds: TurnBounds,
     acted_on: np.ndarray,
-    lateral_cap: float,
+    config: RewardConfig,
 ) -> dict[str, np.ndarray]:
-    """Unweighted reward terms ``(E, N)`` each, in :data:`TERMS` order.
+    """Unweighted reward terms, each of the batch shape of ``own`` (``(E, N)``), in
+    :data:`TERMS` order, of a step that ``own.active`` aircraft flew from the
+    observation vector ``acted_on (E, N, 20)`` to their kinematics ``own``, on the leg
+    ``leg`` with corridor frame ``frame`` and phase transitions ``events``.
+    ``reached_goal`` marks the aircraft that reached their goal in the step;
     ``separation_severity`` and ``n_collisions`` come from
     :func:`layered_atm.kernels.pair_kernel` (the pairwise sums in the module docstring);
-    ``cos_sin`` the cosine and sine of the headings; ``goal_heading (E, N, 2)`` the unit
-    heading wanted at the goal; ``length (E, N)`` m of the current corridor;
-    ``omega_max_radps``, ``brake_mps2`` (``|a_min|``) and ``v_min_mps`` the dynamics
-    bounds of the turn envelope; ``acted_on (E, N, 20)`` the observation vector the
-    step's actions were taken from; ``lateral_cap`` (corridor widths) where ``lateral``
-    saturates."""
+    ``bounds`` are the dynamics bounds of the turn envelope; of ``config``, only
+    ``lateral_cap`` is read here (the simulator passes the separation settings to the
+    pair kernel)."""
+    state, active = own.state, own.active
+    entry, axis, goal, goal_heading = leg.entry, leg.axis, leg.goal, leg.goal_heading
     v = state[..., 3]
-    c, s = cos_sin
+    c, s = own.cos, own.sin
     vx, vy = v * c, v * s
     phase = frame.phase
 
@@ -205,8 +201,8 @@ def reward_terms(
         phase == IN, along, np.where(phase == POST, toward(goal[..., 0], goal[..., 1]), 0.0)
     )
     cos_rel = c * axis[..., 0] + s * axis[..., 1]
-    lateral = np.minimum((2.0 * frame.d_center / width) ** 2, 1.0)
-    alignment = np.where(phase == IN, cos_rel - 1.0 - lateral, 0.0)
+    off_center = np.minimum((2.0 * frame.d_center / leg.width) ** 2, 1.0)
+    alignment = np.where(phase == IN, cos_rel - 1.0 - off_center, 0.0)
     boundary = -((phase == IN) & ~frame.inside).astype(np.float64)
     phase_bonus = (events.entered | (events.exited & ~events.exit_missed)).astype(np.float64)
     phase_penalty = -(
@@ -216,17 +212,18 @@ def reward_terms(
     goal_alignment = np.where(reached_goal, cos_goal - 1.0, 0.0)
     flat, vec2 = (lambda a: a.reshape(1, -1)), (lambda a: a.reshape(1, -1, a.shape[-1]))
     v_fly = turn_envelope_kernel(
-        vec2(state), flat(c), flat(s), flat(phase), vec2(entry), vec2(axis), flat(length),
-        vec2(goal), vec2(goal_heading), flat(frame.d_exit), omega_max_radps, brake_mps2,
-        v_min_mps,
+        vec2(state), flat(c), flat(s), flat(phase), vec2(entry), vec2(axis), flat(leg.length),
+        vec2(goal), vec2(goal_heading), flat(frame.d_exit), bounds.omega_max_radps,
+        bounds.brake_mps2, bounds.v_min_mps,
     ).reshape(v.shape)
     turn_speed = -np.maximum(v - v_fly, 0.0) / V_REF_MPS
 
     separation = -separation_severity
     collision = -n_collisions
     acted_phase = acted_on[..., OBS.phase]
-    lateral_dev = -np.minimum(np.abs(acted_on[..., OBS.d_center].astype(np.float64)), lateral_cap)
-    lateral_dev = lateral_dev * ((acted_phase == PRE) | (acted_phase == IN))
+    acted_d_center = np.abs(acted_on[..., OBS.d_center].astype(np.float64))
+    lateral = -np.minimum(acted_d_center, config.lateral_cap)
+    lateral = lateral * ((acted_phase == PRE) | (acted_phase == IN))
     terms = {
         "approach": approach,
         "progress": progress,
@@ -240,7 +237,7 @@ def reward_terms(
         "separation": separation,
         "collision": collision,
         "time_penalty": -np.ones_like(v),
-        "lateral": lateral_dev,
+        "lateral": lateral,
     }
     # the event, goal and pairwise terms are already zero for inactive aircraft
     for k in ("approach", "progress", "alignment", "boundary", "turn_speed", "time_penalty",
@@ -250,22 +247,15 @@ def reward_terms(
 
 
 def flyable_speed(
-    state: np.ndarray,
-    cos_sin: tuple[np.ndarray, np.ndarray],
-    entry: np.ndarray,
-    axis: np.ndarray,
-    length: np.ndarray,
-    goal: np.ndarray,
-    goal_heading: np.ndarray,
-    frame: CorridorFrame,
-    omega_max_radps: float,
-    brake_mps2: float,
-    v_min_mps: float,
+    own: Ownship, leg: LegGeometry, frame: CorridorFrame, bounds: TurnBounds
 ) -> np.ndarray:
-    """``v_flyable (E, N)`` m/s of the turn envelope (module docstring): the fastest
-    speed from which the turn onto the next alignment gate can still be flown. The numpy
-    definition of :func:`layered_atm.kernels.turn_envelope_kernel`, which the simulator
-    runs."""
+    """``v_flyable`` (m/s, of the batch shape of ``own``) of the turn envelope (module
+    docstring): the fastest speed from which the turn onto the next alignment gate can
+    still be flown. The numpy definition of
+    :func:`layered_atm.kernels.turn_envelope_kernel`, which the simulator runs; reads
+    ``own.state``, ``own.cos`` and ``own.sin`` only."""
+    state, entry, axis, length = own.state, leg.entry, leg.axis, leg.length
+    goal, goal_heading = leg.goal, leg.goal_heading
     pre, inside = frame.phase == PRE, frame.phase == IN
     ax, ay = axis[..., 0], axis[..., 1]
     # gate q and its heading h; turn start p0 and its heading h0 (componentwise: this
@@ -276,15 +266,15 @@ def flyable_speed(
     hy = np.where(pre, ay, goal_heading[..., 1])
     p0x = np.where(inside, entry[..., 0] + length * ax, state[..., 0])
     p0y = np.where(inside, entry[..., 1] + length * ay, state[..., 1])
-    h0x = np.where(inside, ax, cos_sin[0])
-    h0y = np.where(inside, ay, cos_sin[1])
+    h0x = np.where(inside, ax, own.cos)
+    h0y = np.where(inside, ay, own.sin)
     chord = np.hypot(qx - p0x, qy - p0y)
     cos_phi = np.clip(h0x * hx + h0y * hy, -1.0, 1.0)
     half_sin = np.sqrt(0.5 * (1.0 - cos_phi))  # sin(phi / 2)
     radius = chord / np.maximum(2.0 * half_sin, 1e-9)
     straight = np.where(inside, frame.d_exit, 0.0)
-    v = np.sqrt((omega_max_radps * radius) ** 2 + 2.0 * brake_mps2 * straight)
-    return np.maximum(v, v_min_mps)
+    v = np.sqrt((bounds.omega_max_radps * radius) ** 2 + 2.0 * bounds.brake_mps2 * straight)
+    return np.maximum(v, bounds.v_min_mps)
 
 
 def combine(terms: dict[str, np.ndarray], weights: RewardWeights) -> np.ndarray:

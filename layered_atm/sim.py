@@ -39,11 +39,19 @@ from typing import Any
 import numpy as np
 
 from layered_atm.config import EnvConfig
-from layered_atm.corridor_frame import IN, POST, PRE, corridor_frame, phase_events
+from layered_atm.corridor_frame import (
+    IN,
+    POST,
+    PRE,
+    CorridorFrame,
+    LegGeometry,
+    corridor_frame,
+    phase_events,
+)
 from layered_atm.dynamics import check_action, step_dynamics
 from layered_atm.kernels import pair_kernel
 from layered_atm.network import Network
-from layered_atm.observations import Observation, build_observation
+from layered_atm.observations import Observation, Ownship, TurnBounds, build_observation
 from layered_atm.rewards import (
     CurriculumSchedule,
     RewardConfig,
@@ -139,6 +147,7 @@ class BatchedCorridorSim:
         self.route_ids: np.ndarray | None = None
         self.rng = np.random.default_rng(seed)
         self.metered = self.config.spawn == "metered" and not network.randomized
+        self.turn_bounds = TurnBounds.of(self.config.dynamics)
         self._allocated = False
         self.reset(seed)
 
@@ -223,9 +232,9 @@ class BatchedCorridorSim:
         self._load_plan(np.arange(self.num_envs), plan)
         self._spawn()
         self._update_cos_sin()
-        frame, geom = self._frame()
+        frame = self._frame()
         self.phase[:] = np.where(self.active, frame.phase, PRE)
-        self.obs = self._observe(frame, geom)
+        self.obs = self._observe(frame)
         return self.obs
 
     def _reset_envs(self, envs: np.ndarray) -> None:
@@ -241,47 +250,42 @@ class BatchedCorridorSim:
         return self.spawned & ~self.done
 
     def _refresh_geometry(self) -> None:
-        """Gather each aircraft's current-leg corridor and goal (cached between reveals)."""
+        """Gather each aircraft's current-leg corridor and goal into ``leg_geometry``
+        (cached between reveals)."""
         e = self._eidx
         cidx = self.route[e, self._nidx, self.leg]
-        self.geom = (
-            self.c_entry[e, cidx],
-            self.c_axis[e, cidx],
-            self.c_length[e, cidx],
-            self.c_width[e, cidx],
-            self.leg_goal[e, self._nidx, self.leg],
-            self.leg >= self.route_len - 1,
-            self.leg_goal_heading[e, self._nidx, self.leg],
+        self.leg_geometry = LegGeometry(
+            entry=self.c_entry[e, cidx],
+            axis=self.c_axis[e, cidx],
+            length=self.c_length[e, cidx],
+            width=self.c_width[e, cidx],
+            goal=self.leg_goal[e, self._nidx, self.leg],
+            last_leg=self.leg >= self.route_len - 1,
+            goal_heading=self.leg_goal_heading[e, self._nidx, self.leg],
         )
 
-    def _frame(self):
-        entry, axis, length, width = self.geom[:4]
-        return corridor_frame(self.state[..., :2], entry, axis, length, width), self.geom
+    def _frame(self) -> CorridorFrame:
+        """Corridor frame of every aircraft on its current leg."""
+        g = self.leg_geometry
+        return corridor_frame(self.state[..., :2], g.entry, g.axis, g.length, g.width)
 
     def _update_cos_sin(self) -> None:
         th = self.state[..., 2]
         self._cos_sin = (np.cos(th), np.sin(th))
 
-    def _observe(self, frame, geom) -> Observation:
-        entry, axis, length, width, goal, last, goal_heading = geom
+    def _ownship(self, active: np.ndarray) -> Ownship:
+        """The aircraft's own kinematics now, with ``active`` as the active set."""
+        return Ownship(self.state, self._cos_sin[0], self._cos_sin[1], active, self.v_max)
+
+    def _observe(self, frame: CorridorFrame) -> Observation:
+        """The observation now, given the corridor frame ``frame`` of the current legs."""
         return build_observation(
-            self.state,
-            self._cos_sin,
-            self.active,
-            self.v_max,
-            entry,
-            axis,
-            length,
-            width,
-            goal,
-            goal_heading,
-            last,
+            self._ownship(self.active),
+            self.leg_geometry,
             frame,
             self.config.max_neighbors,
             self.config.sensing_radius_km * 1000.0,
-            self.config.dynamics.omega_max_radps,
-            -self.config.dynamics.a_min_mps2,
-            self.config.dynamics.v_min_mps,
+            self.turn_bounds,
         )
 
     def _spawn(self) -> np.ndarray:
@@ -342,20 +346,19 @@ class BatchedCorridorSim:
         los_exact = act & (min_exact < sep)
 
         # corridor frame, phase transitions, corridor reveal, goal
-        frame, geom = self._frame()
-        width = geom[3]
-        events = phase_events(self.phase, frame.phase, frame.d_center, width)
+        frame = self._frame()
+        events = phase_events(self.phase, frame.phase, frame.d_center, self.leg_geometry.width)
         for name in ("entered", "gate_missed", "exited", "exit_missed", "skipped", "reversed"):
             setattr(events, name, getattr(events, name) & act)
-        advance = act & (frame.phase == POST) & ~geom[5]
+        advance = act & (frame.phase == POST) & ~self.leg_geometry.last_leg
         if advance.any():
             self.leg += advance
             self._refresh_geometry()
-            frame2, geom2 = self._frame()
+            frame = self._frame()
             events.reversed &= ~advance
-            frame, geom = frame2, geom2
         self.phase = np.where(act, frame.phase, self.phase)
-        goal, last, hdg = geom[4], geom[5], geom[6]
+        geom = self.leg_geometry
+        goal, last, hdg = geom.goal, geom.last_leg, geom.goal_heading
         dx, dy = self.state[..., 0] - goal[..., 0], self.state[..., 1] - goal[..., 1]
         thr = cfg.goal_threshold_km * 1000.0
         at_goal = np.hypot(dx, dy) <= thr
@@ -369,25 +372,16 @@ class BatchedCorridorSim:
         reached = act & last & (frame.phase == POST) & at_goal & aligned
 
         terms = reward_terms(
-            self.state,
-            self._cos_sin,
-            act,
-            geom[0],
-            geom[1],
-            geom[3],
-            goal,
-            geom[6],
+            self._ownship(act),
+            geom,
             frame,
             events,
             reached,
             sep_severity,
             n_collide,
-            geom[2],
-            cfg.dynamics.omega_max_radps,
-            -cfg.dynamics.a_min_mps2,
-            cfg.dynamics.v_min_mps,
+            self.turn_bounds,
             self.obs.vector,
-            self.reward_config.lateral_cap,
+            self.reward_config,
         )
         reward = combine(terms, self.weights)
         self.episode_return += reward
@@ -426,17 +420,17 @@ class BatchedCorridorSim:
                 if self.final_obs:
                     if moved:
                         self._update_cos_sin()
-                    info["final_obs"] = self._observe(*self._frame())
+                    info["final_obs"] = self._observe(self._frame())
                 self._reset_envs(np.flatnonzero(episode_end))
                 self._spawn()
                 moved = True
         if moved:
             self._update_cos_sin()
-        frame, geom = self._frame() if moved or advance.any() else (frame, geom)
         if moved:
+            frame = self._frame()
             just_spawned = self.active & (self.spawn_step == self.t[:, None])
             self.phase = np.where(just_spawned, frame.phase, self.phase)
-        self.obs = self._observe(frame, geom)
+        self.obs = self._observe(frame)
         return StepResult(self.obs, reward, terms, reached, episode_end, info)
 
     # ------------------------------------------------------------------ state
@@ -483,7 +477,7 @@ class BatchedCorridorSim:
         self.rng, self.weights, self.route_ids = rng, weights, route_ids
         self._refresh_geometry()
         self._update_cos_sin()
-        self.obs = self._observe(*self._frame())
+        self.obs = self._observe(self._frame())
         return self.obs
 
     # ------------------------------------------------------------------ stats

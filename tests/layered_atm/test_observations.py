@@ -6,7 +6,14 @@ import pytest
 
 from layered_atm.config import EnvConfig
 from layered_atm.network import load_network, network_from_dict
-from layered_atm.observations import MIRROR_SIGN, NEIGHBOR_MIRROR_SIGN, OBS, OBS_DIM
+from layered_atm.observations import (
+    MIRROR_SIGN,
+    NEIGHBOR_MIRROR_SIGN,
+    OBS,
+    OBS_DIM,
+    Ownship,
+    TurnBounds,
+)
 from layered_atm.rewards import flyable_speed
 from layered_atm.sim import BatchedCorridorSim
 
@@ -97,9 +104,9 @@ def test_turn_envelope_is_the_flyable_speed_of_each_aircraft():
     for _ in range(150):
         act = np.stack([rng.uniform(-0.02, 0.02, (2, 16)), rng.uniform(0, 2, (2, 16))], -1)
         obs = sim.step(act).obs
-        frame, (entry, axis, length, _, goal, _, goal_heading) = sim._frame()
-        ref = flyable_speed(sim.state, sim._cos_sin, entry, axis, length, goal, goal_heading,
-                            frame, dyn.omega_max_radps, -dyn.a_min_mps2, dyn.v_min_mps)
+        frame = sim._frame()
+        own = Ownship(sim.state, *sim._cos_sin, sim.active, sim.v_max)
+        ref = flyable_speed(own, sim.leg_geometry, frame, TurnBounds.of(dyn))
         np.testing.assert_array_equal(obs.turn_envelope_mps[obs.active], ref[obs.active])
         phases |= set(frame.phase[obs.active].tolist())
     assert phases == {1, 2, 3}
@@ -169,8 +176,7 @@ def test_goal_heading_entries_preview_the_next_corridor():
     mid = np.add(t0.entry_km, t0.exit_km) / 2
     sim.state[0, 0, :3] = [mid[0] * 1000, mid[1] * 1000, h0]
     sim._update_cos_sin()
-    frame, geom = sim._frame()
-    v = sim._observe(frame, geom).vector[0, 0]
+    v = sim._observe(sim._frame()).vector[0, 0]
     np.testing.assert_allclose(v[OBS.next_heading], [math.cos(h1 - h0), math.sin(h1 - h0)],
                                atol=1e-5)
     d = np.subtract(t1.entry_km, mid)
@@ -183,8 +189,7 @@ def test_goal_heading_entries_preview_the_next_corridor():
     sim.state[0, 0, :3] = [mid[0] * 1000, mid[1] * 1000, last.heading_rad]
     sim._update_cos_sin()
     sim._refresh_geometry()
-    frame, geom = sim._frame()
-    v = sim._observe(frame, geom).vector[0, 0]
+    v = sim._observe(sim._frame()).vector[0, 0]
     np.testing.assert_allclose(v[OBS.next_heading], [1.0, 0.0], atol=1e-5)
     np.testing.assert_allclose(v[OBS.next_gate], [last.length_km / 2 + net.goal_offset_km, 0.0],
                                atol=1e-5)

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from layered_atm.config import EnvConfig
-from layered_atm.corridor_frame import IN, POST, corridor_frame, phase_events
+from layered_atm.corridor_frame import IN, POST, LegGeometry, corridor_frame, phase_events
 from layered_atm.network import load_network
-from layered_atm.observations import OBS, OBS_DIM, V_REF_MPS
+from layered_atm.observations import OBS, OBS_DIM, V_REF_MPS, Ownship, TurnBounds
 from layered_atm.rewards import (
     TERMS,
     CurriculumSchedule,
@@ -25,14 +25,16 @@ def _terms(state, prev_phase, reached, goal_heading, goal=None):
     length, width = np.full(n, 1000.0), np.full(n, 200.0)
     frame = corridor_frame(state[:, :2], entry, axis, length, width)
     events = phase_events(prev_phase, frame.phase, frame.d_center, width)
-    cs = (np.cos(state[:, 2]), np.sin(state[:, 2]))
+    own = Ownship(state, np.cos(state[:, 2]), np.sin(state[:, 2]), np.ones(n, bool),
+                  np.full(n, 90.0))
     goal = np.tile([2000.0, 0.0], (n, 1)) if goal is None else goal
-    return reward_terms(state, cs, np.ones(n, bool), entry, axis, width, goal, goal_heading,
-                        frame, events, reached, np.zeros(n), np.zeros(n), length, OMEGA, BRAKE,
-                        V_MIN, np.zeros((n, OBS_DIM), np.float32), 5.0)
+    leg = LegGeometry(entry, axis, length, width, goal, np.ones(n, bool), goal_heading)
+    return reward_terms(own, leg, frame, events, reached, np.zeros(n), np.zeros(n), BOUNDS,
+                        np.zeros((n, OBS_DIM), np.float32), RewardConfig())
 
 
 OMEGA, BRAKE, V_MIN = 0.075, 1.0, 15.0
+BOUNDS = TurnBounds(OMEGA, BRAKE, V_MIN)
 
 
 def test_goal_alignment_scores_the_heading_on_arrival_only():
@@ -103,11 +105,13 @@ def test_turn_envelope_kernel_equals_its_numpy_definition_in_every_phase():
     g = rng.uniform(-np.pi, np.pi, (E, N))
     goal_heading = np.stack([np.cos(g), np.sin(g)], -1)
     goal = entry + (length + 500.0)[..., None] * axis
-    frame = corridor_frame(state[..., :2], entry, axis, length, np.full((E, N), 200.0))
+    width = np.full((E, N), 200.0)
+    frame = corridor_frame(state[..., :2], entry, axis, length, width)
     assert set(np.unique(frame.phase)) == {1, 2, 3}
     cs = (np.cos(state[..., 2]), np.sin(state[..., 2]))
-    ref = flyable_speed(state, cs, entry, axis, length, goal, goal_heading, frame,
-                        OMEGA, BRAKE, 60.0)
+    own = Ownship(state, *cs, np.ones((E, N), bool), np.full((E, N), 90.0))
+    leg = LegGeometry(entry, axis, length, width, goal, np.zeros((E, N), bool), goal_heading)
+    ref = flyable_speed(own, leg, frame, TurnBounds(OMEGA, BRAKE, 60.0))
     got = turn_envelope_kernel(state, cs[0], cs[1], frame.phase, entry, axis, length, goal,
                                goal_heading, frame.d_exit, OMEGA, BRAKE, 60.0)
     np.testing.assert_array_equal(got, ref)  # same operations, same rounding
