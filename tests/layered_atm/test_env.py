@@ -4,6 +4,7 @@ from pettingzoo.test import parallel_api_test
 
 from layered_atm.config import EnvConfig
 from layered_atm.env import CorridorEnv
+from layered_atm.rewards import TERMS
 from layered_atm.validation import ConfigError
 
 
@@ -27,7 +28,7 @@ def test_same_seed_same_episode_and_reward_terms_logged():
     (t1, info), (t2, _) = run(), run()
     assert t1 == t2
     some = next(iter(info.values()))
-    assert {"reward/separation", "reward/progress", "reward/goal"} <= set(some)
+    assert {f"reward/{k}" for k in TERMS} <= set(some)
 
 
 def test_render_rgb_array():

@@ -123,8 +123,8 @@ def _old_trainer_penalty(vector, active, time_penalty, lateral_penalty, lateral_
     ``time_penalty`` and ``lateral`` terms existed (from the pre-step observation)."""
     pen = time_penalty * active
     if lateral_penalty:
-        phase = vector[..., 15]
-        lateral = np.minimum(np.abs(vector[..., 10].astype(np.float64)), lateral_cap)
+        phase = vector[..., OBS.phase]
+        lateral = np.minimum(np.abs(vector[..., OBS.d_center].astype(np.float64)), lateral_cap)
         pen = pen + lateral_penalty * lateral * ((phase == 1) | (phase == 2)) * active
     return pen
 
