@@ -15,10 +15,10 @@ numpy definitions the kernels are tested against.
 sensing radius, nearest first, as ego-frame features (relative x, y in m; relative
 velocity x, y in m/s; distance in m), each multiplied by ``scale`` and stored as
 float32; empty slots hold ``fill * scale``. It also writes the neighbour entries of the
-observation vector ``vec (E, N, D)`` in place, at the indices ``entries`` (6: x, y of
+observation vector ``vec (E, N, D)`` in place, at the six indices ``entries`` (x, y of
 the nearest, x, y of the second nearest, nearest distance, closing rate, in the scaled
-units; :data:`layered_atm.observations.OBS` names them) and zeroes the rows and features
-of inactive aircraft.
+units; :data:`layered_atm.observations.OBS` names them), and zeroes the rows and
+features of inactive aircraft.
 
 ``turn_envelope_kernel`` - per aircraft, the turn-envelope speed of the ``turn_speed``
 reward term, fused into one pass; :func:`layered_atm.rewards.flyable_speed` is its

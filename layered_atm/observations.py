@@ -25,13 +25,11 @@ gate); :data:`OBS` names each entry (an index) or pair (a slice), e.g.
 ``next_heading`` and ``next_gate``: before the entry gate (phase 1), the current
 corridor's axis, at its entry gate. From the gate line on: the goal's heading, at the
 goal (the next corridor's axis at its entry gate; on the last leg the final goal's
-heading, which on a network is the last corridor's axis).
-
-``next_heading`` and ``next_gate`` make the turn onto the current corridor and the
-turn onto the next one the same situation, so the skill learnt on the single
-corridor's approach (slow down early enough for a sharp turn, which the ``paper``
-dynamics require) is the one a junction needs, seen while still inside the corridor
-before it.
+heading, which on a network is the last corridor's axis). They make the turn onto the
+current corridor and the turn onto the next one the same situation, so the skill
+learnt on the single corridor's approach (slow down early enough for a sharp turn,
+which the ``paper`` dynamics require) is the one a junction needs, seen while still
+inside the corridor before it.
 
 Missing neighbours (fewer than two other aircraft within ``sensing_radius_km``) are
 reported at the sensing radius straight behind, with zero closing rate. Ego frame:

@@ -426,7 +426,6 @@ class BatchedCorridorSim:
                 moved = True
         if moved:
             self._update_cos_sin()
-        if moved:
             frame = self._frame()
             just_spawned = self.active & (self.spawn_step == self.t[:, None])
             self.phase = np.where(just_spawned, frame.phase, self.phase)
