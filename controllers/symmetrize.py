@@ -3,11 +3,11 @@
     python -m controllers.symmetrize SRC.pt DST.pt
 
 ``DST`` is ``SRC`` with ``model_config.reflection_symmetric = True``
-(:class:`controllers.mappo.ModelConfig`): every decision averages the network's Beta
+(:class:`controllers.model.ModelConfig`): every decision averages the network's Beta
 logits for the observation and, mirrored back, for its mirror image, so a left turn is
 flown as the mirror image of the same right turn. The weights, the training config (the
 run as it was trained) and the metrics are kept; ``metrics["symmetrized_from"]`` names
-the source file. Written atomically (:func:`controllers.mappo.save_policy_checkpoint`).
+the source file. Written atomically (:func:`controllers.checkpoint.save_policy_checkpoint`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from controllers.mappo import Actor
+from controllers.model import Actor
 from controllers.policy import MARLPolicy, load_policy
 from layered_atm.validation import ConfigError
 
