@@ -21,6 +21,7 @@ from pettingzoo import ParallelEnv
 from layered_atm.config import EnvConfig
 from layered_atm.network import Network, load_network
 from layered_atm.observations import NEIGHBOR_DIM, OBS_DIM, Observation
+from layered_atm.render import render_frame
 from layered_atm.sim import BatchedCorridorSim
 from layered_atm.validation import ConfigError, require_choice
 
@@ -129,8 +130,6 @@ class CorridorEnv(ParallelEnv):
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
-        from layered_atm.render import render_frame
-
         return render_frame(self.network, self.sim, env_index=0)
 
     def close(self) -> None:

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from layered_atm.corridor_frame import IN, POST
 from layered_atm.metrics import EpisodeRecord, throughput_per_min
 from layered_atm.network import Network
 from layered_atm.units import KM_TO_M, KT_TO_MPS, MPS_TO_KT
@@ -191,8 +192,6 @@ def _gate_crossing(
 def route_stretch(network: Network, rec: EpisodeRecord) -> dict[str, np.ndarray]:
     """Per aircraft: distance (m) and time (s) flown between the first corridor's entry
     gate and the last corridor's exit gate (NaN if it did not fly the whole stretch)."""
-    from layered_atm.corridor_frame import IN, POST
-
     N = rec.pos.shape[1]
     dist = np.full(N, np.nan)
     time = np.full(N, np.nan)
@@ -262,8 +261,6 @@ def corridor_conformance(network: Network, rec: EpisodeRecord) -> list[dict[str,
     ``in_corridor_s`` (aircraft-seconds in phase 2 on it) and ``outside_pct`` (the share
     of those outside the walls; NaN where nobody flew it). Empty for a randomized
     network."""
-    from layered_atm.corridor_frame import IN
-
     if network.randomized:
         return []
     ids = [c.id for c in network.corridors]

@@ -2,17 +2,27 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from layered_atm.network import Network
 from layered_atm.units import M_TO_KM, MPS_TO_KT
 
 
-def render_frame(network: Network, sim, env_index: int = 0, size_px: int = 480) -> np.ndarray:
-    """Draw corridors (as drawn this episode), aircraft coloured by speed, and headings."""
+def _matplotlib() -> tuple[Any, Any]:  # noqa: ANN401
+    """``(Figure, FigureCanvasAgg)``, imported on first use: the one place the simulator
+    touches matplotlib (only ``render_mode="rgb_array"`` needs it)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    return Figure, FigureCanvasAgg
+
+
+def render_frame(network: Network, sim: Any, env_index: int = 0,  # noqa: ANN401
+                 size_px: int = 480) -> np.ndarray:
+    """Draw corridors (as drawn this episode), aircraft coloured by speed, and headings."""
+    Figure, FigureCanvasAgg = _matplotlib()
     fig = Figure(figsize=(size_px / 100, size_px / 100), dpi=100)
     ax = fig.add_subplot(111)
     e = env_index

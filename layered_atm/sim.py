@@ -50,6 +50,7 @@ from layered_atm.corridor_frame import (
 )
 from layered_atm.dynamics import check_action, step_dynamics
 from layered_atm.kernels import pair_kernel
+from layered_atm.metrics import summarize_counters
 from layered_atm.network import Network
 from layered_atm.observations import Observation, Ownship, TurnBounds, build_observation
 from layered_atm.rewards import (
@@ -483,8 +484,6 @@ class BatchedCorridorSim:
     def episode_statistics(self, envs: np.ndarray) -> dict[str, np.ndarray]:
         """Per-episode metrics of the selected (boolean mask) episodes, from the
         counters, with the definitions of :mod:`layered_atm.metrics`."""
-        from layered_atm.metrics import summarize_counters
-
         c = {k: v[envs] for k, v in self.counters.items()}
         return summarize_counters(
             c,

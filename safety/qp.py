@@ -751,7 +751,7 @@ class ReferenceSolver:
     def _problem(self, K: int) -> tuple:
         if K in self._problems:
             return self._problems[K]
-        import cvxpy as cp
+        import cvxpy as cp  # only the reference solver needs cvxpy (about 1 s to import)
 
         # scaled coordinates y = sqrt(w) u (objective |y - y_nom|^2): same problem, better
         # conditioned for OSQP; the parameters carry the scaling.
