@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.stats
 
 from experiments.eval_config import EvalConfig, add_eval_arguments
 from experiments.trials import (
@@ -84,7 +85,8 @@ SPEC_COLUMNS = ("scenario", "agents", "trial", "seed", "controller", "policy", "
                 "filter_walls", "dynamics", "spawn", "episode_s", "num_slow",
                 "route_assignment", "nmac_km")
 V_REF_MPS = 45.0
-SUMMARY_VERSION = 1
+SUMMARY_VERSION = 2
+STAT_KEYS = ("mean", "std", "n", "ci95")  # a metric's statistics (trial_stats)
 # memory per trial (see estimate_trial_bytes): per aircraft-step of the episode record
 # and the simulator's step, and per aircraft pair (the metered spawn's pairwise checks)
 RECORD_BYTES_PER_AIRCRAFT_STEP = 64
@@ -269,22 +271,31 @@ def check_run_dir(out: Path, run: dict[str, Any]) -> None:
 
 
 # ---------------------------------------------------------------------------- summary
-def _stats(values: Sequence[Any]) -> dict[str, float | None]:
+def trial_stats(values: Sequence[Any]) -> dict[str, float | int | None]:  # noqa: ANN401
+    """Statistics over trials of one metric, from its finite values: ``mean``, sample
+    ``std`` (ddof=1; 0 for one value), ``n`` (values used) and ``ci95``, the half-width
+    of the 95% confidence interval of the mean, ``t_{0.975, n-1} std / sqrt(n)``
+    (Student t; null below two values). Undefined everywhere: mean and std null."""
     x = np.array([np.nan if v is None else float(v) for v in values], dtype=float)
     x = x[np.isfinite(x)]
-    if not x.size:
-        return {"mean": None, "std": None}
-    return {"mean": float(x.mean()), "std": float(x.std(ddof=1)) if x.size > 1 else 0.0}
+    n = int(x.size)
+    if not n:
+        return {"mean": None, "std": None, "n": 0, "ci95": None}
+    std = float(x.std(ddof=1)) if n > 1 else 0.0
+    ci = float(scipy.stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)) if n > 1 else None
+    return {"mean": float(x.mean()), "std": std, "n": n, "ci95": ci}
 
 
 def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """The ``summary.json`` contract.
 
     ``{"scenario", "controller", "filter", "dynamics", "trials", "seed", "results":
-    {"<N>": {"<metric>": {"mean", "std"}}}}`` plus informative keys (``heterogeneous``,
-    ``spawn``, ``trials_by_agents``, ``episode_s``, ``num_slow``, ``routes``, ``corridors``,
-    ...). Means and sample standard deviations (ddof=1; 0 for one trial) are over trials; a
-    metric that is undefined in every trial is ``null``. ``corridors`` pools each corridor's
+    {"<N>": {"<metric>": {"mean", "std", "n", "ci95"}}}}`` plus informative keys
+    (``heterogeneous``, ``spawn``, ``trials_by_agents``, ``episode_s``, ``num_slow``,
+    ``routes``, ``corridors``, ...). The statistics are over trials (:func:`trial_stats`:
+    mean, sample standard deviation, number of trials with a value, half-width of the
+    95% confidence interval of the mean); a metric that is undefined in every trial is
+    ``null``. ``corridors`` pools each corridor's
     time over the trials: ``{"<N>": {"<corridor>": {"in_corridor_s", "outside_pct"}}}``,
     the time per trial and the share of all of it outside the walls.
     """
@@ -296,14 +307,14 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
     corridors_out: dict[str, Any] = {}
     for n in sorted(by_n):
         rows = sorted(by_n[n], key=lambda r: r["spec"]["trial"])
-        res_out[str(n)] = {m: _stats([r["row"].get(m) for r in rows]) for m in METRICS}
+        res_out[str(n)] = {m: trial_stats([r["row"].get(m) for r in rows]) for m in METRICS}
         per_route: dict[str, list[dict[str, Any]]] = {}
         for r in rows:
             for rt in r["routes"]:
                 per_route.setdefault(rt["route"], []).append(rt)
         if per_route:
             routes_out[str(n)] = {
-                name: {**{m: _stats([x[m] for x in lst]) for m in ROUTE_METRICS},
+                name: {**{m: trial_stats([x[m] for x in lst]) for m in ROUTE_METRICS},
                        "aircraft": int(sum(x["aircraft"] for x in lst)),
                        "finished": int(sum(x["finished"] for x in lst))}
                 for name, lst in per_route.items()
@@ -346,6 +357,14 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
     })
 
 
+def is_stat(st: Any) -> bool:  # noqa: ANN401
+    """``st`` has the keys of :func:`trial_stats` (``n`` and ``ci95`` optional: summaries
+    of version 1 have mean and std only)."""
+    return isinstance(st, dict) and {"mean", "std"} <= set(st) <= set(STAT_KEYS) and (
+        st.get("n") is None or (isinstance(st["n"], int) and not isinstance(st["n"], bool)
+                                and st["n"] >= 0))
+
+
 def validate_summary(d: Any) -> None:
     """Raise :class:`ConfigError` naming every way ``d`` breaks the summary contract."""
     errs: list[str] = []
@@ -377,11 +396,12 @@ def validate_summary(d: Any) -> None:
             if m not in metrics:
                 errs.append(f"results[{n!r}] lacks {m!r}")
         for m, st in metrics.items():
-            if not (isinstance(st, dict) and set(st) == {"mean", "std"}):
-                errs.append(f"results[{n!r}][{m!r}] must be {{'mean', 'std'}}")
+            if not is_stat(st):
+                errs.append(f"results[{n!r}][{m!r}] must be {{'mean', 'std'}} (optionally "
+                            "'n', 'ci95') of finite numbers or null")
                 continue
-            for k in ("mean", "std"):
-                v = st[k]
+            for k in ("mean", "std", "ci95"):
+                v = st.get(k)
                 if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
                                       or not math.isfinite(v)):
                     errs.append(f"results[{n!r}][{m!r}][{k!r}] must be a finite number or null")
@@ -431,6 +451,7 @@ def filter_label(summary: dict[str, Any]) -> str:
 
 TABLE_LEGEND = ("filter mod%: share of aircraft-steps whose command the filter changed; "
                 "infeas%: share where its QP was infeasible (slack used)")
+STATS_LEGEND = "mean ± half-width of its 95% confidence interval over trials"
 
 
 def format_table(summary: dict[str, Any]) -> str:
@@ -445,13 +466,15 @@ def format_table(summary: dict[str, Any]) -> str:
     def f(st: dict[str, Any] | None, w: int = 12) -> str:
         if st is None or st["mean"] is None:
             return f"{'n/a':>{w}}"
-        return f"{st['mean']:7.2f}±{st['std']:<4.2f}".rjust(w)
+        half = st.get("ci95")
+        return (f"{st['mean']:7.2f}" + ("" if half is None else f"±{half:<4.2f}")).rjust(w)
 
     for n, m in summary["results"].items():
         lines.append(f"{n:>4} {f(m['conformance_pct'])} {f(m['completion_pct'])} "
                      f"{f(m['avg_speed_kt'])} {f(m['intervention_pct'])} "
                      f"{f(m.get('filter_intervention_pct'))} "
                      f"{f(m.get('filter_infeasible_pct'), 10)} {f(m['min_separation_km'], 10)}")
+    lines.append(STATS_LEGEND)
     if summary["filter"] != "none":
         lines.append(TABLE_LEGEND)
     return "\n".join(lines)

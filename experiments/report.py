@@ -11,8 +11,9 @@ by side. Per group of runs:
 * per route (Table VI) for the largest aircraft count: shortest and actual distance and
   average speed.
 
-Values are ``mean ± std`` over trials. A ``summary.json`` that is not a valid summary is
-skipped with a warning naming it, as long as another one is valid.
+Values are ``mean ± ci95`` over trials (the half-width of the mean's 95% confidence
+interval, :func:`experiments.evaluate.trial_stats`). A ``summary.json`` that is not a
+valid summary is skipped with a warning naming it, as long as another one is valid.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from experiments.evaluate import filter_label, validate_summary
+from experiments.evaluate import filter_label, is_stat, validate_summary
 from experiments.trials import atomic_write_text
 from layered_atm.validation import ConfigError
 
@@ -68,7 +69,7 @@ T = TypeVar("T")
 
 
 def _is_stat(st: Any) -> bool:
-    return isinstance(st, dict) and set(st) == {"mean", "std"} and all(
+    return is_stat(st) and all(
         v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v))
         for v in st.values())
 
@@ -204,12 +205,17 @@ def group_runs(items: Sequence[tuple[Path, dict[str, Any]]]) -> list[dict[str, A
 
 
 def _fmt(st: dict[str, Any] | None, digits: int, tex: bool = False) -> str:
+    """``mean ± ci95`` (the 95% confidence interval's half-width); ``mean ± std†`` for a
+    summary of version 1, which has no interval; the mean alone for a single trial."""
     if not st or st.get("mean") is None:
         return "--" if tex else "n/a"
+    pm = r" $\pm$ " if tex else " ± "
+    if "ci95" in st:
+        half = st["ci95"]
+        return f"{st['mean']:.{digits}f}" + ("" if half is None else f"{pm}{half:.{digits}f}")
     if st.get("std") is None:
         return f"{st['mean']:.{digits}f}"
-    pm = r" $\pm$ " if tex else " ± "
-    return f"{st['mean']:.{digits}f}{pm}{st['std']:.{digits}f}"
+    return f"{st['mean']:.{digits}f}{pm}{st['std']:.{digits}f}†"
 
 
 def _paper_ref(group: dict[str, Any]) -> dict[int, tuple] | None:
@@ -321,7 +327,9 @@ def render(groups: Sequence[dict[str, Any]], fmt: str) -> str:
     tex = fmt == "tex"
     parts: list[str] = []
     if not tex:
-        parts.append("# Evaluation report\n\nValues are mean ± std over trials; [none] and "
+        parts.append("# Evaluation report\n\nValues are mean ± the half-width of its 95% "
+                     "confidence interval over trials (Student t; † marks mean ± std of runs "
+                     "written before intervals were recorded); [none] and "
                      "[cbf] are the runs without and with the CBF-QP safety filter "
                      "([cbf+walls]: with its corridor-wall barrier, `--filter-walls`), [paper] "
                      "the paper's numbers (learned policy, no filter, homogeneous).\n")

@@ -24,12 +24,23 @@ def test_summary_contract(tiny_run):
     for n in ("2", "3"):
         m = d["results"][n]
         for key in evaluate.METRICS:
-            assert set(m[key]) == {"mean", "std"}
+            assert set(m[key]) == {"mean", "std", "n", "ci95"}
         assert 0.0 <= m["conformance_pct"]["mean"] <= 100.0
         assert m["completion_pct"]["mean"] == 100.0
         assert m["avg_speed_kt"]["mean"] > 30.0
         assert m["filter_intervention_pct"]["mean"] == 0.0
     assert set(d["routes"]["2"]) == {"R1", "R2"}
+
+
+def test_trial_stats_give_the_t_interval_of_the_mean():
+    st = evaluate.trial_stats([1.0, 2.0, 3.0, None, float("nan")])
+    assert st["n"] == 3 and st["mean"] == 2.0 and st["std"] == 1.0
+    assert math.isclose(st["ci95"], 4.302652729911275 / math.sqrt(3))  # t_{0.975, 2}
+    assert evaluate.trial_stats([5.0]) == {"mean": 5.0, "std": 0.0, "n": 1, "ci95": None}
+    assert evaluate.trial_stats([None]) == {"mean": None, "std": None, "n": 0, "ci95": None}
+    # summaries of version 1 (mean and std only) are still valid
+    assert evaluate.is_stat({"mean": 1.0, "std": 0.0})
+    assert not evaluate.is_stat({"mean": 1.0, "std": 0.0, "median": 1.0})
 
 
 def test_trial_records(tiny_run):
