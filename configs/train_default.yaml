@@ -1,5 +1,6 @@
 # Training config of the shipped default policy (controllers/checkpoints/default.pt).
-# Fields of controllers.mappo.TrainConfig; anything not listed keeps its default.
+# Fields of controllers.train_config.TrainConfig, nested by layer; anything not listed
+# keeps its default (a nested group keeps the defaults of the fields it does not list).
 # Commands: layered-atm train --config configs/train_default.yaml --out runs/default
 #           python -m controllers.symmetrize runs/default/best.pt controllers/checkpoints/default.pt
 seed: 2
@@ -11,48 +12,52 @@ device: auto
 network: single
 num_agents: 5
 num_envs: 256
-dynamics_profile: paper
-episode_s: 150.0
-separation_km: 0.15
-max_neighbors: 6
-sensing_radius_km: 3.0
-dense_share: 0.4              # 40% of the episodes dense (below), 60% paper Table I
-single:                       # dense randomization
-  spawn_gap_km_min: 0.05      # down to 0.05 km: arrivals as close as at a merge
-  spawn_gap_km_max: 1.7
-  initial_speed_kt_min: 60.0
-  initial_speed_kt_max: 175.0
-  slow_share: 0.2
-  slow_v_max_kt: 140.0
-  heading_offset_deg_max: 90.0
-  goal_angle_deg_max: 45.0
-  goal_offset_km_min: 0.5
-  goal_heading_turn_ratio: 2.0
-  goal_heading_jitter_deg: 15.0
+env:                          # layered_atm.config.EnvConfig
+  dynamics: {profile: paper}
+  episode_s: 150.0
+  separation_km: 0.15
+  max_neighbors: 6
+  sensing_radius_km: 3.0
+  single:                     # dense randomization
+    spawn_gap_km_min: 0.05    # down to 0.05 km: arrivals as close as at a merge
+    spawn_gap_km_max: 1.7
+    initial_speed_kt_min: 60.0
+    initial_speed_kt_max: 175.0
+    slow_share: 0.2
+    slow_v_max_kt: 140.0
+    heading_offset_deg_max: 90.0
+    goal_angle_deg_max: 45.0
+    goal_offset_km_min: 0.5
+    goal_heading_turn_ratio: 2.0
+    goal_heading_jitter_deg: 15.0
+dense_share: 0.4              # 40% of the episodes dense (env.single), 60% paper Table I
 plain_single: {}              # paper Table I ranges
-# reward curriculum: separation ramps over 15-50% of training, collision to full over 40-80%
-reward_weights:               # final weights; others keep layered_atm.rewards.RewardWeights
-  goal: 40.0                  # default 20: finishing must outweigh queueing penalties
-  goal_alignment: 150.0       # default 10: arriving 45 deg off the goal heading costs more than the goal
-  boundary: 3.0               # default 2: conformance
-  separation: 1.0             # default 2: stops the whole queue from slowing to a crawl
-  turn_speed: 8.0             # default 0: speed above the turn envelope (brake before sharp turns)
-separation_radius_km: 0.3
-closing_gain: 1.0
-separation_window: [0.15, 0.5]
-separation_start_scale: 0.0
-collision_window: [0.4, 0.8]
-collision_start_scale: 0.1
-time_penalty: 0.5            # per active aircraft-step (trainer-side shaping, see TrainConfig)
-lateral_penalty: 0.0         # off (tried 1.0 and 0.3; see docs/policy.md)
-lateral_cap: 5.0
-# model
-hidden: 64
-embed: 32
-attn_layers: 1
-attn_heads: 2
-activation: tanh
-speed_action: setpoint       # second action = target speed, flown by a proportional throttle
+# reward (layered_atm.rewards) and its curriculum: separation ramps over 15-50% of
+# training, collision to full over 40-80%
+reward:
+  separation_radius_km: 0.3
+  closing_gain: 1.0
+  lateral_cap: 5.0
+curriculum:
+  final:                      # final weights; others keep layered_atm.rewards.RewardWeights
+    goal: 40.0                # default 20: finishing must outweigh queueing penalties
+    goal_alignment: 150.0     # default 10: arriving 45 deg off the goal heading costs more than the goal
+    boundary: 3.0             # default 2: conformance
+    separation: 1.0           # default 2: stops the whole queue from slowing to a crawl
+    turn_speed: 8.0           # default 0: speed above the turn envelope (brake before sharp turns)
+    time_penalty: 0.5         # per active aircraft-step (TrainConfig's default 0.3)
+    lateral: 0.0              # off (tried 1.0 and 0.3; see docs/policy.md)
+  separation_window: [0.15, 0.5]
+  separation_start_scale: 0.0
+  collision_window: [0.4, 0.8]
+  collision_start_scale: 0.1
+model:                        # controllers.model.ModelSettings
+  hidden: 64
+  embed: 32
+  attn_layers: 1
+  attn_heads: 2
+  activation: tanh
+  speed_action: setpoint      # second action = target speed, flown by a proportional throttle
 # PPO
 rollout_steps: 32
 gamma: 0.995

@@ -60,6 +60,10 @@ V1_TRAIN_CONFIG_PATHS = {
     "separation_start_scale": "curriculum.separation_start_scale",
     "collision_window": "curriculum.collision_window",
     "collision_start_scale": "curriculum.collision_start_scale",
+    # the trainer-side shaping of version 1, now two of the simulator's reward terms
+    "time_penalty": "curriculum.final.time_penalty",
+    "lateral_penalty": "curriculum.final.lateral",
+    "lateral_cap": "reward.lateral_cap",
     **{k: f"model.{k}" for k in ("hidden", "embed", "attn_layers", "attn_heads", "activation",
                                  "speed_action", "envelope_margin", "reflection_symmetric")},
 }

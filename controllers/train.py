@@ -10,9 +10,10 @@ the actor by behaviour cloning (:mod:`controllers.behaviour_cloning`), then runs
 
 1. :func:`collect_rollout` - ``rollout_steps`` steps with actions sampled from the
    actor's Beta (clamped into (1e-6, 1 - 1e-6)), the critic's values, the reward (the
-   simulator's, minus the trainer-side :func:`shaping`; with ``bootstrap_time_limit``
-   plus ``gamma V(s_last)`` for aircraft cut off by the time limit,
-   :func:`bootstrap_truncated`), and each reward term's weighted sum;
+   simulator's, :mod:`layered_atm.rewards`, under the curriculum's current weights; with
+   ``bootstrap_time_limit`` plus ``gamma V(s_last)`` for aircraft cut off by the time
+   limit, :func:`bootstrap_truncated`), and each reward term's weighted sum (logged as
+   ``reward/<term>``: the terms sum to the reward trained on);
 2. :func:`advantages` - per-agent GAE(``gamma``, ``gae_lambda``) and returns, which
    update the running value normalization (:class:`ValueNorm`, MAPPO);
 3. :func:`ppo_update` - ``update_epochs`` x ``num_minibatches`` minibatches of groups of
@@ -67,7 +68,7 @@ from controllers.train_state import (
     write_train_state,
 )
 from controllers.training_env import MixedSim
-from layered_atm.observations import NEIGHBOR_DIM, OBS, OBS_DIM
+from layered_atm.observations import NEIGHBOR_DIM, OBS_DIM
 from layered_atm.rewards import TERMS
 from layered_atm.validation import ConfigError
 
@@ -80,7 +81,7 @@ LOG_FIELDS = [
     "val_transfer_C", "val_transfer_S", "val_transfer_I", "val_transfer_speed_kt",
     "val_transfer_score", "best_score",
     # each reward term (weighted, as trained on) per active aircraft-step of the rollout
-    *(f"reward/{k}" for k in TERMS), "reward/time_penalty",
+    *(f"reward/{k}" for k in TERMS),
 ]
 # metrics of the recently ended training episodes (training-env columns of the log)
 RECENT_KEYS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct",
@@ -249,19 +250,6 @@ class Rollout:
         )
 
 
-def shaping(vector: np.ndarray, active: np.ndarray, cfg: TrainConfig) -> np.ndarray:
-    """Trainer-side penalty ``(E, N)`` (float64) for the step taken from observation
-    ``vector``: ``time_penalty`` per active aircraft plus, if ``lateral_penalty`` is set,
-    ``lateral_penalty * min(|d_center / w|, lateral_cap)`` in phases 1 and 2."""
-    pen = cfg.time_penalty * active
-    if cfg.lateral_penalty:
-        phase = vector[..., OBS.phase]
-        lateral = np.minimum(np.abs(vector[..., OBS.d_center].astype(np.float64)),
-                             cfg.lateral_cap)
-        pen = pen + cfg.lateral_penalty * lateral * ((phase == 1) | (phase == 2)) * active
-    return pen
-
-
 def bootstrap_truncated(reward: np.ndarray, active: np.ndarray, done: np.ndarray,
                         episode_end: np.ndarray, last_value: np.ndarray,
                         gamma: float) -> np.ndarray:
@@ -285,7 +273,7 @@ def collect_rollout(sim: MixedSim, learner: Learner, buf: Rollout, cfg: TrainCon
     E, N = cfg.num_envs, cfg.num_agents
     actor.eval()
     critic.eval()
-    term_sum = dict.fromkeys((*TERMS, "time_penalty"), 0.0)
+    term_sum = dict.fromkeys(TERMS, 0.0)
     for t in range(cfg.rollout_steps):
         pre = sim.obs  # observation the action is taken from
         v, nb, m, act = obs_tensors(pre, device)
@@ -305,11 +293,9 @@ def collect_rollout(sim: MixedSim, learner: Learner, buf: Rollout, cfg: TrainCon
             buf.label[t] = actor.to_unit(torch.as_tensor(rule_cmd, dtype=torch.float32,
                                                          device=device), v, env_v.view(E, N))
         rew, done, ep_end, stats_list, sums = sim.step(cmd.cpu().numpy().astype(np.float64))
-        pen = shaping(pre["vector"], pre["active"], cfg)
-        buf.rew[t] = rew - pen
+        buf.rew[t] = rew
         for k, total in sums.items():
             term_sum[k] += total
-        term_sum["time_penalty"] -= float(pen.sum())
         buf.term[t] = done | ep_end[:, None]
         if cfg.bootstrap_time_limit and ep_end.any():
             fv, fnb, fm, fact = obs_tensors(sim.final_obs, device)

@@ -10,7 +10,9 @@ One config per layer, each declared once where the layer lives:
   otherwise;
 * ``reward`` - :class:`layered_atm.rewards.RewardConfig`;
 * ``curriculum`` - :class:`layered_atm.rewards.CurriculumSchedule` (its ``final`` the
-  :class:`~layered_atm.rewards.RewardWeights` reached at the end);
+  :class:`~layered_atm.rewards.RewardWeights` reached at the end; by default with a
+  time penalty of 0.3 per aircraft-step, :func:`_training_curriculum`): the reward
+  trained on is the simulator's, term for term as logged;
 * ``model`` - :class:`controllers.model.ModelSettings`;
 
 and flat fields for the run, the PPO algorithm, the behaviour-cloning warm start, and
@@ -42,7 +44,7 @@ from typing import Any, TypeVar
 
 from controllers.model import ModelConfig, ModelSettings, plain_data
 from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
-from layered_atm.rewards import CurriculumSchedule, RewardConfig
+from layered_atm.rewards import CurriculumSchedule, RewardConfig, RewardWeights
 from layered_atm.validation import ConfigError, build, check_fields, spec
 
 T = TypeVar("T")
@@ -73,6 +75,20 @@ def _training_env() -> EnvConfig:
     return EnvConfig(single=DENSE_SINGLE)
 
 
+def _training_curriculum() -> CurriculumSchedule:
+    """The default curriculum with a time penalty of 0.3 per active aircraft-step
+    (``final.time_penalty``): the simulator's progress terms pay per distance flown, so
+    without it flying slowly costs nothing but discounting (observed: the queue slows to
+    ~70 kt and times out once the separation penalty ramps in).
+
+    ``final.lateral`` stays 0 (tried 1.0 and 0.3, see ``docs/policy.md``): it prices the
+    distance from the corridor axis in phases 1 and 2, capped at ``reward.lateral_cap``
+    widths, because the alignment term saturates at the wall, so once outside the
+    corridor there is no gradient back into it (observed: the policy flies the corridor
+    length parallel to it, outside the walls, straight at an off-axis goal)."""
+    return CurriculumSchedule(final=RewardWeights(time_penalty=0.3))
+
+
 @dataclass
 class TrainConfig:
     """Every setting of a training run (module docstring).
@@ -99,19 +115,7 @@ class TrainConfig:
         default_factory=SingleCorridorRandomization)
     # --- reward and curriculum (final weights; separation ramps, collision last)
     reward: RewardConfig = field(default_factory=RewardConfig)
-    curriculum: CurriculumSchedule = field(default_factory=CurriculumSchedule)
-    # trainer-side shaping, added to the simulator's reward: minus this per active
-    # aircraft-step. The simulator's progress terms pay per distance flown, so without
-    # it flying slowly costs nothing but discounting (observed: the queue slows to
-    # ~70 kt and times out once the separation penalty ramps in).
-    time_penalty: float = 0.3
-    # minus this x min(|d_center| / w, lateral_cap) per aircraft-step in phases 1 and 2
-    # (before the exit gate line): the simulator's alignment term saturates at the wall,
-    # so once outside the corridor there is no gradient back into it (observed: the
-    # policy flies the corridor length parallel to it, outside the walls, straight at an
-    # off-axis goal). Phase 1 is included so that staying before the gate never pays.
-    lateral_penalty: float = 0.0  # off in the shipped default (tried 1.0 / 0.3, see docs)
-    lateral_cap: float = 5.0
+    curriculum: CurriculumSchedule = field(default_factory=_training_curriculum)
     # --- model
     model: ModelSettings = field(default_factory=ModelSettings)
     # --- PPO

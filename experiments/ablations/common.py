@@ -41,9 +41,11 @@ def base_config(args: argparse.Namespace) -> EvalConfig:
 
 
 def _fmt(st: dict[str, Any] | None) -> str:
+    """``mean ± half-width of the 95% confidence interval`` (the mean alone for one trial)."""
     if not st or st.get("mean") is None:
         return "n/a"
-    return f"{st['mean']:.3g} ± {st['std']:.2g}"
+    half = st.get("ci95")
+    return f"{st['mean']:.3g}" + ("" if half is None else f" ± {half:.2g}")
 
 
 def comparison_table(label_a: str, a: dict[str, Any], label_b: str, b: dict[str, Any]) -> str:

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-import layered_atm
-from controllers.mappo import Actor, ModelConfig, TrainConfig, train
-from controllers.policy import MARLPolicy, load_policy
+from controllers import MARLPolicy, load_policy
+from controllers.model import Actor, ModelConfig, ModelSettings
+from controllers.train import train
+from controllers.train_config import TrainConfig
 from layered_atm import BatchedCorridorSim, Corridor, EnvConfig, Network, load_network
 from layered_atm.config import DynamicsConfig
 from layered_atm.validation import ConfigError
@@ -19,13 +20,14 @@ from layered_atm.validation import ConfigError
 def _policy(activation: str = "tanh", profile: str = "paper", seed: int = 0,
             speed_action: str = "acceleration") -> MARLPolicy:
     torch.manual_seed(seed)
-    tc = TrainConfig(activation=activation, dynamics_profile=profile, hidden=32, embed=16,
-                     speed_action=speed_action)
-    mc = ModelConfig.from_train_config(tc)
+    tc = TrainConfig.from_dict({"env": {"dynamics": {"profile": profile}},
+                                "model": {"activation": activation, "hidden": 32, "embed": 16,
+                                          "speed_action": speed_action}})
+    mc = tc.model_config
     actor = Actor(mc)
     with torch.no_grad():  # move away from the near-uniform initial head
         actor.head[-1].weight.normal_(0.0, 0.5)
-    return MARLPolicy(actor, mc, tc)
+    return MARLPolicy(actor, mc, tc.to_dict())
 
 
 def _obs(network: str = "merge", n: int = 8, steps: int = 25, seed: int = 0):
@@ -41,21 +43,23 @@ def _obs(network: str = "merge", n: int = 8, steps: int = 25, seed: int = 0):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
-    cfg = TrainConfig(total_steps=16 * 8 * 2, num_envs=16, rollout_steps=8, num_minibatches=2,
-                      update_epochs=1, eval_every=2, eval_episodes=2, checkpoint_every=2,
-                      episode_s=30.0, tensorboard=False, progress_bar=False, hidden=16, embed=8,
-                      activation="elu", attn_layers=2)
+    cfg = TrainConfig.from_dict({
+        "total_steps": 16 * 8 * 2, "num_envs": 16, "rollout_steps": 8, "num_minibatches": 2,
+        "update_epochs": 1, "eval_every": 2, "eval_episodes": 2, "checkpoint_every": 2,
+        "env": {"episode_s": 30.0}, "tensorboard": False, "progress_bar": False,
+        "model": {"hidden": 16, "embed": 8, "activation": "elu", "attn_layers": 2}})
     return train(cfg, out), out
 
 
 def test_loaded_policy_equals_in_memory_trained(trained):
     res, out = trained
     obs = _obs()
-    mem = MARLPolicy(res.actor, res.model_config, res.train_config)
+    mem = MARLPolicy(res.actor, res.model_config, res.train_config.to_dict())
     for name in ("best.pt", "last.pt"):
         loaded = load_policy(out / name)
         assert loaded.model_config == res.model_config
-        assert loaded.train_config == res.train_config
+        assert loaded.train_config == res.train_config.to_dict()
+        assert TrainConfig.from_dict(loaded.train_config) == res.train_config
         # the rebuilt network uses the trained activation (ELU), not a default
         assert any(isinstance(m, torch.nn.ELU) for m in loaded.actor.modules())
         assert not any(isinstance(m, torch.nn.Tanh) for m in loaded.actor.modules())
@@ -176,8 +180,9 @@ def test_envelope_action_caps_the_target_speed_at_the_turn_envelope(tmp_path):
 
 
 def test_unknown_speed_action_is_refused():
-    with pytest.raises(ConfigError, match=r"speed_action='throttle' is not allowed; choose one of"):
-        TrainConfig(speed_action="throttle").validate()
+    with pytest.raises(ConfigError,
+                       match=r"^model.speed_action='throttle' is not allowed; choose one of"):
+        TrainConfig(model=ModelSettings(speed_action="throttle")).validate()
 
 
 def _transformed(net: Network, angle: float, shift: tuple[float, float]) -> Network:
@@ -227,7 +232,8 @@ def test_reflection_symmetric_actor_is_exactly_equivariant_and_keeps_its_flag(tm
         torch.testing.assert_close(um, u * torch.tensor([-1.0, 1.0]), atol=1e-6, rtol=1e-5)
         p, pm = plain.deterministic(v, nb, m), plain.deterministic(vm, nbm, m)
         assert not torch.allclose(pm, p * torch.tensor([-1.0, 1.0]), atol=1e-3)
-    pol = MARLPolicy(sym, mc, TrainConfig(speed_action="setpoint", reflection_symmetric=True))
+    pol = MARLPolicy(sym, mc, {"model": {"speed_action": "setpoint",
+                                         "reflection_symmetric": True}})
     pol.save(tmp_path / "sym.pt")
     back = load_policy(tmp_path / "sym.pt")
     assert back.model_config.reflection_symmetric is True
@@ -235,13 +241,13 @@ def test_reflection_symmetric_actor_is_exactly_equivariant_and_keeps_its_flag(tm
     assert set(sym.state_dict()) == set(plain.state_dict())
     with pytest.raises(ConfigError, match="reflection_symmetric"):
         ModelConfig.from_dict({**mc.to_dict(), "reflection_symmetric": "yes"})
-    with pytest.raises(ConfigError, match="reflection_symmetric"):
-        TrainConfig(reflection_symmetric=1).validate()
+    with pytest.raises(ConfigError, match="^model.reflection_symmetric=1 must be true or false"):
+        TrainConfig(model=ModelSettings(reflection_symmetric=1)).validate()
 
 
 @pytest.mark.parametrize("name, profile", [("default", "paper"), ("authors_code", "authors_code")])
 def test_shipped_policies_load_for_their_profile(name, profile):
-    pol = layered_atm.load_policy(name)
+    pol = load_policy(name)
     assert isinstance(pol, MARLPolicy)
     assert pol.dynamics_profile == profile
     obs = _obs("single", n=5)
@@ -273,11 +279,12 @@ def test_symmetrize_writes_the_same_weights_with_the_flag_and_its_source(tmp_pat
                                           ("authors_code", "train_authors_code.yaml")])
 def test_shipped_policies_were_trained_by_the_shipped_configs(name, config):
     """The checkpoint records the config it was trained with: it must be the file that
-    the docs give as the command's --config (reproducing the policy starts there)."""
+    the docs give as the command's --config (reproducing the policy starts there). The
+    shipped files are checkpoint format 1: their flat train config is converted on read."""
     from pathlib import Path
 
     from controllers.train_cli import load_train_config
 
     root = Path(__file__).resolve().parents[2]
-    assert layered_atm.load_policy(name).train_config == load_train_config(
-        root / "configs" / config)
+    shipped = TrainConfig.from_dict(load_policy(name).train_config)
+    assert shipped == load_train_config(root / "configs" / config)

@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from controllers.mappo import TRAIN_STATE_FORMAT, TrainConfig, train
-from controllers.policy import load_policy
+from controllers import load_policy
+from controllers.train import train
+from controllers.train_config import TrainConfig
+from controllers.train_state import TRAIN_STATE_FORMAT
 from layered_atm import BatchedCorridorSim, EnvConfig, load_network
 from layered_atm.sim import STATE_ARRAYS
 from layered_atm.validation import ConfigError
@@ -39,9 +41,10 @@ def _malicious_bytes(marker, wrapper: str) -> bytes:
 
 
 def _tiny() -> TrainConfig:
-    return TrainConfig(total_steps=16 * 8, num_envs=16, rollout_steps=8, num_minibatches=2,
-                       update_epochs=1, eval_every=1, eval_episodes=2, episode_s=20.0,
-                       tensorboard=False, progress_bar=False, hidden=16, embed=8)
+    return TrainConfig.from_dict({
+        "total_steps": 16 * 8, "num_envs": 16, "rollout_steps": 8, "num_minibatches": 2,
+        "update_epochs": 1, "eval_every": 1, "eval_episodes": 2, "env": {"episode_s": 20.0},
+        "tensorboard": False, "progress_bar": False, "model": {"hidden": 16, "embed": 8}})
 
 
 @pytest.mark.parametrize("wrapper", ["pickle", "torch"])
@@ -78,8 +81,8 @@ def test_cli_resume_of_an_old_pickle_run_says_to_start_anew(tmp_path, capsys):
     (tmp_path / "train_state.pkl").write_bytes(_malicious_bytes(marker, "pickle"))
     cfg = tmp_path / "c.yaml"
     cfg.write_text("total_steps: 128\nnum_envs: 16\nrollout_steps: 8\nnum_minibatches: 2\n"
-                   "update_epochs: 1\nepisode_s: 20.0\neval_episodes: 2\ntensorboard: false\n"
-                   "hidden: 16\nembed: 8\n")
+                   "update_epochs: 1\nenv: {episode_s: 20.0}\neval_episodes: 2\n"
+                   "tensorboard: false\nmodel: {hidden: 16, embed: 8}\n")
     args = ["train", "--config", str(cfg), "--out", str(tmp_path), "--no-progress"]
     for extra in (["--resume"], []):
         with pytest.raises(SystemExit) as e:

@@ -3,23 +3,29 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
 
 import numpy as np
 import pytest
 import torch
 
-from controllers.mappo import TrainConfig, train
-from controllers.policy import load_policy
+from controllers import load_policy
+from controllers.train import train
 from controllers.train_cli import load_train_config
+from controllers.train_config import TrainConfig
 from layered_atm.validation import ConfigError
 
 
-def tiny_config(**kw) -> TrainConfig:
-    base = dict(total_steps=16 * 8 * 4, num_envs=16, rollout_steps=8, num_minibatches=2,
+def tiny_config(env: dict | None = None, model: dict | None = None, **kw) -> TrainConfig:
+    """A run of four tiny updates; ``env`` and ``model`` override those groups' fields, the
+    other keyword arguments top-level fields (nested mappings, as in a YAML file)."""
+    data = dict(total_steps=16 * 8 * 4, num_envs=16, rollout_steps=8, num_minibatches=2,
                 update_epochs=2, eval_every=2, eval_episodes=4, checkpoint_every=2,
-                episode_s=40.0, tensorboard=False, progress_bar=False, hidden=16, embed=8)
-    base.update(kw)
-    return TrainConfig(**base)
+                tensorboard=False, progress_bar=False, env={"episode_s": 40.0, **(env or {})},
+                model={"hidden": 16, "embed": 8, **(model or {})})
+    data.update(kw)
+    return TrainConfig.from_dict(data)
 
 
 @pytest.fixture(scope="module")
@@ -38,13 +44,16 @@ def test_tiny_run_writes_checkpoints_and_logs(full_run):
     # curriculum is logged: separation weight ramps up, collision raised last
     w_sep = [float(r["w_separation"]) for r in rows]
     assert w_sep[0] <= w_sep[-1]
-    # every reward term is logged on its own; the trainer's time penalty is exactly its
-    # weight per aircraft-step, and the terms the early policy earns are not all zero
+    # every reward term is logged on its own; the time penalty is exactly its weight per
+    # aircraft-step, and the terms the early policy earns are not all zero
     from layered_atm.rewards import TERMS
 
-    assert all(f"reward/{k}" in rows[0] for k in TERMS)
+    assert [k for k in rows[0] if k.startswith("reward/")] == [f"reward/{k}" for k in TERMS]
     cfg = tiny_config()
-    np.testing.assert_allclose([float(r["reward/time_penalty"]) for r in rows], -cfg.time_penalty)
+    assert cfg.curriculum.final.time_penalty == 0.3  # the default time penalty
+    np.testing.assert_allclose([float(r["reward/time_penalty"]) for r in rows],
+                               -cfg.curriculum.final.time_penalty)
+    assert all(float(r["reward/lateral"]) == 0.0 for r in rows)  # weight 0 by default
     assert any(float(rows[0][f"reward/{k}"]) != 0.0 for k in ("approach", "progress"))
     assert all(torch.isfinite(p).all() for p in res.actor.parameters())
 
@@ -70,30 +79,57 @@ def test_resume_with_changed_config_is_refused(full_run, tmp_path):
     train(tiny_config(total_steps=16 * 8), tmp_path)
     with pytest.raises(ConfigError, match="differs"):
         train(tiny_config(total_steps=16 * 8, lr=1e-3), tmp_path, resume=True)
+    with pytest.raises(ConfigError, match=r"differs from the interrupted run in \['env\.episode"):
+        train(tiny_config(total_steps=16 * 8, env={"episode_s": 30.0}), tmp_path, resume=True)
     with pytest.raises(ConfigError, match="no training state"):
         train(tiny_config(), tmp_path / "empty", resume=True)
 
 
 def test_config_validation(tmp_path):
-    with pytest.raises(ConfigError, match="unknown TrainConfig fields"):
+    with pytest.raises(ConfigError, match="unknown TrainConfig field 'learning_rate'"):
         TrainConfig.from_dict({"learning_rate": 1e-3})
-    with pytest.raises(ConfigError, match="unknown single fields"):
-        TrainConfig.from_dict({"single": {"gap": 1.0}})
-    with pytest.raises(ConfigError, match="activation"):
-        TrainConfig.from_dict({"activation": "sigmoid"})
-    with pytest.raises(ConfigError, match="dynamics.profile"):
-        TrainConfig.from_dict({"dynamics_profile": "fast"})
-    with pytest.raises(ConfigError, match="unknown reward_weights"):
-        TrainConfig.from_dict({"reward_weights": {"speed": 1.0}})
+    with pytest.raises(ConfigError, match="unknown env.single field 'gap'"):
+        TrainConfig.from_dict({"env": {"single": {"gap": 1.0}}})
+    with pytest.raises(ConfigError, match="model.activation='sigmoid' is not allowed"):
+        TrainConfig.from_dict({"model": {"activation": "sigmoid"}})
+    with pytest.raises(ConfigError, match="env.dynamics.profile='fast' is not allowed"):
+        TrainConfig.from_dict({"env": {"dynamics": {"profile": "fast"}}})
+    with pytest.raises(ConfigError, match="unknown curriculum.final field 'speed'"):
+        TrainConfig.from_dict({"curriculum": {"final": {"speed": 1.0}}})
     p = tmp_path / "c.yaml"
     p.write_text("num_envs: 8\nbogus: 1\n")
     with pytest.raises(ConfigError, match="bogus"):
         load_train_config(p)
-    p.write_text("num_envs: 8\nsingle: {spawn_gap_km_min: 0.4}\n")
+    p.write_text("num_envs: 8\nenv: {single: {spawn_gap_km_min: 0.4}}\n")
     cfg = load_train_config(p, {"seed": 7})
-    assert cfg.seed == 7 and cfg.num_envs == 8 and cfg.single["spawn_gap_km_min"] == 0.4
-    assert cfg.single["initial_speed_kt_max"] == 175.0  # rest of the dense defaults kept
+    assert cfg.seed == 7 and cfg.num_envs == 8 and cfg.env.single.spawn_gap_km_min == 0.4
+    assert cfg.env.single.initial_speed_kt_max == 175.0  # rest of the dense defaults kept
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    # a key of the flat layout of earlier versions says where it went
+    p.write_text("num_envs: 8\ndynamics_profile: authors_code\n")
+    with pytest.raises(ConfigError, match="'dynamics_profile' is now 'env.dynamics.profile'"):
+        load_train_config(p)
+
+
+def test_nested_mappings_override_the_default_of_their_group():
+    from controllers.train_config import DENSE_SINGLE
+    from layered_atm.config import DynamicsConfig
+    from layered_atm.rewards import RewardWeights
+
+    # a profile brings its limits; explicit fields override them
+    cfg = TrainConfig.from_dict({"env": {"dynamics": {"profile": "authors_code"}}})
+    assert cfg.env.dynamics == DynamicsConfig.from_profile("authors_code")
+    assert cfg.model_config.action_high == (0.375, 10.0)
+    cfg = TrainConfig.from_dict({"env": {"dynamics": {"profile": "authors_code",
+                                                      "omega_max_radps": 0.2}}})
+    assert cfg.env.dynamics == DynamicsConfig.from_profile("authors_code", omega_max_radps=0.2)
+    # the other final weights, the time penalty among them, and the dense ranges are kept
+    cfg = TrainConfig.from_dict({"curriculum": {"final": {"goal": 40.0}},
+                                 "env": {"episode_s": 60.0}})
+    assert cfg.curriculum.final == RewardWeights(goal=40.0, time_penalty=0.3)
+    assert cfg.env.single == DENSE_SINGLE and cfg.env.episode_s == 60.0
+    assert cfg == TrainConfig.from_dict(cfg.to_dict())
+    assert TrainConfig.from_dict({}) == TrainConfig()
 
 
 def test_cli_train_and_errors(tmp_path, capsys):
@@ -101,12 +137,15 @@ def test_cli_train_and_errors(tmp_path, capsys):
 
     p = tmp_path / "c.yaml"
     p.write_text("total_steps: 128\nnum_envs: 16\nrollout_steps: 8\nnum_minibatches: 2\n"
-                 "update_epochs: 1\nepisode_s: 20.0\neval_episodes: 2\ntensorboard: false\n"
-                 "hidden: 16\nembed: 8\n")
+                 "update_epochs: 1\nenv: {episode_s: 20.0}\neval_episodes: 2\n"
+                 "tensorboard: false\nmodel: {hidden: 16, embed: 8}\n")
     assert main(["train", "--config", str(p), "--out", str(tmp_path / "o"), "--no-progress",
                  "--seed", "3"]) == 0
     assert (tmp_path / "o" / "best.pt").exists()
-    assert load_policy(tmp_path / "o" / "best.pt").train_config.seed == 3
+    assert load_policy(tmp_path / "o" / "best.pt").train_config["seed"] == 3
+    written = json.loads((tmp_path / "o" / "train_config.json").read_text())
+    want = load_train_config(p, {"seed": 3})
+    assert written == dataclasses.replace(want, progress_bar=False).to_dict()  # nested layout
     with pytest.raises(SystemExit) as e:
         main(["train", "--config", str(p), "--out", str(tmp_path / "o"), "--no-progress"])
     assert e.value.code == 2
@@ -118,7 +157,7 @@ def test_cli_train_and_errors(tmp_path, capsys):
 
 def test_best_checkpoint_can_be_selected_on_held_out_junction_chains(tmp_path):
     cfg = tiny_config(select_by="transfer", transfer_chains=1, transfer_agents=2,
-                      transfer_episode_s=30.0, collision_window=[0.0, 0.25])
+                      transfer_episode_s=30.0, curriculum={"collision_window": [0.0, 0.25]})
     train(cfg, tmp_path)
     rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
     # transfer validation runs only where best.pt can be chosen (after the curriculum)
@@ -133,11 +172,12 @@ def test_best_checkpoint_can_be_selected_on_held_out_junction_chains(tmp_path):
 
 
 def test_transfer_validation_with_merges_averages_chains_and_merges():
-    from controllers.mappo import Actor, ModelConfig, validate_transfer
+    from controllers.held_out import validate_transfer
+    from controllers.model import Actor
 
     kw = dict(transfer_chains=2, transfer_agents=2, transfer_episode_s=30.0)
     cfg = tiny_config(**kw)
-    actor = Actor(ModelConfig.from_train_config(cfg)).eval()
+    actor = Actor(cfg.model_config).eval()
     chains = validate_transfer(actor, cfg, torch.device("cpu"))
     assert "merges_I" not in chains
     both = validate_transfer(actor, tiny_config(transfer_merges=1, transfer_merge_agents=4, **kw),
@@ -150,13 +190,12 @@ def test_transfer_validation_with_merges_averages_chains_and_merges():
             tiny_config(transfer_merges=bad).validate()
 
 
-
 def test_held_out_networks_flown_in_lockstep_score_as_flown_one_by_one():
-    from controllers.mappo import held_out_scores
+    from controllers.held_out import held_out_scores, selection_score
     from layered_atm.junction_chains import junction_chains, junction_merges
 
     pol = load_policy("default")
-    cfg = TrainConfig.from_dict({**pol.train_config.to_dict(), "transfer_episode_s": 300.0})
+    cfg = TrainConfig.from_dict({**pol.train_config, "transfer_episode_s": 300.0})
     nets = junction_chains(2, 5) + junction_merges(2, 5)
     together = held_out_scores(pol.actor, cfg, nets, 3, pol.device)
     alone = [held_out_scores(pol.actor, cfg, [n], 3, pol.device)[0] for n in nets]
@@ -164,26 +203,30 @@ def test_held_out_networks_flown_in_lockstep_score_as_flown_one_by_one():
     for t, a in zip(together, alone):
         assert t == pytest.approx(a, rel=1e-6)
     assert len({round(r["speed_kt"], 3) for r in together}) == len(nets)  # distinct networks
+    for r in together:
+        assert r["score"] == selection_score(r["C"], r["S"], r["I"])
+        assert r["score"] == r["S"] + r["C"] - 10 * r["I"]
+
 
 def test_training_with_the_speed_setpoint_action_keeps_it_in_the_checkpoint(tmp_path):
-    from controllers.policy import MARLPolicy
+    from controllers import MARLPolicy
     from layered_atm import BatchedCorridorSim, EnvConfig, load_network
 
-    res = train(tiny_config(speed_action="setpoint"), tmp_path)
+    res = train(tiny_config(model={"speed_action": "setpoint"}), tmp_path)
     assert res.model_config.speed_action == "setpoint"
     loaded = load_policy(tmp_path / "last.pt")
     assert loaded.model_config == res.model_config
     sim = BatchedCorridorSim(load_network("merge"), 6, 2, config=EnvConfig(), seed=0)
     obs = sim.reset(0)
-    mem = MARLPolicy(res.actor, res.model_config, res.train_config)
+    mem = MARLPolicy(res.actor, res.model_config, res.train_config.to_dict())
     np.testing.assert_array_equal(loaded.act(obs), mem.act(obs))
 
 
 @pytest.mark.parametrize("speed_action", ["acceleration", "setpoint", "envelope"])
 def test_to_unit_inverts_to_command(speed_action):
-    from controllers.mappo import Actor, ModelConfig
+    from controllers.model import Actor
 
-    actor = Actor(ModelConfig.from_train_config(tiny_config(speed_action=speed_action)))
+    actor = Actor(tiny_config(model={"speed_action": speed_action}).model_config)
     gen = torch.Generator().manual_seed(0)
     x = torch.rand((64, 2), generator=gen) * 0.9 + 0.05
     vector = torch.zeros((64, 20))
@@ -200,18 +243,18 @@ def test_to_unit_inverts_to_command(speed_action):
 
 
 def test_behaviour_cloning_fits_the_rule_based_controller():
-    import dataclasses
-
-    from controllers.mappo import Actor, MixedSim, ModelConfig, behaviour_clone, obs_tensors
+    from controllers.behaviour_cloning import behaviour_clone
+    from controllers.model import Actor, obs_tensors
     from controllers.rule_based import RuleBasedController
+    from controllers.training_env import MixedSim
 
-    cfg = tiny_config(speed_action="setpoint", bc_steps=40, bc_epochs=30, bc_minibatch=256,
-                      bc_lr=3e-3)
+    cfg = tiny_config(model={"speed_action": "setpoint"}, bc_steps=40, bc_epochs=30,
+                      bc_minibatch=256, bc_lr=3e-3)
     torch.manual_seed(0)
-    actor = Actor(ModelConfig.from_train_config(cfg))
+    actor = Actor(cfg.model_config)
     # held-out states (another seed) flown by the rule-based controller
     sim = MixedSim(dataclasses.replace(cfg, seed=99))
-    rule = RuleBasedController(cfg.dynamics())
+    rule = RuleBasedController(cfg.env.dynamics)
     for _ in range(15):
         sim.step(np.concatenate([rule.act(o) for o in sim.observations]))
     label = np.concatenate([rule.act(o) for o in sim.observations])
@@ -234,12 +277,12 @@ def test_behaviour_cloning_fits_the_rule_based_controller():
 
 
 def test_critic_warmup_leaves_the_actor_alone(tmp_path):
-    from controllers.mappo import Actor, ModelConfig
+    from controllers.model import Actor
 
     cfg = tiny_config(critic_warmup_updates=2, total_steps=16 * 8 * 2)
     res = train(cfg, tmp_path)
     torch.manual_seed(cfg.seed)
-    init = Actor(ModelConfig.from_train_config(cfg))
+    init = Actor(cfg.model_config)
     for a, b in zip(res.actor.state_dict().values(), init.state_dict().values()):
         assert torch.equal(a, b)
     assert np.isfinite(res.losses[-1]["v_loss"])
@@ -283,7 +326,7 @@ def test_dagger_rounds_refit_on_the_actors_own_states(tmp_path):
 
 
 def test_bootstrap_adds_the_discounted_last_value_to_cut_off_aircraft_only():
-    from controllers.mappo import bootstrap_truncated
+    from controllers.train import bootstrap_truncated
 
     reward = np.full((2, 3), 1.0, dtype=np.float32)
     active = np.array([[True, True, False], [True, True, True]])
@@ -297,19 +340,19 @@ def test_bootstrap_adds_the_discounted_last_value_to_cut_off_aircraft_only():
 
 
 def test_time_limit_bootstrap_changes_the_update_deterministically(tmp_path, monkeypatch):
-    import controllers.mappo as mappo
+    import controllers.train as trainer
 
     # 20 s episodes inside 32 rollout steps: aircraft are cut off by the time limit
-    base = dict(episode_s=20.0, total_steps=16 * 8 * 4)
+    base = dict(env={"episode_s": 20.0}, total_steps=16 * 8 * 4)
     cut = train(tiny_config(**base), tmp_path / "cut")
-    original, added = mappo.bootstrap_truncated, []  # what the rollout adds, per call
+    original, added = trainer.bootstrap_truncated, []  # what the rollout adds, per call
 
     def spy(reward, *args):
         out = original(reward, *args)
         added.append(float(np.abs(out - reward).sum()))
         return out
 
-    monkeypatch.setattr(mappo, "bootstrap_truncated", spy)
+    monkeypatch.setattr(trainer, "bootstrap_truncated", spy)
     a = train(tiny_config(bootstrap_time_limit=True, **base), tmp_path / "a")
     assert added and sum(added) > 0  # wired into the rollout, and it changed rewards
     monkeypatch.undo()
@@ -322,9 +365,9 @@ def test_time_limit_bootstrap_changes_the_update_deterministically(tmp_path, mon
 
 
 def test_mixed_sim_hides_the_clock_and_keeps_the_last_observation_when_bootstrapping():
-    from controllers.mappo import MixedSim
+    from controllers.training_env import MixedSim
 
-    sim = MixedSim(tiny_config(bootstrap_time_limit=True, episode_s=10.0))
+    sim = MixedSim(tiny_config(bootstrap_time_limit=True, env={"episode_s": 10.0}))
     for t in range(1, 11):
         *_, ep_end, _, _ = sim.step(np.zeros((16, 5, 2)))
         assert not sim.time_frac.any()
@@ -337,7 +380,7 @@ def test_mixed_sim_hides_the_clock_and_keeps_the_last_observation_when_bootstrap
 def test_imitation_term_pulls_ppo_toward_the_rule_based_controller(tmp_path):
     # the same run with and without the imitation term: both train, and the term changes
     # the update (it is in the loss), deterministically
-    base = dict(speed_action="setpoint", total_steps=16 * 8 * 2)
+    base = dict(model={"speed_action": "setpoint"}, total_steps=16 * 8 * 2)
     plain = train(tiny_config(**base), tmp_path / "plain").actor
     a = train(tiny_config(bc_coef=1.0, **base), tmp_path / "a").actor
     b = train(tiny_config(bc_coef=1.0, **base), tmp_path / "b").actor
@@ -350,5 +393,24 @@ def test_imitation_term_pulls_ppo_toward_the_rule_based_controller(tmp_path):
     for field, bad in (("bc_nll", -0.1), ("bc_noise", -1.0), ("bc_lr", 0.0), ("bc_epochs", 0),
                        ("critic_warmup_updates", -1), ("bc_dagger_rounds", -1),
                        ("bc_dagger_epochs", 0), ("bootstrap_time_limit", "yes")):
-        with pytest.raises(ConfigError, match=field):
-            tiny_config(**{field: bad}).validate()
+        with pytest.raises(ConfigError, match=f"^{field}="):
+            tiny_config(**{field: bad})
+
+
+def test_the_logged_reward_terms_sum_to_the_reward_trained_on():
+    """The simulator's reward is the reward trained on: every term of it, the time
+    penalty and the lateral term among them, is in the logged sums."""
+    from controllers.training_env import MixedSim
+
+    sim = MixedSim(tiny_config(curriculum={"final": {"time_penalty": 0.5, "lateral": 0.3}}))
+    rng = np.random.default_rng(0)
+    seen = dict.fromkeys(("time_penalty", "lateral"), 0.0)
+    for _ in range(30):
+        u = rng.uniform([-0.075, -1.0], [0.075, 2.0], (16, 5, 2)) * sim.obs["active"][..., None]
+        active = sim.obs["active"].sum()
+        rew, _, _, _, sums = sim.step(u)
+        assert sum(sums.values()) == pytest.approx(float(rew.sum()), rel=1e-12, abs=1e-9)
+        assert sums["time_penalty"] == -0.5 * active
+        for k in seen:
+            seen[k] += sums[k]
+    assert seen["lateral"] < 0.0
