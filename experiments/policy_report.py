@@ -36,11 +36,11 @@ from typing import Any
 
 import numpy as np
 
-from controllers.policy import load_policy
-from controllers.rule_based import RuleBasedController
+from controllers import RuleBasedController, load_policy
+from controllers.train_config import TrainConfig
 from experiments.free_flight import free_flight
 from experiments.trials import atomic_write_text, json_safe
-from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
+from layered_atm.config import EnvConfig, SingleCorridorRandomization
 from layered_atm.junction_chains import junction_chains, junction_merges
 from layered_atm.metrics import episode_metrics
 from layered_atm.network import load_network
@@ -120,21 +120,21 @@ def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ..
            het_seeds: int = 2, chains: int = 16, merges: int = 16) -> dict[str, Any]:
     """All scorecard numbers as a JSON-safe dict (see the module docstring)."""
     pol = load_policy(policy_name)
-    tc = pol.train_config
-    if tc is None:
+    if pol.train_config is None:
         raise ConfigError(f"policy {policy_name!r} carries no training config")
-    dyn = DynamicsConfig.from_profile(tc.dynamics_profile)
+    tc = TrainConfig.from_dict(pol.train_config)
+    dyn = tc.env.dynamics
     ctrls = {"marl": pol, "rule": RuleBasedController(dyn)}
     out: dict[str, Any] = {"policy": policy_name, "dynamics": dyn.profile, "single": {},
                            "networks": {}, "free_flight_kt": {}}
-    variants = {"plain": SingleCorridorRandomization(), "dense": tc.env_config().single}
+    variants = {"plain": SingleCorridorRandomization(), "dense": tc.env.single}
     for variant, rnd in variants.items():
-        cfg = EnvConfig(dynamics=dyn, episode_s=tc.episode_s, single=rnd)
+        cfg = EnvConfig(dynamics=dyn, episode_s=tc.env.episode_s, single=rnd)
         out["single"][variant] = {
             name: _episodes("single", c, tc.num_agents, cfg, range(seeds), by_position=True)
             for name, c in ctrls.items()
         }
-    dense = EnvConfig(dynamics=dyn, episode_s=tc.episode_s, single=variants["dense"])
+    dense = EnvConfig(dynamics=dyn, episode_s=tc.env.episode_s, single=variants["dense"])
     out["exit_speed_by_turn"] = {name: exit_speed_by_turn(c, dense) for name, c in ctrls.items()}
     for net, episode_s in NETWORKS.items():
         ff = free_flight(load_network(net), dyn)

@@ -11,8 +11,9 @@ nor the policy report (:data:`experiments.policy_report.CHAINS_SEED`) uses:
 
 Every network flies one metered episode of ``--episode-s`` seconds under the dynamics
 the checkpoint was trained for, with the deterministic policy and no filter
-(:func:`controllers.mappo.held_out_scores`). The score is the mean over all these
-episodes of ``S + C - 10 I``, as in a run's own checkpoint selection.
+(:func:`controllers.held_out.held_out_scores`). The score is the mean over all these
+episodes of the selection score ``S + C - 10 I``
+(:func:`controllers.held_out.selection_score`), as in a run's own checkpoint selection.
 
     python -m experiments.select_checkpoint runs/*/best.pt [--out ranking.json]
 """
@@ -28,8 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from controllers.mappo import held_out_scores
-from controllers.policy import load_policy
+from controllers import load_policy
+from controllers.held_out import held_out_scores
+from controllers.train_config import TrainConfig
 from experiments.trials import atomic_write_text, json_safe
 from layered_atm.junction_chains import junction_chains, junction_merges
 from layered_atm.validation import ConfigError
@@ -46,14 +48,15 @@ def score_checkpoint(policy: str, chains: int = 24, merges: int = 24, chain_agen
     pol = load_policy(policy)
     if pol.train_config is None:
         raise ConfigError(f"policy {policy!r} carries no training config")
-    cfg = dataclasses.replace(pol.train_config, transfer_episode_s=episode_s, transfer_seed=seed)
+    cfg = dataclasses.replace(TrainConfig.from_dict(pol.train_config),
+                              transfer_episode_s=episode_s, transfer_seed=seed)
     groups = {f"chains_{chain_agents}": held_out_scores(
         pol.actor, cfg, junction_chains(chains, seed), chain_agents, pol.device)}
     merge_nets = junction_merges(merges, seed)
     for n in merge_agents:
         groups[f"merges_{n}"] = held_out_scores(pol.actor, cfg, merge_nets, n, pol.device)
     rows = [r for g in groups.values() for r in g]
-    out: dict[str, Any] = {"policy": str(policy), "dynamics": pol.train_config.dynamics_profile,
+    out: dict[str, Any] = {"policy": str(policy), "dynamics": pol.dynamics_profile,
                            "episodes": len(rows)}
     out.update({k: float(np.mean([r[k] for r in rows])) for k in KEYS})
     out["groups"] = {g: {k: float(np.mean([r[k] for r in g_rows])) for k in KEYS}

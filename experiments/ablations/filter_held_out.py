@@ -52,7 +52,8 @@ def compare_filters(policy: str = "default", merges: int = 16,
                     episode_s: float = 600.0, wall_row_scales: tuple[float, ...] = (0.1,),
                     ) -> dict[str, Any]:
     """Every filter setting on the same held-out merges (see the module docstring)."""
-    from layered_atm import Stack, load_policy
+    from controllers import load_policy
+    from layered_atm import Stack
     from layered_atm.config import DynamicsConfig, EnvConfig
     from layered_atm.junction_chains import junction_merges
     from layered_atm.metrics import episode_metrics

@@ -12,7 +12,8 @@ SMALL = dict(merges=1, seeds=(5,), agents=(3,), episode_s=150.0)
 
 
 def test_settings_fly_the_same_merges_and_scale_one_is_the_plain_walls():
-    from layered_atm import Stack, load_policy
+    from controllers import load_policy
+    from layered_atm import Stack
     from layered_atm.config import DynamicsConfig, EnvConfig
     from layered_atm.junction_chains import junction_merges
     from layered_atm.metrics import episode_metrics

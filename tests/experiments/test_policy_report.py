@@ -45,13 +45,13 @@ def test_bad_counts_are_a_clear_error(capsys):
 
 
 def test_exit_speed_by_turn_bins_the_dense_episodes_by_their_coming_turn():
-    from controllers.mappo import TrainConfig
-    from controllers.rule_based import RuleBasedController
+    from controllers import RuleBasedController
+    from controllers.train_config import DENSE_SINGLE
     from experiments.policy_report import TURN_BINS_DEG, exit_speed_by_turn
     from layered_atm.config import DynamicsConfig, EnvConfig
 
     dyn = DynamicsConfig.from_profile("paper")
-    cfg = EnvConfig(dynamics=dyn, single=TrainConfig().env_config().single)
+    cfg = EnvConfig(dynamics=dyn, single=DENSE_SINGLE)
     rows = exit_speed_by_turn(RuleBasedController(dyn), cfg, episodes=24, seed=1)
     assert [r["turn_deg"] for r in rows] == [list(b) for b in TURN_BINS_DEG]
     assert sum(r["episodes"] for r in rows) == 24
