@@ -6,8 +6,8 @@ One config per layer, each declared once where the layer lives:
   episode length, separation, sensing); its ``single`` is the dense randomization
   (:data:`DENSE_SINGLE` by default);
 * ``plain_single`` - the :class:`~layered_atm.config.SingleCorridorRandomization` of
-  the other episodes (the paper's Table I ranges by default), flown in ``env``
-  otherwise;
+  the other (plain) episodes, the paper's Table I ranges by default; they are ``env``
+  with this randomization instead of its own (:attr:`TrainConfig.plain_env`);
 * ``reward`` - :class:`layered_atm.rewards.RewardConfig`;
 * ``curriculum`` - :class:`layered_atm.rewards.CurriculumSchedule` (its ``final`` the
   :class:`~layered_atm.rewards.RewardWeights` reached at the end; by default with a
