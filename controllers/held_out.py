@@ -4,7 +4,7 @@ checkpoint selection.
 Every function flies the Beta mean of the actor (no exploration, no safety filter) on
 episodes it draws itself (no autoreset), all in lockstep with one actor call per step,
 and reports per set of episodes the mean C% (conformance), S% (completion), speed (kt),
-I% (interventions) and the :func:`selection_score`:
+I% (interventions) and the :func:`~layered_atm.metrics.selection_score`:
 
 * :func:`validate_policy` - held-out single-corridor episodes (``eval_seed``), dense or
   plain;
@@ -22,17 +22,10 @@ from controllers.model import Actor, obs_tensors
 from controllers.train_config import TrainConfig
 from layered_atm.config import EnvConfig
 from layered_atm.junction_chains import junction_chains, junction_merges
+from layered_atm.metrics import selection_score
 from layered_atm.network import Network, load_network
 from layered_atm.observations import Observation
 from layered_atm.sim import BatchedCorridorSim
-
-
-def selection_score(C: float, S: float, I: float) -> float:
-    """The checkpoint-selection score ``S + C - 10 I`` of mean conformance ``C`` (%),
-    completion ``S`` (%) and intervention rate ``I`` (%): one point of I% costs as much
-    as ten points of conformance or completion, so a policy that loses separation more
-    often ranks lower even when it flies the corridors better."""
-    return S + C - 10.0 * I
 
 
 def _scores(sims: list[BatchedCorridorSim], obs: list[Observation], actor: Actor,

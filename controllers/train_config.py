@@ -166,7 +166,7 @@ class TrainConfig:
     eval_episodes: int = spec(64, ge=1)
     eval_seed: int = spec(10_000, ge=0, le=SEED_MAX)
     # best.pt is chosen by "dense": the selection score S + C - 10 I
-    # (controllers.held_out.selection_score) on the dense single-corridor set, or by
+    # (layered_atm.metrics.selection_score) on the dense single-corridor set, or by
     # "transfer": the same score, zero-shot on `transfer_chains` held-out junction chains
     # (layered_atm.junction_chains, drawn from `transfer_seed`; not the paper's networks)
     # with `transfer_agents` metered aircraft each, and `transfer_merges` held-out merges

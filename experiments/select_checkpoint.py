@@ -13,7 +13,7 @@ Every network flies one metered episode of ``--episode-s`` seconds under the dyn
 the checkpoint was trained for, with the deterministic policy and no filter
 (:func:`controllers.held_out.held_out_scores`). The score is the mean over all these
 episodes of the selection score ``S + C - 10 I``
-(:func:`controllers.held_out.selection_score`), as in a run's own checkpoint selection.
+(:func:`layered_atm.metrics.selection_score`), as in a run's own checkpoint selection.
 
     python -m experiments.select_checkpoint runs/*/best.pt [--out ranking.json]
 """

@@ -178,3 +178,11 @@ def episode_metrics(rec: EpisodeRecord) -> dict[str, float]:
     md = np.where(rec.active, rec.min_dist_exact_m, np.inf)
     out["min_separation_km"] = float(md.min() / 1000.0) if np.isfinite(md).any() else float("nan")
     return out
+
+
+def selection_score(C: float, S: float, I: float) -> float:
+    """The checkpoint-selection score ``S + C - 10 I`` of mean conformance ``C`` (%),
+    completion ``S`` (%) and intervention rate ``I`` (%): one point of I% costs as much
+    as ten points of conformance or completion, so a policy that loses separation more
+    often ranks lower even when it flies the corridors better."""
+    return S + C - 10.0 * I

@@ -200,8 +200,9 @@ def build(cls: type, data: Any, path: str = "", base: Any = None) -> Any:  # noq
     field by its dotted path, prefixed by ``path``.
 
     A mapping overrides ``base`` (an instance of ``cls``) where given, else the class
-    defaults; a nested mapping overrides the enclosing class's default for that field,
-    so ``{"env": {"episode_s": 60}}`` keeps every other setting of the default ``env``.
+    defaults; a nested mapping overrides that field's value in ``base`` (else the
+    enclosing class's default for it), so ``{"env": {"episode_s": 60}}`` keeps every
+    other setting of the default ``env``.
     """
     label = path or cls.__name__
     if not isinstance(data, dict):
@@ -219,7 +220,8 @@ def build(cls: type, data: Any, path: str = "", base: Any = None) -> Any:  # noq
         target = tp if dataclasses.is_dataclass(tp) else (
             inner[0] if len(inner) == 1 and dataclasses.is_dataclass(inner[0]) else None)
         if target is not None and isinstance(v, dict):
-            v = build(target, v, name, base=_default_of(fields[k]))
+            inner_base = getattr(base, k) if isinstance(base, cls) else _default_of(fields[k])
+            v = build(target, v, name, base=inner_base)
         elif typing.get_origin(tp) is tuple and isinstance(v, list):
             v = tuple(v)
         kwargs[k] = v

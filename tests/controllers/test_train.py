@@ -191,8 +191,9 @@ def test_transfer_validation_with_merges_averages_chains_and_merges():
 
 
 def test_held_out_networks_flown_in_lockstep_score_as_flown_one_by_one():
-    from controllers.held_out import held_out_scores, selection_score
+    from controllers.held_out import held_out_scores
     from layered_atm.junction_chains import junction_chains, junction_merges
+    from layered_atm.metrics import selection_score
 
     pol = load_policy("default")
     cfg = TrainConfig.from_dict({**pol.train_config, "transfer_episode_s": 300.0})

@@ -89,3 +89,8 @@ def test_a_nested_mapping_overrides_the_enclosing_default():
     o = build(WithDefault, {"inner": {"count": 4}})
     assert o.inner == Inner(rate_s=5.0, count=4)
     assert build(WithDefault, {}).inner == Inner(rate_s=5.0, count=3)
+
+
+def test_a_nested_mapping_overrides_the_base_value():
+    base = WithDefault(inner=Inner(rate_s=9.0, count=7))
+    assert build(WithDefault, {"inner": {"count": 8}}, base=base).inner == Inner(9.0, 8)
