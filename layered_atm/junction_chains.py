@@ -29,7 +29,7 @@ axes cross (other than at a shared junction) are redrawn.
 
 The policy is trained on the single corridor only; these networks are *not* the
 paper's evaluation networks, so selecting a checkpoint by its score on them is not
-tuning on the evaluation networks (:func:`controllers.mappo.validate_transfer`).
+tuning on the evaluation networks (:func:`controllers.held_out.validate_transfer`).
 """
 
 from __future__ import annotations

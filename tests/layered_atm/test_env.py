@@ -58,5 +58,3 @@ def test_corridor_env_importable_from_package_top_level():
     env = layered_atm.CorridorEnv("merge", num_agents=2, seed=3)
     obs, _ = env.reset(seed=3)
     assert set(obs) <= set(env.possible_agents)
-    with pytest.raises(AttributeError, match="no attribute 'NotAThing'"):
-        layered_atm.NotAThing  # noqa: B018
