@@ -3,7 +3,8 @@
 ``CBFFilter(CBFConfig(...))`` minimally modifies nominal (omega, a) commands so that no
 pair of aircraft comes closer than ``separation_km`` (0.15 km), between steps included.
 See :mod:`safety.cbf_filter` (the filter), :mod:`safety.barriers` (symbolic dynamics and
-barriers, casadi) and :mod:`safety.qp` (exact batched QP solver and cvxpy reference).
+barriers, casadi), :mod:`safety.qp` (exact batched QP solver) and
+:mod:`safety.qp_reference` (the cvxpy reference solver the tests check it against).
 """
 
 from safety.barriers import BARRIERS, BarrierModel, check_control_affine, get_barrier_model
@@ -16,7 +17,6 @@ from safety.qp import (
     STATUS_SOLVED,
     QPBatch,
     QPSolution,
-    ReferenceSolver,
     solve_batch,
 )
 
@@ -27,7 +27,6 @@ __all__ = [
     "CBFFilter",
     "QPBatch",
     "QPSolution",
-    "ReferenceSolver",
     "STATUS_FALLBACK",
     "STATUS_INACTIVE",
     "STATUS_NOMINAL",

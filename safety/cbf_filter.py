@@ -58,7 +58,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import njit
@@ -88,10 +88,12 @@ from safety.qp import (
     STATUS_SLACK,
     QPBatch,
     QPSolution,
-    ReferenceSolver,
     solve_batch,
     solve_pass,
 )
+
+if TYPE_CHECKING:
+    from safety.qp_reference import ReferenceSolver
 
 kernel_cache.configure()
 
@@ -407,6 +409,10 @@ class CBFFilter:
         if self.config.solver == "fast":
             return solve_batch(qp)
         if self._reference is None:
+            # the cvxpy reference (solver="cvxpy"), loaded only when asked for: cvxpy
+            # takes about 1 s to import
+            from safety.qp_reference import ReferenceSolver
+
             self._reference = ReferenceSolver(qp.weights, qp.slack_linear, qp.slack_quadratic)
         return self._reference.solve(qp)
 

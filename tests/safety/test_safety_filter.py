@@ -21,12 +21,12 @@ from safety import (
     CBFConfig,
     CBFFilter,
     QPBatch,
-    ReferenceSolver,
     check_control_affine,
     get_barrier_model,
     input_box,
     solve_batch,
 )
+from safety.qp_reference import ReferenceSolver
 
 HYP = settings(max_examples=25, deadline=None, database=None,
                suppress_health_check=[HealthCheck.too_slow])
