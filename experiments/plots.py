@@ -1,46 +1,72 @@
-"""``layered-atm plot DIR``: figures like the paper's Figs. 6-7 from saved episodes.
+"""``layered-atm plot DIR``: figures like the paper's Figs. 7-8 from saved episodes.
 
 For every episode saved by ``eval`` (``DIR/episodes/*.npz``, in DIR or any eval folder
-below it), writes PNG files to ``--out`` (default ``DIR/plots``):
+below it), writes PNG files to ``--out`` (default ``DIR/plots``), each named after its run
+(:func:`figure_stem`): ``NETWORK_Nxxx_CONTROLLER_FILTER_FLEET_tTTTT_KIND``, e.g.
+``combined_N010_marl_none_hom_t0000_traj.png`` (``FILTER``: ``none``, ``cbf``,
+``cbf-walls``; ``FLEET``: ``hom``, or ``hetK`` with K aircraft at 140 kt). Two episodes that
+would get the same name (eval folders that differ in something else, e.g. dynamics) get
+their eval folder's path below DIR appended (``..._t0000_<folder>_traj.png``). Kinds:
 
-* ``*_traj.png`` - each aircraft's trajectory coloured by its instantaneous speed (purple
+* ``traj`` - each aircraft's trajectory coloured by its instantaneous speed (purple
   fast, yellow slow as in the paper); black squares mark the start of slow (140 kt)
   aircraft;
-* ``*_heatmap.png`` - average speed over corridor segments, the gaps between consecutive
+* ``heatmap`` - average speed over corridor segments, the gaps between consecutive
   corridors, the approach zones before the entry corridors and the exit legs (each
   sample goes to the nearest segment centre line);
-* ``*_throughput.png`` - exits per minute (60 s sliding window) against the theoretical
+* ``throughput`` - exits per minute (60 s sliding window) against the theoretical
   upper bound (every aircraft at 175 kt along its route from its spawn time);
-* ``*.gif`` - an animation of the episode (the first episode per folder by default).
+* ``.gif`` - an animation of the episode (the first episode per folder by default).
+
+Where the same episode (same network, aircraft count, trial, seed and every other
+setting) was saved without and with the filter, one more figure puts their throughput
+side by side, one panel per filter: ``FILTER`` is then e.g. ``none-vs-cbf``
+(``combined_N010_marl_none-vs-cbf_hom_t0000_throughput.png``).
 
 Matplotlib with the Agg backend; the GIF is written with Pillow.
 
 An eval folder whose ``summary.json``, or an episode file, cannot be read is skipped with
 a warning naming it, as long as something else can be plotted. Each figure is written
 atomically; the figure folder is created only to write to it, and a run that fails
-removes what it wrote.
+removes what it wrote. :func:`write_figure_index` lists the figures written
+(``figures.json``, read by ``layered-atm report``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
-from collections.abc import Callable, Iterator
+import re
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from experiments.report import check_out_folder, input_folder, keep_good, read_summary
-from experiments.trials import TrialSpec, env_config, load_episode
+from experiments.report import (
+    FIGURE_INDEX_VERSION,
+    check_out_folder,
+    filter_rank,
+    input_folder,
+    keep_good,
+    read_summary,
+    scenario_name,
+)
+from experiments.trials import TrialSpec, atomic_write_text, env_config, load_episode
 from layered_atm.flow_metrics import free_flow_time_s, step_start_positions, throughput_curves
 from layered_atm.network import load_network
 from layered_atm.units import KT_TO_MPS, MPS_TO_KT
 from layered_atm.validation import ConfigError
 
-V_SLOW_KT = 110.0  # colour scale bottom (paper Figs. 6-7: yellow = 110 kt)
+# what to animate: "first" (episode per eval folder), "all", "none", or a function of the
+# folder's summary giving one of those
+GifChoice = str | Callable[[dict[str, Any]], str]
+V_SLOW_KT = 110.0  # colour scale bottom (paper Figs. 7-8: yellow = 110 kt)
 
 
 def _mpl() -> Any:  # noqa: ANN401 - the matplotlib package
@@ -215,21 +241,42 @@ def plot_heatmap(path: Path, net: Any, recs: list[Any], title: str,
                 title, path)
 
 
-def plot_throughput(path: Path, net: Any, rec: Any, cfg: Any, title: str) -> None:
-    """Exits per minute against the upper bound; ``cfg`` is the episode's EnvConfig."""
-
+def _throughput_panel(ax: Any, net: Any, rec: Any, cfg: Any, title: str) -> None:
+    """Exits per minute of ``rec`` against its upper bound on ``ax``; ``cfg`` is the
+    episode's EnvConfig."""
     ff = free_flow_time_s(net, rec, cfg.goal_threshold_km, 175.0 * KT_TO_MPS,
                           cfg.spawn_speed_kt * KT_TO_MPS, cfg.dynamics.a_max_mps2)
     t, actual, bound = throughput_curves(rec, ff, 60.0)
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 3.2))
     ax.plot(t, actual, "k-", lw=1.6, label="actual")
     ax.plot(t, bound, "b--", lw=1.4, label="upper bound (175 kt, no conflicts)")
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("exits per minute (60 s window)")
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+
+
+def plot_throughput(path: Path, net: Any, rec: Any, cfg: Any, title: str) -> None:
+    """Exits per minute against the upper bound; ``cfg`` is the episode's EnvConfig."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    _throughput_panel(ax, net, rec, cfg, title)
+    ax.set_ylabel("exits per minute (60 s window)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_throughput_filters(path: Path, net: Any, panels: Sequence[tuple[str, Any, Any]],
+                            title: str) -> None:
+    """The throughput of one episode run with each filter, side by side: ``panels`` is
+    ``(filter label, record, EnvConfig)`` per panel, left to right, on a shared y axis."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 3.4), sharey=True,
+                             squeeze=False)
+    for ax, (label, rec, cfg) in zip(axes[0], panels):
+        _throughput_panel(ax, net, rec, cfg, f"filter: {label}")
+    axes[0][0].set_ylabel("exits per minute (60 s window)")
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -295,11 +342,71 @@ def _episode(ep: Path, summary: dict[str, Any], net: Any) -> tuple[Any, dict[str
     return rec, spec, cfg
 
 
-def _figures(d: Path, root: Path, odir: Path, gif: str, problems: list[str]
-             ) -> list[tuple[Path, Callable[[Path], None]]]:
-    """``(file, draw(path))`` of every figure of eval folder ``d``; what cannot be read
-    is added to ``problems``."""
+@dataclass(frozen=True)
+class Figure:
+    """One figure: its file, how to draw it to a path, and what it shows (``meta``: its
+    entry in ``figures.json`` without the file, see :func:`write_figure_index`)."""
 
+    path: Path
+    draw: Callable[[Path], None]
+    meta: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class _Episode:
+    """A saved episode ready to plot, with the names it is filed under."""
+
+    folder: Path
+    net: Any
+    rec: Any
+    spec: dict[str, Any]
+    cfg: Any
+    network: str
+    gif: bool
+
+    @property
+    def filter(self) -> str:
+        return self.spec["filter"] + ("+walls" if self.spec["filter_walls"] else "")
+
+    def meta(self, kind: str, filt: str | None = None) -> dict[str, Any]:
+        s = self.spec
+        return {"kind": kind, "network": self.network, "scenario": s["scenario"],
+                "agents": s["agents"], "controller": s["controller"],
+                "filter": filt or self.filter, "num_slow": s["num_slow"], "trial": s["trial"],
+                "dynamics": s["dynamics"], "spawn": s["spawn"]}
+
+    def stem(self, filt: str | None = None) -> str:
+        s = self.spec
+        return figure_stem(self.network, s["agents"], s["controller"], filt or self.filter,
+                           s["num_slow"], s["trial"])
+
+
+def figure_stem(network: str, agents: int, controller: str, filt: str, num_slow: int,
+                trial: int) -> str:
+    """``NETWORK_Nxxx_CONTROLLER_FILTER_FLEET_tTTTT`` (module docstring); ``filt`` is a
+    filter label (``cbf+walls`` is written ``cbf-walls``) or several joined by ``-vs-``;
+    ``network`` and ``controller`` are kept to letters, digits, ``_``, ``.`` and ``-``."""
+    fleet = f"het{num_slow}" if num_slow else "hom"
+    return (f"{_file_part(network)}_N{agents:03d}_{_file_part(controller)}"
+            f"_{filt.replace('+', '-')}_{fleet}_t{trial:04d}")
+
+
+def _file_part(name: str) -> str:
+    """``name`` with every run of characters other than letters, digits, ``_``, ``.`` and
+    ``-`` replaced by ``-`` (a network's name is free text)."""
+    return re.sub(r"[^\w.-]+", "-", name, flags=re.ASCII).strip("-") or "network"
+
+
+def _folder_tag(d: Path, root: Path) -> str:
+    """The eval folder ``d`` as a file-name part: its path below ``root`` with ``-`` for
+    the separators (its own name when it is ``root``)."""
+    rel = d.relative_to(root) if d != root and d.is_relative_to(root) else Path(d.name)
+    return "-".join(rel.parts)
+
+
+def _episodes(d: Path, gif: GifChoice, problems: list[str]) -> list[_Episode]:
+    """The plottable episodes of eval folder ``d``; what cannot be read is added to
+    ``problems``."""
     eps = sorted((d / "episodes").glob("*.npz"))
     if not eps:
         return []
@@ -312,27 +419,81 @@ def _figures(d: Path, root: Path, odir: Path, gif: str, problems: list[str]
     except ConfigError as exc:
         problems.append(str(exc))
         return []
-    tag = d.name if d != root else (summary.get("network") or "eval")
-    figs: list[tuple[Path, Callable[[Path], None]]] = []
+    which = gif(summary) if callable(gif) else gif
+    out: list[_Episode] = []
     for ep in eps:
         try:
             rec, spec, cfg = _episode(ep, summary, net)
         except ConfigError as exc:
             problems.append(str(exc))
             continue
-        stem = f"{tag}_{ep.stem}"
-        title = (f"{summary.get('network')} N={spec['agents']} {spec['controller']} "
-                 f"filter={spec['filter']} slow={spec['num_slow']}")
-        first = not any(f.suffix == ".gif" for f, _ in figs)
-        figs.append((odir / f"{stem}_traj.png",
-                     partial(plot_trajectories, net=net, rec=rec, title=title)))
-        if not net.randomized:
-            figs.append((odir / f"{stem}_throughput.png",
-                         partial(plot_throughput, net=net, rec=rec, cfg=cfg, title=title)))
-            figs.append((odir / f"{stem}_heatmap.png",
-                         partial(plot_heatmap, net=net, recs=[rec], title=title)))
-        if gif == "all" or (gif == "first" and first):
-            figs.append((odir / f"{stem}.gif", partial(animate, net=net, rec=rec, title=title)))
+        out.append(_Episode(d, net, rec, spec, cfg, scenario_name(summary),
+                            which == "all" or (which == "first" and not out)))
+    return out
+
+
+def _title(e: _Episode, filt: str) -> str:
+    s = e.spec
+    return (f"{e.network} N={s['agents']} {s['controller']} filter={filt} "
+            f"slow={s['num_slow']}")
+
+
+def _run_figures(eps: Sequence[_Episode], root: Path, odir: Path) -> list[Figure]:
+    """Trajectory, throughput, heatmap (and GIF) figures of each episode."""
+    clashes = Counter(e.stem() for e in eps)
+    figs: list[Figure] = []
+    for e in eps:
+        stem = e.stem()
+        if clashes[stem] > 1:
+            stem += "_" + _folder_tag(e.folder, root)
+        title = _title(e, e.filter)
+        figs.append(Figure(odir / f"{stem}_traj.png",
+                           partial(plot_trajectories, net=e.net, rec=e.rec, title=title),
+                           e.meta("traj")))
+        if not e.net.randomized:
+            figs.append(Figure(odir / f"{stem}_throughput.png",
+                               partial(plot_throughput, net=e.net, rec=e.rec, cfg=e.cfg,
+                                       title=title), e.meta("throughput")))
+            figs.append(Figure(odir / f"{stem}_heatmap.png",
+                               partial(plot_heatmap, net=e.net, recs=[e.rec], title=title),
+                               e.meta("heatmap")))
+        if e.gif:
+            figs.append(Figure(odir / f"{stem}.gif",
+                               partial(animate, net=e.net, rec=e.rec, title=title),
+                               e.meta("gif")))
+    return figs
+
+
+def _filter_figures(eps: Sequence[_Episode], root: Path, odir: Path) -> list[Figure]:
+    """One side-by-side throughput figure per episode saved with several filters (the
+    first episode of each filter where eval folders repeat one)."""
+    groups: dict[str, dict[str, _Episode]] = {}
+    for e in eps:
+        if e.net.randomized:
+            continue
+        ident = {k: v for k, v in e.spec.items()
+                 if k not in ("filter", "filter_walls", "save_episode")}
+        groups.setdefault(json.dumps([e.network, ident], sort_keys=True), {}) \
+            .setdefault(e.filter, e)
+    sets = []
+    for by_filter in groups.values():
+        ordered = [by_filter[f] for f in sorted(by_filter, key=filter_rank)]
+        if len(ordered) > 1:
+            sets.append((ordered[0].stem("-vs-".join(e.filter for e in ordered)), ordered))
+    clashes = Counter(stem for stem, _ in sets)
+    figs = []
+    for stem, ordered in sets:
+        first = ordered[0]
+        if clashes[stem] > 1:
+            stem += "_" + _folder_tag(first.folder, root)
+        filters = [e.filter for e in ordered]
+        meta = first.meta("throughput_filters", "-vs-".join(filters))
+        meta["filters"] = filters
+        title = _title(first, " vs ".join(filters)) + ": exits per minute"
+        figs.append(Figure(odir / f"{stem}_throughput.png",
+                           partial(plot_throughput_filters, net=first.net,
+                                   panels=[(e.filter, e.rec, e.cfg) for e in ordered],
+                                   title=title), meta))
     return figs
 
 
@@ -347,35 +508,57 @@ def _atomic_path(path: Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
-def plot_dir(root: Path, out: Path | None = None, gif: str = "first") -> list[Path]:
-    """Plot every saved episode under ``root`` into ``out`` (default ``root/plots``);
-    returns the files written. Inputs and the output folder are checked before anything
-    is written (see the module docstring)."""
+def plot_runs(dirs: Sequence[Path], root: Path, odir: Path, gif: GifChoice = "first",
+              what: str | None = None) -> list[Figure]:
+    """Plot every saved episode of the eval folders ``dirs`` (below ``root``, which names
+    them where file names clash) into ``odir``; returns the figures written. ``gif``:
+    ``"first"``, ``"all"`` or ``"none"``, or a function of a folder's summary giving one
+    of those. Inputs and the output folder are checked before anything is written (see
+    the module docstring); ``what`` names the output folder in errors."""
     root = Path(root)
-    dirs = eval_dirs(root)
-    odir = Path(out) if out else root / "plots"
-    check_out_folder(odir, f"--out {str(odir)!r}" if out
-                     else f"{str(odir)!r} (the default --out)")
+    check_out_folder(odir, what or f"{str(odir)!r}")
     problems: list[str] = []
-    figs = [f for d in dirs for f in _figures(d, root, odir, gif, problems)]
+    eps = [e for d in dirs for e in _episodes(d, gif, problems)]
+    figs = _run_figures(eps, root, odir) + _filter_figures(eps, root, odir)
     keep_good(figs, problems, f"{root}: no episode could be plotted" if problems else
               f"{root}: no saved episodes (eval --save-episodes K, K >= 1)")
     created = [p for p in (odir, *odir.parents) if not os.path.lexists(p)]
-    written: list[Path] = []
+    written: list[Figure] = []
     try:
         odir.mkdir(parents=True, exist_ok=True)
-        for path, draw in figs:
-            with _atomic_path(path) as tmp:
-                draw(tmp)
-            written.append(path)
+        for fig in figs:
+            with _atomic_path(fig.path) as tmp:
+                fig.draw(tmp)
+            written.append(fig)
     except BaseException:
-        for path in written:
-            path.unlink(missing_ok=True)
+        for fig in written:
+            fig.path.unlink(missing_ok=True)
         for d in created:  # deepest first
             if d.is_dir() and not any(d.iterdir()):
                 d.rmdir()
         raise
     return written
+
+
+def plot_dir(root: Path, out: Path | None = None, gif: GifChoice = "first") -> list[Path]:
+    """Plot every saved episode under ``root`` into ``out`` (default ``root/plots``);
+    returns the files written (see :func:`plot_runs`)."""
+    root = Path(root)
+    dirs = eval_dirs(root)
+    odir = Path(out) if out else root / "plots"
+    what = f"--out {str(odir)!r}" if out else f"{str(odir)!r} (the default --out)"
+    return [f.path for f in plot_runs(dirs, root, odir, gif, what)]
+
+
+def write_figure_index(path: Path, figures: Sequence[Figure], base: Path) -> None:
+    """``figures.json`` at ``path``: ``{"version": 1, "figures": [{"file", "kind",
+    "network", "scenario", "agents", "controller", "filter", "num_slow", "trial",
+    "dynamics", "spawn"}, ...]}`` with ``file`` relative to ``base``; ``kind`` is
+    ``traj``, ``heatmap``, ``throughput``, ``gif`` or ``throughput_filters`` (which also
+    has ``filters``, left to right)."""
+    entries = [{"file": os.path.relpath(f.path, base), **f.meta} for f in figures]
+    atomic_write_text(path, json.dumps({"version": FIGURE_INDEX_VERSION, "figures": entries},
+                                       indent=1) + "\n")
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:

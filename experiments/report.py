@@ -4,26 +4,41 @@
 per scenario, traffic mix and filter). Runs that differ only in ``--filter`` are put side
 by side. Per group of runs:
 
-* the paper metrics per aircraft count (Tables II-V), with the paper's numbers next to
-  ours for the built-in networks (homogeneous traffic; the paper has no filter);
+* the paper metrics per aircraft count. Where the paper has the table (homogeneous
+  traffic on a built-in network), the run without filter is shown next to the paper's
+  numbers under the paper's number and caption (Tables III-VI); every other setting
+  (the filter, heterogeneous traffic, the single corridor) is in a table of ours,
+  numbered ``A1``, ``A2``, ... and labelled "(ours)";
 * the extras (exact I%, minimum separation, NMAC count, filter activity, travel time
-  against free-flow time, throughput against its upper bound);
-* per route (Table VI) for the largest aircraft count: shortest and actual distance and
-  average speed.
+  against free-flow time, throughput against its upper bound), ours;
+* per route for the largest aircraft count: shortest and actual distance and average
+  speed (the paper's Table VII for the combined network at 40 aircraft without filter).
 
 Values are ``mean ± ci95`` over trials (the half-width of the mean's 95% confidence
 interval, :func:`experiments.evaluate.trial_stats`). A ``summary.json`` that is not a
 valid summary is skipped with a warning naming it, as long as another one is valid.
+
+The Markdown report also has, when ``DIR`` holds them (``reproduce`` writes both):
+
+* ``DIR/figures.json`` (:func:`experiments.plots.write_figure_index`): a Figures section,
+  the paper's Figs. 7 and 8 (combined network, homogeneous and heterogeneous) from the
+  figures listed, then an index of every figure per network;
+* ``DIR/timing.json`` (of ``reproduce`` or ``eval``): a Timing section.
+
+Either file, when it cannot be read, is skipped with a warning and its section left out.
+So ``layered-atm report DIR`` on a ``reproduce`` folder rewrites the whole of its report.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -31,7 +46,7 @@ from experiments.evaluate import filter_label, is_stat, validate_summary
 from experiments.trials import atomic_write_text
 from layered_atm.validation import ConfigError
 
-# Paper Tables II-V: (C%, S%, avg speed kt, I%) per aircraft count (homogeneous, no filter).
+# Paper Tables III-VI: (C%, S%, avg speed kt, I%) per aircraft count (homogeneous, no filter).
 PAPER_TABLES: dict[str, dict[int, tuple[float, float, float, float]]] = {
     "merge": {10: (99, 99, 173.4, 1.25), 20: (99, 99, 173.3, 1.64), 30: (99, 99, 173.1, 1.83),
               40: (99, 90, 174.5, 1.48)},
@@ -42,13 +57,30 @@ PAPER_TABLES: dict[str, dict[int, tuple[float, float, float, float]]] = {
     "combined": {10: (98, 99, 171.4, 3.7), 20: (98, 99, 171.9, 4.2), 30: (97, 98, 172.8, 3.6),
                  40: (96, 97, 173.2, 3.3)},
 }
-# Paper Table VI (combined, 40 aircraft): route -> (shortest km, actual km, speed kt).
+# Paper Table VII (combined, 40 aircraft): route -> (shortest km, actual km, speed kt).
 PAPER_ROUTES: dict[str, tuple[float, float, float]] = {
     "R1": (13.8, 14.6, 174.2), "R2": (13.8, 14.4, 170.0), "R3": (10.3, 11.3, 163.0),
     "R4": (10.3, 11.1, 167.0), "R5": (10.7, 11.8, 155.3), "R6": (10.7, 11.7, 162.4),
     "R7": (10.7, 11.6, 163.5), "R8": (10.7, 11.8, 169.2),
 }
-PAPER_TABLE_NO = {"merge": "II", "double_merge": "III", "split_merge": "IV", "combined": "V"}
+# The paper's tables: I training and II evaluation parameters, III-VI the metrics per
+# network, VII the combined network by route; numbers and captions as printed.
+PAPER_TABLE_NO = {"merge": "III", "double_merge": "IV", "split_merge": "V", "combined": "VI"}
+PAPER_CAPTIONS = {
+    "merge": "Performance metrics for the single-merge corridor scenario.",
+    "double_merge": "Performance metrics for the double-merge corridor scenario.",
+    "split_merge": "Performance metrics for the split-and-merge corridor scenario.",
+    "combined": "Performance metrics for the combined corridor network scenario.",
+}
+PAPER_ROUTE_TABLE = ("VII", "combined", 40)  # number, network, aircraft count
+PAPER_ROUTE_CAPTION = ("Statistics by route for the combined corridor scenario with 40 "
+                       "agents.")
+PAPER_LEGEND = ("[paper] is the paper's number (learned policy, no filter, homogeneous "
+                "traffic). Tables III-VII carry the paper's numbers and captions and show the "
+                "setting the paper evaluates (no filter, homogeneous); a table labelled "
+                "\"(ours)\" (A1, A2, ...) is not in the paper: the CBF-QP filter, "
+                "heterogeneous traffic, the single corridor, the extra metrics.")
+FIGURE_INDEX_VERSION = 1
 
 MAIN = (("conformance_pct", "C%", 1), ("completion_pct", "S%", 1),
         ("avg_speed_kt", "Avg. speed (kt)", 1), ("intervention_pct", "I%", 2))
@@ -173,33 +205,48 @@ def scenario_name(summary: dict[str, Any]) -> str:
 
 
 def group_key(s: dict[str, Any]) -> tuple:
-    return (s["scenario"], s["controller"], s["dynamics"], s.get("spawn"),
-            json.dumps(s.get("num_slow", {}), sort_keys=True), s.get("route_assignment"))
+    """What runs put side by side share: all but the filter and the aircraft counts (the
+    slow aircraft by their rule, ``heterogeneous``, where the summary has it)."""
+    slow = s["heterogeneous"] if "heterogeneous" in s else \
+        json.dumps(s.get("num_slow", {}), sort_keys=True)
+    return (s["scenario"], s["controller"], s["dynamics"], s.get("spawn"), slow,
+            s.get("route_assignment"))
 
 
-def group_title(s: dict[str, Any]) -> str:
-    slow = s.get("num_slow") or {}
-    het = "homogeneous" if not any(slow.values()) else \
-        "heterogeneous (" + ", ".join(f"{v} of {k}" for k, v in slow.items()) + " at 140 kt)"
+def group_title(s: dict[str, Any], slow: dict[str, int]) -> str:
+    """``network - controller, fleet, dynamics, spawn`` of the runs like ``s`` whose slow
+    aircraft per count are ``slow``."""
+    het = "homogeneous" if not any(slow.values()) else "heterogeneous (" + ", ".join(
+        f"{v} of {k}" for k, v in sorted(slow.items(), key=lambda kv: int(kv[0])))
+    het += " at 140 kt)" if any(slow.values()) else ""
     return (f"{scenario_name(s)} - {s['controller']} controller, {het}, dynamics "
             f"{s['dynamics']}, spawn {s.get('spawn', '?')}")
 
 
+def _net_rank(name: str) -> tuple[int, str]:
+    """Sort key of a network: :data:`SCENARIO_ORDER`, then any other by name."""
+    return (SCENARIO_ORDER.index(name) if name in SCENARIO_ORDER else len(SCENARIO_ORDER), name)
+
+
 def group_runs(items: Sequence[tuple[Path, dict[str, Any]]]) -> list[dict[str, Any]]:
+    """The runs grouped by :func:`group_key`: ``{"title", "runs": {filter: summary},
+    "paths": {filter: folder}, "first", "filters"}``, in :data:`SCENARIO_ORDER`."""
     groups: dict[tuple, dict[str, Any]] = {}
     for path, s in items:
-        g = groups.setdefault(group_key(s), {"title": group_title(s), "runs": {}, "paths": {},
-                                             "first": s})
+        g = groups.setdefault(group_key(s), {"runs": {}, "paths": {}, "first": s})
         g["runs"][filter_label(s)] = s
         g["paths"][filter_label(s)] = path
     for g in groups.values():
         g["filters"] = [f for f in FILTER_ORDER if f in g["runs"]]
+        slow: dict[str, int] = {}
+        for s in g["runs"].values():
+            slow.update(s.get("num_slow") or {})
+        g["title"] = group_title(g["first"], slow)
 
     def order(g: dict[str, Any]) -> tuple:
         s = g["first"]
-        name = scenario_name(s)
-        rank = SCENARIO_ORDER.index(name) if name in SCENARIO_ORDER else len(SCENARIO_ORDER)
-        return (rank, name, any((s.get("num_slow") or {}).values()), g["title"])
+        return (_net_rank(scenario_name(s)), any((s.get("num_slow") or {}).values()),
+                g["title"])
 
     return sorted(groups.values(), key=order)
 
@@ -219,6 +266,7 @@ def _fmt(st: dict[str, Any] | None, digits: int, tex: bool = False) -> str:
 
 
 def _paper_ref(group: dict[str, Any]) -> dict[int, tuple] | None:
+    """The paper's Table III-VI numbers for a homogeneous group on a built-in network."""
     s = group["first"]
     slow = s.get("num_slow") or {}
     if any(slow.values()):
@@ -233,12 +281,15 @@ def _counts(group: dict[str, Any]) -> list[int]:
     return sorted(ns)
 
 
-def table_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]], paper: bool,
-               tex: bool = False) -> tuple[list[str], list[list[str]]]:
+def table_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]],
+               filters: Sequence[str], paper: bool, tex: bool = False
+               ) -> tuple[list[str], list[list[str]]]:
+    """One row per aircraft count: each of ``cols`` for each of ``filters`` (and the
+    paper's number after them when ``paper`` and the group has one)."""
     ref = _paper_ref(group) if paper else None
     head = ["#"]
     for _, label, _ in cols:
-        for f in group["filters"]:
+        for f in filters:
             head.append(f"{label} [{f}]")
         if ref:
             head.append(f"{label} [paper]")
@@ -246,7 +297,7 @@ def table_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]], pape
     for n in _counts(group):
         row = [str(n)]
         for i, (key, _, d) in enumerate(cols):
-            for f in group["filters"]:
+            for f in filters:
                 row.append(_fmt(group["runs"][f]["results"].get(str(n), {}).get(key), d, tex))
             if ref:
                 v = ref.get(n)
@@ -267,39 +318,99 @@ def long_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]], tex: 
     return head, rows
 
 
-def route_rows(group: dict[str, Any], tex: bool = False) -> tuple[int | None, list[str],
-                                                                    list[list[str]]]:
-    ns = [n for n in _counts(group)
-          if any(str(n) in (s.get("routes") or {}) for s in group["runs"].values())]
-    if not ns:
-        return None, [], []
-    n = max(ns)
-    ref = PAPER_ROUTES if (scenario_name(group["first"]) == "combined" and n == 40
-                           and _paper_ref(group)) else None
+def route_counts(group: dict[str, Any]) -> list[int]:
+    """The aircraft counts with route statistics in some run of the group."""
+    return [n for n in _counts(group)
+            if any(str(n) in (s.get("routes") or {}) for s in group["runs"].values())]
+
+
+def route_rows(group: dict[str, Any], n: int, filters: Sequence[str],
+               ref: dict[str, tuple] | None, tex: bool = False
+               ) -> tuple[list[str], list[list[str]]]:
+    """Per route at ``n`` aircraft: each of :data:`ROUTE_COLS` for each of ``filters``
+    (and ``ref``'s number, the paper's, after them)."""
     head = ["Route", "aircraft (all trials)"]
     for _, label, _ in ROUTE_COLS:
-        head += [f"{label} [{f}]" for f in group["filters"]]
+        head += [f"{label} [{f}]" for f in filters]
         if ref:
             head.append(f"{label} [paper]")
+    runs = [group["runs"][f] for f in filters]
     names: list[str] = []
-    for s in group["runs"].values():
+    for s in runs:
         for r in (s.get("routes") or {}).get(str(n), {}):
             if r not in names:
                 names.append(r)
     rows = []
     for r in names:
-        first = next(s["routes"][str(n)][r] for s in group["runs"].values()
+        first = next(s["routes"][str(n)][r] for s in runs
                      if r in (s.get("routes") or {}).get(str(n), {}))
         row = [r, str(first.get("aircraft", ""))]
         for i, (key, _, d) in enumerate(ROUTE_COLS):
-            for f in group["filters"]:
-                st = (group["runs"][f].get("routes") or {}).get(str(n), {}).get(r, {}).get(key)
+            for s in runs:
+                st = (s.get("routes") or {}).get(str(n), {}).get(r, {}).get(key)
                 row.append(_fmt(st, d, tex))
             if ref:
                 v = ref.get(r)
                 row.append("--" if v is None else f"{v[i]:g}")
         rows.append(row)
-    return n, head, rows
+    return head, rows
+
+
+@dataclass(frozen=True)
+class Table:
+    """A table of the report: ``label`` ("Table III", "Table A2 (ours)"), its caption
+    and cells."""
+
+    label: str
+    caption: str
+    head: list[str]
+    rows: list[list[str]]
+
+    @property
+    def number(self) -> str:
+        """``III``, ``A2``: what LaTeX prints as the table's number."""
+        return self.label.split()[1]
+
+
+def ours_labels() -> Iterator[str]:
+    """``Table A1 (ours)``, ``Table A2 (ours)``, ...: the labels of tables not in the paper."""
+    return (f"Table A{k} (ours)" for k in itertools.count(1))
+
+
+def group_tables(g: dict[str, Any], ours: Iterator[str], tex: bool = False) -> list[Table]:
+    """The tables of one group of runs (module docstring), ours labelled from ``ours``."""
+    title, filters = g["title"], g["filters"]
+    net = scenario_name(g["first"])
+    ref = _paper_ref(g)
+    paper_main = bool(ref) and "none" in filters
+    tables = []
+    if paper_main:
+        head, rows = table_rows(g, MAIN, ["none"], paper=True, tex=tex)
+        tables.append(Table(f"Table {PAPER_TABLE_NO[net]}", f"{PAPER_CAPTIONS[net]} Ours: "
+                            f"{title}, no filter; [paper]: the paper's numbers.", head, rows))
+    if not (paper_main and filters == ["none"]):
+        what = ("without and with the filter" if len(filters) > 1 else f"filter {filters[0]}")
+        head, rows = table_rows(g, MAIN, filters, paper=True, tex=tex)
+        tables.append(Table(next(ours), f"{title}: the paper's metrics, {what}"
+                            + ("; [paper]: the paper's numbers (no filter), for reference"
+                               if ref else "") + ".", head, rows))
+    head, rows = long_rows(g, EXTRAS, tex=tex)
+    tables.append(Table(next(ours), f"{title}: extra metrics.", head, rows))
+    counts = route_counts(g)
+    if not counts:
+        return tables
+    no, route_net, route_n = PAPER_ROUTE_TABLE
+    paper_routes = bool(ref) and net == route_net and "none" in filters and route_n in counts
+    if paper_routes:
+        head, rows = route_rows(g, route_n, ["none"], PAPER_ROUTES, tex)
+        tables.append(Table(f"Table {no}", f"{PAPER_ROUTE_CAPTION} Ours: {title}, no filter; "
+                            "[paper]: the paper's numbers.", head, rows))
+    n = max(counts)
+    if not (paper_routes and n == route_n and filters == ["none"]):
+        head, rows = route_rows(g, n, filters, None, tex)
+        tables.append(Table(next(ours), f"{title}: statistics by route, {n} aircraft.",
+                            head, rows))
+    return tables
 
 
 def md_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -308,56 +419,256 @@ def md_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return "\n".join(out)
 
 
+def md_captioned(t: Table) -> str:
+    """A table with its label and caption above it, in Markdown."""
+    return f"**{t.label}:** {t.caption}\n\n{md_table(t.head, t.rows)}\n"
+
+
 def _tex_escape(s: str) -> str:
     return (s.replace("%", r"\%").replace("#", r"\#").replace("_", r"\_")
             .replace("±", r"$\pm$").replace("ω", r"$\omega$").replace("²", "$^2$"))
 
 
-def tex_table(head: Sequence[str], rows: Sequence[Sequence[str]], caption: str) -> str:
-    spec = "|c||" + "c|" * (len(head) - 1)
-    lines = [r"\begin{table}[ht!]", r"\centering", r"\caption{" + _tex_escape(caption) + "}",
+def tex_table(t: Table) -> str:
+    """``t`` as a LaTeX table numbered as its label says (``\thetable`` set inside it)."""
+    caption = ("(ours) " if t.label.endswith("(ours)") else "") + t.caption
+    spec = "|c||" + "c|" * (len(t.head) - 1)
+    lines = [r"\begin{table}[ht!]", r"\centering",
+             r"\renewcommand{\thetable}{" + t.number + "}",
+             r"\caption{" + _tex_escape(caption) + "}",
              r"\resizebox{\linewidth}{!}{%", r"\begin{tabular}{" + spec + "}", r"\hline",
-             " & ".join(_tex_escape(h) for h in head) + r" \\", r"\hline \hline"]
-    lines += [" & ".join(_tex_escape(c) for c in r) + r" \\" for r in rows]
+             " & ".join(_tex_escape(h) for h in t.head) + r" \\", r"\hline \hline"]
+    lines += [" & ".join(_tex_escape(c) for c in r) + r" \\" for r in t.rows]
     lines += [r"\hline", r"\end{tabular}}", r"\end{table}"]
     return "\n".join(lines)
 
 
-def render(groups: Sequence[dict[str, Any]], fmt: str) -> str:
+# ---------------------------------------------------------------------------- extras
+def _warn_skip(path: Path, why: str) -> None:
+    print(f"warning: skipping {path}: {why}", file=sys.stderr)
+
+
+def _read_json(path: Path) -> Any:  # noqa: ANN401 - any JSON value
+    """The JSON in ``path``; ConfigError with the reason when it cannot be read."""
+    try:
+        return json.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"cannot be read ({exc.strerror or type(exc).__name__})") from None
+    except ValueError as exc:
+        raise ConfigError(f"not valid JSON ({exc})") from None
+
+
+FIGURE_KEYS = {"file": str, "kind": str, "network": str, "agents": int, "controller": str,
+               "filter": str, "num_slow": int, "trial": int}
+FIGURE_KINDS = ("traj", "heatmap", "throughput", "throughput_filters", "gif")
+
+
+def read_figure_index(root: Path) -> list[dict[str, Any]] | None:
+    """The figures listed in ``root/figures.json`` that exist (paths relative to
+    ``root``), or None without one; a bad index, or a listed file that is missing, is
+    skipped with a warning."""
+    path = Path(root) / "figures.json"
+    if not path.is_file():
+        return None
+    try:
+        d = _read_json(path)
+        figs = d.get("figures") if isinstance(d, dict) else None
+        if not isinstance(figs, list) or d.get("version") != FIGURE_INDEX_VERSION:
+            raise ConfigError(f"not a figure index (version {FIGURE_INDEX_VERSION} "
+                              "object with a 'figures' list)")
+        for k, f in enumerate(figs):
+            bad = [key for key, typ in FIGURE_KEYS.items()
+                   if not isinstance(f, dict) or not isinstance(f.get(key), typ)
+                   or isinstance(f.get(key), bool)]
+            if bad or f["kind"] not in FIGURE_KINDS:
+                raise ConfigError(f"figure {k}: " + (f"{', '.join(bad)} missing or of the "
+                                  "wrong type" if bad else f"unknown kind {f['kind']!r}"))
+    except ConfigError as exc:
+        _warn_skip(path, str(exc))
+        return None
+    present = []
+    for f in figs:
+        if (Path(root) / f["file"]).is_file():
+            present.append(f)
+        else:
+            _warn_skip(Path(root) / f["file"], "listed in figures.json but missing")
+    return present
+
+
+REPRODUCE_TIMING = ("elapsed_s", "trials_s", "plots_s", "trials_total", "trials_run",
+                    "workers")
+EVAL_TIMING = ("elapsed_s", "trials_run", "trials_resumed", "workers")
+
+
+def read_timing(root: Path) -> dict[str, Any] | None:
+    """``root/timing.json`` (of ``reproduce`` or of ``eval``), or None without one; one
+    that is neither is skipped with a warning."""
+    path = Path(root) / "timing.json"
+    if not path.is_file():
+        return None
+    try:
+        t = _read_json(path)
+        if not isinstance(t, dict) or not any(
+                all(_is_number(t.get(k)) for k in keys)
+                for keys in (REPRODUCE_TIMING, EVAL_TIMING)):
+            raise ConfigError("not the timing of reproduce or eval (numbers "
+                              f"{', '.join(REPRODUCE_TIMING)} or {', '.join(EVAL_TIMING)})")
+    except ConfigError as exc:
+        _warn_skip(path, str(exc))
+        return None
+    return t
+
+
+def _is_number(x: Any) -> bool:  # noqa: ANN401
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def timing_md(t: dict[str, Any]) -> str:
+    """The Timing section of a ``timing.json``."""
+    if all(_is_number(t.get(k)) for k in REPRODUCE_TIMING):
+        return ("## Timing\n\n"
+                f"{t['trials_total']} trials ({t['trials_run']} run now) on {t['workers']} "
+                f"workers: trials {t['trials_s']:.0f} s, plots {t['plots_s']:.0f} s, total "
+                f"{t['elapsed_s']:.0f} s{' (--quick)' if t.get('quick') is True else ''}.\n")
+    total = t.get("trial_wall_s_total")
+    return ("## Timing\n\n"
+            f"{t['trials_run']} trials run now, {t['trials_resumed']} resumed, on "
+            f"{t['workers']} workers: {t['elapsed_s']:.0f} s"
+            + (f" (trial wall time {total:.0f} s in all)" if _is_number(total) else "")
+            + ".\n")
+
+
+def _pick(figs: Sequence[dict[str, Any]], kind: str, agents: int, het: bool,
+          filt: str | None = None) -> dict[str, Any] | None:
+    """The first figure of ``kind`` at ``agents`` aircraft, homogeneous or not, with
+    filter ``filt`` (any when None)."""
+    return next((f for f in figs if f["kind"] == kind and f["agents"] == agents
+                 and bool(f["num_slow"]) == het and (filt is None or f["filter"] == filt)),
+                None)
+
+
+PAPER_FIGURES = (("7", False, "AAM corridor navigation performance in the combined corridor "
+                  "scenario of 18 total corridors, homogeneous agents (v_max = 175 kt)"),
+                 ("8", True, "AAM corridor navigation performance in the combined corridor "
+                  "scenario of 18 total corridors with heterogeneous speed agents (some at "
+                  "140 kt; black squares mark their starting positions)"))
+PAPER_FIGURE_N = 10  # the paper's Figs. 7-8: N = 10 agents (its text: throughput at 40)
+
+
+def _paper_figure(figs: Sequence[dict[str, Any]], no: str, het: bool, caption: str,
+                  link: Callable[[str], str]) -> str:
+    """The paper's Fig. ``no`` from ``figs`` (one setting of the combined network), or
+    "" when they have none of its panels."""
+    ns = sorted({f["agents"] for f in figs if bool(f["num_slow"]) == het})
+    if not ns:
+        return ""
+    n = PAPER_FIGURE_N if PAPER_FIGURE_N in ns else ns[0]
+    f0 = figs[0]
+    head = (f"### Fig. {no} (paper), reproduced: {caption}. N = {n}"
+            + ("" if n == PAPER_FIGURE_N else f" (the paper: {PAPER_FIGURE_N})")
+            + f"; {f0['controller']} controller, dynamics {f0.get('dynamics', '?')}, spawn "
+            f"{f0.get('spawn', '?')}\n")
+    parts = [head]
+    for letter, kind, what in (("a", "traj", "trajectories coloured by speed"),
+                               ("b", "heatmap", "average speed per corridor segment")):
+        f = _pick(figs, kind, n, het, "none") or _pick(figs, kind, n, het)
+        if f:
+            parts.append(f"({letter}) {what}, filter {f['filter']}:\n\n"
+                         f"![Fig. {no}{letter}]({link(f['file'])})\n")
+    counts = [n] + ([ns[-1]] if ns[-1] != n else [])
+    for m in counts:
+        f = _pick(figs, "throughput_filters", m, het) or _pick(figs, "throughput", m, het,
+                                                               "none")
+        if not f:
+            continue
+        side = (f"side by side, filter {f['filter'].replace('-vs-', ' | ')} (the left panel, "
+                "no filter, is the paper's setting; the others are ours)"
+                if f["kind"] == "throughput_filters" else f"filter {f['filter']}")
+        extra = "" if m == n else " (the paper's text discusses the throughput at 40 aircraft)"
+        parts.append(f"(c) exit throughput against its upper bound (175 kt, no conflicts), "
+                     f"60 s window, {m} aircraft{extra}, {side}:\n\n"
+                     f"![Fig. {no}c, {m} aircraft]({link(f['file'])})\n")
+    return "\n".join(parts) if len(parts) > 1 else ""
+
+
+INDEX_KINDS = (("traj", "trajectories"), ("heatmap", "speed heatmap"),
+               ("throughput", "throughput"), ("gif", "animation"))
+
+
+def figures_md(figs: Sequence[dict[str, Any]], link: Callable[[str], str]) -> str:
+    """The Figures section: the paper's Figs. 7-8 (combined network) per setting, then
+    every figure per network (``link`` turns an index path into the report's link)."""
+    parts = ["## Figures\n",
+             "One saved episode (the first trial) per run and aircraft count; files are named "
+             "NETWORK_Nxxx_CONTROLLER_FILTER_FLEET_tTTTT_KIND (`layered-atm plot`).\n"]
+    settings: dict[tuple, list[dict[str, Any]]] = {}
+    for f in figs:
+        if f["network"] == "combined":
+            key = (f["controller"], f.get("dynamics"), f.get("spawn"))
+            settings.setdefault(key, []).append(f)
+    for group in settings.values():
+        for no, het, caption in PAPER_FIGURES:
+            text = _paper_figure(group, no, het, caption, link)
+            if text:
+                parts.append(text)
+    parts.append("### Every figure (ours)\n")
+    by_setting: dict[tuple, list[dict[str, Any]]] = {}
+    for f in figs:
+        key = (_net_rank(f["network"]), f["controller"], f.get("dynamics") or "?",
+               f.get("spawn") or "?")
+        by_setting.setdefault(key, []).append(f)
+    head = ["#", "fleet", "filter", "trial"] + [label for _, label in INDEX_KINDS]
+    for (rank, controller, dynamics, spawn), group in sorted(by_setting.items()):
+        rows: dict[tuple, dict[str, str]] = {}
+        for f in group:
+            kind = "throughput" if f["kind"] == "throughput_filters" else f["kind"]
+            key = (f["agents"], f["num_slow"], filter_rank(f["filter"]), f["trial"])
+            rows.setdefault(key, {})[kind] = f"[{Path(f['file']).suffix[1:]}]({link(f['file'])})"
+        body = [[str(n), "hom" if not slow else f"het ({slow} slow)", filt, str(trial)]
+                + [cells.get(kind, "") for kind, _ in INDEX_KINDS]
+                for (n, slow, (_, filt), trial), cells in sorted(rows.items())]
+        parts.append(f"#### {rank[1]}: {controller} controller, dynamics {dynamics}, spawn "
+                     f"{spawn}\n\n" + md_table(head, body) + "\n")
+    return "\n".join(parts) + "\n"
+
+
+def filter_rank(label: str) -> tuple[int, str]:
+    """Sort key of a filter label: :data:`FILTER_ORDER`, then any other (e.g. a comparison
+    ``none-vs-cbf``) by name."""
+    return (FILTER_ORDER.index(label) if label in FILTER_ORDER else len(FILTER_ORDER), label)
+
+
+# ---------------------------------------------------------------------------- render
+def render(groups: Sequence[dict[str, Any]], fmt: str,
+           figures: Sequence[dict[str, Any]] | None = None,
+           timing: dict[str, Any] | None = None,
+           link: Callable[[str], str] = str) -> str:
+    """The report of ``groups`` in ``fmt`` (``md`` or ``tex``); the Markdown also has the
+    Figures and Timing sections of ``figures`` and ``timing`` when given."""
     tex = fmt == "tex"
+    ours = ours_labels()
     parts: list[str] = []
     if not tex:
         parts.append("# Evaluation report\n\nValues are mean ± the half-width of its 95% "
                      "confidence interval over trials (Student t; † marks mean ± std of runs "
                      "written before intervals were recorded); [none] and "
                      "[cbf] are the runs without and with the CBF-QP safety filter "
-                     "([cbf+walls]: with its corridor-wall barrier, `--filter-walls`), [paper] "
-                     "the paper's numbers (learned policy, no filter, homogeneous).\n")
+                     "([cbf+walls]: with its corridor-wall barrier, `--filter-walls`). "
+                     + PAPER_LEGEND + "\n")
     for g in groups:
-        title = g["title"]
-        ref_no = PAPER_TABLE_NO.get(scenario_name(g["first"]))
-        main_head, main_rows = table_rows(g, MAIN, paper=True, tex=tex)
-        ex_head, ex_rows = long_rows(g, EXTRAS, tex=tex)
-        n, r_head, r_rows = route_rows(g, tex=tex)
+        tables = group_tables(g, ours, tex)
         if tex:
-            parts.append(tex_table(main_head, main_rows, f"{title}: paper metrics"
-                                   + (f" (cf. Table {ref_no})" if ref_no else "")))
-            parts.append(tex_table(ex_head, ex_rows, f"{title}: extras"))
-            if r_rows:
-                parts.append(tex_table(r_head, r_rows, f"{title}: by route, {n} aircraft "
-                                       "(cf. Table VI)"))
-        else:
-            parts.append(f"## {title}\n")
-            trials = {f: g["runs"][f].get("trials_by_agents") for f in g["filters"]}
-            parts.append("Trials per aircraft count: " + "; ".join(
-                f"{f}: {json.dumps(t)}" for f, t in trials.items()) + "\n")
-            parts.append("Paper metrics" + (f" (cf. Table {ref_no})" if ref_no else "") + ":\n")
-            parts.append(md_table(main_head, main_rows) + "\n")
-            parts.append("Extras:\n")
-            parts.append(md_table(ex_head, ex_rows) + "\n")
-            if r_rows:
-                parts.append(f"By route, {n} aircraft (cf. Table VI):\n")
-                parts.append(md_table(r_head, r_rows) + "\n")
+            parts += [tex_table(t) for t in tables]
+            continue
+        parts.append(f"## {g['title']}\n")
+        trials = {f: g["runs"][f].get("trials_by_agents") for f in g["filters"]}
+        parts.append("Trials per aircraft count: " + "; ".join(
+            f"{f}: {json.dumps(t)}" for f, t in trials.items()) + "\n")
+        parts += [md_captioned(t) for t in tables]
+    if not tex and figures:
+        parts.append(figures_md(figures, link))
+    if not tex and timing:
+        parts.append(timing_md(timing))
     return "\n".join(parts) + "\n"
 
 
@@ -380,17 +691,24 @@ def report_paths(prefix: Path, formats: Sequence[str], what: str) -> dict[str, P
     return paths
 
 
-def write_report(root: Path, out_prefix: Path | None = None, formats: Sequence[str] = ("md", "tex"),
-                 extra_md: str = "") -> dict[str, Path]:
+def write_report(root: Path, out_prefix: Path | None = None,
+                 formats: Sequence[str] = ("md", "tex")) -> dict[str, Path]:
     """Write the report of the eval folders under ``root`` to ``out_prefix`` (default
-    ``root/report``) ``.md`` / ``.tex``; every input and output is checked first."""
+    ``root/report``) ``.md`` / ``.tex``, with the Figures and Timing sections of
+    ``root/figures.json`` and ``root/timing.json`` when there; every input and output is
+    checked first."""
+    root = Path(root)
     groups = group_runs(find_summaries(root))
-    prefix = Path(out_prefix) if out_prefix else Path(root) / "report"
+    prefix = Path(out_prefix) if out_prefix else root / "report"
     paths = report_paths(prefix, formats, f"--out {str(prefix)!r}" if out_prefix
                          else f"{str(prefix)!r} (the default --out)")
-    texts = {fmt: render(groups, fmt) for fmt in formats}
-    if "md" in texts and extra_md:
-        texts["md"] += "\n" + extra_md
+    figures = read_figure_index(root) if "md" in formats else None
+    timing = read_timing(root) if "md" in formats else None
+
+    def link(file: str) -> str:
+        return Path(os.path.relpath(root / file, prefix.parent)).as_posix()
+
+    texts = {fmt: render(groups, fmt, figures, timing, link) for fmt in formats}
     for fmt, p in paths.items():
         atomic_write_text(p, texts[fmt])
     return paths

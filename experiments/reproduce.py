@@ -5,9 +5,12 @@ aircraft x the paper's trial counts (50 for 10-30, 10 for 40) x homogeneous and
 heterogeneous traffic (``--heterogeneous 0.3``: round(0.3 N) aircraft at 140 kt, the
 paper's "3 of 10") x without and with the CBF filter. Each combination is an ordinary
 ``eval`` folder ``DIR/<scenario>_<hom|het>_<filter>/`` (so interrupted runs resume); all
-trials of all combinations share one process pool. Then ``DIR/report.md`` (+ ``.tex``) is
-written with the tables of :mod:`experiments.report`, figures of the combined network
-(:mod:`experiments.plots`) and the measured times.
+trials of all combinations share one process pool. Then every saved episode is plotted
+into ``DIR/figures/`` (:mod:`experiments.plots`, one name per run; their list in
+``DIR/figures.json``), the times go to ``DIR/timing.json``, and ``DIR/report.md`` (+
+``.tex``) is written by :func:`experiments.report.write_report`: the tables, the paper's
+Figs. 7-8 and every figure, the timing. ``layered-atm report DIR`` rewrites the same
+report.
 
 ``--quick`` runs a reduced version (10 and 20 aircraft, 2 trials each) to check the
 pipeline in a few minutes.
@@ -109,21 +112,32 @@ def run_all(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
         results = [store.load(s) for s in specs]
         evaluate.write_outputs(d, run, results)
     t_plot = time.perf_counter()
-    figures: list[Path] = []
     if not args.no_plots:
-        for d, _, run, _ in runs:
-            if run["network"] == "combined":
-                figures += plots.plot_dir(d, out / "figures",
-                                          gif="first" if "hom_cbf" in d.name else "none")
+        write_figures(out, [d for d, *_ in runs])
     t_plot = time.perf_counter() - t_plot
     elapsed = time.perf_counter() - t0
     timing = {"elapsed_s": elapsed, "trials_s": t_trials, "plots_s": t_plot,
               "trials_total": total, "trials_run": len(todo), "workers": workers,
               "quick": bool(args.quick)}
     atomic_write_text(out / "timing.json", json.dumps(timing, indent=1) + "\n")
-    extra = _figures_md(out, figures) + _timing_md(timing)
-    report.write_report(out, out / "report", ("md", "tex"), extra_md=extra)
+    report.write_report(out)
     return timing
+
+
+def _gif(summary: dict[str, Any]) -> str:
+    """The one animation: combined network, homogeneous, no filter (the paper's Fig. 7)."""
+    paper_setting = (summary.get("network") == "combined" and summary["filter"] == "none"
+                     and not any((summary.get("num_slow") or {}).values()))
+    return "first" if paper_setting else "none"
+
+
+def write_figures(out: Path, dirs: list[Path]) -> None:
+    """Every figure of the runs ``dirs`` into ``out/figures`` (named per run,
+    :func:`experiments.plots.figure_stem`) and their list into ``out/figures.json``,
+    which the report's Figures section is made of."""
+    figures = plots.plot_runs(dirs, out, out / "figures", gif=_gif,
+                              what=f"{str(out / 'figures')!r}")
+    plots.write_figure_index(out / "figures.json", figures, out)
 
 
 def _run_mixed(flat: list, workers: int, owner: dict, progress: bool) -> None:
@@ -147,23 +161,6 @@ def _run_mixed(flat: list, workers: int, owner: dict, progress: bool) -> None:
             run_pool([(s, str(d / "episodes")) for s, d in flat], workers, done)
     finally:
         bar.close()
-
-
-def _figures_md(out: Path, figures: list[Path]) -> str:
-    if not figures:
-        return ""
-    lines = ["## Figures (combined network)\n"]
-    for f in figures:
-        rel = f.relative_to(out) if f.is_relative_to(out) else f
-        lines.append(f"![{f.stem}]({rel})\n")
-    return "\n".join(lines) + "\n"
-
-
-def _timing_md(t: dict[str, Any]) -> str:
-    return ("## Timing\n\n"
-            f"{t['trials_total']} trials ({t['trials_run']} run now) on {t['workers']} workers: "
-            f"trials {t['trials_s']:.0f} s, plots {t['plots_s']:.0f} s, total "
-            f"{t['elapsed_s']:.0f} s{' (--quick)' if t['quick'] else ''}.\n")
 
 
 def main(args: argparse.Namespace) -> int:

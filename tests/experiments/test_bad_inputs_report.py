@@ -160,7 +160,7 @@ def test_plot_skips_bad_folders_and_episodes(tiny_run, tmp_path, capsys):
     out = tmp_path / "figs"
     assert run_cli(["plot", str(tmp_path), "--out", str(out), "--gif", "none"]) == 0
     assert sorted(p.name for p in out.iterdir()) == [
-        f"good_N002_t0000_{k}.png" for k in ("heatmap", "throughput", "traj")]
+        f"merge_N002_rule_none_hom_t0000_{k}.png" for k in ("heatmap", "throughput", "traj")]
     lines = capsys.readouterr().err.splitlines()
     assert len(lines) == 2 and all(ln.startswith("warning: skipping ") for ln in lines)
     assert str(bad_ep) in lines[0] and str(bad_summary) in lines[1]

@@ -14,9 +14,20 @@ def test_report_side_by_side(tiny_run, tiny_cbf_run):
     assert run_cli(["report", str(root)]) == 0
     md = (root / "report.md").read_text()
     assert "C% [none]" in md and "C% [cbf]" in md and "C% [paper]" in md
-    assert "cf. Table II" in md and "cf. Table VI" in md
+    # the paper's table (its number and caption) holds the paper's setting, no filter
+    assert ("**Table III:** Performance metrics for the single-merge corridor scenario."
+            in md)
+    paper_table = md.split("**Table III:**")[1].split("**Table")[0]
+    assert "C% [none]" in paper_table and "[cbf]" not in paper_table
+    # the filter comparison, the extras and the routes (3 aircraft, not the paper's 40)
+    # are ours
+    for k, what in ((1, "without and with the filter"), (2, "extra metrics"),
+                    (3, "statistics by route, 3 aircraft")):
+        assert f"**Table A{k} (ours):** " in md and what in md.split(f"A{k} (ours):")[1]
+    assert "**Table II:**" not in md and "**Table VII" not in md
     tex = (root / "report.tex").read_text()
     assert r"\begin{tabular}" in tex and r"C\% [cbf]" in tex
+    assert r"\renewcommand{\thetable}{III}" in tex and r"\renewcommand{\thetable}{A1}" in tex
     # a single folder works too
     assert run_cli(["report", str(tiny_run), "--format", "md"]) == 0
     assert "C% [cbf]" not in (tiny_run / "report.md").read_text()
