@@ -75,11 +75,12 @@ PAPER_CAPTIONS = {
 PAPER_ROUTE_TABLE = ("VII", "combined", 40)  # number, network, aircraft count
 PAPER_ROUTE_CAPTION = ("Statistics by route for the combined corridor scenario with 40 "
                        "agents.")
+TABLE_LABELS = ("Tables III-VII carry the paper's numbers and captions and show the setting "
+                "the paper evaluates (no filter, homogeneous); a table labelled \"(ours)\" "
+                "(A1, A2, ...) is not in the paper: the CBF-QP filter, heterogeneous traffic, "
+                "the single corridor, the extra metrics.")
 PAPER_LEGEND = ("[paper] is the paper's number (learned policy, no filter, homogeneous "
-                "traffic). Tables III-VII carry the paper's numbers and captions and show the "
-                "setting the paper evaluates (no filter, homogeneous); a table labelled "
-                "\"(ours)\" (A1, A2, ...) is not in the paper: the CBF-QP filter, "
-                "heterogeneous traffic, the single corridor, the extra metrics.")
+                "traffic). " + TABLE_LABELS)
 FIGURE_INDEX_VERSION = 1
 
 MAIN = (("conformance_pct", "C%", 1), ("completion_pct", "S%", 1),
@@ -223,7 +224,7 @@ def group_title(s: dict[str, Any], slow: dict[str, int]) -> str:
             f"{s['dynamics']}, spawn {s.get('spawn', '?')}")
 
 
-def _net_rank(name: str) -> tuple[int, str]:
+def network_rank(name: str) -> tuple[int, str]:
     """Sort key of a network: :data:`SCENARIO_ORDER`, then any other by name."""
     return (SCENARIO_ORDER.index(name) if name in SCENARIO_ORDER else len(SCENARIO_ORDER), name)
 
@@ -245,13 +246,13 @@ def group_runs(items: Sequence[tuple[Path, dict[str, Any]]]) -> list[dict[str, A
 
     def order(g: dict[str, Any]) -> tuple:
         s = g["first"]
-        return (_net_rank(scenario_name(s)), any((s.get("num_slow") or {}).values()),
+        return (network_rank(scenario_name(s)), any((s.get("num_slow") or {}).values()),
                 g["title"])
 
     return sorted(groups.values(), key=order)
 
 
-def _fmt(st: dict[str, Any] | None, digits: int, tex: bool = False) -> str:
+def fmt_stat(st: dict[str, Any] | None, digits: int, tex: bool = False) -> str:
     """``mean ± ci95`` (the 95% confidence interval's half-width); ``mean ± std†`` for a
     summary of version 1, which has no interval; the mean alone for a single trial."""
     if not st or st.get("mean") is None:
@@ -298,7 +299,7 @@ def table_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]],
         row = [str(n)]
         for i, (key, _, d) in enumerate(cols):
             for f in filters:
-                row.append(_fmt(group["runs"][f]["results"].get(str(n), {}).get(key), d, tex))
+                row.append(fmt_stat(group["runs"][f]["results"].get(str(n), {}).get(key), d, tex))
             if ref:
                 v = ref.get(n)
                 row.append("--" if v is None else f"{v[i]:g}")
@@ -314,7 +315,7 @@ def long_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]], tex: 
     for n in _counts(group):
         for f in group["filters"]:
             res = group["runs"][f]["results"].get(str(n), {})
-            rows.append([str(n), f] + [_fmt(res.get(k), d, tex) for k, _, d in cols])
+            rows.append([str(n), f] + [fmt_stat(res.get(k), d, tex) for k, _, d in cols])
     return head, rows
 
 
@@ -348,7 +349,7 @@ def route_rows(group: dict[str, Any], n: int, filters: Sequence[str],
         for i, (key, _, d) in enumerate(ROUTE_COLS):
             for s in runs:
                 st = (s.get("routes") or {}).get(str(n), {}).get(r, {}).get(key)
-                row.append(_fmt(st, d, tex))
+                row.append(fmt_stat(st, d, tex))
             if ref:
                 v = ref.get(r)
                 row.append("--" if v is None else f"{v[i]:g}")
@@ -552,7 +553,8 @@ PAPER_FIGURES = (("7", False, "AAM corridor navigation performance in the combin
                  ("8", True, "AAM corridor navigation performance in the combined corridor "
                   "scenario of 18 total corridors with heterogeneous speed agents (some at "
                   "140 kt; black squares mark their starting positions)"))
-PAPER_FIGURE_N = 10  # the paper's Figs. 7-8: N = 10 agents (its text: throughput at 40)
+PAPER_FIGURE_N = 10  # the paper's Figs. 7-8: N = 10 agents
+PAPER_THROUGHPUT_N = 40  # its text discusses the throughput of Fig. 7c at 40 aircraft
 
 
 def _paper_figure(figs: Sequence[dict[str, Any]], no: str, het: bool, caption: str,
@@ -575,8 +577,8 @@ def _paper_figure(figs: Sequence[dict[str, Any]], no: str, het: bool, caption: s
         if f:
             parts.append(f"({letter}) {what}, filter {f['filter']}:\n\n"
                          f"![Fig. {no}{letter}]({link(f['file'])})\n")
-    counts = [n] + ([ns[-1]] if ns[-1] != n else [])
-    for m in counts:
+    for m in [n] + ([PAPER_THROUGHPUT_N] if PAPER_THROUGHPUT_N in ns and n != PAPER_THROUGHPUT_N
+                    else []):
         f = _pick(figs, "throughput_filters", m, het) or _pick(figs, "throughput", m, het,
                                                                "none")
         if not f:
@@ -584,7 +586,7 @@ def _paper_figure(figs: Sequence[dict[str, Any]], no: str, het: bool, caption: s
         side = (f"side by side, filter {f['filter'].replace('-vs-', ' | ')} (the left panel, "
                 "no filter, is the paper's setting; the others are ours)"
                 if f["kind"] == "throughput_filters" else f"filter {f['filter']}")
-        extra = "" if m == n else " (the paper's text discusses the throughput at 40 aircraft)"
+        extra = "" if m == n else " (the count the paper's text discusses)"
         parts.append(f"(c) exit throughput against its upper bound (175 kt, no conflicts), "
                      f"60 s window, {m} aircraft{extra}, {side}:\n\n"
                      f"![Fig. {no}c, {m} aircraft]({link(f['file'])})\n")
@@ -614,7 +616,7 @@ def figures_md(figs: Sequence[dict[str, Any]], link: Callable[[str], str]) -> st
     parts.append("### Every figure (ours)\n")
     by_setting: dict[tuple, list[dict[str, Any]]] = {}
     for f in figs:
-        key = (_net_rank(f["network"]), f["controller"], f.get("dynamics") or "?",
+        key = (network_rank(f["network"]), f["controller"], f.get("dynamics") or "?",
                f.get("spawn") or "?")
         by_setting.setdefault(key, []).append(f)
     head = ["#", "fleet", "filter", "trial"] + [label for _, label in INDEX_KINDS]
