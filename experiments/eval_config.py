@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from layered_atm.config import DYNAMICS_PROFILES, ROUTE_ASSIGNMENTS, SPAWN_MODES
+from layered_atm.config import DYNAMICS_PROFILES, ROUTE_ASSIGNMENTS, SPAWN_MODES, TRAFFIC_MODES
 from layered_atm.validation import ConfigError, check_fields, spec
 
 FILTERS = ("cbf", "none")
@@ -33,7 +33,10 @@ class EvalConfig:
     ``agents``: aircraft counts; ``trials`` per count (None: the paper's, 50 for 10-30
     aircraft and 10 for 40 or more); ``heterogeneous``: slow aircraft per episode, an
     integer K or a fraction of N in (0, 1); ``episode_s`` (None: per scenario and count,
-    :func:`experiments.evaluate.default_episode_s`); ``controller`` None: the learned
+    :func:`experiments.evaluate.default_episode_s`); ``traffic_mode`` (flag ``--traffic``):
+    per-trial randomness of the spawns (:class:`layered_atm.config.TrafficConfig`;
+    ``stochastic`` by default, so that trials differ; ``deterministic`` is every trial's
+    traffic exactly as the simulator's default); ``controller`` None: the learned
     policy when its checkpoint is installed, else the rule-based controller; ``policy``
     None: the shipped policy trained for ``dynamics``; ``workers`` None: all cores.
     """
@@ -49,6 +52,7 @@ class EvalConfig:
     heterogeneous: float = spec(0.0, ge=0)
     dynamics: str = spec("paper", choices=DYNAMICS_PROFILES)
     spawn: str = spec("metered", choices=SPAWN_MODES)
+    traffic_mode: str = spec("stochastic", choices=TRAFFIC_MODES)
     route_assignment: str = spec("round_robin", choices=ROUTE_ASSIGNMENTS)
     episode_s: float | None = spec(None, gt=0)
     seed: int = spec(0, ge=0)
@@ -101,13 +105,19 @@ class EvalConfig:
         return cls(**values).checked()
 
 
+def flag_of(name: str) -> str:
+    """The command-line flag of the :class:`EvalConfig` field ``name``: ``--trials``,
+    ``--episode-s``; ``--traffic`` for ``traffic_mode``."""
+    return FLAGS.get(name, {}).get("flag", "--" + name.replace("_", "-"))
+
+
 def _as_flag(message: str) -> str:
     """``trials=0 must be >= 1`` -> ``--trials 0 must be >= 1``."""
     for f in dataclasses.fields(EvalConfig):
         for sep in ("=", "["):
             if message.startswith(f.name + sep):
                 rest = message[len(f.name) + 1:] if sep == "=" else message[len(f.name):]
-                return f"--{f.name.replace('_', '-')} {rest}"
+                return f"{flag_of(f.name)} {rest}"
     return message
 
 
@@ -149,6 +159,11 @@ FLAGS: dict[str, dict[str, Any]] = {
                                               "a fraction (0.3 = round(0.3 N))"},
     "dynamics": {"choices": DYNAMICS_PROFILES, "help": "dynamics profile"},
     "spawn": {"choices": SPAWN_MODES, "help": "entry: metered at each entry point, or queued"},
+    "traffic_mode": {"flag": "--traffic", "choices": TRAFFIC_MODES,
+                     "help": "per-trial randomness of the traffic: shuffled route and entry "
+                             "order, jittered release times, spawn points, headings "
+                             "(layered_atm.config.TrafficConfig); deterministic: every trial's "
+                             "traffic as the simulator's default"},
     "route_assignment": {"choices": ROUTE_ASSIGNMENTS, "help": "routes of the aircraft"},
     "episode_s": {"type": float, "metavar": "S",
                   "help": "episode length in s (default: per scenario and count, see docs)"},
@@ -168,7 +183,8 @@ def add_eval_arguments(parser: argparse.ArgumentParser, names: tuple[str, ...] |
                        required: tuple[str, ...] = (), **defaults: Any) -> None:  # noqa: ANN401
     """Add the flags of the :class:`EvalConfig` fields ``names`` (all, in field order, if
     None) to ``parser``; ``required`` flags have no default; ``defaults`` override the
-    config's. ``progress`` is the flag ``--no-progress``."""
+    config's. ``progress`` is the flag ``--no-progress``; a ``"flag"`` entry of
+    :data:`FLAGS` names a flag other than the field's (:func:`flag_of`)."""
     fields = {f.name: f for f in dataclasses.fields(EvalConfig)}
     for name in names or tuple(fields):
         if name == "progress":
@@ -176,7 +192,9 @@ def add_eval_arguments(parser: argparse.ArgumentParser, names: tuple[str, ...] |
                                 help="no progress bar")
             continue
         kw = dict(FLAGS[name])
-        flag = "--" + name.replace("_", "-")
+        flag = flag_of(name)
+        kw.pop("flag", None)
+        kw["dest"] = name
         if name in required:
             parser.add_argument(flag, required=True, **kw)
             continue

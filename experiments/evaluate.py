@@ -3,8 +3,8 @@
 Outputs under ``--out DIR``:
 
 * ``trials/N010_t0000.json`` - one file per finished trial (the resume store);
-* ``trials.csv`` - one row per trial: its spec (scenario, agents, trial, seed, filter, ...)
-  and every metric; ``routes.csv`` - one row per trial and route (Table VI);
+* ``trials.csv`` - one row per trial: its spec (scenario, agents, trial, seed, filter,
+  traffic, ...) and every metric; ``routes.csv`` - one row per trial and route (Table VI);
   ``corridors.csv`` - one row per trial and corridor: time in it and % of that outside
   its walls (where C% is lost);
 * ``episodes/N010_t0000.npz`` - per-step records of the first ``--save-episodes`` trials of
@@ -22,6 +22,11 @@ and ``L`` the longest route (approach + corridors + gaps + goal offset)::
     T = max(200, ceil50(1.25 * (L / v_ref + spawn_span)))
     spawn_span = (k - 1) * metering_interval_s          (metered)
                = (k - 1) * queue_gap_km / v_ref          (queue)
+
+Under ``--traffic stochastic`` (the default; ``TrafficConfig``) ``L`` grows by the
+along-track spawn jitter and a metered ``spawn_span`` by the release-time jitter and
+``k - 1`` times the part of the minimum release gap beyond the nominal one (none with
+the defaults), the latest a last release can come.
 
 For the randomized single corridor, ``L`` is the longest possible queue plus corridor and
 goal offset. For the built-ins with 15 s metering this gives 250-950 s (paper Table III:
@@ -58,7 +63,7 @@ from experiments.trials import (
     run_trials,
     trial_seed,
 )
-from layered_atm.config import DynamicsConfig, EnvConfig
+from layered_atm.config import TRAFFIC_MODES, DynamicsConfig, EnvConfig, TrafficConfig
 from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts, load_network
 from layered_atm.validation import ConfigError
 
@@ -82,7 +87,7 @@ EXTRA_METRICS = (
 METRICS = PAPER_METRICS + EXTRA_METRICS
 ROUTE_METRICS = ("shortest_km", "actual_km", "speed_kt")
 SPEC_COLUMNS = ("scenario", "agents", "trial", "seed", "controller", "policy", "filter",
-                "filter_walls", "dynamics", "spawn", "episode_s", "num_slow",
+                "filter_walls", "dynamics", "spawn", "traffic", "episode_s", "num_slow",
                 "route_assignment", "nmac_km")
 V_REF_MPS = 45.0
 SUMMARY_VERSION = 2
@@ -123,6 +128,12 @@ def default_episode_s(network: Any, agents: int, cfg: Any) -> float:
             span = (k - 1) * cfg.metering_interval_s
         else:
             span = (k - 1) * cfg.queue_gap_km * 1000.0 / V_REF_MPS
+        tr = cfg.traffic
+        if tr.stochastic:
+            length_km += tr.spawn_along_jitter_km
+            if cfg.spawn == "metered":
+                late = max(tr.metering_min_gap_s - cfg.metering_interval_s, 0.0)
+                span += tr.metering_jitter_s + (k - 1) * late
     t = 1.25 * (length_km * 1000.0 / V_REF_MPS + span)
     return float(max(200.0, 50.0 * math.ceil(t / 50.0)))
 
@@ -210,7 +221,8 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
     if scenario not in BUILTIN_NETWORKS:
         scenario = str(Path(scenario).resolve())
     base = EnvConfig(dynamics=DynamicsConfig.from_profile(cfg.dynamics), spawn=cfg.spawn,
-                     route_assignment=cfg.route_assignment)
+                     route_assignment=cfg.route_assignment,
+                     traffic=TrafficConfig(mode=cfg.traffic_mode))
     net_warnings = entry_conflicts(network, base.separation_km, base.approach_km)
     specs: list[TrialSpec] = []
     per_n: dict[str, dict[str, Any]] = {}
@@ -226,7 +238,8 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
                 scenario=scenario, agents=n, trial=t, seed=trial_seed(cfg.seed, n, t),
                 controller=controller, policy=policy, filter=cfg.filter,
                 filter_walls=cfg.filter_walls,
-                dynamics=cfg.dynamics, spawn=cfg.spawn, episode_s=float(ep), num_slow=k,
+                dynamics=cfg.dynamics, spawn=cfg.spawn, traffic=cfg.traffic_mode,
+                episode_s=float(ep), num_slow=k,
                 route_assignment=cfg.route_assignment, nmac_km=float(cfg.nmac_km),
                 save_episode=t < cfg.save_episodes,
             ))
@@ -234,8 +247,9 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         "scenario": scenario, "network": network.name, "controller": controller,
         "policy": policy, "filter": cfg.filter, "filter_walls": cfg.filter_walls,
         "dynamics": cfg.dynamics,
-        "spawn": cfg.spawn, "route_assignment": cfg.route_assignment,
-        "heterogeneous": het, "seed": int(cfg.seed), "nmac_km": float(cfg.nmac_km),
+        "spawn": cfg.spawn, "traffic": cfg.traffic_mode,
+        "route_assignment": cfg.route_assignment, "heterogeneous": het,
+        "seed": int(cfg.seed), "nmac_km": float(cfg.nmac_km),
         "episode_s_override": cfg.episode_s,
         "trials": int(cfg.trials or max(paper_trials(n) for n in cfg.agents)),
         "agents": {k: v for k, v in per_n.items()},
@@ -246,9 +260,10 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
 
 
 _RUN_IDENTITY = ("scenario", "controller", "policy", "filter", "filter_walls", "dynamics",
-                 "spawn", "route_assignment", "heterogeneous", "seed", "nmac_km",
+                 "spawn", "traffic", "route_assignment", "heterogeneous", "seed", "nmac_km",
                  "episode_s_override")
-_RUN_DEFAULTS = {"filter_walls": False}  # what a run.json written before the key meant
+# what a run.json written before the key meant
+_RUN_DEFAULTS = {"filter_walls": False, "traffic": "deterministic"}
 
 
 def check_run_dir(out: Path, run: dict[str, Any]) -> None:
@@ -291,7 +306,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
 
     ``{"scenario", "controller", "filter", "dynamics", "trials", "seed", "results":
     {"<N>": {"<metric>": {"mean", "std", "n", "ci95"}}}}`` plus informative keys
-    (``heterogeneous``, ``spawn``, ``trials_by_agents``, ``episode_s``, ``num_slow``,
+    (``heterogeneous``, ``spawn``, ``traffic``, ``trials_by_agents``, ``episode_s``, ``num_slow``,
     ``routes``, ``corridors``, ...). The statistics are over trials (:func:`trial_stats`:
     mean, sample standard deviation, number of trials with a value, half-width of the
     95% confidence interval of the mean); a metric that is undefined in every trial is
@@ -345,6 +360,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
         "network": run.get("network"),
         "policy": run.get("policy"),
         "spawn": run["spawn"],
+        "traffic": run.get("traffic", "deterministic"),
         "route_assignment": run["route_assignment"],
         "heterogeneous": run["heterogeneous"],
         "nmac_km": run["nmac_km"],
@@ -386,6 +402,8 @@ def validate_summary(d: Any) -> None:
         errs.append("'filter_walls' is only true with 'filter' 'cbf'")
     if d.get("dynamics") not in ("paper", "authors_code"):
         errs.append("'dynamics' must be 'paper' or 'authors_code'")
+    if d.get("traffic", "deterministic") not in TRAFFIC_MODES:
+        errs.append(f"'traffic' must be one of {list(TRAFFIC_MODES)}")
     for n, metrics in (d.get("results") or {}).items():
         if not (isinstance(n, str) and n.isdigit() and int(n) >= 1):
             errs.append(f"results key {n!r} must be a positive aircraft count")

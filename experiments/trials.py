@@ -1,9 +1,21 @@
-"""Trials: specs, deterministic seeds, one-trial runner, serial / process-pool / Ray execution.
+"""Trials: specs, deterministic seeds, lockstep runner, serial / process-pool / Ray execution.
 
 A :class:`TrialSpec` fully determines one evaluation episode; its seed is derived from
 ``(base seed, aircraft count, trial index)`` with :class:`numpy.random.SeedSequence`, so a
 trial gives the same numbers whether it runs serially, on a local process pool or on a
 Ray cluster, and whatever other trials run with it.
+
+Lockstep. Trials whose specs differ only in trial index, seed and ``save_episode``
+(:func:`group_key`: same scenario, aircraft count and settings) fly together as the
+episodes of one simulator (:func:`run_group`, :func:`layered_atm.rollout.run_episodes`):
+one policy and one filter call per step for all of them, each episode planned from its
+own seed. :func:`lockstep_chunks` cuts each group into chunks of at most
+:data:`LOCKSTEP_MAX_TRIALS` trials (and :data:`LOCKSTEP_MAX_AIRCRAFT_STEPS` aircraft-steps,
+which bounds a chunk's memory), and into at least as many chunks in all as there are
+workers; the chunks are what the serial loop, the process pool and Ray run. A trial's
+numbers are those it gives alone (bit for bit; the learned policy runs row-padded,
+:class:`~layered_atm.rollout.RowPaddedPolicy`); its ``wall_s`` is its chunk's wall time
+divided by the chunk's trials.
 
 Results are kept one file per trial under ``DIR/trials/`` (written atomically: temporary
 file + :func:`os.replace`); a run that is interrupted and started again skips every trial
@@ -39,16 +51,20 @@ from tqdm import tqdm
 from controllers.policy import load_policy
 from controllers.rule_based import RuleBasedController
 from layered_atm import Stack
-from layered_atm.config import DynamicsConfig, EnvConfig
+from layered_atm.config import DynamicsConfig, EnvConfig, TrafficConfig
 from layered_atm.flow_metrics import corridor_conformance, flow_metrics, route_statistics
 from layered_atm.metrics import EpisodeRecord, episode_metrics
 from layered_atm.network import load_network
-from layered_atm.rollout import run_episode
+from layered_atm.rollout import RowPaddedPolicy, run_episodes
 from layered_atm.validation import ConfigError
 from safety import CBFConfig, CBFFilter
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CHECKPOINT = ROOT / "controllers" / "checkpoints" / "default.pt"
+# a lockstep chunk: at most 50 trials (the paper's count per aircraft number) and 4 M
+# aircraft-steps (about 260 MB of per-step records at 64 B each)
+LOCKSTEP_MAX_TRIALS = 50
+LOCKSTEP_MAX_AIRCRAFT_STEPS = 4_000_000
 
 
 # Paper Table III: 50 trials for 10-30 aircraft, 10 for 40.
@@ -70,6 +86,7 @@ class TrialSpec:
     filter_walls: bool = False
     dynamics: str = "paper"
     spawn: str = "metered"
+    traffic: str = "deterministic"
     episode_s: float = 300.0
     num_slow: int = 0
     route_assignment: str = "round_robin"
@@ -231,20 +248,23 @@ def _network(scenario: str) -> Any:
 
 
 def env_config(spec: TrialSpec) -> EnvConfig:
-    """The episode settings of a trial."""
+    """The episode settings of a trial (traffic magnitudes: the :class:`TrafficConfig`
+    defaults)."""
     cfg = EnvConfig(dynamics=DynamicsConfig.from_profile(spec.dynamics), episode_s=spec.episode_s,
                     spawn=spec.spawn, num_slow=spec.num_slow,
-                    route_assignment=spec.route_assignment)
+                    route_assignment=spec.route_assignment,
+                    traffic=TrafficConfig(mode=spec.traffic))
     cfg.validate()
     return cfg
 
 
 def build_stack(spec: TrialSpec, cfg: EnvConfig) -> Stack:
-    """The trial's policy and filter (loaded once per process and reused)."""
+    """The trial's policy and filter (loaded once per process and reused); the learned
+    policy row-padded (:class:`~layered_atm.rollout.RowPaddedPolicy`)."""
     if spec.controller == "rule":
         policy = RuleBasedController(cfg.dynamics)
     else:
-        policy = _load_policy(spec.policy or "default")
+        policy = RowPaddedPolicy(_load_policy(spec.policy or "default"))
     filt = None
     if spec.filter == "cbf":
         key = (cfg.dynamics, cfg.separation_km, spec.filter_walls)
@@ -256,26 +276,46 @@ def build_stack(spec: TrialSpec, cfg: EnvConfig) -> Stack:
     return Stack(policy, filt)
 
 
+def group_key(spec: TrialSpec) -> tuple:
+    """What trials must share to fly in lockstep: every field of the spec but the trial
+    index, the seed and ``save_episode``."""
+    d = spec.identity()
+    del d["trial"], d["seed"]
+    return tuple(sorted(d.items()))
+
+
+def run_group(specs: Sequence[TrialSpec], episode_dir: str | None = None) -> list[dict[str, Any]]:
+    """Fly trials of one :func:`group_key` in lockstep; per spec, in order, ``{"spec",
+    "row", "routes", "corridors", "wall_s"}`` (JSON-safe), as :func:`run_trial` gives."""
+    t0 = time.perf_counter()
+    first = specs[0]
+    if any(group_key(s) != group_key(first) for s in specs):
+        raise ConfigError("run_group: the trials differ in more than trial index and seed")
+    net = _network(first.scenario)
+    cfg = env_config(first)
+    stack = build_stack(first, cfg)
+    episodes = run_episodes(net, stack, first.agents, cfg, seeds=[s.seed for s in specs])
+    wall = (time.perf_counter() - t0) / len(specs)
+    out = []
+    for spec, (rec, flog) in zip(specs, episodes, strict=True):
+        row: dict[str, Any] = dict(episode_metrics(rec))
+        row.update(flog.summary())
+        row.update(flow_metrics(net, rec, goal_threshold_km=cfg.goal_threshold_km,
+                                spawn_speed_kt=cfg.spawn_speed_kt,
+                                a_max_mps2=cfg.dynamics.a_max_mps2, nmac_km=spec.nmac_km))
+        row["episode_time_s"] = float(rec.num_steps * rec.dt_s)
+        routes = route_statistics(net, rec)
+        if spec.save_episode and episode_dir is not None:
+            save_episode(Path(episode_dir) / f"{spec.key}.npz", rec, spec)
+        out.append(json_safe({"spec": spec.to_dict(), "row": row, "routes": routes,
+                              "corridors": corridor_conformance(net, rec), "wall_s": wall}))
+    return out
+
+
 def run_trial(spec: TrialSpec, episode_dir: str | None = None) -> dict[str, Any]:
     """Fly one trial; return ``{"spec", "row", "routes", "corridors", "wall_s"}``
     (JSON-safe)."""
-    t0 = time.perf_counter()
-    net = _network(spec.scenario)
-    cfg = env_config(spec)
-    stack = build_stack(spec, cfg)
-    rec, flog = run_episode(net, stack, spec.agents, cfg, seed=spec.seed)
-    row: dict[str, Any] = dict(episode_metrics(rec))
-    row.update(flog.summary())
-    row.update(flow_metrics(net, rec, goal_threshold_km=cfg.goal_threshold_km,
-                            spawn_speed_kt=cfg.spawn_speed_kt,
-                            a_max_mps2=cfg.dynamics.a_max_mps2, nmac_km=spec.nmac_km))
-    row["episode_time_s"] = float(rec.num_steps * rec.dt_s)
-    routes = route_statistics(net, rec)
-    if spec.save_episode and episode_dir is not None:
-        save_episode(Path(episode_dir) / f"{spec.key}.npz", rec, spec)
-    return json_safe({"spec": spec.to_dict(), "row": row, "routes": routes,
-                      "corridors": corridor_conformance(net, rec),
-                      "wall_s": time.perf_counter() - t0})
+    return run_group([spec], episode_dir)[0]
 
 
 def save_episode(path: Path, rec: Any, spec: TrialSpec) -> None:
@@ -382,8 +422,35 @@ def _worker_init(parent: int) -> None:
     limit_threads()
 
 
-def _pool_run(args: tuple[TrialSpec, str | None]) -> dict[str, Any]:
-    return run_trial(*args)
+Item = tuple[TrialSpec, str | None]  # a trial and the folder of its episode file
+
+
+def lockstep_chunks(items: Sequence[Item], workers: int = 1) -> list[list[Item]]:
+    """The items cut into chunks that fly in lockstep (module docstring): items of one
+    :func:`group_key` and episode folder, in their order, at most
+    :data:`LOCKSTEP_MAX_TRIALS` trials and :data:`LOCKSTEP_MAX_AIRCRAFT_STEPS` aircraft-steps
+    (``agents * episode_s / dt``, at most) per chunk, each group cut evenly into at least
+    ``ceil(workers / groups)`` chunks where it has the trials; the largest chunks
+    (aircraft x episode length x trials) first, which keeps a pool busy until the end."""
+    groups: dict[tuple, list[Item]] = {}
+    for it in items:
+        groups.setdefault((group_key(it[0]), str(it[1])), []).append(it)
+    least = -(-max(workers, 1) // max(len(groups), 1))
+    chunks: list[list[Item]] = []
+    for group in groups.values():
+        spec = group[0][0]
+        steps = spec.agents * int(math.ceil(spec.episode_s / DynamicsConfig().dt_s))
+        cap = max(1, min(LOCKSTEP_MAX_TRIALS, LOCKSTEP_MAX_AIRCRAFT_STEPS // max(steps, 1)))
+        k = min(len(group), max(-(-len(group) // cap), least))
+        size = -(-len(group) // k)
+        chunks += [group[i:i + size] for i in range(0, len(group), size)]
+    return sorted(chunks, key=lambda c: (-c[0][0].agents * c[0][0].episode_s * len(c),
+                                         c[0][0].trial, str(c[0][1])))
+
+
+def _run_chunk(chunk: Sequence[Item]) -> list[dict[str, Any]]:
+    """Fly one chunk of :func:`lockstep_chunks` (its items share an episode folder)."""
+    return run_group([s for s, _ in chunk], chunk[0][1])
 
 
 def run_trials(
@@ -396,9 +463,11 @@ def run_trials(
     on_result: Callable[[dict[str, Any]], None] | None = None,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run ``specs`` and return their results in the order of ``specs``.
+    """Run ``specs`` in lockstep chunks (:func:`lockstep_chunks`) and return their results
+    in the order of ``specs``.
 
-    ``on_result`` is called in the parent process as each trial finishes (any order).
+    ``on_result`` is called in the parent process as each trial finishes (any order; the
+    trials of a chunk one after the other once the chunk is done).
     """
     specs = list(specs)
     results: dict[str, dict[str, Any]] = {}
@@ -410,40 +479,43 @@ def run_trials(
             on_result(res)
         bar.update(1)
 
+    items = [(s, episode_dir) for s in specs]
+    chunks = lockstep_chunks(items, workers)
     try:
         if not specs:
             pass
         elif backend == "ray":
-            _run_ray(specs, address, episode_dir, done, workers)
-        elif workers <= 1 or len(specs) == 1:
-            for s in specs:
-                done(run_trial(s, episode_dir))
+            _run_ray(chunks, address, done, workers)
+        elif workers <= 1 or len(chunks) == 1:
+            for chunk in chunks:
+                for res in _run_chunk(chunk):
+                    done(res)
         else:
-            run_pool([(s, episode_dir) for s in specs], workers, lambda r, _d: done(r))
+            run_pool(items, workers, lambda r, _d: done(r))
     finally:
         bar.close()
     return [results[s.key] for s in specs]
 
 
-def run_pool(items: Sequence[tuple[TrialSpec, str | None]], workers: int,
+def run_pool(items: Sequence[Item], workers: int,
              done: Callable[[dict[str, Any], str | None], None]) -> None:
-    """Run ``(spec, episode folder)`` items on a local process pool of ``workers``;
-    ``done(result, episode folder)`` is called in this process as each one finishes.
+    """Run ``(spec, episode folder)`` items in lockstep chunks (:func:`lockstep_chunks`)
+    on a local process pool of ``workers``; ``done(result, episode folder)`` is called in
+    this process for each trial as its chunk finishes.
 
     Workers are fresh interpreters (spawn: numba's threading layer does not survive
     fork), ignore Ctrl-C (this process stops them) and exit when this process dies.
-    Longest trials go first, which keeps the pool busy until the end.
     """
 
     ctx = mp.get_context("spawn")
-    order = sorted(items, key=lambda it: (-it[0].agents * it[0].episode_s, it[0].trial,
-                                          str(it[1])))
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                             initargs=(os.getpid(),))
+    chunks = lockstep_chunks(items, workers)
+    ex = ProcessPoolExecutor(max_workers=min(workers, len(chunks)) or 1, mp_context=ctx,
+                             initializer=_worker_init, initargs=(os.getpid(),))
     try:
-        futs = {ex.submit(_pool_run, it): it[1] for it in order}
+        futs = {ex.submit(_run_chunk, c): c[0][1] for c in chunks}
         for f in as_completed(futs):
-            done(f.result(), futs[f])
+            for res in f.result():
+                done(res, futs[f])
     except BaseException:
         # Ctrl-C or a failed trial: do not wait for the trials still running
         procs = list((getattr(ex, "_processes", None) or {}).values())
@@ -456,7 +528,7 @@ def run_pool(items: Sequence[tuple[TrialSpec, str | None]], workers: int,
     ex.shutdown(wait=True)
 
 
-def _run_ray(specs: Sequence[TrialSpec], address: str | None, episode_dir: str | None,
+def _run_ray(chunks: Sequence[Sequence[Item]], address: str | None,
              done: Callable[[dict[str, Any]], None], workers: int) -> None:
     try:
         import ray
@@ -473,16 +545,17 @@ def _run_ray(specs: Sequence[TrialSpec], address: str | None, episode_dir: str |
         started = True
 
     @ray.remote(num_cpus=1)
-    def remote_trial(spec_dict: dict[str, Any], edir: str | None) -> dict[str, Any]:
+    def remote_chunk(spec_dicts: list[dict[str, Any]], edir: str | None) -> list[dict[str, Any]]:
         limit_threads()
-        return run_trial(TrialSpec(**spec_dict), edir)
+        return run_group([TrialSpec(**d) for d in spec_dicts], edir)
 
     try:
-        pending = [remote_trial.remote(s.to_dict(), episode_dir) for s in specs]
+        pending = [remote_chunk.remote([s.to_dict() for s, _ in c], c[0][1]) for c in chunks]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             for r in ready:
-                done(ray.get(r))
+                for res in ray.get(r):
+                    done(res)
     finally:
         if started:
             ray.shutdown()

@@ -23,6 +23,7 @@ from layered_atm.validation import (
 DYNAMICS_PROFILES = ("paper", "authors_code")
 SPAWN_MODES = ("metered", "queue")
 ROUTE_ASSIGNMENTS = ("round_robin", "random")
+TRAFFIC_MODES = ("deterministic", "stochastic")
 
 
 @dataclass(frozen=True)
@@ -147,8 +148,79 @@ class SingleCorridorRandomization:
 
 
 @dataclass(frozen=True)
+class TrafficConfig:
+    """Per-episode randomness of the traffic on a fixed network (not the randomized
+    ``single`` corridor, which always draws from :class:`SingleCorridorRandomization`).
+
+    ``mode='deterministic'`` (the simulator's default) spawns every aircraft exactly as
+    :class:`EnvConfig` describes: on the corridor axis, ``approach_km`` behind its entry
+    gate, heading along the axis, at ``spawn_speed_kt``, the k-th aircraft of an entry
+    point at ``k * metering_interval_s`` (entry points staggered in their order in the
+    network file), routes round robin by aircraft index. Every other field is then unused,
+    and an episode depends on its seed only through the random route assignment and the
+    choice of the slow aircraft.
+
+    ``mode='stochastic'`` (the evaluation harness's default) draws, per episode and after
+    the route assignment and slow aircraft of the deterministic mode (so those stay what
+    the same seed gives there), all uniformly and independently:
+
+    * with round-robin route assignment, the order of the routes: the round-robin list
+      (each route ``N / routes`` times, as deterministic) is shuffled over the aircraft,
+      so the demand per route is unchanged but which route an entry releases first
+      varies (``route_assignment='random'`` draws each aircraft's route instead);
+    * the entry points' release order: a random permutation of the stagger of
+      ``metering_interval_s / entries`` between entry points (metered spawn);
+    * each release time (metered): its slot ``k * metering_interval_s`` + stagger, plus
+      a jitter in ``[-metering_jitter_s, +metering_jitter_s]``, clipped at 0 and then
+      delayed where needed so that consecutive releases at one entry point stay at least
+      ``metering_min_gap_s`` apart (the mean rate stays one aircraft per entry point per
+      ``metering_interval_s``; the simulator still holds a release while its spawn point
+      is within twice the separation of another aircraft);
+    * the spawn point: ``+-spawn_along_jitter_km`` along the corridor axis (positive:
+      farther back) and ``+-spawn_lateral_jitter_km`` across it;
+    * the initial heading: ``+-heading_jitter_deg`` off the corridor axis;
+    * the initial speed: uniform on ``[spawn_speed_kt - speed_jitter_kt, spawn_speed_kt +
+      speed_jitter_kt]`` intersected with the aircraft's flyable range ``[v_min, v_max]``.
+
+    Defaults: the paper randomizes the initial positions and headings of its episodes
+    (Sec. IV-C) and picks the slow aircraft at random (Table III), but gives no
+    magnitudes for the evaluation; these keep the spawn well inside the training
+    randomization (:class:`SingleCorridorRandomization`: up to 1.5 km laterally and 30
+    deg off the axis, where the policy learnt to enter a corridor) and small against the
+    1 km approach and the 15 s metering interval, so that the trials differ in their
+    initial conditions while the demand (the fixed metering rate, the route shares) stays
+    the paper's. The initial speed keeps the paper's 60 kt (``speed_jitter_kt = 0``).
+    """
+
+    mode: str = "deterministic"
+    spawn_along_jitter_km: float = 0.25
+    spawn_lateral_jitter_km: float = 0.25
+    heading_jitter_deg: float = 15.0
+    speed_jitter_kt: float = 0.0
+    metering_jitter_s: float = 5.0
+    metering_min_gap_s: float = 5.0
+
+    @property
+    def stochastic(self) -> bool:
+        return self.mode == "stochastic"
+
+    def validate(self) -> None:
+        p = "traffic."
+        require_choice(p + "mode", self.mode, TRAFFIC_MODES)
+        for name in ("spawn_along_jitter_km", "spawn_lateral_jitter_km", "speed_jitter_kt",
+                     "metering_jitter_s", "metering_min_gap_s"):
+            require_positive(p + name, getattr(self, name), allow_zero=True)
+        require_range(p + "heading_jitter_deg", self.heading_jitter_deg, 0.0, 90.0)
+
+
+@dataclass(frozen=True)
 class EnvConfig:
-    """Everything that defines an episode besides the network geometry."""
+    """Everything that defines an episode besides the network geometry.
+
+    ``traffic`` (:class:`TrafficConfig`) adds per-episode randomness to the spawns on a
+    fixed network; its default mode, ``deterministic``, is the simulator's behaviour
+    without it, bit for bit.
+    """
 
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     separation_km: float = 0.15
@@ -165,6 +237,7 @@ class EnvConfig:
     max_neighbors: int = 6
     sensing_radius_km: float = 3.0
     single: SingleCorridorRandomization = field(default_factory=SingleCorridorRandomization)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
 
     def validate(self) -> None:
         self.dynamics.validate()
@@ -190,6 +263,15 @@ class EnvConfig:
             raise ConfigError(f"max_neighbors={self.max_neighbors!r} must be an integer >= 2")
         require_positive("sensing_radius_km", self.sensing_radius_km)
         self.single.validate()
+        self.traffic.validate()
+        if self.traffic.stochastic:
+            if self.traffic.spawn_along_jitter_km >= self.approach_km:
+                raise ConfigError("traffic.spawn_along_jitter_km must be < approach_km (the "
+                                  "spawn point stays behind the entry gate)")
+            along2 = 2.0 * self.traffic.spawn_along_jitter_km
+            if self.spawn == "queue" and along2 > self.queue_gap_km - self.separation_km:
+                raise ConfigError("traffic.spawn_along_jitter_km must be <= (queue_gap_km - "
+                                  "separation_km) / 2 (queued aircraft start separated)")
 
     @property
     def num_steps(self) -> int:
@@ -212,12 +294,13 @@ class EnvConfig:
         data = dict(data)
         dyn = DynamicsConfig(**data.pop("dynamics", {}))
         single = SingleCorridorRandomization(**data.pop("single", {}))
+        traffic = TrafficConfig(**data.pop("traffic", {}))
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
             raise ConfigError(
                 f"unknown EnvConfig fields {sorted(unknown)}; allowed {sorted(known)}"
             )
-        cfg = cls(dynamics=dyn, single=single, **data)
+        cfg = cls(dynamics=dyn, single=single, traffic=traffic, **data)
         cfg.validate()
         return cfg

@@ -1,8 +1,27 @@
-"""Run one evaluation episode with a :class:`~layered_atm.Stack` and record every step."""
+"""Run evaluation episodes with a :class:`~layered_atm.Stack` and record every step.
+
+:func:`run_episodes` flies several episodes of one network, aircraft count and
+:class:`~layered_atm.config.EnvConfig` in lockstep: one :class:`BatchedCorridorSim`
+with the episodes on its episode axis (no autoreset), one policy call and one filter call
+per step for all episodes still running. Episode ``e`` is planned from its own seed
+(``reset(episode_seeds=...)``) and the simulator, the policies and the filter compute
+each episode from its own data only, so its record is the one :func:`run_episode` gives
+for that seed alone, bit for bit, whichever episodes fly beside it. An episode that ends
+(all aircraft done, or ``episode_s``) is frozen by the simulator and left out of the
+policy and filter calls from then on; its record stops at its last step.
+
+A learned (torch) policy needs :class:`RowPaddedPolicy` around it for that: torch's
+elementwise CPU kernels compute the last elements of a tensor that do not fill a whole
+SIMD block with scalar code, whose results can differ from the vector code's in the last
+bit (``softplus`` does), so an aircraft's command would otherwise depend on how many
+rows are computed with it. Numpy policies (the rule-based controller) need nothing.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -10,9 +29,13 @@ import numpy as np
 from layered_atm.config import EnvConfig
 from layered_atm.metrics import EpisodeRecord
 from layered_atm.network import Network
+from layered_atm.observations import Observation
 from layered_atm.sim import BatchedCorridorSim
 from layered_atm.stack import Stack
 from layered_atm.units import KM_TO_M
+
+# per-step arrays of the simulator's info kept in the record, each (E, N) per step
+_RECORDED = ("active", "phase", "inside", "leg", "los_sampled", "los_exact")
 
 
 @dataclass
@@ -24,16 +47,6 @@ class FilterLog:
     infeasible: int = 0
     delta_omega_sum: float = 0.0
     delta_a_sum: float = 0.0
-    extras: dict[str, Any] = field(default_factory=dict)
-
-    def add(self, info: dict[str, np.ndarray] | None, active: np.ndarray) -> None:
-        if info is None:
-            return
-        self.aircraft_steps += int(active.sum())
-        self.intervened += int((np.asarray(info["intervened"]) & active).sum())
-        self.infeasible += int((np.asarray(info["infeasible"]) & active).sum())
-        self.delta_omega_sum += float(np.abs(np.where(active, info["delta_omega"], 0.0)).sum())
-        self.delta_a_sum += float(np.abs(np.where(active, info["delta_a"], 0.0)).sum())
 
     def summary(self) -> dict[str, float]:
         n = max(self.aircraft_steps, 1)
@@ -46,6 +59,139 @@ class FilterLog:
         }
 
 
+class _FilterCounts:
+    """:class:`FilterLog` counters of ``E`` episodes, accumulated step by step."""
+
+    def __init__(self, num_envs: int) -> None:
+        self.aircraft_steps = np.zeros(num_envs, dtype=np.int64)
+        self.intervened = np.zeros(num_envs, dtype=np.int64)
+        self.infeasible = np.zeros(num_envs, dtype=np.int64)
+        self.delta_omega = np.zeros(num_envs)
+        self.delta_a = np.zeros(num_envs)
+
+    def add(self, envs: np.ndarray, info: dict[str, np.ndarray] | None,
+            active: np.ndarray) -> None:
+        """Count one step of the episodes ``envs (E',)`` from the filter's ``info``
+        (``(E', N)`` arrays) and the aircraft ``active (E', N)`` during the step."""
+        if info is None:
+            return
+        self.aircraft_steps[envs] += active.sum(-1)
+        self.intervened[envs] += (np.asarray(info["intervened"]) & active).sum(-1)
+        self.infeasible[envs] += (np.asarray(info["infeasible"]) & active).sum(-1)
+        self.delta_omega[envs] += np.abs(np.where(active, info["delta_omega"], 0.0)).sum(-1)
+        self.delta_a[envs] += np.abs(np.where(active, info["delta_a"], 0.0)).sum(-1)
+
+    def log(self, e: int) -> FilterLog:
+        return FilterLog(aircraft_steps=int(self.aircraft_steps[e]),
+                         intervened=int(self.intervened[e]),
+                         infeasible=int(self.infeasible[e]),
+                         delta_omega_sum=float(self.delta_omega[e]),
+                         delta_a_sum=float(self.delta_a[e]))
+
+
+class RowPaddedPolicy:
+    """``policy`` run on every aircraft of a batch as the rows of one padded episode.
+
+    :meth:`act` flattens the ``E x N`` aircraft of the observation into one episode of
+    ``E N`` rows, appends inactive all-zero rows up to a multiple of :attr:`ROWS`, and
+    returns the policy's commands of the real rows, shaped ``(E, N, 2)``. For a
+    per-aircraft (decentralized) policy the commands are those of ``policy`` itself up
+    to the last bit; every row then lies in whole SIMD blocks of torch's elementwise
+    kernels (module docstring), so a row's command does not depend on the batch.
+    """
+
+    ROWS = 64  # rows per block: tensors (B, k) then fill whole 32-float blocks
+
+    def __init__(self, policy: Any) -> None:  # noqa: ANN401 - any Policy
+        self.policy = policy
+
+    def act(self, obs: Observation) -> np.ndarray:
+        """Commands ``(E, N, 2)``: turn rate (rad/s), acceleration (m/s^2)."""
+        E, N = obs.active.shape
+        rows = -(-E * N // self.ROWS) * self.ROWS
+        padded = {}
+        for f in dataclasses.fields(obs):
+            v = np.asarray(getattr(obs, f.name))
+            flat = np.zeros((1, rows, *v.shape[2:]), dtype=v.dtype)
+            flat[0, : E * N] = v.reshape(E * N, *v.shape[2:])
+            padded[f.name] = flat
+        cmd = np.asarray(self.policy.act(Observation(**padded)))
+        return cmd[0, : E * N].reshape(E, N, 2)
+
+
+def _episodes_of(obs: Observation, envs: np.ndarray) -> Observation:
+    """The observation of the episodes ``envs`` only."""
+    return Observation(**{f.name: getattr(obs, f.name)[envs] for f in dataclasses.fields(obs)})
+
+
+def run_episodes(
+    network: Network,
+    stack: Stack,
+    num_agents: int,
+    config: EnvConfig | None = None,
+    seeds: Sequence[int] = (0,),
+    route_ids: np.ndarray | None = None,
+) -> list[tuple[EpisodeRecord, FilterLog]]:
+    """Fly one episode per seed in lockstep (module docstring); per seed, in order, the
+    episode's per-step record and filter log."""
+    cfg = config or EnvConfig()
+    E, N = len(seeds), num_agents
+    sim = BatchedCorridorSim(network, N, E, config=cfg, seed=seeds[0], autoreset=False)
+    obs = sim.reset(route_ids=route_ids, episode_seeds=seeds)
+    spawn_pos = sim.spawn_state[..., :2].copy()
+    steps: dict[str, list[np.ndarray]] = {k: [] for k in (*_RECORDED, "pos", "speed", "mind")}
+    end_step = np.full(E, -1, dtype=np.int64)
+    counts = _FilterCounts(E)
+    every = np.arange(E)
+    for t in range(cfg.num_steps):
+        running = np.flatnonzero(end_step < 0)
+        if running.size == E:
+            cmd = stack.act(obs)
+        else:
+            cmd = np.zeros((E, N, 2))
+            cmd[running] = stack.act(_episodes_of(obs, running))
+        res = sim.step(cmd)
+        info = res.info
+        counts.add(running if running.size < E else every, stack.last_filter_info,
+                   info["active"][running])
+        for k in _RECORDED:
+            steps[k].append(np.asarray(info[k]))
+        steps["pos"].append(sim.state[..., :2].copy())
+        steps["speed"].append(sim.state[..., 3].copy())
+        steps["mind"].append(info["min_dist_exact_m"])
+        obs = res.obs
+        end_step[res.episode_end] = t + 1
+        if (end_step >= 0).all():
+            break
+    end_step[end_step < 0] = len(steps["pos"])
+    arrays = {k: np.stack(v, axis=1) for k, v in steps.items()}  # (E, T, ...)
+    routes = network.routes
+    out = []
+    for e in range(E):
+        T = int(end_step[e])
+        rec = {k: np.ascontiguousarray(v[e, :T]) for k, v in arrays.items()}
+        rlen = np.array([network.route_length_km(routes[r]) for r in sim.route_id[e]]) * KM_TO_M
+        out.append((EpisodeRecord(
+            dt_s=cfg.dynamics.dt_s,
+            pos=rec["pos"],
+            speed=rec["speed"],
+            active=rec["active"],
+            phase=rec["phase"],
+            inside=rec["inside"],
+            leg=rec["leg"],
+            los_sampled=rec["los_sampled"],
+            los_exact=rec["los_exact"],
+            min_dist_exact_m=rec["mind"],
+            spawn_step=sim.spawn_step[e].copy(),
+            finish_step=sim.finish_step[e].copy(),
+            route_id=sim.route_id[e].copy(),
+            v_max_mps=sim.v_max[e].copy(),
+            route_length_m=rlen if not network.randomized else np.full(N, np.nan),
+            spawn_pos=spawn_pos[e],
+        ), counts.log(e)))
+    return out
+
+
 def run_episode(
     network: Network,
     stack: Stack,
@@ -55,54 +201,4 @@ def run_episode(
     route_ids: np.ndarray | None = None,
 ) -> tuple[EpisodeRecord, FilterLog]:
     """Fly one episode (no autoreset) and return its per-step record and filter log."""
-    cfg = config or EnvConfig()
-    sim = BatchedCorridorSim(network, num_agents, 1, config=cfg, seed=seed, autoreset=False)
-    obs = sim.reset(seed, route_ids=route_ids)
-    spawn_pos = sim.spawn_state[0, :, :2].copy()
-    T, N = cfg.num_steps, num_agents
-    keys = ("active", "phase", "inside", "leg", "los_sampled", "los_exact")
-    buf: dict[str, list[np.ndarray]] = {k: [] for k in keys}
-    pos, speed, mind = [], [], []
-    flog = FilterLog()
-    for _ in range(T):
-        cmd = stack.act(obs)
-        res = sim.step(cmd)
-        info = res.info
-        flog.add(
-            stack.last_filter_info
-            and {
-                k: np.asarray(v)[0]
-                for k, v in stack.last_filter_info.items()
-                if k in ("intervened", "infeasible", "delta_omega", "delta_a")
-            },
-            info["active"][0],
-        )
-        for k in keys:
-            buf[k].append(np.asarray(info[k][0]))
-        pos.append(sim.state[0, :, :2].copy())
-        speed.append(sim.state[0, :, 3].copy())
-        mind.append(info["min_dist_exact_m"][0])
-        obs = res.obs
-        if res.episode_end[0]:
-            break
-    routes = network.routes
-    rlen = np.array([network.route_length_km(routes[r]) for r in sim.route_id[0]]) * KM_TO_M
-    rec = EpisodeRecord(
-        dt_s=cfg.dynamics.dt_s,
-        pos=np.array(pos),
-        speed=np.array(speed),
-        active=np.array(buf["active"]),
-        phase=np.array(buf["phase"]),
-        inside=np.array(buf["inside"]),
-        leg=np.array(buf["leg"]),
-        los_sampled=np.array(buf["los_sampled"]),
-        los_exact=np.array(buf["los_exact"]),
-        min_dist_exact_m=np.array(mind),
-        spawn_step=sim.spawn_step[0].copy(),
-        finish_step=sim.finish_step[0].copy(),
-        route_id=sim.route_id[0].copy(),
-        v_max_mps=sim.v_max[0].copy(),
-        route_length_m=rlen if not network.randomized else np.full(N, np.nan),
-        spawn_pos=spawn_pos,
-    )
-    return rec, flog
+    return run_episodes(network, stack, num_agents, config, [seed], route_ids)[0]

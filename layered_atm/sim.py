@@ -16,12 +16,23 @@ State ``(E, N, 4)`` = x, y (m), heading (rad), speed (m/s). One :meth:`BatchedCo
 4. reward terms (:mod:`layered_atm.rewards`; ``time_penalty`` and ``lateral`` from the
    observation the commands were taken from, the last one returned), per-aircraft
    counters for the metrics;
-5. spawn aircraft whose entry time has come and whose approach point is clear;
+5. spawn aircraft whose entry time has come and whose spawn point is clear (metered:
+   no aircraft in the air, nor one of a lower index released in the same step, within
+   twice the separation of it);
 6. end episodes that ran ``episode_s`` or whose aircraft are all done; with
    ``autoreset`` each ended episode restarts on its own at once (no waiting for the
    slowest episode of the batch); with ``final_obs`` too, ``info["final_obs"]`` then holds
    the observation of every episode before that restart (for value bootstrapping at the
-   time limit).
+   time limit). Without ``autoreset`` an ended episode is frozen: later steps ignore its
+   commands, move, spawn and count nothing in it and leave its clock (``t``) where it
+   ended, so the episodes of a batch that end early do not change, and ``episode_end`` is
+   True only on the step an episode ends (:attr:`BatchedCorridorSim.ended` holds which
+   have ended).
+
+Episodes do not interact: each one's arrays are computed from its own data only, so an
+episode gives the same numbers (bit for bit) whichever episodes share its batch. With
+``reset(episode_seeds=...)`` each episode is planned by its own generator, exactly as
+a one-episode simulator reset with that seed plans it (:mod:`layered_atm.traffic`).
 
 No Python loop runs over aircraft on this path.
 
@@ -33,6 +44,7 @@ same arguments continues exactly (resuming a training run without pickling objec
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -60,7 +72,7 @@ from layered_atm.rewards import (
     combine,
     reward_terms,
 )
-from layered_atm.traffic import EpisodePlan, plan_network
+from layered_atm.traffic import EpisodePlan, concat_plans, plan_network
 from layered_atm.validation import ConfigError
 
 COUNTERS = (
@@ -219,15 +231,38 @@ class BatchedCorridorSim:
         self.episode_return[envs] = 0.0
         self._refresh_geometry()
 
-    def reset(self, seed: int | None = None, route_ids: np.ndarray | None = None) -> Observation:
-        """Start all episodes anew; ``route_ids (N,)`` fixes each aircraft's route."""
+    def reset(
+        self,
+        seed: int | None = None,
+        route_ids: np.ndarray | None = None,
+        episode_seeds: Sequence[int] | None = None,
+    ) -> Observation:
+        """Start all episodes anew; ``route_ids (N,)`` fixes each aircraft's route.
+
+        ``episode_seeds (E,)``: episode ``e`` is planned by its own generator
+        ``numpy.random.default_rng(episode_seeds[e])``, the plan a one-episode simulator
+        reset with ``seed=episode_seeds[e]`` draws; without them all ``E`` episodes are
+        drawn from the simulator's generator (reseeded by ``seed``), which also draws
+        the episodes of later autoresets in both cases."""
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         if route_ids is not None:
             self.route_ids = np.asarray(route_ids)
-        plan = plan_network(
-            self.network, self.num_envs, self.num_agents, self.config, self.rng, self.route_ids
-        )
+        if episode_seeds is None:
+            plan = plan_network(
+                self.network, self.num_envs, self.num_agents, self.config, self.rng,
+                self.route_ids,
+            )
+        else:
+            if len(episode_seeds) != self.num_envs:
+                raise ConfigError(
+                    f"episode_seeds has {len(episode_seeds)} seeds for {self.num_envs} episodes"
+                )
+            plan = concat_plans([
+                plan_network(self.network, 1, self.num_agents, self.config,
+                             np.random.default_rng(s), self.route_ids)
+                for s in episode_seeds
+            ])
         if not self._allocated:
             self._allocate(plan)
         self._load_plan(np.arange(self.num_envs), plan)
@@ -249,6 +284,12 @@ class BatchedCorridorSim:
     def active(self) -> np.ndarray:
         """Aircraft in the air and not yet done ``(E, N)``."""
         return self.spawned & ~self.done
+
+    @property
+    def ended(self) -> np.ndarray:
+        """Episodes that ran ``episode_s`` or whose aircraft are all done ``(E,)`` (with
+        ``autoreset`` never after a step: those restart at once)."""
+        return (self.t >= self.config.num_steps) | (self.spawned & self.done).all(-1)
 
     def _refresh_geometry(self) -> None:
         """Gather each aircraft's current-leg corridor and goal into ``leg_geometry``
@@ -289,9 +330,12 @@ class BatchedCorridorSim:
             self.turn_bounds,
         )
 
-    def _spawn(self) -> np.ndarray:
-        """Spawn aircraft whose time has come and whose approach point is clear."""
+    def _spawn(self, running: np.ndarray | None = None) -> np.ndarray:
+        """Spawn aircraft whose time has come and whose spawn point is clear, in the
+        episodes ``running (E,)`` (default all)."""
         waiting = ~self.spawned
+        if running is not None:
+            waiting &= running[:, None]
         if not waiting.any():
             return np.zeros_like(waiting)
         now = self.t * self.config.dynamics.dt_s
@@ -310,8 +354,15 @@ class BatchedCorridorSim:
             cand &= ~(same_entry & earlier & waiting[:, None, :]).any(-1)
             d = self.spawn_state[:, :, None, :2] - self.state[:, None, :, :2]
             dist = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
-            blocked = (self.active[:, None, :] & (dist < 2.0 * self.config.separation_m)).any(-1)
+            clear = 2.0 * self.config.separation_m
+            blocked = (self.active[:, None, :] & (dist < clear)).any(-1)
             cand &= ~blocked
+            if (cand.sum(-1) > 1).any():  # released in the same step at other entry points
+                p = self.spawn_state[..., :2]
+                d = p[:, :, None, :] - p[:, None, :, :]
+                near = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2) < clear
+                lower = idx[None, None, :] < idx[None, :, None]
+                cand &= ~(cand[:, None, :] & near & lower).any(-1)
         self.state = np.where(cand[..., None], self.spawn_state, self.state)
         self.spawned |= cand
         self.spawn_step = np.where(cand, self.t[:, None], self.spawn_step)
@@ -320,7 +371,8 @@ class BatchedCorridorSim:
     # ------------------------------------------------------------------ step
     def step(self, action: np.ndarray) -> StepResult:
         E, N = self.num_envs, self.num_agents
-        act = self.active
+        running = ~self.ended  # all episodes with autoreset
+        act = self.active & running[:, None]
         u = check_action(action, (E, N, 2))
         cfg = self.config
         dt = cfg.dynamics.dt_s
@@ -394,12 +446,11 @@ class BatchedCorridorSim:
         c["los_sampled_steps"] += los_sampled
         c["los_exact_steps"] += los_exact
 
-        self.t += 1
+        self.t += running
         self.done |= reached
         self.finish_step = np.where(reached, self.t[:, None], self.finish_step)
-        spawned_now = self._spawn()
-        all_done = (self.spawned & self.done).all(-1)
-        episode_end = (self.t >= cfg.num_steps) | all_done
+        spawned_now = self._spawn(running)
+        episode_end = running & self.ended
 
         info: dict[str, Any] = {
             "active": act,

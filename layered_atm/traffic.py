@@ -16,17 +16,28 @@ Spawn modes (:class:`~layered_atm.config.EnvConfig.spawn`):
 * ``queue``: all aircraft at t = 0 at ``spawn_speed_kt`` in queues ``queue_gap_km``
   apart behind their entry corridors (the authors' published runs).
 
+Traffic modes (:class:`~layered_atm.config.TrafficConfig`, ``EnvConfig.traffic``):
+``deterministic`` places every aircraft exactly there; ``stochastic`` then shuffles the
+round-robin route order and the entry points' release order and jitters release times,
+spawn points, headings and speeds, drawing after the route assignment and the slow
+aircraft (which both modes draw alike from the same generator).
+
+Random numbers come from one generator per call, in a fixed order, so a plan is a
+function of the generator's state: :func:`plan_network` of one episode with
+``numpy.random.default_rng(s)`` gives the same episode whatever other episodes are
+planned beside it (:func:`concat_plans` stacks such plans into one batch).
+
 The randomized ``single`` network draws its corridor and queue from
 :class:`~layered_atm.config.SingleCorridorRandomization` (paper Table I) instead.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
-from layered_atm.config import EnvConfig
+from layered_atm.config import EnvConfig, TrafficConfig
 from layered_atm.network import Network
 from layered_atm.units import KM_TO_M, KT_TO_MPS
 from layered_atm.validation import ConfigError
@@ -53,6 +64,13 @@ class EpisodePlan:
     v_max: np.ndarray  # (M, N) m/s
 
 
+def concat_plans(plans: list[EpisodePlan]) -> EpisodePlan:
+    """The plans stacked along the episode axis (all of the same network and ``N``)."""
+    return EpisodePlan(
+        **{f.name: np.concatenate([getattr(p, f.name) for p in plans]) for f in fields(EpisodePlan)}
+    )
+
+
 def _corridor_arrays(network: Network) -> tuple[np.ndarray, ...]:
     entry = np.array([c.entry_km for c in network.corridors]) * KM_TO_M
     exit_ = np.array([c.exit_km for c in network.corridors]) * KM_TO_M
@@ -71,6 +89,56 @@ def _slow_mask(m: int, n: int, num_slow: int, rng: np.random.Generator) -> np.nd
         order = np.argsort(rng.random((m, n)), axis=1)[:, :num_slow]
         np.put_along_axis(mask, order, True, axis=1)
     return mask
+
+
+def _jittered_releases(
+    t_spawn: np.ndarray,
+    eid: np.ndarray,
+    k_at_entry: np.ndarray,
+    n_entries: int,
+    traffic: TrafficConfig,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Release times ``(M, N)`` s: the slots ``t_spawn`` plus a uniform jitter of up to
+    ``metering_jitter_s``, clipped at 0, each then delayed to at least
+    ``metering_min_gap_s`` after the previous release (k - 1) at its entry point ``eid``.
+
+    The delay is ``t'_k = max(t_k, t'_{k-1} + g)``, in closed form ``t'_k = k g +
+    max_{i <= k} (t_i - i g)``: a running maximum over each entry point's releases."""
+    j = traffic.metering_jitter_s
+    t = np.maximum(t_spawn + rng.uniform(-j, j, t_spawn.shape), 0.0)
+    g = traffic.metering_min_gap_s
+    m, n = t.shape
+    table = np.full((m, n_entries, n), -np.inf)
+    e = np.arange(m)[:, None]
+    table[e, eid, k_at_entry] = t - k_at_entry * g
+    table = np.maximum.accumulate(table, axis=2)
+    return table[e, eid, k_at_entry] + k_at_entry * g
+
+
+def _jittered_spawn(
+    pos: np.ndarray,
+    axis: np.ndarray,
+    heading: np.ndarray,
+    v_max: np.ndarray,
+    cfg: EnvConfig,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Spawn points ``(M, N, 2)`` m, headings ``(M, N)`` rad and speeds ``(M, N)`` m/s of
+    :class:`~layered_atm.config.TrafficConfig`'s stochastic mode, from the nominal points
+    ``pos`` on the first corridors' axes ``axis (M, N, 2)`` and headings ``heading``."""
+    tr = cfg.traffic
+    shape = heading.shape
+    along = rng.uniform(-tr.spawn_along_jitter_km, tr.spawn_along_jitter_km, shape) * KM_TO_M
+    lateral = rng.uniform(-tr.spawn_lateral_jitter_km, tr.spawn_lateral_jitter_km, shape)
+    normal = np.stack([-axis[..., 1], axis[..., 0]], -1)
+    pos = pos - along[..., None] * axis + (lateral * KM_TO_M)[..., None] * normal
+    dh = np.deg2rad(rng.uniform(-tr.heading_jitter_deg, tr.heading_jitter_deg, shape))
+    heading = np.angle(np.exp(1j * (heading + dh)))
+    lo = np.maximum((cfg.spawn_speed_kt - tr.speed_jitter_kt) * KT_TO_MPS, cfg.dynamics.v_min_mps)
+    hi = np.minimum((cfg.spawn_speed_kt + tr.speed_jitter_kt) * KT_TO_MPS, v_max)
+    speed = lo + rng.random(shape) * np.maximum(hi - lo, 0.0)
+    return pos, heading, speed
 
 
 def plan_single(
@@ -171,6 +239,10 @@ def plan_network(
         heading_tab[k, len(r) - 1 :] = axis[idx[-1]]  # the final goal lies on the last axis
     entries = network.entry_corridors
     entry_of_route = np.array([entries.index(r[0]) for r in network.routes])
+    slow = _slow_mask(m, n, cfg.num_slow, rng)
+    traffic = cfg.traffic
+    if traffic.stochastic and route_ids is None and cfg.route_assignment == "round_robin":
+        rid = np.take_along_axis(rid, np.argsort(rng.random((m, n)), axis=1), axis=1)
     first_corr = route_tab[rid, 0]
     eid = entry_of_route[rid]
     # k-th aircraft at each entry point (by aircraft index)
@@ -179,18 +251,26 @@ def plan_network(
     )
     k_at_entry = same.sum(-1)
     ax = axis[first_corr]
-    spawn_speed = cfg.spawn_speed_kt * KT_TO_MPS
+    v_max = np.where(slow, cfg.slow_v_max_kt, cfg.dynamics.v_max_kt) * KT_TO_MPS
+    speed = np.minimum(cfg.spawn_speed_kt * KT_TO_MPS, v_max)
     if cfg.spawn == "queue":
         back = cfg.approach_km * KM_TO_M + k_at_entry * cfg.queue_gap_km * KM_TO_M
         t_spawn = np.zeros((m, n))
     else:
         back = np.full((m, n), cfg.approach_km * KM_TO_M)
-        t_spawn = (k_at_entry + eid / max(len(entries), 1)) * cfg.metering_interval_s
+        order = eid
+        if traffic.stochastic:
+            order = np.take_along_axis(
+                np.argsort(rng.random((m, len(entries))), axis=1), eid, axis=1
+            )
+        t_spawn = (k_at_entry + order / max(len(entries), 1)) * cfg.metering_interval_s
+        if traffic.stochastic:
+            t_spawn = _jittered_releases(t_spawn, eid, k_at_entry, len(entries), traffic, rng)
     pos = entry[first_corr] - back[..., None] * ax
     heading = np.arctan2(ax[..., 1], ax[..., 0])
-    slow = _slow_mask(m, n, cfg.num_slow, rng)
-    v_max = np.where(slow, cfg.slow_v_max_kt, cfg.dynamics.v_max_kt) * KT_TO_MPS
-    state = np.stack([pos[..., 0], pos[..., 1], heading, np.minimum(spawn_speed, v_max)], -1)
+    if traffic.stochastic:
+        pos, heading, speed = _jittered_spawn(pos, ax, heading, v_max, cfg, rng)
+    state = np.stack([pos[..., 0], pos[..., 1], heading, speed], -1)
     return EpisodePlan(
         entry=np.broadcast_to(entry, (m, *entry.shape)).copy(),
         axis=np.broadcast_to(axis, (m, *axis.shape)).copy(),

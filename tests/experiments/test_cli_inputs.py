@@ -180,8 +180,8 @@ def test_coinciding_entries_are_warned_and_infeasible_steps_shown(tmp_path, caps
                    "  - {id: B, entry: [0, 0], exit: [2, 0]}\nroutes: [[A], [B]]\n")
     out = tmp_path / "o"
     rc = run_cli(["eval", "--scenario", str(net), "--agents", "2", "--trials", "1",
-                  "--spawn", "queue", "--controller", "rule", "--episode-s", "60",
-                  "--no-progress", "--out", str(out)])
+                  "--spawn", "queue", "--traffic", "deterministic", "--controller", "rule",
+                  "--episode-s", "60", "--no-progress", "--out", str(out)])
     assert rc == 0
     cap = capsys.readouterr()
     assert "warning: dup: entry corridors A and B coincide" in cap.err
