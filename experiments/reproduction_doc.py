@@ -164,11 +164,20 @@ def _paper_row(n: int, ref: tuple, note: str = "") -> list[str]:
     return [str(n), "paper" + note, "none", str(paper_trials(n)), *(f"{v:g}" for v in ref)]
 
 
+def identical_trials(res: dict[str, Any]) -> bool:
+    """Whether every trial gave the same paper metrics (more than one trial, each
+    metric's standard deviation 0): a setting without randomness between trials."""
+    stats = [res.get(k) for k, _, _ in report.MAIN]
+    return all(isinstance(st, dict) and (st.get("n") or 0) > 1 and st.get("std") == 0
+               for st in stats)
+
+
 def _run_row(n: int, src: Source, filt: str, s: dict[str, Any]) -> list[str]:
-    res = s["results"].get(str(n))
+    res = s["results"].get(str(n)) or {}
     trials = (s.get("trials_by_agents") or {}).get(str(n))
-    return [str(n), src.label, filt, "--" if trials is None else str(trials),
-            *(report.fmt_stat((res or {}).get(k), d) for k, _, d in report.MAIN)]
+    mark = " ‡" if identical_trials(res) else ""
+    return [str(n), src.label, filt, "--" if trials is None else f"{trials}{mark}",
+            *(report.fmt_stat(res.get(k), d) for k, _, d in report.MAIN)]
 
 
 def metric_rows(sources: Sequence[Source], net: str, het: bool, filters: Sequence[str],
@@ -364,7 +373,9 @@ def render(sources: Sequence[Source], out: Path) -> str:
                  "(learned policy, no filter, homogeneous traffic); every other row is ours: "
                  "mean ± the half-width of its 95% confidence interval over the trials "
                  "(Student t; no ± for a single trial). `trials`: trials behind the row "
-                 "(the paper's: 50 for 10-30 aircraft, 10 for 40). Filters: `none` (the "
+                 "(the paper's: 50 for 10-30 aircraft, 10 for 40); ‡: every trial gave the "
+                 "same numbers (nothing in the setting differs between trials), so the ± 0 "
+                 "is not a measured precision. Filters: `none` (the "
                  "paper's setting), `cbf` (the CBF-QP safety filter), `cbf+walls` (with its "
                  "corridor-wall barrier). " + report.TABLE_LABELS + " The paper's Table I "
                  "(training parameters) is about training and has no counterpart here.\n")
