@@ -464,6 +464,22 @@ FIGURE_KEYS = {"file": str, "kind": str, "network": str, "agents": int, "control
 FIGURE_KINDS = ("traj", "heatmap", "throughput", "throughput_filters", "gif")
 
 
+def _figure_entry_error(f: Any) -> str | None:  # noqa: ANN401 - any JSON value
+    """What is wrong with one entry of ``figures.json`` (None when nothing is)."""
+    bad = [key for key, typ in FIGURE_KEYS.items()
+           if not isinstance(f, dict) or not isinstance(f.get(key), typ)
+           or isinstance(f.get(key), bool)]
+    if bad:
+        return f"{', '.join(bad)} missing or of the wrong type"
+    if f["kind"] not in FIGURE_KINDS:
+        return f"unknown kind {f['kind']!r}"
+    filters = f.get("filters")
+    if f["kind"] == "throughput_filters" and not (
+            isinstance(filters, list) and filters and all(isinstance(x, str) for x in filters)):
+        return "a throughput_filters figure needs 'filters', a list of filter labels"
+    return None
+
+
 def read_figure_index(root: Path) -> list[dict[str, Any]] | None:
     """The figures listed in ``root/figures.json`` that exist (paths relative to
     ``root``), or None without one; a bad index, or a listed file that is missing, is
@@ -478,12 +494,9 @@ def read_figure_index(root: Path) -> list[dict[str, Any]] | None:
             raise ConfigError(f"not a figure index (version {FIGURE_INDEX_VERSION} "
                               "object with a 'figures' list)")
         for k, f in enumerate(figs):
-            bad = [key for key, typ in FIGURE_KEYS.items()
-                   if not isinstance(f, dict) or not isinstance(f.get(key), typ)
-                   or isinstance(f.get(key), bool)]
-            if bad or f["kind"] not in FIGURE_KINDS:
-                raise ConfigError(f"figure {k}: " + (f"{', '.join(bad)} missing or of the "
-                                  "wrong type" if bad else f"unknown kind {f['kind']!r}"))
+            why = _figure_entry_error(f)
+            if why:
+                raise ConfigError(f"figure {k}: {why}")
     except ConfigError as exc:
         _warn_skip(path, str(exc))
         return None
@@ -583,9 +596,11 @@ def _paper_figure(figs: Sequence[dict[str, Any]], no: str, het: bool, caption: s
                                                                "none")
         if not f:
             continue
-        side = (f"side by side, filter {f['filter'].replace('-vs-', ' | ')} (the left panel, "
-                "no filter, is the paper's setting; the others are ours)"
-                if f["kind"] == "throughput_filters" else f"filter {f['filter']}")
+        side = f"filter {f['filter']}"
+        if f["kind"] == "throughput_filters":
+            side = f"side by side, filter {f['filter'].replace('-vs-', ' | ')}" + (
+                " (the left panel, no filter, is the paper's setting; the others are ours)"
+                if f["filters"][0] == "none" else " (ours)")
         extra = "" if m == n else " (the count the paper's text discusses)"
         parts.append(f"(c) exit throughput against its upper bound (175 kt, no conflicts), "
                      f"60 s window, {m} aircraft{extra}, {side}:\n\n"

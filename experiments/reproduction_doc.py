@@ -354,7 +354,8 @@ def render(sources: Sequence[Source], out: Path) -> str:
     if quick:
         parts.append("> **Built from `--quick` runs** (" + ", ".join(
             f"`{src.folder}`" for src in quick) + "): a check of the pipeline with few "
-            "trials and aircraft counts, not a reproduction of the paper's numbers.\n")
+            "trials and aircraft counts, not a reproduction of the paper's numbers. The "
+            "full runs: the same commands without `--quick`.\n")
     parts.append("## How to regenerate\n\n```sh\n" + "\n".join(
         [reproduce_command(src) for src in sources] + [doc_command(folders, out)])
         + "\n```\n\nThe `reproduce` commands are read back from each folder's summaries "
