@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.evaluate import filter_label
 from experiments.report import (
     FIGURE_INDEX_VERSION,
     check_out_folder,
@@ -366,7 +367,7 @@ class _Episode:
 
     @property
     def filter(self) -> str:
-        return self.spec["filter"] + ("+walls" if self.spec["filter_walls"] else "")
+        return filter_label(self.spec)
 
     def meta(self, kind: str, filt: str | None = None) -> dict[str, Any]:
         s = self.spec
