@@ -430,7 +430,8 @@ def lockstep_chunks(items: Sequence[Item], workers: int = 1) -> list[list[Item]]
     :func:`group_key` and episode folder, in their order, at most
     :data:`LOCKSTEP_MAX_TRIALS` trials and :data:`LOCKSTEP_MAX_AIRCRAFT_STEPS` aircraft-steps
     (``agents * episode_s / dt``, at most) per chunk, each group cut evenly into at least
-    ``ceil(workers / groups)`` chunks where it has the trials; the largest chunks
+    ``ceil(workers / groups)`` chunks where it has the trials (sizes differing by one at
+    most); the largest chunks
     (aircraft x episode length x trials) first, which keeps a pool busy until the end."""
     groups: dict[tuple, list[Item]] = {}
     for it in items:
@@ -442,8 +443,8 @@ def lockstep_chunks(items: Sequence[Item], workers: int = 1) -> list[list[Item]]
         steps = spec.agents * int(math.ceil(spec.episode_s / DynamicsConfig().dt_s))
         cap = max(1, min(LOCKSTEP_MAX_TRIALS, LOCKSTEP_MAX_AIRCRAFT_STEPS // max(steps, 1)))
         k = min(len(group), max(-(-len(group) // cap), least))
-        size = -(-len(group) // k)
-        chunks += [group[i:i + size] for i in range(0, len(group), size)]
+        bounds = np.cumsum([0] + [len(group) // k + (i < len(group) % k) for i in range(k)])
+        chunks += [group[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
     return sorted(chunks, key=lambda c: (-c[0][0].agents * c[0][0].episode_s * len(c),
                                          c[0][0].trial, str(c[0][1])))
 

@@ -2,6 +2,7 @@ import os
 import stat
 
 import numpy as np
+import pytest
 
 from experiments.trials import atomic_savez, atomic_write_text
 
@@ -19,3 +20,65 @@ def test_atomic_writes_replace_the_file_and_keep_the_usual_permissions(tmp_path)
     for name in ("a.json", "b.npz"):
         assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o644, name
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.npz"]  # no temp files
+
+
+# ---------------------------------------------------------------------------- stochastic traffic
+def _specs(traffic, trials=3, **kw):
+    from experiments.trials import TrialSpec, trial_seed
+
+    base = dict(scenario="merge", agents=20, controller="rule", filter="none", episode_s=350.0,
+                traffic=traffic)
+    base.update(kw)
+    return [TrialSpec(trial=t, seed=trial_seed(0, base["agents"], t), **base)
+            for t in range(trials)]
+
+
+def _numbers(res):
+    return {k: res[k] for k in ("row", "routes", "corridors")}
+
+
+def test_trials_differ_under_stochastic_traffic_and_repeat_under_deterministic():
+    from experiments.trials import run_group
+
+    det = [r["row"] for r in run_group(_specs("deterministic"))]
+    assert det[0] == det[1] == det[2]  # one episode three times
+    sto = run_group(_specs("stochastic"))
+    for metric in ("min_separation_km", "avg_speed_kt"):
+        values = [r["row"][metric] for r in sto]
+        assert len(set(values)) == 3, (metric, values)
+    again = run_group(_specs("stochastic"))  # the seeds reproduce them
+    assert [_numbers(r) for r in again] == [_numbers(r) for r in sto]
+
+
+@pytest.mark.parametrize(("controller", "filt"), [("rule", "none"), ("marl", "cbf")])
+def test_lockstep_trials_equal_trials_run_one_at_a_time(controller, filt):
+    from experiments.trials import run_group, run_trial
+
+    specs = _specs("stochastic", trials=4, agents=6, episode_s=200.0, controller=controller,
+                   filter=filt, num_slow=2)
+    together = run_group(specs)
+    for spec, res in zip(specs, together, strict=True):
+        assert _numbers(run_trial(spec)) == _numbers(res), spec.key
+    assert together[0]["row"] != together[1]["row"]
+    # a different companion does not change a trial either
+    assert _numbers(run_group([specs[3], specs[1]])[1]) == _numbers(together[1])
+
+
+def test_lockstep_chunks_cover_each_trial_once_and_split_for_the_workers():
+    from experiments import trials
+
+    a = _specs("stochastic", trials=7)
+    b = _specs("stochastic", trials=5, agents=10)
+    items = [(s, "A") for s in a + b] + [(s, "B") for s in a[:2]]
+    chunks = trials.lockstep_chunks(items, workers=1)
+    assert sorted(len(c) for c in chunks) == [2, 5, 7]
+    for c in chunks:  # one group and one folder per chunk
+        assert len({(trials.group_key(s), d) for s, d in c}) == 1
+    assert chunks[0][0][0].agents == 20 and len(chunks[0]) == 7  # largest first
+    split = trials.lockstep_chunks([(s, "A") for s in a], workers=3)
+    assert sorted(len(c) for c in split) == [2, 2, 3]
+    flat = sorted((s.trial, d) for c in split for s, d in c)
+    assert flat == [(s.trial, "A") for s in a]
+    long = _specs("stochastic", trials=60, agents=40, episode_s=1000.0)
+    sizes = [len(c) for c in trials.lockstep_chunks([(s, None) for s in long])]
+    assert sum(sizes) == 60 and max(sizes) * 40 * 1000 <= trials.LOCKSTEP_MAX_AIRCRAFT_STEPS

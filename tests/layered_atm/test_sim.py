@@ -233,3 +233,72 @@ def test_final_obs_is_the_observation_before_the_autoreset():
         np.testing.assert_array_equal(getattr(b.info["final_obs"], k), getattr(a.obs, k))
     # the returned observation is the restarted episode's
     assert not np.array_equal(b.obs.vector, a.obs.vector)
+
+
+# ---------------------------------------------------------------------------- stochastic traffic
+@pytest.mark.parametrize("spawn", ["metered", "queue"])
+@pytest.mark.parametrize("name", ["merge", "double_merge", "split_merge", "combined"])
+def test_stochastic_spawns_never_start_within_the_separation(name, spawn):
+    from controllers.rule_based import RuleBasedController
+    from layered_atm.config import TrafficConfig
+
+    # a loose metering (3 s slots, 3 s jitter, no minimum gap) spawns often at once
+    traffic = TrafficConfig(mode="stochastic", metering_jitter_s=3.0, metering_min_gap_s=0.0)
+    cfg = EnvConfig(spawn=spawn, metering_interval_s=3.0, traffic=traffic, episode_s=120)
+    sim = BatchedCorridorSim(load_network(name), 12, 8, config=cfg, seed=1, autoreset=False)
+    ctl = RuleBasedController(cfg.dynamics)
+    obs = sim.reset(1)
+    closest = np.inf
+    new = sim.spawned.copy()
+    spawned = 0
+    for _ in range(cfg.num_steps):
+        pos = sim.state[..., :2]
+        d = np.hypot(*(pos[:, :, None] - pos[:, None, :]).transpose(3, 0, 1, 2))
+        pair = new[:, :, None] & sim.active[:, None, :] & ~np.eye(12, dtype=bool)
+        if pair.any():
+            closest = min(closest, d[pair].min())
+        spawned += int(new.sum())
+        res = sim.step(ctl.act(obs))
+        obs, new = res.obs, res.info["spawned_now"]
+    assert spawned > 8 * 6
+    assert closest >= cfg.separation_m
+
+
+def test_ended_episodes_are_frozen_without_autoreset():
+    cfg = EnvConfig(episode_s=30)
+    sim = BatchedCorridorSim(load_network("merge"), 3, 3, config=cfg, seed=0, autoreset=False)
+    sim.t[1] = 29  # episode 1 ends at its time limit in the next step
+    sim.spawned[2] = sim.done[2] = True  # episode 2: every aircraft done, so ended already
+    np.testing.assert_array_equal(sim.ended, [False, False, True])
+    push = np.stack([np.full((3, 3), 0.05), np.full((3, 3), 2.0)], -1)
+    r = sim.step(push)
+    np.testing.assert_array_equal(r.episode_end, [False, True, False])
+    np.testing.assert_array_equal(sim.ended, [False, True, True])
+    frozen = {k: getattr(sim, k).copy() for k in ("state", "t", "spawned", "phase")}
+    counters = {k: v.copy() for k, v in sim.counters.items()}
+    for _ in range(5):
+        r = sim.step(push)
+        np.testing.assert_array_equal(r.episode_end, [False, False, False])
+        assert not r.info["active"][1:].any()
+    for k, v in frozen.items():
+        np.testing.assert_array_equal(getattr(sim, k)[1:], v[1:], err_msg=k)
+    for k, v in counters.items():
+        np.testing.assert_array_equal(sim.counters[k][1:], v[1:], err_msg=k)
+    assert sim.t[0] == 6 and not np.array_equal(sim.state[0], frozen["state"][0])
+
+
+def test_episode_seeds_plan_each_episode_as_a_simulator_of_its_own():
+    from layered_atm.config import TrafficConfig
+
+    cfg = EnvConfig(traffic=TrafficConfig(mode="stochastic"), num_slow=2,
+                    route_assignment="random")
+    net = load_network("combined")
+    batch = BatchedCorridorSim(net, 7, 3, config=cfg, autoreset=False)
+    obs = batch.reset(episode_seeds=[4, 5, 6])
+    for e, s in enumerate((4, 5, 6)):
+        alone = BatchedCorridorSim(net, 7, 1, config=cfg, seed=s, autoreset=False)
+        for k in ("spawn_state", "spawn_time", "route_id", "v_max", "state", "spawned"):
+            np.testing.assert_array_equal(getattr(batch, k)[e], getattr(alone, k)[0], err_msg=k)
+        np.testing.assert_array_equal(obs.vector[e], alone.obs.vector[0])
+    with pytest.raises(ConfigError, match="episode_seeds has 2 seeds for 3 episodes"):
+        batch.reset(episode_seeds=[1, 2])
