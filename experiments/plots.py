@@ -374,7 +374,7 @@ class _Episode:
         return {"kind": kind, "network": self.network, "scenario": s["scenario"],
                 "agents": s["agents"], "controller": s["controller"],
                 "filter": filt or self.filter, "num_slow": s["num_slow"], "trial": s["trial"],
-                "dynamics": s["dynamics"], "spawn": s["spawn"]}
+                "dynamics": s["dynamics"], "spawn": s["spawn"], "traffic": s["traffic"]}
 
     def stem(self, filt: str | None = None) -> str:
         s = self.spec
@@ -554,7 +554,7 @@ def plot_dir(root: Path, out: Path | None = None, gif: GifChoice = "first") -> l
 def write_figure_index(path: Path, figures: Sequence[Figure], base: Path) -> None:
     """``figures.json`` at ``path``: ``{"version": 1, "figures": [{"file", "kind",
     "network", "scenario", "agents", "controller", "filter", "num_slow", "trial",
-    "dynamics", "spawn"}, ...]}`` with ``file`` relative to ``base``; ``kind`` is
+    "dynamics", "spawn", "traffic"}, ...]}`` with ``file`` relative to ``base``; ``kind`` is
     ``traj``, ``heatmap``, ``throughput``, ``gif`` or ``throughput_filters`` (which also
     has ``filters``, left to right)."""
     entries = [{"file": os.path.relpath(f.path, base), **f.meta} for f in figures]

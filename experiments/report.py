@@ -210,18 +210,24 @@ def group_key(s: dict[str, Any]) -> tuple:
     slow aircraft by their rule, ``heterogeneous``, where the summary has it)."""
     slow = s["heterogeneous"] if "heterogeneous" in s else \
         json.dumps(s.get("num_slow", {}), sort_keys=True)
-    return (s["scenario"], s["controller"], s["dynamics"], s.get("spawn"), slow,
-            s.get("route_assignment"))
+    return (s["scenario"], s["controller"], s["dynamics"], s.get("spawn"), traffic_mode(s),
+            slow, s.get("route_assignment"))
+
+
+def traffic_mode(s: dict[str, Any]) -> str:
+    """The summary's per-trial traffic randomness (``deterministic`` before it was
+    recorded)."""
+    return str(s.get("traffic") or "deterministic")
 
 
 def group_title(s: dict[str, Any], slow: dict[str, int]) -> str:
-    """``network - controller, fleet, dynamics, spawn`` of the runs like ``s`` whose slow
-    aircraft per count are ``slow``."""
+    """``network - controller, fleet, dynamics, spawn, traffic`` of the runs like ``s``
+    whose slow aircraft per count are ``slow``."""
     het = "homogeneous" if not any(slow.values()) else "heterogeneous (" + ", ".join(
         f"{v} of {k}" for k, v in sorted(slow.items(), key=lambda kv: int(kv[0])))
     het += " at 140 kt)" if any(slow.values()) else ""
     return (f"{scenario_name(s)} - {s['controller']} controller, {het}, dynamics "
-            f"{s['dynamics']}, spawn {s.get('spawn', '?')}")
+            f"{s['dynamics']}, spawn {s.get('spawn', '?')}, {traffic_mode(s)} traffic")
 
 
 def network_rank(name: str) -> tuple[int, str]:
@@ -552,6 +558,12 @@ def timing_md(t: dict[str, Any]) -> str:
             + ".\n")
 
 
+def _setting(f: dict[str, Any]) -> str:
+    """``controller, dynamics, spawn, traffic`` of a figure-index entry."""
+    return (f"{f['controller']} controller, dynamics {f.get('dynamics', '?')}, spawn "
+            f"{f.get('spawn', '?')}, {f.get('traffic') or 'deterministic'} traffic")
+
+
 def _pick(figs: Sequence[dict[str, Any]], kind: str, agents: int, het: bool,
           filt: str | None = None) -> dict[str, Any] | None:
     """The first figure of ``kind`` at ``agents`` aircraft, homogeneous or not, with
@@ -581,8 +593,7 @@ def _paper_figure(figs: Sequence[dict[str, Any]], no: str, het: bool, caption: s
     f0 = figs[0]
     head = (f"### Fig. {no} (paper), reproduced: {caption}. N = {n}"
             + ("" if n == PAPER_FIGURE_N else f" (the paper: {PAPER_FIGURE_N})")
-            + f"; {f0['controller']} controller, dynamics {f0.get('dynamics', '?')}, spawn "
-            f"{f0.get('spawn', '?')}\n")
+            + f"; {_setting(f0)}\n")
     parts = [head]
     for letter, kind, what in (("a", "traj", "trajectories coloured by speed"),
                                ("b", "heatmap", "average speed per corridor segment")):
@@ -621,7 +632,7 @@ def figures_md(figs: Sequence[dict[str, Any]], link: Callable[[str], str]) -> st
     settings: dict[tuple, list[dict[str, Any]]] = {}
     for f in figs:
         if f["network"] == "combined":
-            key = (f["controller"], f.get("dynamics"), f.get("spawn"))
+            key = (f["controller"], f.get("dynamics"), f.get("spawn"), f.get("traffic"))
             settings.setdefault(key, []).append(f)
     for group in settings.values():
         for no, het, caption in PAPER_FIGURES:
@@ -631,11 +642,9 @@ def figures_md(figs: Sequence[dict[str, Any]], link: Callable[[str], str]) -> st
     parts.append("### Every figure (ours)\n")
     by_setting: dict[tuple, list[dict[str, Any]]] = {}
     for f in figs:
-        key = (network_rank(f["network"]), f["controller"], f.get("dynamics") or "?",
-               f.get("spawn") or "?")
-        by_setting.setdefault(key, []).append(f)
+        by_setting.setdefault((network_rank(f["network"]), _setting(f)), []).append(f)
     head = ["#", "fleet", "filter", "trial"] + [label for _, label in INDEX_KINDS]
-    for (rank, controller, dynamics, spawn), group in sorted(by_setting.items()):
+    for (rank, setting), group in sorted(by_setting.items()):
         rows: dict[tuple, dict[str, str]] = {}
         for f in group:
             kind = "throughput" if f["kind"] == "throughput_filters" else f["kind"]
@@ -644,8 +653,7 @@ def figures_md(figs: Sequence[dict[str, Any]], link: Callable[[str], str]) -> st
         body = [[str(n), "hom" if not slow else f"het ({slow} slow)", filt, str(trial)]
                 + [cells.get(kind, "") for kind, _ in INDEX_KINDS]
                 for (n, slow, (_, filt), trial), cells in sorted(rows.items())]
-        parts.append(f"#### {rank[1]}: {controller} controller, dynamics {dynamics}, spawn "
-                     f"{spawn}\n\n" + md_table(head, body) + "\n")
+        parts.append(f"#### {rank[1]}: {setting}\n\n" + md_table(head, body) + "\n")
     return "\n".join(parts) + "\n"
 
 

@@ -24,6 +24,7 @@ are one line on stderr, exit code 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 import sys
 from collections.abc import Iterator, Sequence
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments import report
+from experiments.eval_config import EvalConfig
 from experiments.evaluate import filter_label
 from experiments.reproduce import SCENARIOS
 from experiments.trials import atomic_write_text, paper_trials
@@ -39,7 +41,11 @@ from layered_atm.network import load_network
 from layered_atm.validation import ConfigError
 
 DEFAULT_OUT = Path("docs/reproduction.md")
-SETTING_KEYS = ("controller", "policy", "dynamics", "spawn", "route_assignment", "seed")
+SETTING_KEYS = ("controller", "policy", "dynamics", "spawn", "traffic", "route_assignment",
+                "seed")
+# the traffic randomness reproduce runs (it has no flag for it: eval's default)
+REPRODUCE_TRAFFIC = next(f.default for f in dataclasses.fields(EvalConfig)
+                         if f.name == "traffic_mode")
 PAPER_AGENTS = (10, 20, 30, 40)
 PAPER_HETEROGENEOUS = 0.3  # reproduce's default --heterogeneous
 PAPER_FILTERS = ("none", "cbf")  # reproduce's default --filters
@@ -81,7 +87,8 @@ def load_source(folder: Path) -> tuple[dict[str, Any], dict[tuple[str, bool, str
     """``(setting, runs)`` of the reproduce folder ``folder``; ConfigError when it holds
     no valid summary, more than one setting (:data:`SETTING_KEYS`) or a run twice."""
     items = report.find_summaries(folder)
-    settings = {tuple((k, s.get(k)) for k in SETTING_KEYS) for _, s in items}
+    settings = {tuple((k, report.traffic_mode(s) if k == "traffic" else s.get(k))
+                      for k in SETTING_KEYS) for _, s in items}
     if len(settings) > 1:
         diff = [k for k in SETTING_KEYS if len({dict(st)[k] for st in settings}) > 1]
         raise ConfigError(f"{folder}: runs of several settings ({', '.join(diff)} differ); "
@@ -103,6 +110,8 @@ def load_sources(folders: Sequence[Path]) -> list[Source]:
     labels = []
     for _, setting, _ in loaded:
         label = f"{setting['dynamics']} dynamics, {setting['spawn']} spawn"
+        if len({st["traffic"] for _, st, _ in loaded}) > 1:
+            label += f", {setting['traffic']} traffic"
         if len({st["controller"] for _, st, _ in loaded}) > 1:
             label = f"{setting['controller']}, {label}"
         labels.append(label)
@@ -361,14 +370,20 @@ def render(sources: Sequence[Source], out: Path) -> str:
         + "\n```\n\nThe `reproduce` commands are read back from each folder's summaries "
         "(add `--workers K` to choose the number of processes; an interrupted `reproduce` "
         "resumes when run again).\n")
+    other = [src for src in sources if src.setting["traffic"] != REPRODUCE_TRAFFIC]
+    if other:
+        parts.append("> **Not reproducible as written:** " + ", ".join(
+            f"`{src.folder}` has {src.setting['traffic']} traffic" for src in other)
+            + f"; `reproduce` now runs {REPRODUCE_TRAFFIC} traffic.\n")
     rows = []
     for src in sources:
         st = src.setting
         rows.append([f"`{src.folder}`", src.label, st["controller"], str(st["policy"] or "--"),
-                     st["dynamics"], st["spawn"], str(st["route_assignment"]), str(st["seed"])])
+                     st["dynamics"], st["spawn"], st["traffic"], str(st["route_assignment"]),
+                     str(st["seed"])])
     parts.append("## Sources\n\n" + report.md_table(
         ["folder", "source (as in the tables)", "controller", "policy", "dynamics", "spawn",
-         "route assignment", "seed"], rows) + "\n")
+         "traffic", "route assignment", "seed"], rows) + "\n")
     parts.append("## Reading the tables\n\n"
                  "One row per aircraft count (#) and source. `paper`: the paper's number "
                  "(learned policy, no filter, homogeneous traffic); every other row is ours: "
