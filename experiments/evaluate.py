@@ -58,6 +58,7 @@ from experiments.trials import (
     check_policy,
     default_policy_for,
     json_safe,
+    lockstep_capacity,
     paper_trials,
     resolve_controller,
     run_trials,
@@ -138,13 +139,15 @@ def default_episode_s(network: Any, agents: int, cfg: Any) -> float:
     return float(max(200.0, 50.0 * math.ceil(t / 50.0)))
 
 
-def estimate_trial_bytes(agents: int, episode_s: float, dt_s: float = 1.0) -> int:
-    """Memory one trial of ``agents`` aircraft needs (bytes, an upper estimate): the
-    per-step episode record, the pairwise arrays of a simulator step and the fixed cost
-    of a worker process (interpreter, torch, compiled kernels)."""
+def estimate_trial_bytes(agents: int, episode_s: float, dt_s: float = 1.0,
+                         trials: int = 1) -> int:
+    """Memory a worker flying ``trials`` trials of ``agents`` aircraft in lockstep needs
+    (bytes, an upper estimate): per trial the per-step episode record and the pairwise
+    arrays of a simulator step, plus the fixed cost of a worker process (interpreter,
+    torch, compiled kernels)."""
     steps = int(math.ceil(episode_s / dt_s))
-    return (TRIAL_BASE_BYTES + RECORD_BYTES_PER_AIRCRAFT_STEP * steps * agents
-            + PAIR_BYTES * agents * agents)
+    return TRIAL_BASE_BYTES + trials * (RECORD_BYTES_PER_AIRCRAFT_STEP * steps * agents
+                                        + PAIR_BYTES * agents * agents)
 
 
 def available_memory_bytes() -> int | None:
@@ -163,20 +166,23 @@ def _gib(x: float) -> str:
     return f"{x / 2**30:,.1f} GiB"
 
 
-def check_memory(agents: int, episode_s: float, parallel: int) -> None:
-    """Refuse (ConfigError, naming ``--agents``) a run whose trials cannot fit in memory."""
-    need = estimate_trial_bytes(agents, episode_s)
+def check_memory(agents: int, episode_s: float, parallel: int, lockstep: int = 1) -> None:
+    """Refuse (ConfigError, naming ``--agents``) a run whose trials cannot fit in memory:
+    ``parallel`` workers each flying up to ``lockstep`` trials at once."""
     have = available_memory_bytes()
     if have is None:
         return
-    if need > have:
-        raise ConfigError(f"--agents {agents}: one trial needs about {_gib(need)} of memory "
+    one = estimate_trial_bytes(agents, episode_s)
+    if one > have:
+        raise ConfigError(f"--agents {agents}: one trial needs about {_gib(one)} of memory "
                           f"({episode_s:.0f} s episode), this machine has {_gib(have)} "
                           "available; use fewer aircraft")
-    if parallel > 1 and need * parallel > have:
-        raise ConfigError(f"--agents {agents}: {parallel} parallel trials need about "
-                          f"{_gib(need * parallel)} of memory, this machine has {_gib(have)} "
-                          f"available; use --workers {max(1, have // need)}")
+    need = estimate_trial_bytes(agents, episode_s, trials=lockstep)
+    if need * parallel > have:
+        raise ConfigError(f"--agents {agents}: {parallel} workers flying up to {lockstep} "
+                          f"trials each need about {_gib(need * parallel)} of memory, this "
+                          f"machine has {_gib(have)} available; use --workers "
+                          f"{max(1, have // need)}")
 
 
 def num_slow_for(het: float, agents: int) -> int:
@@ -231,7 +237,8 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         ep = cfg.episode_s or default_episode_s(network, n, base)
         k = num_slow_for(het, n)
         base.with_updates(episode_s=ep, num_slow=k)  # validates
-        check_memory(n, ep, min(cfg.workers or cpu_count(), n_trials))
+        lockstep = min(n_trials, lockstep_capacity(n, ep))
+        check_memory(n, ep, min(cfg.workers or cpu_count(), n_trials), lockstep)
         per_n[str(n)] = {"trials": n_trials, "episode_s": ep, "num_slow": k}
         for t in range(n_trials):
             specs.append(TrialSpec(

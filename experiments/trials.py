@@ -425,23 +425,28 @@ def _worker_init(parent: int) -> None:
 Item = tuple[TrialSpec, str | None]  # a trial and the folder of its episode file
 
 
+def lockstep_capacity(agents: int, episode_s: float) -> int:
+    """Most trials of ``agents`` aircraft and ``episode_s`` s one lockstep chunk holds:
+    :data:`LOCKSTEP_MAX_TRIALS`, fewer where they would exceed
+    :data:`LOCKSTEP_MAX_AIRCRAFT_STEPS` (at the default 1 s step), at least one."""
+    steps = agents * int(math.ceil(episode_s / DynamicsConfig().dt_s))
+    return max(1, min(LOCKSTEP_MAX_TRIALS, LOCKSTEP_MAX_AIRCRAFT_STEPS // max(steps, 1)))
+
+
 def lockstep_chunks(items: Sequence[Item], workers: int = 1) -> list[list[Item]]:
     """The items cut into chunks that fly in lockstep (module docstring): items of one
     :func:`group_key` and episode folder, in their order, at most
-    :data:`LOCKSTEP_MAX_TRIALS` trials and :data:`LOCKSTEP_MAX_AIRCRAFT_STEPS` aircraft-steps
-    (``agents * episode_s / dt``, at most) per chunk, each group cut evenly into at least
-    ``ceil(workers / groups)`` chunks where it has the trials (sizes differing by one at
-    most); the largest chunks
-    (aircraft x episode length x trials) first, which keeps a pool busy until the end."""
+    :func:`lockstep_capacity` trials per chunk, each group cut evenly (sizes differing by
+    one at most) into at least ``ceil(workers / groups)`` chunks where it has the trials;
+    the largest chunks (aircraft x episode length x trials) first, which keeps a pool busy
+    until the end."""
     groups: dict[tuple, list[Item]] = {}
     for it in items:
         groups.setdefault((group_key(it[0]), str(it[1])), []).append(it)
     least = -(-max(workers, 1) // max(len(groups), 1))
     chunks: list[list[Item]] = []
     for group in groups.values():
-        spec = group[0][0]
-        steps = spec.agents * int(math.ceil(spec.episode_s / DynamicsConfig().dt_s))
-        cap = max(1, min(LOCKSTEP_MAX_TRIALS, LOCKSTEP_MAX_AIRCRAFT_STEPS // max(steps, 1)))
+        cap = lockstep_capacity(group[0][0].agents, group[0][0].episode_s)
         k = min(len(group), max(-(-len(group) // cap), least))
         bounds = np.cumsum([0] + [len(group) // k + (i < len(group) % k) for i in range(k)])
         chunks += [group[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
