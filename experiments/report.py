@@ -629,11 +629,10 @@ def figures_md(figs: Sequence[dict[str, Any]], link: Callable[[str], str]) -> st
     parts = ["## Figures\n",
              "One saved episode (the first trial) per run and aircraft count; files are named "
              "NETWORK_Nxxx_CONTROLLER_FILTER_FLEET_tTTTT_KIND (`layered-atm plot`).\n"]
-    settings: dict[tuple, list[dict[str, Any]]] = {}
+    settings: dict[str, list[dict[str, Any]]] = {}
     for f in figs:
         if f["network"] == "combined":
-            key = (f["controller"], f.get("dynamics"), f.get("spawn"), f.get("traffic"))
-            settings.setdefault(key, []).append(f)
+            settings.setdefault(_setting(f), []).append(f)
     for group in settings.values():
         for no, het, caption in PAPER_FIGURES:
             text = _paper_figure(group, no, het, caption, link)
