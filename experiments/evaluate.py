@@ -71,6 +71,9 @@ from layered_atm.validation import ConfigError
 PAPER_METRICS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct")
 EXTRA_METRICS = (
     "intervention_exact_pct",
+    "avg_speed_from_spawn_kt",
+    "intervention_flight_pct",
+    "intervention_exact_flight_pct",
     "min_separation_km",
     "nmac_count",
     "filter_intervention_pct",
@@ -83,6 +86,7 @@ EXTRA_METRICS = (
     "travel_time_ratio",
     "throughput_peak_per_min",
     "throughput_bound_peak_per_min",
+    "throughput_reference_peak_per_min",
     "episode_time_s",
 )
 METRICS = PAPER_METRICS + EXTRA_METRICS

@@ -6,27 +6,15 @@ to ``(k + 1) dt``, ``pos[k]`` the position at its end; an aircraft with ``spawn_
 enters at ``s dt`` at ``spawn_pos`` and is active for ``k >= s``; ``finish_step = f``
 means it reached its final goal during step ``f - 1``, at time ``f dt``.
 
-Definitions (the paper's wording where it has one, Sec. V-VI):
+The free-flow time, travel time, throughput (actual, the paper's reference and our
+bound) and route statistics are defined, beside the paper's words, in
+:mod:`layered_atm.metrics`; the other extras here:
 
 * **NMAC count** - number of near mid-air collisions: encounters in which a pair of
   aircraft comes closer than ``nmac_km`` (default 0.1 km, two thirds of the 0.15 km
   separation minimum), measured exactly between steps (straight segments). A pair that
   stays closer than ``nmac_km`` over consecutive steps counts once; it counts again only
   after it has separated beyond ``nmac_km``.
-* **Free-flow time** - "the fastest possible travel time, in the absence of congestion":
-  time to fly from the aircraft's spawn point to its entry gate, along its route
-  (corridor lengths plus gaps, the shortest distance of Table VI), and on to within
-  ``goal_threshold_km`` of its final goal, at ``v_max`` (after accelerating from the spawn
-  speed at ``a_max`` if given); turns and separation are ignored.
-* **Travel time** - spawn to reaching the final goal (finished aircraft only).
-* **Throughput** - exits (aircraft reaching their final goal) per minute in a 60 s
-  sliding window; the **upper bound** is the same curve with every aircraft exiting at
-  its spawn time plus its free-flow time at 175 kt ("computed assuming all agents travel
-  at maximum speed (175 knots) along their assigned routes").
-* **Route statistics (Table VI)** - per route, over aircraft that finished: shortest
-  distance (entry gate of the first corridor to the exit gate of the last), actual
-  distance flown between the same two gate crossings (interpolated within the step) and
-  the average speed over that stretch (actual distance / time between the crossings).
 * **Conformance by corridor** - where C% is lost: per corridor, the aircraft-time spent
   in it (phase 2, between its entry gate and its exit) and the share of that time
   outside its walls.
@@ -38,10 +26,11 @@ import numpy as np
 
 from layered_atm.corridor_frame import IN, POST
 from layered_atm.metrics import EpisodeRecord, throughput_per_min
-from layered_atm.network import Network
+from layered_atm.network import Network, shortest_path_km
 from layered_atm.units import KM_TO_M, KT_TO_MPS, MPS_TO_KT
 
 DEFAULT_NMAC_KM = 0.1
+ROUNDING_ALLOWANCE_M = 1e-6  # taken off the bound's distances (floating-point rounding)
 
 
 def _segment_min_dist(p0: np.ndarray, p1: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -59,12 +48,8 @@ def _segment_min_dist(p0: np.ndarray, p1: np.ndarray, i: np.ndarray, j: np.ndarr
 
 
 def step_start_positions(rec: EpisodeRecord) -> np.ndarray:
-    """Position of each aircraft at the start of each step ``(T, N, 2)``."""
-    start = np.concatenate([rec.spawn_pos[None], rec.pos[:-1]], axis=0)
-    # an aircraft spawned at step s starts that step at its spawn point
-    k = np.arange(rec.num_steps)[:, None]
-    at_spawn = k == rec.spawn_step[None, :]
-    return np.where(at_spawn[..., None], rec.spawn_pos[None], start)
+    """Position (m) of each aircraft at the start of each step ``(T, N, 2)``."""
+    return rec.step_start_positions()
 
 
 def pair_min_distance_m(rec: EpisodeRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -107,23 +92,18 @@ def _time_to_cover(
 def free_flow_path_m(
     network: Network, route_id: np.ndarray, spawn_pos_m: np.ndarray, goal_threshold_km: float
 ) -> np.ndarray:
-    """Shortest path (m) per aircraft: spawn -> first entry gate -> route -> final goal
-    (up to ``goal_threshold_km`` before it). NaN for the randomized ``single`` network."""
+    """Free-flow path (m) per aircraft (module docstring): spawn point, every gate of its
+    route in order, to within ``goal_threshold_km`` of its final goal. NaN for the
+    randomized ``single`` network."""
     route_id = np.asarray(route_id)
     if network.randomized:
         return np.full(route_id.shape, np.nan)
     out = np.empty(route_id.shape, dtype=float)
-    for k, route in enumerate(network.routes):
-        sel = route_id == k
-        if not sel.any():
-            continue
-        first = network.corridor(route[0])
-        last = network.corridor(route[-1])
-        entry = np.array(first.entry_km) * KM_TO_M
-        approach = np.hypot(*(spawn_pos_m[sel] - entry).T)
-        goal = np.array(network.final_goal_km(k))
-        tail = max(float(np.hypot(*(goal - np.array(last.exit_km)))) - goal_threshold_km, 0.0)
-        out[sel] = approach + (network.route_length_km(k) + tail) * KM_TO_M
+    for n, (r, p) in enumerate(zip(route_id, np.asarray(spawn_pos_m, dtype=float) / KM_TO_M)):
+        spawn = (float(p[0]), float(p[1]))
+        goal = network.final_goal_km(int(r))
+        s = shortest_path_km(((spawn, spawn), *network.route_gates_km(int(r)), (goal, goal)))
+        out[n] = max(s - goal_threshold_km, 0.0) * KM_TO_M
     return out
 
 
@@ -154,10 +134,22 @@ def exit_times_s(rec: EpisodeRecord) -> np.ndarray:
     return f * rec.dt_s
 
 
-def upper_bound_exit_times_s(rec: EpisodeRecord, free_flow_s: np.ndarray) -> np.ndarray:
-    """Exit times if every spawned aircraft flew its free-flow time from its spawn."""
+def reference_exit_times_s(rec: EpisodeRecord, free_flow_s: np.ndarray) -> np.ndarray:
+    """Exit times (s) of the throughput reference: every spawned aircraft exiting at its
+    spawn time plus ``free_flow_s``."""
     ok = (rec.spawn_step >= 0) & np.isfinite(free_flow_s)
     return rec.spawn_step[ok] * rec.dt_s + free_flow_s[ok]
+
+
+def _time_grid(rec: EpisodeRecord, times: list[np.ndarray], window_s: float,
+               t_end_s: float | None) -> np.ndarray:
+    """Times (s) ``0, dt, ...`` to ``t_end_s``, or to the episode's end and on until the
+    window has drained after the last of ``times``."""
+    end = rec.num_steps * rec.dt_s if t_end_s is None else t_end_s
+    if t_end_s is None:
+        last = max([float(x.max()) for x in times if x.size] or [0.0])
+        end = max(end, float(np.ceil(last + window_s)))
+    return np.arange(0.0, end + rec.dt_s, rec.dt_s)
 
 
 def throughput_curves(
@@ -166,15 +158,106 @@ def throughput_curves(
     window_s: float = 60.0,
     t_end_s: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``t (s)``, actual and upper-bound exits per minute (``window_s`` sliding window)."""
-    ub = upper_bound_exit_times_s(rec, free_flow_at_vmax_s)
+    """``t (s)``, actual and reference exits per minute (``window_s`` sliding window); the
+    reference (module docstring) exits each aircraft at spawn + ``free_flow_at_vmax_s``.
+    The reference is not a bound; :func:`throughput_bound_curves` is."""
+    ref = reference_exit_times_s(rec, free_flow_at_vmax_s)
     ex = exit_times_s(rec)
-    end = rec.num_steps * rec.dt_s if t_end_s is None else t_end_s
-    if t_end_s is None:  # let the window drain after the last exit
-        last = max([float(ub.max()) if ub.size else 0.0, float(ex.max()) if ex.size else 0.0])
-        end = max(end, float(np.ceil(last + window_s)))
-    t = np.arange(0.0, end + rec.dt_s, rec.dt_s)
-    return t, throughput_per_min(ex, t, window_s), throughput_per_min(ub, t, window_s)
+    t = _time_grid(rec, [ref, ex], window_s, t_end_s)
+    return t, throughput_per_min(ex, t, window_s), throughput_per_min(ref, t, window_s)
+
+
+def passes_gates(network: Network, rec: EpisodeRecord) -> np.ndarray:
+    """``(N,)``: whether each aircraft's flown polyline (its spawn point, then its position
+    after each step in the air) passes through every gate of its route in order: for each
+    gate, after the previous one, a point of the polyline on the gate line within half the
+    corridor width of the gate centre (ends included). False for aircraft that never flew
+    and on the randomized ``single`` network."""
+    N = rec.pos.shape[1]
+    out = np.zeros(N, dtype=bool)
+    if network.randomized:
+        return out
+    start = rec.step_start_positions()
+    for n in range(N):
+        act = rec.active[:, n]
+        if not act.any():
+            continue
+        p0, p1 = start[act, n], rec.pos[act, n]
+        k = np.arange(len(p0))
+        k_prev, f_prev, ok = 0, 0.0, True
+        for c in (network.corridor(i) for i in network.routes[int(rec.route_id[n])]):
+            u = np.array([np.cos(c.heading_rad), np.sin(c.heading_rad)])
+            nrm = np.array([-u[1], u[0]])
+            for centre in (c.entry_km, c.exit_km):
+                g = np.array(centre) * KM_TO_M
+                s0, s1 = (p0 - g) @ u, (p1 - g) @ u
+                den = s0 - s1
+                f = np.clip(np.where(den != 0.0, s0 / np.where(den != 0.0, den, 1.0), 0.0),
+                            0.0, 1.0)
+                lateral = (p0 + f[:, None] * (p1 - p0) - g) @ nrm
+                hit = ((np.minimum(s0, s1) <= 0.0) & (np.maximum(s0, s1) >= 0.0)
+                       & (np.abs(lateral) <= 0.5 * c.width_km * KM_TO_M)
+                       & ((k > k_prev) | ((k == k_prev) & (f >= f_prev))))
+                idx = np.flatnonzero(hit)
+                if not idx.size:
+                    ok = False
+                    break
+                k_prev, f_prev = int(idx[0]), float(f[idx[0]])
+            if not ok:
+                break
+        out[n] = ok
+    return out
+
+
+def earliest_exit_times_s(
+    network: Network,
+    rec: EpisodeRecord,
+    goal_threshold_km: float = 0.35,
+    a_max_mps2: float | None = None,
+) -> np.ndarray:
+    """``e_i`` (s) per aircraft, the earliest time it could have reached its goal (module
+    docstring, throughput bound); NaN where it never spawned and on the randomized
+    ``single`` network."""
+    N = rec.pos.shape[1]
+    if network.randomized:
+        return np.full(N, np.nan)
+    spawned = rec.spawn_step >= 0
+    free = free_flow_path_m(network, rec.route_id, rec.spawn_pos, goal_threshold_km)
+    goal = np.array([network.final_goal_km(int(r)) for r in rec.route_id]) * KM_TO_M
+    straight = np.maximum(np.hypot(*(rec.spawn_pos - goal).T) - goal_threshold_km * KM_TO_M,
+                          0.0)
+    dist = np.maximum(np.where(passes_gates(network, rec), free, straight)
+                      - ROUNDING_ALLOWANCE_M, 0.0)
+    first = np.clip(rec.spawn_step, 0, max(rec.num_steps - 1, 0))
+    flew = spawned & (rec.spawn_step < rec.num_steps)
+    if rec.num_steps:
+        step0 = rec.pos[first, np.arange(N)] - rec.spawn_pos
+        v0 = np.where(flew, np.hypot(step0[:, 0], step0[:, 1]) / rec.dt_s, rec.v_max_mps)
+    else:
+        v0 = rec.v_max_mps
+    t = _time_to_cover(dist, v0, rec.v_max_mps, a_max_mps2)
+    return np.where(spawned, rec.spawn_step * rec.dt_s + t, np.nan)
+
+
+def throughput_bound_curves(
+    rec: EpisodeRecord,
+    earliest_exit_s: np.ndarray,
+    window_s: float = 60.0,
+    t_end_s: float | None = None,
+) -> dict[str, np.ndarray]:
+    """The throughput bound (module docstring) on a time grid: ``t_s``; cumulative exits
+    ``exits`` ``A(t)`` and their bound ``exits_bound`` ``B(t)``; exits per minute in the
+    ``window_s`` sliding window, ``per_min`` and its bound ``per_min_bound``
+    ``(B(t) - A(t - window_s)) 60 / window_s``."""
+    ex = np.sort(exit_times_s(rec))
+    e = np.sort(earliest_exit_s[np.isfinite(earliest_exit_s)])
+    t = _time_grid(rec, [e, ex], window_s, t_end_s)
+    a = np.searchsorted(ex, t, side="right")
+    b = np.searchsorted(e, t, side="right")
+    before = np.searchsorted(ex, t - window_s, side="right")
+    return {"t_s": t, "exits": a.astype(float), "exits_bound": b.astype(float),
+            "per_min": throughput_per_min(ex, t, window_s),
+            "per_min_bound": (b - before) * (60.0 / window_s)}
 
 
 def _gate_crossing(
@@ -231,12 +314,15 @@ def route_stretch(network: Network, rec: EpisodeRecord) -> dict[str, np.ndarray]
 
 
 def route_statistics(network: Network, rec: EpisodeRecord) -> list[dict[str, float]]:
-    """Table VI rows for one episode: one dict per route of the network."""
+    """Table VI rows for one episode: one dict per route of the network (module
+    docstring), with the counts of its ``aircraft``, of those ``finished`` and of those
+    finished ``through_gates`` (:func:`passes_gates`: held to ``shortest_km``)."""
     rows: list[dict[str, float]] = []
     if network.randomized:
         return rows
     st = route_stretch(network, rec)
     fin = rec.finish_step >= 0
+    through = fin & passes_gates(network, rec)
     for k, name in enumerate(network.route_names):
         on = rec.route_id == k
         ok = on & fin & np.isfinite(st["distance_m"]) & (st["time_s"] > 0)
@@ -248,7 +334,9 @@ def route_statistics(network: Network, rec: EpisodeRecord) -> list[dict[str, flo
                 "route_index": k,
                 "aircraft": int(on.sum()),
                 "finished": int((on & fin).sum()),
-                "shortest_km": network.route_length_km(k),
+                "through_gates": int((on & through).sum()),
+                "shortest_km": network.shortest_route_km(k),
+                "centerline_km": network.route_length_km(k),
                 "actual_km": float(d.mean() / KM_TO_M) if d.size else float("nan"),
                 "speed_kt": float(np.mean(d / t) * MPS_TO_KT) if d.size else float("nan"),
             }
@@ -287,15 +375,15 @@ def flow_metrics(
     goal_threshold_km: float = 0.35,
     spawn_speed_kt: float = 60.0,
     a_max_mps2: float | None = None,
-    bound_v_max_kt: float = 175.0,
+    reference_v_max_kt: float = 175.0,
     nmac_km: float = DEFAULT_NMAC_KM,
     window_s: float = 60.0,
 ) -> dict[str, float]:
     """Per-episode flow extras (see module docstring); NaN where undefined."""
     v0 = spawn_speed_kt * KT_TO_MPS
     ff = free_flow_time_s(network, rec, goal_threshold_km, None, v0, a_max_mps2)
-    ff_bound = free_flow_time_s(
-        network, rec, goal_threshold_km, bound_v_max_kt * KT_TO_MPS, v0, a_max_mps2
+    ff_ref = free_flow_time_s(
+        network, rec, goal_threshold_km, reference_v_max_kt * KT_TO_MPS, v0, a_max_mps2
     )
     tt = travel_time_s(rec)
     fin = np.isfinite(tt) & np.isfinite(ff)
@@ -305,11 +393,14 @@ def flow_metrics(
         "free_flow_time_s": float(ff[fin].mean()) if fin.any() else float("nan"),
         "travel_time_ratio": float(np.mean(tt[fin] / ff[fin])) if fin.any() else float("nan"),
     }
-    if np.isfinite(ff_bound).any():
-        _, actual, bound = throughput_curves(rec, ff_bound, window_s)
-        out["throughput_peak_per_min"] = float(actual.max()) if actual.size else 0.0
-        out["throughput_bound_peak_per_min"] = float(bound.max()) if bound.size else 0.0
-    else:
-        out["throughput_peak_per_min"] = float("nan")
-        out["throughput_bound_peak_per_min"] = float("nan")
-    return out
+    nan = float("nan")
+    peaks = {"throughput_peak_per_min": nan, "throughput_bound_peak_per_min": nan,
+             "throughput_reference_peak_per_min": nan}
+    if np.isfinite(ff_ref).any():
+        _, _, ref = throughput_curves(rec, ff_ref, window_s)
+        bound = throughput_bound_curves(
+            rec, earliest_exit_times_s(network, rec, goal_threshold_km, a_max_mps2), window_s)
+        peaks = {"throughput_peak_per_min": float(bound["per_min"].max()),
+                 "throughput_bound_peak_per_min": float(bound["per_min_bound"].max()),
+                 "throughput_reference_peak_per_min": float(ref.max())}
+    return {**out, **peaks}

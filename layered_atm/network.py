@@ -14,10 +14,22 @@ A network file is YAML (coordinates in km, any orientation)::
       - {name: R2, corridors: [C1, C2]}                # optional route name
 
 Spawn and metering are chosen per run (:class:`layered_atm.config.EnvConfig`).
+
+A corridor's **gates** are its entry and exit gate lines cut to the corridor: segments of
+width ``w`` through the gate centres, perpendicular to the axis. A route's **shortest
+distance** (:meth:`Network.shortest_route_km`, the paper's "shortest distance" of the
+route statistics table) is the length of the shortest polyline that passes through every
+gate of the route in flight order, from the first entry gate to the last exit gate
+(:func:`shortest_path_km`, a second-order cone program with a dual certificate); inside a
+corridor such a polyline is the straight segment between its points on the two gates,
+which stays inside the rectangle (convex), and in the gaps it is free. It is at most the
+gate-centre polyline (:meth:`Network.route_length_km`), which an aircraft beats by cutting
+inside the corridors at turns.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Sequence
@@ -26,12 +38,19 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import clarabel
+import numpy as np
+import scipy.sparse
+
 from layered_atm.input_files import load_yaml, read_text
 from layered_atm.validation import ConfigError
 
 DEFAULT_WIDTH_KM = 0.2
 DEFAULT_GOAL_OFFSET_KM = 0.667
 BUILTIN_NETWORKS = ("single", "merge", "double_merge", "split_merge", "combined")
+
+Point = tuple[float, float]
+Segment = tuple[Point, Point]
 
 
 @dataclass(frozen=True)
@@ -90,13 +109,31 @@ class Network:
         return tuple(dict.fromkeys(r[0] for r in self.routes))
 
     def route_length_km(self, route: Sequence[str] | int) -> float:
-        """Shortest route distance (km): corridor lengths plus the gaps between them,
-        first entry gate to last exit gate (paper Table VI)."""
+        """Gate-centre polyline length (km): corridor lengths plus the gaps between the
+        gate centres, first entry gate to last exit gate; at least
+        :meth:`shortest_route_km`."""
         ids = self.routes[route] if isinstance(route, int) else tuple(route)
         cs = [self.corridor(i) for i in ids]
         total = sum(c.length_km for c in cs)
         total += sum(math.dist(a.exit_km, b.entry_km) for a, b in zip(cs, cs[1:]))
         return total
+
+    def route_gates_km(self, route: Sequence[str] | int) -> tuple[Segment, ...]:
+        """The route's gates in flight order (km): each corridor's entry gate, then its
+        exit gate, each as (left end, right end) seen along the axis."""
+        ids = self.routes[route] if isinstance(route, int) else tuple(route)
+        gates: list[Segment] = []
+        for c in (self.corridor(i) for i in ids):
+            h = c.heading_rad
+            lx, ly = -0.5 * c.width_km * math.sin(h), 0.5 * c.width_km * math.cos(h)
+            for x, y in (c.entry_km, c.exit_km):
+                gates.append(((x + lx, y + ly), (x - lx, y - ly)))
+        return tuple(gates)
+
+    def shortest_route_km(self, route: Sequence[str] | int) -> float:
+        """Shortest distance (km) from the first entry gate to the last exit gate through
+        every gate of the route in order (module docstring; :func:`shortest_path_km`)."""
+        return shortest_path_km(self.route_gates_km(route))
 
     def final_goal_km(self, route: Sequence[str] | int) -> tuple[float, float]:
         """Final goal: ``goal_offset_km`` beyond the route's last exit gate, on its axis."""
@@ -134,6 +171,70 @@ def _segments_km(a0: tuple[float, float], a1: tuple[float, float], b0: tuple[flo
         return 0.0
     return min(_point_segment_km(a0, b0, b1), _point_segment_km(a1, b0, b1),
                _point_segment_km(b0, a0, a1), _point_segment_km(b1, a0, a1))
+
+
+def shortest_path_km(segments: Sequence[Segment]) -> float:
+    """Length (km) of the shortest polyline that passes through a point of each segment of
+    ``segments`` in order (km; a point is a segment with equal ends), its first and last
+    points free on the first and last segment.
+
+    A convex problem in one point per segment, ``x_k = a_k + t_k (b_k - a_k)`` with
+    ``0 <= t_k <= 1``: minimize ``sum_k |x_{k+1} - x_k|``, solved as a second-order cone
+    program (Clarabel, an interior-point solver). The value returned is the dual bound
+    ``D(u) = sum_k min(c_k . a_k, c_k . b_k)``, ``c_k = u_{k-1} - u_k`` (``u_{-1}`` and
+    ``u_{n-1}`` zero), of the solver's dual link directions ``u_k``, ``|u_k| <= 1``. For
+    any feasible polyline ``sum_k |x_{k+1} - x_k| >= sum_k u_k . (x_{k+1} - x_k)
+    = sum_k c_k . x_k >= D(u)`` (a linear function is least on a segment at an end), so
+    the value is never above the minimum, whatever the solver's accuracy; it is below it
+    by at most the duality gap (under 1e-9 km on the built-in networks). Results are
+    cached.
+    """
+    key = tuple((tuple(map(float, p)), tuple(map(float, q))) for p, q in segments)
+    return _shortest_path_km(key)
+
+
+@functools.lru_cache(maxsize=4096)
+def _shortest_path_km(segments: tuple[Segment, ...]) -> float:
+    segs = np.array(segments, dtype=float).reshape(-1, 2, 2)
+    n = len(segs)
+    if n < 2:
+        return 0.0
+    a, e = segs[:, 0], segs[:, 1] - segs[:, 0]
+    # variables z = [t_0 .. t_{n-1}, s_0 .. s_{n-2}]; constraints b - A z in the cones:
+    # t_k >= 0 and 1 - t_k >= 0; (s_k, x_{k+1} - x_k) in the second-order cone
+    k = np.arange(n)
+    rows = [2 * k, 2 * k + 1]
+    cols = [k, k]
+    vals = [np.full(n, -1.0), np.ones(n)]
+    rhs = np.zeros(2 * n + 3 * (n - 1))
+    rhs[1:2 * n:2] = 1.0
+    link = np.arange(n - 1)
+    r = 2 * n + 3 * link
+    rows.append(r)
+    cols.append(n + link)
+    vals.append(np.full(n - 1, -1.0))
+    for i in range(2):
+        rows += [r + 1 + i, r + 1 + i]
+        cols += [link + 1, link]
+        vals += [-e[1:, i], e[:-1, i]]
+        rhs[r + 1 + i] = a[1:, i] - a[:-1, i]
+    nz = 2 * n - 1
+    A = scipy.sparse.csc_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(len(rhs), nz))
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-12
+    cones = [clarabel.NonnegativeConeT(2 * n)] + [clarabel.SecondOrderConeT(3)] * (n - 1)
+    solution = clarabel.DefaultSolver(
+        scipy.sparse.csc_matrix((nz, nz)), np.r_[np.zeros(n), np.ones(n - 1)], A, rhs, cones,
+        settings).solve()
+    # the dual of the cone (s_k, x_{k+1} - x_k) is (1, -u_k): u_k the link's direction
+    u = -np.array(solution.z)[2 * n:].reshape(n - 1, 3)[:, 1:]
+    u = u / np.maximum(1.0, np.hypot(u[:, 0], u[:, 1]))[:, None]
+    zero = np.zeros((1, 2))
+    c = np.vstack([zero, u]) - np.vstack([u, zero])
+    return float(np.minimum((segs[:, 0] * c).sum(1), (segs[:, 1] * c).sum(1)).sum())
 
 
 def entry_conflicts(network: Network, separation_km: float = 0.15,

@@ -136,8 +136,8 @@ def test_travel_time_and_exit_times():
     tt = fm.travel_time_s(rec)
     assert tt[0] == 8.0 and tt[1] == 6.0 and np.isnan(tt[2])
     np.testing.assert_allclose(fm.exit_times_s(rec), [8.0, 10.0])
-    ub = fm.upper_bound_exit_times_s(rec, np.array([3.0, 3.0, 3.0]))
-    np.testing.assert_allclose(ub, [3.0, 7.0, 5.0])
+    ref = fm.reference_exit_times_s(rec, np.array([3.0, 3.0, 3.0]))
+    np.testing.assert_allclose(ref, [3.0, 7.0, 5.0])
 
 
 def test_throughput_sliding_window():
@@ -188,10 +188,11 @@ def test_route_stretch_interpolates_gate_crossings():
     rows = fm.route_statistics(net, rec)
     assert len(rows) == 1
     r = rows[0]
-    assert r["shortest_km"] == pytest.approx(3.5)
+    assert r["shortest_km"] == pytest.approx(3.5)  # straight: the gate-centre line
+    assert r["centerline_km"] == pytest.approx(3.5)
     assert r["actual_km"] == pytest.approx(3.5)
     assert r["speed_kt"] == pytest.approx(70.0 * MPS_TO_KT)
-    assert r["aircraft"] == 1 and r["finished"] == 1
+    assert r["aircraft"] == 1 and r["finished"] == 1 and r["through_gates"] == 1
 
 
 def test_route_stretch_detour_is_longer():
@@ -216,7 +217,8 @@ def test_flow_metrics_keys_and_unfinished():
     assert out["nmac_count"] == 0.0
     assert np.isnan(out["travel_time_s"]) and np.isnan(out["travel_time_ratio"])
     assert out["throughput_peak_per_min"] == 0.0
-    assert out["throughput_bound_peak_per_min"] == 1.0
+    assert out["throughput_reference_peak_per_min"] == 1.0
+    assert out["throughput_bound_peak_per_min"] == 1.0  # it could have exited
 
 
 def test_corridor_conformance_puts_the_time_outside_on_the_corridor_it_was_lost_in():
@@ -236,3 +238,84 @@ def test_corridor_conformance_puts_the_time_outside_on_the_corridor_it_was_lost_
     rec.active[:] = False
     assert all(np.isnan(r["outside_pct"]) and r["aircraft"] == 0
                for r in fm.corridor_conformance(net, rec))
+
+
+def test_route_table_shortest_distance_cuts_inside_the_corridors():
+    # A: (0,0)->(1,0), B: (1.5,0.3)->(2.5,0.3), width 0.2: the shortest path runs along A's
+    # upper wall (y = 0.1) and B's lower wall (y = 0.2)
+    net = network_from_dict({"name": "offset", "corridors": [
+        {"id": "A", "entry": [0.0, 0.0], "exit": [1.0, 0.0]},
+        {"id": "B", "entry": [1.5, 0.3], "exit": [2.5, 0.3]}], "routes": [["A", "B"]]})
+    rows = fm.route_statistics(net, _fly_straight(-200.0, 50.0, 5, net))
+    assert rows[0]["shortest_km"] == pytest.approx(2.0 + np.hypot(0.5, 0.1), abs=1e-9)
+    assert rows[0]["centerline_km"] == pytest.approx(2.0 + np.hypot(0.5, 0.3))
+
+
+def _rule_episodes():
+    from controllers.rule_based import RuleBasedController
+    from layered_atm.config import DynamicsConfig, EnvConfig
+    from layered_atm.network import load_network
+    from layered_atm.rollout import run_episode
+    from layered_atm.stack import Stack
+
+    for profile, name, n in [("paper", "merge", 12), ("authors_code", "double_merge", 12),
+                             ("paper", "split_merge", 10), ("authors_code", "combined", 16)]:
+        net = load_network(name)
+        cfg = EnvConfig(dynamics=DynamicsConfig.from_profile(profile), episode_s=400.0)
+        rec, _ = run_episode(net, Stack(RuleBasedController(cfg.dynamics)), n, cfg, seed=3)
+        yield net, cfg, rec
+
+
+@pytest.fixture(scope="module")
+def rule_episodes():
+    return list(_rule_episodes())
+
+
+def test_no_aircraft_beats_the_shortest_distance(rule_episodes):
+    for net, _, rec in rule_episodes:
+        st = fm.route_stretch(net, rec)
+        flew = np.isfinite(st["distance_m"])
+        assert flew.sum() >= rec.pos.shape[1] - 1
+        shortest = np.array([net.shortest_route_km(int(r)) for r in rec.route_id])
+        centre = np.array([net.route_length_km(int(r)) for r in rec.route_id])
+        actual = st["distance_m"][flew] / 1000.0
+        assert (actual >= shortest[flew] - 1e-6).all(), net.name
+        assert (shortest <= centre + 1e-12).all()
+        assert fm.passes_gates(net, rec)[flew].all()
+
+
+def test_throughput_bound_holds_on_episodes(rule_episodes):
+    for net, cfg, rec in rule_episodes:
+        e = fm.earliest_exit_times_s(net, rec, cfg.goal_threshold_km, cfg.dynamics.a_max_mps2)
+        fin = rec.finish_step >= 0
+        assert fin.any() and np.isfinite(e[rec.spawn_step >= 0]).all()
+        assert (rec.finish_step[fin] * rec.dt_s >= e[fin]).all(), net.name
+        c = fm.throughput_bound_curves(rec, e)
+        assert (c["exits"] <= c["exits_bound"]).all()
+        assert (c["per_min"] <= c["per_min_bound"]).all()
+        assert c["exits"][-1] == fin.sum() and c["exits_bound"][-1] == rec.pos.shape[1]
+        out = fm.flow_metrics(net, rec, goal_threshold_km=cfg.goal_threshold_km,
+                              a_max_mps2=cfg.dynamics.a_max_mps2)
+        assert out["throughput_bound_peak_per_min"] >= out["throughput_peak_per_min"]
+
+
+def test_throughput_bound_for_an_aircraft_that_cuts_outside_the_gates():
+    # an L-shaped route flown straight from the spawn point to the goal, outside the
+    # corridors: the bound falls back to the straight distance to the goal circle
+    net = network_from_dict({"name": "ell", "goal_offset_km": 0.6, "corridors": [
+        {"id": "A", "entry": [0.0, 0.0], "exit": [1.0, 0.0]},
+        {"id": "B", "entry": [1.5, 0.5], "exit": [1.5, 1.5]}], "routes": [["A", "B"]]})
+    goal = np.array(net.final_goal_km(0)) * 1000.0
+    spawn = np.array([-500.0, 0.0])
+    v, dt = 80.0, 1.0
+    d = goal - spawn
+    steps = int(np.ceil((np.hypot(*d) - 350.0) / (v * dt)))
+    pos = spawn + d / np.hypot(*d) * v * dt * np.arange(1, steps + 1)[:, None]
+    rec = make_record(pos[:, None], np.ones((steps, 1)), spawn[None], [0], [steps], v_max=v)
+    assert not fm.passes_gates(net, rec)[0]
+    e = fm.earliest_exit_times_s(net, rec, 0.35)
+    assert e[0] == pytest.approx((np.hypot(*d) - 350.0 - fm.ROUNDING_ALLOWANCE_M) / v)
+    assert rec.finish_step[0] * dt >= e[0]
+    # flown through the gates it is held to the free-flow path
+    on_axis = _fly_straight(-1000.0, 70.0, 60, straight_net(2.0))
+    assert fm.passes_gates(straight_net(2.0), on_axis)[0]

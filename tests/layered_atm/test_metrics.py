@@ -10,7 +10,7 @@ from layered_atm.metrics import (
     intervention_pct,
     throughput_per_min,
 )
-from layered_atm.units import KT_TO_MPS
+from layered_atm.units import KT_TO_MPS, MPS_TO_KT
 
 
 def _record():
@@ -53,17 +53,55 @@ def _record():
 
 def test_metrics_on_hand_built_trajectories():
     rec = _record()
-    assert conformance_pct(rec.phase, rec.inside, rec.active) == pytest.approx(75.0)
-    assert completion_pct(rec.finish_step) == pytest.approx(50.0)
     c = rec.counters()
+    assert conformance_pct(c["inside_steps"], c["phase2_steps"]) == pytest.approx(75.0)
+    assert completion_pct(rec.finish_step >= 0) == pytest.approx(50.0)
     np.testing.assert_allclose(c["distance_m"], [100 * KT_TO_MPS * 10, 60 * KT_TO_MPS * 6])
     assert average_speed_kt(c["distance_m"], c["active_steps"], 1.0) == pytest.approx(80.0)
-    # aircraft 0: 2 of 10 steps, aircraft 1: 2 of 6 steps
-    assert intervention_pct(rec.los_sampled, rec.active) == pytest.approx(50 * (0.2 + 2 / 6))
+    # whole flight: aircraft 0 2 of 10 steps, aircraft 1 2 of 6 steps
+    assert intervention_pct(c["los_sampled_steps"], c["active_steps"]) == pytest.approx(
+        50 * (0.2 + 2 / 6))
+    # traversal window: aircraft 0 from step 2 (phase 2 first at its end), 2 of 8 steps in
+    # loss of separation (3 of 8 exactly); aircraft 1 never reaches the gate
+    np.testing.assert_array_equal(c["traversal_steps"], [8, 0])
     m = episode_metrics(rec)
     assert m["conformance_pct"] == pytest.approx(75.0)
-    assert m["intervention_exact_pct"] == pytest.approx(50 * (0.3 + 3 / 6))
+    assert m["avg_speed_kt"] == pytest.approx(100.0)
+    assert m["avg_speed_from_spawn_kt"] == pytest.approx(80.0)
+    assert m["intervention_pct"] == pytest.approx(100 * 2 / 8)
+    assert m["intervention_exact_pct"] == pytest.approx(100 * 3 / 8)
+    assert m["intervention_flight_pct"] == pytest.approx(50 * (0.2 + 2 / 6))
+    assert m["intervention_exact_flight_pct"] == pytest.approx(50 * (0.3 + 3 / 6))
     assert m["min_separation_km"] == pytest.approx(0.1)
+
+
+def test_traversal_window_excludes_the_climb_from_the_spawn_speed():
+    # one aircraft spawned at step 2, 1 km before the gate at 30 m/s, accelerating 2 m/s^2
+    # up to 90 m/s; the gate is crossed during the step whose end first shows phase 2
+    T, dt = 60, 1.0
+    v = np.minimum(30.0 + 2.0 * np.arange(T - 2), 90.0)
+    x = -1000.0 + np.cumsum(v)
+    pos = np.zeros((T, 1, 2))
+    pos[2:, 0, 0] = x
+    pos[:2, 0, 0] = -1000.0
+    active = np.zeros((T, 1), bool)
+    active[2:] = True
+    phase = np.where(pos[..., 0] >= 0.0, 2, 1).astype(np.int8)
+    rec = EpisodeRecord(
+        dt_s=dt, pos=pos, speed=np.zeros((T, 1)), active=active, phase=phase,
+        inside=np.zeros((T, 1), bool), leg=np.zeros((T, 1), int),
+        los_sampled=np.zeros((T, 1), bool), los_exact=np.zeros((T, 1), bool),
+        min_dist_exact_m=np.full((T, 1), np.inf), spawn_step=np.array([2]),
+        finish_step=np.array([-1]), route_id=np.zeros(1, int), v_max_mps=np.array([90.0]),
+        route_length_m=np.array([np.nan]), spawn_pos=np.array([[-1000.0, 0.0]]))
+    k0 = int(np.argmax(x >= 0.0)) + 2  # the step during which the gate is crossed
+    window = rec.traversal_window()[:, 0]
+    assert window.sum() == T - k0 and window[k0] and not window[k0 - 1]
+    m = episode_metrics(rec)
+    start = pos[k0 - 1, 0, 0]  # the window opens at the start of the crossing step
+    assert m["avg_speed_kt"] == pytest.approx((x[-1] - start) / (T - k0) * MPS_TO_KT)
+    assert m["avg_speed_from_spawn_kt"] == pytest.approx((x[-1] + 1000.0) / (T - 2) * MPS_TO_KT)
+    assert m["avg_speed_kt"] > m["avg_speed_from_spawn_kt"]
 
 
 def test_throughput_sliding_window():

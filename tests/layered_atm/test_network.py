@@ -3,7 +3,7 @@ import math
 import pytest
 import yaml
 
-from layered_atm.network import load_network
+from layered_atm.network import load_network, network_from_dict
 from layered_atm.validation import ConfigError
 
 
@@ -25,7 +25,8 @@ def test_builtin_networks_load(name, corridors, routes):
         assert c.length_km > 0 and c.width_km > 0
 
 
-def test_combined_shortest_route_lengths_match_table_six():
+def test_combined_gate_centre_route_lengths_match_table_six():
+    # the paper's "shortest distance" column is the gate-centre polyline
     net = load_network("combined")
     table = {
         "R1": 13.8,
@@ -40,6 +41,53 @@ def test_combined_shortest_route_lengths_match_table_six():
     for name, route in zip(net.route_names, net.routes):
         assert net.route_length_km(route) == pytest.approx(table[name], rel=0.03)
     assert net.entry_corridors == ("T0", "T4", "T6")
+
+
+def _reference_shortest_km(gates) -> tuple[float, float]:
+    """Independent check: (optimal value, length of the solver's feasible path) by cvxpy."""
+    import cvxpy as cp
+    import numpy as np
+
+    g = np.array(gates, dtype=float)
+    t = cp.Variable(len(g))
+    pts = [g[k, 0] + t[k] * (g[k, 1] - g[k, 0]) for k in range(len(g))]
+    prob = cp.Problem(cp.Minimize(sum(cp.norm(pts[k + 1] - pts[k]) for k in range(len(g) - 1))),
+                      [t >= 0, t <= 1])
+    prob.solve(solver=cp.CLARABEL)
+    x = g[:, 0] + np.clip(t.value, 0, 1)[:, None] * (g[:, 1] - g[:, 0])
+    return prob.value, float(np.hypot(*np.diff(x, axis=0).T).sum())
+
+
+@pytest.mark.parametrize("name", ["merge", "double_merge", "split_merge", "combined"])
+def test_shortest_route_is_the_minimum_through_the_gates(name):
+    net = load_network(name)
+    for k in range(len(net.routes)):
+        value, feasible = _reference_shortest_km(net.route_gates_km(k))
+        shortest = net.shortest_route_km(k)
+        assert shortest <= feasible + 1e-12  # never above a path through the gates
+        assert shortest == pytest.approx(value, abs=1e-7)
+        assert shortest < net.route_length_km(k)  # the turns are cut inside the corridors
+
+
+def test_shortest_route_of_a_straight_corridor_is_its_length():
+    net = load_network("single")
+    assert net.shortest_route_km(0) == pytest.approx(net.route_length_km(0), abs=1e-9)
+    tilted = network_from_dict({"name": "tilted", "corridors": [
+        {"id": "A", "entry": [0.3, -0.2], "exit": [1.1, 1.4], "width_km": 0.3}],
+        "routes": [["A"]]})
+    assert tilted.shortest_route_km(0) == pytest.approx(tilted.corridor("A").length_km,
+                                                         abs=1e-9)
+
+
+def test_route_gates_are_perpendicular_to_the_axis_with_the_corridor_width():
+    net = load_network("merge")
+    c = net.corridor("T0")
+    (l0, r0), (l1, r1) = net.route_gates_km(0)[:2]
+    assert math.dist(l0, r0) == pytest.approx(c.width_km)
+    assert math.dist(l1, r1) == pytest.approx(c.width_km)
+    assert ((l0[0] + r0[0]) / 2, (l0[1] + r0[1]) / 2) == pytest.approx(c.entry_km)
+    axis = (math.cos(c.heading_rad), math.sin(c.heading_rad))
+    assert (r0[0] - l0[0]) * axis[0] + (r0[1] - l0[1]) * axis[1] == pytest.approx(0.0)
 
 
 def test_route_length_is_corridors_plus_gaps():
