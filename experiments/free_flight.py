@@ -1,8 +1,14 @@
 """Free-flight bound: one aircraft alone on each route, flown by the rule-based controller.
 
-The average speed of a lone aircraft (from its 60 kt start at the approach point to its
-final goal) is the bound against which speed results of a network are read: under the
-``paper`` profile the combined network's sharp junctions cap it well below 175 kt.
+The average speed of a lone aircraft is the bound against which speed results of a
+network are read: ``avg_speed_kt`` over its corridor traversal (first entry gate to final
+goal, the paper's average speed as :mod:`layered_atm.metrics` defines it), and
+``avg_speed_from_spawn_kt`` over its whole flight, from its 60 kt start at the approach
+point (which includes the acceleration). Under the ``paper`` profile the combined
+network's sharp junctions cap them well below 175 kt. Each route's length is given as the
+polyline through its gate centres (``centerline_km``, the paper's shortest distance) and
+as the shortest path through its gates (``shortest_km``), first entry gate to last exit
+gate.
 
     python -m experiments.free_flight [--scenario combined] [--dynamics paper authors_code]
 """
@@ -15,38 +21,35 @@ import numpy as np
 
 from controllers.rule_based import RuleBasedController
 from layered_atm.config import DYNAMICS_PROFILES, DynamicsConfig, EnvConfig
+from layered_atm.flow_metrics import travel_time_s
 from layered_atm.metrics import episode_metrics
 from layered_atm.network import Network, load_network
 from layered_atm.rollout import run_episode
 from layered_atm.stack import Stack
 
+COLUMNS = (("route", "route", "{}"), ("centerline_km", "centreline km", "{:.2f}"),
+           ("shortest_km", "shortest km", "{:.2f}"), ("completion_pct", "S%", "{:.0f}"),
+           ("conformance_pct", "C%", "{:.1f}"), ("avg_speed_kt", "speed kt", "{:.1f}"),
+           ("avg_speed_from_spawn_kt", "speed from spawn kt", "{:.1f}"),
+           ("travel_time_s", "travel time s", "{:.0f}"))
 
-def _travel_time_s(rec, dt_s: float) -> float:
-    if rec.finish_step[0] < 0:
-        return float("nan")
-    return float((rec.finish_step[0] - rec.spawn_step[0]) * dt_s)
 
-
-def free_flight(network: Network, dynamics: DynamicsConfig, episode_s: float = 900.0) -> list[dict]:
-    """Per route: completion, conformance, average speed (kt), travel time (s)."""
+def free_flight(network: Network, dynamics: DynamicsConfig,
+                episode_s: float = 900.0) -> list[dict[str, float | str]]:
+    """Per route: its centreline and shortest length (km), completion, conformance,
+    average speed over the traversal and from spawn (kt), travel time (s, spawn to goal;
+    NaN when it did not finish)."""
     cfg = EnvConfig(dynamics=dynamics, episode_s=episode_s)
-    rows = []
+    rows: list[dict[str, float | str]] = []
     for r, name in enumerate(network.route_names):
         stack = Stack(RuleBasedController(dynamics))
         rec, _ = run_episode(network, stack, 1, cfg, seed=0, route_ids=np.array([r]))
         m = episode_metrics(rec)
-        rows.append(
-            {
-                "route": name,
-                "shortest_km": network.route_length_km(r),
-                "completion_pct": m["completion_pct"],
-                "conformance_pct": m["conformance_pct"],
-                "avg_speed_kt": m["avg_speed_kt"],
-                "travel_time_s": float(rec.finish_step[0] * cfg.dynamics.dt_s)
-                if rec.finish_step[0] >= 0
-                else float("nan"),
-            }
-        )
+        rows.append({"route": name, "centerline_km": network.route_length_km(r),
+                     "shortest_km": network.shortest_route_km(r),
+                     **{k: m[k] for k in ("completion_pct", "conformance_pct", "avg_speed_kt",
+                                          "avg_speed_from_spawn_kt")},
+                     "travel_time_s": float(travel_time_s(rec)[0])})
     return rows
 
 
@@ -58,19 +61,11 @@ def main() -> None:
     )
     args = ap.parse_args()
     net = load_network(args.scenario)
-    print("| profile | route | shortest km | S% | C% | avg speed kt | travel time s |")
-    print("|---|---|---|---|---|---|---|")
+    print("| profile | " + " | ".join(label for _, label, _ in COLUMNS) + " |")
+    print("|---" * (len(COLUMNS) + 1) + "|")
     for prof in args.dynamics:
         for row in free_flight(net, DynamicsConfig.from_profile(prof)):
-            cells = (
-                prof,
-                row["route"],
-                f"{row['shortest_km']:.2f}",
-                f"{row['completion_pct']:.0f}",
-                f"{row['conformance_pct']:.1f}",
-                f"{row['avg_speed_kt']:.1f}",
-                f"{row['travel_time_s']:.0f}",
-            )
+            cells = (prof, *(fmt.format(row[k]) for k, _, fmt in COLUMNS))
             print("| " + " | ".join(cells) + " |")
 
 

@@ -14,8 +14,11 @@ their eval folder's path below DIR appended (``..._t0000_<folder>_traj.png``). K
 * ``heatmap`` - average speed over corridor segments, the gaps between consecutive
   corridors, the approach zones before the entry corridors and the exit legs (each
   sample goes to the nearest segment centre line);
-* ``throughput`` - exits per minute (60 s sliding window) against the theoretical
-  upper bound (every aircraft at 175 kt along its route from its spawn time);
+* ``throughput`` - above, exits per minute (60 s sliding window) against their bound
+  (:func:`~layered_atm.flow_metrics.throughput_bound_curves`: no aircraft can exit before
+  its fastest possible flight from its spawn) and the paper's free-flow reference (every
+  aircraft at 175 kt along its route from its spawn time, not a bound); below, the
+  cumulative exits A(t) against their bound B(t), which they never exceed;
 * ``.gif`` - an animation of the episode (the first episode per folder by default).
 
 Where the same episode (same network, aircraft count, trial, seed and every other
@@ -59,7 +62,13 @@ from experiments.report import (
     scenario_name,
 )
 from experiments.trials import TrialSpec, atomic_write_text, env_config, load_episode
-from layered_atm.flow_metrics import free_flow_time_s, step_start_positions, throughput_curves
+from layered_atm.flow_metrics import (
+    earliest_exit_times_s,
+    free_flow_time_s,
+    step_start_positions,
+    throughput_bound_curves,
+    throughput_curves,
+)
 from layered_atm.network import load_network
 from layered_atm.units import KT_TO_MPS, MPS_TO_KT
 from layered_atm.validation import ConfigError
@@ -242,26 +251,38 @@ def plot_heatmap(path: Path, net: Any, recs: list[Any], title: str,
                 title, path)
 
 
-def _throughput_panel(ax: Any, net: Any, rec: Any, cfg: Any, title: str) -> None:
-    """Exits per minute of ``rec`` against its upper bound on ``ax``; ``cfg`` is the
-    episode's EnvConfig."""
+def _throughput_panel(rate_ax: Any, exits_ax: Any, net: Any, rec: Any, cfg: Any,
+                      title: str) -> None:
+    """The throughput of ``rec`` (module docstring): exits per minute on ``rate_ax``,
+    cumulative exits on ``exits_ax``; ``cfg`` is the episode's EnvConfig."""
+    a_max = cfg.dynamics.a_max_mps2
     ff = free_flow_time_s(net, rec, cfg.goal_threshold_km, 175.0 * KT_TO_MPS,
-                          cfg.spawn_speed_kt * KT_TO_MPS, cfg.dynamics.a_max_mps2)
-    t, actual, bound = throughput_curves(rec, ff, 60.0)
-    ax.plot(t, actual, "k-", lw=1.6, label="actual")
-    ax.plot(t, bound, "b--", lw=1.4, label="upper bound (175 kt, no conflicts)")
-    ax.set_xlabel("time (s)")
-    ax.set_title(title, fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+                          cfg.spawn_speed_kt * KT_TO_MPS, a_max)
+    t_ref, _, reference = throughput_curves(rec, ff, 60.0)
+    b = throughput_bound_curves(rec, earliest_exit_times_s(net, rec, cfg.goal_threshold_km,
+                                                           a_max), 60.0)
+    rate_ax.plot(b["t_s"], b["per_min"], "k-", lw=1.6, label="actual")
+    rate_ax.plot(b["t_s"], b["per_min_bound"], "r-", lw=1.0, alpha=0.8, label="bound")
+    rate_ax.plot(t_ref, reference, "b--", lw=1.2,
+                 label="free-flow reference (175 kt, not a bound)")
+    exits_ax.step(b["t_s"], b["exits"], "k-", where="post", lw=1.6, label="exits A(t)")
+    exits_ax.step(b["t_s"], b["exits_bound"], "r-", where="post", lw=1.2,
+                  label="bound B(t): earliest possible exits")
+    rate_ax.set_title(title, fontsize=9)
+    exits_ax.set_xlabel("time (s)")
+    for ax in (rate_ax, exits_ax):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
 
 
 def plot_throughput(path: Path, net: Any, rec: Any, cfg: Any, title: str) -> None:
-    """Exits per minute against the upper bound; ``cfg`` is the episode's EnvConfig."""
+    """Exits per minute and cumulative exits against their bounds (module docstring);
+    ``cfg`` is the episode's EnvConfig."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 3.2))
-    _throughput_panel(ax, net, rec, cfg, title)
-    ax.set_ylabel("exits per minute (60 s window)")
+    fig, (rate_ax, exits_ax) = plt.subplots(2, 1, figsize=(7, 5.6), sharex=True)
+    _throughput_panel(rate_ax, exits_ax, net, rec, cfg, title)
+    rate_ax.set_ylabel("exits per minute (60 s window)")
+    exits_ax.set_ylabel("exits so far")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -270,13 +291,15 @@ def plot_throughput(path: Path, net: Any, rec: Any, cfg: Any, title: str) -> Non
 def plot_throughput_filters(path: Path, net: Any, panels: Sequence[tuple[str, Any, Any]],
                             title: str) -> None:
     """The throughput of one episode run with each filter, side by side: ``panels`` is
-    ``(filter label, record, EnvConfig)`` per panel, left to right, on a shared y axis."""
+    ``(filter label, record, EnvConfig)`` per column, left to right; each row shares its
+    y axis."""
     plt = _plt()
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 3.4), sharey=True,
-                             squeeze=False)
-    for ax, (label, rec, cfg) in zip(axes[0], panels):
-        _throughput_panel(ax, net, rec, cfg, f"filter: {label}")
+    fig, axes = plt.subplots(2, len(panels), figsize=(5.5 * len(panels), 5.8), sharex=True,
+                             sharey="row", squeeze=False)
+    for k, (label, rec, cfg) in enumerate(panels):
+        _throughput_panel(axes[0][k], axes[1][k], net, rec, cfg, f"filter: {label}")
     axes[0][0].set_ylabel("exits per minute (60 s window)")
+    axes[1][0].set_ylabel("exits so far")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
@@ -490,7 +513,7 @@ def _filter_figures(eps: Sequence[_Episode], root: Path, odir: Path) -> list[Fig
         filters = [e.filter for e in ordered]
         meta = first.meta("throughput_filters", "-vs-".join(filters))
         meta["filters"] = filters
-        title = _title(first, " vs ".join(filters)) + ": exits per minute"
+        title = _title(first, " vs ".join(filters)) + ": throughput"
         figs.append(Figure(odir / f"{stem}_throughput.png",
                            partial(plot_throughput_filters, net=first.net,
                                    panels=[(e.filter, e.rec, e.cfg) for e in ordered],

@@ -8,7 +8,9 @@ controller on the same seeds, without the safety filter.
   which is deterministic: one episode per size) and with 20 aircraft of which 4 are
   limited to 140 kt (``--het-seeds`` seeds);
 * the free-flight bound: one aircraft alone on each route, flown by the rule-based
-  controller (:mod:`experiments.free_flight`), and each controller's speed over it;
+  controller (:mod:`experiments.free_flight`), and each controller's speed over it; both
+  speeds are ``avg_speed_kt`` over the corridor traversal (first entry gate to goal,
+  :mod:`layered_atm.metrics`), the same span;
 * speed management before turns: on the dense single corridor with every aircraft
   spawning at 60 kt, the speed at the exit gate and the heading error on reaching the
   goal, by the turn from the corridor axis to the goal heading (the single corridor's
@@ -168,7 +170,8 @@ def _cell(m: dict[str, float], ff: float | None = None) -> str:
 def markdown(rep: dict[str, Any]) -> str:
     """The scorecard as markdown tables: C% / S% / speed kt / I% per cell."""
     lines = [f"Policy `{rep['policy']}`, dynamics `{rep['dynamics']}`, no safety filter. "
-             "Cells: C% / S% / speed kt / I% (speed as % of the free-flight bound).", "",
+             "Cells: C% / S% / speed kt / I% (speed as % of the free-flight bound); speed "
+             "and I% over the corridor traversal (first entry gate to goal).", "",
              "| single, 5 aircraft | MARL | rule |", "|---|---|---|"]
     for variant, r in rep["single"].items():
         lines.append(f"| {variant} | {_cell(r['marl'])} | {_cell(r['rule'])} |")

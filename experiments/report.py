@@ -8,15 +8,24 @@ by side. Per group of runs:
   traffic on a built-in network), the run without filter is shown next to the paper's
   numbers under the paper's number and caption (Tables III-VI); every other setting
   (the filter, heterogeneous traffic, the single corridor) is in a table of ours,
-  numbered ``A1``, ``A2``, ... and labelled "(ours)";
-* the extras (exact I%, minimum separation, NMAC count, filter activity, travel time
-  against free-flow time, throughput against its upper bound), ours;
-* per route for the largest aircraft count: shortest and actual distance and average
-  speed (the paper's Table VII for the combined network at 40 aircraft without filter).
+  numbered ``A1``, ``A2``, ... and labelled "(ours)". Speed and I% are over the corridor
+  traversal (first entry gate to goal, :mod:`layered_atm.metrics`);
+* the extras (exact I%, speed and I% over the whole flight, minimum separation, NMAC
+  count, filter activity, travel time against free-flow time, peak throughput against
+  its bound and the 175 kt free-flow reference), ours;
+* per route for the largest aircraft count: the shortest distance as the paper gives it
+  (the gate-centre polyline, ``centerline_km``) and ours (the shortest path through the
+  gates, ``shortest_km``: a lower bound on the distance of an aircraft that passes every
+  gate; ``through_gates`` of the finished aircraft did), the actual distance and the
+  average speed (the paper's Table VII for the combined network at 40 aircraft without
+  filter).
 
 Values are ``mean ± ci95`` over trials (the half-width of the mean's 95% confidence
-interval, :func:`experiments.evaluate.trial_stats`). A ``summary.json`` that is not a
-valid summary is skipped with a warning naming it, as long as another one is valid.
+interval, :func:`experiments.evaluate.trial_stats`); a metric a summary does not have is
+``n/a``. A summary written before the traversal metrics (:func:`whole_flight_summary`)
+is read in today's names: its speed and I% are the whole-flight extras, its route
+``shortest_km`` the gate-centre polyline. A ``summary.json`` that is not a valid summary
+is skipped with a warning naming it, as long as another one is valid.
 
 The Markdown report also has, when ``DIR`` holds them (``reproduce`` writes both):
 
@@ -57,12 +66,14 @@ PAPER_TABLES: dict[str, dict[int, tuple[float, float, float, float]]] = {
     "combined": {10: (98, 99, 171.4, 3.7), 20: (98, 99, 171.9, 4.2), 30: (97, 98, 172.8, 3.6),
                  40: (96, 97, 173.2, 3.3)},
 }
-# Paper Table VII (combined, 40 aircraft): route -> (shortest km, actual km, speed kt).
+# Paper Table VII (combined, 40 aircraft): route -> its numbers, which are our
+# PAPER_ROUTE_KEYS (its "Avg. shortest distance" is the gate-centre polyline).
 PAPER_ROUTES: dict[str, tuple[float, float, float]] = {
     "R1": (13.8, 14.6, 174.2), "R2": (13.8, 14.4, 170.0), "R3": (10.3, 11.3, 163.0),
     "R4": (10.3, 11.1, 167.0), "R5": (10.7, 11.8, 155.3), "R6": (10.7, 11.7, 162.4),
     "R7": (10.7, 11.6, 163.5), "R8": (10.7, 11.8, 169.2),
 }
+PAPER_ROUTE_KEYS = ("centerline_km", "actual_km", "speed_kt")
 # The paper's tables: I training and II evaluation parameters, III-VI the metrics per
 # network, VII the combined network by route; numbers and captions as printed.
 PAPER_TABLE_NO = {"merge": "III", "double_merge": "IV", "split_merge": "V", "combined": "VI"}
@@ -85,7 +96,11 @@ FIGURE_INDEX_VERSION = 1
 
 MAIN = (("conformance_pct", "C%", 1), ("completion_pct", "S%", 1),
         ("avg_speed_kt", "Avg. speed (kt)", 1), ("intervention_pct", "I%", 2))
-EXTRAS = (("intervention_exact_pct", "I% exact", 2), ("min_separation_km", "min sep (km)", 3),
+EXTRAS = (("intervention_exact_pct", "I% exact", 2),
+          ("avg_speed_from_spawn_kt", "speed from spawn (kt)", 1),
+          ("intervention_flight_pct", "I% flight", 2),
+          ("intervention_exact_flight_pct", "I% exact flight", 2),
+          ("min_separation_km", "min sep (km)", 3),
           ("nmac_count", "NMAC", 2), ("filter_intervention_pct", "filter mod %", 1),
           ("filter_infeasible_pct", "filter infeasible %", 2),
           ("filter_infeasible_count", "infeasible QPs", 1),
@@ -93,9 +108,38 @@ EXTRAS = (("intervention_exact_pct", "I% exact", 2), ("min_separation_km", "min 
           ("filter_mean_abs_delta_a_mps2", "mean abs da (m/s²)", 3),
           ("travel_time_ratio", "travel / free-flow", 3),
           ("throughput_peak_per_min", "peak exits/min", 1),
-          ("throughput_bound_peak_per_min", "bound exits/min", 1))
-ROUTE_COLS = (("shortest_km", "shortest (km)", 2), ("actual_km", "actual (km)", 2),
-              ("speed_kt", "speed (kt)", 1))
+          ("throughput_bound_peak_per_min", "bound exits/min", 1),
+          ("throughput_reference_peak_per_min", "175 kt ref. exits/min", 1))
+EXTRAS_LEGEND = ("Avg. speed and I% in the paper's metrics are over the corridor traversal "
+                 "(first entry gate to goal); speed from spawn and I% flight: the same over "
+                 "the whole flight; exact: separation checked between steps too; exits/min: "
+                 "peak of the 60 s window, of its bound (no aircraft exits before its "
+                 "fastest possible flight from its spawn) and of the 175 kt free-flow "
+                 "reference (not a bound).")
+ROUTE_COLS = (("centerline_km", "shortest, gate centres (km)", 2),
+              ("shortest_km", "shortest through gates (km)", 2),
+              ("actual_km", "actual (km)", 2), ("speed_kt", "speed (kt)", 1))
+ROUTE_COUNTS = ("aircraft", "finished", "through_gates")  # a route's counts (all trials)
+ROUTE_LEGEND = ("Shortest, gate centres: the route's polyline through its gate centres, the "
+                "paper's shortest distance; shortest through gates: the shortest path through "
+                "every gate, a lower bound on the actual distance of the aircraft that pass "
+                "every gate (through gates: how many of the finished aircraft did, all "
+                "trials); actual distance and speed between the first entry gate and the "
+                "last exit gate, finished aircraft.")
+# A summary written before the traversal metrics (whole_flight_summary) holds some of
+# today's metrics under another name: today's key -> its key there. Today's metrics of
+# those names it does not have.
+WHOLE_FLIGHT_KEYS = {"avg_speed_from_spawn_kt": "avg_speed_kt",
+                     "intervention_flight_pct": "intervention_pct",
+                     "intervention_exact_flight_pct": "intervention_exact_pct",
+                     "throughput_reference_peak_per_min": "throughput_bound_peak_per_min"}
+WHOLE_FLIGHT_ROUTE_KEYS = {"centerline_km": "shortest_km"}
+WHOLE_FLIGHT_NOTE = ("written before speed and I% were taken over the corridor traversal: "
+                     "there the paper's speed and I% and the throughput bound are n/a; its "
+                     "whole-flight speed and I% are the extras from spawn and flight, its "
+                     "175 kt curve the reference, its routes' shortest distance the "
+                     "gate-centre one (its free-flow times followed the gate centres, not the "
+                     "shortest path).")
 FILTER_ORDER = ("none", "cbf", "cbf+walls")
 SCENARIO_ORDER = ("single", "merge", "double_merge", "split_merge", "combined")
 T = TypeVar("T")
@@ -118,10 +162,64 @@ def _report_key_errors(d: dict[str, Any]) -> list[str]:
     if not (isinstance(routes, dict) and all(
             isinstance(by_route, dict) and all(
                 isinstance(r, dict) and all(_is_stat(r[k]) for k, _, _ in ROUTE_COLS if k in r)
+                and all(_is_count(r.get(k)) for k in ROUTE_COUNTS)
                 for r in by_route.values())
             for by_route in routes.values())):
         errs.append("'routes' must map aircraft counts to routes to {'mean', 'std'} statistics")
     return errs
+
+
+def _is_count(x: Any) -> bool:  # noqa: ANN401 - any JSON value
+    """Whether ``x`` is a route's count of aircraft (a non-negative integer) or absent."""
+    return x is None or (isinstance(x, int) and not isinstance(x, bool) and x >= 0)
+
+
+def whole_flight_summary(s: dict[str, Any]) -> bool:
+    """Whether summary ``s`` was written before speed and I% were taken over the corridor
+    traversal (its results have no ``throughput_reference_peak_per_min``, which every
+    later summary has): its ``avg_speed_kt``, ``intervention_pct`` and
+    ``intervention_exact_pct`` are then the whole-flight figures, its
+    ``throughput_bound_peak_per_min`` the 175 kt reference and its routes' ``shortest_km``
+    the gate-centre polyline (:data:`WHOLE_FLIGHT_KEYS`)."""
+    return bool(s["results"]) and not any(
+        isinstance(r, dict) and "throughput_reference_peak_per_min" in r
+        for r in s["results"].values())
+
+
+def _key_in(s: dict[str, Any], key: str, renamed: dict[str, str]) -> str | None:
+    """The key under which summary ``s`` holds today's ``key`` (None when it has none)."""
+    if not whole_flight_summary(s):
+        return key
+    if key in renamed:
+        return renamed[key]
+    return None if key in renamed.values() else key
+
+
+def result_stat(s: dict[str, Any], n: int, key: str) -> dict[str, Any] | None:
+    """The statistics of metric ``key`` (today's definition) at ``n`` aircraft in summary
+    ``s``; None where it has none."""
+    k = _key_in(s, key, WHOLE_FLIGHT_KEYS)
+    return None if k is None else (s["results"].get(str(n)) or {}).get(k)
+
+
+def route_stat(s: dict[str, Any], n: int, route: str, key: str) -> Any:  # noqa: ANN401
+    """Route ``route``'s ``key`` (today's definition; statistics or a count) at ``n``
+    aircraft in summary ``s``; None where it has none."""
+    k = _key_in(s, key, WHOLE_FLIGHT_ROUTE_KEYS)
+    return None if k is None else (((s.get("routes") or {}).get(str(n)) or {})
+                                   .get(route) or {}).get(k)
+
+
+def fmt_count(x: int | None, tex: bool = False) -> str:
+    """A count, or ``n/a`` (``--`` in LaTeX) when absent."""
+    return ("--" if tex else "n/a") if x is None else str(x)
+
+
+def paper_route(route: str, key: str) -> str:
+    """The paper's Table VII number of ``route`` for ``key`` (``--`` where it has none)."""
+    v = PAPER_ROUTES.get(route)
+    return "--" if v is None or key not in PAPER_ROUTE_KEYS else \
+        f"{v[PAPER_ROUTE_KEYS.index(key)]:g}"
 
 
 def read_summary(path: Path) -> dict[str, Any]:
@@ -305,7 +403,7 @@ def table_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]],
         row = [str(n)]
         for i, (key, _, d) in enumerate(cols):
             for f in filters:
-                row.append(fmt_stat(group["runs"][f]["results"].get(str(n), {}).get(key), d, tex))
+                row.append(fmt_stat(result_stat(group["runs"][f], n, key), d, tex))
             if ref:
                 v = ref.get(n)
                 row.append("--" if v is None else f"{v[i]:g}")
@@ -320,8 +418,8 @@ def long_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]], tex: 
     rows = []
     for n in _counts(group):
         for f in group["filters"]:
-            res = group["runs"][f]["results"].get(str(n), {})
-            rows.append([str(n), f] + [fmt_stat(res.get(k), d, tex) for k, _, d in cols])
+            s = group["runs"][f]
+            rows.append([str(n), f] + [fmt_stat(result_stat(s, n, k), d, tex) for k, _, d in cols])
     return head, rows
 
 
@@ -331,15 +429,15 @@ def route_counts(group: dict[str, Any]) -> list[int]:
             if any(str(n) in (s.get("routes") or {}) for s in group["runs"].values())]
 
 
-def route_rows(group: dict[str, Any], n: int, filters: Sequence[str],
-               ref: dict[str, tuple] | None, tex: bool = False
-               ) -> tuple[list[str], list[list[str]]]:
-    """Per route at ``n`` aircraft: each of :data:`ROUTE_COLS` for each of ``filters``
-    (and ``ref``'s number, the paper's, after them)."""
-    head = ["Route", "aircraft (all trials)"]
-    for _, label, _ in ROUTE_COLS:
+def route_rows(group: dict[str, Any], n: int, filters: Sequence[str], paper: bool,
+               tex: bool = False) -> tuple[list[str], list[list[str]]]:
+    """Per route at ``n`` aircraft: the aircraft on it and, for each of ``filters``, how
+    many of them finished through every gate, then each of :data:`ROUTE_COLS` for each of
+    ``filters`` (and the paper's number after them, when ``paper`` and it has one)."""
+    head = ["Route", "aircraft (all trials)"] + [f"through gates [{f}]" for f in filters]
+    for key, label, _ in ROUTE_COLS:
         head += [f"{label} [{f}]" for f in filters]
-        if ref:
+        if paper and key in PAPER_ROUTE_KEYS:
             head.append(f"{label} [paper]")
     runs = [group["runs"][f] for f in filters]
     names: list[str] = []
@@ -349,16 +447,14 @@ def route_rows(group: dict[str, Any], n: int, filters: Sequence[str],
                 names.append(r)
     rows = []
     for r in names:
-        first = next(s["routes"][str(n)][r] for s in runs
-                     if r in (s.get("routes") or {}).get(str(n), {}))
-        row = [r, str(first.get("aircraft", ""))]
-        for i, (key, _, d) in enumerate(ROUTE_COLS):
-            for s in runs:
-                st = (s.get("routes") or {}).get(str(n), {}).get(r, {}).get(key)
-                row.append(fmt_stat(st, d, tex))
-            if ref:
-                v = ref.get(r)
-                row.append("--" if v is None else f"{v[i]:g}")
+        aircraft = next((a for s in runs if (a := route_stat(s, n, r, "aircraft")) is not None),
+                        None)
+        row = [r, fmt_count(aircraft, tex)]
+        row += [fmt_count(route_stat(s, n, r, "through_gates"), tex) for s in runs]
+        for key, _, d in ROUTE_COLS:
+            row += [fmt_stat(route_stat(s, n, r, key), d, tex) for s in runs]
+            if paper and key in PAPER_ROUTE_KEYS:
+                row.append(paper_route(r, key))
         rows.append(row)
     return head, rows
 
@@ -402,21 +498,21 @@ def group_tables(g: dict[str, Any], ours: Iterator[str], tex: bool = False) -> l
                             + ("; [paper]: the paper's numbers (no filter), for reference"
                                if ref else "") + ".", head, rows))
     head, rows = long_rows(g, EXTRAS, tex=tex)
-    tables.append(Table(next(ours), f"{title}: extra metrics.", head, rows))
+    tables.append(Table(next(ours), f"{title}: extra metrics. {EXTRAS_LEGEND}", head, rows))
     counts = route_counts(g)
     if not counts:
         return tables
     no, route_net, route_n = PAPER_ROUTE_TABLE
     paper_routes = bool(ref) and net == route_net and "none" in filters and route_n in counts
     if paper_routes:
-        head, rows = route_rows(g, route_n, ["none"], PAPER_ROUTES, tex)
+        head, rows = route_rows(g, route_n, ["none"], True, tex)
         tables.append(Table(f"Table {no}", f"{PAPER_ROUTE_CAPTION} Ours: {title}, no filter; "
-                            "[paper]: the paper's numbers.", head, rows))
+                            f"[paper]: the paper's numbers. {ROUTE_LEGEND}", head, rows))
     n = max(counts)
     if not (paper_routes and n == route_n and filters == ["none"]):
-        head, rows = route_rows(g, n, filters, None, tex)
-        tables.append(Table(next(ours), f"{title}: statistics by route, {n} aircraft.",
-                            head, rows))
+        head, rows = route_rows(g, n, filters, False, tex)
+        tables.append(Table(next(ours), f"{title}: statistics by route, {n} aircraft. "
+                            f"{ROUTE_LEGEND}", head, rows))
     return tables
 
 
@@ -613,8 +709,9 @@ def _paper_figure(figs: Sequence[dict[str, Any]], no: str, het: bool, caption: s
                 " (the left panel, no filter, is the paper's setting; the others are ours)"
                 if f["filters"][0] == "none" else " (ours)")
         extra = "" if m == n else " (the count the paper's text discusses)"
-        parts.append(f"(c) exit throughput against its upper bound (175 kt, no conflicts), "
-                     f"60 s window, {m} aircraft{extra}, {side}:\n\n"
+        parts.append(f"(c) exit throughput, {m} aircraft{extra}, {side}: exits per minute "
+                     "(60 s window) against their bound and the 175 kt free-flow reference "
+                     "(above), cumulative exits against their bound (below):\n\n"
                      f"![Fig. {no}c, {m} aircraft]({link(f['file'])})\n")
     return "\n".join(parts) if len(parts) > 1 else ""
 
@@ -688,6 +785,9 @@ def render(groups: Sequence[dict[str, Any]], fmt: str,
         trials = {f: g["runs"][f].get("trials_by_agents") for f in g["filters"]}
         parts.append("Trials per aircraft count: " + "; ".join(
             f"{f}: {json.dumps(t)}" for f, t in trials.items()) + "\n")
+        before = [f for f in g["filters"] if whole_flight_summary(g["runs"][f])]
+        if before:
+            parts.append(f"> Filter {', '.join(before)}: {WHOLE_FLIGHT_NOTE}\n")
         parts += [md_captioned(t) for t in tables]
     if not tex and figures:
         parts.append(figures_md(figures, link))

@@ -9,16 +9,21 @@ filters and both traffic mixes found in them, one row per aircraft count and sou
 paper's number first, then each folder's ``mean ± ci95`` over trials:
 
 * Table II (the evaluation parameters), the paper's next to each folder's;
-* Tables III-VI (metrics per network) and VII (by route, combined network, 40 aircraft):
-  the paper's setting (homogeneous, no filter), under the paper's numbers and captions;
+* Tables III-VI (metrics per network) and VII (by route, combined network, 40 aircraft;
+  the paper's shortest distance beside our gate-centre distance ``centerline_km``, with our
+  shortest path through the gates ``shortest_km`` next to it, as ``layered-atm report``
+  has them): the paper's setting (homogeneous, no filter), under the paper's numbers and
+  captions;
 * tables of ours (``Table A1 (ours)``, ...): the same with the CBF-QP filter,
   heterogeneous traffic (the paper gives no table; its homogeneous numbers are repeated
   for reference), the single corridor.
 
 It says how to regenerate it: the ``reproduce`` command of each folder (read back from
-its summaries) and this command. Inputs are checked as ``layered-atm report`` checks
-them (a bad ``summary.json`` is skipped with a warning while others are good); errors
-are one line on stderr, exit code 2.
+its summaries) and this command; and which folders were written before speed and I% were
+taken over the corridor traversal (:func:`experiments.report.whole_flight_summary`).
+Inputs are checked as ``layered-atm report`` checks them (a bad ``summary.json`` is
+skipped with a warning while others are good); errors are one line on stderr, exit
+code 2.
 """
 
 from __future__ import annotations
@@ -173,20 +178,20 @@ def _paper_row(n: int, ref: tuple, note: str = "") -> list[str]:
     return [str(n), "paper" + note, "none", str(paper_trials(n)), *(f"{v:g}" for v in ref)]
 
 
-def identical_trials(res: dict[str, Any]) -> bool:
-    """Whether every trial gave the same paper metrics (more than one trial, each
-    metric's standard deviation 0): a setting without randomness between trials."""
-    stats = [res.get(k) for k, _, _ in report.MAIN]
+def identical_trials(s: dict[str, Any], n: int) -> bool:
+    """Whether every trial at ``n`` aircraft in summary ``s`` gave the same paper metrics
+    (more than one trial, each metric's standard deviation 0): a setting without
+    randomness between trials."""
+    stats = [report.result_stat(s, n, k) for k, _, _ in report.MAIN]
     return all(isinstance(st, dict) and (st.get("n") or 0) > 1 and st.get("std") == 0
                for st in stats)
 
 
 def _run_row(n: int, src: Source, filt: str, s: dict[str, Any]) -> list[str]:
-    res = s["results"].get(str(n)) or {}
     trials = (s.get("trials_by_agents") or {}).get(str(n))
-    mark = " ‡" if identical_trials(res) else ""
+    mark = " ‡" if identical_trials(s, n) else ""
     return [str(n), src.label, filt, "--" if trials is None else f"{trials}{mark}",
-            *(report.fmt_stat(res.get(k), d) for k, _, d in report.MAIN)]
+            *(report.fmt_stat(report.result_stat(s, n, k), d) for k, _, d in report.MAIN)]
 
 
 def metric_rows(sources: Sequence[Source], net: str, het: bool, filters: Sequence[str],
@@ -207,14 +212,15 @@ def metric_rows(sources: Sequence[Source], net: str, het: bool, filters: Sequenc
     return rows
 
 
-ROUTE_HEAD = ("Route", "source", "filter", "aircraft (all trials)",
+ROUTE_HEAD = ("Route", "source", "filter", "aircraft (all trials)", "through gates",
               *(label for _, label, _ in report.ROUTE_COLS))
 
 
 def route_rows(sources: Sequence[Source], n: int, filters: Sequence[str],
                paper_note: str | None) -> list[list[str]]:
     """Per route at ``n`` aircraft (combined, homogeneous): the paper's row (when
-    ``paper_note`` is not None; its numbers are at 40 aircraft), then each source's."""
+    ``paper_note`` is not None; its numbers are at 40 aircraft, its shortest distance the
+    gate-centre one), then each source's (columns as in :func:`report.route_rows`)."""
     names: list[str] = list(report.PAPER_ROUTES) if paper_note is not None else []
     for src in sources:
         for f in filters:
@@ -225,15 +231,18 @@ def route_rows(sources: Sequence[Source], n: int, filters: Sequence[str],
     rows = []
     for r in names:
         if paper_note is not None and r in report.PAPER_ROUTES:
-            rows.append([r, "paper" + paper_note, "none", "--",
-                         *(f"{v:g}" for v in report.PAPER_ROUTES[r])])
+            rows.append([r, "paper" + paper_note, "none", "--", "--",
+                         *(report.paper_route(r, k) for k, _, _ in report.ROUTE_COLS)])
         for src in sources:
             for f in filters:
                 s = src.run("combined", False, f)
-                st = ((s or {}).get("routes") or {}).get(str(n), {}).get(r)
-                if st is not None:
-                    rows.append([r, src.label, f, str(st.get("aircraft", "")),
-                                 *(report.fmt_stat(st.get(k), d) for k, _, d in report.ROUTE_COLS)])
+                if s is None or r not in (s.get("routes") or {}).get(str(n), {}):
+                    continue
+                rows.append([r, src.label, f,
+                             *(report.fmt_count(report.route_stat(s, n, r, k))
+                               for k in ("aircraft", "through_gates")),
+                             *(report.fmt_stat(report.route_stat(s, n, r, k), d)
+                               for k, _, d in report.ROUTE_COLS)])
     return rows
 
 
@@ -337,17 +346,20 @@ def _route_tables(sources: Sequence[Source], filters: Sequence[str],
         n = max(counts)
         return [_table(next(ours), f"{net}, homogeneous traffic: statistics by route, {n} "
                        f"aircraft, filter {' and '.join(filters)}; the paper's Table {no} "
-                       f"({n_paper} aircraft, no filter) for reference.", ROUTE_HEAD,
+                       f"({n_paper} aircraft, no filter) for reference. {report.ROUTE_LEGEND}",
+                       ROUTE_HEAD,
                        route_rows(sources, n, filters, f" ({n_paper} aircraft)"))]
     parts = []
     if "none" in filters:
-        parts.append(_table(f"Table {no}", report.PAPER_ROUTE_CAPTION + " Ours: no filter.",
-                            ROUTE_HEAD, route_rows(sources, n_paper, ["none"], "")))
+        parts.append(_table(f"Table {no}", f"{report.PAPER_ROUTE_CAPTION} Ours: no filter. "
+                            f"{report.ROUTE_LEGEND}", ROUTE_HEAD,
+                            route_rows(sources, n_paper, ["none"], "")))
     others = [f for f in filters if f != "none"]
     if others:
         parts.append(_table(next(ours), f"{net}, homogeneous traffic: statistics by route, "
                             f"{n_paper} aircraft, filter {' and '.join(others)}; the paper's "
-                            "numbers (no filter) for reference.", ROUTE_HEAD,
+                            f"numbers (no filter) for reference. {report.ROUTE_LEGEND}",
+                            ROUTE_HEAD,
                             route_rows(sources, n_paper, others, " (no filter)")))
     return parts
 
@@ -375,6 +387,12 @@ def render(sources: Sequence[Source], out: Path) -> str:
         parts.append("> **Not reproducible as written:** " + ", ".join(
             f"`{src.folder}` has {src.setting['traffic']} traffic" for src in other)
             + f"; `reproduce` now runs {REPRODUCE_TRAFFIC} traffic.\n")
+    before = [src for src in sources if any(map(report.whole_flight_summary, src.runs.values()))]
+    if before:
+        parts.append("> **Older metrics:** " + ", ".join(f"`{src.folder}`" for src in before)
+                     + f" {'was' if len(before) == 1 else 'were'} {report.WHOLE_FLIGHT_NOTE} "
+                     "Run them again into new folders to fill them in (run again in place, "
+                     "reproduce resumes their old trials).\n")
     rows = []
     for src in sources:
         st = src.setting
@@ -388,7 +406,9 @@ def render(sources: Sequence[Source], out: Path) -> str:
                  "One row per aircraft count (#) and source. `paper`: the paper's number "
                  "(learned policy, no filter, homogeneous traffic); every other row is ours: "
                  "mean ± the half-width of its 95% confidence interval over the trials "
-                 "(Student t; no ± for a single trial). `trials`: trials behind the row "
+                 "(Student t; no ± for a single trial); n/a: a metric the folder's summaries "
+                 "do not have. Speed and I% are over the corridor traversal (first entry "
+                 "gate to goal), as the paper defines them. `trials`: trials behind the row "
                  "(the paper's: 50 for 10-30 aircraft, 10 for 40); ‡: every trial gave the "
                  "same numbers (nothing in the setting differs between trials), so the ± 0 "
                  "is not a measured precision. Filters: `none` (the "
