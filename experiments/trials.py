@@ -5,15 +5,17 @@ A :class:`TrialSpec` fully determines one evaluation episode; its seed is derive
 trial gives the same numbers whether it runs serially, on a local process pool or on a
 Ray cluster, and whatever other trials run with it.
 
-Lockstep. Trials whose specs differ only in trial index, seed and ``save_episode``
-(:func:`group_key`: same scenario, aircraft count and settings) fly together as the
-episodes of one simulator (:func:`run_group`, :func:`layered_atm.rollout.run_episodes`):
-one policy and one filter call per step for all of them, each episode planned from its
-own seed. :func:`lockstep_chunks` cuts each group into chunks of at most
-:data:`LOCKSTEP_MAX_TRIALS` trials (and :data:`LOCKSTEP_MAX_AIRCRAFT_STEPS` aircraft-steps,
-which bounds a chunk's memory), and into at least as many chunks in all as there are
-workers; the chunks are what the serial loop, the process pool and Ray run. A trial's
-numbers are those it gives alone (bit for bit; the learned policy runs row-padded,
+Lockstep. Trials whose specs differ only in per-trial fields (:func:`group_key`: the same
+scenario, aircraft count, controller, dynamics, traffic and episode length; trial index,
+seed, number of slow aircraft, filter, NMAC distance and episode folder may differ) fly
+together as the episodes of one simulator (:func:`run_group`,
+:func:`layered_atm.rollout.run_episodes`): one policy call per step for all of them and
+one call of each filter for those that have it, each episode planned from its own seed.
+:func:`lockstep_chunks` cuts each group into chunks of at most :data:`LOCKSTEP_MAX_TRIALS`
+trials (and :data:`LOCKSTEP_MAX_AIRCRAFT_STEPS` aircraft-steps, which bounds a chunk's
+memory), and into at least as many chunks in all as there are workers; the chunks are
+what the serial loop, the process pool and Ray run. A trial's numbers are those it gives
+alone (bit for bit; the learned policy runs row-padded,
 :class:`~layered_atm.rollout.RowPaddedPolicy`); its ``wall_s`` is its chunk's wall time
 divided by the chunk's trials.
 
@@ -74,7 +76,11 @@ def paper_trials(agents: int) -> int:
 
 @dataclass(frozen=True)
 class TrialSpec:
-    """Everything that defines one trial (hashable, JSON-serialisable)."""
+    """Everything that defines one trial (hashable, JSON-serialisable).
+
+    ``traffic`` is the :class:`~layered_atm.config.TrafficConfig` mode; its default here,
+    ``deterministic``, is what a trial file written before the field existed ran (``eval``
+    plans ``stochastic`` trials unless told otherwise)."""
 
     scenario: str
     agents: int
@@ -258,46 +264,73 @@ def env_config(spec: TrialSpec) -> EnvConfig:
     return cfg
 
 
+def _policy(spec: TrialSpec, cfg: EnvConfig) -> Any:  # noqa: ANN401 - a Policy
+    """The trial's flow-shaping policy; the learned one loaded once per process and
+    row-padded (:class:`~layered_atm.rollout.RowPaddedPolicy`)."""
+    if spec.controller == "rule":
+        return RuleBasedController(cfg.dynamics)
+    name = spec.policy or "default"
+    key = f"row-padded:{name}"
+    if key not in _POLICIES:
+        _POLICIES[key] = RowPaddedPolicy(_load_policy(name))
+    return _POLICIES[key]
+
+
+def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | None:
+    """The trial's safety filter (built once per process and reused), or None."""
+    if spec.filter != "cbf":
+        return None
+    key = (cfg.dynamics, cfg.separation_km, spec.filter_walls)
+    if key not in _FILTERS:
+        _FILTERS[key] = CBFFilter(CBFConfig(dynamics=cfg.dynamics,
+                                            separation_km=cfg.separation_km,
+                                            corridor_walls=spec.filter_walls))
+    return _FILTERS[key]
+
+
 def build_stack(spec: TrialSpec, cfg: EnvConfig) -> Stack:
     """The trial's policy and filter (loaded once per process and reused); the learned
     policy row-padded (:class:`~layered_atm.rollout.RowPaddedPolicy`)."""
-    if spec.controller == "rule":
-        policy = RuleBasedController(cfg.dynamics)
-    else:
-        policy = RowPaddedPolicy(_load_policy(spec.policy or "default"))
-    filt = None
-    if spec.filter == "cbf":
-        key = (cfg.dynamics, cfg.separation_km, spec.filter_walls)
-        if key not in _FILTERS:
-            _FILTERS[key] = CBFFilter(CBFConfig(dynamics=cfg.dynamics,
-                                                separation_km=cfg.separation_km,
-                                                corridor_walls=spec.filter_walls))
-        filt = _FILTERS[key]
-    return Stack(policy, filt)
+    return Stack(_policy(spec, cfg), _filter(spec, cfg))
+
+
+# fields that lockstep trials may differ in: besides trial and seed, the per-trial number
+# of slow aircraft (drawn when the episode is planned), its filter (called per step for
+# the trials that have it), the NMAC distance (a metric) and whether to keep the record
+_PER_TRIAL = ("trial", "seed", "num_slow", "filter", "filter_walls", "nmac_km")
 
 
 def group_key(spec: TrialSpec) -> tuple:
-    """What trials must share to fly in lockstep: every field of the spec but the trial
-    index, the seed and ``save_episode``."""
+    """What trials must share to fly in lockstep: every field of the spec but
+    ``trial``, ``seed``, ``num_slow``, ``filter``, ``filter_walls``, ``nmac_km`` and
+    ``save_episode`` (scenario, aircraft count, controller, dynamics, traffic, episode
+    length, ...)."""
     d = spec.identity()
-    del d["trial"], d["seed"]
+    for name in _PER_TRIAL:
+        del d[name]
     return tuple(sorted(d.items()))
 
 
-def run_group(specs: Sequence[TrialSpec], episode_dir: str | None = None) -> list[dict[str, Any]]:
+def run_group(specs: Sequence[TrialSpec],
+              episode_dirs: str | None | Sequence[str | None] = None) -> list[dict[str, Any]]:
     """Fly trials of one :func:`group_key` in lockstep; per spec, in order, ``{"spec",
-    "row", "routes", "corridors", "wall_s"}`` (JSON-safe), as :func:`run_trial` gives."""
+    "row", "routes", "corridors", "wall_s"}`` (JSON-safe), as :func:`run_trial` gives.
+    ``episode_dirs``: where each trial's episode file goes (one folder for all, or one
+    per spec; used where ``save_episode``)."""
     t0 = time.perf_counter()
     first = specs[0]
     if any(group_key(s) != group_key(first) for s in specs):
-        raise ConfigError("run_group: the trials differ in more than trial index and seed")
+        raise ConfigError("run_group: the trials differ in more than their per-trial fields")
+    if episode_dirs is None or isinstance(episode_dirs, str):
+        episode_dirs = [episode_dirs] * len(specs)
     net = _network(first.scenario)
-    cfg = env_config(first)
-    stack = build_stack(first, cfg)
-    episodes = run_episodes(net, stack, first.agents, cfg, seeds=[s.seed for s in specs])
+    configs = [env_config(s) for s in specs]
+    policy = _policy(first, configs[0])
+    stacks = [Stack(policy, _filter(s, c)) for s, c in zip(specs, configs, strict=True)]
+    episodes = run_episodes(net, stacks, first.agents, configs, seeds=[s.seed for s in specs])
     wall = (time.perf_counter() - t0) / len(specs)
     out = []
-    for spec, (rec, flog) in zip(specs, episodes, strict=True):
+    for spec, cfg, edir, (rec, flog) in zip(specs, configs, episode_dirs, episodes, strict=True):
         row: dict[str, Any] = dict(episode_metrics(rec))
         row.update(flog.summary())
         row.update(flow_metrics(net, rec, goal_threshold_km=cfg.goal_threshold_km,
@@ -305,8 +338,8 @@ def run_group(specs: Sequence[TrialSpec], episode_dir: str | None = None) -> lis
                                 a_max_mps2=cfg.dynamics.a_max_mps2, nmac_km=spec.nmac_km))
         row["episode_time_s"] = float(rec.num_steps * rec.dt_s)
         routes = route_statistics(net, rec)
-        if spec.save_episode and episode_dir is not None:
-            save_episode(Path(episode_dir) / f"{spec.key}.npz", rec, spec)
+        if spec.save_episode and edir is not None:
+            save_episode(Path(edir) / f"{spec.key}.npz", rec, spec)
         out.append(json_safe({"spec": spec.to_dict(), "row": row, "routes": routes,
                               "corridors": corridor_conformance(net, rec), "wall_s": wall}))
     return out
@@ -435,14 +468,14 @@ def lockstep_capacity(agents: int, episode_s: float) -> int:
 
 def lockstep_chunks(items: Sequence[Item], workers: int = 1) -> list[list[Item]]:
     """The items cut into chunks that fly in lockstep (module docstring): items of one
-    :func:`group_key` and episode folder, in their order, at most
+    :func:`group_key` (of any episode folders), in their order, at most
     :func:`lockstep_capacity` trials per chunk, each group cut evenly (sizes differing by
     one at most) into at least ``ceil(workers / groups)`` chunks where it has the trials;
     the largest chunks (aircraft x episode length x trials) first, which keeps a pool busy
     until the end."""
     groups: dict[tuple, list[Item]] = {}
     for it in items:
-        groups.setdefault((group_key(it[0]), str(it[1])), []).append(it)
+        groups.setdefault(group_key(it[0]), []).append(it)
     least = -(-max(workers, 1) // max(len(groups), 1))
     chunks: list[list[Item]] = []
     for group in groups.values():
@@ -455,8 +488,8 @@ def lockstep_chunks(items: Sequence[Item], workers: int = 1) -> list[list[Item]]
 
 
 def _run_chunk(chunk: Sequence[Item]) -> list[dict[str, Any]]:
-    """Fly one chunk of :func:`lockstep_chunks` (its items share an episode folder)."""
-    return run_group([s for s, _ in chunk], chunk[0][1])
+    """Fly one chunk of :func:`lockstep_chunks`; the results in the chunk's order."""
+    return run_group([s for s, _ in chunk], [d for _, d in chunk])
 
 
 def run_trials(
@@ -518,10 +551,10 @@ def run_pool(items: Sequence[Item], workers: int,
     ex = ProcessPoolExecutor(max_workers=min(workers, len(chunks)) or 1, mp_context=ctx,
                              initializer=_worker_init, initargs=(os.getpid(),))
     try:
-        futs = {ex.submit(_run_chunk, c): c[0][1] for c in chunks}
+        futs = {ex.submit(_run_chunk, c): c for c in chunks}
         for f in as_completed(futs):
-            for res in f.result():
-                done(res, futs[f])
+            for res, (_, folder) in zip(f.result(), futs[f], strict=True):
+                done(res, folder)
     except BaseException:
         # Ctrl-C or a failed trial: do not wait for the trials still running
         procs = list((getattr(ex, "_processes", None) or {}).values())
@@ -551,12 +584,14 @@ def _run_ray(chunks: Sequence[Sequence[Item]], address: str | None,
         started = True
 
     @ray.remote(num_cpus=1)
-    def remote_chunk(spec_dicts: list[dict[str, Any]], edir: str | None) -> list[dict[str, Any]]:
+    def remote_chunk(spec_dicts: list[dict[str, Any]],
+                     edirs: list[str | None]) -> list[dict[str, Any]]:
         limit_threads()
-        return run_group([TrialSpec(**d) for d in spec_dicts], edir)
+        return run_group([TrialSpec(**d) for d in spec_dicts], edirs)
 
     try:
-        pending = [remote_chunk.remote([s.to_dict() for s, _ in c], c[0][1]) for c in chunks]
+        pending = [remote_chunk.remote([s.to_dict() for s, _ in c], [d for _, d in c])
+                   for c in chunks]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             for r in ready:

@@ -1,13 +1,14 @@
 """Run evaluation episodes with a :class:`~layered_atm.Stack` and record every step.
 
-:func:`run_episodes` flies several episodes of one network, aircraft count and
-:class:`~layered_atm.config.EnvConfig` in lockstep: one :class:`BatchedCorridorSim`
-with the episodes on its episode axis (no autoreset), one policy call and one filter call
-per step for all episodes still running. Episode ``e`` is planned from its own seed
-(``reset(episode_seeds=...)``) and the simulator, the policies and the filter compute
-each episode from its own data only, so its record is the one :func:`run_episode` gives
-for that seed alone, bit for bit, whichever episodes fly beside it. An episode that ends
-(all aircraft done, or ``episode_s``) is frozen by the simulator and left out of the
+:func:`run_episodes` flies several episodes of one network and aircraft count in
+lockstep: one :class:`BatchedCorridorSim` with the episodes on its episode axis (no
+autoreset), one policy call per step for all episodes still running and one call of each
+safety filter for the running episodes that have it (episodes may differ in their filter
+and their number of slow aircraft). Episode ``e`` is planned from its own seed and config
+(:func:`~layered_atm.traffic.plan_episodes`) and the simulator, the policy and the filters
+compute each episode from its own data only, so its record is the one :func:`run_episode`
+gives for that seed alone, bit for bit, whichever episodes fly beside it. An episode that
+ends (all aircraft done, or ``episode_s``) is frozen by the simulator and left out of the
 policy and filter calls from then on; its record stops at its last step.
 
 A learned (torch) policy needs :class:`RowPaddedPolicy` around it for that: torch's
@@ -31,8 +32,10 @@ from layered_atm.metrics import EpisodeRecord
 from layered_atm.network import Network
 from layered_atm.observations import Observation
 from layered_atm.sim import BatchedCorridorSim
-from layered_atm.stack import Stack
+from layered_atm.stack import SafetyFilter, Stack
+from layered_atm.traffic import plan_episodes
 from layered_atm.units import KM_TO_M
+from layered_atm.validation import ConfigError
 
 # per-step arrays of the simulator's info kept in the record, each (E, N) per step
 _RECORDED = ("active", "phase", "inside", "leg", "los_sampled", "los_exact")
@@ -124,36 +127,85 @@ def _episodes_of(obs: Observation, envs: np.ndarray) -> Observation:
     return Observation(**{f.name: getattr(obs, f.name)[envs] for f in dataclasses.fields(obs)})
 
 
+def _filtered(filt: SafetyFilter, obs: Observation, nominal: np.ndarray
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+    """``filt``'s certified commands and info for ``nominal``, as :meth:`Stack.act` asks
+    for them (each aircraft's own state and current corridor from ``obs``)."""
+    corridor = dict(entry=obs.corridor_entry, axis=obs.corridor_axis,
+                    length=obs.corridor_length, width=obs.corridor_width)
+    return filt.filter_world(obs.state, obs.active, nominal, obs.v_max_mps, corridor=corridor)
+
+
+def _per_episode(value: Any, count: int, name: str) -> list[Any]:  # noqa: ANN401
+    """``value`` once per episode: a sequence of ``count`` items, or one item for all."""
+    if isinstance(value, Sequence):
+        if len(value) != count:
+            raise ConfigError(f"{name}: {len(value)} given for {count} episodes")
+        return list(value)
+    return [value] * count
+
+
 def run_episodes(
     network: Network,
-    stack: Stack,
+    stacks: Stack | Sequence[Stack],
     num_agents: int,
-    config: EnvConfig | None = None,
+    configs: EnvConfig | Sequence[EnvConfig] | None = None,
     seeds: Sequence[int] = (0,),
     route_ids: np.ndarray | None = None,
 ) -> list[tuple[EpisodeRecord, FilterLog]]:
     """Fly one episode per seed in lockstep (module docstring); per seed, in order, the
-    episode's per-step record and filter log."""
-    cfg = config or EnvConfig()
+    episode's per-step record and filter log.
+
+    ``stacks`` and ``configs``: one per episode, or one for all. The stacks share one
+    policy, called once per step for all running episodes; each filter (``None``: no
+    filter) is called once per step for the running episodes that have it. The configs
+    may differ only in ``num_slow``, which is drawn when an episode is planned.
+    """
     E, N = len(seeds), num_agents
+    stacks = _per_episode(stacks, E, "stacks")
+    configs = _per_episode(configs or EnvConfig(), E, "configs")
+    policy = stacks[0].policy
+    if any(st.policy is not policy for st in stacks):
+        raise ConfigError("run_episodes: the stacks must share one policy")
+    cfg = configs[0]
+    if any(dataclasses.replace(c, num_slow=cfg.num_slow) != cfg for c in configs):
+        raise ConfigError("run_episodes: the configs may differ in num_slow only")
+    filters = list({id(st.safety_filter): st.safety_filter for st in stacks
+                    if st.safety_filter is not None}.values())
+    filter_of = np.array([next((k for k, f in enumerate(filters) if f is st.safety_filter), -1)
+                          for st in stacks])
     sim = BatchedCorridorSim(network, N, E, config=cfg, seed=seeds[0], autoreset=False)
-    obs = sim.reset(route_ids=route_ids, episode_seeds=seeds)
+    obs = sim.reset(route_ids=route_ids,
+                    plan=plan_episodes(network, N, configs, seeds, route_ids))
     spawn_pos = sim.spawn_state[..., :2].copy()
     steps: dict[str, list[np.ndarray]] = {k: [] for k in (*_RECORDED, "pos", "speed", "mind")}
     end_step = np.full(E, -1, dtype=np.int64)
     counts = _FilterCounts(E)
-    every = np.arange(E)
     for t in range(cfg.num_steps):
         running = np.flatnonzero(end_step < 0)
-        if running.size == E:
-            cmd = stack.act(obs)
-        else:
+        sub = obs if running.size == E else _episodes_of(obs, running)
+        nominal = np.asarray(policy.act(sub), dtype=np.float64)
+        cmd_sub = nominal
+        filtered = []
+        for k, filt in enumerate(filters):
+            mine = np.flatnonzero(filter_of[running] == k)
+            if mine.size == running.size:
+                cmd_sub, info = _filtered(filt, sub, nominal)
+            elif mine.size:
+                safe, info = _filtered(filt, _episodes_of(sub, mine), nominal[mine])
+                cmd_sub = cmd_sub.copy() if cmd_sub is nominal else cmd_sub
+                cmd_sub[mine] = safe
+            else:
+                continue
+            filtered.append((running[mine], info))
+        cmd = cmd_sub
+        if running.size < E:
             cmd = np.zeros((E, N, 2))
-            cmd[running] = stack.act(_episodes_of(obs, running))
+            cmd[running] = cmd_sub
         res = sim.step(cmd)
         info = res.info
-        counts.add(running if running.size < E else every, stack.last_filter_info,
-                   info["active"][running])
+        for envs, finfo in filtered:
+            counts.add(envs, finfo, info["active"][envs])
         for k in _RECORDED:
             steps[k].append(np.asarray(info[k]))
         steps["pos"].append(sim.state[..., :2].copy())

@@ -31,8 +31,8 @@ State ``(E, N, 4)`` = x, y (m), heading (rad), speed (m/s). One :meth:`BatchedCo
 
 Episodes do not interact: each one's arrays are computed from its own data only, so an
 episode gives the same numbers (bit for bit) whichever episodes share its batch. With
-``reset(episode_seeds=...)`` each episode is planned by its own generator, exactly as
-a one-episode simulator reset with that seed plans it (:mod:`layered_atm.traffic`).
+``reset(plan=plan_episodes(...))`` each episode is planned by its own generator, exactly
+as a one-episode simulator reset with that seed plans it (:mod:`layered_atm.traffic`).
 
 No Python loop runs over aircraft on this path.
 
@@ -44,7 +44,6 @@ same arguments continues exactly (resuming a training run without pickling objec
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -72,7 +71,7 @@ from layered_atm.rewards import (
     combine,
     reward_terms,
 )
-from layered_atm.traffic import EpisodePlan, concat_plans, plan_network
+from layered_atm.traffic import EpisodePlan, plan_network
 from layered_atm.validation import ConfigError
 
 COUNTERS = (
@@ -235,34 +234,30 @@ class BatchedCorridorSim:
         self,
         seed: int | None = None,
         route_ids: np.ndarray | None = None,
-        episode_seeds: Sequence[int] | None = None,
+        plan: EpisodePlan | None = None,
     ) -> Observation:
         """Start all episodes anew; ``route_ids (N,)`` fixes each aircraft's route.
 
-        ``episode_seeds (E,)``: episode ``e`` is planned by its own generator
-        ``numpy.random.default_rng(episode_seeds[e])``, the plan a one-episode simulator
-        reset with ``seed=episode_seeds[e]`` draws; without them all ``E`` episodes are
-        drawn from the simulator's generator (reseeded by ``seed``), which also draws
-        the episodes of later autoresets in both cases."""
+        ``plan``: fly these ``E`` episode plans instead of drawing them from the
+        simulator's generator (reseeded by ``seed``), which still draws the episodes of
+        later autoresets. A batch of plans drawn one episode at a time
+        (:func:`~layered_atm.traffic.plan_episodes`) makes each episode the one a
+        one-episode simulator reset with its seed flies."""
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         if route_ids is not None:
             self.route_ids = np.asarray(route_ids)
-        if episode_seeds is None:
+        if plan is None:
             plan = plan_network(
                 self.network, self.num_envs, self.num_agents, self.config, self.rng,
                 self.route_ids,
             )
-        else:
-            if len(episode_seeds) != self.num_envs:
-                raise ConfigError(
-                    f"episode_seeds has {len(episode_seeds)} seeds for {self.num_envs} episodes"
-                )
-            plan = concat_plans([
-                plan_network(self.network, 1, self.num_agents, self.config,
-                             np.random.default_rng(s), self.route_ids)
-                for s in episode_seeds
-            ])
+        elif plan.spawn_state.shape[:2] != (self.num_envs, self.num_agents):
+            raise ConfigError(
+                f"the plan holds {plan.spawn_state.shape[0]} episodes of "
+                f"{plan.spawn_state.shape[1]} aircraft; this simulator flies {self.num_envs} "
+                f"of {self.num_agents}"
+            )
         if not self._allocated:
             self._allocate(plan)
         self._load_plan(np.arange(self.num_envs), plan)

@@ -25,7 +25,7 @@ aircraft (which both modes draw alike from the same generator).
 Random numbers come from one generator per call, in a fixed order, so a plan is a
 function of the generator's state: :func:`plan_network` of one episode with
 ``numpy.random.default_rng(s)`` gives the same episode whatever other episodes are
-planned beside it (:func:`concat_plans` stacks such plans into one batch).
+planned beside it (:func:`plan_episodes` stacks such plans into one batch).
 
 The randomized ``single`` network draws its corridor and queue from
 :class:`~layered_atm.config.SingleCorridorRandomization` (paper Table I) instead.
@@ -33,6 +33,7 @@ The randomized ``single`` network draws its corridor and queue from
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -64,8 +65,20 @@ class EpisodePlan:
     v_max: np.ndarray  # (M, N) m/s
 
 
-def concat_plans(plans: list[EpisodePlan]) -> EpisodePlan:
-    """The plans stacked along the episode axis (all of the same network and ``N``)."""
+def plan_episodes(
+    network: Network,
+    n: int,
+    configs: Sequence[EnvConfig],
+    seeds: Sequence[int],
+    route_ids: np.ndarray | None = None,
+) -> EpisodePlan:
+    """One episode per seed, each drawn by :func:`plan_network` from its own generator
+    ``numpy.random.default_rng(seed)`` under its config (as a one-episode simulator
+    reset with that seed and config draws it), stacked along the episode axis."""
+    plans = [
+        plan_network(network, 1, n, cfg, np.random.default_rng(s), route_ids)
+        for cfg, s in zip(configs, seeds, strict=True)
+    ]
     return EpisodePlan(
         **{f.name: np.concatenate([getattr(p, f.name) for p in plans]) for f in fields(EpisodePlan)}
     )

@@ -1,3 +1,4 @@
+import dataclasses
 import os
 import stat
 
@@ -50,16 +51,22 @@ def test_trials_differ_under_stochastic_traffic_and_repeat_under_deterministic()
     assert [_numbers(r) for r in again] == [_numbers(r) for r in sto]
 
 
-@pytest.mark.parametrize(("controller", "filt"), [("rule", "none"), ("marl", "cbf")])
-def test_lockstep_trials_equal_trials_run_one_at_a_time(controller, filt):
+@pytest.mark.parametrize("controller", ["rule", "marl"])
+def test_lockstep_trials_equal_trials_run_one_at_a_time(controller):
+    import dataclasses
+
     from experiments.trials import run_group, run_trial
 
     specs = _specs("stochastic", trials=4, agents=6, episode_s=200.0, controller=controller,
-                   filter=filt, num_slow=2)
+                   filter="cbf", num_slow=2)
+    # trials of one group may differ in their filter, slow aircraft and NMAC distance
+    specs[1] = dataclasses.replace(specs[1], filter="none", num_slow=0)
+    specs[2] = dataclasses.replace(specs[2], filter_walls=True, nmac_km=0.2)
     together = run_group(specs)
     for spec, res in zip(specs, together, strict=True):
         assert _numbers(run_trial(spec)) == _numbers(res), spec.key
     assert together[0]["row"] != together[1]["row"]
+    assert together[1]["row"]["filter_intervention_pct"] == 0.0
     # a different companion does not change a trial either
     assert _numbers(run_group([specs[3], specs[1]])[1]) == _numbers(together[1])
 
@@ -69,16 +76,19 @@ def test_lockstep_chunks_cover_each_trial_once_and_split_for_the_workers():
 
     a = _specs("stochastic", trials=7)
     b = _specs("stochastic", trials=5, agents=10)
-    items = [(s, "A") for s in a + b] + [(s, "B") for s in a[:2]]
+    c = [dataclasses.replace(s, filter="cbf", num_slow=3) for s in a[:2]]
+    items = [(s, "A") for s in a + b] + [(s, "B") for s in c]
     chunks = trials.lockstep_chunks(items, workers=1)
-    assert sorted(len(c) for c in chunks) == [2, 5, 7]
-    for c in chunks:  # one group and one folder per chunk
-        assert len({(trials.group_key(s), d) for s, d in c}) == 1
-    assert chunks[0][0][0].agents == 20 and len(chunks[0]) == 7  # largest first
+    assert [len(ch) for ch in chunks] == [9, 5]  # largest first; A and B fly together
+    assert {d for _, d in chunks[0]} == {"A", "B"}
+    for ch in chunks:
+        assert len({trials.group_key(s) for s, _ in ch}) == 1
+    other = [dataclasses.replace(s, traffic="deterministic") for s in a]
+    assert len(trials.lockstep_chunks([(s, None) for s in a + other])) == 2
     split = trials.lockstep_chunks([(s, "A") for s in a], workers=3)
-    assert sorted(len(c) for c in split) == [2, 2, 3]
-    flat = sorted((s.trial, d) for c in split for s, d in c)
+    assert sorted(len(ch) for ch in split) == [2, 2, 3]
+    flat = sorted((s.trial, d) for ch in split for s, d in ch)
     assert flat == [(s.trial, "A") for s in a]
     long = _specs("stochastic", trials=60, agents=40, episode_s=1000.0)
-    sizes = [len(c) for c in trials.lockstep_chunks([(s, None) for s in long])]
+    sizes = [len(ch) for ch in trials.lockstep_chunks([(s, None) for s in long])]
     assert sum(sizes) == 60 and max(sizes) * 40 * 1000 <= trials.LOCKSTEP_MAX_AIRCRAFT_STEPS

@@ -287,18 +287,23 @@ def test_ended_episodes_are_frozen_without_autoreset():
     assert sim.t[0] == 6 and not np.array_equal(sim.state[0], frozen["state"][0])
 
 
-def test_episode_seeds_plan_each_episode_as_a_simulator_of_its_own():
+def test_plans_drawn_per_episode_make_each_episode_a_simulator_of_its_own():
+    import dataclasses
+
     from layered_atm.config import TrafficConfig
+    from layered_atm.traffic import plan_episodes
 
     cfg = EnvConfig(traffic=TrafficConfig(mode="stochastic"), num_slow=2,
                     route_assignment="random")
+    configs = [cfg, dataclasses.replace(cfg, num_slow=0), cfg]
     net = load_network("combined")
     batch = BatchedCorridorSim(net, 7, 3, config=cfg, autoreset=False)
-    obs = batch.reset(episode_seeds=[4, 5, 6])
-    for e, s in enumerate((4, 5, 6)):
-        alone = BatchedCorridorSim(net, 7, 1, config=cfg, seed=s, autoreset=False)
+    obs = batch.reset(plan=plan_episodes(net, 7, configs, [4, 5, 6]))
+    for e, (c, s) in enumerate(zip(configs, (4, 5, 6), strict=True)):
+        alone = BatchedCorridorSim(net, 7, 1, config=c, seed=s, autoreset=False)
         for k in ("spawn_state", "spawn_time", "route_id", "v_max", "state", "spawned"):
             np.testing.assert_array_equal(getattr(batch, k)[e], getattr(alone, k)[0], err_msg=k)
         np.testing.assert_array_equal(obs.vector[e], alone.obs.vector[0])
-    with pytest.raises(ConfigError, match="episode_seeds has 2 seeds for 3 episodes"):
-        batch.reset(episode_seeds=[1, 2])
+    with pytest.raises(ConfigError, match="the plan holds 2 episodes of 7 aircraft; this "
+                                          "simulator flies 3 of 7"):
+        batch.reset(plan=plan_episodes(net, 7, configs[:2], [1, 2]))

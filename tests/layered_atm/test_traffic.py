@@ -6,7 +6,7 @@ import pytest
 
 from layered_atm.config import EnvConfig, SingleCorridorRandomization, TrafficConfig
 from layered_atm.network import load_network
-from layered_atm.traffic import concat_plans, plan_network
+from layered_atm.traffic import plan_episodes, plan_network
 from layered_atm.units import KT_TO_MPS
 from layered_atm.validation import ConfigError
 
@@ -131,9 +131,7 @@ def test_the_entry_release_order_is_drawn_per_episode():
 def test_a_plan_of_one_episode_is_the_same_beside_others():
     net = load_network("combined")
     cfg = EnvConfig(traffic=STOCHASTIC, num_slow=2)
-    seeds = [5, 6, 7]
-    together = concat_plans([plan_network(net, 1, 9, cfg, np.random.default_rng(s))
-                             for s in seeds])
+    together = plan_episodes(net, 9, [cfg] * 3, [5, 6, 7])
     alone = plan_network(net, 1, 9, cfg, np.random.default_rng(6))
     for f in dataclasses.fields(alone):
         np.testing.assert_array_equal(getattr(together, f.name)[1:2], getattr(alone, f.name),
