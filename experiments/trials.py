@@ -519,17 +519,10 @@ def run_trials(
         bar.update(1)
 
     items = [(s, episode_dir) for s in specs]
-    chunks = lockstep_chunks(items, workers)
     try:
-        if not specs:
-            pass
-        elif backend == "ray":
-            _run_ray(chunks, address, done, workers)
-        elif workers <= 1 or len(chunks) == 1:
-            for chunk in chunks:
-                for res in _run_chunk(chunk):
-                    done(res)
-        else:
+        if specs and backend == "ray":
+            _run_ray(lockstep_chunks(items, workers), address, done, workers)
+        elif specs:
             run_pool(items, workers, lambda r, _d: done(r))
     finally:
         bar.close()
@@ -539,16 +532,21 @@ def run_trials(
 def run_pool(items: Sequence[Item], workers: int,
              done: Callable[[dict[str, Any], str | None], None]) -> None:
     """Run ``(spec, episode folder)`` items in lockstep chunks (:func:`lockstep_chunks`)
-    on a local process pool of ``workers``; ``done(result, episode folder)`` is called in
-    this process for each trial as its chunk finishes.
+    on a local process pool of ``workers`` (in this process for one worker or one
+    chunk); ``done(result, episode folder)`` is called in this process for each trial as
+    its chunk finishes.
 
     Workers are fresh interpreters (spawn: numba's threading layer does not survive
     fork), ignore Ctrl-C (this process stops them) and exit when this process dies.
     """
-
-    ctx = mp.get_context("spawn")
     chunks = lockstep_chunks(items, workers)
-    ex = ProcessPoolExecutor(max_workers=min(workers, len(chunks)) or 1, mp_context=ctx,
+    if workers <= 1 or len(chunks) <= 1:
+        for chunk in chunks:
+            for res, (_, folder) in zip(_run_chunk(chunk), chunk, strict=True):
+                done(res, folder)
+        return
+    ctx = mp.get_context("spawn")
+    ex = ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx,
                              initializer=_worker_init, initargs=(os.getpid(),))
     try:
         futs = {ex.submit(_run_chunk, c): c for c in chunks}
