@@ -4,7 +4,7 @@ Outputs under ``--out DIR``:
 
 * ``trials/N010_t0000.json`` - one file per finished trial (the resume store);
 * ``trials.csv`` - one row per trial: its spec (scenario, agents, trial, seed, filter,
-  traffic, ...) and every metric; ``routes.csv`` - one row per trial and route (Table VI);
+  traffic, ...) and every metric; ``routes.csv`` - one row per trial and route (Table VII);
   ``corridors.csv`` - one row per trial and corridor: time in it and % of that outside
   its walls (where C% is lost);
 * ``episodes/N010_t0000.npz`` - per-step records of the first ``--save-episodes`` trials of
@@ -29,7 +29,7 @@ along-track spawn jitter and a metered ``spawn_span`` by the release-time jitter
 the defaults), the latest a last release can come.
 
 For the randomized single corridor, ``L`` is the longest possible queue plus corridor and
-goal offset. For the built-ins with 15 s metering this gives 250-950 s (paper Table III:
+goal offset. For the built-ins with 15 s metering this gives 250-950 s (paper Table II:
 200-500 s, with all aircraft queued at t = 0; ``--spawn queue`` gives shorter episodes).
 """
 
@@ -90,7 +90,7 @@ EXTRA_METRICS = (
     "episode_time_s",
 )
 METRICS = PAPER_METRICS + EXTRA_METRICS
-ROUTE_METRICS = ("shortest_km", "actual_km", "speed_kt")
+ROUTE_METRICS = ("shortest_km", "centerline_km", "actual_km", "speed_kt")
 SPEC_COLUMNS = ("scenario", "agents", "trial", "seed", "controller", "policy", "filter",
                 "filter_walls", "dynamics", "spawn", "traffic", "episode_s", "num_slow",
                 "route_assignment", "nmac_km")
@@ -340,9 +340,11 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
                 per_route.setdefault(rt["route"], []).append(rt)
         if per_route:
             routes_out[str(n)] = {
-                name: {**{m: trial_stats([x[m] for x in lst]) for m in ROUTE_METRICS},
+                name: {**{m: trial_stats([x.get(m) for x in lst]) for m in ROUTE_METRICS},
                        "aircraft": int(sum(x["aircraft"] for x in lst)),
-                       "finished": int(sum(x["finished"] for x in lst))}
+                       "finished": int(sum(x["finished"] for x in lst)),
+                       **({"through_gates": int(sum(x["through_gates"] for x in lst))}
+                          if all("through_gates" in x for x in lst) else {})}
                 for name, lst in per_route.items()
             }
         per_corridor: dict[str, list[dict[str, Any]]] = {}
@@ -462,7 +464,7 @@ def write_outputs(out: Path, run: dict[str, Any], results: Sequence[dict[str, An
     atomic_write_text(out / "trials.csv", _csv_text(trial_rows, cols))
     if route_rows:
         rcols = list(SPEC_COLUMNS) + ["route", "route_index", "aircraft", "finished",
-                                      *ROUTE_METRICS]
+                                      "through_gates", *ROUTE_METRICS]
         atomic_write_text(out / "routes.csv", _csv_text(route_rows, rcols))
     if corridor_rows:
         ccols = list(SPEC_COLUMNS) + ["corridor", "aircraft", "in_corridor_s", "outside_pct"]

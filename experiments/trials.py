@@ -69,7 +69,7 @@ LOCKSTEP_MAX_TRIALS = 50
 LOCKSTEP_MAX_AIRCRAFT_STEPS = 4_000_000
 
 
-# Paper Table III: 50 trials for 10-30 aircraft, 10 for 40.
+# Paper Table II: 50 trials for 10-30 aircraft, 10 for 40.
 def paper_trials(agents: int) -> int:
     return 10 if agents >= 40 else 50
 
@@ -616,6 +616,11 @@ def progress_bar(total: int, enabled: bool) -> Any:  # noqa: ANN401 - tqdm or _N
 
 
 # ---------------------------------------------------------------------------- resume store
+# a metric every trial row has had since the metric definitions of layered_atm.metrics
+# (traversal speed and I%, shortest path, throughput bound); rows without it are rerun
+CURRENT_METRICS_KEY = "throughput_reference_peak_per_min"
+
+
 class TrialStore:
     """One JSON file per finished trial under ``root/trials``; resume-aware.
 
@@ -704,6 +709,10 @@ class TrialStore:
             print(f"warning: {exc}; running the trial again", file=sys.stderr)
             return None
         if stored.identity() != spec.identity():
+            return None
+        if CURRENT_METRICS_KEY not in res["row"]:
+            print(f"warning: {p}: its metrics follow earlier definitions; running the trial "
+                  "again", file=sys.stderr)
             return None
         return res
 

@@ -183,7 +183,7 @@ class TrafficConfig:
       speed_jitter_kt]`` intersected with the aircraft's flyable range ``[v_min, v_max]``.
 
     Defaults: the paper randomizes the initial positions and headings of its episodes
-    (Sec. IV-C) and picks the slow aircraft at random (Table III), but gives no
+    (Sec. IV-C) and picks the slow aircraft at random (Table II), but gives no
     magnitudes for the evaluation; these keep the spawn well inside the training
     randomization (:class:`SingleCorridorRandomization`: up to 1.5 km laterally and 30
     deg off the axis, where the policy learnt to enter a corridor) and small against the

@@ -314,7 +314,7 @@ def route_stretch(network: Network, rec: EpisodeRecord) -> dict[str, np.ndarray]
 
 
 def route_statistics(network: Network, rec: EpisodeRecord) -> list[dict[str, float]]:
-    """Table VI rows for one episode: one dict per route of the network (module
+    """Table VII rows for one episode: one dict per route of the network (module
     docstring), with the counts of its ``aircraft``, of those ``finished`` and of those
     finished ``through_gates`` (:func:`passes_gates`: held to ``shortest_km``)."""
     rows: list[dict[str, float]] = []

@@ -1,4 +1,4 @@
-# Combined network (paper Fig. 6, Tables V-VI): 18 corridors, entries A=T0, B=T4, C=T6,
+# Combined network (paper Fig. 6, Tables VI-VII): 18 corridors, entries A=T0, B=T4, C=T6,
 # exits L=T16, R=T17, routes R1-R8. Aircraft i takes route i mod 8 by default.
 name: combined
 goal_offset_km: 0.667

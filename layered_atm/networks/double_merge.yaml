@@ -1,4 +1,4 @@
-# Double merge (paper Fig. 4, Table III): two sequential merges, 5 corridors.
+# Double merge (paper Fig. 4, Table IV): two sequential merges, 5 corridors.
 name: double_merge
 goal_offset_km: 0.667
 corridors:

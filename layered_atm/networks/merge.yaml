@@ -1,4 +1,4 @@
-# Merge (paper Fig. 3, Table II): two entry corridors merge into one downstream corridor.
+# Merge (paper Fig. 3, Table III): two entry corridors merge into one downstream corridor.
 name: merge
 goal_offset_km: 0.667
 corridors:

@@ -1,4 +1,4 @@
-# Split and merge (paper Fig. 5, Table IV): split into two branches that merge again.
+# Split and merge (paper Fig. 5, Table V): split into two branches that merge again.
 name: split_merge
 goal_offset_km: 0.667
 corridors:

@@ -209,6 +209,21 @@ def test_a_run_folder_from_before_filter_walls_resumes(tmp_path):
     assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
 
 
+def test_trials_written_under_earlier_metric_definitions_are_rerun(tmp_path, capsys):
+    out = tmp_path / "old_metrics"
+    argv = ["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out)]
+    assert run_cli(argv) == 0
+    first = sorted((out / "trials").glob("*.json"))[0]
+    res = json.loads(first.read_text())
+    del res["row"]["throughput_reference_peak_per_min"]
+    first.write_text(json.dumps(res))
+    capsys.readouterr()
+    assert run_cli(argv) == 0
+    assert json.loads((out / "timing.json").read_text())["trials_run"] == 1
+    assert "earlier definitions" in capsys.readouterr().err
+    assert "throughput_reference_peak_per_min" in json.loads(first.read_text())["row"]
+
+
 def test_corridor_conformance_is_recorded_per_trial_and_pooled_in_the_summary(tiny_run):
     rows = list(csv.DictReader((tiny_run / "corridors.csv").open()))
     d = json.loads((tiny_run / "summary.json").read_text())
