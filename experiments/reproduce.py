@@ -12,8 +12,8 @@ into ``DIR/figures/`` (:mod:`experiments.plots`, one name per run; their list in
 Figs. 7-8 and every figure, the timing. ``layered-atm report DIR`` rewrites the same
 report.
 
-``--quick`` runs a reduced version (10 and 20 aircraft, 2 trials each) to check the
-pipeline in a few minutes.
+``--quick`` runs a reduced version (10 and 20 aircraft, 2 trials each, figures of the
+combined network only) to check the pipeline in under a minute.
 """
 
 from __future__ import annotations
@@ -113,7 +113,9 @@ def run_all(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
         evaluate.write_outputs(d, run, results)
     t_plot = time.perf_counter()
     if not args.no_plots:
-        write_figures(out, [d for d, *_ in runs])
+        # --quick checks the pipeline: the combined network's figures (the paper's) only
+        write_figures(out, [d for d, _, run, _ in runs
+                            if not args.quick or run["network"] == "combined"])
     t_plot = time.perf_counter() - t_plot
     elapsed = time.perf_counter() - t0
     timing = {"elapsed_s": elapsed, "trials_s": t_trials, "plots_s": t_plot,
