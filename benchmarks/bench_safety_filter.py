@@ -45,8 +45,9 @@ def dense_merge(n: int, spacing_m: float = 1200.0, speed_kt: float = 150.0) -> n
 def merge_nominal(state: np.ndarray, dyn: DynamicsConfig) -> np.ndarray:
     rel = -state[:, :2]
     desired = np.where(rel[:, 0] > 50.0, np.arctan2(rel[:, 1], rel[:, 0]), 0.0)
-    omega = np.clip(0.5 * wrap_angle(desired - state[:, 2]), -dyn.omega_max_radps,
-                    dyn.omega_max_radps)
+    omega = np.clip(
+        0.5 * wrap_angle(desired - state[:, 2]), -dyn.omega_max_radps, dyn.omega_max_radps
+    )
     return np.stack((omega, np.zeros(len(state))), axis=1)
 
 
@@ -90,11 +91,16 @@ def bench(scene: str, profile: str, args: argparse.Namespace) -> dict:
         state = step_dynamics(state, safe[0], dyn, vmax[0])
     rs = ref._reference
     return {
-        "scene": scene, "profile": profile, "backend": fast.model.backend,
-        "pairs": n_pairs / args.steps, "intervened": n_int / args.steps,
+        "scene": scene,
+        "profile": profile,
+        "backend": fast.model.backend,
+        "pairs": n_pairs / args.steps,
+        "intervened": n_int / args.steps,
         "us_fast": 1e6 * float(np.median(t_fast)) / n,
-        "us_ref": 1e6 * float(np.median(t_ref)) / n, "max_diff": max_diff,
-        "osqp": rs.n_osqp if rs else 0, "clarabel": rs.n_fallback if rs else 0,
+        "us_ref": 1e6 * float(np.median(t_ref)) / n,
+        "max_diff": max_diff,
+        "osqp": rs.n_osqp if rs else 0,
+        "clarabel": rs.n_fallback if rs else 0,
     }
 
 
@@ -105,25 +111,38 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=15, help="steps before recording")
     ap.add_argument("--repeat", type=int, default=5, help="fast-path repetitions per step")
     ap.add_argument("--barrier", default="closest_approach")
-    ap.add_argument("--scenes", nargs="+", default=["merge", "dense-mc"],
-                    choices=("merge", "dense-mc"))
-    ap.add_argument("--profiles", nargs="+", default=["paper", "authors_code"],
-                    choices=("paper", "authors_code"))
+    ap.add_argument(
+        "--scenes", nargs="+", default=["merge", "dense-mc"], choices=("merge", "dense-mc")
+    )
+    ap.add_argument(
+        "--profiles",
+        nargs="+",
+        default=["paper", "authors_code"],
+        choices=("paper", "authors_code"),
+    )
     args = ap.parse_args()
     n = args.aircraft
     rows = [bench(scene, prof, args) for scene in args.scenes for prof in args.profiles]
-    print(f"safety filter, {n} aircraft, barrier={args.barrier}, {args.steps} recorded steps, "
-          f"pair-term backend: {rows[0]['backend']}")
-    print(f"  {'scene':<10}{'profile':<14}{'pairs':>7}{'modif.':>8}{'fast us/ac':>12}"
-          f"{'fast ms/st':>12}{'cvxpy us/ac':>13}{'cvxpy ms/st':>13}{'ratio':>7}{'max |diff|':>12}")
+    print(
+        f"safety filter, {n} aircraft, barrier={args.barrier}, {args.steps} recorded steps, "
+        f"pair-term backend: {rows[0]['backend']}"
+    )
+    print(
+        f"  {'scene':<10}{'profile':<14}{'pairs':>7}{'modif.':>8}{'fast us/ac':>12}"
+        f"{'fast ms/st':>12}{'cvxpy us/ac':>13}{'cvxpy ms/st':>13}{'ratio':>7}{'max |diff|':>12}"
+    )
     for r in rows:
-        print(f"  {r['scene']:<10}{r['profile']:<14}{r['pairs']:>7.0f}{r['intervened']:>8.1f}"
-              f"{r['us_fast']:>12.1f}{r['us_fast'] * n / 1e3:>12.3f}{r['us_ref']:>13.1f}"
-              f"{r['us_ref'] * n / 1e3:>13.2f}{r['us_ref'] / r['us_fast']:>6.0f}x"
-              f"{r['max_diff']:>12.2e}")
-    print("  (pairs: directed neighbour pairs in range per step; modif.: aircraft modified per "
-          "step; reference solves: OSQP "
-          f"{sum(r['osqp'] for r in rows)}, Clarabel re-solves {sum(r['clarabel'] for r in rows)})")
+        print(
+            f"  {r['scene']:<10}{r['profile']:<14}{r['pairs']:>7.0f}{r['intervened']:>8.1f}"
+            f"{r['us_fast']:>12.1f}{r['us_fast'] * n / 1e3:>12.3f}{r['us_ref']:>13.1f}"
+            f"{r['us_ref'] * n / 1e3:>13.2f}{r['us_ref'] / r['us_fast']:>6.0f}x"
+            f"{r['max_diff']:>12.2e}"
+        )
+    print(
+        "  (pairs: directed neighbour pairs in range per step; modif.: aircraft modified per "
+        "step; reference solves: OSQP "
+        f"{sum(r['osqp'] for r in rows)}, Clarabel re-solves {sum(r['clarabel'] for r in rows)})"
+    )
 
 
 if __name__ == "__main__":

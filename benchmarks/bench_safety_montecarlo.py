@@ -31,8 +31,14 @@ from safety import CBFConfig, CBFFilter, get_barrier_model
 SEP_M = 150.0
 
 
-def safe_start(rng: np.random.Generator, n: int, dyn: DynamicsConfig, area_m: float,
-               min_m: float, cfg: CBFConfig) -> np.ndarray:
+def safe_start(
+    rng: np.random.Generator,
+    n: int,
+    dyn: DynamicsConfig,
+    area_m: float,
+    min_m: float,
+    cfg: CBFConfig,
+) -> np.ndarray:
     model = get_barrier_model("closest_approach")
     params = CBFConfig(dynamics=dyn, margin_m=0.0).barrier_params()
     for _ in range(1000):
@@ -82,10 +88,10 @@ def nominal_fn(mode: str, dyn: DynamicsConfig, rng: np.random.Generator, n: int)
 def seg_min_dist(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
     r0 = p0[:, None] - p0[None]
     d = (p1[:, None] - p1[None]) - r0
-    dd = (d ** 2).sum(-1)
+    dd = (d**2).sum(-1)
     t = np.clip(-(r0 * d).sum(-1) / np.where(dd > 0, dd, 1.0), 0, 1)
     m = r0 + t[..., None] * d
-    out = np.sqrt((m ** 2).sum(-1))
+    out = np.sqrt((m**2).sum(-1))
     np.fill_diagonal(out, np.inf)
     return out.min(axis=1)
 
@@ -97,13 +103,18 @@ def run(args: argparse.Namespace) -> None:
         filters[name] = CBFFilter(CBFConfig(dynamics=dyn, barrier=name))
         # warm-up (compiled kernels load or compile on the first call; not timed)
         warm = np.array([[[0.0, 0.0, 0.0, 60.0], [600.0, 0.0, np.pi, 60.0]]])
-        filters[name].filter_world(warm, np.ones((1, 2), bool), np.zeros((1, 2, 2)),
-                                   np.full((1, 2), dyn.v_max_mps))
+        filters[name].filter_world(
+            warm, np.ones((1, 2), bool), np.zeros((1, 2, 2)), np.full((1, 2), dyn.v_max_mps)
+        )
     n = args.aircraft
-    print(f"Monte-Carlo: {n} aircraft, {args.episodes} episodes x {args.steps} s, "
-          f"profile={args.profile}, area {args.area_km} km")
-    print(f"  {'nominal':<12}{'filter':<18}{'LoS time %':>11}{'min sep m':>11}"
-          f"{'active %':>10}{'slack ev':>10}{'ms/step':>9}")
+    print(
+        f"Monte-Carlo: {n} aircraft, {args.episodes} episodes x {args.steps} s, "
+        f"profile={args.profile}, area {args.area_km} km"
+    )
+    print(
+        f"  {'nominal':<12}{'filter':<18}{'LoS time %':>11}{'min sep m':>11}"
+        f"{'active %':>10}{'slack ev':>10}{'ms/step':>9}"
+    )
     for mode in args.modes:
         for fname, filt in filters.items():
             los = total = active_n = slack = 0
@@ -111,8 +122,14 @@ def run(args: argparse.Namespace) -> None:
             d_min = np.inf
             for ep in range(args.episodes):
                 rng = np.random.default_rng(1000 * ep + 7)
-                state = safe_start(rng, n, dyn, args.area_km * 1e3, args.min_start_km * 1e3,
-                                   CBFConfig(dynamics=dyn))
+                state = safe_start(
+                    rng,
+                    n,
+                    dyn,
+                    args.area_km * 1e3,
+                    args.min_start_km * 1e3,
+                    CBFConfig(dynamics=dyn),
+                )
                 nominal = nominal_fn(mode, dyn, np.random.default_rng(ep), n)
                 vmax = np.full(n, dyn.v_max_mps)
                 act = np.ones((1, n), dtype=bool)
@@ -133,8 +150,10 @@ def run(args: argparse.Namespace) -> None:
                     state = new
             steps = args.episodes * args.steps
             ms = 1e3 * t_filter / steps if filt is not None else float("nan")
-            print(f"  {mode:<12}{fname:<18}{100 * los / total:>11.3f}{d_min:>11.1f}"
-                  f"{100 * active_n / total:>10.2f}{slack:>10d}{ms:>9.2f}")
+            print(
+                f"  {mode:<12}{fname:<18}{100 * los / total:>11.3f}{d_min:>11.1f}"
+                f"{100 * active_n / total:>10.2f}{slack:>10d}{ms:>9.2f}"
+            )
 
 
 def main() -> None:
@@ -145,8 +164,9 @@ def main() -> None:
     ap.add_argument("--profile", default="paper", choices=("paper", "authors_code"))
     ap.add_argument("--area-km", type=float, default=8.0)
     ap.add_argument("--min-start-km", type=float, default=0.6)
-    ap.add_argument("--modes", nargs="+", default=["random", "adversarial"],
-                    choices=("random", "adversarial"))
+    ap.add_argument(
+        "--modes", nargs="+", default=["random", "adversarial"], choices=("random", "adversarial")
+    )
     run(ap.parse_args())
 
 

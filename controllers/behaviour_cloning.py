@@ -58,10 +58,12 @@ def behaviour_clone(actor: Actor, cfg: TrainConfig, device: torch.device) -> dic
         for _ in range(cfg.bc_steps):
             cmd = np.concatenate([rule.act(o) for o in sim.observations])
             v, nb, m, act = obs_tensors(sim.obs, device)
-            env_v = torch.as_tensor(sim.obs["turn_envelope_mps"], dtype=torch.float32,
-                                    device=device)
-            label = actor.to_unit(torch.as_tensor(cmd, dtype=torch.float32, device=device),
-                                  v, env_v)
+            env_v = torch.as_tensor(
+                sim.obs["turn_envelope_mps"], dtype=torch.float32, device=device
+            )
+            label = actor.to_unit(
+                torch.as_tensor(cmd, dtype=torch.float32, device=device), v, env_v
+            )
             for k, t in (("vec", v), ("nb", nb), ("mask", m), ("x", label)):
                 data[k].append(t[act])
             if by_actor:
@@ -86,7 +88,7 @@ def behaviour_clone(actor: Actor, cfg: TrainConfig, device: torch.device) -> dic
             perm = torch.randperm(len(x), generator=gen).to(device)
             total = 0.0
             for i in range(0, len(x), cfg.bc_minibatch):
-                idx = perm[i:i + cfg.bc_minibatch]
+                idx = perm[i : i + cfg.bc_minibatch]
                 d = actor.dist(vec[idx], nb[idx], mask[idx])
                 loss = ((d.mean - x[idx]) ** 2).sum(-1).mean() / BC_MSE_SCALE
                 if cfg.bc_nll:
@@ -113,8 +115,13 @@ def behaviour_clone(actor: Actor, cfg: TrainConfig, device: torch.device) -> dic
         rounds = [{"samples": out["samples"], "loss_per_epoch": losses, **validation()}]
         for r in range(1, cfg.bc_dagger_rounds + 1):
             collect(cfg.seed + BC_SEED_OFFSET + r, by_actor=True)
-            rounds.append({"samples": sum(len(t) for t in data["x"]),
-                           "loss_per_epoch": fit(cfg.bc_dagger_epochs), **validation()})
+            rounds.append(
+                {
+                    "samples": sum(len(t) for t in data["x"]),
+                    "loss_per_epoch": fit(cfg.bc_dagger_epochs),
+                    **validation(),
+                }
+            )
         out.update(dagger_rounds=rounds, samples=rounds[-1]["samples"])
         return {**out, **{k: v for k, v in rounds[-1].items() if k.startswith("validation")}}
     return {**out, **validation()}

@@ -64,8 +64,19 @@ V1_TRAIN_CONFIG_PATHS = {
     "time_penalty": "curriculum.final.time_penalty",
     "lateral_penalty": "curriculum.final.lateral",
     "lateral_cap": "reward.lateral_cap",
-    **{k: f"model.{k}" for k in ("hidden", "embed", "attn_layers", "attn_heads", "activation",
-                                 "speed_action", "envelope_margin", "reflection_symmetric")},
+    **{
+        k: f"model.{k}"
+        for k in (
+            "hidden",
+            "embed",
+            "attn_layers",
+            "attn_heads",
+            "activation",
+            "speed_action",
+            "envelope_margin",
+            "reflection_symmetric",
+        )
+    },
 }
 
 
@@ -97,9 +108,13 @@ def trained_dynamics_profile(train_config: dict[str, Any]) -> str:
     return profile
 
 
-def save_policy_checkpoint(path: str | Path, actor: torch.nn.Module, model_config: ModelConfig,
-                           train_config: dict[str, Any],
-                           metrics: dict[str, Any] | None = None) -> None:
+def save_policy_checkpoint(
+    path: str | Path,
+    actor: torch.nn.Module,
+    model_config: ModelConfig,
+    train_config: dict[str, Any],
+    metrics: dict[str, Any] | None = None,
+) -> None:
     """Write a policy checkpoint atomically: the actor's weights, ``model_config``, the
     run's nested ``train_config`` (``TrainConfig.to_dict()``) and ``metrics``."""
     ckpt = {
@@ -127,8 +142,9 @@ def resolve_checkpoint(name_or_path: str | Path) -> Path:
         return path
     path = Path(name_or_path)
     if not path.exists():
-        raise ConfigError(f"policy checkpoint {str(path)!r} does not exist "
-                          f"(shipped names: {sorted(SHIPPED)})")
+        raise ConfigError(
+            f"policy checkpoint {str(path)!r} does not exist (shipped names: {sorted(SHIPPED)})"
+        )
     if not path.is_file():
         raise ConfigError(f"policy checkpoint {str(path)!r} is not a file")
     return path
@@ -142,19 +158,27 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
         first = str(exc).splitlines()[0] if str(exc) else ""
-        raise ConfigError(f"policy checkpoint {str(path)!r} is corrupt or not a checkpoint "
-                          f"({type(exc).__name__}: {first})") from None
+        raise ConfigError(
+            f"policy checkpoint {str(path)!r} is corrupt or not a checkpoint "
+            f"({type(exc).__name__}: {first})"
+        ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise ConfigError(f"policy checkpoint {str(path)!r} is not a layered-atm policy file "
-                          f"(missing format tag {CHECKPOINT_FORMAT!r})")
+        raise ConfigError(
+            f"policy checkpoint {str(path)!r} is not a layered-atm policy file "
+            f"(missing format tag {CHECKPOINT_FORMAT!r})"
+        )
     if ckpt.get("format_version") not in READABLE_VERSIONS:
-        raise ConfigError(f"policy checkpoint {str(path)!r} has format_version "
-                          f"{ckpt.get('format_version')!r}; this code reads "
-                          f"{list(READABLE_VERSIONS)}")
+        raise ConfigError(
+            f"policy checkpoint {str(path)!r} has format_version "
+            f"{ckpt.get('format_version')!r}; this code reads "
+            f"{list(READABLE_VERSIONS)}"
+        )
     if ckpt.get("obs_spec_version") != OBS_SPEC_VERSION:
-        raise ConfigError(f"policy checkpoint {str(path)!r} was trained with observation spec "
-                          f"version {ckpt.get('obs_spec_version')!r}, but the simulator produces "
-                          f"version {OBS_SPEC_VERSION}; retrain the policy")
+        raise ConfigError(
+            f"policy checkpoint {str(path)!r} was trained with observation spec "
+            f"version {ckpt.get('obs_spec_version')!r}, but the simulator produces "
+            f"version {OBS_SPEC_VERSION}; retrain the policy"
+        )
     for key in ("model_config", "train_config", "state_dict"):
         if not isinstance(ckpt.get(key), dict):
             raise ConfigError(f"policy checkpoint {str(path)!r} lacks {key!r} (a mapping)")

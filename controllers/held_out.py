@@ -28,24 +28,31 @@ from layered_atm.observations import Observation
 from layered_atm.sim import BatchedCorridorSim
 
 
-def _scores(sims: list[BatchedCorridorSim], obs: list[Observation], actor: Actor,
-            device: torch.device, steps: int) -> list[dict[str, float]]:
+def _scores(
+    sims: list[BatchedCorridorSim],
+    obs: list[Observation],
+    actor: Actor,
+    device: torch.device,
+    steps: int,
+) -> list[dict[str, float]]:
     """Fly the deterministic policy on each of ``sims`` (no autoreset) from its reset
     observation in ``obs`` for up to ``steps`` steps, all in lockstep with one actor call
     per step (so all the sims need the same number of aircraft per episode); per sim, the
     mean C%, S%, speed (kt), I% and the :func:`selection_score` over its episodes."""
     live = list(range(len(sims)))
     for _ in range(steps):
-        v, nb, m, act = (torch.cat(t) for t in zip(*(obs_tensors(obs[i], device)
-                                                     for i in live)))
-        env_v = torch.as_tensor(np.concatenate([obs[i].turn_envelope_mps for i in live]),
-                                dtype=torch.float32, device=device).flatten()
+        v, nb, m, act = (torch.cat(t) for t in zip(*(obs_tensors(obs[i], device) for i in live)))
+        env_v = torch.as_tensor(
+            np.concatenate([obs[i].turn_envelope_mps for i in live]),
+            dtype=torch.float32,
+            device=device,
+        ).flatten()
         cmd = actor.deterministic(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1), env_v)
         cmd = (cmd.view(*act.shape, 2) * act.unsqueeze(-1)).cpu().numpy().astype(np.float64)
         start = 0
         for i in live:
             n = sims[i].num_envs
-            obs[i] = sims[i].step(cmd[start:start + n]).obs
+            obs[i] = sims[i].step(cmd[start : start + n]).obs
             start += n
         live = [i for i in live if sims[i].active.any() or not sims[i].spawned.all()]
         if not live:
@@ -65,9 +72,14 @@ def _scores(sims: list[BatchedCorridorSim], obs: list[Observation], actor: Actor
 
 
 @torch.no_grad()
-def validate_policy(actor: Actor, cfg: TrainConfig, device: torch.device,
-                    env_config: EnvConfig | None = None, episodes: int | None = None,
-                    seed: int | None = None) -> dict[str, float]:
+def validate_policy(
+    actor: Actor,
+    cfg: TrainConfig,
+    device: torch.device,
+    env_config: EnvConfig | None = None,
+    episodes: int | None = None,
+    seed: int | None = None,
+) -> dict[str, float]:
     """Deterministic policy on ``episodes`` (default ``cfg.eval_episodes``) held-out
     single-corridor episodes of ``env_config`` (default ``cfg.env``, the dense
     randomization), seeded ``seed`` (default ``cfg.eval_seed``).
@@ -77,27 +89,38 @@ def validate_policy(actor: Actor, cfg: TrainConfig, device: torch.device,
     env_cfg = env_config or cfg.env
     n_ep = episodes or cfg.eval_episodes
     sd = seed if seed is not None else cfg.eval_seed
-    sim = BatchedCorridorSim(load_network(cfg.network), cfg.num_agents, n_ep, config=env_cfg,
-                             seed=sd, autoreset=False)
+    sim = BatchedCorridorSim(
+        load_network(cfg.network), cfg.num_agents, n_ep, config=env_cfg, seed=sd, autoreset=False
+    )
     return _scores([sim], [sim.reset(sd)], actor, device, env_cfg.num_steps)[0]
 
 
 @torch.no_grad()
-def held_out_scores(actor: Actor, cfg: TrainConfig, networks: list[Network], num_agents: int,
-                    device: torch.device) -> list[dict[str, float]]:
+def held_out_scores(
+    actor: Actor, cfg: TrainConfig, networks: list[Network], num_agents: int, device: torch.device
+) -> list[dict[str, float]]:
     """The deterministic policy flies one metered episode of ``cfg.transfer_episode_s``
     seconds with ``num_agents`` aircraft on each network, under the training dynamics,
     separation and sensing (``cfg.env``; every other episode setting the
     :class:`EnvConfig` default), seeded by ``cfg.transfer_seed``: C%, S%, speed (kt), I%
     and the :func:`selection_score` per network."""
     env = cfg.env
-    env_cfg = EnvConfig(dynamics=env.dynamics, episode_s=cfg.transfer_episode_s,
-                        separation_km=env.separation_km, max_neighbors=env.max_neighbors,
-                        sensing_radius_km=env.sensing_radius_km)
-    sims = [BatchedCorridorSim(net, num_agents, 1, config=env_cfg, seed=cfg.transfer_seed,
-                               autoreset=False) for net in networks]
-    return _scores(sims, [sim.reset(cfg.transfer_seed) for sim in sims], actor, device,
-                   env_cfg.num_steps)
+    env_cfg = EnvConfig(
+        dynamics=env.dynamics,
+        episode_s=cfg.transfer_episode_s,
+        separation_km=env.separation_km,
+        max_neighbors=env.max_neighbors,
+        sensing_radius_km=env.sensing_radius_km,
+    )
+    sims = [
+        BatchedCorridorSim(
+            net, num_agents, 1, config=env_cfg, seed=cfg.transfer_seed, autoreset=False
+        )
+        for net in networks
+    ]
+    return _scores(
+        sims, [sim.reset(cfg.transfer_seed) for sim in sims], actor, device, env_cfg.num_steps
+    )
 
 
 def validate_transfer(actor: Actor, cfg: TrainConfig, device: torch.device) -> dict[str, float]:
@@ -107,14 +130,30 @@ def validate_transfer(actor: Actor, cfg: TrainConfig, device: torch.device) -> d
     (:mod:`layered_atm.junction_chains`). Means over all these networks of C%, S%, speed
     (kt), I% and the score; with merges, also ``chains_score``, ``merges_score`` and
     ``merges_I``."""
-    chains = held_out_scores(actor, cfg, junction_chains(cfg.transfer_chains, cfg.transfer_seed),
-                             cfg.transfer_agents, device)
-    merges = (held_out_scores(actor, cfg, junction_merges(cfg.transfer_merges, cfg.transfer_seed),
-                              cfg.transfer_merge_agents, device) if cfg.transfer_merges else [])
+    chains = held_out_scores(
+        actor,
+        cfg,
+        junction_chains(cfg.transfer_chains, cfg.transfer_seed),
+        cfg.transfer_agents,
+        device,
+    )
+    merges = (
+        held_out_scores(
+            actor,
+            cfg,
+            junction_merges(cfg.transfer_merges, cfg.transfer_seed),
+            cfg.transfer_merge_agents,
+            device,
+        )
+        if cfg.transfer_merges
+        else []
+    )
     rows = chains + merges
     out = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
     if merges:
-        out.update(chains_score=float(np.mean([r["score"] for r in chains])),
-                   merges_score=float(np.mean([r["score"] for r in merges])),
-                   merges_I=float(np.mean([r["I"] for r in merges])))
+        out.update(
+            chains_score=float(np.mean([r["score"] for r in chains])),
+            merges_score=float(np.mean([r["score"] for r in merges])),
+            merges_I=float(np.mean([r["I"] for r in merges])),
+        )
     return out

@@ -104,8 +104,9 @@ class ModelSettings:
         out of its bounds, or an ``embed`` that the heads do not divide."""
         check_fields(self)
         if self.embed % self.attn_heads:
-            raise ConfigError(f"embed={self.embed} must be divisible by "
-                              f"attn_heads={self.attn_heads}")
+            raise ConfigError(
+                f"embed={self.embed} must be divisible by attn_heads={self.attn_heads}"
+            )
 
 
 @dataclass
@@ -147,10 +148,12 @@ class ModelConfig(ModelSettings):
     @classmethod
     def from_settings(cls, settings: ModelSettings, dynamics: DynamicsConfig) -> ModelConfig:
         """The model a run with these settings trains under these dynamics."""
-        return cls(**dataclasses.asdict(settings),
-                   action_low=(-dynamics.omega_max_radps, dynamics.a_min_mps2),
-                   action_high=(dynamics.omega_max_radps, dynamics.a_max_mps2),
-                   speed_range=(dynamics.v_min_mps, dynamics.v_max_mps))
+        return cls(
+            **dataclasses.asdict(settings),
+            action_low=(-dynamics.omega_max_radps, dynamics.a_min_mps2),
+            action_high=(dynamics.omega_max_radps, dynamics.a_max_mps2),
+            speed_range=(dynamics.v_min_mps, dynamics.v_max_mps),
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return plain_data(dataclasses.asdict(self))
@@ -167,24 +170,30 @@ class ModelConfig(ModelSettings):
         built."""
         super().validate()
         if not all(lo < hi for lo, hi in zip(self.action_low, self.action_high)):
-            raise ConfigError(f"action_low={list(self.action_low)} must lie below "
-                              f"action_high={list(self.action_high)} in each component")
+            raise ConfigError(
+                f"action_low={list(self.action_low)} must lie below "
+                f"action_high={list(self.action_high)} in each component"
+            )
         if not 0.0 <= self.speed_range[0] <= self.speed_range[1]:
-            raise ConfigError(f"speed_range={list(self.speed_range)} must be [v_min, v_max] "
-                              "m/s with 0 <= v_min <= v_max")
+            raise ConfigError(
+                f"speed_range={list(self.speed_range)} must be [v_min, v_max] "
+                "m/s with 0 <= v_min <= v_max"
+            )
         if self.reflection_symmetric and self.action_low[0] != -self.action_high[0]:
-            raise ConfigError("reflection_symmetric needs a turn-rate range symmetric about 0, "
-                              f"got action_low[0]={self.action_low[0]}, "
-                              f"action_high[0]={self.action_high[0]}")
+            raise ConfigError(
+                "reflection_symmetric needs a turn-rate range symmetric about 0, "
+                f"got action_low[0]={self.action_low[0]}, "
+                f"action_high[0]={self.action_high[0]}"
+            )
 
 
 # ============================================================================ networks
 def _input_features(vector: torch.Tensor) -> torch.Tensor:
     """Observation vector (..., 20) -> network input (..., 22): the phase number
     (entry ``OBS.phase``, 1/2/3, 0 when inactive) becomes a one-hot of the three phases."""
-    phase = vector[..., OBS.phase:OBS.phase + 1]
+    phase = vector[..., OBS.phase : OBS.phase + 1]
     onehot = torch.cat([(phase == 1).float(), (phase == 2).float(), (phase == 3).float()], -1)
-    return torch.cat([vector[..., :OBS.phase], onehot, vector[..., OBS.phase + 1:]], -1)
+    return torch.cat([vector[..., : OBS.phase], onehot, vector[..., OBS.phase + 1 :]], -1)
 
 
 def _mlp(sizes: list[int], act: type[nn.Module], last_act: bool = True) -> nn.Sequential:
@@ -214,15 +223,21 @@ class GraphEncoder(nn.Module):
         self.heads = mc.attn_heads
         self.layers = nn.ModuleList()
         for _ in range(mc.attn_layers):
-            self.layers.append(nn.ModuleDict({
-                "q": nn.Linear(mc.hidden, mc.embed), "kv": nn.Linear(mc.embed, 2 * mc.embed),
-                "o": nn.Linear(mc.embed, mc.hidden),
-            }))
+            self.layers.append(
+                nn.ModuleDict(
+                    {
+                        "q": nn.Linear(mc.hidden, mc.embed),
+                        "kv": nn.Linear(mc.embed, 2 * mc.embed),
+                        "o": nn.Linear(mc.embed, mc.hidden),
+                    }
+                )
+            )
         self.act = act()
         self.out_dim = 2 * mc.hidden
 
-    def forward(self, vector: torch.Tensor, neighbors: torch.Tensor,
-                mask: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor
+    ) -> torch.Tensor:
         e = self.ego(_input_features(vector))
         if not self.layers:
             return torch.cat([e, torch.zeros_like(e)], -1)
@@ -251,8 +266,9 @@ class Actor(nn.Module):
         self.mc = mc
         self.encoder = GraphEncoder(mc)
         act = ACTIVATIONS[mc.activation]
-        self.head = nn.Sequential(_mlp([self.encoder.out_dim, mc.hidden], act),
-                                  nn.Linear(mc.hidden, 4))
+        self.head = nn.Sequential(
+            _mlp([self.encoder.out_dim, mc.hidden], act), nn.Linear(mc.hidden, 4)
+        )
         nn.init.orthogonal_(self.head[-1].weight, 0.01)
         nn.init.zeros_(self.head[-1].bias)
         self.register_buffer("low", torch.tensor(mc.action_low, dtype=torch.float32))
@@ -262,23 +278,30 @@ class Actor(nn.Module):
         self.speed_gain = mc.speed_gain
         self.envelope_margin = mc.envelope_margin
         self.register_buffer("mirror", torch.from_numpy(MIRROR_SIGN.copy()), persistent=False)
-        self.register_buffer("mirror_nb", torch.from_numpy(NEIGHBOR_MIRROR_SIGN.copy()),
-                             persistent=False)
+        self.register_buffer(
+            "mirror_nb", torch.from_numpy(NEIGHBOR_MIRROR_SIGN.copy()), persistent=False
+        )
 
-    def logits(self, vector: torch.Tensor, neighbors: torch.Tensor,
-               mask: torch.Tensor) -> torch.Tensor:
+    def logits(
+        self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor
+    ) -> torch.Tensor:
         """Pre-softplus Beta parameters ``(B, 4)``: alpha (turn, speed), beta (turn, speed);
         for ``reflection_symmetric`` the mean over the observation and its mirror image."""
         if not self.mc.reflection_symmetric:
             return self.head(self.encoder(vector, neighbors, mask))
-        both = self.head(self.encoder(torch.cat([vector, vector * self.mirror]),
-                                      torch.cat([neighbors, neighbors * self.mirror_nb]),
-                                      torch.cat([mask, mask])))
+        both = self.head(
+            self.encoder(
+                torch.cat([vector, vector * self.mirror]),
+                torch.cat([neighbors, neighbors * self.mirror_nb]),
+                torch.cat([mask, mask]),
+            )
+        )
         own, mirrored = both.chunk(2)
         return 0.5 * (own + mirrored[..., [2, 1, 0, 3]])
 
-    def dist(self, vector: torch.Tensor, neighbors: torch.Tensor,
-             mask: torch.Tensor) -> torch.distributions.Beta:
+    def dist(
+        self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor
+    ) -> torch.distributions.Beta:
         """The Beta distribution of the unit-interval action ``(B, 2)``."""
         out = self.logits(vector, neighbors, mask)
         ab = 1.0 + F.softplus(out + 0.5413)  # softplus(0.5413) = 1: alpha = beta = 2 at init
@@ -292,12 +315,14 @@ class Actor(nn.Module):
         if self.speed_action != "envelope":
             return self.v_hi
         if turn_envelope is None:
-            raise ConfigError('speed_action="envelope" needs the turn envelope '
-                              "(Observation.turn_envelope_mps)")
+            raise ConfigError(
+                'speed_action="envelope" needs the turn envelope (Observation.turn_envelope_mps)'
+            )
         return torch.clamp(self.envelope_margin * turn_envelope, self.v_lo, self.v_hi)
 
-    def to_command(self, x: torch.Tensor, vector: torch.Tensor,
-                   turn_envelope: torch.Tensor | None = None) -> torch.Tensor:
+    def to_command(
+        self, x: torch.Tensor, vector: torch.Tensor, turn_envelope: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Unit-interval sample ``(..., 2)`` -> SI command (omega rad/s, a m/s^2), for the
         aircraft whose observation is ``vector (..., OBS_DIM)`` and turn envelope
         ``turn_envelope (...)`` m/s (needed by ``speed_action="envelope"`` only)."""
@@ -309,8 +334,9 @@ class Actor(nn.Module):
         accel = torch.clamp(self.speed_gain * (target - speed), self.low[1], self.high[1])
         return torch.stack([cmd[..., 0], accel], -1)
 
-    def to_unit(self, cmd: torch.Tensor, vector: torch.Tensor,
-                turn_envelope: torch.Tensor | None = None) -> torch.Tensor:
+    def to_unit(
+        self, cmd: torch.Tensor, vector: torch.Tensor, turn_envelope: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Inverse of :meth:`to_command`: the unit-interval action ``(..., 2)`` that
         :meth:`to_command` maps onto the SI command ``cmd (..., 2)`` (clipped to [0, 1];
         exact wherever the command is reachable)."""
@@ -318,13 +344,19 @@ class Actor(nn.Module):
         if self.speed_action != "acceleration":
             target = vector[..., OBS.speed] * V_REF_MPS + cmd[..., 1] / self.speed_gain
             # an envelope at v_min leaves one reachable target: any x maps onto it
-            span = torch.clamp(torch.as_tensor(self._top_speed(turn_envelope) - self.v_lo),
-                               min=1e-6)
+            span = torch.clamp(
+                torch.as_tensor(self._top_speed(turn_envelope) - self.v_lo), min=1e-6
+            )
             x = torch.stack([x[..., 0], (target - self.v_lo) / span], -1)
         return x.clamp(0.0, 1.0)
 
-    def deterministic(self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor,
-                      turn_envelope: torch.Tensor | None = None) -> torch.Tensor:
+    def deterministic(
+        self,
+        vector: torch.Tensor,
+        neighbors: torch.Tensor,
+        mask: torch.Tensor,
+        turn_envelope: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Mean of the Beta, mapped onto the actuator bounds (SI)."""
         return self.to_command(self.dist(vector, neighbors, mask).mean, vector, turn_envelope)
 
@@ -342,12 +374,19 @@ class Critic(nn.Module):
         mc.validate()
         act = ACTIVATIONS[mc.activation]
         self.ego = _mlp([mc.obs_dim + 2, mc.hidden, mc.hidden], act)
-        self.head = nn.Sequential(_mlp([3 * mc.hidden + 2, mc.hidden], act),
-                                  nn.Linear(mc.hidden, 1))
+        self.head = nn.Sequential(
+            _mlp([3 * mc.hidden + 2, mc.hidden], act), nn.Linear(mc.hidden, 1)
+        )
         nn.init.orthogonal_(self.head[-1].weight, 1.0)
 
-    def forward(self, vector: torch.Tensor, neighbors: torch.Tensor, mask: torch.Tensor,
-                active: torch.Tensor, time_frac: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        vector: torch.Tensor,
+        neighbors: torch.Tensor,
+        mask: torch.Tensor,
+        active: torch.Tensor,
+        time_frac: torch.Tensor,
+    ) -> torch.Tensor:
         N = vector.shape[1]
         z = self.ego(_input_features(vector))  # (B, N, H)
         a = active.float().unsqueeze(-1)
@@ -360,12 +399,15 @@ class Critic(nn.Module):
         return self.head(g).squeeze(-1)
 
 
-def obs_tensors(obs: Observation | dict[str, np.ndarray],
-                device: torch.device) -> tuple[torch.Tensor, ...]:
+def obs_tensors(
+    obs: Observation | dict[str, np.ndarray], device: torch.device
+) -> tuple[torch.Tensor, ...]:
     """(vector, neighbors, mask, active) as tensors of shapes (E,N,20), (E,N,K,5), (E,N,K),
     (E,N), from an :class:`Observation` or a dict of those four arrays."""
     get = obs.get if isinstance(obs, dict) else lambda k: getattr(obs, k)
-    return (torch.as_tensor(get("vector"), device=device),
-            torch.as_tensor(get("neighbors"), dtype=torch.float32, device=device),
-            torch.as_tensor(get("neighbor_mask"), device=device),
-            torch.as_tensor(get("active"), device=device))
+    return (
+        torch.as_tensor(get("vector"), device=device),
+        torch.as_tensor(get("neighbors"), dtype=torch.float32, device=device),
+        torch.as_tensor(get("neighbor_mask"), device=device),
+        torch.as_tensor(get("active"), device=device),
+    )

@@ -49,10 +49,15 @@ class MARLPolicy:
     ``TrainConfig.to_dict()`` layout), or None.
     """
 
-    def __init__(self, actor: Actor, model_config: ModelConfig,
-                 train_config: dict[str, Any] | None = None,
-                 metrics: dict[str, Any] | None = None, deterministic: bool = True,
-                 device: str | torch.device = "cpu") -> None:
+    def __init__(
+        self,
+        actor: Actor,
+        model_config: ModelConfig,
+        train_config: dict[str, Any] | None = None,
+        metrics: dict[str, Any] | None = None,
+        deterministic: bool = True,
+        device: str | torch.device = "cpu",
+    ) -> None:
         self.device = torch.device(device)
         self.actor = actor.to(self.device).eval()
         self.model_config = model_config
@@ -84,8 +89,9 @@ class MARLPolicy:
         shape = vec.shape[:-1]
         v = vec.reshape(-1, vec.shape[-1])
         n, m = nb.reshape(-1, *nb.shape[-2:]), mask.reshape(-1, mask.shape[-1])
-        env_v = torch.as_tensor(np.asarray(obs.turn_envelope_mps, dtype=np.float32),
-                                device=self.device).reshape(-1)
+        env_v = torch.as_tensor(
+            np.asarray(obs.turn_envelope_mps, dtype=np.float32), device=self.device
+        ).reshape(-1)
         if det:
             cmd = self.actor.deterministic(v, n, m, env_v)
         else:
@@ -98,12 +104,14 @@ class MARLPolicy:
     def save(self, path: str | Path) -> None:
         """Write this policy as a checkpoint file (:mod:`controllers.checkpoint`); without
         a training config, an empty one (every setting its default)."""
-        save_policy_checkpoint(path, self.actor, self.model_config, self.train_config or {},
-                               self.metrics)
+        save_policy_checkpoint(
+            path, self.actor, self.model_config, self.train_config or {}, self.metrics
+        )
 
 
-def load_policy(name_or_path: str | Path = "default", device: str = "cpu",
-                deterministic: bool = True) -> MARLPolicy:
+def load_policy(
+    name_or_path: str | Path = "default", device: str = "cpu", deterministic: bool = True
+) -> MARLPolicy:
     """Load a shipped policy by name (``"default"``) or a checkpoint file by path.
 
     The network is rebuilt from the checkpoint's own model config (activation, sizes,
@@ -115,18 +123,28 @@ def load_policy(name_or_path: str | Path = "default", device: str = "cpu",
     try:
         mc = ModelConfig.from_dict(ckpt["model_config"])
     except ConfigError as exc:
-        raise ConfigError(f"policy checkpoint {str(path)!r} has an invalid model_config: "
-                          f"{exc}") from None
+        raise ConfigError(
+            f"policy checkpoint {str(path)!r} has an invalid model_config: {exc}"
+        ) from None
     try:
         trained_dynamics_profile(ckpt["train_config"])
     except ConfigError as exc:
-        raise ConfigError(f"policy checkpoint {str(path)!r} has an invalid train_config: "
-                          f"{exc}") from None
+        raise ConfigError(
+            f"policy checkpoint {str(path)!r} has an invalid train_config: {exc}"
+        ) from None
     actor = Actor(mc)
     try:
         actor.load_state_dict(ckpt["state_dict"], strict=True)
     except RuntimeError as exc:
-        raise ConfigError(f"policy checkpoint {str(path)!r}: weights do not match the network "
-                          f"described by its model_config ({str(exc).splitlines()[0]})") from None
-    return MARLPolicy(actor, mc, ckpt["train_config"], ckpt.get("metrics", {}),
-                      deterministic=deterministic, device=device)
+        raise ConfigError(
+            f"policy checkpoint {str(path)!r}: weights do not match the network "
+            f"described by its model_config ({str(exc).splitlines()[0]})"
+        ) from None
+    return MARLPolicy(
+        actor,
+        mc,
+        ckpt["train_config"],
+        ckpt.get("metrics", {}),
+        deterministic=deterministic,
+        device=device,
+    )

@@ -29,16 +29,16 @@ def symmetrize(src: str | Path, dst: str | Path) -> MARLPolicy:
     mc = dataclasses.replace(pol.model_config, reflection_symmetric=True)
     actor = Actor(mc)
     actor.load_state_dict(pol.actor.state_dict(), strict=True)
-    out = MARLPolicy(actor, mc, pol.train_config,
-                     {**pol.metrics, "symmetrized_from": str(src)})
+    out = MARLPolicy(actor, mc, pol.train_config, {**pol.metrics, "symmetrized_from": str(src)})
     Path(dst).parent.mkdir(parents=True, exist_ok=True)
     out.save(dst)
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m controllers.symmetrize",
-                                 description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m controllers.symmetrize", description=__doc__.splitlines()[0]
+    )
     ap.add_argument("src", help="checkpoint path or shipped name")
     ap.add_argument("dst", help="output checkpoint path")
     args = ap.parse_args(argv)

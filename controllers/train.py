@@ -73,19 +73,54 @@ from layered_atm.rewards import TERMS
 from layered_atm.validation import ConfigError
 
 LOG_FIELDS = [
-    "update", "env_steps", "agent_steps", "time_s", "sps_agent", "lr", "progress",
-    "w_separation", "w_collision", "episode_return", "train_C", "train_S", "train_I",
-    "train_speed_kt", "episodes", "pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac",
-    "explained_var", "val_C", "val_S", "val_I", "val_speed_kt", "val_score",
-    "val_paper_C", "val_paper_S", "val_paper_I", "val_paper_speed_kt",
-    "val_transfer_C", "val_transfer_S", "val_transfer_I", "val_transfer_speed_kt",
-    "val_transfer_score", "best_score",
+    "update",
+    "env_steps",
+    "agent_steps",
+    "time_s",
+    "sps_agent",
+    "lr",
+    "progress",
+    "w_separation",
+    "w_collision",
+    "episode_return",
+    "train_C",
+    "train_S",
+    "train_I",
+    "train_speed_kt",
+    "episodes",
+    "pg_loss",
+    "v_loss",
+    "entropy",
+    "approx_kl",
+    "clipfrac",
+    "explained_var",
+    "val_C",
+    "val_S",
+    "val_I",
+    "val_speed_kt",
+    "val_score",
+    "val_paper_C",
+    "val_paper_S",
+    "val_paper_I",
+    "val_paper_speed_kt",
+    "val_transfer_C",
+    "val_transfer_S",
+    "val_transfer_I",
+    "val_transfer_speed_kt",
+    "val_transfer_score",
+    "best_score",
     # each reward term (weighted, as trained on) per active aircraft-step of the rollout
     *(f"reward/{k}" for k in TERMS),
 ]
 # metrics of the recently ended training episodes (training-env columns of the log)
-RECENT_KEYS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct",
-               "intervention_exact_pct", "episode_return")
+RECENT_KEYS = (
+    "conformance_pct",
+    "completion_pct",
+    "avg_speed_kt",
+    "intervention_pct",
+    "intervention_exact_pct",
+    "episode_return",
+)
 LOSS_KEYS = ("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac")
 
 
@@ -165,11 +200,13 @@ class RunState:
     elapsed_s: float = 0.0  # seconds in the training loop before this call
     losses: list[dict[str, float]] = field(default_factory=list)
     recent: dict[str, deque] = field(
-        default_factory=lambda: {k: deque(maxlen=64) for k in RECENT_KEYS})
+        default_factory=lambda: {k: deque(maxlen=64) for k in RECENT_KEYS}
+    )
 
 
-def _start_anew(cfg: TrainConfig, out: Path, learner: Learner,
-                device: torch.device) -> tuple[MixedSim, RunState]:
+def _start_anew(
+    cfg: TrainConfig, out: Path, learner: Learner, device: torch.device
+) -> tuple[MixedSim, RunState]:
     """A new run in ``out`` (an old pickle state there is removed): behaviour cloning if
     asked for (``behaviour_cloning.json``), the training environment, an empty log."""
     (out / LEGACY_TRAIN_STATE_FILE).unlink(missing_ok=True)
@@ -203,8 +240,10 @@ def _resume(cfg: TrainConfig, out: Path, learner: Learner) -> tuple[MixedSim, Ru
         set_rng_state(st["rng"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else ""
-        raise ConfigError(f"--resume: training state {str(out / TRAIN_STATE_FILE)!r} does not "
-                          f"fit this run ({type(exc).__name__}: {first})") from None
+        raise ConfigError(
+            f"--resume: training state {str(out / TRAIN_STATE_FILE)!r} does not "
+            f"fit this run ({type(exc).__name__}: {first})"
+        ) from None
     run.update, run.best_score, run.elapsed_s = st["update"], st["best_score"], st["elapsed_s"]
     run.losses = st["losses"]
     _truncate_csv(out / "progress.csv", run.update)
@@ -250,9 +289,14 @@ class Rollout:
         )
 
 
-def bootstrap_truncated(reward: np.ndarray, active: np.ndarray, done: np.ndarray,
-                        episode_end: np.ndarray, last_value: np.ndarray,
-                        gamma: float) -> np.ndarray:
+def bootstrap_truncated(
+    reward: np.ndarray,
+    active: np.ndarray,
+    done: np.ndarray,
+    episode_end: np.ndarray,
+    last_value: np.ndarray,
+    gamma: float,
+) -> np.ndarray:
     """Rewards ``(E, N)`` of a step whose ended episodes are cut off, not finished:
     ``r + gamma V(s_last)`` for each aircraft active during the step, not done by it, in
     an episode that ended (``episode_end (E,)``); ``r`` elsewhere. The transition then
@@ -262,9 +306,15 @@ def bootstrap_truncated(reward: np.ndarray, active: np.ndarray, done: np.ndarray
 
 
 @torch.no_grad()
-def collect_rollout(sim: MixedSim, learner: Learner, buf: Rollout, cfg: TrainConfig,
-                    device: torch.device, rule: RuleBasedController | None,
-                    recent: dict[str, deque]) -> tuple[dict[str, float], np.ndarray]:
+def collect_rollout(
+    sim: MixedSim,
+    learner: Learner,
+    buf: Rollout,
+    cfg: TrainConfig,
+    device: torch.device,
+    rule: RuleBasedController | None,
+    recent: dict[str, deque],
+) -> tuple[dict[str, float], np.ndarray]:
     """Fill ``buf`` with ``rollout_steps`` steps of ``sim`` (module docstring, step 1) and
     add the ended episodes' metrics to ``recent``. Returns the weighted sum of each
     reward term over the rollout's aircraft-steps and the critic's values ``(E, N)`` of
@@ -284,14 +334,16 @@ def collect_rollout(sim: MixedSim, learner: Learner, buf: Rollout, cfg: TrainCon
         buf.x[t] = x.view(E, N, 2)
         buf.logp[t] = d.log_prob(x).sum(-1).view(E, N)
         buf.val[t] = vnorm.denormalize(critic(v, nb, m, act, tf).cpu().numpy())
-        env_v = torch.as_tensor(pre["turn_envelope_mps"], dtype=torch.float32,
-                                device=device).flatten()
+        env_v = torch.as_tensor(
+            pre["turn_envelope_mps"], dtype=torch.float32, device=device
+        ).flatten()
         cmd = actor.to_command(x, v.flatten(0, 1), env_v).view(E, N, 2)
         cmd = cmd * act.unsqueeze(-1)
         if buf.label is not None:  # the rule-based controller's command, as a label
             rule_cmd = np.concatenate([rule.act(o) for o in sim.observations])
-            buf.label[t] = actor.to_unit(torch.as_tensor(rule_cmd, dtype=torch.float32,
-                                                         device=device), v, env_v.view(E, N))
+            buf.label[t] = actor.to_unit(
+                torch.as_tensor(rule_cmd, dtype=torch.float32, device=device), v, env_v.view(E, N)
+            )
         rew, done, ep_end, stats_list, sums = sim.step(cmd.cpu().numpy().astype(np.float64))
         buf.rew[t] = rew
         for k, total in sums.items():
@@ -300,8 +352,9 @@ def collect_rollout(sim: MixedSim, learner: Learner, buf: Rollout, cfg: TrainCon
         if cfg.bootstrap_time_limit and ep_end.any():
             fv, fnb, fm, fact = obs_tensors(sim.final_obs, device)
             v_last = vnorm.denormalize(critic(fv, fnb, fm, fact, tf).cpu().numpy())
-            buf.rew[t] = bootstrap_truncated(buf.rew[t], act.cpu().numpy(), done, ep_end,
-                                             v_last, cfg.gamma)
+            buf.rew[t] = bootstrap_truncated(
+                buf.rew[t], act.cpu().numpy(), done, ep_end, v_last, cfg.gamma
+            )
         for est in stats_list:
             for k, a in est.items():
                 recent[k].append(a)
@@ -312,8 +365,9 @@ def collect_rollout(sim: MixedSim, learner: Learner, buf: Rollout, cfg: TrainCon
 
 
 # ============================================================================ 2. advantages
-def advantages(buf: Rollout, next_val: np.ndarray, cfg: TrainConfig,
-               vnorm: ValueNorm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def advantages(
+    buf: Rollout, next_val: np.ndarray, cfg: TrainConfig, vnorm: ValueNorm
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-agent GAE over the rollout (zero where the agent is inactive), bootstrapped
     from ``next_val`` after its last step; the returns update ``vnorm``. Returns the
     active mask, the advantages and the returns, each ``(T, E, N)``."""
@@ -341,8 +395,15 @@ def explained_variance(returns: np.ndarray, values: np.ndarray) -> float:
 
 
 # ============================================================================ 3. PPO update
-def ppo_update(learner: Learner, buf: Rollout, adv: np.ndarray, ret: np.ndarray,
-               cfg: TrainConfig, device: torch.device, critic_only: bool) -> dict[str, float]:
+def ppo_update(
+    learner: Learner,
+    buf: Rollout,
+    adv: np.ndarray,
+    ret: np.ndarray,
+    cfg: TrainConfig,
+    device: torch.device,
+    critic_only: bool,
+) -> dict[str, float]:
     """The PPO epochs on the rollout (module docstring, step 3); ``critic_only``: the
     loss is the value loss alone (critic warm-up). Returns the mean of each of
     :data:`LOSS_KEYS` over the minibatches (NaN if none ran)."""
@@ -352,19 +413,27 @@ def ppo_update(learner: Learner, buf: Rollout, adv: np.ndarray, ret: np.ndarray,
     actor.train()
     critic.train()
     G = cfg.rollout_steps * cfg.num_envs  # groups of N agents (one episode at one time step)
-    f_vec, f_nb, f_mask, f_act = (buf.vec.flatten(0, 1), buf.nb.flatten(0, 1),
-                                  buf.mask.flatten(0, 1), buf.act.flatten(0, 1))
+    f_vec, f_nb, f_mask, f_act = (
+        buf.vec.flatten(0, 1),
+        buf.nb.flatten(0, 1),
+        buf.mask.flatten(0, 1),
+        buf.act.flatten(0, 1),
+    )
     f_time = buf.time.flatten(0, 1)
     f_label = buf.label.flatten(0, 1) if buf.label is not None else None
-    f_x, f_logp, f_adv, f_ret = (buf.x.flatten(0, 1), buf.logp.flatten(0, 1),
-                                 t_adv.flatten(0, 1), t_ret_n.flatten(0, 1))
+    f_x, f_logp, f_adv, f_ret = (
+        buf.x.flatten(0, 1),
+        buf.logp.flatten(0, 1),
+        t_adv.flatten(0, 1),
+        t_ret_n.flatten(0, 1),
+    )
     mb = G // cfg.num_minibatches
     stats: dict[str, list[float]] = {k: [] for k in LOSS_KEYS}
     for _epoch in range(cfg.update_epochs):
         perm = torch.randperm(G, device=device)
         kl_stop = False
         for i in range(cfg.num_minibatches):
-            idx = perm[i * mb:(i + 1) * mb]
+            idx = perm[i * mb : (i + 1) * mb]
             a_mask = f_act[idx]
             if not a_mask.any():
                 continue
@@ -409,10 +478,19 @@ def ppo_update(learner: Learner, buf: Rollout, adv: np.ndarray, ret: np.ndarray,
 
 
 # ============================================================================ 4. log, validate
-def training_row(cfg: TrainConfig, n_done: int, elapsed: float, lr: float, progress: float,
-                 sim: MixedSim, losses: dict[str, float], explained_var: float,
-                 term_sum: dict[str, float], n_active: int,
-                 recent: dict[str, deque]) -> dict[str, Any]:
+def training_row(
+    cfg: TrainConfig,
+    n_done: int,
+    elapsed: float,
+    lr: float,
+    progress: float,
+    sim: MixedSim,
+    losses: dict[str, float],
+    explained_var: float,
+    term_sum: dict[str, float],
+    n_active: int,
+    recent: dict[str, deque],
+) -> dict[str, Any]:
     """The ``progress.csv`` row of an update (every :data:`LOG_FIELDS` key; validation
     columns empty): counts, time, schedule, curriculum weights, losses, each reward term
     per active aircraft-step, and the means over the last ``log_window_episodes`` ended
@@ -420,26 +498,40 @@ def training_row(cfg: TrainConfig, n_done: int, elapsed: float, lr: float, progr
     w = sim.weights
     N = cfg.num_agents
     row = {k: "" for k in LOG_FIELDS}
-    row.update(update=n_done, env_steps=n_done * cfg.batch_steps,
-               agent_steps=n_done * cfg.batch_steps * N, time_s=round(elapsed, 2),
-               sps_agent=round(n_done * cfg.batch_steps * N / max(elapsed, 1e-9)), lr=lr,
-               progress=round(progress, 5), w_separation=w.separation, w_collision=w.collision,
-               explained_var=explained_var, **losses)
+    row.update(
+        update=n_done,
+        env_steps=n_done * cfg.batch_steps,
+        agent_steps=n_done * cfg.batch_steps * N,
+        time_s=round(elapsed, 2),
+        sps_agent=round(n_done * cfg.batch_steps * N / max(elapsed, 1e-9)),
+        lr=lr,
+        progress=round(progress, 5),
+        w_separation=w.separation,
+        w_collision=w.collision,
+        explained_var=explained_var,
+        **losses,
+    )
     n_act = max(n_active, 1)
     row.update({f"reward/{k}": v / n_act for k, v in term_sum.items()})
     if recent["completion_pct"]:
-        cat = {k: np.concatenate(list(v))[-cfg.log_window_episodes:] for k, v in recent.items()}
-        row.update(episode_return=float(np.nanmean(cat["episode_return"])),
-                   train_C=float(np.nanmean(cat["conformance_pct"])),
-                   train_S=float(np.nanmean(cat["completion_pct"])),
-                   train_I=float(np.nanmean(cat["intervention_pct"])),
-                   train_speed_kt=float(np.nanmean(cat["avg_speed_kt"])),
-                   episodes=len(cat["completion_pct"]))
+        cat = {k: np.concatenate(list(v))[-cfg.log_window_episodes :] for k, v in recent.items()}
+        row.update(
+            episode_return=float(np.nanmean(cat["episode_return"])),
+            train_C=float(np.nanmean(cat["conformance_pct"])),
+            train_S=float(np.nanmean(cat["completion_pct"])),
+            train_I=float(np.nanmean(cat["intervention_pct"])),
+            train_speed_kt=float(np.nanmean(cat["avg_speed_kt"])),
+            episodes=len(cat["completion_pct"]),
+        )
     return row
 
 
-def validate(actor: Actor, cfg: TrainConfig, device: torch.device, transfer: bool,
-             ) -> tuple[dict[str, Any], dict[str, Any], float]:
+def validate(
+    actor: Actor,
+    cfg: TrainConfig,
+    device: torch.device,
+    transfer: bool,
+) -> tuple[dict[str, Any], dict[str, Any], float]:
     """Validation after an update: the deterministic policy on the dense and the plain
     held-out episodes, and with ``transfer`` on the held-out networks
     (:mod:`controllers.held_out`). Returns the log columns, the metrics for a checkpoint
@@ -447,16 +539,28 @@ def validate(actor: Actor, cfg: TrainConfig, device: torch.device, transfer: boo
     actor.eval()
     val = validate_policy(actor, cfg, device)
     valp = validate_policy(actor, cfg, device, env_config=cfg.plain_env)
-    cols = dict(val_C=val["C"], val_S=val["S"], val_I=val["I"], val_speed_kt=val["speed_kt"],
-                val_score=val["score"], val_paper_C=valp["C"], val_paper_S=valp["S"],
-                val_paper_I=valp["I"], val_paper_speed_kt=valp["speed_kt"])
+    cols = dict(
+        val_C=val["C"],
+        val_S=val["S"],
+        val_I=val["I"],
+        val_speed_kt=val["speed_kt"],
+        val_score=val["score"],
+        val_paper_C=valp["C"],
+        val_paper_S=valp["S"],
+        val_paper_I=valp["I"],
+        val_paper_speed_kt=valp["speed_kt"],
+    )
     metrics: dict[str, Any] = {"validation_dense": val, "validation_paper": valp}
     score = val["score"]
     if transfer:
         valt = validate_transfer(actor, cfg, device)
-        cols.update(val_transfer_C=valt["C"], val_transfer_S=valt["S"],
-                    val_transfer_I=valt["I"], val_transfer_speed_kt=valt["speed_kt"],
-                    val_transfer_score=valt["score"])
+        cols.update(
+            val_transfer_C=valt["C"],
+            val_transfer_S=valt["S"],
+            val_transfer_I=valt["I"],
+            val_transfer_speed_kt=valt["speed_kt"],
+            val_transfer_score=valt["score"],
+        )
         metrics["validation_transfer"] = valt
         score = valt["score"]
     return cols, metrics, score
@@ -475,8 +579,12 @@ class TrainResult:
     losses: list[dict[str, float]]
 
 
-def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
-          stop_after_updates: int | None = None) -> TrainResult:
+def train(
+    cfg: TrainConfig,
+    out_dir: str | Path,
+    resume: bool = False,
+    stop_after_updates: int | None = None,
+) -> TrainResult:
     """Train the policy (module docstring); write checkpoints and logs to ``out_dir``.
 
     ``resume``: continue from ``out_dir/train_state.pt`` exactly where it stopped;
@@ -504,8 +612,12 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     if cfg.progress_bar:
         from tqdm import tqdm
 
-        bar = tqdm(total=num_updates * cfg.batch_steps, initial=run.update * cfg.batch_steps,
-                   unit="step", dynamic_ncols=True)
+        bar = tqdm(
+            total=num_updates * cfg.batch_steps,
+            initial=run.update * cfg.batch_steps,
+            unit="step",
+            dynamic_ncols=True,
+        )
     buf = Rollout.allocate(cfg, device)
     rule = RuleBasedController(cfg.env.dynamics) if cfg.bc_coef else None
     # the score counts only once the curriculum has reached its final weights
@@ -521,26 +633,43 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
 
         term_sum, next_val = collect_rollout(sim, learner, buf, cfg, device, rule, run.recent)
         active, adv, ret = advantages(buf, next_val, cfg, learner.vnorm)
-        losses = ppo_update(learner, buf, adv, ret, cfg, device,
-                            critic_only=update < cfg.critic_warmup_updates)
+        losses = ppo_update(
+            learner, buf, adv, ret, cfg, device, critic_only=update < cfg.critic_warmup_updates
+        )
         run.losses.append(losses)
         expl = explained_variance(ret[active], buf.val[active])
 
         n_done = update + 1
         elapsed = elapsed0 + time.time() - t_start
-        row = training_row(cfg, n_done, elapsed, lr, progress, sim, losses, expl, term_sum,
-                           int(active.sum()), run.recent)
+        row = training_row(
+            cfg,
+            n_done,
+            elapsed,
+            lr,
+            progress,
+            sim,
+            losses,
+            expl,
+            term_sum,
+            int(active.sum()),
+            run.recent,
+        )
         is_last = n_done == num_updates
         if n_done % cfg.eval_every == 0 or is_last:
             final = progress >= final_from
-            cols, metrics, score = validate(learner.actor, cfg, device,
-                                            cfg.select_by == "transfer" and (final or is_last))
+            cols, metrics, score = validate(
+                learner.actor, cfg, device, cfg.select_by == "transfer" and (final or is_last)
+            )
             row.update(cols)
             if score > run.best_score and final or (is_last and run.best_score == -math.inf):
                 run.best_score = score
-                save_policy_checkpoint(out / "best.pt", learner.actor, mc, cfg.to_dict(),
-                                       {"update": n_done, "env_steps": n_done * cfg.batch_steps,
-                                        **metrics})
+                save_policy_checkpoint(
+                    out / "best.pt",
+                    learner.actor,
+                    mc,
+                    cfg.to_dict(),
+                    {"update": n_done, "env_steps": n_done * cfg.batch_steps, **metrics},
+                )
         row["best_score"] = run.best_score if math.isfinite(run.best_score) else ""
         with open(out / "progress.csv", "a", newline="") as f:
             csv.DictWriter(f, LOG_FIELDS).writerow(row)
@@ -552,20 +681,38 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 tb.add_scalar(f"curriculum/{name}", val_w, n_done * cfg.batch_steps)
         if bar is not None:
             bar.update(cfg.batch_steps)
-            bar.set_postfix(ret=_fmt(row["episode_return"]), C=_fmt(row["train_C"]),
-                            S=_fmt(row["train_S"]), I=_fmt(row["train_I"], 2), refresh=False)
+            bar.set_postfix(
+                ret=_fmt(row["episode_return"]),
+                C=_fmt(row["train_C"]),
+                S=_fmt(row["train_S"]),
+                I=_fmt(row["train_I"], 2),
+                refresh=False,
+            )
         if n_done % cfg.checkpoint_every == 0 or is_last or n_done == stop:
-            save_policy_checkpoint(out / "last.pt", learner.actor, mc, cfg.to_dict(),
-                                   {"update": n_done})
-            write_train_state(out, {
-                "update": n_done, "best_score": run.best_score, "elapsed_s": elapsed,
-                "train_config": cfg.to_dict(), "actor": learner.actor.state_dict(),
-                "critic": learner.critic.state_dict(), "optim": learner.optim.state_dict(),
-                "vnorm": {"mean": learner.vnorm.mean, "var": learner.vnorm.var,
-                          "count": learner.vnorm.count},
-                "sim": tensors(sim.state_dict()), "rng": rng_state(), "losses": run.losses,
-                "recent": {k: tensors(list(v)) for k, v in run.recent.items()},
-            })
+            save_policy_checkpoint(
+                out / "last.pt", learner.actor, mc, cfg.to_dict(), {"update": n_done}
+            )
+            write_train_state(
+                out,
+                {
+                    "update": n_done,
+                    "best_score": run.best_score,
+                    "elapsed_s": elapsed,
+                    "train_config": cfg.to_dict(),
+                    "actor": learner.actor.state_dict(),
+                    "critic": learner.critic.state_dict(),
+                    "optim": learner.optim.state_dict(),
+                    "vnorm": {
+                        "mean": learner.vnorm.mean,
+                        "var": learner.vnorm.var,
+                        "count": learner.vnorm.count,
+                    },
+                    "sim": tensors(sim.state_dict()),
+                    "rng": rng_state(),
+                    "losses": run.losses,
+                    "recent": {k: tensors(list(v)) for k, v in run.recent.items()},
+                },
+            )
     if bar is not None:
         bar.close()
     if tb is not None:
@@ -587,8 +734,11 @@ def _differences(a: Any, b: Any, path: str = "") -> list[str]:  # noqa: ANN401
     """Dotted paths of the leaves where the nested mappings ``a`` and ``b`` differ."""
     if not (isinstance(a, dict) and isinstance(b, dict)):
         return [] if a == b else [path]
-    return [d for k in sorted(set(a) | set(b), key=str)
-            for d in _differences(a.get(k), b.get(k), f"{path}.{k}" if path else str(k))]
+    return [
+        d
+        for k in sorted(set(a) | set(b), key=str)
+        for d in _differences(a.get(k), b.get(k), f"{path}.{k}" if path else str(k))
+    ]
 
 
 def _truncate_csv(path: Path, upto_update: int) -> None:

@@ -42,9 +42,11 @@ def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None)
         raise ConfigError(f"--config: {str(path)!r} must hold a mapping of TrainConfig fields")
     moved = [k for k in data if k in V1_TRAIN_CONFIG_PATHS]
     if moved:
-        raise ConfigError(f"--config {str(path)!r}: {moved[0]!r} is now "
-                          f"{V1_TRAIN_CONFIG_PATHS[moved[0]]!r} (nested keys, as in "
-                          "configs/train_default.yaml)")
+        raise ConfigError(
+            f"--config {str(path)!r}: {moved[0]!r} is now "
+            f"{V1_TRAIN_CONFIG_PATHS[moved[0]]!r} (nested keys, as in "
+            "configs/train_default.yaml)"
+        )
     data.update({k: v for k, v in (overrides or {}).items() if v is not None})
     try:
         return TrainConfig.from_dict(data)
@@ -56,36 +58,53 @@ def _run(args: argparse.Namespace) -> int:
     from controllers.train import train
     from controllers.train_state import LEGACY_TRAIN_STATE_FILE, TRAIN_STATE_FILE
 
-    cfg = load_train_config(args.config, {"seed": args.seed, "total_steps": args.total_steps,
-                                          "device": args.device})
+    cfg = load_train_config(
+        args.config, {"seed": args.seed, "total_steps": args.total_steps, "device": args.device}
+    )
     if args.no_progress:
         cfg = dataclasses.replace(cfg, progress_bar=False)
     out = Path(args.out)
     held = any((out / f).exists() for f in (TRAIN_STATE_FILE, LEGACY_TRAIN_STATE_FILE))
     if not args.resume and held and not args.overwrite:
-        raise ConfigError(f"--out {str(out)!r} already holds a training run; pass --resume to "
-                          "continue it or --overwrite to start anew")
+        raise ConfigError(
+            f"--out {str(out)!r} already holds a training run; pass --resume to "
+            "continue it or --overwrite to start anew"
+        )
     t0 = time.time()
     res = train(cfg, out, resume=args.resume)
-    summary = {"out": str(out), "wall_s_this_call": round(time.time() - t0, 1),
-               **{k: v for k, v in res.last_row.items() if v != ""}}
+    summary = {
+        "out": str(out),
+        "wall_s_this_call": round(time.time() - t0, 1),
+        **{k: v for k, v in res.last_row.items() if v != ""},
+    }
     print(json.dumps(summary, indent=2, default=float))
     return 0
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``train`` with the ``layered-atm`` command line."""
-    p = subparsers.add_parser("train", help="train the graph-MAPPO flow-shaping policy",
-                              description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = subparsers.add_parser(
+        "train",
+        help="train the graph-MAPPO flow-shaping policy",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--config", required=True, help="YAML file of TrainConfig fields (nested)")
     p.add_argument("--out", required=True, help="output folder (checkpoints, logs)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     p.add_argument("--seed", type=int, default=None, help="override the config's seed")
-    p.add_argument("--total-steps", type=int, default=None,
-                   help="override total environment steps (summed over parallel episodes)")
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None,
-                   help="torch device (default: the config's, 'auto' = cuda if available)")
+    p.add_argument(
+        "--total-steps",
+        type=int,
+        default=None,
+        help="override total environment steps (summed over parallel episodes)",
+    )
+    p.add_argument(
+        "--device",
+        choices=["auto", "cpu", "cuda"],
+        default=None,
+        help="torch device (default: the config's, 'auto' = cuda if available)",
+    )
     p.add_argument("--overwrite", action="store_true", help="start anew even if --out holds a run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)

@@ -111,8 +111,7 @@ class TrainConfig:
     env: EnvConfig = field(default_factory=_training_env)
     # share of the episodes drawn from `env.single`; the rest from `plain_single`
     dense_share: float = spec(0.5, ge=0.0, le=1.0)
-    plain_single: SingleCorridorRandomization = field(
-        default_factory=SingleCorridorRandomization)
+    plain_single: SingleCorridorRandomization = field(default_factory=SingleCorridorRandomization)
     # --- reward and curriculum (final weights; separation ramps, collision last)
     reward: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumSchedule = field(default_factory=_training_curriculum)
@@ -267,7 +266,8 @@ def _build_over(cls: type[T], data: Any, path: str, base: T) -> T:  # noqa: ANN4
                 continue
             name = f"{path}.{key}" if path else key
             if isinstance(sub, DynamicsConfig) and "profile" in value:
-                sub = _named(name, DynamicsConfig,
-                             lambda v=value: DynamicsConfig.from_profile(v["profile"]))
+                sub = _named(
+                    name, DynamicsConfig, lambda v=value: DynamicsConfig.from_profile(v["profile"])
+                )
             data[key] = _build_over(type(sub), value, name, sub)
     return _named(path, cls, lambda: build(cls, data, path, base=base))

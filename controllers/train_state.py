@@ -37,9 +37,18 @@ LEGACY_TRAIN_STATE_FILE = "train_state.pkl"  # earlier versions' pickle: refused
 TRAIN_STATE_FORMAT = "layered-atm-train-state"
 TRAIN_STATE_FORMAT_VERSION = 2
 TRAIN_STATE_ENTRIES = {
-    "update": int, "best_score": float, "elapsed_s": float, "train_config": dict,
-    "actor": dict, "critic": dict, "optim": dict, "vnorm": dict, "sim": dict, "rng": dict,
-    "losses": list, "recent": dict,
+    "update": int,
+    "best_score": float,
+    "elapsed_s": float,
+    "train_config": dict,
+    "actor": dict,
+    "critic": dict,
+    "optim": dict,
+    "vnorm": dict,
+    "sim": dict,
+    "rng": dict,
+    "losses": list,
+    "recent": dict,
 }
 
 
@@ -71,9 +80,11 @@ def rng_state() -> dict[str, Any]:
     numpy's legacy one (a dict, its key as a tensor) and Python's (version, the 625 ints
     of its state, the cached Gaussian)."""
     version, internal, gauss = random.getstate()
-    return {"torch": torch.get_rng_state(),
-            "numpy": tensors(np.random.get_state(legacy=False)),
-            "python": [version, list(internal), gauss]}
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": tensors(np.random.get_state(legacy=False)),
+        "python": [version, list(internal), gauss],
+    }
 
 
 def set_rng_state(s: dict[str, Any]) -> None:
@@ -89,8 +100,9 @@ def write_train_state(out: Path, state: dict[str, Any]) -> None:
     ``out / TRAIN_STATE_FILE``, atomically."""
     path = out / TRAIN_STATE_FILE
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save({"format": TRAIN_STATE_FORMAT, "format_version": TRAIN_STATE_FORMAT_VERSION,
-                **state}, tmp)
+    torch.save(
+        {"format": TRAIN_STATE_FORMAT, "format_version": TRAIN_STATE_FORMAT_VERSION, **state}, tmp
+    )
     os.replace(tmp, path)
 
 
@@ -102,24 +114,34 @@ def read_train_state(out: Path) -> dict[str, Any]:
     path = out / TRAIN_STATE_FILE
     if not path.exists():
         if (out / LEGACY_TRAIN_STATE_FILE).exists():
-            raise ConfigError(f"--resume: {str(out / LEGACY_TRAIN_STATE_FILE)!r} is in the old "
-                              "pickle format, which is never loaded (a pickle can run code); the "
-                              "training state format changed: start the run anew with "
-                              "--overwrite")
+            raise ConfigError(
+                f"--resume: {str(out / LEGACY_TRAIN_STATE_FILE)!r} is in the old "
+                "pickle format, which is never loaded (a pickle can run code); the "
+                "training state format changed: start the run anew with "
+                "--overwrite"
+            )
         raise ConfigError(f"--resume: no training state at {path}")
     try:
         st = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
         first = str(exc).splitlines()[0] if str(exc) else ""
-        raise ConfigError(f"--resume: training state {str(path)!r} is corrupt or not a "
-                          f"training state ({type(exc).__name__}: {first})") from None
-    if not isinstance(st, dict) or st.get("format") != TRAIN_STATE_FORMAT \
-            or st.get("format_version") != TRAIN_STATE_FORMAT_VERSION:
-        raise ConfigError(f"--resume: {str(path)!r} is not a training state of this version "
-                          f"(format {TRAIN_STATE_FORMAT!r} version {TRAIN_STATE_FORMAT_VERSION}); "
-                          "start the run anew with --overwrite")
+        raise ConfigError(
+            f"--resume: training state {str(path)!r} is corrupt or not a "
+            f"training state ({type(exc).__name__}: {first})"
+        ) from None
+    if (
+        not isinstance(st, dict)
+        or st.get("format") != TRAIN_STATE_FORMAT
+        or st.get("format_version") != TRAIN_STATE_FORMAT_VERSION
+    ):
+        raise ConfigError(
+            f"--resume: {str(path)!r} is not a training state of this version "
+            f"(format {TRAIN_STATE_FORMAT!r} version {TRAIN_STATE_FORMAT_VERSION}); "
+            "start the run anew with --overwrite"
+        )
     for k, tp in TRAIN_STATE_ENTRIES.items():
         if not isinstance(st.get(k), tp):
-            raise ConfigError(f"--resume: training state {str(path)!r} lacks {k!r} "
-                              f"(a {tp.__name__})")
+            raise ConfigError(
+                f"--resume: training state {str(path)!r} lacks {k!r} (a {tp.__name__})"
+            )
     return st

@@ -29,20 +29,31 @@ class MixedSim:
 
     def __init__(self, cfg: TrainConfig) -> None:
         net = load_network(cfg.network)
-        kw = dict(reward_config=cfg.reward, curriculum=cfg.curriculum,
-                  final_obs=cfg.bootstrap_time_limit)
+        kw = dict(
+            reward_config=cfg.reward, curriculum=cfg.curriculum, final_obs=cfg.bootstrap_time_limit
+        )
         self.bootstrap = cfg.bootstrap_time_limit
         nd = cfg.num_dense_envs
         self.sims = []
         if nd:
-            self.sims.append(BatchedCorridorSim(net, cfg.num_agents, nd, config=cfg.env,
-                                                seed=cfg.seed, **kw))
+            self.sims.append(
+                BatchedCorridorSim(net, cfg.num_agents, nd, config=cfg.env, seed=cfg.seed, **kw)
+            )
         if cfg.num_envs - nd:
-            self.sims.append(BatchedCorridorSim(net, cfg.num_agents, cfg.num_envs - nd,
-                                                config=cfg.plain_env,
-                                                seed=cfg.seed + PLAIN_SEED_OFFSET, **kw))
-        self.observations = [s.reset(s_seed) for s, s_seed in
-                             zip(self.sims, (cfg.seed, cfg.seed + PLAIN_SEED_OFFSET))]
+            self.sims.append(
+                BatchedCorridorSim(
+                    net,
+                    cfg.num_agents,
+                    cfg.num_envs - nd,
+                    config=cfg.plain_env,
+                    seed=cfg.seed + PLAIN_SEED_OFFSET,
+                    **kw,
+                )
+            )
+        self.observations = [
+            s.reset(s_seed)
+            for s, s_seed in zip(self.sims, (cfg.seed, cfg.seed + PLAIN_SEED_OFFSET))
+        ]
         self.obs = self._cat(self.observations)
         self.final_obs = self.obs
 
@@ -74,8 +85,9 @@ class MixedSim:
         :class:`ConfigError` if it does not fit."""
         sims = state.get("sims") if isinstance(state, dict) else None
         if not isinstance(sims, list) or len(sims) != len(self.sims):
-            raise ConfigError(f"training environment state must hold {len(self.sims)} "
-                              "simulator states")
+            raise ConfigError(
+                f"training environment state must hold {len(self.sims)} simulator states"
+            )
         self.observations = [s.load_state_dict(st) for s, st in zip(self.sims, sims)]
         self.obs = self._cat(self.observations)
         self.final_obs = self.obs
@@ -94,7 +106,7 @@ class MixedSim:
         term_sums = dict.fromkeys(TERMS, 0.0)
         w = self.weights.as_dict()
         for s in self.sims:
-            res = s.step(action[start:start + s.num_envs])
+            res = s.step(action[start : start + s.num_envs])
             start += s.num_envs
             out.append(res)
             if "episode_stats" in res.info:
@@ -105,5 +117,10 @@ class MixedSim:
         self.obs = self._cat(self.observations)
         if self.bootstrap:
             self.final_obs = self._cat([r.info.get("final_obs", r.obs) for r in out])
-        return (np.concatenate([r.reward for r in out]), np.concatenate([r.done for r in out]),
-                np.concatenate([r.episode_end for r in out]), stats, term_sums)
+        return (
+            np.concatenate([r.reward for r in out]),
+            np.concatenate([r.done for r in out]),
+            np.concatenate([r.episode_end for r in out]),
+            stats,
+            term_sums,
+        )

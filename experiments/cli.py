@@ -36,13 +36,14 @@ SUBCOMMANDS = {
     "reproduce": "experiments.reproduce",
 }
 # what each subcommand's --out names: a folder it creates, or a prefix of files it writes
-OUT_KIND = {"train": "dir", "eval": "dir", "plot": "dir", "reproduce": "dir",
-            "report": "prefix"}
+OUT_KIND = {"train": "dir", "eval": "dir", "plot": "dir", "reproduce": "dir", "report": "prefix"}
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 # how to go on after Ctrl-C (default: the same command resumes)
-RESUME_HINT = {"train": "rerun it with --resume to continue from the last checkpoint",
-               "simulate": "rerun the same command"}
+RESUME_HINT = {
+    "train": "rerun it with --resume to continue from the last checkpoint",
+    "simulate": "rerun the same command",
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -63,16 +64,18 @@ def check_output_location(path: str | Path, kind: str, flag: str = "--out") -> N
     p = Path(path)
     folder = p if kind == "dir" else (p.parent if str(p.parent) else Path("."))
     if kind == "prefix" and p.is_dir():
-        raise ConfigError(f"{flag} {str(p)!r} is a folder; give a file prefix "
-                          "(e.g. runs/report)")
+        raise ConfigError(f"{flag} {str(p)!r} is a folder; give a file prefix (e.g. runs/report)")
     existing = folder
     while not existing.exists():
         if existing.parent == existing:
             break
         existing = existing.parent
     if existing.exists() and not existing.is_dir():
-        what = ("is an existing file" if existing == folder
-                else f"lies under the file {str(existing)!r}")
+        what = (
+            "is an existing file"
+            if existing == folder
+            else f"lies under the file {str(existing)!r}"
+        )
         raise ConfigError(f"{flag} {str(p)!r} {what}; give a folder")
     if existing.exists() and not os.access(existing, os.W_OK | os.X_OK):
         raise ConfigError(f"{flag} {str(p)!r}: no permission to write in {str(existing)!r}")
@@ -89,8 +92,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     prog = f"layered-atm {args.command}"
 
-    def show_warning(message: Any, category: Any, filename: Any, lineno: Any,  # noqa: ANN401
-                     file: Any = None, line: Any = None) -> None:  # noqa: ANN401
+    def show_warning(
+        message: Any,
+        category: Any,
+        filename: Any,
+        lineno: Any,  # noqa: ANN401
+        file: Any = None,
+        line: Any = None,
+    ) -> None:  # noqa: ANN401
         print(f"{prog}: warning: {message}", file=sys.stderr)
 
     warnings.showwarning = show_warning

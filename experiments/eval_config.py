@@ -73,8 +73,10 @@ class EvalConfig:
         if len(set(self.agents)) != len(self.agents):
             raise ConfigError(f"--agents {list(self.agents)}: repeated aircraft count")
         if self.heterogeneous >= 1 and not float(self.heterogeneous).is_integer():
-            raise ConfigError(f"--heterogeneous {self.heterogeneous!r} must be an integer "
-                              "K >= 0 or a fraction 0 < x < 1")
+            raise ConfigError(
+                f"--heterogeneous {self.heterogeneous!r} must be an integer "
+                "K >= 0 or a fraction 0 < x < 1"
+            )
         if self.address and self.backend != "ray":
             raise ConfigError("--address is only used with --backend ray")
         if self.filter_walls and self.filter != "cbf":
@@ -116,7 +118,7 @@ def _as_flag(message: str) -> str:
     for f in dataclasses.fields(EvalConfig):
         for sep in ("=", "["):
             if message.startswith(f.name + sep):
-                rest = message[len(f.name) + 1:] if sep == "=" else message[len(f.name):]
+                rest = message[len(f.name) + 1 :] if sep == "=" else message[len(f.name) :]
                 return f"{flag_of(f.name)} {rest}"
     return message
 
@@ -128,59 +130,89 @@ def parse_heterogeneous(value: str | float | None) -> float:
     try:
         x = float(value)
     except ValueError:
-        raise ConfigError(f"--heterogeneous {value!r} must be an integer K >= 0 "
-                          "or a fraction 0 < x < 1") from None
+        raise ConfigError(
+            f"--heterogeneous {value!r} must be an integer K >= 0 or a fraction 0 < x < 1"
+        ) from None
     if not math.isfinite(x) or x < 0 or (x >= 1 and not x.is_integer()):
-        raise ConfigError(f"--heterogeneous {value!r} must be an integer K >= 0 "
-                          "or a fraction 0 < x < 1")
+        raise ConfigError(
+            f"--heterogeneous {value!r} must be an integer K >= 0 or a fraction 0 < x < 1"
+        )
     return x
 
 
 # ---------------------------------------------------------------------------- flags
 FLAGS: dict[str, dict[str, Any]] = {
-    "scenario": {"help": "built-in network (single, merge, double_merge, split_merge, "
-                         "combined) or a network YAML file"},
+    "scenario": {
+        "help": "built-in network (single, merge, double_merge, split_merge, "
+        "combined) or a network YAML file"
+    },
     "agents": {"type": int, "nargs": "+", "metavar": "N", "help": "aircraft counts"},
-    "trials": {"type": int, "help": "trials per aircraft count (default: the paper's, 50 for "
-                                    "10-30, 10 for 40 or more)"},
+    "trials": {
+        "type": int,
+        "help": "trials per aircraft count (default: the paper's, 50 for 10-30, 10 for 40 or more)",
+    },
     "filter": {"choices": FILTERS, "help": "tactical safety layer"},
-    "filter_walls": {"action": "store_true",
-                     "help": "with --filter cbf: add the corridor-wall barrier, which keeps "
-                             "aircraft inside their corridor where separation allows "
-                             "(safety.CBFConfig.corridor_walls)"},
-    "controller": {"choices": CONTROLLERS,
-                   "help": "flow-shaping policy (default: marl once the shipped checkpoint "
-                           "controllers/checkpoints/default.pt exists, else rule)"},
-    "policy": {"metavar": "PATH",
-               "help": "learned policy: a shipped name (default, authors_code) or a "
-                       "checkpoint file (implies --controller marl; without it, the shipped "
-                       "policy trained for --dynamics)"},
-    "heterogeneous": {"metavar": "K", "help": "K aircraft per episode limited to 140 kt, or "
-                                              "a fraction (0.3 = round(0.3 N))"},
+    "filter_walls": {
+        "action": "store_true",
+        "help": "with --filter cbf: add the corridor-wall barrier, which keeps "
+        "aircraft inside their corridor where separation allows "
+        "(safety.CBFConfig.corridor_walls)",
+    },
+    "controller": {
+        "choices": CONTROLLERS,
+        "help": "flow-shaping policy (default: marl once the shipped checkpoint "
+        "controllers/checkpoints/default.pt exists, else rule)",
+    },
+    "policy": {
+        "metavar": "PATH",
+        "help": "learned policy: a shipped name (default, authors_code) or a "
+        "checkpoint file (implies --controller marl; without it, the shipped "
+        "policy trained for --dynamics)",
+    },
+    "heterogeneous": {
+        "metavar": "K",
+        "help": "K aircraft per episode limited to 140 kt, or a fraction (0.3 = round(0.3 N))",
+    },
     "dynamics": {"choices": DYNAMICS_PROFILES, "help": "dynamics profile"},
     "spawn": {"choices": SPAWN_MODES, "help": "entry: metered at each entry point, or queued"},
-    "traffic_mode": {"flag": "--traffic", "choices": TRAFFIC_MODES,
-                     "help": "per-trial randomness of the traffic: shuffled route and entry "
-                             "order, jittered release times, spawn points, headings "
-                             "(layered_atm.config.TrafficConfig); deterministic: every trial's "
-                             "traffic as the simulator's default"},
+    "traffic_mode": {
+        "flag": "--traffic",
+        "choices": TRAFFIC_MODES,
+        "help": "per-trial randomness of the traffic: shuffled route and entry "
+        "order, jittered release times, spawn points, headings "
+        "(layered_atm.config.TrafficConfig); deterministic: every trial's "
+        "traffic as the simulator's default",
+    },
     "route_assignment": {"choices": ROUTE_ASSIGNMENTS, "help": "routes of the aircraft"},
-    "episode_s": {"type": float, "metavar": "S",
-                  "help": "episode length in s (default: per scenario and count, see docs)"},
+    "episode_s": {
+        "type": float,
+        "metavar": "S",
+        "help": "episode length in s (default: per scenario and count, see docs)",
+    },
     "seed": {"type": int, "help": "base seed, an integer >= 0"},
-    "workers": {"type": int, "metavar": "W",
-                "help": "parallel worker processes (default: all cores)"},
+    "workers": {
+        "type": int,
+        "metavar": "W",
+        "help": "parallel worker processes (default: all cores)",
+    },
     "backend": {"choices": BACKENDS, "help": "where trials run"},
     "address": {"help": "Ray cluster address (--backend ray)"},
     "nmac_km": {"type": float, "help": "NMAC distance for the NMAC count, km"},
-    "save_episodes": {"type": int, "metavar": "K",
-                      "help": "keep per-step records of the first K trials per count"},
+    "save_episodes": {
+        "type": int,
+        "metavar": "K",
+        "help": "keep per-step records of the first K trials per count",
+    },
     "out": {"metavar": "DIR", "help": "output folder"},
 }
 
 
-def add_eval_arguments(parser: argparse.ArgumentParser, names: tuple[str, ...] | None = None,
-                       required: tuple[str, ...] = (), **defaults: Any) -> None:  # noqa: ANN401
+def add_eval_arguments(
+    parser: argparse.ArgumentParser,
+    names: tuple[str, ...] | None = None,
+    required: tuple[str, ...] = (),
+    **defaults: Any,
+) -> None:  # noqa: ANN401
     """Add the flags of the :class:`EvalConfig` fields ``names`` (all, in field order, if
     None) to ``parser``; ``required`` flags have no default; ``defaults`` override the
     config's. ``progress`` is the flag ``--no-progress``; a ``"flag"`` entry of
@@ -188,8 +220,9 @@ def add_eval_arguments(parser: argparse.ArgumentParser, names: tuple[str, ...] |
     fields = {f.name: f for f in dataclasses.fields(EvalConfig)}
     for name in names or tuple(fields):
         if name == "progress":
-            parser.add_argument("--no-progress", dest="progress", action="store_false",
-                                help="no progress bar")
+            parser.add_argument(
+                "--no-progress", dest="progress", action="store_false", help="no progress bar"
+            )
             continue
         kw = dict(FLAGS[name])
         flag = flag_of(name)

@@ -91,9 +91,23 @@ EXTRA_METRICS = (
 )
 METRICS = PAPER_METRICS + EXTRA_METRICS
 ROUTE_METRICS = ("shortest_km", "centerline_km", "actual_km", "speed_kt")
-SPEC_COLUMNS = ("scenario", "agents", "trial", "seed", "controller", "policy", "filter",
-                "filter_walls", "dynamics", "spawn", "traffic", "episode_s", "num_slow",
-                "route_assignment", "nmac_km")
+SPEC_COLUMNS = (
+    "scenario",
+    "agents",
+    "trial",
+    "seed",
+    "controller",
+    "policy",
+    "filter",
+    "filter_walls",
+    "dynamics",
+    "spawn",
+    "traffic",
+    "episode_s",
+    "num_slow",
+    "route_assignment",
+    "nmac_km",
+)
 V_REF_MPS = 45.0
 SUMMARY_VERSION = 2
 STAT_KEYS = ("mean", "std", "n", "ci95")  # a metric's statistics (trial_stats)
@@ -116,8 +130,9 @@ def default_episode_s(network: Any, agents: int, cfg: Any) -> float:
     """Episode length for ``agents`` aircraft on ``network`` (module docstring)."""
     if network.randomized:
         r = cfg.single
-        length_km = (r.first_gap_km + agents * r.spawn_gap_km_max + r.length_km_max
-                     + r.goal_offset_km)
+        length_km = (
+            r.first_gap_km + agents * r.spawn_gap_km_max + r.length_km_max + r.goal_offset_km
+        )
         span = 0.0
     else:
         n_routes = len(network.routes)
@@ -127,8 +142,11 @@ def default_episode_s(network: Any, agents: int, cfg: Any) -> float:
         k = int(np.bincount(eid).max())
         if cfg.route_assignment == "random":
             k = min(agents, int(math.ceil(1.5 * k)))
-        length_km = cfg.approach_km + network.goal_offset_km + max(
-            network.route_length_km(i) for i in range(n_routes))
+        length_km = (
+            cfg.approach_km
+            + network.goal_offset_km
+            + max(network.route_length_km(i) for i in range(n_routes))
+        )
         if cfg.spawn == "metered":
             span = (k - 1) * cfg.metering_interval_s
         else:
@@ -143,15 +161,15 @@ def default_episode_s(network: Any, agents: int, cfg: Any) -> float:
     return float(max(200.0, 50.0 * math.ceil(t / 50.0)))
 
 
-def estimate_trial_bytes(agents: int, episode_s: float, dt_s: float = 1.0,
-                         trials: int = 1) -> int:
+def estimate_trial_bytes(agents: int, episode_s: float, dt_s: float = 1.0, trials: int = 1) -> int:
     """Memory a worker flying ``trials`` trials of ``agents`` aircraft in lockstep needs
     (bytes, an upper estimate): per trial the per-step episode record and the pairwise
     arrays of a simulator step, plus the fixed cost of a worker process (interpreter,
     torch, compiled kernels)."""
     steps = int(math.ceil(episode_s / dt_s))
-    return TRIAL_BASE_BYTES + trials * (RECORD_BYTES_PER_AIRCRAFT_STEP * steps * agents
-                                        + PAIR_BYTES * agents * agents)
+    return TRIAL_BASE_BYTES + trials * (
+        RECORD_BYTES_PER_AIRCRAFT_STEP * steps * agents + PAIR_BYTES * agents * agents
+    )
 
 
 def available_memory_bytes() -> int | None:
@@ -178,15 +196,19 @@ def check_memory(agents: int, episode_s: float, parallel: int, lockstep: int = 1
         return
     one = estimate_trial_bytes(agents, episode_s)
     if one > have:
-        raise ConfigError(f"--agents {agents}: one trial needs about {_gib(one)} of memory "
-                          f"({episode_s:.0f} s episode), this machine has {_gib(have)} "
-                          "available; use fewer aircraft")
+        raise ConfigError(
+            f"--agents {agents}: one trial needs about {_gib(one)} of memory "
+            f"({episode_s:.0f} s episode), this machine has {_gib(have)} "
+            "available; use fewer aircraft"
+        )
     need = estimate_trial_bytes(agents, episode_s, trials=lockstep)
     if need * parallel > have:
-        raise ConfigError(f"--agents {agents}: {parallel} workers flying up to {lockstep} "
-                          f"trials each need about {_gib(need * parallel)} of memory, this "
-                          f"machine has {_gib(have)} available; use --workers "
-                          f"{max(1, have // need)}")
+        raise ConfigError(
+            f"--agents {agents}: {parallel} workers flying up to {lockstep} "
+            f"trials each need about {_gib(need * parallel)} of memory, this "
+            f"machine has {_gib(have)} available; use --workers "
+            f"{max(1, have // need)}"
+        )
 
 
 def num_slow_for(het: float, agents: int) -> int:
@@ -204,8 +226,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    p = subparsers.add_parser("eval", help="evaluate a controller on a scenario over many trials",
-                              description=__doc__.split("\n\n")[0])
+    p = subparsers.add_parser(
+        "eval",
+        help="evaluate a controller on a scenario over many trials",
+        description=__doc__.split("\n\n")[0],
+    )
     add_arguments(p)
     p.set_defaults(func=main)
     return p
@@ -230,9 +255,12 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
     network = load_network(scenario)
     if scenario not in BUILTIN_NETWORKS:
         scenario = str(Path(scenario).resolve())
-    base = EnvConfig(dynamics=DynamicsConfig.from_profile(cfg.dynamics), spawn=cfg.spawn,
-                     route_assignment=cfg.route_assignment,
-                     traffic=TrafficConfig(mode=cfg.traffic_mode))
+    base = EnvConfig(
+        dynamics=DynamicsConfig.from_profile(cfg.dynamics),
+        spawn=cfg.spawn,
+        route_assignment=cfg.route_assignment,
+        traffic=TrafficConfig(mode=cfg.traffic_mode),
+    )
     net_warnings = entry_conflicts(network, base.separation_km, base.approach_km)
     specs: list[TrialSpec] = []
     per_n: dict[str, dict[str, Any]] = {}
@@ -245,22 +273,40 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         check_memory(n, ep, min(cfg.workers or cpu_count(), n_trials), lockstep)
         per_n[str(n)] = {"trials": n_trials, "episode_s": ep, "num_slow": k}
         for t in range(n_trials):
-            specs.append(TrialSpec(
-                scenario=scenario, agents=n, trial=t, seed=trial_seed(cfg.seed, n, t),
-                controller=controller, policy=policy, filter=cfg.filter,
-                filter_walls=cfg.filter_walls,
-                dynamics=cfg.dynamics, spawn=cfg.spawn, traffic=cfg.traffic_mode,
-                episode_s=float(ep), num_slow=k,
-                route_assignment=cfg.route_assignment, nmac_km=float(cfg.nmac_km),
-                save_episode=t < cfg.save_episodes,
-            ))
+            specs.append(
+                TrialSpec(
+                    scenario=scenario,
+                    agents=n,
+                    trial=t,
+                    seed=trial_seed(cfg.seed, n, t),
+                    controller=controller,
+                    policy=policy,
+                    filter=cfg.filter,
+                    filter_walls=cfg.filter_walls,
+                    dynamics=cfg.dynamics,
+                    spawn=cfg.spawn,
+                    traffic=cfg.traffic_mode,
+                    episode_s=float(ep),
+                    num_slow=k,
+                    route_assignment=cfg.route_assignment,
+                    nmac_km=float(cfg.nmac_km),
+                    save_episode=t < cfg.save_episodes,
+                )
+            )
     run = {
-        "scenario": scenario, "network": network.name, "controller": controller,
-        "policy": policy, "filter": cfg.filter, "filter_walls": cfg.filter_walls,
+        "scenario": scenario,
+        "network": network.name,
+        "controller": controller,
+        "policy": policy,
+        "filter": cfg.filter,
+        "filter_walls": cfg.filter_walls,
         "dynamics": cfg.dynamics,
-        "spawn": cfg.spawn, "traffic": cfg.traffic_mode,
-        "route_assignment": cfg.route_assignment, "heterogeneous": het,
-        "seed": int(cfg.seed), "nmac_km": float(cfg.nmac_km),
+        "spawn": cfg.spawn,
+        "traffic": cfg.traffic_mode,
+        "route_assignment": cfg.route_assignment,
+        "heterogeneous": het,
+        "seed": int(cfg.seed),
+        "nmac_km": float(cfg.nmac_km),
         "episode_s_override": cfg.episode_s,
         "trials": int(cfg.trials or max(paper_trials(n) for n in cfg.agents)),
         "agents": {k: v for k, v in per_n.items()},
@@ -270,9 +316,21 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
     return specs, run
 
 
-_RUN_IDENTITY = ("scenario", "controller", "policy", "filter", "filter_walls", "dynamics",
-                 "spawn", "traffic", "route_assignment", "heterogeneous", "seed", "nmac_km",
-                 "episode_s_override")
+_RUN_IDENTITY = (
+    "scenario",
+    "controller",
+    "policy",
+    "filter",
+    "filter_walls",
+    "dynamics",
+    "spawn",
+    "traffic",
+    "route_assignment",
+    "heterogeneous",
+    "seed",
+    "nmac_km",
+    "episode_s_override",
+)
 # what a run.json written before the key meant
 _RUN_DEFAULTS = {"filter_walls": False, "traffic": "deterministic"}
 
@@ -287,13 +345,17 @@ def check_run_dir(out: Path, run: dict[str, Any]) -> None:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         old = exc
     if not isinstance(old, dict):
-        raise ConfigError(f"{p} is unreadable or corrupt, so the trials in {out} cannot be "
-                          "matched to these settings; to start over, delete the folder or "
-                          "use another --out")
+        raise ConfigError(
+            f"{p} is unreadable or corrupt, so the trials in {out} cannot be "
+            "matched to these settings; to start over, delete the folder or "
+            "use another --out"
+        )
     diff = [k for k in _RUN_IDENTITY if old.get(k, _RUN_DEFAULTS.get(k)) != run.get(k)]
     if diff:
-        raise ConfigError(f"{out} holds a run with other settings ({', '.join(diff)} differ); "
-                          "use another --out or delete the folder")
+        raise ConfigError(
+            f"{out} holds a run with other settings ({', '.join(diff)} differ); "
+            "use another --out or delete the folder"
+        )
 
 
 # ---------------------------------------------------------------------------- summary
@@ -340,11 +402,16 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
                 per_route.setdefault(rt["route"], []).append(rt)
         if per_route:
             routes_out[str(n)] = {
-                name: {**{m: trial_stats([x.get(m) for x in lst]) for m in ROUTE_METRICS},
-                       "aircraft": int(sum(x["aircraft"] for x in lst)),
-                       "finished": int(sum(x["finished"] for x in lst)),
-                       **({"through_gates": int(sum(x["through_gates"] for x in lst))}
-                          if all("through_gates" in x for x in lst) else {})}
+                name: {
+                    **{m: trial_stats([x.get(m) for x in lst]) for m in ROUTE_METRICS},
+                    "aircraft": int(sum(x["aircraft"] for x in lst)),
+                    "finished": int(sum(x["finished"] for x in lst)),
+                    **(
+                        {"through_gates": int(sum(x["through_gates"] for x in lst))}
+                        if all("through_gates" in x for x in lst)
+                        else {}
+                    ),
+                }
                 for name, lst in per_route.items()
             }
         per_corridor: dict[str, list[dict[str, Any]]] = {}
@@ -355,43 +422,53 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
             corridors_out[str(n)] = {}
             for cid, lst in per_corridor.items():
                 t = sum(c["in_corridor_s"] for c in lst)
-                out_s = sum(c["in_corridor_s"] * c["outside_pct"] / 100.0 for c in lst
-                            if c["in_corridor_s"])
-                corridors_out[str(n)][cid] = {"in_corridor_s": t / len(lst),
-                                              "outside_pct": 100.0 * out_s / t if t else None}
+                out_s = sum(
+                    c["in_corridor_s"] * c["outside_pct"] / 100.0 for c in lst if c["in_corridor_s"]
+                )
+                corridors_out[str(n)][cid] = {
+                    "in_corridor_s": t / len(lst),
+                    "outside_pct": 100.0 * out_s / t if t else None,
+                }
     agents = run["agents"]
-    return json_safe({
-        "scenario": run["scenario"],
-        "controller": run["controller"],
-        "filter": run["filter"],
-        "filter_walls": bool(run.get("filter_walls", False)),
-        "dynamics": run["dynamics"],
-        "trials": run["trials"],
-        "seed": run["seed"],
-        "results": res_out,
-        "version": SUMMARY_VERSION,
-        "network": run.get("network"),
-        "policy": run.get("policy"),
-        "spawn": run["spawn"],
-        "traffic": run.get("traffic", "deterministic"),
-        "route_assignment": run["route_assignment"],
-        "heterogeneous": run["heterogeneous"],
-        "nmac_km": run["nmac_km"],
-        "trials_by_agents": {k: v["trials"] for k, v in agents.items()},
-        "episode_s": {k: v["episode_s"] for k, v in agents.items()},
-        "num_slow": {k: v["num_slow"] for k, v in agents.items()},
-        "routes": routes_out,
-        "corridors": corridors_out,
-        "network_warnings": list(run.get("network_warnings") or []),
-    })
+    return json_safe(
+        {
+            "scenario": run["scenario"],
+            "controller": run["controller"],
+            "filter": run["filter"],
+            "filter_walls": bool(run.get("filter_walls", False)),
+            "dynamics": run["dynamics"],
+            "trials": run["trials"],
+            "seed": run["seed"],
+            "results": res_out,
+            "version": SUMMARY_VERSION,
+            "network": run.get("network"),
+            "policy": run.get("policy"),
+            "spawn": run["spawn"],
+            "traffic": run.get("traffic", "deterministic"),
+            "route_assignment": run["route_assignment"],
+            "heterogeneous": run["heterogeneous"],
+            "nmac_km": run["nmac_km"],
+            "trials_by_agents": {k: v["trials"] for k, v in agents.items()},
+            "episode_s": {k: v["episode_s"] for k, v in agents.items()},
+            "num_slow": {k: v["num_slow"] for k, v in agents.items()},
+            "routes": routes_out,
+            "corridors": corridors_out,
+            "network_warnings": list(run.get("network_warnings") or []),
+        }
+    )
 
 
 def is_stat(st: Any) -> bool:  # noqa: ANN401
     """``st`` has the keys of :func:`trial_stats` (``n`` and ``ci95`` optional: summaries
     of version 1 have mean and std only)."""
-    return isinstance(st, dict) and {"mean", "std"} <= set(st) <= set(STAT_KEYS) and (
-        st.get("n") is None or (isinstance(st["n"], int) and not isinstance(st["n"], bool)
-                                and st["n"] >= 0))
+    return (
+        isinstance(st, dict)
+        and {"mean", "std"} <= set(st) <= set(STAT_KEYS)
+        and (
+            st.get("n") is None
+            or (isinstance(st["n"], int) and not isinstance(st["n"], bool) and st["n"] >= 0)
+        )
+    )
 
 
 def validate_summary(d: Any) -> None:
@@ -399,8 +476,15 @@ def validate_summary(d: Any) -> None:
     errs: list[str] = []
     if not isinstance(d, dict):
         raise ConfigError("summary must be a JSON object")
-    for key, typ in (("scenario", str), ("controller", str), ("filter", str), ("dynamics", str),
-                     ("trials", int), ("seed", int), ("results", dict)):
+    for key, typ in (
+        ("scenario", str),
+        ("controller", str),
+        ("filter", str),
+        ("dynamics", str),
+        ("trials", int),
+        ("seed", int),
+        ("results", dict),
+    ):
         if key not in d:
             errs.append(f"missing key {key!r}")
         elif not isinstance(d[key], typ) or isinstance(d[key], bool):
@@ -428,13 +512,16 @@ def validate_summary(d: Any) -> None:
                 errs.append(f"results[{n!r}] lacks {m!r}")
         for m, st in metrics.items():
             if not is_stat(st):
-                errs.append(f"results[{n!r}][{m!r}] must be {{'mean', 'std'}} (optionally "
-                            "'n', 'ci95') of finite numbers or null")
+                errs.append(
+                    f"results[{n!r}][{m!r}] must be {{'mean', 'std'}} (optionally "
+                    "'n', 'ci95') of finite numbers or null"
+                )
                 continue
             for k in ("mean", "std", "ci95"):
                 v = st.get(k)
-                if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
-                                      or not math.isfinite(v)):
+                if v is not None and (
+                    isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                ):
                     errs.append(f"results[{n!r}][{m!r}][{k!r}] must be a finite number or null")
     if errs:
         raise ConfigError("invalid summary: " + "; ".join(errs))
@@ -463,8 +550,14 @@ def write_outputs(out: Path, run: dict[str, Any], results: Sequence[dict[str, An
     cols = list(SPEC_COLUMNS) + list(METRICS) + ["wall_s"]
     atomic_write_text(out / "trials.csv", _csv_text(trial_rows, cols))
     if route_rows:
-        rcols = list(SPEC_COLUMNS) + ["route", "route_index", "aircraft", "finished",
-                                      "through_gates", *ROUTE_METRICS]
+        rcols = list(SPEC_COLUMNS) + [
+            "route",
+            "route_index",
+            "aircraft",
+            "finished",
+            "through_gates",
+            *ROUTE_METRICS,
+        ]
         atomic_write_text(out / "routes.csv", _csv_text(route_rows, rcols))
     if corridor_rows:
         ccols = list(SPEC_COLUMNS) + ["corridor", "aircraft", "in_corridor_s", "outside_pct"]
@@ -480,17 +573,24 @@ def filter_label(summary: dict[str, Any]) -> str:
     return summary["filter"] + ("+walls" if summary.get("filter_walls") else "")
 
 
-TABLE_LEGEND = ("filter mod%: share of aircraft-steps whose command the filter changed; "
-                "infeas%: share where its QP was infeasible (slack used)")
+TABLE_LEGEND = (
+    "filter mod%: share of aircraft-steps whose command the filter changed; "
+    "infeas%: share where its QP was infeasible (slack used)"
+)
 STATS_LEGEND = "mean ± half-width of its 95% confidence interval over trials"
 
 
 def format_table(summary: dict[str, Any]) -> str:
     """The table ``eval`` prints: paper metrics, the filter's activity, minimum separation."""
-    head = (f"{'N':>4} {'C%':>12} {'S%':>12} {'speed kt':>12} {'I%':>12} {'filter mod%':>12} "
-            f"{'infeas%':>10} {'min sep km':>10}")
-    lines = [f"{summary['scenario']} | {summary['controller']} | filter {filter_label(summary)} | "
-             f"{summary['dynamics']} | het {summary.get('heterogeneous', 0)}", head]
+    head = (
+        f"{'N':>4} {'C%':>12} {'S%':>12} {'speed kt':>12} {'I%':>12} {'filter mod%':>12} "
+        f"{'infeas%':>10} {'min sep km':>10}"
+    )
+    lines = [
+        f"{summary['scenario']} | {summary['controller']} | filter {filter_label(summary)} | "
+        f"{summary['dynamics']} | het {summary.get('heterogeneous', 0)}",
+        head,
+    ]
     for message in summary.get("network_warnings") or []:
         lines.insert(1, f"warning: {message}")
 
@@ -501,10 +601,12 @@ def format_table(summary: dict[str, Any]) -> str:
         return (f"{st['mean']:7.2f}" + ("" if half is None else f"±{half:<4.2f}")).rjust(w)
 
     for n, m in summary["results"].items():
-        lines.append(f"{n:>4} {f(m['conformance_pct'])} {f(m['completion_pct'])} "
-                     f"{f(m['avg_speed_kt'])} {f(m['intervention_pct'])} "
-                     f"{f(m.get('filter_intervention_pct'))} "
-                     f"{f(m.get('filter_infeasible_pct'), 10)} {f(m['min_separation_km'], 10)}")
+        lines.append(
+            f"{n:>4} {f(m['conformance_pct'])} {f(m['completion_pct'])} "
+            f"{f(m['avg_speed_kt'])} {f(m['intervention_pct'])} "
+            f"{f(m.get('filter_intervention_pct'))} "
+            f"{f(m.get('filter_infeasible_pct'), 10)} {f(m['min_separation_km'], 10)}"
+        )
     lines.append(STATS_LEGEND)
     if summary["filter"] != "none":
         lines.append(TABLE_LEGEND)
@@ -526,9 +628,15 @@ def run_eval(cfg: EvalConfig, log: Any = print) -> dict[str, Any]:
     if have:
         log(f"resuming: {len(have)} of {len(specs)} trials already done in {out}")
     t0 = time.perf_counter()
-    run_trials(todo, workers=workers, backend=cfg.backend, address=cfg.address,
-               episode_dir=str(out / "episodes"), on_result=store.save,
-               progress=cfg.progress)
+    run_trials(
+        todo,
+        workers=workers,
+        backend=cfg.backend,
+        address=cfg.address,
+        episode_dir=str(out / "episodes"),
+        on_result=store.save,
+        progress=cfg.progress,
+    )
     elapsed = time.perf_counter() - t0
     results = []
     for s in specs:
@@ -537,9 +645,14 @@ def run_eval(cfg: EvalConfig, log: Any = print) -> dict[str, Any]:
             raise ConfigError(f"trial {s.key} has no result in {store.dir}")
         results.append(r)
     summary = write_outputs(out, run, results)
-    timing = {"elapsed_s": elapsed, "trials_run": len(todo), "trials_resumed": len(have),
-              "workers": workers, "backend": cfg.backend,
-              "trial_wall_s_total": float(sum(r["wall_s"] for r in results))}
+    timing = {
+        "elapsed_s": elapsed,
+        "trials_run": len(todo),
+        "trials_resumed": len(have),
+        "workers": workers,
+        "backend": cfg.backend,
+        "trial_wall_s_total": float(sum(r["wall_s"] for r in results)),
+    }
     atomic_write_text(out / "timing.json", json.dumps(timing, indent=1) + "\n")
     return summary
 

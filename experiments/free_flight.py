@@ -27,15 +27,21 @@ from layered_atm.network import Network, load_network
 from layered_atm.rollout import run_episode
 from layered_atm.stack import Stack
 
-COLUMNS = (("route", "route", "{}"), ("centerline_km", "centreline km", "{:.2f}"),
-           ("shortest_km", "shortest km", "{:.2f}"), ("completion_pct", "S%", "{:.0f}"),
-           ("conformance_pct", "C%", "{:.1f}"), ("avg_speed_kt", "speed kt", "{:.1f}"),
-           ("avg_speed_from_spawn_kt", "speed from spawn kt", "{:.1f}"),
-           ("travel_time_s", "travel time s", "{:.0f}"))
+COLUMNS = (
+    ("route", "route", "{}"),
+    ("centerline_km", "centreline km", "{:.2f}"),
+    ("shortest_km", "shortest km", "{:.2f}"),
+    ("completion_pct", "S%", "{:.0f}"),
+    ("conformance_pct", "C%", "{:.1f}"),
+    ("avg_speed_kt", "speed kt", "{:.1f}"),
+    ("avg_speed_from_spawn_kt", "speed from spawn kt", "{:.1f}"),
+    ("travel_time_s", "travel time s", "{:.0f}"),
+)
 
 
-def free_flight(network: Network, dynamics: DynamicsConfig,
-                episode_s: float = 900.0) -> list[dict[str, float | str]]:
+def free_flight(
+    network: Network, dynamics: DynamicsConfig, episode_s: float = 900.0
+) -> list[dict[str, float | str]]:
     """Per route: its centreline and shortest length (km), completion, conformance,
     average speed over the traversal and from spawn (kt), travel time (s, spawn to goal;
     NaN when it did not finish)."""
@@ -45,11 +51,23 @@ def free_flight(network: Network, dynamics: DynamicsConfig,
         stack = Stack(RuleBasedController(dynamics))
         rec, _ = run_episode(network, stack, 1, cfg, seed=0, route_ids=np.array([r]))
         m = episode_metrics(rec)
-        rows.append({"route": name, "centerline_km": network.route_length_km(r),
-                     "shortest_km": network.shortest_route_km(r),
-                     **{k: m[k] for k in ("completion_pct", "conformance_pct", "avg_speed_kt",
-                                          "avg_speed_from_spawn_kt")},
-                     "travel_time_s": float(travel_time_s(rec)[0])})
+        rows.append(
+            {
+                "route": name,
+                "centerline_km": network.route_length_km(r),
+                "shortest_km": network.shortest_route_km(r),
+                **{
+                    k: m[k]
+                    for k in (
+                        "completion_pct",
+                        "conformance_pct",
+                        "avg_speed_kt",
+                        "avg_speed_from_spawn_kt",
+                    )
+                },
+                "travel_time_s": float(travel_time_s(rec)[0]),
+            }
+        )
     return rows
 
 

@@ -121,8 +121,15 @@ def segments(net: Any, rec: Any, approach_km: float = 1.0) -> list[dict[str, Any
     """Corridors, inter-corridor gaps, approach zones and exit legs as centre lines (km)."""
     segs: list[dict[str, Any]] = []
     for c in net.corridors:
-        segs.append({"name": c.id, "a": np.array(c.entry_km), "b": np.array(c.exit_km),
-                     "w": c.width_km, "kind": "corridor"})
+        segs.append(
+            {
+                "name": c.id,
+                "a": np.array(c.entry_km),
+                "b": np.array(c.exit_km),
+                "w": c.width_km,
+                "kind": "corridor",
+            }
+        )
     seen: set[tuple[str, str]] = set()
     for k, route in enumerate(net.routes):
         for p, q in zip(route, route[1:]):
@@ -134,14 +141,28 @@ def segments(net: Any, rec: Any, approach_km: float = 1.0) -> list[dict[str, Any
         last = route[-1]
         if ("goal", last) not in seen:
             seen.add(("goal", last))
-            segs.append({"name": f"{last}-goal", "a": np.array(net.corridor(last).exit_km),
-                         "b": np.array(net.final_goal_km(k)), "w": 0.15, "kind": "gap"})
+            segs.append(
+                {
+                    "name": f"{last}-goal",
+                    "a": np.array(net.corridor(last).exit_km),
+                    "b": np.array(net.final_goal_km(k)),
+                    "w": 0.15,
+                    "kind": "gap",
+                }
+            )
     for cid in net.entry_corridors:
         c = net.corridor(cid)
         e = np.array(c.entry_km)
         u = (np.array(c.exit_km) - e) / c.length_km
-        segs.append({"name": f"approach {cid}", "a": e - approach_km * u, "b": e,
-                     "w": 0.15, "kind": "approach"})
+        segs.append(
+            {
+                "name": f"approach {cid}",
+                "a": e - approach_km * u,
+                "b": e,
+                "w": 0.15,
+                "kind": "approach",
+            }
+        )
     return segs
 
 
@@ -152,8 +173,7 @@ def _point_segment_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarr
     return np.hypot(*(p - q).T)
 
 
-def segment_speeds(net: Any, recs: list[Any], approach_km: float = 1.0
-                   ) -> list[dict[str, Any]]:
+def segment_speeds(net: Any, recs: list[Any], approach_km: float = 1.0) -> list[dict[str, Any]]:
     """Mean speed (kt) of the samples nearest each segment (see module docstring)."""
 
     segs = segments(net, recs[0], approach_km)
@@ -177,7 +197,6 @@ def segment_speeds(net: Any, recs: list[Any], approach_km: float = 1.0
 def _norm(recs: list[Any]):  # noqa: ANN202
     Normalize = _mpl().colors.Normalize
 
-
     vmax = max(float(np.max(r.v_max_mps)) for r in recs) * MPS_TO_KT
     vs = np.concatenate([r.speed[r.active] for r in recs]) * MPS_TO_KT
     lo = V_SLOW_KT
@@ -186,8 +205,9 @@ def _norm(recs: list[Any]):  # noqa: ANN202
     return Normalize(vmin=lo, vmax=max(vmax, lo + 1.0))
 
 
-def _finish_map(plt: Any, fig: Any, ax: Any, mappable: Any, label: str, title: str,
-                path: Path) -> None:
+def _finish_map(
+    plt: Any, fig: Any, ax: Any, mappable: Any, label: str, title: str, path: Path
+) -> None:
     """Colour bar, equal-aspect km axes, title; save the map figure and close it."""
     fig.colorbar(mappable, ax=ax, shrink=0.8, label=label)
     ax.set_aspect("equal")
@@ -202,7 +222,6 @@ def _finish_map(plt: Any, fig: Any, ax: Any, mappable: Any, label: str, title: s
 
 def plot_trajectories(path: Path, net: Any, rec: Any, title: str) -> None:
     LineCollection = _mpl().collections.LineCollection
-
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 6))
@@ -220,15 +239,23 @@ def plot_trajectories(path: Path, net: Any, rec: Any, title: str) -> None:
         ax.add_collection(lc)
     slow = rec.v_max_mps < rec.v_max_mps.max() - 1e-6
     if slow.any():
-        ax.scatter(*(rec.spawn_pos[slow] / 1000.0).T, marker="s", c="k", s=25, zorder=5,
-                   label="slow aircraft start")
+        ax.scatter(
+            *(rec.spawn_pos[slow] / 1000.0).T,
+            marker="s",
+            c="k",
+            s=25,
+            zorder=5,
+            label="slow aircraft start",
+        )
         ax.legend(loc="best", fontsize=7)
-    _finish_map(plt, fig, ax, plt.cm.ScalarMappable(norm=norm, cmap="viridis_r"), "speed (kt)",
-                title, path)
+    _finish_map(
+        plt, fig, ax, plt.cm.ScalarMappable(norm=norm, cmap="viridis_r"), "speed (kt)", title, path
+    )
 
 
-def plot_heatmap(path: Path, net: Any, recs: list[Any], title: str,
-                 approach_km: float = 1.0) -> None:
+def plot_heatmap(
+    path: Path, net: Any, recs: list[Any], title: str, approach_km: float = 1.0
+) -> None:
     Polygon = _mpl().patches.Polygon
 
     plt = _plt()
@@ -247,27 +274,36 @@ def plot_heatmap(path: Path, net: Any, recs: list[Any], title: str,
         if s["kind"] == "corridor" and np.isfinite(v):
             m = (a + b) / 2
             ax.annotate(f"{s['name']}\n{v:.0f}", m, fontsize=5.5, ha="center", va="center")
-    _finish_map(plt, fig, ax, plt.cm.ScalarMappable(norm=norm, cmap=cmap), "average speed (kt)",
-                title, path)
+    _finish_map(
+        plt, fig, ax, plt.cm.ScalarMappable(norm=norm, cmap=cmap), "average speed (kt)", title, path
+    )
 
 
-def _throughput_panel(rate_ax: Any, exits_ax: Any, net: Any, rec: Any, cfg: Any,
-                      title: str) -> None:
+def _throughput_panel(
+    rate_ax: Any, exits_ax: Any, net: Any, rec: Any, cfg: Any, title: str
+) -> None:
     """The throughput of ``rec`` (module docstring): exits per minute on ``rate_ax``,
     cumulative exits on ``exits_ax``; ``cfg`` is the episode's EnvConfig."""
     a_max = cfg.dynamics.a_max_mps2
-    ff = free_flow_time_s(net, rec, cfg.goal_threshold_km, 175.0 * KT_TO_MPS,
-                          cfg.spawn_speed_kt * KT_TO_MPS, a_max)
+    ff = free_flow_time_s(
+        net, rec, cfg.goal_threshold_km, 175.0 * KT_TO_MPS, cfg.spawn_speed_kt * KT_TO_MPS, a_max
+    )
     t_ref, _, reference = throughput_curves(rec, ff, 60.0)
-    b = throughput_bound_curves(rec, earliest_exit_times_s(net, rec, cfg.goal_threshold_km,
-                                                           a_max), 60.0)
+    b = throughput_bound_curves(
+        rec, earliest_exit_times_s(net, rec, cfg.goal_threshold_km, a_max), 60.0
+    )
     rate_ax.plot(b["t_s"], b["per_min"], "k-", lw=1.6, label="actual")
     rate_ax.plot(b["t_s"], b["per_min_bound"], "r-", lw=1.0, alpha=0.8, label="bound")
-    rate_ax.plot(t_ref, reference, "b--", lw=1.2,
-                 label="free-flow reference (175 kt, not a bound)")
+    rate_ax.plot(t_ref, reference, "b--", lw=1.2, label="free-flow reference (175 kt, not a bound)")
     exits_ax.step(b["t_s"], b["exits"], "k-", where="post", lw=1.6, label="exits A(t)")
-    exits_ax.step(b["t_s"], b["exits_bound"], "r-", where="post", lw=1.2,
-                  label="bound B(t): earliest possible exits")
+    exits_ax.step(
+        b["t_s"],
+        b["exits_bound"],
+        "r-",
+        where="post",
+        lw=1.2,
+        label="bound B(t): earliest possible exits",
+    )
     rate_ax.set_title(title, fontsize=9)
     exits_ax.set_xlabel("time (s)")
     for ax in (rate_ax, exits_ax):
@@ -288,14 +324,16 @@ def plot_throughput(path: Path, net: Any, rec: Any, cfg: Any, title: str) -> Non
     plt.close(fig)
 
 
-def plot_throughput_filters(path: Path, net: Any, panels: Sequence[tuple[str, Any, Any]],
-                            title: str) -> None:
+def plot_throughput_filters(
+    path: Path, net: Any, panels: Sequence[tuple[str, Any, Any]], title: str
+) -> None:
     """The throughput of one episode run with each filter, side by side: ``panels`` is
     ``(filter label, record, EnvConfig)`` per column, left to right; each row shares its
     y axis."""
     plt = _plt()
-    fig, axes = plt.subplots(2, len(panels), figsize=(5.5 * len(panels), 5.8), sharex=True,
-                             sharey="row", squeeze=False)
+    fig, axes = plt.subplots(
+        2, len(panels), figsize=(5.5 * len(panels), 5.8), sharex=True, sharey="row", squeeze=False
+    )
     for k, (label, rec, cfg) in enumerate(panels):
         _throughput_panel(axes[0][k], axes[1][k], net, rec, cfg, f"filter: {label}")
     axes[0][0].set_ylabel("exits per minute (60 s window)")
@@ -306,10 +344,10 @@ def plot_throughput_filters(path: Path, net: Any, panels: Sequence[tuple[str, An
     plt.close(fig)
 
 
-def animate(path: Path, net: Any, rec: Any, title: str, max_frames: int = 120,
-            fps: int = 10) -> None:
+def animate(
+    path: Path, net: Any, rec: Any, title: str, max_frames: int = 120, fps: int = 10
+) -> None:
     FuncAnimation, PillowWriter = _mpl().animation.FuncAnimation, _mpl().animation.PillowWriter
-
 
     plt = _plt()
     T = rec.num_steps
@@ -353,12 +391,13 @@ def _episode(ep: Path, summary: dict[str, Any], net: Any) -> tuple[Any, dict[str
     ConfigError naming the file when it cannot be plotted."""
     rec, spec = load_episode(ep)
     if spec["scenario"] != summary["scenario"]:
-        raise ConfigError(f"{ep}: an episode of {spec['scenario']!r} in an eval folder of "
-                          f"{summary['scenario']!r}")
-    if not net.randomized and not (0 <= rec.route_id.min() <= rec.route_id.max()
-                                   < len(net.routes)):
-        raise ConfigError(f"{ep}: route ids outside the {len(net.routes)} routes of "
-                          f"{summary['scenario']!r}")
+        raise ConfigError(
+            f"{ep}: an episode of {spec['scenario']!r} in an eval folder of {summary['scenario']!r}"
+        )
+    if not net.randomized and not (0 <= rec.route_id.min() <= rec.route_id.max() < len(net.routes)):
+        raise ConfigError(
+            f"{ep}: route ids outside the {len(net.routes)} routes of {summary['scenario']!r}"
+        )
     try:
         cfg = env_config(TrialSpec(**spec))
     except ConfigError as exc:
@@ -394,25 +433,43 @@ class _Episode:
 
     def meta(self, kind: str, filt: str | None = None) -> dict[str, Any]:
         s = self.spec
-        return {"kind": kind, "network": self.network, "scenario": s["scenario"],
-                "agents": s["agents"], "controller": s["controller"],
-                "filter": filt or self.filter, "num_slow": s["num_slow"], "trial": s["trial"],
-                "dynamics": s["dynamics"], "spawn": s["spawn"], "traffic": s["traffic"]}
+        return {
+            "kind": kind,
+            "network": self.network,
+            "scenario": s["scenario"],
+            "agents": s["agents"],
+            "controller": s["controller"],
+            "filter": filt or self.filter,
+            "num_slow": s["num_slow"],
+            "trial": s["trial"],
+            "dynamics": s["dynamics"],
+            "spawn": s["spawn"],
+            "traffic": s["traffic"],
+        }
 
     def stem(self, filt: str | None = None) -> str:
         s = self.spec
-        return figure_stem(self.network, s["agents"], s["controller"], filt or self.filter,
-                           s["num_slow"], s["trial"])
+        return figure_stem(
+            self.network,
+            s["agents"],
+            s["controller"],
+            filt or self.filter,
+            s["num_slow"],
+            s["trial"],
+        )
 
 
-def figure_stem(network: str, agents: int, controller: str, filt: str, num_slow: int,
-                trial: int) -> str:
+def figure_stem(
+    network: str, agents: int, controller: str, filt: str, num_slow: int, trial: int
+) -> str:
     """``NETWORK_Nxxx_CONTROLLER_FILTER_FLEET_tTTTT`` (module docstring); ``filt`` is a
     filter label (``cbf+walls`` is written ``cbf-walls``) or several joined by ``-vs-``;
     ``network`` and ``controller`` are kept to letters, digits, ``_``, ``.`` and ``-``."""
     fleet = f"het{num_slow}" if num_slow else "hom"
-    return (f"{_file_part(network)}_N{agents:03d}_{_file_part(controller)}"
-            f"_{filt.replace('+', '-')}_{fleet}_t{trial:04d}")
+    return (
+        f"{_file_part(network)}_N{agents:03d}_{_file_part(controller)}"
+        f"_{filt.replace('+', '-')}_{fleet}_t{trial:04d}"
+    )
 
 
 def _file_part(name: str) -> str:
@@ -451,15 +508,23 @@ def _episodes(d: Path, gif: GifChoice, problems: list[str]) -> list[_Episode]:
         except ConfigError as exc:
             problems.append(str(exc))
             continue
-        out.append(_Episode(d, net, rec, spec, cfg, scenario_name(summary),
-                            which == "all" or (which == "first" and not out)))
+        out.append(
+            _Episode(
+                d,
+                net,
+                rec,
+                spec,
+                cfg,
+                scenario_name(summary),
+                which == "all" or (which == "first" and not out),
+            )
+        )
     return out
 
 
 def _title(e: _Episode, filt: str) -> str:
     s = e.spec
-    return (f"{e.network} N={s['agents']} {s['controller']} filter={filt} "
-            f"slow={s['num_slow']}")
+    return f"{e.network} N={s['agents']} {s['controller']} filter={filt} slow={s['num_slow']}"
 
 
 def _run_figures(eps: Sequence[_Episode], root: Path, odir: Path) -> list[Figure]:
@@ -471,20 +536,36 @@ def _run_figures(eps: Sequence[_Episode], root: Path, odir: Path) -> list[Figure
         if clashes[stem] > 1:
             stem += "_" + _folder_tag(e.folder, root)
         title = _title(e, e.filter)
-        figs.append(Figure(odir / f"{stem}_traj.png",
-                           partial(plot_trajectories, net=e.net, rec=e.rec, title=title),
-                           e.meta("traj")))
+        figs.append(
+            Figure(
+                odir / f"{stem}_traj.png",
+                partial(plot_trajectories, net=e.net, rec=e.rec, title=title),
+                e.meta("traj"),
+            )
+        )
         if not e.net.randomized:
-            figs.append(Figure(odir / f"{stem}_throughput.png",
-                               partial(plot_throughput, net=e.net, rec=e.rec, cfg=e.cfg,
-                                       title=title), e.meta("throughput")))
-            figs.append(Figure(odir / f"{stem}_heatmap.png",
-                               partial(plot_heatmap, net=e.net, recs=[e.rec], title=title),
-                               e.meta("heatmap")))
+            figs.append(
+                Figure(
+                    odir / f"{stem}_throughput.png",
+                    partial(plot_throughput, net=e.net, rec=e.rec, cfg=e.cfg, title=title),
+                    e.meta("throughput"),
+                )
+            )
+            figs.append(
+                Figure(
+                    odir / f"{stem}_heatmap.png",
+                    partial(plot_heatmap, net=e.net, recs=[e.rec], title=title),
+                    e.meta("heatmap"),
+                )
+            )
         if e.gif:
-            figs.append(Figure(odir / f"{stem}.gif",
-                               partial(animate, net=e.net, rec=e.rec, title=title),
-                               e.meta("gif")))
+            figs.append(
+                Figure(
+                    odir / f"{stem}.gif",
+                    partial(animate, net=e.net, rec=e.rec, title=title),
+                    e.meta("gif"),
+                )
+            )
     return figs
 
 
@@ -495,10 +576,12 @@ def _filter_figures(eps: Sequence[_Episode], root: Path, odir: Path) -> list[Fig
     for e in eps:
         if e.net.randomized:
             continue
-        ident = {k: v for k, v in e.spec.items()
-                 if k not in ("filter", "filter_walls", "save_episode")}
-        groups.setdefault(json.dumps([e.network, ident], sort_keys=True), {}) \
-            .setdefault(e.filter, e)
+        ident = {
+            k: v for k, v in e.spec.items() if k not in ("filter", "filter_walls", "save_episode")
+        }
+        groups.setdefault(json.dumps([e.network, ident], sort_keys=True), {}).setdefault(
+            e.filter, e
+        )
     sets = []
     for by_filter in groups.values():
         ordered = [by_filter[f] for f in sorted(by_filter, key=filter_rank)]
@@ -514,10 +597,18 @@ def _filter_figures(eps: Sequence[_Episode], root: Path, odir: Path) -> list[Fig
         meta = first.meta("throughput_filters", "-vs-".join(filters))
         meta["filters"] = filters
         title = _title(first, " vs ".join(filters)) + ": throughput"
-        figs.append(Figure(odir / f"{stem}_throughput.png",
-                           partial(plot_throughput_filters, net=first.net,
-                                   panels=[(e.filter, e.rec, e.cfg) for e in ordered],
-                                   title=title), meta))
+        figs.append(
+            Figure(
+                odir / f"{stem}_throughput.png",
+                partial(
+                    plot_throughput_filters,
+                    net=first.net,
+                    panels=[(e.filter, e.rec, e.cfg) for e in ordered],
+                    title=title,
+                ),
+                meta,
+            )
+        )
     return figs
 
 
@@ -532,8 +623,9 @@ def _atomic_path(path: Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
-def plot_runs(dirs: Sequence[Path], root: Path, odir: Path, gif: GifChoice = "first",
-              what: str | None = None) -> list[Figure]:
+def plot_runs(
+    dirs: Sequence[Path], root: Path, odir: Path, gif: GifChoice = "first", what: str | None = None
+) -> list[Figure]:
     """Plot every saved episode of the eval folders ``dirs`` (below ``root``, which names
     them where file names clash) into ``odir``; returns the figures written. ``gif``:
     ``"first"``, ``"all"`` or ``"none"``, or a function of a folder's summary giving one
@@ -544,8 +636,13 @@ def plot_runs(dirs: Sequence[Path], root: Path, odir: Path, gif: GifChoice = "fi
     problems: list[str] = []
     eps = [e for d in dirs for e in _episodes(d, gif, problems)]
     figs = _run_figures(eps, root, odir) + _filter_figures(eps, root, odir)
-    keep_good(figs, problems, f"{root}: no episode could be plotted" if problems else
-              f"{root}: no saved episodes (eval --save-episodes K, K >= 1)")
+    keep_good(
+        figs,
+        problems,
+        f"{root}: no episode could be plotted"
+        if problems
+        else f"{root}: no saved episodes (eval --save-episodes K, K >= 1)",
+    )
     created = [p for p in (odir, *odir.parents) if not os.path.lexists(p)]
     written: list[Figure] = []
     try:
@@ -581,17 +678,25 @@ def write_figure_index(path: Path, figures: Sequence[Figure], base: Path) -> Non
     ``traj``, ``heatmap``, ``throughput``, ``gif`` or ``throughput_filters`` (which also
     has ``filters``, left to right)."""
     entries = [{"file": os.path.relpath(f.path, base), **f.meta} for f in figures]
-    atomic_write_text(path, json.dumps({"version": FIGURE_INDEX_VERSION, "figures": entries},
-                                       indent=1) + "\n")
+    atomic_write_text(
+        path, json.dumps({"version": FIGURE_INDEX_VERSION, "figures": entries}, indent=1) + "\n"
+    )
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    p = subparsers.add_parser("plot", help="trajectory, speed heatmap, throughput, GIF figures",
-                              description=__doc__.split("\n\n")[0])
+    p = subparsers.add_parser(
+        "plot",
+        help="trajectory, speed heatmap, throughput, GIF figures",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("dir", metavar="DIR", help="an eval output folder or a folder above several")
     p.add_argument("--out", default=None, metavar="DIR", help="figure folder (default DIR/plots)")
-    p.add_argument("--gif", choices=("first", "all", "none"), default="first",
-                   help="animated GIFs: of the first saved episode per folder (default), all, none")
+    p.add_argument(
+        "--gif",
+        choices=("first", "all", "none"),
+        default="first",
+        help="animated GIFs: of the first saved episode per folder (default), all, none",
+    )
     p.set_defaults(func=main)
     return p
 

@@ -59,19 +59,26 @@ MERGE_AGENTS = 20
 TURN_BINS_DEG = ((0, 20), (20, 45), (45, 70), (70, 105))
 
 
-def exit_speed_by_turn(controller: Any, cfg: EnvConfig, episodes: int = 256,
-                       seed: int = 123) -> list[dict[str, float]]:
+def exit_speed_by_turn(
+    controller: Any, cfg: EnvConfig, episodes: int = 256, seed: int = 123
+) -> list[dict[str, float]]:
     """Per bin of the coming turn (deg): mean exit-gate speed (kt), heading error on
     reaching the goal (deg) and share reaching it, on ``episodes`` dense single-corridor
     episodes of ``cfg`` with 5 aircraft, all spawning at 60 kt (batched, no autoreset)."""
     single = dataclasses.replace(cfg.single, initial_speed_kt_max=cfg.single.initial_speed_kt_min)
     cfg = dataclasses.replace(cfg, single=single)
-    sim = BatchedCorridorSim(load_network("single"), 5, episodes, config=cfg, seed=seed,
-                             autoreset=False)
+    sim = BatchedCorridorSim(
+        load_network("single"), 5, episodes, config=cfg, seed=seed, autoreset=False
+    )
     obs = sim.reset(seed)
     axis, goal_dir = sim.c_axis[:, 0], sim.leg_goal_heading[:, 0, 0]
-    turn = np.degrees(np.abs(np.arctan2(axis[:, 0] * goal_dir[:, 1] - axis[:, 1] * goal_dir[:, 0],
-                                        (axis * goal_dir).sum(-1))))
+    turn = np.degrees(
+        np.abs(
+            np.arctan2(
+                axis[:, 0] * goal_dir[:, 1] - axis[:, 1] * goal_dir[:, 0], (axis * goal_dir).sum(-1)
+            )
+        )
+    )
     goal_heading = np.arctan2(goal_dir[:, 1], goal_dir[:, 0])[:, None]
     exit_kt = np.full((episodes, 5), np.nan)
     err_deg = np.full((episodes, 5), np.nan)
@@ -86,11 +93,18 @@ def exit_speed_by_turn(controller: Any, cfg: EnvConfig, episodes: int = 256,
     rows = []
     for lo, hi in TURN_BINS_DEG:
         sel = (turn >= lo) & (turn < hi)
-        rows.append({"turn_deg": [lo, hi], "episodes": int(sel.sum()),
-                     "exit_speed_kt": float(np.nanmean(exit_kt[sel])),
-                     "goal_heading_error_deg": float(np.nanmean(err_deg[sel])),
-                     "reached_pct": float(100.0 * np.mean(~np.isnan(err_deg[sel])))})
+        rows.append(
+            {
+                "turn_deg": [lo, hi],
+                "episodes": int(sel.sum()),
+                "exit_speed_kt": float(np.nanmean(exit_kt[sel])),
+                "goal_heading_error_deg": float(np.nanmean(err_deg[sel])),
+                "reached_pct": float(100.0 * np.mean(~np.isnan(err_deg[sel]))),
+            }
+        )
     return rows
+
+
 METRICS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct")
 
 
@@ -98,8 +112,9 @@ def _mean_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.nanmean([r[k] for r in rows])) for k in (*METRICS, "min_separation_km")}
 
 
-def _episodes(network: str, controller: Any, n: int, cfg: EnvConfig, seeds: range,
-              by_position: bool = False) -> dict:
+def _episodes(
+    network: str, controller: Any, n: int, cfg: EnvConfig, seeds: range, by_position: bool = False
+) -> dict:
     """Mean metrics over the seeds; with ``by_position`` also C% and S% per aircraft index
     (on the single corridor, the queue position, lead first)."""
     net = load_network(network)
@@ -118,8 +133,14 @@ def _episodes(network: str, controller: Any, n: int, cfg: EnvConfig, seeds: rang
     return out
 
 
-def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ...] = (10, 20, 40),
-           het_seeds: int = 2, chains: int = 16, merges: int = 16) -> dict[str, Any]:
+def report(
+    policy_name: str = "default",
+    seeds: int = 100,
+    agents: tuple[int, ...] = (10, 20, 40),
+    het_seeds: int = 2,
+    chains: int = 16,
+    merges: int = 16,
+) -> dict[str, Any]:
     """All scorecard numbers as a JSON-safe dict (see the module docstring)."""
     pol = load_policy(policy_name)
     if pol.train_config is None:
@@ -127,8 +148,13 @@ def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ..
     tc = TrainConfig.from_dict(pol.train_config)
     dyn = tc.env.dynamics
     ctrls = {"marl": pol, "rule": RuleBasedController(dyn)}
-    out: dict[str, Any] = {"policy": policy_name, "dynamics": dyn.profile, "single": {},
-                           "networks": {}, "free_flight_kt": {}}
+    out: dict[str, Any] = {
+        "policy": policy_name,
+        "dynamics": dyn.profile,
+        "single": {},
+        "networks": {},
+        "free_flight_kt": {},
+    }
     variants = {"plain": SingleCorridorRandomization(), "dense": tc.env.single}
     for variant, rnd in variants.items():
         cfg = EnvConfig(dynamics=dyn, episode_s=tc.env.episode_s, single=rnd)
@@ -146,64 +172,91 @@ def report(policy_name: str = "default", seeds: int = 100, agents: tuple[int, ..
         for n in agents:
             table[str(n)] = {name: _episodes(net, c, n, cfg, range(1)) for name, c in ctrls.items()}
         het = cfg.with_updates(num_slow=4)
-        table["20_het4"] = {name: _episodes(net, c, 20, het, range(het_seeds))
-                            for name, c in ctrls.items()}
+        table["20_het4"] = {
+            name: _episodes(net, c, 20, het, range(het_seeds)) for name, c in ctrls.items()
+        }
         out["networks"][net] = table
     chain_cfg = EnvConfig(dynamics=dyn, episode_s=CHAIN_EPISODE_S)
-    held_out = {"junction_chains": (junction_chains(chains, CHAINS_SEED), CHAIN_AGENTS),
-                "junction_merges": (junction_merges(merges, CHAINS_SEED), MERGE_AGENTS)}
+    held_out = {
+        "junction_chains": (junction_chains(chains, CHAINS_SEED), CHAIN_AGENTS),
+        "junction_merges": (junction_merges(merges, CHAINS_SEED), MERGE_AGENTS),
+    }
     for key, (nets, n_agents) in held_out.items():
         out[key] = {"count": len(nets), "seed": CHAINS_SEED}
         for name, c in ctrls.items():
-            rows = [episode_metrics(run_episode(net, Stack(c), n_agents, chain_cfg, seed=0)[0])
-                    for net in nets]
+            rows = [
+                episode_metrics(run_episode(net, Stack(c), n_agents, chain_cfg, seed=0)[0])
+                for net in nets
+            ]
             out[key][name] = _mean_metrics(rows)
     return json_safe(out)
 
 
 def _cell(m: dict[str, float], ff: float | None = None) -> str:
-    s = (f"{m['conformance_pct']:.1f} / {m['completion_pct']:.1f} / {m['avg_speed_kt']:.1f} / "
-         f"{m['intervention_pct']:.2f}")
+    s = (
+        f"{m['conformance_pct']:.1f} / {m['completion_pct']:.1f} / {m['avg_speed_kt']:.1f} / "
+        f"{m['intervention_pct']:.2f}"
+    )
     return s + (f" ({100 * m['avg_speed_kt'] / ff:.0f}%)" if ff else "")
 
 
 def markdown(rep: dict[str, Any]) -> str:
     """The scorecard as markdown tables: C% / S% / speed kt / I% per cell."""
-    lines = [f"Policy `{rep['policy']}`, dynamics `{rep['dynamics']}`, no safety filter. "
-             "Cells: C% / S% / speed kt / I% (speed as % of the free-flight bound); speed "
-             "and I% over the corridor traversal (first entry gate to goal).", "",
-             "| single, 5 aircraft | MARL | rule |", "|---|---|---|"]
+    lines = [
+        f"Policy `{rep['policy']}`, dynamics `{rep['dynamics']}`, no safety filter. "
+        "Cells: C% / S% / speed kt / I% (speed as % of the free-flight bound); speed "
+        "and I% over the corridor traversal (first entry gate to goal).",
+        "",
+        "| single, 5 aircraft | MARL | rule |",
+        "|---|---|---|",
+    ]
     for variant, r in rep["single"].items():
         lines.append(f"| {variant} | {_cell(r['marl'])} | {_cell(r['rule'])} |")
     for variant, r in rep["single"].items():
-        for key, name in (("conformance_by_queue_position_pct", "C%"),
-                          ("completion_by_queue_position_pct", "S%")):
+        for key, name in (
+            ("conformance_by_queue_position_pct", "C%"),
+            ("completion_by_queue_position_pct", "S%"),
+        ):
             if key in r["marl"]:
                 pos = {k: " / ".join(f"{v:.1f}" for v in r[k][key]) for k in ("marl", "rule")}
-                lines.append(f"| {variant}: {name} by queue position, lead first | "
-                             f"{pos['marl']} | {pos['rule']} |")
+                lines.append(
+                    f"| {variant}: {name} by queue position, lead first | "
+                    f"{pos['marl']} | {pos['rule']} |"
+                )
     if "exit_speed_by_turn" in rep:
-        lines += ["", "| dense single, 60 kt spawns: coming turn | MARL exit kt / heading error "
-                  "at goal | rule exit kt / heading error at goal |", "|---|---|---|"]
+        lines += [
+            "",
+            "| dense single, 60 kt spawns: coming turn | MARL exit kt / heading error "
+            "at goal | rule exit kt / heading error at goal |",
+            "|---|---|---|",
+        ]
         for m, r in zip(rep["exit_speed_by_turn"]["marl"], rep["exit_speed_by_turn"]["rule"]):
             lo, hi = m["turn_deg"]
-            lines.append(f"| {lo}-{hi} deg | {m['exit_speed_kt']:.1f} / "
-                         f"{m['goal_heading_error_deg']:.1f} deg | {r['exit_speed_kt']:.1f} / "
-                         f"{r['goal_heading_error_deg']:.1f} deg |")
+            lines.append(
+                f"| {lo}-{hi} deg | {m['exit_speed_kt']:.1f} / "
+                f"{m['goal_heading_error_deg']:.1f} deg | {r['exit_speed_kt']:.1f} / "
+                f"{r['goal_heading_error_deg']:.1f} deg |"
+            )
     lines += ["", "| network | N | MARL | rule |", "|---|---|---|---|"]
     for net, table in rep["networks"].items():
         ff = rep["free_flight_kt"][net]
         for n, r in table.items():
-            lines.append(f"| {net} (free flight {ff:.1f} kt) | {n} | {_cell(r['marl'], ff)} | "
-                         f"{_cell(r['rule'], ff)} |")
+            lines.append(
+                f"| {net} (free flight {ff:.1f} kt) | {n} | {_cell(r['marl'], ff)} | "
+                f"{_cell(r['rule'], ff)} |"
+            )
     ch = rep.get("junction_chains")
     if ch:
-        lines.append(f"| {ch['count']} held-out junction chains (seed {ch['seed']}) | "
-                     f"{CHAIN_AGENTS} | {_cell(ch['marl'])} | {_cell(ch['rule'])} |")
+        lines.append(
+            f"| {ch['count']} held-out junction chains (seed {ch['seed']}) | "
+            f"{CHAIN_AGENTS} | {_cell(ch['marl'])} | {_cell(ch['rule'])} |"
+        )
     mg = rep.get("junction_merges")
     if mg:
-        lines.append(f"| {mg['count']} held-out merges (seed {mg['seed']}) | "
-                     f"{MERGE_AGENTS} | {_cell(mg['marl'])} | {_cell(mg['rule'])} |")
+        lines.append(
+            f"| {mg['count']} held-out merges (seed {mg['seed']}) | "
+            f"{MERGE_AGENTS} | {_cell(mg['marl'])} | {_cell(mg['rule'])} |"
+        )
     return "\n".join(lines)
 
 
@@ -218,12 +271,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="also write the numbers as JSON here")
     args = ap.parse_args(argv)
     try:
-        if args.seeds < 1 or args.het_seeds < 1 or min(args.agents) < 1 or args.chains < 1 \
-                or args.merges < 1:
+        if (
+            args.seeds < 1
+            or args.het_seeds < 1
+            or min(args.agents) < 1
+            or args.chains < 1
+            or args.merges < 1
+        ):
             raise ConfigError("--seeds, --het-seeds, --agents, --chains and --merges must be >= 1")
         t0 = time.perf_counter()
-        rep = report(args.policy, args.seeds, tuple(args.agents), args.het_seeds, args.chains,
-                     args.merges)
+        rep = report(
+            args.policy, args.seeds, tuple(args.agents), args.het_seeds, args.chains, args.merges
+        )
         rep["wall_s"] = time.perf_counter() - t0
     except ConfigError as exc:
         print(f"policy_report: error: {exc}", file=sys.stderr)

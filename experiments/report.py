@@ -57,21 +57,42 @@ from layered_atm.validation import ConfigError
 
 # Paper Tables III-VI: (C%, S%, avg speed kt, I%) per aircraft count (homogeneous, no filter).
 PAPER_TABLES: dict[str, dict[int, tuple[float, float, float, float]]] = {
-    "merge": {10: (99, 99, 173.4, 1.25), 20: (99, 99, 173.3, 1.64), 30: (99, 99, 173.1, 1.83),
-              40: (99, 90, 174.5, 1.48)},
-    "double_merge": {10: (99, 96, 171.9, 4.76), 20: (99, 92, 172.2, 4.63),
-                     30: (98, 89, 172.3, 5.16), 40: (98, 88, 168.2, 5.78)},
-    "split_merge": {10: (99, 99, 173.7, 0.61), 20: (99, 98, 171.2, 0.57),
-                    30: (99, 98, 173.9, 0.52), 40: (99, 98, 174.6, 0.97)},
-    "combined": {10: (98, 99, 171.4, 3.7), 20: (98, 99, 171.9, 4.2), 30: (97, 98, 172.8, 3.6),
-                 40: (96, 97, 173.2, 3.3)},
+    "merge": {
+        10: (99, 99, 173.4, 1.25),
+        20: (99, 99, 173.3, 1.64),
+        30: (99, 99, 173.1, 1.83),
+        40: (99, 90, 174.5, 1.48),
+    },
+    "double_merge": {
+        10: (99, 96, 171.9, 4.76),
+        20: (99, 92, 172.2, 4.63),
+        30: (98, 89, 172.3, 5.16),
+        40: (98, 88, 168.2, 5.78),
+    },
+    "split_merge": {
+        10: (99, 99, 173.7, 0.61),
+        20: (99, 98, 171.2, 0.57),
+        30: (99, 98, 173.9, 0.52),
+        40: (99, 98, 174.6, 0.97),
+    },
+    "combined": {
+        10: (98, 99, 171.4, 3.7),
+        20: (98, 99, 171.9, 4.2),
+        30: (97, 98, 172.8, 3.6),
+        40: (96, 97, 173.2, 3.3),
+    },
 }
 # Paper Table VII (combined, 40 aircraft): route -> its numbers, which are our
 # PAPER_ROUTE_KEYS (its "Avg. shortest distance" is the gate-centre polyline).
 PAPER_ROUTES: dict[str, tuple[float, float, float]] = {
-    "R1": (13.8, 14.6, 174.2), "R2": (13.8, 14.4, 170.0), "R3": (10.3, 11.3, 163.0),
-    "R4": (10.3, 11.1, 167.0), "R5": (10.7, 11.8, 155.3), "R6": (10.7, 11.7, 162.4),
-    "R7": (10.7, 11.6, 163.5), "R8": (10.7, 11.8, 169.2),
+    "R1": (13.8, 14.6, 174.2),
+    "R2": (13.8, 14.4, 170.0),
+    "R3": (10.3, 11.3, 163.0),
+    "R4": (10.3, 11.1, 167.0),
+    "R5": (10.7, 11.8, 155.3),
+    "R6": (10.7, 11.7, 162.4),
+    "R7": (10.7, 11.6, 163.5),
+    "R8": (10.7, 11.8, 169.2),
 }
 PAPER_ROUTE_KEYS = ("centerline_km", "actual_km", "speed_kt")
 # The paper's tables: I training and II evaluation parameters, III-VI the metrics per
@@ -84,62 +105,83 @@ PAPER_CAPTIONS = {
     "combined": "Performance metrics for the combined corridor network scenario.",
 }
 PAPER_ROUTE_TABLE = ("VII", "combined", 40)  # number, network, aircraft count
-PAPER_ROUTE_CAPTION = ("Statistics by route for the combined corridor scenario with 40 "
-                       "agents.")
-TABLE_LABELS = ("Tables III-VII carry the paper's numbers and captions and show the setting "
-                "the paper evaluates (no filter, homogeneous); a table labelled \"(ours)\" "
-                "(A1, A2, ...) is not in the paper: the CBF-QP filter, heterogeneous traffic, "
-                "the single corridor, the extra metrics.")
-PAPER_LEGEND = ("[paper] is the paper's number (learned policy, no filter, homogeneous "
-                "traffic). " + TABLE_LABELS)
+PAPER_ROUTE_CAPTION = "Statistics by route for the combined corridor scenario with 40 agents."
+TABLE_LABELS = (
+    "Tables III-VII carry the paper's numbers and captions and show the setting "
+    'the paper evaluates (no filter, homogeneous); a table labelled "(ours)" '
+    "(A1, A2, ...) is not in the paper: the CBF-QP filter, heterogeneous traffic, "
+    "the single corridor, the extra metrics."
+)
+PAPER_LEGEND = (
+    "[paper] is the paper's number (learned policy, no filter, homogeneous "
+    "traffic). " + TABLE_LABELS
+)
 FIGURE_INDEX_VERSION = 1
 
-MAIN = (("conformance_pct", "C%", 1), ("completion_pct", "S%", 1),
-        ("avg_speed_kt", "Avg. speed (kt)", 1), ("intervention_pct", "I%", 2))
-EXTRAS = (("intervention_exact_pct", "I% exact", 2),
-          ("avg_speed_from_spawn_kt", "speed from spawn (kt)", 1),
-          ("intervention_flight_pct", "I% flight", 2),
-          ("intervention_exact_flight_pct", "I% exact flight", 2),
-          ("min_separation_km", "min sep (km)", 3),
-          ("nmac_count", "NMAC", 2), ("filter_intervention_pct", "filter mod %", 1),
-          ("filter_infeasible_pct", "filter infeasible %", 2),
-          ("filter_infeasible_count", "infeasible QPs", 1),
-          ("filter_mean_abs_delta_omega_radps", "mean abs dω (rad/s)", 4),
-          ("filter_mean_abs_delta_a_mps2", "mean abs da (m/s²)", 3),
-          ("travel_time_ratio", "travel / free-flow", 3),
-          ("throughput_peak_per_min", "peak exits/min", 1),
-          ("throughput_bound_peak_per_min", "bound exits/min", 1),
-          ("throughput_reference_peak_per_min", "175 kt ref. exits/min", 1))
-EXTRAS_LEGEND = ("Avg. speed and I% in the paper's metrics are over the corridor traversal "
-                 "(first entry gate to goal); speed from spawn and I% flight: the same over "
-                 "the whole flight; exact: separation checked between steps too; exits/min: "
-                 "peak of the 60 s window, of its bound (no aircraft exits before its "
-                 "fastest possible flight from its spawn) and of the 175 kt free-flow "
-                 "reference (not a bound).")
-ROUTE_COLS = (("centerline_km", "shortest, gate centres (km)", 2),
-              ("shortest_km", "shortest through gates (km)", 2),
-              ("actual_km", "actual (km)", 2), ("speed_kt", "speed (kt)", 1))
+MAIN = (
+    ("conformance_pct", "C%", 1),
+    ("completion_pct", "S%", 1),
+    ("avg_speed_kt", "Avg. speed (kt)", 1),
+    ("intervention_pct", "I%", 2),
+)
+EXTRAS = (
+    ("intervention_exact_pct", "I% exact", 2),
+    ("avg_speed_from_spawn_kt", "speed from spawn (kt)", 1),
+    ("intervention_flight_pct", "I% flight", 2),
+    ("intervention_exact_flight_pct", "I% exact flight", 2),
+    ("min_separation_km", "min sep (km)", 3),
+    ("nmac_count", "NMAC", 2),
+    ("filter_intervention_pct", "filter mod %", 1),
+    ("filter_infeasible_pct", "filter infeasible %", 2),
+    ("filter_infeasible_count", "infeasible QPs", 1),
+    ("filter_mean_abs_delta_omega_radps", "mean abs dω (rad/s)", 4),
+    ("filter_mean_abs_delta_a_mps2", "mean abs da (m/s²)", 3),
+    ("travel_time_ratio", "travel / free-flow", 3),
+    ("throughput_peak_per_min", "peak exits/min", 1),
+    ("throughput_bound_peak_per_min", "bound exits/min", 1),
+    ("throughput_reference_peak_per_min", "175 kt ref. exits/min", 1),
+)
+EXTRAS_LEGEND = (
+    "Avg. speed and I% in the paper's metrics are over the corridor traversal "
+    "(first entry gate to goal); speed from spawn and I% flight: the same over "
+    "the whole flight; exact: separation checked between steps too; exits/min: "
+    "peak of the 60 s window, of its bound (no aircraft exits before its "
+    "fastest possible flight from its spawn) and of the 175 kt free-flow "
+    "reference (not a bound)."
+)
+ROUTE_COLS = (
+    ("centerline_km", "shortest, gate centres (km)", 2),
+    ("shortest_km", "shortest through gates (km)", 2),
+    ("actual_km", "actual (km)", 2),
+    ("speed_kt", "speed (kt)", 1),
+)
 ROUTE_COUNTS = ("aircraft", "finished", "through_gates")  # a route's counts (all trials)
-ROUTE_LEGEND = ("Shortest, gate centres: the route's polyline through its gate centres, the "
-                "paper's shortest distance; shortest through gates: the shortest path through "
-                "every gate, a lower bound on the actual distance of the aircraft that pass "
-                "every gate (through gates: how many of the finished aircraft did, all "
-                "trials); actual distance and speed between the first entry gate and the "
-                "last exit gate, finished aircraft.")
+ROUTE_LEGEND = (
+    "Shortest, gate centres: the route's polyline through its gate centres, the "
+    "paper's shortest distance; shortest through gates: the shortest path through "
+    "every gate, a lower bound on the actual distance of the aircraft that pass "
+    "every gate (through gates: how many of the finished aircraft did, all "
+    "trials); actual distance and speed between the first entry gate and the "
+    "last exit gate, finished aircraft."
+)
 # A summary written before the traversal metrics (whole_flight_summary) holds some of
 # today's metrics under another name: today's key -> its key there. Today's metrics of
 # those names it does not have.
-WHOLE_FLIGHT_KEYS = {"avg_speed_from_spawn_kt": "avg_speed_kt",
-                     "intervention_flight_pct": "intervention_pct",
-                     "intervention_exact_flight_pct": "intervention_exact_pct",
-                     "throughput_reference_peak_per_min": "throughput_bound_peak_per_min"}
+WHOLE_FLIGHT_KEYS = {
+    "avg_speed_from_spawn_kt": "avg_speed_kt",
+    "intervention_flight_pct": "intervention_pct",
+    "intervention_exact_flight_pct": "intervention_exact_pct",
+    "throughput_reference_peak_per_min": "throughput_bound_peak_per_min",
+}
 WHOLE_FLIGHT_ROUTE_KEYS = {"centerline_km": "shortest_km"}
-WHOLE_FLIGHT_NOTE = ("written before speed and I% were taken over the corridor traversal: "
-                     "there the paper's speed and I% and the throughput bound are n/a; its "
-                     "whole-flight speed and I% are the extras from spawn and flight, its "
-                     "175 kt curve the reference, its routes' shortest distance the "
-                     "gate-centre one (its free-flow times followed the gate centres, not the "
-                     "shortest path).")
+WHOLE_FLIGHT_NOTE = (
+    "written before speed and I% were taken over the corridor traversal: "
+    "there the paper's speed and I% and the throughput bound are n/a; its "
+    "whole-flight speed and I% are the extras from spawn and flight, its "
+    "175 kt curve the reference, its routes' shortest distance the "
+    "gate-centre one (its free-flow times followed the gate centres, not the "
+    "shortest path)."
+)
 FILTER_ORDER = ("none", "cbf", "cbf+walls")
 SCENARIO_ORDER = ("single", "merge", "double_merge", "split_merge", "combined")
 T = TypeVar("T")
@@ -148,23 +190,34 @@ T = TypeVar("T")
 def _is_stat(st: Any) -> bool:
     return is_stat(st) and all(
         v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v))
-        for v in st.values())
+        for v in st.values()
+    )
 
 
 def _report_key_errors(d: dict[str, Any]) -> list[str]:
     """What is wrong with the optional summary keys the report reads (validate_summary
     checks the contract's own)."""
-    errs = [f"{k!r} must be a string" for k in ("network", "spawn", "route_assignment")
-            if d.get(k) is not None and not isinstance(d[k], str)]
+    errs = [
+        f"{k!r} must be a string"
+        for k in ("network", "spawn", "route_assignment")
+        if d.get(k) is not None and not isinstance(d[k], str)
+    ]
     if d.get("num_slow") is not None and not isinstance(d["num_slow"], dict):
         errs.append("'num_slow' must be an object")
     routes = d.get("routes") or {}
-    if not (isinstance(routes, dict) and all(
-            isinstance(by_route, dict) and all(
-                isinstance(r, dict) and all(_is_stat(r[k]) for k, _, _ in ROUTE_COLS if k in r)
+    if not (
+        isinstance(routes, dict)
+        and all(
+            isinstance(by_route, dict)
+            and all(
+                isinstance(r, dict)
+                and all(_is_stat(r[k]) for k, _, _ in ROUTE_COLS if k in r)
                 and all(_is_count(r.get(k)) for k in ROUTE_COUNTS)
-                for r in by_route.values())
-            for by_route in routes.values())):
+                for r in by_route.values()
+            )
+            for by_route in routes.values()
+        )
+    ):
         errs.append("'routes' must map aircraft counts to routes to {'mean', 'std'} statistics")
     return errs
 
@@ -183,7 +236,8 @@ def whole_flight_summary(s: dict[str, Any]) -> bool:
     the gate-centre polyline (:data:`WHOLE_FLIGHT_KEYS`)."""
     return bool(s["results"]) and not any(
         isinstance(r, dict) and "throughput_reference_peak_per_min" in r
-        for r in s["results"].values())
+        for r in s["results"].values()
+    )
 
 
 def _key_in(s: dict[str, Any], key: str, renamed: dict[str, str]) -> str | None:
@@ -206,8 +260,9 @@ def route_stat(s: dict[str, Any], n: int, route: str, key: str) -> Any:  # noqa:
     """Route ``route``'s ``key`` (today's definition; statistics or a count) at ``n``
     aircraft in summary ``s``; None where it has none."""
     k = _key_in(s, key, WHOLE_FLIGHT_ROUTE_KEYS)
-    return None if k is None else (((s.get("routes") or {}).get(str(n)) or {})
-                                   .get(route) or {}).get(k)
+    return (
+        None if k is None else (((s.get("routes") or {}).get(str(n)) or {}).get(route) or {}).get(k)
+    )
 
 
 def fmt_count(x: int | None, tex: bool = False) -> str:
@@ -218,8 +273,9 @@ def fmt_count(x: int | None, tex: bool = False) -> str:
 def paper_route(route: str, key: str) -> str:
     """The paper's Table VII number of ``route`` for ``key`` (``--`` where it has none)."""
     v = PAPER_ROUTES.get(route)
-    return "--" if v is None or key not in PAPER_ROUTE_KEYS else \
-        f"{v[PAPER_ROUTE_KEYS.index(key)]:g}"
+    return (
+        "--" if v is None or key not in PAPER_ROUTE_KEYS else f"{v[PAPER_ROUTE_KEYS.index(key)]:g}"
+    )
 
 
 def read_summary(path: Path) -> dict[str, Any]:
@@ -228,8 +284,9 @@ def read_summary(path: Path) -> dict[str, Any]:
     try:
         d = json.loads(Path(path).read_text())
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot be read ({exc.strerror or type(exc).__name__})") \
-            from None
+        raise ConfigError(
+            f"{path}: cannot be read ({exc.strerror or type(exc).__name__})"
+        ) from None
     except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
         raise ConfigError(f"{path}: not valid JSON ({exc})") from None
     try:
@@ -263,8 +320,7 @@ def input_folder(root: Path) -> Path:
     if not root.exists():
         raise ConfigError(f"{root}: no such folder")
     if not root.is_dir():
-        raise ConfigError(f"{root}: not a folder (give an eval output folder or one above "
-                          "several)")
+        raise ConfigError(f"{root}: not a folder (give an eval output folder or one above several)")
     return root
 
 
@@ -285,8 +341,11 @@ def find_summaries(root: Path) -> list[tuple[Path, dict[str, Any]]]:
     """``(run folder, summary)`` of ``root`` when it is an eval folder, else of every eval
     folder below it; one whose summary.json is not valid is skipped (see :func:`keep_good`)."""
     root = input_folder(root)
-    paths = [root / "summary.json"] if (root / "summary.json").is_file() else \
-        sorted(root.rglob("summary.json"))
+    paths = (
+        [root / "summary.json"]
+        if (root / "summary.json").is_file()
+        else sorted(root.rglob("summary.json"))
+    )
     if not paths:
         raise ConfigError(f"{root}: no summary.json found (run layered-atm eval first)")
     good, problems = [], []
@@ -306,10 +365,20 @@ def scenario_name(summary: dict[str, Any]) -> str:
 def group_key(s: dict[str, Any]) -> tuple:
     """What runs put side by side share: all but the filter and the aircraft counts (the
     slow aircraft by their rule, ``heterogeneous``, where the summary has it)."""
-    slow = s["heterogeneous"] if "heterogeneous" in s else \
-        json.dumps(s.get("num_slow", {}), sort_keys=True)
-    return (s["scenario"], s["controller"], s["dynamics"], s.get("spawn"), traffic_mode(s),
-            slow, s.get("route_assignment"))
+    slow = (
+        s["heterogeneous"]
+        if "heterogeneous" in s
+        else json.dumps(s.get("num_slow", {}), sort_keys=True)
+    )
+    return (
+        s["scenario"],
+        s["controller"],
+        s["dynamics"],
+        s.get("spawn"),
+        traffic_mode(s),
+        slow,
+        s.get("route_assignment"),
+    )
 
 
 def traffic_mode(s: dict[str, Any]) -> str:
@@ -321,11 +390,17 @@ def traffic_mode(s: dict[str, Any]) -> str:
 def group_title(s: dict[str, Any], slow: dict[str, int]) -> str:
     """``network - controller, fleet, dynamics, spawn, traffic`` of the runs like ``s``
     whose slow aircraft per count are ``slow``."""
-    het = "homogeneous" if not any(slow.values()) else "heterogeneous (" + ", ".join(
-        f"{v} of {k}" for k, v in sorted(slow.items(), key=lambda kv: int(kv[0])))
+    het = (
+        "homogeneous"
+        if not any(slow.values())
+        else "heterogeneous ("
+        + ", ".join(f"{v} of {k}" for k, v in sorted(slow.items(), key=lambda kv: int(kv[0])))
+    )
     het += " at 140 kt)" if any(slow.values()) else ""
-    return (f"{scenario_name(s)} - {s['controller']} controller, {het}, dynamics "
-            f"{s['dynamics']}, spawn {s.get('spawn', '?')}, {traffic_mode(s)} traffic")
+    return (
+        f"{scenario_name(s)} - {s['controller']} controller, {het}, dynamics "
+        f"{s['dynamics']}, spawn {s.get('spawn', '?')}, {traffic_mode(s)} traffic"
+    )
 
 
 def network_rank(name: str) -> tuple[int, str]:
@@ -350,8 +425,7 @@ def group_runs(items: Sequence[tuple[Path, dict[str, Any]]]) -> list[dict[str, A
 
     def order(g: dict[str, Any]) -> tuple:
         s = g["first"]
-        return (network_rank(scenario_name(s)), any((s.get("num_slow") or {}).values()),
-                g["title"])
+        return (network_rank(scenario_name(s)), any((s.get("num_slow") or {}).values()), g["title"])
 
     return sorted(groups.values(), key=order)
 
@@ -386,9 +460,13 @@ def _counts(group: dict[str, Any]) -> list[int]:
     return sorted(ns)
 
 
-def table_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]],
-               filters: Sequence[str], paper: bool, tex: bool = False
-               ) -> tuple[list[str], list[list[str]]]:
+def table_rows(
+    group: dict[str, Any],
+    cols: Sequence[tuple[str, str, int]],
+    filters: Sequence[str],
+    paper: bool,
+    tex: bool = False,
+) -> tuple[list[str], list[list[str]]]:
     """One row per aircraft count: each of ``cols`` for each of ``filters`` (and the
     paper's number after them when ``paper`` and the group has one)."""
     ref = _paper_ref(group) if paper else None
@@ -411,8 +489,9 @@ def table_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]],
     return head, rows
 
 
-def long_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]], tex: bool = False
-              ) -> tuple[list[str], list[list[str]]]:
+def long_rows(
+    group: dict[str, Any], cols: Sequence[tuple[str, str, int]], tex: bool = False
+) -> tuple[list[str], list[list[str]]]:
     """One row per (aircraft count, filter): for tables with many columns."""
     head = ["#", "filter"] + [label for _, label, _ in cols]
     rows = []
@@ -425,12 +504,16 @@ def long_rows(group: dict[str, Any], cols: Sequence[tuple[str, str, int]], tex: 
 
 def route_counts(group: dict[str, Any]) -> list[int]:
     """The aircraft counts with route statistics in some run of the group."""
-    return [n for n in _counts(group)
-            if any(str(n) in (s.get("routes") or {}) for s in group["runs"].values())]
+    return [
+        n
+        for n in _counts(group)
+        if any(str(n) in (s.get("routes") or {}) for s in group["runs"].values())
+    ]
 
 
-def route_rows(group: dict[str, Any], n: int, filters: Sequence[str], paper: bool,
-               tex: bool = False) -> tuple[list[str], list[list[str]]]:
+def route_rows(
+    group: dict[str, Any], n: int, filters: Sequence[str], paper: bool, tex: bool = False
+) -> tuple[list[str], list[list[str]]]:
     """Per route at ``n`` aircraft: the aircraft on it and, for each of ``filters``, how
     many of them finished through every gate, then each of :data:`ROUTE_COLS` for each of
     ``filters`` (and the paper's number after them, when ``paper`` and it has one)."""
@@ -447,8 +530,9 @@ def route_rows(group: dict[str, Any], n: int, filters: Sequence[str], paper: boo
                 names.append(r)
     rows = []
     for r in names:
-        aircraft = next((a for s in runs if (a := route_stat(s, n, r, "aircraft")) is not None),
-                        None)
+        aircraft = next(
+            (a for s in runs if (a := route_stat(s, n, r, "aircraft")) is not None), None
+        )
         row = [r, fmt_count(aircraft, tex)]
         row += [fmt_count(route_stat(s, n, r, "through_gates"), tex) for s in runs]
         for key, _, d in ROUTE_COLS:
@@ -489,14 +573,27 @@ def group_tables(g: dict[str, Any], ours: Iterator[str], tex: bool = False) -> l
     tables = []
     if paper_main:
         head, rows = table_rows(g, MAIN, ["none"], paper=True, tex=tex)
-        tables.append(Table(f"Table {PAPER_TABLE_NO[net]}", f"{PAPER_CAPTIONS[net]} Ours: "
-                            f"{title}, no filter; [paper]: the paper's numbers.", head, rows))
+        tables.append(
+            Table(
+                f"Table {PAPER_TABLE_NO[net]}",
+                f"{PAPER_CAPTIONS[net]} Ours: {title}, no filter; [paper]: the paper's numbers.",
+                head,
+                rows,
+            )
+        )
     if not (paper_main and filters == ["none"]):
-        what = ("without and with the filter" if len(filters) > 1 else f"filter {filters[0]}")
+        what = "without and with the filter" if len(filters) > 1 else f"filter {filters[0]}"
         head, rows = table_rows(g, MAIN, filters, paper=True, tex=tex)
-        tables.append(Table(next(ours), f"{title}: the paper's metrics, {what}"
-                            + ("; [paper]: the paper's numbers (no filter), for reference"
-                               if ref else "") + ".", head, rows))
+        tables.append(
+            Table(
+                next(ours),
+                f"{title}: the paper's metrics, {what}"
+                + ("; [paper]: the paper's numbers (no filter), for reference" if ref else "")
+                + ".",
+                head,
+                rows,
+            )
+        )
     head, rows = long_rows(g, EXTRAS, tex=tex)
     tables.append(Table(next(ours), f"{title}: extra metrics. {EXTRAS_LEGEND}", head, rows))
     counts = route_counts(g)
@@ -506,13 +603,26 @@ def group_tables(g: dict[str, Any], ours: Iterator[str], tex: bool = False) -> l
     paper_routes = bool(ref) and net == route_net and "none" in filters and route_n in counts
     if paper_routes:
         head, rows = route_rows(g, route_n, ["none"], True, tex)
-        tables.append(Table(f"Table {no}", f"{PAPER_ROUTE_CAPTION} Ours: {title}, no filter; "
-                            f"[paper]: the paper's numbers. {ROUTE_LEGEND}", head, rows))
+        tables.append(
+            Table(
+                f"Table {no}",
+                f"{PAPER_ROUTE_CAPTION} Ours: {title}, no filter; "
+                f"[paper]: the paper's numbers. {ROUTE_LEGEND}",
+                head,
+                rows,
+            )
+        )
     n = max(counts)
     if not (paper_routes and n == route_n and filters == ["none"]):
         head, rows = route_rows(g, n, filters, False, tex)
-        tables.append(Table(next(ours), f"{title}: statistics by route, {n} aircraft. "
-                            f"{ROUTE_LEGEND}", head, rows))
+        tables.append(
+            Table(
+                next(ours),
+                f"{title}: statistics by route, {n} aircraft. {ROUTE_LEGEND}",
+                head,
+                rows,
+            )
+        )
     return tables
 
 
@@ -528,19 +638,31 @@ def md_captioned(t: Table) -> str:
 
 
 def _tex_escape(s: str) -> str:
-    return (s.replace("%", r"\%").replace("#", r"\#").replace("_", r"\_")
-            .replace("±", r"$\pm$").replace("ω", r"$\omega$").replace("²", "$^2$"))
+    return (
+        s.replace("%", r"\%")
+        .replace("#", r"\#")
+        .replace("_", r"\_")
+        .replace("±", r"$\pm$")
+        .replace("ω", r"$\omega$")
+        .replace("²", "$^2$")
+    )
 
 
 def tex_table(t: Table) -> str:
     """``t`` as a LaTeX table numbered as its label says (``\thetable`` set inside it)."""
     caption = ("(ours) " if t.label.endswith("(ours)") else "") + t.caption
     spec = "|c||" + "c|" * (len(t.head) - 1)
-    lines = [r"\begin{table}[ht!]", r"\centering",
-             r"\renewcommand{\thetable}{" + t.number + "}",
-             r"\caption{" + _tex_escape(caption) + "}",
-             r"\resizebox{\linewidth}{!}{%", r"\begin{tabular}{" + spec + "}", r"\hline",
-             " & ".join(_tex_escape(h) for h in t.head) + r" \\", r"\hline \hline"]
+    lines = [
+        r"\begin{table}[ht!]",
+        r"\centering",
+        r"\renewcommand{\thetable}{" + t.number + "}",
+        r"\caption{" + _tex_escape(caption) + "}",
+        r"\resizebox{\linewidth}{!}{%",
+        r"\begin{tabular}{" + spec + "}",
+        r"\hline",
+        " & ".join(_tex_escape(h) for h in t.head) + r" \\",
+        r"\hline \hline",
+    ]
     lines += [" & ".join(_tex_escape(c) for c in r) + r" \\" for r in t.rows]
     lines += [r"\hline", r"\end{tabular}}", r"\end{table}"]
     return "\n".join(lines)
@@ -561,23 +683,36 @@ def _read_json(path: Path) -> Any:  # noqa: ANN401 - any JSON value
         raise ConfigError(f"not valid JSON ({exc})") from None
 
 
-FIGURE_KEYS = {"file": str, "kind": str, "network": str, "agents": int, "controller": str,
-               "filter": str, "num_slow": int, "trial": int}
+FIGURE_KEYS = {
+    "file": str,
+    "kind": str,
+    "network": str,
+    "agents": int,
+    "controller": str,
+    "filter": str,
+    "num_slow": int,
+    "trial": int,
+}
 FIGURE_KINDS = ("traj", "heatmap", "throughput", "throughput_filters", "gif")
 
 
 def _figure_entry_error(f: Any) -> str | None:  # noqa: ANN401 - any JSON value
     """What is wrong with one entry of ``figures.json`` (None when nothing is)."""
-    bad = [key for key, typ in FIGURE_KEYS.items()
-           if not isinstance(f, dict) or not isinstance(f.get(key), typ)
-           or isinstance(f.get(key), bool)]
+    bad = [
+        key
+        for key, typ in FIGURE_KEYS.items()
+        if not isinstance(f, dict)
+        or not isinstance(f.get(key), typ)
+        or isinstance(f.get(key), bool)
+    ]
     if bad:
         return f"{', '.join(bad)} missing or of the wrong type"
     if f["kind"] not in FIGURE_KINDS:
         return f"unknown kind {f['kind']!r}"
     filters = f.get("filters")
     if f["kind"] == "throughput_filters" and not (
-            isinstance(filters, list) and filters and all(isinstance(x, str) for x in filters)):
+        isinstance(filters, list) and filters and all(isinstance(x, str) for x in filters)
+    ):
         return "a throughput_filters figure needs 'filters', a list of filter labels"
     return None
 
@@ -593,8 +728,9 @@ def read_figure_index(root: Path) -> list[dict[str, Any]] | None:
         d = _read_json(path)
         figs = d.get("figures") if isinstance(d, dict) else None
         if not isinstance(figs, list) or d.get("version") != FIGURE_INDEX_VERSION:
-            raise ConfigError(f"not a figure index (version {FIGURE_INDEX_VERSION} "
-                              "object with a 'figures' list)")
+            raise ConfigError(
+                f"not a figure index (version {FIGURE_INDEX_VERSION} object with a 'figures' list)"
+            )
         for k, f in enumerate(figs):
             why = _figure_entry_error(f)
             if why:
@@ -611,8 +747,7 @@ def read_figure_index(root: Path) -> list[dict[str, Any]] | None:
     return present
 
 
-REPRODUCE_TIMING = ("elapsed_s", "trials_s", "plots_s", "trials_total", "trials_run",
-                    "workers")
+REPRODUCE_TIMING = ("elapsed_s", "trials_s", "plots_s", "trials_total", "trials_run", "workers")
 EVAL_TIMING = ("elapsed_s", "trials_run", "trials_resumed", "workers")
 
 
@@ -625,10 +760,12 @@ def read_timing(root: Path) -> dict[str, Any] | None:
     try:
         t = _read_json(path)
         if not isinstance(t, dict) or not any(
-                all(_is_number(t.get(k)) for k in keys)
-                for keys in (REPRODUCE_TIMING, EVAL_TIMING)):
-            raise ConfigError("not the timing of reproduce or eval (numbers "
-                              f"{', '.join(REPRODUCE_TIMING)} or {', '.join(EVAL_TIMING)})")
+            all(_is_number(t.get(k)) for k in keys) for keys in (REPRODUCE_TIMING, EVAL_TIMING)
+        ):
+            raise ConfigError(
+                "not the timing of reproduce or eval (numbers "
+                f"{', '.join(REPRODUCE_TIMING)} or {', '.join(EVAL_TIMING)})"
+            )
     except ConfigError as exc:
         _warn_skip(path, str(exc))
         return None
@@ -642,44 +779,70 @@ def _is_number(x: Any) -> bool:  # noqa: ANN401
 def timing_md(t: dict[str, Any]) -> str:
     """The Timing section of a ``timing.json``."""
     if all(_is_number(t.get(k)) for k in REPRODUCE_TIMING):
-        return ("## Timing\n\n"
-                f"{t['trials_total']} trials ({t['trials_run']} run now) on {t['workers']} "
-                f"workers: trials {t['trials_s']:.0f} s, plots {t['plots_s']:.0f} s, total "
-                f"{t['elapsed_s']:.0f} s{' (--quick)' if t.get('quick') is True else ''}.\n")
+        return (
+            "## Timing\n\n"
+            f"{t['trials_total']} trials ({t['trials_run']} run now) on {t['workers']} "
+            f"workers: trials {t['trials_s']:.0f} s, plots {t['plots_s']:.0f} s, total "
+            f"{t['elapsed_s']:.0f} s{' (--quick)' if t.get('quick') is True else ''}.\n"
+        )
     total = t.get("trial_wall_s_total")
-    return ("## Timing\n\n"
-            f"{t['trials_run']} trials run now, {t['trials_resumed']} resumed, on "
-            f"{t['workers']} workers: {t['elapsed_s']:.0f} s"
-            + (f" (trial wall time {total:.0f} s in all)" if _is_number(total) else "")
-            + ".\n")
+    return (
+        "## Timing\n\n"
+        f"{t['trials_run']} trials run now, {t['trials_resumed']} resumed, on "
+        f"{t['workers']} workers: {t['elapsed_s']:.0f} s"
+        + (f" (trial wall time {total:.0f} s in all)" if _is_number(total) else "")
+        + ".\n"
+    )
 
 
 def _setting(f: dict[str, Any]) -> str:
     """``controller, dynamics, spawn, traffic`` of a figure-index entry."""
-    return (f"{f['controller']} controller, dynamics {f.get('dynamics', '?')}, spawn "
-            f"{f.get('spawn', '?')}, {f.get('traffic') or 'deterministic'} traffic")
+    return (
+        f"{f['controller']} controller, dynamics {f.get('dynamics', '?')}, spawn "
+        f"{f.get('spawn', '?')}, {f.get('traffic') or 'deterministic'} traffic"
+    )
 
 
-def _pick(figs: Sequence[dict[str, Any]], kind: str, agents: int, het: bool,
-          filt: str | None = None) -> dict[str, Any] | None:
+def _pick(
+    figs: Sequence[dict[str, Any]], kind: str, agents: int, het: bool, filt: str | None = None
+) -> dict[str, Any] | None:
     """The first figure of ``kind`` at ``agents`` aircraft, homogeneous or not, with
     filter ``filt`` (any when None)."""
-    return next((f for f in figs if f["kind"] == kind and f["agents"] == agents
-                 and bool(f["num_slow"]) == het and (filt is None or f["filter"] == filt)),
-                None)
+    return next(
+        (
+            f
+            for f in figs
+            if f["kind"] == kind
+            and f["agents"] == agents
+            and bool(f["num_slow"]) == het
+            and (filt is None or f["filter"] == filt)
+        ),
+        None,
+    )
 
 
-PAPER_FIGURES = (("7", False, "AAM corridor navigation performance in the combined corridor "
-                  "scenario of 18 total corridors, homogeneous agents (v_max = 175 kt)"),
-                 ("8", True, "AAM corridor navigation performance in the combined corridor "
-                  "scenario of 18 total corridors with heterogeneous speed agents (some at "
-                  "140 kt; black squares mark their starting positions)"))
+PAPER_FIGURES = (
+    (
+        "7",
+        False,
+        "AAM corridor navigation performance in the combined corridor "
+        "scenario of 18 total corridors, homogeneous agents (v_max = 175 kt)",
+    ),
+    (
+        "8",
+        True,
+        "AAM corridor navigation performance in the combined corridor "
+        "scenario of 18 total corridors with heterogeneous speed agents (some at "
+        "140 kt; black squares mark their starting positions)",
+    ),
+)
 PAPER_FIGURE_N = 10  # the paper's Figs. 7-8: N = 10 agents
 PAPER_THROUGHPUT_N = 40  # its text discusses the throughput of Fig. 7c at 40 aircraft
 
 
-def _paper_figure(figs: Sequence[dict[str, Any]], no: str, het: bool, caption: str,
-                  link: Callable[[str], str]) -> str:
+def _paper_figure(
+    figs: Sequence[dict[str, Any]], no: str, het: bool, caption: str, link: Callable[[str], str]
+) -> str:
     """The paper's Fig. ``no`` from ``figs`` (one setting of the combined network), or
     "" when they have none of its panels."""
     ns = sorted({f["agents"] for f in figs if bool(f["num_slow"]) == het})
@@ -687,45 +850,61 @@ def _paper_figure(figs: Sequence[dict[str, Any]], no: str, het: bool, caption: s
         return ""
     n = PAPER_FIGURE_N if PAPER_FIGURE_N in ns else ns[0]
     f0 = figs[0]
-    head = (f"### Fig. {no} (paper), reproduced: {caption}. N = {n}"
-            + ("" if n == PAPER_FIGURE_N else f" (the paper: {PAPER_FIGURE_N})")
-            + f"; {_setting(f0)}\n")
+    head = (
+        f"### Fig. {no} (paper), reproduced: {caption}. N = {n}"
+        + ("" if n == PAPER_FIGURE_N else f" (the paper: {PAPER_FIGURE_N})")
+        + f"; {_setting(f0)}\n"
+    )
     parts = [head]
-    for letter, kind, what in (("a", "traj", "trajectories coloured by speed"),
-                               ("b", "heatmap", "average speed per corridor segment")):
+    for letter, kind, what in (
+        ("a", "traj", "trajectories coloured by speed"),
+        ("b", "heatmap", "average speed per corridor segment"),
+    ):
         f = _pick(figs, kind, n, het, "none") or _pick(figs, kind, n, het)
         if f:
-            parts.append(f"({letter}) {what}, filter {f['filter']}:\n\n"
-                         f"![Fig. {no}{letter}]({link(f['file'])})\n")
-    for m in [n] + ([PAPER_THROUGHPUT_N] if PAPER_THROUGHPUT_N in ns and n != PAPER_THROUGHPUT_N
-                    else []):
-        f = _pick(figs, "throughput_filters", m, het) or _pick(figs, "throughput", m, het,
-                                                               "none")
+            parts.append(
+                f"({letter}) {what}, filter {f['filter']}:\n\n"
+                f"![Fig. {no}{letter}]({link(f['file'])})\n"
+            )
+    for m in [n] + (
+        [PAPER_THROUGHPUT_N] if PAPER_THROUGHPUT_N in ns and n != PAPER_THROUGHPUT_N else []
+    ):
+        f = _pick(figs, "throughput_filters", m, het) or _pick(figs, "throughput", m, het, "none")
         if not f:
             continue
         side = f"filter {f['filter']}"
         if f["kind"] == "throughput_filters":
             side = f"side by side, filter {f['filter'].replace('-vs-', ' | ')}" + (
                 " (the left panel, no filter, is the paper's setting; the others are ours)"
-                if f["filters"][0] == "none" else " (ours)")
+                if f["filters"][0] == "none"
+                else " (ours)"
+            )
         extra = "" if m == n else " (the count the paper's text discusses)"
-        parts.append(f"(c) exit throughput, {m} aircraft{extra}, {side}: exits per minute "
-                     "(60 s window) against their bound and the 175 kt free-flow reference "
-                     "(above), cumulative exits against their bound (below):\n\n"
-                     f"![Fig. {no}c, {m} aircraft]({link(f['file'])})\n")
+        parts.append(
+            f"(c) exit throughput, {m} aircraft{extra}, {side}: exits per minute "
+            "(60 s window) against their bound and the 175 kt free-flow reference "
+            "(above), cumulative exits against their bound (below):\n\n"
+            f"![Fig. {no}c, {m} aircraft]({link(f['file'])})\n"
+        )
     return "\n".join(parts) if len(parts) > 1 else ""
 
 
-INDEX_KINDS = (("traj", "trajectories"), ("heatmap", "speed heatmap"),
-               ("throughput", "throughput"), ("gif", "animation"))
+INDEX_KINDS = (
+    ("traj", "trajectories"),
+    ("heatmap", "speed heatmap"),
+    ("throughput", "throughput"),
+    ("gif", "animation"),
+)
 
 
 def figures_md(figs: Sequence[dict[str, Any]], link: Callable[[str], str]) -> str:
     """The Figures section: the paper's Figs. 7-8 (combined network) per setting, then
     every figure per network (``link`` turns an index path into the report's link)."""
-    parts = ["## Figures\n",
-             "One saved episode (the first trial) per run and aircraft count; files are named "
-             "NETWORK_Nxxx_CONTROLLER_FILTER_FLEET_tTTTT_KIND (`layered-atm plot`).\n"]
+    parts = [
+        "## Figures\n",
+        "One saved episode (the first trial) per run and aircraft count; files are named "
+        "NETWORK_Nxxx_CONTROLLER_FILTER_FLEET_tTTTT_KIND (`layered-atm plot`).\n",
+    ]
     settings: dict[str, list[dict[str, Any]]] = {}
     for f in figs:
         if f["network"] == "combined":
@@ -746,9 +925,11 @@ def figures_md(figs: Sequence[dict[str, Any]], link: Callable[[str], str]) -> st
             kind = "throughput" if f["kind"] == "throughput_filters" else f["kind"]
             key = (f["agents"], f["num_slow"], filter_rank(f["filter"]), f["trial"])
             rows.setdefault(key, {})[kind] = f"[{Path(f['file']).suffix[1:]}]({link(f['file'])})"
-        body = [[str(n), "hom" if not slow else f"het ({slow} slow)", filt, str(trial)]
-                + [cells.get(kind, "") for kind, _ in INDEX_KINDS]
-                for (n, slow, (_, filt), trial), cells in sorted(rows.items())]
+        body = [
+            [str(n), "hom" if not slow else f"het ({slow} slow)", filt, str(trial)]
+            + [cells.get(kind, "") for kind, _ in INDEX_KINDS]
+            for (n, slow, (_, filt), trial), cells in sorted(rows.items())
+        ]
         parts.append(f"#### {rank[1]}: {setting}\n\n" + md_table(head, body) + "\n")
     return "\n".join(parts) + "\n"
 
@@ -760,22 +941,28 @@ def filter_rank(label: str) -> tuple[int, str]:
 
 
 # ---------------------------------------------------------------------------- render
-def render(groups: Sequence[dict[str, Any]], fmt: str,
-           figures: Sequence[dict[str, Any]] | None = None,
-           timing: dict[str, Any] | None = None,
-           link: Callable[[str], str] = str) -> str:
+def render(
+    groups: Sequence[dict[str, Any]],
+    fmt: str,
+    figures: Sequence[dict[str, Any]] | None = None,
+    timing: dict[str, Any] | None = None,
+    link: Callable[[str], str] = str,
+) -> str:
     """The report of ``groups`` in ``fmt`` (``md`` or ``tex``); the Markdown also has the
     Figures and Timing sections of ``figures`` and ``timing`` when given."""
     tex = fmt == "tex"
     ours = ours_labels()
     parts: list[str] = []
     if not tex:
-        parts.append("# Evaluation report\n\nValues are mean ± the half-width of its 95% "
-                     "confidence interval over trials (Student t; † marks mean ± std of runs "
-                     "written before intervals were recorded); [none] and "
-                     "[cbf] are the runs without and with the CBF-QP safety filter "
-                     "([cbf+walls]: with its corridor-wall barrier, `--filter-walls`). "
-                     + PAPER_LEGEND + "\n")
+        parts.append(
+            "# Evaluation report\n\nValues are mean ± the half-width of its 95% "
+            "confidence interval over trials (Student t; † marks mean ± std of runs "
+            "written before intervals were recorded); [none] and "
+            "[cbf] are the runs without and with the CBF-QP safety filter "
+            "([cbf+walls]: with its corridor-wall barrier, `--filter-walls`). "
+            + PAPER_LEGEND
+            + "\n"
+        )
     for g in groups:
         tables = group_tables(g, ours, tex)
         if tex:
@@ -783,8 +970,11 @@ def render(groups: Sequence[dict[str, Any]], fmt: str,
             continue
         parts.append(f"## {g['title']}\n")
         trials = {f: g["runs"][f].get("trials_by_agents") for f in g["filters"]}
-        parts.append("Trials per aircraft count: " + "; ".join(
-            f"{f}: {json.dumps(t)}" for f, t in trials.items()) + "\n")
+        parts.append(
+            "Trials per aircraft count: "
+            + "; ".join(f"{f}: {json.dumps(t)}" for f, t in trials.items())
+            + "\n"
+        )
         before = [f for f in g["filters"] if whole_flight_summary(g["runs"][f])]
         if before:
             parts.append(f"> Filter {', '.join(before)}: {WHOLE_FLIGHT_NOTE}\n")
@@ -802,12 +992,15 @@ def report_paths(prefix: Path, formats: Sequence[str], what: str) -> dict[str, P
     a folder, or their folder cannot be created or written."""
     prefix = Path(prefix)
     if prefix.is_dir() or prefix.name in ("", ".", ".."):
-        raise ConfigError(f"{what} is a folder; --out takes a file prefix (PREFIX.md, "
-                          "PREFIX.tex are written)")
+        raise ConfigError(
+            f"{what} is a folder; --out takes a file prefix (PREFIX.md, PREFIX.tex are written)"
+        )
     paths = {fmt: prefix.with_suffix(".md" if fmt == "md" else ".tex") for fmt in formats}
     if os.path.lexists(prefix) and prefix not in paths.values():
-        raise ConfigError(f"{what} is an existing file; --out takes a file prefix "
-                          "(PREFIX.md, PREFIX.tex are written)")
+        raise ConfigError(
+            f"{what} is an existing file; --out takes a file prefix "
+            "(PREFIX.md, PREFIX.tex are written)"
+        )
     for p in paths.values():
         if os.path.lexists(p) and not p.is_file():
             raise ConfigError(f"{what}: {p} exists and is not a file")
@@ -815,8 +1008,9 @@ def report_paths(prefix: Path, formats: Sequence[str], what: str) -> dict[str, P
     return paths
 
 
-def write_report(root: Path, out_prefix: Path | None = None,
-                 formats: Sequence[str] = ("md", "tex")) -> dict[str, Path]:
+def write_report(
+    root: Path, out_prefix: Path | None = None, formats: Sequence[str] = ("md", "tex")
+) -> dict[str, Path]:
     """Write the report of the eval folders under ``root`` to ``out_prefix`` (default
     ``root/report``) ``.md`` / ``.tex``, with the Figures and Timing sections of
     ``root/figures.json`` and ``root/timing.json`` when there; every input and output is
@@ -824,8 +1018,11 @@ def write_report(root: Path, out_prefix: Path | None = None,
     root = Path(root)
     groups = group_runs(find_summaries(root))
     prefix = Path(out_prefix) if out_prefix else root / "report"
-    paths = report_paths(prefix, formats, f"--out {str(prefix)!r}" if out_prefix
-                         else f"{str(prefix)!r} (the default --out)")
+    paths = report_paths(
+        prefix,
+        formats,
+        f"--out {str(prefix)!r}" if out_prefix else f"{str(prefix)!r} (the default --out)",
+    )
     figures = read_figure_index(root) if "md" in formats else None
     timing = read_timing(root) if "md" in formats else None
 
@@ -839,12 +1036,19 @@ def write_report(root: Path, out_prefix: Path | None = None,
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    p = subparsers.add_parser("report", help="tables (Markdown and LaTeX) from eval folders",
-                              description=__doc__.split("\n\n")[0])
+    p = subparsers.add_parser(
+        "report",
+        help="tables (Markdown and LaTeX) from eval folders",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("dir", metavar="DIR", help="an eval output folder or a folder above several")
     p.add_argument("--format", choices=("md", "tex", "both"), default="both")
-    p.add_argument("--out", default=None, metavar="PREFIX",
-                   help="output path without suffix (default: DIR/report)")
+    p.add_argument(
+        "--out",
+        default=None,
+        metavar="PREFIX",
+        help="output path without suffix (default: DIR/report)",
+    )
     p.add_argument("--print", action="store_true", help="also print the Markdown")
     p.set_defaults(func=main)
     return p

@@ -41,18 +41,39 @@ TRAFFIC = ("hom", "het")
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    p = subparsers.add_parser("reproduce", help="the paper's whole evaluation into one report",
-                              description=__doc__.split("\n\n")[0])
+    p = subparsers.add_parser(
+        "reproduce",
+        help="the paper's whole evaluation into one report",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--quick", action="store_true",
-                   help="reduced run: 10 and 20 aircraft, 2 trials each")
+    p.add_argument(
+        "--quick", action="store_true", help="reduced run: 10 and 20 aircraft, 2 trials each"
+    )
     p.add_argument("--scenarios", nargs="+", choices=SCENARIOS, default=list(SCENARIOS))
     p.add_argument("--filters", nargs="+", choices=FILTERS, default=["none", "cbf"])
     p.add_argument("--traffic", nargs="+", choices=TRAFFIC, default=list(TRAFFIC))
-    p.add_argument("--heterogeneous", default="0.3", metavar="K",
-                   help="slow aircraft in the heterogeneous runs (default 0.3 = 3 of 10)")
-    add_eval_arguments(p, ("agents", "trials", "controller", "policy", "dynamics", "spawn",
-                           "seed", "workers", "progress"), agents=None)
+    p.add_argument(
+        "--heterogeneous",
+        default="0.3",
+        metavar="K",
+        help="slow aircraft in the heterogeneous runs (default 0.3 = 3 of 10)",
+    )
+    add_eval_arguments(
+        p,
+        (
+            "agents",
+            "trials",
+            "controller",
+            "policy",
+            "dynamics",
+            "spawn",
+            "seed",
+            "workers",
+            "progress",
+        ),
+        agents=None,
+    )
     p.add_argument("--no-plots", action="store_true")
     p.set_defaults(func=main)
     return p
@@ -63,17 +84,25 @@ def base_config(args: argparse.Namespace) -> EvalConfig:
     and folder are set per run)."""
     agents = args.agents or ([10, 20] if args.quick else [10, 20, 30, 40])
     trials = args.trials if args.trials is not None else (2 if args.quick else None)
-    return EvalConfig.from_namespace(args, scenario=SCENARIOS[0], out=str(args.out),
-                                     agents=agents, trials=trials, heterogeneous=None)
+    return EvalConfig.from_namespace(
+        args,
+        scenario=SCENARIOS[0],
+        out=str(args.out),
+        agents=agents,
+        trials=trials,
+        heterogeneous=None,
+    )
 
 
-def run_config(base: EvalConfig, args: argparse.Namespace, scenario: str, traffic: str,
-               filt: str) -> EvalConfig:
+def run_config(
+    base: EvalConfig, args: argparse.Namespace, scenario: str, traffic: str, filt: str
+) -> EvalConfig:
     """The evaluation of one (scenario, traffic, filter) combination, in its own folder."""
     het = parse_heterogeneous(args.heterogeneous) if traffic == "het" else 0.0
     out = Path(args.out) / f"{scenario}_{traffic}_{filt}"
-    return dataclasses.replace(base, scenario=scenario, filter=filt, heterogeneous=het,
-                               out=str(out)).checked()
+    return dataclasses.replace(
+        base, scenario=scenario, filter=filt, heterogeneous=het, out=str(out)
+    ).checked()
 
 
 def run_all(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
@@ -114,13 +143,20 @@ def run_all(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
     t_plot = time.perf_counter()
     if not args.no_plots:
         # --quick checks the pipeline: the combined network's figures (the paper's) only
-        write_figures(out, [d for d, _, run, _ in runs
-                            if not args.quick or run["network"] == "combined"])
+        write_figures(
+            out, [d for d, _, run, _ in runs if not args.quick or run["network"] == "combined"]
+        )
     t_plot = time.perf_counter() - t_plot
     elapsed = time.perf_counter() - t0
-    timing = {"elapsed_s": elapsed, "trials_s": t_trials, "plots_s": t_plot,
-              "trials_total": total, "trials_run": len(todo), "workers": workers,
-              "quick": bool(args.quick)}
+    timing = {
+        "elapsed_s": elapsed,
+        "trials_s": t_trials,
+        "plots_s": t_plot,
+        "trials_total": total,
+        "trials_run": len(todo),
+        "workers": workers,
+        "quick": bool(args.quick),
+    }
     atomic_write_text(out / "timing.json", json.dumps(timing, indent=1) + "\n")
     report.write_report(out)
     return timing
@@ -128,8 +164,11 @@ def run_all(args: argparse.Namespace, log: Any = print) -> dict[str, Any]:
 
 def _gif(summary: dict[str, Any]) -> str:
     """The one animation: combined network, homogeneous, no filter (the paper's Fig. 7)."""
-    paper_setting = (summary.get("network") == "combined" and summary["filter"] == "none"
-                     and not any((summary.get("num_slow") or {}).values()))
+    paper_setting = (
+        summary.get("network") == "combined"
+        and summary["filter"] == "none"
+        and not any((summary.get("num_slow") or {}).values())
+    )
     return "first" if paper_setting else "none"
 
 
@@ -137,8 +176,9 @@ def write_figures(out: Path, dirs: list[Path]) -> None:
     """Every figure of the runs ``dirs`` into ``out/figures`` (named per run,
     :func:`experiments.plots.figure_stem`) and their list into ``out/figures.json``,
     which the report's Figures section is made of."""
-    figures = plots.plot_runs(dirs, out, out / "figures", gif=_gif,
-                              what=f"{str(out / 'figures')!r}")
+    figures = plots.plot_runs(
+        dirs, out, out / "figures", gif=_gif, what=f"{str(out / 'figures')!r}"
+    )
     plots.write_figure_index(out / "figures.json", figures, out)
 
 
@@ -146,6 +186,7 @@ def _run_mixed(flat: list, workers: int, owner: dict, progress: bool) -> None:
     """Run trials of several eval folders in one pool (episodes saved per folder)."""
     if not flat:
         return
+
     def save(res: dict[str, Any], d: Path) -> None:
         owner[(str(d), TrialSpec(**res["spec"]).key)].save(res)
 
@@ -156,6 +197,7 @@ def _run_mixed(flat: list, workers: int, owner: dict, progress: bool) -> None:
                 save(run_trial(s, str(d / "episodes")), d)
                 bar.update(1)
         else:
+
             def done(res: dict[str, Any], episode_dir: str | None) -> None:
                 save(res, Path(episode_dir).parent)
                 bar.update(1)

@@ -40,38 +40,56 @@ SELECTION_SEED = 30_000  # not TrainConfig.transfer_seed (20000), not CHAINS_SEE
 KEYS = ("C", "S", "speed_kt", "I", "score")
 
 
-def score_checkpoint(policy: str, chains: int = 24, merges: int = 24, chain_agents: int = 10,
-                     merge_agents: tuple[int, ...] = (20, 40), episode_s: float = 500.0,
-                     seed: int = SELECTION_SEED) -> dict[str, Any]:
+def score_checkpoint(
+    policy: str,
+    chains: int = 24,
+    merges: int = 24,
+    chain_agents: int = 10,
+    merge_agents: tuple[int, ...] = (20, 40),
+    episode_s: float = 500.0,
+    seed: int = SELECTION_SEED,
+) -> dict[str, Any]:
     """Held-out score of one checkpoint (see the module docstring): means of C%, S%,
     speed (kt), I% and the score over all episodes, and per group of networks."""
     pol = load_policy(policy)
     if pol.train_config is None:
         raise ConfigError(f"policy {policy!r} carries no training config")
-    cfg = dataclasses.replace(TrainConfig.from_dict(pol.train_config),
-                              transfer_episode_s=episode_s, transfer_seed=seed)
-    groups = {f"chains_{chain_agents}": held_out_scores(
-        pol.actor, cfg, junction_chains(chains, seed), chain_agents, pol.device)}
+    cfg = dataclasses.replace(
+        TrainConfig.from_dict(pol.train_config), transfer_episode_s=episode_s, transfer_seed=seed
+    )
+    groups = {
+        f"chains_{chain_agents}": held_out_scores(
+            pol.actor, cfg, junction_chains(chains, seed), chain_agents, pol.device
+        )
+    }
     merge_nets = junction_merges(merges, seed)
     for n in merge_agents:
         groups[f"merges_{n}"] = held_out_scores(pol.actor, cfg, merge_nets, n, pol.device)
     rows = [r for g in groups.values() for r in g]
-    out: dict[str, Any] = {"policy": str(policy), "dynamics": pol.dynamics_profile,
-                           "episodes": len(rows)}
+    out: dict[str, Any] = {
+        "policy": str(policy),
+        "dynamics": pol.dynamics_profile,
+        "episodes": len(rows),
+    }
     out.update({k: float(np.mean([r[k] for r in rows])) for k in KEYS})
-    out["groups"] = {g: {k: float(np.mean([r[k] for r in g_rows])) for k in KEYS}
-                     for g, g_rows in groups.items()}
+    out["groups"] = {
+        g: {k: float(np.mean([r[k] for r in g_rows])) for k in KEYS} for g, g_rows in groups.items()
+    }
     return out
 
 
 def markdown(ranking: list[dict[str, Any]]) -> str:
     """The ranking as a markdown table, best first: score, then C / S / kt / I per group."""
     groups = list(ranking[0]["groups"])
-    lines = ["| rank | checkpoint | score | " + " | ".join(groups) + " |",
-             "|---" * (3 + len(groups)) + "|"]
+    lines = [
+        "| rank | checkpoint | score | " + " | ".join(groups) + " |",
+        "|---" * (3 + len(groups)) + "|",
+    ]
     for i, r in enumerate(ranking, 1):
-        cells = [f"{g['C']:.1f} / {g['S']:.1f} / {g['speed_kt']:.1f} / {g['I']:.2f}"
-                 for g in r["groups"].values()]
+        cells = [
+            f"{g['C']:.1f} / {g['S']:.1f} / {g['speed_kt']:.1f} / {g['I']:.2f}"
+            for g in r["groups"].values()
+        ]
         lines.append(f"| {i} | `{r['policy']}` | {r['score']:.1f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -88,8 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="also write the ranking as JSON here")
     args = ap.parse_args(argv)
     try:
-        counts = {"--chains": args.chains, "--merges": args.merges,
-                  "--chain-agents": args.chain_agents, "--merge-agents": min(args.merge_agents)}
+        counts = {
+            "--chains": args.chains,
+            "--merges": args.merges,
+            "--chain-agents": args.chain_agents,
+            "--merge-agents": min(args.merge_agents),
+        }
         for flag, v in counts.items():
             if v < 1:
                 raise ConfigError(f"{flag}={v} must be >= 1")
@@ -97,8 +119,17 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(f"--episode-s={args.episode_s} must be > 0")
         ranking = []
         for p in args.policies:
-            ranking.append(score_checkpoint(p, args.chains, args.merges, args.chain_agents,
-                                            tuple(args.merge_agents), args.episode_s, args.seed))
+            ranking.append(
+                score_checkpoint(
+                    p,
+                    args.chains,
+                    args.merges,
+                    args.chain_agents,
+                    tuple(args.merge_agents),
+                    args.episode_s,
+                    args.seed,
+                )
+            )
             print(f"{p}: score {ranking[-1]['score']:.1f}", file=sys.stderr, flush=True)
     except ConfigError as exc:
         print(f"select_checkpoint: error: {exc}", file=sys.stderr)

@@ -21,8 +21,21 @@ import numpy as np
 
 from layered_atm.validation import ConfigError
 
-COLUMNS = ("env_steps", "episode_return", "train_C", "train_S", "train_I", "val_C", "val_S",
-           "val_I", "val_paper_C", "val_paper_S", "val_paper_I", "w_separation", "w_collision")
+COLUMNS = (
+    "env_steps",
+    "episode_return",
+    "train_C",
+    "train_S",
+    "train_I",
+    "val_C",
+    "val_S",
+    "val_I",
+    "val_paper_C",
+    "val_paper_S",
+    "val_paper_I",
+    "w_separation",
+    "w_collision",
+)
 
 
 def read_progress(path: Path) -> dict[str, np.ndarray]:
@@ -37,8 +50,10 @@ def read_progress(path: Path) -> dict[str, np.ndarray]:
     if missing:
         raise ConfigError(f"{str(path)!r} lacks the columns {missing}")
     extra = [c for c in rows[0] if c.startswith("reward/") or c.startswith("val_transfer_")]
-    return {c: np.array([float(r[c]) if r[c] not in ("", None) else np.nan for r in rows])
-            for c in (*COLUMNS, *extra)}
+    return {
+        c: np.array([float(r[c]) if r[c] not in ("", None) else np.nan for r in rows])
+        for c in (*COLUMNS, *extra)
+    }
 
 
 def plot_training_curve(progress_csv: Path, out: Path, title: str) -> None:
@@ -61,11 +76,17 @@ def plot_training_curve(progress_csv: Path, out: Path, title: str) -> None:
     ax = axs[0, 1]
     ax.plot(x, d["train_C"], alpha=0.5, label="train C%")
     ax.plot(x, d["train_S"], alpha=0.5, label="train S%")
-    for key, label in (("val_C", "val dense C%"), ("val_S", "val dense S%"),
-                       ("val_paper_C", "val plain C%"), ("val_paper_S", "val plain S%")):
+    for key, label in (
+        ("val_C", "val dense C%"),
+        ("val_S", "val dense S%"),
+        ("val_paper_C", "val plain C%"),
+        ("val_paper_S", "val plain S%"),
+    ):
         ax.plot(x[val], d[key][val], ".-", label=label)
-    for key, label in (("val_transfer_C", "val junction chains C%"),
-                       ("val_transfer_S", "val junction chains S%")):
+    for key, label in (
+        ("val_transfer_C", "val junction chains C%"),
+        ("val_transfer_S", "val junction chains S%"),
+    ):
         if key in d and np.isfinite(d[key]).any():
             ok = np.isfinite(d[key])
             ax.plot(x[ok], d[key][ok], "s-", ms=3, label=label)
@@ -82,7 +103,7 @@ def plot_training_curve(progress_csv: Path, out: Path, title: str) -> None:
     panels = list(axs.ravel())
     if terms:
         ax = fig.add_subplot(grid[2, :])
-        ax.set_prop_cycle(color=plt.cm.tab20(np.linspace(0.0, 1.0, 20))[:len(terms)])
+        ax.set_prop_cycle(color=plt.cm.tab20(np.linspace(0.0, 1.0, 20))[: len(terms)])
         for key in terms:
             ax.plot(x, d[key], label=key, lw=1)
         ax.set_ylabel("weighted reward per aircraft-step")
@@ -108,8 +129,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--title", default="graph MAPPO training (single corridor, 5 aircraft)")
     args = ap.parse_args(argv)
     try:
-        plot_training_curve(args.run_dir / "progress.csv",
-                            args.out or args.run_dir / "training_curve.png", args.title)
+        plot_training_curve(
+            args.run_dir / "progress.csv",
+            args.out or args.run_dir / "training_curve.png",
+            args.title,
+        )
     except ConfigError as exc:
         print(f"training_curve: error: {exc}", file=sys.stderr)
         return 2

@@ -221,15 +221,21 @@ def check_policy(policy: str | None, dynamics: str | None = None) -> None:
     when it was trained under another dynamics profile than the one evaluated."""
     name = policy or "default"
     if name not in SHIPPED_POLICIES and not Path(name).is_file():
-        raise ConfigError(f"--policy {policy!r}: file not found "
-                          f"(shipped names: {', '.join(SHIPPED_POLICIES)})")
+        raise ConfigError(
+            f"--policy {policy!r}: file not found (shipped names: {', '.join(SHIPPED_POLICIES)})"
+        )
     if name == "default" and not DEFAULT_CHECKPOINT.is_file():
-        raise ConfigError(f"--controller marl: no shipped checkpoint at {DEFAULT_CHECKPOINT}; "
-                          "pass --policy PATH or use --controller rule")
+        raise ConfigError(
+            f"--controller marl: no shipped checkpoint at {DEFAULT_CHECKPOINT}; "
+            "pass --policy PATH or use --controller rule"
+        )
     trained = _load_policy(name).dynamics_profile
     if dynamics is not None and trained is not None and trained != dynamics:
-        print(f"warning: policy {name!r} was trained under the {trained!r} dynamics profile "
-              f"but is evaluated under {dynamics!r}", file=sys.stderr)
+        print(
+            f"warning: policy {name!r} was trained under the {trained!r} dynamics profile "
+            f"but is evaluated under {dynamics!r}",
+            file=sys.stderr,
+        )
 
 
 # ---------------------------------------------------------------------------- one trial
@@ -256,10 +262,14 @@ def _network(scenario: str) -> Any:
 def env_config(spec: TrialSpec) -> EnvConfig:
     """The episode settings of a trial (traffic magnitudes: the :class:`TrafficConfig`
     defaults)."""
-    cfg = EnvConfig(dynamics=DynamicsConfig.from_profile(spec.dynamics), episode_s=spec.episode_s,
-                    spawn=spec.spawn, num_slow=spec.num_slow,
-                    route_assignment=spec.route_assignment,
-                    traffic=TrafficConfig(mode=spec.traffic))
+    cfg = EnvConfig(
+        dynamics=DynamicsConfig.from_profile(spec.dynamics),
+        episode_s=spec.episode_s,
+        spawn=spec.spawn,
+        num_slow=spec.num_slow,
+        route_assignment=spec.route_assignment,
+        traffic=TrafficConfig(mode=spec.traffic),
+    )
     cfg.validate()
     return cfg
 
@@ -282,9 +292,13 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | None:
         return None
     key = (cfg.dynamics, cfg.separation_km, spec.filter_walls)
     if key not in _FILTERS:
-        _FILTERS[key] = CBFFilter(CBFConfig(dynamics=cfg.dynamics,
-                                            separation_km=cfg.separation_km,
-                                            corridor_walls=spec.filter_walls))
+        _FILTERS[key] = CBFFilter(
+            CBFConfig(
+                dynamics=cfg.dynamics,
+                separation_km=cfg.separation_km,
+                corridor_walls=spec.filter_walls,
+            )
+        )
     return _FILTERS[key]
 
 
@@ -311,8 +325,9 @@ def group_key(spec: TrialSpec) -> tuple:
     return tuple(sorted(d.items()))
 
 
-def run_group(specs: Sequence[TrialSpec],
-              episode_dirs: str | None | Sequence[str | None] = None) -> list[dict[str, Any]]:
+def run_group(
+    specs: Sequence[TrialSpec], episode_dirs: str | None | Sequence[str | None] = None
+) -> list[dict[str, Any]]:
     """Fly trials of one :func:`group_key` in lockstep; per spec, in order, ``{"spec",
     "row", "routes", "corridors", "wall_s"}`` (JSON-safe), as :func:`run_trial` gives.
     ``episode_dirs``: where each trial's episode file goes (one folder for all, or one
@@ -333,15 +348,31 @@ def run_group(specs: Sequence[TrialSpec],
     for spec, cfg, edir, (rec, flog) in zip(specs, configs, episode_dirs, episodes, strict=True):
         row: dict[str, Any] = dict(episode_metrics(rec))
         row.update(flog.summary())
-        row.update(flow_metrics(net, rec, goal_threshold_km=cfg.goal_threshold_km,
-                                spawn_speed_kt=cfg.spawn_speed_kt,
-                                a_max_mps2=cfg.dynamics.a_max_mps2, nmac_km=spec.nmac_km))
+        row.update(
+            flow_metrics(
+                net,
+                rec,
+                goal_threshold_km=cfg.goal_threshold_km,
+                spawn_speed_kt=cfg.spawn_speed_kt,
+                a_max_mps2=cfg.dynamics.a_max_mps2,
+                nmac_km=spec.nmac_km,
+            )
+        )
         row["episode_time_s"] = float(rec.num_steps * rec.dt_s)
         routes = route_statistics(net, rec)
         if spec.save_episode and edir is not None:
             save_episode(Path(edir) / f"{spec.key}.npz", rec, spec)
-        out.append(json_safe({"spec": spec.to_dict(), "row": row, "routes": routes,
-                              "corridors": corridor_conformance(net, rec), "wall_s": wall}))
+        out.append(
+            json_safe(
+                {
+                    "spec": spec.to_dict(),
+                    "row": row,
+                    "routes": routes,
+                    "corridors": corridor_conformance(net, rec),
+                    "wall_s": wall,
+                }
+            )
+        )
     return out
 
 
@@ -352,8 +383,11 @@ def run_trial(spec: TrialSpec, episode_dir: str | None = None) -> dict[str, Any]
 
 
 def save_episode(path: Path, rec: Any, spec: TrialSpec) -> None:
-    arrays = {f.name: getattr(rec, f.name) for f in dataclasses.fields(rec)
-              if getattr(rec, f.name) is not None}
+    arrays = {
+        f.name: getattr(rec, f.name)
+        for f in dataclasses.fields(rec)
+        if getattr(rec, f.name) is not None
+    }
     arrays["spec_json"] = np.array(json.dumps(spec.to_dict()))
     atomic_savez(path, **arrays)
 
@@ -365,7 +399,6 @@ def load_episode(path: Path | str) -> tuple[Any, dict[str, Any]]:
     one of the wrong shape or type raises :class:`ConfigError` naming the file. The spec
     has every field (those added since the file was written take their defaults).
     """
-
 
     path = Path(path)
 
@@ -401,12 +434,23 @@ def load_episode(path: Path | str) -> tuple[Any, dict[str, Any]]:
         raise bad(f"array 'pos' has shape {shape}, not (steps >= 1, aircraft >= 1, 2)")
     steps, each = shape[:2], shape[1:2]
     want = {  # array: (shape, dtype kinds)
-        "dt_s": ((), "iuf"), "pos": ((*steps, 2), "iuf"), "spawn_pos": ((*each, 2), "iuf"),
-        "speed": (steps, "iuf"), "min_dist_exact_m": (steps, "iuf"), "active": (steps, "b"),
-        "inside": (steps, "b"), "los_sampled": (steps, "b"), "los_exact": (steps, "b"),
-        "phase": (steps, "iu"), "leg": (steps, "iu"), "spawn_step": (each, "iu"),
-        "finish_step": (each, "iu"), "route_id": (each, "iu"), "v_max_mps": (each, "iuf"),
-        "route_length_m": (each, "iuf"), "free_flow_time_s": (each, "iuf"),
+        "dt_s": ((), "iuf"),
+        "pos": ((*steps, 2), "iuf"),
+        "spawn_pos": ((*each, 2), "iuf"),
+        "speed": (steps, "iuf"),
+        "min_dist_exact_m": (steps, "iuf"),
+        "active": (steps, "b"),
+        "inside": (steps, "b"),
+        "los_sampled": (steps, "b"),
+        "los_exact": (steps, "b"),
+        "phase": (steps, "iu"),
+        "leg": (steps, "iu"),
+        "spawn_step": (each, "iu"),
+        "finish_step": (each, "iu"),
+        "route_id": (each, "iu"),
+        "v_max_mps": (each, "iuf"),
+        "route_length_m": (each, "iuf"),
+        "free_flow_time_s": (each, "iuf"),
     }
     kind_names = {"iuf": "numbers", "iu": "integers", "b": "booleans"}
     for k, (k_shape, kinds) in want.items():
@@ -430,7 +474,6 @@ def _exit_with_parent(parent: int) -> None:
     lives as long as any of its workers, and its workers as long as it does.
     """
     if sys.platform.startswith("linux"):
-
         libc = ctypes.CDLL(None, use_errno=True)
         pr_set_pdeathsig = 1
         if libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0) == 0:
@@ -483,8 +526,10 @@ def lockstep_chunks(items: Sequence[Item], workers: int = 1) -> list[list[Item]]
         k = min(len(group), max(-(-len(group) // cap), least))
         bounds = np.cumsum([0] + [len(group) // k + (i < len(group) % k) for i in range(k)])
         chunks += [group[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
-    return sorted(chunks, key=lambda c: (-c[0][0].agents * c[0][0].episode_s * len(c),
-                                         c[0][0].trial, str(c[0][1])))
+    return sorted(
+        chunks,
+        key=lambda c: (-c[0][0].agents * c[0][0].episode_s * len(c), c[0][0].trial, str(c[0][1])),
+    )
 
 
 def _run_chunk(chunk: Sequence[Item]) -> list[dict[str, Any]]:
@@ -529,8 +574,9 @@ def run_trials(
     return [results[s.key] for s in specs]
 
 
-def run_pool(items: Sequence[Item], workers: int,
-             done: Callable[[dict[str, Any], str | None], None]) -> None:
+def run_pool(
+    items: Sequence[Item], workers: int, done: Callable[[dict[str, Any], str | None], None]
+) -> None:
     """Run ``(spec, episode folder)`` items in lockstep chunks (:func:`lockstep_chunks`)
     on a local process pool of ``workers`` (in this process for one worker or one
     chunk); ``done(result, episode folder)`` is called in this process for each trial as
@@ -546,8 +592,12 @@ def run_pool(items: Sequence[Item], workers: int,
                 done(res, folder)
         return
     ctx = mp.get_context("spawn")
-    ex = ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx,
-                             initializer=_worker_init, initargs=(os.getpid(),))
+    ex = ProcessPoolExecutor(
+        max_workers=min(workers, len(chunks)),
+        mp_context=ctx,
+        initializer=_worker_init,
+        initargs=(os.getpid(),),
+    )
     try:
         futs = {ex.submit(_run_chunk, c): c for c in chunks}
         for f in as_completed(futs):
@@ -565,31 +615,39 @@ def run_pool(items: Sequence[Item], workers: int,
     ex.shutdown(wait=True)
 
 
-def _run_ray(chunks: Sequence[Sequence[Item]], address: str | None,
-             done: Callable[[dict[str, Any]], None], workers: int) -> None:
+def _run_ray(
+    chunks: Sequence[Sequence[Item]],
+    address: str | None,
+    done: Callable[[dict[str, Any]], None],
+    workers: int,
+) -> None:
     try:
         import ray
     except ModuleNotFoundError:
-        raise ConfigError("--backend ray needs Ray: pip install 'layered-atm[ray]' "
-                          "(or pip install ray)") from None
+        raise ConfigError(
+            "--backend ray needs Ray: pip install 'layered-atm[ray]' (or pip install ray)"
+        ) from None
     started = False
     if not ray.is_initialized():
         kw: dict[str, Any] = {"address": address} if address else {"num_cpus": max(workers, 1)}
         root = str(Path(__file__).resolve().parent.parent)
-        kw["runtime_env"] = {"env_vars": {"PYTHONPATH": root + os.pathsep
-                                          + os.environ.get("PYTHONPATH", "")}}
+        kw["runtime_env"] = {
+            "env_vars": {"PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        }
         ray.init(ignore_reinit_error=True, log_to_driver=False, include_dashboard=False, **kw)
         started = True
 
     @ray.remote(num_cpus=1)
-    def remote_chunk(spec_dicts: list[dict[str, Any]],
-                     edirs: list[str | None]) -> list[dict[str, Any]]:
+    def remote_chunk(
+        spec_dicts: list[dict[str, Any]], edirs: list[str | None]
+    ) -> list[dict[str, Any]]:
         limit_threads()
         return run_group([TrialSpec(**d) for d in spec_dicts], edirs)
 
     try:
-        pending = [remote_chunk.remote([s.to_dict() for s, _ in c], [d for _, d in c])
-                   for c in chunks]
+        pending = [
+            remote_chunk.remote([s.to_dict() for s, _ in c], [d for _, d in c]) for c in chunks
+        ]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             for r in ready:
@@ -645,8 +703,9 @@ class TrialStore:
         if not isinstance(d, dict):
             raise ConfigError("the spec is not an object")
         hints = typing.get_type_hints(TrialSpec)
-        required = [f.name for f in dataclasses.fields(TrialSpec)
-                    if f.default is dataclasses.MISSING]
+        required = [
+            f.name for f in dataclasses.fields(TrialSpec) if f.default is dataclasses.MISSING
+        ]
         unknown = sorted(set(d) - set(hints))
         if unknown:
             raise ConfigError(f"unknown spec field {unknown[0]!r}")
@@ -685,12 +744,15 @@ class TrialStore:
             raise bad(str(exc)) from None
         number = (int, float)
         row, wall = res["row"], res["wall_s"]
-        if not (isinstance(row, dict) and all(v is None or isinstance(v, number)
-                                              for v in row.values())):
+        if not (
+            isinstance(row, dict) and all(v is None or isinstance(v, number) for v in row.values())
+        ):
             raise bad("'row' must map metric names to numbers")
         for key in ("routes", "corridors"):  # corridors: absent in files of older versions
-            if not (isinstance(res.get(key, []), list)
-                    and all(isinstance(x, dict) for x in res.get(key, []))):
+            if not (
+                isinstance(res.get(key, []), list)
+                and all(isinstance(x, dict) for x in res.get(key, []))
+            ):
                 raise bad(f"{key!r} must be a list of objects")
         if isinstance(wall, bool) or not isinstance(wall, number):
             raise bad("'wall_s' must be a number")
@@ -711,8 +773,10 @@ class TrialStore:
         if stored.identity() != spec.identity():
             return None
         if CURRENT_METRICS_KEY not in res["row"]:
-            print(f"warning: {p}: its metrics follow earlier definitions; running the trial "
-                  "again", file=sys.stderr)
+            print(
+                f"warning: {p}: its metrics follow earlier definitions; running the trial again",
+                file=sys.stderr,
+            )
             return None
         return res
 

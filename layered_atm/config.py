@@ -142,9 +142,7 @@ class SingleCorridorRandomization:
             raise ConfigError(f"{p}goal_offset_km must be >= {p}goal_offset_km_min")
         require_range(p + "goal_heading_turn_ratio", self.goal_heading_turn_ratio, 0.0, 2.0)
         require_range(p + "goal_heading_jitter_deg", self.goal_heading_jitter_deg, 0.0, 90.0)
-        require_range(
-            p + "goal_heading_tolerance_deg", self.goal_heading_tolerance_deg, 1.0, 180.0
-        )
+        require_range(p + "goal_heading_tolerance_deg", self.goal_heading_tolerance_deg, 1.0, 180.0)
 
 
 @dataclass(frozen=True)
@@ -207,8 +205,13 @@ class TrafficConfig:
     def validate(self) -> None:
         p = "traffic."
         require_choice(p + "mode", self.mode, TRAFFIC_MODES)
-        for name in ("spawn_along_jitter_km", "spawn_lateral_jitter_km", "speed_jitter_kt",
-                     "metering_jitter_s", "metering_min_gap_s"):
+        for name in (
+            "spawn_along_jitter_km",
+            "spawn_lateral_jitter_km",
+            "speed_jitter_kt",
+            "metering_jitter_s",
+            "metering_min_gap_s",
+        ):
             require_positive(p + name, getattr(self, name), allow_zero=True)
         require_range(p + "heading_jitter_deg", self.heading_jitter_deg, 0.0, 90.0)
 
@@ -266,12 +269,16 @@ class EnvConfig:
         self.traffic.validate()
         if self.traffic.stochastic:
             if self.traffic.spawn_along_jitter_km >= self.approach_km:
-                raise ConfigError("traffic.spawn_along_jitter_km must be < approach_km (the "
-                                  "spawn point stays behind the entry gate)")
+                raise ConfigError(
+                    "traffic.spawn_along_jitter_km must be < approach_km (the "
+                    "spawn point stays behind the entry gate)"
+                )
             along2 = 2.0 * self.traffic.spawn_along_jitter_km
             if self.spawn == "queue" and along2 > self.queue_gap_km - self.separation_km:
-                raise ConfigError("traffic.spawn_along_jitter_km must be <= (queue_gap_km - "
-                                  "separation_km) / 2 (queued aircraft start separated)")
+                raise ConfigError(
+                    "traffic.spawn_along_jitter_km must be <= (queue_gap_km - "
+                    "separation_km) / 2 (queued aircraft start separated)"
+                )
 
     @property
     def num_steps(self) -> int:

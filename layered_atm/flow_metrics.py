@@ -141,8 +141,9 @@ def reference_exit_times_s(rec: EpisodeRecord, free_flow_s: np.ndarray) -> np.nd
     return rec.spawn_step[ok] * rec.dt_s + free_flow_s[ok]
 
 
-def _time_grid(rec: EpisodeRecord, times: list[np.ndarray], window_s: float,
-               t_end_s: float | None) -> np.ndarray:
+def _time_grid(
+    rec: EpisodeRecord, times: list[np.ndarray], window_s: float, t_end_s: float | None
+) -> np.ndarray:
     """Times (s) ``0, dt, ...`` to ``t_end_s``, or to the episode's end and on until the
     window has drained after the last of ``times``."""
     end = rec.num_steps * rec.dt_s if t_end_s is None else t_end_s
@@ -192,12 +193,16 @@ def passes_gates(network: Network, rec: EpisodeRecord) -> np.ndarray:
                 g = np.array(centre) * KM_TO_M
                 s0, s1 = (p0 - g) @ u, (p1 - g) @ u
                 den = s0 - s1
-                f = np.clip(np.where(den != 0.0, s0 / np.where(den != 0.0, den, 1.0), 0.0),
-                            0.0, 1.0)
+                f = np.clip(
+                    np.where(den != 0.0, s0 / np.where(den != 0.0, den, 1.0), 0.0), 0.0, 1.0
+                )
                 lateral = (p0 + f[:, None] * (p1 - p0) - g) @ nrm
-                hit = ((np.minimum(s0, s1) <= 0.0) & (np.maximum(s0, s1) >= 0.0)
-                       & (np.abs(lateral) <= 0.5 * c.width_km * KM_TO_M)
-                       & ((k > k_prev) | ((k == k_prev) & (f >= f_prev))))
+                hit = (
+                    (np.minimum(s0, s1) <= 0.0)
+                    & (np.maximum(s0, s1) >= 0.0)
+                    & (np.abs(lateral) <= 0.5 * c.width_km * KM_TO_M)
+                    & ((k > k_prev) | ((k == k_prev) & (f >= f_prev)))
+                )
                 idx = np.flatnonzero(hit)
                 if not idx.size:
                     ok = False
@@ -224,10 +229,10 @@ def earliest_exit_times_s(
     spawned = rec.spawn_step >= 0
     free = free_flow_path_m(network, rec.route_id, rec.spawn_pos, goal_threshold_km)
     goal = np.array([network.final_goal_km(int(r)) for r in rec.route_id]) * KM_TO_M
-    straight = np.maximum(np.hypot(*(rec.spawn_pos - goal).T) - goal_threshold_km * KM_TO_M,
-                          0.0)
-    dist = np.maximum(np.where(passes_gates(network, rec), free, straight)
-                      - ROUNDING_ALLOWANCE_M, 0.0)
+    straight = np.maximum(np.hypot(*(rec.spawn_pos - goal).T) - goal_threshold_km * KM_TO_M, 0.0)
+    dist = np.maximum(
+        np.where(passes_gates(network, rec), free, straight) - ROUNDING_ALLOWANCE_M, 0.0
+    )
     first = np.clip(rec.spawn_step, 0, max(rec.num_steps - 1, 0))
     flew = spawned & (rec.spawn_step < rec.num_steps)
     if rec.num_steps:
@@ -255,9 +260,13 @@ def throughput_bound_curves(
     a = np.searchsorted(ex, t, side="right")
     b = np.searchsorted(e, t, side="right")
     before = np.searchsorted(ex, t - window_s, side="right")
-    return {"t_s": t, "exits": a.astype(float), "exits_bound": b.astype(float),
-            "per_min": throughput_per_min(ex, t, window_s),
-            "per_min_bound": (b - before) * (60.0 / window_s)}
+    return {
+        "t_s": t,
+        "exits": a.astype(float),
+        "exits_bound": b.astype(float),
+        "per_min": throughput_per_min(ex, t, window_s),
+        "per_min_bound": (b - before) * (60.0 / window_s),
+    }
 
 
 def _gate_crossing(
@@ -353,8 +362,9 @@ def corridor_conformance(network: Network, rec: EpisodeRecord) -> list[dict[str,
         return []
     ids = [c.id for c in network.corridors]
     longest = max(len(r) for r in network.routes)
-    table = np.array([[ids.index(r[min(k, len(r) - 1)]) for k in range(longest)]
-                      for r in network.routes])  # (routes, legs) -> corridor index
+    table = np.array(
+        [[ids.index(r[min(k, len(r) - 1)]) for k in range(longest)] for r in network.routes]
+    )  # (routes, legs) -> corridor index
     leg = np.clip(rec.leg, 0, longest - 1)
     corridor = table[rec.route_id[None, :], leg]  # (T, N)
     in_phase = rec.active & (rec.phase == IN)
@@ -362,10 +372,15 @@ def corridor_conformance(network: Network, rec: EpisodeRecord) -> list[dict[str,
     outside = np.bincount(corridor[in_phase & ~rec.inside], minlength=len(ids))
     flew = np.zeros((len(ids), rec.pos.shape[1]), dtype=bool)
     flew[corridor[in_phase], np.nonzero(in_phase)[1]] = True
-    return [{"corridor": cid, "aircraft": int(flew[i].sum()),
-             "in_corridor_s": float(steps[i] * rec.dt_s),
-             "outside_pct": float(100.0 * outside[i] / steps[i]) if steps[i] else float("nan")}
-            for i, cid in enumerate(ids)]
+    return [
+        {
+            "corridor": cid,
+            "aircraft": int(flew[i].sum()),
+            "in_corridor_s": float(steps[i] * rec.dt_s),
+            "outside_pct": float(100.0 * outside[i] / steps[i]) if steps[i] else float("nan"),
+        }
+        for i, cid in enumerate(ids)
+    ]
 
 
 def flow_metrics(
@@ -394,13 +409,19 @@ def flow_metrics(
         "travel_time_ratio": float(np.mean(tt[fin] / ff[fin])) if fin.any() else float("nan"),
     }
     nan = float("nan")
-    peaks = {"throughput_peak_per_min": nan, "throughput_bound_peak_per_min": nan,
-             "throughput_reference_peak_per_min": nan}
+    peaks = {
+        "throughput_peak_per_min": nan,
+        "throughput_bound_peak_per_min": nan,
+        "throughput_reference_peak_per_min": nan,
+    }
     if np.isfinite(ff_ref).any():
         _, _, ref = throughput_curves(rec, ff_ref, window_s)
         bound = throughput_bound_curves(
-            rec, earliest_exit_times_s(network, rec, goal_threshold_km, a_max_mps2), window_s)
-        peaks = {"throughput_peak_per_min": float(bound["per_min"].max()),
-                 "throughput_bound_peak_per_min": float(bound["per_min_bound"].max()),
-                 "throughput_reference_peak_per_min": float(ref.max())}
+            rec, earliest_exit_times_s(network, rec, goal_threshold_km, a_max_mps2), window_s
+        )
+        peaks = {
+            "throughput_peak_per_min": float(bound["per_min"].max()),
+            "throughput_bound_peak_per_min": float(bound["per_min_bound"].max()),
+            "throughput_reference_peak_per_min": float(ref.max()),
+        }
     return {**out, **peaks}

@@ -35,12 +35,16 @@ class _NoAliasLoader(yaml.SafeLoader):
     def compose_node(self, parent: Any, index: Any) -> Any:  # noqa: ANN401 - yaml node
         event = self.peek_event()
         if isinstance(event, yaml.AliasEvent):
-            raise ConfigError(f"{self.source}: line {event.start_mark.line + 1}: YAML aliases "
-                              f"(*{event.anchor}) are not accepted; write the value out")
+            raise ConfigError(
+                f"{self.source}: line {event.start_mark.line + 1}: YAML aliases "
+                f"(*{event.anchor}) are not accepted; write the value out"
+            )
         anchor = getattr(event, "anchor", None)
         if anchor is not None:
-            raise ConfigError(f"{self.source}: line {event.start_mark.line + 1}: YAML anchors "
-                              f"(&{anchor}) are not accepted; write the value out")
+            raise ConfigError(
+                f"{self.source}: line {event.start_mark.line + 1}: YAML anchors "
+                f"(&{anchor}) are not accepted; write the value out"
+            )
         return super().compose_node(parent, index)
 
 
@@ -72,8 +76,9 @@ def read_text(path: str | Path, what: str) -> str:
     try:
         size = p.stat().st_size
         if size > MAX_FILE_BYTES:
-            raise ConfigError(f"{label}: {size} bytes is larger than the "
-                              f"{MAX_FILE_BYTES} bytes accepted")
+            raise ConfigError(
+                f"{label}: {size} bytes is larger than the {MAX_FILE_BYTES} bytes accepted"
+            )
         return p.read_text(encoding="utf-8")
     except PermissionError:
         raise ConfigError(f"{label}: no permission to read the file") from None

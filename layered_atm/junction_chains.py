@@ -63,16 +63,20 @@ class JunctionChainRanges:
             lo, hi = getattr(self, name)
             if name == "turn_deg":
                 if not 0.0 <= lo <= hi <= 180.0:
-                    raise ConfigError(f"{where}.turn_deg={[lo, hi]} must satisfy "
-                                      "0 <= low <= high <= 180")
+                    raise ConfigError(
+                        f"{where}.turn_deg={[lo, hi]} must satisfy 0 <= low <= high <= 180"
+                    )
                 continue
             require_positive(f"{where}.{name}[0]", lo)
             if hi < lo:
                 raise ConfigError(f"{where}.{name}={[lo, hi]}: high must be >= low")
 
 
-def junction_chain(rng: np.random.Generator, ranges: JunctionChainRanges | None = None,
-                   name: str = "junction_chain") -> Network:
+def junction_chain(
+    rng: np.random.Generator,
+    ranges: JunctionChainRanges | None = None,
+    name: str = "junction_chain",
+) -> Network:
     """One chain drawn with ``rng`` (see the module docstring)."""
     r = ranges or JunctionChainRanges()
     r.validate()
@@ -97,8 +101,9 @@ def _require_count(count: int) -> None:
         raise ConfigError(f"count={count!r} must be an integer >= 1")
 
 
-def junction_chains(count: int, seed: int,
-                    ranges: JunctionChainRanges | None = None) -> list[Network]:
+def junction_chains(
+    count: int, seed: int, ranges: JunctionChainRanges | None = None
+) -> list[Network]:
     """``count`` chains, the same for the same ``seed``."""
     _require_count(count)
     rng = np.random.default_rng(seed)
@@ -121,22 +126,29 @@ class JunctionMergeRanges:
     def validate(self) -> None:
         lo, hi = self.streams
         if not (isinstance(lo, int) and isinstance(hi, int) and 2 <= lo <= hi <= 3):
-            raise ConfigError(f"junction_merges.streams={[lo, hi]} must be integers with "
-                              "2 <= low <= high <= 3")
+            raise ConfigError(
+                f"junction_merges.streams={[lo, hi]} must be integers with 2 <= low <= high <= 3"
+            )
         if not isinstance(self.trunk_legs, int) or self.trunk_legs < 2:
-            raise ConfigError(f"junction_merges.trunk_legs={self.trunk_legs!r} must be an "
-                              "integer >= 2")
+            raise ConfigError(
+                f"junction_merges.trunk_legs={self.trunk_legs!r} must be an integer >= 2"
+            )
         lo, hi = self.approach_deg
         if not 0.0 < lo <= hi <= 120.0:
-            raise ConfigError(f"junction_merges.approach_deg={[lo, hi]} must satisfy "
-                              "0 < low <= high <= 120")
+            raise ConfigError(
+                f"junction_merges.approach_deg={[lo, hi]} must satisfy 0 < low <= high <= 120"
+            )
         self.trunk().validate("junction_merges")
 
     def trunk(self) -> JunctionChainRanges:
         """The ranges of the trunk chain."""
-        return JunctionChainRanges(legs=self.trunk_legs, length_km=self.length_km,
-                                   gap_km=self.gap_km, turn_deg=self.turn_deg,
-                                   width_km=self.width_km)
+        return JunctionChainRanges(
+            legs=self.trunk_legs,
+            length_km=self.length_km,
+            gap_km=self.gap_km,
+            turn_deg=self.turn_deg,
+            width_km=self.width_km,
+        )
 
 
 Point = tuple[float, float]
@@ -144,19 +156,24 @@ Point = tuple[float, float]
 
 def _segments_cross(p1: Point, p2: Point, q1: Point, q2: Point) -> bool:
     """Whether segments p1-p2 and q1-q2 properly intersect (km points)."""
+
     def orient(a: Point, b: Point, c: Point) -> float:
         return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+
     d1, d2 = orient(q1, q2, p1), orient(q1, q2, p2)
     d3, d4 = orient(p1, p2, q1), orient(p1, p2, q2)
     return d1 * d2 < 0 and d3 * d4 < 0
 
 
-def _stream(sid: str, trunk: Corridor, phi: float, length: float, gap: float,
-            width: float) -> Corridor:
+def _stream(
+    sid: str, trunk: Corridor, phi: float, length: float, gap: float, width: float
+) -> Corridor:
     """The stream corridor that reaches ``trunk``'s entry gate at angle ``phi`` (rad)."""
     h = trunk.heading_rad
-    exit_ = (trunk.entry_km[0] - gap * math.cos(h + 0.5 * phi),
-             trunk.entry_km[1] - gap * math.sin(h + 0.5 * phi))
+    exit_ = (
+        trunk.entry_km[0] - gap * math.cos(h + 0.5 * phi),
+        trunk.entry_km[1] - gap * math.sin(h + 0.5 * phi),
+    )
     entry = (exit_[0] - length * math.cos(h + phi), exit_[1] - length * math.sin(h + phi))
     return Corridor(sid, entry, exit_, width)
 
@@ -165,8 +182,9 @@ def _draw_merge(rng: np.random.Generator, r: JunctionMergeRanges, name: str) -> 
     """One draw of a merge; None if two corridor axes cross."""
     trunk_net = junction_chain(rng, r.trunk())
     width = trunk_net.corridors[0].width_km
-    trunk = tuple(Corridor(f"T{i}", c.entry_km, c.exit_km, width)
-                  for i, c in enumerate(trunk_net.corridors))
+    trunk = tuple(
+        Corridor(f"T{i}", c.entry_km, c.exit_km, width) for i, c in enumerate(trunk_net.corridors)
+    )
     n_streams = int(rng.integers(r.streams[0], r.streams[1] + 1))
     sides = [1.0, -1.0]
     joins = [0, 0]
@@ -177,17 +195,28 @@ def _draw_merge(rng: np.random.Generator, r: JunctionMergeRanges, name: str) -> 
     streams = []
     for k, (side, join) in enumerate(zip(sides, joins)):
         phi = side * math.radians(float(rng.uniform(*r.approach_deg)))
-        streams.append(_stream(f"S{k}", trunk[join], phi, float(rng.uniform(*r.length_km)),
-                               float(rng.uniform(*r.gap_km)), width))
+        streams.append(
+            _stream(
+                f"S{k}",
+                trunk[join],
+                phi,
+                float(rng.uniform(*r.length_km)),
+                float(rng.uniform(*r.gap_km)),
+                width,
+            )
+        )
     axes = [(c.entry_km, c.exit_km) for c in streams + list(trunk)]
-    if any(_segments_cross(*a, *b) for i, a in enumerate(axes) for b in axes[i + 1:]):
+    if any(_segments_cross(*a, *b) for i, a in enumerate(axes) for b in axes[i + 1 :]):
         return None
     routes = tuple((s.id,) + tuple(c.id for c in trunk[j:]) for s, j in zip(streams, joins))
     return Network(name, tuple(streams) + trunk, routes)
 
 
-def junction_merge(rng: np.random.Generator, ranges: JunctionMergeRanges | None = None,
-                   name: str = "junction_merge") -> Network:
+def junction_merge(
+    rng: np.random.Generator,
+    ranges: JunctionMergeRanges | None = None,
+    name: str = "junction_merge",
+) -> Network:
     """One merge drawn with ``rng`` (see the module docstring)."""
     r = ranges or JunctionMergeRanges()
     r.validate()
@@ -195,12 +224,15 @@ def junction_merge(rng: np.random.Generator, ranges: JunctionMergeRanges | None 
         net = _draw_merge(rng, r, name)
         if net is not None:
             return net
-    raise ConfigError(f"junction_merges: no merge without crossing corridors in {MAX_DRAWS} "
-                      "draws; narrow approach_deg or turn_deg")
+    raise ConfigError(
+        f"junction_merges: no merge without crossing corridors in {MAX_DRAWS} "
+        "draws; narrow approach_deg or turn_deg"
+    )
 
 
-def junction_merges(count: int, seed: int,
-                    ranges: JunctionMergeRanges | None = None) -> list[Network]:
+def junction_merges(
+    count: int, seed: int, ranges: JunctionMergeRanges | None = None
+) -> list[Network]:
     """``count`` merges, the same for the same ``seed``."""
     _require_count(count)
     rng = np.random.default_rng(seed)

@@ -59,4 +59,3 @@ def configure() -> Path:
     if config is not None:  # numba imported before us: its config has already read the env
         config.CACHE_DIR = chosen
     return Path(chosen)
-

@@ -159,8 +159,21 @@ def neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec, entries):  #
 
 
 @njit(cache=True)
-def turn_envelope_kernel(pos, cos_h, sin_h, phase, entry, axis, length, goal, goal_heading,
-                         d_exit, omega_max, brake, v_min):  # pragma: no cover - compiled
+def turn_envelope_kernel(
+    pos,
+    cos_h,
+    sin_h,
+    phase,
+    entry,
+    axis,
+    length,
+    goal,
+    goal_heading,
+    d_exit,
+    omega_max,
+    brake,
+    v_min,
+):  # pragma: no cover - compiled
     E, N = phase.shape
     out = np.empty((E, N))
     for e in range(E):
@@ -196,10 +209,18 @@ def warm_up() -> None:
     a = np.ones((1, 2), dtype=np.bool_)
     pair_kernel(p, p + 1.0, p, a, 150.0, 300.0, 1.0)
     z = np.zeros((1, 2))
-    turn_envelope_kernel(p, z, z, np.ones((1, 2), dtype=np.int8), p, p, z, p, p, z,
-                         0.075, 1.0, 30.0)
+    turn_envelope_kernel(
+        p, z, z, np.ones((1, 2), dtype=np.int8), p, p, z, p, p, z, 0.075, 1.0, 30.0
+    )
     vec = np.zeros((1, 2, 20), dtype=np.float32)
     neighbor_kernel(
-        np.zeros((1, 2, 4)), np.zeros((1, 2)), a, 2, 1000.0, np.zeros(5), np.ones(5), vec,
+        np.zeros((1, 2, 4)),
+        np.zeros((1, 2)),
+        a,
+        2,
+        1000.0,
+        np.zeros(5),
+        np.ones(5),
+        vec,
         np.arange(6, dtype=np.int64),
     )

@@ -284,7 +284,8 @@ def episode_metrics(rec: EpisodeRecord) -> dict[str, float]:
     result = {k: float(v) for k, v in out.items()}
     md = np.where(rec.active, rec.min_dist_exact_m, np.inf)
     result["min_separation_km"] = (
-        float(md.min() / 1000.0) if np.isfinite(md).any() else float("nan"))
+        float(md.min() / 1000.0) if np.isfinite(md).any() else float("nan")
+    )
     return result
 
 

@@ -150,16 +150,21 @@ class NetworkWarning(UserWarning):
     """A network that loads but will give degenerate traffic (see :func:`entry_conflicts`)."""
 
 
-def _point_segment_km(p: tuple[float, float], a: tuple[float, float],
-                      b: tuple[float, float]) -> float:
+def _point_segment_km(
+    p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]
+) -> float:
     ax, ay = b[0] - a[0], b[1] - a[1]
     n2 = ax * ax + ay * ay
     t = 0.0 if n2 == 0 else min(1.0, max(0.0, ((p[0] - a[0]) * ax + (p[1] - a[1]) * ay) / n2))
     return math.dist(p, (a[0] + t * ax, a[1] + t * ay))
 
 
-def _segments_km(a0: tuple[float, float], a1: tuple[float, float], b0: tuple[float, float],
-                 b1: tuple[float, float]) -> float:
+def _segments_km(
+    a0: tuple[float, float],
+    a1: tuple[float, float],
+    b0: tuple[float, float],
+    b1: tuple[float, float],
+) -> float:
     """Minimum distance between segments a0-a1 and b0-b1 (km)."""
 
     def cross(o: tuple[float, float], p: tuple[float, float], q: tuple[float, float]) -> float:
@@ -169,8 +174,12 @@ def _segments_km(a0: tuple[float, float], a1: tuple[float, float], b0: tuple[flo
     d3, d4 = cross(a0, a1, b0), cross(a0, a1, b1)
     if d1 * d2 < 0 and d3 * d4 < 0:
         return 0.0
-    return min(_point_segment_km(a0, b0, b1), _point_segment_km(a1, b0, b1),
-               _point_segment_km(b0, a0, a1), _point_segment_km(b1, a0, a1))
+    return min(
+        _point_segment_km(a0, b0, b1),
+        _point_segment_km(a1, b0, b1),
+        _point_segment_km(b0, a0, a1),
+        _point_segment_km(b1, a0, a1),
+    )
 
 
 def shortest_path_km(segments: Sequence[Segment]) -> float:
@@ -207,7 +216,7 @@ def _shortest_path_km(segments: tuple[Segment, ...]) -> float:
     cols = [k, k]
     vals = [np.full(n, -1.0), np.ones(n)]
     rhs = np.zeros(2 * n + 3 * (n - 1))
-    rhs[1:2 * n:2] = 1.0
+    rhs[1 : 2 * n : 2] = 1.0
     link = np.arange(n - 1)
     r = 2 * n + 3 * link
     rows.append(r)
@@ -220,25 +229,31 @@ def _shortest_path_km(segments: tuple[Segment, ...]) -> float:
         rhs[r + 1 + i] = a[1:, i] - a[:-1, i]
     nz = 2 * n - 1
     A = scipy.sparse.csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(len(rhs), nz))
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(len(rhs), nz)
+    )
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-12
     cones = [clarabel.NonnegativeConeT(2 * n)] + [clarabel.SecondOrderConeT(3)] * (n - 1)
     solution = clarabel.DefaultSolver(
-        scipy.sparse.csc_matrix((nz, nz)), np.r_[np.zeros(n), np.ones(n - 1)], A, rhs, cones,
-        settings).solve()
+        scipy.sparse.csc_matrix((nz, nz)),
+        np.r_[np.zeros(n), np.ones(n - 1)],
+        A,
+        rhs,
+        cones,
+        settings,
+    ).solve()
     # the dual of the cone (s_k, x_{k+1} - x_k) is (1, -u_k): u_k the link's direction
-    u = -np.array(solution.z)[2 * n:].reshape(n - 1, 3)[:, 1:]
+    u = -np.array(solution.z)[2 * n :].reshape(n - 1, 3)[:, 1:]
     u = u / np.maximum(1.0, np.hypot(u[:, 0], u[:, 1]))[:, None]
     zero = np.zeros((1, 2))
     c = np.vstack([zero, u]) - np.vstack([u, zero])
     return float(np.minimum((segs[:, 0] * c).sum(1), (segs[:, 1] * c).sum(1)).sum())
 
 
-def entry_conflicts(network: Network, separation_km: float = 0.15,
-                    approach_km: float = 1.0) -> list[str]:
+def entry_conflicts(
+    network: Network, separation_km: float = 0.15, approach_km: float = 1.0
+) -> list[str]:
     """Entry corridors whose traffic would meet before it is in the network: pairs whose
     geometry coincides (same entry and exit gates), or whose approaches (the last
     ``approach_km`` before the entry gate, on the corridor axis, where aircraft spawn)
@@ -248,21 +263,29 @@ def entry_conflicts(network: Network, separation_km: float = 0.15,
     out: list[str] = []
     entries = [network.corridor(c) for c in network.entry_corridors]
     for i, a in enumerate(entries):
-        for b in entries[i + 1:]:
+        for b in entries[i + 1 :]:
             if a.entry_km == b.entry_km and a.exit_km == b.exit_km:
-                out.append(f"{network.name}: entry corridors {a.id} and {b.id} coincide "
-                           "(same entry and exit gates): their aircraft spawn on each other")
+                out.append(
+                    f"{network.name}: entry corridors {a.id} and {b.id} coincide "
+                    "(same entry and exit gates): their aircraft spawn on each other"
+                )
                 continue
             ha, hb = a.heading_rad, b.heading_rad
-            a0 = (a.entry_km[0] - approach_km * math.cos(ha),
-                  a.entry_km[1] - approach_km * math.sin(ha))
-            b0 = (b.entry_km[0] - approach_km * math.cos(hb),
-                  b.entry_km[1] - approach_km * math.sin(hb))
+            a0 = (
+                a.entry_km[0] - approach_km * math.cos(ha),
+                a.entry_km[1] - approach_km * math.sin(ha),
+            )
+            b0 = (
+                b.entry_km[0] - approach_km * math.cos(hb),
+                b.entry_km[1] - approach_km * math.sin(hb),
+            )
             d = _segments_km(a0, a.entry_km, b0, b.entry_km)
             if d < separation_km:
-                out.append(f"{network.name}: the approaches to entry corridors {a.id} and "
-                           f"{b.id} come {d:.3f} km close (less than the {separation_km} km "
-                           "separation): their aircraft spawn in conflict")
+                out.append(
+                    f"{network.name}: the approaches to entry corridors {a.id} and "
+                    f"{b.id} come {d:.3f} km close (less than the {separation_km} km "
+                    "separation): their aircraft spawn in conflict"
+                )
     return out
 
 

@@ -102,8 +102,9 @@ OBS = ObservationLayout(
     next_heading=slice(16, 18),
     next_gate=slice(18, 20),
 )
-MIRROR_SIGN = np.array([1, -1, 1, 1, -1, 1, -1, 1, -1, 1, -1, 1, 1, 1, 1, 1, 1, -1, 1, -1],
-                       dtype=np.float32)
+MIRROR_SIGN = np.array(
+    [1, -1, 1, 1, -1, 1, -1, 1, -1, 1, -1, 1, 1, 1, 1, 1, 1, -1, 1, -1], dtype=np.float32
+)
 NEIGHBOR_MIRROR_SIGN = np.array([1, -1, 1, -1, 1], dtype=np.float32)
 OBS_SPEC_VERSION = 2
 V_REF_MPS = 175.0 * KT_TO_MPS
@@ -111,8 +112,12 @@ _FEATURE_SCALE = np.array([M_TO_KM, M_TO_KM, 1.0 / V_REF_MPS, 1.0 / V_REF_MPS, M
 # the vector entries the neighbour kernel writes, in its order (x, y of the nearest, x, y
 # of the second nearest, nearest distance, closing rate)
 _NEIGHBOR_ENTRIES = np.array(
-    [*range(OBS_DIM)[OBS.neighbor1], *range(OBS_DIM)[OBS.neighbor2], OBS.nearest_distance,
-     OBS.closing_rate],
+    [
+        *range(OBS_DIM)[OBS.neighbor1],
+        *range(OBS_DIM)[OBS.neighbor2],
+        OBS.nearest_distance,
+        OBS.closing_rate,
+    ],
     dtype=np.int64,
 )
 
@@ -240,7 +245,18 @@ def build_observation(
         goal_heading=leg.goal_heading,
         last_leg=leg.last_leg,
         turn_envelope_mps=turn_envelope_kernel(
-            state, c, s, frame.phase, leg.entry, axis, length, goal, leg.goal_heading,
-            frame.d_exit, bounds.omega_max_radps, bounds.brake_mps2, bounds.v_min_mps,
+            state,
+            c,
+            s,
+            frame.phase,
+            leg.entry,
+            axis,
+            length,
+            goal,
+            leg.goal_heading,
+            frame.d_exit,
+            bounds.omega_max_radps,
+            bounds.brake_mps2,
+            bounds.v_min_mps,
         ),
     )

@@ -19,8 +19,12 @@ def _matplotlib() -> tuple[Any, Any]:  # noqa: ANN401
     return Figure, FigureCanvasAgg
 
 
-def render_frame(network: Network, sim: Any, env_index: int = 0,  # noqa: ANN401
-                 size_px: int = 480) -> np.ndarray:
+def render_frame(
+    network: Network,
+    sim: Any,
+    env_index: int = 0,  # noqa: ANN401
+    size_px: int = 480,
+) -> np.ndarray:
     """Draw corridors (as drawn this episode), aircraft coloured by speed, and headings."""
     Figure, FigureCanvasAgg = _matplotlib()
     fig = Figure(figsize=(size_px / 100, size_px / 100), dpi=100)

@@ -212,9 +212,19 @@ def reward_terms(
     goal_alignment = np.where(reached_goal, cos_goal - 1.0, 0.0)
     flat, vec2 = (lambda a: a.reshape(1, -1)), (lambda a: a.reshape(1, -1, a.shape[-1]))
     v_fly = turn_envelope_kernel(
-        vec2(state), flat(c), flat(s), flat(phase), vec2(entry), vec2(axis), flat(leg.length),
-        vec2(goal), vec2(goal_heading), flat(frame.d_exit), bounds.omega_max_radps,
-        bounds.brake_mps2, bounds.v_min_mps,
+        vec2(state),
+        flat(c),
+        flat(s),
+        flat(phase),
+        vec2(entry),
+        vec2(axis),
+        flat(leg.length),
+        vec2(goal),
+        vec2(goal_heading),
+        flat(frame.d_exit),
+        bounds.omega_max_radps,
+        bounds.brake_mps2,
+        bounds.v_min_mps,
     ).reshape(v.shape)
     turn_speed = -np.maximum(v - v_fly, 0.0) / V_REF_MPS
 
@@ -240,8 +250,15 @@ def reward_terms(
         "lateral": lateral,
     }
     # the event, goal and pairwise terms are already zero for inactive aircraft
-    for k in ("approach", "progress", "alignment", "boundary", "turn_speed", "time_penalty",
-              "lateral"):
+    for k in (
+        "approach",
+        "progress",
+        "alignment",
+        "boundary",
+        "turn_speed",
+        "time_penalty",
+        "lateral",
+    ):
         terms[k] = terms[k] * active
     return terms
 

@@ -72,8 +72,7 @@ class _FilterCounts:
         self.delta_omega = np.zeros(num_envs)
         self.delta_a = np.zeros(num_envs)
 
-    def add(self, envs: np.ndarray, info: dict[str, np.ndarray] | None,
-            active: np.ndarray) -> None:
+    def add(self, envs: np.ndarray, info: dict[str, np.ndarray] | None, active: np.ndarray) -> None:
         """Count one step of the episodes ``envs (E',)`` from the filter's ``info``
         (``(E', N)`` arrays) and the aircraft ``active (E', N)`` during the step."""
         if info is None:
@@ -85,11 +84,13 @@ class _FilterCounts:
         self.delta_a[envs] += np.abs(np.where(active, info["delta_a"], 0.0)).sum(-1)
 
     def log(self, e: int) -> FilterLog:
-        return FilterLog(aircraft_steps=int(self.aircraft_steps[e]),
-                         intervened=int(self.intervened[e]),
-                         infeasible=int(self.infeasible[e]),
-                         delta_omega_sum=float(self.delta_omega[e]),
-                         delta_a_sum=float(self.delta_a[e]))
+        return FilterLog(
+            aircraft_steps=int(self.aircraft_steps[e]),
+            intervened=int(self.intervened[e]),
+            infeasible=int(self.infeasible[e]),
+            delta_omega_sum=float(self.delta_omega[e]),
+            delta_a_sum=float(self.delta_a[e]),
+        )
 
 
 class RowPaddedPolicy:
@@ -127,12 +128,17 @@ def _episodes_of(obs: Observation, envs: np.ndarray) -> Observation:
     return Observation(**{f.name: getattr(obs, f.name)[envs] for f in dataclasses.fields(obs)})
 
 
-def _filtered(filt: SafetyFilter, obs: Observation, nominal: np.ndarray
-              ) -> tuple[np.ndarray, dict[str, Any]]:
+def _filtered(
+    filt: SafetyFilter, obs: Observation, nominal: np.ndarray
+) -> tuple[np.ndarray, dict[str, Any]]:
     """``filt``'s certified commands and info for ``nominal``, as :meth:`Stack.act` asks
     for them (each aircraft's own state and current corridor from ``obs``)."""
-    corridor = dict(entry=obs.corridor_entry, axis=obs.corridor_axis,
-                    length=obs.corridor_length, width=obs.corridor_width)
+    corridor = dict(
+        entry=obs.corridor_entry,
+        axis=obs.corridor_axis,
+        length=obs.corridor_length,
+        width=obs.corridor_width,
+    )
     return filt.filter_world(obs.state, obs.active, nominal, obs.v_max_mps, corridor=corridor)
 
 
@@ -170,13 +176,16 @@ def run_episodes(
     cfg = configs[0]
     if any(dataclasses.replace(c, num_slow=cfg.num_slow) != cfg for c in configs):
         raise ConfigError("run_episodes: the configs may differ in num_slow only")
-    filters = list({id(st.safety_filter): st.safety_filter for st in stacks
-                    if st.safety_filter is not None}.values())
-    filter_of = np.array([next((k for k, f in enumerate(filters) if f is st.safety_filter), -1)
-                          for st in stacks])
+    filters = list(
+        {
+            id(st.safety_filter): st.safety_filter for st in stacks if st.safety_filter is not None
+        }.values()
+    )
+    filter_of = np.array(
+        [next((k for k, f in enumerate(filters) if f is st.safety_filter), -1) for st in stacks]
+    )
     sim = BatchedCorridorSim(network, N, E, config=cfg, seed=seeds[0], autoreset=False)
-    obs = sim.reset(route_ids=route_ids,
-                    plan=plan_episodes(network, N, configs, seeds, route_ids))
+    obs = sim.reset(route_ids=route_ids, plan=plan_episodes(network, N, configs, seeds, route_ids))
     spawn_pos = sim.spawn_state[..., :2].copy()
     steps: dict[str, list[np.ndarray]] = {k: [] for k in (*_RECORDED, "pos", "speed", "mind")}
     end_step = np.full(E, -1, dtype=np.int64)
@@ -223,24 +232,29 @@ def run_episodes(
         T = int(end_step[e])
         rec = {k: np.ascontiguousarray(v[e, :T]) for k, v in arrays.items()}
         rlen = np.array([network.route_length_km(routes[r]) for r in sim.route_id[e]]) * KM_TO_M
-        out.append((EpisodeRecord(
-            dt_s=cfg.dynamics.dt_s,
-            pos=rec["pos"],
-            speed=rec["speed"],
-            active=rec["active"],
-            phase=rec["phase"],
-            inside=rec["inside"],
-            leg=rec["leg"],
-            los_sampled=rec["los_sampled"],
-            los_exact=rec["los_exact"],
-            min_dist_exact_m=rec["mind"],
-            spawn_step=sim.spawn_step[e].copy(),
-            finish_step=sim.finish_step[e].copy(),
-            route_id=sim.route_id[e].copy(),
-            v_max_mps=sim.v_max[e].copy(),
-            route_length_m=rlen if not network.randomized else np.full(N, np.nan),
-            spawn_pos=spawn_pos[e],
-        ), counts.log(e)))
+        out.append(
+            (
+                EpisodeRecord(
+                    dt_s=cfg.dynamics.dt_s,
+                    pos=rec["pos"],
+                    speed=rec["speed"],
+                    active=rec["active"],
+                    phase=rec["phase"],
+                    inside=rec["inside"],
+                    leg=rec["leg"],
+                    los_sampled=rec["los_sampled"],
+                    los_exact=rec["los_exact"],
+                    min_dist_exact_m=rec["mind"],
+                    spawn_step=sim.spawn_step[e].copy(),
+                    finish_step=sim.finish_step[e].copy(),
+                    route_id=sim.route_id[e].copy(),
+                    v_max_mps=sim.v_max[e].copy(),
+                    route_length_m=rlen if not network.randomized else np.full(N, np.nan),
+                    spawn_pos=spawn_pos[e],
+                ),
+                counts.log(e),
+            )
+        )
     return out
 
 

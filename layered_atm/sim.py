@@ -249,7 +249,11 @@ class BatchedCorridorSim:
             self.route_ids = np.asarray(route_ids)
         if plan is None:
             plan = plan_network(
-                self.network, self.num_envs, self.num_agents, self.config, self.rng,
+                self.network,
+                self.num_envs,
+                self.num_agents,
+                self.config,
+                self.rng,
                 self.route_ids,
             )
         elif plan.spawn_state.shape[:2] != (self.num_envs, self.num_agents):

@@ -22,7 +22,11 @@ class Policy(Protocol):
 
 class SafetyFilter(Protocol):
     def filter_world(
-        self, state: np.ndarray, active: np.ndarray, nominal: np.ndarray, v_max_mps: np.ndarray,
+        self,
+        state: np.ndarray,
+        active: np.ndarray,
+        nominal: np.ndarray,
+        v_max_mps: np.ndarray,
         corridor: dict[str, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Certified commands ``(E, N, 2)`` and a per-aircraft info record; ``corridor`` is
@@ -44,9 +48,14 @@ class Stack:
         if self.safety_filter is None:
             self.last_filter_info = None
             return nominal
-        corridor = dict(entry=obs.corridor_entry, axis=obs.corridor_axis,
-                        length=obs.corridor_length, width=obs.corridor_width)
-        safe, info = self.safety_filter.filter_world(obs.state, obs.active, nominal,
-                                                     obs.v_max_mps, corridor=corridor)
+        corridor = dict(
+            entry=obs.corridor_entry,
+            axis=obs.corridor_axis,
+            length=obs.corridor_length,
+            width=obs.corridor_width,
+        )
+        safe, info = self.safety_filter.filter_world(
+            obs.state, obs.active, nominal, obs.v_max_mps, corridor=corridor
+        )
         self.last_filter_info = info
         return safe

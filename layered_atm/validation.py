@@ -73,9 +73,16 @@ _TYPE_WORDS = {bool: "true or false", int: "an integer", float: "a number", str:
 _BOUND_TEXT = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
 
 
-def spec(default: Any = dataclasses.MISSING, *, default_factory: Any = dataclasses.MISSING,
-         gt: float | None = None, ge: float | None = None, lt: float | None = None,
-         le: float | None = None, choices: Iterable[Any] | None = None) -> Any:  # noqa: ANN401
+def spec(
+    default: Any = dataclasses.MISSING,
+    *,
+    default_factory: Any = dataclasses.MISSING,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+    choices: Iterable[Any] | None = None,
+) -> Any:  # noqa: ANN401
     """A dataclass field whose value :func:`check_fields` bounds (``gt``, ``ge``, ``lt``,
     ``le``) or restricts to ``choices``, besides checking its declared type."""
     meta = {k: v for k, v in (("gt", gt), ("ge", ge), ("lt", lt), ("le", le)) if v is not None}
@@ -149,8 +156,7 @@ def check_value(name: str, value: Any, tp: Any) -> None:  # noqa: ANN401
             check_value(f"{name}.{k}", v, args[1])
     elif dataclasses.is_dataclass(tp):
         if not isinstance(value, tp):
-            raise ConfigError(f"{name}={_short(value)} must be a mapping of {tp.__name__} "
-                              "fields")
+            raise ConfigError(f"{name}={_short(value)} must be a mapping of {tp.__name__} fields")
         check_fields(value, name)
     else:
         check_scalar(name, value, tp)
@@ -160,14 +166,16 @@ def _check_metadata(name: str, value: Any, meta: Any) -> None:  # noqa: ANN401
     if value is None:
         return
     if "choices" in meta and value not in meta["choices"]:
-        raise ConfigError(f"{name}={_short(value)} is not allowed; choose one of "
-                          f"{list(meta['choices'])}")
+        raise ConfigError(
+            f"{name}={_short(value)} is not allowed; choose one of {list(meta['choices'])}"
+        )
     for key, op in _BOUND_TEXT.items():
         if key not in meta:
             continue
         bound = meta[key]
-        ok = {"gt": value > bound, "ge": value >= bound, "lt": value < bound,
-              "le": value <= bound}[key]
+        ok = {"gt": value > bound, "ge": value >= bound, "lt": value < bound, "le": value <= bound}[
+            key
+        ]
         if not ok:
             raise ConfigError(f"{name}={value!r} must be {op} {bound}")
 
@@ -217,8 +225,11 @@ def build(cls: type, data: Any, path: str = "", base: Any = None) -> Any:  # noq
         name = f"{path}.{k}" if path else k
         tp = hints[k]
         inner = [a for a in typing.get_args(tp) if a is not type(None)]
-        target = tp if dataclasses.is_dataclass(tp) else (
-            inner[0] if len(inner) == 1 and dataclasses.is_dataclass(inner[0]) else None)
+        target = (
+            tp
+            if dataclasses.is_dataclass(tp)
+            else (inner[0] if len(inner) == 1 and dataclasses.is_dataclass(inner[0]) else None)
+        )
         if target is not None and isinstance(v, dict):
             inner_base = getattr(base, k) if isinstance(base, cls) else _default_of(fields[k])
             v = build(target, v, name, base=inner_base)

@@ -349,8 +349,13 @@ def _compile(fn: ca.Function) -> ctypes.CDLL:
         cg.generate(tmp + os.sep)
         src = Path(tmp, cname).read_text()
     src += _WRAPPER % {
-        "sz_arg": fn.sz_arg(), "sz_res": fn.sz_res(), "sz_iw": fn.sz_iw(), "sz_w": fn.sz_w(),
-        "n_in": fn.size1_in(0), "n_out": fn.size1_out(0), "name": fn.name(),
+        "sz_arg": fn.sz_arg(),
+        "sz_res": fn.sz_res(),
+        "sz_iw": fn.sz_iw(),
+        "sz_w": fn.sz_w(),
+        "n_in": fn.size1_in(0),
+        "n_out": fn.size1_out(0),
+        "name": fn.name(),
     }
     key = hashlib.sha256((src + ca.__version__).encode()).hexdigest()[:16]
     lib_path = _cache_dir() / f"{fn.name()}_{key}.so"
@@ -361,7 +366,8 @@ def _compile(fn: ca.Function) -> ctypes.CDLL:
             tmp_lib = Path(tmp, "lib.so")
             subprocess.run(
                 [compiler, "-O2", "-shared", "-fPIC", "-o", str(tmp_lib), str(c_file), "-lm"],
-                check=True, capture_output=True,
+                check=True,
+                capture_output=True,
             )
             os.replace(tmp_lib, lib_path)
     return ctypes.CDLL(str(lib_path))
@@ -393,8 +399,18 @@ def get_barrier_model(name: str, backend: str = "auto") -> BarrierModel:
 WALL_IN = STATE_DIM + 6 + INPUT_DIM
 """Wall input z = (x_i [4], entry [2], axis [2], length, width, u_bar_i [2])."""
 WALL_PARAM_NAMES = ("margin_m", "horizon_s", "dt_s", "gamma")
-WALL_OUT = ("h_left", "c0_left", "delta_left", "g_omega_left", "g_a_left",
-            "h_right", "c0_right", "delta_right", "g_omega_right", "g_a_right")
+WALL_OUT = (
+    "h_left",
+    "c0_left",
+    "delta_left",
+    "g_omega_left",
+    "g_a_left",
+    "h_right",
+    "c0_right",
+    "delta_right",
+    "g_omega_right",
+    "g_a_right",
+)
 EPS_V = 1e-3
 """Regulariser of the along-axis speed in the time to the exit gate (m/s)."""
 
@@ -456,8 +472,10 @@ class WallModel:
         z = ca.vertcat(x, geo, u)
         self.function = ca.Function("corridor_walls", [z, p], [ca.vertcat(*outs)])
         self.condition_function = ca.Function(
-            "corridor_wall_cond", [x, geo, u, p],
-            [ca.vertcat(*[h_next[k] - (1.0 - prm["gamma"]) * h_now[k] for k in range(2)])])
+            "corridor_wall_cond",
+            [x, geo, u, p],
+            [ca.vertcat(*[h_next[k] - (1.0 - prm["gamma"]) * h_now[k] for k in range(2)])],
+        )
         self._evaluator = _make_evaluator(self.function, backend)
 
     @property

@@ -137,8 +137,10 @@ class CBFConfig:
         require_positive("margin_m", self.margin_m, allow_zero=True)
         require_positive("horizon_s", self.horizon_s)
         if self.horizon_s < self.dynamics.dt_s:
-            raise ConfigError(f"horizon_s={self.horizon_s} must be >= dynamics.dt_s "
-                              f"({self.dynamics.dt_s}) to certify between-step separation")
+            raise ConfigError(
+                f"horizon_s={self.horizon_s} must be >= dynamics.dt_s "
+                f"({self.dynamics.dt_s}) to certify between-step separation"
+            )
         for name in ("gamma", "gamma2"):
             val = getattr(self, name)
             require_range(name, val, 0.0, 1.0)
@@ -148,15 +150,22 @@ class CBFConfig:
         require_range("responsibility", self.responsibility, 0.0, 1.0)
         if self.responsibility <= 0:
             raise ConfigError("responsibility must be in (0, 1]")
-        for name in ("weight_omega", "weight_accel", "slack_linear", "slack_quadratic",
-                     "intervention_tol"):
+        for name in (
+            "weight_omega",
+            "weight_accel",
+            "slack_linear",
+            "slack_quadratic",
+            "intervention_tol",
+        ):
             require_positive(name, getattr(self, name))
         for name in ("max_rows", "sqp_iterations"):
             val = getattr(self, name)
             if not isinstance(val, int) or isinstance(val, bool) or val < 1:
                 raise ConfigError(f"{name}={val!r} must be an integer >= 1")
-        need = 2.0 * self.dynamics.v_max_mps * (self.horizon_s + self.dynamics.dt_s) \
+        need = (
+            2.0 * self.dynamics.v_max_mps * (self.horizon_s + self.dynamics.dt_s)
             + self.separation_m
+        )
         if self.sensing_range_m < need:
             raise ConfigError(
                 f"sensing_range_km={self.sensing_range_km} is shorter than the barrier look-ahead "
@@ -191,23 +200,37 @@ class CBFConfig:
     @property
     def weights(self) -> np.ndarray:
         d = self.dynamics
-        return np.array([self.weight_omega / d.omega_max_radps ** 2,
-                         self.weight_accel / (d.a_max_mps2 - d.a_min_mps2) ** 2])
+        return np.array(
+            [
+                self.weight_omega / d.omega_max_radps**2,
+                self.weight_accel / (d.a_max_mps2 - d.a_min_mps2) ** 2,
+            ]
+        )
 
     def wall_params(self) -> np.ndarray:
-        vals = {"margin_m": self.wall_margin_m, "horizon_s": self.wall_horizon_s,
-                "dt_s": self.dynamics.dt_s, "gamma": self.gamma}
+        vals = {
+            "margin_m": self.wall_margin_m,
+            "horizon_s": self.wall_horizon_s,
+            "dt_s": self.dynamics.dt_s,
+            "gamma": self.gamma,
+        }
         return np.array([vals[n] for n in WALL_PARAM_NAMES], dtype=np.float64)
 
     def barrier_params(self) -> np.ndarray:
-        vals = {"sep_m": self.barrier_separation_m, "horizon_s": self.horizon_s,
-                "dt_s": self.dynamics.dt_s, "gamma1": self.gamma, "gamma2": self.gamma2,
-                "tie_m": self.tie_break_m}
+        vals = {
+            "sep_m": self.barrier_separation_m,
+            "horizon_s": self.horizon_s,
+            "dt_s": self.dynamics.dt_s,
+            "gamma1": self.gamma,
+            "gamma2": self.gamma2,
+            "tie_m": self.tie_break_m,
+        }
         return np.array([vals[n] for n in PARAM_NAMES], dtype=np.float64)
 
 
-def input_box(state: np.ndarray, dyn: DynamicsConfig, v_max_mps: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray]:
+def input_box(
+    state: np.ndarray, dyn: DynamicsConfig, v_max_mps: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Hard rows as a box ``lo, hi (B, 2)``: actuator limits and v_min <= v + dt a <= v_max_i.
 
     If the speed is already outside [v_min, v_max_i] the speed row is capped at the actuator
@@ -281,7 +304,11 @@ class CBFFilter:
         return self._filter_pairs(own, nominal, vmax, bi, nb[bi, bk], walls=walls)
 
     def filter_world(
-        self, state: np.ndarray, active: np.ndarray, nominal: np.ndarray, v_max_mps: np.ndarray,
+        self,
+        state: np.ndarray,
+        active: np.ndarray,
+        nominal: np.ndarray,
+        v_max_mps: np.ndarray,
         corridor: dict[str, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """``state (E,N,4)``, ``active (E,N)``, ``nominal (E,N,2)``, ``v_max_mps (E,N)``.
@@ -312,14 +339,20 @@ class CBFFilter:
         flat = np.flatnonzero(active.ravel())
         own = state.reshape(-1, 4)[flat]
         # neighbour pairs among active aircraft of the same environment, within range
-        own_idx, z = _world_pairs(state, active, self.config.sensing_range_m ** 2)
+        own_idx, z = _world_pairs(state, active, self.config.sensing_range_m**2)
         walls = None
         if corridor is not None and self.wall_model is not None:
             geo = _corridor_geometry(corridor, (E, N)).reshape(-1, 6)[flat]
             walls = self._wall_inputs(own, geo)
         safe_c, info_c = self._filter_pairs(
-            own, nominal.reshape(-1, 2)[flat], vmax.ravel()[flat], own_idx, z[:, 4:8], z=z,
-            walls=walls)
+            own,
+            nominal.reshape(-1, 2)[flat],
+            vmax.ravel()[flat],
+            own_idx,
+            z[:, 4:8],
+            z=z,
+            walls=walls,
+        )
         safe = nominal.copy()
         safe.reshape(-1, 2)[flat] = safe_c
         info: dict[str, np.ndarray] = {}
@@ -359,8 +392,9 @@ class CBFFilter:
         z[:, 4:10] = geo[idx]
         return idx, z
 
-    def _wall_terms(self, walls: tuple[np.ndarray, np.ndarray], u_bar: np.ndarray,
-                    sel: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def _wall_terms(
+        self, walls: tuple[np.ndarray, np.ndarray], u_bar: np.ndarray, sel: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Wall rows at u_bar as pair-like terms: own index (2Q,), terms (2Q, 5) = (h, c0,
         Delta, g), the row terms (c0, Delta, g) scaled by ``wall_row_scale``."""
         idx, z = walls
@@ -371,8 +405,9 @@ class CBFFilter:
         terms[:, 1:] *= self.config.wall_row_scale
         return np.repeat(idx, 2), terms
 
-    def _rows(self, own: np.ndarray, u_bar: np.ndarray, own_idx: np.ndarray,
-              nb_states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _rows(
+        self, own: np.ndarray, u_bar: np.ndarray, own_idx: np.ndarray, nb_states: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Linearised barrier rows per pair: g (P,2), lb (P,), h (P,)."""
         z = np.concatenate((own[own_idx], nb_states, u_bar[own_idx]), axis=1)
         out = self.model.evaluate_pairs(z, self.params)
@@ -380,9 +415,16 @@ class CBFFilter:
         lb = np.einsum("pj,pj->p", g, u_bar[own_idx]) - delta - self.config.responsibility * c0
         return g, lb, h
 
-    def _assemble(self, B: int, own_idx: np.ndarray, g: np.ndarray, lb: np.ndarray,
-                  lo: np.ndarray, hi: np.ndarray, u_bar: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _assemble(
+        self,
+        B: int,
+        own_idx: np.ndarray,
+        g: np.ndarray,
+        lb: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        u_bar: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Drop redundant rows, group by aircraft: G (B,K,2), lb (B,K), mask (B,K), n_rows (B,)."""
         gmin = np.minimum(g * lo[own_idx], g * hi[own_idx]).sum(axis=1)
         keep = np.flatnonzero(gmin < lb)
@@ -416,8 +458,7 @@ class CBFFilter:
             self._reference = ReferenceSolver(qp.weights, qp.slack_linear, qp.slack_quadratic)
         return self._reference.solve(qp)
 
-    def _passes_fast(self, own, nominal, lo, hi, u_bar, own_idx, nb_states, z=None,
-                     walls=None):
+    def _passes_fast(self, own, nominal, lo, hi, u_bar, own_idx, nb_states, z=None, walls=None):
         """SQP passes with the fused compiled kernel (:func:`safety.qp.solve_pass`): the
         same rows, row selection and QP as :meth:`_passes_reference` with ``solve_batch``."""
         cfg = self.config
@@ -458,9 +499,27 @@ class CBFFilter:
                 order = np.argsort(row_own, kind="stable")
                 row_own, terms, resp = row_own[order], terms[order], resp[order]
             ptr = np.searchsorted(row_own, np.arange(B + 1))
-            moved = solve_pass(work, ptr, terms, resp, u_bar, lo, hi, nominal, sw,
-                               cfg.slack_linear, cfg.slack_quadratic, cfg.max_rows, it == 0,
-                               u, s, status, active, n_rows, h_min)
+            moved = solve_pass(
+                work,
+                ptr,
+                terms,
+                resp,
+                u_bar,
+                lo,
+                hi,
+                nominal,
+                sw,
+                cfg.slack_linear,
+                cfg.slack_quadratic,
+                cfg.max_rows,
+                it == 0,
+                u,
+                s,
+                status,
+                active,
+                n_rows,
+                h_min,
+            )
             work = work[moved]
             u_bar[work] = u[work]
             if it + 1 < cfg.sqp_iterations and work.size:
@@ -507,19 +566,31 @@ class CBFFilter:
             local = np.full(B, -1, dtype=np.intp)
             local[work] = np.arange(work.size)
             li = local[row_own]
-            G, LB, mask, nr = self._assemble(work.size, li, g, lb, lo[work], hi[work],
-                                             u_bar[work])
+            G, LB, mask, nr = self._assemble(work.size, li, g, lb, lo[work], hi[work], u_bar[work])
             if it == 0:
                 n_rows[work] = nr
-            qp = QPBatch(G, LB, mask, lo[work], hi[work], nominal[work], cfg.weights,
-                         cfg.slack_linear, cfg.slack_quadratic)
+            qp = QPBatch(
+                G,
+                LB,
+                mask,
+                lo[work],
+                hi[work],
+                nominal[work],
+                cfg.weights,
+                cfg.slack_linear,
+                cfg.slack_quadratic,
+            )
             sol = self._solve(qp)
             # a re-linearised pass may declare the nominal feasible although the exact
             # check of pass 0 rejected it: keep the previous iterate for those
             upd = sol.status != STATUS_NOMINAL if it > 0 else np.ones(work.size, dtype=bool)
             wu = work[upd]
-            u[wu], s[wu], status[wu], active[wu] = (sol.u[upd], sol.s[upd], sol.status[upd],
-                                                    sol.active[upd])
+            u[wu], s[wu], status[wu], active[wu] = (
+                sol.u[upd],
+                sol.s[upd],
+                sol.status[upd],
+                sol.active[upd],
+            )
             moved = sol.status != STATUS_NOMINAL
             work = work[moved]
             u_bar[work] = u[work]
@@ -530,10 +601,16 @@ class CBFFilter:
                 wsel = wsel[in_work[walls[0][wsel]]]
         return u, s, status, active, n_rows, h_min, wall_h
 
-    def _filter_pairs(self, own: np.ndarray, nominal: np.ndarray, vmax: np.ndarray,
-                      own_idx: np.ndarray, nb_states: np.ndarray, z: np.ndarray | None = None,
-                      walls: tuple[np.ndarray, np.ndarray] | None = None
-                      ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def _filter_pairs(
+        self,
+        own: np.ndarray,
+        nominal: np.ndarray,
+        vmax: np.ndarray,
+        own_idx: np.ndarray,
+        nb_states: np.ndarray,
+        z: np.ndarray | None = None,
+        walls: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Filter B aircraft from their directed pairs (own_idx (P,), nb_states (P,4));
         ``z (P,10)``, if given, already holds (own state, neighbour state, -) per pair;
         ``walls`` = (aircraft index (Q,), wall inputs (Q,12)) of :meth:`_wall_inputs`."""
@@ -542,16 +619,19 @@ class CBFFilter:
         u_bar = np.clip(nominal, lo, hi)
         if cfg.solver == "fast":
             u, s, status, active, n_rows, h_min, wall_h = self._passes_fast(
-                own, nominal, lo, hi, u_bar, own_idx, nb_states, z, walls)
+                own, nominal, lo, hi, u_bar, own_idx, nb_states, z, walls
+            )
         else:
             u, s, status, active, n_rows, h_min, wall_h = self._passes_reference(
-                own, nominal, lo, hi, u_bar, own_idx, nb_states, walls)
+                own, nominal, lo, hi, u_bar, own_idx, nb_states, walls
+            )
         u = np.where(np.isfinite(u), u, np.clip(nominal, lo, hi))  # never NaN
         d_omega = u[:, 0] - nominal[:, 0]
         d_a = u[:, 1] - nominal[:, 1]
         d = cfg.dynamics
-        change = np.maximum(np.abs(d_omega) / d.omega_max_radps,
-                            np.abs(d_a) / (d.a_max_mps2 - d.a_min_mps2))
+        change = np.maximum(
+            np.abs(d_omega) / d.omega_max_radps, np.abs(d_a) / (d.a_max_mps2 - d.a_min_mps2)
+        )
         info = {
             "intervened": change > cfg.intervention_tol,
             "delta_omega": d_omega,
@@ -613,12 +693,14 @@ def _corridor_geometry(corridor: dict[str, np.ndarray], shape: tuple[int, ...]) 
     if not isinstance(corridor, dict) or set(corridor) != {"entry", "axis", "length", "width"}:
         raise ConfigError("corridor must be a dict with keys entry, axis, length, width")
     geo = np.empty(shape + (6,))
-    for key, sl, tail in (("entry", slice(0, 2), (2,)), ("axis", slice(2, 4), (2,)),
-                          ("length", slice(4, 5), ()), ("width", slice(5, 6), ())):
+    for key, sl, tail in (
+        ("entry", slice(0, 2), (2,)),
+        ("axis", slice(2, 4), (2,)),
+        ("length", slice(4, 5), ()),
+        ("width", slice(5, 6), ()),
+    ):
         arr = np.asarray(corridor[key], dtype=np.float64)
         if arr.shape != shape + tail:
             raise ConfigError(f"corridor[{key!r}] has shape {arr.shape}; expected {shape + tail}")
         geo[..., sl] = arr.reshape(shape + (sl.stop - sl.start,))
     return geo
-
-

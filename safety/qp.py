@@ -88,8 +88,14 @@ class QPBatch:
     def validate(self) -> None:
         B = self.nominal.shape[0]
         K = self.G.shape[1] if self.G.ndim == 3 else -1
-        shapes = {"G": (B, K, 2), "lb": (B, K), "mask": (B, K), "lo": (B, 2), "hi": (B, 2),
-                  "nominal": (B, 2)}
+        shapes = {
+            "G": (B, K, 2),
+            "lb": (B, K),
+            "mask": (B, K),
+            "lo": (B, 2),
+            "hi": (B, 2),
+            "nominal": (B, 2),
+        }
         for name, shape in shapes.items():
             arr = getattr(self, name)
             if arr.shape != shape:
@@ -158,22 +164,50 @@ def solve_batch_numpy(p: QPBatch) -> QPSolution:
         return QPSolution(u, s, status, active)
     # drop row columns that are padding for every aircraft left (smaller enumeration)
     cols = np.flatnonzero(p.mask[todo].any(axis=0))
-    p = QPBatch(p.G[:, cols], p.lb[:, cols], p.mask[:, cols], p.lo, p.hi, p.nominal,
-                p.weights, p.slack_linear, p.slack_quadratic)
-    sub = QPBatch(p.G[todo], p.lb[todo], p.mask[todo], p.lo[todo], p.hi[todo],
-                  p.nominal[todo], p.weights, p.slack_linear, p.slack_quadratic)
+    p = QPBatch(
+        p.G[:, cols],
+        p.lb[:, cols],
+        p.mask[:, cols],
+        p.lo,
+        p.hi,
+        p.nominal,
+        p.weights,
+        p.slack_linear,
+        p.slack_quadratic,
+    )
+    sub = QPBatch(
+        p.G[todo],
+        p.lb[todo],
+        p.mask[todo],
+        p.lo[todo],
+        p.hi[todo],
+        p.nominal[todo],
+        p.weights,
+        p.slack_linear,
+        p.slack_quadratic,
+    )
     u2, ok2 = _solve_no_slack(sub, sw)
     u[todo[ok2]] = u2[ok2]
     status[todo[ok2]] = STATUS_SOLVED
     rest = todo[~ok2]
     if rest.size:
-        sub3 = QPBatch(p.G[rest], p.lb[rest], p.mask[rest], p.lo[rest], p.hi[rest],
-                       p.nominal[rest], p.weights, p.slack_linear, p.slack_quadratic)
+        sub3 = QPBatch(
+            p.G[rest],
+            p.lb[rest],
+            p.mask[rest],
+            p.lo[rest],
+            p.hi[rest],
+            p.nominal[rest],
+            p.weights,
+            p.slack_linear,
+            p.slack_quadratic,
+        )
         u3, s3, ok3 = _solve_with_slack(sub3, sw)
         u[rest] = u3
         s[rest] = s3
-        status[rest] = np.where(ok3, np.where(s3 > SLACK_TOL, STATUS_SLACK, STATUS_SOLVED),
-                                STATUS_FALLBACK)
+        status[rest] = np.where(
+            ok3, np.where(s3 > SLACK_TOL, STATUS_SLACK, STATUS_SOLVED), STATUS_FALLBACK
+        )
     g_u = np.einsum("bkj,bj->bk", p.G, u) + s[:, None]
     scale = 1.0 + np.abs(p.lb)
     active[:] = ((np.abs(g_u - p.lb) <= 1e-7 * scale) & p.mask).sum(axis=1)
@@ -202,13 +236,19 @@ def _solve_no_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     det = a_p[..., 0] * a_q[..., 1] - a_p[..., 1] * a_q[..., 0]
     ok_det = np.abs(det) > 1e-10
     det_s = np.where(ok_det, det, 1.0)
-    y2 = np.stack(((b_p * a_q[..., 1] - b_q * a_p[..., 1]) / det_s,
-                   (a_p[..., 0] * b_q - a_q[..., 0] * b_p) / det_s), axis=-1)
+    y2 = np.stack(
+        (
+            (b_p * a_q[..., 1] - b_q * a_p[..., 1]) / det_s,
+            (a_p[..., 0] * b_q - a_q[..., 0] * b_p) / det_s,
+        ),
+        axis=-1,
+    )
     cand = np.concatenate((y1, y2), axis=1)  # (B, C, 2)
     cvalid = np.concatenate((valid, ok_det & valid[:, pr[:, 0]] & valid[:, pr[:, 1]]), axis=1)
     lhs = np.einsum("brj,bcj->bcr", An, cand)
-    feas = ((lhs >= bn[:, None, :] - FEAS_TOL * (1.0 + np.abs(bn[:, None, :])))
-            | ~valid[:, None, :]).all(axis=2) & cvalid
+    feas = (
+        (lhs >= bn[:, None, :] - FEAS_TOL * (1.0 + np.abs(bn[:, None, :]))) | ~valid[:, None, :]
+    ).all(axis=2) & cvalid
     cost = np.where(feas, ((cand - yn[:, None, :]) ** 2).sum(axis=2), np.inf)
     best = np.argmin(cost, axis=1)
     found = np.isfinite(cost[np.arange(B), best])
@@ -232,8 +272,9 @@ def _solve_no_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         gx, gy = gradj[idx, 0], gradj[idx, 1]
         lp = (gx * aq[:, 1] - gy * aq[:, 0]) / d
         lq = (ap[:, 0] * gy - ap[:, 1] * gx) / d
-        lam_sum[idx] = (np.where(rp < K, lp / nz[idx, rp], 0.0)
-                        + np.where(rq < K, lq / nz[idx, rq], 0.0))
+        lam_sum[idx] = np.where(rp < K, lp / nz[idx, rp], 0.0) + np.where(
+            rq < K, lq / nz[idx, rq], 0.0
+        )
     ok = found & (lam_sum <= p.slack_linear * (1.0 + 1e-9)) & ~dead.any(axis=1)
     return y / sw, ok
 
@@ -267,11 +308,19 @@ def _solve_with_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarra
     cand = np.concatenate(cands, axis=1)
     cval = np.concatenate(cvalid, axis=1)
     lhs = np.einsum("brj,bcj->bcr", An, cand)
-    feas = ((lhs >= bn[:, None, :] - FEAS_TOL * (1.0 + np.abs(bn[:, None, :])))
-            | ~valid[:, None, :]).all(axis=2) & cval & (cand[..., 2] >= -FEAS_TOL)
+    feas = (
+        (
+            (lhs >= bn[:, None, :] - FEAS_TOL * (1.0 + np.abs(bn[:, None, :]))) | ~valid[:, None, :]
+        ).all(axis=2)
+        & cval
+        & (cand[..., 2] >= -FEAS_TOL)
+    )
     y_n = p.nominal * sw
-    cost = ((cand[..., :2] - y_n[:, None, :]) ** 2).sum(axis=2) + p.slack_linear * cand[..., 2] \
+    cost = (
+        ((cand[..., :2] - y_n[:, None, :]) ** 2).sum(axis=2)
+        + p.slack_linear * cand[..., 2]
         + p.slack_quadratic * cand[..., 2] ** 2
+    )
     cost = np.where(feas, cost, np.inf)
     best = np.argmin(cost, axis=1)
     ok = np.isfinite(cost[np.arange(B), best])
@@ -350,8 +399,9 @@ def _solve_small(S, rhs, m, lam, M):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _eq_candidate(An, bn, idx, m, zf, hv, yn0, yn1, rho1, rho2, S, rhs, lam, M, zc
-                  ):  # pragma: no cover - compiled
+def _eq_candidate(
+    An, bn, idx, m, zf, hv, yn0, yn1, rho1, rho2, S, rhs, lam, M, zc
+):  # pragma: no cover - compiled
     """Optimum of the step-3 objective with rows ``idx[:m]`` active (KKT system
     S lam = b - A z_free, S = A H^-1 A^T); writes it to ``zc`` and returns its cost
     (inf if |det S| <= 1e-12)."""
@@ -359,8 +409,11 @@ def _eq_candidate(An, bn, idx, m, zf, hv, yn0, yn1, rho1, rho2, S, rhs, lam, M, 
         ri = idx[i]
         for j in range(m):
             rj = idx[j]
-            S[i, j] = (An[ri, 0] * hv[0] * An[rj, 0] + An[ri, 1] * hv[1] * An[rj, 1]
-                       + An[ri, 2] * hv[2] * An[rj, 2])
+            S[i, j] = (
+                An[ri, 0] * hv[0] * An[rj, 0]
+                + An[ri, 1] * hv[1] * An[rj, 1]
+                + An[ri, 2] * hv[2] * An[rj, 2]
+            )
         rhs[i] = bn[ri] - (An[ri, 0] * zf[0] + An[ri, 1] * zf[1] + An[ri, 2] * zf[2])
     det = _solve_small(S, rhs, m, lam, M)
     if not abs(det) > 1e-12:
@@ -394,8 +447,7 @@ def _step3_enumerate(An3, bn3, R, zf, hv, yn0, yn1, rho1, rho2):  # pragma: no c
     found = False
     for p in range(R):
         idx[0] = p
-        c1[p] = _eq_candidate(An3, bn3, idx, 1, zf, hv, yn0, yn1, rho1, rho2,
-                              S, rhs, lam, M, zc)
+        c1[p] = _eq_candidate(An3, bn3, idx, 1, zf, hv, yn0, yn1, rho1, rho2, S, rhs, lam, M, zc)
         if c1[p] < best and _feasible3(An3, bn3, R, zc[0], zc[1], zc[2]):
             best, bz0, bz1, bz2, found = c1[p], zc[0], zc[1], zc[2], True
     for p in range(R):
@@ -405,8 +457,7 @@ def _step3_enumerate(An3, bn3, R, zf, hv, yn0, yn1, rho1, rho2):  # pragma: no c
             if not bound < best:
                 continue
             idx[0], idx[1] = p, q
-            cost = _eq_candidate(An3, bn3, idx, 2, zf, hv, yn0, yn1, rho1, rho2,
-                                 S, rhs, lam, M, zc)
+            cost = _eq_candidate(An3, bn3, idx, 2, zf, hv, yn0, yn1, rho1, rho2, S, rhs, lam, M, zc)
             if cost < np.inf:
                 c2[p, q] = cost
             if cost < best and _feasible3(An3, bn3, R, zc[0], zc[1], zc[2]):
@@ -417,16 +468,18 @@ def _step3_enumerate(An3, bn3, R, zf, hv, yn0, yn1, rho1, rho2):  # pragma: no c
                 if not max(c2[p, q], c2[p, t], c2[q, t]) < best:
                     continue
                 idx[0], idx[1], idx[2] = p, q, t
-                cost = _eq_candidate(An3, bn3, idx, 3, zf, hv, yn0, yn1, rho1,
-                                     rho2, S, rhs, lam, M, zc)
+                cost = _eq_candidate(
+                    An3, bn3, idx, 3, zf, hv, yn0, yn1, rho1, rho2, S, rhs, lam, M, zc
+                )
                 if cost < best and _feasible3(An3, bn3, R, zc[0], zc[1], zc[2]):
                     best, bz0, bz1, bz2, found = cost, zc[0], zc[1], zc[2], True
     return found, bz0, bz1, bz2
 
 
 @njit(cache=True)
-def _step3_active_set(An3, bn3, R, A, b, zf, hv, yn0, yn1, rho1, rho2, ylo0, yhi0, ylo1, yhi1
-                      ):  # pragma: no cover - compiled
+def _step3_active_set(
+    An3, bn3, R, A, b, zf, hv, yn0, yn1, rho1, rho2, ylo0, yhi0, ylo1, yhi1
+):  # pragma: no cover - compiled
     """Step 3 by a primal active-set method (exact: it ends at a KKT point of the strictly
     convex problem, i.e. its unique optimum). Start: y = clipped y_nom, s = largest
     barrier-row violation (feasible). Each iteration solves the equality-constrained
@@ -455,8 +508,7 @@ def _step3_active_set(An3, bn3, R, A, b, zf, hv, yn0, yn1, rho1, rho2, ylo0, yhi
         if m == 0:
             zc[0], zc[1], zc[2] = zf[0], zf[1], zf[2]
         else:
-            cost = _eq_candidate(An3, bn3, W, m, zf, hv, yn0, yn1, rho1, rho2, S, rhs, lam,
-                                 M, zc)
+            cost = _eq_candidate(An3, bn3, W, m, zf, hv, yn0, yn1, rho1, rho2, S, rhs, lam, M, zc)
             if cost == np.inf:
                 return False, 0.0, 0.0, 0.0
         p0, p1, p2 = zc[0] - z[0], zc[1] - z[1], zc[2] - z[2]
@@ -503,8 +555,9 @@ def _step3_active_set(An3, bn3, R, A, b, zf, hv, yn0, yn1, rho1, rho2, ylo0, yhi
 
 
 @njit(cache=True)
-def qp_one(G, lb, k, lo0, lo1, hi0, hi1, nom0, nom1, sw0, sw1, rho1, rho2
-           ):  # pragma: no cover - compiled
+def qp_one(
+    G, lb, k, lo0, lo1, hi0, hi1, nom0, nom1, sw0, sw1, rho1, rho2
+):  # pragma: no cover - compiled
     """One QP with barrier rows ``G[:k], lb[:k]``; returns (u0, u1, s, status, active)."""
     # step 1: clipped nominal
     u0 = min(max(nom0, lo0), hi0)
@@ -610,12 +663,25 @@ def qp_one(G, lb, k, lo0, lo1, hi0, hi1, nom0, nom1, sw0, sw1, rho1, rho2
                 An3[r, 2] = A[r, 2] / nrm
                 bn3[r] = b[r] / nrm
             An3[R, 2] = 1.0
-            found, bz0, bz1, bz2 = _step3_active_set(An3, bn3, R, A, b, zf, hv, yn0, yn1,
-                                                      rho1, rho2, lo0 * sw0, hi0 * sw0,
-                                                      lo1 * sw1, hi1 * sw1)
+            found, bz0, bz1, bz2 = _step3_active_set(
+                An3,
+                bn3,
+                R,
+                A,
+                b,
+                zf,
+                hv,
+                yn0,
+                yn1,
+                rho1,
+                rho2,
+                lo0 * sw0,
+                hi0 * sw0,
+                lo1 * sw1,
+                hi1 * sw1,
+            )
             if not found:
-                found, bz0, bz1, bz2 = _step3_enumerate(An3, bn3, R, zf, hv, yn0, yn1,
-                                                         rho1, rho2)
+                found, bz0, bz1, bz2 = _step3_enumerate(An3, bn3, R, zf, hv, yn0, yn1, rho1, rho2)
             if found:
                 u0 = bz0 / sw0
                 u1 = bz1 / sw1
@@ -637,8 +703,9 @@ def qp_one(G, lb, k, lo0, lo1, hi0, hi1, nom0, nom1, sw0, sw1, rho1, rho2
 
 
 @njit(cache=True)
-def _solve_batch_kernel(G, lb, mask, lo, hi, nominal, sw, rho1, rho2
-                        ):  # pragma: no cover - compiled
+def _solve_batch_kernel(
+    G, lb, mask, lo, hi, nominal, sw, rho1, rho2
+):  # pragma: no cover - compiled
     B, K = lb.shape
     u = np.empty((B, 2))
     s = np.empty(B)
@@ -653,15 +720,45 @@ def _solve_batch_kernel(G, lb, mask, lo, hi, nominal, sw, rho1, rho2
                 Gb[k, 0], Gb[k, 1], lbb[k] = G[b, r, 0], G[b, r, 1], lb[b, r]
                 k += 1
         u[b, 0], u[b, 1], s[b], status[b], active[b] = qp_one(
-            Gb, lbb, k, lo[b, 0], lo[b, 1], hi[b, 0], hi[b, 1], nominal[b, 0], nominal[b, 1],
-            sw[0], sw[1], rho1, rho2)
+            Gb,
+            lbb,
+            k,
+            lo[b, 0],
+            lo[b, 1],
+            hi[b, 0],
+            hi[b, 1],
+            nominal[b, 0],
+            nominal[b, 1],
+            sw[0],
+            sw[1],
+            rho1,
+            rho2,
+        )
     return u, s, status, active
 
 
 @njit(cache=True)
-def solve_pass(work, ptr, terms, resp, u_bar, lo, hi, nominal, sw, rho1, rho2,
-               max_rows, first, u, s, status, active, n_rows, h_min
-               ):  # pragma: no cover - compiled
+def solve_pass(
+    work,
+    ptr,
+    terms,
+    resp,
+    u_bar,
+    lo,
+    hi,
+    nominal,
+    sw,
+    rho1,
+    rho2,
+    max_rows,
+    first,
+    u,
+    s,
+    status,
+    active,
+    n_rows,
+    h_min,
+):  # pragma: no cover - compiled
     """One SQP pass of the filter for the aircraft ``work``, fused: rows from the pair terms,
     redundant-row drop, the ``max_rows`` most violated rows, QP (:func:`qp_one`).
 
@@ -712,8 +809,9 @@ def solve_pass(work, ptr, terms, resp, u_bar, lo, hi, nominal, sw, rho1, rho2,
         if first:
             n_rows[b] = nr
             h_min[b] = hm
-        r0, r1, rs, rst, ra = qp_one(G, LB, nk, lo0, lo1, hi0, hi1, nominal[b, 0],
-                                      nominal[b, 1], sw[0], sw[1], rho1, rho2)
+        r0, r1, rs, rst, ra = qp_one(
+            G, LB, nk, lo0, lo1, hi0, hi1, nominal[b, 0], nominal[b, 1], sw[0], sw[1], rho1, rho2
+        )
         if first or rst != STATUS_NOMINAL:
             u[b, 0], u[b, 1], s[b], status[b], active[b] = r0, r1, rs, rst, ra
         moved[w] = rst != STATUS_NOMINAL
@@ -725,8 +823,13 @@ def solve_batch(p: QPBatch) -> QPSolution:
     sw = np.sqrt(np.asarray(p.weights, dtype=np.float64))
     u, s, status, active = _solve_batch_kernel(
         np.ascontiguousarray(p.G, dtype=np.float64).reshape(p.lb.shape + (2,)),
-        np.ascontiguousarray(p.lb, dtype=np.float64), np.ascontiguousarray(p.mask, dtype=bool),
-        np.ascontiguousarray(p.lo, dtype=np.float64), np.ascontiguousarray(p.hi, dtype=np.float64),
-        np.ascontiguousarray(p.nominal, dtype=np.float64), sw, float(p.slack_linear),
-        float(p.slack_quadratic))
+        np.ascontiguousarray(p.lb, dtype=np.float64),
+        np.ascontiguousarray(p.mask, dtype=bool),
+        np.ascontiguousarray(p.lo, dtype=np.float64),
+        np.ascontiguousarray(p.hi, dtype=np.float64),
+        np.ascontiguousarray(p.nominal, dtype=np.float64),
+        sw,
+        float(p.slack_linear),
+        float(p.slack_quadratic),
+    )
     return QPSolution(u, s, status, active)

@@ -26,8 +26,9 @@ from safety.qp import (
 class ReferenceSolver:
     """Parameterised cvxpy problem (OSQP backend), compiled once per row count K."""
 
-    def __init__(self, weights: np.ndarray, slack_linear: float, slack_quadratic: float,
-                 eps: float = 1e-9) -> None:
+    def __init__(
+        self, weights: np.ndarray, slack_linear: float, slack_quadratic: float, eps: float = 1e-9
+    ) -> None:
         self.weights = np.asarray(weights, dtype=np.float64)
         self.slack_linear = float(slack_linear)
         self.slack_quadratic = float(slack_quadratic)
@@ -50,8 +51,7 @@ class ReferenceSolver:
         lo = cp.Parameter(2)
         hi = cp.Parameter(2)
         nom = cp.Parameter(2)
-        obj = (cp.sum_squares(y - nom) + self.slack_linear * s
-               + self.slack_quadratic * cp.square(s))
+        obj = cp.sum_squares(y - nom) + self.slack_linear * s + self.slack_quadratic * cp.square(s)
         cons = [G @ y + s >= lb, y >= lo, y <= hi]
         prob = cp.Problem(cp.Minimize(obj), cons)
         u = y
@@ -64,8 +64,14 @@ class ReferenceSolver:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # "solution may be inaccurate": handled below
-                prob.solve(solver="OSQP", warm_start=False, eps_abs=self.eps,
-                           eps_rel=self.eps, max_iter=20000, polishing=True)
+                prob.solve(
+                    solver="OSQP",
+                    warm_start=False,
+                    eps_abs=self.eps,
+                    eps_rel=self.eps,
+                    max_iter=20000,
+                    polishing=True,
+                )
             info = prob.solver_stats.extra_stats.info
             if prob.status == "optimal" and info.status_polish == 1:
                 self.n_osqp += 1
@@ -74,8 +80,7 @@ class ReferenceSolver:
             pass
         self.n_fallback += 1
         try:
-            prob.solve(solver="CLARABEL", tol_gap_abs=1e-11, tol_gap_rel=1e-11,
-                       tol_feas=1e-11)
+            prob.solve(solver="CLARABEL", tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
         except Exception:  # noqa: BLE001 - a failed reference solve is reported, not raised
             return False
         return u.value is not None and bool(np.all(np.isfinite(u.value)))

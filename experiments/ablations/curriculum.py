@@ -31,10 +31,17 @@ def run(argv: Sequence[str] | None = None) -> str:
     args = p.parse_args(argv)
     paths = [args.with_curriculum, args.without_curriculum]
     if not all(x and Path(x).is_file() for x in paths):
-        return ("skipped: the curriculum ablation needs two trained checkpoints "
-                "(--with-curriculum PATH --without-curriculum PATH)")
-    return compare(args, "curriculum", {"controller": "marl", "policy": args.with_curriculum},
-                   "no_curriculum", {"controller": "marl", "policy": args.without_curriculum})
+        return (
+            "skipped: the curriculum ablation needs two trained checkpoints "
+            "(--with-curriculum PATH --without-curriculum PATH)"
+        )
+    return compare(
+        args,
+        "curriculum",
+        {"controller": "marl", "policy": args.with_curriculum},
+        "no_curriculum",
+        {"controller": "marl", "policy": args.without_curriculum},
+    )
 
 
 if __name__ == "__main__":

@@ -34,23 +34,37 @@ from experiments.trials import atomic_write_text, json_safe
 from layered_atm.validation import ConfigError
 
 HELD_OUT_SEEDS = (2026, 2027, 2028)
-MEANS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct",
-         "intervention_exact_pct", "filter_intervention_pct", "filter_infeasible_count")
+MEANS = (
+    "conformance_pct",
+    "completion_pct",
+    "avg_speed_kt",
+    "intervention_pct",
+    "intervention_exact_pct",
+    "filter_intervention_pct",
+    "filter_infeasible_count",
+)
 
 
 def settings(wall_row_scales: tuple[float, ...]) -> dict[str, dict[str, Any] | None]:
     """Filter settings by label: ``None`` = no filter, else :class:`safety.CBFConfig` fields."""
-    out: dict[str, dict[str, Any] | None] = {"none": None, "cbf": {},
-                                             "cbf+walls": {"corridor_walls": True}}
+    out: dict[str, dict[str, Any] | None] = {
+        "none": None,
+        "cbf": {},
+        "cbf+walls": {"corridor_walls": True},
+    }
     for k in wall_row_scales:
         out[f"cbf+walls@{k:g}"] = {"corridor_walls": True, "wall_row_scale": float(k)}
     return out
 
 
-def compare_filters(policy: str = "default", merges: int = 16,
-                    seeds: tuple[int, ...] = HELD_OUT_SEEDS, agents: tuple[int, ...] = (20, 40),
-                    episode_s: float = 600.0, wall_row_scales: tuple[float, ...] = (0.1,),
-                    ) -> dict[str, Any]:
+def compare_filters(
+    policy: str = "default",
+    merges: int = 16,
+    seeds: tuple[int, ...] = HELD_OUT_SEEDS,
+    agents: tuple[int, ...] = (20, 40),
+    episode_s: float = 600.0,
+    wall_row_scales: tuple[float, ...] = (0.1,),
+) -> dict[str, Any]:
     """Every filter setting on the same held-out merges (see the module docstring)."""
     from controllers import load_policy
     from layered_atm import Stack
@@ -91,14 +105,23 @@ def compare_filters(policy: str = "default", merges: int = 16,
                 "episodes_below_separation": int((sep < 0.15).sum()),
                 "episodes": len(rows),
             }
-    return {"policy": str(policy), "dynamics": profile, "merges_per_seed": merges,
-            "seeds": list(seeds), "episode_s": episode_s, "results": results}
+    return {
+        "policy": str(policy),
+        "dynamics": profile,
+        "merges_per_seed": merges,
+        "seeds": list(seeds),
+        "episode_s": episode_s,
+        "results": results,
+    }
 
 
 def markdown(res: dict[str, Any]) -> str:
     """One row per (setting, aircraft count)."""
-    lines = ["| filter | N | C% | S% | kt | I% | I% exact | min sep km | episodes < 0.15 km "
-             "| filter active % | infeasible QPs / episode |", "|---" * 11 + "|"]
+    lines = [
+        "| filter | N | C% | S% | kt | I% | I% exact | min sep km | episodes < 0.15 km "
+        "| filter active % | infeasible QPs / episode |",
+        "|---" * 11 + "|",
+    ]
     for label, by_n in res["results"].items():
         for n, m in by_n.items():
             lines.append(
@@ -106,25 +129,39 @@ def markdown(res: dict[str, Any]) -> str:
                 f"{m['avg_speed_kt']:.1f} | {m['intervention_pct']:.3f} | "
                 f"{m['intervention_exact_pct']:.3f} | {m['min_separation_km']:.3f} | "
                 f"{m['episodes_below_separation']} of {m['episodes']} | "
-                f"{m['filter_intervention_pct']:.1f} | {m['filter_infeasible_count']:.1f} |")
+                f"{m['filter_intervention_pct']:.1f} | {m['filter_infeasible_count']:.1f} |"
+            )
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m experiments.ablations.filter_held_out",
-                                 description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m experiments.ablations.filter_held_out", description=__doc__.splitlines()[0]
+    )
     ap.add_argument("--policy", default="default", help="shipped name or checkpoint path")
     ap.add_argument("--merges", type=int, default=16, help="merges per seed (default 16)")
     ap.add_argument("--seeds", type=int, nargs="+", default=list(HELD_OUT_SEEDS))
     ap.add_argument("--agents", type=int, nargs="+", default=[20, 40])
     ap.add_argument("--episode-s", type=float, default=600.0)
-    ap.add_argument("--wall-row-scale", type=float, nargs="*", default=[0.1], metavar="K",
-                    help="wall row scales to try besides 1 (default 0.1)")
+    ap.add_argument(
+        "--wall-row-scale",
+        type=float,
+        nargs="*",
+        default=[0.1],
+        metavar="K",
+        help="wall row scales to try besides 1 (default 0.1)",
+    )
     ap.add_argument("--out", default=None, help="also write the results as JSON here")
     args = ap.parse_args(argv)
     try:
-        res = compare_filters(args.policy, args.merges, tuple(args.seeds), tuple(args.agents),
-                              args.episode_s, tuple(args.wall_row_scale))
+        res = compare_filters(
+            args.policy,
+            args.merges,
+            tuple(args.seeds),
+            tuple(args.agents),
+            args.episode_s,
+            tuple(args.wall_row_scale),
+        )
     except ConfigError as exc:
         print(f"filter_held_out: error: {exc}", file=sys.stderr)
         return 2

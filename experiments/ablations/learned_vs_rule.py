@@ -11,11 +11,13 @@ from experiments.ablations.common import base_parser, compare, run_main
 
 
 def run(argv=None) -> str:  # noqa: ANN001
-    p = base_parser("learned_vs_rule", __doc__, ("filter", "policy", "heterogeneous"),
-                    filter="none")
+    p = base_parser(
+        "learned_vs_rule", __doc__, ("filter", "policy", "heterogeneous"), filter="none"
+    )
     args = p.parse_args(argv)
-    return compare(args, "rule", {"controller": "rule", "policy": None},
-                   "marl", {"controller": "marl"})
+    return compare(
+        args, "rule", {"controller": "rule", "policy": None}, "marl", {"controller": "marl"}
+    )
 
 
 if __name__ == "__main__":

@@ -21,9 +21,14 @@ from controllers.checkpoint import (
 from controllers.model import Actor
 from controllers.train_config import TrainConfig
 
-TRAINING_MODULES = ("controllers.train", "controllers.train_config", "controllers.training_env",
-                    "controllers.behaviour_cloning", "controllers.held_out",
-                    "controllers.train_state")
+TRAINING_MODULES = (
+    "controllers.train",
+    "controllers.train_config",
+    "controllers.training_env",
+    "controllers.behaviour_cloning",
+    "controllers.held_out",
+    "controllers.train_state",
+)
 
 
 def test_executing_a_shipped_policy_imports_no_training_module():
@@ -36,8 +41,7 @@ def test_executing_a_shipped_policy_imports_no_training_module():
         "assert load_policy('default').act(obs).shape == (1, 4, 2)\n"
         f"print(sorted(m for m in {TRAINING_MODULES!r} if m in sys.modules))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
 
 
@@ -49,8 +53,11 @@ def test_the_shipped_version_1_files_convert_to_the_nested_layout():
         top = {f.name for f in dataclasses.fields(TrainConfig)}
         assert set(flat) <= top | set(V1_TRAIN_CONFIG_PATHS)  # every flat key has a place
         cfg = TrainConfig.from_dict(nested_train_config(flat))
-        assert cfg.env.dynamics.profile == flat["dynamics_profile"] == load_policy(
-            name).dynamics_profile
+        assert (
+            cfg.env.dynamics.profile
+            == flat["dynamics_profile"]
+            == load_policy(name).dynamics_profile
+        )
         assert cfg.curriculum.final.time_penalty == flat["time_penalty"]
         assert cfg.curriculum.final.lateral == flat["lateral_penalty"]
         assert cfg.reward.lateral_cap == flat["lateral_cap"]
@@ -59,19 +66,30 @@ def test_the_shipped_version_1_files_convert_to_the_nested_layout():
 
 
 def test_nested_train_config_moves_each_key_and_merges_the_weights():
-    flat = {"seed": 4, "reward_weights": {"goal": 40.0}, "time_penalty": 0.5,
-            "dynamics_profile": "authors_code", "hidden": 16}
+    flat = {
+        "seed": 4,
+        "reward_weights": {"goal": 40.0},
+        "time_penalty": 0.5,
+        "dynamics_profile": "authors_code",
+        "hidden": 16,
+    }
     nested = nested_train_config(flat)
-    assert nested == {"seed": 4, "curriculum": {"final": {"goal": 40.0, "time_penalty": 0.5}},
-                      "env": {"dynamics": {"profile": "authors_code"}}, "model": {"hidden": 16}}
+    assert nested == {
+        "seed": 4,
+        "curriculum": {"final": {"goal": 40.0, "time_penalty": 0.5}},
+        "env": {"dynamics": {"profile": "authors_code"}},
+        "model": {"hidden": 16},
+    }
     assert flat["reward_weights"] == {"goal": 40.0}  # the input is left alone
     assert nested_train_config({"time_penalty": 0.5, "reward_weights": {"goal": 40.0}}) == {
-        "curriculum": {"final": {"time_penalty": 0.5, "goal": 40.0}}}
+        "curriculum": {"final": {"time_penalty": 0.5, "goal": 40.0}}
+    }
 
 
 def test_a_saved_policy_is_version_2_with_the_nested_train_config(tmp_path):
-    cfg = TrainConfig.from_dict({"env": {"dynamics": {"profile": "authors_code"}},
-                                 "model": {"hidden": 16, "embed": 8}})
+    cfg = TrainConfig.from_dict(
+        {"env": {"dynamics": {"profile": "authors_code"}}, "model": {"hidden": 16, "embed": 8}}
+    )
     mc = cfg.model_config
     MARLPolicy(Actor(mc), mc, cfg.to_dict()).save(tmp_path / "p.pt")
     raw = torch.load(tmp_path / "p.pt", weights_only=True)

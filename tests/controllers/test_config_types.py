@@ -42,16 +42,20 @@ BAD_TRAIN = [
     ({"seed": 2**32}, "seed=4294967296 must be <= 4294967295"),
     ({"log_window_episodes": 0}, "log_window_episodes=0 must be >= 1"),
     ({"network": "merge"}, "network='merge' is not allowed; choose one of ['single']"),
-    ({"num_envs": 3, "rollout_steps": 5},
-     "num_envs * rollout_steps must be divisible by num_minibatches"),
+    (
+        {"num_envs": 3, "rollout_steps": 5},
+        "num_envs * rollout_steps must be divisible by num_minibatches",
+    ),
     ({"model": {"hidden": 1_000_000}}, "model.hidden=1000000 must be <= 4096"),
     ({"model": {"attn_layers": 17}}, "model.attn_layers=17 must be <= 16"),
     ({"model": {"embed": 33}}, "model.embed=33 must be divisible by attn_heads=2"),
     # the layers' own checks, named by their path
     ({"env": {"dynamics": {"dt_s": -1}}}, "env.dynamics.dt_s=-1 must be > 0"),
     ({"env": {"episode_s": -1}}, "env.episode_s=-1 must be > 0"),
-    ({"env": {"single": {"spawn_gap_km_max": 0.1}}},
-     "env.single.spawn_gap_km_max must be >= env.single.spawn_gap_km_min"),
+    (
+        {"env": {"single": {"spawn_gap_km_max": 0.1}}},
+        "env.single.spawn_gap_km_max must be >= env.single.spawn_gap_km_min",
+    ),
     ({"plain_single": {"slow_share": 2}}, "plain_single.slow_share=2 must lie in [0.0, 1.0]"),
     # mappings and pairs
     ({"env": {"single": 5}}, "env.single=5 must be a mapping of SingleCorridorRandomization"),
@@ -64,10 +68,14 @@ BAD_TRAIN = [
     ({"curriculum": {"final": {"goal": True}}}, "curriculum.final.goal=True must be a number"),
     ({"reward": {"lateral_cap": "x"}}, "reward.lateral_cap='x' must be a number"),
     ({"plain_single": {"gap": 1.0}}, "unknown plain_single field 'gap'"),
-    ({"curriculum": {"separation_window": [0.1]}},
-     "curriculum.separation_window=(0.1,) must be a list of 2 values"),
-    ({"curriculum": {"collision_window": [0.4, "x"]}},
-     "curriculum.collision_window[1]='x' must be a number"),
+    (
+        {"curriculum": {"separation_window": [0.1]}},
+        "curriculum.separation_window=(0.1,) must be a list of 2 values",
+    ),
+    (
+        {"curriculum": {"collision_window": [0.4, "x"]}},
+        "curriculum.collision_window[1]='x' must be a number",
+    ),
     ({"hidden": 16}, "unknown TrainConfig field 'hidden'"),
 ]
 
@@ -113,10 +121,17 @@ def test_every_train_and_model_config_field_is_type_checked():
 
 
 def test_legitimate_values_pass():
-    cfg = TrainConfig.from_dict({"lr": 1, "target_kl": None, "vf_coef": 0, "ent_coef": 0.0,
-                                 "curriculum": {"separation_window": [0, 1],
-                                                "final": {"goal": 30}},
-                                 "env": {"single": {"goal_gate": True}}, "plain_single": {}})
+    cfg = TrainConfig.from_dict(
+        {
+            "lr": 1,
+            "target_kl": None,
+            "vf_coef": 0,
+            "ent_coef": 0.0,
+            "curriculum": {"separation_window": [0, 1], "final": {"goal": 30}},
+            "env": {"single": {"goal_gate": True}},
+            "plain_single": {},
+        }
+    )
     assert cfg.lr == 1 and cfg.curriculum.separation_window == (0, 1)
     assert cfg.env.single.goal_gate is True
     assert cfg.env.single.initial_speed_kt_max == 175.0  # the other dense defaults kept
@@ -124,14 +139,17 @@ def test_legitimate_values_pass():
     TrainConfig(target_kl=0.01).validate()
 
 
-@pytest.mark.parametrize("text, message", [
-    ("lr: fast\n", "lr='fast' must be a number"),
-    ('gamma: "0.9"\n', "gamma='0.9' must be a number"),
-    ("env: {single: 5}\n", "env.single=5 must be a mapping"),
-    ("env: {dynamics: {dt_s: 0}}\n", "env.dynamics.dt_s=0 must be > 0"),
-    ("total_steps: 4e6\n", "total_steps='4e6' must be an integer"),  # YAML 1.1: a string
-    ("max_grad_norm: .nan\n", "max_grad_norm=nan must be finite"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("lr: fast\n", "lr='fast' must be a number"),
+        ('gamma: "0.9"\n', "gamma='0.9' must be a number"),
+        ("env: {single: 5}\n", "env.single=5 must be a mapping"),
+        ("env: {dynamics: {dt_s: 0}}\n", "env.dynamics.dt_s=0 must be > 0"),
+        ("total_steps: 4e6\n", "total_steps='4e6' must be an integer"),  # YAML 1.1: a string
+        ("max_grad_norm: .nan\n", "max_grad_norm=nan must be finite"),
+    ],
+)
 def test_cli_refuses_a_bad_config_with_one_line_before_training(tmp_path, capsys, text, message):
     from experiments.cli import main
 
@@ -182,7 +200,8 @@ def checkpoint(tmp_path_factory):
 
 @pytest.mark.parametrize("change, message", BAD_MODEL)
 def test_checkpoint_with_a_bad_model_config_is_refused_before_building(
-        tmp_path, monkeypatch, checkpoint, change, message):
+    tmp_path, monkeypatch, checkpoint, change, message
+):
     path = tmp_path / "bad.pt"
     torch.save({**checkpoint, "model_config": {**checkpoint["model_config"], **change}}, path)
 
@@ -195,20 +214,25 @@ def test_checkpoint_with_a_bad_model_config_is_refused_before_building(
     assert "\n" not in str(exc.value) and str(path) in str(exc.value)
 
 
-@pytest.mark.parametrize("content, message", [
-    (b"PK\x03\x04 truncated", "is corrupt or not a checkpoint"),
-    ([1, 2, 3], "is not a layered-atm policy file"),
-    ("state_dict", "lacks 'state_dict'"),
-    ("model_config", "lacks 'model_config'"),
-    ({"metrics": [1]}, "'metrics' must be a mapping"),
-    ({"model_config": [1]}, "lacks 'model_config'"),
-    ({"state_dict": {"encoder.ego.0.weight": 5}}, "weights do not match"),
-    ({"format_version": 3}, "has format_version 3; this code reads [1, 2]"),
-    ({"train_config": [1]}, "lacks 'train_config'"),
-    ({"train_config": {"env": {"dynamics": {"profile": "fast"}}}},
-     "has an invalid train_config: env.dynamics.profile='fast' is not allowed"),
-    ({"train_config": {"env": 5}}, "has an invalid train_config: env.dynamics.profile=None"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (b"PK\x03\x04 truncated", "is corrupt or not a checkpoint"),
+        ([1, 2, 3], "is not a layered-atm policy file"),
+        ("state_dict", "lacks 'state_dict'"),
+        ("model_config", "lacks 'model_config'"),
+        ({"metrics": [1]}, "'metrics' must be a mapping"),
+        ({"model_config": [1]}, "lacks 'model_config'"),
+        ({"state_dict": {"encoder.ego.0.weight": 5}}, "weights do not match"),
+        ({"format_version": 3}, "has format_version 3; this code reads [1, 2]"),
+        ({"train_config": [1]}, "lacks 'train_config'"),
+        (
+            {"train_config": {"env": {"dynamics": {"profile": "fast"}}}},
+            "has an invalid train_config: env.dynamics.profile='fast' is not allowed",
+        ),
+        ({"train_config": {"env": 5}}, "has an invalid train_config: env.dynamics.profile=None"),
+    ],
+)
 def test_damaged_checkpoint_files_name_the_file(tmp_path, checkpoint, content, message):
     path = tmp_path / "damaged.pt"
     if isinstance(content, bytes):

@@ -17,12 +17,24 @@ from layered_atm.config import DynamicsConfig
 from layered_atm.validation import ConfigError
 
 
-def _policy(activation: str = "tanh", profile: str = "paper", seed: int = 0,
-            speed_action: str = "acceleration") -> MARLPolicy:
+def _policy(
+    activation: str = "tanh",
+    profile: str = "paper",
+    seed: int = 0,
+    speed_action: str = "acceleration",
+) -> MARLPolicy:
     torch.manual_seed(seed)
-    tc = TrainConfig.from_dict({"env": {"dynamics": {"profile": profile}},
-                                "model": {"activation": activation, "hidden": 32, "embed": 16,
-                                          "speed_action": speed_action}})
+    tc = TrainConfig.from_dict(
+        {
+            "env": {"dynamics": {"profile": profile}},
+            "model": {
+                "activation": activation,
+                "hidden": 32,
+                "embed": 16,
+                "speed_action": speed_action,
+            },
+        }
+    )
     mc = tc.model_config
     actor = Actor(mc)
     with torch.no_grad():  # move away from the near-uniform initial head
@@ -43,11 +55,22 @@ def _obs(network: str = "merge", n: int = 8, steps: int = 25, seed: int = 0):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
-    cfg = TrainConfig.from_dict({
-        "total_steps": 16 * 8 * 2, "num_envs": 16, "rollout_steps": 8, "num_minibatches": 2,
-        "update_epochs": 1, "eval_every": 2, "eval_episodes": 2, "checkpoint_every": 2,
-        "env": {"episode_s": 30.0}, "tensorboard": False, "progress_bar": False,
-        "model": {"hidden": 16, "embed": 8, "activation": "elu", "attn_layers": 2}})
+    cfg = TrainConfig.from_dict(
+        {
+            "total_steps": 16 * 8 * 2,
+            "num_envs": 16,
+            "rollout_steps": 8,
+            "num_minibatches": 2,
+            "update_epochs": 1,
+            "eval_every": 2,
+            "eval_episodes": 2,
+            "checkpoint_every": 2,
+            "env": {"episode_s": 30.0},
+            "tensorboard": False,
+            "progress_bar": False,
+            "model": {"hidden": 16, "embed": 8, "activation": "elu", "attn_layers": 2},
+        }
+    )
     return train(cfg, out), out
 
 
@@ -131,11 +154,11 @@ def test_speed_setpoint_action_flies_a_target_speed_with_a_proportional_throttle
     # speeds: at the minimum, 50 m/s, 50 m/s, at the maximum
     vector[:, 2] = torch.tensor([lo, 50.0, 50.0, hi]) / V_REF_MPS
     # targets: maximum (full throttle), 50.5 m/s (a gentle 0.5), 30 m/s (full brake), minimum
-    x = torch.tensor([[0.5, 1.0], [0.5, (50.5 - lo) / (hi - lo)],
-                      [0.5, (30.0 - lo) / (hi - lo)], [0.5, 0.0]])
+    x = torch.tensor(
+        [[0.5, 1.0], [0.5, (50.5 - lo) / (hi - lo)], [0.5, (30.0 - lo) / (hi - lo)], [0.5, 0.0]]
+    )
     a = pol.actor.to_command(x, vector)[:, 1].numpy()
-    np.testing.assert_allclose(a, [dyn.a_max_mps2, 0.5, dyn.a_min_mps2, dyn.a_min_mps2],
-                               atol=1e-5)
+    np.testing.assert_allclose(a, [dyn.a_max_mps2, 0.5, dyn.a_min_mps2, dyn.a_min_mps2], atol=1e-5)
     # the parameterization is part of the checkpoint: a reload acts the same
     obs = _obs()
     pol.save(tmp_path / "sp.pt")
@@ -158,12 +181,16 @@ def test_envelope_action_caps_the_target_speed_at_the_turn_envelope(tmp_path):
     envelope = torch.tensor([10.0, 55.0, 55.0, 1e10])
     x = torch.tensor([[0.5, 1.0], [0.5, 1.0], [0.5, 0.0], [0.5, 1.0]])
     a = pol.actor.to_command(x, vector, envelope)[:, 1].numpy()
-    np.testing.assert_allclose(a, [dyn.a_min_mps2, dyn.a_max_mps2, dyn.a_min_mps2,
-                                   dyn.a_max_mps2], atol=1e-5)
+    np.testing.assert_allclose(
+        a, [dyn.a_min_mps2, dyn.a_max_mps2, dyn.a_min_mps2, dyn.a_max_mps2], atol=1e-5
+    )
     x = torch.tensor([[0.5, 0.5]] * 4)
     a = pol.actor.to_command(x, vector, envelope)[:, 1].numpy()
-    np.testing.assert_allclose(a, np.clip(0.5 * (np.array([lo, 55.0, 55.0, hi]) + lo) - 50.0,
-                                          dyn.a_min_mps2, dyn.a_max_mps2), atol=1e-5)
+    np.testing.assert_allclose(
+        a,
+        np.clip(0.5 * (np.array([lo, 55.0, 55.0, hi]) + lo) - 50.0, dyn.a_min_mps2, dyn.a_max_mps2),
+        atol=1e-5,
+    )
     with pytest.raises(ConfigError, match="turn envelope"):
         pol.actor.to_command(x, vector)
     # executed on a real observation the target never exceeds the envelope
@@ -171,8 +198,9 @@ def test_envelope_action_caps_the_target_speed_at_the_turn_envelope(tmp_path):
     cmd = pol.act(obs)
     v = obs.state[..., 3]
     cap = np.clip(obs.turn_envelope_mps, lo, hi)
-    assert (cmd[..., 1][obs.active] <= np.clip(cap - v, dyn.a_min_mps2, None)[obs.active]
-            + 1e-4).all()
+    assert (
+        cmd[..., 1][obs.active] <= np.clip(cap - v, dyn.a_min_mps2, None)[obs.active] + 1e-4
+    ).all()
     pol.save(tmp_path / "env.pt")
     loaded = load_policy(tmp_path / "env.pt")
     assert loaded.model_config.speed_action == "envelope"
@@ -180,8 +208,9 @@ def test_envelope_action_caps_the_target_speed_at_the_turn_envelope(tmp_path):
 
 
 def test_unknown_speed_action_is_refused():
-    with pytest.raises(ConfigError,
-                       match=r"^model.speed_action='throttle' is not allowed; choose one of"):
+    with pytest.raises(
+        ConfigError, match=r"^model.speed_action='throttle' is not allowed; choose one of"
+    ):
         TrainConfig(model=ModelSettings(speed_action="throttle")).validate()
 
 
@@ -232,8 +261,7 @@ def test_reflection_symmetric_actor_is_exactly_equivariant_and_keeps_its_flag(tm
         torch.testing.assert_close(um, u * torch.tensor([-1.0, 1.0]), atol=1e-6, rtol=1e-5)
         p, pm = plain.deterministic(v, nb, m), plain.deterministic(vm, nbm, m)
         assert not torch.allclose(pm, p * torch.tensor([-1.0, 1.0]), atol=1e-3)
-    pol = MARLPolicy(sym, mc, {"model": {"speed_action": "setpoint",
-                                         "reflection_symmetric": True}})
+    pol = MARLPolicy(sym, mc, {"model": {"speed_action": "setpoint", "reflection_symmetric": True}})
     pol.save(tmp_path / "sym.pt")
     back = load_policy(tmp_path / "sym.pt")
     assert back.model_config.reflection_symmetric is True
@@ -275,8 +303,9 @@ def test_symmetrize_writes_the_same_weights_with_the_flag_and_its_source(tmp_pat
     assert "does not exist" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name, config", [("default", "train_default.yaml"),
-                                          ("authors_code", "train_authors_code.yaml")])
+@pytest.mark.parametrize(
+    "name, config", [("default", "train_default.yaml"), ("authors_code", "train_authors_code.yaml")]
+)
 def test_shipped_policies_were_trained_by_the_shipped_configs(name, config):
     """The checkpoint records the config it was trained with: it must be the file that
     the docs give as the command's --config (reproducing the policy starts there). The

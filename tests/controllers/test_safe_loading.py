@@ -41,17 +41,31 @@ def _malicious_bytes(marker, wrapper: str) -> bytes:
 
 
 def _tiny() -> TrainConfig:
-    return TrainConfig.from_dict({
-        "total_steps": 16 * 8, "num_envs": 16, "rollout_steps": 8, "num_minibatches": 2,
-        "update_epochs": 1, "eval_every": 1, "eval_episodes": 2, "env": {"episode_s": 20.0},
-        "tensorboard": False, "progress_bar": False, "model": {"hidden": 16, "embed": 8}})
+    return TrainConfig.from_dict(
+        {
+            "total_steps": 16 * 8,
+            "num_envs": 16,
+            "rollout_steps": 8,
+            "num_minibatches": 2,
+            "update_epochs": 1,
+            "eval_every": 1,
+            "eval_episodes": 2,
+            "env": {"episode_s": 20.0},
+            "tensorboard": False,
+            "progress_bar": False,
+            "model": {"hidden": 16, "embed": 8},
+        }
+    )
 
 
 @pytest.mark.parametrize("wrapper", ["pickle", "torch"])
-@pytest.mark.parametrize("name, match", [
-    ("train_state.pkl", "state format changed: start the run anew with --overwrite"),
-    ("train_state.pt", "is corrupt or not a training state"),
-])
+@pytest.mark.parametrize(
+    "name, match",
+    [
+        ("train_state.pkl", "state format changed: start the run anew with --overwrite"),
+        ("train_state.pt", "is corrupt or not a training state"),
+    ],
+)
 def test_crafted_training_state_runs_no_code(tmp_path, wrapper, name, match):
     marker = tmp_path / "marker"
     run = tmp_path / "run"
@@ -80,9 +94,11 @@ def test_cli_resume_of_an_old_pickle_run_says_to_start_anew(tmp_path, capsys):
     marker = tmp_path / "marker"
     (tmp_path / "train_state.pkl").write_bytes(_malicious_bytes(marker, "pickle"))
     cfg = tmp_path / "c.yaml"
-    cfg.write_text("total_steps: 128\nnum_envs: 16\nrollout_steps: 8\nnum_minibatches: 2\n"
-                   "update_epochs: 1\nenv: {episode_s: 20.0}\neval_episodes: 2\n"
-                   "tensorboard: false\nmodel: {hidden: 16, embed: 8}\n")
+    cfg.write_text(
+        "total_steps: 128\nnum_envs: 16\nrollout_steps: 8\nnum_minibatches: 2\n"
+        "update_epochs: 1\nenv: {episode_s: 20.0}\neval_episodes: 2\n"
+        "tensorboard: false\nmodel: {hidden: 16, embed: 8}\n"
+    )
     args = ["train", "--config", str(cfg), "--out", str(tmp_path), "--no-progress"]
     for extra in (["--resume"], []):
         with pytest.raises(SystemExit) as e:
@@ -118,8 +134,12 @@ def test_damaged_training_state_is_refused_naming_the_file(tmp_path):
     ]
     sim = st["sim"]["sims"][0]
     arrays = {**sim["arrays"], "state": sim["arrays"]["state"][:1]}
-    cases.append(({**st, "sim": {"sims": [{**sim, "arrays": arrays}, *st["sim"]["sims"][1:]]}},
-                  r"arrays\.state is float64\(1, 5, 4\)"))
+    cases.append(
+        (
+            {**st, "sim": {"sims": [{**sim, "arrays": arrays}, *st["sim"]["sims"][1:]]}},
+            r"arrays\.state is float64\(1, 5, 4\)",
+        )
+    )
     for content, match in cases:
         if isinstance(content, bytes):
             path.write_bytes(content)
@@ -136,16 +156,22 @@ def _fly(sim: BatchedCorridorSim, steps: int, seed: int) -> list:
     dyn = sim.config.dynamics
     out = []
     for _ in range(steps):
-        u = rng.uniform([-dyn.omega_max_radps, dyn.a_min_mps2],
-                        [dyn.omega_max_radps, dyn.a_max_mps2], (sim.num_envs, sim.num_agents, 2))
+        u = rng.uniform(
+            [-dyn.omega_max_radps, dyn.a_min_mps2],
+            [dyn.omega_max_radps, dyn.a_max_mps2],
+            (sim.num_envs, sim.num_agents, 2),
+        )
         out.append(sim.step(u))
     return out
 
 
-@pytest.mark.parametrize("network, kw", [
-    ("single", dict(config=EnvConfig(episode_s=15.0), final_obs=True)),
-    ("merge", dict(config=EnvConfig(episode_s=20.0))),
-])
+@pytest.mark.parametrize(
+    "network, kw",
+    [
+        ("single", dict(config=EnvConfig(episode_s=15.0), final_obs=True)),
+        ("merge", dict(config=EnvConfig(episode_s=20.0))),
+    ],
+)
 def test_simulator_state_round_trips_exactly(network, kw):
     net = load_network(network)
     sim = BatchedCorridorSim(net, 4, 3, seed=5, **kw)
@@ -167,7 +193,8 @@ def test_simulator_state_round_trips_exactly(network, kw):
         np.testing.assert_array_equal(a.obs.vector, b.obs.vector)
         np.testing.assert_array_equal(a.episode_end, b.episode_end)
     with pytest.raises(ConfigError, match=r"arrays\.leg is float64"):
-        other.load_state_dict({**state, "arrays": {**state["arrays"],
-                                                   "leg": state["arrays"]["leg"] * 1.0}})
+        other.load_state_dict(
+            {**state, "arrays": {**state["arrays"], "leg": state["arrays"]["leg"] * 1.0}}
+        )
     with pytest.raises(ConfigError, match="rng or weights"):
         other.load_state_dict({**state, "rng": {"bit_generator": "MT19937"}})

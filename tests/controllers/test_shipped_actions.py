@@ -37,8 +37,14 @@ def observation_batches() -> list[Observation]:
     out = []
     for net, n, profile, steps in SCENES:
         dyn = DynamicsConfig.from_profile(profile)
-        sim = BatchedCorridorSim(load_network(net), n, 2, config=EnvConfig(dynamics=dyn,
-                                 episode_s=400), seed=7, autoreset=False)
+        sim = BatchedCorridorSim(
+            load_network(net),
+            n,
+            2,
+            config=EnvConfig(dynamics=dyn, episode_s=400),
+            seed=7,
+            autoreset=False,
+        )
         ctrl = RuleBasedController(dyn)
         obs = sim.reset(7)
         for t in range(max(steps) + 1):

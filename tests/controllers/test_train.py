@@ -20,10 +20,20 @@ from layered_atm.validation import ConfigError
 def tiny_config(env: dict | None = None, model: dict | None = None, **kw) -> TrainConfig:
     """A run of four tiny updates; ``env`` and ``model`` override those groups' fields, the
     other keyword arguments top-level fields (nested mappings, as in a YAML file)."""
-    data = dict(total_steps=16 * 8 * 4, num_envs=16, rollout_steps=8, num_minibatches=2,
-                update_epochs=2, eval_every=2, eval_episodes=4, checkpoint_every=2,
-                tensorboard=False, progress_bar=False, env={"episode_s": 40.0, **(env or {})},
-                model={"hidden": 16, "embed": 8, **(model or {})})
+    data = dict(
+        total_steps=16 * 8 * 4,
+        num_envs=16,
+        rollout_steps=8,
+        num_minibatches=2,
+        update_epochs=2,
+        eval_every=2,
+        eval_episodes=4,
+        checkpoint_every=2,
+        tensorboard=False,
+        progress_bar=False,
+        env={"episode_s": 40.0, **(env or {})},
+        model={"hidden": 16, "embed": 8, **(model or {})},
+    )
     data.update(kw)
     return TrainConfig.from_dict(data)
 
@@ -51,8 +61,9 @@ def test_tiny_run_writes_checkpoints_and_logs(full_run):
     assert [k for k in rows[0] if k.startswith("reward/")] == [f"reward/{k}" for k in TERMS]
     cfg = tiny_config()
     assert cfg.curriculum.final.time_penalty == 0.3  # the default time penalty
-    np.testing.assert_allclose([float(r["reward/time_penalty"]) for r in rows],
-                               -cfg.curriculum.final.time_penalty)
+    np.testing.assert_allclose(
+        [float(r["reward/time_penalty"]) for r in rows], -cfg.curriculum.final.time_penalty
+    )
     assert all(float(r["reward/lateral"]) == 0.0 for r in rows)  # weight 0 by default
     assert any(float(rows[0][f"reward/{k}"]) != 0.0 for k in ("approach", "progress"))
     assert all(torch.isfinite(p).all() for p in res.actor.parameters())
@@ -120,12 +131,14 @@ def test_nested_mappings_override_the_default_of_their_group():
     cfg = TrainConfig.from_dict({"env": {"dynamics": {"profile": "authors_code"}}})
     assert cfg.env.dynamics == DynamicsConfig.from_profile("authors_code")
     assert cfg.model_config.action_high == (0.375, 10.0)
-    cfg = TrainConfig.from_dict({"env": {"dynamics": {"profile": "authors_code",
-                                                      "omega_max_radps": 0.2}}})
+    cfg = TrainConfig.from_dict(
+        {"env": {"dynamics": {"profile": "authors_code", "omega_max_radps": 0.2}}}
+    )
     assert cfg.env.dynamics == DynamicsConfig.from_profile("authors_code", omega_max_radps=0.2)
     # the other final weights, the time penalty among them, and the dense ranges are kept
-    cfg = TrainConfig.from_dict({"curriculum": {"final": {"goal": 40.0}},
-                                 "env": {"episode_s": 60.0}})
+    cfg = TrainConfig.from_dict(
+        {"curriculum": {"final": {"goal": 40.0}}, "env": {"episode_s": 60.0}}
+    )
     assert cfg.curriculum.final == RewardWeights(goal=40.0, time_penalty=0.3)
     assert cfg.env.single == DENSE_SINGLE and cfg.env.episode_s == 60.0
     assert cfg == TrainConfig.from_dict(cfg.to_dict())
@@ -136,11 +149,26 @@ def test_cli_train_and_errors(tmp_path, capsys):
     from experiments.cli import main
 
     p = tmp_path / "c.yaml"
-    p.write_text("total_steps: 128\nnum_envs: 16\nrollout_steps: 8\nnum_minibatches: 2\n"
-                 "update_epochs: 1\nenv: {episode_s: 20.0}\neval_episodes: 2\n"
-                 "tensorboard: false\nmodel: {hidden: 16, embed: 8}\n")
-    assert main(["train", "--config", str(p), "--out", str(tmp_path / "o"), "--no-progress",
-                 "--seed", "3"]) == 0
+    p.write_text(
+        "total_steps: 128\nnum_envs: 16\nrollout_steps: 8\nnum_minibatches: 2\n"
+        "update_epochs: 1\nenv: {episode_s: 20.0}\neval_episodes: 2\n"
+        "tensorboard: false\nmodel: {hidden: 16, embed: 8}\n"
+    )
+    assert (
+        main(
+            [
+                "train",
+                "--config",
+                str(p),
+                "--out",
+                str(tmp_path / "o"),
+                "--no-progress",
+                "--seed",
+                "3",
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / "o" / "best.pt").exists()
     assert load_policy(tmp_path / "o" / "best.pt").train_config["seed"] == 3
     written = json.loads((tmp_path / "o" / "train_config.json").read_text())
@@ -156,8 +184,13 @@ def test_cli_train_and_errors(tmp_path, capsys):
 
 
 def test_best_checkpoint_can_be_selected_on_held_out_junction_chains(tmp_path):
-    cfg = tiny_config(select_by="transfer", transfer_chains=1, transfer_agents=2,
-                      transfer_episode_s=30.0, curriculum={"collision_window": [0.0, 0.25]})
+    cfg = tiny_config(
+        select_by="transfer",
+        transfer_chains=1,
+        transfer_agents=2,
+        transfer_episode_s=30.0,
+        curriculum={"collision_window": [0.0, 0.25]},
+    )
     train(cfg, tmp_path)
     rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
     # transfer validation runs only where best.pt can be chosen (after the curriculum)
@@ -180,8 +213,9 @@ def test_transfer_validation_with_merges_averages_chains_and_merges():
     actor = Actor(cfg.model_config).eval()
     chains = validate_transfer(actor, cfg, torch.device("cpu"))
     assert "merges_I" not in chains
-    both = validate_transfer(actor, tiny_config(transfer_merges=1, transfer_merge_agents=4, **kw),
-                             torch.device("cpu"))
+    both = validate_transfer(
+        actor, tiny_config(transfer_merges=1, transfer_merge_agents=4, **kw), torch.device("cpu")
+    )
     assert both["chains_score"] == pytest.approx(chains["score"])
     assert both["score"] == pytest.approx((2 * chains["score"] + both["merges_score"]) / 3)
     assert both["I"] == pytest.approx((2 * chains["I"] + both["merges_I"]) / 3)
@@ -249,8 +283,9 @@ def test_behaviour_cloning_fits_the_rule_based_controller():
     from controllers.rule_based import RuleBasedController
     from controllers.training_env import MixedSim
 
-    cfg = tiny_config(model={"speed_action": "setpoint"}, bc_steps=40, bc_epochs=30,
-                      bc_minibatch=256, bc_lr=3e-3)
+    cfg = tiny_config(
+        model={"speed_action": "setpoint"}, bc_steps=40, bc_epochs=30, bc_minibatch=256, bc_lr=3e-3
+    )
     torch.manual_seed(0)
     actor = Actor(cfg.model_config)
     # held-out states (another seed) flown by the rule-based controller
@@ -264,8 +299,13 @@ def test_behaviour_cloning_fits_the_rule_based_controller():
 
     def error() -> np.ndarray:  # mean |command - rule's command| per actuator
         with torch.no_grad():
-            cmd = actor.deterministic(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1),
-                                      env_v.flatten()).view(*act.shape, 2).numpy()
+            cmd = (
+                actor.deterministic(
+                    v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1), env_v.flatten()
+                )
+                .view(*act.shape, 2)
+                .numpy()
+            )
         return np.abs(cmd - label)[act.numpy()].mean(0)
 
     before = error()
@@ -288,8 +328,9 @@ def test_critic_warmup_leaves_the_actor_alone(tmp_path):
         assert torch.equal(a, b)
     assert np.isfinite(res.losses[-1]["v_loss"])
     moved = train(tiny_config(total_steps=16 * 8 * 2), tmp_path / "no_warmup").actor
-    assert not all(torch.equal(a, b) for a, b in zip(moved.state_dict().values(),
-                                                      init.state_dict().values()))
+    assert not all(
+        torch.equal(a, b) for a, b in zip(moved.state_dict().values(), init.state_dict().values())
+    )
 
 
 def test_behaviour_cloning_warm_start_is_recorded_and_deterministic(tmp_path):
@@ -320,10 +361,10 @@ def test_dagger_rounds_refit_on_the_actors_own_states(tmp_path):
     assert rec["samples"] == rounds[2]["samples"]
     assert rec["validation_dense"] == rounds[2]["validation_dense"]
     assert rec == json.loads((tmp_path / "b" / "behaviour_cloning.json").read_text())
-    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(),
-                                                  b.state_dict().values()))
-    assert not all(torch.equal(x, y) for x, y in zip(a.state_dict().values(),
-                                                      plain.state_dict().values()))
+    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+    assert not all(
+        torch.equal(x, y) for x, y in zip(a.state_dict().values(), plain.state_dict().values())
+    )
 
 
 def test_bootstrap_adds_the_discounted_last_value_to_cut_off_aircraft_only():
@@ -358,10 +399,14 @@ def test_time_limit_bootstrap_changes_the_update_deterministically(tmp_path, mon
     assert added and sum(added) > 0  # wired into the rollout, and it changed rewards
     monkeypatch.undo()
     b = train(tiny_config(bootstrap_time_limit=True, **base), tmp_path / "b")
-    assert all(torch.equal(x, y) for x, y in zip(a.actor.state_dict().values(),
-                                                  b.actor.state_dict().values()))
-    assert not all(torch.equal(x, y) for x, y in zip(a.actor.state_dict().values(),
-                                                      cut.actor.state_dict().values()))
+    assert all(
+        torch.equal(x, y)
+        for x, y in zip(a.actor.state_dict().values(), b.actor.state_dict().values())
+    )
+    assert not all(
+        torch.equal(x, y)
+        for x, y in zip(a.actor.state_dict().values(), cut.actor.state_dict().values())
+    )
     assert np.isfinite(a.losses[-1]["v_loss"])
 
 
@@ -387,13 +432,19 @@ def test_imitation_term_pulls_ppo_toward_the_rule_based_controller(tmp_path):
     b = train(tiny_config(bc_coef=1.0, **base), tmp_path / "b").actor
     pairs = list(zip(a.state_dict().values(), plain.state_dict().values()))
     assert not all(torch.equal(x, y) for x, y in pairs)
-    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(),
-                                                  b.state_dict().values()))
+    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
     with pytest.raises(ConfigError, match="bc_coef"):
         tiny_config(bc_coef=-1.0).validate()
-    for field, bad in (("bc_nll", -0.1), ("bc_noise", -1.0), ("bc_lr", 0.0), ("bc_epochs", 0),
-                       ("critic_warmup_updates", -1), ("bc_dagger_rounds", -1),
-                       ("bc_dagger_epochs", 0), ("bootstrap_time_limit", "yes")):
+    for field, bad in (
+        ("bc_nll", -0.1),
+        ("bc_noise", -1.0),
+        ("bc_lr", 0.0),
+        ("bc_epochs", 0),
+        ("critic_warmup_updates", -1),
+        ("bc_dagger_rounds", -1),
+        ("bc_dagger_epochs", 0),
+        ("bootstrap_time_limit", "yes"),
+    ):
         with pytest.raises(ConfigError, match=f"^{field}="):
             tiny_config(**{field: bad})
 

@@ -17,7 +17,21 @@ def tiny_run(tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_cbf_run(tiny_run):
     out = tiny_run.parent / "merge_cbf"
-    rc = run_cli(["eval", *TINY, "--agents", "3", "--trials", "1", "--filter", "cbf",
-                  "--workers", "1", "--out", str(out)])
+    rc = run_cli(
+        [
+            "eval",
+            *TINY,
+            "--agents",
+            "3",
+            "--trials",
+            "1",
+            "--filter",
+            "cbf",
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     return out

@@ -4,8 +4,20 @@ from __future__ import annotations
 
 from experiments.cli import main
 
-TINY = ["--scenario", "merge", "--agents", "2", "3", "--trials", "2", "--episode-s", "130",
-        "--controller", "rule", "--no-progress"]
+TINY = [
+    "--scenario",
+    "merge",
+    "--agents",
+    "2",
+    "3",
+    "--trials",
+    "2",
+    "--episode-s",
+    "130",
+    "--controller",
+    "rule",
+    "--no-progress",
+]
 
 
 def run_cli(argv: list[str]) -> int:

@@ -35,8 +35,7 @@ def truncate(path):
     path.write_bytes(data[: len(data) // 2])
 
 
-BAD_SUMMARIES = {"truncated": None, "list": "[]", "number": "5",
-                 "routes not an object": "routes"}
+BAD_SUMMARIES = {"truncated": None, "list": "[]", "number": "5", "routes not an object": "routes"}
 
 
 def spoil_summary(d, kind):
@@ -63,8 +62,10 @@ def test_report_of_one_bad_summary_names_it(tiny_run, tmp_path, capsys, kind):
 def test_report_skips_bad_folders_and_reports_the_good(tiny_run, tmp_path, capsys):
     root = tmp_path / "reproduce"  # one folder per run, as reproduce writes them
     copy_run(tiny_run, root / "merge_hom_none")
-    bad = [spoil_summary(copy_run(tiny_run, root / f"merge_hom_{k}"), kind)
-           for k, kind in (("cut", "truncated"), ("list", "list"))]
+    bad = [
+        spoil_summary(copy_run(tiny_run, root / f"merge_hom_{k}"), kind)
+        for k, kind in (("cut", "truncated"), ("list", "list"))
+    ]
     assert run_cli(["report", str(root)]) == 0
     out, err = capsys.readouterr()
     assert f"wrote {root / 'report.md'}" in out
@@ -134,8 +135,7 @@ def test_load_episode_names_a_bad_file(tiny_run, tmp_path, kind):
 
 
 @pytest.mark.parametrize("kind", EPISODE_DAMAGE)
-def test_plot_of_only_bad_episodes_fails_and_leaves_no_folder(tiny_run, tmp_path, capsys,
-                                                               kind):
+def test_plot_of_only_bad_episodes_fails_and_leaves_no_folder(tiny_run, tmp_path, capsys, kind):
     d = copy_run(tiny_run, tmp_path / "run")
     ep = d / "episodes" / "N002_t0000.npz"
     spoil_episode(ep, kind)
@@ -160,7 +160,8 @@ def test_plot_skips_bad_folders_and_episodes(tiny_run, tmp_path, capsys):
     out = tmp_path / "figs"
     assert run_cli(["plot", str(tmp_path), "--out", str(out), "--gif", "none"]) == 0
     assert sorted(p.name for p in out.iterdir()) == [
-        f"merge_N002_rule_none_hom_t0000_{k}.png" for k in ("heatmap", "throughput", "traj")]
+        f"merge_N002_rule_none_hom_t0000_{k}.png" for k in ("heatmap", "throughput", "traj")
+    ]
     lines = capsys.readouterr().err.splitlines()
     assert len(lines) == 2 and all(ln.startswith("warning: skipping ") for ln in lines)
     assert str(bad_ep) in lines[0] and str(bad_summary) in lines[1]
@@ -207,8 +208,9 @@ BAD_TRIALS = {
 @pytest.mark.parametrize("kind", [*BAD_TRIALS, "truncated"])
 def test_trial_store_treats_a_bad_trial_file_as_not_done(tmp_path, capsys, kind):
     store = TrialStore(tmp_path)
-    store.save({"spec": SPEC.to_dict(), "row": {"conformance_pct": 1.0}, "routes": [],
-                "wall_s": 1.0})
+    store.save(
+        {"spec": SPEC.to_dict(), "row": {"conformance_pct": 1.0}, "routes": [], "wall_s": 1.0}
+    )
     assert store.load(SPEC)["row"] == {"conformance_pct": 1.0}
     assert capsys.readouterr().err == ""
     p = store.path(SPEC)

@@ -29,12 +29,15 @@ def one_error_line(capsys, fragment: str) -> str:
 
 
 # ---------------------------------------------------------------------------- --out
-@pytest.mark.parametrize("argv", [
-    ["eval", *TINY],
-    ["reproduce", "--quick"],
-    ["train", "--config", "configs/train_default.yaml"],
-    ["plot", "some_run"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["eval", *TINY],
+        ["reproduce", "--quick"],
+        ["train", "--config", "configs/train_default.yaml"],
+        ["plot", "some_run"],
+    ],
+)
 def test_out_that_is_an_existing_file_is_refused(tmp_path, capsys, argv):
     target = tmp_path / "taken.txt"
     target.write_text("mine\n")
@@ -91,7 +94,7 @@ def test_directory_as_config(tmp_path, capsys):
 
 
 def test_yaml_alias_bomb_is_refused_at_once(tmp_path, capsys):
-    lines = ['name: lol', 'a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    lines = ["name: lol", 'a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
     for i in range(1, 9):
         prev, cur = chr(ord("a") + i - 1), chr(ord("a") + i)
         lines.append(f"{cur}: &{cur} [" + ",".join([f"*{prev}"] * 9) + "]")
@@ -111,8 +114,22 @@ def test_yaml_alias_bomb_is_refused_at_once(tmp_path, capsys):
 
 # ---------------------------------------------------------------------------- flags
 def test_agents_beyond_memory_are_refused_with_the_number(tmp_path, capsys):
-    assert run_cli(["eval", "--scenario", "merge", "--agents", "1000000", "--controller", "rule",
-                    "--out", str(tmp_path / "o")]) == 2
+    assert (
+        run_cli(
+            [
+                "eval",
+                "--scenario",
+                "merge",
+                "--agents",
+                "1000000",
+                "--controller",
+                "rule",
+                "--out",
+                str(tmp_path / "o"),
+            ]
+        )
+        == 2
+    )
     line = one_error_line(capsys, "--agents 1000000")
     assert "GiB of memory" in line
     assert not (tmp_path / "o").exists()
@@ -176,12 +193,33 @@ def test_ctrl_c_exits_130_with_one_line(tmp_path, capsys, monkeypatch):
 # ---------------------------------------------------------------------------- degenerate traffic
 def test_coinciding_entries_are_warned_and_infeasible_steps_shown(tmp_path, capsys):
     net = tmp_path / "dup.yaml"
-    net.write_text("name: dup\ncorridors:\n  - {id: A, entry: [0, 0], exit: [2, 0]}\n"
-                   "  - {id: B, entry: [0, 0], exit: [2, 0]}\nroutes: [[A], [B]]\n")
+    net.write_text(
+        "name: dup\ncorridors:\n  - {id: A, entry: [0, 0], exit: [2, 0]}\n"
+        "  - {id: B, entry: [0, 0], exit: [2, 0]}\nroutes: [[A], [B]]\n"
+    )
     out = tmp_path / "o"
-    rc = run_cli(["eval", "--scenario", str(net), "--agents", "2", "--trials", "1",
-                  "--spawn", "queue", "--traffic", "deterministic", "--controller", "rule",
-                  "--episode-s", "60", "--no-progress", "--out", str(out)])
+    rc = run_cli(
+        [
+            "eval",
+            "--scenario",
+            str(net),
+            "--agents",
+            "2",
+            "--trials",
+            "1",
+            "--spawn",
+            "queue",
+            "--traffic",
+            "deterministic",
+            "--controller",
+            "rule",
+            "--episode-s",
+            "60",
+            "--no-progress",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     cap = capsys.readouterr()
     assert "warning: dup: entry corridors A and B coincide" in cap.err
@@ -221,11 +259,34 @@ def _alive(pid: int) -> bool:
 
 
 def _start_pool_eval(tmp_path: Path) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "experiments.cli", "eval", "--scenario", "combined",
-           "--agents", "40", "--trials", "6", "--controller", "rule", "--filter", "none",
-           "--workers", "2", "--no-progress", "--out", str(tmp_path / "o")]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=Path(__file__).resolve().parents[2])
+    cmd = [
+        sys.executable,
+        "-m",
+        "experiments.cli",
+        "eval",
+        "--scenario",
+        "combined",
+        "--agents",
+        "40",
+        "--trials",
+        "6",
+        "--controller",
+        "rule",
+        "--filter",
+        "none",
+        "--workers",
+        "2",
+        "--no-progress",
+        "--out",
+        str(tmp_path / "o"),
+    ]
+    return subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parents[2],
+    )
 
 
 def _wait_for_workers(proc: subprocess.Popen, n: int, timeout_s: float = 60.0) -> set[int]:

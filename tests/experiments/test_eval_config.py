@@ -33,11 +33,36 @@ def test_every_field_has_one_flag():
 
 
 def test_cli_flags_parse_into_the_config():
-    cfg = eval_config(["--scenario", "merge", "--agents", "10", "20", "--trials", "3",
-                       "--filter", "none", "--heterogeneous", "0.3", "--seed", "7",
-                       "--no-progress", "--out", "o"])
-    assert cfg == EvalConfig(scenario="merge", out="o", agents=(10, 20), trials=3,
-                             filter="none", heterogeneous=0.3, seed=7, progress=False)
+    cfg = eval_config(
+        [
+            "--scenario",
+            "merge",
+            "--agents",
+            "10",
+            "20",
+            "--trials",
+            "3",
+            "--filter",
+            "none",
+            "--heterogeneous",
+            "0.3",
+            "--seed",
+            "7",
+            "--no-progress",
+            "--out",
+            "o",
+        ]
+    )
+    assert cfg == EvalConfig(
+        scenario="merge",
+        out="o",
+        agents=(10, 20),
+        trials=3,
+        filter="none",
+        heterogeneous=0.3,
+        seed=7,
+        progress=False,
+    )
 
 
 def test_reproduce_runs_are_the_eval_runs_of_the_same_flags(tmp_path):
@@ -47,9 +72,25 @@ def test_reproduce_runs_are_the_eval_runs_of_the_same_flags(tmp_path):
     args = p.parse_args(["reproduce", "--quick", "--seed", "3", "--out", str(tmp_path)])
     base = reproduce.base_config(args)
     got = reproduce.run_config(base, args, "split_merge", "het", "none")
-    want = eval_config(["--scenario", "split_merge", "--agents", "10", "20", "--trials", "2",
-                        "--filter", "none", "--heterogeneous", "0.3", "--seed", "3",
-                        "--out", str(tmp_path / "split_merge_het_none")])
+    want = eval_config(
+        [
+            "--scenario",
+            "split_merge",
+            "--agents",
+            "10",
+            "20",
+            "--trials",
+            "2",
+            "--filter",
+            "none",
+            "--heterogeneous",
+            "0.3",
+            "--seed",
+            "3",
+            "--out",
+            str(tmp_path / "split_merge_het_none"),
+        ]
+    )
     assert got == want
 
 
@@ -57,19 +98,23 @@ def test_ablation_arms_share_everything_but_the_ablated_setting():
     p = common.base_parser("x", "doc", ("controller",))
     args = p.parse_args(["--agents", "10", "--seed", "4", "--controller", "rule"])
     base = common.base_config(args)
-    assert base == EvalConfig(scenario="merge", out="runs/ablations/x", agents=(10,), trials=5,
-                              seed=4, controller="rule")
+    assert base == EvalConfig(
+        scenario="merge", out="runs/ablations/x", agents=(10,), trials=5, seed=4, controller="rule"
+    )
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"trials": 0}, "--trials 0 must be >= 1"),
-    ({"seed": -1}, "--seed -1 must be >= 0"),
-    ({"filter": "mvp"}, "--filter 'mvp' is not allowed; choose one of ['cbf', 'none']"),
-    ({"nmac_km": 0.0}, "--nmac-km 0.0 must be > 0"),
-    ({"agents": (10, 10)}, "--agents [10, 10]: repeated aircraft count"),
-    ({"filter": "none", "filter_walls": True}, "--filter-walls needs --filter cbf"),
-    ({"heterogeneous": 1.5}, "--heterogeneous 1.5 must be an integer"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"trials": 0}, "--trials 0 must be >= 1"),
+        ({"seed": -1}, "--seed -1 must be >= 0"),
+        ({"filter": "mvp"}, "--filter 'mvp' is not allowed; choose one of ['cbf', 'none']"),
+        ({"nmac_km": 0.0}, "--nmac-km 0.0 must be > 0"),
+        ({"agents": (10, 10)}, "--agents [10, 10]: repeated aircraft count"),
+        ({"filter": "none", "filter_walls": True}, "--filter-walls needs --filter cbf"),
+        ({"heterogeneous": 1.5}, "--heterogeneous 1.5 must be an integer"),
+    ],
+)
 def test_bad_values_name_the_flag(change, message):
     with pytest.raises(ConfigError) as exc:
         dataclasses.replace(EvalConfig(scenario="merge", out="o"), **change).checked()

@@ -46,8 +46,12 @@ def test_trial_stats_give_the_t_interval_of_the_mean():
 def test_trial_records(tiny_run):
     rows = list(csv.DictReader((tiny_run / "trials.csv").open()))
     assert len(rows) == 4
-    assert [(r["agents"], r["trial"]) for r in rows] == [("2", "0"), ("2", "1"), ("3", "0"),
-                                                         ("3", "1")]
+    assert [(r["agents"], r["trial"]) for r in rows] == [
+        ("2", "0"),
+        ("2", "1"),
+        ("3", "0"),
+        ("3", "1"),
+    ]
     assert rows[0]["seed"] == str(trial_seed(0, 2, 0))
     assert rows[0]["filter"] == "none" and rows[0]["scenario"] == "merge"
     assert math.isfinite(float(rows[0]["conformance_pct"]))
@@ -58,22 +62,40 @@ def test_trial_records(tiny_run):
 
 def test_validate_summary_rejects_broken():
     with pytest.raises(ConfigError, match="missing key 'results'"):
-        evaluate.validate_summary({"scenario": "m", "controller": "rule", "filter": "none",
-                                   "dynamics": "paper", "trials": 1, "seed": 0})
-    bad = {"scenario": "m", "controller": "rule", "filter": "none", "dynamics": "paper",
-           "trials": 1, "seed": 0, "results": {"10": {"conformance_pct": {"mean": 1}}}}
+        evaluate.validate_summary(
+            {
+                "scenario": "m",
+                "controller": "rule",
+                "filter": "none",
+                "dynamics": "paper",
+                "trials": 1,
+                "seed": 0,
+            }
+        )
+    bad = {
+        "scenario": "m",
+        "controller": "rule",
+        "filter": "none",
+        "dynamics": "paper",
+        "trials": 1,
+        "seed": 0,
+        "results": {"10": {"conformance_pct": {"mean": 1}}},
+    }
     with pytest.raises(ConfigError, match="lacks 'completion_pct'"):
         evaluate.validate_summary(bad)
 
 
-@pytest.mark.parametrize("argv, msg", [
-    (["--scenario", "atlantis"], "neither a built-in"),
-    (["--scenario", "merge", "--agents", "0"], "--agents 0"),
-    (["--scenario", "merge", "--policy", "/no/such/policy.pt"], "file not found"),
-    (["--scenario", "merge", "--trials", "0"], "--trials 0"),
-    (["--scenario", "merge", "--heterogeneous", "7", "--agents", "5"], "exceeds"),
-    (["--scenario", "merge", "--heterogeneous", "1.5"], "--heterogeneous"),
-])
+@pytest.mark.parametrize(
+    "argv, msg",
+    [
+        (["--scenario", "atlantis"], "neither a built-in"),
+        (["--scenario", "merge", "--agents", "0"], "--agents 0"),
+        (["--scenario", "merge", "--policy", "/no/such/policy.pt"], "file not found"),
+        (["--scenario", "merge", "--trials", "0"], "--trials 0"),
+        (["--scenario", "merge", "--heterogeneous", "7", "--agents", "5"], "exceeds"),
+        (["--scenario", "merge", "--heterogeneous", "1.5"], "--heterogeneous"),
+    ],
+)
 def test_bad_flags_exit_2(tmp_path, capsys, argv, msg):
     rc = run_cli(["eval", *argv, "--out", str(tmp_path / "o"), "--no-progress"])
     assert rc == 2
@@ -162,10 +184,13 @@ def test_ray_backend_matches_local(tmp_path):
     pytest.importorskip("ray")
     args = [*TINY, "--filter", "none"]
     assert run_cli(["eval", *args, "--workers", "1", "--out", str(tmp_path / "s")]) == 0
-    assert run_cli(["eval", *args, "--workers", "2", "--backend", "ray",
-                    "--out", str(tmp_path / "r")]) == 0
-    assert (tmp_path / "s" / "summary.json").read_text() == \
-        (tmp_path / "r" / "summary.json").read_text()
+    assert (
+        run_cli(["eval", *args, "--workers", "2", "--backend", "ray", "--out", str(tmp_path / "r")])
+        == 0
+    )
+    assert (tmp_path / "s" / "summary.json").read_text() == (
+        tmp_path / "r" / "summary.json"
+    ).read_text()
 
 
 def test_filter_walls_flag_reaches_the_filter_and_the_records(tmp_path, capsys):
@@ -175,8 +200,21 @@ def test_filter_walls_flag_reaches_the_filter_and_the_records(tmp_path, capsys):
     assert rc == 2
     assert "--filter-walls needs --filter cbf" in capsys.readouterr().err
     out = tmp_path / "walls"
-    argv = ["eval", *TINY, "--agents", "3", "--trials", "1", "--filter", "cbf", "--filter-walls",
-            "--workers", "1", "--out", str(out)]
+    argv = [
+        "eval",
+        *TINY,
+        "--agents",
+        "3",
+        "--trials",
+        "1",
+        "--filter",
+        "cbf",
+        "--filter-walls",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    ]
     assert run_cli(argv) == 0
     d = json.loads((out / "summary.json").read_text())
     assert d["filter"] == "cbf" and d["filter_walls"] is True
@@ -235,6 +273,9 @@ def test_corridor_conformance_is_recorded_per_trial_and_pooled_in_the_summary(ti
             t = [float(r["in_corridor_s"]) for r in mine]
             assert st["in_corridor_s"] == pytest.approx(sum(t) / len(t))
             if sum(t):
-                out = sum(float(r["in_corridor_s"]) * float(r["outside_pct"]) / 100
-                          for r in mine if float(r["in_corridor_s"]))
+                out = sum(
+                    float(r["in_corridor_s"]) * float(r["outside_pct"]) / 100
+                    for r in mine
+                    if float(r["in_corridor_s"])
+                )
                 assert st["outside_pct"] == pytest.approx(100 * out / sum(t))

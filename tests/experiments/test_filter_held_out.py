@@ -27,9 +27,13 @@ def test_settings_fly_the_same_merges_and_scale_one_is_the_plain_walls():
     assert r["cbf+walls@1"] == r["cbf+walls"]
     assert all(m["3"]["episodes"] == 1 for m in r.values())
     dyn = DynamicsConfig.from_profile("paper")
-    rec, flog = run_episode(junction_merges(1, 5)[0],
-                            Stack(load_policy("default"), CBFFilter(CBFConfig(dynamics=dyn))),
-                            3, EnvConfig(dynamics=dyn, episode_s=150.0), seed=5)
+    rec, flog = run_episode(
+        junction_merges(1, 5)[0],
+        Stack(load_policy("default"), CBFFilter(CBFConfig(dynamics=dyn))),
+        3,
+        EnvConfig(dynamics=dyn, episode_s=150.0),
+        seed=5,
+    )
     want = {**episode_metrics(rec), **flog.summary()}
     for k in ("conformance_pct", "intervention_exact_pct", "filter_intervention_pct"):
         assert r["cbf"]["3"][k] == pytest.approx(want[k])
@@ -38,8 +42,19 @@ def test_settings_fly_the_same_merges_and_scale_one_is_the_plain_walls():
 
 def test_cli_writes_markdown_and_json_and_names_bad_flags(tmp_path, capsys):
     out = tmp_path / "filters.json"
-    argv = ["--merges", "1", "--seeds", "5", "--agents", "3", "--episode-s", "100",
-            "--wall-row-scale", "--out", str(out)]
+    argv = [
+        "--merges",
+        "1",
+        "--seeds",
+        "5",
+        "--agents",
+        "3",
+        "--episode-s",
+        "100",
+        "--wall-row-scale",
+        "--out",
+        str(out),
+    ]
     assert main(argv) == 0
     assert "| cbf+walls | 3 |" in capsys.readouterr().out
     assert list(json.loads(out.read_text())["results"]) == ["none", "cbf", "cbf+walls"]

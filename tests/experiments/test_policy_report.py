@@ -2,37 +2,76 @@ from experiments.policy_report import main, markdown
 
 
 def _m(c, s, v, i):
-    return {"conformance_pct": c, "completion_pct": s, "avg_speed_kt": v, "intervention_pct": i,
-            "min_separation_km": 0.2}
+    return {
+        "conformance_pct": c,
+        "completion_pct": s,
+        "avg_speed_kt": v,
+        "intervention_pct": i,
+        "min_separation_km": 0.2,
+    }
 
 
 def test_markdown_reads_speed_against_the_free_flight_bound():
-    rep = {"policy": "default", "dynamics": "paper",
-           "single": {"plain": {"marl": {**_m(99, 100, 150, 0.5),
-                                         "conformance_by_queue_position_pct": [95.0, 100.0]},
-                                "rule": {**_m(90, 100, 147, 0),
-                                         "conformance_by_queue_position_pct": [80.0, 100.0]}}},
-           "networks": {"merge": {"10": {"marl": _m(98, 100, 110, 1.0),
-                                         "rule": _m(100, 100, 90, 3.0)}}},
-           "free_flight_kt": {"merge": 100.0},
-           "exit_speed_by_turn": {
-               "marl": [{"turn_deg": [70, 105], "exit_speed_kt": 120.0,
-                         "goal_heading_error_deg": 10.0, "reached_pct": 100.0}],
-               "rule": [{"turn_deg": [70, 105], "exit_speed_kt": 150.0,
-                         "goal_heading_error_deg": 40.0, "reached_pct": 100.0}]},
-           "junction_chains": {"count": 16, "seed": 2026, "marl": _m(80, 100, 120, 0),
-                               "rule": _m(97, 100, 115, 0)},
-           "junction_merges": {"count": 16, "seed": 2026, "marl": _m(95, 100, 130, 1.5),
-                               "rule": _m(99, 100, 110, 4)}}
+    rep = {
+        "policy": "default",
+        "dynamics": "paper",
+        "single": {
+            "plain": {
+                "marl": {
+                    **_m(99, 100, 150, 0.5),
+                    "conformance_by_queue_position_pct": [95.0, 100.0],
+                },
+                "rule": {**_m(90, 100, 147, 0), "conformance_by_queue_position_pct": [80.0, 100.0]},
+            }
+        },
+        "networks": {
+            "merge": {"10": {"marl": _m(98, 100, 110, 1.0), "rule": _m(100, 100, 90, 3.0)}}
+        },
+        "free_flight_kt": {"merge": 100.0},
+        "exit_speed_by_turn": {
+            "marl": [
+                {
+                    "turn_deg": [70, 105],
+                    "exit_speed_kt": 120.0,
+                    "goal_heading_error_deg": 10.0,
+                    "reached_pct": 100.0,
+                }
+            ],
+            "rule": [
+                {
+                    "turn_deg": [70, 105],
+                    "exit_speed_kt": 150.0,
+                    "goal_heading_error_deg": 40.0,
+                    "reached_pct": 100.0,
+                }
+            ],
+        },
+        "junction_chains": {
+            "count": 16,
+            "seed": 2026,
+            "marl": _m(80, 100, 120, 0),
+            "rule": _m(97, 100, 115, 0),
+        },
+        "junction_merges": {
+            "count": 16,
+            "seed": 2026,
+            "marl": _m(95, 100, 130, 1.5),
+            "rule": _m(99, 100, 110, 4),
+        },
+    }
     text = markdown(rep)
     assert "| plain | 99.0 / 100.0 / 150.0 / 0.50 | 90.0 / 100.0 / 147.0 / 0.00 |" in text
     assert "| plain: C% by queue position, lead first | 95.0 / 100.0 | 80.0 / 100.0 |" in text
     assert "| merge (free flight 100.0 kt) | 10 | 98.0 / 100.0 / 110.0 / 1.00 (110%) |" in text
     assert "| 70-105 deg | 120.0 / 10.0 deg | 150.0 / 40.0 deg |" in text
-    assert ("| 16 held-out junction chains (seed 2026) | 10 | 80.0 / 100.0 / 120.0 / 0.00 | "
-            "97.0 / 100.0 / 115.0 / 0.00 |") in text
-    assert ("| 16 held-out merges (seed 2026) | 20 | 95.0 / 100.0 / 130.0 / 1.50 | "
-            "99.0 / 100.0 / 110.0 / 4.00 |") in text
+    assert (
+        "| 16 held-out junction chains (seed 2026) | 10 | 80.0 / 100.0 / 120.0 / 0.00 | "
+        "97.0 / 100.0 / 115.0 / 0.00 |"
+    ) in text
+    assert (
+        "| 16 held-out merges (seed 2026) | 20 | 95.0 / 100.0 / 130.0 / 1.50 | "
+        "99.0 / 100.0 / 110.0 / 4.00 |"
+    ) in text
 
 
 def test_bad_counts_are_a_clear_error(capsys):

@@ -10,8 +10,12 @@ import numpy as np
 
 from experiments import report, reproduction_doc
 
-NEW_EXTRAS = ("avg_speed_from_spawn_kt", "intervention_flight_pct",
-              "intervention_exact_flight_pct", "throughput_reference_peak_per_min")
+NEW_EXTRAS = (
+    "avg_speed_from_spawn_kt",
+    "intervention_flight_pct",
+    "intervention_exact_flight_pct",
+    "throughput_reference_peak_per_min",
+)
 
 
 def _stat(v: float) -> dict:
@@ -21,21 +25,40 @@ def _stat(v: float) -> dict:
 def _summary(*, whole_flight: bool = False, route_keys: tuple[str, ...] = ()) -> dict:
     """A combined-network summary at 40 aircraft without filter; ``whole_flight``: as
     written before the traversal metrics; ``route_keys``: the newer route keys it has."""
-    res = {"conformance_pct": _stat(99.0), "completion_pct": _stat(100.0),
-           "avg_speed_kt": _stat(170.0), "intervention_pct": _stat(1.5),
-           "intervention_exact_pct": _stat(2.0), "throughput_bound_peak_per_min": _stat(9.0)}
+    res = {
+        "conformance_pct": _stat(99.0),
+        "completion_pct": _stat(100.0),
+        "avg_speed_kt": _stat(170.0),
+        "intervention_pct": _stat(1.5),
+        "intervention_exact_pct": _stat(2.0),
+        "throughput_bound_peak_per_min": _stat(9.0),
+    }
     if not whole_flight:
         res |= dict(zip(NEW_EXTRAS, map(_stat, (160.0, 1.25, 1.75, 8.5))))
-    route = {"shortest_km": _stat(13.05), "actual_km": _stat(13.5), "speed_kt": _stat(168.0),
-             "aircraft": 5, "finished": 5}
+    route = {
+        "shortest_km": _stat(13.05),
+        "actual_km": _stat(13.5),
+        "speed_kt": _stat(168.0),
+        "aircraft": 5,
+        "finished": 5,
+    }
     if "centerline_km" in route_keys:
         route["centerline_km"] = _stat(13.76)
     if "through_gates" in route_keys:
         route["through_gates"] = 4
-    return {"scenario": "combined", "controller": "rule", "filter": "none",
-            "dynamics": "authors_code", "trials": 1, "seed": 0, "spawn": "queue",
-            "num_slow": {"40": 0}, "trials_by_agents": {"40": 1},
-            "results": {"40": res}, "routes": {"40": {"R1": route}}}
+    return {
+        "scenario": "combined",
+        "controller": "rule",
+        "filter": "none",
+        "dynamics": "authors_code",
+        "trials": 1,
+        "seed": 0,
+        "spawn": "queue",
+        "num_slow": {"40": 0},
+        "trials_by_agents": {"40": 1},
+        "results": {"40": res},
+        "routes": {"40": {"R1": route}},
+    }
 
 
 def _tables(s: dict) -> dict[str, report.Table]:
@@ -86,13 +109,13 @@ def test_a_summary_from_before_the_traversal_metrics_is_read_in_todays_names():
     md = report.render(report.group_runs([(Path("run"), s)]), "md")
     assert f"> Filter none: {report.WHOLE_FLIGHT_NOTE}" in md
     assert report.WHOLE_FLIGHT_NOTE not in report.render(
-        report.group_runs([(Path("run"), _summary())]), "md")
+        report.group_runs([(Path("run"), _summary())]), "md"
+    )
 
 
 def test_reproduction_doc_route_rows_have_the_reports_columns():
     s = _summary(route_keys=("centerline_km", "through_gates"))
-    src = reproduction_doc.Source(Path("run"), "ours", {}, {("combined", False, "none"): s},
-                                  None)
+    src = reproduction_doc.Source(Path("run"), "ours", {}, {("combined", False, "none"): s}, None)
     rows = reproduction_doc.route_rows([src], 40, ["none"], "")
     assert len(reproduction_doc.ROUTE_HEAD) == len(rows[0])
     by = {r[1]: dict(zip(reproduction_doc.ROUTE_HEAD, r)) for r in rows if r[0] == "R1"}
@@ -101,9 +124,9 @@ def test_reproduction_doc_route_rows_have_the_reports_columns():
     assert by["ours"]["shortest, gate centres (km)"] == "13.76"
     assert by["ours"]["shortest through gates (km)"] == "13.05"
     assert by["ours"]["through gates"] == "4"
-    old = reproduction_doc.Source(Path("old"), "old", {},
-                                  {("combined", False, "none"): _summary(whole_flight=True)},
-                                  None)
+    old = reproduction_doc.Source(
+        Path("old"), "old", {}, {("combined", False, "none"): _summary(whole_flight=True)}, None
+    )
     (row,) = reproduction_doc.route_rows([old], 40, ["none"], None)
     cells = dict(zip(reproduction_doc.ROUTE_HEAD, row))
     assert cells["shortest, gate centres (km)"] == "13.05"
@@ -119,8 +142,9 @@ def test_throughput_figure_draws_the_bound_and_labels_the_reference(tiny_run):
     rec, spec = load_episode(sorted((tiny_run / "episodes").glob("*.npz"))[0])
     plt = _plt()
     fig, (rate_ax, exits_ax) = plt.subplots(2, 1)
-    _throughput_panel(rate_ax, exits_ax, load_network(spec["scenario"]), rec,
-                      env_config(TrialSpec(**spec)), "t")
+    _throughput_panel(
+        rate_ax, exits_ax, load_network(spec["scenario"]), rec, env_config(TrialSpec(**spec)), "t"
+    )
     labels = [t.get_text() for ax in (rate_ax, exits_ax) for t in ax.get_legend().get_texts()]
     assert "free-flow reference (175 kt, not a bound)" in labels
     assert not any("upper bound" in s for s in labels)
@@ -142,12 +166,20 @@ def test_free_flight_gives_both_route_lengths_and_both_speeds():
 
 
 def test_reproduction_doc_names_the_folders_with_whole_flight_metrics():
-    setting = {"controller": "rule", "policy": None, "dynamics": "authors_code",
-               "spawn": "queue", "traffic": "stochastic", "route_assignment": None, "seed": 0}
+    setting = {
+        "controller": "rule",
+        "policy": None,
+        "dynamics": "authors_code",
+        "spawn": "queue",
+        "traffic": "stochastic",
+        "route_assignment": None,
+        "seed": 0,
+    }
 
     def doc(s: dict) -> str:
-        src = reproduction_doc.Source(Path("run"), "ours", setting,
-                                      {("combined", False, "none"): s}, None)
+        src = reproduction_doc.Source(
+            Path("run"), "ours", setting, {("combined", False, "none"): s}, None
+        )
         return reproduction_doc.render([src], Path("d.md"))
 
     old = doc(_summary(whole_flight=True))

@@ -15,14 +15,16 @@ def test_report_side_by_side(tiny_run, tiny_cbf_run):
     md = (root / "report.md").read_text()
     assert "C% [none]" in md and "C% [cbf]" in md and "C% [paper]" in md
     # the paper's table (its number and caption) holds the paper's setting, no filter
-    assert ("**Table III:** Performance metrics for the single-merge corridor scenario."
-            in md)
+    assert "**Table III:** Performance metrics for the single-merge corridor scenario." in md
     paper_table = md.split("**Table III:**")[1].split("**Table")[0]
     assert "C% [none]" in paper_table and "[cbf]" not in paper_table
     # the filter comparison, the extras and the routes (3 aircraft, not the paper's 40)
     # are ours
-    for k, what in ((1, "without and with the filter"), (2, "extra metrics"),
-                    (3, "statistics by route, 3 aircraft")):
+    for k, what in (
+        (1, "without and with the filter"),
+        (2, "extra metrics"),
+        (3, "statistics by route, 3 aircraft"),
+    ):
         assert f"**Table A{k} (ours):** " in md and what in md.split(f"A{k} (ours):")[1]
     assert "**Table II:**" not in md and "**Table VII" not in md
     tex = (root / "report.tex").read_text()
@@ -56,17 +58,45 @@ def test_plot_writes_pngs_and_gif(tiny_run, tmp_path):
 
 
 def test_ablation_filter_vs_none(tmp_path):
-    text = filter_vs_none.run(["--agents", "2", "--trials", "1", "--episode-s", "130",
-                               "--controller", "rule", "--workers", "1", "--no-progress",
-                               "--out", str(tmp_path)])
+    text = filter_vs_none.run(
+        [
+            "--agents",
+            "2",
+            "--trials",
+            "1",
+            "--episode-s",
+            "130",
+            "--controller",
+            "rule",
+            "--workers",
+            "1",
+            "--no-progress",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert "| 2 | conformance_pct |" in text and "cbf - none" in text
     assert (tmp_path / "comparison.md").is_file()
 
 
 def test_ablation_filter_walls(tmp_path):
-    text = filter_walls.run(["--agents", "3", "--trials", "1", "--episode-s", "130",
-                             "--controller", "rule", "--workers", "1", "--no-progress",
-                             "--out", str(tmp_path)])
+    text = filter_walls.run(
+        [
+            "--agents",
+            "3",
+            "--trials",
+            "1",
+            "--episode-s",
+            "130",
+            "--controller",
+            "rule",
+            "--workers",
+            "1",
+            "--no-progress",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert "| 3 | conformance_pct |" in text and "cbf_walls - cbf" in text
     assert json.loads((tmp_path / "cbf_walls" / "summary.json").read_text())["filter_walls"]
     assert not json.loads((tmp_path / "cbf" / "summary.json").read_text())["filter_walls"]

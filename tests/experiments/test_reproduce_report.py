@@ -14,16 +14,37 @@ from exp_helpers import run_cli
 
 from experiments import reproduction_doc
 
-TINY_REPRODUCE = ["--quick", "--trials", "1", "--controller", "rule", "--workers", "1",
-                  "--no-progress"]
+TINY_REPRODUCE = [
+    "--quick",
+    "--trials",
+    "1",
+    "--controller",
+    "rule",
+    "--workers",
+    "1",
+    "--no-progress",
+]
 
 
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory):
     """The combined network at 2 aircraft, both filters and traffic mixes, with figures."""
     out = tmp_path_factory.mktemp("repro") / "paper"
-    assert run_cli(["reproduce", *TINY_REPRODUCE, "--out", str(out), "--scenarios",
-                    "combined", "--agents", "2"]) == 0
+    assert (
+        run_cli(
+            [
+                "reproduce",
+                *TINY_REPRODUCE,
+                "--out",
+                str(out),
+                "--scenarios",
+                "combined",
+                "--agents",
+                "2",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -32,9 +53,27 @@ def authors_run(tmp_path_factory):
     """merge and combined at 10 aircraft (the paper's numbers exist), authors_code
     dynamics, queued spawn, no figures."""
     out = tmp_path_factory.mktemp("repro") / "authors"
-    assert run_cli(["reproduce", *TINY_REPRODUCE, "--out", str(out), "--scenarios", "merge",
-                    "combined", "--agents", "10", "--dynamics", "authors_code", "--spawn",
-                    "queue", "--no-plots"]) == 0
+    assert (
+        run_cli(
+            [
+                "reproduce",
+                *TINY_REPRODUCE,
+                "--out",
+                str(out),
+                "--scenarios",
+                "merge",
+                "combined",
+                "--agents",
+                "10",
+                "--dynamics",
+                "authors_code",
+                "--spawn",
+                "queue",
+                "--no-plots",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -45,11 +84,15 @@ def links(md):
 # ---------------------------------------------------------------------------- reproduce
 def test_reproduce_names_every_figure_after_its_run(paper_run):
     names = sorted(p.name for p in (paper_run / "figures").iterdir())
-    expected = [f"combined_N002_rule_{f}_{fleet}_t0000_{kind}.png"
-                for f in ("none", "cbf") for fleet in ("hom", "het1")
-                for kind in ("traj", "heatmap", "throughput")]
-    expected += [f"combined_N002_rule_none-vs-cbf_{fleet}_t0000_throughput.png"
-                 for fleet in ("hom", "het1")]
+    expected = [
+        f"combined_N002_rule_{f}_{fleet}_t0000_{kind}.png"
+        for f in ("none", "cbf")
+        for fleet in ("hom", "het1")
+        for kind in ("traj", "heatmap", "throughput")
+    ]
+    expected += [
+        f"combined_N002_rule_none-vs-cbf_{fleet}_t0000_throughput.png" for fleet in ("hom", "het1")
+    ]
     expected.append("combined_N002_rule_none_hom_t0000.gif")  # the paper's setting only
     assert names == sorted(expected)
     index = json.loads((paper_run / "figures.json").read_text())
@@ -61,10 +104,17 @@ def test_reproduce_names_every_figure_after_its_run(paper_run):
 def test_report_rewrites_the_whole_reproduce_report(paper_run, tmp_path):
     md = (paper_run / "report.md").read_text()
     tex = (paper_run / "report.tex").read_text()
-    for part in ("**Table VI:** Performance metrics for the combined corridor network",
-                 "**Table A1 (ours):**", "## Figures", "### Fig. 7 (paper)",
-                 "### Fig. 8 (paper)", "none-vs-cbf_hom_t0000_throughput.png",
-                 "### Every figure (ours)", "## Timing", "(--quick)"):
+    for part in (
+        "**Table VI:** Performance metrics for the combined corridor network",
+        "**Table A1 (ours):**",
+        "## Figures",
+        "### Fig. 7 (paper)",
+        "### Fig. 8 (paper)",
+        "none-vs-cbf_hom_t0000_throughput.png",
+        "### Every figure (ours)",
+        "## Timing",
+        "(--quick)",
+    ):
         assert part in md, part
     assert all((paper_run / link).is_file() for link in links(md))
     assert run_cli(["report", str(paper_run)]) == 0
@@ -99,14 +149,18 @@ def test_report_skips_a_bad_figure_index_or_timing(paper_run, tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------- plot
-def test_plot_puts_filters_side_by_side_and_keeps_clashing_runs_apart(tiny_run, tiny_cbf_run,
-                                                                       tmp_path):
+def test_plot_puts_filters_side_by_side_and_keeps_clashing_runs_apart(
+    tiny_run, tiny_cbf_run, tmp_path
+):
     out = tmp_path / "figs"
     assert run_cli(["plot", str(tiny_run.parent), "--out", str(out), "--gif", "none"]) == 0
     names = sorted(p.name for p in out.iterdir())
     assert "merge_N003_rule_none-vs-cbf_hom_t0000_throughput.png" in names
-    assert {"merge_N002_rule_none_hom_t0000_traj.png", "merge_N003_rule_cbf_hom_t0000_traj.png",
-            "merge_N003_rule_none_hom_t0000_traj.png"} <= set(names)
+    assert {
+        "merge_N002_rule_none_hom_t0000_traj.png",
+        "merge_N003_rule_cbf_hom_t0000_traj.png",
+        "merge_N003_rule_none_hom_t0000_traj.png",
+    } <= set(names)
     assert len(names) == 10  # 3 episodes x 3 kinds + 1 side by side
     # two eval folders of the same run: their folder names tell them apart
     root = tmp_path / "twice"
@@ -116,36 +170,47 @@ def test_plot_puts_filters_side_by_side_and_keeps_clashing_runs_apart(tiny_run, 
             ep.unlink()
     assert run_cli(["plot", str(root), "--out", str(tmp_path / "f2"), "--gif", "none"]) == 0
     assert sorted(p.name for p in (tmp_path / "f2").iterdir()) == sorted(
-        f"merge_N002_rule_none_hom_t0000_{k}-merge_{kind}.png" for k in ("a", "b")
-        for kind in ("traj", "heatmap", "throughput"))
+        f"merge_N002_rule_none_hom_t0000_{k}-merge_{kind}.png"
+        for k in ("a", "b")
+        for kind in ("traj", "heatmap", "throughput")
+    )
 
 
 # ---------------------------------------------------------------------------- the document
-def test_reproduction_doc_side_by_side_with_the_paper(paper_run, authors_run, tmp_path,
-                                                      capsys):
+def test_reproduction_doc_side_by_side_with_the_paper(paper_run, authors_run, tmp_path, capsys):
     out = tmp_path / "docs" / "reproduction.md"
     argv = [str(paper_run), str(authors_run), "--out", str(out)]
     assert reproduction_doc.main(argv) == 0
     assert capsys.readouterr().out == f"wrote {out}\n"
     doc = out.read_text()
-    paper_cmd = (f"layered-atm reproduce --out {paper_run} --quick --agents 2 --trials 1 "
-                 "--scenarios combined --controller rule --dynamics paper --spawn metered")
-    authors_cmd = (f"layered-atm reproduce --out {authors_run} --quick --agents 10 --trials 1 "
-                   "--scenarios merge combined --controller rule --dynamics authors_code "
-                   "--spawn queue")
+    paper_cmd = (
+        f"layered-atm reproduce --out {paper_run} --quick --agents 2 --trials 1 "
+        "--scenarios combined --controller rule --dynamics paper --spawn metered"
+    )
+    authors_cmd = (
+        f"layered-atm reproduce --out {authors_run} --quick --agents 10 --trials 1 "
+        "--scenarios merge combined --controller rule --dynamics authors_code "
+        "--spawn queue"
+    )
     doc_cmd = f"python -m experiments.reproduction_doc {paper_run} {authors_run} --out {out}"
-    for part in (paper_cmd, authors_cmd, doc_cmd, "**Built from `--quick` runs**",
-                 "**Table II:** Parameters used for evaluation.",
-                 "**Table III:** Performance metrics for the single-merge corridor scenario.",
-                 "**Table VI:** Performance metrics for the combined corridor network scenario.",
-                 "| 10 | paper | none | 50 | 99 | 99 | 173.4 | 1.25 |",  # merge, Table III
-                 "| 10 | paper | none | 50 | 98 | 99 | 171.4 | 3.7 |",  # combined, Table VI
-                 "| 10 | authors_code dynamics, queue spawn | none | 1 |",
-                 "| 2 | paper dynamics, metered spawn | none | 1 |",
-                 "| 10 | paper (no filter) | none | 50 | 99 | 99 | 173.4 | 1.25 |",
-                 "| 10 | authors_code dynamics, queue spawn | cbf | 1 |",
-                 "merge, heterogeneous traffic (3 of 10 aircraft at 140 kt)",
-                 "| 10 | paper (homogeneous) | none |", "the paper's Table VII (40 aircraft"):
+    for part in (
+        paper_cmd,
+        authors_cmd,
+        doc_cmd,
+        "**Built from `--quick` runs**",
+        "**Table II:** Parameters used for evaluation.",
+        "**Table III:** Performance metrics for the single-merge corridor scenario.",
+        "**Table VI:** Performance metrics for the combined corridor network scenario.",
+        "| 10 | paper | none | 50 | 99 | 99 | 173.4 | 1.25 |",  # merge, Table III
+        "| 10 | paper | none | 50 | 98 | 99 | 171.4 | 3.7 |",  # combined, Table VI
+        "| 10 | authors_code dynamics, queue spawn | none | 1 |",
+        "| 2 | paper dynamics, metered spawn | none | 1 |",
+        "| 10 | paper (no filter) | none | 50 | 99 | 99 | 173.4 | 1.25 |",
+        "| 10 | authors_code dynamics, queue spawn | cbf | 1 |",
+        "merge, heterogeneous traffic (3 of 10 aircraft at 140 kt)",
+        "| 10 | paper (homogeneous) | none |",
+        "the paper's Table VII (40 aircraft",
+    ):
         assert part in doc, part
     paper_table = doc.split("**Table III:**")[1].split("**Table")[0]
     assert "| cbf |" not in paper_table and "| 10 | paper | none |" in paper_table
@@ -155,21 +220,24 @@ def test_reproduction_doc_side_by_side_with_the_paper(paper_run, authors_run, tm
     assert json.loads((authors_run / "timing.json").read_text())["trials_run"] == 0
 
 
-def test_reproduction_doc_refuses_bad_inputs_on_one_line(paper_run, authors_run, tmp_path,
-                                                          capsys):
+def test_reproduction_doc_refuses_bad_inputs_on_one_line(paper_run, authors_run, tmp_path, capsys):
     prog = "python -m experiments.reproduction_doc: error: "
     mixed = tmp_path / "mixed"
     for run in (paper_run, authors_run):
-        shutil.copytree(run / "combined_hom_none", mixed / run.name,
-                        ignore=shutil.ignore_patterns("episodes"))
-    cases = [([str(tmp_path / "nothing")], "no such folder"),
-             ([str(paper_run), str(paper_run)], "given twice"),
-             ([str(paper_run), "--out", str(tmp_path)], "is a folder"),
-             ([str(mixed)], "several settings (dynamics, spawn differ)")]
+        shutil.copytree(
+            run / "combined_hom_none", mixed / run.name, ignore=shutil.ignore_patterns("episodes")
+        )
+    cases = [
+        ([str(tmp_path / "nothing")], "no such folder"),
+        ([str(paper_run), str(paper_run)], "given twice"),
+        ([str(paper_run), "--out", str(tmp_path)], "is a folder"),
+        ([str(mixed)], "several settings (dynamics, spawn differ)"),
+    ]
     for argv, why in cases:
         with pytest.raises(SystemExit) as exc:
-            reproduction_doc.main(argv if "--out" in argv
-                                  else [*argv, "--out", str(tmp_path / "d.md")])
+            reproduction_doc.main(
+                argv if "--out" in argv else [*argv, "--out", str(tmp_path / "d.md")]
+            )
         err = capsys.readouterr().err
         assert exc.value.code == 2 and err.startswith(prog) and err.count("\n") == 1, err
         assert why in err

@@ -22,8 +22,18 @@ def test_score_is_the_mean_over_every_held_out_episode_and_repeats():
 
 def test_cli_ranks_best_first_and_writes_json(tmp_path, capsys):
     out = tmp_path / "ranking.json"
-    args = ["--chains", "1", "--merges", "1", "--chain-agents", "2", "--merge-agents", "2",
-            "--episode-s", "40"]
+    args = [
+        "--chains",
+        "1",
+        "--merges",
+        "1",
+        "--chain-agents",
+        "2",
+        "--merge-agents",
+        "2",
+        "--episode-s",
+        "40",
+    ]
     assert main(["default", "authors_code", *args, "--out", str(out)]) == 0
     ranking = json.loads(out.read_text())
     assert [r["score"] for r in ranking] == sorted((r["score"] for r in ranking), reverse=True)

@@ -22,8 +22,18 @@ def test_the_traffic_mode_is_recorded_and_stochastic_by_default(tiny_run, tmp_pa
     assert {r["traffic"] for r in rows} == {"stochastic"}
     assert rows[0]["min_separation_km"] != rows[1]["min_separation_km"]  # the trials differ
     out = tmp_path / "det"
-    argv = ["eval", *TINY, "--filter", "none", "--traffic", "deterministic", "--workers", "1",
-            "--out", str(out)]
+    argv = [
+        "eval",
+        *TINY,
+        "--filter",
+        "none",
+        "--traffic",
+        "deterministic",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    ]
     assert run_cli(argv) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["traffic"] == "deterministic"
@@ -36,8 +46,18 @@ def test_the_traffic_mode_is_recorded_and_stochastic_by_default(tiny_run, tmp_pa
 
 def test_a_run_folder_from_before_the_traffic_setting_resumes_as_deterministic(tmp_path):
     out = tmp_path / "old"
-    argv = ["eval", *TINY, "--filter", "none", "--traffic", "deterministic", "--workers", "1",
-            "--out", str(out)]
+    argv = [
+        "eval",
+        *TINY,
+        "--filter",
+        "none",
+        "--traffic",
+        "deterministic",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    ]
     assert run_cli(argv) == 0
     run = json.loads((out / "run.json").read_text())
     del run["traffic"], run["env_config"]["traffic"]

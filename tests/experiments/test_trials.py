@@ -27,11 +27,18 @@ def test_atomic_writes_replace_the_file_and_keep_the_usual_permissions(tmp_path)
 def _specs(traffic, trials=3, **kw):
     from experiments.trials import TrialSpec, trial_seed
 
-    base = dict(scenario="merge", agents=20, controller="rule", filter="none", episode_s=350.0,
-                traffic=traffic)
+    base = dict(
+        scenario="merge",
+        agents=20,
+        controller="rule",
+        filter="none",
+        episode_s=350.0,
+        traffic=traffic,
+    )
     base.update(kw)
-    return [TrialSpec(trial=t, seed=trial_seed(0, base["agents"], t), **base)
-            for t in range(trials)]
+    return [
+        TrialSpec(trial=t, seed=trial_seed(0, base["agents"], t), **base) for t in range(trials)
+    ]
 
 
 def _numbers(res):
@@ -57,8 +64,15 @@ def test_lockstep_trials_equal_trials_run_one_at_a_time(controller):
 
     from experiments.trials import run_group, run_trial
 
-    specs = _specs("stochastic", trials=4, agents=6, episode_s=200.0, controller=controller,
-                   filter="cbf", num_slow=2)
+    specs = _specs(
+        "stochastic",
+        trials=4,
+        agents=6,
+        episode_s=200.0,
+        controller=controller,
+        filter="cbf",
+        num_slow=2,
+    )
     # trials of one group may differ in their filter, slow aircraft and NMAC distance
     specs[1] = dataclasses.replace(specs[1], filter="none", num_slow=0)
     specs[2] = dataclasses.replace(specs[2], filter_walls=True, nmac_km=0.2)

@@ -36,8 +36,17 @@ EPISODE_S = 200.0  # 200 steps of 1 s
 SIM_STEPS = 120
 # the reward terms of the simulator when the fixture was saved
 SAVED_TERMS = (
-    "approach", "progress", "alignment", "boundary", "phase_bonus", "phase_penalty", "goal",
-    "goal_alignment", "turn_speed", "separation", "collision",
+    "approach",
+    "progress",
+    "alignment",
+    "boundary",
+    "phase_bonus",
+    "phase_penalty",
+    "goal",
+    "goal_alignment",
+    "turn_speed",
+    "separation",
+    "collision",
 )
 
 
@@ -58,8 +67,13 @@ def episode_arrays(name: str, seed: int) -> dict[str, np.ndarray]:
     for _ in range(SIM_STEPS):
         res = sim.step(ctl.act(obs))
         obs = res.obs
-        row = {"reward": res.reward, "vector": obs.vector, "neighbors": obs.neighbors,
-               "neighbor_mask": obs.neighbor_mask, "turn_envelope_mps": obs.turn_envelope_mps}
+        row = {
+            "reward": res.reward,
+            "vector": obs.vector,
+            "neighbors": obs.neighbors,
+            "neighbor_mask": obs.neighbor_mask,
+            "turn_envelope_mps": obs.turn_envelope_mps,
+        }
         row.update({f"term_{k}": res.reward_terms[k] for k in SAVED_TERMS})
         for k, v in row.items():
             steps.setdefault(k, []).append(np.array(v))

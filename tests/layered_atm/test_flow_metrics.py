@@ -236,16 +236,24 @@ def test_corridor_conformance_puts_the_time_outside_on_the_corridor_it_was_lost_
     assert rows["B"]["outside_pct"] == pytest.approx(100.0 * 8 / 41)
     assert rows["A"]["aircraft"] == rows["B"]["aircraft"] == 1
     rec.active[:] = False
-    assert all(np.isnan(r["outside_pct"]) and r["aircraft"] == 0
-               for r in fm.corridor_conformance(net, rec))
+    assert all(
+        np.isnan(r["outside_pct"]) and r["aircraft"] == 0 for r in fm.corridor_conformance(net, rec)
+    )
 
 
 def test_route_table_shortest_distance_cuts_inside_the_corridors():
     # A: (0,0)->(1,0), B: (1.5,0.3)->(2.5,0.3), width 0.2: the shortest path runs along A's
     # upper wall (y = 0.1) and B's lower wall (y = 0.2)
-    net = network_from_dict({"name": "offset", "corridors": [
-        {"id": "A", "entry": [0.0, 0.0], "exit": [1.0, 0.0]},
-        {"id": "B", "entry": [1.5, 0.3], "exit": [2.5, 0.3]}], "routes": [["A", "B"]]})
+    net = network_from_dict(
+        {
+            "name": "offset",
+            "corridors": [
+                {"id": "A", "entry": [0.0, 0.0], "exit": [1.0, 0.0]},
+                {"id": "B", "entry": [1.5, 0.3], "exit": [2.5, 0.3]},
+            ],
+            "routes": [["A", "B"]],
+        }
+    )
     rows = fm.route_statistics(net, _fly_straight(-200.0, 50.0, 5, net))
     assert rows[0]["shortest_km"] == pytest.approx(2.0 + np.hypot(0.5, 0.1), abs=1e-9)
     assert rows[0]["centerline_km"] == pytest.approx(2.0 + np.hypot(0.5, 0.3))
@@ -258,8 +266,12 @@ def _rule_episodes():
     from layered_atm.rollout import run_episode
     from layered_atm.stack import Stack
 
-    for profile, name, n in [("paper", "merge", 12), ("authors_code", "double_merge", 12),
-                             ("paper", "split_merge", 10), ("authors_code", "combined", 16)]:
+    for profile, name, n in [
+        ("paper", "merge", 12),
+        ("authors_code", "double_merge", 12),
+        ("paper", "split_merge", 10),
+        ("authors_code", "combined", 16),
+    ]:
         net = load_network(name)
         cfg = EnvConfig(dynamics=DynamicsConfig.from_profile(profile), episode_s=400.0)
         rec, _ = run_episode(net, Stack(RuleBasedController(cfg.dynamics)), n, cfg, seed=3)
@@ -294,17 +306,26 @@ def test_throughput_bound_holds_on_episodes(rule_episodes):
         assert (c["exits"] <= c["exits_bound"]).all()
         assert (c["per_min"] <= c["per_min_bound"]).all()
         assert c["exits"][-1] == fin.sum() and c["exits_bound"][-1] == rec.pos.shape[1]
-        out = fm.flow_metrics(net, rec, goal_threshold_km=cfg.goal_threshold_km,
-                              a_max_mps2=cfg.dynamics.a_max_mps2)
+        out = fm.flow_metrics(
+            net, rec, goal_threshold_km=cfg.goal_threshold_km, a_max_mps2=cfg.dynamics.a_max_mps2
+        )
         assert out["throughput_bound_peak_per_min"] >= out["throughput_peak_per_min"]
 
 
 def test_throughput_bound_for_an_aircraft_that_cuts_outside_the_gates():
     # an L-shaped route flown straight from the spawn point to the goal, outside the
     # corridors: the bound falls back to the straight distance to the goal circle
-    net = network_from_dict({"name": "ell", "goal_offset_km": 0.6, "corridors": [
-        {"id": "A", "entry": [0.0, 0.0], "exit": [1.0, 0.0]},
-        {"id": "B", "entry": [1.5, 0.5], "exit": [1.5, 1.5]}], "routes": [["A", "B"]]})
+    net = network_from_dict(
+        {
+            "name": "ell",
+            "goal_offset_km": 0.6,
+            "corridors": [
+                {"id": "A", "entry": [0.0, 0.0], "exit": [1.0, 0.0]},
+                {"id": "B", "entry": [1.5, 0.5], "exit": [1.5, 1.5]},
+            ],
+            "routes": [["A", "B"]],
+        }
+    )
     goal = np.array(net.final_goal_km(0)) * 1000.0
     spawn = np.array([-500.0, 0.0])
     v, dt = 80.0, 1.0

@@ -27,8 +27,9 @@ def test_chain_geometry_follows_the_ranges_and_each_gap_bisects_its_turn():
         turn = math.remainder(b.heading_rad - a.heading_rad, 2 * math.pi)
         assert math.radians(30.0) - 1e-9 <= abs(turn) <= math.radians(80.0) + 1e-9
         bisector = a.heading_rad + 0.5 * turn
-        assert math.isclose(math.remainder(math.atan2(gap[1], gap[0]) - bisector, 2 * math.pi),
-                            0.0, abs_tol=1e-9)
+        assert math.isclose(
+            math.remainder(math.atan2(gap[1], gap[0]) - bisector, 2 * math.pi), 0.0, abs_tol=1e-9
+        )
 
 
 def test_chains_are_the_same_for_the_same_seed():
@@ -54,8 +55,9 @@ def _turn(a, b) -> float:
 
 def _gap_bisects_turn(a, b) -> bool:
     gap = (b.entry_km[0] - a.exit_km[0], b.entry_km[1] - a.exit_km[1])
-    off = math.remainder(math.atan2(gap[1], gap[0]) - a.heading_rad - 0.5 * _turn(a, b),
-                         2 * math.pi)
+    off = math.remainder(
+        math.atan2(gap[1], gap[0]) - a.heading_rad - 0.5 * _turn(a, b), 2 * math.pi
+    )
     return math.isclose(off, 0.0, abs_tol=1e-9) and 0.1 - 1e-9 <= math.hypot(*gap) <= 0.5 + 1e-9
 
 

@@ -21,8 +21,9 @@ print(json.dumps({"config": nc.CACHE_DIR, "paths": paths}))
 def probe(env_updates: dict[str, str | None], code: str = PROBE) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
     env.update({k: v for k, v in env_updates.items() if v is not None})
-    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, check=True,
-                         capture_output=True, text=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, cwd=ROOT, check=True, capture_output=True, text=True
+    ).stdout
     return json.loads(out.strip().splitlines()[-1])
 
 

@@ -60,7 +60,8 @@ def test_metrics_on_hand_built_trajectories():
     assert average_speed_kt(c["distance_m"], c["active_steps"], 1.0) == pytest.approx(80.0)
     # whole flight: aircraft 0 2 of 10 steps, aircraft 1 2 of 6 steps
     assert intervention_pct(c["los_sampled_steps"], c["active_steps"]) == pytest.approx(
-        50 * (0.2 + 2 / 6))
+        50 * (0.2 + 2 / 6)
+    )
     # traversal window: aircraft 0 from step 2 (phase 2 first at its end), 2 of 8 steps in
     # loss of separation (3 of 8 exactly); aircraft 1 never reaches the gate
     np.testing.assert_array_equal(c["traversal_steps"], [8, 0])
@@ -88,12 +89,23 @@ def test_traversal_window_excludes_the_climb_from_the_spawn_speed():
     active[2:] = True
     phase = np.where(pos[..., 0] >= 0.0, 2, 1).astype(np.int8)
     rec = EpisodeRecord(
-        dt_s=dt, pos=pos, speed=np.zeros((T, 1)), active=active, phase=phase,
-        inside=np.zeros((T, 1), bool), leg=np.zeros((T, 1), int),
-        los_sampled=np.zeros((T, 1), bool), los_exact=np.zeros((T, 1), bool),
-        min_dist_exact_m=np.full((T, 1), np.inf), spawn_step=np.array([2]),
-        finish_step=np.array([-1]), route_id=np.zeros(1, int), v_max_mps=np.array([90.0]),
-        route_length_m=np.array([np.nan]), spawn_pos=np.array([[-1000.0, 0.0]]))
+        dt_s=dt,
+        pos=pos,
+        speed=np.zeros((T, 1)),
+        active=active,
+        phase=phase,
+        inside=np.zeros((T, 1), bool),
+        leg=np.zeros((T, 1), int),
+        los_sampled=np.zeros((T, 1), bool),
+        los_exact=np.zeros((T, 1), bool),
+        min_dist_exact_m=np.full((T, 1), np.inf),
+        spawn_step=np.array([2]),
+        finish_step=np.array([-1]),
+        route_id=np.zeros(1, int),
+        v_max_mps=np.array([90.0]),
+        route_length_m=np.array([np.nan]),
+        spawn_pos=np.array([[-1000.0, 0.0]]),
+    )
     k0 = int(np.argmax(x >= 0.0)) + 2  # the step during which the gate is crossed
     window = rec.traversal_window()[:, 0]
     assert window.sum() == T - k0 and window[k0] and not window[k0 - 1]

@@ -51,8 +51,9 @@ def _reference_shortest_km(gates) -> tuple[float, float]:
     g = np.array(gates, dtype=float)
     t = cp.Variable(len(g))
     pts = [g[k, 0] + t[k] * (g[k, 1] - g[k, 0]) for k in range(len(g))]
-    prob = cp.Problem(cp.Minimize(sum(cp.norm(pts[k + 1] - pts[k]) for k in range(len(g) - 1))),
-                      [t >= 0, t <= 1])
+    prob = cp.Problem(
+        cp.Minimize(sum(cp.norm(pts[k + 1] - pts[k]) for k in range(len(g) - 1))), [t >= 0, t <= 1]
+    )
     prob.solve(solver=cp.CLARABEL)
     x = g[:, 0] + np.clip(t.value, 0, 1)[:, None] * (g[:, 1] - g[:, 0])
     return prob.value, float(np.hypot(*np.diff(x, axis=0).T).sum())
@@ -72,11 +73,14 @@ def test_shortest_route_is_the_minimum_through_the_gates(name):
 def test_shortest_route_of_a_straight_corridor_is_its_length():
     net = load_network("single")
     assert net.shortest_route_km(0) == pytest.approx(net.route_length_km(0), abs=1e-9)
-    tilted = network_from_dict({"name": "tilted", "corridors": [
-        {"id": "A", "entry": [0.3, -0.2], "exit": [1.1, 1.4], "width_km": 0.3}],
-        "routes": [["A"]]})
-    assert tilted.shortest_route_km(0) == pytest.approx(tilted.corridor("A").length_km,
-                                                         abs=1e-9)
+    tilted = network_from_dict(
+        {
+            "name": "tilted",
+            "corridors": [{"id": "A", "entry": [0.3, -0.2], "exit": [1.1, 1.4], "width_km": 0.3}],
+            "routes": [["A"]],
+        }
+    )
+    assert tilted.shortest_route_km(0) == pytest.approx(tilted.corridor("A").length_km, abs=1e-9)
 
 
 def test_route_gates_are_perpendicular_to_the_axis_with_the_corridor_width():

@@ -58,8 +58,11 @@ def test_observation_invariant_to_world_rotation_and_translation(name, angle, sh
         np.testing.assert_array_equal(oa.neighbor_mask, ob.neighbor_mask)
         # the envelope, up to v_max (a straight path's is unbounded, ~1e10 m/s by round-off)
         v_max = a.config.dynamics.v_max_mps
-        np.testing.assert_allclose(np.minimum(oa.turn_envelope_mps, v_max)[oa.active],
-                                   np.minimum(ob.turn_envelope_mps, v_max)[ob.active], rtol=1e-6)
+        np.testing.assert_allclose(
+            np.minimum(oa.turn_envelope_mps, v_max)[oa.active],
+            np.minimum(ob.turn_envelope_mps, v_max)[ob.active],
+            rtol=1e-6,
+        )
         act = np.stack([rng.uniform(-0.075, 0.075, (1, 12)), rng.uniform(-1, 2, (1, 12))], -1)
         ra, rb = a.step(act), b.step(act)
         np.testing.assert_allclose(ra.reward, rb.reward, atol=1e-6)
@@ -84,8 +87,11 @@ def test_mirrored_world_gives_the_mirrored_observation(name):
         np.testing.assert_allclose(oa.vector * MIRROR_SIGN, ob.vector, atol=2e-4)
         np.testing.assert_allclose(oa.neighbors * NEIGHBOR_MIRROR_SIGN, ob.neighbors, atol=2e-4)
         np.testing.assert_array_equal(oa.neighbor_mask, ob.neighbor_mask)
-        np.testing.assert_allclose(np.minimum(oa.turn_envelope_mps, v_max)[oa.active],
-                                   np.minimum(ob.turn_envelope_mps, v_max)[ob.active], rtol=1e-6)
+        np.testing.assert_allclose(
+            np.minimum(oa.turn_envelope_mps, v_max)[oa.active],
+            np.minimum(ob.turn_envelope_mps, v_max)[ob.active],
+            rtol=1e-6,
+        )
         act = np.stack([rng.uniform(-0.075, 0.075, (1, 10)), rng.uniform(-1, 2, (1, 10))], -1)
         ra, rb = a.step(act), b.step(act * np.array([-1.0, 1.0]))
         np.testing.assert_allclose(ra.reward, rb.reward, atol=1e-6)
@@ -118,8 +124,14 @@ def test_layout_names_each_entry_once_and_mirroring_flips_the_lateral_ones():
         [np.arange(OBS_DIM)[getattr(OBS, f.name)].reshape(-1) for f in dataclasses.fields(OBS)]
     )
     assert sorted(covered.tolist()) == list(range(OBS_DIM)) == list(range(len(MIRROR_SIGN)))
-    lateral = [OBS.heading_rel, OBS.goal, OBS.neighbor1, OBS.neighbor2, OBS.next_heading,
-               OBS.next_gate]  # each pair's second entry is lateral (y, or sin)
+    lateral = [
+        OBS.heading_rel,
+        OBS.goal,
+        OBS.neighbor1,
+        OBS.neighbor2,
+        OBS.next_heading,
+        OBS.next_gate,
+    ]  # each pair's second entry is lateral (y, or sin)
     flipped = [np.arange(OBS_DIM)[pair][1] for pair in lateral] + [OBS.d_center]
     assert sorted(np.flatnonzero(MIRROR_SIGN == -1).tolist()) == sorted(flipped)
 
@@ -156,8 +168,9 @@ def test_nearest_neighbours_sorted_and_within_radius():
             nearest = dist.min()
             if nearest <= 1.5:
                 assert m[e, i, 0] and d[e, i, 0] == pytest.approx(nearest, abs=1e-4)
-                np.testing.assert_allclose(obs.vector[e, i, OBS.nearest_distance], nearest,
-                                           atol=1e-4)
+                np.testing.assert_allclose(
+                    obs.vector[e, i, OBS.nearest_distance], nearest, atol=1e-4
+                )
             else:
                 assert not m[e, i, 0]
 
@@ -177,8 +190,9 @@ def test_goal_heading_entries_preview_the_next_corridor():
     sim.state[0, 0, :3] = [mid[0] * 1000, mid[1] * 1000, h0]
     sim._update_cos_sin()
     v = sim._observe(sim._frame()).vector[0, 0]
-    np.testing.assert_allclose(v[OBS.next_heading], [math.cos(h1 - h0), math.sin(h1 - h0)],
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        v[OBS.next_heading], [math.cos(h1 - h0), math.sin(h1 - h0)], atol=1e-5
+    )
     d = np.subtract(t1.entry_km, mid)
     ego = [d[0] * math.cos(h0) + d[1] * math.sin(h0), -d[0] * math.sin(h0) + d[1] * math.cos(h0)]
     np.testing.assert_allclose(v[OBS.next_gate], ego, atol=1e-5)
@@ -191,5 +205,6 @@ def test_goal_heading_entries_preview_the_next_corridor():
     sim._refresh_geometry()
     v = sim._observe(sim._frame()).vector[0, 0]
     np.testing.assert_allclose(v[OBS.next_heading], [1.0, 0.0], atol=1e-5)
-    np.testing.assert_allclose(v[OBS.next_gate], [last.length_km / 2 + net.goal_offset_km, 0.0],
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        v[OBS.next_gate], [last.length_km / 2 + net.goal_offset_km, 0.0], atol=1e-5
+    )

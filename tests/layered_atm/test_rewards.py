@@ -25,12 +25,23 @@ def _terms(state, prev_phase, reached, goal_heading, goal=None):
     length, width = np.full(n, 1000.0), np.full(n, 200.0)
     frame = corridor_frame(state[:, :2], entry, axis, length, width)
     events = phase_events(prev_phase, frame.phase, frame.d_center, width)
-    own = Ownship(state, np.cos(state[:, 2]), np.sin(state[:, 2]), np.ones(n, bool),
-                  np.full(n, 90.0))
+    own = Ownship(
+        state, np.cos(state[:, 2]), np.sin(state[:, 2]), np.ones(n, bool), np.full(n, 90.0)
+    )
     goal = np.tile([2000.0, 0.0], (n, 1)) if goal is None else goal
     leg = LegGeometry(entry, axis, length, width, goal, np.ones(n, bool), goal_heading)
-    return reward_terms(own, leg, frame, events, reached, np.zeros(n), np.zeros(n), BOUNDS,
-                        np.zeros((n, OBS_DIM), np.float32), RewardConfig())
+    return reward_terms(
+        own,
+        leg,
+        frame,
+        events,
+        reached,
+        np.zeros(n),
+        np.zeros(n),
+        BOUNDS,
+        np.zeros((n, OBS_DIM), np.float32),
+        RewardConfig(),
+    )
 
 
 OMEGA, BRAKE, V_MIN = 0.075, 1.0, 15.0
@@ -74,19 +85,30 @@ def test_turn_speed_penalizes_only_speeds_from_which_the_coming_turn_cannot_be_f
     # the exit at the speed from which braking at 1 m/s^2 just reaches v_turn; 4) same
     # place, 10 m/s faster
     v_brake = np.sqrt(v_turn**2 + 2 * BRAKE * 600.0)
-    state = np.array([[1000.0, 0, 0, v_turn - 1], [1000.0, 0, 0, v_turn + 10],
-                      [400.0, 0, 0, v_brake], [400.0, 0, 0, v_brake + 10]])
+    state = np.array(
+        [
+            [1000.0, 0, 0, v_turn - 1],
+            [1000.0, 0, 0, v_turn + 10],
+            [400.0, 0, 0, v_brake],
+            [400.0, 0, 0, v_brake + 10],
+        ]
+    )
     t = _terms(state, np.full(4, IN), np.zeros(4, bool), turn, goal=np.tile(gate, (4, 1)))
-    np.testing.assert_allclose(t["turn_speed"], [0.0, -10 / V_REF_MPS, 0.0, -10 / V_REF_MPS],
-                               atol=0.02 / V_REF_MPS)
+    np.testing.assert_allclose(
+        t["turn_speed"], [0.0, -10 / V_REF_MPS, 0.0, -10 / V_REF_MPS], atol=0.02 / V_REF_MPS
+    )
     # a straight continuation (next gate on the axis, same heading) sets no limit
     t = _terms(state, np.full(4, IN), np.zeros(4, bool), np.tile([1.0, 0.0], (4, 1)))
     np.testing.assert_array_equal(t["turn_speed"], 0.0)
     # where even the minimum speed cannot fly the turn, flying at it costs nothing
     # (a reversal 10 m past the exit: radius 5 m, 0.4 m/s at 0.075 rad/s)
-    sharp = _terms(np.array([[1000.0, 0, 0, V_MIN], [1000.0, 0, 0, V_MIN + 10]]),
-                   np.full(2, IN), np.zeros(2, bool), np.tile([-1.0, 0.0], (2, 1)),
-                   goal=np.tile([1010.0, 0.0], (2, 1)))
+    sharp = _terms(
+        np.array([[1000.0, 0, 0, V_MIN], [1000.0, 0, 0, V_MIN + 10]]),
+        np.full(2, IN),
+        np.zeros(2, bool),
+        np.tile([-1.0, 0.0], (2, 1)),
+        goal=np.tile([1010.0, 0.0], (2, 1)),
+    )
     np.testing.assert_allclose(sharp["turn_speed"], [0.0, -10 / V_REF_MPS], atol=1e-12)
 
 
@@ -96,8 +118,14 @@ def test_turn_envelope_kernel_equals_its_numpy_definition_in_every_phase():
 
     rng = np.random.default_rng(4)
     E, N = 7, 9
-    state = np.concatenate([rng.uniform(-1500, 3500, (E, N, 2)), rng.uniform(-3, 3, (E, N, 1)),
-                            rng.uniform(30, 90, (E, N, 1))], -1)
+    state = np.concatenate(
+        [
+            rng.uniform(-1500, 3500, (E, N, 2)),
+            rng.uniform(-3, 3, (E, N, 1)),
+            rng.uniform(30, 90, (E, N, 1)),
+        ],
+        -1,
+    )
     ang = rng.uniform(-np.pi, np.pi, (E, N))
     axis = np.stack([np.cos(ang), np.sin(ang)], -1)
     entry = rng.uniform(-200, 200, (E, N, 2))
@@ -112,8 +140,21 @@ def test_turn_envelope_kernel_equals_its_numpy_definition_in_every_phase():
     own = Ownship(state, *cs, np.ones((E, N), bool), np.full((E, N), 90.0))
     leg = LegGeometry(entry, axis, length, width, goal, np.zeros((E, N), bool), goal_heading)
     ref = flyable_speed(own, leg, frame, TurnBounds(OMEGA, BRAKE, 60.0))
-    got = turn_envelope_kernel(state, cs[0], cs[1], frame.phase, entry, axis, length, goal,
-                               goal_heading, frame.d_exit, OMEGA, BRAKE, 60.0)
+    got = turn_envelope_kernel(
+        state,
+        cs[0],
+        cs[1],
+        frame.phase,
+        entry,
+        axis,
+        length,
+        goal,
+        goal_heading,
+        frame.d_exit,
+        OMEGA,
+        BRAKE,
+        60.0,
+    )
     np.testing.assert_array_equal(got, ref)  # same operations, same rounding
     assert (ref > 60.0).any() and (ref == 60.0).any()  # both branches exercised
 
@@ -135,9 +176,16 @@ def test_time_and_lateral_penalties_equal_the_old_trainer_side_shaping_to_the_bi
     base = dataclasses.replace(final, time_penalty=0.0, lateral=0.0)
     cap = 1.5  # low enough that some aircraft saturate it
     sims = [
-        BatchedCorridorSim(load_network("single"), 5, 12, config=EnvConfig(episode_s=40.0),
-                           seed=3, reward_config=RewardConfig(lateral_cap=cap),
-                           curriculum=CurriculumSchedule(final=w), final_obs=True)
+        BatchedCorridorSim(
+            load_network("single"),
+            5,
+            12,
+            config=EnvConfig(episode_s=40.0),
+            seed=3,
+            reward_config=RewardConfig(lateral_cap=cap),
+            curriculum=CurriculumSchedule(final=w),
+            final_obs=True,
+        )
         for w in (final, base)
     ]
     for sim in sims:

@@ -169,8 +169,9 @@ def test_single_goal_with_heading_tolerance_needs_an_aligned_arrival():
     from layered_atm.config import SingleCorridorRandomization
 
     single = SingleCorridorRandomization(goal_heading_tolerance_deg=30.0)
-    sim = BatchedCorridorSim(load_network("single"), 1, 2, config=EnvConfig(single=single),
-                             seed=0, autoreset=False)
+    sim = BatchedCorridorSim(
+        load_network("single"), 1, 2, config=EnvConfig(single=single), seed=0, autoreset=False
+    )
     sim.reset(0)
     goal, hdg = sim.leg_goal[:, 0, 0], sim.leg_goal_heading[:, 0, 0]
     ang = np.arctan2(hdg[:, 1], hdg[:, 0])
@@ -189,8 +190,9 @@ def test_single_goal_gate_is_reached_on_crossing_its_line_not_on_entering_the_ci
     from layered_atm.config import SingleCorridorRandomization
 
     single = SingleCorridorRandomization(goal_gate=True)
-    sim = BatchedCorridorSim(load_network("single"), 1, 3, config=EnvConfig(single=single),
-                             seed=0, autoreset=False)
+    sim = BatchedCorridorSim(
+        load_network("single"), 1, 3, config=EnvConfig(single=single), seed=0, autoreset=False
+    )
     sim.reset(0)
     goal, hdg = sim.leg_goal[:, 0, 0], sim.leg_goal_heading[:, 0, 0]
     normal = np.stack([-hdg[:, 1], hdg[:, 0]], -1)
@@ -208,8 +210,9 @@ def test_single_goal_gate_is_reached_on_crossing_its_line_not_on_entering_the_ci
     r = sim.step(np.zeros((3, 1, 2)))
     np.testing.assert_array_equal(r.info["reached_goal"][:, 0], [True, False, False])
 
-    circle = BatchedCorridorSim(load_network("single"), 1, 3, config=EnvConfig(), seed=0,
-                                autoreset=False)
+    circle = BatchedCorridorSim(
+        load_network("single"), 1, 3, config=EnvConfig(), seed=0, autoreset=False
+    )
     circle.reset(0)
     goal, hdg = circle.leg_goal[:, 0, 0], circle.leg_goal_heading[:, 0, 0]
     circle.state[:, 0, :2] = goal - 100.0 * hdg
@@ -293,8 +296,7 @@ def test_plans_drawn_per_episode_make_each_episode_a_simulator_of_its_own():
     from layered_atm.config import TrafficConfig
     from layered_atm.traffic import plan_episodes
 
-    cfg = EnvConfig(traffic=TrafficConfig(mode="stochastic"), num_slow=2,
-                    route_assignment="random")
+    cfg = EnvConfig(traffic=TrafficConfig(mode="stochastic"), num_slow=2, route_assignment="random")
     configs = [cfg, dataclasses.replace(cfg, num_slow=0), cfg]
     net = load_network("combined")
     batch = BatchedCorridorSim(net, 7, 3, config=cfg, autoreset=False)
@@ -304,6 +306,7 @@ def test_plans_drawn_per_episode_make_each_episode_a_simulator_of_its_own():
         for k in ("spawn_state", "spawn_time", "route_id", "v_max", "state", "spawned"):
             np.testing.assert_array_equal(getattr(batch, k)[e], getattr(alone, k)[0], err_msg=k)
         np.testing.assert_array_equal(obs.vector[e], alone.obs.vector[0])
-    with pytest.raises(ConfigError, match="the plan holds 2 episodes of 7 aircraft; this "
-                                          "simulator flies 3 of 7"):
+    with pytest.raises(
+        ConfigError, match="the plan holds 2 episodes of 7 aircraft; this simulator flies 3 of 7"
+    ):
         batch.reset(plan=plan_episodes(net, 7, configs[:2], [1, 2]))

@@ -98,8 +98,9 @@ def test_stochastic_spawns_lie_within_the_documented_jitter(name):
     assert np.abs(back_km - cfg.approach_km).max() <= tr.spawn_along_jitter_km + 1e-9
     assert np.abs(lat_km).max() <= tr.spawn_lateral_jitter_km + 1e-9
     assert np.abs(lat_km).max() > 0.8 * tr.spawn_lateral_jitter_km  # drawn over the range
-    hdg_err = np.angle(np.exp(1j * (plan.spawn_state[..., 2]
-                                    - np.arctan2(axis[..., 1], axis[..., 0]))))
+    hdg_err = np.angle(
+        np.exp(1j * (plan.spawn_state[..., 2] - np.arctan2(axis[..., 1], axis[..., 0])))
+    )
     assert np.degrees(np.abs(hdg_err)).max() <= tr.heading_jitter_deg + 1e-9
     speed_kt = plan.spawn_state[..., 3] / KT_TO_MPS
     assert speed_kt.min() >= cfg.dynamics.v_min_kt - 1e-9
@@ -134,8 +135,9 @@ def test_a_plan_of_one_episode_is_the_same_beside_others():
     together = plan_episodes(net, 9, [cfg] * 3, [5, 6, 7])
     alone = plan_network(net, 1, 9, cfg, np.random.default_rng(6))
     for f in dataclasses.fields(alone):
-        np.testing.assert_array_equal(getattr(together, f.name)[1:2], getattr(alone, f.name),
-                                      err_msg=f.name)
+        np.testing.assert_array_equal(
+            getattr(together, f.name)[1:2], getattr(alone, f.name), err_msg=f.name
+        )
 
 
 def test_traffic_settings_are_validated():
@@ -153,5 +155,7 @@ def test_traffic_settings_are_validated():
     EnvConfig(approach_km=0.2).validate()
     cfg = EnvConfig(traffic=STOCHASTIC)
     assert EnvConfig.from_dict(cfg.to_dict()) == cfg
-    assert EnvConfig.from_dict({k: v for k, v in EnvConfig().to_dict().items()
-                                if k != "traffic"}) == EnvConfig()
+    assert (
+        EnvConfig.from_dict({k: v for k, v in EnvConfig().to_dict().items() if k != "traffic"})
+        == EnvConfig()
+    )

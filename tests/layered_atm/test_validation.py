@@ -35,33 +35,43 @@ class Outer:
 
 def test_defaults_pass_and_nested_mappings_build():
     check_fields(Outer())
-    o = build(Outer, {"inner": {"rate_s": 2, "mode": "b"}, "window": [0.1, 0.5],
-                      "sizes": [3, 4, 5], "weights": {"w": 1}})
+    o = build(
+        Outer,
+        {
+            "inner": {"rate_s": 2, "mode": "b"},
+            "window": [0.1, 0.5],
+            "sizes": [3, 4, 5],
+            "weights": {"w": 1},
+        },
+    )
     assert o.inner == Inner(rate_s=2, mode="b")
     assert o.window == (0.1, 0.5) and o.sizes == (3, 4, 5)
 
 
-@pytest.mark.parametrize("data, message", [
-    ({"inner": {"rate_s": "fast"}}, "inner.rate_s='fast' must be a number"),
-    ({"inner": {"rate_s": math.nan}}, "inner.rate_s=nan must be finite"),
-    ({"inner": {"rate_s": -1}}, "inner.rate_s=-1 must be > 0"),
-    ({"inner": {"rate_s": True}}, "inner.rate_s=True must be a number"),
-    ({"inner": {"count": 2.0}}, "inner.count=2.0 must be an integer"),
-    ({"inner": {"count": 11}}, "inner.count=11 must be <= 10"),
-    ({"inner": {"mode": "c"}}, "inner.mode='c' is not allowed; choose one of ['a', 'b']"),
-    ({"inner": {"label": 5}}, "inner.label=5 must be a string or null"),
-    ({"inner": {"mode": "b", "count": 1}}, "count must be >= 2 in mode 'b'"),
-    ({"inner": 5}, "inner=5 must be a mapping of Inner fields"),
-    ({"inner": {"nope": 1}}, "unknown inner field 'nope'"),
-    ({"window": [0.1]}, "must be a list of 2 values"),
-    ({"window": "ab"}, "window='ab' must be a list"),
-    ({"sizes": [1, "x"]}, "sizes[1]='x' must be an integer"),
-    ({"weights": 5}, "weights=5 must be a mapping"),
-    ({"weights": {"w": "x"}}, "weights.w='x' must be a number"),
-    ({"on": "yes"}, "on='yes' must be true or false"),
-    ({"kind": "z"}, "kind='z' is not allowed; choose one of ['x', 'y']"),
-    ([], "Outer=[] must be a mapping of Outer fields"),
-])
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"inner": {"rate_s": "fast"}}, "inner.rate_s='fast' must be a number"),
+        ({"inner": {"rate_s": math.nan}}, "inner.rate_s=nan must be finite"),
+        ({"inner": {"rate_s": -1}}, "inner.rate_s=-1 must be > 0"),
+        ({"inner": {"rate_s": True}}, "inner.rate_s=True must be a number"),
+        ({"inner": {"count": 2.0}}, "inner.count=2.0 must be an integer"),
+        ({"inner": {"count": 11}}, "inner.count=11 must be <= 10"),
+        ({"inner": {"mode": "c"}}, "inner.mode='c' is not allowed; choose one of ['a', 'b']"),
+        ({"inner": {"label": 5}}, "inner.label=5 must be a string or null"),
+        ({"inner": {"mode": "b", "count": 1}}, "count must be >= 2 in mode 'b'"),
+        ({"inner": 5}, "inner=5 must be a mapping of Inner fields"),
+        ({"inner": {"nope": 1}}, "unknown inner field 'nope'"),
+        ({"window": [0.1]}, "must be a list of 2 values"),
+        ({"window": "ab"}, "window='ab' must be a list"),
+        ({"sizes": [1, "x"]}, "sizes[1]='x' must be an integer"),
+        ({"weights": 5}, "weights=5 must be a mapping"),
+        ({"weights": {"w": "x"}}, "weights.w='x' must be a number"),
+        ({"on": "yes"}, "on='yes' must be true or false"),
+        ({"kind": "z"}, "kind='z' is not allowed; choose one of ['x', 'y']"),
+        ([], "Outer=[] must be a mapping of Outer fields"),
+    ],
+)
 def test_bad_values_are_named_by_their_dotted_path(data, message):
     with pytest.raises(ConfigError) as exc:
         build(Outer, data)

@@ -113,8 +113,12 @@ def test_crossing_90_degrees(profile):
         v1, v2 = k1 * KT_TO_MPS, k2 * KT_TO_MPS
         t_meet = rng.uniform(25, 30)  # both reach the crossing point together
         jitter = rng.uniform(-0.5, 0.5)
-        s0 = np.array([aircraft(-v1 * t_meet, 0, 0, k1),
-                       aircraft(0, -v2 * (t_meet + jitter), math.pi / 2, k2)])
+        s0 = np.array(
+            [
+                aircraft(-v1 * t_meet, 0, 0, k1),
+                aircraft(0, -v2 * (t_meet + jitter), math.pi / 2, k2),
+            ]
+        )
         check(filt, s0, int(t_meet) + 40)
 
 

@@ -28,16 +28,19 @@ from safety import (
 )
 from safety.qp_reference import ReferenceSolver
 
-HYP = settings(max_examples=25, deadline=None, database=None,
-               suppress_health_check=[HealthCheck.too_slow])
+HYP = settings(
+    max_examples=25, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
+)
 BARRIER_NAMES = ("closest_approach", "hocbf_distance")
 
 
 def _random_pairs(rng: np.random.Generator, n: int) -> np.ndarray:
-    xi = np.column_stack((rng.uniform(-3000, 3000, (n, 2)), rng.uniform(-np.pi, np.pi, n),
-                          rng.uniform(31, 90, n)))
-    xj = np.column_stack((rng.uniform(-3000, 3000, (n, 2)), rng.uniform(-np.pi, np.pi, n),
-                          rng.uniform(31, 90, n)))
+    xi = np.column_stack(
+        (rng.uniform(-3000, 3000, (n, 2)), rng.uniform(-np.pi, np.pi, n), rng.uniform(31, 90, n))
+    )
+    xj = np.column_stack(
+        (rng.uniform(-3000, 3000, (n, 2)), rng.uniform(-np.pi, np.pi, n), rng.uniform(31, 90, n))
+    )
     u = np.column_stack((rng.uniform(-0.07, 0.07, n), rng.uniform(-1, 2, n)))
     return np.concatenate((xi, xj, u), axis=1)
 
@@ -106,7 +109,7 @@ def test_closest_approach_value_and_lie_derivative():
 # ------------------------------------------------------------------ QP solvers
 @st.composite
 def qp_batches(draw):
-    seed = draw(st.integers(0, 2 ** 31 - 1))
+    seed = draw(st.integers(0, 2**31 - 1))
     K = draw(st.integers(0, 5))
     B = 6
     rng = np.random.default_rng(seed)
@@ -116,7 +119,7 @@ def qp_batches(draw):
     lo = np.column_stack((np.full(B, -0.075), rng.uniform(-1.0, 0.0, B)))
     hi = np.column_stack((np.full(B, 0.075), rng.uniform(0.0, 2.0, B)))
     nom = rng.uniform(lo * 1.3, hi * 1.3)
-    w = np.array([1 / 0.075 ** 2, 1 / 9.0])
+    w = np.array([1 / 0.075**2, 1 / 9.0])
     return QPBatch(G, lb, mask, lo, hi, nom, w, 1e3, 1e2)
 
 
@@ -144,7 +147,7 @@ def test_feasible_commands_satisfy_all_rows(p):
 
 
 @HYP
-@given(st.integers(0, 2 ** 31 - 1), st.sampled_from(BARRIER_NAMES))
+@given(st.integers(0, 2**31 - 1), st.sampled_from(BARRIER_NAMES))
 def test_filter_rows_hold_and_speed_stays_in_bounds(seed, barrier):
     """Random dense scenes: returned commands meet actuator and speed rows, never NaN,
     and (status != slack) the linearised barrier rows of the last pass hold."""
@@ -153,8 +156,13 @@ def test_filter_rows_hold_and_speed_stays_in_bounds(seed, barrier):
     filt = CBFFilter(cfg)
     dyn = cfg.dynamics
     n = 8
-    own = np.column_stack((rng.uniform(-1500, 1500, (n, 2)), rng.uniform(-np.pi, np.pi, n),
-                           rng.uniform(dyn.v_min_mps, dyn.v_max_mps, n)))
+    own = np.column_stack(
+        (
+            rng.uniform(-1500, 1500, (n, 2)),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(dyn.v_min_mps, dyn.v_max_mps, n),
+        )
+    )
     nominal = np.column_stack((rng.uniform(-0.2, 0.2, n), rng.uniform(-3, 3, n)))
     nb = np.broadcast_to(own, (n, n, 4)).copy()
     mask = ~np.eye(n, dtype=bool)
@@ -171,15 +179,15 @@ def test_filter_rows_hold_and_speed_stays_in_bounds(seed, barrier):
     lhs = np.einsum("pj,pj->p", g, safe[bi]) + info["slack"][bi]
     assert np.all(lhs >= lb - 1e-6 * (1 + np.abs(lb)))
     feasible = info["status"][bi] != STATUS_SLACK
-    assert np.all((np.einsum("pj,pj->p", g, safe[bi]) >= lb - 1e-6 * (1 + np.abs(lb)))
-                  | ~feasible)
+    assert np.all((np.einsum("pj,pj->p", g, safe[bi]) >= lb - 1e-6 * (1 + np.abs(lb))) | ~feasible)
 
 
 def test_filter_fast_and_cvxpy_paths_agree():
     rng = np.random.default_rng(5)
     n = 10
-    own = np.column_stack((rng.uniform(-1500, 1500, (n, 2)), rng.uniform(-np.pi, np.pi, n),
-                           rng.uniform(35, 85, n)))
+    own = np.column_stack(
+        (rng.uniform(-1500, 1500, (n, 2)), rng.uniform(-np.pi, np.pi, n), rng.uniform(35, 85, n))
+    )
     nominal = np.column_stack((rng.uniform(-0.07, 0.07, n), rng.uniform(-1, 2, n)))
     nb = np.broadcast_to(own, (n, n, 4)).copy()
     mask = ~np.eye(n, dtype=bool)
@@ -200,8 +208,13 @@ def test_minimal_modification_when_nominal_is_safe(profile):
     state[..., 1] = rng.uniform(-100, 100, (E, N))
     state[..., 2] = rng.uniform(-np.pi, np.pi, (E, N))
     state[..., 3] = rng.uniform(40, 80, (E, N))
-    nominal = np.stack((rng.uniform(-dyn.omega_max_radps, dyn.omega_max_radps, (E, N)),
-                        rng.uniform(dyn.a_min_mps2, dyn.a_max_mps2, (E, N)) * 0.5), axis=-1)
+    nominal = np.stack(
+        (
+            rng.uniform(-dyn.omega_max_radps, dyn.omega_max_radps, (E, N)),
+            rng.uniform(dyn.a_min_mps2, dyn.a_max_mps2, (E, N)) * 0.5,
+        ),
+        axis=-1,
+    )
     active = np.ones((E, N), dtype=bool)
     safe, info = filt.filter_world(state, active, nominal, np.full((E, N), dyn.v_max_mps))
     assert np.array_equal(safe, nominal)
@@ -223,8 +236,15 @@ def test_inactive_aircraft_ignored_and_unchanged():
     assert np.array_equal(safe[0, 2], nominal[0, 2])
     assert info["status"][0, 2] == STATUS_INACTIVE
     assert info["intervened"][0, :2].all()
-    for key in ("intervened", "delta_omega", "delta_a", "active_constraints", "slack",
-                "infeasible", "status"):
+    for key in (
+        "intervened",
+        "delta_omega",
+        "delta_a",
+        "active_constraints",
+        "slack",
+        "infeasible",
+        "status",
+    ):
         assert info[key].shape == (1, 3)
     assert info["nominal"].shape == info["certified"].shape == (1, 3, 2)
 
@@ -262,20 +282,23 @@ def test_bad_input_errors():
         filt.filter_world(np.zeros((1, 2, 4)), np.ones((1, 2)), np.zeros((1, 2, 2)), 90.0)
 
 
-@pytest.mark.parametrize("kw, match", [
-    ({"gamma": -0.1}, "gamma"),
-    ({"gamma": 0.0}, "gamma"),
-    ({"gamma2": 1.5}, "gamma2"),
-    ({"horizon_s": -1.0}, "horizon_s"),
-    ({"horizon_s": 0.5}, "horizon_s"),
-    ({"sensing_range_km": 2.0}, "sensing_range_km"),
-    ({"barrier": "nope"}, "barrier"),
-    ({"solver": "gurobi"}, "solver"),
-    ({"weight_omega": -1.0}, "weight_omega"),
-    ({"slack_linear": 0.0}, "slack_linear"),
-    ({"max_rows": 0}, "max_rows"),
-    ({"margin_m": float("nan")}, "margin_m"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"gamma": -0.1}, "gamma"),
+        ({"gamma": 0.0}, "gamma"),
+        ({"gamma2": 1.5}, "gamma2"),
+        ({"horizon_s": -1.0}, "horizon_s"),
+        ({"horizon_s": 0.5}, "horizon_s"),
+        ({"sensing_range_km": 2.0}, "sensing_range_km"),
+        ({"barrier": "nope"}, "barrier"),
+        ({"solver": "gurobi"}, "solver"),
+        ({"weight_omega": -1.0}, "weight_omega"),
+        ({"slack_linear": 0.0}, "slack_linear"),
+        ({"max_rows": 0}, "max_rows"),
+        ({"margin_m": float("nan")}, "margin_m"),
+    ],
+)
 def test_bad_config_errors(kw, match):
     with pytest.raises(ConfigError, match=match):
         CBFFilter(CBFConfig(**kw))

@@ -15,20 +15,31 @@ from layered_atm.validation import ConfigError
 from safety import STATUS_SLACK, CBFConfig, CBFFilter, QPBatch, solve_batch
 from safety.qp import solve_batch_numpy
 
-HYP = settings(max_examples=25, deadline=None, database=None,
-               suppress_health_check=[HealthCheck.too_slow])
+HYP = settings(
+    max_examples=25, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
+)
 PROFILES = ("paper", "authors_code")
 WIDTH_M = 200.0
 
 
 def corridor(n: int, width: float = WIDTH_M, length: float = 40000.0) -> dict:
     """One corridor along +x from (-100, 0), for n aircraft of one environment."""
-    return dict(entry=np.tile([-100.0, 0.0], (1, n, 1)), axis=np.tile([1.0, 0.0], (1, n, 1)),
-                length=np.full((1, n), length), width=np.full((1, n), width))
+    return dict(
+        entry=np.tile([-100.0, 0.0], (1, n, 1)),
+        axis=np.tile([1.0, 0.0], (1, n, 1)),
+        length=np.full((1, n), length),
+        width=np.full((1, n), width),
+    )
 
 
-def fly(state: np.ndarray, nominal: np.ndarray, dyn: DynamicsConfig, steps: int,
-        filt: CBFFilter | None, cor: dict | None) -> tuple[float, int]:
+def fly(
+    state: np.ndarray,
+    nominal: np.ndarray,
+    dyn: DynamicsConfig,
+    steps: int,
+    filt: CBFFilter | None,
+    cor: dict | None,
+) -> tuple[float, int]:
     """Max |lateral deviation| over the samples (each step is a straight segment, so the
     samples bound the between-step deviation too) and the slack events."""
     n = state.shape[0]
@@ -38,8 +49,7 @@ def fly(state: np.ndarray, nominal: np.ndarray, dyn: DynamicsConfig, steps: int,
     for _ in range(steps):
         u = nominal
         if filt is not None:
-            u_w, info = filt.filter_world(state[None], act, nominal[None], vmax[None],
-                                          corridor=cor)
+            u_w, info = filt.filter_world(state[None], act, nominal[None], vmax[None], corridor=cor)
             assert np.isfinite(u_w).all()
             u = u_w[0]
             slack += int(info["infeasible"].sum())
@@ -68,8 +78,14 @@ def test_walls_keep_an_aircraft_steering_out_inside(profile, wall_row_scale):
         if abs(d0 + cfg.wall_horizon_s * v * np.sin(phi)) > half:
             phi = 0.0
         state = np.array([[0.0, d0, phi, v]])
-        nominal = np.array([[side * rng.uniform(0.2, 1.0) * dyn.omega_max_radps,
-                             rng.uniform(dyn.a_min_mps2, dyn.a_max_mps2)]])
+        nominal = np.array(
+            [
+                [
+                    side * rng.uniform(0.2, 1.0) * dyn.omega_max_radps,
+                    rng.uniform(dyn.a_min_mps2, dyn.a_max_mps2),
+                ]
+            ]
+        )
         d_plain, _ = fly(state, nominal, dyn, 120, None, None)
         assert d_plain > 0.5 * WIDTH_M, "the nominal must leave through a wall"
         d_safe, slack = fly(state, nominal, dyn, 120, filt, corridor(1))
@@ -81,8 +97,14 @@ def test_walls_off_or_no_corridor_change_nothing():
     dyn = DynamicsConfig.from_profile("paper")
     rng = np.random.default_rng(3)
     n = 6
-    state = np.column_stack((rng.uniform(0, 3000, n), rng.uniform(-90, 90, n),
-                             rng.uniform(-0.2, 0.2, n), rng.uniform(40, 85, n)))[None]
+    state = np.column_stack(
+        (
+            rng.uniform(0, 3000, n),
+            rng.uniform(-90, 90, n),
+            rng.uniform(-0.2, 0.2, n),
+            rng.uniform(40, 85, n),
+        )
+    )[None]
     nominal = np.column_stack((rng.uniform(-0.07, 0.07, n), rng.uniform(-1, 1, n)))[None]
     act = np.ones((1, n), dtype=bool)
     vmax = np.full((1, n), dyn.v_max_mps)
@@ -109,8 +131,9 @@ def test_walls_give_way_to_separation_with_a_small_wall_row_scale(solver):
     cor = {k: v[0] for k, v in corridor(1).items()}
     out = {}
     for walls, scale in ((False, 1.0), (True, 1.0), (True, 0.01)):
-        filt = CBFFilter(CBFConfig(dynamics=dyn, corridor_walls=walls, wall_row_scale=scale,
-                                   solver=solver))
+        filt = CBFFilter(
+            CBFConfig(dynamics=dyn, corridor_walls=walls, wall_row_scale=scale, solver=solver)
+        )
         out[walls, scale] = filt.filter(own, np.zeros((1, 2)), traffic, corridor=cor)
     free, info_free = out[False, 1.0]
     assert info_free["slack"][0] < 1e-9 and free[0, 0] > 0.05  # dodges left, to the wall
@@ -137,14 +160,19 @@ def test_unrecoverable_wall_uses_slack_never_nan(solver):
 
 
 @HYP
-@given(st.integers(0, 2 ** 31 - 1))
+@given(st.integers(0, 2**31 - 1))
 def test_wall_rows_finite_and_fast_matches_cvxpy(seed):
     rng = np.random.default_rng(seed)
     dyn = DynamicsConfig.from_profile("paper")
     n = 5
-    own = np.column_stack((rng.uniform(-200, 3000, n), rng.uniform(-120, 120, n),
-                           rng.uniform(-np.pi, np.pi, n),
-                           rng.uniform(dyn.v_min_mps, dyn.v_max_mps, n)))
+    own = np.column_stack(
+        (
+            rng.uniform(-200, 3000, n),
+            rng.uniform(-120, 120, n),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(dyn.v_min_mps, dyn.v_max_mps, n),
+        )
+    )
     nominal = np.column_stack((rng.uniform(-0.2, 0.2, n), rng.uniform(-3, 3, n)))
     nb = np.broadcast_to(own, (n, n, 4)).copy()
     mask = ~np.eye(n, dtype=bool)
@@ -177,7 +205,7 @@ def test_corridor_argument_errors():
 # ------------------------------------------------------------------ compiled QP kernel
 @st.composite
 def qp_batches(draw):
-    seed = draw(st.integers(0, 2 ** 31 - 1))
+    seed = draw(st.integers(0, 2**31 - 1))
     K = draw(st.integers(0, 8))
     B = 8
     rng = np.random.default_rng(seed)
@@ -189,7 +217,7 @@ def qp_batches(draw):
     if draw(st.booleans()):
         hi[:, 1] = lo[:, 1]  # speed at a limit: degenerate acceleration box
     nom = rng.uniform(lo * 1.3, hi * 1.3)
-    return QPBatch(G, lb, mask, lo, hi, nom, np.array([1 / 0.075 ** 2, 1 / 9.0]), 1e3, 1e2)
+    return QPBatch(G, lb, mask, lo, hi, nom, np.array([1 / 0.075**2, 1 / 9.0]), 1e3, 1e2)
 
 
 @settings(max_examples=60, deadline=None, database=None)
