@@ -11,7 +11,7 @@ import pytest
 from exp_helpers import TINY, run_cli
 
 from experiments import plots, report
-from experiments.trials import TrialSpec, TrialStore, load_episode
+from experiments.trials import CURRENT_METRICS_KEY, TrialSpec, TrialStore, load_episode
 from layered_atm.validation import ConfigError
 
 
@@ -208,10 +208,9 @@ BAD_TRIALS = {
 @pytest.mark.parametrize("kind", [*BAD_TRIALS, "truncated"])
 def test_trial_store_treats_a_bad_trial_file_as_not_done(tmp_path, capsys, kind):
     store = TrialStore(tmp_path)
-    store.save(
-        {"spec": SPEC.to_dict(), "row": {"conformance_pct": 1.0}, "routes": [], "wall_s": 1.0}
-    )
-    assert store.load(SPEC)["row"] == {"conformance_pct": 1.0}
+    row = {"conformance_pct": 1.0, CURRENT_METRICS_KEY: 2.0}
+    store.save({"spec": SPEC.to_dict(), "row": row, "routes": [], "wall_s": 1.0})
+    assert store.load(SPEC)["row"] == row
     assert capsys.readouterr().err == ""
     p = store.path(SPEC)
     if kind == "truncated":
