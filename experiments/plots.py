@@ -53,14 +53,13 @@ import numpy as np
 
 from experiments.evaluate import filter_label
 from experiments.report import (
-    FIGURE_INDEX_VERSION,
     check_out_folder,
-    filter_rank,
     input_folder,
     keep_good,
     read_summary,
     scenario_name,
 )
+from experiments.report_figures import FIGURE_INDEX_VERSION, filter_rank
 from experiments.trials import TrialSpec, atomic_write_text, env_config, load_episode
 from layered_atm.flow_metrics import (
     earliest_exit_times_s,

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from experiments import report
+from experiments import report, report_figures
 from experiments.eval_config import EvalConfig
 from experiments.evaluate import filter_label
 from experiments.reproduce import SCENARIOS
@@ -81,7 +81,7 @@ class Source:
         return self.runs.get((net, het, filt))
 
     def filters(self, net: str, het: bool) -> list[str]:
-        return [f for f in report.FILTER_ORDER if (net, het, f) in self.runs]
+        return [f for f in report_figures.FILTER_ORDER if (net, het, f) in self.runs]
 
 
 def _is_het(s: dict[str, Any]) -> bool:
@@ -130,7 +130,7 @@ def load_sources(folders: Sequence[Path]) -> list[Source]:
         if labels.count(labels[k]) > 1:
             labels[k] += f" ({folder})"
     return [
-        Source(folder, label, setting, runs, report.read_timing(folder))
+        Source(folder, label, setting, runs, report_figures.read_timing(folder))
         for (folder, setting, runs), label in zip(loaded, labels)
     ]
 
@@ -156,7 +156,7 @@ def reproduce_command(src: Source) -> str:
     nets = [n for n in SCENARIOS if any(k[0] == n for k in src.runs)]
     if nets != list(SCENARIOS):
         args += ["--scenarios", *nets]
-    filters = [f for f in report.FILTER_ORDER if any(k[2] == f for k in src.runs)]
+    filters = [f for f in report_figures.FILTER_ORDER if any(k[2] == f for k in src.runs)]
     if sorted(filters) != sorted(PAPER_FILTERS):
         args += ["--filters", *filters]
     traffic = [
@@ -371,7 +371,9 @@ def network_tables(sources: Sequence[Source], net: str, ours: Iterator[str]) -> 
     """The tables of network ``net``: the paper's setting, with the filter, heterogeneous."""
     parts = []
     paper = report.PAPER_TABLES.get(net)
-    filters = [f for f in report.FILTER_ORDER if any(f in s.filters(net, False) for s in sources)]
+    filters = [
+        f for f in report_figures.FILTER_ORDER if any(f in s.filters(net, False) for s in sources)
+    ]
     others = [f for f in filters if f != "none"]
     if paper is not None and "none" in filters:
         parts.append(
@@ -400,7 +402,9 @@ def network_tables(sources: Sequence[Source], net: str, ours: Iterator[str]) -> 
                 metric_rows(sources, net, False, fs, paper, " (no filter)"),
             )
         )
-    het = [f for f in report.FILTER_ORDER if any(f in s.filters(net, True) for s in sources)]
+    het = [
+        f for f in report_figures.FILTER_ORDER if any(f in s.filters(net, True) for s in sources)
+    ]
     if het:
         parts.append(
             _table(
@@ -533,7 +537,7 @@ def render(sources: Sequence[Source], out: Path) -> str:
         )
     parts.append(
         "## Sources\n\n"
-        + report.md_table(
+        + report_figures.md_table(
             [
                 "folder",
                 "source (as in the tables)",
@@ -566,7 +570,7 @@ def render(sources: Sequence[Source], out: Path) -> str:
     )
     parts.append(eval_params(sources))
     ours = report.ours_labels()
-    for net in sorted({k[0] for src in sources for k in src.runs}, key=report.network_rank):
+    for net in sorted({k[0] for src in sources for k in src.runs}, key=report_figures.network_rank):
         parts.append(f"## {net}\n")
         parts += network_tables(sources, net, ours)
     return "\n".join(parts) + "\n"

@@ -267,9 +267,9 @@ def _start_pool_eval(tmp_path: Path) -> subprocess.Popen:
         "--scenario",
         "combined",
         "--agents",
-        "40",
+        "60",
         "--trials",
-        "6",
+        "50",
         "--controller",
         "rule",
         "--filter",
@@ -304,6 +304,7 @@ def _wait_for_workers(proc: subprocess.Popen, n: int, timeout_s: float = 60.0) -
 def test_pool_workers_exit_when_the_parent_is_killed(tmp_path):
     proc = _start_pool_eval(tmp_path)
     kids = _wait_for_workers(proc, 2)
+    assert proc.poll() is None, "the run ended before it could be killed"
     proc.kill()
     proc.wait(timeout=10)
     t0 = time.monotonic()
@@ -316,6 +317,7 @@ def test_pool_workers_exit_when_the_parent_is_killed(tmp_path):
 def test_ctrl_c_stops_the_pool_without_a_traceback(tmp_path):
     proc = _start_pool_eval(tmp_path)
     kids = _wait_for_workers(proc, 2)
+    assert proc.poll() is None, "the run ended before it could be interrupted"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130
