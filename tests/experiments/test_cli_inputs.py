@@ -286,6 +286,9 @@ def _start_pool_eval(tmp_path: Path) -> subprocess.Popen:
         stderr=subprocess.PIPE,
         text=True,
         cwd=Path(__file__).resolve().parents[2],
+        # a run started from a background job inherits SIGINT ignored; a user's terminal
+        # delivers Ctrl-C, so the run under test gets the default disposition
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
 
 
