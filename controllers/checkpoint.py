@@ -127,9 +127,7 @@ def save_policy_checkpoint(
         "metrics": dict(metrics or {}),
     }
     path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(ckpt, tmp)
-    os.replace(tmp, path)
+    save_plain(path, ckpt)
 
 
 def resolve_checkpoint(name_or_path: str | Path) -> Path:
@@ -150,18 +148,32 @@ def resolve_checkpoint(name_or_path: str | Path) -> Path:
     return path
 
 
+def save_plain(path: Path, data: dict[str, Any]) -> None:
+    """``torch.save`` of plain data (tensors and Python containers) to ``path``, atomically
+    (temporary file in the same folder, then :func:`os.replace`)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(data, tmp)
+    os.replace(tmp, path)
+
+
+def load_plain(path: Path, label: str, kind: str) -> Any:  # noqa: ANN401 - the stored object
+    """The object :func:`save_plain` stored, read with ``weights_only=True`` (builds
+    tensors and plain containers only, runs no code from the file); ConfigError
+    ``"<label> '<path>' is corrupt or not a <kind>"`` when it cannot be read."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        raise ConfigError(
+            f"{label} {str(path)!r} is corrupt or not a {kind} ({type(exc).__name__}: {first})"
+        ) from None
+
+
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """Load and check a checkpoint dict, its ``train_config`` in the nested layout;
     raise :class:`ConfigError` naming the file and the problem."""
     path = Path(path)
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        first = str(exc).splitlines()[0] if str(exc) else ""
-        raise ConfigError(
-            f"policy checkpoint {str(path)!r} is corrupt or not a checkpoint "
-            f"({type(exc).__name__}: {first})"
-        ) from None
+    ckpt = load_plain(path, "policy checkpoint", "checkpoint")
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise ConfigError(
             f"policy checkpoint {str(path)!r} is not a layered-atm policy file "

@@ -22,7 +22,6 @@ A ``train_state.pkl`` (the pickle of earlier versions) is never read.
 
 from __future__ import annotations
 
-import os
 import random
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from controllers.checkpoint import load_plain, save_plain
 from layered_atm.validation import ConfigError
 
 TRAIN_STATE_FILE = "train_state.pt"
@@ -98,12 +98,10 @@ def set_rng_state(s: dict[str, Any]) -> None:
 def write_train_state(out: Path, state: dict[str, Any]) -> None:
     """Write ``state`` (the entries of the module docstring but the format tag) to
     ``out / TRAIN_STATE_FILE``, atomically."""
-    path = out / TRAIN_STATE_FILE
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(
-        {"format": TRAIN_STATE_FORMAT, "format_version": TRAIN_STATE_FORMAT_VERSION, **state}, tmp
+    save_plain(
+        out / TRAIN_STATE_FILE,
+        {"format": TRAIN_STATE_FORMAT, "format_version": TRAIN_STATE_FORMAT_VERSION, **state},
     )
-    os.replace(tmp, path)
 
 
 def read_train_state(out: Path) -> dict[str, Any]:
@@ -121,14 +119,7 @@ def read_train_state(out: Path) -> dict[str, Any]:
                 "--overwrite"
             )
         raise ConfigError(f"--resume: no training state at {path}")
-    try:
-        st = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        first = str(exc).splitlines()[0] if str(exc) else ""
-        raise ConfigError(
-            f"--resume: training state {str(path)!r} is corrupt or not a "
-            f"training state ({type(exc).__name__}: {first})"
-        ) from None
+    st = load_plain(path, "--resume: training state", "training state")
     if (
         not isinstance(st, dict)
         or st.get("format") != TRAIN_STATE_FORMAT

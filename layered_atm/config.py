@@ -23,6 +23,7 @@ from layered_atm.validation import (
 DYNAMICS_PROFILES = ("paper", "authors_code")
 SPAWN_MODES = ("metered", "queue")
 ROUTE_ASSIGNMENTS = ("round_robin", "random")
+SEPARATION_KM = 0.15  # the minimum separation; every layer's default reads it
 TRAFFIC_MODES = ("deterministic", "stochastic")
 
 
@@ -226,7 +227,7 @@ class EnvConfig:
     """
 
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
-    separation_km: float = 0.15
+    separation_km: float = SEPARATION_KM
     goal_threshold_km: float = 0.35
     episode_s: float = 150.0
     spawn: str = "metered"

@@ -42,6 +42,7 @@ import clarabel
 import numpy as np
 import scipy.sparse
 
+from layered_atm.config import SEPARATION_KM
 from layered_atm.input_files import load_yaml, read_text
 from layered_atm.validation import ConfigError
 
@@ -252,7 +253,7 @@ def _shortest_path_km(segments: tuple[Segment, ...]) -> float:
 
 
 def entry_conflicts(
-    network: Network, separation_km: float = 0.15, approach_km: float = 1.0
+    network: Network, separation_km: float = SEPARATION_KM, approach_km: float = 1.0
 ) -> list[str]:
     """Entry corridors whose traffic would meet before it is in the network: pairs whose
     geometry coincides (same entry and exit gates), or whose approaches (the last

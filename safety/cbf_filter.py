@@ -64,7 +64,7 @@ import numpy as np
 from numba import njit
 
 from layered_atm import kernel_cache
-from layered_atm.config import DynamicsConfig
+from layered_atm.config import SEPARATION_KM, DynamicsConfig
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import (
     ConfigError,
@@ -106,7 +106,7 @@ class CBFConfig:
 
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     barrier: str = "closest_approach"
-    separation_km: float = 0.15
+    separation_km: float = SEPARATION_KM
     margin_m: float = 10.0
     horizon_s: float = 30.0
     gamma: float = 0.3

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from experiments.trials import atomic_write_text, json_safe
+from layered_atm.config import SEPARATION_KM
 from layered_atm.validation import ConfigError
 
 HELD_OUT_SEEDS = (2026, 2027, 2028)
@@ -102,7 +103,7 @@ def compare_filters(
             results[label][str(n)] = {
                 **{k: float(np.mean([r.get(k, 0.0) for r in rows])) for k in MEANS},
                 "min_separation_km": float(sep.min()),
-                "episodes_below_separation": int((sep < 0.15).sum()),
+                "episodes_below_separation": int((sep < SEPARATION_KM).sum()),
                 "episodes": len(rows),
             }
     return {
