@@ -34,6 +34,7 @@ import numpy as np
 
 from layered_atm.config import DynamicsConfig
 from layered_atm.observations import V_REF_MPS, Observation
+from layered_atm.steering import PursuitParams, pursuit_turn_rate, wrap
 from layered_atm.units import KM_TO_M
 
 
@@ -53,10 +54,6 @@ class RuleParams:
     k_gap: float = 0.05
     merge_cos: float = 0.5
     ahead_half_width_m: float = 250.0
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 class RuleBasedController:
@@ -80,27 +77,19 @@ class RuleBasedController:
         gdir_x = (gx - exit_x) / np.maximum(to_goal, 1e-6)
         gdir_y = (gy - exit_y) / np.maximum(to_goal, 1e-6)
 
-        # pursuit point: on the axis, then from the exit toward the goal; the lookahead
-        # grows with the turn radius v / omega_max so that the approach does not overshoot
-        lookahead = np.maximum(p.lookahead_m, p.lookahead_radius_frac * v / dyn.omega_max_radps)
-        sa = s + lookahead
-        on_axis = sa <= L
-        beyond = np.maximum(sa - L, 0.0)
-        tx = np.where(
-            on_axis, e[..., 0] + np.maximum(sa, 0.0) * u[..., 0], exit_x + beyond * gdir_x
+        omega = pursuit_turn_rate(
+            st,
+            e,
+            u,
+            L,
+            obs.goal,
+            dyn.omega_max_radps,
+            PursuitParams(p.lookahead_m, p.lookahead_radius_frac, p.k_heading),
         )
-        ty = np.where(
-            on_axis, e[..., 1] + np.maximum(sa, 0.0) * u[..., 1], exit_y + beyond * gdir_y
-        )
-        past_exit = s > L
-        tx = np.where(past_exit, gx, tx)
-        ty = np.where(past_exit, gy, ty)
-        psi = np.arctan2(ty - y, tx - x)
-        omega = np.clip(p.k_heading * _wrap(psi - th), -dyn.omega_max_radps, dyn.omega_max_radps)
 
         # speed before the turn after the exit gate (not on the last leg: the goal is a point)
         axis_ang = np.arctan2(u[..., 1], u[..., 0])
-        delta = np.abs(_wrap(np.arctan2(gdir_y, gdir_x) - axis_ang))
+        delta = np.abs(wrap(np.arctan2(gdir_y, gdir_x) - axis_ang))
         sin_d = np.maximum(np.sin(np.minimum(delta, np.pi / 2)), 1e-6)
         wc = p.corner_cut * np.maximum(np.cos(2.0 * delta), 0.0) * obs.corridor_width
         q = (2.0 * np.sqrt(wc) + np.sqrt(4.0 * wc + 8.0 * sin_d * to_goal)) / (4.0 * sin_d)
@@ -110,7 +99,7 @@ class RuleBasedController:
         d_exit = np.maximum(L - s, 0.0)
         v_des = np.sqrt(np.minimum(v_turn, 1e6) ** 2 + brake * d_exit)
         # before the entry gate: the turn onto the axis
-        head_err = np.abs(_wrap(th - axis_ang))
+        head_err = np.abs(wrap(th - axis_ang))
         d_gate = np.hypot(rx, ry)
         need = np.maximum(d_gate, 1.0) / np.maximum(
             2.0 * np.sin(np.minimum(head_err, np.pi / 2) / 2), 1e-3
@@ -143,7 +132,8 @@ class RuleBasedController:
         E, N, K = mask.shape
         idx = obs.neighbor_index
         flat = (idx + (np.arange(E) * N)[:, None, None]).ravel()
-        nst = np.take(st.reshape(-1, 4), flat, axis=0).reshape(E, N, K, 4)
+        others = st if obs.sensed is None else obs.sensed.others  # as sensed, off-nominal
+        nst = np.take(others.reshape(-1, 4), flat, axis=0).reshape(E, N, K, 4)
         gx, gy = obs.goal[..., 0:1], obs.goal[..., 1:2]
         d_self = np.hypot(gx[..., 0] - st[..., 0], gy[..., 0] - st[..., 1])
         dgx, dgy = gx - nst[..., 0], gy - nst[..., 1]

@@ -11,6 +11,10 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from layered_atm.actuation import ActuationConfig
+from layered_atm.flow import FlowConfig
+from layered_atm.noncooperative import NonCooperativeConfig
+from layered_atm.perception import PerceptionConfig
 from layered_atm.units import KM_TO_M, KT_TO_MPS
 from layered_atm.validation import (
     ConfigError,
@@ -19,6 +23,7 @@ from layered_atm.validation import (
     require_positive,
     require_range,
 )
+from layered_atm.wind import WindConfig
 
 DYNAMICS_PROFILES = ("paper", "authors_code")
 SPAWN_MODES = ("metered", "queue")
@@ -224,6 +229,16 @@ class EnvConfig:
     ``traffic`` (:class:`TrafficConfig`) adds per-episode randomness to the spawns on a
     fixed network; its default mode, ``deterministic``, is the simulator's behaviour
     without it, bit for bit.
+
+    The off-nominal world, each part off by default (and then exactly nominal):
+    ``perception`` (:class:`~layered_atm.perception.PerceptionConfig`: sensing noise,
+    bias, dropout, delay, navigation error), ``wind``
+    (:class:`~layered_atm.wind.WindConfig`: mean wind and gusts), ``actuation``
+    (:class:`~layered_atm.actuation.ActuationConfig`: command delay, degraded aircraft)
+    and ``noncooperative`` (:class:`~layered_atm.noncooperative.NonCooperativeConfig`).
+
+    ``flow`` (:class:`~layered_atm.flow.FlowConfig`) decides when an aircraft waiting at
+    its entry point is released; its default, ``fixed``, is the metered schedule as it is.
     """
 
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
@@ -242,6 +257,11 @@ class EnvConfig:
     sensing_radius_km: float = 3.0
     single: SingleCorridorRandomization = field(default_factory=SingleCorridorRandomization)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    wind: WindConfig = field(default_factory=WindConfig)
+    actuation: ActuationConfig = field(default_factory=ActuationConfig)
+    noncooperative: NonCooperativeConfig = field(default_factory=NonCooperativeConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
 
     def validate(self) -> None:
         self.dynamics.validate()
@@ -268,6 +288,13 @@ class EnvConfig:
         require_positive("sensing_radius_km", self.sensing_radius_km)
         self.single.validate()
         self.traffic.validate()
+        self.flow.validate()
+        if self.flow.mode != "fixed" and self.spawn != "metered":
+            raise ConfigError(f"flow.mode={self.flow.mode!r} needs spawn='metered'")
+        self.perception.validate(self.dynamics.dt_s)
+        self.wind.validate()
+        self.actuation.validate(self.dynamics.dt_s)
+        self.noncooperative.validate()
         if self.traffic.stochastic:
             if self.traffic.spawn_along_jitter_km >= self.approach_km:
                 raise ConfigError(
@@ -280,6 +307,16 @@ class EnvConfig:
                     "traffic.spawn_along_jitter_km must be <= (queue_gap_km - "
                     "separation_km) / 2 (queued aircraft start separated)"
                 )
+
+    @property
+    def off_nominal(self) -> bool:
+        """Whether any part of the off-nominal world is on."""
+        return (
+            self.perception.enabled
+            or self.wind.enabled
+            or self.actuation.enabled
+            or self.noncooperative.enabled
+        )
 
     @property
     def num_steps(self) -> int:
@@ -303,12 +340,22 @@ class EnvConfig:
         dyn = DynamicsConfig(**data.pop("dynamics", {}))
         single = SingleCorridorRandomization(**data.pop("single", {}))
         traffic = TrafficConfig(**data.pop("traffic", {}))
+        flow = FlowConfig(**data.pop("flow", {}))
+        parts = {
+            name: cls_(**data.pop(name, {}))
+            for name, cls_ in (
+                ("perception", PerceptionConfig),
+                ("wind", WindConfig),
+                ("actuation", ActuationConfig),
+                ("noncooperative", NonCooperativeConfig),
+            )
+        }
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
             raise ConfigError(
                 f"unknown EnvConfig fields {sorted(unknown)}; allowed {sorted(known)}"
             )
-        cfg = cls(dynamics=dyn, single=single, traffic=traffic, **data)
+        cfg = cls(dynamics=dyn, single=single, traffic=traffic, flow=flow, **parts, **data)
         cfg.validate()
         return cfg

@@ -16,6 +16,12 @@ One step of length ``dt``:
 so between steps each aircraft moves on the straight segment p_k -> p_{k+1}; the
 exact between-step separation check in :mod:`layered_atm.separation` relies on it.
 ``v_max_i`` may differ per aircraft (heterogeneous fleets).
+
+Off-nominal (:mod:`layered_atm.wind`, :mod:`layered_atm.actuation`): the actuator limits
+``omega_max, a_min, a_max`` may differ per aircraft (degraded aircraft), and a wind ``w_k``
+(held over the step) adds to the air velocity, ``p_{k+1} = p_k + dt (v_k [cos theta_k,
+sin theta_k] + w_k)``: theta is the heading and v the airspeed; the motion is still a
+straight segment.
 """
 
 from __future__ import annotations
@@ -61,21 +67,34 @@ def step_dynamics(
     dyn: DynamicsConfig,
     v_max_mps: np.ndarray,
     cos_sin: tuple[np.ndarray, np.ndarray] | None = None,
+    limits: np.ndarray | None = None,
+    wind_mps: np.ndarray | None = None,
 ) -> np.ndarray:
     """Advance ``state (..., 4)`` one Euler step under ``action (..., 2)``; pure function.
 
     ``v_max_mps`` broadcasts against ``state[..., 0]`` (per-aircraft speed ceiling).
-    Actions are clipped to the actuator limits; speed is kept in [v_min, v_max_i].
-    ``cos_sin`` optionally passes precomputed cos/sin of the headings.
+    Actions are clipped to the actuator limits (``limits (..., 3)`` = omega_max rad/s,
+    a_min, a_max m/s^2 per aircraft, if given; else the profile's); speed is kept in
+    [v_min, v_max_i]. ``cos_sin`` optionally passes precomputed cos/sin of the headings;
+    ``wind_mps (E, 2)`` (m/s) is the wind over each episode, for ``(E, N, 4)`` states.
     """
-    u = clip_action(action, dyn)
+    if limits is None:
+        u = clip_action(action, dyn)
+    else:
+        u = np.empty_like(action, dtype=np.float64)
+        np.clip(action[..., 0], -limits[..., 0], limits[..., 0], out=u[..., 0])
+        np.clip(action[..., 1], limits[..., 1], limits[..., 2], out=u[..., 1])
     dt = dyn.dt_s
     theta = state[..., 2]
     v = state[..., 3]
     c, s = cos_sin if cos_sin is not None else (np.cos(theta), np.sin(theta))
     new = np.empty_like(state)
-    new[..., 0] = state[..., 0] + dt * v * c
-    new[..., 1] = state[..., 1] + dt * v * s
+    if wind_mps is None:
+        new[..., 0] = state[..., 0] + dt * v * c
+        new[..., 1] = state[..., 1] + dt * v * s
+    else:
+        new[..., 0] = state[..., 0] + dt * (v * c + wind_mps[:, None, 0])
+        new[..., 1] = state[..., 1] + dt * (v * s + wind_mps[:, None, 1])
     new[..., 2] = wrap_angle(theta + dt * u[..., 0])
     new[..., 3] = np.minimum(np.maximum(v + dt * u[..., 1], dyn.v_min_mps), v_max_mps)
     return new

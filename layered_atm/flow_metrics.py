@@ -15,6 +15,15 @@ bound) and route statistics are defined, beside the paper's words, in
   separation minimum), measured exactly between steps (straight segments). A pair that
   stays closer than ``nmac_km`` over consecutive steps counts once; it counts again only
   after it has separated beyond ``nmac_km``.
+* **Separation by cooperation** - with non-cooperative aircraft in the episode
+  (:mod:`layered_atm.noncooperative`), separation split by the kind of pair:
+  ``intervention_exact_coop_pct`` / ``min_separation_coop_km`` among cooperative aircraft
+  only (I% exact of the cooperative aircraft counting only cooperative neighbours; the
+  least exact distance of a cooperative pair), ``intervention_exact_noncoop_pct`` /
+  ``min_separation_noncoop_km`` against the non-cooperative ones (the cooperative
+  aircraft's traversal steps within the separation of a non-cooperative aircraft; the
+  least exact distance of a pair with one). Without non-cooperative aircraft the first
+  two equal the overall figures and the last two are undefined (NaN).
 * **Conformance by corridor** - where C% is lost: per corridor, the aircraft-time spent
   in it (phase 2, between its entry gate and its exit) and the share of that time
   outside its walls.
@@ -24,6 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from layered_atm.config import SEPARATION_KM
 from layered_atm.corridor_frame import IN, POST
 from layered_atm.metrics import EpisodeRecord, throughput_per_min
 from layered_atm.network import Network, shortest_path_km
@@ -60,6 +70,41 @@ def pair_min_distance_m(rec: EpisodeRecord) -> tuple[np.ndarray, np.ndarray, np.
     d = _segment_min_dist(step_start_positions(rec), rec.pos, i, j)
     both = rec.active[:, i] & rec.active[:, j]
     return np.where(both, d, np.inf), i, j
+
+
+def separation_by_cooperation(rec: EpisodeRecord, separation_km: float) -> dict[str, float]:
+    """The separation split of the module docstring (km, %)."""
+    n = rec.pos.shape[1]
+    nan = float("nan")
+    coop = rec.cooperative
+    d = np.full((rec.num_steps, n, n), np.inf)
+    dist, i, j = pair_min_distance_m(rec)
+    d[:, i, j] = dist
+    d[:, j, i] = dist
+    sep = separation_km * KM_TO_M
+    win = rec.traversal_window()[:, coop]
+    d_cc = d[:, coop][:, :, coop]
+    d_cn = d[:, coop][:, :, ~coop]
+
+    def pct(close: np.ndarray) -> float:
+        steps = win.sum(0)
+        hit = (win & close).sum(0)
+        ok = steps > 0
+        return float(np.mean(100.0 * hit[ok] / steps[ok])) if ok.any() else nan
+
+    def least(x: np.ndarray) -> float:
+        return float(x.min() / KM_TO_M) if x.size and np.isfinite(x).any() else nan
+
+    out = {
+        "intervention_exact_coop_pct": pct((d_cc < sep).any(-1)),
+        "min_separation_coop_km": least(d_cc),
+        "intervention_exact_noncoop_pct": nan,
+        "min_separation_noncoop_km": nan,
+    }
+    if (~coop).any():
+        out["intervention_exact_noncoop_pct"] = pct((d_cn < sep).any(-1))
+        out["min_separation_noncoop_km"] = least(d[:, ~coop])
+    return out
 
 
 def nmac_count(rec: EpisodeRecord, nmac_km: float = DEFAULT_NMAC_KM) -> int:
@@ -393,6 +438,7 @@ def flow_metrics(
     reference_v_max_kt: float = 175.0,
     nmac_km: float = DEFAULT_NMAC_KM,
     window_s: float = 60.0,
+    separation_km: float = SEPARATION_KM,
 ) -> dict[str, float]:
     """Per-episode flow extras (see module docstring); NaN where undefined."""
     v0 = spawn_speed_kt * KT_TO_MPS
@@ -404,6 +450,7 @@ def flow_metrics(
     fin = np.isfinite(tt) & np.isfinite(ff)
     out = {
         "nmac_count": float(nmac_count(rec, nmac_km)),
+        **separation_by_cooperation(rec, separation_km),
         "travel_time_s": float(np.nanmean(tt)) if np.isfinite(tt).any() else float("nan"),
         "free_flow_time_s": float(ff[fin].mean()) if fin.any() else float("nan"),
         "travel_time_ratio": float(np.mean(tt[fin] / ff[fin])) if fin.any() else float("nan"),

@@ -11,9 +11,13 @@ numpy definitions the kernels are tested against.
     n_collide[i]   = #{j : exact in-step distance < separation}
     sep_penalty[i] = sum_{j : d_ij < d_r} (1 - d_ij / d_r) (1 + closing_gain [closing_ij > 0])
 
-``neighbor_kernel`` - for active aircraft, the ``K`` nearest active aircraft within the
-sensing radius, nearest first, as ego-frame features (relative x, y in m; relative
-velocity x, y in m/s; distance in m), each multiplied by ``scale`` and stored as
+``neighbor_kernel`` - for active aircraft ``i`` (own kinematics ``kin``: position and
+velocity), the ``K`` nearest aircraft ``j`` that are ``visible`` within the sensing radius
+and not dropped this step (``pair_uniform(key, step, i, j) >= p``,
+:mod:`layered_atm.perception`), from their sensed kinematics ``others`` (the true ones,
+``visible = act`` and ``p = 0`` in the nominal world), nearest first, as ego-frame
+features (relative x, y in m; relative velocity x, y in m/s; distance in m), each
+multiplied by ``scale`` and stored as
 float32; empty slots hold ``fill * scale``. It also writes the neighbour entries of the
 observation vector ``vec (E, N, D)`` in place, at the six indices ``entries`` (x, y of
 the nearest, x, y of the second nearest, nearest distance, closing rate, in the scaled
@@ -36,6 +40,7 @@ import numpy as np
 from numba import njit
 
 from layered_atm import kernel_cache
+from layered_atm.random_streams import pair_uniform
 
 kernel_cache.configure()
 
@@ -91,7 +96,9 @@ def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no 
 
 
 @njit(cache=True)
-def neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec, entries):  # pragma: no cover
+def neighbor_kernel(  # pragma: no cover - compiled
+    kin, others, heading, act, visible, K, radius, fill, scale, vec, entries, key, step, p
+):
     E, N = act.shape
     feat = np.zeros((E, N, K, 5), dtype=np.float32)
     mask = np.zeros((E, N, K), dtype=np.bool_)
@@ -109,12 +116,14 @@ def neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec, entries):  #
                     feat[e, i, k, f] = fill[f] * scale[f]
             n = 0
             for j in range(N):
-                if j == i or not act[e, j]:
+                if j == i or not visible[e, j]:
                     continue
-                dx = kin[e, j, 0] - kin[e, i, 0]
-                dy = kin[e, j, 1] - kin[e, i, 1]
+                dx = others[e, j, 0] - kin[e, i, 0]
+                dy = others[e, j, 1] - kin[e, i, 1]
                 d = math.sqrt(dx * dx + dy * dy)
                 if d > radius:
+                    continue
+                if p > 0.0 and pair_uniform(key[e], step[e], i, j) < p:
                     continue
                 # insertion into the sorted list of the K nearest (stable: ties keep index order)
                 if n < K:
@@ -134,10 +143,10 @@ def neighbor_kernel(kin, heading, act, K, radius, fill, scale, vec, entries):  #
             s = math.sin(heading[e, i])
             for k in range(n):
                 j = best_j[k]
-                rx = kin[e, j, 0] - kin[e, i, 0]
-                ry = kin[e, j, 1] - kin[e, i, 1]
-                vx = kin[e, j, 2] - kin[e, i, 2]
-                vy = kin[e, j, 3] - kin[e, i, 3]
+                rx = others[e, j, 0] - kin[e, i, 0]
+                ry = others[e, j, 1] - kin[e, i, 1]
+                vx = others[e, j, 2] - kin[e, i, 2]
+                vy = others[e, j, 3] - kin[e, i, 3]
                 feat[e, i, k, 0] = (rx * c + ry * s) * scale[0]
                 feat[e, i, k, 1] = (ry * c - rx * s) * scale[1]
                 feat[e, i, k, 2] = (vx * c + vy * s) * scale[2]
@@ -213,9 +222,12 @@ def warm_up() -> None:
         p, z, z, np.ones((1, 2), dtype=np.int8), p, p, z, p, p, z, 0.075, 1.0, 30.0
     )
     vec = np.zeros((1, 2, 20), dtype=np.float32)
+    kin = np.zeros((1, 2, 4))
     neighbor_kernel(
-        np.zeros((1, 2, 4)),
+        kin,
+        kin,
         np.zeros((1, 2)),
+        a,
         a,
         2,
         1000.0,
@@ -223,4 +235,7 @@ def warm_up() -> None:
         np.ones(5),
         vec,
         np.arange(6, dtype=np.int64),
+        np.zeros(1, dtype=np.uint64),
+        np.zeros(1, dtype=np.int64),
+        0.0,
     )

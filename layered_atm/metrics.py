@@ -189,7 +189,9 @@ class EpisodeRecord:
     enters at ``spawn_step dt`` at ``spawn_pos (N, 2)`` and is active from that step),
     ``finish_step`` (it reached its goal at ``finish_step dt``, during the step before;
     -1 if not finished), ``route_id``, ``v_max_mps``, ``route_length_m`` (the gate-centre
-    length of its route, :meth:`~layered_atm.network.Network.route_length_km`).
+    length of its route, :meth:`~layered_atm.network.Network.route_length_km`);
+    ``noncooperative (N,)`` (bool, or None: none) marks aircraft that ignored the stack
+    (:mod:`layered_atm.noncooperative`).
     """
 
     dt_s: float
@@ -209,6 +211,14 @@ class EpisodeRecord:
     route_length_m: np.ndarray
     spawn_pos: np.ndarray
     free_flow_time_s: np.ndarray | None = None
+    noncooperative: np.ndarray | None = None
+
+    @property
+    def cooperative(self) -> np.ndarray:
+        """``(N,)`` aircraft that flew the stack's commands."""
+        if self.noncooperative is None:
+            return np.ones(self.pos.shape[1], dtype=bool)
+        return ~np.asarray(self.noncooperative, dtype=bool)
 
     @property
     def num_steps(self) -> int:
@@ -268,12 +278,16 @@ def throughput_per_min(
 
 def episode_metrics(rec: EpisodeRecord) -> dict[str, float]:
     """All per-episode metrics of one record (module docstring), plus
-    ``min_separation_km``, the least exact distance (km) between two aircraft in the air."""
-    c = rec.counters()
+    ``min_separation_km``, the least exact distance (km) between two aircraft in the air.
+    The averages are over the cooperative aircraft (:attr:`EpisodeRecord.cooperative`:
+    all, unless some were non-cooperative); their I% counts a loss of separation with
+    any aircraft."""
+    coop = rec.cooperative
+    c = {k: v[coop] for k, v in rec.counters().items()}
     win, act, dt = c["traversal_steps"], c["active_steps"], rec.dt_s
     out = {
         "conformance_pct": conformance_pct(c["inside_steps"], c["phase2_steps"]),
-        "completion_pct": completion_pct(rec.finish_step >= 0),
+        "completion_pct": completion_pct(rec.finish_step[coop] >= 0),
         "avg_speed_kt": average_speed_kt(c["traversal_distance_m"], win, dt),
         "intervention_pct": intervention_pct(c["los_sampled_traversal_steps"], win),
         "intervention_exact_pct": intervention_pct(c["los_exact_traversal_steps"], win),

@@ -57,6 +57,7 @@ import numpy as np
 from layered_atm.config import DynamicsConfig
 from layered_atm.corridor_frame import PRE, CorridorFrame, LegGeometry
 from layered_atm.kernels import neighbor_kernel, turn_envelope_kernel
+from layered_atm.perception import SensedWorld
 from layered_atm.units import KT_TO_MPS, M_TO_KM
 
 OBS_DIM = 20
@@ -150,6 +151,7 @@ class Observation:
     goal_heading: np.ndarray
     last_leg: np.ndarray
     turn_envelope_mps: np.ndarray
+    sensed: SensedWorld | None = None
 
 
 @dataclass(frozen=True)
@@ -193,10 +195,12 @@ def build_observation(
     max_neighbors: int,
     sensing_radius_m: float,
     bounds: TurnBounds,
+    sensed: SensedWorld | None = None,
 ) -> Observation:
     """Assemble the observation of every aircraft from its own kinematics, its current
     leg and corridor frame (SI, world frame), with up to ``max_neighbors`` neighbours
-    within ``sensing_radius_m`` (m)."""
+    within ``sensing_radius_m`` (m): the others of ``sensed`` (visible, not dropped), or
+    without it the true others (``own``)."""
     state = own.state
     E, N = state.shape[:2]
     x, y, th, v = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
@@ -226,8 +230,31 @@ def build_observation(
     tx, ty = _to_ego(target[..., 0] - x, target[..., 1] - y, c, s)
     vec[..., OBS.next_gate] = np.stack([tx, ty], axis=-1) * M_TO_KM
     # the neighbour entries and the zeroing of inactive aircraft: in the kernel
+    if sensed is None:
+        others, visible, p = kin, own.active, 0.0
+        key, step = np.zeros(E, dtype=np.uint64), np.zeros(E, dtype=np.int64)
+    else:
+        o = sensed.others
+        others = np.stack(
+            [o[..., 0], o[..., 1], o[..., 3] * np.cos(o[..., 2]), o[..., 3] * np.sin(o[..., 2])],
+            axis=-1,
+        )
+        visible, key, step, p = sensed.visible, sensed.key, sensed.step, sensed.dropout
     neighbors, mask, order = neighbor_kernel(
-        kin, th, own.active, max_neighbors, far, fill, _FEATURE_SCALE, vec, _NEIGHBOR_ENTRIES
+        kin,
+        others,
+        th,
+        own.active,
+        visible,
+        max_neighbors,
+        far,
+        fill,
+        _FEATURE_SCALE,
+        vec,
+        _NEIGHBOR_ENTRIES,
+        key,
+        step,
+        p,
     )
     return Observation(
         vector=vec,
@@ -244,6 +271,7 @@ def build_observation(
         goal=goal,
         goal_heading=leg.goal_heading,
         last_leg=leg.last_leg,
+        sensed=sensed,
         turn_envelope_mps=turn_envelope_kernel(
             state,
             c,

@@ -21,7 +21,7 @@ rows are computed with it. Numpy policies (the rule-based controller) need nothi
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,7 +32,7 @@ from layered_atm.metrics import EpisodeRecord
 from layered_atm.network import Network
 from layered_atm.observations import Observation
 from layered_atm.sim import BatchedCorridorSim
-from layered_atm.stack import SafetyFilter, Stack
+from layered_atm.stack import Stack
 from layered_atm.traffic import plan_episodes
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import ConfigError
@@ -113,8 +113,10 @@ class RowPaddedPolicy:
         """Commands ``(E, N, 2)``: turn rate (rad/s), acceleration (m/s^2)."""
         E, N = obs.active.shape
         rows = -(-E * N // self.ROWS) * self.ROWS
-        padded = {}
+        padded: dict[str, Any] = {"sensed": None}  # a learned policy reads its own rows only
         for f in dataclasses.fields(obs):
+            if f.name == "sensed":
+                continue
             v = np.asarray(getattr(obs, f.name))
             flat = np.zeros((1, rows, *v.shape[2:]), dtype=v.dtype)
             flat[0, : E * N] = v.reshape(E * N, *v.shape[2:])
@@ -125,21 +127,12 @@ class RowPaddedPolicy:
 
 def _episodes_of(obs: Observation, envs: np.ndarray) -> Observation:
     """The observation of the episodes ``envs`` only."""
-    return Observation(**{f.name: getattr(obs, f.name)[envs] for f in dataclasses.fields(obs)})
-
-
-def _filtered(
-    filt: SafetyFilter, obs: Observation, nominal: np.ndarray
-) -> tuple[np.ndarray, dict[str, Any]]:
-    """``filt``'s certified commands and info for ``nominal``, as :meth:`Stack.act` asks
-    for them (each aircraft's own state and current corridor from ``obs``)."""
-    corridor = dict(
-        entry=obs.corridor_entry,
-        axis=obs.corridor_axis,
-        length=obs.corridor_length,
-        width=obs.corridor_width,
+    parts = {f.name: getattr(obs, f.name) for f in dataclasses.fields(obs)}
+    sensed = parts.pop("sensed")
+    return Observation(
+        **{k: v[envs] for k, v in parts.items()},
+        sensed=None if sensed is None else sensed.select(envs),
     )
-    return filt.filter_world(obs.state, obs.active, nominal, obs.v_max_mps, corridor=corridor)
 
 
 def _per_episode(value: Any, count: int, name: str) -> list[Any]:  # noqa: ANN401
@@ -151,6 +144,27 @@ def _per_episode(value: Any, count: int, name: str) -> list[Any]:  # noqa: ANN40
     return [value] * count
 
 
+@dataclass(frozen=True)
+class StepView:
+    """What a :func:`run_episodes` callback sees of one step, before the simulator moves.
+
+    ``step``: the step's index (from 0); ``episodes (E',)``: the indices (into ``seeds``) of
+    the episodes still running, the rows of every array here; ``state (E', N, 4)``: the
+    true state (m, rad, m/s); ``obs``: the observation the commands were taken from
+    (perceived, in an off-nominal world); ``nominal`` and ``command (E', N, 2)``: the
+    policy's and the certified (filtered) commands (rad/s, m/s^2); ``filter_info``: the
+    filters' per-aircraft record ``(E', N)`` arrays (keys all the episodes' filters give;
+    episodes without a filter read as unmodified), None when no episode has a filter."""
+
+    step: int
+    episodes: np.ndarray
+    state: np.ndarray
+    obs: Observation
+    nominal: np.ndarray
+    command: np.ndarray
+    filter_info: dict[str, np.ndarray] | None
+
+
 def run_episodes(
     network: Network,
     stacks: Stack | Sequence[Stack],
@@ -158,32 +172,33 @@ def run_episodes(
     configs: EnvConfig | Sequence[EnvConfig] | None = None,
     seeds: Sequence[int] = (0,),
     route_ids: np.ndarray | None = None,
+    callback: Callable[[StepView], None] | None = None,
 ) -> list[tuple[EpisodeRecord, FilterLog]]:
     """Fly one episode per seed in lockstep (module docstring); per seed, in order, the
     episode's per-step record and filter log.
 
     ``stacks`` and ``configs``: one per episode, or one for all. The stacks share one
-    policy, called once per step for all running episodes; each filter (``None``: no
-    filter) is called once per step for the running episodes that have it. The configs
-    may differ only in ``num_slow``, which is drawn when an episode is planned.
+    proposal (the same policy and per-aircraft policies), computed once per step for all
+    running episodes; each distinct certification (filter and per-aircraft filters) runs
+    once per step for the running episodes that have it. The configs may differ only in
+    ``num_slow``, which is drawn when an episode is planned. ``callback(view)``, if
+    given, is called every step with a :class:`StepView`.
     """
     E, N = len(seeds), num_agents
     stacks = _per_episode(stacks, E, "stacks")
     configs = _per_episode(configs or EnvConfig(), E, "configs")
-    policy = stacks[0].policy
-    if any(st.policy is not policy for st in stacks):
+    proposer = stacks[0]
+    if any(st.proposal_key() != proposer.proposal_key() for st in stacks):
         raise ConfigError("run_episodes: the stacks must share one policy")
     cfg = configs[0]
     if any(dataclasses.replace(c, num_slow=cfg.num_slow) != cfg for c in configs):
         raise ConfigError("run_episodes: the configs may differ in num_slow only")
-    filters = list(
-        {
-            id(st.safety_filter): st.safety_filter for st in stacks if st.safety_filter is not None
-        }.values()
-    )
-    filter_of = np.array(
-        [next((k for k, f in enumerate(filters) if f is st.safety_filter), -1) for st in stacks]
-    )
+    certifiers: dict[tuple, Stack] = {}
+    for st in stacks:
+        if st.filtered:
+            certifiers.setdefault(st.certify_key(), st)
+    keys = list(certifiers)
+    certifier_of = np.array([keys.index(st.certify_key()) if st.filtered else -1 for st in stacks])
     sim = BatchedCorridorSim(network, N, E, config=cfg, seed=seeds[0], autoreset=False)
     obs = sim.reset(route_ids=route_ids, plan=plan_episodes(network, N, configs, seeds, route_ids))
     spawn_pos = sim.spawn_state[..., :2].copy()
@@ -193,27 +208,40 @@ def run_episodes(
     for t in range(cfg.num_steps):
         running = np.flatnonzero(end_step < 0)
         sub = obs if running.size == E else _episodes_of(obs, running)
-        nominal = np.asarray(policy.act(sub), dtype=np.float64)
+        nominal = proposer.propose(sub)
         cmd_sub = nominal
         filtered = []
-        for k, filt in enumerate(filters):
-            mine = np.flatnonzero(filter_of[running] == k)
+        for k, stack in enumerate(certifiers.values()):
+            mine = np.flatnonzero(certifier_of[running] == k)
             if mine.size == running.size:
-                cmd_sub, info = _filtered(filt, sub, nominal)
+                cmd_sub, info = stack.certify(sub, nominal)
             elif mine.size:
-                safe, info = _filtered(filt, _episodes_of(sub, mine), nominal[mine])
+                safe, info = stack.certify(_episodes_of(sub, mine), nominal[mine])
                 cmd_sub = cmd_sub.copy() if cmd_sub is nominal else cmd_sub
                 cmd_sub[mine] = safe
             else:
                 continue
-            filtered.append((running[mine], info))
+            filtered.append((mine, info))
+        if callback is not None:
+            callback(
+                StepView(
+                    step=t,
+                    episodes=running,
+                    state=sim.state[running].copy(),
+                    obs=sub,
+                    nominal=nominal,
+                    command=cmd_sub,
+                    filter_info=_joined_info(filtered, nominal),
+                )
+            )
         cmd = cmd_sub
         if running.size < E:
             cmd = np.zeros((E, N, 2))
             cmd[running] = cmd_sub
         res = sim.step(cmd)
         info = res.info
-        for envs, finfo in filtered:
+        for mine, finfo in filtered:
+            envs = running[mine]
             counts.add(envs, finfo, info["active"][envs])
         for k in _RECORDED:
             steps[k].append(np.asarray(info[k]))
@@ -227,6 +255,7 @@ def run_episodes(
     end_step[end_step < 0] = len(steps["pos"])
     arrays = {k: np.stack(v, axis=1) for k, v in steps.items()}  # (E, T, ...)
     routes = network.routes
+    noncoop = sim.noncoop if sim.world else np.zeros((E, N), dtype=bool)
     out = []
     for e in range(E):
         T = int(end_step[e])
@@ -251,10 +280,31 @@ def run_episodes(
                     v_max_mps=sim.v_max[e].copy(),
                     route_length_m=rlen if not network.randomized else np.full(N, np.nan),
                     spawn_pos=spawn_pos[e],
+                    noncooperative=noncoop[e].copy(),
                 ),
                 counts.log(e),
             )
         )
+    return out
+
+
+def _joined_info(
+    filtered: list[tuple[np.ndarray, dict[str, np.ndarray]]], nominal: np.ndarray
+) -> dict[str, np.ndarray] | None:
+    """The filter infos of groups of episodes (rows ``mine`` of ``nominal``) as one record
+    over all rows (the keys every group has); rows without a filter read as unmodified."""
+    if not filtered:
+        return None
+    keys = set.intersection(*(set(info) for _, info in filtered))
+    out: dict[str, np.ndarray] = {}
+    for k in keys:
+        first = np.asarray(filtered[0][1][k])
+        full = np.zeros((nominal.shape[0],) + first.shape[1:], dtype=first.dtype)
+        if k in ("nominal", "certified"):
+            full[:] = nominal
+        for mine, info in filtered:
+            full[mine] = info[k]
+        out[k] = full
     return out
 
 
@@ -265,6 +315,8 @@ def run_episode(
     config: EnvConfig | None = None,
     seed: int = 0,
     route_ids: np.ndarray | None = None,
+    callback: Callable[[StepView], None] | None = None,
 ) -> tuple[EpisodeRecord, FilterLog]:
-    """Fly one episode (no autoreset) and return its per-step record and filter log."""
-    return run_episodes(network, stack, num_agents, config, [seed], route_ids)[0]
+    """Fly one episode (no autoreset) and return its per-step record and filter log;
+    ``callback``: as in :func:`run_episodes`."""
+    return run_episodes(network, stack, num_agents, config, [seed], route_ids, callback)[0]

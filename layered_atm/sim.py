@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from layered_atm.actuation import aircraft_limits, push_command
 from layered_atm.config import EnvConfig
 from layered_atm.corridor_frame import (
     IN,
@@ -60,10 +61,13 @@ from layered_atm.corridor_frame import (
     phase_events,
 )
 from layered_atm.dynamics import check_action, step_dynamics
+from layered_atm.flow import AdmissionZones, adaptive_hold, scheduled_releases
 from layered_atm.kernels import pair_kernel
 from layered_atm.metrics import summarize_counters
 from layered_atm.network import Network
+from layered_atm.noncooperative import draw_roles, override_commands
 from layered_atm.observations import Observation, Ownship, TurnBounds, build_observation
+from layered_atm.perception import SensedWorld, ground_state, navigate, sense_others
 from layered_atm.rewards import (
     CurriculumSchedule,
     RewardConfig,
@@ -72,7 +76,9 @@ from layered_atm.rewards import (
     reward_terms,
 )
 from layered_atm.traffic import EpisodePlan, plan_network
+from layered_atm.units import KT_TO_MPS
 from layered_atm.validation import ConfigError
+from layered_atm.wind import initial_gust, next_gust
 
 COUNTERS = (
     "active_steps",
@@ -98,6 +104,7 @@ STATE_ARRAYS = (
     "goal_gate",
     "spawn_state",
     "spawn_time",
+    "release_time",
     "entry_id",
     "v_max",
     "state",
@@ -109,6 +116,23 @@ STATE_ARRAYS = (
     "spawn_step",
     "finish_step",
     "episode_return",
+)
+
+# the off-nominal world's per-episode arrays (allocated, and in the state, only when
+# EnvConfig.off_nominal): its random key, who is non-cooperative / faulty, actuator limits,
+# the speed ceilings the layers above are told, the gust, the sensed-state history
+# (sensing delay), the command pipeline (command delay) and frozen commands
+WORLD_ARRAYS = (
+    "world_key",
+    "noncoop",
+    "faulty",
+    "limits",
+    "v_max_declared",
+    "gust",
+    "history",
+    "history_active",
+    "pipeline",
+    "frozen_cmd",
 )
 
 
@@ -159,7 +183,17 @@ class BatchedCorridorSim:
         self.route_ids: np.ndarray | None = None
         self.rng = np.random.default_rng(seed)
         self.metered = self.config.spawn == "metered" and not network.randomized
+        flow = self.config.flow  # the flow layer (layered_atm.flow) of metered releases
+        self.flow_zones = (
+            AdmissionZones.of(network, flow, self.config.approach_km)
+            if self.metered and flow.mode == "adaptive"
+            else None
+        )
         self.turn_bounds = TurnBounds.of(self.config.dynamics)
+        self.world = self.config.off_nominal
+        self.sensing_delay = self.config.perception.delay_steps(self.config.dynamics.dt_s)
+        self.command_delay = self.config.actuation.delay_steps(self.config.dynamics.dt_s)
+        self._state_names = STATE_ARRAYS + (WORLD_ARRAYS if self.world else ())
         self._allocated = False
         self.reset(seed)
 
@@ -185,6 +219,7 @@ class BatchedCorridorSim:
         self.goal_gate = np.zeros(E, dtype=bool)
         self.spawn_state = np.zeros((E, N, 4))
         self.spawn_time = np.zeros((E, N))
+        self.release_time = np.zeros((E, N))
         self.entry_id = np.zeros((E, N), dtype=np.int64)
         self.v_max = np.ones((E, N))
         self.state = np.zeros((E, N, 4))
@@ -199,6 +234,17 @@ class BatchedCorridorSim:
         self._eidx = np.arange(E)[:, None]
         self._nidx = np.arange(N)[None, :]
         self.episode_return = np.zeros((E, N))
+        if self.world:
+            self.world_key = np.zeros(E, dtype=np.uint64)
+            self.noncoop = np.zeros((E, N), dtype=bool)
+            self.faulty = np.zeros((E, N), dtype=bool)
+            self.limits = np.zeros((E, N, 3))
+            self.v_max_declared = np.ones((E, N))
+            self.gust = np.zeros((E, 2))
+            self.history = np.zeros((E, self.sensing_delay + 1, N, 4))
+            self.history_active = np.zeros((E, self.sensing_delay + 1, N), dtype=bool)
+            self.pipeline = np.zeros((E, self.command_delay, N, 2))
+            self.frozen_cmd = np.zeros((E, N, 2))
         self._allocated = True
 
     def _load_plan(self, envs: np.ndarray, plan: EpisodePlan) -> None:
@@ -215,6 +261,7 @@ class BatchedCorridorSim:
         self.goal_gate[envs] = plan.goal_gate
         self.spawn_state[envs] = plan.spawn_state
         self.spawn_time[envs] = plan.spawn_time
+        self.release_time[envs] = self._release_times(plan)
         self.entry_id[envs] = plan.entry_id
         self.v_max[envs] = plan.v_max
         self.state[envs] = plan.spawn_state
@@ -228,7 +275,34 @@ class BatchedCorridorSim:
         for c in self.counters.values():
             c[envs] = 0.0
         self.episode_return[envs] = 0.0
+        if self.world:
+            self._load_world(envs, plan)
         self._refresh_geometry()
+
+    def _load_world(self, envs: np.ndarray, plan: EpisodePlan) -> None:
+        """Draw the off-nominal world of the episodes ``envs`` from their keys."""
+        cfg, dyn = self.config, self.config.dynamics
+        key = plan.world_key
+        if key is None:
+            key = np.zeros(len(envs), dtype=np.uint64)
+        self.world_key[envs] = key
+        noncoop, faulty = draw_roles(
+            key, self.num_agents, cfg.noncooperative.count, cfg.actuation.faults
+        )
+        self.noncoop[envs] = noncoop
+        self.faulty[envs] = faulty
+        self.limits[envs] = aircraft_limits(
+            dyn.omega_max_radps, dyn.a_min_mps2, dyn.a_max_mps2, faulty, cfg.actuation
+        )
+        v_fault = np.minimum(plan.v_max, cfg.actuation.fault_v_max_kt * KT_TO_MPS)
+        v_fault = np.maximum(v_fault, dyn.v_min_mps)
+        self.v_max[envs] = np.where(faulty, v_fault, plan.v_max)
+        self.v_max_declared[envs] = self.v_max[envs] if cfg.actuation.fault_declared else plan.v_max
+        self.gust[envs] = initial_gust(cfg.wind, key)
+        self.history[envs] = 0.0
+        self.history_active[envs] = False
+        self.pipeline[envs] = 0.0
+        self.frozen_cmd[envs] = 0.0
 
     def reset(
         self,
@@ -269,6 +343,7 @@ class BatchedCorridorSim:
         self._update_cos_sin()
         frame = self._frame()
         self.phase[:] = np.where(self.active, frame.phase, PRE)
+        self._push_history()
         self.obs = self._observe(frame)
         return self.obs
 
@@ -319,33 +394,100 @@ class BatchedCorridorSim:
         return Ownship(self.state, self._cos_sin[0], self._cos_sin[1], active, self.v_max)
 
     def _observe(self, frame: CorridorFrame) -> Observation:
-        """The observation now, given the corridor frame ``frame`` of the current legs."""
+        """The observation now, given the corridor frame ``frame`` of the current legs
+        (true positions); in an off-nominal world, through the perception model."""
+        if not self.world:
+            return build_observation(
+                self._ownship(self.active),
+                self.leg_geometry,
+                frame,
+                self.config.max_neighbors,
+                self.config.sensing_radius_km * 1000.0,
+                self.turn_bounds,
+            )
+        cfg = self.config.perception
+        ground = ground_state(self.state, self.wind_mps())
+        nav = navigate(ground, cfg, self.world_key, self.t)
+        if nav is not ground:  # navigation error: the aircraft's own view of its frame
+            g = self.leg_geometry
+            frame = corridor_frame(nav[..., :2], g.entry, g.axis, g.length, g.width)
+        if self.sensing_delay:
+            delayed, visible = self.history[:, 0], self.history_active[:, 0] & self.active
+        else:
+            delayed, visible = ground, self.active
+        sensed = SensedWorld(
+            others=sense_others(delayed, cfg, self.world_key, self.t),
+            visible=visible,
+            key=self.world_key,
+            step=self.t.copy(),
+            dropout=cfg.dropout,
+            limits=self.limits if self.config.actuation.fault_declared else None,
+        )
+        th = nav[..., 2]
+        own = Ownship(nav, np.cos(th), np.sin(th), self.active, self.v_max_declared)
         return build_observation(
-            self._ownship(self.active),
+            own,
             self.leg_geometry,
             frame,
             self.config.max_neighbors,
             self.config.sensing_radius_km * 1000.0,
             self.turn_bounds,
+            sensed,
+        )
+
+    def wind_mps(self) -> np.ndarray | None:
+        """The wind now ``(E, 2)`` (m/s, :mod:`layered_atm.wind`), or None when calm."""
+        if not (self.world and self.config.wind.enabled):
+            return None
+        return self.config.wind.mean_mps()[None, :] + self.gust
+
+    def _push_history(self) -> None:
+        """Append the current ground states to the sensing history (oldest first; kept
+        only with a sensing delay)."""
+        if not (self.world and self.sensing_delay):
+            return
+        self.history[:, :-1] = self.history[:, 1:]
+        self.history_active[:, :-1] = self.history_active[:, 1:]
+        self.history[:, -1] = ground_state(self.state, self.wind_mps())
+        self.history_active[:, -1] = self.active
+
+    def _release_times(self, plan: EpisodePlan) -> np.ndarray:
+        """The earliest release ``(M, N)`` s the flow layer allows the aircraft of
+        ``plan``: their demand (entry) times, or under the ``scheduled`` flow layer their
+        slots (:func:`~layered_atm.flow.scheduled_releases`)."""
+        cfg = self.config
+        if not (self.metered and cfg.flow.mode == "scheduled"):
+            return plan.spawn_time
+        return scheduled_releases(
+            self.network,
+            plan.spawn_time,
+            plan.route_id,
+            plan.entry_id,
+            plan.v_max,
+            cfg.flow,
+            cfg.separation_km,
+            cfg.spawn_speed_kt,
+            cfg.approach_km,
         )
 
     def _spawn(self, running: np.ndarray | None = None) -> np.ndarray:
-        """Spawn aircraft whose time has come and whose spawn point is clear, in the
-        episodes ``running (E,)`` (default all)."""
+        """Spawn aircraft whose release time has come and whose spawn point is clear, in
+        the episodes ``running (E,)`` (default all); under the ``adaptive`` flow layer
+        only where the entry point's admission rule lets it (:mod:`layered_atm.flow`)."""
         waiting = ~self.spawned
         if running is not None:
             waiting &= running[:, None]
         if not waiting.any():
             return np.zeros_like(waiting)
         now = self.t * self.config.dynamics.dt_s
-        cand = waiting & (self.spawn_time <= now[:, None] + 1e-9)
+        cand = waiting & (self.release_time <= now[:, None] + 1e-9)
         if not cand.any():
             return cand
         if self.metered:
             # one aircraft per entry point per step (the earliest scheduled), and only
             # once the approach point is clear of active traffic
             same_entry = self.entry_id[:, :, None] == self.entry_id[:, None, :]
-            st = self.spawn_time
+            st = self.release_time
             idx = np.arange(self.num_agents)
             earlier = (st[:, None, :] < st[:, :, None]) | (
                 (st[:, None, :] == st[:, :, None]) & (idx[None, None, :] < idx[None, :, None])
@@ -356,6 +498,17 @@ class BatchedCorridorSim:
             clear = 2.0 * self.config.separation_m
             blocked = (self.active[:, None, :] & (dist < clear)).any(-1)
             cand &= ~blocked
+            if self.flow_zones is not None and cand.any():
+                hold = adaptive_hold(
+                    self.flow_zones,
+                    self.state[..., :2],
+                    self.state[..., 3],
+                    self.active,
+                    self.route_id,
+                    self.route,
+                    self.leg,
+                )
+                cand &= ~hold[self._eidx, self.entry_id]
             if (cand.sum(-1) > 1).any():  # released in the same step at other entry points
                 p = self.spawn_state[..., :2]
                 d = p[:, :, None, :] - p[:, None, :, :]
@@ -376,14 +529,28 @@ class BatchedCorridorSim:
         cfg = self.config
         dt = cfg.dynamics.dt_s
         pos0 = self.state[..., :2].copy()
-        new = step_dynamics(self.state, u, cfg.dynamics, self.v_max, self._cos_sin)
-        self.counters["distance_m"] += np.where(act, self.state[..., 3] * dt, 0.0)
+        limits = wind = None
+        if self.world:
+            u, limits, wind = self._world_inputs(u, act, running)
+        new = step_dynamics(self.state, u, cfg.dynamics, self.v_max, self._cos_sin, limits, wind)
+        if wind is None:
+            self.counters["distance_m"] += np.where(act, self.state[..., 3] * dt, 0.0)
+        else:
+            moved_m = np.hypot(new[..., 0] - pos0[..., 0], new[..., 1] - pos0[..., 1])
+            self.counters["distance_m"] += np.where(act, moved_m, 0.0)
+            self.gust = np.where(
+                running[:, None],
+                next_gust(cfg.wind, self.gust, self.world_key, self.t, dt),
+                self.gust,
+            )
         self.state = np.where(act[..., None], new, self.state)
         self._update_cos_sin()
 
         # separation among aircraft active during the step (sampled and exact in-step)
         c, s = self._cos_sin
         vel = np.stack([self.state[..., 3] * c, self.state[..., 3] * s], axis=-1)
+        if wind is not None:  # ground velocity (the closing rate of the separation term)
+            vel = vel + wind[:, None, :]
         min_sampled, min_exact, n_collide, sep_severity = pair_kernel(
             pos0,
             self.state[..., :2],
@@ -449,6 +616,7 @@ class BatchedCorridorSim:
         self.done |= reached
         self.finish_step = np.where(reached, self.t[:, None], self.finish_step)
         spawned_now = self._spawn(running)
+        self._push_history()
         episode_end = running & self.ended
 
         info: dict[str, Any] = {
@@ -483,16 +651,34 @@ class BatchedCorridorSim:
         self.obs = self._observe(frame)
         return StepResult(self.obs, reward, terms, reached, episode_end, info)
 
+    def _world_inputs(
+        self, u: np.ndarray, act: np.ndarray, running: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The commands that act this step in the off-nominal world (non-cooperative
+        aircraft's own, then the command pipeline), the actuator limits ``(E, N, 3)`` and
+        the wind ``(E, 2)`` (None when calm)."""
+        cfg = self.config
+        u = np.where(act[..., None], u, 0.0)
+        if cfg.noncooperative.enabled:
+            t_s = self.t * cfg.dynamics.dt_s
+            u = override_commands(
+                cfg.noncooperative, u, self.noncoop, self.frozen_cmd, t_s, self.obs, self.limits
+            )
+        if self.command_delay:
+            u = push_command(self.pipeline, u, running)
+        return u, self.limits, self.wind_mps()
+
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
         """A copy of the mutable state, as plain data: ``arrays`` (each of
-        :data:`STATE_ARRAYS`, units as held: m, rad, m/s, s, steps), ``counters``
+        :data:`STATE_ARRAYS`, and in an off-nominal world of :data:`WORLD_ARRAYS`; units as
+        held: m, rad, m/s, s, steps), ``counters``
         (:data:`COUNTERS`), ``rng`` (the generator's ``bit_generator.state``, a dict of
         ints), ``weights`` (the current reward weights) and ``route_ids`` (None or the
         fixed route of each aircraft). Caches (current-leg geometry, heading cos/sin)
         are derived from these and not included."""
         return {
-            "arrays": {k: getattr(self, k).copy() for k in STATE_ARRAYS},
+            "arrays": {k: getattr(self, k).copy() for k in self._state_names},
             "counters": {k: v.copy() for k, v in self.counters.items()},
             "rng": self.rng.bit_generator.state,
             "weights": self.weights.as_dict(),
@@ -507,7 +693,7 @@ class BatchedCorridorSim:
         keys = {"arrays", "counters", "rng", "weights", "route_ids"}
         if not isinstance(state, dict) or set(state) != keys:
             raise ConfigError(f"simulator state must be a mapping of exactly {sorted(keys)}")
-        current = {k: getattr(self, k) for k in STATE_ARRAYS}
+        current = {k: getattr(self, k) for k in self._state_names}
         arrays = _checked_arrays("arrays", state["arrays"], current)
         counters = _checked_arrays("counters", state["counters"], self.counters)
         rng = np.random.default_rng()

@@ -63,6 +63,7 @@ class EpisodePlan:
     spawn_time: np.ndarray  # (M, N) s
     entry_id: np.ndarray  # (M, N) entry point index (for spawn clearance)
     v_max: np.ndarray  # (M, N) m/s
+    world_key: np.ndarray | None = None  # (M,) uint64, the off-nominal world's random key
 
 
 def plan_episodes(
@@ -218,9 +219,29 @@ def plan_network(
     rng: np.random.Generator,
     route_ids: np.ndarray | None = None,
 ) -> EpisodePlan:
-    """Episodes on a fixed network. ``route_ids (n,)`` or ``(m, n)`` overrides assignment."""
+    """Episodes on ``network`` (the randomized ``single`` corridor: :func:`plan_single`).
+    ``route_ids (n,)`` or ``(m, n)`` overrides the route assignment. With an off-nominal
+    world (:attr:`EnvConfig.off_nominal`) each episode then draws its world's random key
+    (:mod:`layered_atm.random_streams`), last, so the traffic is the nominal one; else the
+    key is 0 and nothing more is drawn."""
     if network.randomized:
-        return plan_single(network, m, n, cfg, rng)
+        plan = plan_single(network, m, n, cfg, rng)
+    else:
+        plan = _plan_fixed(network, m, n, cfg, rng, route_ids)
+    plan.world_key = np.zeros(m, dtype=np.uint64)
+    if cfg.off_nominal:
+        plan.world_key = rng.integers(0, 2**63, size=m, dtype=np.int64).astype(np.uint64)
+    return plan
+
+
+def _plan_fixed(
+    network: Network,
+    m: int,
+    n: int,
+    cfg: EnvConfig,
+    rng: np.random.Generator,
+    route_ids: np.ndarray | None,
+) -> EpisodePlan:
     entry, axis, length, width = _corridor_arrays(network)
     n_routes = len(network.routes)
     if route_ids is not None:

@@ -58,14 +58,18 @@ def _flat(obs_list: list[Observation]) -> dict[str, np.ndarray]:
     arrays = {}
     for i, obs in enumerate(obs_list):
         for f in dataclasses.fields(obs):
-            arrays[f"obs{i}.{f.name}"] = np.asarray(getattr(obs, f.name))
+            if getattr(obs, f.name) is not None:  # sensed: None in the nominal world
+                arrays[f"obs{i}.{f.name}"] = np.asarray(getattr(obs, f.name))
     return arrays
 
 
 def _unflat(z: np.lib.npyio.NpzFile) -> list[Observation]:
     names = [f.name for f in dataclasses.fields(Observation)]
     count = len({k.split(".")[0] for k in z.files if k.startswith("obs")})
-    return [Observation(**{n: z[f"obs{i}.{n}"] for n in names}) for i in range(count)]
+    return [
+        Observation(**{n: z[f"obs{i}.{n}"] for n in names if f"obs{i}.{n}" in z.files})
+        for i in range(count)
+    ]
 
 
 def make_fixture() -> None:

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from controllers.rule_based import RuleBasedController
+from layered_atm.actuation import ActuationConfig
 from layered_atm.config import EnvConfig
 from layered_atm.network import load_network
 from layered_atm.rollout import run_episode
@@ -50,17 +51,28 @@ SAVED_TERMS = (
 )
 
 
+# record fields added since the fixture was saved, with their value in the nominal world
+NEW_RECORD_FIELDS = {"noncooperative": lambda v: v.dtype == bool and not v.any()}
+
+
+def record_arrays(name: str, seed: int, cfg: EnvConfig) -> dict[str, np.ndarray]:
+    """The record arrays of one case flown under ``cfg``, keyed as in the module docstring."""
+    net = load_network(name)
+    ctl = RuleBasedController(cfg.dynamics)
+    rec, _ = run_episode(net, Stack(ctl), NUM_AGENTS, config=cfg, seed=seed)
+    return {
+        f"{name}/{seed}/record/{f.name}": np.asarray(getattr(rec, f.name))
+        for f in dataclasses.fields(rec)
+        if getattr(rec, f.name) is not None
+    }
+
+
 def episode_arrays(name: str, seed: int) -> dict[str, np.ndarray]:
     """The arrays of one case, keyed as in the module docstring."""
     cfg = EnvConfig(episode_s=EPISODE_S)
     net = load_network(name)
     ctl = RuleBasedController(cfg.dynamics)
-    rec, _ = run_episode(net, Stack(ctl), NUM_AGENTS, config=cfg, seed=seed)
-    out = {
-        f"{name}/{seed}/record/{f.name}": np.asarray(getattr(rec, f.name))
-        for f in dataclasses.fields(rec)
-        if getattr(rec, f.name) is not None
-    }
+    out = record_arrays(name, seed, cfg)
     sim = BatchedCorridorSim(net, NUM_AGENTS, 2, config=cfg, seed=seed)
     obs = sim.reset(seed)
     steps: dict[str, list[np.ndarray]] = {}
@@ -81,15 +93,41 @@ def episode_arrays(name: str, seed: int) -> dict[str, np.ndarray]:
     return out
 
 
-@pytest.mark.parametrize(("name", "seed"), CASES)
-def test_episode_matches_saved(name, seed):
+def _check_against_saved(got: dict[str, np.ndarray], prefix: str) -> None:
     with np.load(FIXTURE) as saved:
-        want = {k: saved[k] for k in saved.files if k.startswith(f"{name}/{seed}/")}
-    got = episode_arrays(name, seed)
-    assert set(got) == set(want)
+        want = {k: saved[k] for k in saved.files if k.startswith(prefix)}
+    for k in set(got) - set(want):
+        field = k.rsplit("/", 1)[-1]
+        assert field in NEW_RECORD_FIELDS and NEW_RECORD_FIELDS[field](got[k]), k
+    assert set(want) <= set(got)
     for k, v in want.items():
         assert got[k].dtype == v.dtype and got[k].shape == v.shape, k
         np.testing.assert_array_equal(got[k], v, err_msg=k, strict=True)
+
+
+@pytest.mark.parametrize(("name", "seed"), CASES)
+def test_episode_matches_saved(name, seed):
+    _check_against_saved(episode_arrays(name, seed), f"{name}/{seed}/")
+
+
+@pytest.mark.parametrize(("name", "seed"), CASES[:2])
+def test_off_nominal_world_at_nominal_levels_matches_saved(name, seed):
+    """The off-nominal code path switched on with levels that change nothing (a faulty
+    aircraft whose degraded limits are the nominal ones) flies the saved episode bit for
+    bit: perception, wind, the actuator pipeline and the roles leave a nominal world as
+    it was."""
+    cfg = EnvConfig(
+        episode_s=EPISODE_S,
+        actuation=ActuationConfig(
+            faults=1,
+            fault_turn_rate_fraction=1.0,
+            fault_accel_fraction=1.0,
+            fault_brake_fraction=1.0,
+            fault_v_max_kt=175.0,
+        ),
+    )
+    assert cfg.off_nominal
+    _check_against_saved(record_arrays(name, seed, cfg), f"{name}/{seed}/record/")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,85 @@
+"""Actuation: command latency and degraded (faulty) aircraft.
+
+**Command delay.** A command issued at step ``k`` acts at step ``k + d``, ``d =
+command_delay_s / dt`` (a pipeline of ``d`` commands per aircraft, holding zero commands,
+i.e. hold heading and speed, at the start of an episode and behind a newly entered
+aircraft). Non-cooperative aircraft's commands pass through the same pipeline.
+
+**Faulty aircraft.** ``faults`` aircraft per episode (chosen at random, see
+:func:`layered_atm.noncooperative.draw_roles`) fly with degraded actuators: turn rate
+``|omega| <= fault_turn_rate_fraction omega_max``, acceleration ``a <=
+fault_accel_fraction a_max``, braking ``a >= fault_brake_fraction a_min``, speed ``v <=
+min(v_max_i, fault_v_max_kt)``. They cooperate (fly the stack's commands, clipped to
+their limits). With ``fault_declared`` the limits are known to the layers above: the
+observation's ``v_max_mps`` and :attr:`layered_atm.perception.SensedWorld.limits` carry
+them; without, those layers see the nominal limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from layered_atm.validation import ConfigError, require_positive, require_range
+
+
+@dataclass(frozen=True)
+class ActuationConfig:
+    """Command latency ``command_delay_s`` (s, a whole number of steps) and ``faults``
+    degraded aircraft per episode (module docstring); nominal by default."""
+
+    command_delay_s: float = 0.0
+    faults: int = 0
+    fault_turn_rate_fraction: float = 0.5
+    fault_accel_fraction: float = 0.5
+    fault_brake_fraction: float = 0.5
+    fault_v_max_kt: float = 120.0
+    fault_declared: bool = True
+
+    @property
+    def enabled(self) -> bool:
+        return self.command_delay_s > 0 or self.faults > 0
+
+    def delay_steps(self, dt_s: float) -> int:
+        return int(round(self.command_delay_s / dt_s))
+
+    def validate(self, dt_s: float = 1.0) -> None:
+        p = "actuation."
+        require_positive(p + "command_delay_s", self.command_delay_s, allow_zero=True)
+        steps = self.command_delay_s / dt_s
+        if abs(steps - round(steps)) > 1e-9:
+            raise ConfigError(
+                f"{p}command_delay_s={self.command_delay_s!r} must be a whole number of "
+                f"time steps (dynamics.dt_s = {dt_s})"
+            )
+        if isinstance(self.faults, bool) or not isinstance(self.faults, int) or self.faults < 0:
+            raise ConfigError(f"{p}faults={self.faults!r} must be an integer >= 0")
+        for name in ("fault_turn_rate_fraction", "fault_accel_fraction", "fault_brake_fraction"):
+            require_range(p + name, getattr(self, name), 0.0, 1.0)
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{p}{name} must be > 0 (a fraction of the nominal limit)")
+        require_positive(p + "fault_v_max_kt", self.fault_v_max_kt)
+        if not isinstance(self.fault_declared, bool):
+            raise ConfigError(f"{p}fault_declared must be true or false")
+
+
+def aircraft_limits(
+    omega_max: float, a_min: float, a_max: float, faulty: np.ndarray, cfg: ActuationConfig
+) -> np.ndarray:
+    """Per-aircraft limits ``(E, N, 3)``: omega_max (rad/s), a_min, a_max (m/s^2), the
+    nominal ones degraded where ``faulty (E, N)``."""
+    lim = np.empty(faulty.shape + (3,))
+    lim[..., 0] = np.where(faulty, cfg.fault_turn_rate_fraction * omega_max, omega_max)
+    lim[..., 1] = np.where(faulty, cfg.fault_brake_fraction * a_min, a_min)
+    lim[..., 2] = np.where(faulty, cfg.fault_accel_fraction * a_max, a_max)
+    return lim
+
+
+def push_command(pipeline: np.ndarray, command: np.ndarray, running: np.ndarray) -> np.ndarray:
+    """Shift the pipeline ``(E, d, N, 2)`` of the ``running (E,)`` episodes by one step,
+    append ``command (E, N, 2)``, and return the commands that act now (the oldest)."""
+    out = np.where(running[:, None, None], pipeline[:, 0], command)
+    rolled = np.concatenate([pipeline[:, 1:], command[:, None]], axis=1)
+    pipeline[running] = rolled[running]
+    return out

@@ -1,0 +1,254 @@
+"""Perception: what each aircraft knows of itself and of the others.
+
+Every layer above the simulator (the policy's observation, the safety filter's neighbour
+set, the rule-based controller's leaders) reads the world through this model; metrics
+and the separation record always use the truth. With every field at zero (the default)
+the sensed world is the true one, bit for bit.
+
+**Others** (``SensedWorld.others``, one sensed state per aircraft, as every other aircraft
+receives it, e.g. a surveillance broadcast): aircraft ``j``'s ground state ``d =
+sensing_delay_s / dt`` steps ago, ``x_j(t - d)`` (position m, ground track rad, ground
+speed m/s), with
+
+    position  p~_j = p_j(t - d) + b_j + n_j(t),   n_j(t) ~ N(0, position_noise_m^2 I)
+    velocity  v~_j = v_j(t - d) + m_j(t),         m_j(t) ~ N(0, velocity_noise_mps^2 I)
+
+(track and ground speed recomputed from ``v~_j``), ``b_j ~ N(0, position_bias_m^2 I)``
+drawn once per aircraft and episode, ``n, m`` independently per aircraft and step. An
+aircraft is sensed only if it was in the air ``d`` steps ago and still is (an aircraft
+that has just entered is unseen for ``d`` steps).
+
+**Dropout.** In each step each aircraft misses each other aircraft independently with
+probability ``dropout`` (lost messages): the pair ``(i, j)`` is unseen by ``i`` when
+``uniform(key, CH_DROPOUT, t, i, j) < dropout`` (:mod:`layered_atm.random_streams`).
+A missed neighbour is absent from ``i``'s observation and from its filter's neighbour set
+this step.
+
+**Own state** (navigation): position ``p_i(t) + e_i(t)``, ``e_i(t) ~ N(0,
+nav_position_noise_m^2 I)`` per step; heading and speed are the ground track and ground
+speed, as a navigation system reports them (they equal heading and airspeed without
+wind). Each aircraft's corridor frame and goal vectors in its observation are computed
+from this position.
+
+Random numbers are counter-based (:mod:`layered_atm.random_streams`), keyed by the
+episode, so they do not depend on batching and need no saved generator state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from layered_atm import kernel_cache
+from layered_atm.random_streams import (
+    CH_BIAS,
+    CH_DROPOUT,
+    CH_NAV,
+    CH_NOISE,
+    normal,
+    pair_uniform,
+    uniform,
+)
+from layered_atm.validation import ConfigError, require_positive, require_range
+
+kernel_cache.configure()
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """Sensing errors (module docstring); all off (0) by default. ``position_noise_m``,
+    ``position_bias_m``, ``nav_position_noise_m``: standard deviations per axis (m);
+    ``velocity_noise_mps`` per axis (m/s); ``dropout`` a probability in [0, 1);
+    ``sensing_delay_s`` a whole number of time steps (s)."""
+
+    position_noise_m: float = 0.0
+    velocity_noise_mps: float = 0.0
+    position_bias_m: float = 0.0
+    dropout: float = 0.0
+    sensing_delay_s: float = 0.0
+    nav_position_noise_m: float = 0.0
+
+    @property
+    def enabled(self) -> bool:
+        return any(
+            v > 0
+            for v in (
+                self.position_noise_m,
+                self.velocity_noise_mps,
+                self.position_bias_m,
+                self.dropout,
+                self.sensing_delay_s,
+                self.nav_position_noise_m,
+            )
+        )
+
+    def delay_steps(self, dt_s: float) -> int:
+        return int(round(self.sensing_delay_s / dt_s))
+
+    def validate(self, dt_s: float = 1.0) -> None:
+        p = "perception."
+        for name in (
+            "position_noise_m",
+            "velocity_noise_mps",
+            "position_bias_m",
+            "sensing_delay_s",
+            "nav_position_noise_m",
+        ):
+            require_positive(p + name, getattr(self, name), allow_zero=True)
+        require_range(p + "dropout", self.dropout, 0.0, 1.0)
+        if self.dropout >= 1.0:
+            raise ConfigError(f"{p}dropout={self.dropout!r} must be < 1 (a probability)")
+        steps = self.sensing_delay_s / dt_s
+        if abs(steps - round(steps)) > 1e-9:
+            raise ConfigError(
+                f"{p}sensing_delay_s={self.sensing_delay_s!r} must be a whole number of "
+                f"time steps (dynamics.dt_s = {dt_s})"
+            )
+
+
+@dataclass(frozen=True)
+class SensedWorld:
+    """The perceived world of ``E`` episodes x ``N`` aircraft at one step.
+
+    ``others (E, N, 4)``: each aircraft's state as the others sense it (x, y m; ground
+    track rad; ground speed m/s); ``visible (E, N)``: which can be sensed at all;
+    ``key (E,)`` and ``step (E,)``: the dropout stream (``dropout`` probability);
+    ``limits (E, N, 3)`` or None: the actuator limits each aircraft declares (omega_max
+    rad/s, a_min, a_max m/s^2) for filters that use them."""
+
+    others: np.ndarray
+    visible: np.ndarray
+    key: np.ndarray
+    step: np.ndarray
+    dropout: float
+    limits: np.ndarray | None = None
+
+    def select(self, envs: np.ndarray) -> SensedWorld:
+        """The sensed world of the episodes ``envs`` only."""
+        return SensedWorld(
+            self.others[envs],
+            self.visible[envs],
+            self.key[envs],
+            self.step[envs],
+            self.dropout,
+            None if self.limits is None else self.limits[envs],
+        )
+
+    def dropped(self, e: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Whether aircraft ``i`` misses ``j`` this step in episode ``e`` (arrays of
+        indices, broadcast)."""
+        if self.dropout <= 0.0:
+            return np.zeros(np.broadcast(e, i, j).shape, dtype=bool)
+        return dropped(self.key[e], self.step[e], i, j, self.dropout)
+
+
+def dropped(
+    key: np.ndarray, step: np.ndarray, i: np.ndarray, j: np.ndarray, p: float
+) -> np.ndarray:
+    """The dropout draw of the pair (module docstring), vectorized; the kernels use the
+    compiled :func:`~layered_atm.random_streams.pair_uniform`."""
+    return uniform(key, CH_DROPOUT, step, i, j) < p
+
+
+def ground_state(state: np.ndarray, wind_mps: np.ndarray | None) -> np.ndarray:
+    """``state (E, N, 4)`` (heading, airspeed) as ground track and ground speed under
+    the wind ``wind_mps (E, 2)`` (None: no wind, ``state`` itself)."""
+    if wind_mps is None:
+        return state
+    v, th = state[..., 3], state[..., 2]
+    vx = v * np.cos(th) + wind_mps[:, None, 0]
+    vy = v * np.sin(th) + wind_mps[:, None, 1]
+    out = state.copy()
+    out[..., 2] = np.arctan2(vy, vx)
+    out[..., 3] = np.hypot(vx, vy)
+    return out
+
+
+def sense_others(
+    delayed: np.ndarray, cfg: PerceptionConfig, key: np.ndarray, step: np.ndarray
+) -> np.ndarray:
+    """The others' sensed states (module docstring) from their ground states ``delayed
+    (E, N, 4)`` of ``d`` steps ago, at step ``step (E,)`` of episodes keyed ``key (E,)``."""
+    if cfg.position_noise_m == 0 and cfg.velocity_noise_mps == 0 and cfg.position_bias_m == 0:
+        return delayed
+    E, N = delayed.shape[:2]
+    k = key[:, None, None]
+    t = step[:, None, None]
+    i = np.arange(N)[None, :, None]
+    ax = np.arange(2)[None, None, :]
+    out = delayed.copy()
+    pos = out[..., :2]
+    if cfg.position_bias_m:
+        pos += cfg.position_bias_m * normal(k, CH_BIAS, i, ax)
+    if cfg.position_noise_m:
+        pos += cfg.position_noise_m * normal(k, CH_NOISE, t, i, ax)
+    if cfg.velocity_noise_mps:
+        v, th = delayed[..., 3], delayed[..., 2]
+        n = cfg.velocity_noise_mps * normal(k, CH_NOISE, t, i, ax + 2)
+        vx = v * np.cos(th) + n[..., 0]
+        vy = v * np.sin(th) + n[..., 1]
+        out[..., 2] = np.arctan2(vy, vx)
+        out[..., 3] = np.hypot(vx, vy)
+    return out
+
+
+def navigate(
+    ground: np.ndarray, cfg: PerceptionConfig, key: np.ndarray, step: np.ndarray
+) -> np.ndarray:
+    """Each aircraft's own navigation state (module docstring) from its ground state
+    ``ground (E, N, 4)``."""
+    if cfg.nav_position_noise_m == 0:
+        return ground
+    N = ground.shape[1]
+    out = ground.copy()
+    out[..., :2] += cfg.nav_position_noise_m * normal(
+        key[:, None, None], CH_NAV, step[:, None, None], np.arange(N)[None, :, None], np.arange(2)
+    )
+    return out
+
+
+@njit(cache=True)
+def sensed_pairs(own, others, active, visible, r2, key, step, p):  # pragma: no cover
+    """Directed pairs ``(i, j)``, ``i != j``, of one episode, ``i`` active and ``j``
+    visible, not dropped, its sensed position within ``sqrt(r2)`` of ``i``'s own, in
+    ``(e, i, j)`` order: ``own_idx (P,)`` (``i`` among the active aircraft in flat order)
+    and ``z (P, 10)`` = (own state of ``i``, sensed state of ``j``, 0, 0), as
+    :func:`safety.cbf_filter._world_pairs` gives for the true world."""
+    E, N = active.shape
+    count = 0
+    for e in range(E):
+        for i in range(N):
+            if not active[e, i]:
+                continue
+            for j in range(N):
+                if j != i and visible[e, j]:
+                    dx = own[e, i, 0] - others[e, j, 0]
+                    dy = own[e, i, 1] - others[e, j, 1]
+                    if dx * dx + dy * dy <= r2:
+                        if p > 0.0 and pair_uniform(key[e], step[e], i, j) < p:
+                            continue
+                        count += 1
+    own_idx = np.empty(count, dtype=np.int64)
+    z = np.zeros((count, 10))
+    q = 0
+    c = 0
+    for e in range(E):
+        for i in range(N):
+            if not active[e, i]:
+                continue
+            for j in range(N):
+                if j != i and visible[e, j]:
+                    dx = own[e, i, 0] - others[e, j, 0]
+                    dy = own[e, i, 1] - others[e, j, 1]
+                    if dx * dx + dy * dy <= r2:
+                        if p > 0.0 and pair_uniform(key[e], step[e], i, j) < p:
+                            continue
+                        own_idx[q] = c
+                        for k in range(4):
+                            z[q, k] = own[e, i, k]
+                            z[q, 4 + k] = others[e, j, k]
+                        q += 1
+            c += 1
+    return own_idx, z
