@@ -10,6 +10,7 @@ barriers, casadi), :mod:`safety.qp` (exact batched QP solver) and
 from safety.barriers import BARRIERS, BarrierModel, check_control_affine, get_barrier_model
 from safety.cbf_filter import CBFConfig, CBFFilter, input_box
 from safety.qp import (
+    STATUS_EVADE,
     STATUS_FALLBACK,
     STATUS_INACTIVE,
     STATUS_NOMINAL,
@@ -27,6 +28,7 @@ __all__ = [
     "CBFFilter",
     "QPBatch",
     "QPSolution",
+    "STATUS_EVADE",
     "STATUS_FALLBACK",
     "STATUS_INACTIVE",
     "STATUS_NOMINAL",

@@ -48,6 +48,33 @@ separation give way alike; with kappa < 1 a wall gives way first where it confli
 separation. A wall's multiplier also counts 1 / kappa times against rho_1, so a small
 kappa can let a wall go where keeping it would take a large command change.
 
+Infeasible separation: brake and turn away. Where the QP needed slack (status
+``STATUS_SLACK``, or ``STATUS_FALLBACK`` on a numerical failure) and its command u
+violates the exact (nonlinear) separation condition of some neighbour j by more than
+``fallback_tol`` = epsilon, Delta_ij(u) + share * c0_ij < -epsilon, the command is
+replaced by
+
+    a     = lo_a = max(a_min, (v_min - v) / dt)                  (hardest braking)
+    omega = -omega_max  if beta_k >= -beta_0,   +omega_max  otherwise
+    beta_k = wrap(atan2(p_k - p_i) - theta_i)  in [-pi, pi)
+
+where k is the most critical neighbour (lowest barrier value h_ik) and beta_k its bearing
+from the own heading (positive: on the left): the aircraft turns at full rate in the sense
+that increases |beta_k|, a neighbour dead ahead (|beta_k| <= beta_0 = 1e-6 rad, so that
+rounding cannot split a head-on) to the right, as both aircraft of a head-on do. Both
+inputs lie in the box (``input_box``): the command is never the nominal and never
+accelerates (above v_min) into the conflict. Status ``STATUS_EVADE``, ``infeasible`` True.
+A slack spent on wall rows alone, or a violation up to epsilon = 0.01 (a low-priority
+wall passing a little slack on to separation, the linearisation error), keeps the QP's
+command: the margin covers it (h = (s_sep / s)^2 - 1 = -0.12 is the separation itself).
+The wall rows are ignored by this command (separation first). It is applied after either
+solver path, from the solver's u and status only. Braking slows the closure with a
+neighbour ahead; against one closing from behind only the turn helps.
+
+Intervention counts. ``intervened``: the command changed by more than
+``intervention_tol`` (default 0.01, i.e. 1%) of an actuator range, max(|d omega| /
+omega_max, |d a| / (a_max - a_min)); ``intervened_any``: by more than 1e-9 of it.
+
 Implementation. The fast path evaluates the pair (and wall) terms with the compiled
 casadi function, then runs one fused compiled pass per SQP iteration
 (:func:`safety.qp.solve_pass`: row assembly, redundant-row drop, row selection, QP); the
@@ -65,6 +92,7 @@ from numba import njit
 
 from layered_atm import kernel_cache
 from layered_atm.config import SEPARATION_KM, DynamicsConfig
+from layered_atm.dynamics import wrap_angle
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import (
     ConfigError,
@@ -83,6 +111,8 @@ from safety.barriers import (
     get_wall_model,
 )
 from safety.qp import (
+    STATUS_EVADE,
+    STATUS_FALLBACK,
     STATUS_INACTIVE,
     STATUS_NOMINAL,
     STATUS_SLACK,
@@ -98,11 +128,20 @@ if TYPE_CHECKING:
 kernel_cache.configure()
 
 SOLVERS = ("fast", "cvxpy")
+ANY_CHANGE = 1e-9
+"""Share of an actuator range above which ``intervened_any`` counts a command as changed."""
+DEAD_AHEAD_RAD = 1e-6
+"""Bearing within which the evasion takes a neighbour as dead ahead (beta_0)."""
 
 
 @dataclass(frozen=True)
 class CBFConfig:
-    """Safety-filter settings (units in the field names; gains dimensionless)."""
+    """Safety-filter settings (units in the field names; gains dimensionless).
+
+    ``intervention_tol``: share of an actuator range (default 0.01 = 1%) above which a
+    command counts as ``intervened``; ``fallback_tol``: violation of the separation
+    condition (barrier units) above which an infeasible QP's command is replaced by the
+    brake-and-turn-away command (module docstring)."""
 
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     barrier: str = "closest_approach"
@@ -122,7 +161,8 @@ class CBFConfig:
     sqp_iterations: int = 2
     solver: str = "fast"
     backend: str = "auto"
-    intervention_tol: float = 1e-6
+    intervention_tol: float = 0.01
+    fallback_tol: float = 0.01
     corridor_walls: bool = False
     wall_margin_m: float = 10.0
     wall_horizon_s: float = 10.0
@@ -147,6 +187,7 @@ class CBFConfig:
             if val <= 0.0:
                 raise ConfigError(f"{name}={val!r} must be in (0, 1]")
         require_positive("tie_break_m", self.tie_break_m, allow_zero=True)
+        require_positive("fallback_tol", self.fallback_tol, allow_zero=True)
         require_range("responsibility", self.responsibility, 0.0, 1.0)
         if self.responsibility <= 0:
             raise ConfigError("responsibility must be in (0, 1]")
@@ -601,6 +642,43 @@ class CBFFilter:
                 wsel = wsel[in_work[walls[0][wsel]]]
         return u, s, status, active, n_rows, h_min, wall_h
 
+    def _evade(
+        self,
+        own: np.ndarray,
+        u: np.ndarray,
+        status: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        own_idx: np.ndarray,
+        nb_states: np.ndarray,
+    ) -> None:
+        """Brake and turn away (module docstring) where the QP needed slack and ``u``
+        violates the exact separation condition of a neighbour by more than
+        ``fallback_tol``; ``u`` and ``status`` are updated in place."""
+        slack = (status == STATUS_SLACK) | (status == STATUS_FALLBACK)
+        pairs = np.flatnonzero(slack[own_idx])
+        if pairs.size == 0:
+            return
+        oi, nb = own_idx[pairs], nb_states[pairs]
+        z = np.concatenate((own[oi], nb, u[oi]), axis=1)
+        out = self.model.evaluate_pairs(z, self.params)
+        h, c0, delta = out[:, 0], out[:, 1], out[:, 2]
+        fails = delta + self.config.responsibility * c0 < -self.config.fallback_tol
+        evading = np.zeros(own.shape[0], dtype=bool)
+        evading[oi[fails]] = True
+        mine = np.flatnonzero(evading[oi])
+        if mine.size == 0:
+            return
+        # the most critical neighbour of each evading aircraft: lowest h
+        mine = mine[np.lexsort((h[mine], oi[mine]))]
+        first = mine[np.r_[True, oi[mine][1:] != oi[mine][:-1]]]
+        b = oi[first]
+        rel = nb[first, :2] - own[b, :2]
+        beta = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - own[b, 2])
+        u[b, 0] = np.where(beta >= -DEAD_AHEAD_RAD, lo[b, 0], hi[b, 0])
+        u[b, 1] = lo[b, 1]
+        status[b] = STATUS_EVADE
+
     def _filter_pairs(
         self,
         own: np.ndarray,
@@ -626,20 +704,19 @@ class CBFFilter:
                 own, nominal, lo, hi, u_bar, own_idx, nb_states, walls
             )
         u = np.where(np.isfinite(u), u, np.clip(nominal, lo, hi))  # never NaN
+        self._evade(own, u, status, lo, hi, own_idx, nb_states)
         d_omega = u[:, 0] - nominal[:, 0]
         d_a = u[:, 1] - nominal[:, 1]
-        d = cfg.dynamics
-        change = np.maximum(
-            np.abs(d_omega) / d.omega_max_radps, np.abs(d_a) / (d.a_max_mps2 - d.a_min_mps2)
-        )
+        change = command_change(d_omega, d_a, cfg.dynamics)
         info = {
             "intervened": change > cfg.intervention_tol,
+            "intervened_any": change > ANY_CHANGE,
             "delta_omega": d_omega,
             "delta_a": d_a,
             "active_constraints": active,
             "rows": n_rows,
             "slack": s,
-            "infeasible": status == STATUS_SLACK,
+            "infeasible": (status == STATUS_SLACK) | (status == STATUS_EVADE),
             "status": status,
             "h_min": h_min,
             "wall_h_min": wall_h,
@@ -647,6 +724,14 @@ class CBFFilter:
             "certified": u.copy(),
         }
         return u, info
+
+
+def command_change(d_omega: np.ndarray, d_a: np.ndarray, dyn: DynamicsConfig) -> np.ndarray:
+    """Size of a command change as a share of the actuator ranges:
+    max(|d omega| / omega_max, |d a| / (a_max - a_min))."""
+    return np.maximum(
+        np.abs(d_omega) / dyn.omega_max_radps, np.abs(d_a) / (dyn.a_max_mps2 - dyn.a_min_mps2)
+    )
 
 
 @njit(cache=True)

@@ -60,6 +60,9 @@ STATUS_SLACK = 2
 """Barrier rows relaxed (s > 0): infeasible without slack."""
 STATUS_FALLBACK = 3
 """Numerical failure; box-feasible fallback returned (never NaN)."""
+STATUS_EVADE = 4
+"""Separation infeasible (filter): the brake-and-turn-away command of
+:mod:`safety.cbf_filter` replaces the QP's."""
 STATUS_INACTIVE = -1
 """Aircraft not active (filter_world): command returned unchanged."""
 

@@ -14,6 +14,7 @@ from layered_atm.config import DynamicsConfig
 from layered_atm.dynamics import step_dynamics
 from layered_atm.validation import ConfigError
 from safety import (
+    STATUS_EVADE,
     STATUS_INACTIVE,
     STATUS_NOMINAL,
     STATUS_SLACK,
@@ -150,7 +151,8 @@ def test_feasible_commands_satisfy_all_rows(p):
 @given(st.integers(0, 2**31 - 1), st.sampled_from(BARRIER_NAMES))
 def test_filter_rows_hold_and_speed_stays_in_bounds(seed, barrier):
     """Random dense scenes: returned commands meet actuator and speed rows, never NaN,
-    and (status != slack) the linearised barrier rows of the last pass hold."""
+    the QP's commands (status != evade) meet the relaxed linearised barrier rows of the
+    last pass, and without slack the rows themselves."""
     rng = np.random.default_rng(seed)
     cfg = CBFConfig(barrier=barrier, sqp_iterations=1)
     filt = CBFFilter(cfg)
@@ -176,9 +178,10 @@ def test_filter_rows_hold_and_speed_stays_in_bounds(seed, barrier):
     u_bar = np.clip(nominal, lo, hi)
     bi, bk = np.nonzero(mask)
     g, lb, _ = filt._rows(own, u_bar, bi, nb[bi, bk])
+    qp = info["status"][bi] != STATUS_EVADE
     lhs = np.einsum("pj,pj->p", g, safe[bi]) + info["slack"][bi]
-    assert np.all(lhs >= lb - 1e-6 * (1 + np.abs(lb)))
-    feasible = info["status"][bi] != STATUS_SLACK
+    assert np.all((lhs >= lb - 1e-6 * (1 + np.abs(lb))) | ~qp)
+    feasible = qp & (info["status"][bi] != STATUS_SLACK)
     assert np.all((np.einsum("pj,pj->p", g, safe[bi]) >= lb - 1e-6 * (1 + np.abs(lb))) | ~feasible)
 
 
@@ -250,13 +253,14 @@ def test_inactive_aircraft_ignored_and_unchanged():
 
 
 def test_infeasible_uses_slack_and_never_nan():
-    """Already overlapping head-on at 175 kt: no command can recover; slack, no NaN."""
+    """Already overlapping head-on at 175 kt: no command can recover; the QP needs slack,
+    no NaN, and the command is the brake-and-turn-away one (test_safety_fallback)."""
     filt = CBFFilter()
     own = np.array([[0, 0, 0, 90.0], [100, 0, np.pi, 90.0]])
     safe, info = filt.filter(own, np.zeros((2, 2)), own[::-1, None, :])
     assert np.isfinite(safe).all()
     assert info["infeasible"].all() and (info["slack"] > 0).all()
-    assert (info["status"] == STATUS_SLACK).all()
+    assert (info["status"] == STATUS_EVADE).all()
 
 
 # ------------------------------------------------------------------ bad input
@@ -297,6 +301,8 @@ def test_bad_input_errors():
         ({"slack_linear": 0.0}, "slack_linear"),
         ({"max_rows": 0}, "max_rows"),
         ({"margin_m": float("nan")}, "margin_m"),
+        ({"fallback_tol": -0.1}, "fallback_tol"),
+        ({"intervention_tol": 0.0}, "intervention_tol"),
     ],
 )
 def test_bad_config_errors(kw, match):

@@ -4,6 +4,8 @@ QP kernel against its numpy transcription."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -12,7 +14,7 @@ from hypothesis import strategies as st
 from layered_atm.config import DynamicsConfig
 from layered_atm.dynamics import step_dynamics
 from layered_atm.validation import ConfigError
-from safety import STATUS_SLACK, CBFConfig, CBFFilter, QPBatch, solve_batch
+from safety import STATUS_EVADE, STATUS_SLACK, CBFConfig, CBFFilter, QPBatch, solve_batch
 from safety.qp import solve_batch_numpy
 
 HYP = settings(
@@ -122,19 +124,28 @@ def test_walls_off_or_no_corridor_change_nothing():
 @pytest.mark.parametrize("solver", ("fast", "cvxpy"))
 def test_walls_give_way_to_separation_with_a_small_wall_row_scale(solver):
     """Head-on traffic 800 m ahead of an aircraft 15 m inside the left wall's margin: without
-    walls it dodges towards the wall with no slack; the wall rows (scale 1) take the dodge
-    away and need slack; with wall_row_scale 0.01 the separation wins again: almost the
-    no-wall command and almost no slack."""
+    walls it dodges towards the wall with no slack; the wall rows (scale 1) take the QP's
+    dodge away and need slack (so the filter flies the brake-and-turn-away command, a
+    dodge to the left at full rate); with wall_row_scale 0.01 the separation wins again:
+    almost the no-wall command and almost no slack (the QP's command is kept)."""
     dyn = DynamicsConfig.from_profile("paper")
     own = np.array([[0.0, 85.0, 0.0, 60.0]])
     traffic = np.array([[[800.0, 20.0, np.pi, 60.0]]])
     cor = {k: v[0] for k, v in corridor(1).items()}
     out = {}
     for walls, scale in ((False, 1.0), (True, 1.0), (True, 0.01)):
-        filt = CBFFilter(
-            CBFConfig(dynamics=dyn, corridor_walls=walls, wall_row_scale=scale, solver=solver)
+        cfg = CBFConfig(dynamics=dyn, corridor_walls=walls, wall_row_scale=scale, solver=solver)
+        out[walls, scale] = filt_out = CBFFilter(cfg).filter(
+            own, np.zeros((1, 2)), traffic, corridor=cor
         )
-        out[walls, scale] = filt.filter(own, np.zeros((1, 2)), traffic, corridor=cor)
+        qp_only = CBFFilter(dataclasses.replace(cfg, fallback_tol=1e9))
+        qp_out = qp_only.filter(own, np.zeros((1, 2)), traffic, corridor=cor)
+        if (walls, scale) != (True, 1.0):
+            assert np.array_equal(filt_out[0], qp_out[0])
+        else:
+            assert filt_out[1]["status"][0] == STATUS_EVADE
+            assert filt_out[0][0, 0] == dyn.omega_max_radps
+            out[walls, scale] = qp_out
     free, info_free = out[False, 1.0]
     assert info_free["slack"][0] < 1e-9 and free[0, 0] > 0.05  # dodges left, to the wall
     walled, info_walled = out[True, 1.0]

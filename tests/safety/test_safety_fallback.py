@@ -1,0 +1,134 @@
+"""The brake-and-turn-away command where the CBF filter cannot certify separation, and the
+two intervention counts (``intervened``: > 1% of an actuator range; ``intervened_any``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from layered_atm.config import DynamicsConfig
+from safety import (
+    STATUS_EVADE,
+    STATUS_NOMINAL,
+    STATUS_SLACK,
+    CBFConfig,
+    CBFFilter,
+    input_box,
+)
+
+PROFILES = ("paper", "authors_code")
+SOLVERS = ("fast", "cvxpy")
+
+
+def _pair_call(filt: CBFFilter, own: np.ndarray, nominal: np.ndarray):
+    """Filter two aircraft that see each other."""
+    return filt.filter(own, nominal, own[::-1, None, :])
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_infeasible_head_on_brakes_and_turns_away(profile, solver):
+    """100 m apart head-on at 175 kt, both commanded to full acceleration: no command
+    recovers the separation; both brake as hard as allowed and turn right at full rate."""
+    dyn = DynamicsConfig.from_profile(profile)
+    filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver))
+    own = np.array([[0.0, 0.0, 0.0, 90.0], [100.0, 0.0, np.pi, 90.0]])
+    nominal = np.array([[0.0, dyn.a_max_mps2], [0.0, dyn.a_max_mps2]])
+    safe, info = _pair_call(filt, own, nominal)
+    lo, _ = input_box(own, dyn, np.full(2, dyn.v_max_mps))
+    assert (info["status"] == STATUS_EVADE).all() and info["infeasible"].all()
+    assert np.array_equal(safe[:, 1], lo[:, 1]) and (safe[:, 1] < 0).all()
+    assert np.array_equal(safe[:, 0], np.full(2, -dyn.omega_max_radps))  # right turns
+    assert (info["slack"] > 0).all()
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_evasion_turns_away_from_the_most_critical_neighbour(solver):
+    """Aircraft 0 has a converging neighbour close on its right (1) and one far on its left
+    (2): it turns left, away from 1; near v_min the braking keeps v >= v_min."""
+    dyn = DynamicsConfig()
+    filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver))
+    own = np.array(
+        [
+            [0.0, 0.0, 0.0, dyn.v_min_mps + 0.3],
+            [60.0, -60.0, np.pi / 2, 90.0],
+            [0.0, 2500.0, -np.pi / 2, 60.0],
+        ]
+    )
+    nb = np.broadcast_to(own, (3, 3, 4)).copy()
+    mask = ~np.eye(3, dtype=bool)
+    nominal = np.array([[-dyn.omega_max_radps, dyn.a_max_mps2], [0.0, 0.0], [0.0, 0.0]])
+    safe, info = filt.filter(own, nominal, nb, mask)
+    assert info["status"][0] == STATUS_EVADE
+    assert safe[0, 0] == dyn.omega_max_radps
+    assert safe[0, 1] == pytest.approx(-0.3 / dyn.dt_s)
+    assert own[0, 3] + dyn.dt_s * safe[0, 1] >= dyn.v_min_mps - 1e-12
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_feasible_scene_is_unchanged_by_the_fallback(profile, monkeypatch):
+    """A head-on from 3 km is resolved without slack: the commands are the QP's, exactly
+    as without the fallback."""
+    dyn = DynamicsConfig.from_profile(profile)
+    filt = CBFFilter(CBFConfig(dynamics=dyn))
+    own = np.array([[0.0, 0.0, 0.0, 80.0], [3000.0, 0.0, np.pi, 80.0]])
+    nominal = np.zeros((2, 2))
+    safe, info = _pair_call(filt, own, nominal)
+    assert info["intervened"].all() and not info["infeasible"].any()
+    assert not (info["status"] == STATUS_EVADE).any()
+    monkeypatch.setattr(CBFFilter, "_evade", lambda *args: None)
+    plain, plain_info = _pair_call(filt, own, nominal)
+    assert np.array_equal(safe, plain)
+    assert np.array_equal(info["status"], plain_info["status"])
+
+
+def test_fast_and_cvxpy_paths_apply_the_fallback_alike():
+    """A dense scene with overlapping pairs: both solver paths give the same commands and
+    the same statuses, evasions included."""
+    rng = np.random.default_rng(11)
+    n = 12
+    own = np.column_stack(
+        (rng.uniform(-400, 400, (n, 2)), rng.uniform(-np.pi, np.pi, n), rng.uniform(35, 85, n))
+    )
+    nominal = np.column_stack((rng.uniform(-0.07, 0.07, n), rng.uniform(-1, 2, n)))
+    nb = np.broadcast_to(own, (n, n, 4)).copy()
+    mask = ~np.eye(n, dtype=bool)
+    fast, fi = CBFFilter(CBFConfig()).filter(own, nominal, nb, mask)
+    ref, ri = CBFFilter(CBFConfig(solver="cvxpy")).filter(own, nominal, nb, mask)
+    assert (fi["status"] == STATUS_EVADE).any()
+    assert np.array_equal(fi["status"], ri["status"])
+    assert np.allclose(fast, ref, atol=1e-5)
+
+
+def test_a_wall_that_cannot_be_met_alone_is_no_reason_to_evade():
+    """An aircraft about to cross its corridor wall steeply needs slack for the wall row;
+    its neighbour is far and harmless, so the command stays the QP's (no evasion)."""
+    filt = CBFFilter(CBFConfig(corridor_walls=True))
+    own = np.array([[0.0, 95.0, 1.2, 90.0], [-3000.0, -50.0, 0.0, 60.0]])
+    cor = dict(
+        entry=np.tile([-5000.0, 0.0], (2, 1)),
+        axis=np.tile([1.0, 0.0], (2, 1)),
+        length=np.full(2, 40000.0),
+        width=np.full(2, 200.0),
+    )
+    safe, info = filt.filter(own, np.zeros((2, 2)), own[::-1, None, :], corridor=cor)
+    assert info["status"][0] == STATUS_SLACK and info["infeasible"][0]
+    assert info["h_min"][0] > 0
+
+
+def test_intervention_counts_above_one_percent_and_any_change():
+    """A nominal turn rate 1e-5 rad/s beyond the limit is clipped: a change (any), but
+    below 1% of the turn-rate range."""
+    cfg = CBFConfig()
+    assert cfg.intervention_tol == 0.01
+    dyn = cfg.dynamics
+    filt = CBFFilter(cfg)
+    own = np.array([[0.0, 0.0, 0.0, 60.0], [0.0, 20000.0, 0.0, 60.0]])
+    nominal = np.array([[dyn.omega_max_radps + 1e-5, 0.0], [0.0, 0.0]])
+    safe, info = filt.filter(own, nominal, own[::-1, None, :])
+    assert (info["status"] == STATUS_NOMINAL).all()
+    assert info["intervened_any"].tolist() == [True, False]
+    assert not info["intervened"].any()
+    nominal[0, 0] = dyn.omega_max_radps * 1.5
+    _, info = filt.filter(own, nominal, own[::-1, None, :])
+    assert info["intervened"].tolist() == [True, False]
