@@ -9,10 +9,13 @@ filter's look-ahead (h >= 0 for the closest-approach barrier). Nominal commands:
 * ``adversarial``: each aircraft turns at full rate towards its nearest neighbour and
   accelerates (a pursuit that loses separation without the filter).
 
-For each nominal mode and for no filter / ``closest_approach`` / ``hocbf_distance``, it
-reports time in loss of separation (share of aircraft-steps whose exact between-step
-distance to some other aircraft is below 0.15 km), the filter-active share (aircraft-steps
-with a modified command), slack events and the mean filter time.
+For each nominal mode and for no filter / ``closest_approach`` / ``hocbf_distance`` (the
+CBF filter's barriers) / ``mvp`` (BlueSky's modified voltage potential, the classic
+baseline), it reports time in loss of separation (share of aircraft-steps whose exact
+between-step distance to some other aircraft is below 0.15 km), the filter-active share
+(aircraft-steps with a command modified by more than 1% of an actuator range),
+infeasible events (CBF: the QP needed slack; MVP: the target speed lies outside the speed
+range) and the mean filter time.
 
     python benchmarks/bench_safety_montecarlo.py [--episodes 3] [--steps 120] [--profile paper]
 """
@@ -26,7 +29,7 @@ import numpy as np
 
 from layered_atm.config import DynamicsConfig
 from layered_atm.dynamics import step_dynamics, wrap_angle
-from safety import CBFConfig, CBFFilter, get_barrier_model
+from safety import CBFConfig, CBFFilter, MVPConfig, MVPFilter, get_barrier_model
 
 SEP_M = 150.0
 
@@ -101,9 +104,11 @@ def run(args: argparse.Namespace) -> None:
     filters = {"none": None}
     for name in ("closest_approach", "hocbf_distance"):
         filters[name] = CBFFilter(CBFConfig(dynamics=dyn, barrier=name))
+    filters["mvp"] = MVPFilter(MVPConfig(dynamics=dyn))
+    for filt in list(filters.values())[1:]:
         # warm-up (compiled kernels load or compile on the first call; not timed)
         warm = np.array([[[0.0, 0.0, 0.0, 60.0], [600.0, 0.0, np.pi, 60.0]]])
-        filters[name].filter_world(
+        filt.filter_world(
             warm, np.ones((1, 2), bool), np.zeros((1, 2, 2)), np.full((1, 2), dyn.v_max_mps)
         )
     n = args.aircraft
@@ -113,7 +118,7 @@ def run(args: argparse.Namespace) -> None:
     )
     print(
         f"  {'nominal':<12}{'filter':<18}{'LoS time %':>11}{'min sep m':>11}"
-        f"{'active %':>10}{'slack ev':>10}{'ms/step':>9}"
+        f"{'active %':>10}{'infeas ev':>10}{'ms/step':>9}"
     )
     for mode in args.modes:
         for fname, filt in filters.items():

@@ -34,9 +34,17 @@ SUBCOMMANDS = {
     "report": "experiments.report",
     "plot": "experiments.plots",
     "reproduce": "experiments.reproduce",
+    "capacity": "experiments.capacity",
 }
 # what each subcommand's --out names: a folder it creates, or a prefix of files it writes
-OUT_KIND = {"train": "dir", "eval": "dir", "plot": "dir", "reproduce": "dir", "report": "prefix"}
+OUT_KIND = {
+    "train": "dir",
+    "eval": "dir",
+    "plot": "dir",
+    "reproduce": "dir",
+    "report": "prefix",
+    "capacity": "dir",
+}
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 # how to go on after Ctrl-C (default: the same command resumes)

@@ -18,10 +18,15 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from layered_atm.actuation import ActuationConfig
 from layered_atm.config import DYNAMICS_PROFILES, ROUTE_ASSIGNMENTS, SPAWN_MODES, TRAFFIC_MODES
+from layered_atm.flow import FLOW_MODES
+from layered_atm.noncooperative import NONCOOP_MODES, NonCooperativeConfig
+from layered_atm.perception import PerceptionConfig
 from layered_atm.validation import ConfigError, check_fields, spec
+from layered_atm.wind import WindConfig
 
-FILTERS = ("cbf", "none")
+FILTERS = ("cbf", "mvp", "none")
 CONTROLLERS = ("marl", "rule")
 BACKENDS = ("local", "ray")
 
@@ -38,7 +43,18 @@ class EvalConfig:
     ``stochastic`` by default, so that trials differ; ``deterministic`` is every trial's
     traffic exactly as the simulator's default); ``controller`` None: the learned
     policy when its checkpoint is installed, else the rule-based controller; ``policy``
-    None: the shipped policy trained for ``dynamics``; ``workers`` None: all cores.
+    None: the shipped policy trained for ``dynamics``; ``workers`` None: all cores;
+    ``flow``: the flow layer that releases the metered aircraft
+    (:class:`layered_atm.flow.FlowConfig` ``mode``; ``fixed`` is the paper's fixed
+    metering rate).
+
+    The off-nominal world (:data:`OFF_NOMINAL_FIELDS`, nominal by default;
+    :func:`off_nominal_parts` maps them onto the simulator's configs): ``noise_m``,
+    ``nav_noise_m``, ``dropout``, ``sensing_delay_s`` (:mod:`layered_atm.perception`),
+    ``command_delay_s`` and ``fault`` with its degraded limits
+    (:mod:`layered_atm.actuation`), ``wind_kt``, ``wind_from_deg``, ``gust_kt``
+    (:mod:`layered_atm.wind`), ``noncoop``, ``noncoop_mode``, ``noncoop_start_s``
+    (:mod:`layered_atm.noncooperative`).
     """
 
     scenario: str
@@ -61,7 +77,27 @@ class EvalConfig:
     address: str | None = None
     nmac_km: float = spec(0.1, gt=0)
     save_episodes: int = spec(1, ge=0)
+    # the off-nominal world (layered_atm.perception, wind, actuation, noncooperative);
+    # each nominal at its default
+    noise_m: float = spec(0.0, ge=0)
+    nav_noise_m: float = spec(0.0, ge=0)
+    dropout: float = spec(0.0, ge=0, lt=1)
+    sensing_delay_s: float = spec(0.0, ge=0)
+    command_delay_s: float = spec(0.0, ge=0)
+    wind_kt: float = spec(0.0, ge=0)
+    wind_from_deg: float = 270.0
+    gust_kt: float = spec(0.0, ge=0)
+    noncoop: int = spec(0, ge=0)
+    noncoop_mode: str = spec("route", choices=NONCOOP_MODES)
+    noncoop_start_s: float = spec(0.0, ge=0)
+    fault: int = spec(0, ge=0)
+    fault_turn_fraction: float = spec(0.5, gt=0, le=1)
+    fault_accel_fraction: float = spec(0.5, gt=0, le=1)
+    fault_brake_fraction: float = spec(0.5, gt=0, le=1)
+    fault_v_max_kt: float = spec(120.0, gt=0)
+    fault_undeclared: bool = False
     progress: bool = True
+    flow: str = spec("fixed", choices=FLOW_MODES)
 
     def validate(self) -> None:
         """Cross-field rules (each field's own type and bounds: :meth:`checked`)."""
@@ -83,6 +119,21 @@ class EvalConfig:
             raise ConfigError(f"--filter-walls needs --filter cbf (got --filter {self.filter})")
         if self.controller == "rule" and self.policy is not None:
             raise ConfigError("--policy is only used with --controller marl")
+        if self.flow != "fixed" and self.spawn != "metered":
+            raise ConfigError(
+                f"--flow {self.flow} needs --spawn metered (got --spawn {self.spawn})"
+            )
+        for name in ("sensing_delay_s", "command_delay_s"):
+            v = getattr(self, name)
+            if not float(v).is_integer():
+                raise ConfigError(
+                    f"{flag_of(name)} {v!r} must be a whole number of seconds (1 s steps)"
+                )
+        if self.noncoop + self.fault > min(self.agents):
+            raise ConfigError(
+                f"--noncoop {self.noncoop} + --fault {self.fault} exceeds the smallest "
+                f"aircraft count of --agents ({min(self.agents)})"
+            )
 
     def checked(self) -> EvalConfig:
         """This config, every field and rule checked (ConfigError naming the flag)."""
@@ -151,7 +202,12 @@ FLAGS: dict[str, dict[str, Any]] = {
         "type": int,
         "help": "trials per aircraft count (default: the paper's, 50 for 10-30, 10 for 40 or more)",
     },
-    "filter": {"choices": FILTERS, "help": "tactical safety layer"},
+    "filter": {
+        "choices": FILTERS,
+        "help": "tactical safety layer: cbf (the CBF-QP filter, safety.CBFFilter), mvp "
+        "(the modified voltage potential conflict resolution of BlueSky, safety.MVPFilter) "
+        "or none",
+    },
     "filter_walls": {
         "action": "store_true",
         "help": "with --filter cbf: add the corridor-wall barrier, which keeps "
@@ -204,7 +260,183 @@ FLAGS: dict[str, dict[str, Any]] = {
         "help": "keep per-step records of the first K trials per count",
     },
     "out": {"metavar": "DIR", "help": "output folder"},
+    "flow": {
+        "choices": FLOW_MODES,
+        "help": "flow layer releasing the metered aircraft: fixed (the paper's fixed "
+        "metering rate), adaptive (each entry point holds its next aircraft while the "
+        "approach to its merges ahead is full) or scheduled (central first-come-first-"
+        "served slots at every merge) (layered_atm.flow)",
+    },
+    "noise_m": {
+        "type": float,
+        "metavar": "M",
+        "help": "off-nominal: position noise of the sensed traffic, standard deviation "
+        "per axis, m (layered_atm.perception)",
+    },
+    "nav_noise_m": {
+        "type": float,
+        "metavar": "M",
+        "help": "off-nominal: each aircraft's own navigation position error, standard "
+        "deviation per axis, m",
+    },
+    "dropout": {
+        "type": float,
+        "metavar": "P",
+        "help": "off-nominal: probability that an aircraft misses a given neighbour in a step",
+    },
+    "sensing_delay_s": {
+        "type": float,
+        "metavar": "S",
+        "help": "off-nominal: age of the sensed traffic states, whole seconds",
+    },
+    "command_delay_s": {
+        "type": float,
+        "metavar": "S",
+        "help": "off-nominal: latency of every command, whole seconds (layered_atm.actuation)",
+    },
+    "wind_kt": {
+        "type": float,
+        "metavar": "KT",
+        "help": "off-nominal: mean wind speed, kt (layered_atm.wind)",
+    },
+    "wind_from_deg": {
+        "type": float,
+        "metavar": "DEG",
+        "help": "direction the wind blows from, degrees clockwise from north (+y)",
+    },
+    "gust_kt": {
+        "type": float,
+        "metavar": "KT",
+        "help": "off-nominal: gusts, standard deviation per axis, kt (10 s time constant)",
+    },
+    "noncoop": {
+        "type": int,
+        "metavar": "K",
+        "help": "off-nominal: K aircraft per episode that ignore the policy and the filter "
+        "(layered_atm.noncooperative)",
+    },
+    "noncoop_mode": {
+        "choices": NONCOOP_MODES,
+        "help": "what the non-cooperative aircraft fly: route (their route at full speed), "
+        "straight (hold heading and speed), frozen (hold the last command from "
+        "--noncoop-start-s)",
+    },
+    "noncoop_start_s": {
+        "type": float,
+        "metavar": "S",
+        "help": "episode time from which the non-cooperative aircraft ignore the stack",
+    },
+    "fault": {
+        "type": int,
+        "metavar": "K",
+        "help": "off-nominal: K aircraft per episode with degraded actuators "
+        "(--fault-turn-fraction, --fault-accel-fraction, --fault-brake-fraction, "
+        "--fault-v-max-kt)",
+    },
+    "fault_turn_fraction": {
+        "type": float,
+        "help": "degraded turn rate, fraction of the profile's",
+    },
+    "fault_accel_fraction": {
+        "type": float,
+        "help": "degraded acceleration, fraction of the profile's",
+    },
+    "fault_brake_fraction": {
+        "type": float,
+        "help": "degraded braking, fraction of the profile's",
+    },
+    "fault_v_max_kt": {"type": float, "help": "degraded top speed, kt"},
+    "fault_undeclared": {
+        "action": "store_true",
+        "help": "the degraded limits are not declared to the filter and the policy",
+    },
 }
+
+# the EvalConfig (and TrialSpec) fields of the off-nominal world, with their nominal values
+OFF_NOMINAL_FIELDS = (
+    "noise_m",
+    "nav_noise_m",
+    "dropout",
+    "sensing_delay_s",
+    "command_delay_s",
+    "wind_kt",
+    "wind_from_deg",
+    "gust_kt",
+    "noncoop",
+    "noncoop_mode",
+    "noncoop_start_s",
+    "fault",
+    "fault_turn_fraction",
+    "fault_accel_fraction",
+    "fault_brake_fraction",
+    "fault_v_max_kt",
+    "fault_undeclared",
+)
+
+
+def off_nominal_parts(values: Any) -> dict[str, Any]:  # noqa: ANN401
+    """The :class:`~layered_atm.config.EnvConfig` parts (``perception``, ``wind``,
+    ``actuation``, ``noncooperative``) of an object with the :data:`OFF_NOMINAL_FIELDS`
+    (an :class:`EvalConfig` or a trial spec)."""
+    v = {name: getattr(values, name) for name in OFF_NOMINAL_FIELDS}
+    return {
+        "perception": PerceptionConfig(
+            position_noise_m=float(v["noise_m"]),
+            dropout=float(v["dropout"]),
+            sensing_delay_s=float(v["sensing_delay_s"]),
+            nav_position_noise_m=float(v["nav_noise_m"]),
+        ),
+        "wind": WindConfig(
+            speed_kt=float(v["wind_kt"]),
+            from_deg=float(v["wind_from_deg"]),
+            gust_kt=float(v["gust_kt"]),
+        ),
+        "actuation": ActuationConfig(
+            command_delay_s=float(v["command_delay_s"]),
+            faults=int(v["fault"]),
+            fault_turn_rate_fraction=float(v["fault_turn_fraction"]),
+            fault_accel_fraction=float(v["fault_accel_fraction"]),
+            fault_brake_fraction=float(v["fault_brake_fraction"]),
+            fault_v_max_kt=float(v["fault_v_max_kt"]),
+            fault_declared=not v["fault_undeclared"],
+        ),
+        "noncooperative": NonCooperativeConfig(
+            count=int(v["noncoop"]),
+            mode=str(v["noncoop_mode"]),
+            start_s=float(v["noncoop_start_s"]),
+        ),
+    }
+
+
+def off_nominal_label(values: Any) -> str:  # noqa: ANN401
+    """The off-nominal conditions of ``values`` (an object with the
+    :data:`OFF_NOMINAL_FIELDS`, or a mapping of them as ``run.json`` holds it) in words,
+    e.g. ``traffic noise 30 m, commands 3 s late``; ``""`` when nominal."""
+    if isinstance(values, dict):
+        defaults = {f.name: f.default for f in dataclasses.fields(EvalConfig)}
+        v = {name: values.get(name, defaults[name]) for name in OFF_NOMINAL_FIELDS}
+    else:
+        v = {name: getattr(values, name) for name in OFF_NOMINAL_FIELDS}
+    parts = []
+    if v["noise_m"]:
+        parts.append(f"traffic noise {v['noise_m']:g} m")
+    if v["nav_noise_m"]:
+        parts.append(f"navigation error {v['nav_noise_m']:g} m")
+    if v["dropout"]:
+        parts.append(f"dropout {100 * v['dropout']:g}%")
+    if v["sensing_delay_s"]:
+        parts.append(f"sensing {v['sensing_delay_s']:g} s late")
+    if v["command_delay_s"]:
+        parts.append(f"commands {v['command_delay_s']:g} s late")
+    if v["wind_kt"]:
+        parts.append(f"wind {v['wind_kt']:g} kt from {v['wind_from_deg']:g} deg")
+    if v["gust_kt"]:
+        parts.append(f"gusts {v['gust_kt']:g} kt")
+    if v["noncoop"]:
+        parts.append(f"{v['noncoop']} non-cooperative ({v['noncoop_mode']})")
+    if v["fault"]:
+        parts.append(f"{v['fault']} degraded")
+    return ", ".join(parts)
 
 
 def add_eval_arguments(

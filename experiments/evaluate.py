@@ -28,6 +28,11 @@ along-track spawn jitter and a metered ``spawn_span`` by the release-time jitter
 ``k - 1`` times the part of the minimum release gap beyond the nominal one (none with
 the defaults), the latest a last release can come.
 
+Under a flow layer other than ``fixed`` (``--flow``, :mod:`layered_atm.flow`) the releases
+follow the network's capacity, not the demand: ``spawn_span`` is then at least ``(N - 1)``
+aircraft at :data:`FLOW_CAPACITY_FLOOR_PER_MIN` per minute, a rate below the measured
+capacity of every built-in network (README), so that every aircraft gets in.
+
 For the randomized single corridor, ``L`` is the longest possible queue plus corridor and
 goal offset. For the built-ins with 15 s metering this gives 250-950 s (paper Table II:
 200-500 s, with all aircraft queued at t = 0; ``--spawn queue`` gives shorter episodes).
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -49,7 +55,14 @@ from typing import Any
 import numpy as np
 import scipy.stats
 
-from experiments.eval_config import EvalConfig, add_eval_arguments
+from experiments.eval_config import (
+    FILTERS,
+    OFF_NOMINAL_FIELDS,
+    EvalConfig,
+    add_eval_arguments,
+    off_nominal_label,
+    off_nominal_parts,
+)
 from experiments.trials import (
     SHIPPED_POLICIES,
     TrialSpec,
@@ -65,6 +78,7 @@ from experiments.trials import (
     trial_seed,
 )
 from layered_atm.config import TRAFFIC_MODES, DynamicsConfig, EnvConfig, TrafficConfig
+from layered_atm.flow import FLOW_MODES, FlowConfig
 from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts, load_network
 from layered_atm.validation import ConfigError
 
@@ -75,8 +89,13 @@ EXTRA_METRICS = (
     "intervention_flight_pct",
     "intervention_exact_flight_pct",
     "min_separation_km",
+    "intervention_exact_coop_pct",
+    "min_separation_coop_km",
+    "intervention_exact_noncoop_pct",
+    "min_separation_noncoop_km",
     "nmac_count",
     "filter_intervention_pct",
+    "filter_intervention_any_pct",
     "filter_infeasible_count",
     "filter_infeasible_pct",
     "filter_mean_abs_delta_omega_radps",
@@ -88,6 +107,9 @@ EXTRA_METRICS = (
     "throughput_bound_peak_per_min",
     "throughput_reference_peak_per_min",
     "episode_time_s",
+    "entry_delay_mean_s",
+    "entry_delay_max_s",
+    "throughput_steady_per_min",
 )
 METRICS = PAPER_METRICS + EXTRA_METRICS
 ROUTE_METRICS = ("shortest_km", "centerline_km", "actual_km", "speed_kt")
@@ -107,9 +129,15 @@ SPEC_COLUMNS = (
     "num_slow",
     "route_assignment",
     "nmac_km",
+    "flow",
+    *OFF_NOMINAL_FIELDS,
 )
 V_REF_MPS = 45.0
-SUMMARY_VERSION = 2
+# releases per minute the episode length of a flow-managed run allows for (module docstring)
+FLOW_CAPACITY_FLOOR_PER_MIN = 3.0
+# 3: the flow layer (``flow``), entry delays, steady-state throughput, travel time from
+# the demand time
+SUMMARY_VERSION = 3
 STAT_KEYS = ("mean", "std", "n", "ci95")  # a metric's statistics (trial_stats)
 # memory per trial (see estimate_trial_bytes): per aircraft-step of the episode record
 # and the simulator's step, and per aircraft pair (the metered spawn's pairwise checks)
@@ -157,6 +185,8 @@ def default_episode_s(network: Any, agents: int, cfg: Any) -> float:
             if cfg.spawn == "metered":
                 late = max(tr.metering_min_gap_s - cfg.metering_interval_s, 0.0)
                 span += tr.metering_jitter_s + (k - 1) * late
+        if cfg.flow.mode != "fixed":
+            span = max(span, (agents - 1) * 60.0 / FLOW_CAPACITY_FLOOR_PER_MIN)
     t = 1.25 * (length_km * 1000.0 / V_REF_MPS + span)
     return float(max(200.0, 50.0 * math.ceil(t / 50.0)))
 
@@ -260,7 +290,10 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         spawn=cfg.spawn,
         route_assignment=cfg.route_assignment,
         traffic=TrafficConfig(mode=cfg.traffic_mode),
+        flow=FlowConfig(mode=cfg.flow),
+        **off_nominal_parts(cfg),
     )
+    off_nominal = {name: getattr(cfg, name) for name in OFF_NOMINAL_FIELDS}
     net_warnings = entry_conflicts(network, base.separation_km, base.approach_km)
     specs: list[TrialSpec] = []
     per_n: dict[str, dict[str, Any]] = {}
@@ -291,6 +324,8 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
                     route_assignment=cfg.route_assignment,
                     nmac_km=float(cfg.nmac_km),
                     save_episode=t < cfg.save_episodes,
+                    flow=cfg.flow,
+                    **off_nominal,
                 )
             )
     run = {
@@ -303,6 +338,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         "dynamics": cfg.dynamics,
         "spawn": cfg.spawn,
         "traffic": cfg.traffic_mode,
+        "flow": cfg.flow,
         "route_assignment": cfg.route_assignment,
         "heterogeneous": het,
         "seed": int(cfg.seed),
@@ -310,6 +346,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         "episode_s_override": cfg.episode_s,
         "trials": int(cfg.trials or max(paper_trials(n) for n in cfg.agents)),
         "agents": {k: v for k, v in per_n.items()},
+        "off_nominal": off_nominal,
         "env_config": base.to_dict(),
         "network_warnings": net_warnings,
     }
@@ -330,9 +367,19 @@ _RUN_IDENTITY = (
     "seed",
     "nmac_km",
     "episode_s_override",
+    "flow",
+    "off_nominal",
 )
 # what a run.json written before the key meant
-_RUN_DEFAULTS = {"filter_walls": False, "traffic": "deterministic"}
+NOMINAL_WORLD = {
+    f.name: f.default for f in dataclasses.fields(EvalConfig) if f.name in OFF_NOMINAL_FIELDS
+}
+_RUN_DEFAULTS = {
+    "filter_walls": False,
+    "traffic": "deterministic",
+    "off_nominal": NOMINAL_WORLD,
+    "flow": "fixed",
+}
 
 
 def check_run_dir(out: Path, run: dict[str, Any]) -> None:
@@ -379,11 +426,11 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
 
     ``{"scenario", "controller", "filter", "dynamics", "trials", "seed", "results":
     {"<N>": {"<metric>": {"mean", "std", "n", "ci95"}}}}`` plus informative keys
-    (``heterogeneous``, ``spawn``, ``traffic``, ``trials_by_agents``, ``episode_s``, ``num_slow``,
-    ``routes``, ``corridors``, ...). The statistics are over trials (:func:`trial_stats`:
-    mean, sample standard deviation, number of trials with a value, half-width of the
-    95% confidence interval of the mean); a metric that is undefined in every trial is
-    ``null``. ``corridors`` pools each corridor's
+    (``heterogeneous``, ``spawn``, ``traffic``, ``flow``, ``trials_by_agents``,
+    ``episode_s``, ``num_slow``, ``routes``, ``corridors``, ...). The statistics are over
+    trials (:func:`trial_stats`: mean, sample standard deviation, number of trials with a
+    value, half-width of the 95% confidence interval of the mean); a metric that is
+    undefined in every trial is ``null``. ``corridors`` pools each corridor's
     time over the trials: ``{"<N>": {"<corridor>": {"in_corridor_s", "outside_pct"}}}``,
     the time per trial and the share of all of it outside the walls.
     """
@@ -445,6 +492,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
             "policy": run.get("policy"),
             "spawn": run["spawn"],
             "traffic": run.get("traffic", "deterministic"),
+            "flow": run.get("flow", "fixed"),
             "route_assignment": run["route_assignment"],
             "heterogeneous": run["heterogeneous"],
             "nmac_km": run["nmac_km"],
@@ -454,6 +502,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
             "routes": routes_out,
             "corridors": corridors_out,
             "network_warnings": list(run.get("network_warnings") or []),
+            "off_nominal": run.get("off_nominal", NOMINAL_WORLD),
         }
     )
 
@@ -491,8 +540,8 @@ def validate_summary(d: Any) -> None:
             errs.append(f"{key!r} must be {typ.__name__}")
     if d.get("controller") not in ("marl", "rule"):
         errs.append("'controller' must be 'marl' or 'rule'")
-    if d.get("filter") not in ("cbf", "none"):
-        errs.append("'filter' must be 'cbf' or 'none'")
+    if d.get("filter") not in FILTERS:
+        errs.append(f"'filter' must be one of {', '.join(map(repr, FILTERS))}")
     if "filter_walls" in d and not isinstance(d["filter_walls"], bool):
         errs.append("'filter_walls' must be true or false")
     elif d.get("filter_walls") and d.get("filter") != "cbf":
@@ -501,6 +550,8 @@ def validate_summary(d: Any) -> None:
         errs.append("'dynamics' must be 'paper' or 'authors_code'")
     if d.get("traffic", "deterministic") not in TRAFFIC_MODES:
         errs.append(f"'traffic' must be one of {list(TRAFFIC_MODES)}")
+    if d.get("flow", "fixed") not in FLOW_MODES:
+        errs.append(f"'flow' must be one of {list(FLOW_MODES)}")
     for n, metrics in (d.get("results") or {}).items():
         if not (isinstance(n, str) and n.isdigit() and int(n) >= 1):
             errs.append(f"results key {n!r} must be a positive aircraft count")
@@ -574,8 +625,9 @@ def filter_label(summary: dict[str, Any]) -> str:
 
 
 TABLE_LEGEND = (
-    "filter mod%: share of aircraft-steps whose command the filter changed; "
-    "infeas%: share where its QP was infeasible (slack used)"
+    "filter mod%: share of aircraft-steps whose command the filter changed by more than "
+    "1% of an actuator range; infeas%: share it could not certify (cbf: QP slack or "
+    "brake-and-turn-away; mvp: target speed outside the speed range)"
 )
 STATS_LEGEND = "mean ± half-width of its 95% confidence interval over trials"
 
@@ -588,11 +640,15 @@ def format_table(summary: dict[str, Any]) -> str:
     )
     lines = [
         f"{summary['scenario']} | {summary['controller']} | filter {filter_label(summary)} | "
-        f"{summary['dynamics']} | het {summary.get('heterogeneous', 0)}",
+        f"{summary['dynamics']} | het {summary.get('heterogeneous', 0)} | "
+        f"flow {summary.get('flow', 'fixed')}",
         head,
     ]
     for message in summary.get("network_warnings") or []:
         lines.insert(1, f"warning: {message}")
+    conditions = off_nominal_label(summary.get("off_nominal") or {})
+    if conditions:
+        lines.insert(1, f"off-nominal: {conditions}")
 
     def f(st: dict[str, Any] | None, w: int = 12) -> str:
         if st is None or st["mean"] is None:
@@ -607,6 +663,15 @@ def format_table(summary: dict[str, Any]) -> str:
             f"{f(m.get('filter_intervention_pct'))} "
             f"{f(m.get('filter_infeasible_pct'), 10)} {f(m['min_separation_km'], 10)}"
         )
+    if (summary.get("off_nominal") or {}).get("noncoop"):
+        lines.append("separation by pair (I% exact, min sep km): cooperative | non-cooperative")
+        for n, m in summary["results"].items():
+            lines.append(
+                f"{n:>4} {f(m.get('intervention_exact_coop_pct'))} "
+                f"{f(m.get('min_separation_coop_km'), 10)} | "
+                f"{f(m.get('intervention_exact_noncoop_pct'))} "
+                f"{f(m.get('min_separation_noncoop_km'), 10)}"
+            )
     lines.append(STATS_LEGEND)
     if summary["filter"] != "none":
         lines.append(TABLE_LEGEND)

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from experiments.eval_config import off_nominal_label
 from experiments.evaluate import filter_label, is_stat, validate_summary
 from experiments.report_figures import (
     FILTER_ORDER,
@@ -148,6 +149,9 @@ EXTRAS = (
     ("throughput_peak_per_min", "peak exits/min", 1),
     ("throughput_bound_peak_per_min", "bound exits/min", 1),
     ("throughput_reference_peak_per_min", "175 kt ref. exits/min", 1),
+    ("throughput_steady_per_min", "steady exits/min", 2),
+    ("entry_delay_mean_s", "entry delay mean (s)", 1),
+    ("entry_delay_max_s", "entry delay max (s)", 1),
 )
 EXTRAS_LEGEND = (
     "Avg. speed and I% in the paper's metrics are over the corridor traversal "
@@ -155,7 +159,8 @@ EXTRAS_LEGEND = (
     "the whole flight; exact: separation checked between steps too; exits/min: "
     "peak of the 60 s window, of its bound (no aircraft exits before its "
     "fastest possible flight from its spawn) and of the 175 kt free-flow "
-    "reference (not a bound)."
+    "reference (not a bound); steady exits/min: over the middle half of the "
+    "exits; entry delay: wait before the entry point (release less demand time)."
 )
 ROUTE_COLS = (
     ("centerline_km", "shortest, gate centres (km)", 2),
@@ -384,6 +389,8 @@ def group_key(s: dict[str, Any]) -> tuple:
         traffic_mode(s),
         slow,
         s.get("route_assignment"),
+        flow_mode(s),
+        off_nominal_label(s.get("off_nominal") or {}),
     )
 
 
@@ -393,9 +400,14 @@ def traffic_mode(s: dict[str, Any]) -> str:
     return str(s.get("traffic") or "deterministic")
 
 
+def flow_mode(s: dict[str, Any]) -> str:
+    """The summary's flow layer (``fixed`` before it was recorded)."""
+    return str(s.get("flow") or "fixed")
+
+
 def group_title(s: dict[str, Any], slow: dict[str, int]) -> str:
-    """``network - controller, fleet, dynamics, spawn, traffic`` of the runs like ``s``
-    whose slow aircraft per count are ``slow``."""
+    """``network - controller, fleet, dynamics, spawn, traffic[, flow]`` of the runs like
+    ``s`` whose slow aircraft per count are ``slow`` (the flow layer when not ``fixed``)."""
     het = (
         "homogeneous"
         if not any(slow.values())
@@ -403,9 +415,12 @@ def group_title(s: dict[str, Any], slow: dict[str, int]) -> str:
         + ", ".join(f"{v} of {k}" for k, v in sorted(slow.items(), key=lambda kv: int(kv[0])))
     )
     het += " at 140 kt)" if any(slow.values()) else ""
+    conditions = off_nominal_label(s.get("off_nominal") or {})
     return (
         f"{scenario_name(s)} - {s['controller']} controller, {het}, dynamics "
         f"{s['dynamics']}, spawn {s.get('spawn', '?')}, {traffic_mode(s)} traffic"
+        + ("" if flow_mode(s) == "fixed" else f", {flow_mode(s)} flow")
+        + (f"; off-nominal: {conditions}" if conditions else "")
     )
 
 
@@ -446,10 +461,11 @@ def fmt_stat(st: dict[str, Any] | None, digits: int, tex: bool = False) -> str:
 
 
 def _paper_ref(group: dict[str, Any]) -> dict[int, tuple] | None:
-    """The paper's Table III-VI numbers for a homogeneous group on a built-in network."""
+    """The paper's Table III-VI numbers for a homogeneous group on a built-in network
+    under the paper's fixed metering."""
     s = group["first"]
     slow = s.get("num_slow") or {}
-    if any(slow.values()):
+    if any(slow.values()) or flow_mode(s) != "fixed":
         return None
     return PAPER_TABLES.get(scenario_name(s))
 
@@ -683,7 +699,8 @@ def render(
             "confidence interval over trials (Student t; † marks mean ± std of runs "
             "written before intervals were recorded); [none] and "
             "[cbf] are the runs without and with the CBF-QP safety filter "
-            "([cbf+walls]: with its corridor-wall barrier, `--filter-walls`). "
+            "([cbf+walls]: with its corridor-wall barrier, `--filter-walls`; [mvp]: "
+            "with BlueSky's modified voltage potential conflict resolution instead). "
             + PAPER_LEGEND
             + "\n"
         )

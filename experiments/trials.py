@@ -52,14 +52,17 @@ from tqdm import tqdm
 
 from controllers.policy import load_policy
 from controllers.rule_based import RuleBasedController
+from experiments.eval_config import off_nominal_parts
 from layered_atm import Stack
 from layered_atm.config import DynamicsConfig, EnvConfig, TrafficConfig
+from layered_atm.flow import FlowConfig
 from layered_atm.flow_metrics import corridor_conformance, flow_metrics, route_statistics
 from layered_atm.metrics import EpisodeRecord, episode_metrics
 from layered_atm.network import load_network
 from layered_atm.rollout import RowPaddedPolicy, run_episodes
+from layered_atm.traffic import plan_episodes
 from layered_atm.validation import ConfigError
-from safety import CBFConfig, CBFFilter
+from safety import CBFConfig, CBFFilter, MVPConfig, MVPFilter
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CHECKPOINT = ROOT / "controllers" / "checkpoints" / "default.pt"
@@ -80,7 +83,10 @@ class TrialSpec:
 
     ``traffic`` is the :class:`~layered_atm.config.TrafficConfig` mode; its default here,
     ``deterministic``, is what a trial file written before the field existed ran (``eval``
-    plans ``stochastic`` trials unless told otherwise)."""
+    plans ``stochastic`` trials unless told otherwise); ``flow`` the
+    :class:`~layered_atm.flow.FlowConfig` mode (``fixed`` before it existed);
+    ``metering_interval_s`` the demand at each entry point (``eval``: the paper's 15 s;
+    ``capacity`` sweeps it)."""
 
     scenario: str
     agents: int
@@ -98,6 +104,26 @@ class TrialSpec:
     route_assignment: str = "round_robin"
     nmac_km: float = 0.1
     save_episode: bool = False
+    flow: str = "fixed"
+    metering_interval_s: float = 15.0
+    # the off-nominal world (experiments.eval_config.OFF_NOMINAL_FIELDS), nominal by default
+    noise_m: float = 0.0
+    nav_noise_m: float = 0.0
+    dropout: float = 0.0
+    sensing_delay_s: float = 0.0
+    command_delay_s: float = 0.0
+    wind_kt: float = 0.0
+    wind_from_deg: float = 270.0
+    gust_kt: float = 0.0
+    noncoop: int = 0
+    noncoop_mode: str = "route"
+    noncoop_start_s: float = 0.0
+    fault: int = 0
+    fault_turn_fraction: float = 0.5
+    fault_accel_fraction: float = 0.5
+    fault_brake_fraction: float = 0.5
+    fault_v_max_kt: float = 120.0
+    fault_undeclared: bool = False
 
     @property
     def key(self) -> str:
@@ -261,14 +287,17 @@ def _network(scenario: str) -> Any:
 
 def env_config(spec: TrialSpec) -> EnvConfig:
     """The episode settings of a trial (traffic magnitudes: the :class:`TrafficConfig`
-    defaults)."""
+    defaults; the off-nominal world: :func:`~experiments.eval_config.off_nominal_parts`)."""
     cfg = EnvConfig(
+        **off_nominal_parts(spec),
         dynamics=DynamicsConfig.from_profile(spec.dynamics),
         episode_s=spec.episode_s,
         spawn=spec.spawn,
         num_slow=spec.num_slow,
         route_assignment=spec.route_assignment,
         traffic=TrafficConfig(mode=spec.traffic),
+        flow=FlowConfig(mode=spec.flow),
+        metering_interval_s=spec.metering_interval_s,
     )
     cfg.validate()
     return cfg
@@ -286,19 +315,24 @@ def _policy(spec: TrialSpec, cfg: EnvConfig) -> Any:  # noqa: ANN401 - a Policy
     return _POLICIES[key]
 
 
-def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | None:
+def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
     """The trial's safety filter (built once per process and reused), or None."""
-    if spec.filter != "cbf":
+    if spec.filter == "none":
         return None
-    key = (cfg.dynamics, cfg.separation_km, spec.filter_walls)
+    key = (spec.filter, cfg.dynamics, cfg.separation_km, spec.filter_walls)
     if key not in _FILTERS:
-        _FILTERS[key] = CBFFilter(
-            CBFConfig(
-                dynamics=cfg.dynamics,
-                separation_km=cfg.separation_km,
-                corridor_walls=spec.filter_walls,
+        if spec.filter == "mvp":
+            _FILTERS[key] = MVPFilter(
+                MVPConfig(dynamics=cfg.dynamics, separation_km=cfg.separation_km)
             )
-        )
+        else:
+            _FILTERS[key] = CBFFilter(
+                CBFConfig(
+                    dynamics=cfg.dynamics,
+                    separation_km=cfg.separation_km,
+                    corridor_walls=spec.filter_walls,
+                )
+            )
     return _FILTERS[key]
 
 
@@ -342,10 +376,15 @@ def run_group(
     configs = [env_config(s) for s in specs]
     policy = _policy(first, configs[0])
     stacks = [Stack(policy, _filter(s, c)) for s, c in zip(specs, configs, strict=True)]
-    episodes = run_episodes(net, stacks, first.agents, configs, seeds=[s.seed for s in specs])
+    seeds = [s.seed for s in specs]
+    episodes = run_episodes(net, stacks, first.agents, configs, seeds=seeds)
+    demand = plan_episodes(net, first.agents, configs, seeds).spawn_time  # as flown
     wall = (time.perf_counter() - t0) / len(specs)
     out = []
-    for spec, cfg, edir, (rec, flog) in zip(specs, configs, episode_dirs, episodes, strict=True):
+    for e, (spec, cfg, edir, (rec, flog)) in enumerate(
+        zip(specs, configs, episode_dirs, episodes, strict=True)
+    ):
+        rec.demand_time_s = demand[e]
         row: dict[str, Any] = dict(episode_metrics(rec))
         row.update(flog.summary())
         row.update(
@@ -451,6 +490,7 @@ def load_episode(path: Path | str) -> tuple[Any, dict[str, Any]]:
         "v_max_mps": (each, "iuf"),
         "route_length_m": (each, "iuf"),
         "free_flow_time_s": (each, "iuf"),
+        "demand_time_s": (each, "iuf"),
     }
     kind_names = {"iuf": "numbers", "iu": "integers", "b": "booleans"}
     for k, (k_shape, kinds) in want.items():
@@ -675,8 +715,9 @@ def progress_bar(total: int, enabled: bool) -> Any:  # noqa: ANN401 - tqdm or _N
 
 # ---------------------------------------------------------------------------- resume store
 # a metric every trial row has had since the metric definitions of layered_atm.metrics
-# (traversal speed and I%, shortest path, throughput bound); rows without it are rerun
-CURRENT_METRICS_KEY = "throughput_reference_peak_per_min"
+# (traversal speed and I%, shortest path, throughput bound) and the travel time from the
+# demand time (entry delay); rows without it are rerun
+CURRENT_METRICS_KEY = "entry_delay_mean_s"
 
 
 class TrialStore:

@@ -75,7 +75,8 @@ class FlowConfig:
 
     mode: str = "fixed"
     lookahead_merges: int = 2
-    merge_spacing_km: float = 0.6
+    merge_spacing_km: float = 0.4
+    merge_gap_km: float = 0.5
     planned_speed_kt: float = 110.0
     slot_spacing_km: float | None = None
 
@@ -91,6 +92,7 @@ class FlowConfig:
                 f"{p}lookahead_merges={self.lookahead_merges!r} must be an integer >= 1"
             )
         require_positive(p + "merge_spacing_km", self.merge_spacing_km)
+        require_positive(p + "merge_gap_km", self.merge_gap_km, allow_zero=True)
         require_positive(p + "planned_speed_kt", self.planned_speed_kt)
         if self.slot_spacing_km is not None:
             require_positive(p + "slot_spacing_km", self.slot_spacing_km)
@@ -154,6 +156,7 @@ class AdmissionZones:
     entry_m: np.ndarray
     axis: np.ndarray
     spacing_m: float
+    gap_m: float
 
     @classmethod
     def of(cls, network: Network, flow: FlowConfig, approach_km: float) -> AdmissionZones:
@@ -175,7 +178,15 @@ class AdmissionZones:
         exit_ = np.array([c.exit_km for c in network.corridors]) * KM_TO_M
         vec = exit_ - entry
         axis = vec / np.hypot(vec[:, 0], vec[:, 1])[:, None]
-        return cls(tuple(merges), position, gate, entry, axis, flow.merge_spacing_km * KM_TO_M)
+        return cls(
+            tuple(merges),
+            position,
+            gate,
+            entry,
+            axis,
+            flow.merge_spacing_km * KM_TO_M,
+            flow.merge_gap_km * KM_TO_M,
+        )
 
 
 def adaptive_hold(
@@ -215,7 +226,8 @@ def adaptive_hold(
             v_a = np.where(near, speed_mps, 0.0).sum(-1) / np.maximum(n, 1)
             ratio = np.where(n_in > 0, v_a / np.maximum(v_in, 1e-9), 1.0)
             allowed = d_m / (zones.spacing_m * np.maximum(ratio, 1.0))
-            hold[:, e] |= n + 1 > allowed
+            abreast = ahead & (to_gate > 0.0) & (np.abs(to_gate - d_m) < zones.gap_m)
+            hold[:, e] |= (n + 1 > allowed) | abreast.any(-1)
     return hold
 
 

@@ -24,6 +24,18 @@ bound) and route statistics are defined, beside the paper's words, in
   aircraft's traversal steps within the separation of a non-cooperative aircraft; the
   least exact distance of a pair with one). Without non-cooperative aircraft the first
   two equal the overall figures and the last two are undefined (NaN).
+* **Entry delay** - an aircraft's release less its demand time (the entry time of the
+  plan), on the step grid (:func:`layered_atm.flow.entry_delay_s`): the time it waits
+  before its entry point, for a clear spawn point or the flow layer
+  (:mod:`layered_atm.flow`); ``entry_delay_mean_s`` and ``entry_delay_max_s`` over the
+  aircraft due within the episode, one still waiting at the end counted up to then (a
+  lower bound). Needs the record's ``demand_time_s``; NaN without it.
+* **Steady-state throughput** ``throughput_steady_per_min`` - exits per minute over the
+  middle half of an episode's exits: ``(k_hi - k_lo) / (t_hi - t_lo)`` between the exits
+  ranked ``k_lo = floor(N / 4)`` and ``k_hi = ceil(3 N / 4) - 1`` (0-based) of the ``N``
+  aircraft, which leaves out the network filling and draining; NaN with fewer than two
+  exits in that range. Aircraft that never exit count in ``N``, so a run that does not
+  finish its traffic has a shorter middle half, not a higher rate.
 * **Conformance by corridor** - where C% is lost: per corridor, the aircraft-time spent
   in it (phase 2, between its entry gate and its exit) and the share of that time
   outside its walls.
@@ -35,6 +47,7 @@ import numpy as np
 
 from layered_atm.config import SEPARATION_KM
 from layered_atm.corridor_frame import IN, POST
+from layered_atm.flow import entry_delay_s
 from layered_atm.metrics import EpisodeRecord, throughput_per_min
 from layered_atm.network import Network, shortest_path_km
 from layered_atm.units import KM_TO_M, KT_TO_MPS, MPS_TO_KT
@@ -168,9 +181,29 @@ def free_flow_time_s(
 
 
 def travel_time_s(rec: EpisodeRecord) -> np.ndarray:
-    """Spawn to final goal (s) per aircraft; NaN where it did not finish."""
+    """Demand time (the record's ``demand_time_s``; the spawn where it has none) to final
+    goal (s) per aircraft, so the entry delay counts in it; NaN where it did not finish."""
     ok = (rec.finish_step >= 0) & (rec.spawn_step >= 0)
-    return np.where(ok, (rec.finish_step - rec.spawn_step) * rec.dt_s, np.nan)
+    start = rec.spawn_step * rec.dt_s if rec.demand_time_s is None else rec.demand_time_s
+    return np.where(ok, rec.finish_step * rec.dt_s - start, np.nan)
+
+
+def entry_delays_s(rec: EpisodeRecord) -> np.ndarray:
+    """Entry delay (s) per aircraft (module docstring); NaN for aircraft not due within
+    the episode, and everywhere without the record's ``demand_time_s``."""
+    if rec.demand_time_s is None:
+        return np.full(rec.spawn_step.shape, np.nan)
+    return entry_delay_s(rec.spawn_step, rec.demand_time_s, rec.dt_s, rec.num_steps)
+
+
+def steady_throughput_per_min(rec: EpisodeRecord) -> float:
+    """Exits per minute over the middle half of the exits (module docstring)."""
+    n = rec.finish_step.shape[0]
+    ex = np.sort(exit_times_s(rec))
+    lo, hi = n // 4, min(-(-3 * n // 4) - 1, ex.size - 1)
+    if hi <= lo or ex[hi] <= ex[lo]:
+        return float("nan")
+    return float((hi - lo) / (ex[hi] - ex[lo]) * 60.0)
 
 
 def exit_times_s(rec: EpisodeRecord) -> np.ndarray:
@@ -448,12 +481,17 @@ def flow_metrics(
     )
     tt = travel_time_s(rec)
     fin = np.isfinite(tt) & np.isfinite(ff)
+    delay = entry_delays_s(rec)
+    due = np.isfinite(delay)
     out = {
         "nmac_count": float(nmac_count(rec, nmac_km)),
         **separation_by_cooperation(rec, separation_km),
         "travel_time_s": float(np.nanmean(tt)) if np.isfinite(tt).any() else float("nan"),
         "free_flow_time_s": float(ff[fin].mean()) if fin.any() else float("nan"),
         "travel_time_ratio": float(np.mean(tt[fin] / ff[fin])) if fin.any() else float("nan"),
+        "entry_delay_mean_s": float(delay[due].mean()) if due.any() else float("nan"),
+        "entry_delay_max_s": float(delay[due].max()) if due.any() else float("nan"),
+        "throughput_steady_per_min": steady_throughput_per_min(rec),
     }
     nan = float("nan")
     peaks = {

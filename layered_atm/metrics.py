@@ -52,7 +52,9 @@ record's timing convention):
   its final goal: ``max(S - r, 0)``, ``S`` the shortest such path to the goal itself and
   ``r`` the goal threshold (exact, since the goal lies more than ``r`` beyond the last
   exit gate).
-* **Travel time** - spawn to reaching the final goal (finished aircraft only).
+* **Travel time** - demand time (when the plan had the aircraft enter; its spawn where
+  the record does not say) to reaching the final goal, finished aircraft only: a wait
+  before the entry point (entry delay, :mod:`layered_atm.flow_metrics`) counts in it.
 * **Throughput** (the paper's "exit throughput ... over episode time", "sliding window: 60
   seconds") - exits (aircraft reaching their final goal) per minute in a 60 s sliding
   window ``(t - 60 s, t]``.
@@ -191,7 +193,9 @@ class EpisodeRecord:
     -1 if not finished), ``route_id``, ``v_max_mps``, ``route_length_m`` (the gate-centre
     length of its route, :meth:`~layered_atm.network.Network.route_length_km`);
     ``noncooperative (N,)`` (bool, or None: none) marks aircraft that ignored the stack
-    (:mod:`layered_atm.noncooperative`).
+    (:mod:`layered_atm.noncooperative`); ``demand_time_s (N,)`` (s, or None: not
+    recorded) when the plan had each aircraft enter (its demand; the flow layer,
+    :mod:`layered_atm.flow`, may release it later).
     """
 
     dt_s: float
@@ -211,6 +215,7 @@ class EpisodeRecord:
     route_length_m: np.ndarray
     spawn_pos: np.ndarray
     free_flow_time_s: np.ndarray | None = None
+    demand_time_s: np.ndarray | None = None
     noncooperative: np.ndarray | None = None
 
     @property

@@ -47,6 +47,7 @@ class FilterLog:
 
     aircraft_steps: int = 0
     intervened: int = 0
+    intervened_any: int = 0
     infeasible: int = 0
     delta_omega_sum: float = 0.0
     delta_a_sum: float = 0.0
@@ -55,6 +56,7 @@ class FilterLog:
         n = max(self.aircraft_steps, 1)
         return {
             "filter_intervention_pct": 100.0 * self.intervened / n,
+            "filter_intervention_any_pct": 100.0 * self.intervened_any / n,
             "filter_infeasible_count": float(self.infeasible),
             "filter_infeasible_pct": 100.0 * self.infeasible / n,
             "filter_mean_abs_delta_omega_radps": self.delta_omega_sum / n,
@@ -68,6 +70,7 @@ class _FilterCounts:
     def __init__(self, num_envs: int) -> None:
         self.aircraft_steps = np.zeros(num_envs, dtype=np.int64)
         self.intervened = np.zeros(num_envs, dtype=np.int64)
+        self.intervened_any = np.zeros(num_envs, dtype=np.int64)
         self.infeasible = np.zeros(num_envs, dtype=np.int64)
         self.delta_omega = np.zeros(num_envs)
         self.delta_a = np.zeros(num_envs)
@@ -79,6 +82,8 @@ class _FilterCounts:
             return
         self.aircraft_steps[envs] += active.sum(-1)
         self.intervened[envs] += (np.asarray(info["intervened"]) & active).sum(-1)
+        any_change = np.asarray(info.get("intervened_any", info["intervened"]))
+        self.intervened_any[envs] += (any_change & active).sum(-1)
         self.infeasible[envs] += (np.asarray(info["infeasible"]) & active).sum(-1)
         self.delta_omega[envs] += np.abs(np.where(active, info["delta_omega"], 0.0)).sum(-1)
         self.delta_a[envs] += np.abs(np.where(active, info["delta_a"], 0.0)).sum(-1)
@@ -87,6 +92,7 @@ class _FilterCounts:
         return FilterLog(
             aircraft_steps=int(self.aircraft_steps[e]),
             intervened=int(self.intervened[e]),
+            intervened_any=int(self.intervened_any[e]),
             infeasible=int(self.infeasible[e]),
             delta_omega_sum=float(self.delta_omega[e]),
             delta_a_sum=float(self.delta_a[e]),

@@ -16,9 +16,10 @@ State ``(E, N, 4)`` = x, y (m), heading (rad), speed (m/s). One :meth:`BatchedCo
 4. reward terms (:mod:`layered_atm.rewards`; ``time_penalty`` and ``lateral`` from the
    observation the commands were taken from, the last one returned), per-aircraft
    counters for the metrics;
-5. spawn aircraft whose entry time has come and whose spawn point is clear (metered:
+5. spawn aircraft whose release time has come and whose spawn point is clear (metered:
    no aircraft in the air, nor one of a lower index released in the same step, within
-   twice the separation of it);
+   twice the separation of it); the flow layer (:mod:`layered_atm.flow`,
+   ``EnvConfig.flow``) sets the release times and may hold an entry point;
 6. end episodes that ran ``episode_s`` or whose aircraft are all done; with
    ``autoreset`` each ended episode restarts on its own at once (no waiting for the
    slowest episode of the batch); with ``final_obs`` too, ``info["final_obs"]`` then holds

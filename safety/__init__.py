@@ -2,6 +2,8 @@
 
 ``CBFFilter(CBFConfig(...))`` minimally modifies nominal (omega, a) commands so that no
 pair of aircraft comes closer than ``separation_km`` (0.15 km), between steps included.
+``MVPFilter(MVPConfig(...))`` is the classic baseline, BlueSky's modified voltage potential
+conflict resolution with the same interface (:mod:`safety.mvp`).
 See :mod:`safety.cbf_filter` (the filter), :mod:`safety.barriers` (symbolic dynamics and
 barriers, casadi), :mod:`safety.qp` (exact batched QP solver) and
 :mod:`safety.qp_reference` (the cvxpy reference solver the tests check it against).
@@ -9,6 +11,7 @@ barriers, casadi), :mod:`safety.qp` (exact batched QP solver) and
 
 from safety.barriers import BARRIERS, BarrierModel, check_control_affine, get_barrier_model
 from safety.cbf_filter import CBFConfig, CBFFilter, input_box
+from safety.mvp import MVPConfig, MVPFilter
 from safety.qp import (
     STATUS_EVADE,
     STATUS_FALLBACK,
@@ -26,6 +29,8 @@ __all__ = [
     "BarrierModel",
     "CBFConfig",
     "CBFFilter",
+    "MVPConfig",
+    "MVPFilter",
     "QPBatch",
     "QPSolution",
     "STATUS_EVADE",

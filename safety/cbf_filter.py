@@ -93,6 +93,7 @@ from numba import njit
 from layered_atm import kernel_cache
 from layered_atm.config import SEPARATION_KM, DynamicsConfig
 from layered_atm.dynamics import wrap_angle
+from layered_atm.perception import SensedWorld, sensed_pairs
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import (
     ConfigError,
@@ -270,21 +271,30 @@ class CBFConfig:
 
 
 def input_box(
-    state: np.ndarray, dyn: DynamicsConfig, v_max_mps: np.ndarray
+    state: np.ndarray,
+    dyn: DynamicsConfig,
+    v_max_mps: np.ndarray,
+    limits: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Hard rows as a box ``lo, hi (B, 2)``: actuator limits and v_min <= v + dt a <= v_max_i.
 
-    If the speed is already outside [v_min, v_max_i] the speed row is capped at the actuator
-    limit (the closest achievable speed), so the box is never empty.
+    ``limits (B, 3)`` (omega_max rad/s, a_min, a_max m/s^2): each aircraft's own actuator
+    limits where declared (degraded aircraft, :mod:`layered_atm.actuation`); else the
+    profile's. If the speed is already outside [v_min, v_max_i] the speed row is capped at
+    the actuator limit (the closest achievable speed), so the box is never empty.
     """
     v = state[:, 3]
     dt = dyn.dt_s
     B = state.shape[0]
+    if limits is None:
+        w_max, a_min, a_max = dyn.omega_max_radps, dyn.a_min_mps2, dyn.a_max_mps2
+    else:
+        w_max, a_min, a_max = limits[:, 0], limits[:, 1], limits[:, 2]
     lo = np.empty((B, 2))
     hi = np.empty((B, 2))
-    lo[:, 0], hi[:, 0] = -dyn.omega_max_radps, dyn.omega_max_radps
-    lo[:, 1] = np.maximum(dyn.a_min_mps2, np.minimum((dyn.v_min_mps - v) / dt, dyn.a_max_mps2))
-    hi[:, 1] = np.minimum(dyn.a_max_mps2, np.maximum((v_max_mps - v) / dt, dyn.a_min_mps2))
+    lo[:, 0], hi[:, 0] = -w_max, w_max
+    lo[:, 1] = np.maximum(a_min, np.minimum((dyn.v_min_mps - v) / dt, a_max))
+    hi[:, 1] = np.minimum(a_max, np.maximum((v_max_mps - v) / dt, a_min))
     hi[:, 1] = np.maximum(hi[:, 1], lo[:, 1])
     return lo, hi
 
@@ -351,8 +361,15 @@ class CBFFilter:
         nominal: np.ndarray,
         v_max_mps: np.ndarray,
         corridor: dict[str, np.ndarray] | None = None,
+        sensed: SensedWorld | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """``state (E,N,4)``, ``active (E,N)``, ``nominal (E,N,2)``, ``v_max_mps (E,N)``.
+
+        ``sensed`` (:class:`~layered_atm.perception.SensedWorld`, an off-nominal world's
+        perception): each aircraft's neighbours are then the others as sensed (visible,
+        not dropped, within range of its own position ``state``), not the true ``state``
+        of the others, and its input box uses the limits the aircraft declare
+        (``sensed.limits``), if any.
 
         ``corridor`` (optional): each aircraft's current corridor, a dict with ``entry
         (E,N,2)`` m, ``axis (E,N,2)`` unit vectors, ``length (E,N)`` m, ``width (E,N)`` m.
@@ -380,7 +397,23 @@ class CBFFilter:
         flat = np.flatnonzero(active.ravel())
         own = state.reshape(-1, 4)[flat]
         # neighbour pairs among active aircraft of the same environment, within range
-        own_idx, z = _world_pairs(state, active, self.config.sensing_range_m**2)
+        r2 = self.config.sensing_range_m**2
+        limits = None
+        if sensed is None:
+            own_idx, z = _world_pairs(state, active, r2)
+        else:
+            own_idx, z = sensed_pairs(
+                state,
+                np.asarray(sensed.others, dtype=np.float64),
+                active,
+                sensed.visible,
+                r2,
+                sensed.key,
+                sensed.step,
+                float(sensed.dropout),
+            )
+            if sensed.limits is not None:
+                limits = np.asarray(sensed.limits, dtype=np.float64).reshape(-1, 3)[flat]
         walls = None
         if corridor is not None and self.wall_model is not None:
             geo = _corridor_geometry(corridor, (E, N)).reshape(-1, 6)[flat]
@@ -393,6 +426,7 @@ class CBFFilter:
             z[:, 4:8],
             z=z,
             walls=walls,
+            limits=limits,
         )
         safe = nominal.copy()
         safe.reshape(-1, 2)[flat] = safe_c
@@ -688,12 +722,14 @@ class CBFFilter:
         nb_states: np.ndarray,
         z: np.ndarray | None = None,
         walls: tuple[np.ndarray, np.ndarray] | None = None,
+        limits: np.ndarray | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Filter B aircraft from their directed pairs (own_idx (P,), nb_states (P,4));
         ``z (P,10)``, if given, already holds (own state, neighbour state, -) per pair;
-        ``walls`` = (aircraft index (Q,), wall inputs (Q,12)) of :meth:`_wall_inputs`."""
+        ``walls`` = (aircraft index (Q,), wall inputs (Q,12)) of :meth:`_wall_inputs`;
+        ``limits (B, 3)``: declared per-aircraft actuator limits (:func:`input_box`)."""
         cfg = self.config
-        lo, hi = input_box(own, cfg.dynamics, vmax)
+        lo, hi = input_box(own, cfg.dynamics, vmax, limits)
         u_bar = np.clip(nominal, lo, hi)
         if cfg.solver == "fast":
             u, s, status, active, n_rows, h_min, wall_h = self._passes_fast(

@@ -1,7 +1,7 @@
-"""Shared machinery of the ablation scripts: two ``eval`` runs with matched seeds.
+"""Shared machinery of the ablation scripts: ``eval`` runs with matched seeds.
 
-Both arms use the same base seed, so trial ``k`` at ``N`` aircraft has the same seed (same
-traffic draw: slow aircraft, routes) in both; only the ablated setting differs. Each arm is
+Every arm uses the same base seed, so trial ``k`` at ``N`` aircraft has the same seed (same
+traffic draw: slow aircraft, routes) in all; only the ablated setting differs. Each arm is
 an ordinary eval folder under ``--out`` (resumable, readable by ``layered-atm report``).
 """
 
@@ -77,21 +77,48 @@ def _fmt(st: dict[str, Any] | None) -> str:
     return f"{st['mean']:.3g}" + ("" if half is None else f" ± {half:.2g}")
 
 
-def comparison_table(label_a: str, a: dict[str, Any], label_b: str, b: dict[str, Any]) -> str:
+def comparison_table(summaries: dict[str, dict[str, Any]]) -> str:
+    """One column per arm (``summaries``: label -> summary, in order) and the difference of
+    each later arm to the first."""
+    labels = list(summaries)
+    first = labels[0]
     lines = [
-        f"| N | metric | {label_a} | {label_b} | {label_b} - {label_a} |",
-        "|---|---|---|---|---|",
+        "| N | metric | "
+        + " | ".join(labels)
+        + "".join(f" | {b} - {first}" for b in labels[1:])
+        + " |",
+        "|---|---" + "|---" * (2 * len(labels) - 1) + "|",
     ]
-    for n in a["results"]:
-        ra, rb = a["results"][n], b["results"].get(n, {})
+    for n in summaries[first]["results"]:
+        rows = [summaries[b]["results"].get(n, {}) for b in labels]
         for m in ROWS:
-            sa, sb = ra.get(m), rb.get(m)
-            if sa and sb and sa["mean"] is not None and sb["mean"] is not None:
-                d = f"{sb['mean'] - sa['mean']:+.3g}"
-            else:
-                d = "n/a"
-            lines.append(f"| {n} | {m} | {_fmt(sa)} | {_fmt(sb)} | {d} |")
+            stats = [r.get(m) for r in rows]
+            diffs = []
+            for sb in stats[1:]:
+                sa = stats[0]
+                ok = sa and sb and sa["mean"] is not None and sb["mean"] is not None
+                diffs.append(f"{sb['mean'] - sa['mean']:+.3g}" if ok else "n/a")
+            cells = [_fmt(st) for st in stats] + diffs
+            lines.append(f"| {n} | {m} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def compare_arms(args: argparse.Namespace, arms: dict[str, dict[str, Any]]) -> str:
+    """Run every arm (label -> :class:`EvalConfig` fields set on the base config) and return
+    the comparison table, also written to ``OUT/comparison.md``."""
+    base = base_config(args)
+    out = Path(base.out)
+    summaries = {
+        label: evaluate.run_eval(replace(base, out=str(out / label), **over), log=lambda *_: None)
+        for label, over in arms.items()
+    }
+    head = (
+        f"# Ablation: {' vs '.join(arms)} - {args.scenario}, trials {args.trials}, "
+        f"seed {args.seed} (matched)\n"
+    )
+    text = head + "\n" + comparison_table(summaries) + "\n"
+    (out / "comparison.md").write_text(text)
+    return text
 
 
 def compare(
@@ -101,20 +128,8 @@ def compare(
     label_b: str,
     over_b: dict[str, Any],
 ) -> str:
-    """Run both arms (the base config with ``over_a`` / ``over_b``, EvalConfig fields)
-    and return the comparison table, also written to ``OUT/comparison.md``."""
-    base = base_config(args)
-    out = Path(base.out)
-    a = evaluate.run_eval(replace(base, out=str(out / label_a), **over_a), log=lambda *_: None)
-    b = evaluate.run_eval(replace(base, out=str(out / label_b), **over_b), log=lambda *_: None)
-    table = comparison_table(label_a, a, label_b, b)
-    head = (
-        f"# Ablation: {label_a} vs {label_b} - {args.scenario}, trials {args.trials}, "
-        f"seed {args.seed} (matched)\n"
-    )
-    text = head + "\n" + table + "\n"
-    (out / "comparison.md").write_text(text)
-    return text
+    """:func:`compare_arms` with two arms."""
+    return compare_arms(args, {label_a: over_a, label_b: over_b})
 
 
 def run_main(fn: Any, argv: Sequence[str] | None = None) -> int:

@@ -8,6 +8,7 @@ aircraft counts, once per filter setting:
 
 * ``none`` - no filter;
 * ``cbf`` - the CBF-QP filter as the eval CLI builds it;
+* ``mvp`` - BlueSky's modified voltage potential conflict resolution (:mod:`safety.mvp`);
 * ``cbf+walls`` - with its corridor-wall barrier (``--filter-walls``);
 * ``cbf+walls@K`` - with the walls' rows scaled by ``K`` = ``--wall-row-scale`` (a wall
   gives way to separation first, :class:`safety.CBFConfig`).
@@ -46,15 +47,17 @@ MEANS = (
 )
 
 
-def settings(wall_row_scales: tuple[float, ...]) -> dict[str, dict[str, Any] | None]:
-    """Filter settings by label: ``None`` = no filter, else :class:`safety.CBFConfig` fields."""
-    out: dict[str, dict[str, Any] | None] = {
+def settings(wall_row_scales: tuple[float, ...]) -> dict[str, tuple[str, dict[str, Any]] | None]:
+    """Filter settings by label: ``None`` = no filter, else the filter (``cbf``: a
+    :class:`safety.CBFConfig`, ``mvp``: a :class:`safety.MVPConfig`) and its config fields."""
+    out: dict[str, tuple[str, dict[str, Any]] | None] = {
         "none": None,
-        "cbf": {},
-        "cbf+walls": {"corridor_walls": True},
+        "cbf": ("cbf", {}),
+        "mvp": ("mvp", {}),
+        "cbf+walls": ("cbf", {"corridor_walls": True}),
     }
     for k in wall_row_scales:
-        out[f"cbf+walls@{k:g}"] = {"corridor_walls": True, "wall_row_scale": float(k)}
+        out[f"cbf+walls@{k:g}"] = ("cbf", {"corridor_walls": True, "wall_row_scale": float(k)})
     return out
 
 
@@ -73,7 +76,7 @@ def compare_filters(
     from layered_atm.junction_chains import junction_merges
     from layered_atm.metrics import episode_metrics
     from layered_atm.rollout import run_episode
-    from safety import CBFConfig, CBFFilter
+    from safety import CBFConfig, CBFFilter, MVPConfig, MVPFilter
 
     for name, v in (("merges", merges), ("agents", min(agents, default=0))):
         if v < 1:
@@ -91,12 +94,17 @@ def compare_filters(
     env = EnvConfig(dynamics=dyn, episode_s=episode_s)
     nets = [(seed, net) for seed in seeds for net in junction_merges(merges, seed)]
     results: dict[str, dict[str, Any]] = {}
-    for label, fields in settings(tuple(wall_row_scales)).items():
+    kinds = {"cbf": (CBFFilter, CBFConfig), "mvp": (MVPFilter, MVPConfig)}
+    for label, setting in settings(tuple(wall_row_scales)).items():
         results[label] = {}
         for n in agents:
             rows = []
             for seed, net in nets:
-                filt = None if fields is None else CBFFilter(CBFConfig(dynamics=dyn, **fields))
+                filt = None
+                if setting is not None:
+                    kind, fields = setting
+                    make, conf = kinds[kind]
+                    filt = make(conf(dynamics=dyn, **fields))
                 rec, flog = run_episode(net, Stack(pol, filt), n, env, seed=seed)
                 rows.append({**episode_metrics(rec), **(flog.summary() if filt else {})})
             sep = np.array([r["min_separation_km"] for r in rows])

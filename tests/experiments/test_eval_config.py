@@ -108,10 +108,11 @@ def test_ablation_arms_share_everything_but_the_ablated_setting():
     [
         ({"trials": 0}, "--trials 0 must be >= 1"),
         ({"seed": -1}, "--seed -1 must be >= 0"),
-        ({"filter": "mvp"}, "--filter 'mvp' is not allowed; choose one of ['cbf', 'none']"),
+        ({"filter": "qp"}, "--filter 'qp' is not allowed; choose one of ['cbf', 'mvp', 'none']"),
         ({"nmac_km": 0.0}, "--nmac-km 0.0 must be > 0"),
         ({"agents": (10, 10)}, "--agents [10, 10]: repeated aircraft count"),
         ({"filter": "none", "filter_walls": True}, "--filter-walls needs --filter cbf"),
+        ({"filter": "mvp", "filter_walls": True}, "needs --filter cbf (got --filter mvp)"),
         ({"heterogeneous": 1.5}, "--heterogeneous 1.5 must be an integer"),
     ],
 )

@@ -11,7 +11,7 @@ from exp_helpers import TINY, run_cli
 
 from experiments import evaluate
 from experiments.eval_config import parse_heterogeneous
-from experiments.trials import TrialSpec, trial_seed
+from experiments.trials import CURRENT_METRICS_KEY, TrialSpec, trial_seed
 from layered_atm.validation import ConfigError
 
 
@@ -253,13 +253,13 @@ def test_trials_written_under_earlier_metric_definitions_are_rerun(tmp_path, cap
     assert run_cli(argv) == 0
     first = sorted((out / "trials").glob("*.json"))[0]
     res = json.loads(first.read_text())
-    del res["row"]["throughput_reference_peak_per_min"]
+    del res["row"][CURRENT_METRICS_KEY]
     first.write_text(json.dumps(res))
     capsys.readouterr()
     assert run_cli(argv) == 0
     assert json.loads((out / "timing.json").read_text())["trials_run"] == 1
     assert "earlier definitions" in capsys.readouterr().err
-    assert "throughput_reference_peak_per_min" in json.loads(first.read_text())["row"]
+    assert CURRENT_METRICS_KEY in json.loads(first.read_text())["row"]
 
 
 def test_corridor_conformance_is_recorded_per_trial_and_pooled_in_the_summary(tiny_run):

@@ -22,7 +22,7 @@ def test_settings_fly_the_same_merges_and_scale_one_is_the_plain_walls():
 
     res = compare_filters("default", wall_row_scales=(1.0, 0.1), **SMALL)
     r = res["results"]
-    assert list(r) == ["none", "cbf", "cbf+walls", "cbf+walls@1", "cbf+walls@0.1"]
+    assert list(r) == ["none", "cbf", "mvp", "cbf+walls", "cbf+walls@1", "cbf+walls@0.1"]
     assert r["none"]["3"]["filter_intervention_pct"] == 0.0
     assert r["cbf+walls@1"] == r["cbf+walls"]
     assert all(m["3"]["episodes"] == 1 for m in r.values())
@@ -57,7 +57,7 @@ def test_cli_writes_markdown_and_json_and_names_bad_flags(tmp_path, capsys):
     ]
     assert main(argv) == 0
     assert "| cbf+walls | 3 |" in capsys.readouterr().out
-    assert list(json.loads(out.read_text())["results"]) == ["none", "cbf", "cbf+walls"]
+    assert list(json.loads(out.read_text())["results"]) == ["none", "cbf", "mvp", "cbf+walls"]
     assert main(["--merges", "0"]) == 2
     assert "--merges=0 must be >= 1" in capsys.readouterr().err
     assert main(["--wall-row-scale", "1.5"]) == 2

@@ -1,0 +1,83 @@
+"""``eval`` in the off-nominal world: the flags reach the simulator, are recorded in
+run.json, trials.csv and summary.json, shown by the table and ``report``; bad values exit 2
+naming the flag."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+from exp_helpers import TINY, run_cli
+
+from experiments.eval_config import OFF_NOMINAL_FIELDS, EvalConfig, off_nominal_parts
+
+FLAGS = [
+    "--noise-m",
+    "30",
+    "--dropout",
+    "0.2",
+    "--command-delay-s",
+    "2",
+    "--wind-kt",
+    "10",
+    "--gust-kt",
+    "2",
+    "--noncoop",
+    "1",
+    "--noncoop-mode",
+    "straight",
+]
+
+
+def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out), *FLAGS]
+    assert run_cli(argv) == 0
+    table = capsys.readouterr().out
+    assert "off-nominal: traffic noise 30 m, dropout 20%, commands 2 s late" in table
+    assert "cooperative | non-cooperative" in table
+    run = json.loads((out / "run.json").read_text())
+    assert run["off_nominal"]["noise_m"] == 30.0 and run["off_nominal"]["noncoop"] == 1
+    env = run["env_config"]
+    assert env["perception"]["position_noise_m"] == 30.0
+    assert env["actuation"]["command_delay_s"] == 2.0
+    assert env["noncooperative"] == {"count": 1, "mode": "straight", "start_s": 0.0}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["off_nominal"] == run["off_nominal"]
+    res = summary["results"]["3"]
+    assert res["min_separation_noncoop_km"]["n"] == 2
+    rows = list(csv.DictReader((out / "trials.csv").open()))
+    assert {r["wind_kt"] for r in rows} == {"10.0"}
+    assert {r["noncoop_mode"] for r in rows} == {"straight"}
+    assert run_cli(["report", str(out), "--out", str(tmp_path / "rep")]) == 0
+    text = (tmp_path / "rep.md").read_text()
+    assert "off-nominal: traffic noise 30 m" in text
+    # another condition is another run: the folder refuses to mix them
+    again = ["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out)]
+    assert run_cli(again) == 2
+    assert "off_nominal" in capsys.readouterr().err
+
+
+def test_nominal_flags_give_the_nominal_world():
+    cfg = EvalConfig(scenario="merge", out="x")
+    parts = off_nominal_parts(cfg)
+    assert not any(p.enabled for p in parts.values())
+    assert len(OFF_NOMINAL_FIELDS) == len(set(OFF_NOMINAL_FIELDS))
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "message"),
+    [
+        ("--noise-m", "-1", "--noise-m -1.0 must be >= 0"),
+        ("--dropout", "1", "--dropout 1.0 must be < 1"),
+        ("--command-delay-s", "0.5", "--command-delay-s 0.5 must be a whole number"),
+        ("--noncoop", "9", "exceeds the smallest aircraft count"),
+        ("--fault-v-max-kt", "0", "--fault-v-max-kt 0.0 must be > 0"),
+    ],
+)
+def test_bad_off_nominal_values_exit_2_naming_the_flag(tmp_path, capsys, flag, value, message):
+    argv = ["eval", *TINY, "--out", str(tmp_path / "r"), flag, value]
+    assert run_cli(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

@@ -1,0 +1,346 @@
+"""The off-nominal world: perception, wind, actuation, non-cooperative aircraft, hooks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controllers.rule_based import RuleBasedController
+from layered_atm.actuation import ActuationConfig
+from layered_atm.config import EnvConfig
+from layered_atm.flow_metrics import pair_min_distance_m, separation_by_cooperation
+from layered_atm.network import load_network
+from layered_atm.noncooperative import NonCooperativeConfig, draw_roles
+from layered_atm.perception import PerceptionConfig, sensed_pairs
+from layered_atm.random_streams import CH_DROPOUT, normal, pair_uniform, uniform
+from layered_atm.rollout import run_episode, run_episodes
+from layered_atm.sim import BatchedCorridorSim
+from layered_atm.stack import Stack
+from layered_atm.units import KT_TO_MPS
+from layered_atm.validation import ConfigError
+from layered_atm.wind import WindConfig, initial_gust, next_gust
+
+MERGE = load_network("merge")
+
+
+class Zero:
+    """Zero commands: hold heading and speed."""
+
+    def act(self, obs):
+        return np.zeros(obs.active.shape + (2,))
+
+
+class Constant:
+    def __init__(self, omega: float, a: float) -> None:
+        self.cmd = (omega, a)
+
+    def act(self, obs):
+        out = np.zeros(obs.active.shape + (2,))
+        out[..., 0], out[..., 1] = self.cmd
+        return out
+
+
+def sim_of(n: int = 6, envs: int = 1, **parts) -> BatchedCorridorSim:
+    cfg = EnvConfig(spawn="queue", episode_s=200.0, **parts)
+    return BatchedCorridorSim(MERGE, n, envs, config=cfg, seed=3, autoreset=False)
+
+
+# ---------------------------------------------------------------- random streams
+def test_compiled_pair_uniform_is_the_numpy_hash():
+    key = np.uint64(123456789123)
+    for step, i, j in [(0, 0, 1), (7, 3, 2), (1000, 39, 0)]:
+        want = uniform(np.array([key]), CH_DROPOUT, step, i, j)[0]
+        assert pair_uniform(key, step, i, j) == want
+
+
+def test_normal_stream_is_standard_and_keyed():
+    z = normal(np.uint64(5), 2, np.arange(200_000))
+    assert abs(z.mean()) < 0.01 and abs(z.std() - 1.0) < 0.01
+    assert not np.array_equal(z[:100], normal(np.uint64(6), 2, np.arange(100)))
+    np.testing.assert_array_equal(z[:100], normal(np.uint64(5), 2, np.arange(100)))
+
+
+def test_roles_are_disjoint_counts():
+    nc, fa = draw_roles(np.arange(50, dtype=np.uint64), 10, 2, 3)
+    assert (nc.sum(-1) == 2).all() and (fa.sum(-1) == 3).all() and not (nc & fa).any()
+    assert len({tuple(r) for r in nc}) > 5  # differs between episodes
+    with pytest.raises(ConfigError, match="exceeds the number of aircraft"):
+        draw_roles(np.zeros(1, dtype=np.uint64), 4, 3, 2)
+
+
+# ---------------------------------------------------------------- perception
+def test_sensed_others_carry_the_configured_noise_and_metrics_the_truth():
+    sim = sim_of(n=8, envs=4, perception=PerceptionConfig(position_noise_m=30.0))
+    errs = []
+    for _ in range(20):
+        obs = sim.step(Zero().act(sim.obs)).obs
+        act = sim.active
+        errs.append((obs.sensed.others[..., :2] - sim.state[..., :2])[act])
+        np.testing.assert_array_equal(obs.state, sim.state)  # own state: no nav error set
+    e = np.concatenate(errs)
+    assert abs(e.std() - 30.0) < 2.0 and abs(e.mean()) < 2.0
+    rec, _ = run_episode(
+        MERGE, Stack(Zero()), 8, EnvConfig(perception=PerceptionConfig(position_noise_m=300.0))
+    )
+    d, _, _ = pair_min_distance_m(rec)  # the record's separation is the true one
+    np.testing.assert_allclose(
+        np.nanmin(np.where(np.isinf(d), np.nan, d)),
+        np.nanmin(np.where(rec.active, rec.min_dist_exact_m, np.nan)),
+    )
+
+
+def test_navigation_error_moves_the_own_state_only():
+    sim = sim_of(perception=PerceptionConfig(nav_position_noise_m=20.0))
+    obs = sim.step(Zero().act(sim.obs)).obs
+    act = sim.active
+    diff = obs.state[..., :2] - sim.state[..., :2]
+    assert (np.hypot(diff[..., 0], diff[..., 1])[act] > 0).all()
+    np.testing.assert_array_equal(obs.sensed.others[act], sim.state[act])
+
+
+def test_dropout_rate_and_one_draw_for_policy_and_filter():
+    p = 0.3
+    sim = sim_of(n=8, envs=8, perception=PerceptionConfig(dropout=p))
+    seen = total = 0
+    for _ in range(30):
+        obs = sim.step(Zero().act(sim.obs)).obs
+        s = obs.sensed
+        own_idx, z = sensed_pairs(
+            obs.state, s.others, obs.active, s.visible, 3000.0**2, s.key, s.step, s.dropout
+        )
+        # the pairs the filter gets are exactly the observation's neighbours (K >= N - 1)
+        flat = np.flatnonzero(obs.active.ravel())
+        e_of, i_of = np.unravel_index(flat, obs.active.shape)
+        filt = {
+            (int(e_of[c]), int(i_of[c]), tuple(np.round(z[q, 4:6], 6)))
+            for q, c in enumerate(own_idx)
+        }
+        pol = set()
+        for e, i in zip(e_of, i_of, strict=True):
+            for k in np.flatnonzero(obs.neighbor_mask[e, i]):
+                j = obs.neighbor_index[e, i, k]
+                pol.add((int(e), int(i), tuple(np.round(s.others[e, j, :2], 6))))
+        if sim.config.max_neighbors >= sim.num_agents - 1:
+            assert filt == pol
+        d = np.hypot(
+            obs.state[:, :, None, 0] - s.others[:, None, :, 0],
+            obs.state[:, :, None, 1] - s.others[:, None, :, 1],
+        )
+        cand = obs.active[:, :, None] & s.visible[:, None, :] & (d <= 3000.0)
+        cand &= ~np.eye(sim.num_agents, dtype=bool)[None]
+        seen += len(own_idx)
+        total += int(cand.sum())
+    assert abs(1.0 - seen / total - p) < 0.05
+
+
+def test_sensing_delay_shows_the_ground_state_of_d_steps_ago():
+    sim = sim_of(perception=PerceptionConfig(sensing_delay_s=3.0))
+    ctl = Constant(0.02, 0.5)
+    past = []
+    for t in range(8):
+        past.append(sim.state.copy())
+        obs = sim.step(ctl.act(sim.obs)).obs
+        if t >= 3:
+            vis = obs.sensed.visible
+            np.testing.assert_array_equal(obs.sensed.others[vis], past[t - 2][vis])
+
+
+# ---------------------------------------------------------------- wind
+def test_wind_moves_aircraft_on_straight_ground_segments():
+    w = WindConfig(speed_kt=20.0, from_deg=0.0)  # from the north: toward -y
+    assert np.allclose(w.mean_mps(), [0.0, -20.0 * KT_TO_MPS])
+    sim = sim_of(wind=w)
+    s0 = sim.state.copy()
+    obs = sim.step(Zero().act(sim.obs)).obs
+    act = sim.active
+    v, th = s0[..., 3], s0[..., 2]
+    want_x = s0[..., 0] + v * np.cos(th)
+    want_y = s0[..., 1] + v * np.sin(th) - 20.0 * KT_TO_MPS
+    np.testing.assert_allclose(sim.state[..., 0][act], want_x[act])
+    np.testing.assert_allclose(sim.state[..., 1][act], want_y[act])
+    gx, gy = v * np.cos(th), v * np.sin(th) - 20.0 * KT_TO_MPS
+    np.testing.assert_allclose(obs.state[..., 2][act], np.arctan2(gy, gx)[act])  # track
+    np.testing.assert_allclose(obs.state[..., 3][act], np.hypot(gx, gy)[act])  # ground speed
+
+
+def test_gusts_are_stationary_ornstein_uhlenbeck():
+    cfg = WindConfig(gust_kt=10.0, gust_time_constant_s=5.0)
+    key = np.arange(4000, dtype=np.uint64)
+    g = initial_gust(cfg, key)
+    series = [g]
+    for k in range(30):
+        g = next_gust(cfg, g, key, np.full(4000, k), 1.0)
+        series.append(g)
+    x = np.stack(series)[..., 0]
+    sigma = 10.0 * KT_TO_MPS
+    assert abs(x.std() / sigma - 1.0) < 0.05
+    lag1 = np.mean(x[1:] * x[:-1]) / x.var()
+    assert abs(lag1 - math.exp(-1.0 / 5.0)) < 0.03
+
+
+def test_exact_separation_check_uses_ground_segments():
+    cfg = EnvConfig(wind=WindConfig(speed_kt=30.0, gust_kt=5.0))
+    rec, _ = run_episode(MERGE, Stack(RuleBasedController(cfg.dynamics)), 10, cfg, seed=2)
+    d, i, j = pair_min_distance_m(rec)
+    per_aircraft = np.full(rec.pos.shape[:2], np.inf)
+    for a in range(rec.pos.shape[1]):
+        mine = (i == a) | (j == a)
+        per_aircraft[:, a] = d[:, mine].min(-1)
+    m = rec.active
+    np.testing.assert_allclose(per_aircraft[m], rec.min_dist_exact_m[m], rtol=1e-9)
+
+
+# ---------------------------------------------------------------- actuation
+def test_command_delay_acts_d_steps_late():
+    sim = sim_of(n=2, actuation=ActuationConfig(command_delay_s=3.0))
+    head = [sim.state[0, 0, 2]]
+    for _ in range(6):
+        sim.step(Constant(0.05, 0.0).act(sim.obs))
+        head.append(sim.state[0, 0, 2])
+    turn = np.diff(head)
+    np.testing.assert_allclose(turn[:3], 0.0)
+    np.testing.assert_allclose(turn[3:], 0.05)
+
+
+def test_faulty_aircraft_fly_their_degraded_limits():
+    act = ActuationConfig(faults=2, fault_turn_rate_fraction=0.4, fault_v_max_kt=100.0)
+    sim = sim_of(n=6, envs=3, actuation=act)
+    faulty = sim.faulty.copy()
+    assert (faulty.sum(-1) == 2).all()
+    h0 = sim.state[..., 2].copy()
+    sim.step(Constant(1.0, 5.0).act(sim.obs))
+    turn = (sim.state[..., 2] - h0)[sim.active]
+    omega = sim.config.dynamics.omega_max_radps
+    np.testing.assert_allclose(turn, np.where(faulty[sim.active], 0.4 * omega, omega))
+    assert np.allclose(sim.obs.v_max_mps[faulty], 100.0 * KT_TO_MPS)  # declared
+    assert np.allclose(sim.obs.sensed.limits[faulty][:, 0], 0.4 * omega)
+    hidden = sim_of(n=6, actuation=ActuationConfig(faults=2, fault_declared=False))
+    assert hidden.obs.sensed.limits is None
+    assert np.allclose(hidden.obs.v_max_mps, hidden.config.dynamics.v_max_mps)
+
+
+# ---------------------------------------------------------------- non-cooperative
+@pytest.mark.parametrize("mode", ["straight", "frozen", "route"])
+def test_noncooperative_aircraft_ignore_the_stack(mode):
+    nc = NonCooperativeConfig(count=2, mode=mode, start_s=3.0)
+    sim = sim_of(n=6, noncooperative=nc)
+    speed = []
+    for t in range(10):  # the stack turns left until 3 s, right after
+        ctl = Constant(0.03 if t < 3 else -0.03, -0.5)
+        s0 = sim.state.copy()
+        sim.step(ctl.act(sim.obs))
+        speed.append((s0, sim.state.copy()))
+    who = sim.noncoop[0] & sim.active[0]
+    late = [(a[0, who], b[0, who]) for a, b in speed[4:]]
+    for a, b in late:
+        dth = b[:, 2] - a[:, 2]
+        dv = b[:, 3] - a[:, 3]
+        if mode == "straight":
+            np.testing.assert_allclose(dth, 0.0, atol=1e-12)
+            np.testing.assert_allclose(dv, 0.0, atol=1e-12)
+        elif mode == "frozen":  # the stack's command before 3 s, held
+            np.testing.assert_allclose(dth, 0.03)
+        else:  # accelerating on its route, not braking as told
+            assert (dv > 0).all() or np.allclose(b[:, 3], sim.v_max[0, who])
+    coop = ~sim.noncoop[0] & sim.active[0]
+    a, b = speed[-1]
+    np.testing.assert_allclose((b[0, coop, 2] - a[0, coop, 2]), -0.03)
+
+
+def test_record_splits_cooperative_and_noncooperative_pairs():
+    cfg = EnvConfig(noncooperative=NonCooperativeConfig(count=1, mode="straight"))
+    rec, _ = run_episode(MERGE, Stack(RuleBasedController(cfg.dynamics)), 10, cfg, seed=4)
+    assert rec.noncooperative.sum() == 1
+    split = separation_by_cooperation(rec, cfg.separation_km)
+    d, i, j = pair_min_distance_m(rec)
+    nc = rec.noncooperative
+    with_nc = nc[i] | nc[j]
+    assert split["min_separation_coop_km"] == pytest.approx(d[:, ~with_nc].min() / 1000)
+    assert split["min_separation_noncoop_km"] == pytest.approx(d[:, with_nc].min() / 1000)
+    nominal = separation_by_cooperation(
+        run_episode(MERGE, Stack(RuleBasedController()), 10, EnvConfig(), seed=4)[0], 0.15
+    )
+    assert math.isnan(nominal["min_separation_noncoop_km"])
+
+
+# ---------------------------------------------------------------- hooks, determinism
+def test_callback_sees_every_step_and_per_aircraft_filters():
+    class Brake:
+        def filter_world(self, state, active, nominal, v_max_mps, corridor=None, sensed=None):
+            out = nominal.copy()
+            out[..., 1] = -1.0
+            info = {
+                "intervened": active.copy(),
+                "infeasible": np.zeros_like(active),
+                "delta_omega": np.zeros(active.shape),
+                "delta_a": np.where(active, -1.0 - nominal[..., 1], 0.0),
+            }
+            return out, info
+
+    views = []
+    stack = Stack(Constant(0.0, 1.0), Brake(), aircraft_filters={0: None})
+    rec, log = run_episode(MERGE, stack, 4, EnvConfig(episode_s=30.0), callback=views.append)
+    assert len(views) == rec.num_steps
+    v = views[-1]
+    assert v.command[0, 0, 1] == 1.0 and (v.command[0, 1:, 1] == -1.0).all()
+    assert not v.filter_info["intervened"][0, 0]
+    assert log.intervened < log.aircraft_steps  # aircraft 0 never counted
+    both = Stack(Zero(), aircraft_policies={1: Constant(0.01, 0.0)})
+    assert (both.propose(views[0].obs)[0, 1] == [0.01, 0.0]).all()
+
+
+def test_off_nominal_episode_is_the_same_alone_and_in_a_batch():
+    cfg = EnvConfig(
+        perception=PerceptionConfig(position_noise_m=20.0, dropout=0.2, sensing_delay_s=1.0),
+        wind=WindConfig(speed_kt=10.0, gust_kt=3.0),
+        actuation=ActuationConfig(command_delay_s=2.0, faults=1),
+        noncooperative=NonCooperativeConfig(count=1),
+        episode_s=120.0,
+    )
+    stack = Stack(RuleBasedController(cfg.dynamics))
+    batch = run_episodes(MERGE, stack, 8, cfg, seeds=[5, 6, 7])
+    alone = run_episode(MERGE, stack, 8, cfg, seed=6)
+    np.testing.assert_array_equal(batch[1][0].pos, alone[0].pos)
+    assert not np.array_equal(batch[0][0].pos[:20], batch[2][0].pos[:20])
+
+
+def test_state_dict_resumes_an_off_nominal_world_exactly():
+    parts = dict(
+        perception=PerceptionConfig(position_noise_m=10.0, sensing_delay_s=2.0),
+        wind=WindConfig(gust_kt=4.0),
+        actuation=ActuationConfig(command_delay_s=1.0),
+    )
+    ctl = RuleBasedController()
+    a = sim_of(n=6, envs=2, **parts)
+    for _ in range(15):
+        a.step(ctl.act(a.obs))
+    saved = a.state_dict()
+    b = sim_of(n=6, envs=2, **parts)
+    b.load_state_dict(saved)
+    for _ in range(15):
+        ra, rb = a.step(ctl.act(a.obs)), b.step(ctl.act(b.obs))
+        np.testing.assert_array_equal(ra.obs.vector, rb.obs.vector)
+    np.testing.assert_array_equal(a.state, b.state)
+
+
+@pytest.mark.parametrize(
+    ("part", "field", "value", "match"),
+    [
+        (PerceptionConfig, "dropout", 1.0, "perception.dropout"),
+        (PerceptionConfig, "sensing_delay_s", 0.5, "whole number of time steps"),
+        (ActuationConfig, "faults", -1, "actuation.faults"),
+        (NonCooperativeConfig, "mode", "erratic", "noncooperative.mode"),
+        (WindConfig, "gust_time_constant_s", 0.0, "wind.gust_time_constant_s"),
+    ],
+)
+def test_bad_off_nominal_settings_name_the_field(part, field, value, match):
+    name = {
+        PerceptionConfig: "perception",
+        ActuationConfig: "actuation",
+        NonCooperativeConfig: "noncooperative",
+        WindConfig: "wind",
+    }[part]
+    with pytest.raises(ConfigError, match=match):
+        EnvConfig(**{name: part(**{field: value})}).validate()
