@@ -38,6 +38,8 @@ import argparse
 import dataclasses
 import json
 import math
+import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -335,11 +337,26 @@ def format_curve(curve: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def capacity_md(
+    curves: Sequence[tuple[str, dict[str, Any]]], link: Callable[[str], str] = str
+) -> str:
+    """The report's Capacity curves section: per ``(folder, curve)`` its table, saturation
+    point and figure (``link`` maps a path relative to the report's input folder)."""
+    parts = [
+        "## Capacity curves\n\nPer demand (aircraft per minute into the network): "
+        "steady-state throughput (exits/min over the middle half of the exits), mean "
+        "entry delay, S%, C%, I% exact (means over trials) and the least minimum "
+        "separation over trials (`layered-atm capacity`).\n"
+    ]
+    for folder, curve in curves:
+        parts.append(f"### {folder}\n\n{format_curve(curve)}\n")
+        parts.append(f"![capacity curve]({link(f'{folder}/capacity.png')})\n")
+    return "\n".join(parts)
+
+
 def read_curves(root: Path) -> list[tuple[Path, dict[str, Any]]]:
     """``(folder, capacity.json content)`` of every capacity run at or below ``root``; a
     file that cannot be read is skipped with a warning."""
-    import sys
-
     out = []
     for p in sorted(Path(root).rglob("capacity.json")):
         try:

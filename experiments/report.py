@@ -32,7 +32,10 @@ The Markdown report also has, when ``DIR`` holds them (``reproduce`` writes both
 * ``DIR/figures.json`` (:func:`experiments.plots.write_figure_index`): a Figures section,
   the paper's Figs. 7 and 8 (combined network, homogeneous and heterogeneous) from the
   figures listed, then an index of every figure per network;
-* ``DIR/timing.json`` (of ``reproduce`` or ``eval``): a Timing section.
+* ``DIR/timing.json`` (of ``reproduce`` or ``eval``): a Timing section;
+* ``capacity.json`` files at or below ``DIR`` (``layered-atm capacity``): a Capacity
+  curves section, each curve's table, saturation point and figure (a folder of
+  capacity curves alone is a report too).
 
 Either file, when it cannot be read, is skipped with a warning and its section left out.
 So ``layered-atm report DIR`` on a ``reproduce`` folder rewrites the whole of its report.
@@ -51,6 +54,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from experiments.capacity import capacity_md, read_curves
 from experiments.eval_config import off_nominal_label
 from experiments.evaluate import filter_label, is_stat, validate_summary
 from experiments.report_figures import (
@@ -687,9 +691,11 @@ def render(
     figures: Sequence[dict[str, Any]] | None = None,
     timing: dict[str, Any] | None = None,
     link: Callable[[str], str] = str,
+    curves: Sequence[tuple[str, dict[str, Any]]] = (),
 ) -> str:
     """The report of ``groups`` in ``fmt`` (``md`` or ``tex``); the Markdown also has the
-    Figures and Timing sections of ``figures`` and ``timing`` when given."""
+    Figures and Timing sections of ``figures`` and ``timing`` when given, and the
+    Capacity curves section of ``curves`` (``(folder relative to DIR, capacity.json)``)."""
     tex = fmt == "tex"
     ours = ours_labels()
     parts: list[str] = []
@@ -720,6 +726,8 @@ def render(
         if before:
             parts.append(f"> Filter {', '.join(before)}: {WHOLE_FLIGHT_NOTE}\n")
         parts += [md_captioned(t) for t in tables]
+    if not tex and curves:
+        parts.append(capacity_md(curves, link))
     if not tex and figures:
         parts.append(figures_md(figures, link))
     if not tex and timing:
@@ -757,7 +765,15 @@ def write_report(
     ``root/figures.json`` and ``root/timing.json`` when there; every input and output is
     checked first."""
     root = Path(root)
-    groups = group_runs(find_summaries(root))
+    curves = [
+        (Path(os.path.relpath(p, root)).as_posix(), c) for p, c in read_curves(input_folder(root))
+    ]
+    try:
+        groups = group_runs(find_summaries(root))
+    except ConfigError:
+        if not curves:
+            raise
+        groups = []
     prefix = Path(out_prefix) if out_prefix else root / "report"
     paths = report_paths(
         prefix,
@@ -770,7 +786,7 @@ def write_report(
     def link(file: str) -> str:
         return Path(os.path.relpath(root / file, prefix.parent)).as_posix()
 
-    texts = {fmt: render(groups, fmt, figures, timing, link) for fmt in formats}
+    texts = {fmt: render(groups, fmt, figures, timing, link, curves) for fmt in formats}
     for fmt, p in paths.items():
         atomic_write_text(p, texts[fmt])
     return paths

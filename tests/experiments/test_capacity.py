@@ -1,0 +1,123 @@
+"""``layered-atm capacity`` and the flow layer in ``eval`` and ``report``."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+from exp_helpers import TINY, run_cli
+
+from experiments.capacity import saturation
+
+CAPACITY = [
+    "capacity",
+    "--scenario",
+    "merge",
+    "--rates",
+    "12",
+    "4",
+    "--agents",
+    "4",
+    "--trials",
+    "1",
+    "--episode-s",
+    "150",
+    "--controller",
+    "rule",
+    "--filter",
+    "none",
+    "--flow",
+    "adaptive",
+    "--workers",
+    "1",
+    "--no-progress",
+]
+
+
+def test_capacity_writes_its_curve_and_resumes(tmp_path, capsys):
+    out = tmp_path / "cap"
+    assert run_cli([*CAPACITY, "--out", str(out)]) == 0
+    for name in ("capacity.json", "capacity.csv", "capacity.png", "run.json"):
+        assert (out / name).is_file()
+    curve = json.loads((out / "capacity.json").read_text())
+    rows = curve["rows"]
+    assert [r["rate_per_min"] for r in rows] == [4.0, 12.0]
+    assert [r["metering_interval_s"] for r in rows] == [30.0, 10.0]  # 2 entry points
+    assert curve["settings"]["flow"] == "adaptive"
+    assert all(r["throughput_per_min"] > 0 and r["entry_delay_mean_s"] >= 0 for r in rows)
+    assert curve["saturation"]["capacity_per_min"] == max(r["throughput_per_min"] for r in rows)
+    with open(out / "capacity.csv") as fh:
+        assert len(list(csv.DictReader(fh))) == 2
+    trial = out / "rate_4" / "trials" / "N004_t0000.json"
+    stamp = trial.stat().st_mtime_ns
+    capsys.readouterr()
+    assert run_cli([*CAPACITY, "--rates", "4", "12", "6", "--out", str(out)]) == 0
+    assert trial.stat().st_mtime_ns == stamp
+    assert "resuming: 2 of 3 trials" in capsys.readouterr().out
+    assert run_cli(["report", str(out), "--format", "md", "--out", str(tmp_path / "r")]) == 0
+    text = (tmp_path / "r.md").read_text()
+    assert "Capacity curves" in text and "capacity.png" in text
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag"),
+    [
+        (["--rates", "0"], "--rates"),
+        (["--rates", "5", "5"], "--rates"),
+        (["--agents", "1"], "--agents"),
+        (["--trials", "0"], "--trials"),
+        (["--scenario", "single"], "--scenario"),
+    ],
+)
+def test_capacity_bad_input_exits_2_naming_the_flag(tmp_path, capsys, argv, flag):
+    out = tmp_path / "bad"
+    assert run_cli([*CAPACITY, *argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and flag in err[0]
+    assert not out.exists()
+
+
+def test_bad_flow_flag_exits_2(tmp_path, capsys):
+    assert run_cli(["eval", *TINY, "--flow", "greedy", "--out", str(tmp_path / "x")]) == 2
+    assert "--flow" in capsys.readouterr().err
+
+
+def test_saturation_marks_the_peak_and_the_first_loss_of_separation():
+    rows = [
+        {"rate_per_min": 2.0, "throughput_per_min": 2.0, "min_separation_km": 0.3},
+        {"rate_per_min": 4.0, "throughput_per_min": 3.5, "min_separation_km": 0.14},
+        {"rate_per_min": 8.0, "throughput_per_min": 3.2, "min_separation_km": 0.1},
+    ]
+    sat = saturation(rows, 0.15)
+    assert sat["peak_rate_per_min"] == 4.0 and sat["capacity_per_min"] == 3.5
+    assert sat["first_loss_of_separation_rate_per_min"] == 4.0
+
+
+def test_eval_records_the_flow_layer_and_entry_delays(tmp_path):
+    out = tmp_path / "flow"
+    argv = ["eval", *TINY, "--flow", "scheduled", "--workers", "1", "--out", str(out)]
+    assert run_cli(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["flow"] == "scheduled" and summary["version"] == 3
+    for key in ("entry_delay_mean_s", "entry_delay_max_s", "throughput_steady_per_min"):
+        assert summary["results"]["3"][key]["n"] >= 1
+    with open(out / "trials.csv") as fh:
+        assert {r["flow"] for r in csv.DictReader(fh)} == {"scheduled"}
+
+
+def test_a_run_folder_from_before_the_flow_layer_resumes(tmp_path):
+    out = tmp_path / "old"
+    argv = ["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out)]
+    assert run_cli(argv) == 0
+    run = json.loads((out / "run.json").read_text())
+    run.pop("flow")
+    (out / "run.json").write_text(json.dumps(run))
+    for p in (out / "trials").glob("*.json"):
+        res = json.loads(p.read_text())
+        res["spec"].pop("flow")
+        res["spec"].pop("metering_interval_s")
+        p.write_text(json.dumps(res))
+    assert run_cli(argv) == 0
+    assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
+    assert run_cli([*argv[:-2], "--flow", "adaptive", "--out", str(out)]) == 2
