@@ -84,6 +84,7 @@ class EvalConfig:
     dropout: float = spec(0.0, ge=0, lt=1)
     sensing_delay_s: float = spec(0.0, ge=0)
     command_delay_s: float = spec(0.0, ge=0)
+    no_delay_compensation: bool = False
     wind_kt: float = spec(0.0, ge=0)
     wind_from_deg: float = 270.0
     gust_kt: float = spec(0.0, ge=0)
@@ -294,6 +295,11 @@ FLAGS: dict[str, dict[str, Any]] = {
         "metavar": "S",
         "help": "off-nominal: latency of every command, whole seconds (layered_atm.actuation)",
     },
+    "no_delay_compensation": {
+        "action": "store_true",
+        "help": "with --command-delay-s: the aircraft act on their present state, not "
+        "the state predicted through their pending commands (latency compensation)",
+    },
     "wind_kt": {
         "type": float,
         "metavar": "KT",
@@ -359,6 +365,7 @@ OFF_NOMINAL_FIELDS = (
     "dropout",
     "sensing_delay_s",
     "command_delay_s",
+    "no_delay_compensation",
     "wind_kt",
     "wind_from_deg",
     "gust_kt",
@@ -393,6 +400,7 @@ def off_nominal_parts(values: Any) -> dict[str, Any]:  # noqa: ANN401
         ),
         "actuation": ActuationConfig(
             command_delay_s=float(v["command_delay_s"]),
+            delay_compensation=not v["no_delay_compensation"],
             faults=int(v["fault"]),
             fault_turn_rate_fraction=float(v["fault_turn_fraction"]),
             fault_accel_fraction=float(v["fault_accel_fraction"]),
@@ -427,7 +435,8 @@ def off_nominal_label(values: Any) -> str:  # noqa: ANN401
     if v["sensing_delay_s"]:
         parts.append(f"sensing {v['sensing_delay_s']:g} s late")
     if v["command_delay_s"]:
-        parts.append(f"commands {v['command_delay_s']:g} s late")
+        late = f"commands {v['command_delay_s']:g} s late"
+        parts.append(late + (", uncompensated" if v["no_delay_compensation"] else ""))
     if v["wind_kt"]:
         parts.append(f"wind {v['wind_kt']:g} kt from {v['wind_from_deg']:g} deg")
     if v["gust_kt"]:

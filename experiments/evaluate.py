@@ -397,7 +397,14 @@ def check_run_dir(out: Path, run: dict[str, Any]) -> None:
             "matched to these settings; to start over, delete the folder or "
             "use another --out"
         )
-    diff = [k for k in _RUN_IDENTITY if old.get(k, _RUN_DEFAULTS.get(k)) != run.get(k)]
+
+    def recorded(k: str) -> Any:  # noqa: ANN401 - what the old run meant by k
+        v = old.get(k, _RUN_DEFAULTS.get(k))
+        if k == "off_nominal" and isinstance(v, dict):  # fields added since: nominal
+            v = {**NOMINAL_WORLD, **v}
+        return v
+
+    diff = [k for k in _RUN_IDENTITY if recorded(k) != run.get(k)]
     if diff:
         raise ConfigError(
             f"{out} holds a run with other settings ({', '.join(diff)} differ); "

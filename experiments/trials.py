@@ -112,6 +112,7 @@ class TrialSpec:
     dropout: float = 0.0
     sensing_delay_s: float = 0.0
     command_delay_s: float = 0.0
+    no_delay_compensation: bool = False
     wind_kt: float = 0.0
     wind_from_deg: float = 270.0
     gust_kt: float = 0.0

@@ -5,6 +5,16 @@ command_delay_s / dt`` (a pipeline of ``d`` commands per aircraft, holding zero 
 i.e. hold heading and speed, at the start of an episode and behind a newly entered
 aircraft). Non-cooperative aircraft's commands pass through the same pipeline.
 
+**Latency compensation** (``delay_compensation``, on by default): each aircraft knows the
+commands it has issued that have not acted yet, so its flight management reports its
+state ``d`` steps ahead, when the command it issues now will act: its own state (its
+navigation position, its heading and airspeed) flown through the pending commands with
+its limits and the current wind, and each sensed neighbour moved ahead ``d dt`` at its
+sensed ground velocity (a neighbour's pending commands are unknown). The observation,
+hence the policy and the filter, are built from that predicted world (a Smith
+predictor); metrics and the separation record stay the truth. Off, the layers above act
+on the present state and their commands land ``d`` steps late.
+
 **Faulty aircraft.** ``faults`` aircraft per episode (chosen at random, see
 :func:`layered_atm.noncooperative.draw_roles`) fly with degraded actuators: turn rate
 ``|omega| <= fault_turn_rate_fraction omega_max``, acceleration ``a <=
@@ -26,8 +36,9 @@ from layered_atm.validation import ConfigError, require_positive, require_range
 
 @dataclass(frozen=True)
 class ActuationConfig:
-    """Command latency ``command_delay_s`` (s, a whole number of steps) and ``faults``
-    degraded aircraft per episode (module docstring); nominal by default."""
+    """Command latency ``command_delay_s`` (s, a whole number of steps) with or without
+    ``delay_compensation``, and ``faults`` degraded aircraft per episode (module
+    docstring); nominal by default."""
 
     command_delay_s: float = 0.0
     faults: int = 0
@@ -36,6 +47,7 @@ class ActuationConfig:
     fault_brake_fraction: float = 0.5
     fault_v_max_kt: float = 120.0
     fault_declared: bool = True
+    delay_compensation: bool = True
 
     @property
     def enabled(self) -> bool:
@@ -60,8 +72,9 @@ class ActuationConfig:
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{p}{name} must be > 0 (a fraction of the nominal limit)")
         require_positive(p + "fault_v_max_kt", self.fault_v_max_kt)
-        if not isinstance(self.fault_declared, bool):
-            raise ConfigError(f"{p}fault_declared must be true or false")
+        for name in ("fault_declared", "delay_compensation"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{p}{name} must be true or false")
 
 
 def aircraft_limits(

@@ -407,17 +407,21 @@ class BatchedCorridorSim:
                 self.turn_bounds,
             )
         cfg = self.config.perception
-        ground = ground_state(self.state, self.wind_mps())
+        wind = self.wind_mps()
+        ground = ground_state(self.state, wind)
         nav = navigate(ground, cfg, self.world_key, self.t)
-        if nav is not ground:  # navigation error: the aircraft's own view of its frame
-            g = self.leg_geometry
-            frame = corridor_frame(nav[..., :2], g.entry, g.axis, g.length, g.width)
         if self.sensing_delay:
             delayed, visible = self.history[:, 0], self.history_active[:, 0] & self.active
         else:
             delayed, visible = ground, self.active
+        others = sense_others(delayed, cfg, self.world_key, self.t)
+        if self.command_delay and self.config.actuation.delay_compensation:
+            nav, others = self._predict(nav, others, wind)
+        if nav is not ground:  # the aircraft's own view of its position, hence its frame
+            g = self.leg_geometry
+            frame = corridor_frame(nav[..., :2], g.entry, g.axis, g.length, g.width)
         sensed = SensedWorld(
-            others=sense_others(delayed, cfg, self.world_key, self.t),
+            others=others,
             visible=visible,
             key=self.world_key,
             step=self.t.copy(),
@@ -435,6 +439,22 @@ class BatchedCorridorSim:
             self.turn_bounds,
             sensed,
         )
+
+    def _predict(
+        self, nav: np.ndarray, others: np.ndarray, wind: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Latency compensation (:mod:`layered_atm.actuation`): the own navigation state
+        and the sensed others ``d`` steps ahead, when the command now issued will act."""
+        own = self.state.copy()  # heading and airspeed: the aircraft's own air data
+        own[..., :2] = nav[..., :2]
+        dyn = self.config.dynamics
+        for k in range(self.command_delay):
+            own = step_dynamics(own, self.pipeline[:, k], dyn, self.v_max, None, self.limits, wind)
+        ahead = others.copy()
+        lead = self.command_delay * dyn.dt_s
+        ahead[..., 0] += lead * others[..., 3] * np.cos(others[..., 2])
+        ahead[..., 1] += lead * others[..., 3] * np.sin(others[..., 2])
+        return ground_state(own, wind), ahead
 
     def wind_mps(self) -> np.ndarray | None:
         """The wind now ``(E, 2)`` (m/s, :mod:`layered_atm.wind`), or None when calm."""

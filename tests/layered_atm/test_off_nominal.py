@@ -344,3 +344,20 @@ def test_bad_off_nominal_settings_name_the_field(part, field, value, match):
     }[part]
     with pytest.raises(ConfigError, match=match):
         EnvConfig(**{name: part(**{field: value})}).validate()
+
+
+def test_latency_compensation_reports_the_state_when_the_command_acts():
+    act = ActuationConfig(command_delay_s=3.0)
+    sim = sim_of(n=2, actuation=act)
+    seen, truth = [], []
+    for t in range(12):
+        ctl = Constant(0.04 if t % 4 < 2 else -0.02, 0.3)
+        seen.append(sim.obs.state.copy())
+        sim.step(ctl.act(sim.obs))
+        truth.append(sim.state.copy())
+    # the observation at t shows the state at t + 3 (before the command issued at t acts)
+    for t in range(3, 9):
+        np.testing.assert_allclose(seen[t][0, 0], truth[t + 2][0, 0], rtol=1e-12)
+    raw = sim_of(n=2, actuation=ActuationConfig(command_delay_s=3.0, delay_compensation=False))
+    raw.step(Zero().act(raw.obs))
+    np.testing.assert_array_equal(raw.obs.state, raw.state)
