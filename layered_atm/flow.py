@@ -29,8 +29,20 @@ one released at another entry point in the same step, within twice the separatio
     merges, ``n + 1 > d / (1000 merge_spacing_km max(v_a / v_m, 1))``: the released
     aircraft would make the approach to ``m`` denser than that. By Little's law this caps
     the inflow into ``m`` at ``v_m / merge_spacing_km`` whatever the demand, and it
-    tightens by itself when the traffic ahead slows down. A route without a merge is
-    only held by its spawn clearance.
+    tightens by itself when the traffic ahead slows down. Second, the merge gap: ``e``
+    also holds while an aircraft that has ``m`` still ahead (before its entry gate) is
+    within ``merge_gap_km`` of ``d`` from that gate along its route, i.e. abreast of the
+    aircraft about to be released once both are projected onto the merge: flying alike,
+    they would reach ``m`` together (on the same route this spaces consecutive releases
+    in trail). A route without a merge is only held by its spawn clearance. Per step the
+    rule costs a few array operations per entry point and merge, vectorized over
+    episodes and aircraft.
+
+    The defaults (``merge_spacing_km`` 0.4, ``merge_gap_km`` 0.6, two merges ahead) were
+    chosen on the ``combined`` network under ``paper`` dynamics with the CBF filter
+    (README, capacity curves): the smallest gap of those tried (0.5, 0.6, 0.7, 0.8 km) at
+    which the rule-based controller kept the separation in every trial flown up to
+    12 aircraft per minute.
 
 ``scheduled`` (a central time-based flow manager; :func:`scheduled_releases`)
     At plan time, aircraft are taken in order of their demand times (first come, first
@@ -76,7 +88,7 @@ class FlowConfig:
     mode: str = "fixed"
     lookahead_merges: int = 2
     merge_spacing_km: float = 0.4
-    merge_gap_km: float = 0.5
+    merge_gap_km: float = 0.6
     planned_speed_kt: float = 110.0
     slot_spacing_km: float | None = None
 
@@ -148,7 +160,8 @@ class AdmissionZones:
     distance in m from its spawn point to the merge's entry gate), ``position[m]`` the
     merge's position in each route (-1: not on it), ``gate_m (routes, R)`` the route
     distances to each corridor's entry gate, ``entry_m (C, 2)`` / ``axis (C, 2)`` each
-    corridor's entry gate centre and axis, ``spacing_m`` the merge spacing."""
+    corridor's entry gate centre and axis, ``spacing_m`` the merge spacing and ``gap_m``
+    the merge gap (m)."""
 
     merges: tuple[tuple[tuple[int, float], ...], ...]
     position: dict[int, np.ndarray]
