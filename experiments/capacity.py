@@ -17,7 +17,15 @@ over trials (:func:`experiments.evaluate.trial_stats`):
 * ``completion_pct`` (S%), ``conformance_pct`` (C%), ``intervention_exact_pct`` (I%,
   separation checked exactly between steps);
 * ``min_separation_km``: the least distance between two aircraft in the air, the least
-  over the trials (and its mean).
+  over the trials (and its mean);
+* beside them, the 60 s windowed throughput's peak (``peak_per_min``), the peak of its
+  bound (``bound_peak_per_min``: no aircraft exits before its fastest possible flight
+  from its spawn, a bound by construction) and of the paper's 175 kt free-flow curve
+  (``reference_peak_per_min``: every aircraft exiting at its spawn time plus its
+  free-flow time at 175 kt; a reference, not a bound: aircraft held before their entry
+  and then bunched exit closer together than that), means over trials
+  (:mod:`layered_atm.metrics`). The capacity is a steady-state rate, so it lies below
+  the windowed peaks.
 
 The **saturation point** is marked two ways: the throughput peak (the rate whose mean
 throughput is highest; that throughput is the measured ``capacity_per_min``) and the
@@ -60,6 +68,12 @@ QUANTITIES = (
     ("intervention_exact_pct", "intervention_exact_pct", "I% exact", "mean"),
     ("min_separation_km", "min_separation_km", "min separation (km)", "min"),
 )
+# (key in capacity.json rows, trial metric): windowed peaks, means over trials
+PEAKS = (
+    ("peak_per_min", "throughput_peak_per_min"),
+    ("bound_peak_per_min", "throughput_bound_peak_per_min"),
+    ("reference_peak_per_min", "throughput_reference_peak_per_min"),
+)
 CSV_COLUMNS = (
     "rate_per_min",
     "metering_interval_s",
@@ -67,6 +81,7 @@ CSV_COLUMNS = (
     "trials",
     *(f"{k}{s}" for k, *_ in QUANTITIES for s in ("", "_ci95")),
     "min_separation_mean_km",
+    *(k for k, _ in PEAKS),
 )
 CAPACITY_VERSION = 1
 
@@ -184,6 +199,8 @@ def curve_rows(by_rate: dict[float, list], results: dict[float, list]) -> list[d
                 row[f"{key}_ci95"] = None
             else:
                 row[key], row[f"{key}_ci95"] = st["mean"], st["ci95"]
+        for key, metric in PEAKS:
+            row[key] = evaluate.trial_stats([x["row"].get(metric) for x in res])["mean"]
         rows.append(row)
     return rows
 
@@ -317,15 +334,16 @@ def format_curve(curve: dict[str, Any]) -> str:
         f"{s['traffic']} traffic, {s['trials']} trials per rate",
         "",
         "| demand /min | throughput /min | mean entry delay s | S% | C% | I% exact | "
-        "min sep km (least) |",
-        "|---|---|---|---|---|---|---|",
+        "min sep km (least) | 60 s peak / bound / 175 kt ref. |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in curve["rows"]:
         lines.append(
             f"| {r['rate_per_min']:g} | {f(r['throughput_per_min'], 2)} | "
             f"{f(r['entry_delay_mean_s'], 1)} | {f(r['completion_pct'], 1)} | "
             f"{f(r['conformance_pct'], 1)} | {f(r['intervention_exact_pct'], 2)} | "
-            f"{f(r['min_separation_km'], 3)} |"
+            f"{f(r['min_separation_km'], 3)} | {f(r.get('peak_per_min'), 1)} / "
+            f"{f(r.get('bound_peak_per_min'), 1)} / {f(r.get('reference_peak_per_min'), 1)} |"
         )
     lost = sat["first_loss_of_separation_rate_per_min"]
     lines += [
@@ -346,7 +364,9 @@ def capacity_md(
         "## Capacity curves\n\nPer demand (aircraft per minute into the network): "
         "steady-state throughput (exits/min over the middle half of the exits), mean "
         "entry delay, S%, C%, I% exact (means over trials) and the least minimum "
-        "separation over trials (`layered-atm capacity`).\n"
+        "separation over trials (`layered-atm capacity`); the last column: the peaks of the "
+        "60 s windowed throughput, of its bound (a bound by construction) and of the 175 kt "
+        "free-flow curve (a reference, not a bound).\n"
     ]
     for folder, curve in curves:
         parts.append(f"### {folder}\n\n{format_curve(curve)}\n")
