@@ -227,7 +227,8 @@ def test_coinciding_entries_are_warned_and_infeasible_steps_shown(tmp_path, caps
     summary = json.loads((out / "summary.json").read_text())
     assert summary["network_warnings"] and "coincide" in summary["network_warnings"][0]
     assert summary["results"]["2"]["filter_infeasible_pct"]["mean"] > 50.0
-    assert summary["results"]["2"]["intervention_pct"]["mean"] == 100.0
+    # the two aircraft stay coincident (identical commands): in conflict all their flight
+    assert summary["results"]["2"]["intervention_flight_pct"]["mean"] == 100.0
 
 
 # ---------------------------------------------------------------------------- processes
