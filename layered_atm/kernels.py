@@ -24,6 +24,28 @@ the nearest, x, y of the second nearest, nearest distance, closing rate, in the 
 units; :data:`layered_atm.observations.OBS` names them), and zeroes the rows and
 features of inactive aircraft.
 
+**Neighbour search in O(N).** In episodes of at least ``grid_min``
+(:data:`layered_atm.spatial_hash.GRID_MIN_AIRCRAFT`) aircraft the two pair kernels
+visit only the aircraft of nearby cells of a uniform grid (:mod:`layered_atm.spatial_hash`)
+and give the all-pairs results bit for bit:
+
+* ``pair_kernel`` bins the positions at the step's end in cells of side at least
+  ``R = max(d_r, separation + 2 m) + MARGIN_M``, ``m`` the largest distance an aircraft
+  moved within the step, and visits rings of cells around each aircraft until they hold
+  every aircraft closer than ``max(R, min_exact + 2 m + MARGIN_M)``. That is enough: the
+  relative position moves by at most ``|dr| <= 2 m`` within the step, so a pair farther
+  than ``d`` apart at the step's end is at least ``d - 2 m`` apart throughout it; a pair
+  beyond ``R`` adds nothing to the penalty (``d_r``) or the collision count
+  (separation), and a pair beyond ``min_exact + 2 m`` can lower neither minimum (the
+  sampled minimum is at most ``min_exact + 2 m``). The minima are those over all other
+  aircraft (inf when alone), as the all-pairs loop gives; each pair is computed in the
+  order ``i < j`` and each aircraft's penalty summed in increasing partner index, as
+  there.
+* ``neighbor_kernel`` bins the sensed positions in cells of ``NEIGHBOR_CELL`` times the
+  radius and visits rings of cells until they hold the ``K`` nearest for certain (or the
+  whole radius); the list is kept sorted by ``(distance, index)``, so the order in which
+  the cells are visited does not matter and ties keep index order.
+
 ``turn_envelope_kernel`` - per aircraft, the turn-envelope speed of the ``turn_speed``
 reward term, fused into one pass; :func:`layered_atm.rewards.flyable_speed` is its
 numpy definition (the math is in :mod:`layered_atm.rewards`).
@@ -41,71 +63,207 @@ from numba import njit
 
 from layered_atm import kernel_cache
 from layered_atm.random_streams import pair_uniform
+from layered_atm.spatial_hash import (
+    MARGIN_M,
+    NEIGHBOR_CELL,
+    build_grid,
+    cell_of,
+    ring_cells,
+    ring_reach,
+)
 
 kernel_cache.configure()
 
 
 @njit(cache=True)
-def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no cover - compiled
+def _pair(pos0, pos1, vel1, e, i, j, d_r, closing_gain):  # pragma: no cover - compiled
+    """Sampled distance ``d1``, exact in-step distance ``de`` (m) and separation-penalty
+    term of the pair ``i < j`` of episode ``e`` (the term is 0 beyond ``d_r``)."""
+    r0x = pos0[e, j, 0] - pos0[e, i, 0]
+    r0y = pos0[e, j, 1] - pos0[e, i, 1]
+    r1x = pos1[e, j, 0] - pos1[e, i, 0]
+    r1y = pos1[e, j, 1] - pos1[e, i, 1]
+    d1 = math.sqrt(r1x * r1x + r1y * r1y)
+    drx = r1x - r0x
+    dry = r1y - r0y
+    dd = drx * drx + dry * dry
+    tau = 0.0
+    if dd > 0.0:
+        tau = -(r0x * drx + r0y * dry) / dd
+        tau = min(max(tau, 0.0), 1.0)
+    mx = r0x + tau * drx
+    my = r0y + tau * dry
+    de = min(math.sqrt(mx * mx + my * my), d1)
+    p = 0.0
+    if d1 < d_r:
+        vx = vel1[e, j, 0] - vel1[e, i, 0]
+        vy = vel1[e, j, 1] - vel1[e, i, 1]
+        closing = -(r1x * vx + r1y * vy) > 0.0
+        p = (1.0 - d1 / d_r) * (1.0 + (closing_gain if closing else 0.0))
+    return d1, de, p
+
+
+@njit(cache=True)
+def _pairs_all(
+    pos0, pos1, vel1, act, sep_m, d_r, closing_gain, e, min_s, min_e, n_col, pen
+):  # pragma: no cover
+    """:func:`pair_kernel` for episode ``e``, over all pairs."""
+    N = act.shape[1]
+    for i in range(N):
+        if not act[e, i]:
+            continue
+        for j in range(i + 1, N):
+            if not act[e, j]:
+                continue
+            d1, de, p = _pair(pos0, pos1, vel1, e, i, j, d_r, closing_gain)
+            if d1 < min_s[e, i]:
+                min_s[e, i] = d1
+            if d1 < min_s[e, j]:
+                min_s[e, j] = d1
+            if de < min_e[e, i]:
+                min_e[e, i] = de
+            if de < min_e[e, j]:
+                min_e[e, j] = de
+            if de < sep_m:
+                n_col[e, i] += 1.0
+                n_col[e, j] += 1.0
+            if d1 < d_r:
+                pen[e, i] += p
+                pen[e, j] += p
+
+
+@njit(cache=True)
+def _pairs_grid(
+    pos0, pos1, vel1, act, sep_m, d_r, closing_gain, e, min_s, min_e, n_col, pen
+):  # pragma: no cover
+    """:func:`pair_kernel` for episode ``e``, with the spatial hash (module docstring)."""
+    N = act.shape[1]
+    move = 0.0  # the largest displacement within the step (m)
+    for i in range(N):
+        if act[e, i]:
+            dx = pos1[e, i, 0] - pos0[e, i, 0]
+            dy = pos1[e, i, 1] - pos0[e, i, 1]
+            move = max(move, math.sqrt(dx * dx + dy * dy))
+    reach = max(d_r, sep_m + 2.0 * move) + MARGIN_M
+    x0, y0, cell, nx, ny, start, items = build_grid(pos1[e, :, 0], pos1[e, :, 1], act[e], reach)
+    buf_j = np.empty(N, dtype=np.int64)
+    buf_p = np.empty(N)
+    for i in range(N):
+        if not act[e, i]:
+            continue
+        hx = cell_of(pos1[e, i, 0], x0, cell, nx)
+        hy = cell_of(pos1[e, i, 1], y0, cell, ny)
+        best_s = np.inf
+        best_e = np.inf
+        count = 0.0
+        nb = 0
+        k = 0
+        while True:
+            cells = ring_cells(k, hx, hy, nx, ny)
+            for c in range(cells.shape[0]):
+                b = cells[c, 0] * ny + cells[c, 1]
+                for q in range(start[b], start[b + 1]):
+                    j = items[q]
+                    if j == i:
+                        continue
+                    d1, de, p = _pair(pos0, pos1, vel1, e, min(i, j), max(i, j), d_r, closing_gain)
+                    best_s = min(best_s, d1)
+                    best_e = min(best_e, de)
+                    if de < sep_m:
+                        count += 1.0
+                    if d1 < d_r:
+                        buf_j[nb] = j
+                        buf_p[nb] = p
+                        nb += 1
+            need = max(reach, best_e + 2.0 * move + MARGIN_M)
+            if ring_reach(pos1[e, i, 0], pos1[e, i, 1], k, hx, hy, x0, y0, cell, nx, ny) >= need:
+                break
+            k += 1
+        # the penalty summed in increasing partner index, as the all-pairs loop sums it
+        for a in range(1, nb):
+            jj, pp, b = buf_j[a], buf_p[a], a
+            while b > 0 and buf_j[b - 1] > jj:
+                buf_j[b] = buf_j[b - 1]
+                buf_p[b] = buf_p[b - 1]
+                b -= 1
+            buf_j[b] = jj
+            buf_p[b] = pp
+        total = 0.0
+        for a in range(nb):
+            total += buf_p[a]
+        min_s[e, i] = best_s
+        min_e[e, i] = best_e
+        n_col[e, i] = count
+        pen[e, i] = total
+
+
+@njit(cache=True)
+def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain, grid_min):  # pragma: no cover
     E, N = act.shape
     min_s = np.full((E, N), np.inf)
     min_e = np.full((E, N), np.inf)
     n_col = np.zeros((E, N))
     pen = np.zeros((E, N))
     for e in range(E):
-        for i in range(N):
-            if not act[e, i]:
-                continue
-            for j in range(i + 1, N):
-                if not act[e, j]:
-                    continue
-                r0x = pos0[e, j, 0] - pos0[e, i, 0]
-                r0y = pos0[e, j, 1] - pos0[e, i, 1]
-                r1x = pos1[e, j, 0] - pos1[e, i, 0]
-                r1y = pos1[e, j, 1] - pos1[e, i, 1]
-                d1 = math.sqrt(r1x * r1x + r1y * r1y)
-                drx = r1x - r0x
-                dry = r1y - r0y
-                dd = drx * drx + dry * dry
-                tau = 0.0
-                if dd > 0.0:
-                    tau = -(r0x * drx + r0y * dry) / dd
-                    tau = min(max(tau, 0.0), 1.0)
-                mx = r0x + tau * drx
-                my = r0y + tau * dry
-                de = min(math.sqrt(mx * mx + my * my), d1)
-                if d1 < min_s[e, i]:
-                    min_s[e, i] = d1
-                if d1 < min_s[e, j]:
-                    min_s[e, j] = d1
-                if de < min_e[e, i]:
-                    min_e[e, i] = de
-                if de < min_e[e, j]:
-                    min_e[e, j] = de
-                if de < sep_m:
-                    n_col[e, i] += 1.0
-                    n_col[e, j] += 1.0
-                if d1 < d_r:
-                    vx = vel1[e, j, 0] - vel1[e, i, 0]
-                    vy = vel1[e, j, 1] - vel1[e, i, 1]
-                    closing = -(r1x * vx + r1y * vy) > 0.0
-                    p = (1.0 - d1 / d_r) * (1.0 + (closing_gain if closing else 0.0))
-                    pen[e, i] += p
-                    pen[e, j] += p
+        if act[e].sum() < grid_min:
+            _pairs_all(pos0, pos1, vel1, act, sep_m, d_r, closing_gain, e, min_s, min_e, n_col, pen)
+        else:
+            _pairs_grid(
+                pos0, pos1, vel1, act, sep_m, d_r, closing_gain, e, min_s, min_e, n_col, pen
+            )
     return min_s, min_e, n_col, pen
 
 
 @njit(cache=True)
+def _insert(best_d, best_j, n, K, d, j):  # pragma: no cover - compiled
+    """Insert neighbour ``j`` at distance ``d`` into the list of the ``n`` nearest so far,
+    kept sorted by ``(distance, index)`` and at most ``K`` long; the new length."""
+    if n < K:
+        pos = n
+        n += 1
+    elif d < best_d[K - 1] or (d == best_d[K - 1] and j < best_j[K - 1]):
+        pos = K - 1
+    else:
+        return n
+    while pos > 0 and (best_d[pos - 1] > d or (best_d[pos - 1] == d and best_j[pos - 1] > j)):
+        best_d[pos] = best_d[pos - 1]
+        best_j[pos] = best_j[pos - 1]
+        pos -= 1
+    best_d[pos] = d
+    best_j[pos] = j
+    return n
+
+
+@njit(cache=True)
+def _candidate(kin, others, visible, radius, key, step, p, e, i, j):  # pragma: no cover
+    """The distance (m) of ``j`` from ``i`` if ``i`` senses it this step, else -1."""
+    if j == i or not visible[e, j]:
+        return -1.0
+    dx = others[e, j, 0] - kin[e, i, 0]
+    dy = others[e, j, 1] - kin[e, i, 1]
+    d = math.sqrt(dx * dx + dy * dy)
+    if d > radius:
+        return -1.0
+    if p > 0.0 and pair_uniform(key[e], step[e], i, j) < p:
+        return -1.0
+    return d
+
+
+@njit(cache=True)
 def neighbor_kernel(  # pragma: no cover - compiled
-    kin, others, heading, act, visible, K, radius, fill, scale, vec, entries, key, step, p
+    kin, others, heading, act, visible, K, radius, fill, scale, vec, entries, key, step, p, grid_min
 ):
     E, N = act.shape
     feat = np.zeros((E, N, K, 5), dtype=np.float32)
     mask = np.zeros((E, N, K), dtype=np.bool_)
     index = np.zeros((E, N, K), dtype=np.int64)
+    best_d = np.empty(K)
+    best_j = np.empty(K, dtype=np.int64)
     for e in range(E):
-        best_d = np.empty(K)
-        best_j = np.empty(K, dtype=np.int64)
+        grid = visible[e].sum() >= grid_min
+        x0, y0, cell, nx, ny, start, items = build_grid(
+            others[e, :, 0], others[e, :, 1], visible[e] & grid, NEIGHBOR_CELL * radius
+        )
         for i in range(N):
             if not act[e, i]:
                 for f in range(vec.shape[2]):
@@ -115,30 +273,30 @@ def neighbor_kernel(  # pragma: no cover - compiled
                 for f in range(5):
                     feat[e, i, k, f] = fill[f] * scale[f]
             n = 0
-            for j in range(N):
-                if j == i or not visible[e, j]:
-                    continue
-                dx = others[e, j, 0] - kin[e, i, 0]
-                dy = others[e, j, 1] - kin[e, i, 1]
-                d = math.sqrt(dx * dx + dy * dy)
-                if d > radius:
-                    continue
-                if p > 0.0 and pair_uniform(key[e], step[e], i, j) < p:
-                    continue
-                # insertion into the sorted list of the K nearest (stable: ties keep index order)
-                if n < K:
-                    pos = n
-                    n += 1
-                elif d < best_d[K - 1]:
-                    pos = K - 1
-                else:
-                    continue
-                while pos > 0 and best_d[pos - 1] > d:
-                    best_d[pos] = best_d[pos - 1]
-                    best_j[pos] = best_j[pos - 1]
-                    pos -= 1
-                best_d[pos] = d
-                best_j[pos] = j
+            if grid:  # rings of cells around the aircraft until the K nearest are certain
+                hx = cell_of(kin[e, i, 0], x0, cell, nx)
+                hy = cell_of(kin[e, i, 1], y0, cell, ny)
+                g = 0
+                while True:
+                    cells = ring_cells(g, hx, hy, nx, ny)
+                    for c in range(cells.shape[0]):
+                        b = cells[c, 0] * ny + cells[c, 1]
+                        for q in range(start[b], start[b + 1]):
+                            j = items[q]
+                            d = _candidate(kin, others, visible, radius, key, step, p, e, i, j)
+                            if d >= 0.0:
+                                n = _insert(best_d, best_j, n, K, d, j)
+                    reach = ring_reach(kin[e, i, 0], kin[e, i, 1], g, hx, hy, x0, y0, cell, nx, ny)
+                    if reach >= radius + MARGIN_M:
+                        break
+                    if n == K and reach >= best_d[K - 1] + MARGIN_M:
+                        break
+                    g += 1
+            else:
+                for j in range(N):
+                    d = _candidate(kin, others, visible, radius, key, step, p, e, i, j)
+                    if d >= 0.0:
+                        n = _insert(best_d, best_j, n, K, d, j)
             c = math.cos(heading[e, i])
             s = math.sin(heading[e, i])
             for k in range(n):
@@ -216,7 +374,8 @@ def warm_up() -> None:
     """Compile (or load from cache) the kernels on tiny inputs."""
     p = np.zeros((1, 2, 2))
     a = np.ones((1, 2), dtype=np.bool_)
-    pair_kernel(p, p + 1.0, p, a, 150.0, 300.0, 1.0)
+    pair_kernel(p, p + 1.0, p, a, 150.0, 300.0, 1.0, 0)
+    pair_kernel(p, p + 1.0, p, a, 150.0, 300.0, 1.0, 3)
     z = np.zeros((1, 2))
     turn_envelope_kernel(
         p, z, z, np.ones((1, 2), dtype=np.int8), p, p, z, p, p, z, 0.075, 1.0, 30.0
@@ -238,4 +397,5 @@ def warm_up() -> None:
         np.zeros(1, dtype=np.uint64),
         np.zeros(1, dtype=np.int64),
         0.0,
+        0,
     )

@@ -13,6 +13,11 @@ A network file is YAML (coordinates in km, any orientation)::
       - [C0, C2]
       - {name: R2, corridors: [C1, C2]}                # optional route name
 
+or, for a generated city-scale network (:mod:`layered_atm.city`)::
+
+    name: my_city
+    generator: {kind: lattice, rows: 6, cols: 6, lanes: 4, block_km: 4.0}
+
 Spawn and metering are chosen per run (:class:`layered_atm.config.EnvConfig`).
 
 A corridor's **gates** are its entry and exit gate lines cut to the corridor: segments of
@@ -48,7 +53,7 @@ from layered_atm.validation import ConfigError
 
 DEFAULT_WIDTH_KM = 0.2
 DEFAULT_GOAL_OFFSET_KM = 0.667
-BUILTIN_NETWORKS = ("single", "merge", "double_merge", "split_merge", "combined")
+BUILTIN_NETWORKS = ("single", "merge", "double_merge", "split_merge", "combined", "city")
 
 Point = tuple[float, float]
 Segment = tuple[Point, Point]
@@ -310,6 +315,13 @@ def network_from_dict(data: Any, source: str = "<dict>") -> Network:
         raise ConfigError(
             f"{source}: a network file must be a mapping with keys name, corridors, routes"
         )
+    if "generator" in data:  # a generated city network (layered_atm.city)
+        from layered_atm.city import generated_network
+
+        net = generated_network(data, source)
+        for message in entry_conflicts(net):
+            warnings.warn(message, NetworkWarning, stacklevel=2)
+        return net
     allowed = {"name", "corridors", "routes", "goal_offset_km", "randomized", "description"}
     unknown = set(data) - allowed
     if unknown:
@@ -386,7 +398,7 @@ def network_from_dict(data: Any, source: str = "<dict>") -> Network:
 
 def load_network(name_or_path: str | Path) -> Network:
     """Load a built-in network by name (``single``, ``merge``, ``double_merge``,
-    ``split_merge``, ``combined``) or any YAML file by path."""
+    ``split_merge``, ``combined``, ``city``) or any YAML file by path."""
     text: str
     source = str(name_or_path)
     if isinstance(name_or_path, str) and name_or_path in BUILTIN_NETWORKS:

@@ -54,6 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from layered_atm import spatial_hash
 from layered_atm.config import DynamicsConfig
 from layered_atm.corridor_frame import PRE, CorridorFrame, LegGeometry
 from layered_atm.kernels import neighbor_kernel, turn_envelope_kernel
@@ -255,6 +256,7 @@ def build_observation(
         key,
         step,
         p,
+        spatial_hash.GRID_MIN_AIRCRAFT,
     )
     return Observation(
         vector=vec,

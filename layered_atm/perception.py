@@ -36,12 +36,13 @@ episode, so they do not depend on batching and need no saved generator state.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from layered_atm import kernel_cache
+from layered_atm import kernel_cache, spatial_hash
 from layered_atm.random_streams import (
     CH_BIAS,
     CH_DROPOUT,
@@ -51,6 +52,7 @@ from layered_atm.random_streams import (
     pair_uniform,
     uniform,
 )
+from layered_atm.spatial_hash import MARGIN_M, build_grid, cell_span
 from layered_atm.validation import ConfigError, require_positive, require_range
 
 kernel_cache.configure()
@@ -209,46 +211,98 @@ def navigate(
     return out
 
 
-@njit(cache=True)
-def sensed_pairs(own, others, active, visible, r2, key, step, p):  # pragma: no cover
+def sensed_pairs(
+    own: np.ndarray,
+    others: np.ndarray,
+    active: np.ndarray,
+    visible: np.ndarray,
+    r2: float,
+    key: np.ndarray,
+    step: np.ndarray,
+    p: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Directed pairs ``(i, j)``, ``i != j``, of one episode, ``i`` active and ``j``
-    visible, not dropped, its sensed position within ``sqrt(r2)`` of ``i``'s own, in
+    visible, not dropped, its sensed position within ``sqrt(r2)`` (m) of ``i``'s own, in
     ``(e, i, j)`` order: ``own_idx (P,)`` (``i`` among the active aircraft in flat order)
     and ``z (P, 10)`` = (own state of ``i``, sensed state of ``j``, 0, 0), as
-    :func:`safety.cbf_filter._world_pairs` gives for the true world."""
+    :func:`safety.cbf_filter._world_pairs` gives for the true world. Found with the
+    spatial hash (:mod:`layered_atm.spatial_hash`) in episodes of at least
+    ``GRID_MIN_AIRCRAFT`` visible aircraft, the same pairs as the all-pairs loop."""
+    return _sensed_pairs(
+        own, others, active, visible, r2, key, step, p, spatial_hash.GRID_MIN_AIRCRAFT
+    )
+
+
+@njit(cache=True)
+def _sensed(own, others, visible, r2, key, step, p, e, i, j):  # pragma: no cover
+    """Whether ``i`` senses ``j`` within ``sqrt(r2)`` this step (:func:`sensed_pairs`)."""
+    if j == i or not visible[e, j]:
+        return False
+    dx = own[e, i, 0] - others[e, j, 0]
+    dy = own[e, i, 1] - others[e, j, 1]
+    if dx * dx + dy * dy > r2:
+        return False
+    return not (p > 0.0 and pair_uniform(key[e], step[e], i, j) < p)
+
+
+@njit(cache=True)
+def _sensed_pairs(own, others, active, visible, r2, key, step, p, grid_min):  # pragma: no cover
     E, N = active.shape
-    count = 0
-    for e in range(E):
-        for i in range(N):
-            if not active[e, i]:
-                continue
-            for j in range(N):
-                if j != i and visible[e, j]:
-                    dx = own[e, i, 0] - others[e, j, 0]
-                    dy = own[e, i, 1] - others[e, j, 1]
-                    if dx * dx + dy * dy <= r2:
-                        if p > 0.0 and pair_uniform(key[e], step[e], i, j) < p:
-                            continue
-                        count += 1
-    own_idx = np.empty(count, dtype=np.int64)
-    z = np.zeros((count, 10))
+    r = math.sqrt(r2)
+    pair_i = np.empty(16 * N + 16, dtype=np.int64)  # flat (e, i) of each pair, grown below
+    pair_j = np.empty(16 * N + 16, dtype=np.int64)
+    own_c = np.empty(16 * N + 16, dtype=np.int64)
     q = 0
     c = 0
+    found = np.empty(N, dtype=np.int64)
     for e in range(E):
+        grid = visible[e].sum() >= grid_min
+        x0, y0, cell, nx, ny, start, items = build_grid(
+            others[e, :, 0], others[e, :, 1], visible[e] & grid, 0.5 * (r + MARGIN_M)
+        )
         for i in range(N):
             if not active[e, i]:
                 continue
-            for j in range(N):
-                if j != i and visible[e, j]:
-                    dx = own[e, i, 0] - others[e, j, 0]
-                    dy = own[e, i, 1] - others[e, j, 1]
-                    if dx * dx + dy * dy <= r2:
-                        if p > 0.0 and pair_uniform(key[e], step[e], i, j) < p:
-                            continue
-                        own_idx[q] = c
-                        for k in range(4):
-                            z[q, k] = own[e, i, k]
-                            z[q, 4 + k] = others[e, j, k]
-                        q += 1
+            n = 0
+            if grid:  # the cells within range, then the aircraft in index order
+                xl, xh = cell_span(own[e, i, 0], r, x0, cell, nx)
+                yl, yh = cell_span(own[e, i, 1], r, y0, cell, ny)
+                for cx in range(xl, xh + 1):
+                    for cy in range(yl, yh + 1):
+                        b = cx * ny + cy
+                        for s in range(start[b], start[b + 1]):
+                            j = items[s]
+                            if _sensed(own, others, visible, r2, key, step, p, e, i, j):
+                                found[n] = j
+                                n += 1
+                found[:n].sort()
+            else:
+                for j in range(N):
+                    if _sensed(own, others, visible, r2, key, step, p, e, i, j):
+                        found[n] = j
+                        n += 1
+            if q + n > pair_i.shape[0]:
+                size = 2 * (q + n)
+                pair_i = _grown(pair_i, size)
+                pair_j = _grown(pair_j, size)
+                own_c = _grown(own_c, size)
+            for a in range(n):
+                pair_i[q] = e * N + i
+                pair_j[q] = e * N + found[a]
+                own_c[q] = c
+                q += 1
             c += 1
-    return own_idx, z
+    z = np.zeros((q, 10))
+    for a in range(q):
+        ei, ej = pair_i[a], pair_j[a]
+        for k in range(4):
+            z[a, k] = own[ei // N, ei % N, k]
+            z[a, 4 + k] = others[ej // N, ej % N, k]
+    return own_c[:q].copy(), z
+
+
+@njit(cache=True)
+def _grown(a, size):  # pragma: no cover - compiled
+    out = np.empty(size, dtype=a.dtype)
+    out[: a.shape[0]] = a
+    return out

@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from layered_atm import spatial_hash
 from layered_atm.actuation import aircraft_limits, push_command
 from layered_atm.config import EnvConfig
 from layered_atm.corridor_frame import (
@@ -580,6 +581,7 @@ class BatchedCorridorSim:
             cfg.separation_m,
             self.reward_config.separation_radius_km * 1000.0,
             self.reward_config.closing_gain,
+            spatial_hash.GRID_MIN_AIRCRAFT,
         )
         sep = cfg.separation_m
         los_sampled = act & (min_sampled < sep)

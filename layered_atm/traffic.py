@@ -279,11 +279,7 @@ def _plan_fixed(
         rid = np.take_along_axis(rid, np.argsort(rng.random((m, n)), axis=1), axis=1)
     first_corr = route_tab[rid, 0]
     eid = entry_of_route[rid]
-    # k-th aircraft at each entry point (by aircraft index)
-    same = (eid[:, :, None] == eid[:, None, :]) & (
-        np.arange(n)[None, None, :] < np.arange(n)[None, :, None]
-    )
-    k_at_entry = same.sum(-1)
+    k_at_entry = _rank_in_group(eid)  # k-th aircraft at each entry point (by index)
     ax = axis[first_corr]
     v_max = np.where(slow, cfg.slow_v_max_kt, cfg.dynamics.v_max_kt) * KT_TO_MPS
     speed = np.minimum(cfg.spawn_speed_kt * KT_TO_MPS, v_max)
@@ -322,3 +318,18 @@ def _plan_fixed(
         entry_id=eid,
         v_max=v_max,
     )
+
+
+def _rank_in_group(group: np.ndarray) -> np.ndarray:
+    """Per row of ``group (M, N)`` (integer labels), each entry's rank among the entries of
+    its label, by index: ``#{j < i : group[j] == group[i]}``, in O(N log N)."""
+    n = group.shape[1]
+    order = np.argsort(group, axis=1, kind="stable")
+    labels = np.take_along_axis(group, order, axis=1)
+    pos = np.broadcast_to(np.arange(n), group.shape)
+    first = np.ones(group.shape, dtype=bool)
+    first[:, 1:] = labels[:, 1:] != labels[:, :-1]
+    start = np.maximum.accumulate(np.where(first, pos, 0), axis=1)
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, pos - start, axis=1)
+    return rank

@@ -93,7 +93,8 @@ from numba import njit
 from layered_atm import kernel_cache
 from layered_atm.config import SEPARATION_KM, DynamicsConfig
 from layered_atm.dynamics import wrap_angle
-from layered_atm.perception import SensedWorld, sensed_pairs
+from layered_atm.perception import SensedWorld, _sensed_pairs, sensed_pairs
+from layered_atm.spatial_hash import GRID_MIN_AIRCRAFT
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import (
     ConfigError,
@@ -771,42 +772,16 @@ def command_change(d_omega: np.ndarray, d_a: np.ndarray, dyn: DynamicsConfig) ->
 
 
 @njit(cache=True)
-def _world_pairs(state, active, r2):  # pragma: no cover - compiled
+def _world_pairs(state, active, r2, grid_min=GRID_MIN_AIRCRAFT):  # pragma: no cover - compiled
     """Directed pairs (i, j), i != j, of active aircraft of one environment with
     |p_i - p_j|^2 <= r2, in (e, i, j) order: ``own_idx (P,)`` (i among the active aircraft
-    in flat order) and ``z (P, 10)`` = (x_i, x_j, 0, 0)."""
-    E, N = active.shape
-    count = 0
-    for e in range(E):
-        for i in range(N):
-            if not active[e, i]:
-                continue
-            for j in range(N):
-                if j != i and active[e, j]:
-                    dx = state[e, i, 0] - state[e, j, 0]
-                    dy = state[e, i, 1] - state[e, j, 1]
-                    if dx * dx + dy * dy <= r2:
-                        count += 1
-    own_idx = np.empty(count, dtype=np.int64)
-    z = np.zeros((count, 10))
-    p = 0
-    c = 0
-    for e in range(E):
-        for i in range(N):
-            if not active[e, i]:
-                continue
-            for j in range(N):
-                if j != i and active[e, j]:
-                    dx = state[e, i, 0] - state[e, j, 0]
-                    dy = state[e, i, 1] - state[e, j, 1]
-                    if dx * dx + dy * dy <= r2:
-                        own_idx[p] = c
-                        for k in range(4):
-                            z[p, k] = state[e, i, k]
-                            z[p, 4 + k] = state[e, j, k]
-                        p += 1
-            c += 1
-    return own_idx, z
+    in flat order) and ``z (P, 10)`` = (x_i, x_j, 0, 0); from the spatial hash in episodes
+    of at least ``grid_min`` active aircraft (:mod:`layered_atm.spatial_hash`, the same
+    pairs as the all-pairs loop)."""
+    E = active.shape[0]
+    key = np.zeros(E, dtype=np.uint64)
+    step = np.zeros(E, dtype=np.int64)
+    return _sensed_pairs(state, state, active, active, r2, key, step, 0.0, grid_min)
 
 
 def _corridor_geometry(corridor: dict[str, np.ndarray], shape: tuple[int, ...]) -> np.ndarray:

@@ -107,14 +107,15 @@ def test_bad_arguments_are_rejected():
         EnvConfig(spawn="teleport").validate()
 
 
-def test_pair_kernel_matches_numpy_reference():
+@pytest.mark.parametrize("grid_min", [0, 10**9])  # the spatial hash, the all-pairs loop
+def test_pair_kernel_matches_numpy_reference(grid_min):
     rng = np.random.default_rng(0)
     E, N = 7, 9
     p0 = rng.uniform(0, 800, (E, N, 2))
     p1 = p0 + rng.uniform(-90, 90, (E, N, 2))
     act = rng.random((E, N)) < 0.8
     vel = rng.normal(0, 50, (E, N, 2))
-    ms, me, nc, pen = pair_kernel(p0, p1, vel, act, 150.0, 300.0, 1.0)
+    ms, me, nc, pen = pair_kernel(p0, p1, vel, act, 150.0, 300.0, 1.0, grid_min)
     d1 = pairwise_distance(p1, act)
     seg = segment_min_distance(p0, p1, act)
     np.testing.assert_allclose(ms, d1.min(-1))
