@@ -15,9 +15,9 @@ one call of each filter for those that have it, each episode planned from its ow
 trials (and :data:`LOCKSTEP_MAX_AIRCRAFT_STEPS` aircraft-steps, which bounds a chunk's
 memory), and into at least as many chunks in all as there are workers; the chunks are
 what the serial loop, the process pool and Ray run. A trial's numbers are those it gives
-alone (bit for bit; the learned policy runs row-padded,
-:class:`~layered_atm.rollout.RowPaddedPolicy`); its ``wall_s`` is its chunk's wall time
-divided by the chunk's trials.
+alone (bit for bit; the learned policy runs through the numpy fast path,
+:class:`~controllers.fast_actor.FastPolicy`, whose commands do not depend on the
+batch); its ``wall_s`` is its chunk's wall time divided by the chunk's trials.
 
 Results are kept one file per trial under ``DIR/trials/`` (written atomically: temporary
 file + :func:`os.replace`); a run that is interrupted and started again skips every trial
@@ -50,6 +50,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from controllers.fast_actor import FastPolicy
 from controllers.policy import load_policy
 from controllers.rule_based import RuleBasedController
 from experiments.eval_config import off_nominal_parts
@@ -59,7 +60,7 @@ from layered_atm.flow import FlowConfig
 from layered_atm.flow_metrics import corridor_conformance, flow_metrics, route_statistics
 from layered_atm.metrics import EpisodeRecord, episode_metrics
 from layered_atm.network import load_network
-from layered_atm.rollout import RowPaddedPolicy, run_episodes
+from layered_atm.rollout import run_episodes
 from layered_atm.traffic import plan_episodes
 from layered_atm.validation import ConfigError
 from safety import CBFConfig, CBFFilter, MVPConfig, MVPFilter
@@ -306,13 +307,14 @@ def env_config(spec: TrialSpec) -> EnvConfig:
 
 def _policy(spec: TrialSpec, cfg: EnvConfig) -> Any:  # noqa: ANN401 - a Policy
     """The trial's flow-shaping policy; the learned one loaded once per process and
-    row-padded (:class:`~layered_atm.rollout.RowPaddedPolicy`)."""
+    flown by the numpy fast path (:class:`~controllers.fast_actor.FastPolicy`, whose
+    commands do not depend on the batch)."""
     if spec.controller == "rule":
         return RuleBasedController(cfg.dynamics)
     name = spec.policy or "default"
-    key = f"row-padded:{name}"
+    key = f"fast:{name}"
     if key not in _POLICIES:
-        _POLICIES[key] = RowPaddedPolicy(_load_policy(name))
+        _POLICIES[key] = FastPolicy(_load_policy(name))
     return _POLICIES[key]
 
 
@@ -339,7 +341,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
 
 def build_stack(spec: TrialSpec, cfg: EnvConfig) -> Stack:
     """The trial's policy and filter (loaded once per process and reused); the learned
-    policy row-padded (:class:`~layered_atm.rollout.RowPaddedPolicy`)."""
+    policy through the fast path (:class:`~controllers.fast_actor.FastPolicy`)."""
     return Stack(_policy(spec, cfg), _filter(spec, cfg))
 
 

@@ -1,0 +1,238 @@
+"""The trained actor's deterministic command as a numpy forward pass (inference fast path).
+
+:class:`FastActor` copies an :class:`~controllers.model.Actor`'s weights into numpy
+float32 arrays and computes :meth:`Actor.deterministic` (the Beta mean mapped onto the
+actuator bounds, reflection symmetry included) with a fixed sequence of numpy calls:
+
+    x      = [vector[:15], onehot(phase), vector[16:]]                       (B, 22)
+    e      = act(act(x W_e1 + b_e1) W_e2 + b_e2)                             ego (B, H)
+    h      = act(act(n W_n1 + b_n1) W_n2 + b_n2)                    neighbours (B, K, D)
+    per attention layer, heads of width d = D / heads:
+      q = q_in W_q + b_q,  [k, v] = h W_kv + b_kv
+      w = softmax_K(q . k / sqrt(d) - 1e9 [not observed])
+      msg = act((w v) W_o + b_o) [any neighbour],  q_in = q_in + msg
+    logits = act([e, msg] W_h1 + b_h1) W_h2 + b_h2                             (B, 4)
+    alpha, beta = 1 + softplus(logits + 0.5413),  x = alpha / (alpha + beta)
+
+(for ``reflection_symmetric`` the logits are the mean over the observation and its
+mirror image, as in :meth:`Actor.logits`), then :meth:`Actor.to_command` in torch's order
+of operations. It agrees with the torch forward pass to float32 rounding, not to the
+last bit: the unit-interval actions and the turn rates to 1e-6; the acceleration of the
+target-speed actions, ``gain (target - speed)``, to 1e-6 times the speed range (the
+unit action's 1e-6 scaled to 60 m/s; 1e-5 m/s^2 for the shipped policies, whose target
+and speed, 30-90 m/s, carry a float32 rounding of 4-8e-6 m/s); a test checks these.
+
+Batch independence: the rows are computed in blocks of :data:`ROWS` (the batch padded
+with zero rows), every matrix product as a stack of ``ROWS``-row products of one shape,
+every other operation elementwise or along a row. A row's command then does not depend on
+the other rows of the batch or its place among them (a test checks it), so the episodes
+that :func:`layered_atm.rollout.run_episodes` flies in lockstep stay what they are alone.
+
+Without torch's per-operation dispatch this is 5-20x faster than the torch forward pass
+on small batches (40 aircraft) and about as fast on large ones.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+
+from controllers.model import Actor
+from layered_atm.observations import (
+    MIRROR_SIGN,
+    NEIGHBOR_MIRROR_SIGN,
+    OBS,
+    V_REF_MPS,
+    Observation,
+)
+
+ROWS = 64  # rows per block
+_BETA_SHIFT = np.float32(0.5413)  # softplus(0.5413) = 1 (Actor.dist)
+
+
+def _activation(name: str):  # noqa: ANN202 - an elementwise numpy function
+    if name == "tanh":
+        return np.tanh
+    if name == "relu":
+        return lambda x: np.maximum(x, np.float32(0.0))
+    if name == "elu":
+        return lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, np.float32(0.0))))
+    if name == "silu":
+        return lambda x: x / (np.float32(1.0) + np.exp(-x))
+    # gelu (exact, as torch's default): x Phi(x)
+    from scipy.special import erf
+
+    return lambda x: (0.5 * x * (1.0 + erf(x / math.sqrt(2.0)))).astype(np.float32)
+
+
+def _softplus(x: np.ndarray) -> np.ndarray:
+    """log(1 + e^x), computed stably."""
+    return np.maximum(x, np.float32(0.0)) + np.log1p(np.exp(-np.abs(x)))
+
+
+def _blocks(a: np.ndarray, dtype: type) -> np.ndarray:
+    """``a (B, ...)`` as ``(blocks, ROWS, ...)`` of ``dtype``, padded with zero rows."""
+    B = a.shape[0]
+    out = np.zeros((-(-B // ROWS) * ROWS, *a.shape[1:]), dtype=dtype)
+    out[:B] = a
+    return out.reshape(-1, ROWS, *a.shape[1:])
+
+
+class FastActor:
+    """The numpy forward pass of ``actor`` (module docstring); a snapshot of its weights."""
+
+    def __init__(self, actor: Actor) -> None:
+        mc = actor.mc
+        self.mc = mc
+        self.act = _activation(mc.activation)
+
+        def lin(layer: torch.nn.Linear) -> tuple[np.ndarray, np.ndarray]:
+            w = layer.weight.detach().cpu().numpy().astype(np.float32).T.copy()
+            return w, layer.bias.detach().cpu().numpy().astype(np.float32).copy()
+
+        enc = actor.encoder
+        self.ego = [lin(enc.ego[0]), lin(enc.ego[2])]
+        self.nbr = [lin(enc.nbr[0]), lin(enc.nbr[2])]
+        self.attn = [(lin(lay["q"]), lin(lay["kv"]), lin(lay["o"])) for lay in enc.layers]
+        self.heads = mc.attn_heads
+        self.head = [lin(actor.head[0][0]), lin(actor.head[1])]
+        self.low = np.asarray(mc.action_low, dtype=np.float32)
+        self.high = np.asarray(mc.action_high, dtype=np.float32)
+
+    def _linear(self, x: np.ndarray, wb: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """``x (blocks, ROWS, ..., in) W + b`` as a stack of fixed-shape products."""
+        w, b = wb
+        return np.matmul(x, w) + b
+
+    def _logits(self, vec: np.ndarray, nb: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Pre-softplus Beta parameters ``(blocks, ROWS, 4)`` of :meth:`Actor.logits`
+        without the reflection average; inputs ``(blocks, ROWS, ...)``."""
+        act = self.act
+        phase = vec[..., OBS.phase : OBS.phase + 1]
+        x = np.concatenate(
+            [
+                vec[..., : OBS.phase],
+                (phase == 1).astype(np.float32),
+                (phase == 2).astype(np.float32),
+                (phase == 3).astype(np.float32),
+                vec[..., OBS.phase + 1 :],
+            ],
+            -1,
+        )
+        e = act(self._linear(act(self._linear(x, self.ego[0])), self.ego[1]))
+        msg = np.zeros_like(e)
+        if self.attn:
+            G, R, K, _ = nb.shape
+            flat = nb.reshape(G, R * K, -1)  # neighbours as rows of one product per block
+            h = act(self._linear(act(self._linear(flat, self.nbr[0])), self.nbr[1]))
+            D = h.shape[-1]
+            H, d = self.heads, D // self.heads
+            bias = np.where(mask, np.float32(0.0), np.float32(-1e9))[:, :, None, :]
+            any_n = mask.any(-1, keepdims=True)
+            q_in = e
+            scale = np.float32(1.0 / math.sqrt(d))
+            for wq, wkv, wo in self.attn:
+                q = self._linear(q_in, wq).reshape(G, R, H, 1, d)
+                kv = self._linear(h, wkv).reshape(G, R, K, 2, H, d)
+                k = kv[..., 0, :, :].transpose(0, 1, 3, 4, 2)  # (G, R, H, d, K)
+                v = kv[..., 1, :, :].transpose(0, 1, 3, 2, 4)  # (G, R, H, K, d)
+                s = (q @ k)[..., 0, :] * scale + bias  # (G, R, H, K)
+                s = np.exp(s - s.max(-1, keepdims=True))
+                w = s / s.sum(-1, keepdims=True)
+                m = (w[..., None, :] @ v).reshape(G, R, D)
+                msg = act(self._linear(m, wo)) * any_n
+                q_in = q_in + msg
+        z = act(self._linear(np.concatenate([e, msg], -1), self.head[0]))
+        return self._linear(z, self.head[1])
+
+    def unit_action(
+        self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray
+    ) -> np.ndarray:
+        """The Beta mean ``(B, 2)`` in [0, 1] (:meth:`Actor.dist`) of the rows ``vector (B,
+        20)``, ``neighbors (B, K, 5)``, ``mask (B, K)``."""
+        B = vector.shape[0]
+        return self._unit(vector, neighbors, mask).reshape(-1, 2)[:B]
+
+    def command(
+        self,
+        vector: np.ndarray,
+        neighbors: np.ndarray,
+        mask: np.ndarray,
+        turn_envelope: np.ndarray,
+    ) -> np.ndarray:
+        """The deterministic SI command ``(B, 2)`` (rad/s, m/s^2, float32) of the rows
+        ``vector (B, 20)``, ``neighbors (B, K, 5)``, ``mask (B, K)`` and turn envelope
+        ``turn_envelope (B,)`` (m/s): :meth:`Actor.deterministic`."""
+        B = vector.shape[0]
+        x = self._unit(vector, neighbors, mask)
+        vec, env = _blocks(vector, np.float32), _blocks(turn_envelope, np.float32)
+        return self._to_command(x, vec, env).reshape(-1, 2)[:B]
+
+    def _unit(self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """The Beta mean ``(blocks, ROWS, 2)`` of the rows padded to whole blocks."""
+        vec = _blocks(vector, np.float32)
+        nb = _blocks(neighbors, np.float32)
+        mk = _blocks(mask, bool)
+        if self.mc.reflection_symmetric:  # the mirror images as further blocks
+            G = vec.shape[0]
+            both = self._logits(
+                np.concatenate([vec, vec * MIRROR_SIGN]),
+                np.concatenate([nb, nb * NEIGHBOR_MIRROR_SIGN]),
+                np.concatenate([mk, mk]),
+            )
+            own, mirrored = both[:G], both[G:]
+            out = np.float32(0.5) * (own + mirrored[..., [2, 1, 0, 3]])
+        else:
+            out = self._logits(vec, nb, mk)
+        ab = np.float32(1.0) + _softplus(out + _BETA_SHIFT)
+        return ab[..., :2] / (ab[..., :2] + ab[..., 2:])
+
+    def _to_command(self, x: np.ndarray, vec: np.ndarray, env: np.ndarray) -> np.ndarray:
+        """:meth:`Actor.to_command` in float32, in torch's order of operations."""
+        mc = self.mc
+        cmd = self.low + x * (self.high - self.low)
+        if mc.speed_action == "acceleration":
+            return cmd
+        v_lo = np.float32(mc.speed_range[0])
+        if mc.speed_action == "envelope":
+            top = np.clip(np.float32(mc.envelope_margin) * env, v_lo, np.float32(mc.speed_range[1]))
+            span = top - v_lo
+        else:  # torch subtracts the two Python floats first
+            span = np.float32(mc.speed_range[1] - mc.speed_range[0])
+        target = v_lo + x[..., 1] * span
+        speed = vec[..., OBS.speed] * np.float32(V_REF_MPS)
+        accel = np.float32(mc.speed_gain) * (target - speed)
+        cmd[..., 1] = np.clip(accel, self.low[1], self.high[1])
+        return cmd
+
+
+class FastPolicy:
+    """A :class:`~controllers.policy.MARLPolicy` flown deterministically through
+    :class:`FastActor`: :meth:`act` maps an observation of ``E`` episodes x ``N``
+    aircraft to commands ``(E, N, 2)`` float64 (rad/s, m/s^2), clipped to the actuator
+    bounds, zero for inactive aircraft, as ``MARLPolicy.act`` does. A row's command does
+    not depend on the batch (module docstring), so no row padding is needed."""
+
+    def __init__(self, policy: Any) -> None:  # noqa: ANN401 - a MARLPolicy
+        self.policy = policy
+        self.actor = FastActor(policy.actor)
+        self.low = np.asarray(policy.model_config.action_low, dtype=np.float64)
+        self.high = np.asarray(policy.model_config.action_high, dtype=np.float64)
+
+    def act(self, obs: Observation) -> np.ndarray:
+        """Commands ``(E, N, 2)``: turn rate (rad/s), acceleration (m/s^2)."""
+        vec = np.asarray(obs.vector, dtype=np.float32)
+        shape = vec.shape[:-1]
+        nb = np.asarray(obs.neighbors, dtype=np.float32)
+        mask = np.asarray(obs.neighbor_mask, dtype=bool)
+        cmd = self.actor.command(
+            vec.reshape(-1, vec.shape[-1]),
+            nb.reshape(-1, *nb.shape[-2:]),
+            mask.reshape(-1, mask.shape[-1]),
+            np.asarray(obs.turn_envelope_mps, dtype=np.float32).reshape(-1),
+        )
+        cmd = np.clip(cmd.reshape(*shape, 2).astype(np.float64), self.low, self.high)
+        return np.where(np.asarray(obs.active)[..., None], cmd, 0.0)

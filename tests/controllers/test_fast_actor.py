@@ -1,0 +1,100 @@
+"""The numpy fast path flies the trained actor as the torch forward pass does, and a
+row's command does not depend on the batch it is computed in."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from controllers.fast_actor import ROWS, FastActor, FastPolicy
+from controllers.model import Actor, ModelConfig
+from controllers.policy import load_policy
+from controllers.rule_based import RuleBasedController
+from layered_atm import BatchedCorridorSim, DynamicsConfig, EnvConfig, load_network
+
+
+def rows_of(profile: str) -> tuple[np.ndarray, ...]:
+    """Observation rows of rule-based traffic on combined (vector, neighbours, mask,
+    envelope), a few steps apart."""
+    dyn = DynamicsConfig.from_profile(profile)
+    cfg = EnvConfig(dynamics=dyn, episode_s=400)
+    sim = BatchedCorridorSim(load_network("combined"), 40, 2, config=cfg, seed=3)
+    ctl, obs, out = RuleBasedController(dyn), sim.obs, []
+    for t in range(160):
+        obs = sim.step(ctl.act(obs)).obs
+        if t % 40 == 39:
+            out.append(
+                (
+                    obs.vector.reshape(-1, 20),
+                    obs.neighbors.reshape(-1, *obs.neighbors.shape[2:]),
+                    obs.neighbor_mask.reshape(-1, obs.neighbor_mask.shape[-1]),
+                    obs.turn_envelope_mps.reshape(-1).astype(np.float32),
+                )
+            )
+    return tuple(np.concatenate(a) for a in zip(*out))
+
+
+def torch_forward(actor: Actor, v, n, m, e) -> tuple[np.ndarray, np.ndarray]:
+    args = (torch.as_tensor(v), torch.as_tensor(n, dtype=torch.float32), torch.as_tensor(m))
+    with torch.no_grad():
+        unit = actor.dist(*args).mean.numpy()
+        cmd = actor.deterministic(*args, torch.as_tensor(e)).numpy()
+    return unit, cmd
+
+
+@pytest.mark.parametrize("name,profile", [("default", "paper"), ("authors_code", "authors_code")])
+def test_fast_path_equals_the_torch_forward_pass(name, profile):
+    pol = load_policy(name)
+    fast = FastActor(pol.actor)
+    v, n, m, e = rows_of(profile)
+    unit, cmd = torch_forward(pol.actor, v, n, m, e)
+    np.testing.assert_allclose(fast.unit_action(v, n, m), unit, rtol=0, atol=1e-6)
+    got = fast.command(v, n, m, e)
+    np.testing.assert_allclose(got[:, 0], cmd[:, 0], rtol=0, atol=1e-6)  # rad/s
+    np.testing.assert_allclose(got[:, 1], cmd[:, 1], rtol=0, atol=1e-5)  # m/s^2
+
+
+@pytest.mark.parametrize("activation", ["relu", "elu", "silu", "gelu"])
+@pytest.mark.parametrize("speed_action", ["acceleration", "envelope"])
+def test_other_model_settings(activation, speed_action):
+    torch.manual_seed(0)
+    mc = ModelConfig(
+        activation=activation,
+        speed_action=speed_action,
+        attn_layers=2,
+        speed_range=(30.0, 90.0),
+    )
+    actor = Actor(mc)
+    for p in actor.parameters():  # weights of a trained size, not the near-zero init
+        p.data.normal_(0.0, 0.3)
+    v, n, m, e = rows_of("paper")
+    unit, cmd = torch_forward(actor, v, n, m, e)
+    fast = FastActor(actor)
+    np.testing.assert_allclose(fast.unit_action(v, n, m), unit, rtol=0, atol=1e-6)
+    got = fast.command(v, n, m, e)
+    np.testing.assert_allclose(got[:, 0], cmd[:, 0], rtol=0, atol=1e-6)
+    # a target speed: 1e-6 of the unit action times the 60 m/s speed span
+    np.testing.assert_allclose(got[:, 1], cmd[:, 1], rtol=0, atol=1e-4)
+
+
+def test_a_rows_command_does_not_depend_on_the_batch():
+    fast = FastActor(load_policy("default").actor)
+    v, n, m, e = rows_of("paper")
+    full = fast.command(v, n, m, e)
+    rng = np.random.default_rng(0)
+    for size in (1, 7, ROWS, ROWS + 1, 3 * ROWS - 5):
+        idx = rng.choice(len(v), size, replace=False)
+        np.testing.assert_array_equal(fast.command(v[idx], n[idx], m[idx], e[idx]), full[idx])
+
+
+def test_fast_policy_acts_like_the_policy():
+    pol = load_policy("default")
+    sim = BatchedCorridorSim(load_network("merge"), 12, 2, EnvConfig(episode_s=200), seed=1)
+    obs = sim.obs
+    for _ in range(50):
+        obs = sim.step(RuleBasedController().act(obs)).obs
+    got, want = FastPolicy(pol).act(obs), pol.act(obs)
+    assert got.shape == want.shape == (2, 12, 2) and got.dtype == np.float64
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+    assert (got[~obs.active] == 0).all()
