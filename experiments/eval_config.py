@@ -196,7 +196,7 @@ def parse_heterogeneous(value: str | float | None) -> float:
 FLAGS: dict[str, dict[str, Any]] = {
     "scenario": {
         "help": "built-in network (single, merge, double_merge, split_merge, "
-        "combined) or a network YAML file"
+        "combined, city) or a network YAML file"
     },
     "agents": {"type": int, "nargs": "+", "metavar": "N", "help": "aircraft counts"},
     "trials": {
