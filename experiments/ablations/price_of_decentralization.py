@@ -8,27 +8,29 @@ routes, demand times, speed ceilings), this compares:
   in the point-mass model, not flown;
 * ``scheduled (plan)``: the central first-come-first-served scheduler of
   :mod:`layered_atm.flow` in the same model (each aircraft released at its slot and
-  flown at its planned speed): a feasible point of the centralized problem;
+  flown at its planned speed, ``min(FlowConfig.planned_speed_kt, v_max)``): a feasible
+  point of the centralized problem;
 * ``scheduled``, ``adaptive``, ``fixed``: the flow layers flown in the simulator by the
   decentralized stack (``--controller``, default the learned policy, and ``--filter``,
   default the CBF filter).
 
 Per row: the steady-state throughput (exits per minute over the middle half of the
 exits, :func:`layered_atm.flow_metrics.steady_throughput_per_min`) and the total delay,
-the sum over aircraft of ``exit time - demand time - planned free-flight time`` (s; the
-planned free flight is the route's gate-centre polyline from the spawn point to the
-final goal at the planned speed ``v_p = min(FlowConfig.planned_speed_kt, v_max)``; an
-aircraft that flies faster than planned has a negative delay; one that has not exited
-by the episode's end counts as exiting then, a lower bound), with the gaps to the
-centralized plan in percent.
+the sum over aircraft of ``exit time - demand time - free-flight time`` (s; the free
+flight is the route's gate-centre polyline from the spawn point to the final goal at the
+aircraft's ``v_max``; an aircraft that cuts inside the corridors at turns can beat it a
+little; one that has not exited by the episode's end counts as exiting then, a lower
+bound), with the gaps to the centralized plan in percent (not given where the
+reference's delay is below 1 s).
 
 **The centralized problem** (point-mass model of the scheduler). Each aircraft ``i``
 passes the points of its route in order: its spawn point, the entry gate of every merge
 corridor on it, its final goal, at times ``t_ik``. Constraints: ``t_i0 >= demand_i``;
 between consecutive points (route distance ``D``) a mean speed between ``v_min`` and
-``v_p``: ``D / v_p <= t_i,k+1 - t_ik <= D / v_min``; at every merge, two aircraft pass
-its gate at least one slot width apart (``slot_spacing_km / v_p``, the larger of the
-two; the separation by default), and at an entry point two releases at least ``2
+the aircraft's ``v_max``: ``D / v_max <= t_i,k+1 - t_ik <= D / v_min``; at every merge,
+two aircraft pass its gate at least one slot width apart (``slot_spacing_km / v_max``,
+the larger of the two; the separation by default), and at an entry point two releases at
+least ``2
 separation / spawn speed`` apart; aircraft that share their whole path up to a point
 (one queue, one corridor) keep their demand order there (no overtaking). Objective: the
 least total delay (equivalently the least sum of exit times). Orders at merges between
@@ -97,12 +99,12 @@ MIN_REFERENCE_DELAY_S = 1.0  # below it the delay gap in percent is not given
 @dataclasses.dataclass(frozen=True)
 class Traffic:
     """One episode's demand in the point-mass model: per aircraft its demand time (s),
-    route, entry point and planned speed (m/s)."""
+    route, entry point and highest speed (m/s)."""
 
     demand_s: np.ndarray
     route_id: np.ndarray
     entry_id: np.ndarray
-    v_plan_mps: np.ndarray
+    v_max_mps: np.ndarray
 
 
 def route_points(network: Network, approach_km: float) -> list[list[tuple[int | None, float]]]:
@@ -154,7 +156,7 @@ def solve_centralized(
     rows: list[tuple[dict[int, float], float, float]] = []  # ({var: coef}, lo, hi)
     lb = np.full(n_t, 0.0)
     for i in range(n):
-        pts, idx, v = points[traffic.route_id[i]], index[i], traffic.v_plan_mps[i]
+        pts, idx, v = points[traffic.route_id[i]], index[i], traffic.v_max_mps[i]
         lb[idx[0]] = traffic.demand_s[i]
         for a in range(len(pts) - 1):
             dist = pts[a + 1][1] - pts[a][1]
@@ -164,7 +166,7 @@ def solve_centralized(
     for i in range(n):
         for j in range(i + 1, n):
             ri, rj = int(traffic.route_id[i]), int(traffic.route_id[j])
-            w = slot_m / min(traffic.v_plan_mps[i], traffic.v_plan_mps[j])
+            w = slot_m / min(traffic.v_max_mps[i], traffic.v_max_mps[j])
             for a, (m, _) in enumerate(points[ri][:-1]):
                 if m is None:
                     if traffic.entry_id[i] != traffic.entry_id[j]:
@@ -181,7 +183,7 @@ def solve_centralized(
     n_y = len(free_order)
     horizon = float(
         traffic.demand_s.max()
-        + n * max(entry_gap, slot_m / traffic.v_plan_mps.min())
+        + n * max(entry_gap, slot_m / traffic.v_max_mps.min())
         + max(p[-1][1] for p in points) / v_min
     )
     big = 2.0 * horizon
@@ -224,7 +226,7 @@ def solve_centralized(
     if res.x is None:
         raise ConfigError(f"centralized problem: no solution ({res.message})")
     goal = np.array([points[r][-1][1] for r in traffic.route_id])
-    free = float((traffic.demand_s + goal / traffic.v_plan_mps).sum())
+    free = float((traffic.demand_s + goal / traffic.v_max_mps).sum())
     bound = getattr(res, "mip_dual_bound", None)
     return {
         "exit_s": res.x[exit_vars],
@@ -272,10 +274,10 @@ def compare(
     )
     plan = plan_episodes(network, agents, [cfg], [seed])
     v_plan = np.minimum(cfg.flow.planned_speed_kt * KT_TO_MPS, plan.v_max[0])
-    traffic = Traffic(plan.spawn_time[0], plan.route_id[0], plan.entry_id[0], v_plan)
+    traffic = Traffic(plan.spawn_time[0], plan.route_id[0], plan.entry_id[0], plan.v_max[0])
     points = route_points(network, cfg.approach_km)
     goal = np.array([points[r][-1][1] for r in traffic.route_id])
-    free = traffic.demand_s + goal / v_plan
+    free = traffic.demand_s + goal / traffic.v_max_mps
 
     def row(exit_s: np.ndarray) -> dict[str, Any]:
         return {

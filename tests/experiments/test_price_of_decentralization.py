@@ -1,0 +1,51 @@
+"""The centralized reference of the price-of-decentralization study."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from experiments.ablations.price_of_decentralization import (
+    Traffic,
+    route_points,
+    solve_centralized,
+    steady_rate,
+)
+from layered_atm.config import EnvConfig
+from layered_atm.flow import FlowConfig, scheduled_releases
+from layered_atm.network import load_network
+from layered_atm.traffic import plan_episodes
+from layered_atm.units import KT_TO_MPS
+
+
+def test_the_reference_is_optimal_and_no_worse_than_the_scheduler():
+    net = load_network("double_merge")
+    cfg = EnvConfig(metering_interval_s=4.0)
+    plan = plan_episodes(net, 12, [cfg], [5])
+    traffic = Traffic(plan.spawn_time[0], plan.route_id[0], plan.entry_id[0], plan.v_max[0])
+    res = solve_centralized(net, traffic, cfg, time_limit_s=30.0, mip_gap=1e-6)
+    assert res["status"] == "optimal" and res["binaries"] > 0
+    goal = np.array([route_points(net, cfg.approach_km)[r][-1][1] for r in traffic.route_id])
+    free = traffic.demand_s + goal / traffic.v_max_mps
+    assert (res["exit_s"] >= free - 1e-6).all()
+    assert abs(res["objective_s"] - (res["exit_s"] - free).sum()) < 1e-6
+    # the scheduler's plan, flown at its planned speed, is feasible for the reference
+    release = scheduled_releases(
+        net,
+        plan.spawn_time,
+        plan.route_id,
+        plan.entry_id,
+        plan.v_max,
+        FlowConfig(mode="scheduled"),
+        cfg.separation_km,
+        cfg.spawn_speed_kt,
+        cfg.approach_km,
+    )[0]
+    v_plan = np.minimum(FlowConfig().planned_speed_kt * KT_TO_MPS, plan.v_max[0])
+    scheduled_delay = (release + goal / v_plan - free).sum()
+    assert res["objective_s"] <= scheduled_delay + 1e-6
+
+
+def test_steady_rate_is_the_middle_half_of_the_exits():
+    exits = np.array([0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 1000.0])
+    assert steady_rate(exits, 8) == 6.0  # exits 2..5: 3 in 30 s
+    assert np.isnan(steady_rate(np.array([5.0]), 8))
