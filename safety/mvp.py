@@ -64,6 +64,7 @@ import numpy as np
 
 from layered_atm.config import SEPARATION_KM, DynamicsConfig
 from layered_atm.dynamics import wrap_angle
+from layered_atm.perception import SensedWorld, sensed_pairs
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import ConfigError, require_positive, require_range
 from safety.barriers import EPS_W2
@@ -129,10 +130,14 @@ class MVPFilter:
         nominal: np.ndarray,
         v_max_mps: np.ndarray,
         corridor: dict[str, np.ndarray] | None = None,
+        sensed: SensedWorld | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """``state (E,N,4)``, ``active (E,N)``, ``nominal (E,N,2)``, ``v_max_mps (E,N)``;
-        ``corridor`` is ignored. Returns the commands ``(E, N, 2)`` and the info record
-        (``(E, N)`` arrays; ``nominal``/``certified`` ``(E, N, 2)``)."""
+        ``corridor`` is ignored; ``sensed`` (an off-nominal world's perception,
+        :class:`~layered_atm.perception.SensedWorld`): the neighbours as sensed, as for
+        :meth:`safety.CBFFilter.filter_world`, and the declared actuator limits. Returns
+        the commands ``(E, N, 2)`` and the info record (``(E, N)`` arrays;
+        ``nominal``/``certified`` ``(E, N, 2)``)."""
         cfg = self.config
         dyn = cfg.dynamics
         state = np.asarray(state, dtype=np.float64)
@@ -156,7 +161,20 @@ class MVPFilter:
         nom = nominal.reshape(-1, 2)[flat]
         vm = vmax.ravel()[flat]
         B = own.shape[0]
-        oi, z = _world_pairs(state, active, (cfg.sensing_range_km * KM_TO_M) ** 2)
+        r2 = (cfg.sensing_range_km * KM_TO_M) ** 2
+        if sensed is None:
+            oi, z = _world_pairs(state, active, r2)
+        else:
+            oi, z = sensed_pairs(
+                state,
+                np.asarray(sensed.others, dtype=np.float64),
+                active,
+                sensed.visible,
+                r2,
+                sensed.key,
+                sensed.step,
+                float(sensed.dropout),
+            )
 
         # relative geometry per directed pair (i = own, j = neighbour)
         vel = own[:, 3:4] * np.column_stack((np.cos(own[:, 2]), np.sin(own[:, 2])))
@@ -199,7 +217,10 @@ class MVPFilter:
         # target velocity -> turn rate and acceleration within the limits
         target = vel + dV
         speed = np.hypot(target[:, 0], target[:, 1])
-        lo, hi = input_box(own, dyn, vm)
+        limits = None
+        if sensed is not None and sensed.limits is not None:
+            limits = np.asarray(sensed.limits, dtype=np.float64).reshape(-1, 3)[flat]
+        lo, hi = input_box(own, dyn, vm, limits)
         turn = wrap_angle(np.arctan2(target[:, 1], target[:, 0]) - own[:, 2])
         cmd = np.column_stack(
             (

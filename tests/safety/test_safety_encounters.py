@@ -28,7 +28,7 @@ from safety_encounters import (
 )
 
 from layered_atm.config import DynamicsConfig
-from layered_atm.dynamics import wrap_angle
+from layered_atm.dynamics import step_dynamics, wrap_angle
 from layered_atm.units import KT_TO_MPS
 from safety import CBFConfig, CBFFilter
 
@@ -58,16 +58,50 @@ def check(filt: CBFFilter, s0: np.ndarray, steps: int, nominal=None, v_max=None)
     return res
 
 
+EQUAL_WEIGHTS = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3}
+
+
 @pytest.mark.parametrize("profile", PROFILES)
 @pytest.mark.parametrize("speed_kt", [60.0, 120.0, 175.0])
-def test_exact_head_on(profile, speed_kt):
-    """Perfectly symmetric head-on (zero miss distance): resolved by the tie-break."""
-    filt = make_filter(profile)
+@pytest.mark.parametrize("settings", ["default", "equal_weights"])
+def test_exact_head_on(profile, speed_kt, settings):
+    """Perfectly symmetric head-on (zero miss distance): resolved by the tie-break, the
+    separation kept. With equal weights and the 30 s look-ahead the QP never needs slack;
+    the paper profile's speed-first default (20 s, gamma 0.6) sees a 60 kt head-on (62 m/s
+    closing) late and keeps the separation through the brake-and-turn-away fallback."""
+    dyn = DynamicsConfig.from_profile(profile)
+    cfg = CBFConfig(dynamics=dyn, **(EQUAL_WEIGHTS if settings == "equal_weights" else {}))
+    filt = CBFFilter(cfg)
     v = speed_kt * KT_TO_MPS
     D = recoverable_head_on_distance(v, v, filt.config, np.random.default_rng(0))
     s0 = np.array([aircraft(0, 0, 0, speed_kt), aircraft(D, 0, math.pi, speed_kt)])
     res = check(filt, s0, int(D / (2 * v)) + 40)
-    assert res["slack"] == 0
+    if settings == "equal_weights" or profile == "authors_code" or speed_kt > 60.0:
+        assert res["slack"] == 0
+
+
+def test_speed_first_resolves_a_trail_conflict_along_track():
+    """Paper profile default: a faster follower closing on its leader in one corridor is
+    slowed, never turned (the QP's turn-rate change stays zero), and keeps the separation;
+    with equal weights the same encounter is resolved partly by turning."""
+    dyn = DynamicsConfig.from_profile("paper")
+    s0 = np.array([aircraft(0, 0, 0, 150.0), aircraft(900.0, 3.0, 0, 80.0)])
+    turned = {}
+    for name, kw in (("default", {}), ("equal", EQUAL_WEIGHTS)):
+        filt = CBFFilter(CBFConfig(dynamics=dyn, **kw))
+        state, worst_turn, closest = s0.copy(), 0.0, np.inf
+        vmax = np.full(2, dyn.v_max_mps)
+        for _ in range(60):
+            safe, info = filt.filter_world(
+                state[None], np.ones((1, 2), bool), np.zeros((1, 2, 2)), vmax[None]
+            )
+            worst_turn = max(worst_turn, float(np.abs(info["delta_omega"]).max()))
+            state = step_dynamics(state, safe[0], dyn, vmax)
+            closest = min(closest, float(np.hypot(*(state[1, :2] - state[0, :2]))))
+        turned[name] = worst_turn
+        assert closest >= SEP_M
+    assert turned["default"] < 1e-3 * dyn.omega_max_radps
+    assert turned["equal"] > 0.1 * dyn.omega_max_radps
 
 
 def test_exact_head_on_float32_observations():

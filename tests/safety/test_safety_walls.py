@@ -17,6 +17,9 @@ from layered_atm.validation import ConfigError
 from safety import STATUS_EVADE, STATUS_SLACK, CBFConfig, CBFFilter, QPBatch, solve_batch
 from safety.qp import solve_batch_numpy
 
+# the wall-priority mechanism is shown where the QP resolves a head-on by turning
+EQUAL_WEIGHTS = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3}
+
 HYP = settings(
     max_examples=25, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
 )
@@ -123,7 +126,8 @@ def test_walls_off_or_no_corridor_change_nothing():
 
 @pytest.mark.parametrize("solver", ("fast", "cvxpy"))
 def test_walls_give_way_to_separation_with_a_small_wall_row_scale(solver):
-    """Head-on traffic 800 m ahead of an aircraft 15 m inside the left wall's margin: without
+    """Head-on traffic 800 m ahead of an aircraft 15 m inside the left wall's margin (equal
+    weights, 30 s look-ahead: the QP turns to dodge): without
     walls it dodges towards the wall with no slack; the wall rows (scale 1) take the QP's
     dodge away and need slack (so the filter flies the brake-and-turn-away command, a
     dodge to the left at full rate); with wall_row_scale 0.01 the separation wins again:
@@ -134,7 +138,13 @@ def test_walls_give_way_to_separation_with_a_small_wall_row_scale(solver):
     cor = {k: v[0] for k, v in corridor(1).items()}
     out = {}
     for walls, scale in ((False, 1.0), (True, 1.0), (True, 0.01)):
-        cfg = CBFConfig(dynamics=dyn, corridor_walls=walls, wall_row_scale=scale, solver=solver)
+        cfg = CBFConfig(
+            dynamics=dyn,
+            corridor_walls=walls,
+            wall_row_scale=scale,
+            solver=solver,
+            **EQUAL_WEIGHTS,
+        )
         out[walls, scale] = filt_out = CBFFilter(cfg).filter(
             own, np.zeros((1, 2)), traffic, corridor=cor
         )
