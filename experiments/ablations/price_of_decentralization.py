@@ -20,8 +20,8 @@ the sum over aircraft of ``exit time - demand time - free-flight time`` (s; the 
 flight is the route's gate-centre polyline from the spawn point to the final goal at the
 aircraft's ``v_max``; an aircraft that cuts inside the corridors at turns can beat it a
 little; one that has not exited by the episode's end counts as exiting then, a lower
-bound), with the gaps to the centralized plan in percent (not given where the
-reference's delay is below 1 s).
+bound), with the gaps to the centralized plan in percent (the delay's not given where
+the reference's total delay is below a minute) and in seconds per aircraft.
 
 **The centralized problem** (point-mass model of the scheduler). Each aircraft ``i``
 passes the points of its route in order: its spawn point, the entry gate of every merge
@@ -93,7 +93,7 @@ from layered_atm.validation import ConfigError
 
 FLOWN = ("scheduled", "adaptive", "fixed")
 SCENARIOS = ("merge", "double_merge", "combined")
-MIN_REFERENCE_DELAY_S = 1.0  # below it the delay gap in percent is not given
+MIN_REFERENCE_DELAY_S = 60.0  # below it the delay gap in percent is not given
 
 
 @dataclasses.dataclass(frozen=True)
@@ -337,16 +337,18 @@ def compare(
 def format_table(results: list[dict[str, Any]]) -> str:
     lines = [
         "| network | N | demand /min | seed | plan | throughput /min | gap % | total delay s "
-        "| gap % | min sep km |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| gap % | gap s per aircraft | min sep km |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
+        ref = r["rows"]["centralized"]["total_delay_s"]
         for label, x in r["rows"].items():
             ms, dg = x.get("min_separation_km"), x["delay_gap_pct"]
             lines.append(
                 f"| {r['scenario']} | {r['agents']} | {r['rate_per_min']:g} | {r['seed']} | "
                 f"{label} | {x['throughput_per_min']:.2f} | {x['throughput_gap_pct']:+.1f} | "
-                f"{x['total_delay_s']:.0f} | {'n/a' if dg is None else f'{dg:+.1f}'} | "
+                f"{x['total_delay_s']:.0f} | {'n/a' if dg is None else f'{dg:+.0f}'} | "
+                f"{(x['total_delay_s'] - ref) / r['agents']:+.1f} | "
                 + ("" if ms is None else f"{ms:.3f}")
                 + " |"
             )
