@@ -17,19 +17,23 @@ w_omega = weight_omega / omega_max^2 and w_a = weight_accel / (a_max - a_min)^2.
 
 Speed first (the defaults per dynamics profile, :data:`PROFILE_DEFAULTS`). Under the
 ``paper`` profile (0.075 rad/s) a turn is slow to take effect and takes an aircraft out
-of its corridor, while the conflicts of corridor traffic (in trail, at merges) are
+of its corridor, while the conflicts of corridor traffic (in trail, at merges) can be
 resolved along track: ``weight_omega = 100`` makes a unit of turn-rate change (per
 omega_max) cost 100 times a unit of acceleration change (per the acceleration range),
 so the QP brakes or accelerates wherever the box allows and turns only where speed
-cannot meet the rows; ``horizon_s = 12`` looks 12 s ahead, so that streams the policy
-has already spaced stop triggering corrections. Against the former equal weights and
-30 s (shipped ``default`` policy, 40 aircraft, 3 stochastic trials), combined: C 85.8 ->
-97.0 %, aircraft-steps modified 23.6 -> 7.0 %, exact minimum separation 0.161 km;
-double merge: C 96.1 -> 98.5, modified 36.9 -> 14.1 %; and no loss of separation in
-the Monte-Carlo benchmark. Under ``authors_code`` (0.375 rad/s, -5..10 m/s^2) turning
-is quick and cheap, and speed first loses separation against pursuing neighbours, so it
-keeps equal weights and 30 s, with 4 SQP passes and 16 rows per aircraft (0.000 % loss
-of separation in the Monte-Carlo benchmark, random and adversarial nominals).
+cannot meet the rows; ``horizon_s = 20`` and ``gamma = 0.6`` act on conflicts closer in
+time, so that streams the policy has already spaced trigger fewer corrections. The
+slack weights scale with the larger input weight, so giving up a row stays dearer than
+any command change. Compared with equal weights, 30 s and gamma 0.3 in the README's
+filter table (the shipped ``default`` policy on the paper networks), the corridor
+conformance with the filter rises and the share of modified commands falls, with no
+loss of separation there nor in the Monte-Carlo benchmark's random nominals. The price:
+a head-on at 60 kt each (62 m/s closing) is seen late; the QP then needs slack and the
+brake-and-turn-away fallback keeps the separation. Under ``authors_code`` (0.375 rad/s,
+-5..10 m/s^2) turning is quick and cheap, and speed first loses separation against
+pursuing neighbours, so it keeps equal weights, 30 s and gamma 0.3, with 4 SQP passes
+and 16 rows per aircraft (no loss of separation in the Monte-Carlo benchmark, random and
+adversarial nominals).
 
 Linearisation (SQP). u_bar starts at the box-clipped nominal; rows are re-linearised at
 the QP solution for ``sqp_iterations`` passes (only aircraft whose rows bind). At
