@@ -83,6 +83,7 @@ class EvalConfig:
     nav_noise_m: float = spec(0.0, ge=0)
     dropout: float = spec(0.0, ge=0, lt=1)
     sensing_delay_s: float = spec(0.0, ge=0)
+    no_sensing_extrapolation: bool = False
     command_delay_s: float = spec(0.0, ge=0)
     no_delay_compensation: bool = False
     wind_kt: float = spec(0.0, ge=0)
@@ -295,6 +296,11 @@ FLAGS: dict[str, dict[str, Any]] = {
         "metavar": "S",
         "help": "off-nominal: latency of every command, whole seconds (layered_atm.actuation)",
     },
+    "no_sensing_extrapolation": {
+        "action": "store_true",
+        "help": "with --sensing-delay-s: use the delayed traffic states as they are, not "
+        "moved ahead to the present by their time stamps",
+    },
     "no_delay_compensation": {
         "action": "store_true",
         "help": "with --command-delay-s: the aircraft act on their present state, not "
@@ -364,6 +370,7 @@ OFF_NOMINAL_FIELDS = (
     "nav_noise_m",
     "dropout",
     "sensing_delay_s",
+    "no_sensing_extrapolation",
     "command_delay_s",
     "no_delay_compensation",
     "wind_kt",
@@ -392,6 +399,7 @@ def off_nominal_parts(values: Any) -> dict[str, Any]:  # noqa: ANN401
             dropout=float(v["dropout"]),
             sensing_delay_s=float(v["sensing_delay_s"]),
             nav_position_noise_m=float(v["nav_noise_m"]),
+            extrapolate=not v["no_sensing_extrapolation"],
         ),
         "wind": WindConfig(
             speed_kt=float(v["wind_kt"]),
@@ -433,7 +441,8 @@ def off_nominal_label(values: Any) -> str:  # noqa: ANN401
     if v["dropout"]:
         parts.append(f"dropout {100 * v['dropout']:g}%")
     if v["sensing_delay_s"]:
-        parts.append(f"sensing {v['sensing_delay_s']:g} s late")
+        late = f"sensing {v['sensing_delay_s']:g} s late"
+        parts.append(late + (", not extrapolated" if v["no_sensing_extrapolation"] else ""))
     if v["command_delay_s"]:
         late = f"commands {v['command_delay_s']:g} s late"
         parts.append(late + (", uncompensated" if v["no_delay_compensation"] else ""))

@@ -112,6 +112,7 @@ class TrialSpec:
     nav_noise_m: float = 0.0
     dropout: float = 0.0
     sensing_delay_s: float = 0.0
+    no_sensing_extrapolation: bool = False
     command_delay_s: float = 0.0
     no_delay_compensation: bool = False
     wind_kt: float = 0.0

@@ -18,6 +18,11 @@ drawn once per aircraft and episode, ``n, m`` independently per aircraft and ste
 aircraft is sensed only if it was in the air ``d`` steps ago and still is (an aircraft
 that has just entered is unseen for ``d`` steps).
 
+**Time stamps** (``extrapolate``, on by default): the sensed states carry the time they
+were measured, so each aircraft moves them ahead to the present at their sensed ground
+velocity, ``p~_j + d dt v~_j`` (straight flight; a neighbour's turn or speed change within
+the delay is not seen). Off, the ``d`` steps old positions are used as they are.
+
 **Dropout.** In each step each aircraft misses each other aircraft independently with
 probability ``dropout`` (lost messages): the pair ``(i, j)`` is unseen by ``i`` when
 ``uniform(key, CH_DROPOUT, t, i, j) < dropout`` (:mod:`layered_atm.random_streams`).
@@ -63,7 +68,8 @@ class PerceptionConfig:
     """Sensing errors (module docstring); all off (0) by default. ``position_noise_m``,
     ``position_bias_m``, ``nav_position_noise_m``: standard deviations per axis (m);
     ``velocity_noise_mps`` per axis (m/s); ``dropout`` a probability in [0, 1);
-    ``sensing_delay_s`` a whole number of time steps (s)."""
+    ``sensing_delay_s`` a whole number of time steps (s); ``extrapolate``: the delayed
+    states are moved ahead to the present (time stamps)."""
 
     position_noise_m: float = 0.0
     velocity_noise_mps: float = 0.0
@@ -71,6 +77,7 @@ class PerceptionConfig:
     dropout: float = 0.0
     sensing_delay_s: float = 0.0
     nav_position_noise_m: float = 0.0
+    extrapolate: bool = True
 
     @property
     def enabled(self) -> bool:
@@ -99,6 +106,8 @@ class PerceptionConfig:
             "nav_position_noise_m",
         ):
             require_positive(p + name, getattr(self, name), allow_zero=True)
+        if not isinstance(self.extrapolate, bool):
+            raise ConfigError(f"{p}extrapolate must be true or false")
         require_range(p + "dropout", self.dropout, 0.0, 1.0)
         if self.dropout >= 1.0:
             raise ConfigError(f"{p}dropout={self.dropout!r} must be < 1 (a probability)")
@@ -169,10 +178,27 @@ def ground_state(state: np.ndarray, wind_mps: np.ndarray | None) -> np.ndarray:
 
 
 def sense_others(
-    delayed: np.ndarray, cfg: PerceptionConfig, key: np.ndarray, step: np.ndarray
+    delayed: np.ndarray,
+    cfg: PerceptionConfig,
+    key: np.ndarray,
+    step: np.ndarray,
 ) -> np.ndarray:
     """The others' sensed states (module docstring) from their ground states ``delayed
-    (E, N, 4)`` of ``d`` steps ago, at step ``step (E,)`` of episodes keyed ``key (E,)``."""
+    (E, N, 4)`` of ``d`` steps ago, at step ``step (E,)`` of episodes keyed ``key (E,)``,
+    moved ahead by the delay with ``extrapolate``."""
+    out = _noisy(delayed, cfg, key, step)
+    lead = cfg.sensing_delay_s if cfg.extrapolate else 0.0
+    if lead:
+        out = out.copy() if out is delayed else out
+        out[..., 0] += lead * out[..., 3] * np.cos(out[..., 2])
+        out[..., 1] += lead * out[..., 3] * np.sin(out[..., 2])
+    return out
+
+
+def _noisy(
+    delayed: np.ndarray, cfg: PerceptionConfig, key: np.ndarray, step: np.ndarray
+) -> np.ndarray:
+    """``delayed`` with the sensing bias and noise (module docstring)."""
     if cfg.position_noise_m == 0 and cfg.velocity_noise_mps == 0 and cfg.position_bias_m == 0:
         return delayed
     E, N = delayed.shape[:2]

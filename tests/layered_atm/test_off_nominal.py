@@ -135,8 +135,11 @@ def test_dropout_rate_and_one_draw_for_policy_and_filter():
     assert abs(1.0 - seen / total - p) < 0.05
 
 
-def test_sensing_delay_shows_the_ground_state_of_d_steps_ago():
-    sim = sim_of(perception=PerceptionConfig(sensing_delay_s=3.0))
+@pytest.mark.parametrize("extrapolate", [False, True])
+def test_sensing_delay_shows_the_ground_state_of_d_steps_ago(extrapolate):
+    """Without time stamps the sensed states are those of 3 s ago; with them, moved
+    ahead 3 s at their (then) velocity."""
+    sim = sim_of(perception=PerceptionConfig(sensing_delay_s=3.0, extrapolate=extrapolate))
     ctl = Constant(0.02, 0.5)
     past = []
     for t in range(8):
@@ -144,7 +147,12 @@ def test_sensing_delay_shows_the_ground_state_of_d_steps_ago():
         obs = sim.step(ctl.act(sim.obs)).obs
         if t >= 3:
             vis = obs.sensed.visible
-            np.testing.assert_array_equal(obs.sensed.others[vis], past[t - 2][vis])
+            want = past[t - 2].copy()
+            if extrapolate:
+                v, th = want[..., 3], want[..., 2]
+                want[..., 0] += 3.0 * v * np.cos(th)
+                want[..., 1] += 3.0 * v * np.sin(th)
+            np.testing.assert_allclose(obs.sensed.others[vis], want[vis], rtol=0, atol=1e-9)
 
 
 # ---------------------------------------------------------------- wind
