@@ -22,14 +22,15 @@ resolved along track: ``weight_omega = 100`` makes a unit of turn-rate change (p
 omega_max) cost 100 times a unit of acceleration change (per the acceleration range),
 so the QP brakes or accelerates wherever the box allows and turns only where speed
 cannot meet the rows; ``horizon_s = 20`` and ``gamma = 0.6`` act on conflicts closer in
-time, so that streams the policy has already spaced trigger fewer corrections. With
-the corridor walls on, the slack weights scale with the larger input weight, so that
-giving up a wall stays dearer than the turn it asks for. Compared with equal weights,
-30 s and gamma 0.3 (the README's filter table: the shipped ``default`` policy on the
-paper networks) the corridor conformance with the filter rises and the share of
-modified commands falls, with no loss of separation there; in the Monte-Carlo
-benchmark 0.000 % of the aircraft-steps (random nominals) and 0.014 % (adversarial
-pursuit, closest 149.5 m) are in loss of separation, against 0.000 % for both. The price:
+time, so that streams the policy has already spaced trigger fewer corrections. The
+slack weights scale with the larger input weight, so that giving up a row (separation or
+a wall) stays dearer than any command change. Compared with equal weights, 30 s and
+gamma 0.3 (the README's filter table: the shipped ``default`` policy on the paper
+networks) the corridor conformance with the filter rises and the share of modified
+commands falls, with no loss of separation there. In the Monte-Carlo benchmark (40
+aircraft in an 8 km square, random or pursuing nominals, far denser than corridor
+traffic) 0.042 % and 0.069 % of the aircraft-steps are in loss of separation (closest
+126 m), against 0.000 % for equal weights. The price:
 a head-on at 60 kt each (62 m/s closing) is seen late; the QP then needs slack and the
 brake-and-turn-away fallback keeps the separation. Under ``authors_code`` (0.375 rad/s,
 -5..10 m/s^2) turning is quick and cheap, and speed first loses separation against
@@ -189,9 +190,8 @@ class CBFConfig:
     ``weight_omega``, ``horizon_s``, ``gamma``, ``sqp_iterations`` and ``max_rows`` left at
     None take the values of the dynamics profile (:data:`PROFILE_DEFAULTS`, module
     docstring "Speed first"); ``slack_linear`` / ``slack_quadratic`` left at None are
-    1e3 / 1e2, with ``corridor_walls`` times the larger of ``weight_omega`` and
-    ``weight_accel`` (so that giving up a wall stays dearer than the turn it asks for);
-    all resolved when the config is built.
+    1e3 / 1e2 times the larger of ``weight_omega`` and ``weight_accel`` (so that giving up
+    a row stays dearer than any command change); all resolved when the config is built.
     """
 
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
@@ -224,8 +224,8 @@ class CBFConfig:
         for name, value in profile.items():
             if getattr(self, name) is None:
                 object.__setattr__(self, name, value)
-        # with the walls on, giving up a wall must stay dearer than the turn it asks for
-        top = max(self.weight_omega, self.weight_accel) if self.corridor_walls else 1.0
+        # giving up a row (separation or wall) must stay dearer than any command change
+        top = max(self.weight_omega, self.weight_accel)
         for name, base in (("slack_linear", 1e3), ("slack_quadratic", 1e2)):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, base * top)

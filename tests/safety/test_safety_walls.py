@@ -113,10 +113,8 @@ def test_walls_off_or_no_corridor_change_nothing():
     nominal = np.column_stack((rng.uniform(-0.07, 0.07, n), rng.uniform(-1, 1, n)))[None]
     act = np.ones((1, n), dtype=bool)
     vmax = np.full((1, n), dyn.v_max_mps)
-    slack = {"slack_linear": 1e5, "slack_quadratic": 1e4}  # as the walls' default scales it
-    off = CBFFilter(CBFConfig(dynamics=dyn, **slack))
-    on = CBFFilter(CBFConfig(dynamics=dyn, corridor_walls=True, **slack))
-    assert on.config.slack_linear == CBFFilter(CBFConfig(corridor_walls=True)).config.slack_linear
+    off = CBFFilter(CBFConfig(dynamics=dyn))
+    on = CBFFilter(CBFConfig(dynamics=dyn, corridor_walls=True))
     base, info = off.filter_world(state, act, nominal, vmax)
     for filt, cor in ((off, corridor(n)), (on, None)):
         safe, inf2 = filt.filter_world(state, act, nominal, vmax, corridor=cor)
