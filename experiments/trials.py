@@ -319,11 +319,32 @@ def _policy(spec: TrialSpec, cfg: EnvConfig) -> Any:  # noqa: ANN401 - a Policy
     return _POLICIES[key]
 
 
+SENSING_ERROR_SIGMAS = 1.0
+
+
+def declared_sensing_error_m(cfg: EnvConfig) -> float:
+    """The bound on a neighbour's relative position error that trials declare to the CBF
+    filter (``CBFConfig.sensing_error_m``): :data:`SENSING_ERROR_SIGMAS` x sqrt(
+    sigma_noise^2 + sigma_bias^2 + sigma_nav^2) m (one standard deviation of the relative
+    error per axis: each step's error is independent, so a pair is rarely off by more
+    for long; a larger factor buys separation with conformance)."""
+    p = cfg.perception
+    return SENSING_ERROR_SIGMAS * math.sqrt(
+        p.position_noise_m**2 + p.position_bias_m**2 + p.nav_position_noise_m**2
+    )
+
+
 def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
     """The trial's safety filter (built once per process and reused), or None."""
     if spec.filter == "none":
         return None
-    key = (spec.filter, cfg.dynamics, cfg.separation_km, spec.filter_walls)
+    key = (
+        spec.filter,
+        cfg.dynamics,
+        cfg.separation_km,
+        spec.filter_walls,
+        declared_sensing_error_m(cfg),
+    )
     if key not in _FILTERS:
         if spec.filter == "mvp":
             _FILTERS[key] = MVPFilter(
@@ -335,6 +356,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
                     dynamics=cfg.dynamics,
                     separation_km=cfg.separation_km,
                     corridor_walls=spec.filter_walls,
+                    sensing_error_m=declared_sensing_error_m(cfg),
                 )
             )
     return _FILTERS[key]

@@ -43,6 +43,14 @@ the QP solution for ``sqp_iterations`` passes (only aircraft whose rows bind). A
 u_bar = nominal the row is the exact nonlinear condition, so a nominal command that
 satisfies every barrier is returned unchanged (minimal modification).
 
+Perception error. ``sensing_error_m`` is a declared bound on the error of a neighbour's
+position relative to the aircraft's own, as the perception delivers it (noise, bias and
+navigation error together, :mod:`layered_atm.perception`); it is added to the margin, so
+that a pair kept at ``separation + margin + sensing_error_m`` as sensed is at least
+``separation + margin`` apart in truth whenever the error stays within the bound. The
+evaluation harness declares one standard deviation of the relative error,
+sqrt(noise^2 + bias^2 + nav^2) (:func:`experiments.trials.declared_sensing_error_m`).
+
 Separation used by the barriers: ``s = separation + margin`` for ``closest_approach``
 (h >= 0 already certifies the whole straight segment of a step); for ``hocbf_distance``
 ``s = sqrt((separation + margin)^2 + (v_max dt)^2)``, so that two samples at distance
@@ -198,6 +206,7 @@ class CBFConfig:
     barrier: str = "closest_approach"
     separation_km: float = SEPARATION_KM
     margin_m: float = 10.0
+    sensing_error_m: float = 0.0
     horizon_s: float | None = None
     gamma: float | None = None
     gamma2: float = 0.3
@@ -237,6 +246,7 @@ class CBFConfig:
         require_choice("backend", self.backend, ("auto", "compiled", "casadi"))
         require_positive("separation_km", self.separation_km)
         require_positive("margin_m", self.margin_m, allow_zero=True)
+        require_positive("sensing_error_m", self.sensing_error_m, allow_zero=True)
         require_positive("horizon_s", self.horizon_s)
         if self.horizon_s < self.dynamics.dt_s:
             raise ConfigError(
@@ -294,8 +304,8 @@ class CBFConfig:
 
     @property
     def barrier_separation_m(self) -> float:
-        """Separation s inside the barrier (margin and, for hocbf, the sampling allowance)."""
-        s = self.separation_m + self.margin_m
+        """Separation s inside the barrier (margins and, for hocbf, the sampling allowance)."""
+        s = self.separation_m + self.margin_m + self.sensing_error_m
         if self.barrier == "hocbf_distance":
             s = math.hypot(s, self.dynamics.v_max_mps * self.dynamics.dt_s)
         return s

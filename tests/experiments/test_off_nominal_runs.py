@@ -81,3 +81,20 @@ def test_bad_off_nominal_values_exit_2_naming_the_flag(tmp_path, capsys, flag, v
     assert run_cli(argv) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_the_filter_is_told_the_declared_sensing_error():
+    from experiments import trials
+
+    spec = trials.TrialSpec(
+        scenario="merge", agents=4, trial=0, seed=1, filter="cbf", noise_m=30.0, nav_noise_m=10.0
+    )
+    filt = trials._filter(spec, trials.env_config(spec))
+    want = trials.SENSING_ERROR_SIGMAS * (30.0**2 + 10.0**2) ** 0.5
+    assert filt.config.sensing_error_m == pytest.approx(want)
+    nominal = trials.TrialSpec(scenario="merge", agents=4, trial=0, seed=1, filter="cbf")
+    plain = trials._filter(nominal, trials.env_config(nominal))
+    assert plain.config.sensing_error_m == 0.0
+    assert filt.config.barrier_separation_m == pytest.approx(
+        plain.config.barrier_separation_m + want
+    )
