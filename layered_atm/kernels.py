@@ -197,8 +197,40 @@ def _pairs_grid(
         pen[e, i] = total
 
 
+def pair_kernel(
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    vel1: np.ndarray,
+    act: np.ndarray,
+    sep_m: float,
+    d_r: float,
+    closing_gain: float,
+    grid_min: int,
+) -> tuple[np.ndarray, ...]:
+    """The pair record (module docstring); the spatial hash in episodes of at least
+    ``grid_min`` active aircraft. A batch with no such episode runs a kernel without the
+    grid code, so small runs never compile it."""
+    if act.shape[1] < grid_min or act.sum(-1).max(initial=0) < grid_min:
+        return _pair_kernel_all(pos0, pos1, vel1, act, sep_m, d_r, closing_gain)
+    return _pair_kernel_mixed(pos0, pos1, vel1, act, sep_m, d_r, closing_gain, grid_min)
+
+
 @njit(cache=True)
-def pair_kernel(pos0, pos1, vel1, act, sep_m, d_r, closing_gain, grid_min):  # pragma: no cover
+def _pair_kernel_all(pos0, pos1, vel1, act, sep_m, d_r, closing_gain):  # pragma: no cover
+    E, N = act.shape
+    min_s = np.full((E, N), np.inf)
+    min_e = np.full((E, N), np.inf)
+    n_col = np.zeros((E, N))
+    pen = np.zeros((E, N))
+    for e in range(E):
+        _pairs_all(pos0, pos1, vel1, act, sep_m, d_r, closing_gain, e, min_s, min_e, n_col, pen)
+    return min_s, min_e, n_col, pen
+
+
+@njit(cache=True)
+def _pair_kernel_mixed(
+    pos0, pos1, vel1, act, sep_m, d_r, closing_gain, grid_min
+):  # pragma: no cover - compiled
     E, N = act.shape
     min_s = np.full((E, N), np.inf)
     min_e = np.full((E, N), np.inf)
@@ -250,7 +282,126 @@ def _candidate(kin, others, visible, radius, key, step, p, e, i, j):  # pragma: 
 
 
 @njit(cache=True)
-def neighbor_kernel(  # pragma: no cover - compiled
+def _write_features(  # pragma: no cover - compiled
+    kin, others, heading, e, i, n, best_d, best_j, feat, mask, index, vec, entries, scale
+):
+    """Write aircraft ``i``'s ``n`` nearest (``best_d``, ``best_j``) as ego-frame features
+    and its observation-vector entries (module docstring)."""
+    c = math.cos(heading[e, i])
+    s = math.sin(heading[e, i])
+    for k in range(n):
+        j = best_j[k]
+        rx = others[e, j, 0] - kin[e, i, 0]
+        ry = others[e, j, 1] - kin[e, i, 1]
+        vx = others[e, j, 2] - kin[e, i, 2]
+        vy = others[e, j, 3] - kin[e, i, 3]
+        feat[e, i, k, 0] = (rx * c + ry * s) * scale[0]
+        feat[e, i, k, 1] = (ry * c - rx * s) * scale[1]
+        feat[e, i, k, 2] = (vx * c + vy * s) * scale[2]
+        feat[e, i, k, 3] = (vy * c - vx * s) * scale[3]
+        feat[e, i, k, 4] = best_d[k] * scale[4]
+        mask[e, i, k] = True
+        index[e, i, k] = j
+    # observation-vector entries: two nearest positions, distance, closing rate
+    vec[e, i, entries[0]] = feat[e, i, 0, 0]
+    vec[e, i, entries[1]] = feat[e, i, 0, 1]
+    vec[e, i, entries[2]] = feat[e, i, 1, 0]
+    vec[e, i, entries[3]] = feat[e, i, 1, 1]
+    vec[e, i, entries[4]] = feat[e, i, 0, 4]
+    r = max(feat[e, i, 0, 4], 1e-9)
+    vec[e, i, entries[5]] = (
+        -(feat[e, i, 0, 0] * feat[e, i, 0, 2] + feat[e, i, 0, 1] * feat[e, i, 0, 3]) / r
+    )
+
+
+def neighbor_kernel(
+    kin: np.ndarray,
+    others: np.ndarray,
+    heading: np.ndarray,
+    act: np.ndarray,
+    visible: np.ndarray,
+    K: int,
+    radius: float,
+    fill: np.ndarray,
+    scale: np.ndarray,
+    vec: np.ndarray,
+    entries: np.ndarray,
+    key: np.ndarray,
+    step: np.ndarray,
+    p: float,
+    grid_min: int,
+) -> tuple[np.ndarray, ...]:
+    """The neighbour sets (module docstring); the spatial hash in episodes of at least
+    ``grid_min`` visible aircraft. A batch with no such episode runs a kernel without the
+    grid code, so small runs never compile it."""
+    if visible.shape[1] < grid_min or visible.sum(-1).max(initial=0) < grid_min:
+        return _neighbor_kernel_all(
+            kin, others, heading, act, visible, K, radius, fill, scale, vec, entries, key, step, p
+        )
+    return _neighbor_kernel_mixed(
+        kin,
+        others,
+        heading,
+        act,
+        visible,
+        K,
+        radius,
+        fill,
+        scale,
+        vec,
+        entries,
+        key,
+        step,
+        p,
+        grid_min,
+    )
+
+
+@njit(cache=True)
+def _neighbor_kernel_all(  # pragma: no cover - compiled
+    kin, others, heading, act, visible, K, radius, fill, scale, vec, entries, key, step, p
+):
+    E, N = act.shape
+    feat = np.zeros((E, N, K, 5), dtype=np.float32)
+    mask = np.zeros((E, N, K), dtype=np.bool_)
+    index = np.zeros((E, N, K), dtype=np.int64)
+    best_d = np.empty(K)
+    best_j = np.empty(K, dtype=np.int64)
+    for e in range(E):
+        for i in range(N):
+            if not act[e, i]:
+                for f in range(vec.shape[2]):
+                    vec[e, i, f] = 0.0
+                continue
+            for k in range(K):
+                for f in range(5):
+                    feat[e, i, k, f] = fill[f] * scale[f]
+            n = 0
+            for j in range(N):
+                d = _candidate(kin, others, visible, radius, key, step, p, e, i, j)
+                if d >= 0.0:
+                    n = _insert(best_d, best_j, n, K, d, j)
+            _write_features(
+                kin,
+                others,
+                heading,
+                e,
+                i,
+                n,
+                best_d,
+                best_j,
+                feat,
+                mask,
+                index,
+                vec,
+                entries,
+                scale,
+            )
+    return feat, mask, index
+
+
+@njit(cache=True)
+def _neighbor_kernel_mixed(  # pragma: no cover - compiled
     kin, others, heading, act, visible, K, radius, fill, scale, vec, entries, key, step, p, grid_min
 ):
     E, N = act.shape
@@ -297,30 +448,21 @@ def neighbor_kernel(  # pragma: no cover - compiled
                     d = _candidate(kin, others, visible, radius, key, step, p, e, i, j)
                     if d >= 0.0:
                         n = _insert(best_d, best_j, n, K, d, j)
-            c = math.cos(heading[e, i])
-            s = math.sin(heading[e, i])
-            for k in range(n):
-                j = best_j[k]
-                rx = others[e, j, 0] - kin[e, i, 0]
-                ry = others[e, j, 1] - kin[e, i, 1]
-                vx = others[e, j, 2] - kin[e, i, 2]
-                vy = others[e, j, 3] - kin[e, i, 3]
-                feat[e, i, k, 0] = (rx * c + ry * s) * scale[0]
-                feat[e, i, k, 1] = (ry * c - rx * s) * scale[1]
-                feat[e, i, k, 2] = (vx * c + vy * s) * scale[2]
-                feat[e, i, k, 3] = (vy * c - vx * s) * scale[3]
-                feat[e, i, k, 4] = best_d[k] * scale[4]
-                mask[e, i, k] = True
-                index[e, i, k] = j
-            # observation-vector entries: two nearest positions, distance, closing rate
-            vec[e, i, entries[0]] = feat[e, i, 0, 0]
-            vec[e, i, entries[1]] = feat[e, i, 0, 1]
-            vec[e, i, entries[2]] = feat[e, i, 1, 0]
-            vec[e, i, entries[3]] = feat[e, i, 1, 1]
-            vec[e, i, entries[4]] = feat[e, i, 0, 4]
-            r = max(feat[e, i, 0, 4], 1e-9)
-            vec[e, i, entries[5]] = (
-                -(feat[e, i, 0, 0] * feat[e, i, 0, 2] + feat[e, i, 0, 1] * feat[e, i, 0, 3]) / r
+            _write_features(
+                kin,
+                others,
+                heading,
+                e,
+                i,
+                n,
+                best_d,
+                best_j,
+                feat,
+                mask,
+                index,
+                vec,
+                entries,
+                scale,
             )
     return feat, mask, index
 

@@ -254,9 +254,28 @@ def sensed_pairs(
     :func:`safety.cbf_filter._world_pairs` gives for the true world. Found with the
     spatial hash (:mod:`layered_atm.spatial_hash`) in episodes of at least
     ``GRID_MIN_AIRCRAFT`` visible aircraft, the same pairs as the all-pairs loop."""
-    return _sensed_pairs(
+    return pairs_within(
         own, others, active, visible, r2, key, step, p, spatial_hash.GRID_MIN_AIRCRAFT
     )
+
+
+def pairs_within(
+    own: np.ndarray,
+    others: np.ndarray,
+    active: np.ndarray,
+    visible: np.ndarray,
+    r2: float,
+    key: np.ndarray,
+    step: np.ndarray,
+    p: float,
+    grid_min: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`sensed_pairs` with the spatial hash in episodes of at least ``grid_min``
+    visible aircraft; a batch with no such episode runs a kernel without the grid code,
+    so small runs never compile it."""
+    if visible.shape[1] < grid_min or visible.sum(-1).max(initial=0) < grid_min:
+        return _sensed_pairs_all(own, others, active, visible, r2, key, step, p)
+    return _sensed_pairs(own, others, active, visible, r2, key, step, p, grid_min)
 
 
 @njit(cache=True)
@@ -269,6 +288,44 @@ def _sensed(own, others, visible, r2, key, step, p, e, i, j):  # pragma: no cove
     if dx * dx + dy * dy > r2:
         return False
     return not (p > 0.0 and pair_uniform(key[e], step[e], i, j) < p)
+
+
+@njit(cache=True)
+def _sensed_pairs_all(own, others, active, visible, r2, key, step, p):  # pragma: no cover
+    E, N = active.shape
+    pair_i = np.empty(16 * N + 16, dtype=np.int64)  # flat (e, i) of each pair, grown below
+    pair_j = np.empty(16 * N + 16, dtype=np.int64)
+    own_c = np.empty(16 * N + 16, dtype=np.int64)
+    q = 0
+    c = 0
+    for e in range(E):
+        for i in range(N):
+            if not active[e, i]:
+                continue
+            for j in range(N):
+                if _sensed(own, others, visible, r2, key, step, p, e, i, j):
+                    if q == pair_i.shape[0]:
+                        pair_i = _grown(pair_i, 2 * q)
+                        pair_j = _grown(pair_j, 2 * q)
+                        own_c = _grown(own_c, 2 * q)
+                    pair_i[q] = e * N + i
+                    pair_j[q] = e * N + j
+                    own_c[q] = c
+                    q += 1
+            c += 1
+    return own_c[:q].copy(), _pair_states(own, others, pair_i, pair_j, q, N)
+
+
+@njit(cache=True)
+def _pair_states(own, others, pair_i, pair_j, q, N):  # pragma: no cover - compiled
+    """``z (q, 10)``: (own state of ``i``, sensed state of ``j``, 0, 0) per pair."""
+    z = np.zeros((q, 10))
+    for a in range(q):
+        ei, ej = pair_i[a], pair_j[a]
+        for k in range(4):
+            z[a, k] = own[ei // N, ei % N, k]
+            z[a, 4 + k] = others[ej // N, ej % N, k]
+    return z
 
 
 @njit(cache=True)
@@ -318,13 +375,7 @@ def _sensed_pairs(own, others, active, visible, r2, key, step, p, grid_min):  # 
                 own_c[q] = c
                 q += 1
             c += 1
-    z = np.zeros((q, 10))
-    for a in range(q):
-        ei, ej = pair_i[a], pair_j[a]
-        for k in range(4):
-            z[a, k] = own[ei // N, ei % N, k]
-            z[a, 4 + k] = others[ej // N, ej % N, k]
-    return own_c[:q].copy(), z
+    return own_c[:q].copy(), _pair_states(own, others, pair_i, pair_j, q, N)
 
 
 @njit(cache=True)

@@ -119,13 +119,11 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numba import njit
 
-from layered_atm import kernel_cache
+from layered_atm import kernel_cache, spatial_hash
 from layered_atm.config import SEPARATION_KM, DynamicsConfig
 from layered_atm.dynamics import wrap_angle
-from layered_atm.perception import SensedWorld, _sensed_pairs, sensed_pairs
-from layered_atm.spatial_hash import GRID_MIN_AIRCRAFT
+from layered_atm.perception import SensedWorld, pairs_within, sensed_pairs
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import (
     ConfigError,
@@ -841,17 +839,19 @@ def command_change(d_omega: np.ndarray, d_a: np.ndarray, dyn: DynamicsConfig) ->
     )
 
 
-@njit(cache=True)
-def _world_pairs(state, active, r2, grid_min=GRID_MIN_AIRCRAFT):  # pragma: no cover - compiled
+def _world_pairs(
+    state: np.ndarray, active: np.ndarray, r2: float, grid_min: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Directed pairs (i, j), i != j, of active aircraft of one environment with
     |p_i - p_j|^2 <= r2, in (e, i, j) order: ``own_idx (P,)`` (i among the active aircraft
     in flat order) and ``z (P, 10)`` = (x_i, x_j, 0, 0); from the spatial hash in episodes
-    of at least ``grid_min`` active aircraft (:mod:`layered_atm.spatial_hash`, the same
-    pairs as the all-pairs loop)."""
+    of at least ``grid_min`` (default :data:`layered_atm.spatial_hash.GRID_MIN_AIRCRAFT`)
+    active aircraft (the same pairs as the all-pairs loop)."""
     E = active.shape[0]
     key = np.zeros(E, dtype=np.uint64)
     step = np.zeros(E, dtype=np.int64)
-    return _sensed_pairs(state, state, active, active, r2, key, step, 0.0, grid_min)
+    g = spatial_hash.GRID_MIN_AIRCRAFT if grid_min is None else grid_min
+    return pairs_within(state, state, active, active, r2, key, step, 0.0, g)
 
 
 def _corridor_geometry(corridor: dict[str, np.ndarray], shape: tuple[int, ...]) -> np.ndarray:

@@ -11,9 +11,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 PROBE = """
 import json, numba.core.config as nc
-import layered_atm.kernels as k, safety.qp as q, safety.cbf_filter as f
-paths = [k.pair_kernel._cache._cache_path, q.solve_pass._cache._cache_path,
-         f._world_pairs._cache._cache_path]
+import layered_atm.kernels as k, safety.qp as q, layered_atm.perception as f
+paths = [k._pair_kernel_all._cache._cache_path, q.solve_pass._cache._cache_path,
+         f._sensed_pairs_all._cache._cache_path]
 print(json.dumps({"config": nc.CACHE_DIR, "paths": paths}))
 """
 
