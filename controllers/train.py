@@ -38,6 +38,7 @@ in the training loop, ``sps_agent`` agent-steps per second.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import random
@@ -55,6 +56,7 @@ from controllers.behaviour_cloning import BC_MSE_SCALE, behaviour_clone
 from controllers.checkpoint import save_policy_checkpoint
 from controllers.held_out import validate_policy, validate_transfer
 from controllers.model import Actor, Critic, ModelConfig, obs_tensors
+from controllers.policy import load_policy
 from controllers.rule_based import RuleBasedController
 from controllers.train_config import TrainConfig
 from controllers.train_state import (
@@ -204,13 +206,32 @@ class RunState:
     )
 
 
+def _load_initial_actor(learner: Learner, cfg: TrainConfig) -> None:
+    """Copy the actor weights of ``cfg.init_policy`` into the learner (fine-tuning);
+    :class:`ConfigError` naming ``init_policy`` if its architecture differs from the run's."""
+    pol = load_policy(cfg.init_policy)
+    want = cfg.model_config
+    have = dataclasses.replace(pol.model_config, reflection_symmetric=want.reflection_symmetric)
+    if have != want:
+        diff = [
+            f.name
+            for f in dataclasses.fields(want)
+            if getattr(have, f.name) != getattr(want, f.name)
+        ]
+        raise ConfigError(
+            f"init_policy={cfg.init_policy!r}: its model differs from the run's in "
+            f"{', '.join(diff)} (set the run's model settings to the policy's)"
+        )
+    learner.actor.load_state_dict(pol.actor.state_dict(), strict=True)
+
+
 def _start_anew(
     cfg: TrainConfig, out: Path, learner: Learner, device: torch.device
 ) -> tuple[MixedSim, RunState]:
     """A new run in ``out`` (an old pickle state there is removed): behaviour cloning if
     asked for (``behaviour_cloning.json``), the training environment, an empty log."""
     (out / LEGACY_TRAIN_STATE_FILE).unlink(missing_ok=True)
-    if cfg.bc_steps:
+    if cfg.bc_steps and not cfg.init_policy:
         bc = behaviour_clone(learner.actor, cfg, device)
         (out / "behaviour_cloning.json").write_text(_json(bc))
     sim = MixedSim(cfg)
@@ -603,6 +624,8 @@ def train(
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     learner = Learner.create(mc, cfg.lr, device)
+    if cfg.init_policy and not resume:
+        _load_initial_actor(learner, cfg)
     sim, run = _resume(cfg, out, learner) if resume else _start_anew(cfg, out, learner, device)
     (out / "train_config.json").write_text(_json(cfg.to_dict()))
     tb = _tensorboard(out) if cfg.tensorboard else None

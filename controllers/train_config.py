@@ -160,6 +160,12 @@ class TrainConfig:
     bc_dagger_rounds: int = spec(0, ge=0)
     bc_dagger_epochs: int = spec(10, ge=1)
     bc_coef: float = spec(0.0, ge=0)
+    # --- fine-tuning: start from the actor of `init_policy` (a shipped name or a checkpoint
+    # path) instead of a fresh or behaviour-cloned one; its architecture must be the one
+    # `model` describes (reflection symmetry aside: the run trains the plain network, which
+    # `python -m controllers.symmetrize` makes symmetric again); behaviour cloning is then
+    # skipped. None: start anew.
+    init_policy: str | None = None
     # --- validation, checkpoints, logs
     eval_every: int = spec(10, ge=1)
     eval_episodes: int = spec(64, ge=1)

@@ -466,3 +466,26 @@ def test_the_logged_reward_terms_sum_to_the_reward_trained_on():
         for k in seen:
             seen[k] += sums[k]
     assert seen["lateral"] < 0.0
+
+
+def test_fine_tuning_starts_from_the_init_policy(full_run, tmp_path):
+    """``init_policy`` starts the actor from a trained policy (behaviour cloning skipped):
+    with the critic warming up for the whole run the actor stays exactly that policy; a
+    policy of another architecture is refused naming the field."""
+    from controllers.policy import load_policy
+
+    _, out = full_run
+    cfg = tiny_config(
+        init_policy=str(out / "best.pt"),
+        critic_warmup_updates=2,
+        total_steps=16 * 8 * 2,
+        bc_steps=50,
+    )
+    res = train(cfg, tmp_path / "fine")
+    start = load_policy(out / "best.pt").actor.state_dict()
+    for a, b in zip(res.actor.state_dict().values(), start.values(), strict=True):
+        assert torch.equal(a, b)
+    assert not (tmp_path / "fine" / "behaviour_cloning.json").exists()
+    other = tiny_config(init_policy=str(out / "best.pt"), model={"hidden": 24})
+    with pytest.raises(ConfigError, match="init_policy=.*hidden"):
+        train(other, tmp_path / "other")
