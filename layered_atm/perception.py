@@ -147,6 +147,13 @@ class SensedWorld:
             None if self.limits is None else self.limits[envs],
         )
 
+    def flat_limits(self, flat: np.ndarray) -> np.ndarray | None:
+        """The declared limits ``(B, 3)`` of the aircraft ``flat`` (indices into the
+        flattened ``(E, N)`` batch), or None when none are declared."""
+        if self.limits is None:
+            return None
+        return np.asarray(self.limits, dtype=np.float64).reshape(-1, 3)[flat]
+
     def dropped(self, e: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Whether aircraft ``i`` misses ``j`` this step in episode ``e`` (arrays of
         indices, broadcast)."""
@@ -251,11 +258,26 @@ def sensed_pairs(
     visible, not dropped, its sensed position within ``sqrt(r2)`` (m) of ``i``'s own, in
     ``(e, i, j)`` order: ``own_idx (P,)`` (``i`` among the active aircraft in flat order)
     and ``z (P, 10)`` = (own state of ``i``, sensed state of ``j``, 0, 0), as
-    :func:`safety.cbf_filter._world_pairs` gives for the true world. Found with the
+    :func:`perceived_pairs` gives for the true world. Found with the
     spatial hash (:mod:`layered_atm.spatial_hash`) in episodes of at least
     ``GRID_MIN_AIRCRAFT`` visible aircraft, the same pairs as the all-pairs loop."""
     return pairs_within(
         own, others, active, visible, r2, key, step, p, spatial_hash.GRID_MIN_AIRCRAFT
+    )
+
+
+def perceived_pairs(
+    state: np.ndarray, active: np.ndarray, r2: float, sensed: SensedWorld | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The safety filters' neighbour pairs (:func:`sensed_pairs`): of the others as
+    ``sensed`` delivers them, or of their true ``state`` without it."""
+    if sensed is None:
+        E = active.shape[0]
+        zero_key, zero_step = np.zeros(E, dtype=np.uint64), np.zeros(E, dtype=np.int64)
+        return sensed_pairs(state, state, active, active, r2, zero_key, zero_step, 0.0)
+    others = np.asarray(sensed.others, dtype=np.float64)
+    return sensed_pairs(
+        state, others, active, sensed.visible, r2, sensed.key, sensed.step, float(sensed.dropout)
     )
 
 

@@ -120,10 +120,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from layered_atm import kernel_cache, spatial_hash
+from layered_atm import kernel_cache
 from layered_atm.config import SEPARATION_KM, DynamicsConfig
 from layered_atm.dynamics import wrap_angle
-from layered_atm.perception import SensedWorld, pairs_within, sensed_pairs
+from layered_atm.perception import SensedWorld, perceived_pairs
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import (
     ConfigError,
@@ -467,22 +467,8 @@ class CBFFilter:
         own = state.reshape(-1, 4)[flat]
         # neighbour pairs among active aircraft of the same environment, within range
         r2 = self.config.sensing_range_m**2
-        limits = None
-        if sensed is None:
-            own_idx, z = _world_pairs(state, active, r2)
-        else:
-            own_idx, z = sensed_pairs(
-                state,
-                np.asarray(sensed.others, dtype=np.float64),
-                active,
-                sensed.visible,
-                r2,
-                sensed.key,
-                sensed.step,
-                float(sensed.dropout),
-            )
-            if sensed.limits is not None:
-                limits = np.asarray(sensed.limits, dtype=np.float64).reshape(-1, 3)[flat]
+        own_idx, z = perceived_pairs(state, active, r2, sensed)
+        limits = None if sensed is None else sensed.flat_limits(flat)
         walls = None
         if corridor is not None and self.wall_model is not None:
             geo = _corridor_geometry(corridor, (E, N)).reshape(-1, 6)[flat]
@@ -837,21 +823,6 @@ def command_change(d_omega: np.ndarray, d_a: np.ndarray, dyn: DynamicsConfig) ->
     return np.maximum(
         np.abs(d_omega) / dyn.omega_max_radps, np.abs(d_a) / (dyn.a_max_mps2 - dyn.a_min_mps2)
     )
-
-
-def _world_pairs(
-    state: np.ndarray, active: np.ndarray, r2: float, grid_min: int | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Directed pairs (i, j), i != j, of active aircraft of one environment with
-    |p_i - p_j|^2 <= r2, in (e, i, j) order: ``own_idx (P,)`` (i among the active aircraft
-    in flat order) and ``z (P, 10)`` = (x_i, x_j, 0, 0); from the spatial hash in episodes
-    of at least ``grid_min`` (default :data:`layered_atm.spatial_hash.GRID_MIN_AIRCRAFT`)
-    active aircraft (the same pairs as the all-pairs loop)."""
-    E = active.shape[0]
-    key = np.zeros(E, dtype=np.uint64)
-    step = np.zeros(E, dtype=np.int64)
-    g = spatial_hash.GRID_MIN_AIRCRAFT if grid_min is None else grid_min
-    return pairs_within(state, state, active, active, r2, key, step, 0.0, g)
 
 
 def _corridor_geometry(corridor: dict[str, np.ndarray], shape: tuple[int, ...]) -> np.ndarray:

@@ -64,11 +64,11 @@ import numpy as np
 
 from layered_atm.config import SEPARATION_KM, DynamicsConfig
 from layered_atm.dynamics import wrap_angle
-from layered_atm.perception import SensedWorld, sensed_pairs
+from layered_atm.perception import SensedWorld, perceived_pairs
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import ConfigError, require_positive, require_range
 from safety.barriers import EPS_W2
-from safety.cbf_filter import ANY_CHANGE, _world_pairs, command_change, input_box
+from safety.cbf_filter import ANY_CHANGE, command_change, input_box
 from safety.qp import STATUS_INACTIVE, STATUS_NOMINAL, STATUS_SOLVED
 
 
@@ -162,19 +162,7 @@ class MVPFilter:
         vm = vmax.ravel()[flat]
         B = own.shape[0]
         r2 = (cfg.sensing_range_km * KM_TO_M) ** 2
-        if sensed is None:
-            oi, z = _world_pairs(state, active, r2)
-        else:
-            oi, z = sensed_pairs(
-                state,
-                np.asarray(sensed.others, dtype=np.float64),
-                active,
-                sensed.visible,
-                r2,
-                sensed.key,
-                sensed.step,
-                float(sensed.dropout),
-            )
+        oi, z = perceived_pairs(state, active, r2, sensed)
 
         # relative geometry per directed pair (i = own, j = neighbour)
         vel = own[:, 3:4] * np.column_stack((np.cos(own[:, 2]), np.sin(own[:, 2])))
@@ -217,9 +205,7 @@ class MVPFilter:
         # target velocity -> turn rate and acceleration within the limits
         target = vel + dV
         speed = np.hypot(target[:, 0], target[:, 1])
-        limits = None
-        if sensed is not None and sensed.limits is not None:
-            limits = np.asarray(sensed.limits, dtype=np.float64).reshape(-1, 3)[flat]
+        limits = None if sensed is None else sensed.flat_limits(flat)
         lo, hi = input_box(own, dyn, vm, limits)
         turn = wrap_angle(np.arctan2(target[:, 1], target[:, 0]) - own[:, 2])
         cmd = np.column_stack(

@@ -13,11 +13,10 @@ from layered_atm.city import CityConfig, city_network
 from layered_atm.config import EnvConfig
 from layered_atm.kernels import neighbor_kernel, pair_kernel
 from layered_atm.network import load_network
-from layered_atm.perception import PerceptionConfig, _sensed_pairs
+from layered_atm.perception import PerceptionConfig, _sensed_pairs, pairs_within
 from layered_atm.rollout import run_episode
 from layered_atm.sim import BatchedCorridorSim
 from layered_atm.stack import Stack
-from safety.cbf_filter import _world_pairs
 
 ALL_PAIRS = 10**9  # GRID_MIN_AIRCRAFT above any count: the all-pairs loops
 
@@ -70,10 +69,13 @@ def test_kernels_match_the_all_pairs_loops(seed, E, N, size_m):
         ]
         for a, b in zip(*pairs):
             np.testing.assert_array_equal(a, b)
-    for a, b in zip(
-        _world_pairs(state, act, 6000.0**2, 0), _world_pairs(state, act, 6e3**2, 10**9)
-    ):
-        np.testing.assert_array_equal(a, b)
+    for p in (0.0, 0.3):  # the all-pairs kernel (no grid code) against the grid
+        grid, plain = (
+            pairs_within(state, state + 1.0, act, visible, 6000.0**2, key, step, p, g)
+            for g in (0, 10**9)
+        )
+        for a, b in zip(grid, plain):
+            np.testing.assert_array_equal(a, b)
 
 
 def lattice():
