@@ -14,6 +14,9 @@ One config per layer, each declared once where the layer lives:
   time penalty of 0.3 per aircraft-step, :func:`_training_curriculum`): the reward
   trained on is the simulator's, term for term as logged;
 * ``model`` - :class:`controllers.model.ModelSettings`;
+* ``off_nominal`` - :class:`OffNominalTraining`: a share of the episodes flown in an
+  off-nominal world (sensing errors, wind, command delay, non-cooperative neighbours),
+  the others nominal (:attr:`TrainConfig.env_groups`);
 
 and flat fields for the run, the PPO algorithm, the behaviour-cloning warm start, and
 validation, checkpoints and logs.
@@ -43,11 +46,16 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 from controllers.model import ModelConfig, ModelSettings, plain_data
+from layered_atm.actuation import ActuationConfig
 from layered_atm.config import DynamicsConfig, EnvConfig, SingleCorridorRandomization
+from layered_atm.noncooperative import NonCooperativeConfig
+from layered_atm.perception import PerceptionConfig
 from layered_atm.rewards import CurriculumSchedule, RewardConfig, RewardWeights
 from layered_atm.validation import ConfigError, build, check_fields, spec
+from layered_atm.wind import WindConfig
 
 T = TypeVar("T")
+GROUP_SEED_OFFSET = 7919  # each group of training episodes has its own generator
 SEED_MAX = 2**32 - 1  # numpy's global seeding
 
 # Training randomization (the dense variant): queue gaps down to 0.3 km, initial speeds
@@ -89,6 +97,38 @@ def _training_curriculum() -> CurriculumSchedule:
     return CurriculumSchedule(final=RewardWeights(time_penalty=0.3))
 
 
+@dataclass(frozen=True)
+class OffNominalTraining:
+    """The off-nominal world of a share ``share`` of the training episodes: ``env`` with
+    these ``perception``, ``wind``, ``actuation`` and ``noncooperative`` parts
+    (:mod:`layered_atm.perception`, :mod:`~layered_atm.wind`,
+    :mod:`~layered_atm.actuation`, :mod:`~layered_atm.noncooperative`). Per-episode
+    variety comes from the parts themselves (the wind's ``speed_spread_kt`` and
+    ``from_deg_spread``, the non-cooperative ``episode_share``). Off (share 0) by
+    default. Non-cooperative aircraft are left out of the policy's loss: their executed
+    command is not the policy's."""
+
+    share: float = spec(0.0, ge=0.0, le=1.0)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    wind: WindConfig = field(default_factory=WindConfig)
+    actuation: ActuationConfig = field(default_factory=ActuationConfig)
+    noncooperative: NonCooperativeConfig = field(default_factory=NonCooperativeConfig)
+
+    def applied_to(self, env: EnvConfig) -> EnvConfig:
+        """``env`` in this off-nominal world."""
+        return dataclasses.replace(
+            env,
+            perception=self.perception,
+            wind=self.wind,
+            actuation=self.actuation,
+            noncooperative=self.noncooperative,
+        )
+
+    def validate(self) -> None:
+        check_fields(self)
+        self.applied_to(EnvConfig()).validate()
+
+
 @dataclass
 class TrainConfig:
     """Every setting of a training run (module docstring).
@@ -112,6 +152,7 @@ class TrainConfig:
     # share of the episodes drawn from `env.single`; the rest from `plain_single`
     dense_share: float = spec(0.5, ge=0.0, le=1.0)
     plain_single: SingleCorridorRandomization = field(default_factory=SingleCorridorRandomization)
+    off_nominal: OffNominalTraining = field(default_factory=OffNominalTraining)
     # --- reward and curriculum (final weights; separation ramps, collision last)
     reward: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumSchedule = field(default_factory=_training_curriculum)
@@ -213,8 +254,28 @@ class TrainConfig:
         return ModelConfig.from_settings(self.model, self.env.dynamics)
 
     @property
-    def num_dense_envs(self) -> int:
-        return int(round(self.dense_share * self.num_envs))
+    def env_groups(self) -> tuple[tuple[EnvConfig, int, int], ...]:
+        """The training episodes as ``(environment, episodes, seed offset)`` groups,
+        empty ones left out: dense and plain nominal, then dense and plain off-nominal.
+        ``off_nominal.share`` of the episodes are off-nominal; within the nominal and
+        the off-nominal ones, ``dense_share`` are dense. Seed offsets 0, 7919, 2 x 7919
+        and 3 x 7919 (the run's ``seed`` plus the offset seeds the group)."""
+        n_off = int(round(self.off_nominal.share * self.num_envs))
+        n_nom = self.num_envs - n_off
+        dense_nom = int(round(self.dense_share * n_nom))
+        dense_off = int(round(self.dense_share * n_off))
+        off_env = self.off_nominal.applied_to(self.env)
+        groups = (
+            (self.env, dense_nom, 0),
+            (self.plain_env, n_nom - dense_nom, GROUP_SEED_OFFSET),
+            (off_env, dense_off, 2 * GROUP_SEED_OFFSET),
+            (
+                dataclasses.replace(off_env, single=self.plain_single),
+                n_off - dense_off,
+                3 * GROUP_SEED_OFFSET,
+            ),
+        )
+        return tuple(g for g in groups if g[1])
 
     @property
     def batch_steps(self) -> int:
@@ -241,7 +302,14 @@ class TrainConfig:
 # layered_atm.config's own checks name fields as an EnvConfig sees them
 # (``separation_km``, ``dynamics.dt_s``, ``single.slow_share``): the part of the path
 # those names already carry, per config class
-_OWN_PREFIX = {DynamicsConfig: "dynamics.", SingleCorridorRandomization: "single."}
+_OWN_PREFIX = {
+    DynamicsConfig: "dynamics.",
+    SingleCorridorRandomization: "single.",
+    PerceptionConfig: "perception.",
+    WindConfig: "wind.",
+    ActuationConfig: "actuation.",
+    NonCooperativeConfig: "noncooperative.",
+}
 
 
 def _named(path: str, cls: type, check: Callable[[], T]) -> T:

@@ -1,10 +1,16 @@
-"""The training environment: dense and plain single-corridor episodes stepped together.
+"""The training environment: groups of single-corridor episodes stepped together.
 
-:class:`MixedSim` holds two :class:`~layered_atm.sim.BatchedCorridorSim`: the first
-``TrainConfig.num_dense_envs`` episodes under ``env`` (its dense randomization), the
-rest under ``plain_env`` (``plain_single``), seeded ``seed`` and ``seed + 7919``, both
-with the run's reward config and curriculum. They step in lockstep and their arrays are
-concatenated along the episode axis; each episode auto-resets on its own.
+:class:`MixedSim` holds one :class:`~layered_atm.sim.BatchedCorridorSim` per group of
+:attr:`TrainConfig.env_groups <controllers.train_config.TrainConfig.env_groups>`: dense
+and plain nominal episodes (``env`` with its dense randomization, ``env`` with
+``plain_single``), then, with ``off_nominal.share > 0``, the same two in the off-nominal
+world; each seeded ``seed`` plus its group's offset, all with the run's reward config and
+curriculum. They step in lockstep and their arrays are concatenated along the episode
+axis; each episode auto-resets on its own.
+
+The ``active`` mask the learner reads is the aircraft the policy flies: active and
+cooperative (a non-cooperative aircraft's executed command is not the policy's, so its
+steps are left out of the loss; the others still see it as a neighbour).
 """
 
 from __future__ import annotations
@@ -20,12 +26,9 @@ from layered_atm.rewards import TERMS, RewardWeights
 from layered_atm.sim import BatchedCorridorSim
 from layered_atm.validation import ConfigError
 
-PLAIN_SEED_OFFSET = 7919  # the plain episodes' generator is not the dense one's
-
 
 class MixedSim:
-    """``num_dense_envs`` episodes of the dense randomization and the rest of the
-    paper's plain ranges (module docstring)."""
+    """The groups of training episodes of ``cfg`` (module docstring)."""
 
     def __init__(self, cfg: TrainConfig) -> None:
         net = load_network(cfg.network)
@@ -33,34 +36,25 @@ class MixedSim:
             reward_config=cfg.reward, curriculum=cfg.curriculum, final_obs=cfg.bootstrap_time_limit
         )
         self.bootstrap = cfg.bootstrap_time_limit
-        nd = cfg.num_dense_envs
-        self.sims = []
-        if nd:
-            self.sims.append(
-                BatchedCorridorSim(net, cfg.num_agents, nd, config=cfg.env, seed=cfg.seed, **kw)
-            )
-        if cfg.num_envs - nd:
-            self.sims.append(
-                BatchedCorridorSim(
-                    net,
-                    cfg.num_agents,
-                    cfg.num_envs - nd,
-                    config=cfg.plain_env,
-                    seed=cfg.seed + PLAIN_SEED_OFFSET,
-                    **kw,
-                )
-            )
-        self.observations = [
-            s.reset(s_seed)
-            for s, s_seed in zip(self.sims, (cfg.seed, cfg.seed + PLAIN_SEED_OFFSET))
+        groups = cfg.env_groups
+        self.sims = [
+            BatchedCorridorSim(net, cfg.num_agents, n, config=env, seed=cfg.seed + off, **kw)
+            for env, n, off in groups
         ]
+        self.observations = [s.reset(cfg.seed + off) for s, (_, _, off) in zip(self.sims, groups)]
         self.obs = self._cat(self.observations)
         self.final_obs = self.obs
 
-    @staticmethod
-    def _cat(obs: list[Observation]) -> dict[str, np.ndarray]:
-        keys = ("vector", "neighbors", "neighbor_mask", "active", "turn_envelope_mps")
-        return {k: np.concatenate([getattr(o, k) for o in obs]) for k in keys}
+    def _cat(self, obs: list[Observation]) -> dict[str, np.ndarray]:
+        keys = ("vector", "neighbors", "neighbor_mask", "turn_envelope_mps")
+        out = {k: np.concatenate([getattr(o, k) for o in obs]) for k in keys}
+        out["active"] = np.concatenate(
+            [
+                o.active & ~s.noncoop if s.world and s.config.noncooperative.enabled else o.active
+                for s, o in zip(self.sims, obs)
+            ]
+        )
+        return out
 
     @property
     def time_frac(self) -> np.ndarray:

@@ -32,11 +32,13 @@ NONCOOP_MODES = ("route", "straight", "frozen")
 @dataclass(frozen=True)
 class NonCooperativeConfig:
     """``count`` non-cooperative aircraft per episode flying ``mode`` (one of
-    :data:`NONCOOP_MODES`) from ``start_s`` (s) on; none by default."""
+    :data:`NONCOOP_MODES`) from ``start_s`` (s) on, in a share ``episode_share`` of the
+    episodes (drawn per episode from its key; 1: every episode); none by default."""
 
     count: int = 0
     mode: str = "route"
     start_s: float = 0.0
+    episode_share: float = 1.0
 
     @property
     def enabled(self) -> bool:
@@ -48,19 +50,25 @@ class NonCooperativeConfig:
             raise ConfigError(f"{p}count={self.count!r} must be an integer >= 0")
         require_choice(p + "mode", self.mode, NONCOOP_MODES)
         require_positive(p + "start_s", self.start_s, allow_zero=True)
+        if not 0.0 <= self.episode_share <= 1.0:
+            raise ConfigError(f"{p}episode_share={self.episode_share!r} must be in [0, 1]")
 
 
-def draw_roles(key: np.ndarray, n: int, noncoop: int, faults: int) -> tuple[np.ndarray, ...]:
+def draw_roles(
+    key: np.ndarray, n: int, noncoop: int, faults: int, noncoop_share: float = 1.0
+) -> tuple[np.ndarray, ...]:
     """``(noncooperative, faulty)`` masks ``(E, N)`` of the episodes keyed ``key (E,)``:
-    the aircraft in a random order (per episode), the first ``noncoop`` non-cooperative,
-    the next ``faults`` faulty."""
+    the aircraft in a random order (per episode), the first ``noncoop`` non-cooperative
+    (in a share ``noncoop_share`` of the episodes, drawn per episode; in the others
+    none), the next ``faults`` faulty."""
     if noncoop + faults > n:
         raise ConfigError(
             f"noncooperative.count + actuation.faults = {noncoop + faults} exceeds the "
             f"number of aircraft ({n})"
         )
     rank = np.argsort(np.argsort(uniform(key[:, None], CH_ROLE, np.arange(n)[None, :]), -1), -1)
-    return rank < noncoop, (rank >= noncoop) & (rank < noncoop + faults)
+    with_noncoop = uniform(key, CH_ROLE, -1) < noncoop_share
+    return (rank < noncoop) & with_noncoop[:, None], (rank >= noncoop) & (rank < noncoop + faults)
 
 
 def override_commands(

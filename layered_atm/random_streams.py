@@ -40,6 +40,7 @@ CH_BIAS = 3  # per-aircraft sensing bias
 CH_NAV = 4  # own navigation error
 CH_DROPOUT = 5  # per-pair dropout (compiled: pair_uniform)
 CH_GUST = 6  # gust process
+CH_WIND = 7  # per-episode mean wind (speed, bearing)
 
 
 def _mix(z: np.ndarray) -> np.ndarray:

@@ -80,7 +80,7 @@ from layered_atm.rewards import (
 from layered_atm.traffic import EpisodePlan, plan_network
 from layered_atm.units import KT_TO_MPS
 from layered_atm.validation import ConfigError
-from layered_atm.wind import initial_gust, next_gust
+from layered_atm.wind import episode_mean_wind, initial_gust, next_gust
 
 COUNTERS = (
     "active_steps",
@@ -131,6 +131,7 @@ WORLD_ARRAYS = (
     "limits",
     "v_max_declared",
     "gust",
+    "wind_mean",
     "history",
     "history_active",
     "pipeline",
@@ -243,6 +244,7 @@ class BatchedCorridorSim:
             self.limits = np.zeros((E, N, 3))
             self.v_max_declared = np.ones((E, N))
             self.gust = np.zeros((E, 2))
+            self.wind_mean = np.zeros((E, 2))
             self.history = np.zeros((E, self.sensing_delay + 1, N, 4))
             self.history_active = np.zeros((E, self.sensing_delay + 1, N), dtype=bool)
             self.pipeline = np.zeros((E, self.command_delay, N, 2))
@@ -289,7 +291,11 @@ class BatchedCorridorSim:
             key = np.zeros(len(envs), dtype=np.uint64)
         self.world_key[envs] = key
         noncoop, faulty = draw_roles(
-            key, self.num_agents, cfg.noncooperative.count, cfg.actuation.faults
+            key,
+            self.num_agents,
+            cfg.noncooperative.count,
+            cfg.actuation.faults,
+            cfg.noncooperative.episode_share,
         )
         self.noncoop[envs] = noncoop
         self.faulty[envs] = faulty
@@ -301,6 +307,7 @@ class BatchedCorridorSim:
         self.v_max[envs] = np.where(faulty, v_fault, plan.v_max)
         self.v_max_declared[envs] = self.v_max[envs] if cfg.actuation.fault_declared else plan.v_max
         self.gust[envs] = initial_gust(cfg.wind, key)
+        self.wind_mean[envs] = episode_mean_wind(cfg.wind, key)
         self.history[envs] = 0.0
         self.history_active[envs] = False
         self.pipeline[envs] = 0.0
@@ -461,7 +468,7 @@ class BatchedCorridorSim:
         """The wind now ``(E, 2)`` (m/s, :mod:`layered_atm.wind`), or None when calm."""
         if not (self.world and self.config.wind.enabled):
             return None
-        return self.config.wind.mean_mps()[None, :] + self.gust
+        return self.wind_mean + self.gust
 
     def _push_history(self) -> None:
         """Append the current ground states to the sensing history (oldest first; kept

@@ -20,7 +20,7 @@ from layered_atm.sim import BatchedCorridorSim
 from layered_atm.stack import Stack
 from layered_atm.units import KT_TO_MPS
 from layered_atm.validation import ConfigError
-from layered_atm.wind import WindConfig, initial_gust, next_gust
+from layered_atm.wind import WindConfig, episode_mean_wind, initial_gust, next_gust
 
 MERGE = load_network("merge")
 
@@ -171,6 +171,49 @@ def test_wind_moves_aircraft_on_straight_ground_segments():
     gx, gy = v * np.cos(th), v * np.sin(th) - 20.0 * KT_TO_MPS
     np.testing.assert_allclose(obs.state[..., 2][act], np.arctan2(gy, gx)[act])  # track
     np.testing.assert_allclose(obs.state[..., 3][act], np.hypot(gx, gy)[act])  # ground speed
+
+
+def test_wind_spreads_draw_each_episode_its_own_mean_wind():
+    keys = np.arange(4000, dtype=np.uint64)
+    fixed = WindConfig(speed_kt=20.0, from_deg=90.0)
+    np.testing.assert_array_equal(
+        episode_mean_wind(fixed, keys[:3]), np.tile(fixed.mean_mps(), (3, 1))
+    )
+    w = WindConfig(speed_kt=10.0, speed_spread_kt=10.0, from_deg=0.0, from_deg_spread=180.0)
+    m = episode_mean_wind(w, keys)
+    speed = np.hypot(m[:, 0], m[:, 1]) / KT_TO_MPS
+    assert speed.min() >= 0.0 and speed.max() <= 20.0 + 1e-9
+    assert abs(speed.mean() - 10.0) < 0.5  # uniform on [0, 20] kt
+    toward = np.degrees(np.arctan2(m[:, 0], m[:, 1]))  # bearing blown toward
+    counts, _ = np.histogram(toward, bins=4, range=(-180, 180))
+    assert counts.min() > 0.2 * len(keys)  # every direction
+    narrow = episode_mean_wind(WindConfig(speed_kt=20.0, from_deg=0.0, from_deg_spread=30.0), keys)
+    frm = np.degrees(np.arctan2(-narrow[:, 0], -narrow[:, 1]))
+    assert np.abs(frm).max() <= 30.0 + 1e-9 and np.abs(frm).max() > 25.0
+    sim = sim_of(envs=8, wind=w)
+    assert len(np.unique(np.round(sim.wind_mps(), 9), axis=0)) == 8
+    s0 = sim.state.copy()
+    sim.step(Zero().act(sim.obs))
+    act = sim.active
+    drift = sim.state[..., :2] - s0[..., :2]
+    drift[..., 0] -= s0[..., 3] * np.cos(s0[..., 2])
+    drift[..., 1] -= s0[..., 3] * np.sin(s0[..., 2])
+    want = np.broadcast_to(sim.wind_mps()[:, None, :], drift.shape)
+    np.testing.assert_allclose(drift[act], want[act], atol=1e-9)
+
+
+def test_noncooperative_episode_share_draws_which_episodes_have_them():
+    keys = np.arange(2000, dtype=np.uint64)
+    every, _ = draw_roles(keys, 5, 1, 0)
+    np.testing.assert_array_equal(every, draw_roles(keys, 5, 1, 0, 1.0)[0])
+    none, _ = draw_roles(keys, 5, 1, 0, 0.0)
+    assert not none.any()
+    some, faulty = draw_roles(keys, 5, 1, 2, 0.3)
+    share = some.any(axis=1).mean()
+    assert abs(share - 0.3) < 0.04
+    assert (some.sum(axis=1) <= 1).all() and (faulty.sum(axis=1) == 2).all()
+    assert not (some & faulty).any()
+    np.testing.assert_array_equal(some, every & some.any(axis=1)[:, None])
 
 
 def test_gusts_are_stationary_ornstein_uhlenbeck():
@@ -341,6 +384,9 @@ def test_state_dict_resumes_an_off_nominal_world_exactly():
         (ActuationConfig, "faults", -1, "actuation.faults"),
         (NonCooperativeConfig, "mode", "erratic", "noncooperative.mode"),
         (WindConfig, "gust_time_constant_s", 0.0, "wind.gust_time_constant_s"),
+        (WindConfig, "speed_spread_kt", 5.0, "wind.speed_spread_kt"),
+        (WindConfig, "from_deg_spread", 200.0, "wind.from_deg_spread"),
+        (NonCooperativeConfig, "episode_share", 1.5, "noncooperative.episode_share"),
     ],
 )
 def test_bad_off_nominal_settings_name_the_field(part, field, value, match):

@@ -1,0 +1,86 @@
+"""The training environment's groups of episodes (controllers.training_env)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.train import train
+from controllers.train_config import GROUP_SEED_OFFSET
+from controllers.training_env import MixedSim
+from layered_atm.validation import ConfigError
+from tests.controllers.test_train import tiny_config
+
+OFF_NOMINAL = {
+    "share": 0.5,
+    "perception": {"position_noise_m": 20.0, "dropout": 0.1},
+    "wind": {"speed_kt": 10.0, "speed_spread_kt": 10.0, "from_deg_spread": 180.0},
+    "noncooperative": {"count": 1, "episode_share": 1.0},
+}
+
+
+def test_nominal_run_has_the_dense_and_plain_groups_only():
+    cfg = tiny_config(dense_share=0.25)
+    (dense, nd, o1), (plain, npl, o2) = cfg.env_groups
+    assert (nd, npl, o1, o2) == (4, 12, 0, GROUP_SEED_OFFSET)
+    assert dense == cfg.env and plain == cfg.plain_env
+    assert not dense.off_nominal and not plain.off_nominal
+
+
+def test_off_nominal_share_splits_each_randomization():
+    cfg = tiny_config(dense_share=0.5, off_nominal=OFF_NOMINAL)
+    groups = cfg.env_groups
+    assert [n for _, n, _ in groups] == [4, 4, 4, 4]
+    assert [o for _, _, o in groups] == [GROUP_SEED_OFFSET * k for k in range(4)]
+    assert [g[0].off_nominal for g in groups] == [False, False, True, True]
+    assert groups[2][0].single == cfg.env.single and groups[3][0].single == cfg.plain_single
+    assert groups[3][0].perception.position_noise_m == 20.0
+    assert groups[3][0].dynamics == cfg.env.dynamics
+
+
+def test_noncooperative_aircraft_are_left_out_of_the_learners_mask():
+    cfg = tiny_config(dense_share=0.5, off_nominal=OFF_NOMINAL)
+    sim = MixedSim(cfg)
+    zero = np.zeros((cfg.num_envs, cfg.num_agents, 2))
+    seen_noncoop = False
+    for _ in range(12):
+        sim.step(zero)
+        start = 0
+        for s, o in zip(sim.sims, sim.observations):
+            part = sim.obs["active"][start : start + s.num_envs]
+            start += s.num_envs
+            if s.world:
+                np.testing.assert_array_equal(part, o.active & ~s.noncoop)
+                seen_noncoop |= bool((o.active & s.noncoop).any())
+            else:
+                np.testing.assert_array_equal(part, o.active)
+    assert seen_noncoop
+
+
+def test_a_run_with_off_nominal_episodes_trains_and_resumes_its_groups(tmp_path):
+    cfg = tiny_config(off_nominal=OFF_NOMINAL)
+    train(cfg, tmp_path)
+    assert (tmp_path / "last.pt").exists()
+    sim = MixedSim(cfg)
+    again = MixedSim(cfg)
+    again.load_state_dict(sim.state_dict())
+    np.testing.assert_array_equal(again.obs["vector"], sim.obs["vector"])
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        ({"share": 1.5}, "off_nominal.share"),
+        ({"perception": {"dropout": 1.0}}, "off_nominal.perception.dropout"),
+        ({"wind": {"from_deg_spread": 190.0}}, "off_nominal.wind.from_deg_spread"),
+        ({"noncooperative": {"mode": "erratic"}}, "off_nominal.noncooperative.mode"),
+    ],
+)
+def test_bad_off_nominal_training_names_the_field(data, match):
+    with pytest.raises(ConfigError, match=match):
+        tiny_config(off_nominal=data)
+
+
+def test_bad_off_nominal_env_part_names_the_field_once():
+    with pytest.raises(ConfigError, match=r"^env\.perception\.dropout"):
+        tiny_config(env={"perception": {"dropout": 1.0}})
