@@ -5,8 +5,9 @@ pair of aircraft comes closer than ``separation_km`` (0.15 km), between steps in
 ``MVPFilter(MVPConfig(...))`` is the classic baseline, BlueSky's modified voltage potential
 conflict resolution with the same interface (:mod:`safety.mvp`).
 See :mod:`safety.cbf_filter` (the filter), :mod:`safety.barriers` (symbolic dynamics and
-barriers, casadi), :mod:`safety.qp` (exact batched QP solver) and
-:mod:`safety.qp_reference` (the cvxpy reference solver the tests check it against).
+barriers, casadi), :mod:`safety.constraint_rows` (each aircraft's QP rows from the barrier
+terms), :mod:`safety.qp` (exact batched QP solver) and :mod:`safety.qp_reference` (the
+cvxpy reference solver the tests check it against).
 """
 
 from safety.barriers import BARRIERS, BarrierModel, check_control_affine, get_barrier_model

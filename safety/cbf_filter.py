@@ -59,7 +59,7 @@ Separation used by the barriers: ``s = separation + margin`` for ``closest_appro
 
 Rows that no box-feasible command can violate (min over the box of g . u >= lb) are
 dropped exactly; at most ``max_rows`` remaining rows (the most violated at u_bar) are kept
-per aircraft.
+per aircraft (:mod:`safety.constraint_rows`, where the rows are defined).
 
 Corridor walls (``corridor_walls=True``, off by default; geometry from the ``corridor``
 argument of :meth:`CBFFilter.filter_world`). An aircraft inside its corridor (between the
@@ -106,10 +106,11 @@ Intervention counts. ``intervened``: the command changed by more than
 ``intervention_tol`` (default 0.01, i.e. 1%) of an actuator range, max(|d omega| /
 omega_max, |d a| / (a_max - a_min)); ``intervened_any``: by more than 1e-9 of it.
 
-Implementation. The fast path evaluates the pair (and wall) terms with the compiled
-casadi function, then runs one fused compiled pass per SQP iteration
-(:func:`safety.qp.solve_pass`: row assembly, redundant-row drop, row selection, QP); the
-cvxpy path assembles the same rows with numpy and solves them one QP at a time.
+Implementation. Each SQP pass evaluates the pair (and wall) terms with the compiled
+casadi function and builds every aircraft's rows from them with
+:func:`safety.constraint_rows.build_rows` (compiled: rows, redundant-row drop, row
+selection); the fast path solves the QPs with the compiled :func:`safety.qp.solve_pass`,
+the cvxpy path solves the same QPs one at a time (:mod:`safety.qp_reference`).
 """
 
 from __future__ import annotations
@@ -141,6 +142,7 @@ from safety.barriers import (
     get_barrier_model,
     get_wall_model,
 )
+from safety.constraint_rows import build_rows
 from safety.qp import (
     STATUS_EVADE,
     STATUS_FALLBACK,
@@ -148,8 +150,6 @@ from safety.qp import (
     STATUS_NOMINAL,
     STATUS_SLACK,
     QPBatch,
-    QPSolution,
-    solve_batch,
     solve_pass,
 )
 
@@ -535,62 +535,11 @@ class CBFFilter:
         terms[:, 1:] *= self.config.wall_row_scale
         return np.repeat(idx, 2), terms
 
-    def _rows(
-        self, own: np.ndarray, u_bar: np.ndarray, own_idx: np.ndarray, nb_states: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Linearised barrier rows per pair: g (P,2), lb (P,), h (P,)."""
-        z = np.concatenate((own[own_idx], nb_states, u_bar[own_idx]), axis=1)
-        out = self.model.evaluate_pairs(z, self.params)
-        h, c0, delta, g = out[:, 0], out[:, 1], out[:, 2], out[:, 3:5]
-        lb = np.einsum("pj,pj->p", g, u_bar[own_idx]) - delta - self.config.responsibility * c0
-        return g, lb, h
-
-    def _assemble(
-        self,
-        B: int,
-        own_idx: np.ndarray,
-        g: np.ndarray,
-        lb: np.ndarray,
-        lo: np.ndarray,
-        hi: np.ndarray,
-        u_bar: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Drop redundant rows, group by aircraft: G (B,K,2), lb (B,K), mask (B,K), n_rows (B,)."""
-        gmin = np.minimum(g * lo[own_idx], g * hi[own_idx]).sum(axis=1)
-        keep = np.flatnonzero(gmin < lb)
-        n_rows = np.bincount(own_idx[keep], minlength=B)
-        K = int(min(n_rows.max(initial=0), self.config.max_rows))
-        G = np.zeros((B, K, 2))
-        LB = np.zeros((B, K))
-        mask = np.zeros((B, K), dtype=bool)
-        if K == 0 or keep.size == 0:
-            return G, LB, mask, n_rows
-        oi = own_idx[keep]
-        viol = lb[keep] - np.einsum("pj,pj->p", g[keep], u_bar[oi])
-        order = np.lexsort((-viol, oi))  # by aircraft, most violated first
-        oi, kp = oi[order], keep[order]
-        start = np.searchsorted(oi, oi, side="left")
-        rank = np.arange(oi.size) - start
-        sel = rank < K
-        G[oi[sel], rank[sel]] = g[kp[sel]]
-        LB[oi[sel], rank[sel]] = lb[kp[sel]]
-        mask[oi[sel], rank[sel]] = True
-        return G, LB, mask, n_rows
-
-    def _solve(self, qp: QPBatch) -> QPSolution:
-        if self.config.solver == "fast":
-            return solve_batch(qp)
-        if self._reference is None:
-            # the cvxpy reference (solver="cvxpy"), loaded only when asked for: cvxpy
-            # takes about 1 s to import
-            from safety.qp_reference import ReferenceSolver
-
-            self._reference = ReferenceSolver(qp.weights, qp.slack_linear, qp.slack_quadratic)
-        return self._reference.solve(qp)
-
-    def _passes_fast(self, own, nominal, lo, hi, u_bar, own_idx, nb_states, z=None, walls=None):
-        """SQP passes with the fused compiled kernel (:func:`safety.qp.solve_pass`): the
-        same rows, row selection and QP as :meth:`_passes_reference` with ``solve_batch``."""
+    def _passes(self, own, nominal, lo, hi, u_bar, own_idx, nb_states, z=None, walls=None):
+        """SQP passes (module docstring): in each, the pair (and wall) terms at u_bar, the
+        rows of :func:`safety.constraint_rows.build_rows` and their QPs, solved by
+        :func:`safety.qp.solve_pass` (``solver="fast"``) or the cvxpy reference
+        (:meth:`_reference_pass`). Returns (u, s, status, active, n_rows, h_min, wall_h)."""
         cfg = self.config
         B = own.shape[0]
         u = u_bar.copy()
@@ -608,48 +557,53 @@ class CBFFilter:
             z[:, 4:8] = nb_states[order]
         own_idx = own_idx.astype(np.int64, copy=False)
         sw = np.sqrt(cfg.weights)
-        work = np.arange(B, dtype=np.int64)
-        pair_own = own_idx
+        work = np.arange(B, dtype=np.int64)  # aircraft (re)linearised in this pass
+        pair_own = own_idx  # and their pairs
         wsel = np.arange(walls[0].size) if walls is not None else np.zeros(0, dtype=np.int64)
         for it in range(cfg.sqp_iterations):
             if work.size == 0 or pair_own.size + wsel.size == 0:
                 break
             z[:, 8:10] = u_bar[pair_own]
             terms = self.model.evaluate_pairs(z, self.params)
+            if it == 0:
+                np.minimum.at(h_min, pair_own, terms[:, 0])
             row_own = pair_own
-            resp = np.full(pair_own.size, cfg.responsibility)
+            share = np.full(pair_own.size, cfg.responsibility)
             if wsel.size:
                 w_own, w_terms = self._wall_terms(walls, u_bar, wsel)
                 if it == 0:
                     np.minimum.at(wall_h, w_own, w_terms[:, 0])
-                w_terms[:, 0] = np.inf  # h_min reports the separation barrier
                 row_own = np.concatenate((pair_own, w_own))
                 terms = np.concatenate((terms, w_terms))
-                resp = np.concatenate((resp, np.ones(w_own.size)))
+                share = np.concatenate((share, np.ones(w_own.size)))
                 order = np.argsort(row_own, kind="stable")
-                row_own, terms, resp = row_own[order], terms[order], resp[order]
+                row_own, terms, share = row_own[order], terms[order], share[order]
             ptr = np.searchsorted(row_own, np.arange(B + 1))
-            moved = solve_pass(
-                work,
-                ptr,
-                terms,
-                resp,
-                u_bar,
-                lo,
-                hi,
-                nominal,
-                sw,
-                cfg.slack_linear,
-                cfg.slack_quadratic,
-                cfg.max_rows,
-                it == 0,
-                u,
-                s,
-                status,
-                active,
-                n_rows,
-                h_min,
-            )
+            G, lb, mask, nr = build_rows(work, ptr, terms, share, u_bar, lo, hi, cfg.max_rows)
+            if it == 0:
+                n_rows[work] = nr
+            if cfg.solver == "fast":
+                moved = solve_pass(
+                    work,
+                    G,
+                    lb,
+                    mask,
+                    lo,
+                    hi,
+                    nominal,
+                    sw,
+                    cfg.slack_linear,
+                    cfg.slack_quadratic,
+                    it == 0,
+                    u,
+                    s,
+                    status,
+                    active,
+                )
+            else:
+                moved = self._reference_pass(
+                    work, G, lb, mask, lo, hi, nominal, it == 0, u, s, status, active
+                )
             work = work[moved]
             u_bar[work] = u[work]
             if it + 1 < cfg.sqp_iterations and work.size:
@@ -662,74 +616,51 @@ class CBFFilter:
                     wsel = wsel[in_work[walls[0][wsel]]]
         return u, s, status, active, n_rows, h_min, wall_h
 
-    def _passes_reference(self, own, nominal, lo, hi, u_bar, own_idx, nb_states, walls=None):
-        """SQP passes written with numpy row assembly and :class:`QPBatch` solves (the
-        cvxpy reference, or ``solve_batch`` batch-wise)."""
+    def _reference_pass(
+        self,
+        work: np.ndarray,
+        G: np.ndarray,
+        lb: np.ndarray,
+        mask: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        nominal: np.ndarray,
+        first: bool,
+        u: np.ndarray,
+        s: np.ndarray,
+        status: np.ndarray,
+        active: np.ndarray,
+    ) -> np.ndarray:
+        """:func:`safety.qp.solve_pass` with the cvxpy reference solver (same arguments,
+        the weights from the config, same update of the iterate and return value)."""
         cfg = self.config
-        B = own.shape[0]
-        u = u_bar.copy()
-        s = np.zeros(B)
-        status = np.full(B, STATUS_NOMINAL, dtype=np.int64)
-        active = np.zeros(B, dtype=np.int64)
-        n_rows = np.zeros(B, dtype=np.int64)
-        h_min = np.full(B, np.inf)
-        wall_h = np.full(B, np.inf)
-        work = np.arange(B)  # aircraft (re)linearised in this pass
-        pidx = np.arange(own_idx.size)  # their pairs
-        wsel = np.arange(walls[0].size) if walls is not None else np.zeros(0, dtype=np.int64)
-        for it in range(cfg.sqp_iterations):
-            if work.size == 0 or pidx.size + wsel.size == 0:
-                break
-            g, lb, h = self._rows(own, u_bar, own_idx[pidx], nb_states[pidx])
-            row_own = own_idx[pidx]
-            if it == 0:
-                np.minimum.at(h_min, own_idx, h)
-            if wsel.size:
-                w_own, w_terms = self._wall_terms(walls, u_bar, wsel)
-                if it == 0:
-                    np.minimum.at(wall_h, w_own, w_terms[:, 0])
-                g_w = w_terms[:, 3:5]
-                lb_w = np.einsum("pj,pj->p", g_w, u_bar[w_own]) - w_terms[:, 2] - w_terms[:, 1]
-                g, lb = np.concatenate((g, g_w)), np.concatenate((lb, lb_w))
-                row_own = np.concatenate((row_own, w_own))
-            # compact numbering of the aircraft in `work`
-            local = np.full(B, -1, dtype=np.intp)
-            local[work] = np.arange(work.size)
-            li = local[row_own]
-            G, LB, mask, nr = self._assemble(work.size, li, g, lb, lo[work], hi[work], u_bar[work])
-            if it == 0:
-                n_rows[work] = nr
-            qp = QPBatch(
-                G,
-                LB,
-                mask,
-                lo[work],
-                hi[work],
-                nominal[work],
-                cfg.weights,
-                cfg.slack_linear,
-                cfg.slack_quadratic,
-            )
-            sol = self._solve(qp)
-            # a re-linearised pass may declare the nominal feasible although the exact
-            # check of pass 0 rejected it: keep the previous iterate for those
-            upd = sol.status != STATUS_NOMINAL if it > 0 else np.ones(work.size, dtype=bool)
-            wu = work[upd]
-            u[wu], s[wu], status[wu], active[wu] = (
-                sol.u[upd],
-                sol.s[upd],
-                sol.status[upd],
-                sol.active[upd],
-            )
-            moved = sol.status != STATUS_NOMINAL
-            work = work[moved]
-            u_bar[work] = u[work]
-            in_work = np.zeros(B, dtype=bool)
-            in_work[work] = True
-            pidx = np.flatnonzero(in_work[own_idx])
-            if wsel.size:
-                wsel = wsel[in_work[walls[0][wsel]]]
-        return u, s, status, active, n_rows, h_min, wall_h
+        if self._reference is None:
+            # loaded only when asked for: cvxpy takes about 1 s to import
+            from safety.qp_reference import ReferenceSolver
+
+            self._reference = ReferenceSolver(cfg.weights, cfg.slack_linear, cfg.slack_quadratic)
+        qp = QPBatch(
+            G,
+            lb,
+            mask,
+            lo[work],
+            hi[work],
+            nominal[work],
+            cfg.weights,
+            cfg.slack_linear,
+            cfg.slack_quadratic,
+        )
+        sol = self._reference.solve(qp)
+        moved = sol.status != STATUS_NOMINAL
+        upd = np.ones(work.size, dtype=bool) if first else moved
+        wu = work[upd]
+        u[wu], s[wu], status[wu], active[wu] = (
+            sol.u[upd],
+            sol.s[upd],
+            sol.status[upd],
+            sol.active[upd],
+        )
+        return moved
 
     def _evade(
         self,
@@ -786,14 +717,9 @@ class CBFFilter:
         cfg = self.config
         lo, hi = input_box(own, cfg.dynamics, vmax, limits)
         u_bar = np.clip(nominal, lo, hi)
-        if cfg.solver == "fast":
-            u, s, status, active, n_rows, h_min, wall_h = self._passes_fast(
-                own, nominal, lo, hi, u_bar, own_idx, nb_states, z, walls
-            )
-        else:
-            u, s, status, active, n_rows, h_min, wall_h = self._passes_reference(
-                own, nominal, lo, hi, u_bar, own_idx, nb_states, walls
-            )
+        u, s, status, active, n_rows, h_min, wall_h = self._passes(
+            own, nominal, lo, hi, u_bar, own_idx, nb_states, z, walls
+        )
         u = np.where(np.isfinite(u), u, np.clip(nominal, lo, hi))  # never NaN
         self._evade(own, u, status, lo, hi, own_idx, nb_states)
         d_omega = u[:, 0] - nominal[:, 0]

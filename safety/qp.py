@@ -12,9 +12,10 @@ rows v_min <= v + dt a <= v_max (see :func:`safety.cbf_filter.input_box`). The l
 slack weight rho_1 makes the penalty exact: s = 0 whenever the barrier rows can be met
 with multipliers summing to at most rho_1.
 
-Fast path (:func:`solve_batch`; fused into the filter as :func:`solve_pass`): exact, one
-aircraft at a time in compiled (numba) scalar code, :func:`qp_one`. In scaled coordinates
-y = sqrt(w) u the objective is a squared Euclidean distance.
+The rows G_k, lb_k come from the filter (:mod:`safety.constraint_rows`); here they are
+data. Fast path (:func:`solve_batch`, and :func:`solve_pass` for the filter's SQP passes):
+exact, one aircraft at a time in compiled (numba) scalar code, :func:`qp_one`. In scaled
+coordinates y = sqrt(w) u the objective is a squared Euclidean distance.
 
 1. y0 = clip(y_nom, lo, hi); if every row holds at y0 the answer is (u0, s = 0).
 2. Otherwise, with s = 0: the optimum of a strictly convex QP in 2 variables is the
@@ -31,8 +32,8 @@ y = sqrt(w) u the objective is a squared Euclidean distance.
 Every candidate of steps 2/3 is the exact optimum of an equality-constrained sub-problem;
 the optimum of the QP is one of them, and no feasible point costs less, so the least-cost
 feasible candidate is the optimum (no iteration, no tolerance other than the feasibility
-check). :func:`solve_batch_numpy` is the vectorised numpy transcription of steps 1-3 (all
-candidates of step 3 enumerated); the tests check the compiled path against it.
+check). The tests check the compiled path against a vectorised numpy transcription of
+steps 1-3 (all candidates of step 3 enumerated).
 
 Reference path: :class:`safety.qp_reference.ReferenceSolver`, the same problem as a
 parameterised cvxpy problem.
@@ -40,7 +41,6 @@ parameterised cvxpy problem.
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -123,228 +123,10 @@ class QPSolution:
     active: np.ndarray
 
 
-def _rows(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """All rows as A y + c s >= b in scaled coordinates: (A, c, b, valid), K barrier + 4 box."""
-    B, K = p.lb.shape
-    A = np.zeros((B, K + 4, 2))
-    A[:, :K] = p.G / sw
-    A[:, K, 0], A[:, K + 1, 0], A[:, K + 2, 1], A[:, K + 3, 1] = 1.0, -1.0, 1.0, -1.0
-    b = np.empty((B, K + 4))
-    b[:, :K] = p.lb
-    b[:, K], b[:, K + 1] = p.lo[:, 0] * sw[0], -p.hi[:, 0] * sw[0]
-    b[:, K + 2], b[:, K + 3] = p.lo[:, 1] * sw[1], -p.hi[:, 1] * sw[1]
-    c = np.zeros(K + 4)
-    c[:K] = 1.0
-    valid = np.ones((B, K + 4), dtype=bool)
-    valid[:, :K] = p.mask
-    return A, c, b, valid
-
-
-_PAIRS: dict[int, np.ndarray] = {}
-_TRIPLES: dict[int, np.ndarray] = {}
-
-
-def _combos(n: int, k: int) -> np.ndarray:
-    cache = _PAIRS if k == 2 else _TRIPLES
-    if n not in cache:
-        cache[n] = np.array(list(itertools.combinations(range(n), k)), dtype=np.intp).reshape(-1, k)
-    return cache[n]
-
-
-def solve_batch_numpy(p: QPBatch) -> QPSolution:
-    """Vectorised numpy transcription of steps 1-3 (kept as the cross-check of the kernel)."""
-    B, K = p.lb.shape
-    sw = np.sqrt(p.weights)
-    u = np.clip(p.nominal, p.lo, p.hi)
-    s = np.zeros(B)
-    status = np.full(B, STATUS_NOMINAL, dtype=np.int64)
-    active = np.zeros(B, dtype=np.int64)
-    if B == 0:
-        return QPSolution(u, s, status, active)
-    viol = (np.einsum("bkj,bj->bk", p.G, u) < p.lb - FEAS_TOL) & p.mask
-    todo = np.flatnonzero(viol.any(axis=1))
-    if todo.size == 0:
-        return QPSolution(u, s, status, active)
-    # drop row columns that are padding for every aircraft left (smaller enumeration)
-    cols = np.flatnonzero(p.mask[todo].any(axis=0))
-    p = QPBatch(
-        p.G[:, cols],
-        p.lb[:, cols],
-        p.mask[:, cols],
-        p.lo,
-        p.hi,
-        p.nominal,
-        p.weights,
-        p.slack_linear,
-        p.slack_quadratic,
-    )
-    sub = QPBatch(
-        p.G[todo],
-        p.lb[todo],
-        p.mask[todo],
-        p.lo[todo],
-        p.hi[todo],
-        p.nominal[todo],
-        p.weights,
-        p.slack_linear,
-        p.slack_quadratic,
-    )
-    u2, ok2 = _solve_no_slack(sub, sw)
-    u[todo[ok2]] = u2[ok2]
-    status[todo[ok2]] = STATUS_SOLVED
-    rest = todo[~ok2]
-    if rest.size:
-        sub3 = QPBatch(
-            p.G[rest],
-            p.lb[rest],
-            p.mask[rest],
-            p.lo[rest],
-            p.hi[rest],
-            p.nominal[rest],
-            p.weights,
-            p.slack_linear,
-            p.slack_quadratic,
-        )
-        u3, s3, ok3 = _solve_with_slack(sub3, sw)
-        u[rest] = u3
-        s[rest] = s3
-        status[rest] = np.where(
-            ok3, np.where(s3 > SLACK_TOL, STATUS_SLACK, STATUS_SOLVED), STATUS_FALLBACK
-        )
-    g_u = np.einsum("bkj,bj->bk", p.G, u) + s[:, None]
-    scale = 1.0 + np.abs(p.lb)
-    active[:] = ((np.abs(g_u - p.lb) <= 1e-7 * scale) & p.mask).sum(axis=1)
-    return QPSolution(u, s, status, active)
-
-
-def _solve_no_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Step 2: s = 0. Returns u (B,2) and ok (B,) = feasible and rho_1 test passed."""
-    A, _, b, valid = _rows(p, sw)
-    B, R = b.shape
-    yn = p.nominal * sw
-    norm = np.linalg.norm(A, axis=2)
-    # a row with no u-dependence is either always met or (b > 0) needs slack
-    dead = valid & (norm <= 1e-12) & (b > FEAS_TOL)
-    valid = valid & (norm > 1e-12)
-    nz = np.where(norm > 1e-12, norm, 1.0)
-    An = A / nz[..., None]
-    bn = b / nz
-    # singles: projection of y_nom onto each line
-    res = bn - np.einsum("brj,bj->br", An, yn)
-    y1 = yn[:, None, :] + An * res[..., None]  # (B,R,2)
-    # pairs: vertices
-    pr = _combos(R, 2)
-    a_p, a_q = An[:, pr[:, 0]], An[:, pr[:, 1]]
-    b_p, b_q = bn[:, pr[:, 0]], bn[:, pr[:, 1]]
-    det = a_p[..., 0] * a_q[..., 1] - a_p[..., 1] * a_q[..., 0]
-    ok_det = np.abs(det) > 1e-10
-    det_s = np.where(ok_det, det, 1.0)
-    y2 = np.stack(
-        (
-            (b_p * a_q[..., 1] - b_q * a_p[..., 1]) / det_s,
-            (a_p[..., 0] * b_q - a_q[..., 0] * b_p) / det_s,
-        ),
-        axis=-1,
-    )
-    cand = np.concatenate((y1, y2), axis=1)  # (B, C, 2)
-    cvalid = np.concatenate((valid, ok_det & valid[:, pr[:, 0]] & valid[:, pr[:, 1]]), axis=1)
-    lhs = np.einsum("brj,bcj->bcr", An, cand)
-    feas = (
-        (lhs >= bn[:, None, :] - FEAS_TOL * (1.0 + np.abs(bn[:, None, :]))) | ~valid[:, None, :]
-    ).all(axis=2) & cvalid
-    cost = np.where(feas, ((cand - yn[:, None, :]) ** 2).sum(axis=2), np.inf)
-    best = np.argmin(cost, axis=1)
-    found = np.isfinite(cost[np.arange(B), best])
-    y = cand[np.arange(B), best]
-    # multipliers of the barrier rows of the chosen candidate: grad J = sum lambda a_n
-    gradj = 2.0 * (y - yn)
-    K = p.lb.shape[1]
-    lam_sum = np.zeros(B)
-    single = best < R
-    idx = np.flatnonzero(single)
-    if idx.size:
-        r = best[idx]
-        lam = np.einsum("bj,bj->b", gradj[idx], An[idx, r])
-        lam_sum[idx] = np.where(r < K, lam / nz[idx, r], 0.0)
-    idx = np.flatnonzero(~single)
-    if idx.size:
-        k = best[idx] - R
-        rp, rq = pr[k, 0], pr[k, 1]
-        ap, aq = An[idx, rp], An[idx, rq]
-        d = det_s[idx, k]
-        gx, gy = gradj[idx, 0], gradj[idx, 1]
-        lp = (gx * aq[:, 1] - gy * aq[:, 0]) / d
-        lq = (ap[:, 0] * gy - ap[:, 1] * gx) / d
-        lam_sum[idx] = np.where(rp < K, lp / nz[idx, rp], 0.0) + np.where(
-            rq < K, lq / nz[idx, rq], 0.0
-        )
-    ok = found & (lam_sum <= p.slack_linear * (1.0 + 1e-9)) & ~dead.any(axis=1)
-    return y / sw, ok
-
-
-def _solve_with_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Step 3: s > 0 free. Enumerate 1..3 active rows of the 3-variable problem."""
-    A2, c, b, valid = _rows(p, sw)
-    B, R = b.shape
-    A = np.concatenate((A2, np.broadcast_to(c, (B, R))[..., None]), axis=2)  # (B,R,3)
-    hinv = np.array([0.5, 0.5, 0.5 / p.slack_quadratic])
-    q = np.concatenate((-2.0 * p.nominal * sw, np.full((B, 1), p.slack_linear)), axis=1)
-    z_free = -hinv * q  # unconstrained minimiser
-    rn = np.linalg.norm(A, axis=2)
-    valid = valid & (rn > 1e-12)
-    rn = np.where(rn > 1e-12, rn, 1.0)
-    An, bn = A / rn[..., None], b / rn
-    cands, cvalid = [], []
-    for m in (1, 2, 3):
-        idx = np.arange(R)[:, None] if m == 1 else _combos(R, m)
-        Aa = An[:, idx]  # (B, C, m, 3)
-        ba = bn[:, idx]
-        S = np.einsum("bcij,j,bckj->bcik", Aa, hinv, Aa)
-        rhs = ba - np.einsum("bcij,bj->bci", Aa, z_free)
-        detS = np.linalg.det(S)
-        ok = (np.abs(detS) > 1e-12) & valid[:, idx].all(axis=2)
-        S_safe = np.where(ok[..., None, None], S, np.eye(m))
-        lam = np.linalg.solve(S_safe, rhs[..., None])[..., 0]
-        z = z_free[:, None, :] + hinv * np.einsum("bcij,bci->bcj", Aa, lam)
-        cands.append(z)
-        cvalid.append(ok)
-    cand = np.concatenate(cands, axis=1)
-    cval = np.concatenate(cvalid, axis=1)
-    lhs = np.einsum("brj,bcj->bcr", An, cand)
-    feas = (
-        (
-            (lhs >= bn[:, None, :] - FEAS_TOL * (1.0 + np.abs(bn[:, None, :]))) | ~valid[:, None, :]
-        ).all(axis=2)
-        & cval
-        & (cand[..., 2] >= -FEAS_TOL)
-    )
-    y_n = p.nominal * sw
-    cost = (
-        ((cand[..., :2] - y_n[:, None, :]) ** 2).sum(axis=2)
-        + p.slack_linear * cand[..., 2]
-        + p.slack_quadratic * cand[..., 2] ** 2
-    )
-    cost = np.where(feas, cost, np.inf)
-    best = np.argmin(cost, axis=1)
-    ok = np.isfinite(cost[np.arange(B), best])
-    z = cand[np.arange(B), best]
-    u = z[:, :2] / sw
-    s = np.maximum(z[:, 2], 0.0)
-    # fallback (numerical failure only): box-clipped nominal, slack = largest violation
-    if not ok.all():
-        bad = ~ok
-        u_fb = np.clip(p.nominal[bad], p.lo[bad], p.hi[bad])
-        gap = np.where(p.mask[bad], p.lb[bad] - np.einsum("bkj,bj->bk", p.G[bad], u_fb), 0.0)
-        u[bad] = u_fb
-        s[bad] = np.maximum(gap.max(axis=1), 0.0)
-    u = np.clip(u, p.lo, p.hi)
-    return u, s, ok
-
-
 # ----------------------------------------------------------------------------- compiled path
 # One aircraft's QP (steps 1-3 of the module docstring) in scalar code: the same candidates
-# in the same order as :func:`solve_batch_numpy`, the same tolerances, first least-cost
-# feasible candidate wins (np.argmin semantics). A candidate whose cost is not below the
+# in the same order as the numpy transcription of the tests, the same tolerances, first
+# least-cost feasible candidate wins (np.argmin semantics). A candidate whose cost is not below the
 # best so far is not checked for feasibility (it could not win anyway).
 
 
@@ -706,25 +488,32 @@ def qp_one(
 
 
 @njit(cache=True)
-def _solve_batch_kernel(
-    G, lb, mask, lo, hi, nominal, sw, rho1, rho2
+def solve_pass(
+    work, G, lb, mask, lo, hi, nominal, sw, rho1, rho2, first, u, s, status, active
 ):  # pragma: no cover - compiled
-    B, K = lb.shape
-    u = np.empty((B, 2))
-    s = np.empty(B)
-    status = np.empty(B, dtype=np.int64)
-    active = np.empty(B, dtype=np.int64)
-    Gb = np.empty((max(K, 1), 2))
-    lbb = np.empty(max(K, 1))
-    for b in range(B):
+    """Solve W QPs into an iterate (units as :class:`QPBatch`; ``sw = sqrt(weights)``).
+
+    QP ``w`` has the rows ``G[w, k], lb[w, k]`` where ``mask[w, k]`` (``G (W, K, 2)``) and
+    the box and nominal of entry ``b = work[w]`` (``lo[b], hi[b], nominal[b]``). Its
+    solution (:func:`qp_one`) is written into ``u[b], s[b], status[b], active[b]`` when
+    ``first``, and otherwise only where its status is not :data:`STATUS_NOMINAL` (a QP
+    whose nominal already meets every row leaves the entry as it was). Returns
+    ``moved (W,)``: status != nominal.
+    """
+    W, K = lb.shape
+    moved = np.zeros(W, dtype=np.bool_)
+    Gw = np.empty((max(K, 1), 2))
+    lbw = np.empty(max(K, 1))
+    for w in range(W):
+        b = work[w]
         k = 0
         for r in range(K):
-            if mask[b, r]:
-                Gb[k, 0], Gb[k, 1], lbb[k] = G[b, r, 0], G[b, r, 1], lb[b, r]
+            if mask[w, r]:
+                Gw[k, 0], Gw[k, 1], lbw[k] = G[w, r, 0], G[w, r, 1], lb[w, r]
                 k += 1
-        u[b, 0], u[b, 1], s[b], status[b], active[b] = qp_one(
-            Gb,
-            lbb,
+        r0, r1, rs, rst, ra = qp_one(
+            Gw,
+            lbw,
             k,
             lo[b, 0],
             lo[b, 1],
@@ -737,84 +526,6 @@ def _solve_batch_kernel(
             rho1,
             rho2,
         )
-    return u, s, status, active
-
-
-@njit(cache=True)
-def solve_pass(
-    work,
-    ptr,
-    terms,
-    resp,
-    u_bar,
-    lo,
-    hi,
-    nominal,
-    sw,
-    rho1,
-    rho2,
-    max_rows,
-    first,
-    u,
-    s,
-    status,
-    active,
-    n_rows,
-    h_min,
-):  # pragma: no cover - compiled
-    """One SQP pass of the filter for the aircraft ``work``, fused: rows from the pair terms,
-    redundant-row drop, the ``max_rows`` most violated rows, QP (:func:`qp_one`).
-
-    ``terms (P, 5)`` are the row terms (h, c0, delta, g_omega, g_a) of this pass (pairs and
-    corridor walls) grouped by own aircraft: aircraft ``b`` owns rows ``ptr[b]:ptr[b+1]``.
-    Row ``g . u >= lb``, ``lb = g . u_bar - delta - resp * c0`` (safety.cbf_filter; ``resp``
-    per row: the reciprocal share for pairs, 1 for walls, whose h is passed as +inf so
-    that ``h_min`` is the separation barrier's).
-    Results are written into ``u, s, status, active`` (and, on the first pass, ``n_rows``,
-    ``h_min``); on later passes an aircraft whose QP reports the nominal keeps its previous
-    iterate. Returns ``moved (W,)``: status != nominal.
-    """
-    W = work.size
-    moved = np.zeros(W, dtype=np.bool_)
-    G = np.empty((max_rows, 2))
-    LB = np.empty(max_rows)
-    viol_k = np.empty(max_rows)
-    for w in range(W):
-        b = work[w]
-        ub0, ub1 = u_bar[b, 0], u_bar[b, 1]
-        lo0, lo1, hi0, hi1 = lo[b, 0], lo[b, 1], hi[b, 0], hi[b, 1]
-        nk = 0
-        nr = 0
-        hm = np.inf
-        for p in range(ptr[b], ptr[b + 1]):
-            if terms[p, 0] < hm:
-                hm = terms[p, 0]
-            g0, g1 = terms[p, 3], terms[p, 4]
-            lbp = (g0 * ub0 + g1 * ub1) - terms[p, 2] - resp[p] * terms[p, 1]
-            gmin = min(g0 * lo0, g0 * hi0) + min(g1 * lo1, g1 * hi1)
-            if not gmin < lbp:
-                continue  # no box-feasible command can violate this row
-            nr += 1
-            viol = lbp - (g0 * ub0 + g1 * ub1)
-            # insertion into the rows kept so far, most violated first (ties: pair order)
-            if nk < max_rows:
-                pos = nk
-                nk += 1
-            elif viol > viol_k[max_rows - 1]:
-                pos = max_rows - 1
-            else:
-                continue
-            while pos > 0 and viol_k[pos - 1] < viol:
-                G[pos, 0], G[pos, 1] = G[pos - 1, 0], G[pos - 1, 1]
-                LB[pos], viol_k[pos] = LB[pos - 1], viol_k[pos - 1]
-                pos -= 1
-            G[pos, 0], G[pos, 1], LB[pos], viol_k[pos] = g0, g1, lbp, viol
-        if first:
-            n_rows[b] = nr
-            h_min[b] = hm
-        r0, r1, rs, rst, ra = qp_one(
-            G, LB, nk, lo0, lo1, hi0, hi1, nominal[b, 0], nominal[b, 1], sw[0], sw[1], rho1, rho2
-        )
         if first or rst != STATUS_NOMINAL:
             u[b, 0], u[b, 1], s[b], status[b], active[b] = r0, r1, rs, rst, ra
         moved[w] = rst != STATUS_NOMINAL
@@ -823,16 +534,26 @@ def solve_pass(
 
 def solve_batch(p: QPBatch) -> QPSolution:
     """Exact solve of all QPs (module docstring, steps 1-3), compiled, one aircraft at a time."""
-    sw = np.sqrt(np.asarray(p.weights, dtype=np.float64))
-    u, s, status, active = _solve_batch_kernel(
+    B = p.nominal.shape[0]
+    u = np.empty((B, 2))
+    s = np.empty(B)
+    status = np.empty(B, dtype=np.int64)
+    active = np.empty(B, dtype=np.int64)
+    solve_pass(
+        np.arange(B, dtype=np.int64),
         np.ascontiguousarray(p.G, dtype=np.float64).reshape(p.lb.shape + (2,)),
         np.ascontiguousarray(p.lb, dtype=np.float64),
         np.ascontiguousarray(p.mask, dtype=bool),
         np.ascontiguousarray(p.lo, dtype=np.float64),
         np.ascontiguousarray(p.hi, dtype=np.float64),
         np.ascontiguousarray(p.nominal, dtype=np.float64),
-        sw,
+        np.sqrt(np.asarray(p.weights, dtype=np.float64)),
         float(p.slack_linear),
         float(p.slack_quadratic),
+        True,
+        u,
+        s,
+        status,
+        active,
     )
     return QPSolution(u, s, status, active)

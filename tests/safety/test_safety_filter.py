@@ -27,6 +27,7 @@ from safety import (
     input_box,
     solve_batch,
 )
+from safety.constraint_rows import build_rows
 from safety.qp_reference import ReferenceSolver
 
 HYP = settings(
@@ -173,16 +174,22 @@ def test_filter_rows_hold_and_speed_stays_in_bounds(seed, barrier):
     assert np.all(np.abs(safe[:, 0]) <= dyn.omega_max_radps + 1e-12)
     v_next = own[:, 3] + dyn.dt_s * safe[:, 1]
     assert np.all(v_next >= dyn.v_min_mps - 1e-9) and np.all(v_next <= dyn.v_max_mps + 1e-9)
-    # rows of the (single) pass, linearised at the clipped nominal
+    # rows of the (single) pass, linearised at the clipped nominal, none left out
     lo, hi = input_box(own, dyn, np.full(n, dyn.v_max_mps))
     u_bar = np.clip(nominal, lo, hi)
     bi, bk = np.nonzero(mask)
-    g, lb, _ = filt._rows(own, u_bar, bi, nb[bi, bk])
-    qp = info["status"][bi] != STATUS_EVADE
-    lhs = np.einsum("pj,pj->p", g, safe[bi]) + info["slack"][bi]
-    assert np.all((lhs >= lb - 1e-6 * (1 + np.abs(lb))) | ~qp)
-    feasible = qp & (info["status"][bi] != STATUS_SLACK)
-    assert np.all((np.einsum("pj,pj->p", g, safe[bi]) >= lb - 1e-6 * (1 + np.abs(lb))) | ~feasible)
+    terms = filt.model.evaluate_pairs(
+        np.concatenate((own[bi], nb[bi, bk], u_bar[bi]), axis=1), filt.params
+    )
+    ptr = np.searchsorted(bi, np.arange(n + 1))
+    share = np.full(bi.size, cfg.responsibility)
+    G, lb, rows, _ = build_rows(np.arange(n), ptr, terms, share, u_bar, lo, hi, n)
+    qp = rows & (info["status"] != STATUS_EVADE)[:, None]
+    lhs = np.einsum("bkj,bj->bk", G, safe)
+    tol = 1e-6 * (1 + np.abs(lb))
+    assert np.all((lhs + info["slack"][:, None] >= lb - tol) | ~qp)
+    feasible = qp & (info["status"] != STATUS_SLACK)[:, None]
+    assert np.all((lhs >= lb - tol) | ~feasible)
 
 
 def test_filter_fast_and_cvxpy_paths_agree():

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from qp_oracle import solve_batch_numpy
 
 from layered_atm.config import DynamicsConfig
 from layered_atm.dynamics import step_dynamics
 from layered_atm.validation import ConfigError
 from safety import STATUS_EVADE, STATUS_SLACK, CBFConfig, CBFFilter, QPBatch, solve_batch
-from safety.qp import solve_batch_numpy
 
 # the wall-priority mechanism is shown where the QP resolves a head-on by turning
 EQUAL_WEIGHTS = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3}
