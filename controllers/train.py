@@ -69,9 +69,8 @@ from controllers.train_state import (
     tensors,
     write_train_state,
 )
-from controllers.training_env import MixedSim
+from controllers.training_env import TRAINING_TERMS, MixedSim
 from layered_atm.observations import NEIGHBOR_DIM, OBS_DIM
-from layered_atm.rewards import TERMS
 from layered_atm.validation import ConfigError
 
 LOG_FIELDS = [
@@ -112,7 +111,7 @@ LOG_FIELDS = [
     "val_transfer_score",
     "best_score",
     # each reward term (weighted, as trained on) per active aircraft-step of the rollout
-    *(f"reward/{k}" for k in TERMS),
+    *(f"reward/{k}" for k in TRAINING_TERMS),
 ]
 # metrics of the recently ended training episodes (training-env columns of the log)
 RECENT_KEYS = (
@@ -344,7 +343,7 @@ def collect_rollout(
     E, N = cfg.num_envs, cfg.num_agents
     actor.eval()
     critic.eval()
-    term_sum = dict.fromkeys(TERMS, 0.0)
+    term_sum = dict.fromkeys(TRAINING_TERMS, 0.0)
     for t in range(cfg.rollout_steps):
         pre = sim.obs  # observation the action is taken from
         v, nb, m, act = obs_tensors(pre, device)

@@ -153,6 +153,11 @@ class TrainConfig:
     dense_share: float = spec(0.5, ge=0.0, le=1.0)
     plain_single: SingleCorridorRandomization = field(default_factory=SingleCorridorRandomization)
     off_nominal: OffNominalTraining = field(default_factory=OffNominalTraining)
+    # the safety filter in the loop ("cbf": safety.CBFFilter with the defaults of the
+    # run's dynamics profile): the executed command is the filtered one (the filter is
+    # part of the environment the policy acts in) and the correction's size is the
+    # reward term filter_correction (weight curriculum.final.filter_correction)
+    filter: str = spec("none", choices=("none", "cbf"))
     # --- reward and curriculum (final weights; separation ramps, collision last)
     reward: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumSchedule = field(default_factory=_training_curriculum)

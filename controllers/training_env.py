@@ -8,6 +8,12 @@ world; each seeded ``seed`` plus its group's offset, all with the run's reward c
 curriculum. They step in lockstep and their arrays are concatenated along the episode
 axis; each episode auto-resets on its own.
 
+With ``TrainConfig.filter = "cbf"`` the commands pass through the CBF safety filter
+(:func:`layered_atm.stack.apply_filter`, each group's observation, the sensed world where
+there is one) before the simulator executes them, and each aircraft's reward gets
+``weight x filter_correction``, the term being minus the correction's size
+(:func:`safety.cbf_filter.command_change`; 0 without the filter).
+
 The ``active`` mask the learner reads is the aircraft the policy flies: active and
 cooperative (a non-cooperative aircraft's executed command is not the policy's, so its
 steps are left out of the loss; the others still see it as a neighbour).
@@ -22,9 +28,14 @@ import numpy as np
 from controllers.train_config import TrainConfig
 from layered_atm.network import load_network
 from layered_atm.observations import Observation
-from layered_atm.rewards import TERMS, RewardWeights
+from layered_atm.rewards import TERMS, TRAINER_TERMS, RewardWeights
 from layered_atm.sim import BatchedCorridorSim
+from layered_atm.stack import apply_filter
 from layered_atm.validation import ConfigError
+from safety.cbf_filter import CBFConfig, CBFFilter, command_change
+
+# the simulator's reward terms and the trainer's own
+TRAINING_TERMS = TERMS + TRAINER_TERMS
 
 
 class MixedSim:
@@ -44,6 +55,8 @@ class MixedSim:
         self.observations = [s.reset(cfg.seed + off) for s, (_, _, off) in zip(self.sims, groups)]
         self.obs = self._cat(self.observations)
         self.final_obs = self.obs
+        self.dynamics = cfg.env.dynamics
+        self.filter = CBFFilter(CBFConfig(dynamics=self.dynamics)) if cfg.filter == "cbf" else None
 
     def _cat(self, obs: list[Observation]) -> dict[str, np.ndarray]:
         keys = ("vector", "neighbors", "neighbor_mask", "turn_envelope_mps")
@@ -92,16 +105,29 @@ class MixedSim:
         return self.sims[0].weights
 
     def step(self, action: np.ndarray) -> tuple[Any, ...]:
-        """Commands ``(E, N, 2)`` (rad/s, m/s^2) -> (reward, done, episode_end, list of
-        episode stats, weighted sum of each reward term over all aircraft of the step).
+        """Commands ``(E, N, 2)`` (rad/s, m/s^2; the policy's, before any filter) ->
+        (reward, done, episode_end, list of episode stats, weighted sum of each reward term
+        of :data:`TRAINING_TERMS` over all aircraft of the step).
         With ``bootstrap_time_limit``, ``final_obs`` is then the observation before each
         ended episode's restart (the new one for the others)."""
         out, start, stats = [], 0, []
-        term_sums = dict.fromkeys(TERMS, 0.0)
+        term_sums = dict.fromkeys(TRAINING_TERMS, 0.0)
         w = self.weights.as_dict()
-        for s in self.sims:
-            res = s.step(action[start : start + s.num_envs])
+        for s, pre in zip(self.sims, self.observations):
+            cmd = action[start : start + s.num_envs]
             start += s.num_envs
+            correction = None
+            if self.filter is not None:
+                certified, _ = apply_filter(self.filter, pre, cmd)
+                d = certified - cmd
+                correction = -np.where(
+                    pre.active, command_change(d[..., 0], d[..., 1], self.dynamics), 0.0
+                )
+                cmd = certified
+            res = s.step(cmd)
+            if correction is not None:
+                res.reward = res.reward + w["filter_correction"] * correction
+                res.reward_terms["filter_correction"] = correction
             out.append(res)
             if "episode_stats" in res.info:
                 stats.append(res.info["episode_stats"])

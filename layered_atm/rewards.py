@@ -18,6 +18,11 @@ Terms (0 for inactive aircraft):
     time_penalty   -1 per step
     lateral        phases 1 and 2: -min(|d_center / w|, lateral_cap)                <= 0
 
+A trainer that flies a safety filter in the loop adds one more term of its own,
+``filter_correction`` (-the size of the filter's correction of the command as a share of
+the actuator ranges, :func:`safety.cbf_filter.command_change`; weight
+``RewardWeights.filter_correction``, 0 by default), after the simulator's total.
+
 ``time_penalty`` prices time itself: the progress terms pay per distance flown, so
 without it flying slowly costs nothing but discounting. ``lateral`` keeps a gradient
 back into the corridor where ``alignment`` has saturated at the wall; phase 1 is
@@ -78,6 +83,8 @@ TERMS = (
     "time_penalty",
     "lateral",
 )
+# the terms a trainer adds of its own (the simulator does not compute them)
+TRAINER_TERMS = ("filter_correction",)
 # the per-step penalties: summed with each other first, then added to the other terms
 STEP_PENALTIES = ("time_penalty", "lateral")
 
@@ -99,6 +106,7 @@ class RewardWeights:
     collision: float = 20.0
     time_penalty: float = 0.0
     lateral: float = 0.0
+    filter_correction: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)

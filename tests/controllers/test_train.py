@@ -56,9 +56,11 @@ def test_tiny_run_writes_checkpoints_and_logs(full_run):
     assert w_sep[0] <= w_sep[-1]
     # every reward term is logged on its own; the time penalty is exactly its weight per
     # aircraft-step, and the terms the early policy earns are not all zero
-    from layered_atm.rewards import TERMS
+    from layered_atm.rewards import TERMS, TRAINER_TERMS
 
-    assert [k for k in rows[0] if k.startswith("reward/")] == [f"reward/{k}" for k in TERMS]
+    logged = [k for k in rows[0] if k.startswith("reward/")]
+    assert logged == [f"reward/{k}" for k in TERMS + TRAINER_TERMS]
+    assert all(float(r["reward/filter_correction"]) == 0.0 for r in rows)  # no filter
     cfg = tiny_config()
     assert cfg.curriculum.final.time_penalty == 0.3  # the default time penalty
     np.testing.assert_allclose(

@@ -84,3 +84,35 @@ def test_bad_off_nominal_training_names_the_field(data, match):
 def test_bad_off_nominal_env_part_names_the_field_once():
     with pytest.raises(ConfigError, match=r"^env\.perception\.dropout"):
         tiny_config(env={"perception": {"dropout": 1.0}})
+
+
+def test_filter_in_the_loop_executes_the_certified_command_and_prices_its_size():
+    from layered_atm.stack import apply_filter
+    from safety.cbf_filter import CBFConfig, CBFFilter, command_change
+
+    kw = dict(dense_share=1.0, curriculum={"final": {"filter_correction": 2.0}})
+    filtered = MixedSim(tiny_config(filter="cbf", **kw))
+    plain = MixedSim(tiny_config(**kw))
+    filt = CBFFilter(CBFConfig(dynamics=plain.dynamics))
+    E, N = filtered.obs["active"].shape
+    push = np.zeros((E, N, 2))
+    push[..., 1] = plain.dynamics.a_max_mps2  # everyone accelerates into the queue ahead
+    total = 0.0
+    for _ in range(25):
+        pre = plain.observations[0]
+        certified, _ = apply_filter(filt, pre, push)
+        d = certified - push
+        size = np.where(pre.active, command_change(d[..., 0], d[..., 1], plain.dynamics), 0.0)
+        r_plain, *_ = plain.step(certified)
+        r_filt, _, _, _, sums = filtered.step(push)
+        np.testing.assert_array_equal(filtered.sims[0].state, plain.sims[0].state)
+        np.testing.assert_allclose(r_filt, r_plain - 2.0 * size, atol=1e-12)
+        np.testing.assert_allclose(sums["filter_correction"], -2.0 * size.sum(), atol=1e-9)
+        total += size.sum()
+    assert total > 0.1  # the filter did correct
+
+
+def test_without_the_filter_the_correction_term_is_zero():
+    sim = MixedSim(tiny_config())
+    *_, sums = sim.step(np.zeros(sim.obs["active"].shape + (2,)))
+    assert sums["filter_correction"] == 0.0

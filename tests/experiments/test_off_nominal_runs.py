@@ -42,7 +42,12 @@ def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
     env = run["env_config"]
     assert env["perception"]["position_noise_m"] == 30.0
     assert env["actuation"]["command_delay_s"] == 2.0
-    assert env["noncooperative"] == {"count": 1, "mode": "straight", "start_s": 0.0}
+    assert env["noncooperative"] == {
+        "count": 1,
+        "mode": "straight",
+        "start_s": 0.0,
+        "episode_share": 1.0,
+    }
     summary = json.loads((out / "summary.json").read_text())
     assert summary["off_nominal"] == run["off_nominal"]
     res = summary["results"]["3"]

@@ -9,6 +9,7 @@ from layered_atm.network import load_network
 from layered_atm.observations import OBS, OBS_DIM, V_REF_MPS, Ownship, TurnBounds
 from layered_atm.rewards import (
     TERMS,
+    TRAINER_TERMS,
     CurriculumSchedule,
     RewardConfig,
     RewardWeights,
@@ -65,7 +66,7 @@ def test_leaving_through_the_exit_gate_pays_and_through_a_wall_end_costs():
 
 
 def test_every_term_is_weighted_and_the_curriculum_ramps_separation_then_collision():
-    assert set(RewardWeights().as_dict()) == set(TERMS)
+    assert set(RewardWeights().as_dict()) == set(TERMS + TRAINER_TERMS)
     sched = CurriculumSchedule()
     early, mid, late = (sched.weights_at(p) for p in (0.0, 0.45, 1.0))
     assert early.separation == 0.0 and late.separation == RewardWeights().separation
