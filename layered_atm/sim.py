@@ -513,20 +513,8 @@ class BatchedCorridorSim:
         if not cand.any():
             return cand
         if self.metered:
-            # one aircraft per entry point per step (the earliest scheduled), and only
-            # once the approach point is clear of active traffic
-            same_entry = self.entry_id[:, :, None] == self.entry_id[:, None, :]
-            st = self.release_time
-            idx = np.arange(self.num_agents)
-            earlier = (st[:, None, :] < st[:, :, None]) | (
-                (st[:, None, :] == st[:, :, None]) & (idx[None, None, :] < idx[None, :, None])
-            )
-            cand &= ~(same_entry & earlier & waiting[:, None, :]).any(-1)
-            d = self.spawn_state[:, :, None, :2] - self.state[:, None, :, :2]
-            dist = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
-            clear = 2.0 * self.config.separation_m
-            blocked = (self.active[:, None, :] & (dist < clear)).any(-1)
-            cand &= ~blocked
+            cand &= self._first_waiting_at_entry(waiting)
+            cand = self._clear_of_traffic(cand)
             if self.flow_zones is not None and cand.any():
                 hold = adaptive_hold(
                     self.flow_zones,
@@ -539,15 +527,56 @@ class BatchedCorridorSim:
                 )
                 cand &= ~hold[self._eidx, self.entry_id]
             if (cand.sum(-1) > 1).any():  # released in the same step at other entry points
-                p = self.spawn_state[..., :2]
-                d = p[:, :, None, :] - p[:, None, :, :]
-                near = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2) < clear
-                lower = idx[None, None, :] < idx[None, :, None]
-                cand &= ~(cand[:, None, :] & near & lower).any(-1)
+                cand = self._apart_from_lower(cand)
         self.state = np.where(cand[..., None], self.spawn_state, self.state)
         self.spawned |= cand
         self.spawn_step = np.where(cand, self.t[:, None], self.spawn_step)
         return cand
+
+    def _first_waiting_at_entry(self, waiting: np.ndarray) -> np.ndarray:
+        """``(E, N)``: the aircraft that are first in line at their entry point, the
+        waiting one with the earliest release time (ties: the lowest index), found by
+        sorting the aircraft by (episode, entry, release time, index): one sort, not a
+        comparison of all pairs."""
+        E, N = waiting.shape
+        env = np.broadcast_to(np.arange(E)[:, None], (E, N)).ravel()
+        entry, st = self.entry_id.ravel(), self.release_time.ravel()
+        w = waiting.ravel()
+        order = np.lexsort((np.tile(np.arange(N), E), st, entry, env, ~w))
+        order = order[: int(w.sum())]  # the waiting aircraft, in line order
+        group = env[order] * (int(entry.max(initial=0)) + 1) + entry[order]
+        head = np.ones(len(order), dtype=bool)
+        head[1:] = group[1:] != group[:-1]
+        first = np.zeros(E * N, dtype=bool)
+        first[order[head]] = True
+        return first.reshape(E, N)
+
+    def _clear_of_traffic(self, cand: np.ndarray) -> np.ndarray:
+        """``cand`` less the aircraft whose spawn point has active traffic within twice
+        the separation (distances from the candidates' spawn points only)."""
+        ce, ci = np.nonzero(cand)
+        if not len(ce):
+            return cand
+        d = self.spawn_state[ce, ci, None, :2] - self.state[ce, :, :2]
+        dist = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
+        blocked = (self.active[ce] & (dist < 2.0 * self.config.separation_m)).any(-1)
+        out = cand.copy()
+        out[ce[blocked], ci[blocked]] = False
+        return out
+
+    def _apart_from_lower(self, cand: np.ndarray) -> np.ndarray:
+        """``cand`` less the aircraft whose spawn point is within twice the separation of
+        a lower-indexed candidate's of the same episode (several entry points releasing
+        in one step)."""
+        ce, ci = np.nonzero(cand)
+        p = self.spawn_state[ce, ci, :2]
+        d = p[:, None, :] - p[None, :, :]
+        near = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2) < 2.0 * self.config.separation_m
+        lower = (ce[:, None] == ce[None, :]) & (ci[None, :] < ci[:, None])
+        drop = (near & lower).any(-1)
+        out = cand.copy()
+        out[ce[drop], ci[drop]] = False
+        return out
 
     # ------------------------------------------------------------------ step
     def step(self, action: np.ndarray) -> StepResult:

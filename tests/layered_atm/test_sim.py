@@ -311,3 +311,40 @@ def test_plans_drawn_per_episode_make_each_episode_a_simulator_of_its_own():
         ConfigError, match="the plan holds 2 episodes of 7 aircraft; this simulator flies 3 of 7"
     ):
         batch.reset(plan=plan_episodes(net, 7, configs[:2], [1, 2]))
+
+
+def test_metered_spawn_checks_match_the_all_pairs_rule():
+    """The per-entry sort and the candidates-only distances give the all-pairs rule's
+    answer on random scenes (release-time ties, several entry points, any traffic)."""
+    sim = BatchedCorridorSim(load_network("combined"), 12, 6, seed=0)
+    rng = np.random.default_rng(5)
+    E, N = 6, 12
+    idx = np.arange(N)
+    clear = 2.0 * sim.config.separation_m
+    for _ in range(40):
+        sim.entry_id = rng.integers(0, 3, (E, N))
+        sim.release_time = rng.integers(0, 4, (E, N)).astype(float)
+        sim.spawn_state = rng.uniform(0, 1500, (E, N, 4))
+        sim.state = rng.uniform(0, 1500, (E, N, 4))
+        sim.spawned = rng.random((E, N)) < 0.5
+        sim.done = sim.spawned & (rng.random((E, N)) < 0.3)
+        waiting = ~sim.spawned
+        cand = waiting & (rng.random((E, N)) < 0.7)
+        # the all-pairs rule
+        same = sim.entry_id[:, :, None] == sim.entry_id[:, None, :]
+        st = sim.release_time
+        earlier = (st[:, None, :] < st[:, :, None]) | (
+            (st[:, None, :] == st[:, :, None]) & (idx[None, None, :] < idx[None, :, None])
+        )
+        want = cand & ~(same & earlier & waiting[:, None, :]).any(-1)
+        np.testing.assert_array_equal(cand & sim._first_waiting_at_entry(waiting), want)
+        d = sim.spawn_state[:, :, None, :2] - sim.state[:, None, :, :2]
+        dist = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
+        blocked = (sim.active[:, None, :] & (dist < clear)).any(-1)
+        np.testing.assert_array_equal(sim._clear_of_traffic(cand), cand & ~blocked)
+        p = sim.spawn_state[..., :2]
+        d = p[:, :, None, :] - p[:, None, :, :]
+        near = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2) < clear
+        lower = idx[None, None, :] < idx[None, :, None]
+        want = cand & ~(cand[:, None, :] & near & lower).any(-1)
+        np.testing.assert_array_equal(sim._apart_from_lower(cand), want)
