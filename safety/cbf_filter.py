@@ -61,23 +61,25 @@ Rows that no box-feasible command can violate (min over the box of g . u >= lb) 
 dropped exactly; at most ``max_rows`` remaining rows (the most violated at u_bar) are kept
 per aircraft (:mod:`safety.constraint_rows`, where the rows are defined).
 
-Corridor walls (``corridor_walls=True``, off by default; geometry from the ``corridor``
-argument of :meth:`CBFFilter.filter_world`). An aircraft inside its corridor (between the
-gate lines, inside the walls) gets two more rows, one per wall, from the predicted
-lateral deviation d_p = d + t_w v_d (straight flight up to ``wall_horizon_s`` or the exit
-gate line; :func:`safety.barriers.corridor_wall_barriers`): h = (w/2 - margin -+ d_p)/(w/2).
-The lateral position itself has relative degree 2 in omega; the look-ahead makes it
-relative degree 1, as for the separation barrier (no HOCBF). Same discrete condition
+Corridor walls: the airspace rows (``corridor_walls=True``; geometry from the
+``corridor`` argument of :meth:`CBFFilter.filter_world`). An aircraft inside its corridor
+(between the gate lines, inside the walls) gets two more rows, one per wall, from the
+predicted lateral deviation d_p = d + t_w v_d (straight flight up to ``wall_horizon_s`` or
+the exit gate line; :func:`safety.barriers.corridor_wall_barriers`):
+h = (w/2 - margin -+ d_p)/(w/2). The prediction stops at the exit gate line, so the turn
+through the junction beyond it is never a wall violation; after the exit gate line the
+corridor is the next one of the route, whose rows start at its entry gate. The lateral
+position itself has relative degree 2 in omega; the look-ahead makes it relative degree
+1, as for the separation barrier (no HOCBF). Same discrete condition
 c = h(F(x, u)) - (1 - gamma) h(x) >= 0 and linearisation, but no reciprocal split (the
-aircraft takes the whole wall condition: lb = g . u_bar - c(u_bar)); soft through the same
-slack, so a wall that cannot be met is reported as ``infeasible``, never NaN.
+aircraft takes the whole wall condition: lb = g . u_bar - c(u_bar)).
 
-Wall priority (``wall_row_scale`` = kappa in (0, 1]). The wall rows enter the QP scaled,
-kappa g_w . u + s >= kappa lb_w: the same feasible set at s = 0, but a slack s relaxes a
-wall by s / kappa and a separation row by s only. With kappa = 1 (default) walls and
-separation give way alike; with kappa < 1 a wall gives way first where it conflicts with
-separation. A wall's multiplier also counts 1 / kappa times against rho_1, so a small
-kappa can let a wall go where keeping it would take a large command change.
+Priority: separation first, then the airspace. The wall rows are the QP's level-1 rows,
+solved lexicographically after the separation rows (:mod:`safety.qp`, "Priority"): the
+separation rows are met as well as they can be (slack s, stage 1), and the walls as well
+as that separation allows (own slack s_a, stage 2; ``airspace_slack`` in the record). A
+wall never costs separation, and a wall that cannot be met is reported through s_a,
+never NaN; it is not ``infeasible`` (which is about separation).
 
 Infeasible separation: brake and turn away. Where the QP needed slack (status
 ``STATUS_SLACK``, or ``STATUS_FALLBACK`` on a numerical failure) and its command u
@@ -95,9 +97,8 @@ that increases |beta_k|, a neighbour dead ahead (|beta_k| <= beta_0 = 1e-6 rad, 
 rounding cannot split a head-on) to the right, as both aircraft of a head-on do. Both
 inputs lie in the box (``input_box``): the command is never the nominal and never
 accelerates (above v_min) into the conflict. Status ``STATUS_EVADE``, ``infeasible`` True.
-A slack spent on wall rows alone, or a violation up to epsilon = 0.01 (a low-priority
-wall passing a little slack on to separation, the linearisation error), keeps the QP's
-command: the margin covers it (h = (s_sep / s)^2 - 1 = -0.12 is the separation itself).
+A violation up to epsilon = 0.01 (the linearisation error) keeps the QP's command: the
+margin covers it (h = (s_sep / s)^2 - 1 = -0.12 is the separation itself).
 The wall rows are ignored by this command (separation first). It is applied after either
 solver path, from the solver's u and status only. Braking slows the closure with a
 neighbour ahead; against one closing from behind only the turn helps.
@@ -144,11 +145,13 @@ from safety.barriers import (
 )
 from safety.constraint_rows import build_rows
 from safety.qp import (
+    FEAS_TOL,
     STATUS_EVADE,
     STATUS_FALLBACK,
     STATUS_INACTIVE,
     STATUS_NOMINAL,
     STATUS_SLACK,
+    STATUS_SOLVED,
     QPBatch,
     solve_pass,
 )
@@ -224,7 +227,6 @@ class CBFConfig:
     corridor_walls: bool = False
     wall_margin_m: float = 10.0
     wall_horizon_s: float = 10.0
-    wall_row_scale: float = 1.0
 
     def __post_init__(self) -> None:
         profile = PROFILE_DEFAULTS.get(self.dynamics.profile, PROFILE_DEFAULTS["paper"])
@@ -288,9 +290,6 @@ class CBFConfig:
         require_positive("wall_horizon_s", self.wall_horizon_s)
         if self.wall_horizon_s < self.dynamics.dt_s:
             raise ConfigError(f"wall_horizon_s={self.wall_horizon_s} must be >= dynamics.dt_s")
-        require_range("wall_row_scale", self.wall_row_scale, 0.0, 1.0)
-        if self.wall_row_scale <= 0.0:
-            raise ConfigError(f"wall_row_scale={self.wall_row_scale!r} must be in (0, 1]")
 
     @property
     def separation_m(self) -> float:
@@ -526,13 +525,12 @@ class CBFFilter:
         self, walls: tuple[np.ndarray, np.ndarray], u_bar: np.ndarray, sel: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Wall rows at u_bar as pair-like terms: own index (2Q,), terms (2Q, 5) = (h, c0,
-        Delta, g), the row terms (c0, Delta, g) scaled by ``wall_row_scale``."""
+        Delta, g)."""
         idx, z = walls
         if sel is not None:
             idx, z = idx[sel], z[sel]
         z[:, 10:12] = u_bar[idx]
         terms = self.wall_model.evaluate(z, self.wall_params).reshape(-1, 5)
-        terms[:, 1:] *= self.config.wall_row_scale
         return np.repeat(idx, 2), terms
 
     def _passes(self, own, nominal, lo, hi, u_bar, own_idx, nb_states, z=None, walls=None):
@@ -544,6 +542,7 @@ class CBFFilter:
         B = own.shape[0]
         u = u_bar.copy()
         s = np.zeros(B)
+        s_air = np.zeros(B)
         status = np.full(B, STATUS_NOMINAL, dtype=np.int64)
         active = np.zeros(B, dtype=np.int64)
         n_rows = np.zeros(B, dtype=np.int64)
@@ -569,6 +568,7 @@ class CBFFilter:
                 np.minimum.at(h_min, pair_own, terms[:, 0])
             row_own = pair_own
             share = np.full(pair_own.size, cfg.responsibility)
+            level = np.zeros(pair_own.size, dtype=np.int64)
             if wsel.size:
                 w_own, w_terms = self._wall_terms(walls, u_bar, wsel)
                 if it == 0:
@@ -576,10 +576,18 @@ class CBFFilter:
                 row_own = np.concatenate((pair_own, w_own))
                 terms = np.concatenate((terms, w_terms))
                 share = np.concatenate((share, np.ones(w_own.size)))
+                level = np.concatenate((level, np.ones(w_own.size, dtype=np.int64)))
                 order = np.argsort(row_own, kind="stable")
-                row_own, terms, share = row_own[order], terms[order], share[order]
+                row_own, terms, share, level = (
+                    row_own[order],
+                    terms[order],
+                    share[order],
+                    level[order],
+                )
             ptr = np.searchsorted(row_own, np.arange(B + 1))
-            G, lb, mask, nr = build_rows(work, ptr, terms, share, u_bar, lo, hi, cfg.max_rows)
+            G, lb, row_level, mask, nr = build_rows(
+                work, ptr, terms, share, level, u_bar, lo, hi, cfg.max_rows
+            )
             if it == 0:
                 n_rows[work] = nr
             if cfg.solver == "fast":
@@ -587,6 +595,7 @@ class CBFFilter:
                     work,
                     G,
                     lb,
+                    row_level,
                     mask,
                     lo,
                     hi,
@@ -597,13 +606,15 @@ class CBFFilter:
                     it == 0,
                     u,
                     s,
+                    s_air,
                     status,
                     active,
                 )
             else:
                 moved = self._reference_pass(
-                    work, G, lb, mask, lo, hi, nominal, it == 0, u, s, status, active
-                )
+                    work, G, lb, row_level, mask, lo, hi, nominal, it == 0, u, s, s_air, status,
+                    active,
+                )  # fmt: skip
             work = work[moved]
             u_bar[work] = u[work]
             if it + 1 < cfg.sqp_iterations and work.size:
@@ -614,13 +625,14 @@ class CBFFilter:
                 z = z[keep]
                 if wsel.size:
                     wsel = wsel[in_work[walls[0][wsel]]]
-        return u, s, status, active, n_rows, h_min, wall_h
+        return u, s, s_air, status, active, n_rows, h_min, wall_h
 
     def _reference_pass(
         self,
         work: np.ndarray,
         G: np.ndarray,
         lb: np.ndarray,
+        level: np.ndarray,
         mask: np.ndarray,
         lo: np.ndarray,
         hi: np.ndarray,
@@ -628,37 +640,58 @@ class CBFFilter:
         first: bool,
         u: np.ndarray,
         s: np.ndarray,
+        s_air: np.ndarray,
         status: np.ndarray,
         active: np.ndarray,
     ) -> np.ndarray:
-        """:func:`safety.qp.solve_pass` with the cvxpy reference solver (same arguments,
-        the weights from the config, same update of the iterate and return value)."""
+        """:func:`safety.qp.solve_pass` with the cvxpy reference solver: the same two
+        stages (:mod:`safety.qp`, "Priority"), arguments, update of the iterate and return
+        value (the weights from the config)."""
         cfg = self.config
         if self._reference is None:
             # loaded only when asked for: cvxpy takes about 1 s to import
             from safety.qp_reference import ReferenceSolver
 
             self._reference = ReferenceSolver(cfg.weights, cfg.slack_linear, cfg.slack_quadratic)
-        qp = QPBatch(
-            G,
-            lb,
-            mask,
-            lo[work],
-            hi[work],
-            nominal[work],
-            cfg.weights,
-            cfg.slack_linear,
-            cfg.slack_quadratic,
-        )
-        sol = self._reference.solve(qp)
-        moved = sol.status != STATUS_NOMINAL
+
+        def batch(lb_k: np.ndarray, mask_k: np.ndarray, rows: np.ndarray, soft=None) -> QPBatch:
+            b = work[rows]
+            return QPBatch(
+                G[rows], lb_k[rows], mask_k[rows], lo[b], hi[b], nominal[b], cfg.weights,
+                cfg.slack_linear, cfg.slack_quadratic, soft,
+            )  # fmt: skip
+
+        everyone = np.arange(work.size)
+        sep, air = mask & (level == 0), mask & (level != 0)
+        sol = self._reference.solve(batch(lb, sep, everyone))
+        su, ss, st = sol.u, sol.s, sol.status.copy()
+        sa = np.zeros(work.size)
+        g_u = np.einsum("wkj,wj->wk", G, su)
+        two = np.flatnonzero((air & (g_u < lb - FEAS_TOL)).any(axis=1))
+        if two.size:
+            lb2 = np.where(level == 0, lb - ss[:, None], lb)
+            sol2 = self._reference.solve(batch(lb2, mask, two, air[two]))
+            ok = sol2.status != STATUS_FALLBACK
+            rows = two[ok]
+            su[rows], sa[rows] = sol2.u[ok], sol2.s[ok]
+            st[rows] = np.where(
+                (st[rows] == STATUS_NOMINAL) & (sol2.status[ok] != STATUS_NOMINAL),
+                STATUS_SOLVED,
+                st[rows],
+            )
+            bad = two[~ok]
+            sa[bad] = np.maximum(np.where(air[bad], lb[bad] - g_u[bad], 0.0).max(axis=1), 0.0)
+        g_u = np.einsum("wkj,wj->wk", G, su) + np.where(level == 0, ss[:, None], sa[:, None])
+        act = ((np.abs(g_u - lb) <= 1e-6 * (1.0 + np.abs(lb))) & mask).sum(axis=1)
+        moved = st != STATUS_NOMINAL
         upd = np.ones(work.size, dtype=bool) if first else moved
         wu = work[upd]
-        u[wu], s[wu], status[wu], active[wu] = (
-            sol.u[upd],
-            sol.s[upd],
-            sol.status[upd],
-            sol.active[upd],
+        u[wu], s[wu], s_air[wu], status[wu], active[wu] = (
+            su[upd],
+            ss[upd],
+            sa[upd],
+            st[upd],
+            act[upd],
         )
         return moved
 
@@ -717,7 +750,7 @@ class CBFFilter:
         cfg = self.config
         lo, hi = input_box(own, cfg.dynamics, vmax, limits)
         u_bar = np.clip(nominal, lo, hi)
-        u, s, status, active, n_rows, h_min, wall_h = self._passes(
+        u, s, s_air, status, active, n_rows, h_min, wall_h = self._passes(
             own, nominal, lo, hi, u_bar, own_idx, nb_states, z, walls
         )
         u = np.where(np.isfinite(u), u, np.clip(nominal, lo, hi))  # never NaN
@@ -733,6 +766,7 @@ class CBFFilter:
             "active_constraints": active,
             "rows": n_rows,
             "slack": s,
+            "airspace_slack": s_air,
             "infeasible": (status == STATUS_SLACK) | (status == STATUS_EVADE),
             "status": status,
             "h_min": h_min,

@@ -3,14 +3,28 @@
 Problem (one per aircraft, all aircraft solved at once), u = (omega, a), slack s::
 
     minimise    w_omega (omega - omega_nom)^2 + w_a (a - a_nom)^2 + rho_1 s + rho_2 s^2
-    subject to  G_k . u + s >= lb_k            k = 1..K  (barrier rows, soft through s)
+    subject to  G_k . u + c_k s >= lb_k        k = 1..K  (barrier rows; c_k = 1: soft
+                                                through s, c_k = 0: hard)
                 lo <= u <= hi                   (actuator and speed rows, hard)
                 s >= 0
 
 ``lo``/``hi`` already combine |omega| <= omega_max, a_min <= a <= a_max and the speed
 rows v_min <= v + dt a <= v_max (see :func:`safety.cbf_filter.input_box`). The linear
-slack weight rho_1 makes the penalty exact: s = 0 whenever the barrier rows can be met
+slack weight rho_1 makes the penalty exact: s = 0 whenever the soft rows can be met
 with multipliers summing to at most rho_1.
+
+Priority (:func:`solve_pass`, the filter's QP). Each aircraft's rows are of two levels,
+separation (level 0) and airspace (level 1, :mod:`safety.constraint_rows`), solved
+lexicographically in two stages of the problem above:
+
+1. separation rows only, all soft: (u_1, s_1);
+2. only where u_1 violates an airspace row: the separation rows hard at the level stage 1
+   reached, G_k . u >= lb_k - s_1 (u_1 meets them), the airspace rows soft with their own
+   slack s_a (same weights), started from u_1: (u_2, s_a).
+
+Stage 2 cannot give up any separation that stage 1 kept, and keeps the airspace as well
+as the separation allows (strict priority, no weight ratio); the airspace rows cost a
+second QP only where they bind.
 
 The rows G_k, lb_k come from the filter (:mod:`safety.constraint_rows`); here they are
 data. Fast path (:func:`solve_batch`, and :func:`solve_pass` for the filter's SQP passes):
@@ -24,10 +38,12 @@ coordinates y = sqrt(w) u the objective is a squared Euclidean distance.
    multiplier of s >= 0, rho_1 - sum_k lambda_k, is >= 0.
 3. Otherwise s > 0 at the optimum: the 3-variable problem (y, s), strictly convex
    (rho_2 > 0), is solved by a primal active-set method (working sets of <= 3 independent
-   rows, each an equality-constrained QP solved through its KKT system); it stops at the
+   rows, each an equality-constrained QP solved through its KKT system) from a start that
+   meets the hard rows (the clipped nominal, or u_1 in stage 2); it stops at the
    KKT point, i.e. the unique optimum. On an iteration cap or a singular working set
    (not met in the tests) it falls back to enumerating the active sets of 1..3 rows
-   (least-cost feasible candidate, with exact subset-cost pruning).
+   (least-cost feasible candidate, with exact subset-cost pruning), as it does where the
+   start violates a hard row.
 
 Every candidate of steps 2/3 is the exact optimum of an equality-constrained sub-problem;
 the optimum of the QP is one of them, and no feasible point costs less, so the least-cost
@@ -87,6 +103,11 @@ class QPBatch:
     weights: np.ndarray
     slack_linear: float
     slack_quadratic: float
+    soft: np.ndarray | None = None
+
+    def soft_rows(self) -> np.ndarray:
+        """``soft (B, K)``: rows that carry the slack (all of them where ``soft`` is None)."""
+        return np.ones(self.lb.shape, dtype=bool) if self.soft is None else self.soft
 
     def validate(self) -> None:
         B = self.nominal.shape[0]
@@ -98,12 +119,15 @@ class QPBatch:
             "lo": (B, 2),
             "hi": (B, 2),
             "nominal": (B, 2),
+            "soft": (B, K),
         }
         for name, shape in shapes.items():
             arr = getattr(self, name)
+            if arr is None:
+                continue
             if arr.shape != shape:
                 raise ConfigError(f"QPBatch.{name} has shape {arr.shape}; expected {shape}")
-            if name != "mask" and not np.all(np.isfinite(arr)):
+            if name not in ("mask", "soft") and not np.all(np.isfinite(arr)):
                 raise ConfigError(f"QPBatch.{name} contains NaN or infinite values")
         if np.any(self.lo > self.hi):
             raise ConfigError("QPBatch.lo must be <= QPBatch.hi")
@@ -263,23 +287,27 @@ def _step3_enumerate(An3, bn3, R, zf, hv, yn0, yn1, rho1, rho2):  # pragma: no c
 
 @njit(cache=True)
 def _step3_active_set(
-    An3, bn3, R, A, b, zf, hv, yn0, yn1, rho1, rho2, ylo0, yhi0, ylo1, yhi1
+    An3, bn3, R, A, b, zf, hv, yn0, yn1, rho1, rho2, ys0, ys1
 ):  # pragma: no cover - compiled
     """Step 3 by a primal active-set method (exact: it ends at a KKT point of the strictly
-    convex problem, i.e. its unique optimum). Start: y = clipped y_nom, s = largest
-    barrier-row violation (feasible). Each iteration solves the equality-constrained
+    convex problem, i.e. its unique optimum). Start: y = (ys0, ys1) (inside the box), s =
+    largest soft-row violation there; found = False at once if a hard row is violated
+    there (no feasible start). Each iteration solves the equality-constrained
     problem on the working set W (|W| <= 3, independent rows), steps towards it until a
     row blocks (added to W) or, at the sub-problem optimum, drops the row with the most
     negative multiplier; all multipliers >= 0 is optimal. Returns found = False (caller
     enumerates) on an iteration cap, a singular working set or a final infeasibility."""
     RR = R + 1  # rows 0..R-1 and s >= 0
     z = np.empty(3)
-    z[0] = min(max(yn0, ylo0), yhi0)
-    z[1] = min(max(yn1, ylo1), yhi1)
+    z[0] = ys0
+    z[1] = ys1
     sv = 0.0
     for r in range(R):
+        gap = b[r] - (A[r, 0] * z[0] + A[r, 1] * z[1])
         if A[r, 2] != 0.0:
-            sv = max(sv, b[r] - (A[r, 0] * z[0] + A[r, 1] * z[1]))
+            sv = max(sv, gap)
+        elif gap > FEAS_TOL * (1.0 + abs(b[r])):
+            return False, 0.0, 0.0, 0.0
     z[2] = sv
     W = np.empty(3, dtype=np.int64)
     inW = np.zeros(RR, dtype=np.bool_)
@@ -341,9 +369,12 @@ def _step3_active_set(
 
 @njit(cache=True)
 def qp_one(
-    G, lb, k, lo0, lo1, hi0, hi1, nom0, nom1, sw0, sw1, rho1, rho2
+    G, lb, soft, k, lo0, lo1, hi0, hi1, nom0, nom1, st0, st1, sw0, sw1, rho1, rho2
 ):  # pragma: no cover - compiled
-    """One QP with barrier rows ``G[:k], lb[:k]``; returns (u0, u1, s, status, active)."""
+    """One QP with barrier rows ``G[:k], lb[:k]``, row r soft (it carries the slack) where
+    ``soft[r]``, hard otherwise; ``(st0, st1)`` the start of the step-3 active-set method
+    (it needs a point that meets the hard rows; without one, step 3 enumerates). Returns
+    (u0, u1, s, status, active)."""
     # step 1: clipped nominal
     u0 = min(max(nom0, lo0), hi0)
     u1 = min(max(nom1, lo1), hi1)
@@ -361,7 +392,7 @@ def qp_one(
         for r in range(k):
             A[r, 0] = G[r, 0] / sw0
             A[r, 1] = G[r, 1] / sw1
-            A[r, 2] = 1.0
+            A[r, 2] = 1.0 if soft[r] else 0.0
             b[r] = lb[r]
         A[k, 0] = 1.0
         A[k + 1, 0] = -1.0
@@ -421,12 +452,12 @@ def qp_one(
             gy = 2.0 * (by1 - yn1)
             lam_sum = 0.0
             if bq < 0:
-                if bp < k:
+                if bp < k and soft[bp]:
                     lam_sum = (gx * An[bp, 0] + gy * An[bp, 1]) / nz[bp]
             else:
-                if bp < k:
+                if bp < k and soft[bp]:
                     lam_sum += (gx * An[bq, 1] - gy * An[bq, 0]) / bdet / nz[bp]
-                if bq < k:
+                if bq < k and soft[bq]:
                     lam_sum += (An[bp, 0] * gy - An[bp, 1] * gx) / bdet / nz[bq]
             ok2 = lam_sum <= rho1 * (1.0 + 1e-9)
         if ok2:
@@ -442,7 +473,8 @@ def qp_one(
             bn3 = np.zeros(R + 1)
             for r in range(R):
                 nrm = math.sqrt(A[r, 0] ** 2 + A[r, 1] ** 2 + A[r, 2] ** 2)
-                # every row has |A_r| >= 1 here (barrier rows carry the slack column)
+                if not nrm > 1e-12:  # a hard row free of u: no constraint on (y, s)
+                    continue
                 An3[r, 0] = A[r, 0] / nrm
                 An3[r, 1] = A[r, 1] / nrm
                 An3[r, 2] = A[r, 2] / nrm
@@ -460,10 +492,8 @@ def qp_one(
                 yn1,
                 rho1,
                 rho2,
-                lo0 * sw0,
-                hi0 * sw0,
-                lo1 * sw1,
-                hi1 * sw1,
+                st0 * sw0,
+                st1 * sw1,
             )
             if not found:
                 found, bz0, bz1, bz2 = _step3_enumerate(An3, bn3, R, zf, hv, yn0, yn1, rho1, rho2)
@@ -472,77 +502,132 @@ def qp_one(
                 u1 = bz1 / sw1
                 s = max(bz2, 0.0)
                 status = STATUS_SLACK if s > SLACK_TOL else STATUS_SOLVED
-            else:  # numerical failure only: clipped nominal, slack = largest violation
-                u0 = min(max(nom0, lo0), hi0)
-                u1 = min(max(nom1, lo1), hi1)
+            else:  # numerical failure only: the start, slack = largest soft-row violation
+                u0, u1 = st0, st1
                 for r in range(k):
-                    s = max(s, lb[r] - (G[r, 0] * u0 + G[r, 1] * u1))
+                    if soft[r]:
+                        s = max(s, lb[r] - (G[r, 0] * u0 + G[r, 1] * u1))
                 status = STATUS_FALLBACK
             u0 = min(max(u0, lo0), hi0)
             u1 = min(max(u1, lo1), hi1)
     active = 0
     for r in range(k):
-        if abs(G[r, 0] * u0 + G[r, 1] * u1 + s - lb[r]) <= 1e-7 * (1.0 + abs(lb[r])):
+        sr = s if soft[r] else 0.0
+        if abs(G[r, 0] * u0 + G[r, 1] * u1 + sr - lb[r]) <= 1e-7 * (1.0 + abs(lb[r])):
             active += 1
     return u0, u1, s, status, active
 
 
 @njit(cache=True)
 def solve_pass(
-    work, G, lb, mask, lo, hi, nominal, sw, rho1, rho2, first, u, s, status, active
+    work, G, lb, level, mask, lo, hi, nominal, sw, rho1, rho2, first, u, s, s_air, status, active
 ):  # pragma: no cover - compiled
-    """Solve W QPs into an iterate (units as :class:`QPBatch`; ``sw = sqrt(weights)``).
+    """Solve W lexicographic QPs (module docstring, "Priority") into an iterate (units as
+    :class:`QPBatch`; ``sw = sqrt(weights)``).
 
-    QP ``w`` has the rows ``G[w, k], lb[w, k]`` where ``mask[w, k]`` (``G (W, K, 2)``) and
-    the box and nominal of entry ``b = work[w]`` (``lo[b], hi[b], nominal[b]``). Its
-    solution (:func:`qp_one`) is written into ``u[b], s[b], status[b], active[b]`` when
+    QP ``w`` has the rows ``G[w, k], lb[w, k]`` where ``mask[w, k]`` (``G (W, K, 2)``),
+    separation rows where ``level[w, k] == 0``, airspace rows where it is 1, and the box and
+    nominal of entry ``b = work[w]`` (``lo[b], hi[b], nominal[b]``). Stage 1 (separation
+    rows, :func:`qp_one`) gives (u_1, s_1); where u_1 violates an airspace row, stage 2
+    keeps the separation rows hard at the level stage 1 reached (lb - s_1) and softens the
+    airspace rows by their own slack s_a, from the start u_1. The solution is written into
+    ``u[b], s[b]`` (s_1), ``s_air[b]`` (s_a), ``status[b]`` (stage 1's; solved where only
+    stage 2 moved the command) and ``active[b]`` (rows of either level that bind) when
     ``first``, and otherwise only where its status is not :data:`STATUS_NOMINAL` (a QP
-    whose nominal already meets every row leaves the entry as it was). Returns
-    ``moved (W,)``: status != nominal.
+    whose nominal already meets every row leaves the entry as it was). Returns ``moved
+    (W,)``: status != nominal.
     """
     W, K = lb.shape
     moved = np.zeros(W, dtype=np.bool_)
     Gw = np.empty((max(K, 1), 2))
     lbw = np.empty(max(K, 1))
+    lev = np.empty(max(K, 1), dtype=np.int64)
+    soft = np.ones(max(K, 1), dtype=np.bool_)
+    soft2 = np.empty(max(K, 1), dtype=np.bool_)
+    lb2 = np.empty(max(K, 1))
     for w in range(W):
         b = work[w]
-        k = 0
+        k0 = 0
+        for r in range(K):  # separation rows first, then the airspace rows
+            if mask[w, r] and level[w, r] == 0:
+                Gw[k0, 0], Gw[k0, 1], lbw[k0], lev[k0] = G[w, r, 0], G[w, r, 1], lb[w, r], 0
+                k0 += 1
+        k = k0
         for r in range(K):
-            if mask[w, r]:
-                Gw[k, 0], Gw[k, 1], lbw[k] = G[w, r, 0], G[w, r, 1], lb[w, r]
+            if mask[w, r] and level[w, r] != 0:
+                Gw[k, 0], Gw[k, 1], lbw[k], lev[k] = G[w, r, 0], G[w, r, 1], lb[w, r], 1
                 k += 1
-        r0, r1, rs, rst, ra = qp_one(
-            Gw,
-            lbw,
-            k,
-            lo[b, 0],
-            lo[b, 1],
-            hi[b, 0],
-            hi[b, 1],
-            nominal[b, 0],
-            nominal[b, 1],
-            sw[0],
-            sw[1],
-            rho1,
-            rho2,
-        )
+        c0 = min(max(nominal[b, 0], lo[b, 0]), hi[b, 0])
+        c1 = min(max(nominal[b, 1], lo[b, 1]), hi[b, 1])
+        r0, r1, rs, rst, _ = qp_one(
+            Gw, lbw, soft, k0, lo[b, 0], lo[b, 1], hi[b, 0], hi[b, 1],
+            nominal[b, 0], nominal[b, 1], c0, c1, sw[0], sw[1], rho1, rho2,
+        )  # fmt: skip
+        sa = 0.0
+        need = False
+        for r in range(k0, k):
+            if Gw[r, 0] * r0 + Gw[r, 1] * r1 < lbw[r] - FEAS_TOL:
+                need = True
+        if need:
+            for r in range(k):
+                soft2[r] = lev[r] != 0
+                lb2[r] = lbw[r] if soft2[r] else lbw[r] - rs
+            q0, q1, qs, qst, _ = qp_one(
+                Gw, lb2, soft2, k, lo[b, 0], lo[b, 1], hi[b, 0], hi[b, 1],
+                nominal[b, 0], nominal[b, 1], r0, r1, sw[0], sw[1], rho1, rho2,
+            )  # fmt: skip
+            if qst != STATUS_FALLBACK:
+                r0, r1, sa = q0, q1, qs
+                if rst == STATUS_NOMINAL and qst != STATUS_NOMINAL:
+                    rst = STATUS_SOLVED
+            else:  # numerical failure only: stage 1's command
+                for r in range(k0, k):
+                    sa = max(sa, lbw[r] - (Gw[r, 0] * r0 + Gw[r, 1] * r1))
+        ra = 0
+        for r in range(k):
+            sr = rs if r < k0 else sa
+            if abs(Gw[r, 0] * r0 + Gw[r, 1] * r1 + sr - lbw[r]) <= 1e-7 * (1.0 + abs(lbw[r])):
+                ra += 1
         if first or rst != STATUS_NOMINAL:
-            u[b, 0], u[b, 1], s[b], status[b], active[b] = r0, r1, rs, rst, ra
+            u[b, 0], u[b, 1], s[b], s_air[b], status[b], active[b] = r0, r1, rs, sa, rst, ra
         moved[w] = rst != STATUS_NOMINAL
     return moved
 
 
+@njit(cache=True)
+def _solve_each(
+    G, lb, soft, mask, lo, hi, nominal, sw, rho1, rho2, u, s, status, active
+):  # pragma: no cover - compiled
+    """:func:`qp_one` for every QP of a :class:`QPBatch` (start: the clipped nominal)."""
+    B, K = lb.shape
+    Gw = np.empty((max(K, 1), 2))
+    lbw = np.empty(max(K, 1))
+    sf = np.empty(max(K, 1), dtype=np.bool_)
+    for b in range(B):
+        k = 0
+        for r in range(K):
+            if mask[b, r]:
+                Gw[k, 0], Gw[k, 1], lbw[k], sf[k] = G[b, r, 0], G[b, r, 1], lb[b, r], soft[b, r]
+                k += 1
+        c0 = min(max(nominal[b, 0], lo[b, 0]), hi[b, 0])
+        c1 = min(max(nominal[b, 1], lo[b, 1]), hi[b, 1])
+        u[b, 0], u[b, 1], s[b], status[b], active[b] = qp_one(
+            Gw, lbw, sf, k, lo[b, 0], lo[b, 1], hi[b, 0], hi[b, 1],
+            nominal[b, 0], nominal[b, 1], c0, c1, sw[0], sw[1], rho1, rho2,
+        )  # fmt: skip
+
+
 def solve_batch(p: QPBatch) -> QPSolution:
     """Exact solve of all QPs (module docstring, steps 1-3), compiled, one aircraft at a time."""
-    B = p.nominal.shape[0]
+    B, K = p.lb.shape
     u = np.empty((B, 2))
     s = np.empty(B)
     status = np.empty(B, dtype=np.int64)
     active = np.empty(B, dtype=np.int64)
-    solve_pass(
-        np.arange(B, dtype=np.int64),
-        np.ascontiguousarray(p.G, dtype=np.float64).reshape(p.lb.shape + (2,)),
+    _solve_each(
+        np.ascontiguousarray(p.G, dtype=np.float64).reshape((B, K, 2)),
         np.ascontiguousarray(p.lb, dtype=np.float64),
+        np.ascontiguousarray(p.soft_rows(), dtype=bool),
         np.ascontiguousarray(p.mask, dtype=bool),
         np.ascontiguousarray(p.lo, dtype=np.float64),
         np.ascontiguousarray(p.hi, dtype=np.float64),
@@ -550,7 +635,6 @@ def solve_batch(p: QPBatch) -> QPSolution:
         np.sqrt(np.asarray(p.weights, dtype=np.float64)),
         float(p.slack_linear),
         float(p.slack_quadratic),
-        True,
         u,
         s,
         status,

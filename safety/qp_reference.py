@@ -1,5 +1,5 @@
-"""Reference solver of the safety QP (:mod:`safety.qp`): the same problem as a
-parameterised cvxpy problem (compiled once per row count, DPP) solved by OSQP at tight
+"""Reference solver of the safety QP (:mod:`safety.qp`, soft and hard rows): the same
+problem as a parameterised cvxpy problem (compiled once per row count, DPP) solved by OSQP at tight
 tolerances, Clarabel where OSQP does not finish. Used by the tests and the benchmark
 to check the fast path, and by ``CBFConfig(solver="cvxpy")``; importing cvxpy takes
 about 1 s, so the fast path never imports this module.
@@ -48,14 +48,15 @@ class ReferenceSolver:
         s = cp.Variable(nonneg=True)
         G = cp.Parameter((max(K, 1), 2))
         lb = cp.Parameter(max(K, 1))
+        soft = cp.Parameter(max(K, 1), nonneg=True)
         lo = cp.Parameter(2)
         hi = cp.Parameter(2)
         nom = cp.Parameter(2)
         obj = cp.sum_squares(y - nom) + self.slack_linear * s + self.slack_quadratic * cp.square(s)
-        cons = [G @ y + s >= lb, y >= lo, y <= hi]
+        cons = [G @ y + cp.multiply(soft, s) >= lb, y >= lo, y <= hi]
         prob = cp.Problem(cp.Minimize(obj), cons)
         u = y
-        self._problems[K] = (prob, u, s, G, lb, lo, hi, nom)
+        self._problems[K] = (prob, u, s, G, lb, soft, lo, hi, nom)
         return self._problems[K]
 
     def _solve_one(self, prob, u) -> bool:
@@ -88,7 +89,8 @@ class ReferenceSolver:
     def solve(self, p: QPBatch) -> QPSolution:
         """Solve the B problems one after another (same rows as the fast path)."""
         B, K = p.lb.shape
-        prob, u, s, G, lb, lo, hi, nom = self._problem(K)
+        prob, u, s, G, lb, soft, lo, hi, nom = self._problem(K)
+        soft_rows = p.soft_rows()
         sw = np.sqrt(self.weights)
         out_u = np.zeros((B, 2))
         out_s = np.zeros(B)
@@ -98,9 +100,10 @@ class ReferenceSolver:
         for b in range(B):
             Gb = np.where(p.mask[b][:, None], p.G[b], 0.0)
             lbb = np.where(p.mask[b], p.lb[b], -1.0)
+            cb = np.where(p.mask[b] & soft_rows[b], 1.0, 0.0)
             if K == 0:
-                Gb, lbb = np.zeros((1, 2)), -np.ones(1)
-            G.value, lb.value = Gb / sw, lbb
+                Gb, lbb, cb = np.zeros((1, 2)), -np.ones(1), np.ones(1)
+            G.value, lb.value, soft.value = Gb / sw, lbb, cb
             lo.value, hi.value, nom.value = p.lo[b] * sw, p.hi[b] * sw, p.nominal[b] * sw
             ok = self._solve_one(prob, u)
             if ok:
@@ -112,6 +115,6 @@ class ReferenceSolver:
             else:
                 out_u[b] = np.clip(p.nominal[b], p.lo[b], p.hi[b])
                 status[b] = STATUS_FALLBACK
-        g_u = np.einsum("bkj,bj->bk", p.G, out_u) + out_s[:, None]
+        g_u = np.einsum("bkj,bj->bk", p.G, out_u) + np.where(soft_rows, out_s[:, None], 0.0)
         active = ((np.abs(g_u - p.lb) <= 1e-6 * (1.0 + np.abs(p.lb))) & p.mask).sum(axis=1)
         return QPSolution(out_u, out_s, status, active)

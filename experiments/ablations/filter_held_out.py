@@ -9,9 +9,12 @@ aircraft counts, once per filter setting:
 * ``none`` - no filter;
 * ``cbf`` - the CBF-QP filter as the eval CLI builds it;
 * ``mvp`` - BlueSky's modified voltage potential conflict resolution (:mod:`safety.mvp`);
-* ``cbf+walls`` - with its corridor-wall barrier (``--filter-walls``);
-* ``cbf+walls@K`` - with the walls' rows scaled by ``K`` = ``--wall-row-scale`` (a wall
-  gives way to separation first, :class:`safety.CBFConfig`).
+* ``cbf+walls`` - with its corridor-wall barrier (``--filter-walls``; the airspace rows,
+  second to separation, :class:`safety.CBFConfig`);
+* ``cbf@B`` and ``cbf+walls@B`` - the same with the separation barrier ``B`` (each of
+  ``--barrier``, :data:`safety.BARRIERS`) instead of the default.
+
+``--settings`` flies only the settings named (all by default).
 
 Per setting and aircraft count: mean C%, S%, speed (kt), I% (sampled and exact), the
 filter's activity and infeasible QPs per episode, the minimum separation over all
@@ -19,6 +22,7 @@ episodes and the number of episodes whose minimum separation is below the 0.15 k
 standard.
 
     python -m experiments.ablations.filter_held_out [--policy default] [--out F.json]
+        [--barrier closest_approach hocbf_distance] [--settings none cbf cbf+walls]
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ import numpy as np
 from experiments.trials import atomic_write_text, json_safe
 from layered_atm.config import SEPARATION_KM
 from layered_atm.validation import ConfigError
+from safety.barriers import BARRIERS
 
 HELD_OUT_SEEDS = (2026, 2027, 2028)
 MEANS = (
@@ -43,11 +48,12 @@ MEANS = (
     "intervention_pct",
     "intervention_exact_pct",
     "filter_intervention_pct",
+    "filter_intervention_any_pct",
     "filter_infeasible_count",
 )
 
 
-def settings(wall_row_scales: tuple[float, ...]) -> dict[str, tuple[str, dict[str, Any]] | None]:
+def settings(barriers: tuple[str, ...] = ()) -> dict[str, tuple[str, dict[str, Any]] | None]:
     """Filter settings by label: ``None`` = no filter, else the filter (``cbf``: a
     :class:`safety.CBFConfig`, ``mvp``: a :class:`safety.MVPConfig`) and its config fields."""
     out: dict[str, tuple[str, dict[str, Any]] | None] = {
@@ -56,8 +62,9 @@ def settings(wall_row_scales: tuple[float, ...]) -> dict[str, tuple[str, dict[st
         "mvp": ("mvp", {}),
         "cbf+walls": ("cbf", {"corridor_walls": True}),
     }
-    for k in wall_row_scales:
-        out[f"cbf+walls@{k:g}"] = ("cbf", {"corridor_walls": True, "wall_row_scale": float(k)})
+    for b in barriers:
+        out[f"cbf@{b}"] = ("cbf", {"barrier": b})
+        out[f"cbf+walls@{b}"] = ("cbf", {"barrier": b, "corridor_walls": True})
     return out
 
 
@@ -67,7 +74,8 @@ def compare_filters(
     seeds: tuple[int, ...] = HELD_OUT_SEEDS,
     agents: tuple[int, ...] = (20, 40),
     episode_s: float = 600.0,
-    wall_row_scales: tuple[float, ...] = (0.1,),
+    barriers: tuple[str, ...] = (),
+    only: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Every filter setting on the same held-out merges (see the module docstring)."""
     from controllers import load_policy
@@ -85,9 +93,15 @@ def compare_filters(
         raise ConfigError("--seeds needs at least one seed")
     if not episode_s > 0:
         raise ConfigError(f"--episode-s={episode_s} must be > 0")
-    for k in wall_row_scales:
-        if not 0.0 < k <= 1.0:
-            raise ConfigError(f"--wall-row-scale {k} must be in (0, 1]")
+    for b in barriers:
+        if b not in BARRIERS:
+            raise ConfigError(f"--barrier {b!r} is not known; choose from {list(BARRIERS)}")
+    chosen = settings(tuple(barriers))
+    for label in only:
+        if label not in chosen:
+            raise ConfigError(f"--settings {label!r} is not known; choose from {list(chosen)}")
+    if only:
+        chosen = {k: v for k, v in chosen.items() if k in only}
     pol = load_policy(policy)
     profile = pol.dynamics_profile or "paper"
     dyn = DynamicsConfig.from_profile(profile)
@@ -95,7 +109,7 @@ def compare_filters(
     nets = [(seed, net) for seed in seeds for net in junction_merges(merges, seed)]
     results: dict[str, dict[str, Any]] = {}
     kinds = {"cbf": (CBFFilter, CBFConfig), "mvp": (MVPFilter, MVPConfig)}
-    for label, setting in settings(tuple(wall_row_scales)).items():
+    for label, setting in chosen.items():
         results[label] = {}
         for n in agents:
             rows = []
@@ -120,6 +134,7 @@ def compare_filters(
         "merges_per_seed": merges,
         "seeds": list(seeds),
         "episode_s": episode_s,
+        "barrier_default": CBFConfig(dynamics=dyn).barrier,
         "results": results,
     }
 
@@ -128,7 +143,7 @@ def markdown(res: dict[str, Any]) -> str:
     """One row per (setting, aircraft count)."""
     lines = [
         "| filter | N | C% | S% | kt | I% | I% exact | min sep km | episodes < 0.15 km "
-        "| filter active % | infeasible QPs / episode |",
+        "| filter active % (> 1% / any) | infeasible QPs / episode |",
         "|---" * 11 + "|",
     ]
     for label, by_n in res["results"].items():
@@ -138,7 +153,8 @@ def markdown(res: dict[str, Any]) -> str:
                 f"{m['avg_speed_kt']:.1f} | {m['intervention_pct']:.3f} | "
                 f"{m['intervention_exact_pct']:.3f} | {m['min_separation_km']:.3f} | "
                 f"{m['episodes_below_separation']} of {m['episodes']} | "
-                f"{m['filter_intervention_pct']:.1f} | {m['filter_infeasible_count']:.1f} |"
+                f"{m['filter_intervention_pct']:.1f} / {m['filter_intervention_any_pct']:.1f} | "
+                f"{m['filter_infeasible_count']:.1f} |"
             )
     return "\n".join(lines)
 
@@ -153,12 +169,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--agents", type=int, nargs="+", default=[20, 40])
     ap.add_argument("--episode-s", type=float, default=600.0)
     ap.add_argument(
-        "--wall-row-scale",
-        type=float,
+        "--barrier",
         nargs="*",
-        default=[0.1],
-        metavar="K",
-        help="wall row scales to try besides 1 (default 0.1)",
+        default=[],
+        metavar="B",
+        help=f"separation barriers to fly besides the default (of {list(BARRIERS)})",
+    )
+    ap.add_argument(
+        "--settings",
+        nargs="*",
+        default=[],
+        metavar="LABEL",
+        help="fly only these settings (default: all)",
     )
     ap.add_argument("--out", default=None, help="also write the results as JSON here")
     args = ap.parse_args(argv)
@@ -169,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
             tuple(args.seeds),
             tuple(args.agents),
             args.episode_s,
-            tuple(args.wall_row_scale),
+            tuple(args.barrier),
+            tuple(args.settings),
         )
     except ConfigError as exc:
         print(f"filter_held_out: error: {exc}", file=sys.stderr)

@@ -11,7 +11,7 @@ from experiments.ablations.filter_held_out import compare_filters, main
 SMALL = dict(merges=1, seeds=(5,), agents=(3,), episode_s=150.0)
 
 
-def test_settings_fly_the_same_merges_and_scale_one_is_the_plain_walls():
+def test_settings_fly_the_same_merges_and_the_default_barrier_is_the_plain_cbf():
     from controllers import load_policy
     from layered_atm import Stack
     from layered_atm.config import DynamicsConfig, EnvConfig
@@ -20,11 +20,12 @@ def test_settings_fly_the_same_merges_and_scale_one_is_the_plain_walls():
     from layered_atm.rollout import run_episode
     from safety import CBFConfig, CBFFilter
 
-    res = compare_filters("default", wall_row_scales=(1.0, 0.1), **SMALL)
+    default = CBFConfig().barrier
+    res = compare_filters("default", barriers=(default,), **SMALL)
     r = res["results"]
-    assert list(r) == ["none", "cbf", "mvp", "cbf+walls", "cbf+walls@1", "cbf+walls@0.1"]
+    assert list(r) == ["none", "cbf", "mvp", "cbf+walls", f"cbf@{default}", f"cbf+walls@{default}"]
     assert r["none"]["3"]["filter_intervention_pct"] == 0.0
-    assert r["cbf+walls@1"] == r["cbf+walls"]
+    assert r[f"cbf@{default}"] == r["cbf"] and r[f"cbf+walls@{default}"] == r["cbf+walls"]
     assert all(m["3"]["episodes"] == 1 for m in r.values())
     dyn = DynamicsConfig.from_profile("paper")
     rec, flog = run_episode(
@@ -51,16 +52,20 @@ def test_cli_writes_markdown_and_json_and_names_bad_flags(tmp_path, capsys):
         "3",
         "--episode-s",
         "100",
-        "--wall-row-scale",
+        "--settings",
+        "none",
+        "cbf+walls",
         "--out",
         str(out),
     ]
     assert main(argv) == 0
     assert "| cbf+walls | 3 |" in capsys.readouterr().out
-    assert list(json.loads(out.read_text())["results"]) == ["none", "cbf", "mvp", "cbf+walls"]
+    assert list(json.loads(out.read_text())["results"]) == ["none", "cbf+walls"]
     assert main(["--merges", "0"]) == 2
     assert "--merges=0 must be >= 1" in capsys.readouterr().err
-    assert main(["--wall-row-scale", "1.5"]) == 2
-    assert "--wall-row-scale 1.5 must be in (0, 1]" in capsys.readouterr().err
+    assert main(["--barrier", "straight"]) == 2
+    assert "--barrier 'straight' is not known" in capsys.readouterr().err
+    assert main(["--settings", "cbf+mvp"]) == 2
+    assert "--settings 'cbf+mvp' is not known" in capsys.readouterr().err
     assert main(["--policy", "/no/such.pt"]) == 2
     assert "does not exist" in capsys.readouterr().err

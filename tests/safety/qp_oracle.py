@@ -1,10 +1,12 @@
-"""Vectorised numpy transcription of the fast-path QP solver (:mod:`safety.qp`, steps 1-3),
+"""Vectorised numpy transcription of the fast-path QP solver (:mod:`safety.qp`, steps 1-3,
+soft and hard rows),
 the cross-check of the compiled kernel: all candidates of step 3 are enumerated, in the
 same order and with the same tolerances as :func:`safety.qp.qp_one`, first least-cost
 feasible candidate winning (``np.argmin``)."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -24,7 +26,8 @@ from safety.qp import (
 def _scaled_rows(
     p: QPBatch, sw: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """All rows as A y + c s >= b in scaled coordinates: (A, c, b, valid), K barrier + 4 box."""
+    """All rows as A y + c s >= b in scaled coordinates: (A, c (B, R), b, valid), K barrier
+    (c = 1 where soft) + 4 box (c = 0)."""
     B, K = p.lb.shape
     A = np.zeros((B, K + 4, 2))
     A[:, :K] = p.G / sw
@@ -33,8 +36,8 @@ def _scaled_rows(
     b[:, :K] = p.lb
     b[:, K], b[:, K + 1] = p.lo[:, 0] * sw[0], -p.hi[:, 0] * sw[0]
     b[:, K + 2], b[:, K + 3] = p.lo[:, 1] * sw[1], -p.hi[:, 1] * sw[1]
-    c = np.zeros(K + 4)
-    c[:K] = 1.0
+    c = np.zeros((B, K + 4))
+    c[:, :K] = p.soft_rows()
     valid = np.ones((B, K + 4), dtype=bool)
     valid[:, :K] = p.mask
     return A, c, b, valid
@@ -54,6 +57,7 @@ def _combos(n: int, k: int) -> np.ndarray:
 def solve_batch_numpy(p: QPBatch) -> QPSolution:
     """All QPs of ``p`` solved by steps 1-3, vectorised over the batch."""
     B, K = p.lb.shape
+    p = dataclasses.replace(p, soft=p.soft_rows())
     sw = np.sqrt(p.weights)
     u = np.clip(p.nominal, p.lo, p.hi)
     s = np.zeros(B)
@@ -77,6 +81,7 @@ def solve_batch_numpy(p: QPBatch) -> QPSolution:
         p.weights,
         p.slack_linear,
         p.slack_quadratic,
+        p.soft_rows()[:, cols],
     )
     sub = QPBatch(
         p.G[todo],
@@ -88,6 +93,7 @@ def solve_batch_numpy(p: QPBatch) -> QPSolution:
         p.weights,
         p.slack_linear,
         p.slack_quadratic,
+        p.soft[todo],
     )
     u2, ok2 = _solve_no_slack(sub, sw)
     u[todo[ok2]] = u2[ok2]
@@ -104,6 +110,7 @@ def solve_batch_numpy(p: QPBatch) -> QPSolution:
             p.weights,
             p.slack_linear,
             p.slack_quadratic,
+            p.soft[rest],
         )
         u3, s3, ok3 = _solve_with_slack(sub3, sw)
         u[rest] = u3
@@ -111,7 +118,7 @@ def solve_batch_numpy(p: QPBatch) -> QPSolution:
         status[rest] = np.where(
             ok3, np.where(s3 > SLACK_TOL, STATUS_SLACK, STATUS_SOLVED), STATUS_FALLBACK
         )
-    g_u = np.einsum("bkj,bj->bk", p.G, u) + s[:, None]
+    g_u = np.einsum("bkj,bj->bk", p.G, u) + np.where(p.soft, s[:, None], 0.0)
     scale = 1.0 + np.abs(p.lb)
     active[:] = ((np.abs(g_u - p.lb) <= 1e-7 * scale) & p.mask).sum(axis=1)
     return QPSolution(u, s, status, active)
@@ -119,8 +126,9 @@ def solve_batch_numpy(p: QPBatch) -> QPSolution:
 
 def _solve_no_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Step 2: s = 0. Returns u (B,2) and ok (B,) = feasible and rho_1 test passed."""
-    A, _, b, valid = _scaled_rows(p, sw)
+    A, c, b, valid = _scaled_rows(p, sw)
     B, R = b.shape
+    soft = c > 0
     yn = p.nominal * sw
     norm = np.linalg.norm(A, axis=2)
     # a row with no u-dependence is either always met or (b > 0) needs slack
@@ -165,7 +173,7 @@ def _solve_no_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     if idx.size:
         r = best[idx]
         lam = np.einsum("bj,bj->b", gradj[idx], An[idx, r])
-        lam_sum[idx] = np.where(r < K, lam / nz[idx, r], 0.0)
+        lam_sum[idx] = np.where(soft[idx, r], lam / nz[idx, r], 0.0)
     idx = np.flatnonzero(~single)
     if idx.size:
         k = best[idx] - R
@@ -175,8 +183,8 @@ def _solve_no_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         gx, gy = gradj[idx, 0], gradj[idx, 1]
         lp = (gx * aq[:, 1] - gy * aq[:, 0]) / d
         lq = (ap[:, 0] * gy - ap[:, 1] * gx) / d
-        lam_sum[idx] = np.where(rp < K, lp / nz[idx, rp], 0.0) + np.where(
-            rq < K, lq / nz[idx, rq], 0.0
+        lam_sum[idx] = np.where(soft[idx, rp], lp / nz[idx, rp], 0.0) + np.where(
+            soft[idx, rq], lq / nz[idx, rq], 0.0
         )
     ok = found & (lam_sum <= p.slack_linear * (1.0 + 1e-9)) & ~dead.any(axis=1)
     return y / sw, ok
@@ -186,7 +194,7 @@ def _solve_with_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarra
     """Step 3: s > 0 free. Enumerate 1..3 active rows of the 3-variable problem."""
     A2, c, b, valid = _scaled_rows(p, sw)
     B, R = b.shape
-    A = np.concatenate((A2, np.broadcast_to(c, (B, R))[..., None]), axis=2)  # (B,R,3)
+    A = np.concatenate((A2, c[..., None]), axis=2)  # (B,R,3)
     hinv = np.array([0.5, 0.5, 0.5 / p.slack_quadratic])
     q = np.concatenate((-2.0 * p.nominal * sw, np.full((B, 1), p.slack_linear)), axis=1)
     z_free = -hinv * q  # unconstrained minimiser
@@ -230,11 +238,13 @@ def _solve_with_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarra
     z = cand[np.arange(B), best]
     u = z[:, :2] / sw
     s = np.maximum(z[:, 2], 0.0)
-    # fallback (numerical failure only): box-clipped nominal, slack = largest violation
+    # fallback (no feasible candidate): box-clipped nominal, slack = largest soft violation
     if not ok.all():
         bad = ~ok
         u_fb = np.clip(p.nominal[bad], p.lo[bad], p.hi[bad])
-        gap = np.where(p.mask[bad], p.lb[bad] - np.einsum("bkj,bj->bk", p.G[bad], u_fb), 0.0)
+        gap = np.where(
+            p.mask[bad] & p.soft[bad], p.lb[bad] - np.einsum("bkj,bj->bk", p.G[bad], u_fb), 0.0
+        )
         u[bad] = u_fb
         s[bad] = np.maximum(gap.max(axis=1), 0.0)
     u = np.clip(u, p.lo, p.hi)

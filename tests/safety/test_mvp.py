@@ -113,8 +113,10 @@ def test_info_has_the_cbf_filters_keys_and_shapes():
     args = (s, act, np.zeros((1, 2, 2)), np.full((1, 2), 90.0))
     _, mvp = MVPFilter().filter_world(*args)
     _, cbf = CBFFilter().filter_world(*args)
-    assert set(mvp) == set(cbf)
+    assert set(mvp) == set(cbf) - {"airspace_slack"}  # MVP has no airspace rows
     for key, val in cbf.items():
+        if key == "airspace_slack":
+            continue
         assert mvp[key].shape == val.shape and mvp[key].dtype.kind == val.dtype.kind, key
     assert (mvp["status"] == STATUS_SOLVED).all() and mvp["intervened"].all()
     assert (mvp["active_constraints"] == 1).all() and not mvp["infeasible"].any()

@@ -11,6 +11,7 @@ from safety import (
     STATUS_EVADE,
     STATUS_NOMINAL,
     STATUS_SLACK,
+    STATUS_SOLVED,
     CBFConfig,
     CBFFilter,
     input_box,
@@ -101,8 +102,9 @@ def test_fast_and_cvxpy_paths_apply_the_fallback_alike():
 
 
 def test_a_wall_that_cannot_be_met_alone_is_no_reason_to_evade():
-    """An aircraft about to cross its corridor wall steeply needs slack for the wall row;
-    its neighbour is far and harmless, so the command stays the QP's (no evasion)."""
+    """An aircraft about to cross its corridor wall steeply needs the airspace slack for the
+    wall row; its neighbour is far and harmless, so separation is met, not infeasible, and
+    the command stays the QP's (no evasion): the turn away from the wall at the limit."""
     filt = CBFFilter(CBFConfig(corridor_walls=True))
     own = np.array([[0.0, 95.0, 1.2, 90.0], [-3000.0, -50.0, 0.0, 60.0]])
     cor = dict(
@@ -112,7 +114,9 @@ def test_a_wall_that_cannot_be_met_alone_is_no_reason_to_evade():
         width=np.full(2, 200.0),
     )
     safe, info = filt.filter(own, np.zeros((2, 2)), own[::-1, None, :], corridor=cor)
-    assert info["status"][0] == STATUS_SLACK and info["infeasible"][0]
+    assert info["status"][0] == STATUS_SOLVED and not info["infeasible"][0]
+    assert info["airspace_slack"][0] > 0 and info["slack"][0] == 0.0
+    assert safe[0, 0] == -filt.config.dynamics.omega_max_radps
     assert info["h_min"][0] > 0
 
 

@@ -183,7 +183,8 @@ def test_filter_rows_hold_and_speed_stays_in_bounds(seed, barrier):
     )
     ptr = np.searchsorted(bi, np.arange(n + 1))
     share = np.full(bi.size, cfg.responsibility)
-    G, lb, rows, _ = build_rows(np.arange(n), ptr, terms, share, u_bar, lo, hi, n)
+    level = np.zeros(bi.size, dtype=np.int64)
+    G, lb, _, rows, _ = build_rows(np.arange(n), ptr, terms, share, level, u_bar, lo, hi, n)
     qp = rows & (info["status"] != STATUS_EVADE)[:, None]
     lhs = np.einsum("bkj,bj->bk", G, safe)
     tol = 1e-6 * (1 + np.abs(lb))

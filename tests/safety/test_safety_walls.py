@@ -1,6 +1,7 @@
 """Corridor-wall barrier (``CBFConfig(corridor_walls=True)``): stays inside, off changes
-nothing, gives way to separation with a small ``wall_row_scale``, never NaN; the compiled
-QP kernel against its numpy transcription."""
+nothing, is second to separation (lexicographic: separation is never traded for a wall,
+walls are kept where separation allows), never NaN; the compiled QP kernel against its
+numpy transcription, soft and hard rows."""
 
 from __future__ import annotations
 
@@ -15,7 +16,15 @@ from qp_oracle import solve_batch_numpy
 from layered_atm.config import DynamicsConfig
 from layered_atm.dynamics import step_dynamics
 from layered_atm.validation import ConfigError
-from safety import STATUS_EVADE, STATUS_SLACK, CBFConfig, CBFFilter, QPBatch, solve_batch
+from safety import (
+    STATUS_EVADE,
+    STATUS_SOLVED,
+    CBFConfig,
+    CBFFilter,
+    QPBatch,
+    input_box,
+    solve_batch,
+)
 
 # the wall-priority mechanism is shown where the QP resolves a head-on by turning
 EQUAL_WEIGHTS = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3}
@@ -57,21 +66,19 @@ def fly(
             u_w, info = filt.filter_world(state[None], act, nominal[None], vmax[None], corridor=cor)
             assert np.isfinite(u_w).all()
             u = u_w[0]
-            slack += int(info["infeasible"].sum())
+            slack += int((info["infeasible"] | (info["airspace_slack"] > 0)).sum())
         state = step_dynamics(state, u, dyn, vmax)
         d_max = max(d_max, float(np.abs(state[:, 1]).max()))
     return d_max, slack
 
 
 @pytest.mark.parametrize("profile", PROFILES)
-@pytest.mark.parametrize("wall_row_scale", (1.0, 0.1))
-def test_walls_keep_an_aircraft_steering_out_inside(profile, wall_row_scale):
+def test_walls_keep_an_aircraft_steering_out_inside(profile):
     """Random recoverable starts (predicted deviation inside the walls, h >= 0) and a nominal
     turn towards a wall: without the wall rows it leaves through the wall, with them it
-    never does, without slack (also with the walls giving way first, where nothing
-    conflicts with them)."""
+    never does, without slack."""
     dyn = DynamicsConfig.from_profile(profile)
-    cfg = CBFConfig(dynamics=dyn, corridor_walls=True, wall_row_scale=wall_row_scale)
+    cfg = CBFConfig(dynamics=dyn, corridor_walls=True)
     filt = CBFFilter(cfg)
     rng = np.random.default_rng(11)
     half = 0.5 * WIDTH_M - cfg.wall_margin_m
@@ -125,46 +132,97 @@ def test_walls_off_or_no_corridor_change_nothing():
 
 
 @pytest.mark.parametrize("solver", ("fast", "cvxpy"))
-def test_walls_give_way_to_separation_with_a_small_wall_row_scale(solver):
+def test_separation_wins_where_it_conflicts_with_a_wall(solver):
     """Head-on traffic 800 m ahead of an aircraft 15 m inside the left wall's margin (equal
-    weights, 30 s look-ahead: the QP turns to dodge): without
-    walls it dodges towards the wall with no slack; the wall rows (scale 1) take the QP's
-    dodge away and need slack (so the filter flies the brake-and-turn-away command, a
-    dodge to the left at full rate); with wall_row_scale 0.01 the separation wins again:
-    almost the no-wall command and almost no slack (the QP's command is kept)."""
+    weights, 30 s look-ahead: the QP turns to dodge): without walls it dodges towards the
+    wall with no slack. With the wall rows the separation is still met without slack (no
+    evasion, the same separation slack), and the wall gives way: airspace slack, and a
+    command that keeps the separation rows (the exact separation condition holds up to the
+    filter's linearisation tolerance ``fallback_tol``)."""
     dyn = DynamicsConfig.from_profile("paper")
     own = np.array([[0.0, 85.0, 0.0, 60.0]])
     traffic = np.array([[[800.0, 20.0, np.pi, 60.0]]])
     cor = {k: v[0] for k, v in corridor(1).items()}
     out = {}
-    for walls, scale in ((False, 1.0), (True, 1.0), (True, 0.01)):
-        cfg = CBFConfig(
-            dynamics=dyn,
-            corridor_walls=walls,
-            wall_row_scale=scale,
-            solver=solver,
-            **EQUAL_WEIGHTS,
-        )
-        out[walls, scale] = filt_out = CBFFilter(cfg).filter(
-            own, np.zeros((1, 2)), traffic, corridor=cor
-        )
-        qp_only = CBFFilter(dataclasses.replace(cfg, fallback_tol=1e9))
-        qp_out = qp_only.filter(own, np.zeros((1, 2)), traffic, corridor=cor)
-        if (walls, scale) != (True, 1.0):
-            assert np.array_equal(filt_out[0], qp_out[0])
-        else:
-            assert filt_out[1]["status"][0] == STATUS_EVADE
-            assert filt_out[0][0, 0] == dyn.omega_max_radps
-            out[walls, scale] = qp_out
-    free, info_free = out[False, 1.0]
+    for walls in (False, True):
+        cfg = CBFConfig(dynamics=dyn, corridor_walls=walls, solver=solver, **EQUAL_WEIGHTS)
+        filt = CBFFilter(cfg)
+        out[walls] = filt.filter(own, np.zeros((1, 2)), traffic, corridor=cor)
+    free, info_free = out[False]
+    walled, info_walled = out[True]
     assert info_free["slack"][0] < 1e-9 and free[0, 0] > 0.05  # dodges left, to the wall
-    walled, info_walled = out[True, 1.0]
-    assert info_walled["infeasible"][0] and info_walled["slack"][0] > 0.05
-    yielded, info_yielded = out[True, 0.01]
-    assert info_yielded["slack"][0] < 0.1 * info_walled["slack"][0]
-    assert abs(yielded[0, 0] - free[0, 0]) < 0.1 * abs(walled[0, 0] - free[0, 0])
-    with pytest.raises(ConfigError, match="wall_row_scale"):
-        CBFConfig(wall_row_scale=0.0).validate()
+    assert info_walled["slack"][0] < 1e-9 and not info_walled["infeasible"][0]
+    assert info_walled["status"][0] != STATUS_EVADE
+    assert info_walled["airspace_slack"][0] > 0.0
+    z = np.concatenate((own, traffic[0], walled), axis=1)
+    h, c0, delta = filt.model.evaluate_pairs(z, filt.params)[0, :3]
+    assert delta + cfg.responsibility * c0 >= -cfg.fallback_tol
+
+
+@pytest.mark.parametrize("solver", ("fast", "cvxpy"))
+def test_walls_are_kept_where_separation_allows(solver):
+    """A nominal turn towards the left wall and a slower aircraft 700 m ahead in trail:
+    braking keeps the separation and turning back keeps the wall, so both hold without any
+    slack while it flies 60 s (and without the walls it leaves the corridor)."""
+    dyn = DynamicsConfig.from_profile("paper")
+    state = np.array([[0.0, 40.0, 0.02, 65.0], [700.0, 40.0, 0.0, 50.0]])
+    nominal = np.array([[0.3 * dyn.omega_max_radps, 0.5], [0.0, 0.0]])
+    cor = corridor(2)
+    for walls in (False, True):
+        cfg = CBFConfig(dynamics=dyn, corridor_walls=walls, solver=solver)
+        filt = CBFFilter(cfg)
+        s = state.copy()
+        vmax = np.full(2, dyn.v_max_mps)
+        d_max, sep_min, slack = 0.0, np.inf, 0.0
+        for _ in range(60):
+            u, info = filt.filter_world(s[None], np.ones((1, 2), bool), nominal[None],
+                                        vmax[None], corridor=cor)  # fmt: skip
+            slack = max(slack, info["slack"].max(), info["airspace_slack"].max())
+            s = step_dynamics(s, u[0], dyn, vmax)
+            d_max = max(d_max, abs(s[0, 1]))
+            sep_min = min(sep_min, np.hypot(*(s[0, :2] - s[1, :2])))
+        assert sep_min >= cfg.separation_m
+        if walls:
+            assert d_max <= 0.5 * WIDTH_M - cfg.wall_margin_m + 0.01 and slack < 1e-9
+        else:
+            assert d_max > 0.5 * WIDTH_M
+
+
+@HYP
+@given(st.integers(0, 2**31 - 1))
+def test_separation_is_never_traded_for_walls(seed):
+    """Random dense scenes in a corridor, one SQP pass, every pair's row in the QP: the
+    separation slack with walls is the one without (stage 1 is the same QP), and the
+    command with walls meets every separation row relaxed by it (stage 2 keeps them)."""
+    rng = np.random.default_rng(seed)
+    dyn = DynamicsConfig.from_profile("paper")
+    n = 6
+    own = np.column_stack(
+        (
+            rng.uniform(0, 2000, n),
+            rng.uniform(-95, 95, n),
+            rng.uniform(-0.6, 0.6, n) + np.pi * (rng.random(n) < 0.3),
+            rng.uniform(dyn.v_min_mps, dyn.v_max_mps, n),
+        )
+    )
+    nominal = np.column_stack((rng.uniform(-0.1, 0.1, n), rng.uniform(-3, 3, n)))
+    nb = np.broadcast_to(own, (n, n, 4)).copy()
+    mask = ~np.eye(n, dtype=bool)
+    cor = {k: v[0] for k, v in corridor(n).items()}
+    kw = dict(dynamics=dyn, sqp_iterations=1, max_rows=16, fallback_tol=1e9)
+    plain = CBFFilter(CBFConfig(**kw))
+    walled = CBFFilter(CBFConfig(corridor_walls=True, **kw))
+    _, info0 = plain.filter(own, nominal, nb, mask, corridor=cor)
+    u1, info1 = walled.filter(own, nominal, nb, mask, corridor=cor)
+    assert np.array_equal(info0["slack"], info1["slack"])
+    lo, hi = input_box(own, dyn, np.full(n, dyn.v_max_mps))
+    u_bar = np.clip(nominal, lo, hi)
+    bi, bk = np.nonzero(mask)
+    z = np.concatenate((own[bi], nb[bi, bk], u_bar[bi]), axis=1)
+    t = walled.model.evaluate_pairs(z, walled.params)
+    lb = (t[:, 3:5] * u_bar[bi]).sum(1) - t[:, 2] - walled.config.responsibility * t[:, 1]
+    lhs = (t[:, 3:5] * u1[bi]).sum(1) + info1["slack"][bi]
+    assert np.all(lhs >= lb - 1e-7 * (1.0 + np.abs(lb)))
 
 
 @pytest.mark.parametrize("solver", ("fast", "cvxpy"))
@@ -176,7 +234,8 @@ def test_unrecoverable_wall_uses_slack_never_nan(solver):
     cor = {k: v[0] for k, v in corridor(1).items()}
     safe, info = filt.filter(own, np.zeros((1, 2)), np.zeros((1, 0, 4)), corridor=cor)
     assert np.isfinite(safe).all()
-    assert info["status"][0] == STATUS_SLACK and info["slack"][0] > 0
+    assert info["status"][0] == STATUS_SOLVED and info["airspace_slack"][0] > 0
+    assert info["slack"][0] < 1e-9 and not info["infeasible"][0]
     assert safe[0, 0] == pytest.approx(-dyn.omega_max_radps)  # turns away at the limit
 
 
@@ -238,7 +297,15 @@ def qp_batches(draw):
     if draw(st.booleans()):
         hi[:, 1] = lo[:, 1]  # speed at a limit: degenerate acceleration box
     nom = rng.uniform(lo * 1.3, hi * 1.3)
-    return QPBatch(G, lb, mask, lo, hi, nom, np.array([1 / 0.075**2, 1 / 9.0]), 1e3, 1e2)
+    soft = None
+    if draw(st.booleans()):  # hard rows too: met or not at the clipped nominal
+        soft = rng.random((B, K)) < 0.6
+        c = np.clip(nom, lo, hi)
+        met = rng.random((B, K)) < 0.8
+        gc = np.einsum("bkj,bj->bk", G, c)
+        lb = np.where(~soft & met, np.minimum(lb, gc - 1e-3), lb)
+    w = np.array([1 / 0.075**2, 1 / 9.0])
+    return QPBatch(G, lb, mask, lo, hi, nom, w, 1e3, 1e2, soft)
 
 
 @settings(max_examples=60, deadline=None, database=None)
