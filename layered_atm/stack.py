@@ -52,12 +52,15 @@ def apply_filter(
     filt: SafetyFilter, obs: Observation, nominal: np.ndarray
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """``filt``'s certified commands and info for ``nominal``, from each aircraft's own
-    state and current corridor in ``obs`` (and the sensed others, if any)."""
+    state, current corridor and the next gate it has been shown (``goal``, with its
+    heading) in ``obs`` (and the sensed others, if any)."""
     corridor = dict(
         entry=obs.corridor_entry,
         axis=obs.corridor_axis,
         length=obs.corridor_length,
         width=obs.corridor_width,
+        next_entry=obs.goal,
+        next_axis=obs.goal_heading,
     )
     kw: dict[str, Any] = {"corridor": corridor}
     if obs.sensed is not None:

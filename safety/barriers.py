@@ -77,7 +77,13 @@ from layered_atm.validation import ConfigError
 STATE_DIM = 4
 INPUT_DIM = 2
 PAIR_IN = 2 * STATE_DIM + INPUT_DIM
-"""Directed pair input z = (x_i [4], x_j [4], u_bar_i [2])."""
+"""Directed pair input z = (x_i [4], x_j [4], u_bar_i [2]); a route barrier's pair input
+appends the two routes, z = (x_i, x_j, u_bar_i, r_i [ROUTE_DIM], r_j [ROUTE_DIM])."""
+ROUTE_DIM = 10
+"""An aircraft's route as the filter knows it, r = (flag, e [2], a [2], L, g [2], a' [2]):
+flag 1 if it follows its route (0: straight flight), its current corridor's entry gate
+centre e (m), unit axis a and length L (m), the next entry gate centre g (m) and the next
+axis a' (the goal and its heading on the route's last corridor)."""
 PARAM_NAMES = ("sep_m", "horizon_s", "dt_s", "gamma1", "gamma2", "tie_m")
 """Parameter vector of every barrier function (SI units)."""
 PAIR_OUT = ("h", "c0", "delta", "g_omega", "g_a")
@@ -85,7 +91,15 @@ PAIR_OUT = ("h", "c0", "delta", "g_omega", "g_a")
 EPS_W2 = 1e-6
 """Regulariser of |w|^2 in t* (m^2/s^2)."""
 
-Formula = Callable[[ca.SX, ca.SX, dict[str, ca.SX]], ca.SX]
+Formula = Callable[[ca.SX, ca.SX, dict[str, ca.SX], ca.SX, ca.SX], ca.SX]
+"""``formula(x_i, x_j, prm, r_i, r_j)``: a pair barrier; r_i, r_j the routes (empty for a
+barrier that does not use them)."""
+BIG = 1e12
+"""Squared distance (m^2) standing for a time window that is empty."""
+STRAIGHT_STEPS = 4
+"""Steps of straight flight the ``route`` barrier checks besides the routes (T_s / dt)."""
+CORNER_M = 1000.0
+"""Furthest a route's predicted turn onto the next axis lies beyond the exit gate line (m)."""
 
 
 # ----------------------------------------------------------------------------- dynamics
@@ -114,13 +128,13 @@ def check_control_affine(dynamics: Callable[[ca.SX, ca.SX], ca.SX] = unicycle_co
 
 
 # ----------------------------------------------------------------------------- barriers
-def squared_distance(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX]) -> ca.SX:
+def squared_distance(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri=None, rj=None) -> ca.SX:
     """h = |p_i - p_j|^2 / s^2 - 1 (dimensionless)."""
     r = xi[0:2] - xj[0:2]
     return ca.dot(r, r) / prm["sep_m"] ** 2 - 1.0
 
 
-def closest_approach(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX]) -> ca.SX:
+def closest_approach(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri=None, rj=None) -> ca.SX:
     """h = (squared miss distance over [0, T] in straight flight) / s^2 - 1."""
     r = xi[0:2] - xj[0:2]
     w = velocity(xi) - velocity(xj)
@@ -129,10 +143,89 @@ def closest_approach(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX]) -> ca.SX:
     return ca.dot(m, m) / prm["sep_m"] ** 2 - 1.0
 
 
+def route_legs(x: ca.SX, r: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """The predicted path of an aircraft (state x, route r, :data:`ROUTE_DIM`): two legs
+    flown at the current speed v, from p to the corner C, then along d_2 for ever.
+
+    Following its route (flag 1), before its corridor's entry gate line (s = (p - e) . a
+    < 0): to the entry gate centre, then along the axis, C = e, d_2 = a. From the entry
+    gate line on: along the axis at its lateral offset, then along the next axis through
+    the next gate g, turning where the two lines meet,
+
+        C = p + lambda a,  lambda = clip(((g - p) x a') / (a x a'), L - s, L - s + D),
+
+    (x the 2-D cross product; the turn no earlier than the exit gate line, s = L, and at
+    most D = :data:`CORNER_M` beyond it; on the route's last corridor, a' = a, the turn
+    is the exit gate line itself), d_2 = a'. Straight flight (flag 0): C = p, d_2 = the
+    heading. Returns (C, leg-1 velocity v u_1, its duration t_1 = |C - p| / v, the leg-2
+    velocity v d_2)."""
+    p = x[0:2]
+    v = ca.fmax(x[3], 1.0)
+    heading = ca.vertcat(ca.cos(x[2]), ca.sin(x[2]))
+    flag, e, a, length, g, a2 = r[0], r[1:3], r[3:5], r[5], r[6:8], r[8:10]
+    s = ca.dot(p - e, a)
+    cross = a[0] * a2[1] - a[1] * a2[0]
+    gp = g - p
+    num = gp[0] * a2[1] - gp[1] * a2[0]
+    exit_at = ca.fmax(length - s, 0.0)
+    lam = ca.if_else(
+        ca.fabs(cross) > 1e-6,
+        ca.fmin(ca.fmax(num / (cross + 1e-300), exit_at), exit_at + CORNER_M),
+        exit_at,
+    )
+    pre = s < 0.0
+    corner = ca.if_else(pre, e, p + lam * a)
+    d2 = ca.if_else(pre, a, a2)
+    corner = p + flag * (corner - p)
+    d2 = heading + flag * (d2 - heading)
+    seg = corner - p
+    ell = ca.sqrt(ca.dot(seg, seg) + 1e-12)
+    return corner, v * seg / ell, ell / v, v * d2
+
+
+def route_prediction(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj: ca.SX) -> ca.SX:
+    """h = min(squared least distance over [0, T] of the two predicted paths, each along its
+    route (:func:`route_legs`), squared miss distance in straight flight over the first
+    T_s = :data:`STRAIGHT_STEPS` dt) / s^2 - 1.
+
+    The route paths do not depend on the headings (only on the speeds): the straight part
+    sees what a heading does in the next seconds (a lateral closure inside a corridor,
+    with a turn-rate gradient), the route part what the routes do over the look-ahead.
+
+    Leg a of i and leg b of j overlap in the time window [lo, hi] = [max of the starts,
+    min(ends, T)] (leg 1 on [0, t_1], leg 2 on [t_1, T]); on it the relative position is r(t) = r(lo) + (t - lo) w_ab,
+    w_ab = v_i u_i,a - v_j u_j,b, least at t - lo = clip(-r(lo) . w_ab / (|w_ab|^2 +
+    eps), 0, hi - lo); h takes the least of the 4 windows (an empty one, hi < lo, counts
+    as :data:`BIG`). With both flags 0 this is ``closest_approach``'s miss distance."""
+    T = prm["horizon_s"]
+    legs = []
+    for x, r in ((xi, ri), (xj, rj)):
+        corner, v1, t1, v2 = route_legs(x, r)
+        legs.append([(ca.SX(0.0), t1, x[0:2], v1), (t1, T, corner, v2)])
+    best = ca.SX(BIG)
+    for t0a, t1a, pa, va in legs[0]:
+        for t0b, t1b, pb, vb in legs[1]:
+            lo = ca.fmax(t0a, t0b)
+            hi = ca.fmin(ca.fmin(t1a, t1b), T)
+            r0 = (pa + (lo - t0a) * va) - (pb + (lo - t0b) * vb)
+            w = va - vb
+            tau = ca.fmin(ca.fmax(-ca.dot(r0, w) / (ca.dot(w, w) + EPS_W2), 0.0), hi - lo)
+            m = r0 + tau * w
+            best = ca.fmin(best, ca.if_else(hi >= lo, ca.dot(m, m), BIG))
+    r = xi[0:2] - xj[0:2]
+    w = velocity(xi) - velocity(xj)
+    t_s = ca.fmin(ca.fmax(-ca.dot(r, w) / (ca.dot(w, w) + EPS_W2), 0.0), STRAIGHT_STEPS * prm["dt_s"])
+    m = r + t_s * w
+    return ca.fmin(best, ca.dot(m, m)) / prm["sep_m"] ** 2 - 1.0
+
+
 BARRIERS: dict[str, Formula] = {
     "closest_approach": closest_approach,
     "hocbf_distance": squared_distance,
+    "route": route_prediction,
 }
+ROUTED = frozenset({"route"})
+"""Barriers that read the routes (their pair input carries r_i, r_j)."""
 
 
 def tie_break_geometry(xi: ca.SX, xj: ca.SX, tie_m: ca.SX) -> tuple[ca.SX, ca.SX]:
@@ -154,7 +247,15 @@ class BarrierModel:
     gradient and the continuous Lie derivatives are derived here with casadi.
     """
 
-    def __init__(self, name: str, formula: Formula | None = None, backend: str = "auto") -> None:
+    def __init__(
+        self,
+        name: str,
+        formula: Formula | None = None,
+        backend: str = "auto",
+        routed: bool | None = None,
+    ) -> None:
+        if routed is None:
+            routed = name in ROUTED
         if formula is None:
             if name not in BARRIERS:
                 raise ConfigError(f"barrier={name!r} is not known; choose one of {list(BARRIERS)}")
@@ -168,9 +269,14 @@ class BarrierModel:
         self.prm = {n: self.p[k] for k, n in enumerate(PARAM_NAMES)}
         xi, xj = ca.SX.sym("xi", STATE_DIM), ca.SX.sym("xj", STATE_DIM)
         ui, uj = ca.SX.sym("ui", INPUT_DIM), ca.SX.sym("uj", INPUT_DIM)
+        self.route_dim = ROUTE_DIM if routed else 0
+        ri, rj = ca.SX.sym("ri", self.route_dim), ca.SX.sym("rj", self.route_dim)
+        self.pair_in = PAIR_IN + 2 * self.route_dim
         self._sym = (xi, xj, ui, uj)
+        self._routes = (ri, rj)
+        routes = [ri, rj] if routed else []
         dt = self.prm["dt_s"]
-        h = formula(xi, xj, self.prm)
+        h = self._f(xi, xj)
         self.relative_degree = self._discrete_relative_degree(h)
         self.continuous_relative_degree = self._continuous_relative_degree(h)
 
@@ -182,17 +288,21 @@ class BarrierModel:
         delta = cond(xi, xj, ui, zero) - c0
         xi_tb, xj_tb = tie_break_geometry(xi, xj, self.prm["tie_m"])
         grad = ca.jacobian(cond(xi_tb, xj_tb, ui, zero), ui)
-        z = ca.vertcat(xi, xj, ui)
+        z = ca.vertcat(xi, xj, ui, *routes)
         out = ca.vertcat(h, c0, delta, grad.T)
         self.pair_function = ca.Function(f"pair_{name}", [z, self.p], [out])
         self.condition_function = ca.Function(
-            f"cond_{name}", [xi, xj, ui, uj, self.p], [cond(xi, xj, ui, uj)]
+            f"cond_{name}", [xi, xj, ui, uj, *routes, self.p], [cond(xi, xj, ui, uj)]
         )
-        self.h_function = ca.Function(f"h_{name}", [xi, xj, self.p], [h])
+        self.h_function = ca.Function(f"h_{name}", [xi, xj, *routes, self.p], [h])
         self.step_function = ca.Function("step", [xi, ui, self.p], [unicycle_step(xi, ui, dt)])
         self._evaluator = _make_evaluator(self.pair_function, backend)
 
     # -- derivation helpers ---------------------------------------------------------
+    def _f(self, a: ca.SX, b: ca.SX) -> ca.SX:
+        """The formula at pair state (a, b) with this model's route symbols."""
+        return self.formula(a, b, self.prm, *self._routes)
+
     def _pair_step(self, xi: ca.SX, xj: ca.SX, ui: ca.SX, uj: ca.SX) -> tuple[ca.SX, ca.SX]:
         dt = self.prm["dt_s"]
         return unicycle_step(xi, ui, dt), unicycle_step(xj, uj, dt)
@@ -200,11 +310,11 @@ class BarrierModel:
     def _discrete_relative_degree(self, h: ca.SX) -> int:
         xi, xj, ui, uj = self._sym
         a, b = self._pair_step(xi, xj, ui, uj)
-        if ca.depends_on(self.formula(a, b, self.prm), ca.vertcat(ui, uj)):
+        if ca.depends_on(self._f(a, b), ca.vertcat(ui, uj)):
             return 1
         z = ca.DM.zeros(INPUT_DIM)
         a2, b2 = self._pair_step(a, b, z, z)
-        if ca.depends_on(self.formula(a2, b2, self.prm), ca.vertcat(ui, uj)):
+        if ca.depends_on(self._f(a2, b2), ca.vertcat(ui, uj)):
             return 2
         raise ConfigError(f"barrier {self.name!r} has discrete relative degree > 2 (unsupported)")
 
@@ -229,15 +339,14 @@ class BarrierModel:
         """c(X, u) of the module docstring for this barrier's relative degree."""
         z = ca.DM.zeros(INPUT_DIM)
         g1, g2 = self.prm["gamma1"], self.prm["gamma2"]
-        f = self.formula
-        prm = self.prm
+        f = self._f
         if self.relative_degree == 1:
             a, b = self._pair_step(xi, xj, ui, uj)
-            return f(a, b, prm) - (1.0 - g1) * f(xi, xj, prm)
+            return f(a, b) - (1.0 - g1) * f(xi, xj)
 
         def psi1(a: ca.SX, b: ca.SX) -> ca.SX:
             a1, b1 = self._pair_step(a, b, z, z)
-            return f(a1, b1, prm) - (1.0 - g1) * f(a, b, prm)
+            return f(a1, b1) - (1.0 - g1) * f(a, b)
 
         a, b = self._pair_step(xi, xj, ui, uj)
         return psi1(a, b) - (1.0 - g2) * psi1(xi, xj)
@@ -248,11 +357,11 @@ class BarrierModel:
         return self._evaluator.backend
 
     def evaluate_pairs(self, z: np.ndarray, params: np.ndarray) -> np.ndarray:
-        """Directed pair terms ``(P, 5)`` (PAIR_OUT) for inputs ``z (P, 10)``."""
+        """Directed pair terms ``(P, 5)`` (PAIR_OUT) for inputs ``z (P, pair_in)``."""
         z = np.ascontiguousarray(z, dtype=np.float64)
         params = np.ascontiguousarray(params, dtype=np.float64)
-        if z.ndim != 2 or z.shape[1] != PAIR_IN:
-            raise ConfigError(f"pair inputs have shape {z.shape}; expected (P, {PAIR_IN})")
+        if z.ndim != 2 or z.shape[1] != self.pair_in:
+            raise ConfigError(f"pair inputs have shape {z.shape}; expected (P, {self.pair_in})")
         if params.shape != (len(PARAM_NAMES),):
             raise ConfigError(f"params have shape {params.shape}; expected ({len(PARAM_NAMES)},)")
         if z.shape[0] == 0:

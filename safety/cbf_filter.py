@@ -137,6 +137,7 @@ from layered_atm.validation import (
 from safety.barriers import (
     BARRIERS,
     PARAM_NAMES,
+    ROUTE_DIM,
     WALL_PARAM_NAMES,
     BarrierModel,
     WallModel,
@@ -440,7 +441,11 @@ class CBFFilter:
         (``sensed.limits``), if any.
 
         ``corridor`` (optional): each aircraft's current corridor, a dict with ``entry
-        (E,N,2)`` m, ``axis (E,N,2)`` unit vectors, ``length (E,N)`` m, ``width (E,N)`` m.
+        (E,N,2)`` m, ``axis (E,N,2)`` unit vectors, ``length (E,N)`` m, ``width (E,N)`` m,
+        and optionally the next entry gate centre ``next_entry (E,N,2)`` m and the next
+        axis ``next_axis (E,N,2)`` (on the last corridor the goal and its heading; without
+        them the exit gate centre and the axis). The ``route`` barrier predicts every
+        aircraft along it (:func:`aircraft_routes`; a neighbour's as declared).
         With ``corridor_walls=True`` an aircraft inside its corridor (between the gate lines,
         inside the walls) gets the two wall rows; without ``corridor`` (or with walls off)
         there are none. Inactive aircraft are ignored as neighbours and their command is
@@ -469,9 +474,18 @@ class CBFFilter:
         own_idx, z = perceived_pairs(state, active, r2, sensed)
         limits = None if sensed is None else sensed.flat_limits(flat)
         walls = None
-        if corridor is not None and self.wall_model is not None:
-            geo = _corridor_geometry(corridor, (E, N)).reshape(-1, 6)[flat]
-            walls = self._wall_inputs(own, geo)
+        geo = None
+        if corridor is not None:
+            geo = _corridor_geometry(corridor, (E, N)).reshape(-1, GEO_DIM)
+        if geo is not None and self.wall_model is not None:
+            walls = self._wall_inputs(own, geo[flat])
+        if self.model.route_dim:
+            others = state if sensed is None else np.asarray(sensed.others, dtype=np.float64)
+            routes = np.zeros((E * N, ROUTE_DIM))
+            if geo is not None:
+                routes = aircraft_routes(others.reshape(-1, 4), geo)
+            nb = _neighbour_index(others, flat[own_idx] // N, z[:, 4:6])
+            z = np.concatenate((z, routes[flat][own_idx], routes[nb]), axis=1)
         safe_c, info_c = self._filter_pairs(
             own,
             nominal.reshape(-1, 2)[flat],
@@ -507,6 +521,7 @@ class CBFFilter:
         return np.array(v)
 
     def _wall_inputs(self, own: np.ndarray, geo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        geo = geo[:, :6]
         """Aircraft inside their corridor (0 <= s <= L, |d| <= w/2) and their wall inputs
         ``(own index (Q,), z (Q, 12))`` (u_bar columns filled per pass)."""
         ok = np.isfinite(geo).all(axis=1) & (geo[:, 5] > 0)
@@ -533,7 +548,7 @@ class CBFFilter:
         terms = self.wall_model.evaluate(z, self.wall_params).reshape(-1, 5)
         return np.repeat(idx, 2), terms
 
-    def _passes(self, own, nominal, lo, hi, u_bar, own_idx, nb_states, z=None, walls=None):
+    def _passes(self, own, nominal, lo, hi, u_bar, own_idx, z, walls=None):
         """SQP passes (module docstring): in each, the pair (and wall) terms at u_bar, the
         rows of :func:`safety.constraint_rows.build_rows` and their QPs, solved by
         :func:`safety.qp.solve_pass` (``solver="fast"``) or the cvxpy reference
@@ -548,13 +563,7 @@ class CBFFilter:
         n_rows = np.zeros(B, dtype=np.int64)
         h_min = np.full(B, np.inf)
         wall_h = np.full(B, np.inf)
-        if z is None or (own_idx.size and np.any(own_idx[1:] < own_idx[:-1])):
-            order = np.argsort(own_idx, kind="stable")
-            own_idx = own_idx[order]
-            z = np.empty((own_idx.size, 10))
-            z[:, 0:4] = own[own_idx]
-            z[:, 4:8] = nb_states[order]
-        own_idx = own_idx.astype(np.int64, copy=False)
+        z = z.copy()
         sw = np.sqrt(cfg.weights)
         work = np.arange(B, dtype=np.int64)  # aircraft (re)linearised in this pass
         pair_own = own_idx  # and their pairs
@@ -703,7 +712,7 @@ class CBFFilter:
         lo: np.ndarray,
         hi: np.ndarray,
         own_idx: np.ndarray,
-        nb_states: np.ndarray,
+        z_pairs: np.ndarray,
     ) -> None:
         """Brake and turn away (module docstring) where the QP needed slack and ``u``
         violates the exact separation condition of a neighbour by more than
@@ -712,8 +721,10 @@ class CBFFilter:
         pairs = np.flatnonzero(slack[own_idx])
         if pairs.size == 0:
             return
-        oi, nb = own_idx[pairs], nb_states[pairs]
-        z = np.concatenate((own[oi], nb, u[oi]), axis=1)
+        oi = own_idx[pairs]
+        z = z_pairs[pairs].copy()
+        z[:, 8:10] = u[oi]
+        nb = z[:, 4:8]
         out = self.model.evaluate_pairs(z, self.params)
         h, c0, delta = out[:, 0], out[:, 1], out[:, 2]
         fails = delta + self.config.responsibility * c0 < -self.config.fallback_tol
@@ -744,17 +755,28 @@ class CBFFilter:
         limits: np.ndarray | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Filter B aircraft from their directed pairs (own_idx (P,), nb_states (P,4));
-        ``z (P,10)``, if given, already holds (own state, neighbour state, -) per pair;
+        ``z (P, pair_in)``, if given, already holds (own state, neighbour state, -, and for
+        a route barrier the two routes) per pair;
         ``walls`` = (aircraft index (Q,), wall inputs (Q,12)) of :meth:`_wall_inputs`;
         ``limits (B, 3)``: declared per-aircraft actuator limits (:func:`input_box`)."""
         cfg = self.config
         lo, hi = input_box(own, cfg.dynamics, vmax, limits)
         u_bar = np.clip(nominal, lo, hi)
+        if z is None or (own_idx.size and np.any(own_idx[1:] < own_idx[:-1])):
+            order = np.argsort(own_idx, kind="stable")
+            own_idx = own_idx[order]
+            zz = np.zeros((own_idx.size, self.model.pair_in))
+            zz[:, 0:4] = own[own_idx]
+            zz[:, 4:8] = nb_states[order]
+            if z is not None:
+                zz[:, 10:] = z[order, 10:]
+            z = zz
+        own_idx = own_idx.astype(np.int64, copy=False)
         u, s, s_air, status, active, n_rows, h_min, wall_h = self._passes(
-            own, nominal, lo, hi, u_bar, own_idx, nb_states, z, walls
+            own, nominal, lo, hi, u_bar, own_idx, z, walls
         )
         u = np.where(np.isfinite(u), u, np.clip(nominal, lo, hi))  # never NaN
-        self._evade(own, u, status, lo, hi, own_idx, nb_states)
+        self._evade(own, u, status, lo, hi, own_idx, z)
         d_omega = u[:, 0] - nominal[:, 0]
         d_a = u[:, 1] - nominal[:, 1]
         change = command_change(d_omega, d_a, cfg.dynamics)
@@ -785,19 +807,64 @@ def command_change(d_omega: np.ndarray, d_a: np.ndarray, dyn: DynamicsConfig) ->
     )
 
 
+GEO_DIM = 10
+"""Corridor geometry per aircraft: entry (2), axis (2), length, width, next entry (2),
+next axis (2)."""
+
+
+def aircraft_routes(state: np.ndarray, geo: np.ndarray) -> np.ndarray:
+    """The routes ``(B, ROUTE_DIM)`` (:data:`safety.barriers.ROUTE_DIM`) of aircraft at
+    ``state (B, 4)`` on corridors ``geo (B, GEO_DIM)``: flag 1 (it follows its route)
+    where the geometry is finite unless it is between the gate lines and outside the
+    walls (0: predicted in straight flight)."""
+    ok = np.isfinite(geo).all(axis=1) & (geo[:, 5] > 0)
+    g = np.where(ok[:, None], geo, 0.0)
+    rel = state[:, :2] - g[:, 0:2]
+    s = rel[:, 0] * g[:, 2] + rel[:, 1] * g[:, 3]
+    d = rel[:, 1] * g[:, 2] - rel[:, 0] * g[:, 3]
+    astray = (s >= 0) & (s <= g[:, 4]) & (np.abs(d) > 0.5 * g[:, 5])
+    out = np.empty((state.shape[0], 10))
+    out[:, 0] = ok & ~astray
+    out[:, 1:6] = g[:, 0:5]
+    out[:, 6:10] = g[:, 6:10]
+    return out
+
+
+def _neighbour_index(others: np.ndarray, env: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Flat index ``e * N + j`` of each pair's neighbour: the aircraft of episode ``env``
+    whose (sensed) position in ``others (E, N, 4)`` is the pair's ``pos (P, 2)``."""
+    E, N = others.shape[:2]
+    hit = (others[env, :, 0] == pos[:, 0:1]) & (others[env, :, 1] == pos[:, 1:2])
+    return env * N + np.argmax(hit, axis=1)
+
+
 def _corridor_geometry(corridor: dict[str, np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
-    """Stack the corridor dict into ``shape + (6,)``: entry (2), axis (2), length, width."""
-    if not isinstance(corridor, dict) or set(corridor) != {"entry", "axis", "length", "width"}:
-        raise ConfigError("corridor must be a dict with keys entry, axis, length, width")
-    geo = np.empty(shape + (6,))
+    """Stack the corridor dict into ``shape + (GEO_DIM,)``: entry (2), axis (2), length,
+    width, next entry (2), next axis (2) (without them: the exit gate centre, the axis)."""
+    keys = set(corridor) if isinstance(corridor, dict) else set()
+    base = {"entry", "axis", "length", "width"}
+    if not base <= keys or not keys <= base | {"next_entry", "next_axis"}:
+        raise ConfigError(
+            "corridor must be a dict with keys entry, axis, length, width "
+            "(and optionally next_entry, next_axis)"
+        )
+    geo = np.empty(shape + (GEO_DIM,))
     for key, sl, tail in (
         ("entry", slice(0, 2), (2,)),
         ("axis", slice(2, 4), (2,)),
         ("length", slice(4, 5), ()),
         ("width", slice(5, 6), ()),
+        ("next_entry", slice(6, 8), (2,)),
+        ("next_axis", slice(8, 10), (2,)),
     ):
+        if key not in corridor:
+            continue
         arr = np.asarray(corridor[key], dtype=np.float64)
         if arr.shape != shape + tail:
             raise ConfigError(f"corridor[{key!r}] has shape {arr.shape}; expected {shape + tail}")
         geo[..., sl] = arr.reshape(shape + (sl.stop - sl.start,))
+    if "next_entry" not in corridor:
+        geo[..., 6:8] = geo[..., 0:2] + geo[..., 4:5] * geo[..., 2:4]
+    if "next_axis" not in corridor:
+        geo[..., 8:10] = geo[..., 2:4]
     return geo

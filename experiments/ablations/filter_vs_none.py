@@ -1,18 +1,125 @@
 """Ablation (headline): the same controller and seeds without a filter, with the CBF-QP
 filter and with BlueSky's modified voltage potential conflict resolution (the field's
-classic baseline)."""
+classic baseline).
+
+``--variants LABEL [LABEL ...]`` flies, after the headline arms, the CBF filter's variants
+on the very trials of the ``cbf`` arm (the same specs, seeds and policy, the filter built
+as the eval CLI builds it with the fields of the variant changed): ``B`` (a separation
+barrier of :data:`safety.BARRIERS`) or ``B+walls`` (with the airspace rows). It prints one
+row per variant and aircraft count: mean C%, speed, I% exact, the filter's activity (> 1%
+of an actuator range, and any change), and the least exact separation over the trials
+with the number of trials below the 0.15 km standard (the ``none`` arm's row first).
+"""
 
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 
-from experiments.ablations.common import base_parser, compare_arms, run_main
+import numpy as np
+
+from experiments.ablations.common import base_config, base_parser, compare_arms, run_main
+from layered_atm.config import SEPARATION_KM
+from layered_atm.validation import ConfigError
+from safety.barriers import BARRIERS
+
+VARIANT_MEANS = (
+    "conformance_pct",
+    "avg_speed_kt",
+    "intervention_exact_pct",
+    "filter_intervention_pct",
+    "filter_intervention_any_pct",
+)
+
+
+def variant_fields(label: str) -> dict:
+    """The :class:`safety.CBFConfig` fields of a variant label (``B`` or ``B+walls``)."""
+    barrier, _, walls = label.partition("+")
+    if barrier not in BARRIERS or walls not in ("", "walls"):
+        raise ConfigError(
+            f"--variants {label!r}: expected B or B+walls with B one of {list(BARRIERS)}"
+        )
+    return {"barrier": barrier, "corridor_walls": walls == "walls"}
+
+
+def fly_variants(args, labels: list[str]) -> dict[str, dict[str, dict[str, float]]]:  # noqa: ANN001
+    """Per label (``none`` first) and aircraft count, the statistics of the module
+    docstring, on the ``cbf`` arm's trials."""
+    from experiments.evaluate import plan_specs
+    from experiments.trials import build_stack, env_config
+    from layered_atm import Stack
+    from layered_atm.metrics import episode_metrics
+    from layered_atm.network import load_network
+    from layered_atm.rollout import run_episodes
+    from safety import CBFFilter
+
+    fields = {label: variant_fields(label) for label in labels}
+    specs, _ = plan_specs(replace(base_config(args), filter="cbf"))
+    net = load_network(args.scenario)
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for label in ["none", *labels]:
+        out[label] = {}
+        for n in sorted({s.agents for s in specs}):
+            group = [s for s in specs if s.agents == n]
+            configs = [env_config(s) for s in group]
+            stacks = []
+            for spec, cfg in zip(group, configs, strict=True):
+                base = build_stack(spec, cfg)
+                filt = None
+                if label != "none":
+                    filt = CBFFilter(replace(base.safety_filter.config, **fields[label]))
+                stacks.append(Stack(base.policy, filt))
+            rows = []
+            for rec, flog in run_episodes(net, stacks, n, configs, seeds=[s.seed for s in group]):
+                rows.append({**episode_metrics(rec), **flog.summary()})
+            sep = np.array([r["min_separation_km"] for r in rows])
+            out[label][str(n)] = {
+                **{k: float(np.mean([r.get(k, 0.0) for r in rows])) for k in VARIANT_MEANS},
+                "min_separation_km": float(sep.min()),
+                "trials_below_separation": int((sep < SEPARATION_KM).sum()),
+                "trials": len(rows),
+            }
+    return out
+
+
+def variants_table(res: dict[str, dict[str, dict[str, float]]]) -> str:
+    lines = [
+        "| variant | N | C% | kt | I% exact | filter active % (> 1% / any) | min sep km "
+        "| trials < 0.15 km |",
+        "|---" * 8 + "|",
+    ]
+    for label, by_n in res.items():
+        for n, m in by_n.items():
+            lines.append(
+                f"| {label} | {n} | {m['conformance_pct']:.2f} | {m['avg_speed_kt']:.1f} | "
+                f"{m['intervention_exact_pct']:.3f} | {m['filter_intervention_pct']:.2f} / "
+                f"{m['filter_intervention_any_pct']:.2f} | {m['min_separation_km']:.3f} | "
+                f"{m['trials_below_separation']} of {m['trials']} |"
+            )
+    return "\n".join(lines)
 
 
 def run(argv=None) -> str:  # noqa: ANN001
     p = base_parser("filter_vs_none", __doc__, ("controller", "policy", "heterogeneous"))
+    p.add_argument(
+        "--variants",
+        nargs="*",
+        default=[],
+        metavar="LABEL",
+        help=f"CBF variants to fly on the cbf arm's trials: B or B+walls, B of {list(BARRIERS)}",
+    )
+    p.add_argument(
+        "--variants-only", action="store_true", help="fly only the variants (no headline arms)"
+    )
     args = p.parse_args(argv)
-    return compare_arms(args, {name: {"filter": name} for name in ("none", "cbf", "mvp")})
+    for label in args.variants:
+        variant_fields(label)
+    text = ""
+    if not args.variants_only:
+        text = compare_arms(args, {name: {"filter": name} for name in ("none", "cbf", "mvp")})
+    if args.variants:
+        text += "\n" + variants_table(fly_variants(args, args.variants)) + "\n"
+    return text
 
 
 if __name__ == "__main__":
