@@ -5,7 +5,9 @@ classic baseline).
 ``--variants LABEL [LABEL ...]`` flies, after the headline arms, the CBF filter's variants
 on the very trials of the ``cbf`` arm (the same specs, seeds and policy, the filter built
 as the eval CLI builds it with the fields of the variant changed): ``B`` (a separation
-barrier of :data:`safety.BARRIERS`) or ``B+walls`` (with the airspace rows). It prints one
+barrier of :data:`safety.BARRIERS`), ``B+walls`` (with the airspace rows), either with
+``+equal`` (equal input weights, 30 s look-ahead, gamma 0.3: the ``authors_code``
+defaults, :data:`safety.cbf_filter.PROFILE_DEFAULTS`). It prints one
 row per variant and aircraft count: mean C%, speed, I% exact, the filter's activity (> 1%
 of an actuator range, and any change), and the least exact separation over the trials
 with the number of trials below the 0.15 km standard (the ``none`` arm's row first).
@@ -32,14 +34,22 @@ VARIANT_MEANS = (
 )
 
 
+EQUAL = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3}
+
+
 def variant_fields(label: str) -> dict:
-    """The :class:`safety.CBFConfig` fields of a variant label (``B`` or ``B+walls``)."""
-    barrier, _, walls = label.partition("+")
-    if barrier not in BARRIERS or walls not in ("", "walls"):
+    """The :class:`safety.CBFConfig` fields of a variant label (``B[+walls][+equal]``)."""
+    barrier, *opts = label.split("+")
+    if barrier not in BARRIERS or not set(opts) <= {"walls", "equal"} or len(set(opts)) < len(
+        opts
+    ):
         raise ConfigError(
-            f"--variants {label!r}: expected B or B+walls with B one of {list(BARRIERS)}"
+            f"--variants {label!r}: expected B[+walls][+equal] with B one of {list(BARRIERS)}"
         )
-    return {"barrier": barrier, "corridor_walls": walls == "walls"}
+    out: dict = {"barrier": barrier, "corridor_walls": "walls" in opts}
+    if "equal" in opts:
+        out.update(EQUAL, slack_linear=None, slack_quadratic=None)
+    return out
 
 
 def fly_variants(args, labels: list[str]) -> dict[str, dict[str, dict[str, float]]]:  # noqa: ANN001
@@ -106,7 +116,7 @@ def run(argv=None) -> str:  # noqa: ANN001
         nargs="*",
         default=[],
         metavar="LABEL",
-        help=f"CBF variants to fly on the cbf arm's trials: B or B+walls, B of {list(BARRIERS)}",
+        help=f"CBF variants to fly on the cbf arm's trials: B[+walls][+equal], B of {list(BARRIERS)}",
     )
     p.add_argument(
         "--variants-only", action="store_true", help="fly only the variants (no headline arms)"
