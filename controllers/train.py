@@ -205,9 +205,9 @@ class RunState:
     )
 
 
-def _load_initial_actor(learner: Learner, cfg: TrainConfig) -> None:
-    """Copy the actor weights of ``cfg.init_policy`` into the learner (fine-tuning);
-    :class:`ConfigError` naming ``init_policy`` if its architecture differs from the run's."""
+def _initial_actor(cfg: TrainConfig) -> dict[str, torch.Tensor]:
+    """The actor weights of ``cfg.init_policy``; :class:`ConfigError` naming
+    ``init_policy`` if its architecture differs from the run's."""
     pol = load_policy(cfg.init_policy)
     want = cfg.model_config
     have = dataclasses.replace(pol.model_config, reflection_symmetric=want.reflection_symmetric)
@@ -221,7 +221,20 @@ def _load_initial_actor(learner: Learner, cfg: TrainConfig) -> None:
             f"init_policy={cfg.init_policy!r}: its model differs from the run's in "
             f"{', '.join(diff)} (set the run's model settings to the policy's)"
         )
-    learner.actor.load_state_dict(pol.actor.state_dict(), strict=True)
+    return pol.actor.state_dict()
+
+
+def _anchor_actor(cfg: TrainConfig, device: torch.device) -> Actor | None:
+    """The frozen actor of ``init_policy`` whose Beta means label the imitation term
+    (``bc_target: init_policy``), or None."""
+    if not (cfg.bc_coef and cfg.bc_target == "init_policy"):
+        return None
+    anchor = Actor(cfg.model_config).to(device)
+    anchor.load_state_dict(_initial_actor(cfg), strict=True)
+    anchor.eval()
+    for q in anchor.parameters():
+        q.requires_grad_(False)
+    return anchor
 
 
 def _start_anew(
@@ -334,6 +347,7 @@ def collect_rollout(
     device: torch.device,
     rule: RuleBasedController | None,
     recent: dict[str, deque],
+    anchor: Actor | None = None,
 ) -> tuple[dict[str, float], np.ndarray]:
     """Fill ``buf`` with ``rollout_steps`` steps of ``sim`` (module docstring, step 1) and
     add the ended episodes' metrics to ``recent``. Returns the weighted sum of each
@@ -359,7 +373,11 @@ def collect_rollout(
         ).flatten()
         cmd = actor.to_command(x, v.flatten(0, 1), env_v).view(E, N, 2)
         cmd = cmd * act.unsqueeze(-1)
-        if buf.label is not None:  # the rule-based controller's command, as a label
+        if anchor is not None:  # the initial policy's Beta mean, as a label
+            buf.label[t] = anchor.dist(
+                v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1)
+            ).mean.view(E, N, 2)
+        elif buf.label is not None:  # the rule-based controller's command, as a label
             rule_cmd = np.concatenate([rule.act(o) for o in sim.observations])
             buf.label[t] = actor.to_unit(
                 torch.as_tensor(rule_cmd, dtype=torch.float32, device=device), v, env_v.view(E, N)
@@ -624,7 +642,8 @@ def train(
     torch.manual_seed(cfg.seed)
     learner = Learner.create(mc, cfg.lr, device)
     if cfg.init_policy and not resume:
-        _load_initial_actor(learner, cfg)
+        learner.actor.load_state_dict(_initial_actor(cfg), strict=True)
+    anchor = _anchor_actor(cfg, device)
     sim, run = _resume(cfg, out, learner) if resume else _start_anew(cfg, out, learner, device)
     (out / "train_config.json").write_text(_json(cfg.to_dict()))
     tb = _tensorboard(out) if cfg.tensorboard else None
@@ -641,7 +660,7 @@ def train(
             dynamic_ncols=True,
         )
     buf = Rollout.allocate(cfg, device)
-    rule = RuleBasedController(cfg.env.dynamics) if cfg.bc_coef else None
+    rule = RuleBasedController(cfg.env.dynamics) if cfg.bc_coef and anchor is None else None
     # the score counts only once the curriculum has reached its final weights
     final_from = max(cfg.curriculum.collision_window[1], 0.0) - 1e-9
     elapsed0, t_start = run.elapsed_s, time.time()
@@ -653,7 +672,9 @@ def train(
         for g in learner.optim.param_groups:
             g["lr"] = lr
 
-        term_sum, next_val = collect_rollout(sim, learner, buf, cfg, device, rule, run.recent)
+        term_sum, next_val = collect_rollout(
+            sim, learner, buf, cfg, device, rule, run.recent, anchor
+        )
         active, adv, ret = advantages(buf, next_val, cfg, learner.vnorm)
         losses = ppo_update(
             learner, buf, adv, ret, cfg, device, critic_only=update < cfg.critic_warmup_updates

@@ -196,6 +196,8 @@ class TrainConfig:
     # `bc_coef` > 0 keeps imitation in the PPO loss (demonstration-augmented policy
     # gradient): plus bc_coef x the squared error of the Beta mean to the rule-based
     # controller's command on the rollout's own states (units of BC_MSE_SCALE).
+    # `bc_target: init_policy` takes the labels from the actor of `init_policy` instead
+    # (its Beta mean, frozen): an anchor that keeps a fine-tune near where it started.
     bc_steps: int = spec(0, ge=0)
     bc_noise: float = spec(0.3, ge=0)
     bc_epochs: int = spec(10, ge=1)
@@ -206,6 +208,7 @@ class TrainConfig:
     bc_dagger_rounds: int = spec(0, ge=0)
     bc_dagger_epochs: int = spec(10, ge=1)
     bc_coef: float = spec(0.0, ge=0)
+    bc_target: str = spec("rule", choices=("rule", "init_policy"))
     # --- fine-tuning: start from the actor of `init_policy` (a shipped name or a checkpoint
     # path) instead of a fresh or behaviour-cloned one; its architecture must be the one
     # `model` describes (reflection symmetry aside: the run trains the plain network, which
@@ -247,6 +250,8 @@ class TrainConfig:
                 _named(f.name, type(group), group.validate)
         if (self.num_envs * self.rollout_steps) % self.num_minibatches:
             raise ConfigError("num_envs * rollout_steps must be divisible by num_minibatches")
+        if self.bc_target == "init_policy" and not self.init_policy:
+            raise ConfigError("bc_target='init_policy' needs init_policy (the policy to anchor to)")
 
     @property
     def plain_env(self) -> EnvConfig:

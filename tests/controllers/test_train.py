@@ -491,3 +491,45 @@ def test_fine_tuning_starts_from_the_init_policy(full_run, tmp_path):
     other = tiny_config(init_policy=str(out / "best.pt"), model={"hidden": 24})
     with pytest.raises(ConfigError, match="init_policy=.*hidden"):
         train(other, tmp_path / "other")
+
+
+def test_anchor_to_the_init_policy_labels_with_its_beta_mean(full_run, tmp_path):
+    """``bc_target: init_policy``: the imitation labels are the initial actor's Beta means,
+    so a fine-tune held by a strong anchor moves less than a free one; the anchor needs
+    an ``init_policy``."""
+    from collections import deque
+
+    from controllers.model import obs_tensors
+    from controllers.policy import load_policy
+    from controllers.train import RECENT_KEYS, Learner, Rollout, _anchor_actor, collect_rollout
+    from controllers.training_env import MixedSim
+
+    _, out = full_run
+    start = load_policy(out / "best.pt").actor.state_dict()
+    kw = dict(init_policy=str(out / "best.pt"), critic_warmup_updates=0, lr=3e-3)
+
+    def drift(**extra) -> float:
+        res = train(tiny_config(**kw, **extra), tmp_path / str(len(list(tmp_path.iterdir()))))
+        return sum(
+            float(((a - b) ** 2).sum())
+            for a, b in zip(res.actor.state_dict().values(), start.values(), strict=True)
+        )
+
+    free, held = drift(), drift(bc_coef=1000.0, bc_target="init_policy")
+    assert held < 0.75 * free  # measured 0.61: Adam steps of lr size remain around the anchor
+    # the labels of a rollout are the anchor's means on the rollout's own states
+    cfg = tiny_config(**kw, bc_coef=1.0, bc_target="init_policy")
+    device = torch.device("cpu")
+    anchor = _anchor_actor(cfg, device)
+    learner = Learner.create(cfg.model_config, cfg.lr, device)
+    sim = MixedSim(cfg)
+    buf = Rollout.allocate(cfg, device)
+    recent = {k: deque(maxlen=8) for k in RECENT_KEYS}
+    first = dict(sim.obs)
+    with torch.no_grad():
+        collect_rollout(sim, learner, buf, cfg, device, None, recent, anchor)
+        v, nb, m, _ = obs_tensors(first, device)
+        want = anchor.dist(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1)).mean
+    torch.testing.assert_close(buf.label[0].flatten(0, 1), want)
+    with pytest.raises(ConfigError, match="bc_target"):
+        tiny_config(bc_coef=1.0, bc_target="init_policy")
