@@ -14,35 +14,52 @@ one released at another entry point in the same step, within twice the separatio
     Release at the demand time. Nothing else.
 
 ``adaptive`` (decentralized admission; :func:`adaptive_hold`)
-    Each entry point ``e`` judges only the traffic it can sense on the way to its first
-    ``lookahead_merges`` merge corridors (a corridor that two or more corridors lead into)
-    along each of its routes. For each such merge ``m``, with ``d`` (m) the route distance
-    from ``e``'s spawn point to ``m``'s entry gate (gate-centre polyline), it counts the
-    ``n`` aircraft in the air that have ``m`` still ahead or are in it and are at most
-    ``d`` from its entry gate along their route: the aircraft that reach ``m`` before, or
-    with, one released now. Their mean speed is ``v_a`` (m/s); the mean speed of those
-    inside ``m`` (past its entry gate) is ``v_m`` (``v_a`` when ``m`` is empty). An
-    aircraft whose speed drops from ``v_a`` to ``v_m`` at the merge closes the gap to the
-    one ahead by that ratio, so the approach needs a spacing of
-    ``merge_spacing_km * max(v_a / v_m, 1)`` for the aircraft to pass ``m`` at least
-    ``merge_spacing_km`` apart. ``e`` holds its next aircraft while, for any of its
-    merges, ``n + 1 > d / (1000 merge_spacing_km max(v_a / v_m, 1))``: the released
-    aircraft would make the approach to ``m`` denser than that. By Little's law this caps
-    the inflow into ``m`` at ``v_m / merge_spacing_km`` whatever the demand, and it
-    tightens by itself when the traffic ahead slows down. Second, the merge gap: ``e``
-    also holds while an aircraft that has ``m`` still ahead (before its entry gate) is
-    within ``merge_gap_km`` of ``d`` from that gate along its route, i.e. abreast of the
-    aircraft about to be released once both are projected onto the merge: flying alike,
-    they would reach ``m`` together (on the same route this spaces consecutive releases
-    in trail). A route without a merge is only held by its spawn clearance. Per step the
-    rule costs a few array operations per entry point and merge, vectorized over
-    episodes and aircraft.
+    Each entry point ``e`` judges only the traffic it can sense on its routes: its own
+    departures, and the traffic on the way to and just past its first ``lookahead_merges``
+    merge corridors (a corridor that two or more corridors lead into) along each of its
+    routes. Distances are route distances along the gate-centre polyline; ``d`` (m) is
+    the route distance from ``e``'s spawn point to merge ``m``'s entry gate. ``e`` holds
+    its next aircraft while any of four tests holds:
 
-    The defaults (``merge_spacing_km`` 0.4, ``merge_gap_km`` 0.6, two merges ahead) were
-    chosen on the ``combined`` network under ``paper`` dynamics with the CBF filter
-    (README, capacity curves): the smallest gap of those tried (0.5, 0.6, 0.7, 0.8 km) at
-    which the rule-based controller kept the separation in every trial flown up to
-    12 aircraft per minute.
+    *In trail.* An aircraft released at ``e`` has flown less than ``trail_gap_km`` from
+    its spawn point (on the same route this spaces consecutive releases in trail; the
+    simulator's spawn clearance alone is twice the separation).
+
+    *Spawn guard.* An aircraft of another entry point's routes is within
+    ``spawn_guard_km`` of ``e``'s nominal spawn point (``approach_km`` before its first
+    entry gate, on the axis): traffic passing close to the spawn point, which the
+    simulator's clearance would let an aircraft be released in front of.
+
+    *Flux.* For a merge ``m``: the aircraft that have ``m`` ahead and are at most ``d``
+    from its entry gate (``n`` of them, mean speed ``v_a``) make up the flux into ``m``,
+    estimated as Edie's ``q = sum_j v_j / l_j`` with ``l_j = min(d, L_j)`` the length of
+    aircraft ``j``'s own approach within that window (``L_j``: its spawn point to the
+    gate), so a branch shorter than ``d`` is not diluted. What ``m`` carries is read from
+    the aircraft past its entry gate and at most ``downstream_km`` beyond it along their
+    routes: their mean speed ``v_m`` (``v_a`` while there are none). ``e`` holds while
+    ``n > 0`` and ``(q + v_a / d) merge_spacing_km > v_m - v_floor``: one more release
+    would feed ``m`` faster than one aircraft per ``merge_spacing_km`` of the speed
+    reserve of the traffic in and after it, ``v_floor = speed_floor_kt`` (the paper
+    dynamics' minimum speed). Traffic that flows freely past the merge lets the approach
+    carry more; traffic that slows towards the speed floor (where it can no longer open
+    gaps by slowing down) shuts it, whatever the controller that flies it.
+
+    *Merge gap.* An aircraft that has ``m`` ahead (before its entry gate) is within
+    ``merge_gap_km`` of ``d`` from that gate: projected onto the merge, it is abreast of
+    the aircraft about to be released.
+
+    Ties within a step: entry points feeding one merge rank in a rotating order (by the
+    number of aircraft in the air), and all but the first count one more release in the
+    flux test and widen the merge gap behind them by half a gap per rank, so two entry
+    points whose tests clear in the same step do not release abreast. Per step the rule
+    costs a few array operations per entry point and merge, vectorized over episodes and
+    aircraft.
+
+    Defaults: ``merge_spacing_km`` 0.2, ``merge_gap_km`` 0.3, ``trail_gap_km`` 0.45,
+    ``spawn_guard_km`` 0.6, ``downstream_km`` 1.5, ``speed_floor_kt`` 60, two merges
+    ahead, the same on every network. They were chosen on the ``merge`` and ``combined``
+    networks and the held-out merges of ``experiments.ablations.flow_held_out`` under
+    ``paper`` dynamics with the CBF filter and both controllers (README, capacity curves).
 
 ``scheduled`` (a central time-based flow manager; :func:`scheduled_releases`)
     At plan time, aircraft are taken in order of their demand times (first come, first
@@ -79,16 +96,25 @@ FLOW_MODES = ("fixed", "adaptive", "scheduled")
 class FlowConfig:
     """The flow layer of a run (module docstring): ``mode`` and its parameters.
 
-    ``lookahead_merges`` and ``merge_spacing_km`` are the adaptive rule's (merges sensed
-    per route; the spacing, km, at which aircraft may pass a merge);
+    ``lookahead_merges``, ``merge_spacing_km``, ``merge_gap_km``, ``downstream_km``,
+    ``speed_floor_kt`` and ``trail_gap_km`` are the adaptive rule's (merges sensed per
+    route; the spacing, km, per unit of speed reserve at which aircraft may enter a merge;
+    the merge gap, km; how far past a merge gate its traffic is sensed, km; the speed
+    floor of the reserve, kt; the distance, km, a release must have flown before the next
+    one at its entry point), and ``spawn_guard_km`` (the radius, km, around a spawn point
+    that other entry points' traffic must be clear of);
     ``planned_speed_kt`` and ``slot_spacing_km`` the scheduler's (the planned speed of an
     aircraft, capped by its own ceiling; the distance one slot covers at that speed,
     None: the run's separation)."""
 
     mode: str = "fixed"
     lookahead_merges: int = 2
-    merge_spacing_km: float = 0.4
-    merge_gap_km: float = 0.6
+    merge_spacing_km: float = 0.2
+    merge_gap_km: float = 0.3
+    downstream_km: float = 1.5
+    speed_floor_kt: float = 60.0
+    trail_gap_km: float = 0.45
+    spawn_guard_km: float = 0.6
     planned_speed_kt: float = 110.0
     slot_spacing_km: float | None = None
 
@@ -105,6 +131,10 @@ class FlowConfig:
             )
         require_positive(p + "merge_spacing_km", self.merge_spacing_km)
         require_positive(p + "merge_gap_km", self.merge_gap_km, allow_zero=True)
+        require_positive(p + "downstream_km", self.downstream_km)
+        require_positive(p + "speed_floor_kt", self.speed_floor_kt, allow_zero=True)
+        require_positive(p + "trail_gap_km", self.trail_gap_km, allow_zero=True)
+        require_positive(p + "spawn_guard_km", self.spawn_guard_km, allow_zero=True)
         require_positive(p + "planned_speed_kt", self.planned_speed_kt)
         if self.slot_spacing_km is not None:
             require_positive(p + "slot_spacing_km", self.slot_spacing_km)
@@ -160,8 +190,11 @@ class AdmissionZones:
     distance in m from its spawn point to the merge's entry gate), ``position[m]`` the
     merge's position in each route (-1: not on it), ``gate_m (routes, R)`` the route
     distances to each corridor's entry gate, ``entry_m (C, 2)`` / ``axis (C, 2)`` each
-    corridor's entry gate centre and axis, ``spacing_m`` the merge spacing and ``gap_m``
-    the merge gap (m)."""
+    corridor's entry gate centre and axis, ``spacing_m`` the merge spacing, ``gap_m`` the
+    merge gap, ``downstream_m`` the downstream range, ``trail_m`` the trail gap,
+    ``guard_m`` the spawn guard (m), ``spawn_m (entries, 2)`` the nominal spawn points,
+    ``floor_mps`` the speed floor, ``entry_of_route`` each route's entry point and
+    ``users[m]`` the ``(entry point, d_m)`` pairs of the entry points that sense ``m``."""
 
     merges: tuple[tuple[tuple[int, float], ...], ...]
     position: dict[int, np.ndarray]
@@ -170,6 +203,13 @@ class AdmissionZones:
     axis: np.ndarray
     spacing_m: float
     gap_m: float
+    downstream_m: float
+    floor_mps: float
+    trail_m: float
+    guard_m: float
+    spawn_m: np.ndarray
+    entry_of_route: np.ndarray
+    users: dict[int, tuple[tuple[int, float], ...]]
 
     @classmethod
     def of(cls, network: Network, flow: FlowConfig, approach_km: float) -> AdmissionZones:
@@ -191,6 +231,11 @@ class AdmissionZones:
         exit_ = np.array([c.exit_km for c in network.corridors]) * KM_TO_M
         vec = exit_ - entry
         axis = vec / np.hypot(vec[:, 0], vec[:, 1])[:, None]
+        first = [network.corridor_index(e) for e in entries]
+        users: dict[int, list[tuple[int, float]]] = {}
+        for e, pairs in enumerate(merges):
+            for m, d_m in pairs:
+                users.setdefault(m, []).append((e, d_m))
         return cls(
             tuple(merges),
             position,
@@ -199,6 +244,13 @@ class AdmissionZones:
             axis,
             flow.merge_spacing_km * KM_TO_M,
             flow.merge_gap_km * KM_TO_M,
+            flow.downstream_km * KM_TO_M,
+            flow.speed_floor_kt * KT_TO_MPS,
+            flow.trail_gap_km * KM_TO_M,
+            flow.spawn_guard_km * KM_TO_M,
+            np.array([entry[i] - approach_km * KM_TO_M * axis[i] for i in first]),
+            np.array([entries.index(r[0]) for r in network.routes], dtype=np.int64),
+            {m: tuple(u) for m, u in sorted(users.items())},
         )
 
 
@@ -222,25 +274,45 @@ def adaptive_hold(
     cur = np.take_along_axis(route, leg[..., None], -1)[..., 0]
     d = pos_m - zones.entry_m[cur]
     along = zones.gate_m[route_id, leg] + (d * zones.axis[cur]).sum(-1)
+    # in trail: an aircraft of the entry point still within the trail gap of its spawn;
+    # passing traffic: one of another entry point within the spawn guard of the spawn point
+    for e in range(len(zones.merges)):
+        mine = active & (zones.entry_of_route[route_id] == e)
+        hold[:, e] |= (mine & (along < zones.trail_m)).any(-1)
+        r = pos_m - zones.spawn_m[e]
+        close = np.hypot(r[..., 0], r[..., 1]) < zones.guard_m
+        hold[:, e] |= (active & ~mine & close).any(-1)
     per_merge = {}
     for m, k_of_route in zones.position.items():
         k = k_of_route[route_id]
-        ahead = active & (k >= 0) & (leg <= k)
+        on = active & (k >= 0)
         to_gate = zones.gate_m[route_id, np.maximum(k, 0)] - along
-        inside = ahead & (leg == k) & (to_gate <= 0.0)
-        n_in = inside.sum(-1)
-        v_in = np.where(inside, speed_mps, 0.0).sum(-1) / np.maximum(n_in, 1)
-        per_merge[m] = (ahead, to_gate, n_in, v_in)
-    for e, merges in enumerate(zones.merges):
-        for m, d_m in merges:
-            ahead, to_gate, n_in, v_in = per_merge[m]
-            near = ahead & (to_gate <= d_m)
+        past = on & ((leg > k) | ((leg == k) & (to_gate <= 0.0)))
+        before = on & ~past
+        below = past & (to_gate >= -zones.downstream_m)
+        n_down = below.sum(-1)
+        v_down = np.where(below, speed_mps, 0.0).sum(-1) / np.maximum(n_down, 1)
+        path_m = zones.gate_m[route_id, np.maximum(k, 0)]  # its spawn point to the gate
+        per_merge[m] = (before, to_gate, n_down, v_down, path_m)
+    n_air = active.sum(-1)
+    for m, users in zones.users.items():
+        before, to_gate, n_down, v_down, path_m = per_merge[m]
+        for i, (e, d_m) in enumerate(users):
+            # rotating rank among the entry points feeding m (ties of the same step)
+            rank = (i - n_air) % len(users)
+            near = before & (to_gate <= d_m)
             n = near.sum(-1)
             v_a = np.where(near, speed_mps, 0.0).sum(-1) / np.maximum(n, 1)
-            ratio = np.where(n_in > 0, v_a / np.maximum(v_in, 1e-9), 1.0)
-            allowed = d_m / (zones.spacing_m * np.maximum(ratio, 1.0))
-            abreast = ahead & (to_gate > 0.0) & (np.abs(to_gate - d_m) < zones.gap_m)
-            hold[:, e] |= (n + 1 > allowed) | abreast.any(-1)
+            v_m = np.where(n_down > 0, v_down, v_a)
+            reserve = np.maximum(v_m - zones.floor_mps, 0.0)
+            # flux into m (Edie: each aircraft's speed over the length of its own
+            # approach within the window), with the release (and one before it)
+            flux = np.where(near, speed_mps / np.minimum(path_m, d_m), 0.0).sum(-1)
+            flux = flux + (1 + np.minimum(rank, 1)) * v_a / d_m
+            full = flux * zones.spacing_m > reserve
+            lo = d_m - zones.gap_m * (1.0 + 0.5 * rank)
+            abreast = before & (to_gate > lo[:, None]) & (to_gate < d_m + zones.gap_m)
+            hold[:, e] |= (full & (n > 0)) | abreast.any(-1)
     return hold
 
 

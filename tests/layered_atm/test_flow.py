@@ -33,6 +33,9 @@ from layered_atm.validation import ConfigError
         ({"lookahead_merges": 0}, "flow.lookahead_merges"),
         ({"merge_spacing_km": 0.0}, "flow.merge_spacing_km"),
         ({"merge_gap_km": -1.0}, "flow.merge_gap_km"),
+        ({"downstream_km": 0.0}, "flow.downstream_km"),
+        ({"speed_floor_kt": -5.0}, "flow.speed_floor_kt"),
+        ({"trail_gap_km": float("nan")}, "flow.trail_gap_km"),
         ({"planned_speed_kt": float("nan")}, "flow.planned_speed_kt"),
         ({"slot_spacing_km": -0.1}, "flow.slot_spacing_km"),
     ],
@@ -67,62 +70,112 @@ def test_fixed_releases_at_the_demand_times():
     assert sim.flow_zones is None and "release_time" in sim.state_dict()["arrays"]
 
 
-def _merge_zone_state(other_to_gate_m: float):
-    """One aircraft on the merge's second route, ``other_to_gate_m`` from the merge gate."""
-    net = load_network("merge")
-    zones = AdmissionZones.of(net, FlowConfig(mode="adaptive"), 1.0)
+def _merge_net_state(net, zones, planes, v_down=None, n_far=0):
+    """Arrays for :func:`adaptive_hold` on the ``merge`` network: ``planes`` a list of
+    ``(route, to_gate_m, speed)`` for aircraft before the merge gate (on their first
+    corridor's axis, ``to_gate_m`` from the gate along the route); ``v_down`` adds an
+    aircraft 0.5 km past the gate at that speed; ``n_far`` more aircraft 5 km past it
+    (beyond the downstream range)."""
     gate = route_gate_distances_m(net, 1.0)
-    c1 = net.corridor_index("T1")
-    along = gate[1, 1] - other_to_gate_m  # route distance from its spawn point
-    entry = zones.entry_m[c1] - 1000.0 * zones.axis[c1]  # its spawn point
-    pos = entry + along * zones.axis[c1]
-    route = np.array([[[0, 2], [c1, 2]]])
-    args = (
-        np.array([[[0.0, 0.0], pos]]),
-        np.array([[30.0, 50.0]]),
-        np.array([[False, True]]),
-        np.array([[0, 1]]),
+    m = net.corridor_index("T2")
+    rows = []
+    for r, to_gate, v in planes:
+        c = net.corridor_index(net.routes[r][0])
+        spawn = zones.entry_m[c] - 1000.0 * zones.axis[c]
+        rows.append((spawn + (gate[r, 1] - to_gate) * zones.axis[c], v, r, 0))
+    past = ([(0.5e3, v_down)] if v_down is not None else []) + [(5e3, 60.0)] * n_far
+    for beyond, v in past:
+        rows.append((zones.entry_m[m] + beyond * zones.axis[m], v, 0, 1))
+    pos = np.array([row[0] for row in rows])[None]
+    rid = np.array([row[2] for row in rows])[None]
+    route = np.array([[net.corridor_index(net.routes[r][0]), m] for r in rid[0]])[None]
+    return (
+        pos,
+        np.array([row[1] for row in rows], dtype=float)[None],
+        np.ones((1, len(rows)), dtype=bool),
+        rid,
         route,
-        np.array([[0, 0]]),
+        np.array([row[3] for row in rows])[None],
     )
-    return zones, gate, args
+
+
+def _merge_zones(**kw):
+    net = load_network("merge")
+    zones = AdmissionZones.of(net, FlowConfig(mode="adaptive", **kw), 1.0)
+    ((m, d_m),) = zones.merges[0]
+    assert m == net.corridor_index("T2") and zones.merges[1] == ((m, d_m),)
+    return net, zones, d_m
 
 
 def test_adaptive_holds_an_entry_while_an_aircraft_is_abreast_on_the_other_branch():
-    zones, gate, args = _merge_zone_state(0.0)
-    d_m = gate[0, 1]  # entry 0's spawn point to the merge gate
-    _, _, abreast = _merge_zone_state(d_m + 0.5 * zones.gap_m)
-    _, _, ahead = _merge_zone_state(d_m - 1.5 * zones.gap_m)
-    assert adaptive_hold(zones, *abreast)[0, 0]
-    assert not adaptive_hold(zones, *ahead)[0, 0]
+    net, zones, d_m = _merge_zones()
+    gap = zones.gap_m
+    for n_far in (0, 1):  # either rank of entry point 0
+        abreast = _merge_net_state(net, zones, [(1, d_m + 0.5 * gap, 50.0)], n_far=n_far)
+        ahead = _merge_net_state(net, zones, [(1, d_m - 2.0 * gap, 50.0)], n_far=n_far)
+        assert adaptive_hold(zones, *abreast)[0, 0]
+        assert not adaptive_hold(zones, *ahead)[0, 0]
 
 
-def test_adaptive_holds_the_entries_of_a_merge_whose_approach_is_full():
-    net = load_network("merge")
-    zones = AdmissionZones.of(net, FlowConfig(mode="adaptive"), 1.0)
-    ((m, d_m),) = zones.merges[0]
-    assert m == net.corridor_index("T2")
+def test_adaptive_trail_gap_spaces_releases_at_one_entry_point():
+    net, zones, d_m = _merge_zones()
+    just_left = _merge_net_state(net, zones, [(0, d_m - 0.3e3, 40.0)])
+    clear = _merge_net_state(net, zones, [(0, d_m - 0.6e3, 40.0)])
+    assert zones.trail_m == pytest.approx(450.0)
+    assert adaptive_hold(zones, *just_left)[0].tolist() == [True, False]
+    assert not adaptive_hold(zones, *clear)[0].any()
+
+
+def test_adaptive_spawn_guard_holds_while_other_traffic_passes_the_spawn_point():
+    net, zones, d_m = _merge_zones()
+    state = list(_merge_net_state(net, zones, [(1, 0.5 * d_m, 60.0)]))
+    assert not adaptive_hold(zones, *state)[0].any()
     c0 = net.corridor_index("T0")
-    spawn = zones.entry_m[c0] - 1000.0 * zones.axis[c0]
+    normal = np.array([-zones.axis[c0][1], zones.axis[c0][0]])
+    for offset, held in ((0.5 * zones.guard_m, True), (1.5 * zones.guard_m, False)):
+        state[0] = (zones.spawn_m[0] + offset * normal)[None, None]  # entry 1's aircraft
+        assert adaptive_hold(zones, *state)[0].tolist() == [held, False]
 
-    def hold(count: int) -> np.ndarray:
-        """Aircraft ahead on entry 0's first corridor, evenly spread up to the gate of
-        the merge, all well clear of entry 0's own abreast distance."""
-        along = np.linspace(d_m - 3 * zones.gap_m, 2 * zones.gap_m, count)
-        pos = spawn + along[:, None] * zones.axis[c0]
-        return adaptive_hold(
-            zones,
-            pos[None],
-            np.full((1, count), 40.0),
-            np.ones((1, count), dtype=bool),
-            np.zeros((1, count), dtype=np.int64),
-            np.broadcast_to(np.array([c0, m]), (1, count, 2)).copy(),
-            np.zeros((1, count), dtype=np.int64),
-        )[0]
 
-    full = int(np.ceil(d_m / zones.spacing_m))
-    assert hold(full).all()  # both entry points feed the full approach
-    assert not hold(2).any()
+def test_adaptive_flux_admits_behind_free_flowing_traffic_and_holds_behind_a_slow_merge():
+    net, zones, d_m = _merge_zones()
+    # three aircraft on the approach from entry point 1, clear of every gap
+    planes = [(1, f * d_m, 40.0) for f in (0.2, 0.4, 0.6)]
+    fast = _merge_net_state(net, zones, planes, v_down=80.0)
+    slow = _merge_net_state(net, zones, planes, v_down=40.0)
+    floor = _merge_net_state(net, zones, planes, v_down=zones.floor_mps)
+    assert not adaptive_hold(zones, *fast)[0, 0]
+    assert adaptive_hold(zones, *slow)[0, 0]
+    assert adaptive_hold(zones, *floor).all()
+    # the same approach with nothing past the gate is judged at its own speed
+    for v in (40.0, 70.0):
+        alone = [(r, x, v) for r, x, _ in planes]
+        empty = adaptive_hold(zones, *_merge_net_state(net, zones, alone))
+        behind = adaptive_hold(zones, *_merge_net_state(net, zones, alone, v_down=v))
+        assert np.array_equal(empty, behind[:, ::-1])  # one more in the air: ranks swap
+    assert adaptive_hold(zones, *_merge_net_state(net, zones, planes))[0, 0]
+    # a wider spacing per unit of reserve holds where the default admits
+    _, tight, _ = _merge_zones(merge_spacing_km=1.0)
+    assert adaptive_hold(tight, *fast)[0, 0]
+
+
+def test_adaptive_flux_breaks_same_step_ties_between_entry_points():
+    """At the flux threshold exactly one of two symmetric entry points may release, and
+    which one rotates with the number of aircraft in the air."""
+    net, zones, d_m = _merge_zones()
+    planes = [(1, f * d_m, 40.0) for f in (0.2, 0.4, 0.6)]
+    v_a = 40.0
+    # reserve between the flux with one and with two more releases
+    one = (3 * v_a / d_m + v_a / d_m) * zones.spacing_m
+    two = one + v_a / d_m * zones.spacing_m
+    v_down = zones.floor_mps + 0.5 * (one + two)
+    held = []
+    for n_far in (0, 1):
+        state = _merge_net_state(net, zones, planes, v_down=v_down, n_far=n_far)
+        h = adaptive_hold(zones, *state)[0]
+        assert h.sum() == 1
+        held.append(int(np.flatnonzero(h)[0]))
+    assert sorted(held) == [0, 1]
 
 
 def test_adaptive_overload_turns_into_entry_delay():
