@@ -66,7 +66,7 @@ model:                        # controllers.model.ModelSettings
 rollout_steps: 32
 gamma: 0.995
 gae_lambda: 0.95
-lr: 0.00001                    # 3e-5 and 1e-4 lost more speed (docs/policy.md)
+lr: 0.00003
 anneal_lr: true
 update_epochs: 2
 num_minibatches: 4
@@ -75,6 +75,9 @@ vf_coef: 0.5
 ent_coef: 0.003
 max_grad_norm: 0.5
 critic_warmup_updates: 10    # the first 10 PPO updates train the new critic only
+# anchor: imitate the starting policy's Beta means (without it the fine-tune loses 3-10 kt)
+bc_coef: 0.3
+bc_target: init_policy
 # validation / checkpoints / logs
 eval_every: 15
 eval_episodes: 64
