@@ -40,9 +40,7 @@ EQUAL = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3}
 def variant_fields(label: str) -> dict:
     """The :class:`safety.CBFConfig` fields of a variant label (``B[+walls][+equal]``)."""
     barrier, *opts = label.split("+")
-    if barrier not in BARRIERS or not set(opts) <= {"walls", "equal"} or len(set(opts)) < len(
-        opts
-    ):
+    if barrier not in BARRIERS or not set(opts) <= {"walls", "equal"} or len(set(opts)) < len(opts):
         raise ConfigError(
             f"--variants {label!r}: expected B[+walls][+equal] with B one of {list(BARRIERS)}"
         )
@@ -116,7 +114,9 @@ def run(argv=None) -> str:  # noqa: ANN001
         nargs="*",
         default=[],
         metavar="LABEL",
-        help=f"CBF variants to fly on the cbf arm's trials: B[+walls][+equal], B of {list(BARRIERS)}",
+        help=(
+            f"CBF variants to fly on the cbf arm's trials: B[+walls][+equal], B of {list(BARRIERS)}"
+        ),
     )
     p.add_argument(
         "--variants-only", action="store_true", help="fly only the variants (no headline arms)"

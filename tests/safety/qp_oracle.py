@@ -166,7 +166,6 @@ def _solve_no_slack(p: QPBatch, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     y = cand[np.arange(B), best]
     # multipliers of the barrier rows of the chosen candidate: grad J = sum lambda a_n
     gradj = 2.0 * (y - yn)
-    K = p.lb.shape[1]
     lam_sum = np.zeros(B)
     single = best < R
     idx = np.flatnonzero(single)

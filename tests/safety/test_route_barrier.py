@@ -47,8 +47,12 @@ def test_without_routes_it_is_closest_approach():
     path, which the route part already covers in full)."""
     rng = np.random.default_rng(4)
     P = 200
-    x = np.column_stack((rng.uniform(0, 3000, (P, 2)), rng.uniform(-3, 3, P), rng.uniform(31, 90, P)))
-    y = np.column_stack((rng.uniform(0, 3000, (P, 2)), rng.uniform(-3, 3, P), rng.uniform(31, 90, P)))
+    x = np.column_stack(
+        (rng.uniform(0, 3000, (P, 2)), rng.uniform(-3, 3, P), rng.uniform(31, 90, P))
+    )
+    y = np.column_stack(
+        (rng.uniform(0, 3000, (P, 2)), rng.uniform(-3, 3, P), rng.uniform(31, 90, P))
+    )
     u = rng.uniform(-0.05, 0.05, (P, 2))
     zero = np.zeros((P, 10))
     route = get_barrier_model("route")

@@ -10,7 +10,6 @@ from layered_atm.config import DynamicsConfig
 from safety import (
     STATUS_EVADE,
     STATUS_NOMINAL,
-    STATUS_SLACK,
     STATUS_SOLVED,
     CBFConfig,
     CBFFilter,

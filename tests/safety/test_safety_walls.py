@@ -5,8 +5,6 @@ numpy transcription, soft and hard rows."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
