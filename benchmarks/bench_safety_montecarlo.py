@@ -9,8 +9,9 @@ filter's look-ahead (h >= 0 for the closest-approach barrier). Nominal commands:
 * ``adversarial``: each aircraft turns at full rate towards its nearest neighbour and
   accelerates (a pursuit that loses separation without the filter).
 
-For each nominal mode and for no filter / ``closest_approach`` / ``hocbf_distance`` (the
-CBF filter's barriers) / ``mvp`` (BlueSky's modified voltage potential, the classic
+For each nominal mode and for no filter / each of the CBF filter's barriers
+(``closest_approach``, ``hocbf_distance``, ``route``: no corridors here, so ``route``
+predicts straight flight) / ``mvp`` (BlueSky's modified voltage potential, the classic
 baseline), it reports time in loss of separation (share of aircraft-steps whose exact
 between-step distance to some other aircraft is below 0.15 km), the filter-active share
 (aircraft-steps with a command modified by more than 1% of an actuator range),
@@ -18,6 +19,10 @@ infeasible events (CBF: the QP needed slack; MVP: the target speed lies outside 
 range) and the mean filter time.
 
     python benchmarks/bench_safety_montecarlo.py [--episodes 3] [--steps 120] [--profile paper]
+        [--equal-weights]
+
+``--equal-weights``: the CBF filters with equal input weights, 30 s look-ahead and gamma
+0.3 instead of the profile's defaults.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ import numpy as np
 
 from layered_atm.config import DynamicsConfig
 from layered_atm.dynamics import step_dynamics, wrap_angle
-from safety import CBFConfig, CBFFilter, MVPConfig, MVPFilter, get_barrier_model
+from safety import BARRIERS, CBFConfig, CBFFilter, MVPConfig, MVPFilter, get_barrier_model
 
 SEP_M = 150.0
 
@@ -102,8 +107,9 @@ def seg_min_dist(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
 def run(args: argparse.Namespace) -> None:
     dyn = DynamicsConfig.from_profile(args.profile)
     filters = {"none": None}
-    for name in ("closest_approach", "hocbf_distance"):
-        filters[name] = CBFFilter(CBFConfig(dynamics=dyn, barrier=name))
+    kw = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3} if args.equal_weights else {}
+    for name in BARRIERS:
+        filters[name] = CBFFilter(CBFConfig(dynamics=dyn, barrier=name, **kw))
     filters["mvp"] = MVPFilter(MVPConfig(dynamics=dyn))
     for filt in list(filters.values())[1:]:
         # warm-up (compiled kernels load or compile on the first call; not timed)
@@ -172,6 +178,7 @@ def main() -> None:
     ap.add_argument(
         "--modes", nargs="+", default=["random", "adversarial"], choices=("random", "adversarial")
     )
+    ap.add_argument("--equal-weights", action="store_true", help="see the module docstring")
     run(ap.parse_args())
 
 

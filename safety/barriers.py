@@ -26,6 +26,16 @@ Barriers (pair state X = (x_i, x_j), normalised by the barrier separation s^2)
   straight flight). Relative degree 1 in both inputs. Because each Euler step *is*
   straight flight with the step-k velocities, h(X_k) >= 0 with T >= dt certifies the
   separation over the whole segment k -> k+1, not only at the sample.
+* ``route``: the least distance over [0, T] of the two aircraft each predicted along its
+  route (:data:`ROUTE_DIM`, :func:`route_legs`: along its corridor at its lateral offset,
+  turning onto the next corridor's axis through the gate it heads to; straight flight
+  where it has none), together with the straight-flight miss distance over the next
+  T_s = 4 dt (:func:`route_prediction`), h = d_min^2 / s^2 - 1. The route paths depend on
+  the speeds, not the headings: two streams on parallel or diverging corridors are not a
+  conflict because their headings wander, and a turn that the walls would not allow is
+  not how the route part resolves a conflict; the straight part keeps the next seconds
+  (and the whole segment of the step, T_s >= dt) certified as for ``closest_approach``.
+  Relative degree 1 (in a, and in omega through the straight part).
 
 Discrete-time (high-order) CBF condition, relative degree r, gains gamma_m in (0, 1]::
 
@@ -52,10 +62,11 @@ perpendicular of the relative velocity. Seen from j, w_ji = -w_ij, so both aircr
 evaluate the *same* shifted geometry: the rule is deterministic and antisymmetric, and in
 a head-on both turn right; in trail the overtaker passes on its right.
 
-Batched evaluation. The directed pair function (inputs z = (x_i, x_j, u_bar_i) and the
-parameter vector) is compiled once to C with casadi's code generator and called over all
-pairs in one loop (the C equivalent of ``casadi.Function.map``); without a C compiler the
-casadi ``Function.map`` virtual machine is used (same numbers, slower).
+Batched evaluation. The directed pair function (inputs z = (x_i, x_j, u_bar_i), for
+``route`` also the routes r_i, r_j, and the parameter vector) is compiled once to C with
+casadi's code generator and called over all pairs in one loop (the C equivalent of
+``casadi.Function.map``); without a C compiler the casadi ``Function.map`` virtual
+machine is used (same numbers, slower).
 """
 
 from __future__ import annotations
@@ -193,10 +204,11 @@ def route_prediction(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj:
     with a turn-rate gradient), the route part what the routes do over the look-ahead.
 
     Leg a of i and leg b of j overlap in the time window [lo, hi] = [max of the starts,
-    min(ends, T)] (leg 1 on [0, t_1], leg 2 on [t_1, T]); on it the relative position is r(t) = r(lo) + (t - lo) w_ab,
-    w_ab = v_i u_i,a - v_j u_j,b, least at t - lo = clip(-r(lo) . w_ab / (|w_ab|^2 +
-    eps), 0, hi - lo); h takes the least of the 4 windows (an empty one, hi < lo, counts
-    as :data:`BIG`). With both flags 0 this is ``closest_approach``'s miss distance."""
+    min(ends, T)] (leg 1 on [0, t_1], leg 2 on [t_1, T]); on it the relative position is
+    r(t) = r(lo) + (t - lo) w_ab, w_ab = v_i u_i,a - v_j u_j,b, least at t - lo =
+    clip(-r(lo) . w_ab / (|w_ab|^2 + eps), 0, hi - lo); h takes the least of the 4
+    windows (an empty one, hi < lo, counts as :data:`BIG`). With both flags 0 this is
+    ``closest_approach``'s miss distance."""
     T = prm["horizon_s"]
     legs = []
     for x, r in ((xi, ri), (xj, rj)):
@@ -214,7 +226,9 @@ def route_prediction(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj:
             best = ca.fmin(best, ca.if_else(hi >= lo, ca.dot(m, m), BIG))
     r = xi[0:2] - xj[0:2]
     w = velocity(xi) - velocity(xj)
-    t_s = ca.fmin(ca.fmax(-ca.dot(r, w) / (ca.dot(w, w) + EPS_W2), 0.0), STRAIGHT_STEPS * prm["dt_s"])
+    t_s = ca.fmin(
+        ca.fmax(-ca.dot(r, w) / (ca.dot(w, w) + EPS_W2), 0.0), STRAIGHT_STEPS * prm["dt_s"]
+    )
     m = r + t_s * w
     return ca.fmin(best, ca.dot(m, m)) / prm["sep_m"] ** 2 - 1.0
 

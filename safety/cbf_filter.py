@@ -51,7 +51,28 @@ that a pair kept at ``separation + margin + sensing_error_m`` as sensed is at le
 evaluation harness declares one standard deviation of the relative error,
 sqrt(noise^2 + bias^2 + nav^2) (:func:`experiments.trials.declared_sensing_error_m`).
 
+Choice of barrier (``barrier``). ``closest_approach`` (straight flight over the
+look-ahead) is the default under both profiles. ``route`` (:mod:`safety.barriers`: each
+aircraft predicted along its route, the next seconds in straight flight) was flown
+against it on the same trials (``python -m experiments.ablations.filter_vs_none
+--scenario NET --agents 40 --trials 5 --controller marl --variants-only --variants ...``;
+C % / filter active % (> 1% of an actuator range) / least exact separation km):
+
+    network        none               closest_approach     route
+    merge          100   / -   / 0.084  98.7 / 5.9 / 0.196  97.8 / 7.5 / 0.240
+    double_merge   100   / -   / 0.027  99.4 / 10.2 / 0.164 92.7 / 15.9 / 0.166
+    split_merge    100   / -   / 0.292  100  / 0.0 / 0.292  100  / 0.0 / 0.292
+    combined       99.0  / -   / 0.000  96.8 / 6.3 / 0.160  91.5 / 11.6 / 0.077
+
+``route`` loses conformance and, on ``combined``, separation: its route part does not
+depend on the headings, so the only lever it offers in a corridor is speed, and where
+speed cannot meet a row the QP needs slack and the filter flies the brake-and-turn-away
+command, a full-rate turn; it also sees the merges' conflicts persist down the trunk
+(correctly), so it acts more often. It stays an option (it never corrects two streams on
+parallel or diverging corridors for their heading wander, tests/safety/test_route_barrier).
+
 Separation used by the barriers: ``s = separation + margin`` for ``closest_approach``
+and ``route``
 (h >= 0 already certifies the whole straight segment of a step); for ``hocbf_distance``
 ``s = sqrt((separation + margin)^2 + (v_max dt)^2)``, so that two samples at distance
 >= s imply a between-step distance >= separation + margin for relative steps up to
