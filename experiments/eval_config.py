@@ -88,6 +88,8 @@ class EvalConfig:
     no_delay_compensation: bool = False
     wind_kt: float = spec(0.0, ge=0)
     wind_from_deg: float = 270.0
+    wind_spread_kt: float = spec(0.0, ge=0)
+    wind_from_spread_deg: float = spec(0.0, ge=0, le=180)
     gust_kt: float = spec(0.0, ge=0)
     noncoop: int = spec(0, ge=0)
     noncoop_mode: str = spec("route", choices=NONCOOP_MODES)
@@ -131,6 +133,11 @@ class EvalConfig:
                 raise ConfigError(
                     f"{flag_of(name)} {v!r} must be a whole number of seconds (1 s steps)"
                 )
+        if self.wind_spread_kt > self.wind_kt:
+            raise ConfigError(
+                f"--wind-spread-kt {self.wind_spread_kt:g} exceeds --wind-kt {self.wind_kt:g} "
+                "(the drawn wind speed would be negative)"
+            )
         if self.noncoop + self.fault > min(self.agents):
             raise ConfigError(
                 f"--noncoop {self.noncoop} + --fault {self.fault} exceeds the smallest "
@@ -316,6 +323,18 @@ FLAGS: dict[str, dict[str, Any]] = {
         "metavar": "DEG",
         "help": "direction the wind blows from, degrees clockwise from north (+y)",
     },
+    "wind_spread_kt": {
+        "type": float,
+        "metavar": "KT",
+        "help": "with --wind-kt: each episode's mean wind speed drawn uniformly within "
+        "+-KT of it (at most --wind-kt)",
+    },
+    "wind_from_spread_deg": {
+        "type": float,
+        "metavar": "DEG",
+        "help": "with --wind-kt: each episode's wind direction drawn uniformly within "
+        "+-DEG of --wind-from-deg (180: any direction)",
+    },
     "gust_kt": {
         "type": float,
         "metavar": "KT",
@@ -375,6 +394,8 @@ OFF_NOMINAL_FIELDS = (
     "no_delay_compensation",
     "wind_kt",
     "wind_from_deg",
+    "wind_spread_kt",
+    "wind_from_spread_deg",
     "gust_kt",
     "noncoop",
     "noncoop_mode",
@@ -405,6 +426,8 @@ def off_nominal_parts(values: Any) -> dict[str, Any]:  # noqa: ANN401
             speed_kt=float(v["wind_kt"]),
             from_deg=float(v["wind_from_deg"]),
             gust_kt=float(v["gust_kt"]),
+            speed_spread_kt=float(v["wind_spread_kt"]),
+            from_deg_spread=float(v["wind_from_spread_deg"]),
         ),
         "actuation": ActuationConfig(
             command_delay_s=float(v["command_delay_s"]),
@@ -447,7 +470,17 @@ def off_nominal_label(values: Any) -> str:  # noqa: ANN401
         late = f"commands {v['command_delay_s']:g} s late"
         parts.append(late + (", uncompensated" if v["no_delay_compensation"] else ""))
     if v["wind_kt"]:
-        parts.append(f"wind {v['wind_kt']:g} kt from {v['wind_from_deg']:g} deg")
+        speed = f"{v['wind_kt']:g}"
+        if v["wind_spread_kt"]:
+            speed += f" +- {v['wind_spread_kt']:g}"
+        frm = f"{v['wind_from_deg']:g}"
+        if v["wind_from_spread_deg"] >= 180:
+            frm = "any direction"
+        elif v["wind_from_spread_deg"]:
+            frm = f"from {frm} +- {v['wind_from_spread_deg']:g} deg"
+        else:
+            frm = f"from {frm} deg"
+        parts.append(f"wind {speed} kt {frm}")
     if v["gust_kt"]:
         parts.append(f"gusts {v['gust_kt']:g} kt")
     if v["noncoop"]:

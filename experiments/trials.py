@@ -117,6 +117,8 @@ class TrialSpec:
     no_delay_compensation: bool = False
     wind_kt: float = 0.0
     wind_from_deg: float = 270.0
+    wind_spread_kt: float = 0.0
+    wind_from_spread_deg: float = 0.0
     gust_kt: float = 0.0
     noncoop: int = 0
     noncoop_mode: str = "route"

@@ -79,6 +79,8 @@ def test_nominal_flags_give_the_nominal_world():
         ("--command-delay-s", "0.5", "--command-delay-s 0.5 must be a whole number"),
         ("--noncoop", "9", "exceeds the smallest aircraft count"),
         ("--fault-v-max-kt", "0", "--fault-v-max-kt 0.0 must be > 0"),
+        ("--wind-spread-kt", "5", "--wind-spread-kt 5 exceeds --wind-kt 0"),
+        ("--wind-from-spread-deg", "200", "--wind-from-spread-deg 200.0 must be <= 180"),
     ],
 )
 def test_bad_off_nominal_values_exit_2_naming_the_flag(tmp_path, capsys, flag, value, message):
@@ -86,6 +88,20 @@ def test_bad_off_nominal_values_exit_2_naming_the_flag(tmp_path, capsys, flag, v
     assert run_cli(argv) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_wind_spreads_vary_the_wind_per_trial_and_are_recorded(tmp_path, capsys):
+    out = tmp_path / "run"
+    flags = ["--wind-kt", "10", "--wind-spread-kt", "10", "--wind-from-spread-deg", "180"]
+    argv = ["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out), *flags]
+    assert run_cli(argv) == 0
+    assert "off-nominal: wind 10 +- 10 kt any direction" in capsys.readouterr().out
+    run = json.loads((out / "run.json").read_text())
+    assert run["env_config"]["wind"]["speed_spread_kt"] == 10.0
+    assert run["env_config"]["wind"]["from_deg_spread"] == 180.0
+    assert run["off_nominal"]["wind_from_spread_deg"] == 180.0
+    rows = list(csv.DictReader((out / "trials.csv").open()))
+    assert {r["wind_spread_kt"] for r in rows} == {"10.0"}
 
 
 def test_the_filter_is_told_the_declared_sensing_error():
