@@ -94,6 +94,7 @@ class EvalConfig:
     noncoop: int = spec(0, ge=0)
     noncoop_mode: str = spec("route", choices=NONCOOP_MODES)
     noncoop_start_s: float = spec(0.0, ge=0)
+    noncoop_declared: bool = False
     fault: int = spec(0, ge=0)
     fault_turn_fraction: float = spec(0.5, gt=0, le=1)
     fault_accel_fraction: float = spec(0.5, gt=0, le=1)
@@ -138,6 +139,8 @@ class EvalConfig:
                 f"--wind-spread-kt {self.wind_spread_kt:g} exceeds --wind-kt {self.wind_kt:g} "
                 "(the drawn wind speed would be negative)"
             )
+        if self.noncoop_declared and not self.noncoop:
+            raise ConfigError("--noncoop-declared needs --noncoop K (K > 0)")
         if self.noncoop + self.fault > min(self.agents):
             raise ConfigError(
                 f"--noncoop {self.noncoop} + --fault {self.fault} exceeds the smallest "
@@ -357,6 +360,11 @@ FLAGS: dict[str, dict[str, Any]] = {
         "metavar": "S",
         "help": "episode time from which the non-cooperative aircraft ignore the stack",
     },
+    "noncoop_declared": {
+        "action": "store_true",
+        "help": "with --noncoop: the non-cooperative aircraft are flagged to the others, whose "
+        "CBF filters then take the whole of each pair's condition toward them",
+    },
     "fault": {
         "type": int,
         "metavar": "K",
@@ -400,6 +408,7 @@ OFF_NOMINAL_FIELDS = (
     "noncoop",
     "noncoop_mode",
     "noncoop_start_s",
+    "noncoop_declared",
     "fault",
     "fault_turn_fraction",
     "fault_accel_fraction",
@@ -443,6 +452,7 @@ def off_nominal_parts(values: Any) -> dict[str, Any]:  # noqa: ANN401
             count=int(v["noncoop"]),
             mode=str(v["noncoop_mode"]),
             start_s=float(v["noncoop_start_s"]),
+            declared=bool(v["noncoop_declared"]),
         ),
     }
 
@@ -484,7 +494,8 @@ def off_nominal_label(values: Any) -> str:  # noqa: ANN401
     if v["gust_kt"]:
         parts.append(f"gusts {v['gust_kt']:g} kt")
     if v["noncoop"]:
-        parts.append(f"{v['noncoop']} non-cooperative ({v['noncoop_mode']})")
+        flag = ", flagged" if v["noncoop_declared"] else ""
+        parts.append(f"{v['noncoop']} non-cooperative ({v['noncoop_mode']}{flag})")
     if v["fault"]:
         parts.append(f"{v['fault']} degraded")
     return ", ".join(parts)

@@ -123,6 +123,7 @@ class TrialSpec:
     noncoop: int = 0
     noncoop_mode: str = "route"
     noncoop_start_s: float = 0.0
+    noncoop_declared: bool = False
     fault: int = 0
     fault_turn_fraction: float = 0.5
     fault_accel_fraction: float = 0.5

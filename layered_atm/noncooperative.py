@@ -8,7 +8,11 @@ policy and the safety filter) from ``start_s`` on, in one of three modes:
   autopilot).
 
 Their commands replace the stack's before the actuators (command delay, limits) act on
-them. The other aircraft see them as any other traffic but are not told which they are.
+them. The other aircraft see them as any other traffic and are not told which they are,
+unless ``declared``: then they are flagged in the perceived world
+(:attr:`layered_atm.perception.SensedWorld.flagged`, e.g. a transponder status), and the
+CBF filter of each other aircraft takes the whole of each pair's condition toward a
+flagged neighbour (responsibility 1 instead of its share).
 The separation record of :mod:`layered_atm.metrics` splits cooperative pairs from pairs
 with a non-cooperative aircraft.
 
@@ -33,12 +37,14 @@ NONCOOP_MODES = ("route", "straight", "frozen")
 class NonCooperativeConfig:
     """``count`` non-cooperative aircraft per episode flying ``mode`` (one of
     :data:`NONCOOP_MODES`) from ``start_s`` (s) on, in a share ``episode_share`` of the
-    episodes (drawn per episode from its key; 1: every episode); none by default."""
+    episodes (drawn per episode from its key; 1: every episode), flagged to the others if
+    ``declared`` (module docstring); none by default."""
 
     count: int = 0
     mode: str = "route"
     start_s: float = 0.0
     episode_share: float = 1.0
+    declared: bool = False
 
     @property
     def enabled(self) -> bool:
@@ -50,6 +56,8 @@ class NonCooperativeConfig:
             raise ConfigError(f"{p}count={self.count!r} must be an integer >= 0")
         require_choice(p + "mode", self.mode, NONCOOP_MODES)
         require_positive(p + "start_s", self.start_s, allow_zero=True)
+        if not isinstance(self.declared, bool):
+            raise ConfigError(f"{p}declared must be true or false")
         if not 0.0 <= self.episode_share <= 1.0:
             raise ConfigError(f"{p}episode_share={self.episode_share!r} must be in [0, 1]")
 

@@ -127,7 +127,8 @@ class SensedWorld:
     track rad; ground speed m/s); ``visible (E, N)``: which can be sensed at all;
     ``key (E,)`` and ``step (E,)``: the dropout stream (``dropout`` probability);
     ``limits (E, N, 3)`` or None: the actuator limits each aircraft declares (omega_max
-    rad/s, a_min, a_max m/s^2) for filters that use them."""
+    rad/s, a_min, a_max m/s^2) for filters that use them; ``flagged (E, N)`` or None: the
+    aircraft flagged as non-cooperative (:mod:`layered_atm.noncooperative`, ``declared``)."""
 
     others: np.ndarray
     visible: np.ndarray
@@ -135,6 +136,7 @@ class SensedWorld:
     step: np.ndarray
     dropout: float
     limits: np.ndarray | None = None
+    flagged: np.ndarray | None = None
 
     def select(self, envs: np.ndarray) -> SensedWorld:
         """The sensed world of the episodes ``envs`` only."""
@@ -145,6 +147,7 @@ class SensedWorld:
             self.step[envs],
             self.dropout,
             None if self.limits is None else self.limits[envs],
+            None if self.flagged is None else self.flagged[envs],
         )
 
     def flat_limits(self, flat: np.ndarray) -> np.ndarray | None:

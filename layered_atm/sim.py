@@ -435,6 +435,7 @@ class BatchedCorridorSim:
             step=self.t.copy(),
             dropout=cfg.dropout,
             limits=self.limits if self.config.actuation.fault_declared else None,
+            flagged=self.noncoop.copy() if self.config.noncooperative.declared else None,
         )
         th = nav[..., 2]
         own = Ownship(nav, np.cos(th), np.sin(th), self.active, self.v_max_declared)

@@ -11,8 +11,10 @@ unknown), computes
                   s >= 0
 
 with the barrier terms of :mod:`safety.barriers` (discrete condition
-c(X, u) = psi(F(X, u)) - (1 - gamma) psi(X) >= 0, reciprocal share = 1/2, tie-break
-gradient) and the solvers of :mod:`safety.qp`. Weights are normalised,
+c(X, u) = psi(F(X, u)) - (1 - gamma) psi(X) >= 0, reciprocal share = ``responsibility``
+(1/2), tie-break gradient) and the solvers of :mod:`safety.qp`. Toward a neighbour
+flagged as non-cooperative (``SensedWorld.flagged``, :mod:`layered_atm.noncooperative`
+with ``declared``) the share is 1: it will not take its half. Weights are normalised,
 w_omega = weight_omega / omega_max^2 and w_a = weight_accel / (a_max - a_min)^2.
 
 Speed first (the defaults per dynamics profile, :data:`PROFILE_DEFAULTS`). Under the
@@ -507,6 +509,12 @@ class CBFFilter:
                 routes = aircraft_routes(others.reshape(-1, 4), geo)
             nb = _neighbour_index(others, flat[own_idx] // N, z[:, 4:6])
             z = np.concatenate((z, routes[flat][own_idx], routes[nb]), axis=1)
+        pair_share = None
+        if sensed is not None and sensed.flagged is not None and sensed.flagged.any():
+            others = np.asarray(sensed.others, dtype=np.float64)
+            nb = _neighbour_index(others, flat[own_idx] // N, z[:, 4:6])
+            flagged = np.asarray(sensed.flagged, dtype=bool).ravel()[nb]
+            pair_share = np.where(flagged, 1.0, self.config.responsibility)
         safe_c, info_c = self._filter_pairs(
             own,
             nominal.reshape(-1, 2)[flat],
@@ -516,6 +524,7 @@ class CBFFilter:
             z=z,
             walls=walls,
             limits=limits,
+            pair_share=pair_share,
         )
         safe = nominal.copy()
         safe.reshape(-1, 2)[flat] = safe_c
@@ -569,7 +578,7 @@ class CBFFilter:
         terms = self.wall_model.evaluate(z, self.wall_params).reshape(-1, 5)
         return np.repeat(idx, 2), terms
 
-    def _passes(self, own, nominal, lo, hi, u_bar, own_idx, z, walls=None):
+    def _passes(self, own, nominal, lo, hi, u_bar, own_idx, z, walls=None, pair_share=None):
         """SQP passes (module docstring): in each, the pair (and wall) terms at u_bar, the
         rows of :func:`safety.constraint_rows.build_rows` and their QPs, solved by
         :func:`safety.qp.solve_pass` (``solver="fast"``) or the cvxpy reference
@@ -587,7 +596,9 @@ class CBFFilter:
         z = z.copy()
         sw = np.sqrt(cfg.weights)
         work = np.arange(B, dtype=np.int64)  # aircraft (re)linearised in this pass
-        pair_own = own_idx  # and their pairs
+        pair_own = own_idx  # and their pairs, with their responsibility
+        if pair_share is None:
+            pair_share = np.full(own_idx.size, cfg.responsibility)
         wsel = np.arange(walls[0].size) if walls is not None else np.zeros(0, dtype=np.int64)
         for it in range(cfg.sqp_iterations):
             if work.size == 0 or pair_own.size + wsel.size == 0:
@@ -597,7 +608,7 @@ class CBFFilter:
             if it == 0:
                 np.minimum.at(h_min, pair_own, terms[:, 0])
             row_own = pair_own
-            share = np.full(pair_own.size, cfg.responsibility)
+            share = pair_share
             level = np.zeros(pair_own.size, dtype=np.int64)
             if wsel.size:
                 w_own, w_terms = self._wall_terms(walls, u_bar, wsel)
@@ -652,6 +663,7 @@ class CBFFilter:
                 in_work[work] = True
                 keep = in_work[pair_own]
                 pair_own = pair_own[keep]
+                pair_share = pair_share[keep]
                 z = z[keep]
                 if wsel.size:
                     wsel = wsel[in_work[walls[0][wsel]]]
@@ -734,10 +746,12 @@ class CBFFilter:
         hi: np.ndarray,
         own_idx: np.ndarray,
         z_pairs: np.ndarray,
+        pair_share: np.ndarray,
     ) -> None:
         """Brake and turn away (module docstring) where the QP needed slack and ``u``
-        violates the exact separation condition of a neighbour by more than
-        ``fallback_tol``; ``u`` and ``status`` are updated in place."""
+        violates the exact separation condition of a neighbour (at the pair's
+        responsibility ``pair_share``) by more than ``fallback_tol``; ``u`` and ``status``
+        are updated in place."""
         slack = (status == STATUS_SLACK) | (status == STATUS_FALLBACK)
         pairs = np.flatnonzero(slack[own_idx])
         if pairs.size == 0:
@@ -748,7 +762,7 @@ class CBFFilter:
         nb = z[:, 4:8]
         out = self.model.evaluate_pairs(z, self.params)
         h, c0, delta = out[:, 0], out[:, 1], out[:, 2]
-        fails = delta + self.config.responsibility * c0 < -self.config.fallback_tol
+        fails = delta + pair_share[pairs] * c0 < -self.config.fallback_tol
         evading = np.zeros(own.shape[0], dtype=bool)
         evading[oi[fails]] = True
         mine = np.flatnonzero(evading[oi])
@@ -774,18 +788,23 @@ class CBFFilter:
         z: np.ndarray | None = None,
         walls: tuple[np.ndarray, np.ndarray] | None = None,
         limits: np.ndarray | None = None,
+        pair_share: np.ndarray | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Filter B aircraft from their directed pairs (own_idx (P,), nb_states (P,4));
         ``z (P, pair_in)``, if given, already holds (own state, neighbour state, -, and for
         a route barrier the two routes) per pair;
         ``walls`` = (aircraft index (Q,), wall inputs (Q,12)) of :meth:`_wall_inputs`;
-        ``limits (B, 3)``: declared per-aircraft actuator limits (:func:`input_box`)."""
+        ``limits (B, 3)``: declared per-aircraft actuator limits (:func:`input_box`);
+        ``pair_share (P,)``: each pair's responsibility (default ``responsibility``)."""
         cfg = self.config
         lo, hi = input_box(own, cfg.dynamics, vmax, limits)
         u_bar = np.clip(nominal, lo, hi)
+        if pair_share is None:
+            pair_share = np.full(own_idx.size, cfg.responsibility)
         if z is None or (own_idx.size and np.any(own_idx[1:] < own_idx[:-1])):
             order = np.argsort(own_idx, kind="stable")
             own_idx = own_idx[order]
+            pair_share = pair_share[order]
             zz = np.zeros((own_idx.size, self.model.pair_in))
             zz[:, 0:4] = own[own_idx]
             zz[:, 4:8] = nb_states[order]
@@ -794,10 +813,10 @@ class CBFFilter:
             z = zz
         own_idx = own_idx.astype(np.int64, copy=False)
         u, s, s_air, status, active, n_rows, h_min, wall_h = self._passes(
-            own, nominal, lo, hi, u_bar, own_idx, z, walls
+            own, nominal, lo, hi, u_bar, own_idx, z, walls, pair_share
         )
         u = np.where(np.isfinite(u), u, np.clip(nominal, lo, hi))  # never NaN
-        self._evade(own, u, status, lo, hi, own_idx, z)
+        self._evade(own, u, status, lo, hi, own_idx, z, pair_share)
         d_omega = u[:, 0] - nominal[:, 0]
         d_a = u[:, 1] - nominal[:, 1]
         change = command_change(d_omega, d_a, cfg.dynamics)

@@ -27,6 +27,7 @@ FLAGS = [
     "1",
     "--noncoop-mode",
     "straight",
+    "--noncoop-declared",
 ]
 
 
@@ -36,6 +37,7 @@ def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
     assert run_cli(argv) == 0
     table = capsys.readouterr().out
     assert "off-nominal: traffic noise 30 m, dropout 20%, commands 2 s late" in table
+    assert "1 non-cooperative (straight, flagged)" in table
     assert "cooperative | non-cooperative" in table
     run = json.loads((out / "run.json").read_text())
     assert run["off_nominal"]["noise_m"] == 30.0 and run["off_nominal"]["noncoop"] == 1
@@ -47,6 +49,7 @@ def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
         "mode": "straight",
         "start_s": 0.0,
         "episode_share": 1.0,
+        "declared": True,
     }
     summary = json.loads((out / "summary.json").read_text())
     assert summary["off_nominal"] == run["off_nominal"]
@@ -80,11 +83,12 @@ def test_nominal_flags_give_the_nominal_world():
         ("--noncoop", "9", "exceeds the smallest aircraft count"),
         ("--fault-v-max-kt", "0", "--fault-v-max-kt 0.0 must be > 0"),
         ("--wind-spread-kt", "5", "--wind-spread-kt 5 exceeds --wind-kt 0"),
+        ("--noncoop-declared", None, "--noncoop-declared needs --noncoop"),
         ("--wind-from-spread-deg", "200", "--wind-from-spread-deg 200.0 must be <= 180"),
     ],
 )
 def test_bad_off_nominal_values_exit_2_naming_the_flag(tmp_path, capsys, flag, value, message):
-    argv = ["eval", *TINY, "--out", str(tmp_path / "r"), flag, value]
+    argv = ["eval", *TINY, "--out", str(tmp_path / "r"), flag, *([] if value is None else [value])]
     assert run_cli(argv) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err

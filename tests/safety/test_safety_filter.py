@@ -316,3 +316,34 @@ def test_bad_input_errors():
 def test_bad_config_errors(kw, match):
     with pytest.raises(ConfigError, match=match):
         CBFFilter(CBFConfig(**kw))
+
+
+@pytest.mark.parametrize("solver", ["fast", "cvxpy"])
+def test_full_responsibility_toward_a_flagged_neighbour(solver):
+    """Closing in trail on a neighbour flagged as non-cooperative, an aircraft takes the
+    whole condition (responsibility 1), not its half: its command is the one the filter
+    gives with ``responsibility=1``, and it brakes harder than toward an unflagged one;
+    the flagged aircraft's own command is unchanged."""
+    from layered_atm.perception import SensedWorld
+
+    dyn = DynamicsConfig.from_profile("paper")
+    state = np.array([[[0.0, 0.0, 0.0, 90.0], [800.0, 0.0, 0.0, 60.0]]])
+    active = np.ones((1, 2), dtype=bool)
+    nominal = np.zeros((1, 2, 2))
+    vmax = np.full((1, 2), dyn.v_max_mps)
+
+    def sensed(flagged):
+        zero_key, zero_step = np.zeros(1, dtype=np.uint64), np.zeros(1, dtype=np.int64)
+        return SensedWorld(state, active, zero_key, zero_step, 0.0, flagged=flagged)
+
+    filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver))
+    half, _ = filt.filter_world(state, active, nominal, vmax, sensed=sensed(None))
+    full, _ = filt.filter_world(
+        state, active, nominal, vmax, sensed=sensed(np.array([[False, True]]))
+    )
+    whole = CBFFilter(CBFConfig(dynamics=dyn, solver=solver, responsibility=1.0))
+    want, _ = whole.filter_world(state, active, nominal, vmax, sensed=sensed(None))
+    assert half[0, 0, 1] < 0.0  # the follower brakes at all
+    assert full[0, 0, 1] < half[0, 0, 1]
+    np.testing.assert_allclose(full[0, 0], want[0, 0], atol=1e-9)
+    np.testing.assert_array_equal(full[0, 1], half[0, 1])
