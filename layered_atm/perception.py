@@ -256,11 +256,12 @@ def sensed_pairs(
     key: np.ndarray,
     step: np.ndarray,
     p: float,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Directed pairs ``(i, j)``, ``i != j``, of one episode, ``i`` active and ``j``
     visible, not dropped, its sensed position within ``sqrt(r2)`` (m) of ``i``'s own, in
-    ``(e, i, j)`` order: ``own_idx (P,)`` (``i`` among the active aircraft in flat order)
-    and ``z (P, 10)`` = (own state of ``i``, sensed state of ``j``, 0, 0), as
+    ``(e, i, j)`` order: ``own_idx (P,)`` (``i`` among the active aircraft in flat order),
+    ``z (P, 10)`` = (own state of ``i``, sensed state of ``j``, 0, 0) and ``nb (P,)``
+    (``j``'s flat index ``e N + j``), as
     :func:`perceived_pairs` gives for the true world. Found with the
     spatial hash (:mod:`layered_atm.spatial_hash`) in episodes of at least
     ``GRID_MIN_AIRCRAFT`` visible aircraft, the same pairs as the all-pairs loop."""
@@ -271,7 +272,7 @@ def sensed_pairs(
 
 def perceived_pairs(
     state: np.ndarray, active: np.ndarray, r2: float, sensed: SensedWorld | None = None
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The safety filters' neighbour pairs (:func:`sensed_pairs`): of the others as
     ``sensed`` delivers them, or of their true ``state`` without it."""
     if sensed is None:
@@ -294,7 +295,7 @@ def pairs_within(
     step: np.ndarray,
     p: float,
     grid_min: int,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`sensed_pairs` with the spatial hash in episodes of at least ``grid_min``
     visible aircraft; a batch with no such episode runs a kernel without the grid code,
     so small runs never compile it."""
@@ -338,7 +339,7 @@ def _sensed_pairs_all(own, others, active, visible, r2, key, step, p):  # pragma
                     own_c[q] = c
                     q += 1
             c += 1
-    return own_c[:q].copy(), _pair_states(own, others, pair_i, pair_j, q, N)
+    return own_c[:q].copy(), _pair_states(own, others, pair_i, pair_j, q, N), pair_j[:q].copy()
 
 
 @njit(cache=True)
@@ -400,7 +401,7 @@ def _sensed_pairs(own, others, active, visible, r2, key, step, p, grid_min):  # 
                 own_c[q] = c
                 q += 1
             c += 1
-    return own_c[:q].copy(), _pair_states(own, others, pair_i, pair_j, q, N)
+    return own_c[:q].copy(), _pair_states(own, others, pair_i, pair_j, q, N), pair_j[:q].copy()
 
 
 @njit(cache=True)

@@ -494,7 +494,7 @@ class CBFFilter:
         own = state.reshape(-1, 4)[flat]
         # neighbour pairs among active aircraft of the same environment, within range
         r2 = self.config.sensing_range_m**2
-        own_idx, z = perceived_pairs(state, active, r2, sensed)
+        own_idx, z, nb = perceived_pairs(state, active, r2, sensed)
         limits = None if sensed is None else sensed.flat_limits(flat)
         walls = None
         geo = None
@@ -507,12 +507,9 @@ class CBFFilter:
             routes = np.zeros((E * N, ROUTE_DIM))
             if geo is not None:
                 routes = aircraft_routes(others.reshape(-1, 4), geo)
-            nb = _neighbour_index(others, flat[own_idx] // N, z[:, 4:6])
             z = np.concatenate((z, routes[flat][own_idx], routes[nb]), axis=1)
         pair_share = None
         if sensed is not None and sensed.flagged is not None and sensed.flagged.any():
-            others = np.asarray(sensed.others, dtype=np.float64)
-            nb = _neighbour_index(others, flat[own_idx] // N, z[:, 4:6])
             flagged = np.asarray(sensed.flagged, dtype=bool).ravel()[nb]
             pair_share = np.where(flagged, 1.0, self.config.responsibility)
         safe_c, info_c = self._filter_pairs(
@@ -868,14 +865,6 @@ def aircraft_routes(state: np.ndarray, geo: np.ndarray) -> np.ndarray:
     out[:, 1:6] = g[:, 0:5]
     out[:, 6:10] = g[:, 6:10]
     return out
-
-
-def _neighbour_index(others: np.ndarray, env: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """Flat index ``e * N + j`` of each pair's neighbour: the aircraft of episode ``env``
-    whose (sensed) position in ``others (E, N, 4)`` is the pair's ``pos (P, 2)``."""
-    E, N = others.shape[:2]
-    hit = (others[env, :, 0] == pos[:, 0:1]) & (others[env, :, 1] == pos[:, 1:2])
-    return env * N + np.argmax(hit, axis=1)
 
 
 def _corridor_geometry(corridor: dict[str, np.ndarray], shape: tuple[int, ...]) -> np.ndarray:

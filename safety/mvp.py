@@ -162,7 +162,7 @@ class MVPFilter:
         vm = vmax.ravel()[flat]
         B = own.shape[0]
         r2 = (cfg.sensing_range_km * KM_TO_M) ** 2
-        oi, z = perceived_pairs(state, active, r2, sensed)
+        oi, z, _ = perceived_pairs(state, active, r2, sensed)
 
         # relative geometry per directed pair (i = own, j = neighbour)
         vel = own[:, 3:4] * np.column_stack((np.cos(own[:, 2]), np.sin(own[:, 2])))

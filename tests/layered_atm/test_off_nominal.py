@@ -107,7 +107,7 @@ def test_dropout_rate_and_one_draw_for_policy_and_filter():
     for _ in range(30):
         obs = sim.step(Zero().act(sim.obs)).obs
         s = obs.sensed
-        own_idx, z = sensed_pairs(
+        own_idx, z, _ = sensed_pairs(
             obs.state, s.others, obs.active, s.visible, 3000.0**2, s.key, s.step, s.dropout
         )
         # the pairs the filter gets are exactly the observation's neighbours (K >= N - 1)
