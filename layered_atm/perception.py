@@ -304,16 +304,14 @@ def pairs_within(
     return _sensed_pairs(own, others, active, visible, r2, key, step, p, grid_min)
 
 
-@njit(cache=True)
-def _sensed(own, others, visible, r2, key, step, p, e, i, j):  # pragma: no cover
-    """Whether ``i`` senses ``j`` within ``sqrt(r2)`` this step (:func:`sensed_pairs`)."""
-    if j == i or not visible[e, j]:
+@njit(cache=True, inline="always")
+def pair_sensed(dx, dy, r2, visible_j, key_e, step_e, p, i, j):  # pragma: no cover
+    """Whether ``i`` senses ``j`` this step (:func:`sensed_pairs`): ``j != i`` visible,
+    at offset ``(dx, dy)`` (m) within ``sqrt(r2)``, not dropped. Scalars only: array
+    arguments would cost a reference count per candidate pair."""
+    if j == i or not visible_j or dx * dx + dy * dy > r2:
         return False
-    dx = own[e, i, 0] - others[e, j, 0]
-    dy = own[e, i, 1] - others[e, j, 1]
-    if dx * dx + dy * dy > r2:
-        return False
-    return not (p > 0.0 and pair_uniform(key[e], step[e], i, j) < p)
+    return not (p > 0.0 and pair_uniform(key_e, step_e, i, j) < p)
 
 
 @njit(cache=True)
@@ -325,11 +323,15 @@ def _sensed_pairs_all(own, others, active, visible, r2, key, step, p):  # pragma
     q = 0
     c = 0
     for e in range(E):
+        ke, se = key[e], step[e]
         for i in range(N):
             if not active[e, i]:
                 continue
+            xi, yi = own[e, i, 0], own[e, i, 1]
             for j in range(N):
-                if _sensed(own, others, visible, r2, key, step, p, e, i, j):
+                if pair_sensed(
+                    xi - others[e, j, 0], yi - others[e, j, 1], r2, visible[e, j], ke, se, p, i, j
+                ):
                     if q == pair_i.shape[0]:
                         pair_i = _grown(pair_i, 2 * q)
                         pair_j = _grown(pair_j, 2 * q)
@@ -339,11 +341,11 @@ def _sensed_pairs_all(own, others, active, visible, r2, key, step, p):  # pragma
                     own_c[q] = c
                     q += 1
             c += 1
-    return own_c[:q].copy(), _pair_states(own, others, pair_i, pair_j, q, N), pair_j[:q].copy()
+    return own_c[:q].copy(), pair_states(own, others, pair_i, pair_j, q, N), pair_j[:q].copy()
 
 
 @njit(cache=True)
-def _pair_states(own, others, pair_i, pair_j, q, N):  # pragma: no cover - compiled
+def pair_states(own, others, pair_i, pair_j, q, N):  # pragma: no cover - compiled
     """``z (q, 10)``: (own state of ``i``, sensed state of ``j``, 0, 0) per pair."""
     z = np.zeros((q, 10))
     for a in range(q):
@@ -369,25 +371,47 @@ def _sensed_pairs(own, others, active, visible, r2, key, step, p, grid_min):  # 
         x0, y0, cell, nx, ny, start, items = build_grid(
             others[e, :, 0], others[e, :, 1], visible[e] & grid, 0.5 * (r + MARGIN_M)
         )
+        ke, se = key[e], step[e]
         for i in range(N):
             if not active[e, i]:
                 continue
+            xi, yi = own[e, i, 0], own[e, i, 1]
             n = 0
             if grid:  # the cells within range, then the aircraft in index order
-                xl, xh = cell_span(own[e, i, 0], r, x0, cell, nx)
-                yl, yh = cell_span(own[e, i, 1], r, y0, cell, ny)
+                xl, xh = cell_span(xi, r, x0, cell, nx)
+                yl, yh = cell_span(yi, r, y0, cell, ny)
                 for cx in range(xl, xh + 1):
                     for cy in range(yl, yh + 1):
                         b = cx * ny + cy
                         for s in range(start[b], start[b + 1]):
                             j = items[s]
-                            if _sensed(own, others, visible, r2, key, step, p, e, i, j):
+                            if pair_sensed(
+                                xi - others[e, j, 0],
+                                yi - others[e, j, 1],
+                                r2,
+                                visible[e, j],
+                                ke,
+                                se,
+                                p,
+                                i,
+                                j,
+                            ):
                                 found[n] = j
                                 n += 1
                 found[:n].sort()
             else:
                 for j in range(N):
-                    if _sensed(own, others, visible, r2, key, step, p, e, i, j):
+                    if pair_sensed(
+                        xi - others[e, j, 0],
+                        yi - others[e, j, 1],
+                        r2,
+                        visible[e, j],
+                        ke,
+                        se,
+                        p,
+                        i,
+                        j,
+                    ):
                         found[n] = j
                         n += 1
             if q + n > pair_i.shape[0]:
@@ -401,7 +425,7 @@ def _sensed_pairs(own, others, active, visible, r2, key, step, p, grid_min):  # 
                 own_c[q] = c
                 q += 1
             c += 1
-    return own_c[:q].copy(), _pair_states(own, others, pair_i, pair_j, q, N), pair_j[:q].copy()
+    return own_c[:q].copy(), pair_states(own, others, pair_i, pair_j, q, N), pair_j[:q].copy()
 
 
 @njit(cache=True)

@@ -164,10 +164,12 @@ from safety.barriers import (
     WALL_PARAM_NAMES,
     BarrierModel,
     WallModel,
+    closest_approach,
     get_barrier_model,
     get_wall_model,
 )
 from safety.constraint_rows import build_rows
+from safety.pair_cull import CulledPairs
 from safety.qp import (
     FEAS_TOL,
     STATUS_EVADE,
@@ -251,6 +253,7 @@ class CBFConfig:
     corridor_walls: bool = False
     wall_margin_m: float = 10.0
     wall_horizon_s: float = 10.0
+    pair_cull: bool = True
 
     def __post_init__(self) -> None:
         profile = PROFILE_DEFAULTS.get(self.dynamics.profile, PROFILE_DEFAULTS["paper"])
@@ -308,8 +311,9 @@ class CBFConfig:
                 f"sensing_range_km={self.sensing_range_km} is shorter than the barrier look-ahead "
                 f"needs ({need / KM_TO_M:.2f} km = 2 v_max (horizon_s + dt) + separation)"
             )
-        if not isinstance(self.corridor_walls, bool):
-            raise ConfigError(f"corridor_walls={self.corridor_walls!r} must be a bool")
+        for name in ("corridor_walls", "pair_cull"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be a bool")
         require_positive("wall_margin_m", self.wall_margin_m, allow_zero=True)
         require_positive("wall_horizon_s", self.wall_horizon_s)
         if self.wall_horizon_s < self.dynamics.dt_s:
@@ -404,6 +408,7 @@ class CBFFilter:
             self.wall_model = get_wall_model(self.config.backend)
         self.wall_params = self.config.wall_params()
         self._reference: ReferenceSolver | None = None
+        self._culls = self.config.pair_cull and self.model.formula is closest_approach
 
     # ------------------------------------------------------------------ public API
     def filter(
@@ -494,7 +499,6 @@ class CBFFilter:
         own = state.reshape(-1, 4)[flat]
         # neighbour pairs among active aircraft of the same environment, within range
         r2 = self.config.sensing_range_m**2
-        own_idx, z, nb = perceived_pairs(state, active, r2, sensed)
         limits = None if sensed is None else sensed.flat_limits(flat)
         walls = None
         geo = None
@@ -502,26 +506,25 @@ class CBFFilter:
             geo = _corridor_geometry(corridor, (E, N)).reshape(-1, GEO_DIM)
         if geo is not None and self.wall_model is not None:
             walls = self._wall_inputs(own, geo[flat])
-        if self.model.route_dim:
-            others = state if sensed is None else np.asarray(sensed.others, dtype=np.float64)
-            routes = np.zeros((E * N, ROUTE_DIM))
-            if geo is not None:
-                routes = aircraft_routes(others.reshape(-1, 4), geo)
-            z = np.concatenate((z, routes[flat][own_idx], routes[nb]), axis=1)
-        pair_share = None
-        if sensed is not None and sensed.flagged is not None and sensed.flagged.any():
-            flagged = np.asarray(sensed.flagged, dtype=bool).ravel()[nb]
-            pair_share = np.where(flagged, 1.0, self.config.responsibility)
-        safe_c, info_c = self._filter_pairs(
-            own,
-            nominal.reshape(-1, 2)[flat],
-            vmax.ravel()[flat],
-            own_idx,
-            z[:, 4:8],
-            z=z,
-            walls=walls,
-            limits=limits,
-            pair_share=pair_share,
+        if self._culls:
+            pairs: _PairList | CulledPairs = CulledPairs(
+                state, active, r2, sensed, self.config.responsibility, self.params
+            )
+        else:
+            own_idx, z, nb = perceived_pairs(state, active, r2, sensed)
+            if self.model.route_dim:
+                others = state if sensed is None else np.asarray(sensed.others, dtype=np.float64)
+                routes = np.zeros((E * N, ROUTE_DIM))
+                if geo is not None:
+                    routes = aircraft_routes(others.reshape(-1, 4), geo)
+                z = np.concatenate((z, routes[flat][own_idx], routes[nb]), axis=1)
+            share = np.full(own_idx.size, self.config.responsibility)
+            if sensed is not None and sensed.flagged is not None:
+                flagged = np.asarray(sensed.flagged, dtype=bool).ravel()[nb]
+                share = np.where(flagged, 1.0, share)
+            pairs = _PairList(own_idx, z, share)
+        safe_c, info_c = self._filter_with(
+            own, nominal.reshape(-1, 2)[flat], vmax.ravel()[flat], pairs, walls, limits
         )
         safe = nominal.copy()
         safe.reshape(-1, 2)[flat] = safe_c
@@ -575,11 +578,13 @@ class CBFFilter:
         terms = self.wall_model.evaluate(z, self.wall_params).reshape(-1, 5)
         return np.repeat(idx, 2), terms
 
-    def _passes(self, own, nominal, lo, hi, u_bar, own_idx, z, walls=None, pair_share=None):
-        """SQP passes (module docstring): in each, the pair (and wall) terms at u_bar, the
-        rows of :func:`safety.constraint_rows.build_rows` and their QPs, solved by
-        :func:`safety.qp.solve_pass` (``solver="fast"``) or the cvxpy reference
-        (:meth:`_reference_pass`). Returns (u, s, status, active, n_rows, h_min, wall_h)."""
+    def _passes(self, own, nominal, lo, hi, u_bar, pairs, walls=None):
+        """SQP passes (module docstring): in each, the pair (and wall) terms at u_bar of the
+        aircraft still moving, the rows of :func:`safety.constraint_rows.build_rows` and
+        their QPs, solved by :func:`safety.qp.solve_pass` (``solver="fast"``) or the
+        cvxpy reference (:meth:`_reference_pass`). ``pairs`` gives each pass its pairs
+        (:class:`_PairList`, or :class:`~safety.pair_cull.CulledPairs`: those whose rows
+        may remain). Returns (u, s, status, active, n_rows, h_min, wall_h)."""
         cfg = self.config
         B = own.shape[0]
         u = u_bar.copy()
@@ -590,19 +595,21 @@ class CBFFilter:
         n_rows = np.zeros(B, dtype=np.int64)
         h_min = np.full(B, np.inf)
         wall_h = np.full(B, np.inf)
-        z = z.copy()
         sw = np.sqrt(cfg.weights)
         work = np.arange(B, dtype=np.int64)  # aircraft (re)linearised in this pass
-        pair_own = own_idx  # and their pairs, with their responsibility
-        if pair_share is None:
-            pair_share = np.full(own_idx.size, cfg.responsibility)
+        in_work = np.ones(B, dtype=bool)
         wsel = np.arange(walls[0].size) if walls is not None else np.zeros(0, dtype=np.int64)
         for it in range(cfg.sqp_iterations):
-            if work.size == 0 or pair_own.size + wsel.size == 0:
+            if work.size == 0:
+                break
+            pair_own, z, pair_share, pair_h_min, n_sensed = pairs.at(u_bar, lo, hi, in_work)
+            if it == 0 and pair_h_min is not None:
+                h_min = pair_h_min
+            if n_sensed + wsel.size == 0:
                 break
             z[:, 8:10] = u_bar[pair_own]
             terms = self.model.evaluate_pairs(z, self.params)
-            if it == 0:
+            if it == 0 and pair_h_min is None:
                 np.minimum.at(h_min, pair_own, terms[:, 0])
             row_own = pair_own
             share = pair_share
@@ -655,15 +662,10 @@ class CBFFilter:
                 )  # fmt: skip
             work = work[moved]
             u_bar[work] = u[work]
-            if it + 1 < cfg.sqp_iterations and work.size:
-                in_work = np.zeros(B, dtype=bool)
-                in_work[work] = True
-                keep = in_work[pair_own]
-                pair_own = pair_own[keep]
-                pair_share = pair_share[keep]
-                z = z[keep]
-                if wsel.size:
-                    wsel = wsel[in_work[walls[0][wsel]]]
+            in_work = np.zeros(B, dtype=bool)
+            in_work[work] = True
+            if wsel.size:
+                wsel = wsel[in_work[walls[0][wsel]]]
         return u, s, s_air, status, active, n_rows, h_min, wall_h
 
     def _reference_pass(
@@ -741,25 +743,23 @@ class CBFFilter:
         status: np.ndarray,
         lo: np.ndarray,
         hi: np.ndarray,
-        own_idx: np.ndarray,
-        z_pairs: np.ndarray,
-        pair_share: np.ndarray,
+        pairs: _PairList | CulledPairs,
     ) -> None:
         """Brake and turn away (module docstring) where the QP needed slack and ``u``
-        violates the exact separation condition of a neighbour (at the pair's
-        responsibility ``pair_share``) by more than ``fallback_tol``; ``u`` and ``status``
-        are updated in place."""
+        violates the exact separation condition of a neighbour (every pair of ``pairs``,
+        at its responsibility) by more than ``fallback_tol``; ``u`` and ``status`` are
+        updated in place."""
         slack = (status == STATUS_SLACK) | (status == STATUS_FALLBACK)
-        pairs = np.flatnonzero(slack[own_idx])
-        if pairs.size == 0:
+        if not slack.any():
             return
-        oi = own_idx[pairs]
-        z = z_pairs[pairs].copy()
+        oi, z, pair_share = pairs.all_of(slack)
+        if oi.size == 0:
+            return
         z[:, 8:10] = u[oi]
         nb = z[:, 4:8]
         out = self.model.evaluate_pairs(z, self.params)
         h, c0, delta = out[:, 0], out[:, 1], out[:, 2]
-        fails = delta + pair_share[pairs] * c0 < -self.config.fallback_tol
+        fails = delta + pair_share * c0 < -self.config.fallback_tol
         evading = np.zeros(own.shape[0], dtype=bool)
         evading[oi[fails]] = True
         mine = np.flatnonzero(evading[oi])
@@ -793,11 +793,8 @@ class CBFFilter:
         ``walls`` = (aircraft index (Q,), wall inputs (Q,12)) of :meth:`_wall_inputs`;
         ``limits (B, 3)``: declared per-aircraft actuator limits (:func:`input_box`);
         ``pair_share (P,)``: each pair's responsibility (default ``responsibility``)."""
-        cfg = self.config
-        lo, hi = input_box(own, cfg.dynamics, vmax, limits)
-        u_bar = np.clip(nominal, lo, hi)
         if pair_share is None:
-            pair_share = np.full(own_idx.size, cfg.responsibility)
+            pair_share = np.full(own_idx.size, self.config.responsibility)
         if z is None or (own_idx.size and np.any(own_idx[1:] < own_idx[:-1])):
             order = np.argsort(own_idx, kind="stable")
             own_idx = own_idx[order]
@@ -808,12 +805,27 @@ class CBFFilter:
             if z is not None:
                 zz[:, 10:] = z[order, 10:]
             z = zz
-        own_idx = own_idx.astype(np.int64, copy=False)
+        pairs = _PairList(own_idx.astype(np.int64, copy=False), z, pair_share)
+        return self._filter_with(own, nominal, vmax, pairs, walls, limits)
+
+    def _filter_with(
+        self,
+        own: np.ndarray,
+        nominal: np.ndarray,
+        vmax: np.ndarray,
+        pairs: _PairList | CulledPairs,
+        walls: tuple[np.ndarray, np.ndarray] | None,
+        limits: np.ndarray | None,
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Filter B aircraft with the neighbour pairs of ``pairs``."""
+        cfg = self.config
+        lo, hi = input_box(own, cfg.dynamics, vmax, limits)
+        u_bar = np.clip(nominal, lo, hi)
         u, s, s_air, status, active, n_rows, h_min, wall_h = self._passes(
-            own, nominal, lo, hi, u_bar, own_idx, z, walls, pair_share
+            own, nominal, lo, hi, u_bar, pairs, walls
         )
         u = np.where(np.isfinite(u), u, np.clip(nominal, lo, hi))  # never NaN
-        self._evade(own, u, status, lo, hi, own_idx, z, pair_share)
+        self._evade(own, u, status, lo, hi, pairs)
         d_omega = u[:, 0] - nominal[:, 0]
         d_a = u[:, 1] - nominal[:, 1]
         change = command_change(d_omega, d_a, cfg.dynamics)
@@ -834,6 +846,27 @@ class CBFFilter:
             "certified": u.copy(),
         }
         return u, info
+
+
+class _PairList:
+    """A fixed list of directed pairs, grouped by own aircraft: ``own_idx (P,)``, ``z (P,
+    pair_in)`` (own state, neighbour state, -, routes) and ``share (P,)`` (each pair's
+    responsibility); each pass takes the pairs of the aircraft still moving."""
+
+    def __init__(self, own_idx: np.ndarray, z: np.ndarray, share: np.ndarray) -> None:
+        self.own_idx, self.z, self.share = own_idx, z, share
+
+    def at(
+        self, u_bar: np.ndarray, lo: np.ndarray, hi: np.ndarray, select: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, None, int]:
+        """``(own_idx, z, share, None, n)`` of the ``select``-ed aircraft's ``n`` pairs (no
+        h_min: the filter takes it from the terms)."""
+        own_idx, z, share = self.all_of(select)
+        return own_idx, z, share, None, own_idx.size
+
+    def all_of(self, select: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        keep = select[self.own_idx]
+        return self.own_idx[keep], self.z[keep], self.share[keep]
 
 
 def command_change(d_omega: np.ndarray, d_a: np.ndarray, dyn: DynamicsConfig) -> np.ndarray:

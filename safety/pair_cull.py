@@ -1,0 +1,278 @@
+"""Exact cull of the redundant ``closest_approach`` pairs, before the barrier terms.
+
+The filter drops every row that no command of the input box can violate
+(:mod:`safety.constraint_rows`, "Redundant rows"). In corridor traffic nearly all pairs
+within the sensing range are such rows: streams in trail close slowly, so only the
+nearest neighbours ever bind (at 10,000 city aircraft about 1 pair in 100). This module
+finds the pairs within range as :func:`layered_atm.perception.sensed_pairs` does (same
+test, same order) and, in the same compiled loop, evaluates each pair's row of the
+``closest_approach`` barrier (:mod:`safety.barriers`) at the linearisation point u_bar;
+it returns only the pairs whose row may remain, so the casadi terms
+(:meth:`safety.barriers.BarrierModel.evaluate_pairs`) are computed for those alone.
+
+Row of a pair (transcribed from :mod:`safety.barriers`; r = p_i - p_j, w = V_i - V_j,
+V = v (cos theta, sin theta), dt, horizon T, barrier separation s, gain gamma, tie-break
+delta, eps = :data:`~safety.barriers.EPS_W2`)::
+
+    H(r, w)  = |r + t w|^2 / s^2 - 1,   t = clip(-r.w / (|w|^2 + eps), 0, T)
+    h        = H(r, w)
+    H_1(u)   = H(r + dt w, V_i'(u) - V_j),   V_i'(u) = (v_i + dt a)(cos, sin)(theta_i + dt omega)
+    c0       = H_1(0) - (1 - gamma) h,        Delta = [H_1(u_bar) - (1 - gamma) h] - c0
+    g        = d H_1 / d u at u_bar, with r shifted to r + delta R(w_hat) (tie-break geometry;
+               w_hat = w / sqrt(|w|^2 + 1e-6), R(w) = (w_y, -w_x)):
+               dH_1/du_k = 2 m_1 . (t_1 dw_k + w_1 dt_1/du_k) / s^2,
+               dw_omega = dt v_i' (-sin, cos)(theta_i'), dw_a = dt (cos, sin)(theta_i'),
+               dt_1/du_k = -(r_1 + 2 t_1 w_1) . dw_k / (|w_1|^2 + eps) inside (0, T), else 0
+    lb       = g . u_bar - Delta - share c0
+    redundant:  sum_k min(g_k lo_k, g_k hi_k) >= lb
+
+A pair is culled only where that holds with a margin of ``CULL_TOL`` times the size of
+the terms (floating-point rounding of this transcription against casadi's C is many
+orders smaller), and never where t_1 lies within ``CULL_TOL`` (relative) of a kink of the
+clip, where the two one-sided gradients differ. Every pair that is kept gets its terms
+from casadi as before, so the filter's rows, and so its commands, are those of the
+uncut pair list, bit for bit (``tests/safety/test_pair_cull.py`` compares whole episodes).
+``h_min`` (the least barrier value per aircraft, a diagnostic) is computed here over all
+pairs, to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from layered_atm import kernel_cache, spatial_hash
+from layered_atm.perception import SensedWorld, pair_sensed, pair_states
+from layered_atm.spatial_hash import MARGIN_M, build_grid, cell_span
+from safety.barriers import EPS_W2
+
+kernel_cache.configure()
+
+CULL_TOL = 1e-8
+"""Relative margin by which a row must be redundant to be culled (module docstring)."""
+TIE_EPS = 1e-6
+"""Regulariser of |w|^2 in the tie-break direction (m^2/s^2), as in
+:func:`safety.barriers.tie_break_geometry`."""
+
+
+@njit(cache=True, inline="always")
+def _miss(rx, ry, wx, wy, T, s2):  # pragma: no cover - compiled
+    """H(r, w) of the module docstring and the unclipped t."""
+    tau = -(rx * wx + ry * wy) / (wx * wx + wy * wy + EPS_W2)
+    t = min(max(tau, 0.0), T)
+    mx = rx + t * wx
+    my = ry + t * wy
+    return (mx * mx + my * my) / s2 - 1.0, tau
+
+
+@njit(cache=True, inline="always")
+def row_margin(
+    rx, ry, wx, wy, w1x, w1y, dox, doy, dax, day, ub0, ub1, lo0, lo1, hi0, hi1, share,
+    s2, T, dt, keep, tie,
+):  # pragma: no cover - compiled  # fmt: skip
+    """(min over the box of g . u - lb, tolerance, h) of the row toward a neighbour at
+    relative position ``r`` (m) and velocity ``w`` (m/s), with ``w_1 = V_i'(u_bar) - V_j``,
+    ``dw_omega = (dox, doy)``, ``dw_a = (dax, day)``, box and u_bar, the pair's share,
+    s^2, T, dt, 1 - gamma and the tie-break shift (module docstring). The tolerance is
+    infinite where t_1 lies at a kink (the row is then kept). Scalars only: array
+    arguments would cost a reference count per candidate pair."""
+    h, _ = _miss(rx, ry, wx, wy, T, s2)
+    r1x = rx + dt * wx
+    r1y = ry + dt * wy
+    h0, _ = _miss(r1x, r1y, wx, wy, T, s2)
+    hu, _ = _miss(r1x, r1y, w1x, w1y, T, s2)
+    c0 = h0 - keep * h
+    delta = (hu - keep * h) - c0
+    # the gradient at the tie-break geometry
+    nw = math.sqrt(wx * wx + wy * wy + TIE_EPS)
+    tx = r1x + tie * (wy / nw)
+    ty = r1y + tie * (-wx / nw)
+    D = w1x * w1x + w1y * w1y + EPS_W2
+    tau = -(tx * w1x + ty * w1y) / D
+    t1 = min(max(tau, 0.0), T)
+    mx = tx + t1 * w1x
+    my = ty + t1 * w1y
+    # dm_1/du_k = t_1 dw_k + w_1 dt_1/du_k, the second term only inside (0, T)
+    mw = (mx * w1x + my * w1y) / D if 0.0 < tau < T else 0.0
+    ax = tx + 2.0 * t1 * w1x
+    ay = ty + 2.0 * t1 * w1y
+    g0 = 2.0 * (t1 * (mx * dox + my * doy) - mw * (ax * dox + ay * doy)) / s2
+    g1 = 2.0 * (t1 * (mx * dax + my * day) - mw * (ax * dax + ay * day)) / s2
+    lb = g0 * ub0 + g1 * ub1 - delta - share * c0
+    low = min(g0 * lo0, g0 * hi0) + min(g1 * lo1, g1 * hi1)
+    size = (
+        1.0
+        + abs(h)
+        + abs(h0)
+        + abs(hu)
+        + abs(g0) * (abs(lo0) + abs(hi0) + abs(ub0))
+        + abs(g1) * (abs(lo1) + abs(hi1) + abs(ub1))
+    )
+    tol = CULL_TOL * size
+    if abs(tau) <= CULL_TOL * (1.0 + T) or abs(tau - T) <= CULL_TOL * (1.0 + T):
+        tol = np.inf
+    return low - lb, tol, h
+
+
+@njit(cache=True)
+def culled_pairs(
+    own, others, active, visible, select, r2, key, step, p, grid_min, u_bar, lo, hi,
+    share, flagged, prm, keep_all,
+):  # pragma: no cover - compiled  # fmt: skip
+    """The pairs of :func:`layered_atm.perception.sensed_pairs` whose own aircraft is
+    selected (``select (B,)`` over the active aircraft in flat order) and whose row may
+    remain at ``u_bar, lo, hi (B, 2)`` (all of them with ``keep_all``):
+    ``(own_idx, z, nb, h_min, n_sensed)``, ``h_min (B,)`` over every pair of the selected
+    aircraft (inf without any), ``n_sensed`` the number of those pairs. ``share``: the
+    responsibility toward a neighbour, 1 toward one ``flagged (E N,)``; ``prm``: the
+    barrier parameters (:data:`safety.barriers.PARAM_NAMES`)."""
+    E, N = active.shape
+    B = u_bar.shape[0]
+    s2, T, dt, keep, tie = prm[0] * prm[0], prm[1], prm[2], 1.0 - prm[3], prm[5]
+    r = math.sqrt(r2)
+    vel = np.empty((E, N, 2))
+    for e in range(E):
+        for j in range(N):
+            vel[e, j, 0] = others[e, j, 3] * math.cos(others[e, j, 2])
+            vel[e, j, 1] = others[e, j, 3] * math.sin(others[e, j, 2])
+    cap = 4 * B + 16
+    pair_i = np.empty(cap, dtype=np.int64)
+    pair_j = np.empty(cap, dtype=np.int64)
+    own_c = np.empty(cap, dtype=np.int64)
+    h_min = np.full(B, np.inf)
+    found = np.empty(N, dtype=np.int64)
+    q = 0
+    c = -1
+    n_sensed = 0
+    for e in range(E):
+        grid = visible[e].sum() >= grid_min
+        x0, y0, cell, nx, ny, start, items = build_grid(
+            others[e, :, 0], others[e, :, 1], visible[e] & grid, 0.5 * (r + MARGIN_M)
+        )
+        ke, se = key[e], step[e]
+        for i in range(N):
+            if not active[e, i]:
+                continue
+            c += 1
+            if not select[c]:
+                continue
+            xi, yi = own[e, i, 0], own[e, i, 1]
+            vix = own[e, i, 3] * math.cos(own[e, i, 2])
+            viy = own[e, i, 3] * math.sin(own[e, i, 2])
+            ub0, ub1 = u_bar[c, 0], u_bar[c, 1]
+            lo0, lo1, hi0, hi1 = lo[c, 0], lo[c, 1], hi[c, 0], hi[c, 1]
+            th = own[e, i, 2] + dt * ub0
+            sp = own[e, i, 3] + dt * ub1
+            cth, sth = math.cos(th), math.sin(th)
+            vx1, vy1 = sp * cth, sp * sth
+            dox, doy, dax, day = -dt * sp * sth, dt * sp * cth, dt * cth, dt * sth
+            hm = np.inf
+            n = 0
+            if grid:
+                xl, xh = cell_span(xi, r, x0, cell, nx)
+                yl, yh = cell_span(yi, r, y0, cell, ny)
+                jobs = (xh - xl + 1) * (yh - yl + 1)
+            else:
+                jobs = 1
+            for job in range(jobs):
+                if grid:
+                    b = (xl + job // (yh - yl + 1)) * ny + yl + job % (yh - yl + 1)
+                    first, last = start[b], start[b + 1]
+                else:
+                    first, last = 0, N
+                for t in range(first, last):
+                    j = items[t] if grid else t
+                    dx = xi - others[e, j, 0]
+                    dy = yi - others[e, j, 1]
+                    if not pair_sensed(dx, dy, r2, visible[e, j], ke, se, p, i, j):
+                        continue
+                    vjx, vjy = vel[e, j, 0], vel[e, j, 1]
+                    margin, tol, h = row_margin(
+                        dx, dy, vix - vjx, viy - vjy, vx1 - vjx, vy1 - vjy, dox, doy, dax,
+                        day, ub0, ub1, lo0, lo1, hi0, hi1,
+                        1.0 if flagged[e * N + j] else share, s2, T, dt, keep, tie,
+                    )  # fmt: skip
+                    hm = min(hm, h)
+                    n_sensed += 1
+                    if keep_all or not margin > tol:
+                        found[n] = j
+                        n += 1
+            h_min[c] = hm
+            found[:n].sort()
+            if q + n > pair_i.shape[0]:
+                size = 2 * (q + n)
+                pair_i = _grown(pair_i, size)
+                pair_j = _grown(pair_j, size)
+                own_c = _grown(own_c, size)
+            for a in range(n):
+                pair_i[q] = e * N + i
+                pair_j[q] = e * N + found[a]
+                own_c[q] = c
+                q += 1
+    z = pair_states(own, others, pair_i, pair_j, q, N)
+    return own_c[:q].copy(), z, pair_j[:q].copy(), h_min, n_sensed
+
+
+@njit(cache=True)
+def _grown(a, size):  # pragma: no cover - compiled
+    out = np.empty(size, dtype=a.dtype)
+    out[: a.shape[0]] = a
+    return out
+
+
+class CulledPairs:
+    """The neighbour pairs of :meth:`safety.cbf_filter.CBFFilter.filter_world`'s aircraft
+    ``(E, N)``, of the true world or as ``sensed``, found and culled afresh at each
+    linearisation point (:func:`culled_pairs`)."""
+
+    def __init__(
+        self,
+        state: np.ndarray,
+        active: np.ndarray,
+        r2: float,
+        sensed: SensedWorld | None,
+        share: float,
+        params: np.ndarray,
+    ) -> None:
+        E, N = active.shape
+        self.state, self.active, self.r2 = state, active, r2
+        self.share, self.params = share, params
+        if sensed is None:
+            self.others, self.visible = state, active
+            self.key, self.step = np.zeros(E, dtype=np.uint64), np.zeros(E, dtype=np.int64)
+            self.p = 0.0
+            self.flagged = np.zeros(E * N, dtype=bool)
+        else:
+            self.others = np.asarray(sensed.others, dtype=np.float64)
+            self.visible, self.key, self.step = sensed.visible, sensed.key, sensed.step
+            self.p = float(sensed.dropout)
+            flagged = sensed.flagged
+            self.flagged = (
+                np.zeros(E * N, dtype=bool)
+                if flagged is None
+                else np.ascontiguousarray(flagged, dtype=bool).ravel()
+            )
+
+    def at(
+        self, u_bar: np.ndarray, lo: np.ndarray, hi: np.ndarray, select: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+        """The pairs of the ``select``-ed aircraft whose rows may remain at ``u_bar``:
+        ``(own_idx, z, share, h_min, n_sensed)`` (:func:`culled_pairs`)."""
+        return self._pairs(u_bar, lo, hi, select, False)
+
+    def all_of(self, select: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every pair of the ``select``-ed aircraft: ``(own_idx, z, share)``."""
+        zero = np.zeros((select.size, 2))
+        own_idx, z, share, _, _ = self._pairs(zero, zero, zero, select, True)
+        return own_idx, z, share
+
+    def _pairs(self, u_bar, lo, hi, select, keep_all):  # noqa: ANN001, ANN202
+        own_idx, z, nb, h_min, n = culled_pairs(
+            self.state, self.others, self.active, self.visible, select, self.r2, self.key,
+            self.step, self.p, spatial_hash.GRID_MIN_AIRCRAFT, u_bar, lo, hi, self.share,
+            self.flagged, self.params, keep_all,
+        )  # fmt: skip
+        share = np.where(self.flagged[nb], 1.0, self.share)
+        return own_idx, z, share, h_min, int(n)

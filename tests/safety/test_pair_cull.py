@@ -1,0 +1,164 @@
+"""The pair cull keeps every row that may remain, and the filter flies as without it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from controllers.rule_based import RuleBasedController
+from layered_atm import spatial_hash
+from layered_atm.city import CityConfig, city_network
+from layered_atm.config import DynamicsConfig, EnvConfig
+from layered_atm.network import load_network
+from layered_atm.noncooperative import NonCooperativeConfig
+from layered_atm.perception import PerceptionConfig, perceived_pairs
+from layered_atm.rollout import run_episode
+from layered_atm.stack import Stack
+from safety import CBFConfig, CBFFilter
+from safety.cbf_filter import input_box
+from safety.pair_cull import CulledPairs
+
+
+def scene(seed: int, n: int) -> np.ndarray:
+    """``(1, n, 4)`` states: streams in trail (equal headings, equal or near speeds),
+    head-on and crossing pairs, within a few km."""
+    rng = np.random.default_rng(seed)
+    state = np.empty((1, n, 4))
+    state[0, :, 0:2] = rng.uniform(0.0, 6000.0, (n, 2))
+    state[0, :, 2] = rng.choice([0.0, np.pi, 0.5 * np.pi, 0.3], n) + rng.normal(0.0, 0.02, n)
+    state[0, :, 3] = rng.choice([50.0, 70.0, 90.0], n) + rng.normal(0.0, 0.5, n)
+    trail = n // 3  # one stream: same heading and speed, 400-1500 m apart
+    state[0, :trail, 0] = np.cumsum(rng.uniform(400.0, 1500.0, trail))
+    state[0, :trail, 1] = 3000.0
+    state[0, :trail, 2] = 0.0
+    state[0, :trail, 3] = 70.0
+    return state
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("profile", ["paper", "authors_code"])
+def test_cull_keeps_every_row_that_remains(seed, profile):
+    """Against casadi's terms: every pair whose row is not redundant at u_bar is kept,
+    the redundant ones are (mostly) dropped, and h_min is the casadi minimum."""
+    dyn = DynamicsConfig.from_profile(profile)
+    filt = CBFFilter(CBFConfig(dynamics=dyn))
+    state = scene(seed, 80)
+    active = np.ones((1, 80), dtype=bool)
+    rng = np.random.default_rng(100 + seed)
+    own = state[0]
+    lo, hi = input_box(own, dyn, np.full(80, dyn.v_max_mps))
+    u_bar = lo + rng.uniform(0.0, 1.0, (80, 2)) * (hi - lo)
+    u_bar[::5] = np.clip(0.0, lo[::5], hi[::5])
+    r2 = filt.config.sensing_range_m**2
+    own_idx, z, _ = perceived_pairs(state, active, r2)
+    z[:, 8:10] = u_bar[own_idx]
+    t = filt.model.evaluate_pairs(z, filt.params)
+    share = filt.config.responsibility
+    ub = u_bar[own_idx]
+    lb = t[:, 3] * ub[:, 0] + t[:, 4] * ub[:, 1] - t[:, 2] - share * t[:, 1]
+    low = np.minimum(t[:, 3] * lo[own_idx, 0], t[:, 3] * hi[own_idx, 0]) + np.minimum(
+        t[:, 4] * lo[own_idx, 1], t[:, 4] * hi[own_idx, 1]
+    )
+    remains = low < lb
+    pairs = CulledPairs(state, active, r2, None, share, filt.params)
+    k_own, k_z, k_share, h_min, n_sensed = pairs.at(u_bar, lo, hi, np.ones(80, dtype=bool))
+    assert n_sensed == own_idx.size
+    # the kept pairs, matched by (own, neighbour state)
+    kept = np.zeros(own_idx.size, dtype=bool)
+    for o, s in zip(k_own, k_z[:, 4:8]):
+        hit = np.flatnonzero((own_idx == o) & (z[:, 4:8] == s).all(1))
+        assert hit.size == 1
+        kept[hit[0]] = True
+    assert remains.any()
+    assert (kept | ~remains).all()
+    assert kept.sum() < 0.5 * own_idx.size
+    np.testing.assert_array_equal(k_share, share)
+    ref = np.full(80, np.inf)
+    np.minimum.at(ref, own_idx, t[:, 0])
+    np.testing.assert_allclose(h_min, ref, rtol=1e-12)
+    all_own, all_z, _ = pairs.all_of(np.ones(80, dtype=bool))
+    np.testing.assert_array_equal(all_own, own_idx)
+    np.testing.assert_array_equal(all_z[:, :8], z[:, :8])
+
+
+def flown(network, cfg: EnvConfig, cull: bool, n: int, seed: int) -> dict:
+    """The episode record and every step's filter record, rule-based controller + CBF."""
+    dyn = cfg.dynamics
+    filt = CBFFilter(CBFConfig(dynamics=dyn, pair_cull=cull))
+    steps: list[dict] = []
+
+    def keep(view) -> None:  # noqa: ANN001
+        steps.append({"command": view.command, **view.filter_info})
+
+    rec, log = run_episode(
+        network, Stack(RuleBasedController(dyn), filt), n, config=cfg, seed=seed, callback=keep
+    )
+    out = {f.name: getattr(rec, f.name) for f in dataclasses.fields(rec)}
+    out.update(dataclasses.asdict(log))
+    for t, record in enumerate(steps):
+        for k, v in record.items():
+            out[f"{k}{t}"] = v
+    return out
+
+
+CASES = [
+    ("merge", 0, {}),
+    ("combined", 1, {}),
+    ("combined", 2, {"perception": PerceptionConfig(position_noise_m=30.0, dropout=0.2)}),
+    ("double_merge", 3, {"noncooperative": NonCooperativeConfig(count=2, declared=True)}),
+    ("lattice", 4, {"spawn": "queue"}),
+]
+
+
+@pytest.mark.parametrize("name,seed,extra", CASES)
+def test_whole_episodes_match_the_uncut_pair_list(monkeypatch, name, seed, extra):
+    """Same commands, filter records (h_min to rounding) and episode records, step by
+    step, with and without the cull; the lattice episode uses the spatial hash."""
+    if name == "lattice":
+        monkeypatch.setattr(spatial_hash, "GRID_MIN_AIRCRAFT", 0)
+        network = city_network(CityConfig(rows=2, cols=2, lanes=2, block_km=3.0), name="lattice")
+    else:
+        network = load_network(name)
+    cfg = dataclasses.replace(
+        EnvConfig(dynamics=DynamicsConfig.from_profile("paper"), episode_s=300.0), **extra
+    )
+    n = 60 if name == "lattice" else 30
+    cut = flown(network, cfg, True, n, seed)
+    ref = flown(network, cfg, False, n, seed)
+    assert cut.keys() == ref.keys()
+    assert sum(ref[k].sum() for k in ref if k.startswith("infeasible") and k != "infeasible")
+    for k in cut:
+        if k.startswith("h_min"):
+            np.testing.assert_allclose(cut[k], ref[k], rtol=1e-12, err_msg=k)
+        else:
+            np.testing.assert_array_equal(cut[k], ref[k], err_msg=k)
+
+
+DEGENERATE = {
+    "coincident": [[0.0, 0.0, 0.3, 60.0], [0.0, 0.0, 0.3, 60.0]],
+    "head-on": [[0.0, 0.0, 0.0, 60.0], [2000.0, 0.0, np.pi, 60.0]],
+    "trail, equal speeds": [[0.0, 0.0, 0.0, 60.0], [300.0, 0.0, 0.0, 60.0]],
+    "abeam": [[0.0, 0.0, 0.5, 70.0], [0.0, 140.0, 0.5, 70.0]],
+    "diverging": [[0.0, 0.0, 0.0, 60.0], [100.0, 0.0, 0.0, 80.0]],
+}
+
+
+@pytest.mark.parametrize("name", sorted(DEGENERATE))
+def test_degenerate_scenes_filter_alike(name):
+    """Coincident, exactly symmetric and unclosing pairs (t at the clip's kinks)."""
+    dyn = DynamicsConfig.from_profile("paper")
+    state = np.array([DEGENERATE[name]])
+    active = np.ones((1, 2), dtype=bool)
+    out = []
+    for cull in (True, False):
+        filt = CBFFilter(CBFConfig(dynamics=dyn, pair_cull=cull))
+        for nominal in ([0.0, 0.0], [0.05, 1.5], [-0.07, -1.0]):
+            out.append(
+                filt.filter_world(state, active, np.full((1, 2, 2), nominal), np.full((1, 2), 90.0))
+            )
+    for (safe, info), (safe_ref, info_ref) in zip(out[:3], out[3:]):
+        np.testing.assert_array_equal(safe, safe_ref)
+        for k in info:
+            np.testing.assert_allclose(info[k], info_ref[k], rtol=1e-12, err_msg=k)
