@@ -75,14 +75,12 @@ from layered_atm.spatial_hash import (
 kernel_cache.configure()
 
 
-@njit(cache=True)
-def _pair(pos0, pos1, vel1, e, i, j, d_r, closing_gain):  # pragma: no cover - compiled
+@njit(cache=True, inline="always")
+def _pair_terms(r0x, r0y, r1x, r1y, vx, vy, d_r, closing_gain):  # pragma: no cover
     """Sampled distance ``d1``, exact in-step distance ``de`` (m) and separation-penalty
-    term of the pair ``i < j`` of episode ``e`` (the term is 0 beyond ``d_r``)."""
-    r0x = pos0[e, j, 0] - pos0[e, i, 0]
-    r0y = pos0[e, j, 1] - pos0[e, i, 1]
-    r1x = pos1[e, j, 0] - pos1[e, i, 0]
-    r1y = pos1[e, j, 1] - pos1[e, i, 1]
+    term (0 beyond ``d_r``) of a pair from ``r_j - r_i`` at the step's start and end and
+    ``v_j - v_i`` at its end. Scalars only: array arguments would cost a reference count
+    per candidate pair."""
     d1 = math.sqrt(r1x * r1x + r1y * r1y)
     drx = r1x - r0x
     dry = r1y - r0y
@@ -96,8 +94,6 @@ def _pair(pos0, pos1, vel1, e, i, j, d_r, closing_gain):  # pragma: no cover - c
     de = min(math.sqrt(mx * mx + my * my), d1)
     p = 0.0
     if d1 < d_r:
-        vx = vel1[e, j, 0] - vel1[e, i, 0]
-        vy = vel1[e, j, 1] - vel1[e, i, 1]
         closing = -(r1x * vx + r1y * vy) > 0.0
         p = (1.0 - d1 / d_r) * (1.0 + (closing_gain if closing else 0.0))
     return d1, de, p
@@ -115,7 +111,12 @@ def _pairs_all(
         for j in range(i + 1, N):
             if not act[e, j]:
                 continue
-            d1, de, p = _pair(pos0, pos1, vel1, e, i, j, d_r, closing_gain)
+            d1, de, p = _pair_terms(
+                pos0[e, j, 0] - pos0[e, i, 0], pos0[e, j, 1] - pos0[e, i, 1],
+                pos1[e, j, 0] - pos1[e, i, 0], pos1[e, j, 1] - pos1[e, i, 1],
+                vel1[e, j, 0] - vel1[e, i, 0], vel1[e, j, 1] - vel1[e, i, 1],
+                d_r, closing_gain,
+            )  # fmt: skip
             if d1 < min_s[e, i]:
                 min_s[e, i] = d1
             if d1 < min_s[e, j]:
@@ -166,7 +167,13 @@ def _pairs_grid(
                     j = items[q]
                     if j == i:
                         continue
-                    d1, de, p = _pair(pos0, pos1, vel1, e, min(i, j), max(i, j), d_r, closing_gain)
+                    lo, hi = min(i, j), max(i, j)
+                    d1, de, p = _pair_terms(
+                        pos0[e, hi, 0] - pos0[e, lo, 0], pos0[e, hi, 1] - pos0[e, lo, 1],
+                        pos1[e, hi, 0] - pos1[e, lo, 0], pos1[e, hi, 1] - pos1[e, lo, 1],
+                        vel1[e, hi, 0] - vel1[e, lo, 0], vel1[e, hi, 1] - vel1[e, lo, 1],
+                        d_r, closing_gain,
+                    )  # fmt: skip
                     best_s = min(best_s, d1)
                     best_e = min(best_e, de)
                     if de < sep_m:
@@ -266,17 +273,17 @@ def _insert(best_d, best_j, n, K, d, j):  # pragma: no cover - compiled
     return n
 
 
-@njit(cache=True)
-def _candidate(kin, others, visible, radius, key, step, p, e, i, j):  # pragma: no cover
-    """The distance (m) of ``j`` from ``i`` if ``i`` senses it this step, else -1."""
-    if j == i or not visible[e, j]:
+@njit(cache=True, inline="always")
+def _candidate(dx, dy, visible_j, radius, key_e, step_e, p, i, j):  # pragma: no cover
+    """The distance (m) of ``j``, at offset ``(dx, dy)`` (m) from ``i``, if ``i`` senses it
+    this step, else -1. Scalars only: array arguments would cost a reference count per
+    candidate."""
+    if j == i or not visible_j:
         return -1.0
-    dx = others[e, j, 0] - kin[e, i, 0]
-    dy = others[e, j, 1] - kin[e, i, 1]
     d = math.sqrt(dx * dx + dy * dy)
     if d > radius:
         return -1.0
-    if p > 0.0 and pair_uniform(key[e], step[e], i, j) < p:
+    if p > 0.0 and pair_uniform(key_e, step_e, i, j) < p:
         return -1.0
     return d
 
@@ -376,9 +383,20 @@ def _neighbor_kernel_all(  # pragma: no cover - compiled
             for k in range(K):
                 for f in range(5):
                     feat[e, i, k, f] = fill[f] * scale[f]
+            xi, yi, ke, se = kin[e, i, 0], kin[e, i, 1], key[e], step[e]
             n = 0
             for j in range(N):
-                d = _candidate(kin, others, visible, radius, key, step, p, e, i, j)
+                d = _candidate(
+                    others[e, j, 0] - xi,
+                    others[e, j, 1] - yi,
+                    visible[e, j],
+                    radius,
+                    ke,
+                    se,
+                    p,
+                    i,
+                    j,
+                )
                 if d >= 0.0:
                     n = _insert(best_d, best_j, n, K, d, j)
             _write_features(
@@ -423,6 +441,7 @@ def _neighbor_kernel_mixed(  # pragma: no cover - compiled
             for k in range(K):
                 for f in range(5):
                     feat[e, i, k, f] = fill[f] * scale[f]
+            xi, yi, ke, se = kin[e, i, 0], kin[e, i, 1], key[e], step[e]
             n = 0
             if grid:  # rings of cells around the aircraft until the K nearest are certain
                 hx = cell_of(kin[e, i, 0], x0, cell, nx)
@@ -434,7 +453,17 @@ def _neighbor_kernel_mixed(  # pragma: no cover - compiled
                         b = cells[c, 0] * ny + cells[c, 1]
                         for q in range(start[b], start[b + 1]):
                             j = items[q]
-                            d = _candidate(kin, others, visible, radius, key, step, p, e, i, j)
+                            d = _candidate(
+                                others[e, j, 0] - xi,
+                                others[e, j, 1] - yi,
+                                visible[e, j],
+                                radius,
+                                ke,
+                                se,
+                                p,
+                                i,
+                                j,
+                            )
                             if d >= 0.0:
                                 n = _insert(best_d, best_j, n, K, d, j)
                     reach = ring_reach(kin[e, i, 0], kin[e, i, 1], g, hx, hy, x0, y0, cell, nx, ny)
@@ -445,7 +474,17 @@ def _neighbor_kernel_mixed(  # pragma: no cover - compiled
                     g += 1
             else:
                 for j in range(N):
-                    d = _candidate(kin, others, visible, radius, key, step, p, e, i, j)
+                    d = _candidate(
+                        others[e, j, 0] - xi,
+                        others[e, j, 1] - yi,
+                        visible[e, j],
+                        radius,
+                        ke,
+                        se,
+                        p,
+                        i,
+                        j,
+                    )
                     if d >= 0.0:
                         n = _insert(best_d, best_j, n, K, d, j)
             _write_features(
