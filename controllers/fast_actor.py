@@ -28,6 +28,12 @@ every other operation elementwise or along a row. A row's command then does not 
 the other rows of the batch or its place among them (a test checks it), so the episodes
 that :func:`layered_atm.rollout.run_episodes` flies in lockstep stay what they are alone.
 
+Large batches pass through the network :data:`CHUNK` blocks at a time, so that the
+intermediate arrays stay in the processor's cache (at 10,000 aircraft this halves the
+time of one pass over the whole batch); from :data:`THREADED_CHUNKS` chunks on the
+chunks are shared among ``threads`` threads (numpy releases the interpreter lock in its
+products), each writing its own rows: the same numbers.
+
 Without torch's per-operation dispatch this is 5-20x faster than the torch forward pass
 on small batches (40 aircraft) and about as fast on large ones.
 """
@@ -35,6 +41,8 @@ on small batches (40 aircraft) and about as fast on large ones.
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -50,6 +58,8 @@ from layered_atm.observations import (
 )
 
 ROWS = 64  # rows per block
+CHUNK = 8  # blocks per pass through the network
+THREADED_CHUNKS = 4  # chunks from which they are shared among threads
 _BETA_SHIFT = np.float32(0.5413)  # softplus(0.5413) = 1 (Actor.dist)
 
 
@@ -82,9 +92,12 @@ def _blocks(a: np.ndarray, dtype: type) -> np.ndarray:
 
 
 class FastActor:
-    """The numpy forward pass of ``actor`` (module docstring); a snapshot of its weights."""
+    """The numpy forward pass of ``actor`` (module docstring); a snapshot of its weights.
+    ``threads``: for large batches (default: 2, or 1 on a one-core machine)."""
 
-    def __init__(self, actor: Actor) -> None:
+    def __init__(self, actor: Actor, threads: int | None = None) -> None:
+        self.threads = min(2, os.cpu_count() or 1) if threads is None else threads
+        self._pool: ThreadPoolExecutor | None = None
         mc = actor.mc
         self.mc = mc
         self.act = _activation(mc.activation)
@@ -172,10 +185,33 @@ class FastActor:
         return self._to_command(x, vec, env).reshape(-1, 2)[:B]
 
     def _unit(self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """The Beta mean ``(blocks, ROWS, 2)`` of the rows padded to whole blocks."""
+        """The Beta mean ``(blocks, ROWS, 2)`` of the rows padded to whole blocks, computed
+        :data:`CHUNK` blocks at a time (so that the intermediate arrays stay in cache)."""
         vec = _blocks(vector, np.float32)
         nb = _blocks(neighbors, np.float32)
         mk = _blocks(mask, bool)
+        G = vec.shape[0]
+        if G <= CHUNK:
+            return self._unit_blocks(vec, nb, mk)
+        out = np.empty((G, ROWS, 2), dtype=np.float32)
+
+        def chunk(a: int) -> None:
+            out[a : a + CHUNK] = self._unit_blocks(
+                vec[a : a + CHUNK], nb[a : a + CHUNK], mk[a : a + CHUNK]
+            )
+
+        starts = range(0, G, CHUNK)
+        if self.threads > 1 and G >= THREADED_CHUNKS * CHUNK:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="fast-actor")
+            list(self._pool.map(chunk, starts))
+        else:
+            for a in starts:
+                chunk(a)
+        return out
+
+    def _unit_blocks(self, vec: np.ndarray, nb: np.ndarray, mk: np.ndarray) -> np.ndarray:
+        """:meth:`_unit` of whole blocks ``(blocks, ROWS, ...)``."""
         if self.mc.reflection_symmetric:  # the mirror images as further blocks
             G = vec.shape[0]
             both = self._logits(

@@ -117,6 +117,74 @@ def row_margin(
 
 
 @njit(cache=True)
+def _scan(
+    e, i, c, own, others, vel, visible, r2, key_e, step_e, p, grid, x0, y0, cell, nx, ny,
+    start, items, u_bar, lo, hi, share, flagged, prm, keep_all, found,
+):  # pragma: no cover - compiled  # fmt: skip
+    """Aircraft ``i`` of episode ``e`` (``c`` among the active aircraft): its pairs whose
+    rows may remain, in neighbour order in ``found (N,)``, as ``(count, h_min,
+    n_sensed)``."""
+    N = others.shape[1]
+    s2, T, dt, keep, tie = prm[0] * prm[0], prm[1], prm[2], 1.0 - prm[3], prm[5]
+    r = math.sqrt(r2)
+    xi, yi = own[e, i, 0], own[e, i, 1]
+    vix = own[e, i, 3] * math.cos(own[e, i, 2])
+    viy = own[e, i, 3] * math.sin(own[e, i, 2])
+    ub0, ub1 = u_bar[c, 0], u_bar[c, 1]
+    lo0, lo1, hi0, hi1 = lo[c, 0], lo[c, 1], hi[c, 0], hi[c, 1]
+    th = own[e, i, 2] + dt * ub0
+    sp = own[e, i, 3] + dt * ub1
+    cth, sth = math.cos(th), math.sin(th)
+    vx1, vy1 = sp * cth, sp * sth
+    dox, doy, dax, day = -dt * sp * sth, dt * sp * cth, dt * cth, dt * sth
+    hm = np.inf
+    n = 0
+    n_sensed = 0
+    xl = xh = yl = yh = 0
+    jobs = 1
+    if grid:
+        xl, xh = cell_span(xi, r, x0, cell, nx)
+        yl, yh = cell_span(yi, r, y0, cell, ny)
+        jobs = max(xh - xl + 1, 0) * max(yh - yl + 1, 0)
+    for job in range(jobs):
+        if grid:
+            b = (xl + job // (yh - yl + 1)) * ny + yl + job % (yh - yl + 1)
+            first, last = start[b], start[b + 1]
+        else:
+            first, last = 0, N
+        for t in range(first, last):
+            j = items[t] if grid else t
+            dx = xi - others[e, j, 0]
+            dy = yi - others[e, j, 1]
+            if not pair_sensed(dx, dy, r2, visible[e, j], key_e, step_e, p, i, j):
+                continue
+            vjx, vjy = vel[e, j, 0], vel[e, j, 1]
+            margin, tol, h = row_margin(
+                dx, dy, vix - vjx, viy - vjy, vx1 - vjx, vy1 - vjy, dox, doy, dax, day,
+                ub0, ub1, lo0, lo1, hi0, hi1, 1.0 if flagged[e * N + j] else share, s2, T,
+                dt, keep, tie,
+            )  # fmt: skip
+            hm = min(hm, h)
+            n_sensed += 1
+            if keep_all or not margin > tol:
+                found[n] = j
+                n += 1
+    found[:n].sort()
+    return n, hm, n_sensed
+
+
+@njit(cache=True)
+def _velocities(others):  # pragma: no cover - compiled
+    E, N = others.shape[0], others.shape[1]
+    vel = np.empty((E, N, 2))
+    for e in range(E):
+        for j in range(N):
+            vel[e, j, 0] = others[e, j, 3] * math.cos(others[e, j, 2])
+            vel[e, j, 1] = others[e, j, 3] * math.sin(others[e, j, 2])
+    return vel
+
+
+@njit(cache=True)
 def culled_pairs(
     own, others, active, visible, select, r2, key, step, p, grid_min, u_bar, lo, hi,
     share, flagged, prm, keep_all,
@@ -130,13 +198,8 @@ def culled_pairs(
     barrier parameters (:data:`safety.barriers.PARAM_NAMES`)."""
     E, N = active.shape
     B = u_bar.shape[0]
-    s2, T, dt, keep, tie = prm[0] * prm[0], prm[1], prm[2], 1.0 - prm[3], prm[5]
     r = math.sqrt(r2)
-    vel = np.empty((E, N, 2))
-    for e in range(E):
-        for j in range(N):
-            vel[e, j, 0] = others[e, j, 3] * math.cos(others[e, j, 2])
-            vel[e, j, 1] = others[e, j, 3] * math.sin(others[e, j, 2])
+    vel = _velocities(others)
     cap = 4 * B + 16
     pair_i = np.empty(cap, dtype=np.int64)
     pair_j = np.empty(cap, dtype=np.int64)
@@ -151,56 +214,18 @@ def culled_pairs(
         x0, y0, cell, nx, ny, start, items = build_grid(
             others[e, :, 0], others[e, :, 1], visible[e] & grid, 0.5 * (r + MARGIN_M)
         )
-        ke, se = key[e], step[e]
         for i in range(N):
             if not active[e, i]:
                 continue
             c += 1
             if not select[c]:
                 continue
-            xi, yi = own[e, i, 0], own[e, i, 1]
-            vix = own[e, i, 3] * math.cos(own[e, i, 2])
-            viy = own[e, i, 3] * math.sin(own[e, i, 2])
-            ub0, ub1 = u_bar[c, 0], u_bar[c, 1]
-            lo0, lo1, hi0, hi1 = lo[c, 0], lo[c, 1], hi[c, 0], hi[c, 1]
-            th = own[e, i, 2] + dt * ub0
-            sp = own[e, i, 3] + dt * ub1
-            cth, sth = math.cos(th), math.sin(th)
-            vx1, vy1 = sp * cth, sp * sth
-            dox, doy, dax, day = -dt * sp * sth, dt * sp * cth, dt * cth, dt * sth
-            hm = np.inf
-            n = 0
-            if grid:
-                xl, xh = cell_span(xi, r, x0, cell, nx)
-                yl, yh = cell_span(yi, r, y0, cell, ny)
-                jobs = (xh - xl + 1) * (yh - yl + 1)
-            else:
-                jobs = 1
-            for job in range(jobs):
-                if grid:
-                    b = (xl + job // (yh - yl + 1)) * ny + yl + job % (yh - yl + 1)
-                    first, last = start[b], start[b + 1]
-                else:
-                    first, last = 0, N
-                for t in range(first, last):
-                    j = items[t] if grid else t
-                    dx = xi - others[e, j, 0]
-                    dy = yi - others[e, j, 1]
-                    if not pair_sensed(dx, dy, r2, visible[e, j], ke, se, p, i, j):
-                        continue
-                    vjx, vjy = vel[e, j, 0], vel[e, j, 1]
-                    margin, tol, h = row_margin(
-                        dx, dy, vix - vjx, viy - vjy, vx1 - vjx, vy1 - vjy, dox, doy, dax,
-                        day, ub0, ub1, lo0, lo1, hi0, hi1,
-                        1.0 if flagged[e * N + j] else share, s2, T, dt, keep, tie,
-                    )  # fmt: skip
-                    hm = min(hm, h)
-                    n_sensed += 1
-                    if keep_all or not margin > tol:
-                        found[n] = j
-                        n += 1
-            h_min[c] = hm
-            found[:n].sort()
+            n, h_min[c], ns = _scan(
+                e, i, c, own, others, vel, visible, r2, key[e], step[e], p, grid, x0, y0,
+                cell, nx, ny, start, items, u_bar, lo, hi, share, flagged, prm, keep_all,
+                found,
+            )  # fmt: skip
+            n_sensed += ns
             if q + n > pair_i.shape[0]:
                 size = 2 * (q + n)
                 pair_i = _grown(pair_i, size)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from controllers.fast_actor import ROWS, FastActor, FastPolicy
+from controllers.fast_actor import CHUNK, ROWS, THREADED_CHUNKS, FastActor, FastPolicy
 from controllers.model import Actor, ModelConfig
 from controllers.policy import load_policy
 from controllers.rule_based import RuleBasedController
@@ -86,6 +86,18 @@ def test_a_rows_command_does_not_depend_on_the_batch():
     for size in (1, 7, ROWS, ROWS + 1, 3 * ROWS - 5):
         idx = rng.choice(len(v), size, replace=False)
         np.testing.assert_array_equal(fast.command(v[idx], n[idx], m[idx], e[idx]), full[idx])
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_large_batches_in_chunks_and_threads_give_the_same_rows(threads):
+    """A batch of more chunks than are shared among threads: every row's command is the
+    one it gets alone in a small batch."""
+    fast = FastActor(load_policy("default").actor, threads=threads)
+    v, n, m, e = rows_of("paper")
+    small = fast.command(v, n, m, e)
+    copies = -(-(THREADED_CHUNKS * CHUNK * ROWS + 100) // len(v))
+    idx = np.random.default_rng(1).permutation(np.tile(np.arange(len(v)), copies))
+    np.testing.assert_array_equal(fast.command(v[idx], n[idx], m[idx], e[idx]), small[idx])
 
 
 def test_fast_policy_acts_like_the_policy():
