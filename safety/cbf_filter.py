@@ -134,7 +134,13 @@ Implementation. Each SQP pass evaluates the pair (and wall) terms with the compi
 casadi function and builds every aircraft's rows from them with
 :func:`safety.constraint_rows.build_rows` (compiled: rows, redundant-row drop, row
 selection); the fast path solves the QPs with the compiled :func:`safety.qp.solve_pass`,
-the cvxpy path solves the same QPs one at a time (:mod:`safety.qp_reference`).
+the cvxpy path solves the same QPs one at a time (:mod:`safety.qp_reference`). With the
+``closest_approach`` barrier and ``pair_cull`` (default), :meth:`CBFFilter.filter_world`
+takes each pass's pairs from :class:`safety.pair_cull.CulledPairs`: the pair search
+evaluates every pair's row at u_bar in compiled code and hands casadi only the rows that
+may remain (at 10,000 city aircraft about 1 pair in 100). Culled rows are redundant rows,
+so the commands and records are those of the uncut list (``pair_cull=False``), bit for
+bit (tests).
 """
 
 from __future__ import annotations
@@ -221,6 +227,10 @@ class CBFConfig:
     command counts as ``intervened``; ``fallback_tol``: violation of the separation
     condition (barrier units) above which an infeasible QP's command is replaced by the
     brake-and-turn-away command (module docstring).
+
+    ``pair_cull``: drop redundant ``closest_approach`` rows in the pair search, before
+    casadi evaluates the barrier terms (exact: the same commands; module docstring,
+    "Implementation"); off, every pair within range is evaluated.
 
     ``weight_omega``, ``horizon_s``, ``gamma``, ``sqp_iterations`` and ``max_rows`` left at
     None take the values of the dynamics profile (:data:`PROFILE_DEFAULTS`, module
