@@ -58,13 +58,14 @@ TIE_EPS = 1e-6
 
 
 @njit(cache=True, inline="always")
-def _miss(rx, ry, wx, wy, T, s2):  # pragma: no cover - compiled
-    """H(r, w) of the module docstring and the unclipped t."""
-    tau = -(rx * wx + ry * wy) / (wx * wx + wy * wy + EPS_W2)
+def _miss2(rx, ry, wx, wy, inv, T):  # pragma: no cover - compiled
+    """The squared miss distance |r + t w|^2 (m^2), ``inv`` = 1 / (|w|^2 + eps), and the
+    unclipped t."""
+    tau = -(rx * wx + ry * wy) * inv
     t = min(max(tau, 0.0), T)
     mx = rx + t * wx
     my = ry + t * wy
-    return (mx * mx + my * my) / s2 - 1.0, tau
+    return mx * mx + my * my, tau
 
 
 @njit(cache=True, inline="always")
@@ -72,38 +73,41 @@ def row_margin(
     rx, ry, wx, wy, w1x, w1y, dox, doy, dax, day, ub0, ub1, lo0, lo1, hi0, hi1, share,
     s2, T, dt, keep, tie,
 ):  # pragma: no cover - compiled  # fmt: skip
-    """(min over the box of g . u - lb, tolerance, h) of the row toward a neighbour at
-    relative position ``r`` (m) and velocity ``w`` (m/s), with ``w_1 = V_i'(u_bar) - V_j``,
-    ``dw_omega = (dox, doy)``, ``dw_a = (dax, day)``, box and u_bar, the pair's share,
-    s^2, T, dt, 1 - gamma and the tie-break shift (module docstring). The tolerance is
-    infinite where t_1 lies at a kink (the row is then kept). Scalars only: array
-    arguments would cost a reference count per candidate pair."""
-    h, _ = _miss(rx, ry, wx, wy, T, s2)
+    """(min over the box of g . u - lb, tolerance, |m|^2) of the row toward a neighbour
+    at relative position ``r`` (m) and velocity ``w`` (m/s), with ``w_1 = V_i'(u_bar) -
+    V_j``, ``dw_omega = (dox, doy)``, ``dw_a = (dax, day)``, box and u_bar, the pair's
+    share, s^2, T, dt, 1 - gamma and the tie-break shift (module docstring); the margin
+    and the tolerance in units of 1 / s^2 (both times s^2: h = |m|^2 / s^2 - 1). The
+    tolerance is infinite where t_1 lies at a kink (the row is then kept). Scalars only:
+    array arguments would cost a reference count per candidate pair."""
+    inv_w = 1.0 / (wx * wx + wy * wy + EPS_W2)
+    inv_d = 1.0 / (w1x * w1x + w1y * w1y + EPS_W2)
+    m2, _ = _miss2(rx, ry, wx, wy, inv_w, T)
+    h = m2 - s2  # all of h, c0, Delta, g, lb below are times s^2
     r1x = rx + dt * wx
     r1y = ry + dt * wy
-    h0, _ = _miss(r1x, r1y, wx, wy, T, s2)
-    hu, _ = _miss(r1x, r1y, w1x, w1y, T, s2)
+    h0 = _miss2(r1x, r1y, wx, wy, inv_w, T)[0] - s2
+    hu = _miss2(r1x, r1y, w1x, w1y, inv_d, T)[0] - s2
     c0 = h0 - keep * h
     delta = (hu - keep * h) - c0
     # the gradient at the tie-break geometry
-    nw = math.sqrt(wx * wx + wy * wy + TIE_EPS)
-    tx = r1x + tie * (wy / nw)
-    ty = r1y + tie * (-wx / nw)
-    D = w1x * w1x + w1y * w1y + EPS_W2
-    tau = -(tx * w1x + ty * w1y) / D
+    inv_n = 1.0 / math.sqrt(wx * wx + wy * wy + TIE_EPS)
+    tx = r1x + tie * (wy * inv_n)
+    ty = r1y + tie * (-wx * inv_n)
+    tau = -(tx * w1x + ty * w1y) * inv_d
     t1 = min(max(tau, 0.0), T)
     mx = tx + t1 * w1x
     my = ty + t1 * w1y
     # dm_1/du_k = t_1 dw_k + w_1 dt_1/du_k, the second term only inside (0, T)
-    mw = (mx * w1x + my * w1y) / D if 0.0 < tau < T else 0.0
+    mw = (mx * w1x + my * w1y) * inv_d if 0.0 < tau < T else 0.0
     ax = tx + 2.0 * t1 * w1x
     ay = ty + 2.0 * t1 * w1y
-    g0 = 2.0 * (t1 * (mx * dox + my * doy) - mw * (ax * dox + ay * doy)) / s2
-    g1 = 2.0 * (t1 * (mx * dax + my * day) - mw * (ax * dax + ay * day)) / s2
+    g0 = 2.0 * (t1 * (mx * dox + my * doy) - mw * (ax * dox + ay * doy))
+    g1 = 2.0 * (t1 * (mx * dax + my * day) - mw * (ax * dax + ay * day))
     lb = g0 * ub0 + g1 * ub1 - delta - share * c0
     low = min(g0 * lo0, g0 * hi0) + min(g1 * lo1, g1 * hi1)
     size = (
-        1.0
+        s2
         + abs(h)
         + abs(h0)
         + abs(hu)
@@ -113,7 +117,7 @@ def row_margin(
     tol = CULL_TOL * size
     if abs(tau) <= CULL_TOL * (1.0 + T) or abs(tau - T) <= CULL_TOL * (1.0 + T):
         tol = np.inf
-    return low - lb, tol, h
+    return low - lb, tol, m2
 
 
 @njit(cache=True)
@@ -137,7 +141,7 @@ def _scan(
     cth, sth = math.cos(th), math.sin(th)
     vx1, vy1 = sp * cth, sp * sth
     dox, doy, dax, day = -dt * sp * sth, dt * sp * cth, dt * cth, dt * sth
-    hm = np.inf
+    m2_min = np.inf
     n = 0
     n_sensed = 0
     xl = xh = yl = yh = 0
@@ -159,18 +163,18 @@ def _scan(
             if not pair_sensed(dx, dy, r2, visible[e, j], key_e, step_e, p, i, j):
                 continue
             vjx, vjy = vel[e, j, 0], vel[e, j, 1]
-            margin, tol, h = row_margin(
+            margin, tol, m2 = row_margin(
                 dx, dy, vix - vjx, viy - vjy, vx1 - vjx, vy1 - vjy, dox, doy, dax, day,
                 ub0, ub1, lo0, lo1, hi0, hi1, 1.0 if flagged[e * N + j] else share, s2, T,
                 dt, keep, tie,
             )  # fmt: skip
-            hm = min(hm, h)
+            m2_min = min(m2_min, m2)
             n_sensed += 1
             if keep_all or not margin > tol:
                 found[n] = j
                 n += 1
     found[:n].sort()
-    return n, hm, n_sensed
+    return n, m2_min / s2 - 1.0, n_sensed
 
 
 @njit(cache=True)

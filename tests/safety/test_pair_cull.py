@@ -77,7 +77,7 @@ def test_cull_keeps_every_row_that_remains(seed, profile):
     np.testing.assert_array_equal(k_share, share)
     ref = np.full(80, np.inf)
     np.minimum.at(ref, own_idx, t[:, 0])
-    np.testing.assert_allclose(h_min, ref, rtol=1e-12)
+    np.testing.assert_allclose(h_min, ref, rtol=1e-12, atol=1e-12)
     all_own, all_z, _ = pairs.all_of(np.ones(80, dtype=bool))
     np.testing.assert_array_equal(all_own, own_idx)
     np.testing.assert_array_equal(all_z[:, :8], z[:, :8])
@@ -131,7 +131,7 @@ def test_whole_episodes_match_the_uncut_pair_list(monkeypatch, name, seed, extra
     assert sum(ref[k].sum() for k in ref if k.startswith("infeasible") and k != "infeasible")
     for k in cut:
         if k.startswith("h_min"):
-            np.testing.assert_allclose(cut[k], ref[k], rtol=1e-12, err_msg=k)
+            np.testing.assert_allclose(cut[k], ref[k], rtol=1e-12, atol=1e-12, err_msg=k)
         else:
             np.testing.assert_array_equal(cut[k], ref[k], err_msg=k)
 
@@ -161,4 +161,4 @@ def test_degenerate_scenes_filter_alike(name):
     for (safe, info), (safe_ref, info_ref) in zip(out[:3], out[3:]):
         np.testing.assert_array_equal(safe, safe_ref)
         for k in info:
-            np.testing.assert_allclose(info[k], info_ref[k], rtol=1e-12, err_msg=k)
+            np.testing.assert_allclose(info[k], info_ref[k], rtol=1e-12, atol=1e-12, err_msg=k)
