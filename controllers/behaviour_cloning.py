@@ -34,6 +34,7 @@ import torch.nn as nn
 from controllers.held_out import validate_policy, validate_transfer
 from controllers.model import Actor, obs_tensors
 from controllers.rule_based import RuleBasedController
+from controllers.threads import torch_threads
 from controllers.train_config import TrainConfig
 from controllers.training_env import MixedSim
 
@@ -79,7 +80,12 @@ def behaviour_clone(actor: Actor, cfg: TrainConfig, device: torch.device) -> dic
     optim = torch.optim.Adam(actor.parameters(), lr=cfg.bc_lr)
 
     def fit(epochs: int) -> list[float]:
-        """Fit the actor to all the data for ``epochs`` epochs; the loss per epoch."""
+        """Fit the actor to all the data for ``epochs`` epochs (on ``update_threads``
+        torch threads); the loss per epoch."""
+        with torch_threads(cfg.update_threads):
+            return fit_epochs(epochs)
+
+    def fit_epochs(epochs: int) -> list[float]:
         vec, nb, mask, x = (torch.cat(data[k]) for k in ("vec", "nb", "mask", "x"))
         x = x.clamp(0.01, 0.99)
         losses = []

@@ -58,6 +58,7 @@ from controllers.held_out import validate_policy, validate_transfer
 from controllers.model import Actor, Critic, ModelConfig, obs_tensors
 from controllers.policy import load_policy
 from controllers.rule_based import RuleBasedController
+from controllers.threads import torch_threads
 from controllers.train_config import TrainConfig
 from controllers.train_state import (
     LEGACY_TRAIN_STATE_FILE,
@@ -676,9 +677,10 @@ def train(
             sim, learner, buf, cfg, device, rule, run.recent, anchor
         )
         active, adv, ret = advantages(buf, next_val, cfg, learner.vnorm)
-        losses = ppo_update(
-            learner, buf, adv, ret, cfg, device, critic_only=update < cfg.critic_warmup_updates
-        )
+        with torch_threads(cfg.update_threads):
+            losses = ppo_update(
+                learner, buf, adv, ret, cfg, device, critic_only=update < cfg.critic_warmup_updates
+            )
         run.losses.append(losses)
         expl = explained_variance(ret[active], buf.val[active])
 

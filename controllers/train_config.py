@@ -142,6 +142,9 @@ class TrainConfig:
     seed: int = spec(1, ge=0, le=SEED_MAX)
     total_steps: int = spec(4_000_000, ge=1)
     torch_threads: int = spec(1, ge=1)  # 1: on 2 shared cores, 2 threads run ~50x slower
+    # torch threads for the batched updates (PPO epochs, behaviour-cloning fits), which run
+    # while the simulator waits; None: torch_threads
+    update_threads: int | None = spec(None, ge=1)
     sim_threads: int = spec(1, ge=1)  # kept for old configs; the sim kernels run on 1 thread
     device: str = spec("auto", choices=("auto", "cpu", "cuda"))  # auto: cuda if available
     # --- environment: `num_envs` single-corridor episodes of `num_agents` aircraft each
