@@ -64,10 +64,11 @@ _BETA_SHIFT = np.float32(0.5413)  # softplus(0.5413) = 1 (Actor.dist)
 
 
 def _activation(name: str):  # noqa: ANN202 - an elementwise numpy function
+    """The activation as a numpy function of a fresh array (tanh and relu in place)."""
     if name == "tanh":
-        return np.tanh
+        return lambda x: np.tanh(x, out=x)
     if name == "relu":
-        return lambda x: np.maximum(x, np.float32(0.0))
+        return lambda x: np.maximum(x, np.float32(0.0), out=x)
     if name == "elu":
         return lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, np.float32(0.0))))
     if name == "silu":
@@ -118,7 +119,9 @@ class FastActor:
     def _linear(self, x: np.ndarray, wb: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         """``x (blocks, ROWS, ..., in) W + b`` as a stack of fixed-shape products."""
         w, b = wb
-        return np.matmul(x, w) + b
+        y = np.matmul(x, w)
+        y += b
+        return y
 
     def _logits(self, vec: np.ndarray, nb: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Pre-softplus Beta parameters ``(blocks, ROWS, 4)`` of :meth:`Actor.logits`
