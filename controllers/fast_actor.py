@@ -15,7 +15,8 @@ actuator bounds, reflection symmetry included) with a fixed sequence of numpy ca
     alpha, beta = 1 + softplus(logits + 0.5413),  x = alpha / (alpha + beta)
 
 (for ``reflection_symmetric`` the logits are the mean over the observation and its
-mirror image, as in :meth:`Actor.logits`), then :meth:`Actor.to_command` in torch's order
+mirror image, as in :meth:`Actor.logits`; the mirror images are further rows of the same
+batch), then :meth:`Actor.to_command` in torch's order
 of operations. It agrees with the torch forward pass to float32 rounding, not to the
 last bit: the unit-interval actions and the turn rates to 1e-6; the acceleration of the
 target-speed actions, ``gain (target - speed)``, to 1e-6 times the speed range (the
@@ -26,7 +27,9 @@ Batch independence: the rows are computed in blocks of :data:`ROWS` (the batch p
 with zero rows), every matrix product as a stack of ``ROWS``-row products of one shape,
 every other operation elementwise or along a row. A row's command then does not depend on
 the other rows of the batch or its place among them (a test checks it), so the episodes
-that :func:`layered_atm.rollout.run_episodes` flies in lockstep stay what they are alone.
+that :func:`layered_atm.rollout.run_episodes` flies in lockstep stay what they are alone,
+and :class:`FastPolicy` passes only the active aircraft's rows (at 40 aircraft, up to 32
+of them and their mirror images fill one block: half the work of two).
 
 Large batches pass through the network :data:`CHUNK` blocks at a time, so that the
 intermediate arrays stay in the processor's cache (at 10,000 aircraft this halves the
@@ -169,8 +172,7 @@ class FastActor:
     ) -> np.ndarray:
         """The Beta mean ``(B, 2)`` in [0, 1] (:meth:`Actor.dist`) of the rows ``vector (B,
         20)``, ``neighbors (B, K, 5)``, ``mask (B, K)``."""
-        B = vector.shape[0]
-        return self._unit(vector, neighbors, mask).reshape(-1, 2)[:B]
+        return self._unit(vector, neighbors, mask)
 
     def command(
         self,
@@ -182,25 +184,44 @@ class FastActor:
         """The deterministic SI command ``(B, 2)`` (rad/s, m/s^2, float32) of the rows
         ``vector (B, 20)``, ``neighbors (B, K, 5)``, ``mask (B, K)`` and turn envelope
         ``turn_envelope (B,)`` (m/s): :meth:`Actor.deterministic`."""
-        B = vector.shape[0]
         x = self._unit(vector, neighbors, mask)
-        vec, env = _blocks(vector, np.float32), _blocks(turn_envelope, np.float32)
-        return self._to_command(x, vec, env).reshape(-1, 2)[:B]
+        vec = np.asarray(vector, dtype=np.float32)
+        return self._to_command(x, vec, np.asarray(turn_envelope, dtype=np.float32))
 
     def _unit(self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """The Beta mean ``(blocks, ROWS, 2)`` of the rows padded to whole blocks, computed
-        :data:`CHUNK` blocks at a time (so that the intermediate arrays stay in cache)."""
-        vec = _blocks(vector, np.float32)
-        nb = _blocks(neighbors, np.float32)
-        mk = _blocks(mask, bool)
-        G = vec.shape[0]
+        """The Beta mean ``(B, 2)``; with reflection symmetry the mirror images are further
+        rows of the same batch (``2 B`` rows: 40 aircraft and their images fill one
+        block)."""
+        B = vector.shape[0]
+        vec = np.asarray(vector, dtype=np.float32)
+        nb = np.asarray(neighbors, dtype=np.float32)
+        mk = np.asarray(mask, dtype=bool)
+        if self.mc.reflection_symmetric:
+            both = self._logit_rows(
+                np.concatenate([vec, vec * MIRROR_SIGN]),
+                np.concatenate([nb, nb * NEIGHBOR_MIRROR_SIGN]),
+                np.concatenate([mk, mk]),
+            )
+            out = np.float32(0.5) * (both[:B] + both[B:][:, [2, 1, 0, 3]])
+        else:
+            out = self._logit_rows(vec, nb, mk)
+        ab = np.float32(1.0) + _softplus(out + _BETA_SHIFT)
+        return ab[:, :2] / (ab[:, :2] + ab[:, 2:])
+
+    def _logit_rows(self, vec: np.ndarray, nb: np.ndarray, mk: np.ndarray) -> np.ndarray:
+        """:meth:`_logits` of the rows ``(R, ...)``, ``(R, 4)``: padded to whole blocks and
+        computed :data:`CHUNK` blocks at a time (so that the intermediate arrays stay in
+        cache), on ``threads`` threads from :data:`THREADED_CHUNKS` chunks on."""
+        R = vec.shape[0]
+        vb, nbb, mkb = _blocks(vec, np.float32), _blocks(nb, np.float32), _blocks(mk, bool)
+        G = vb.shape[0]
         if G <= CHUNK:
-            return self._unit_blocks(vec, nb, mk)
-        out = np.empty((G, ROWS, 2), dtype=np.float32)
+            return self._logits(vb, nbb, mkb).reshape(-1, 4)[:R]
+        out = np.empty((G, ROWS, 4), dtype=np.float32)
 
         def chunk(a: int) -> None:
-            out[a : a + CHUNK] = self._unit_blocks(
-                vec[a : a + CHUNK], nb[a : a + CHUNK], mk[a : a + CHUNK]
+            out[a : a + CHUNK] = self._logits(
+                vb[a : a + CHUNK], nbb[a : a + CHUNK], mkb[a : a + CHUNK]
             )
 
         starts = range(0, G, CHUNK)
@@ -211,23 +232,7 @@ class FastActor:
         else:
             for a in starts:
                 chunk(a)
-        return out
-
-    def _unit_blocks(self, vec: np.ndarray, nb: np.ndarray, mk: np.ndarray) -> np.ndarray:
-        """:meth:`_unit` of whole blocks ``(blocks, ROWS, ...)``."""
-        if self.mc.reflection_symmetric:  # the mirror images as further blocks
-            G = vec.shape[0]
-            both = self._logits(
-                np.concatenate([vec, vec * MIRROR_SIGN]),
-                np.concatenate([nb, nb * NEIGHBOR_MIRROR_SIGN]),
-                np.concatenate([mk, mk]),
-            )
-            own, mirrored = both[:G], both[G:]
-            out = np.float32(0.5) * (own + mirrored[..., [2, 1, 0, 3]])
-        else:
-            out = self._logits(vec, nb, mk)
-        ab = np.float32(1.0) + _softplus(out + _BETA_SHIFT)
-        return ab[..., :2] / (ab[..., :2] + ab[..., 2:])
+        return out.reshape(-1, 4)[:R]
 
     def _to_command(self, x: np.ndarray, vec: np.ndarray, env: np.ndarray) -> np.ndarray:
         """:meth:`Actor.to_command` in float32, in torch's order of operations."""
@@ -262,16 +267,21 @@ class FastPolicy:
         self.high = np.asarray(policy.model_config.action_high, dtype=np.float64)
 
     def act(self, obs: Observation) -> np.ndarray:
-        """Commands ``(E, N, 2)``: turn rate (rad/s), acceleration (m/s^2)."""
+        """Commands ``(E, N, 2)``: turn rate (rad/s), acceleration (m/s^2); only the
+        active aircraft's rows go through the network."""
         vec = np.asarray(obs.vector, dtype=np.float32)
         shape = vec.shape[:-1]
+        rows = np.flatnonzero(np.asarray(obs.active).reshape(-1))
         nb = np.asarray(obs.neighbors, dtype=np.float32)
         mask = np.asarray(obs.neighbor_mask, dtype=bool)
-        cmd = self.actor.command(
-            vec.reshape(-1, vec.shape[-1]),
-            nb.reshape(-1, *nb.shape[-2:]),
-            mask.reshape(-1, mask.shape[-1]),
-            np.asarray(obs.turn_envelope_mps, dtype=np.float32).reshape(-1),
-        )
-        cmd = np.clip(cmd.reshape(*shape, 2).astype(np.float64), self.low, self.high)
-        return np.where(np.asarray(obs.active)[..., None], cmd, 0.0)
+        env = np.asarray(obs.turn_envelope_mps, dtype=np.float32).reshape(-1)
+        cmd = np.zeros((math.prod(shape), 2))
+        if rows.size:
+            got = self.actor.command(
+                vec.reshape(-1, vec.shape[-1])[rows],
+                nb.reshape(-1, *nb.shape[-2:])[rows],
+                mask.reshape(-1, mask.shape[-1])[rows],
+                env[rows],
+            )
+            cmd[rows] = np.clip(got.astype(np.float64), self.low, self.high)
+        return cmd.reshape(*shape, 2)
