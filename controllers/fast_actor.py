@@ -15,13 +15,14 @@ actuator bounds, reflection symmetry included) with a fixed sequence of numpy ca
     alpha, beta = 1 + softplus(logits + 0.5413),  x = alpha / (alpha + beta)
 
 (for ``reflection_symmetric`` the logits are the mean over the observation and its
-mirror image, as in :meth:`Actor.logits`; the mirror images are further rows of the same
-batch), then :meth:`Actor.to_command` in torch's order
-of operations. It agrees with the torch forward pass to float32 rounding, not to the
-last bit: the unit-interval actions and the turn rates to 1e-6; the acceleration of the
-target-speed actions, ``gain (target - speed)``, to 1e-6 times the speed range (the
-unit action's 1e-6 scaled to 60 m/s; 1e-5 m/s^2 for the shipped policies, whose target
-and speed, 30-90 m/s, carry a float32 rounding of 4-8e-6 m/s); a test checks these.
+mirror image, as in :meth:`Actor.logits`; the mirror images are further blocks, or for
+at most ``ROWS / 2`` rows further rows of the same block), then
+:meth:`Actor.to_command` in torch's order of operations. It agrees with the torch
+forward pass to float32 rounding, not to the last bit: the unit-interval actions and the
+turn rates to 1e-6; the acceleration of the target-speed actions, ``gain (target -
+speed)``, to 1e-6 times the speed range (the unit action's 1e-6 scaled to 60 m/s; 1e-5
+m/s^2 for the shipped policies, whose target and speed, 30-90 m/s, carry a float32
+rounding of 4-8e-6 m/s); a test checks these.
 
 Batch independence: the rows are computed in blocks of :data:`ROWS` (the batch padded
 with zero rows), every matrix product as a stack of ``ROWS``-row products of one shape,
@@ -172,7 +173,8 @@ class FastActor:
     ) -> np.ndarray:
         """The Beta mean ``(B, 2)`` in [0, 1] (:meth:`Actor.dist`) of the rows ``vector (B,
         20)``, ``neighbors (B, K, 5)``, ``mask (B, K)``."""
-        return self._unit(vector, neighbors, mask)
+        B = vector.shape[0]
+        return self._unit(vector, neighbors, mask).reshape(-1, 2)[:B]
 
     def command(
         self,
@@ -184,44 +186,28 @@ class FastActor:
         """The deterministic SI command ``(B, 2)`` (rad/s, m/s^2, float32) of the rows
         ``vector (B, 20)``, ``neighbors (B, K, 5)``, ``mask (B, K)`` and turn envelope
         ``turn_envelope (B,)`` (m/s): :meth:`Actor.deterministic`."""
+        B = vector.shape[0]
         x = self._unit(vector, neighbors, mask)
-        vec = np.asarray(vector, dtype=np.float32)
-        return self._to_command(x, vec, np.asarray(turn_envelope, dtype=np.float32))
+        vec, env = _blocks(vector, np.float32), _blocks(turn_envelope, np.float32)
+        return self._to_command(x, vec, env).reshape(-1, 2)[:B]
 
     def _unit(self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """The Beta mean ``(B, 2)``; with reflection symmetry the mirror images are further
-        rows of the same batch (``2 B`` rows: 40 aircraft and their images fill one
-        block)."""
+        """The Beta mean ``(blocks, ROWS, 2)`` of the rows padded to whole blocks, computed
+        :data:`CHUNK` blocks at a time (so that the intermediate arrays stay in cache)."""
         B = vector.shape[0]
-        vec = np.asarray(vector, dtype=np.float32)
-        nb = np.asarray(neighbors, dtype=np.float32)
-        mk = np.asarray(mask, dtype=bool)
-        if self.mc.reflection_symmetric:
-            both = self._logit_rows(
-                np.concatenate([vec, vec * MIRROR_SIGN]),
-                np.concatenate([nb, nb * NEIGHBOR_MIRROR_SIGN]),
-                np.concatenate([mk, mk]),
-            )
-            out = np.float32(0.5) * (both[:B] + both[B:][:, [2, 1, 0, 3]])
-        else:
-            out = self._logit_rows(vec, nb, mk)
-        ab = np.float32(1.0) + _softplus(out + _BETA_SHIFT)
-        return ab[:, :2] / (ab[:, :2] + ab[:, 2:])
-
-    def _logit_rows(self, vec: np.ndarray, nb: np.ndarray, mk: np.ndarray) -> np.ndarray:
-        """:meth:`_logits` of the rows ``(R, ...)``, ``(R, 4)``: padded to whole blocks and
-        computed :data:`CHUNK` blocks at a time (so that the intermediate arrays stay in
-        cache), on ``threads`` threads from :data:`THREADED_CHUNKS` chunks on."""
-        R = vec.shape[0]
-        vb, nbb, mkb = _blocks(vec, np.float32), _blocks(nb, np.float32), _blocks(mk, bool)
-        G = vb.shape[0]
+        if self.mc.reflection_symmetric and 2 * B <= ROWS:
+            return self._unit_packed(vector, neighbors, mask)
+        vec = _blocks(vector, np.float32)
+        nb = _blocks(neighbors, np.float32)
+        mk = _blocks(mask, bool)
+        G = vec.shape[0]
         if G <= CHUNK:
-            return self._logits(vb, nbb, mkb).reshape(-1, 4)[:R]
-        out = np.empty((G, ROWS, 4), dtype=np.float32)
+            return self._unit_blocks(vec, nb, mk)
+        out = np.empty((G, ROWS, 2), dtype=np.float32)
 
         def chunk(a: int) -> None:
-            out[a : a + CHUNK] = self._logits(
-                vb[a : a + CHUNK], nbb[a : a + CHUNK], mkb[a : a + CHUNK]
+            out[a : a + CHUNK] = self._unit_blocks(
+                vec[a : a + CHUNK], nb[a : a + CHUNK], mk[a : a + CHUNK]
             )
 
         starts = range(0, G, CHUNK)
@@ -232,7 +218,41 @@ class FastActor:
         else:
             for a in starts:
                 chunk(a)
-        return out.reshape(-1, 4)[:R]
+        return out
+
+    def _unit_packed(
+        self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray
+    ) -> np.ndarray:
+        """:meth:`_unit` of at most ``ROWS / 2`` rows with reflection symmetry: the rows and
+        their mirror images in one block (half the work of two)."""
+        B = vector.shape[0]
+        vec = np.asarray(vector, dtype=np.float32)
+        nb = np.asarray(neighbors, dtype=np.float32)
+        both = self._logits(
+            _blocks(np.concatenate([vec, vec * MIRROR_SIGN]), np.float32),
+            _blocks(np.concatenate([nb, nb * NEIGHBOR_MIRROR_SIGN]), np.float32),
+            _blocks(np.concatenate([mask, mask]), bool),
+        )[0]
+        out = np.zeros((1, ROWS, 4), dtype=np.float32)
+        out[0, :B] = np.float32(0.5) * (both[:B] + both[B : 2 * B][:, [2, 1, 0, 3]])
+        ab = np.float32(1.0) + _softplus(out + _BETA_SHIFT)
+        return ab[..., :2] / (ab[..., :2] + ab[..., 2:])
+
+    def _unit_blocks(self, vec: np.ndarray, nb: np.ndarray, mk: np.ndarray) -> np.ndarray:
+        """:meth:`_unit` of whole blocks ``(blocks, ROWS, ...)``."""
+        if self.mc.reflection_symmetric:  # the mirror images as further blocks
+            G = vec.shape[0]
+            both = self._logits(
+                np.concatenate([vec, vec * MIRROR_SIGN]),
+                np.concatenate([nb, nb * NEIGHBOR_MIRROR_SIGN]),
+                np.concatenate([mk, mk]),
+            )
+            own, mirrored = both[:G], both[G:]
+            out = np.float32(0.5) * (own + mirrored[..., [2, 1, 0, 3]])
+        else:
+            out = self._logits(vec, nb, mk)
+        ab = np.float32(1.0) + _softplus(out + _BETA_SHIFT)
+        return ab[..., :2] / (ab[..., :2] + ab[..., 2:])
 
     def _to_command(self, x: np.ndarray, vec: np.ndarray, env: np.ndarray) -> np.ndarray:
         """:meth:`Actor.to_command` in float32, in torch's order of operations."""
