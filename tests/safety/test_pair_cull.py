@@ -9,6 +9,7 @@ import pytest
 
 from controllers.rule_based import RuleBasedController
 from layered_atm import spatial_hash
+from layered_atm.actuation import ActuationConfig
 from layered_atm.city import CityConfig, city_network
 from layered_atm.config import DynamicsConfig, EnvConfig
 from layered_atm.network import load_network
@@ -109,6 +110,7 @@ CASES = [
     ("combined", 2, {"perception": PerceptionConfig(position_noise_m=30.0, dropout=0.2)}),
     ("double_merge", 3, {"noncooperative": NonCooperativeConfig(count=2, declared=True)}),
     ("lattice", 4, {"spawn": "queue"}),
+    ("merge", 5, {"actuation": ActuationConfig(command_delay_s=2.0, faults=3)}),
 ]
 
 
