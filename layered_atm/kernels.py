@@ -68,8 +68,9 @@ from layered_atm.spatial_hash import (
     NEIGHBOR_CELL,
     build_grid,
     cell_of,
-    ring_cells,
+    ring_cell,
     ring_reach,
+    ring_size,
 )
 
 kernel_cache.configure()
@@ -160,9 +161,10 @@ def _pairs_grid(
         nb = 0
         k = 0
         while True:
-            cells = ring_cells(k, hx, hy, nx, ny)
-            for c in range(cells.shape[0]):
-                b = cells[c, 0] * ny + cells[c, 1]
+            for m in range(ring_size(k)):
+                b = ring_cell(m, k, hx, hy, nx, ny)
+                if b < 0:
+                    continue
                 for q in range(start[b], start[b + 1]):
                     j = items[q]
                     if j == i:
@@ -448,9 +450,10 @@ def _neighbor_kernel_mixed(  # pragma: no cover - compiled
                 hy = cell_of(kin[e, i, 1], y0, cell, ny)
                 g = 0
                 while True:
-                    cells = ring_cells(g, hx, hy, nx, ny)
-                    for c in range(cells.shape[0]):
-                        b = cells[c, 0] * ny + cells[c, 1]
+                    for m in range(ring_size(g)):
+                        b = ring_cell(m, g, hx, hy, nx, ny)
+                        if b < 0:
+                            continue
                         for q in range(start[b], start[b + 1]):
                             j = items[q]
                             d = _candidate(

@@ -17,7 +17,7 @@ the cell of ``q`` (Chebyshev distance ``<= k``) are farther from ``q`` than the 
 from ``q`` to the nearest side of the rings' square with cells beyond it
 (:func:`ring_reach`, at least ``k c`` when ``q`` lies in its cell): the nearest
 neighbours, whatever their distance, are found by growing ``k`` until that distance
-exceeds the worst one kept by ``MARGIN_M`` (:func:`ring_cells`).
+exceeds the worst one kept by ``MARGIN_M`` (:func:`ring_cell`).
 
 The grid has at most ``MAX_CELLS_PER_AIRCRAFT n + MIN_CELLS`` cells for ``n`` aircraft
 (the side grows where the box is large and sparse), so building it is O(n) in time and
@@ -106,28 +106,31 @@ def cell_span(q, r, origin, cell, n):  # pragma: no cover - compiled
     return int(max(lo, 0.0)), int(min(hi, n - 1.0))
 
 
-@njit(cache=True)
-def ring_cells(k, hx, hy, nx, ny):  # pragma: no cover - compiled
-    """The cells ``(M, 2)`` at Chebyshev distance exactly ``k`` from ``(hx, hy)`` inside
-    the ``nx x ny`` grid."""
-    out = np.empty((8 * k + 1, 2), dtype=np.int64)
-    m = 0
-    x_lo, x_hi = max(hx - k, 0), min(hx + k, nx - 1)
-    for cy in (hy - k, hy + k):  # the bottom and top rows of the ring
-        if 0 <= cy < ny:
-            for cx in range(x_lo, x_hi + 1):
-                out[m, 0] = cx
-                out[m, 1] = cy
-                m += 1
-        if k == 0:
-            break
-    for cx in (hx - k, hx + k):  # the left and right columns, without the corners
-        if k > 0 and 0 <= cx < nx:
-            for cy in range(max(hy - k + 1, 0), min(hy + k - 1, ny - 1) + 1):
-                out[m, 0] = cx
-                out[m, 1] = cy
-                m += 1
-    return out[:m]
+@njit(cache=True, inline="always")
+def ring_size(k):  # pragma: no cover - compiled
+    """The number of cells at Chebyshev distance exactly ``k`` from a cell (ignoring the
+    grid's edges): 1 for ``k = 0``, else ``8 k``."""
+    return 1 if k == 0 else 8 * k
+
+
+@njit(cache=True, inline="always")
+def ring_cell(m, k, hx, hy, nx, ny):  # pragma: no cover - compiled
+    """Cell ``m`` (``0 <= m < ring_size(k)``) of the ring at Chebyshev distance ``k``
+    from ``(hx, hy)``, as the index ``cx ny + cy`` into the grid, or -1 where it lies
+    outside the ``nx x ny`` grid: the bottom row, the top row, then the left and the
+    right column without the corners. Scalars only (no array per ring)."""
+    w = 2 * k + 1
+    if m < w:
+        cx, cy = hx - k + m, hy - k
+    elif m < 2 * w:
+        cx, cy = hx - k + m - w, hy + k
+    elif m < 2 * w + w - 2:
+        cx, cy = hx - k, hy - k + 1 + m - 2 * w
+    else:
+        cx, cy = hx + k, hy - k + 1 + m - 3 * w + 2
+    if cx < 0 or cx >= nx or cy < 0 or cy >= ny:
+        return -1
+    return cx * ny + cy
 
 
 @njit(cache=True)

@@ -117,3 +117,18 @@ def test_whole_episodes_match_the_all_pairs_version(monkeypatch, name, seed):
     assert grid.keys() == ref.keys()
     for k in grid:
         np.testing.assert_array_equal(grid[k], ref[k], err_msg=k)
+
+
+@pytest.mark.parametrize("hx,hy,nx,ny", [(0, 0, 1, 1), (2, 3, 5, 7), (0, 6, 3, 7), (9, 9, 10, 10)])
+def test_ring_cells_are_the_cells_at_chebyshev_distance_k(hx, hy, nx, ny):
+    for k in range(0, 12):
+        size = spatial_hash.ring_size(k)
+        got = [spatial_hash.ring_cell(m, k, hx, hy, nx, ny) for m in range(size)]
+        inside = [b for b in got if b >= 0]
+        want = sorted(
+            cx * ny + cy
+            for cx in range(nx)
+            for cy in range(ny)
+            if max(abs(cx - hx), abs(cy - hy)) == k
+        )
+        assert sorted(inside) == want and len(set(inside)) == len(inside)
