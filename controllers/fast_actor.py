@@ -297,11 +297,14 @@ class FastPolicy:
         env = np.asarray(obs.turn_envelope_mps, dtype=np.float32).reshape(-1)
         cmd = np.zeros((math.prod(shape), 2))
         if rows.size:
-            got = self.actor.command(
-                vec.reshape(-1, vec.shape[-1])[rows],
-                nb.reshape(-1, *nb.shape[-2:])[rows],
-                mask.reshape(-1, mask.shape[-1])[rows],
-                env[rows],
+            flat = (
+                vec.reshape(-1, vec.shape[-1]),
+                nb.reshape(-1, *nb.shape[-2:]),
+                mask.reshape(-1, mask.shape[-1]),
+                env,
             )
+            if rows.size < cmd.shape[0]:  # all active: no copy
+                flat = tuple(a[rows] for a in flat)
+            got = self.actor.command(*flat)
             cmd[rows] = np.clip(got.astype(np.float64), self.low, self.high)
         return cmd.reshape(*shape, 2)
