@@ -120,6 +120,18 @@ class FastActor:
         self.low = np.asarray(mc.action_low, dtype=np.float32)
         self.high = np.asarray(mc.action_high, dtype=np.float32)
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Picklable (for process pools): the thread pool is not copied, a new one starts
+        when needed."""
+        state = self.__dict__.copy()
+        state["_pool"] = None
+        state.pop("act", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.act = _activation(self.mc.activation)
+
     def _linear(self, x: np.ndarray, wb: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         """``x (blocks, ROWS, ..., in) W + b`` as a stack of fixed-shape products."""
         w, b = wb

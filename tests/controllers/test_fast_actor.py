@@ -110,3 +110,16 @@ def test_fast_policy_acts_like_the_policy():
     assert got.shape == want.shape == (2, 12, 2) and got.dtype == np.float64
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
     assert (got[~obs.active] == 0).all()
+
+
+def test_a_fast_policy_with_its_thread_pool_pickles():
+    import pickle
+
+    fast = FastPolicy(load_policy("default"))
+    fast.actor.threads = 2
+    v, n, m, e = rows_of("paper")
+    copies = -(-(THREADED_CHUNKS * CHUNK * ROWS + 1) // len(v))
+    idx = np.tile(np.arange(len(v)), copies)
+    want = fast.actor.command(v[idx], n[idx], m[idx], e[idx])  # starts the pool
+    again = pickle.loads(pickle.dumps(fast))
+    np.testing.assert_array_equal(again.actor.command(v[idx], n[idx], m[idx], e[idx]), want)
