@@ -53,9 +53,11 @@ kernel_cache.configure()
 CULL_TOL = 1e-8
 """Relative margin by which a row must be redundant to be culled (module docstring)."""
 FASTMATH = {"contract", "reassoc", "nsz", "arcp"}
-"""Floating-point freedoms of the row-margin arithmetic (fused multiply-adds,
-reassociation, reciprocals; infinities and NaN keep their meaning): they change its
-rounding, which ``CULL_TOL`` covers many times over, not the rows that are culled."""
+"""Floating-point freedoms of the row-margin arithmetic (:func:`row_margin`, compiled on
+its own: fused multiply-adds, reassociation, reciprocals; infinities and NaN keep their
+meaning): they change its rounding, which ``CULL_TOL`` covers many times over, not the
+rows that are culled. The search's range and dropout tests keep the exact arithmetic of
+:func:`layered_atm.perception.sensed_pairs`."""
 TIE_EPS = 1e-6
 """Regulariser of |w|^2 in the tie-break direction (m^2/s^2), as in
 :func:`safety.barriers.tie_break_geometry`."""
@@ -72,7 +74,7 @@ def _miss2(rx, ry, wx, wy, inv, T):  # pragma: no cover - compiled
     return mx * mx + my * my, tau
 
 
-@njit(cache=True, inline="always", fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH)
 def row_margin(
     rx, ry, wx, wy, w1x, w1y, dox, doy, dax, day, ub0, ub1, lo0, lo1, hi0, hi1, share,
     s2, T, dt, keep, tie,
@@ -124,7 +126,7 @@ def row_margin(
     return low - lb, tol, m2
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True)
 def _scan(
     e, i, c, own, others, vel, visible, r2, key_e, step_e, p, grid, x0, y0, cell, nx, ny,
     start, items, u_bar, lo, hi, share, flagged, prm, keep_all, found,
