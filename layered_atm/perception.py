@@ -414,18 +414,27 @@ def _sensed_pairs(own, others, active, visible, r2, key, step, p, grid_min):  # 
                     ):
                         found[n] = j
                         n += 1
-            if q + n > pair_i.shape[0]:
-                size = 2 * (q + n)
-                pair_i = _grown(pair_i, size)
-                pair_j = _grown(pair_j, size)
-                own_c = _grown(own_c, size)
-            for a in range(n):
-                pair_i[q] = e * N + i
-                pair_j[q] = e * N + found[a]
-                own_c[q] = c
-                q += 1
+            pair_i, pair_j, own_c, q = append_pairs(pair_i, pair_j, own_c, q, e, N, i, c, found, n)
             c += 1
     return own_c[:q].copy(), pair_states(own, others, pair_i, pair_j, q, N), pair_j[:q].copy()
+
+
+@njit(cache=True)
+def append_pairs(pair_i, pair_j, own_c, q, e, N, i, c, found, n):  # pragma: no cover
+    """Append aircraft ``i``'s pairs with ``found[:n]`` (episode ``e``; ``c`` among the
+    active aircraft) at position ``q`` of the pair arrays (flat ``(e, i)``, flat
+    ``(e, j)``, own index), growing them as needed; the arrays and the new length."""
+    if q + n > pair_i.shape[0]:
+        size = 2 * (q + n)
+        pair_i = _grown(pair_i, size)
+        pair_j = _grown(pair_j, size)
+        own_c = _grown(own_c, size)
+    for a in range(n):
+        pair_i[q] = e * N + i
+        pair_j[q] = e * N + found[a]
+        own_c[q] = c
+        q += 1
+    return pair_i, pair_j, own_c, q
 
 
 @njit(cache=True)

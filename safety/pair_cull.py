@@ -44,7 +44,7 @@ import numpy as np
 from numba import njit
 
 from layered_atm import kernel_cache, spatial_hash
-from layered_atm.perception import SensedWorld, pair_sensed, pair_states
+from layered_atm.perception import SensedWorld, append_pairs, pair_sensed, pair_states
 from layered_atm.spatial_hash import MARGIN_M, build_grid, cell_span
 from safety.barriers import EPS_W2
 
@@ -236,25 +236,9 @@ def culled_pairs(
                 found,
             )  # fmt: skip
             n_sensed += ns
-            if q + n > pair_i.shape[0]:
-                size = 2 * (q + n)
-                pair_i = _grown(pair_i, size)
-                pair_j = _grown(pair_j, size)
-                own_c = _grown(own_c, size)
-            for a in range(n):
-                pair_i[q] = e * N + i
-                pair_j[q] = e * N + found[a]
-                own_c[q] = c
-                q += 1
+            pair_i, pair_j, own_c, q = append_pairs(pair_i, pair_j, own_c, q, e, N, i, c, found, n)
     z = pair_states(own, others, pair_i, pair_j, q, N)
     return own_c[:q].copy(), z, pair_j[:q].copy(), h_min, n_sensed
-
-
-@njit(cache=True)
-def _grown(a, size):  # pragma: no cover - compiled
-    out = np.empty(size, dtype=a.dtype)
-    out[: a.shape[0]] = a
-    return out
 
 
 class CulledPairs:
