@@ -1,12 +1,13 @@
-# Fine-tuning of the shipped default policy with the CBF safety filter in the loop: the
-# executed command is the certified one and the size of the filter's correction is priced
-# (curriculum.final.filter_correction), anchored to the starting policy.
+# Fine-tuning of the nominal-world policy (default_nominal) with the CBF safety filter in
+# the loop: the executed command is the certified one and the size of the filter's
+# correction is priced (curriculum.final.filter_correction), anchored to the starting
+# policy.
 # Fields of controllers.train_config.TrainConfig; the rest as in train_default.yaml.
 # Commands: layered-atm train --config configs/finetune_filter.yaml --out runs/finetune_filter
 #           python -m controllers.symmetrize runs/finetune_filter/best.pt finetuned_filter.pt
 seed: 2
 total_steps: 1572864          # environment steps (192 updates x 256 episodes x 32 steps)
-init_policy: default          # start from the shipped default (behaviour cloning skipped)
+init_policy: default_nominal  # start from the nominal-world policy (behaviour cloning skipped)
 torch_threads: 1
 sim_threads: 1
 device: auto

@@ -1,13 +1,16 @@
-# Fine-tuning of the shipped default policy in an off-nominal world: half of the training
-# episodes see sensing noise, neighbour dropout, wind from any direction with gusts and,
-# in some, a non-cooperative neighbour; the other half stay nominal.
+# Training config of the shipped default policy (controllers/checkpoints/default.pt): the
+# nominal-world policy default_nominal (configs/train_default.yaml) fine-tuned in an
+# off-nominal world. Half of the training episodes see sensing noise, neighbour dropout,
+# wind from any direction with gusts, commands 3 s late (with latency compensation) and,
+# in some, a non-cooperative neighbour; the other half stay nominal. About 4 min on 2 cores.
 # Fields of controllers.train_config.TrainConfig; the rest as in train_default.yaml.
 # Commands: layered-atm train --config configs/finetune_off_nominal.yaml --out runs/finetune
 #           python -m controllers.symmetrize runs/finetune/best.pt controllers/checkpoints/default.pt
 seed: 2
 total_steps: 1572864          # environment steps (192 updates x 256 episodes x 32 steps)
-init_policy: default          # start from the shipped default (behaviour cloning skipped)
+init_policy: default_nominal  # start from the nominal-world policy (behaviour cloning skipped)
 torch_threads: 1
+update_threads: 2             # the PPO epochs on both cores
 sim_threads: 1
 device: auto
 # environment: single corridor, 5 aircraft, paper dynamics
@@ -38,6 +41,7 @@ off_nominal:                  # controllers.train_config.OffNominalTraining
   share: 0.5                  # half of the episodes (dense and plain alike)
   perception: {position_noise_m: 30.0, velocity_noise_mps: 1.0, dropout: 0.2}
   wind: {speed_kt: 10.0, speed_spread_kt: 10.0, from_deg_spread: 180.0, gust_kt: 3.0}
+  actuation: {command_delay_s: 3.0}   # commands 3 s late, with latency compensation
   noncooperative: {count: 1, mode: route, episode_share: 0.2}
 # reward (layered_atm.rewards) at its final weights throughout (the policy is trained)
 reward:

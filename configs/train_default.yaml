@@ -1,8 +1,9 @@
-# Training config of the shipped default policy (controllers/checkpoints/default.pt).
+# Training config of the nominal-world policy (controllers/checkpoints/default_nominal.pt),
+# from which configs/finetune_off_nominal.yaml fine-tunes the shipped default.
 # Fields of controllers.train_config.TrainConfig, nested by layer; anything not listed
 # keeps its default (a nested group keeps the defaults of the fields it does not list).
 # Commands: layered-atm train --config configs/train_default.yaml --out runs/default
-#           python -m controllers.symmetrize runs/default/best.pt controllers/checkpoints/default.pt
+#           python -m controllers.symmetrize runs/default/best.pt controllers/checkpoints/default_nominal.pt
 seed: 2
 total_steps: 5767168          # environment steps (704 updates x 256 episodes x 32 steps)
 torch_threads: 1

@@ -21,8 +21,10 @@ Nothing in a checkpoint file is executed: ``torch.load(weights_only=True)`` buil
 tensors and plain containers, and refuses (a :class:`ConfigError` naming the file) a
 pickle that would call anything else.
 
-Shipped names (:data:`SHIPPED`): ``default`` is ``checkpoints/default.pt`` (trained under
-the ``paper`` dynamics profile), ``authors_code`` the one trained under that profile.
+Shipped names (:data:`SHIPPED`): ``default`` is ``checkpoints/default.pt`` (``paper``
+dynamics profile, fine-tuned in the off-nominal world), ``default_nominal`` the
+nominal-world policy it was fine-tuned from, ``authors_code`` the one trained under that
+profile.
 """
 
 from __future__ import annotations
@@ -42,7 +44,11 @@ CHECKPOINT_FORMAT = "layered-atm-policy"
 CHECKPOINT_FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
-SHIPPED = {"default": "default.pt", "authors_code": "authors_code.pt"}
+SHIPPED = {
+    "default": "default.pt",
+    "default_nominal": "default_nominal.pt",
+    "authors_code": "authors_code.pt",
+}
 
 # version 1's flat train_config keys -> their dotted path in the nested layout (keys not
 # listed keep their place)

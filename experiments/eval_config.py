@@ -233,7 +233,7 @@ FLAGS: dict[str, dict[str, Any]] = {
     },
     "policy": {
         "metavar": "PATH",
-        "help": "learned policy: a shipped name (default, authors_code) or a "
+        "help": "learned policy: a shipped name (default, default_nominal, authors_code) or a "
         "checkpoint file (implies --controller marl; without it, the shipped "
         "policy trained for --dynamics)",
     },

@@ -237,7 +237,7 @@ def resolve_controller(controller: str | None, policy: str | None) -> str:
     return "marl" if DEFAULT_CHECKPOINT.is_file() else "rule"
 
 
-SHIPPED_POLICIES = ("default", "authors_code")
+SHIPPED_POLICIES = ("default", "default_nominal", "authors_code")
 
 
 def default_policy_for(dynamics: str) -> str:

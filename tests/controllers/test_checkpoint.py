@@ -46,9 +46,11 @@ def test_executing_a_shipped_policy_imports_no_training_module():
 
 
 def test_the_shipped_version_1_files_convert_to_the_nested_layout():
-    for name, file in SHIPPED.items():
-        raw = torch.load(CHECKPOINT_DIR / file, weights_only=True)
-        assert raw["format_version"] == 1, name
+    raws = {name: torch.load(CHECKPOINT_DIR / f, weights_only=True) for name, f in SHIPPED.items()}
+    version_1 = {name: raw for name, raw in raws.items() if raw["format_version"] == 1}
+    assert set(version_1) == {"default_nominal", "authors_code"}
+    assert raws["default"]["format_version"] == CHECKPOINT_FORMAT_VERSION
+    for name, raw in version_1.items():
         flat = raw["train_config"]
         top = {f.name for f in dataclasses.fields(TrainConfig)}
         assert set(flat) <= top | set(V1_TRAIN_CONFIG_PATHS)  # every flat key has a place

@@ -304,7 +304,12 @@ def test_symmetrize_writes_the_same_weights_with_the_flag_and_its_source(tmp_pat
 
 
 @pytest.mark.parametrize(
-    "name, config", [("default", "train_default.yaml"), ("authors_code", "train_authors_code.yaml")]
+    "name, config",
+    [
+        ("default", "finetune_off_nominal.yaml"),
+        ("default_nominal", "train_default.yaml"),
+        ("authors_code", "train_authors_code.yaml"),
+    ],
 )
 def test_shipped_policies_were_trained_by_the_shipped_configs(name, config):
     """The checkpoint records the config it was trained with: it must be the file that

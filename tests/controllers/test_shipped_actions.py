@@ -2,9 +2,9 @@
 
 ``data/shipped_actions.npz`` holds observations of the combined and merge networks
 (rule-based traffic, 40 and 12 aircraft, several steps) and the commands the shipped
-``default`` and ``authors_code`` policies gave for them when the file was made. Any
-change to the model code, the checkpoint loader or the observation record that moves a
-single bit of a command fails here. Regenerate (only for an intended change of the
+``default``, ``default_nominal`` and ``authors_code`` policies gave for them when the file
+was made. Any change to the model code, the checkpoint loader or the observation record
+that moves a single bit of a command fails here. Regenerate (only for an intended change of the
 policies) with ``python tests/controllers/test_shipped_actions.py``.
 """
 
@@ -20,7 +20,7 @@ from layered_atm import BatchedCorridorSim, DynamicsConfig, EnvConfig, load_netw
 from layered_atm.observations import Observation
 
 DATA = Path(__file__).resolve().parent / "data" / "shipped_actions.npz"
-POLICIES = ("default", "authors_code")
+POLICIES = ("default", "default_nominal", "authors_code")
 SCENES = (("combined", 40, "paper", (60, 200, 330)), ("merge", 12, "authors_code", (40, 120)))
 
 
