@@ -84,6 +84,7 @@ class EvalConfig:
     dropout: float = spec(0.0, ge=0, lt=1)
     sensing_delay_s: float = spec(0.0, ge=0)
     no_sensing_extrapolation: bool = False
+    track_window_s: float = spec(0.0, ge=0)
     command_delay_s: float = spec(0.0, ge=0)
     no_delay_compensation: bool = False
     wind_kt: float = spec(0.0, ge=0)
@@ -128,7 +129,7 @@ class EvalConfig:
             raise ConfigError(
                 f"--flow {self.flow} needs --spawn metered (got --spawn {self.spawn})"
             )
-        for name in ("sensing_delay_s", "command_delay_s"):
+        for name in ("sensing_delay_s", "track_window_s", "command_delay_s"):
             v = getattr(self, name)
             if not float(v).is_integer():
                 raise ConfigError(
@@ -301,6 +302,13 @@ FLAGS: dict[str, dict[str, Any]] = {
         "metavar": "S",
         "help": "off-nominal: age of the sensed traffic states, whole seconds",
     },
+    "track_window_s": {
+        "type": float,
+        "metavar": "S",
+        "help": "the sensed traffic's tracker: each track is the mean of the receptions "
+        "of the last S seconds (whole seconds), moved ahead along the measured "
+        "velocities (default 0: the receptions as they are; layered_atm.perception)",
+    },
     "command_delay_s": {
         "type": float,
         "metavar": "S",
@@ -398,6 +406,7 @@ OFF_NOMINAL_FIELDS = (
     "dropout",
     "sensing_delay_s",
     "no_sensing_extrapolation",
+    "track_window_s",
     "command_delay_s",
     "no_delay_compensation",
     "wind_kt",
@@ -430,6 +439,7 @@ def off_nominal_parts(values: Any) -> dict[str, Any]:  # noqa: ANN401
             sensing_delay_s=float(v["sensing_delay_s"]),
             nav_position_noise_m=float(v["nav_noise_m"]),
             extrapolate=not v["no_sensing_extrapolation"],
+            track_window_s=float(v["track_window_s"]),
         ),
         "wind": WindConfig(
             speed_kt=float(v["wind_kt"]),
@@ -468,7 +478,8 @@ def off_nominal_label(values: Any) -> str:  # noqa: ANN401
         v = {name: getattr(values, name) for name in OFF_NOMINAL_FIELDS}
     parts = []
     if v["noise_m"]:
-        parts.append(f"traffic noise {v['noise_m']:g} m")
+        tracked = f", tracked over {v['track_window_s']:g} s" if v["track_window_s"] > 1 else ""
+        parts.append(f"traffic noise {v['noise_m']:g} m" + tracked)
     if v["nav_noise_m"]:
         parts.append(f"navigation error {v['nav_noise_m']:g} m")
     if v["dropout"]:

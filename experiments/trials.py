@@ -113,6 +113,7 @@ class TrialSpec:
     dropout: float = 0.0
     sensing_delay_s: float = 0.0
     no_sensing_extrapolation: bool = False
+    track_window_s: float = 0.0
     command_delay_s: float = 0.0
     no_delay_compensation: bool = False
     wind_kt: float = 0.0
@@ -328,12 +329,14 @@ SENSING_ERROR_SIGMAS = 1.0
 def declared_sensing_error_m(cfg: EnvConfig) -> float:
     """The bound on a neighbour's relative position error that trials declare to the CBF
     filter (``CBFConfig.sensing_error_m``): :data:`SENSING_ERROR_SIGMAS` x sqrt(
-    sigma_noise^2 + sigma_bias^2 + sigma_nav^2) m (one standard deviation of the relative
-    error per axis: each step's error is independent, so a pair is rarely off by more
-    for long; a larger factor buys separation with conformance)."""
+    sigma_noise^2 / m + sigma_bias^2 + sigma_nav^2) m, ``m`` the tracker's receptions per
+    track (one standard deviation of the relative error per axis: each step's error is
+    independent, so a pair is rarely off by more for long; a larger factor buys
+    separation with conformance)."""
     p = cfg.perception
+    m = p.track_steps(cfg.dynamics.dt_s)
     return SENSING_ERROR_SIGMAS * math.sqrt(
-        p.position_noise_m**2 + p.position_bias_m**2 + p.nav_position_noise_m**2
+        p.position_noise_m**2 / m + p.position_bias_m**2 + p.nav_position_noise_m**2
     )
 
 

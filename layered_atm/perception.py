@@ -18,6 +18,20 @@ drawn once per aircraft and episode, ``n, m`` independently per aircraft and ste
 aircraft is sensed only if it was in the air ``d`` steps ago and still is (an aircraft
 that has just entered is unseen for ``d`` steps).
 
+**Tracking** (``track_window_s``, off by default): each aircraft's track is the mean of its
+last ``m = track_window_s / dt`` receptions, each moved ahead to the latest one along the
+ground velocities measured in between,
+
+    p^_j = (1/m) sum_{k=0}^{m-1} ( p~_j(t - k) + dt sum_{l=1}^{k} v~_j(t - l) ),
+
+with the velocity ``v~_j(t)`` of the latest reception (a finite-memory tracker, as a
+surveillance service runs on every broadcast; per-pair dropout only decides whether a
+receiver gets the track in a step). Under the simulator's Euler steps the moved-ahead
+receptions differ from the latest position only by their noise, so the position noise's
+variance falls by ``m`` (velocity noise adds ``dt^2 sigma_v^2`` per step moved) while the
+bias stays; an aircraft in the air for fewer than ``m`` steps gets the mean of the
+receptions it has.
+
 **Time stamps** (``extrapolate``, on by default): the sensed states carry the time they
 were measured, so each aircraft moves them ahead to the present at their sensed ground
 velocity, ``p~_j + d dt v~_j`` (straight flight; a neighbour's turn or speed change within
@@ -69,7 +83,9 @@ class PerceptionConfig:
     ``position_bias_m``, ``nav_position_noise_m``: standard deviations per axis (m);
     ``velocity_noise_mps`` per axis (m/s); ``dropout`` a probability in [0, 1);
     ``sensing_delay_s`` a whole number of time steps (s); ``extrapolate``: the delayed
-    states are moved ahead to the present (time stamps)."""
+    states are moved ahead to the present (time stamps); ``track_window_s``: the
+    tracker's window (s, a whole number of time steps; 0 or one step: the receptions as
+    they are)."""
 
     position_noise_m: float = 0.0
     velocity_noise_mps: float = 0.0
@@ -78,6 +94,7 @@ class PerceptionConfig:
     sensing_delay_s: float = 0.0
     nav_position_noise_m: float = 0.0
     extrapolate: bool = True
+    track_window_s: float = 0.0
 
     @property
     def enabled(self) -> bool:
@@ -96,6 +113,10 @@ class PerceptionConfig:
     def delay_steps(self, dt_s: float) -> int:
         return int(round(self.sensing_delay_s / dt_s))
 
+    def track_steps(self, dt_s: float) -> int:
+        """Receptions in the tracker's window (1: no tracking)."""
+        return max(1, int(round(self.track_window_s / dt_s)))
+
     def validate(self, dt_s: float = 1.0) -> None:
         p = "perception."
         for name in (
@@ -104,6 +125,7 @@ class PerceptionConfig:
             "position_bias_m",
             "sensing_delay_s",
             "nav_position_noise_m",
+            "track_window_s",
         ):
             require_positive(p + name, getattr(self, name), allow_zero=True)
         if not isinstance(self.extrapolate, bool):
@@ -111,12 +133,13 @@ class PerceptionConfig:
         require_range(p + "dropout", self.dropout, 0.0, 1.0)
         if self.dropout >= 1.0:
             raise ConfigError(f"{p}dropout={self.dropout!r} must be < 1 (a probability)")
-        steps = self.sensing_delay_s / dt_s
-        if abs(steps - round(steps)) > 1e-9:
-            raise ConfigError(
-                f"{p}sensing_delay_s={self.sensing_delay_s!r} must be a whole number of "
-                f"time steps (dynamics.dt_s = {dt_s})"
-            )
+        for name in ("sensing_delay_s", "track_window_s"):
+            steps = getattr(self, name) / dt_s
+            if abs(steps - round(steps)) > 1e-9:
+                raise ConfigError(
+                    f"{p}{name}={getattr(self, name)!r} must be a whole number of "
+                    f"time steps (dynamics.dt_s = {dt_s})"
+                )
 
 
 @dataclass(frozen=True)
@@ -192,16 +215,50 @@ def sense_others(
     cfg: PerceptionConfig,
     key: np.ndarray,
     step: np.ndarray,
+    window: np.ndarray | None = None,
+    window_visible: np.ndarray | None = None,
 ) -> np.ndarray:
     """The others' sensed states (module docstring) from their ground states ``delayed
     (E, N, 4)`` of ``d`` steps ago, at step ``step (E,)`` of episodes keyed ``key (E,)``,
-    moved ahead by the delay with ``extrapolate``."""
-    out = _noisy(delayed, cfg, key, step)
+    moved ahead by the delay with ``extrapolate``. With tracking, ``window (E, m, N, 4)``
+    and ``window_visible (E, m, N)`` hold the ground states the last ``m`` receptions
+    measured, oldest first (the last one is ``delayed``)."""
+    if window is None or window.shape[1] == 1:
+        out = _noisy(delayed, cfg, key, step)
+    else:
+        out = _tracked(window, window_visible, cfg, key, step)
     lead = cfg.sensing_delay_s if cfg.extrapolate else 0.0
     if lead:
         out = out.copy() if out is delayed else out
         out[..., 0] += lead * out[..., 3] * np.cos(out[..., 2])
         out[..., 1] += lead * out[..., 3] * np.sin(out[..., 2])
+    return out
+
+
+def _tracked(
+    window: np.ndarray,
+    visible: np.ndarray,
+    cfg: PerceptionConfig,
+    key: np.ndarray,
+    step: np.ndarray,
+) -> np.ndarray:
+    """The tracks (module docstring, "Tracking") of the receptions ``window (E, m, N,
+    4)`` (oldest first, the last one at step ``step``), each with its own noise."""
+    m = window.shape[1]
+    received = [_noisy(window[:, k], cfg, key, step - (m - 1 - k)) for k in range(m)]
+    out = received[-1].copy()
+    total = out[..., :2].copy()
+    count = np.ones(out.shape[:2])
+    ahead = np.zeros_like(total)  # dt * sum of the velocities measured since reception k
+    alive = visible[:, -1].copy()  # an unbroken run of receptions up to the latest
+    dt = cfg.track_window_s / m  # the window is m whole time steps (validated)
+    for k in range(m - 2, -1, -1):
+        r = received[k]
+        ahead += dt * r[..., 3:4] * np.stack((np.cos(r[..., 2]), np.sin(r[..., 2])), -1)
+        alive &= visible[:, k]
+        total += np.where(alive[..., None], r[..., :2] + ahead, 0.0)
+        count += alive
+    out[..., :2] = total / count[..., None]
     return out
 
 

@@ -123,7 +123,7 @@ STATE_ARRAYS = (
 # the off-nominal world's per-episode arrays (allocated, and in the state, only when
 # EnvConfig.off_nominal): its random key, who is non-cooperative / faulty, actuator limits,
 # the speed ceilings the layers above are told, the gust, the sensed-state history
-# (sensing delay), the command pipeline (command delay) and frozen commands
+# (sensing delay, tracker), the command pipeline (command delay) and frozen commands
 WORLD_ARRAYS = (
     "world_key",
     "noncoop",
@@ -195,6 +195,7 @@ class BatchedCorridorSim:
         self.turn_bounds = TurnBounds.of(self.config.dynamics)
         self.world = self.config.off_nominal
         self.sensing_delay = self.config.perception.delay_steps(self.config.dynamics.dt_s)
+        self.track_steps = self.config.perception.track_steps(self.config.dynamics.dt_s)
         self.command_delay = self.config.actuation.delay_steps(self.config.dynamics.dt_s)
         self._state_names = STATE_ARRAYS + (WORLD_ARRAYS if self.world else ())
         self._allocated = False
@@ -245,8 +246,9 @@ class BatchedCorridorSim:
             self.v_max_declared = np.ones((E, N))
             self.gust = np.zeros((E, 2))
             self.wind_mean = np.zeros((E, 2))
-            self.history = np.zeros((E, self.sensing_delay + 1, N, 4))
-            self.history_active = np.zeros((E, self.sensing_delay + 1, N), dtype=bool)
+            depth = self.sensing_delay + self.track_steps
+            self.history = np.zeros((E, depth, N, 4))
+            self.history_active = np.zeros((E, depth, N), dtype=bool)
             self.pipeline = np.zeros((E, self.command_delay, N, 2))
             self.frozen_cmd = np.zeros((E, N, 2))
         self._allocated = True
@@ -418,11 +420,14 @@ class BatchedCorridorSim:
         wind = self.wind_mps()
         ground = ground_state(self.state, wind)
         nav = navigate(ground, cfg, self.world_key, self.t)
-        if self.sensing_delay:
-            delayed, visible = self.history[:, 0], self.history_active[:, 0] & self.active
+        m = self.track_steps
+        if self.sensing_delay or m > 1:  # the receptions measured d steps ago and before
+            window, window_visible = self.history[:, :m], self.history_active[:, :m]
+            delayed, visible = window[:, -1], window_visible[:, -1] & self.active
         else:
+            window = window_visible = None
             delayed, visible = ground, self.active
-        others = sense_others(delayed, cfg, self.world_key, self.t)
+        others = sense_others(delayed, cfg, self.world_key, self.t, window, window_visible)
         if self.command_delay and self.config.actuation.delay_compensation:
             nav, others = self._predict(nav, others, wind)
         if nav is not ground:  # the aircraft's own view of its position, hence its frame
@@ -473,8 +478,8 @@ class BatchedCorridorSim:
 
     def _push_history(self) -> None:
         """Append the current ground states to the sensing history (oldest first; kept
-        only with a sensing delay)."""
-        if not (self.world and self.sensing_delay):
+        only with a sensing delay or a tracker)."""
+        if not (self.world and (self.sensing_delay or self.track_steps > 1)):
             return
         self.history[:, :-1] = self.history[:, 1:]
         self.history_active[:, :-1] = self.history_active[:, 1:]

@@ -15,6 +15,8 @@ from experiments.eval_config import OFF_NOMINAL_FIELDS, EvalConfig, off_nominal_
 FLAGS = [
     "--noise-m",
     "30",
+    "--track-window-s",
+    "3",
     "--dropout",
     "0.2",
     "--command-delay-s",
@@ -36,13 +38,16 @@ def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
     argv = ["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out), *FLAGS]
     assert run_cli(argv) == 0
     table = capsys.readouterr().out
-    assert "off-nominal: traffic noise 30 m, dropout 20%, commands 2 s late" in table
+    assert (
+        "off-nominal: traffic noise 30 m, tracked over 3 s, dropout 20%, commands 2 s late" in table
+    )
     assert "1 non-cooperative (straight, flagged)" in table
     assert "cooperative | non-cooperative" in table
     run = json.loads((out / "run.json").read_text())
     assert run["off_nominal"]["noise_m"] == 30.0 and run["off_nominal"]["noncoop"] == 1
     env = run["env_config"]
     assert env["perception"]["position_noise_m"] == 30.0
+    assert env["perception"]["track_window_s"] == 3.0
     assert env["actuation"]["command_delay_s"] == 2.0
     assert env["noncooperative"] == {
         "count": 1,
@@ -57,6 +62,7 @@ def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
     assert res["min_separation_noncoop_km"]["n"] == 2
     rows = list(csv.DictReader((out / "trials.csv").open()))
     assert {r["wind_kt"] for r in rows} == {"10.0"}
+    assert {r["track_window_s"] for r in rows} == {"3.0"}
     assert {r["noncoop_mode"] for r in rows} == {"straight"}
     assert run_cli(["report", str(out), "--out", str(tmp_path / "rep")]) == 0
     text = (tmp_path / "rep.md").read_text()
@@ -80,6 +86,8 @@ def test_nominal_flags_give_the_nominal_world():
         ("--noise-m", "-1", "--noise-m -1.0 must be >= 0"),
         ("--dropout", "1", "--dropout 1.0 must be < 1"),
         ("--command-delay-s", "0.5", "--command-delay-s 0.5 must be a whole number"),
+        ("--track-window-s", "2.5", "--track-window-s 2.5 must be a whole number"),
+        ("--track-window-s", "-3", "--track-window-s -3.0 must be >= 0"),
         ("--noncoop", "9", "exceeds the smallest aircraft count"),
         ("--fault-v-max-kt", "0", "--fault-v-max-kt 0.0 must be > 0"),
         ("--wind-spread-kt", "5", "--wind-spread-kt 5 exceeds --wind-kt 0"),

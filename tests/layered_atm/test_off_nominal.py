@@ -91,6 +91,57 @@ def test_sensed_others_carry_the_configured_noise_and_metrics_the_truth():
     )
 
 
+def test_tracker_averages_the_noise_of_its_window_and_keeps_the_bias():
+    """Over a 5 s window the tracked positions' noise falls by sqrt(5) (the receptions moved
+    ahead along the measured velocities differ from the latest only by their noise, also
+    while the aircraft turn and accelerate); a per-aircraft bias stays."""
+    ctl = Constant(0.03, 0.4)
+
+    def errors(**kw):
+        sim = sim_of(n=8, envs=4, perception=PerceptionConfig(**kw))
+        out = []
+        for t in range(40):
+            obs = sim.step(ctl.act(sim.obs)).obs
+            if t >= 10:
+                act = sim.active
+                out.append((obs.sensed.others[..., :2] - sim.state[..., :2])[act])
+        return np.concatenate(out)
+
+    raw = errors(position_noise_m=30.0)
+    tracked = errors(position_noise_m=30.0, track_window_s=5.0)
+    assert abs(raw.std() - 30.0) < 2.0
+    assert abs(tracked.std() - 30.0 / math.sqrt(5.0)) < 1.5 and abs(tracked.mean()) < 1.5
+    biased = errors(position_bias_m=30.0, track_window_s=5.0)  # no noise: the bias alone
+    assert abs(biased.std() - 30.0) < 8.0
+
+
+def test_tracker_with_one_reception_is_the_raw_measurement():
+    """A window of one step (or none) is the receptions as they are, bit for bit."""
+
+    def sensed(**kw):
+        sim = sim_of(n=6, envs=2, perception=PerceptionConfig(position_noise_m=25.0, **kw))
+        out = []
+        for _ in range(12):
+            out.append(sim.step(Constant(0.02, 0.3).act(sim.obs)).obs.sensed.others.copy())
+        return np.stack(out)
+
+    np.testing.assert_array_equal(sensed(), sensed(track_window_s=1.0))
+
+
+def test_tracker_of_a_new_aircraft_uses_the_receptions_it_has():
+    """An aircraft seen for fewer steps than the window is tracked over those steps only:
+    in its first step in the air its track is its first reception."""
+    tracked = PerceptionConfig(position_noise_m=30.0, track_window_s=8.0)
+    sim = sim_of(n=6, envs=1, perception=tracked)
+    raw = sim_of(n=6, envs=1, perception=PerceptionConfig(position_noise_m=30.0))
+    ctl = Zero()
+    for _ in range(60):
+        was = sim.active.copy()
+        obs, obs_raw = sim.step(ctl.act(sim.obs)).obs, raw.step(ctl.act(raw.obs)).obs
+        new = sim.active & ~was
+        np.testing.assert_array_equal(obs.sensed.others[new], obs_raw.sensed.others[new])
+
+
 def test_navigation_error_moves_the_own_state_only():
     sim = sim_of(perception=PerceptionConfig(nav_position_noise_m=20.0))
     obs = sim.step(Zero().act(sim.obs)).obs
@@ -344,7 +395,9 @@ def test_callback_sees_every_step_and_per_aircraft_filters():
 
 def test_off_nominal_episode_is_the_same_alone_and_in_a_batch():
     cfg = EnvConfig(
-        perception=PerceptionConfig(position_noise_m=20.0, dropout=0.2, sensing_delay_s=1.0),
+        perception=PerceptionConfig(
+            position_noise_m=20.0, dropout=0.2, sensing_delay_s=1.0, track_window_s=3.0
+        ),
         wind=WindConfig(speed_kt=10.0, gust_kt=3.0),
         actuation=ActuationConfig(command_delay_s=2.0, faults=1),
         noncooperative=NonCooperativeConfig(count=1),
@@ -359,7 +412,7 @@ def test_off_nominal_episode_is_the_same_alone_and_in_a_batch():
 
 def test_state_dict_resumes_an_off_nominal_world_exactly():
     parts = dict(
-        perception=PerceptionConfig(position_noise_m=10.0, sensing_delay_s=2.0),
+        perception=PerceptionConfig(position_noise_m=10.0, sensing_delay_s=2.0, track_window_s=3.0),
         wind=WindConfig(gust_kt=4.0),
         actuation=ActuationConfig(command_delay_s=1.0),
     )
@@ -381,6 +434,8 @@ def test_state_dict_resumes_an_off_nominal_world_exactly():
     [
         (PerceptionConfig, "dropout", 1.0, "perception.dropout"),
         (PerceptionConfig, "sensing_delay_s", 0.5, "whole number of time steps"),
+        (PerceptionConfig, "track_window_s", 2.5, "perception.track_window_s"),
+        (PerceptionConfig, "track_window_s", -1.0, "perception.track_window_s"),
         (ActuationConfig, "faults", -1, "actuation.faults"),
         (NonCooperativeConfig, "mode", "erratic", "noncooperative.mode"),
         (WindConfig, "gust_time_constant_s", 0.0, "wind.gust_time_constant_s"),
