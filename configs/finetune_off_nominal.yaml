@@ -39,7 +39,8 @@ dense_share: 0.4              # 40% of the episodes dense (env.single), 60% pape
 plain_single: {}              # paper Table I ranges
 off_nominal:                  # controllers.train_config.OffNominalTraining
   share: 0.5                  # half of the episodes (dense and plain alike)
-  perception: {position_noise_m: 30.0, velocity_noise_mps: 1.0, dropout: 0.2}
+  perception: {position_noise_m: 30.0, velocity_noise_mps: 1.0, dropout: 0.2,
+               track_window_s: 0.0}   # no tracker: the receptions as they are
   wind: {speed_kt: 10.0, speed_spread_kt: 10.0, from_deg_spread: 180.0, gust_kt: 3.0}
   actuation: {command_delay_s: 3.0}   # commands 3 s late, with latency compensation
   noncooperative: {count: 1, mode: route, episode_share: 0.2}

@@ -84,7 +84,7 @@ class EvalConfig:
     dropout: float = spec(0.0, ge=0, lt=1)
     sensing_delay_s: float = spec(0.0, ge=0)
     no_sensing_extrapolation: bool = False
-    track_window_s: float = spec(0.0, ge=0)
+    track_window_s: float = spec(5.0, ge=0)
     command_delay_s: float = spec(0.0, ge=0)
     no_delay_compensation: bool = False
     wind_kt: float = spec(0.0, ge=0)
@@ -305,9 +305,9 @@ FLAGS: dict[str, dict[str, Any]] = {
     "track_window_s": {
         "type": float,
         "metavar": "S",
-        "help": "the sensed traffic's tracker: each track is the mean of the receptions "
-        "of the last S seconds (whole seconds), moved ahead along the measured "
-        "velocities (default 0: the receptions as they are; layered_atm.perception)",
+        "help": "with --noise-m: the sensed traffic's tracker, each track the mean of the "
+        "receptions of the last S seconds (whole seconds) moved ahead along the measured "
+        "velocities (default 5; 0: the receptions as they are; layered_atm.perception)",
     },
     "command_delay_s": {
         "type": float,

@@ -113,7 +113,7 @@ class TrialSpec:
     dropout: float = 0.0
     sensing_delay_s: float = 0.0
     no_sensing_extrapolation: bool = False
-    track_window_s: float = 0.0
+    track_window_s: float = 5.0
     command_delay_s: float = 0.0
     no_delay_compensation: bool = False
     wind_kt: float = 0.0

@@ -18,9 +18,9 @@ drawn once per aircraft and episode, ``n, m`` independently per aircraft and ste
 aircraft is sensed only if it was in the air ``d`` steps ago and still is (an aircraft
 that has just entered is unseen for ``d`` steps).
 
-**Tracking** (``track_window_s``, off by default): each aircraft's track is the mean of its
-last ``m = track_window_s / dt`` receptions, each moved ahead to the latest one along the
-ground velocities measured in between,
+**Tracking** (``track_window_s``, 5 s by default; only with position noise): each
+aircraft's track is the mean of its last ``m = track_window_s / dt`` receptions, each
+moved ahead to the latest one along the ground velocities measured in between,
 
     p^_j = (1/m) sum_{k=0}^{m-1} ( p~_j(t - k) + dt sum_{l=1}^{k} v~_j(t - l) ),
 
@@ -30,7 +30,9 @@ receiver gets the track in a step). Under the simulator's Euler steps the moved-
 receptions differ from the latest position only by their noise, so the position noise's
 variance falls by ``m`` (velocity noise adds ``dt^2 sigma_v^2`` per step moved) while the
 bias stays; an aircraft in the air for fewer than ``m`` steps gets the mean of the
-receptions it has.
+receptions it has. The 5 s default cuts 30 m of noise to 13.4 m; ``track_window_s = 0``
+(or one step) passes the receptions on as they are. Without position noise there is
+nothing to track and the receptions pass as they are whatever the window.
 
 **Time stamps** (``extrapolate``, on by default): the sensed states carry the time they
 were measured, so each aircraft moves them ahead to the present at their sensed ground
@@ -85,7 +87,7 @@ class PerceptionConfig:
     ``sensing_delay_s`` a whole number of time steps (s); ``extrapolate``: the delayed
     states are moved ahead to the present (time stamps); ``track_window_s``: the
     tracker's window (s, a whole number of time steps; 0 or one step: the receptions as
-    they are)."""
+    they are; it acts only with ``position_noise_m``)."""
 
     position_noise_m: float = 0.0
     velocity_noise_mps: float = 0.0
@@ -94,7 +96,7 @@ class PerceptionConfig:
     sensing_delay_s: float = 0.0
     nav_position_noise_m: float = 0.0
     extrapolate: bool = True
-    track_window_s: float = 0.0
+    track_window_s: float = 5.0
 
     @property
     def enabled(self) -> bool:
@@ -114,7 +116,10 @@ class PerceptionConfig:
         return int(round(self.sensing_delay_s / dt_s))
 
     def track_steps(self, dt_s: float) -> int:
-        """Receptions in the tracker's window (1: no tracking)."""
+        """Receptions in the tracker's window (1: no tracking, always without position
+        noise)."""
+        if self.position_noise_m == 0:
+            return 1
         return max(1, int(round(self.track_window_s / dt_s)))
 
     def validate(self, dt_s: float = 1.0) -> None:

@@ -10,14 +10,14 @@ non-cooperative rows I% exact and the minimum separation among cooperative aircr
 and against the non-cooperative one(s).
 
 Levels (the first is each condition's "first level"): traffic position noise sigma 30 /
-100 m; sensing delay 2 / 5 s (the delayed states moved ahead by their time stamps,
-:mod:`layered_atm.perception`, and as they are); neighbour dropout 20 / 50%; commands
-3 / 5 s late (with the aircraft's latency compensation, :mod:`layered_atm.actuation`, and
-without it);
-crosswind (from 270 deg, i.e. blowing toward +x) 10 / 20 m/s; gusts of 5 / 10 kt per axis
-(10 s time constant) on a 10 m/s mean wind; 1 / 2 non-cooperative aircraft flying their
-route at full speed; 1 / 3 degraded aircraft (half turn rate, acceleration and braking,
-120 kt, declared).
+100 m (tracked over 5 s, :mod:`layered_atm.perception`, and as received); sensing delay
+2 / 5 s (the delayed states moved ahead by their time stamps,
+:mod:`layered_atm.perception`, and as they are); neighbour dropout 20 / 50%; commands 3
+/ 5 s late (with the aircraft's latency compensation, :mod:`layered_atm.actuation`, and
+without it); crosswind (from 270 deg, i.e. blowing toward +x) 10 / 20 m/s; gusts of 5 /
+10 kt per axis (10 s time constant) on a 10 m/s mean wind; 1 / 2 non-cooperative
+aircraft flying their route at full speed; 1 / 3 degraded aircraft (half turn rate,
+acceleration and braking, 120 kt, declared).
 """
 
 from __future__ import annotations
@@ -38,6 +38,10 @@ from layered_atm.units import MPS_TO_KT
 KT_10MPS = 10.0 * MPS_TO_KT
 CONDITIONS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "noise": ({"noise_m": 30.0}, {"noise_m": 100.0}),
+    "noise_raw": (
+        {"noise_m": 30.0, "track_window_s": 0.0},
+        {"noise_m": 100.0, "track_window_s": 0.0},
+    ),
     "sensing_delay": ({"sensing_delay_s": 2.0}, {"sensing_delay_s": 5.0}),
     "sensing_delay_raw": (
         {"sensing_delay_s": 2.0, "no_sensing_extrapolation": True},

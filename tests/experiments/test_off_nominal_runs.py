@@ -5,6 +5,7 @@ naming the flag."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 
 import pytest
@@ -123,8 +124,12 @@ def test_the_filter_is_told_the_declared_sensing_error():
         scenario="merge", agents=4, trial=0, seed=1, filter="cbf", noise_m=30.0, nav_noise_m=10.0
     )
     filt = trials._filter(spec, trials.env_config(spec))
-    want = trials.SENSING_ERROR_SIGMAS * (30.0**2 + 10.0**2) ** 0.5
+    # the 5 s tracker's tracks: 30 m of noise over 5 receptions; navigation error as is
+    want = trials.SENSING_ERROR_SIGMAS * (30.0**2 / 5 + 10.0**2) ** 0.5
     assert filt.config.sensing_error_m == pytest.approx(want)
+    raw = dataclasses.replace(spec, track_window_s=0.0)
+    raw_error = trials._filter(raw, trials.env_config(raw)).config.sensing_error_m
+    assert raw_error == pytest.approx(trials.SENSING_ERROR_SIGMAS * (30.0**2 + 10.0**2) ** 0.5)
     nominal = trials.TrialSpec(scenario="merge", agents=4, trial=0, seed=1, filter="cbf")
     plain = trials._filter(nominal, trials.env_config(nominal))
     assert plain.config.sensing_error_m == 0.0

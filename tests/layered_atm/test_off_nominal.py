@@ -72,7 +72,8 @@ def test_roles_are_disjoint_counts():
 
 # ---------------------------------------------------------------- perception
 def test_sensed_others_carry_the_configured_noise_and_metrics_the_truth():
-    sim = sim_of(n=8, envs=4, perception=PerceptionConfig(position_noise_m=30.0))
+    raw = PerceptionConfig(position_noise_m=30.0, track_window_s=0.0)
+    sim = sim_of(n=8, envs=4, perception=raw)
     errs = []
     for _ in range(20):
         obs = sim.step(Zero().act(sim.obs)).obs
@@ -107,16 +108,17 @@ def test_tracker_averages_the_noise_of_its_window_and_keeps_the_bias():
                 out.append((obs.sensed.others[..., :2] - sim.state[..., :2])[act])
         return np.concatenate(out)
 
-    raw = errors(position_noise_m=30.0)
-    tracked = errors(position_noise_m=30.0, track_window_s=5.0)
+    raw = errors(position_noise_m=30.0, track_window_s=0.0)
+    tracked = errors(position_noise_m=30.0)  # the default window: 5 s
     assert abs(raw.std() - 30.0) < 2.0
     assert abs(tracked.std() - 30.0 / math.sqrt(5.0)) < 1.5 and abs(tracked.mean()) < 1.5
-    biased = errors(position_bias_m=30.0, track_window_s=5.0)  # no noise: the bias alone
+    biased = errors(position_noise_m=1e-9, position_bias_m=30.0)  # the bias alone
     assert abs(biased.std() - 30.0) < 8.0
 
 
 def test_tracker_with_one_reception_is_the_raw_measurement():
-    """A window of one step (or none) is the receptions as they are, bit for bit."""
+    """A window of one step (or none) is the receptions as they are, bit for bit; without
+    position noise the tracker does not act."""
 
     def sensed(**kw):
         sim = sim_of(n=6, envs=2, perception=PerceptionConfig(position_noise_m=25.0, **kw))
@@ -125,7 +127,10 @@ def test_tracker_with_one_reception_is_the_raw_measurement():
             out.append(sim.step(Constant(0.02, 0.3).act(sim.obs)).obs.sensed.others.copy())
         return np.stack(out)
 
-    np.testing.assert_array_equal(sensed(), sensed(track_window_s=1.0))
+    np.testing.assert_array_equal(sensed(track_window_s=0.0), sensed(track_window_s=1.0))
+    assert not np.array_equal(sensed(), sensed(track_window_s=0.0))
+    assert PerceptionConfig(velocity_noise_mps=1.0).track_steps(1.0) == 1
+    assert PerceptionConfig(position_noise_m=1.0).track_steps(1.0) == 5
 
 
 def test_tracker_of_a_new_aircraft_uses_the_receptions_it_has():
@@ -133,7 +138,9 @@ def test_tracker_of_a_new_aircraft_uses_the_receptions_it_has():
     in its first step in the air its track is its first reception."""
     tracked = PerceptionConfig(position_noise_m=30.0, track_window_s=8.0)
     sim = sim_of(n=6, envs=1, perception=tracked)
-    raw = sim_of(n=6, envs=1, perception=PerceptionConfig(position_noise_m=30.0))
+    raw = sim_of(
+        n=6, envs=1, perception=PerceptionConfig(position_noise_m=30.0, track_window_s=0.0)
+    )
     ctl = Zero()
     for _ in range(60):
         was = sim.active.copy()
