@@ -328,16 +328,26 @@ SENSING_ERROR_SIGMAS = 1.0
 
 def declared_sensing_error_m(cfg: EnvConfig) -> float:
     """The bound on a neighbour's relative position error that trials declare to the CBF
-    filter (``CBFConfig.sensing_error_m``): :data:`SENSING_ERROR_SIGMAS` x sqrt(
-    sigma_noise^2 / m + sigma_bias^2 + sigma_nav^2) m, ``m`` the tracker's receptions per
-    track (one standard deviation of the relative error per axis: each step's error is
-    independent, so a pair is rarely off by more for long; a larger factor buys
-    separation with conformance)."""
-    p = cfg.perception
-    m = p.track_steps(cfg.dynamics.dt_s)
-    return SENSING_ERROR_SIGMAS * math.sqrt(
+    filter (``CBFConfig.sensing_error_m``): sqrt(e_sensing^2 + e_lead^2) m with
+
+    * ``e_sensing`` = :data:`SENSING_ERROR_SIGMAS` x sqrt(sigma_noise^2 / m + sigma_bias^2
+      + sigma_nav^2), ``m`` the tracker's receptions per track (one standard deviation of
+      the relative error per axis: each step's error is independent, so a pair is rarely
+      off by more for long; a larger factor buys separation with conformance);
+    * ``e_lead`` = 1/2 sqrt((v_max omega_max)^2 + a^2) L^2, a = max(a_max, -a_min): how far
+      a neighbour moved ahead in straight flight over the lead time ``L`` (the sensing
+      delay its time stamps bridge plus the command delay the latency compensation
+      bridges, s) can be from where its own unseen commands take it."""
+    p, act, dyn = cfg.perception, cfg.actuation, cfg.dynamics
+    m = p.track_steps(dyn.dt_s)
+    sensing = SENSING_ERROR_SIGMAS * math.sqrt(
         p.position_noise_m**2 / m + p.position_bias_m**2 + p.nav_position_noise_m**2
     )
+    lead_s = (p.sensing_delay_s if p.extrapolate else 0.0) + (
+        act.command_delay_s if act.delay_compensation else 0.0
+    )
+    accel = math.hypot(dyn.v_max_mps * dyn.omega_max_radps, max(dyn.a_max_mps2, -dyn.a_min_mps2))
+    return math.hypot(sensing, 0.5 * accel * lead_s**2)
 
 
 def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:

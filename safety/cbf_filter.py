@@ -50,8 +50,10 @@ position relative to the aircraft's own, as the perception delivers it (noise, b
 navigation error together, :mod:`layered_atm.perception`); it is added to the margin, so
 that a pair kept at ``separation + margin + sensing_error_m`` as sensed is at least
 ``separation + margin`` apart in truth whenever the error stays within the bound. The
-evaluation harness declares one standard deviation of the relative error,
-sqrt(noise^2 + bias^2 + nav^2) (:func:`experiments.trials.declared_sensing_error_m`).
+evaluation harness declares one standard deviation of the (tracked) relative error and,
+with a sensing or command delay, how far a neighbour moved ahead in straight flight
+can be from where its unseen commands take it
+(:func:`experiments.trials.declared_sensing_error_m`).
 
 Choice of barrier (``barrier``). ``closest_approach`` (straight flight over the
 look-ahead) is the default under both profiles. ``route`` (:mod:`safety.barriers`: each

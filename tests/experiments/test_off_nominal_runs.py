@@ -136,3 +136,26 @@ def test_the_filter_is_told_the_declared_sensing_error():
     assert filt.config.barrier_separation_m == pytest.approx(
         plain.config.barrier_separation_m + want
     )
+
+
+def test_the_declared_error_covers_the_lead_time_of_delays():
+    """With a sensing delay bridged by time stamps or a command delay bridged by latency
+    compensation, a neighbour moved ahead in straight flight can be off by up to
+    1/2 sqrt((v_max omega_max)^2 + a^2) L^2; without the bridging nothing is added."""
+    import math
+
+    from experiments import trials
+
+    def declared(**kw):
+        spec = trials.TrialSpec(scenario="merge", agents=4, trial=0, seed=1, filter="cbf", **kw)
+        return trials.declared_sensing_error_m(trials.env_config(spec))
+
+    dyn = trials.env_config(trials.TrialSpec(scenario="merge", agents=4, trial=0, seed=1)).dynamics
+    accel = math.hypot(dyn.v_max_mps * dyn.omega_max_radps, max(dyn.a_max_mps2, -dyn.a_min_mps2))
+    assert declared(command_delay_s=3.0) == pytest.approx(0.5 * accel * 9.0)
+    assert declared(sensing_delay_s=2.0) == pytest.approx(0.5 * accel * 4.0)
+    assert declared(sensing_delay_s=2.0, command_delay_s=3.0) == pytest.approx(0.5 * accel * 25)
+    assert declared(command_delay_s=3.0, no_delay_compensation=True) == 0.0
+    assert declared(sensing_delay_s=2.0, no_sensing_extrapolation=True) == 0.0
+    both = declared(command_delay_s=3.0, noise_m=30.0, track_window_s=0.0)
+    assert both == pytest.approx(math.hypot(30.0, 0.5 * accel * 9.0))
