@@ -50,6 +50,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from controllers.checkpoint import SHIPPED
 from controllers.fast_actor import FastPolicy
 from controllers.policy import load_policy
 from controllers.rule_based import RuleBasedController
@@ -238,7 +239,7 @@ def resolve_controller(controller: str | None, policy: str | None) -> str:
     return "marl" if DEFAULT_CHECKPOINT.is_file() else "rule"
 
 
-SHIPPED_POLICIES = ("default", "default_nominal", "authors_code")
+SHIPPED_POLICIES = tuple(SHIPPED)
 
 
 def default_policy_for(dynamics: str) -> str:

@@ -135,18 +135,26 @@ def test_tracker_with_one_reception_is_the_raw_measurement():
 
 def test_tracker_of_a_new_aircraft_uses_the_receptions_it_has():
     """An aircraft seen for fewer steps than the window is tracked over those steps only:
-    in its first step in the air its track is its first reception."""
-    tracked = PerceptionConfig(position_noise_m=30.0, track_window_s=8.0)
-    sim = sim_of(n=6, envs=1, perception=tracked)
-    raw = sim_of(
-        n=6, envs=1, perception=PerceptionConfig(position_noise_m=30.0, track_window_s=0.0)
-    )
+    in its first step in the air its track is its first reception (metered spawn, so
+    aircraft enter during the episode)."""
+
+    def metered(**kw):
+        cfg = EnvConfig(episode_s=200.0, perception=PerceptionConfig(position_noise_m=30.0, **kw))
+        return BatchedCorridorSim(MERGE, 6, 1, config=cfg, seed=3, autoreset=False)
+
+    sim, raw = metered(track_window_s=8.0), metered(track_window_s=0.0)
     ctl = Zero()
-    for _ in range(60):
+    checked = 0
+    for _ in range(120):
         was = sim.active.copy()
         obs, obs_raw = sim.step(ctl.act(sim.obs)).obs, raw.step(ctl.act(raw.obs)).obs
         new = sim.active & ~was
         np.testing.assert_array_equal(obs.sensed.others[new], obs_raw.sensed.others[new])
+        older = sim.active & was
+        if older.any():  # aircraft in the air for more than a step are tracked
+            assert not np.array_equal(obs.sensed.others[older], obs_raw.sensed.others[older])
+        checked += int(new.sum())
+    assert checked >= 3
 
 
 def test_navigation_error_moves_the_own_state_only():
