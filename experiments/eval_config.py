@@ -85,6 +85,7 @@ class EvalConfig:
     sensing_delay_s: float = spec(0.0, ge=0)
     no_sensing_extrapolation: bool = False
     track_window_s: float = spec(5.0, ge=0)
+    coast_s: float = spec(5.0, ge=0)
     command_delay_s: float = spec(0.0, ge=0)
     no_delay_compensation: bool = False
     wind_kt: float = spec(0.0, ge=0)
@@ -129,7 +130,7 @@ class EvalConfig:
             raise ConfigError(
                 f"--flow {self.flow} needs --spawn metered (got --spawn {self.spawn})"
             )
-        for name in ("sensing_delay_s", "track_window_s", "command_delay_s"):
+        for name in ("sensing_delay_s", "track_window_s", "coast_s", "command_delay_s"):
             v = getattr(self, name)
             if not float(v).is_integer():
                 raise ConfigError(
@@ -309,6 +310,14 @@ FLAGS: dict[str, dict[str, Any]] = {
         "receptions of the last S seconds (whole seconds) moved ahead along the measured "
         "velocities (default 5; 0: the receptions as they are; layered_atm.perception)",
     },
+    "coast_s": {
+        "type": float,
+        "metavar": "S",
+        "help": "with --dropout: the safety filter keeps a neighbour it missed for up to S "
+        "seconds after its last reception, moved ahead in straight flight, with the "
+        "separation widened by how far it can have manoeuvred since (default 5; 0: this "
+        "step's receptions only; layered_atm.perception)",
+    },
     "command_delay_s": {
         "type": float,
         "metavar": "S",
@@ -407,6 +416,7 @@ OFF_NOMINAL_FIELDS = (
     "sensing_delay_s",
     "no_sensing_extrapolation",
     "track_window_s",
+    "coast_s",
     "command_delay_s",
     "no_delay_compensation",
     "wind_kt",
@@ -440,6 +450,7 @@ def off_nominal_parts(values: Any) -> dict[str, Any]:  # noqa: ANN401
             nav_position_noise_m=float(v["nav_noise_m"]),
             extrapolate=not v["no_sensing_extrapolation"],
             track_window_s=float(v["track_window_s"]),
+            coast_s=float(v["coast_s"]),
         ),
         "wind": WindConfig(
             speed_kt=float(v["wind_kt"]),
@@ -483,7 +494,8 @@ def off_nominal_label(values: Any) -> str:  # noqa: ANN401
     if v["nav_noise_m"]:
         parts.append(f"navigation error {v['nav_noise_m']:g} m")
     if v["dropout"]:
-        parts.append(f"dropout {100 * v['dropout']:g}%")
+        coasted = f", filter coasts up to {v['coast_s']:g} s" if v["coast_s"] else ""
+        parts.append(f"dropout {100 * v['dropout']:g}%" + coasted)
     if v["sensing_delay_s"]:
         late = f"sensing {v['sensing_delay_s']:g} s late"
         parts.append(late + (", not extrapolated" if v["no_sensing_extrapolation"] else ""))

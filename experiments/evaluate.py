@@ -296,6 +296,8 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
     off_nominal = {name: getattr(cfg, name) for name in OFF_NOMINAL_FIELDS}
     if not off_nominal["noise_m"]:  # the tracker acts on traffic noise only
         off_nominal["track_window_s"] = 0.0
+    if not off_nominal["dropout"]:  # coasting acts on dropout only
+        off_nominal["coast_s"] = 0.0
     net_warnings = entry_conflicts(network, base.separation_km, base.approach_km)
     specs: list[TrialSpec] = []
     per_n: dict[str, dict[str, Any]] = {}
@@ -373,10 +375,11 @@ _RUN_IDENTITY = (
     "off_nominal",
 )
 # what a run.json written before the key (or one of its fields) meant: the nominal world,
-# and no tracker (runs before it had none)
+# no tracker and no coasting (runs before them had neither)
 NOMINAL_WORLD = {
     **{f.name: f.default for f in dataclasses.fields(EvalConfig) if f.name in OFF_NOMINAL_FIELDS},
     "track_window_s": 0.0,
+    "coast_s": 0.0,
 }
 _RUN_DEFAULTS = {
     "filter_walls": False,

@@ -115,6 +115,7 @@ class TrialSpec:
     sensing_delay_s: float = 0.0
     no_sensing_extrapolation: bool = False
     track_window_s: float = 5.0
+    coast_s: float = 5.0
     command_delay_s: float = 0.0
     no_delay_compensation: bool = False
     wind_kt: float = 0.0

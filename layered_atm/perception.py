@@ -42,8 +42,20 @@ the delay is not seen). Off, the ``d`` steps old positions are used as they are.
 **Dropout.** In each step each aircraft misses each other aircraft independently with
 probability ``dropout`` (lost messages): the pair ``(i, j)`` is unseen by ``i`` when
 ``uniform(key, CH_DROPOUT, t, i, j) < dropout`` (:mod:`layered_atm.random_streams`).
-A missed neighbour is absent from ``i``'s observation and from its filter's neighbour set
-this step.
+A missed neighbour is absent from ``i``'s observation this step.
+
+**Coasting** (``coast_s``, 5 s by default; only with dropout): the safety filter keeps a
+neighbour it missed. Where ``i`` misses ``j`` at step t but received it at step ``t - k``,
+``1 <= k <= K = coast_s / dt`` (its latest reception, ``j`` still in the air), ``i``'s
+filter gets ``j``'s state as sensed then (``SensedWorld.recent``), moved ahead by ``k dt``
+along the ground velocity measured then, with its age ``k``:
+
+    p^_j(t) = p~_j(t - k) + k dt v~_j(t - k)        (straight flight)
+
+A neighbour's turn or speed change since its last reception is not seen; the filter
+widens the separation it keeps toward a coasted neighbour by how far such a change can
+take it in ``k dt`` (:mod:`safety.cbf_filter`, "Coasted neighbours"). The policy's
+observation shows this step's receptions only (it is trained on them).
 
 **Own state** (navigation): position ``p_i(t) + e_i(t)``, ``e_i(t) ~ N(0,
 nav_position_noise_m^2 I)`` per step; heading and speed are the ground track and ground
@@ -87,7 +99,9 @@ class PerceptionConfig:
     ``sensing_delay_s`` a whole number of time steps (s); ``extrapolate``: the delayed
     states are moved ahead to the present (time stamps); ``track_window_s``: the
     tracker's window (s, a whole number of time steps; 0 or one step: the receptions as
-    they are; it acts only with ``position_noise_m``)."""
+    they are; it acts only with ``position_noise_m``); ``coast_s``: how long the safety
+    filter keeps a neighbour it missed (s, a whole number of time steps; 0: this step's
+    receptions only; it acts only with ``dropout``)."""
 
     position_noise_m: float = 0.0
     velocity_noise_mps: float = 0.0
@@ -97,6 +111,7 @@ class PerceptionConfig:
     nav_position_noise_m: float = 0.0
     extrapolate: bool = True
     track_window_s: float = 5.0
+    coast_s: float = 5.0
 
     @property
     def enabled(self) -> bool:
@@ -122,6 +137,12 @@ class PerceptionConfig:
             return 1
         return max(1, int(round(self.track_window_s / dt_s)))
 
+    def coast_steps(self, dt_s: float) -> int:
+        """Steps a missed neighbour is coasted for (0: none, always without dropout)."""
+        if self.dropout == 0:
+            return 0
+        return int(round(self.coast_s / dt_s))
+
     def validate(self, dt_s: float = 1.0) -> None:
         p = "perception."
         for name in (
@@ -131,6 +152,7 @@ class PerceptionConfig:
             "sensing_delay_s",
             "nav_position_noise_m",
             "track_window_s",
+            "coast_s",
         ):
             require_positive(p + name, getattr(self, name), allow_zero=True)
         if not isinstance(self.extrapolate, bool):
@@ -138,7 +160,7 @@ class PerceptionConfig:
         require_range(p + "dropout", self.dropout, 0.0, 1.0)
         if self.dropout >= 1.0:
             raise ConfigError(f"{p}dropout={self.dropout!r} must be < 1 (a probability)")
-        for name in ("sensing_delay_s", "track_window_s"):
+        for name in ("sensing_delay_s", "track_window_s", "coast_s"):
             steps = getattr(self, name) / dt_s
             if abs(steps - round(steps)) > 1e-9:
                 raise ConfigError(
@@ -156,7 +178,10 @@ class SensedWorld:
     ``key (E,)`` and ``step (E,)``: the dropout stream (``dropout`` probability);
     ``limits (E, N, 3)`` or None: the actuator limits each aircraft declares (omega_max
     rad/s, a_min, a_max m/s^2) for filters that use them; ``flagged (E, N)`` or None: the
-    aircraft flagged as non-cooperative (:mod:`layered_atm.noncooperative`, ``declared``)."""
+    aircraft flagged as non-cooperative (:mod:`layered_atm.noncooperative`, ``declared``);
+    ``recent (E, K, N, 4)`` and ``recent_visible (E, K, N)`` or None: ``others`` and
+    ``visible`` of the ``K`` steps before, the latest first (``recent[:, k - 1]`` is
+    ``k`` steps old), for coasting (module docstring; ``dt_s`` the time step, s)."""
 
     others: np.ndarray
     visible: np.ndarray
@@ -165,6 +190,9 @@ class SensedWorld:
     dropout: float
     limits: np.ndarray | None = None
     flagged: np.ndarray | None = None
+    recent: np.ndarray | None = None
+    recent_visible: np.ndarray | None = None
+    dt_s: float = 1.0
 
     def select(self, envs: np.ndarray) -> SensedWorld:
         """The sensed world of the episodes ``envs`` only."""
@@ -176,6 +204,9 @@ class SensedWorld:
             self.dropout,
             None if self.limits is None else self.limits[envs],
             None if self.flagged is None else self.flagged[envs],
+            None if self.recent is None else self.recent[envs],
+            None if self.recent_visible is None else self.recent_visible[envs],
+            self.dt_s,
         )
 
     def flat_limits(self, flat: np.ndarray) -> np.ndarray | None:
@@ -345,6 +376,54 @@ def perceived_pairs(
     return sensed_pairs(
         state, others, active, sensed.visible, r2, sensed.key, sensed.step, float(sensed.dropout)
     )
+
+
+def coasted_pairs(
+    own: np.ndarray, active: np.ndarray, r2: float, sensed: SensedWorld
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The neighbours each active aircraft missed this step and keeps by coasting (module
+    docstring, "Coasting"): the directed pairs ``(i, j)`` that :func:`sensed_pairs` drops
+    for dropout, of a ``j`` received at most ``K`` steps before (``sensed.recent``) and
+    in the air now, whose coasted position is within ``sqrt(r2)`` (m) of ``i``'s own
+    ``own (E, N, 4)``, in ``(e, i, j)`` order: ``own_idx (Q,)``, ``z (Q, 10)`` (own
+    state, coasted state, 0, 0), ``nb (Q,)`` as :func:`sensed_pairs` gives them, and
+    ``age (Q,)``, the steps since the reception. Candidates come from the spatial hash
+    around this step's receptions, the range padded by what ``K`` steps of flight at the
+    fastest sensed speed can change."""
+    recent = sensed.recent
+    empty = np.zeros(0, dtype=np.int64)
+    if recent is None or recent.shape[1] == 0 or sensed.dropout <= 0.0:
+        return empty, np.zeros((0, 10)), empty, empty
+    E, K, N = recent.shape[:3]
+    others = np.asarray(sensed.others, dtype=np.float64)
+    v_top = max(float(others[..., 3].max(initial=0.0)), float(recent[..., 3].max(initial=0.0)))
+    pad = 2.0 * K * sensed.dt_s * v_top
+    zero_key, zero_step = np.zeros(E, dtype=np.uint64), np.zeros(E, dtype=np.int64)
+    own_idx, z, nb = sensed_pairs(
+        own, others, active, sensed.visible, (math.sqrt(r2) + pad) ** 2, zero_key, zero_step, 0.0
+    )
+    flat_i = np.flatnonzero(active.ravel())[own_idx]
+    e, i, j = flat_i // N, flat_i % N, nb % N
+    p = float(sensed.dropout)
+    key, step = sensed.key[e], sensed.step[e]
+    miss = dropped(key, step, i, j, p)
+    own_idx, z, nb, e, i, j, key, step = (a[miss] for a in (own_idx, z, nb, e, i, j, key, step))
+    age = np.zeros(own_idx.size, dtype=np.int64)
+    for k in range(1, K + 1):  # the latest reception first
+        got = (age == 0) & sensed.recent_visible[e, k - 1, j]
+        got &= ~dropped(key, np.maximum(step - k, 0), i, j, p)
+        age[got] = k
+    kept = age > 0
+    own_idx, z, nb, e, j, age = own_idx[kept], z[kept], nb[kept], e[kept], j[kept], age[kept]
+    state = recent[e, age - 1, j].copy()
+    lead = age * sensed.dt_s * state[:, 3]
+    state[:, 0] += lead * np.cos(state[:, 2])
+    state[:, 1] += lead * np.sin(state[:, 2])
+    rel = z[:, 0:2] - state[:, 0:2]
+    near = rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1] <= r2
+    z = z[near]
+    z[:, 4:8] = state[near]
+    return own_idx[near], z, nb[near], age[near]
 
 
 def pairs_within(

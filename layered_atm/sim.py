@@ -123,7 +123,8 @@ STATE_ARRAYS = (
 # the off-nominal world's per-episode arrays (allocated, and in the state, only when
 # EnvConfig.off_nominal): its random key, who is non-cooperative / faulty, actuator limits,
 # the speed ceilings the layers above are told, the gust, the sensed-state history
-# (sensing delay, tracker), the command pipeline (command delay) and frozen commands
+# (sensing delay, tracker), the receptions of the last steps (coasting), the command
+# pipeline (command delay) and frozen commands
 WORLD_ARRAYS = (
     "world_key",
     "noncoop",
@@ -134,6 +135,8 @@ WORLD_ARRAYS = (
     "wind_mean",
     "history",
     "history_active",
+    "recent",
+    "recent_visible",
     "pipeline",
     "frozen_cmd",
 )
@@ -196,6 +199,7 @@ class BatchedCorridorSim:
         self.world = self.config.off_nominal
         self.sensing_delay = self.config.perception.delay_steps(self.config.dynamics.dt_s)
         self.track_steps = self.config.perception.track_steps(self.config.dynamics.dt_s)
+        self.coast_steps = self.config.perception.coast_steps(self.config.dynamics.dt_s)
         self.command_delay = self.config.actuation.delay_steps(self.config.dynamics.dt_s)
         self._state_names = STATE_ARRAYS + (WORLD_ARRAYS if self.world else ())
         self._allocated = False
@@ -249,6 +253,8 @@ class BatchedCorridorSim:
             depth = self.sensing_delay + self.track_steps
             self.history = np.zeros((E, depth, N, 4))
             self.history_active = np.zeros((E, depth, N), dtype=bool)
+            self.recent = np.zeros((E, self.coast_steps, N, 4))
+            self.recent_visible = np.zeros((E, self.coast_steps, N), dtype=bool)
             self.pipeline = np.zeros((E, self.command_delay, N, 2))
             self.frozen_cmd = np.zeros((E, N, 2))
         self._allocated = True
@@ -312,6 +318,8 @@ class BatchedCorridorSim:
         self.wind_mean[envs] = episode_mean_wind(cfg.wind, key)
         self.history[envs] = 0.0
         self.history_active[envs] = False
+        self.recent[envs] = 0.0
+        self.recent_visible[envs] = False
         self.pipeline[envs] = 0.0
         self.frozen_cmd[envs] = 0.0
 
@@ -441,6 +449,9 @@ class BatchedCorridorSim:
             dropout=cfg.dropout,
             limits=self.limits if self.config.actuation.fault_declared else None,
             flagged=self.noncoop.copy() if self.config.noncooperative.declared else None,
+            recent=self.recent.copy() if self.coast_steps else None,
+            recent_visible=self.recent_visible.copy() if self.coast_steps else None,
+            dt_s=self.config.dynamics.dt_s,
         )
         th = nav[..., 2]
         own = Ownship(nav, np.cos(th), np.sin(th), self.active, self.v_max_declared)
@@ -475,6 +486,17 @@ class BatchedCorridorSim:
         if not (self.world and self.config.wind.enabled):
             return None
         return self.wind_mean + self.gust
+
+    def _push_receptions(self) -> None:
+        """Keep the receptions of the observation this step's commands come from (the
+        latest first; coasting, :mod:`layered_atm.perception`)."""
+        if not self.coast_steps:
+            return
+        sensed = self.obs.sensed
+        self.recent[:, 1:] = self.recent[:, :-1]
+        self.recent_visible[:, 1:] = self.recent_visible[:, :-1]
+        self.recent[:, 0] = sensed.others
+        self.recent_visible[:, 0] = sensed.visible
 
     def _push_history(self) -> None:
         """Append the current ground states to the sensing history (oldest first; kept
@@ -595,6 +617,7 @@ class BatchedCorridorSim:
         pos0 = self.state[..., :2].copy()
         limits = wind = None
         if self.world:
+            self._push_receptions()
             u, limits, wind = self._world_inputs(u, act, running)
         new = step_dynamics(self.state, u, cfg.dynamics, self.v_max, self._cos_sin, limits, wind)
         if wind is None:

@@ -55,6 +55,19 @@ with a sensing or command delay, how far a neighbour moved ahead in straight fli
 can be from where its unseen commands take it
 (:func:`experiments.trials.declared_sensing_error_m`).
 
+Coasted neighbours. Under dropout the perception hands the filter, besides this step's
+receptions, each neighbour it missed but received ``k`` steps before, moved ahead in
+straight flight (``SensedWorld.recent``, :func:`layered_atm.perception.coasted_pairs`).
+Since its last reception the neighbour may have turned and changed speed: within the
+declared limits (omega_max, a_min, a_max of ``dynamics``) its position can be up to
+
+    e_k = 1/2 sqrt((v_max omega_max)^2 + max(a_max, -a_min)^2) (k dt)^2
+
+from the coasted one (3.5 m after 1 s, 88 m after 5 s under ``paper``), so its pair is
+evaluated with the separation ``s + e_k`` (its barrier parameters; the rows, the
+reciprocal share and the fallback are those of any pair). A neighbour missed longer than
+the coasting time (``PerceptionConfig.coast_s``) is absent.
+
 Choice of barrier (``barrier``). ``closest_approach`` (straight flight over the
 look-ahead) is the default under both profiles. ``route`` (:mod:`safety.barriers`: each
 aircraft predicted along its route, the next seconds in straight flight) was flown
@@ -156,7 +169,7 @@ import numpy as np
 from layered_atm import kernel_cache
 from layered_atm.config import SEPARATION_KM, DynamicsConfig
 from layered_atm.dynamics import wrap_angle
-from layered_atm.perception import SensedWorld, perceived_pairs
+from layered_atm.perception import SensedWorld, coasted_pairs, perceived_pairs
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import (
     ConfigError,
@@ -167,6 +180,7 @@ from layered_atm.validation import (
 )
 from safety.barriers import (
     BARRIERS,
+    PAIR_OUT,
     PARAM_NAMES,
     ROUTE_DIM,
     WALL_PARAM_NAMES,
@@ -342,7 +356,14 @@ class CBFConfig:
     @property
     def barrier_separation_m(self) -> float:
         """Separation s inside the barrier (margins and, for hocbf, the sampling allowance)."""
+        return self.coasted_separation_m(0)
+
+    def coasted_separation_m(self, age: int) -> float:
+        """The barrier separation toward a neighbour coasted for ``age`` steps (0: received
+        this step, :attr:`barrier_separation_m`)."""
         s = self.separation_m + self.margin_m + self.sensing_error_m
+        if age:
+            s += float(coast_error_m(self.dynamics, age))
         if self.barrier == "hocbf_distance":
             s = math.hypot(s, self.dynamics.v_max_mps * self.dynamics.dt_s)
         return s
@@ -366,9 +387,11 @@ class CBFConfig:
         }
         return np.array([vals[n] for n in WALL_PARAM_NAMES], dtype=np.float64)
 
-    def barrier_params(self) -> np.ndarray:
+    def barrier_params(self, age: int = 0) -> np.ndarray:
+        """The barrier parameters (:data:`safety.barriers.PARAM_NAMES`) toward a neighbour
+        coasted for ``age`` steps (0: received this step)."""
         vals = {
-            "sep_m": self.barrier_separation_m,
+            "sep_m": self.coasted_separation_m(age),
             "horizon_s": self.horizon_s,
             "dt_s": self.dynamics.dt_s,
             "gamma1": self.gamma,
@@ -376,6 +399,15 @@ class CBFConfig:
             "tie_m": self.tie_break_m,
         }
         return np.array([vals[n] for n in PARAM_NAMES], dtype=np.float64)
+
+
+def coast_error_m(dyn: DynamicsConfig, age: Any) -> Any:  # noqa: ANN401
+    """e_k (m): how far a neighbour last received ``age`` steps ago (an int or an array)
+    can be from its coasted position within the limits of ``dyn`` (module docstring,
+    "Coasted neighbours")."""
+    turn = dyn.v_max_mps * dyn.omega_max_radps
+    along = max(dyn.a_max_mps2, -dyn.a_min_mps2)
+    return 0.5 * math.hypot(turn, along) * (np.asarray(age) * dyn.dt_s) ** 2
 
 
 def input_box(
@@ -518,23 +550,30 @@ class CBFFilter:
             geo = _corridor_geometry(corridor, (E, N)).reshape(-1, GEO_DIM)
         if geo is not None and self.wall_model is not None:
             walls = self._wall_inputs(own, geo[flat])
+        routes = None
+        if self.model.route_dim:
+            others = state if sensed is None else np.asarray(sensed.others, dtype=np.float64)
+            routes = np.zeros((E * N, ROUTE_DIM))
+            if geo is not None:
+                routes = aircraft_routes(others.reshape(-1, 4), geo)
         if self._culls:
-            pairs: _PairList | CulledPairs = CulledPairs(
+            pairs: _PairList | CulledPairs | _WithCoasted = CulledPairs(
                 state, active, r2, sensed, self.config.responsibility, self.params
             )
         else:
             own_idx, z, nb = perceived_pairs(state, active, r2, sensed)
-            if self.model.route_dim:
-                others = state if sensed is None else np.asarray(sensed.others, dtype=np.float64)
-                routes = np.zeros((E * N, ROUTE_DIM))
-                if geo is not None:
-                    routes = aircraft_routes(others.reshape(-1, 4), geo)
+            if routes is not None:
                 z = np.concatenate((z, routes[flat][own_idx], routes[nb]), axis=1)
-            share = np.full(own_idx.size, self.config.responsibility)
-            if sensed is not None and sensed.flagged is not None:
-                flagged = np.asarray(sensed.flagged, dtype=bool).ravel()[nb]
-                share = np.where(flagged, 1.0, share)
-            pairs = _PairList(own_idx, z, share)
+            pairs = _PairList(own_idx, z, self._shares(nb, sensed))
+        if sensed is not None and sensed.recent is not None:
+            c_own, c_z, c_nb, c_age = coasted_pairs(state, active, r2, sensed)
+            if c_own.size:
+                if routes is not None:
+                    c_routes = np.zeros((c_own.size, ROUTE_DIM))
+                    if geo is not None:
+                        c_routes = aircraft_routes(c_z[:, 4:8], geo[c_nb])
+                    c_z = np.concatenate((c_z, routes[flat][c_own], c_routes), axis=1)
+                pairs = _WithCoasted(pairs, c_own, c_z, self._shares(c_nb, sensed), c_age)
         safe_c, info_c = self._filter_with(
             own, nominal.reshape(-1, 2)[flat], vmax.ravel()[flat], pairs, walls, limits
         )
@@ -554,6 +593,26 @@ class CBFFilter:
         return safe, info
 
     # ------------------------------------------------------------------ internals
+    def _shares(self, nb: np.ndarray, sensed: SensedWorld | None) -> np.ndarray:
+        """Each pair's responsibility toward its neighbour ``nb`` (flat indices): 1 toward
+        a flagged one, else ``responsibility``."""
+        share = np.full(nb.size, self.config.responsibility)
+        if sensed is not None and sensed.flagged is not None:
+            share = np.where(np.asarray(sensed.flagged, dtype=bool).ravel()[nb], 1.0, share)
+        return share
+
+    def _pair_terms(self, z: np.ndarray, age: np.ndarray | None) -> np.ndarray:
+        """The barrier terms of the pairs ``z``, each coasted pair (``age`` > 0) with its
+        widened separation (module docstring, "Coasted neighbours")."""
+        if age is None:
+            return self.model.evaluate_pairs(z, self.params)
+        out = np.empty((z.shape[0], len(PAIR_OUT)))
+        for k in np.unique(age):
+            sel = age == k
+            prm = self.params if k == 0 else self.config.barrier_params(int(k))
+            out[sel] = self.model.evaluate_pairs(z[sel], prm)
+        return out
+
     def _vmax(self, v_max_mps: Any, shape: tuple[int, ...]) -> np.ndarray:
         if v_max_mps is None:
             return np.full(shape, self.config.dynamics.v_max_mps)
@@ -614,15 +673,17 @@ class CBFFilter:
         for it in range(cfg.sqp_iterations):
             if work.size == 0:
                 break
-            pair_own, z, pair_share, pair_h_min, n_sensed = pairs.at(u_bar, lo, hi, in_work)
+            pair_own, z, pair_share, pair_h_min, n_sensed, age = pairs.at(u_bar, lo, hi, in_work)
             if it == 0 and pair_h_min is not None:
                 h_min = pair_h_min
             if n_sensed + wsel.size == 0:
                 break
             z[:, 8:10] = u_bar[pair_own]
-            terms = self.model.evaluate_pairs(z, self.params)
+            terms = self._pair_terms(z, age)
             if it == 0 and pair_h_min is None:
                 np.minimum.at(h_min, pair_own, terms[:, 0])
+            elif it == 0 and age is not None:  # the coasted pairs are not in pair_h_min
+                np.minimum.at(h_min, pair_own[age > 0], terms[age > 0, 0])
             row_own = pair_own
             share = pair_share
             level = np.zeros(pair_own.size, dtype=np.int64)
@@ -764,12 +825,12 @@ class CBFFilter:
         slack = (status == STATUS_SLACK) | (status == STATUS_FALLBACK)
         if not slack.any():
             return
-        oi, z, pair_share = pairs.all_of(slack)
+        oi, z, pair_share, age = pairs.all_of(slack)
         if oi.size == 0:
             return
         z[:, 8:10] = u[oi]
         nb = z[:, 4:8]
-        out = self.model.evaluate_pairs(z, self.params)
+        out = self._pair_terms(z, age)
         h, c0, delta = out[:, 0], out[:, 1], out[:, 2]
         fails = delta + pair_share * c0 < -self.config.fallback_tol
         evading = np.zeros(own.shape[0], dtype=bool)
@@ -870,15 +931,56 @@ class _PairList:
 
     def at(
         self, u_bar: np.ndarray, lo: np.ndarray, hi: np.ndarray, select: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, None, int]:
-        """``(own_idx, z, share, None, n)`` of the ``select``-ed aircraft's ``n`` pairs (no
-        h_min: the filter takes it from the terms)."""
-        own_idx, z, share = self.all_of(select)
-        return own_idx, z, share, None, own_idx.size
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, None, int, None]:
+        """``(own_idx, z, share, None, n, None)`` of the ``select``-ed aircraft's ``n``
+        pairs (no h_min: the filter takes it from the terms; no coasted pairs)."""
+        own_idx, z, share, _ = self.all_of(select)
+        return own_idx, z, share, None, own_idx.size, None
 
-    def all_of(self, select: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def all_of(self, select: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, None]:
         keep = select[self.own_idx]
-        return self.own_idx[keep], self.z[keep], self.share[keep]
+        return self.own_idx[keep], self.z[keep], self.share[keep], None
+
+
+class _WithCoasted:
+    """The pairs of ``base`` and the coasted pairs (own_idx, z, share, age ``(Q,)`` >= 1;
+    module docstring, "Coasted neighbours"), merged per own aircraft (the base pairs
+    first) with each pair's age (0: received this step)."""
+
+    def __init__(
+        self,
+        base: _PairList | CulledPairs,
+        own_idx: np.ndarray,
+        z: np.ndarray,
+        share: np.ndarray,
+        age: np.ndarray,
+    ) -> None:
+        self.base = base
+        self.coasted = _PairList(own_idx, z, share)
+        self.age = age
+
+    def at(
+        self, u_bar: np.ndarray, lo: np.ndarray, hi: np.ndarray, select: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, int, np.ndarray]:
+        """The base pairs of :meth:`CulledPairs.at` or :meth:`_PairList.at` and every
+        coasted pair of the ``select``-ed aircraft (h_min over the base pairs)."""
+        own_idx, z, share, h_min, n, _ = self.base.at(u_bar, lo, hi, select)
+        merged = self._merged(own_idx, z, share, select)
+        return merged[0], merged[1], merged[2], h_min, n + merged[4], merged[3]
+
+    def all_of(self, select: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        own_idx, z, share, _ = self.base.all_of(select)
+        return self._merged(own_idx, z, share, select)[:4]
+
+    def _merged(self, own_idx, z, share, select):  # noqa: ANN001, ANN202
+        keep = select[self.coasted.own_idx]
+        c = self.coasted
+        o = np.concatenate((own_idx, c.own_idx[keep]))
+        order = np.argsort(o, kind="stable")
+        age = np.concatenate((np.zeros(own_idx.size, dtype=np.int64), self.age[keep]))
+        zz = np.concatenate((z, c.z[keep]))
+        ss = np.concatenate((share, c.share[keep]))
+        return o[order], zz[order], ss[order], age[order], int(keep.sum())
 
 
 def command_change(d_omega: np.ndarray, d_a: np.ndarray, dyn: DynamicsConfig) -> np.ndarray:

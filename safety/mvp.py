@@ -54,6 +54,12 @@ Info record (the keys of :meth:`safety.CBFFilter.filter_world`). ``status``:
 / S^2 - 1; ``slack`` 0 and ``wall_h_min`` inf (no QP, no walls); ``intervened`` /
 ``intervened_any``: the command changed by more than ``intervention_tol`` (default 1%) /
 1e-9 of an actuator range, as for the CBF filter.
+
+Coasted neighbours. Under dropout the filter also gets the neighbours it missed this step
+but received ``k`` steps before, coasted in straight flight
+(:func:`layered_atm.perception.coasted_pairs`); as for the CBF filter, such a pair's zone
+is S + e_k (:func:`safety.cbf_filter.coast_error_m`: how far the neighbour can have
+manoeuvred since).
 """
 
 from __future__ import annotations
@@ -64,11 +70,11 @@ import numpy as np
 
 from layered_atm.config import SEPARATION_KM, DynamicsConfig
 from layered_atm.dynamics import wrap_angle
-from layered_atm.perception import SensedWorld, perceived_pairs
+from layered_atm.perception import SensedWorld, coasted_pairs, perceived_pairs
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import ConfigError, require_positive, require_range
 from safety.barriers import EPS_W2
-from safety.cbf_filter import ANY_CHANGE, command_change, input_box
+from safety.cbf_filter import ANY_CHANGE, coast_error_m, command_change, input_box
 from safety.qp import STATUS_INACTIVE, STATUS_NOMINAL, STATUS_SOLVED
 
 
@@ -163,6 +169,12 @@ class MVPFilter:
         B = own.shape[0]
         r2 = (cfg.sensing_range_km * KM_TO_M) ** 2
         oi, z, _ = perceived_pairs(state, active, r2, sensed)
+        S = np.full(oi.size, cfg.zone_m)  # the resolution zone of each pair
+        if sensed is not None and sensed.recent is not None:
+            c_own, c_z, _, c_age = coasted_pairs(state, active, r2, sensed)
+            oi = np.concatenate((oi, c_own))
+            z = np.concatenate((z, c_z))
+            S = np.concatenate((S, cfg.zone_m + coast_error_m(dyn, c_age)))
 
         # relative geometry per directed pair (i = own, j = neighbour)
         vel = own[:, 3:4] * np.column_stack((np.cos(own[:, 2]), np.sin(own[:, 2])))
@@ -173,7 +185,6 @@ class MVPFilter:
         t_cpa = -(r * w).sum(axis=1) / w2
         m = r + t_cpa[:, None] * w
         miss = np.hypot(m[:, 0], m[:, 1])
-        S = cfg.zone_m
         half = np.sqrt(np.maximum(S * S - miss * miss, 0.0)) / np.sqrt(w2)
         conflict = (miss < S) & (t_cpa - half <= cfg.lookahead_s) & (t_cpa + half >= 0.0)
         m_T = r + np.clip(t_cpa, 0.0, cfg.lookahead_s)[:, None] * w
@@ -187,11 +198,12 @@ class MVPFilter:
         perp = np.column_stack((-rc[:, 1], rc[:, 0])) * (cfg.head_on_m / dist)[:, None]
         mc = np.where(head_on[:, None], perp, mc)
         dc = np.where(head_on, cfg.head_on_m, dc)
-        outside = (S < dist) & (dc < dist)
-        ratio_s = np.minimum(S / dist, 1.0)
+        Sc = S[c]
+        outside = (Sc < dist) & (dc < dist)
+        ratio_s = np.minimum(Sc / dist, 1.0)
         ratio_m = np.minimum(dc / dist, 1.0)
         e = np.where(outside, np.cos(np.arcsin(ratio_s) - np.arcsin(ratio_m)), 1.0)
-        D = np.where(outside, S / e - dc, S - dc)
+        D = np.where(outside, Sc / e - dc, Sc - dc)
         tau = np.maximum(np.abs(t_cpa[c]), dyn.dt_s)
         dv = -cfg.responsibility * (D / (dc * tau))[:, None] * mc
         dV = np.column_stack(

@@ -276,16 +276,17 @@ class CulledPairs:
 
     def at(
         self, u_bar: np.ndarray, lo: np.ndarray, hi: np.ndarray, select: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, None]:
         """The pairs of the ``select``-ed aircraft whose rows may remain at ``u_bar``:
-        ``(own_idx, z, share, h_min, n_sensed)`` (:func:`culled_pairs`)."""
-        return self._pairs(u_bar, lo, hi, select, False)
+        ``(own_idx, z, share, h_min, n_sensed, None)`` (:func:`culled_pairs`; None: no
+        coasted pairs, all received this step)."""
+        return (*self._pairs(u_bar, lo, hi, select, False), None)
 
-    def all_of(self, select: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every pair of the ``select``-ed aircraft: ``(own_idx, z, share)``."""
+    def all_of(self, select: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, None]:
+        """Every pair of the ``select``-ed aircraft: ``(own_idx, z, share, None)``."""
         zero = np.zeros((select.size, 2))
         own_idx, z, share, _, _ = self._pairs(zero, zero, zero, select, True)
-        return own_idx, z, share
+        return own_idx, z, share, None
 
     def _pairs(self, u_bar, lo, hi, select, keep_all):  # noqa: ANN001, ANN202
         own_idx, z, nb, h_min, n = culled_pairs(

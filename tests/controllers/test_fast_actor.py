@@ -3,6 +3,8 @@ row's command does not depend on the batch it is computed in."""
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -36,10 +38,15 @@ def rows_of(profile: str) -> tuple[np.ndarray, ...]:
 
 
 def torch_forward(actor: Actor, v, n, m, e) -> tuple[np.ndarray, np.ndarray]:
-    args = (torch.as_tensor(v), torch.as_tensor(n, dtype=torch.float32), torch.as_tensor(m))
+    """The actor's torch forward pass in float64, the oracle of the float32 fast path:
+    torch's own float32 pass on the same rows differs between processes by up to 2.3e-5
+    (measured: 1 process in 10 under pytest), its float64 pass by rounding only."""
+    ref = copy.deepcopy(actor).double()
+    f64 = torch.float64
+    args = (torch.as_tensor(v, dtype=f64), torch.as_tensor(n, dtype=f64), torch.as_tensor(m))
     with torch.no_grad():
-        unit = actor.dist(*args).mean.numpy()
-        cmd = actor.deterministic(*args, torch.as_tensor(e)).numpy()
+        unit = ref.dist(*args).mean.numpy()
+        cmd = ref.deterministic(*args, torch.as_tensor(e, dtype=f64)).numpy()
     return unit, cmd
 
 

@@ -20,6 +20,8 @@ FLAGS = [
     "3",
     "--dropout",
     "0.2",
+    "--coast-s",
+    "4",
     "--command-delay-s",
     "2",
     "--wind-kt",
@@ -40,7 +42,8 @@ def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
     assert run_cli(argv) == 0
     table = capsys.readouterr().out
     assert (
-        "off-nominal: traffic noise 30 m, tracked over 3 s, dropout 20%, commands 2 s late" in table
+        "off-nominal: traffic noise 30 m, tracked over 3 s, dropout 20%, filter coasts up to 4 s, "
+        "commands 2 s late" in table
     )
     assert "1 non-cooperative (straight, flagged)" in table
     assert "cooperative | non-cooperative" in table
@@ -49,6 +52,7 @@ def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
     env = run["env_config"]
     assert env["perception"]["position_noise_m"] == 30.0
     assert env["perception"]["track_window_s"] == 3.0
+    assert env["perception"]["coast_s"] == 4.0
     assert env["actuation"]["command_delay_s"] == 2.0
     assert env["noncooperative"] == {
         "count": 1,
@@ -64,6 +68,7 @@ def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
     rows = list(csv.DictReader((out / "trials.csv").open()))
     assert {r["wind_kt"] for r in rows} == {"10.0"}
     assert {r["track_window_s"] for r in rows} == {"3.0"}
+    assert {r["coast_s"] for r in rows} == {"4.0"}
     assert {r["noncoop_mode"] for r in rows} == {"straight"}
     assert run_cli(["report", str(out), "--out", str(tmp_path / "rep")]) == 0
     text = (tmp_path / "rep.md").read_text()

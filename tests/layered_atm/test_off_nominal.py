@@ -13,7 +13,7 @@ from layered_atm.config import EnvConfig
 from layered_atm.flow_metrics import pair_min_distance_m, separation_by_cooperation
 from layered_atm.network import load_network
 from layered_atm.noncooperative import NonCooperativeConfig, draw_roles
-from layered_atm.perception import PerceptionConfig, sensed_pairs
+from layered_atm.perception import PerceptionConfig, SensedWorld, coasted_pairs, sensed_pairs
 from layered_atm.random_streams import CH_DROPOUT, normal, pair_uniform, uniform
 from layered_atm.rollout import run_episode, run_episodes
 from layered_atm.sim import BatchedCorridorSim
@@ -427,7 +427,9 @@ def test_off_nominal_episode_is_the_same_alone_and_in_a_batch():
 
 def test_state_dict_resumes_an_off_nominal_world_exactly():
     parts = dict(
-        perception=PerceptionConfig(position_noise_m=10.0, sensing_delay_s=2.0, track_window_s=3.0),
+        perception=PerceptionConfig(
+            position_noise_m=10.0, sensing_delay_s=2.0, track_window_s=3.0, dropout=0.3
+        ),
         wind=WindConfig(gust_kt=4.0),
         actuation=ActuationConfig(command_delay_s=1.0),
     )
@@ -441,6 +443,7 @@ def test_state_dict_resumes_an_off_nominal_world_exactly():
     for _ in range(15):
         ra, rb = a.step(ctl.act(a.obs)), b.step(ctl.act(b.obs))
         np.testing.assert_array_equal(ra.obs.vector, rb.obs.vector)
+        np.testing.assert_array_equal(ra.obs.sensed.recent, rb.obs.sensed.recent)
     np.testing.assert_array_equal(a.state, b.state)
 
 
@@ -485,3 +488,87 @@ def test_latency_compensation_reports_the_state_when_the_command_acts():
     raw = sim_of(n=2, actuation=ActuationConfig(command_delay_s=3.0, delay_compensation=False))
     raw.step(Zero().act(raw.obs))
     np.testing.assert_array_equal(raw.obs.state, raw.state)
+
+
+# ---------------------------------------------------------------- coasting
+def test_the_filter_view_keeps_the_receptions_of_the_last_steps():
+    """``SensedWorld.recent[:, k - 1]`` is the others as sensed ``k`` steps before (the
+    latest first), ``coast_s / dt`` of them, only with dropout."""
+    sim = sim_of(n=6, envs=2, perception=PerceptionConfig(dropout=0.2, coast_s=3.0))
+    seen = [sim.obs.sensed]
+    for _ in range(6):
+        seen.append(sim.step(Zero().act(sim.obs)).obs.sensed)
+    now = seen[-1]
+    assert now.recent.shape == (2, 3, 6, 4)
+    for k in (1, 2, 3):
+        np.testing.assert_array_equal(now.recent[:, k - 1], seen[-1 - k].others)
+        np.testing.assert_array_equal(now.recent_visible[:, k - 1], seen[-1 - k].visible)
+    assert sim_of(n=6, perception=PerceptionConfig(position_noise_m=5.0)).obs.sensed.recent is None
+
+
+def _pattern_key(pattern, p=0.5, t=10, i=0, j=1):
+    """A key whose dropout draws for (i, j) at steps t, t - 1, ... are ``pattern``
+    (True: missed)."""
+    for key in range(1, 100_000):
+        k = np.array([key], dtype=np.uint64)
+        got = [
+            bool(uniform(k, CH_DROPOUT, np.array([t - a]), i, j)[0] < p)
+            for a in range(len(pattern))
+        ]
+        if got == list(pattern):
+            return key
+    raise AssertionError("no key found")
+
+
+def _two_aircraft_world(key, p=0.5, t=10, K=3, visible_now=True):
+    own = np.array([[[0.0, 0.0, 0.0, 80.0], [900.0, 100.0, math.pi, 70.0]]])
+    active = np.ones((1, 2), dtype=bool)
+    recent = np.zeros((1, K, 2, 4))
+    for k in range(1, K + 1):  # aircraft 1 k steps ago, as sensed then
+        recent[0, k - 1, 1] = [900.0 + 70.0 * k, 100.0 + 2.0 * k, math.pi - 0.01 * k, 70.0 - k]
+        recent[0, k - 1, 0] = own[0, 0]
+    visible = np.array([[True, visible_now]])
+    return own, active, SensedWorld(
+        own, visible, np.array([key], dtype=np.uint64), np.array([t]), p,
+        recent=recent, recent_visible=np.ones((1, K, 2), dtype=bool), dt_s=1.0,
+    )  # fmt: skip
+
+
+def test_a_missed_neighbour_is_coasted_from_its_latest_reception():
+    """Missed now and one step ago, received two steps ago: aircraft 0's filter gets
+    aircraft 1's state of two steps ago moved 2 s ahead along its velocity then, age 2."""
+    key = _pattern_key([True, True, False])
+    own, active, sensed = _two_aircraft_world(key)
+    own_idx, z, nb, age = coasted_pairs(own, active, 6000.0**2, sensed)
+    mine = own_idx == 0
+    assert mine.sum() == 1 and nb[mine][0] == 1 and age[mine][0] == 2
+    x, y, th, v = sensed.recent[0, 1, 1]
+    np.testing.assert_allclose(
+        z[mine][0, 4:8], [x + 2 * v * math.cos(th), y + 2 * v * math.sin(th), th, v]
+    )
+    np.testing.assert_array_equal(z[mine][0, 0:4], own[0, 0])
+    # the same pair is not also a reception of this step
+    got, _, _ = sensed_pairs(
+        own, own, active, sensed.visible, 6000.0**2, sensed.key, sensed.step, 0.5
+    )
+    assert 0 not in got
+
+
+@pytest.mark.parametrize(
+    ("pattern", "visible_now"),
+    [([False], True), ([True, True, True, True], True), ([True, False], False)],
+    ids=["received now", "missed longer than the coasting time", "no longer in the air"],
+)
+def test_no_coasted_pair_without_a_recent_reception(pattern, visible_now):
+    own, active, sensed = _two_aircraft_world(_pattern_key(pattern), visible_now=visible_now)
+    own_idx, _, _, _ = coasted_pairs(own, active, 6000.0**2, sensed)
+    assert 0 not in own_idx
+
+
+def test_coasted_pairs_are_in_range_of_their_coasted_position():
+    key = _pattern_key([True, False])
+    own, active, sensed = _two_aircraft_world(key)
+    x, y, th, v = sensed.recent[0, 0, 1]
+    d = math.hypot(x + v * math.cos(th), y + v * math.sin(th))  # from aircraft 0 at (0, 0)
+    assert 0 in coasted_pairs(own, active, (d + 1.0) ** 2, sensed)[0]
+    assert 0 not in coasted_pairs(own, active, (d - 1.0) ** 2, sensed)[0]

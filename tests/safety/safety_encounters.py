@@ -84,3 +84,28 @@ def head_on_min_start_m(speed_mps: float, dyn: DynamicsConfig, sep_m: float = SE
     r = turn_radius_m(speed_mps, dyn)
     phi = math.acos(max(-1.0, 1.0 - sep_m / (2.0 * r)))
     return 2.0 * r * math.sin(phi)
+
+
+def missed_now_received_before(age: int):
+    """Aircraft 0 misses aircraft 1 this step (50% dropout) and last received it ``age``
+    steps ago, closing head-on: the world as sensed, and aircraft 1's coasted state."""
+    from layered_atm.perception import SensedWorld, dropped
+
+    state = np.array([[[0.0, 0.0, 0.0, 80.0], [900.0, 60.0, np.pi, 70.0]]])
+    K, t = 4, 10
+    for key in range(1, 100_000):
+        k = np.array([key], dtype=np.uint64)
+        miss = [bool(dropped(k, np.array([t - a]), 0, 1, 0.5)[0]) for a in range(age + 1)]
+        if miss == [True] * age + [False]:
+            break
+    recent = np.repeat(state[:, None], K, axis=1)
+    back = recent[0, age - 1, 1]
+    back[0] += 70.0 * age  # ``age`` steps ago, 70 m/s toward aircraft 0
+    coasted = back.copy()
+    coasted[0] += age * back[3] * np.cos(back[2])
+    coasted[1] += age * back[3] * np.sin(back[2])
+    sensed = SensedWorld(
+        state, np.ones((1, 2), dtype=bool), k, np.array([t]), 0.5,
+        recent=recent, recent_visible=np.ones((1, K, 2), dtype=bool), dt_s=1.0,
+    )  # fmt: skip
+    return state, sensed, coasted

@@ -8,7 +8,7 @@ import json
 
 import numpy as np
 import pytest
-from safety_encounters import SEP_M, aircraft, simulate
+from safety_encounters import SEP_M, aircraft, missed_now_received_before, simulate
 
 from experiments import trials
 from experiments.cli import main as cli_main
@@ -192,3 +192,23 @@ def test_filter_mvp_runs_end_to_end_through_eval(tmp_path):
     assert d["results"]["4"]["filter_intervention_pct"]["mean"] is not None
     spec = TrialSpec(**json.loads((out / "trials" / "N004_t0000.json").read_text())["spec"])
     assert isinstance(trials.build_stack(spec, trials.env_config(spec)).safety_filter, MVPFilter)
+
+
+def test_a_coasted_neighbour_is_resolved_with_a_widened_zone():
+    """A neighbour missed this step but received 2 steps before is a conflict partner at
+    its coasted state, its zone widened by e_k (:func:`safety.cbf_filter.coast_error_m`);
+    without the receptions of the last steps it is absent."""
+    from layered_atm.perception import SensedWorld
+
+    dyn = DynamicsConfig.from_profile("paper")
+    state, sensed, _ = missed_now_received_before(2)
+    active = np.ones((1, 2), dtype=bool)
+    nominal = np.zeros((1, 2, 2))
+    vmax = np.full((1, 2), dyn.v_max_mps)
+    filt = MVPFilter(MVPConfig(dynamics=dyn))
+    _, info = filt.filter_world(state, active, nominal, vmax, sensed=sensed)
+    assert info["active_constraints"][0, 0] == 1 and info["intervened"][0, 0]
+    blind = SensedWorld(state, active, sensed.key, sensed.step, 0.5)
+    safe, info = filt.filter_world(state, active, nominal, vmax, sensed=blind)
+    assert info["active_constraints"][0, 0] == 0
+    np.testing.assert_array_equal(safe[0, 0], nominal[0, 0])

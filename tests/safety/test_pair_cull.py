@@ -64,7 +64,7 @@ def test_cull_keeps_every_row_that_remains(seed, profile):
     )
     remains = low < lb
     pairs = CulledPairs(state, active, r2, None, share, filt.params)
-    k_own, k_z, k_share, h_min, n_sensed = pairs.at(u_bar, lo, hi, np.ones(80, dtype=bool))
+    k_own, k_z, k_share, h_min, n_sensed, _ = pairs.at(u_bar, lo, hi, np.ones(80, dtype=bool))
     assert n_sensed == own_idx.size
     # the kept pairs, matched by (own, neighbour state)
     kept = np.zeros(own_idx.size, dtype=bool)
@@ -79,7 +79,7 @@ def test_cull_keeps_every_row_that_remains(seed, profile):
     ref = np.full(80, np.inf)
     np.minimum.at(ref, own_idx, t[:, 0])
     np.testing.assert_allclose(h_min, ref, rtol=1e-12, atol=1e-12)
-    all_own, all_z, _ = pairs.all_of(np.ones(80, dtype=bool))
+    all_own, all_z, _, _ = pairs.all_of(np.ones(80, dtype=bool))
     np.testing.assert_array_equal(all_own, own_idx)
     np.testing.assert_array_equal(all_z[:, :8], z[:, :8])
 

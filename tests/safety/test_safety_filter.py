@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from safety_encounters import missed_now_received_before
 
 from layered_atm.config import DynamicsConfig
 from layered_atm.dynamics import step_dynamics
@@ -347,3 +348,36 @@ def test_full_responsibility_toward_a_flagged_neighbour(solver):
     assert full[0, 0, 1] < half[0, 0, 1]
     np.testing.assert_allclose(full[0, 0], want[0, 0], atol=1e-9)
     np.testing.assert_array_equal(full[0, 1], half[0, 1])
+
+
+@pytest.mark.parametrize("age", [1, 3])
+@pytest.mark.parametrize(("solver", "cull"), [("fast", True), ("fast", False), ("cvxpy", False)])
+def test_a_coasted_neighbour_is_kept_at_the_widened_separation(age, solver, cull):
+    """A neighbour missed this step but received ``age`` steps before is kept: aircraft
+    0's command is the one the filter gives toward that neighbour received at its coasted
+    state with e_k more sensing error (module docstring, "Coasted neighbours"); without
+    the receptions of the last steps it is absent and the nominal command passes."""
+    from layered_atm.perception import SensedWorld
+    from safety.cbf_filter import coast_error_m
+
+    dyn = DynamicsConfig.from_profile("paper")
+    state, sensed, coasted = missed_now_received_before(age)
+    active = np.ones((1, 2), dtype=bool)
+    nominal = np.zeros((1, 2, 2))
+    vmax = np.full((1, 2), dyn.v_max_mps)
+    filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver, pair_cull=cull))
+    got, info = filt.filter_world(state, active, nominal, vmax, sensed=sensed)
+    assert info["intervened"][0, 0]
+    e_k = coast_error_m(dyn, age)
+    assert e_k == pytest.approx(3.52 * age**2, rel=1e-3)  # paper: 90 m/s x 0.075 rad/s, 2 m/s^2
+    wide = CBFFilter(CBFConfig(dynamics=dyn, solver=solver, pair_cull=cull, sensing_error_m=e_k))
+    seen = state.copy()
+    seen[0, 1] = coasted
+    zero = (np.zeros(1, dtype=np.uint64), np.zeros(1, dtype=np.int64))
+    received = SensedWorld(seen, active, *zero, 0.0)
+    want, _ = wide.filter_world(seen, active, nominal, vmax, sensed=received)
+    np.testing.assert_allclose(got[0, 0], want[0, 0], atol=1e-9)
+    blind = SensedWorld(state, active, sensed.key, sensed.step, 0.5)
+    alone, blind_info = filt.filter_world(state, active, nominal, vmax, sensed=blind)
+    assert not blind_info["intervened"][0, 0]
+    np.testing.assert_array_equal(alone[0, 0], nominal[0, 0])
