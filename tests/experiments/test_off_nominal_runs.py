@@ -94,6 +94,8 @@ def test_nominal_flags_give_the_nominal_world():
         ("--command-delay-s", "0.5", "--command-delay-s 0.5 must be a whole number"),
         ("--track-window-s", "2.5", "--track-window-s 2.5 must be a whole number"),
         ("--track-window-s", "-3", "--track-window-s -3.0 must be >= 0"),
+        ("--coast-s", "1.5", "--coast-s 1.5 must be a whole number"),
+        ("--coast-s", "-1", "--coast-s -1.0 must be >= 0"),
         ("--noncoop", "9", "exceeds the smallest aircraft count"),
         ("--fault-v-max-kt", "0", "--fault-v-max-kt 0.0 must be > 0"),
         ("--wind-spread-kt", "5", "--wind-spread-kt 5 exceeds --wind-kt 0"),
@@ -164,3 +166,25 @@ def test_the_declared_error_covers_the_lead_time_of_delays():
     assert declared(sensing_delay_s=2.0, no_sensing_extrapolation=True) == 0.0
     both = declared(command_delay_s=3.0, noise_m=30.0, track_window_s=0.0)
     assert both == pytest.approx(math.hypot(30.0, 0.5 * accel * 9.0))
+
+
+def test_a_run_without_dropout_records_no_coasting_and_old_dropout_runs_read_uncoasted(
+    tmp_path, capsys
+):
+    """Coasting acts on dropout only: a run without dropout records ``coast_s`` 0; a run
+    folder written before coasting existed reads as uncoasted, so resuming an old dropout
+    run with coasting on refuses to mix the two."""
+    plain = tmp_path / "plain"
+    assert run_cli(["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(plain)]) == 0
+    assert json.loads((plain / "run.json").read_text())["off_nominal"]["coast_s"] == 0.0
+    out = tmp_path / "dropout"
+    argv = ["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out)]
+    assert run_cli([*argv, "--dropout", "0.2"]) == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["off_nominal"]["coast_s"] == 5.0
+    del run["off_nominal"]["coast_s"]  # as written before coasting existed
+    (out / "run.json").write_text(json.dumps(run))
+    capsys.readouterr()
+    assert run_cli([*argv, "--dropout", "0.2"]) == 2
+    assert "off_nominal" in capsys.readouterr().err
+    assert run_cli([*argv, "--dropout", "0.2", "--coast-s", "0"]) == 0
