@@ -97,6 +97,7 @@ class EvalConfig:
     noncoop_mode: str = spec("route", choices=NONCOOP_MODES)
     noncoop_start_s: float = spec(0.0, ge=0)
     noncoop_declared: bool = False
+    detect_window_s: float = spec(3.0, ge=0)
     fault: int = spec(0, ge=0)
     fault_turn_fraction: float = spec(0.5, gt=0, le=1)
     fault_accel_fraction: float = spec(0.5, gt=0, le=1)
@@ -130,7 +131,13 @@ class EvalConfig:
             raise ConfigError(
                 f"--flow {self.flow} needs --spawn metered (got --spawn {self.spawn})"
             )
-        for name in ("sensing_delay_s", "track_window_s", "coast_s", "command_delay_s"):
+        for name in (
+            "sensing_delay_s",
+            "track_window_s",
+            "coast_s",
+            "command_delay_s",
+            "detect_window_s",
+        ):
             v = getattr(self, name)
             if not float(v).is_integer():
                 raise ConfigError(
@@ -382,6 +389,14 @@ FLAGS: dict[str, dict[str, Any]] = {
         "help": "with --noncoop: the non-cooperative aircraft are flagged to the others, whose "
         "CBF filters then take the whole of each pair's condition toward them",
     },
+    "detect_window_s": {
+        "type": float,
+        "metavar": "S",
+        "help": "off-nominal: an aircraft that holds its speed for S seconds (whole seconds) "
+        "while in predicted conflict is flagged as not yielding, and the CBF filters take "
+        "the whole of each pair's condition toward it (default 3; 0: off; "
+        "layered_atm.noncooperative)",
+    },
     "fault": {
         "type": int,
         "metavar": "K",
@@ -428,6 +443,7 @@ OFF_NOMINAL_FIELDS = (
     "noncoop_mode",
     "noncoop_start_s",
     "noncoop_declared",
+    "detect_window_s",
     "fault",
     "fault_turn_fraction",
     "fault_accel_fraction",
@@ -474,6 +490,7 @@ def off_nominal_parts(values: Any) -> dict[str, Any]:  # noqa: ANN401
             mode=str(v["noncoop_mode"]),
             start_s=float(v["noncoop_start_s"]),
             declared=bool(v["noncoop_declared"]),
+            detect_window_s=float(v["detect_window_s"]),
         ),
     }
 
@@ -521,6 +538,8 @@ def off_nominal_label(values: Any) -> str:  # noqa: ANN401
         parts.append(f"{v['noncoop']} non-cooperative ({v['noncoop_mode']}{flag})")
     if v["fault"]:
         parts.append(f"{v['fault']} degraded")
+    if parts and not v["detect_window_s"]:
+        parts.append("no non-yielding detection")
     return ", ".join(parts)
 
 

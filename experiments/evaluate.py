@@ -298,6 +298,8 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         off_nominal["track_window_s"] = 0.0
     if not off_nominal["dropout"]:  # coasting acts on dropout only
         off_nominal["coast_s"] = 0.0
+    if not base.off_nominal:  # detection is part of the off-nominal world's perception
+        off_nominal["detect_window_s"] = 0.0
     net_warnings = entry_conflicts(network, base.separation_km, base.approach_km)
     specs: list[TrialSpec] = []
     per_n: dict[str, dict[str, Any]] = {}
@@ -375,11 +377,12 @@ _RUN_IDENTITY = (
     "off_nominal",
 )
 # what a run.json written before the key (or one of its fields) meant: the nominal world,
-# no tracker and no coasting (runs before them had neither)
+# no tracker, no coasting and no non-yielding detection (runs before them had none)
 NOMINAL_WORLD = {
     **{f.name: f.default for f in dataclasses.fields(EvalConfig) if f.name in OFF_NOMINAL_FIELDS},
     "track_window_s": 0.0,
     "coast_s": 0.0,
+    "detect_window_s": 0.0,
 }
 _RUN_DEFAULTS = {
     "filter_walls": False,

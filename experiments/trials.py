@@ -127,6 +127,7 @@ class TrialSpec:
     noncoop_mode: str = "route"
     noncoop_start_s: float = 0.0
     noncoop_declared: bool = False
+    detect_window_s: float = 3.0
     fault: int = 0
     fault_turn_fraction: float = 0.5
     fault_accel_fraction: float = 0.5

@@ -294,7 +294,7 @@ class EnvConfig:
         self.perception.validate(self.dynamics.dt_s)
         self.wind.validate()
         self.actuation.validate(self.dynamics.dt_s)
-        self.noncooperative.validate()
+        self.noncooperative.validate(self.dynamics.dt_s)
         if self.traffic.stochastic:
             if self.traffic.spawn_along_jitter_km >= self.approach_km:
                 raise ConfigError(

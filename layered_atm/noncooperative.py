@@ -13,6 +13,26 @@ unless ``declared``: then they are flagged in the perceived world
 (:attr:`layered_atm.perception.SensedWorld.flagged`, e.g. a transponder status), and the
 CBF filter of each other aircraft takes the whole of each pair's condition toward a
 flagged neighbour (responsibility 1 instead of its share).
+
+Detection (``detect_window_s``, 3 s by default; 0: off). Undeclared, an aircraft is also
+flagged once it is seen not to yield, from the broadcast states alone (as a traffic
+service's conformance monitor would): aircraft ``j`` is flagged at step t if, for some
+aircraft ``i`` within ``sensing_range_m`` and at each of the steps t - W .. t (W =
+``detect_window_s / dt``), the two are in predicted conflict, the closest approach in
+straight flight over ``detect_horizon_s`` closer than the separation,
+
+    miss_k = min_{0 <= tau <= T} |r_k + tau w_k| < separation,        k = t - W .. t,
+
+and ``j``'s ground speed stays within ``detect_speed_tol_mps`` of its value at t,
+|v_j(k) - v_j(t)| <= tol. An aircraft whose safety filter acts changes its command in a
+conflict: its barrier h < 0 there (its separation includes a margin), straight flight
+leaves the predicted miss as it is, so its discrete condition c0 = h(F(X, 0)) - (1 -
+gamma) h(X) = gamma h < 0, and its share of c0 cannot be met by holding the command,
+whatever the other aircraft does. The speed is the test because the filter resolves
+along track first (:mod:`safety.cbf_filter`, "Speed first") and a route's turns change
+every aircraft's velocity: a pair that stays in conflict while one of the two holds its
+speed means that one does not yield, or cannot (at its speed limit); taking the whole
+condition toward it is right in both cases.
 The separation record of :mod:`layered_atm.metrics` splits cooperative pairs from pairs
 with a non-cooperative aircraft.
 
@@ -38,19 +58,29 @@ class NonCooperativeConfig:
     """``count`` non-cooperative aircraft per episode flying ``mode`` (one of
     :data:`NONCOOP_MODES`) from ``start_s`` (s) on, in a share ``episode_share`` of the
     episodes (drawn per episode from its key; 1: every episode), flagged to the others if
-    ``declared`` (module docstring); none by default."""
+    ``declared`` (module docstring); none by default. ``detect_window_s`` (s, whole
+    time steps; 0: off), ``detect_horizon_s`` (s), ``detect_speed_tol_mps`` (m/s): the
+    detection of aircraft that do not yield (module docstring, "Detection"), on in every
+    off-nominal world whether or not it has non-cooperative aircraft."""
 
     count: int = 0
     mode: str = "route"
     start_s: float = 0.0
     episode_share: float = 1.0
     declared: bool = False
+    detect_window_s: float = 3.0
+    detect_horizon_s: float = 20.0
+    detect_speed_tol_mps: float = 0.5
+
+    def detect_steps(self, dt_s: float) -> int:
+        """W, the steps of the detection window (0: no detection)."""
+        return int(round(self.detect_window_s / dt_s))
 
     @property
     def enabled(self) -> bool:
         return self.count > 0
 
-    def validate(self) -> None:
+    def validate(self, dt_s: float = 1.0) -> None:
         p = "noncooperative."
         if isinstance(self.count, bool) or not isinstance(self.count, int) or self.count < 0:
             raise ConfigError(f"{p}count={self.count!r} must be an integer >= 0")
@@ -60,6 +90,15 @@ class NonCooperativeConfig:
             raise ConfigError(f"{p}declared must be true or false")
         if not 0.0 <= self.episode_share <= 1.0:
             raise ConfigError(f"{p}episode_share={self.episode_share!r} must be in [0, 1]")
+        require_positive(p + "detect_window_s", self.detect_window_s, allow_zero=True)
+        require_positive(p + "detect_horizon_s", self.detect_horizon_s)
+        require_positive(p + "detect_speed_tol_mps", self.detect_speed_tol_mps, allow_zero=True)
+        steps = self.detect_window_s / dt_s
+        if abs(steps - round(steps)) > 1e-9:
+            raise ConfigError(
+                f"{p}detect_window_s={self.detect_window_s!r} must be a whole "
+                f"number of time steps (dynamics.dt_s = {dt_s})"
+            )
 
 
 def draw_roles(
@@ -114,3 +153,54 @@ def override_commands(
         )
         own = np.stack([omega, limits[..., 2]], axis=-1)
     return np.where(takeover[..., None], own, command)
+
+
+def _miss_m(a: np.ndarray, b: np.ndarray, horizon_s: float) -> np.ndarray:
+    """The closest approach (m) over ``[0, horizon_s]`` of aircraft at states ``a, b (P,
+    4)`` (x, y m; ground track rad; ground speed m/s) in straight flight."""
+    r = a[:, :2] - b[:, :2]
+    w = a[:, 3:4] * np.column_stack((np.cos(a[:, 2]), np.sin(a[:, 2])))
+    w = w - b[:, 3:4] * np.column_stack((np.cos(b[:, 2]), np.sin(b[:, 2])))
+    w2 = (w * w).sum(1)
+    tau = np.clip(-(r * w).sum(1) / np.maximum(w2, 1e-9), 0.0, horizon_s)
+    m = r + tau[:, None] * w
+    return np.hypot(m[:, 0], m[:, 1])
+
+
+def non_yielding(
+    others: np.ndarray,
+    visible: np.ndarray,
+    recent: np.ndarray,
+    recent_visible: np.ndarray,
+    cfg: NonCooperativeConfig,
+    window: int,
+    separation_m: float,
+    range_m: float,
+) -> np.ndarray:
+    """The aircraft ``(E, N)`` seen not to yield (module docstring, "Detection") from the
+    broadcast states ``others (E, N, 4)`` (``visible (E, N)``) now and ``recent (E, K, N,
+    4)`` (``recent_visible``) of the ``K >= window`` steps before, the latest first."""
+    from layered_atm.perception import sensed_pairs
+
+    E, N = visible.shape
+    out = np.zeros((E, N), dtype=bool)
+    if window == 0:
+        return out
+    zero_key, zero_step = np.zeros(E, dtype=np.uint64), np.zeros(E, dtype=np.int64)
+    own_idx, z, nb = sensed_pairs(
+        others, others, visible, visible, range_m**2, zero_key, zero_step, 0.0
+    )
+    flat_i = np.flatnonzero(visible.ravel())[own_idx]
+    e, i, j = flat_i // N, flat_i % N, nb % N
+    miss_now = _miss_m(z[:, 0:4], z[:, 4:8], cfg.detect_horizon_s)
+    keep = miss_now < separation_m
+    e, i, j, v_now = e[keep], i[keep], j[keep], z[keep, 7]
+    ok = np.ones(e.size, dtype=bool)
+    for k in range(1, window + 1):
+        a, b = recent[e, k - 1, i], recent[e, k - 1, j]
+        ok &= recent_visible[e, k - 1, i] & recent_visible[e, k - 1, j]
+        miss_k = _miss_m(a, b, cfg.detect_horizon_s)
+        ok &= miss_k < separation_m
+        ok &= np.abs(b[:, 3] - v_now) <= cfg.detect_speed_tol_mps
+    out[e[ok], j[ok]] = True
+    return out

@@ -67,7 +67,7 @@ from layered_atm.flow import AdmissionZones, adaptive_hold, scheduled_releases
 from layered_atm.kernels import pair_kernel
 from layered_atm.metrics import summarize_counters
 from layered_atm.network import Network
-from layered_atm.noncooperative import draw_roles, override_commands
+from layered_atm.noncooperative import draw_roles, non_yielding, override_commands
 from layered_atm.observations import Observation, Ownship, TurnBounds, build_observation
 from layered_atm.perception import SensedWorld, ground_state, navigate, sense_others
 from layered_atm.rewards import (
@@ -200,6 +200,9 @@ class BatchedCorridorSim:
         self.sensing_delay = self.config.perception.delay_steps(self.config.dynamics.dt_s)
         self.track_steps = self.config.perception.track_steps(self.config.dynamics.dt_s)
         self.coast_steps = self.config.perception.coast_steps(self.config.dynamics.dt_s)
+        self.detect_steps = self.config.noncooperative.detect_steps(self.config.dynamics.dt_s)
+        # receptions kept: coasting's and the non-yielding detection's
+        self.recent_steps = max(self.coast_steps, self.detect_steps)
         self.command_delay = self.config.actuation.delay_steps(self.config.dynamics.dt_s)
         self._state_names = STATE_ARRAYS + (WORLD_ARRAYS if self.world else ())
         self._allocated = False
@@ -253,8 +256,8 @@ class BatchedCorridorSim:
             depth = self.sensing_delay + self.track_steps
             self.history = np.zeros((E, depth, N, 4))
             self.history_active = np.zeros((E, depth, N), dtype=bool)
-            self.recent = np.zeros((E, self.coast_steps, N, 4))
-            self.recent_visible = np.zeros((E, self.coast_steps, N), dtype=bool)
+            self.recent = np.zeros((E, self.recent_steps, N, 4))
+            self.recent_visible = np.zeros((E, self.recent_steps, N), dtype=bool)
             self.pipeline = np.zeros((E, self.command_delay, N, 2))
             self.frozen_cmd = np.zeros((E, N, 2))
         self._allocated = True
@@ -441,6 +444,21 @@ class BatchedCorridorSim:
         if nav is not ground:  # the aircraft's own view of its position, hence its frame
             g = self.leg_geometry
             frame = corridor_frame(nav[..., :2], g.entry, g.axis, g.length, g.width)
+        nc = self.config.noncooperative
+        flagged = self.noncoop.copy() if nc.declared else None
+        if self.detect_steps:
+            seen = non_yielding(
+                others,
+                visible,
+                self.recent,
+                self.recent_visible,
+                nc,
+                self.detect_steps,
+                self.config.separation_m,
+                self.config.sensing_radius_km * 1000.0,
+            )
+            flagged = seen if flagged is None else flagged | seen
+        k = self.coast_steps
         sensed = SensedWorld(
             others=others,
             visible=visible,
@@ -448,9 +466,9 @@ class BatchedCorridorSim:
             step=self.t.copy(),
             dropout=cfg.dropout,
             limits=self.limits if self.config.actuation.fault_declared else None,
-            flagged=self.noncoop.copy() if self.config.noncooperative.declared else None,
-            recent=self.recent.copy() if self.coast_steps else None,
-            recent_visible=self.recent_visible.copy() if self.coast_steps else None,
+            flagged=flagged,
+            recent=self.recent[:, :k].copy() if k else None,
+            recent_visible=self.recent_visible[:, :k].copy() if k else None,
             dt_s=self.config.dynamics.dt_s,
         )
         th = nav[..., 2]
@@ -490,7 +508,7 @@ class BatchedCorridorSim:
     def _push_receptions(self) -> None:
         """Keep the receptions of the observation this step's commands come from (the
         latest first; coasting, :mod:`layered_atm.perception`)."""
-        if not self.coast_steps:
+        if not self.recent_steps:
             return
         sensed = self.obs.sensed
         self.recent[:, 1:] = self.recent[:, :-1]

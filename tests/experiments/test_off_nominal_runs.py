@@ -60,6 +60,9 @@ def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
         "start_s": 0.0,
         "episode_share": 1.0,
         "declared": True,
+        "detect_window_s": 3.0,
+        "detect_horizon_s": 20.0,
+        "detect_speed_tol_mps": 0.5,
     }
     summary = json.loads((out / "summary.json").read_text())
     assert summary["off_nominal"] == run["off_nominal"]
@@ -96,6 +99,7 @@ def test_nominal_flags_give_the_nominal_world():
         ("--track-window-s", "-3", "--track-window-s -3.0 must be >= 0"),
         ("--coast-s", "1.5", "--coast-s 1.5 must be a whole number"),
         ("--coast-s", "-1", "--coast-s -1.0 must be >= 0"),
+        ("--detect-window-s", "1.5", "--detect-window-s 1.5 must be a whole number"),
         ("--noncoop", "9", "exceeds the smallest aircraft count"),
         ("--fault-v-max-kt", "0", "--fault-v-max-kt 0.0 must be > 0"),
         ("--wind-spread-kt", "5", "--wind-spread-kt 5 exceeds --wind-kt 0"),

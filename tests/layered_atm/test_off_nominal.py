@@ -12,7 +12,7 @@ from layered_atm.actuation import ActuationConfig
 from layered_atm.config import EnvConfig
 from layered_atm.flow_metrics import pair_min_distance_m, separation_by_cooperation
 from layered_atm.network import load_network
-from layered_atm.noncooperative import NonCooperativeConfig, draw_roles
+from layered_atm.noncooperative import NonCooperativeConfig, draw_roles, non_yielding
 from layered_atm.perception import PerceptionConfig, SensedWorld, coasted_pairs, sensed_pairs
 from layered_atm.random_streams import CH_DROPOUT, normal, pair_uniform, uniform
 from layered_atm.rollout import run_episode, run_episodes
@@ -456,6 +456,9 @@ def test_state_dict_resumes_an_off_nominal_world_exactly():
         (PerceptionConfig, "track_window_s", -1.0, "perception.track_window_s"),
         (ActuationConfig, "faults", -1, "actuation.faults"),
         (NonCooperativeConfig, "mode", "erratic", "noncooperative.mode"),
+        (NonCooperativeConfig, "detect_window_s", 2.5, "noncooperative.detect_window_s"),
+        (NonCooperativeConfig, "detect_horizon_s", 0.0, "noncooperative.detect_horizon_s"),
+        (PerceptionConfig, "coast_s", 0.5, "perception.coast_s"),
         (WindConfig, "gust_time_constant_s", 0.0, "wind.gust_time_constant_s"),
         (WindConfig, "speed_spread_kt", 5.0, "wind.speed_spread_kt"),
         (WindConfig, "from_deg_spread", 200.0, "wind.from_deg_spread"),
@@ -572,3 +575,71 @@ def test_coasted_pairs_are_in_range_of_their_coasted_position():
     d = math.hypot(x + v * math.cos(th), y + v * math.sin(th))  # from aircraft 0 at (0, 0)
     assert 0 in coasted_pairs(own, active, (d + 1.0) ** 2, sensed)[0]
     assert 0 not in coasted_pairs(own, active, (d - 1.0) ** 2, sensed)[0]
+
+
+# ---------------------------------------------------------------- non-yielding detection
+def _head_on_history(v_j, W=3, miss_m=50.0):
+    """Aircraft 0 closing head-on on aircraft 1 (lateral offset ``miss_m``), now and at
+    the W steps before (latest first); aircraft 1's ground speed at step -k is ``v_j(k)``,
+    aircraft 0 brakes by 1 m/s per step."""
+
+    def world(k):
+        return np.array(
+            [[[-1500.0 - 80.0 * k, 0.0, 0.0, 80.0 + k], [1500.0, miss_m, math.pi, v_j(k)]]]
+        )
+
+    others = world(0)
+    recent = np.concatenate([world(k)[:, None] for k in range(1, W + 1)], axis=1)
+    vis = np.ones((1, 2), dtype=bool)
+    return others, vis, recent, np.ones((1, W, 2), dtype=bool)
+
+
+@pytest.mark.parametrize(
+    ("v_j", "miss_m", "flagged"),
+    [
+        (lambda k: 90.0, 50.0, [False, True]),  # holds its speed in conflict: flagged
+        (lambda k: 90.0 + 0.15 * k, 50.0, [False, True]),  # within 0.5 m/s of now
+        (lambda k: 90.0 + 1.0 * k, 50.0, [False, False]),  # brakes: yields
+        (lambda k: 90.0, 200.0, [False, False]),  # no conflict (miss above 150 m)
+    ],
+    ids=["holds", "holds within tolerance", "brakes", "no conflict"],
+)
+def test_an_aircraft_holding_its_speed_in_a_conflict_is_flagged(v_j, miss_m, flagged):
+    """Module docstring of :mod:`layered_atm.noncooperative`, "Detection": the aircraft
+    that holds its speed through W + 1 steps of predicted conflict is flagged, the one
+    that brakes is not."""
+    others, vis, recent, rvis = _head_on_history(v_j, miss_m=miss_m)
+    got = non_yielding(others, vis, recent, rvis, NonCooperativeConfig(), 3, 150.0, 6000.0)
+    assert got[0].tolist() == flagged
+    assert not non_yielding(
+        others, vis, recent, rvis, NonCooperativeConfig(), 0, 150.0, 6000.0
+    ).any()
+    rvis[0, 2, 1] = False  # not seen over the whole window
+    assert not non_yielding(
+        others, vis, recent, rvis, NonCooperativeConfig(), 3, 150.0, 6000.0
+    ).any()
+
+
+def test_an_undeclared_non_cooperative_aircraft_gets_flagged_in_flight():
+    """On a merge with one non-cooperative aircraft at full speed and the CBF filter on,
+    the detection flags it in some steps; a world without it flags no one."""
+    from safety import CBFConfig, CBFFilter
+
+    def flags(parts):
+        cfg = EnvConfig(episode_s=400.0, **parts)
+        seen = []
+        stack = Stack(
+            RuleBasedController(cfg.dynamics), CBFFilter(CBFConfig(dynamics=cfg.dynamics))
+        )
+
+        def cb(v):
+            seen.append(v.obs.sensed.flagged[0] & v.obs.active[0])
+
+        record, _ = run_episode(MERGE, stack, 20, cfg, seed=4, callback=cb)
+        return np.array(seen), record
+
+    seen, record = flags({"noncooperative": NonCooperativeConfig(count=1)})
+    nc = np.flatnonzero(record.noncooperative)[0]
+    assert seen[:, nc].any()
+    plain, _ = flags({"perception": PerceptionConfig(dropout=0.1)})
+    assert not plain.any()
