@@ -17,22 +17,23 @@ flagged neighbour (responsibility 1 instead of its share).
 Detection (``detect_window_s``, 3 s by default; 0: off). Undeclared, an aircraft is also
 flagged once it is seen not to yield, from the broadcast states alone (as a traffic
 service's conformance monitor would): aircraft ``j`` is flagged at step t if, for some
-aircraft ``i`` within ``sensing_range_m`` and at each of the steps t - W .. t (W =
-``detect_window_s / dt``), the two are in predicted conflict, the closest approach in
-straight flight over ``detect_horizon_s`` closer than the separation,
+aircraft ``i`` within ``sensing_range_m``, over the steps t - W .. t (W =
+``detect_window_s / dt`` plus the sensing and command delays in steps: an aircraft's
+reaction shows in the states the others receive that much later)
 
-    miss_k = min_{0 <= tau <= T} |r_k + tau w_k| < separation,        k = t - W .. t,
+* the two are in predicted conflict at each step, the closest approach in straight
+  flight over ``detect_horizon_s`` closer than the separation,
+  miss(r_k, w_k) = min_{0 <= tau <= T} |r_k + tau w_k| < separation, k = t - W .. t;
+* and ``j``'s change of velocity over the window did not ease it: with ``i``'s velocity
+  and the relative position of now, miss(r_t, V_i(t) - V_j(t)) <= miss(r_t, V_i(t) -
+  V_j(t - W)) + ``detect_tol_m``.
 
-and ``j``'s ground speed stays within ``detect_speed_tol_mps`` of its value at t,
-|v_j(k) - v_j(t)| <= tol. An aircraft whose safety filter acts changes its command in a
-conflict: its barrier h < 0 there (its separation includes a margin), straight flight
-leaves the predicted miss as it is, so its discrete condition c0 = h(F(X, 0)) - (1 -
-gamma) h(X) = gamma h < 0, and its share of c0 cannot be met by holding the command,
-whatever the other aircraft does. The speed is the test because the filter resolves
-along track first (:mod:`safety.cbf_filter`, "Speed first") and a route's turns change
-every aircraft's velocity: a pair that stays in conflict while one of the two holds its
-speed means that one does not yield, or cannot (at its speed limit); taking the whole
-condition toward it is right in both cases.
+An aircraft whose safety filter acts eases a conflict by its own command: its barrier
+h < 0 there (its separation includes a margin), straight flight leaves the predicted
+miss as it is, so its discrete condition c0 = h(F(X, 0)) - (1 - gamma) h(X) = gamma h <
+0, and it must raise h by its own command, Delta_j >= -share c0 > 0, whatever the other
+aircraft does. One that holds its velocity, or speeds into the conflict, does not yield
+(or cannot, at its limits); taking the whole condition toward it is right in both cases.
 The separation record of :mod:`layered_atm.metrics` splits cooperative pairs from pairs
 with a non-cooperative aircraft.
 
@@ -59,7 +60,7 @@ class NonCooperativeConfig:
     :data:`NONCOOP_MODES`) from ``start_s`` (s) on, in a share ``episode_share`` of the
     episodes (drawn per episode from its key; 1: every episode), flagged to the others if
     ``declared`` (module docstring); none by default. ``detect_window_s`` (s, whole
-    time steps; 0: off), ``detect_horizon_s`` (s), ``detect_speed_tol_mps`` (m/s): the
+    time steps; 0: off), ``detect_horizon_s`` (s), ``detect_tol_m`` (m): the
     detection of aircraft that do not yield (module docstring, "Detection"), on in every
     off-nominal world whether or not it has non-cooperative aircraft."""
 
@@ -70,7 +71,7 @@ class NonCooperativeConfig:
     declared: bool = False
     detect_window_s: float = 3.0
     detect_horizon_s: float = 20.0
-    detect_speed_tol_mps: float = 0.5
+    detect_tol_m: float = 1.0
 
     def detect_steps(self, dt_s: float) -> int:
         """W, the steps of the detection window (0: no detection)."""
@@ -92,7 +93,7 @@ class NonCooperativeConfig:
             raise ConfigError(f"{p}episode_share={self.episode_share!r} must be in [0, 1]")
         require_positive(p + "detect_window_s", self.detect_window_s, allow_zero=True)
         require_positive(p + "detect_horizon_s", self.detect_horizon_s)
-        require_positive(p + "detect_speed_tol_mps", self.detect_speed_tol_mps, allow_zero=True)
+        require_positive(p + "detect_tol_m", self.detect_tol_m, allow_zero=True)
         steps = self.detect_window_s / dt_s
         if abs(steps - round(steps)) > 1e-9:
             raise ConfigError(
@@ -155,12 +156,14 @@ def override_commands(
     return np.where(takeover[..., None], own, command)
 
 
-def _miss_m(a: np.ndarray, b: np.ndarray, horizon_s: float) -> np.ndarray:
-    """The closest approach (m) over ``[0, horizon_s]`` of aircraft at states ``a, b (P,
-    4)`` (x, y m; ground track rad; ground speed m/s) in straight flight."""
-    r = a[:, :2] - b[:, :2]
-    w = a[:, 3:4] * np.column_stack((np.cos(a[:, 2]), np.sin(a[:, 2])))
-    w = w - b[:, 3:4] * np.column_stack((np.cos(b[:, 2]), np.sin(b[:, 2])))
+def _velocity(state: np.ndarray) -> np.ndarray:
+    """Ground velocity ``(P, 2)`` (m/s) of states ``(P, 4)``."""
+    return state[:, 3:4] * np.column_stack((np.cos(state[:, 2]), np.sin(state[:, 2])))
+
+
+def _miss_m(r: np.ndarray, w: np.ndarray, horizon_s: float) -> np.ndarray:
+    """The closest approach (m) over ``[0, horizon_s]`` of relative position ``r (P, 2)``
+    (m) moving at ``w (P, 2)`` (m/s) in straight flight."""
     w2 = (w * w).sum(1)
     tau = np.clip(-(r * w).sum(1) / np.maximum(w2, 1e-9), 0.0, horizon_s)
     m = r + tau[:, None] * w
@@ -192,15 +195,18 @@ def non_yielding(
     )
     flat_i = np.flatnonzero(visible.ravel())[own_idx]
     e, i, j = flat_i // N, flat_i % N, nb % N
-    miss_now = _miss_m(z[:, 0:4], z[:, 4:8], cfg.detect_horizon_s)
+    T = cfg.detect_horizon_s
+    r = z[:, 4:6] - z[:, 0:2]
+    v_i, v_j = _velocity(z[:, 0:4]), _velocity(z[:, 4:8])
+    miss_now = _miss_m(r, v_j - v_i, T)
     keep = miss_now < separation_m
-    e, i, j, v_now = e[keep], i[keep], j[keep], z[keep, 7]
+    e, i, j, r, v_i, miss_now = e[keep], i[keep], j[keep], r[keep], v_i[keep], miss_now[keep]
     ok = np.ones(e.size, dtype=bool)
     for k in range(1, window + 1):
         a, b = recent[e, k - 1, i], recent[e, k - 1, j]
         ok &= recent_visible[e, k - 1, i] & recent_visible[e, k - 1, j]
-        miss_k = _miss_m(a, b, cfg.detect_horizon_s)
-        ok &= miss_k < separation_m
-        ok &= np.abs(b[:, 3] - v_now) <= cfg.detect_speed_tol_mps
+        ok &= _miss_m(b[:, :2] - a[:, :2], _velocity(b) - _velocity(a), T) < separation_m
+    v_then = _velocity(recent[e, window - 1, j])
+    ok &= miss_now <= _miss_m(r, v_then - v_i, T) + cfg.detect_tol_m
     out[e[ok], j[ok]] = True
     return out

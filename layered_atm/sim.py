@@ -198,12 +198,14 @@ class BatchedCorridorSim:
         self.turn_bounds = TurnBounds.of(self.config.dynamics)
         self.world = self.config.off_nominal
         self.sensing_delay = self.config.perception.delay_steps(self.config.dynamics.dt_s)
+        self.command_delay = self.config.actuation.delay_steps(self.config.dynamics.dt_s)
         self.track_steps = self.config.perception.track_steps(self.config.dynamics.dt_s)
         self.coast_steps = self.config.perception.coast_steps(self.config.dynamics.dt_s)
         self.detect_steps = self.config.noncooperative.detect_steps(self.config.dynamics.dt_s)
+        if self.detect_steps:  # a reaction shows in the broadcast states this much later
+            self.detect_steps += self.sensing_delay + self.command_delay
         # receptions kept: coasting's and the non-yielding detection's
         self.recent_steps = max(self.coast_steps, self.detect_steps)
-        self.command_delay = self.config.actuation.delay_steps(self.config.dynamics.dt_s)
         self._state_names = STATE_ARRAYS + (WORLD_ARRAYS if self.world else ())
         self._allocated = False
         self.reset(seed)

@@ -62,7 +62,7 @@ def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
         "declared": True,
         "detect_window_s": 3.0,
         "detect_horizon_s": 20.0,
-        "detect_speed_tol_mps": 0.5,
+        "detect_tol_m": 1.0,
     }
     summary = json.loads((out / "summary.json").read_text())
     assert summary["off_nominal"] == run["off_nominal"]

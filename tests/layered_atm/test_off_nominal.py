@@ -578,51 +578,54 @@ def test_coasted_pairs_are_in_range_of_their_coasted_position():
 
 
 # ---------------------------------------------------------------- non-yielding detection
-def _head_on_history(v_j, W=3, miss_m=50.0):
-    """Aircraft 0 closing head-on on aircraft 1 (lateral offset ``miss_m``), now and at
-    the W steps before (latest first); aircraft 1's ground speed at step -k is ``v_j(k)``,
-    aircraft 0 brakes by 1 m/s per step."""
+def _head_on_history(theta_j, W=3, miss_m=50.0):
+    """Aircraft 0 closing head-on on aircraft 1 (lateral offset ``miss_m``, 1 north of
+    0), now and at the W steps before (latest first): aircraft 0 has turned away, south
+    (its heading k steps ago 0.015 k - 0.05 rad), aircraft 1 flies the heading
+    ``theta_j(k)`` at 90 m/s."""
 
     def world(k):
         return np.array(
-            [[[-1500.0 - 80.0 * k, 0.0, 0.0, 80.0 + k], [1500.0, miss_m, math.pi, v_j(k)]]]
+            [
+                [
+                    [-1500.0 - 80.0 * k, 0.0, 0.015 * k - 0.05, 80.0],
+                    [1500.0, miss_m, theta_j(k), 90.0],
+                ]
+            ]
         )
 
     others = world(0)
     recent = np.concatenate([world(k)[:, None] for k in range(1, W + 1)], axis=1)
-    vis = np.ones((1, 2), dtype=bool)
-    return others, vis, recent, np.ones((1, W, 2), dtype=bool)
+    return others, np.ones((1, 2), dtype=bool), recent, np.ones((1, W, 2), dtype=bool)
 
 
 @pytest.mark.parametrize(
-    ("v_j", "miss_m", "flagged"),
+    ("theta_j", "miss_m", "flagged"),
     [
-        (lambda k: 90.0, 50.0, [False, True]),  # holds its speed in conflict: flagged
-        (lambda k: 90.0 + 0.15 * k, 50.0, [False, True]),  # within 0.5 m/s of now
-        (lambda k: 90.0 + 1.0 * k, 50.0, [False, False]),  # brakes: yields
-        (lambda k: 90.0, 200.0, [False, False]),  # no conflict (miss above 150 m)
+        (lambda k: math.pi, 50.0, [False, True]),  # holds its velocity: flagged
+        (lambda k: math.pi - 0.05 + 0.015 * k, 50.0, [False, False]),  # turns away: yields
+        (lambda k: math.pi + 0.05 - 0.015 * k, 50.0, [False, True]),  # turns toward 0
+        (lambda k: math.pi, 200.0, [False, False]),  # no conflict (miss above 150 m)
     ],
-    ids=["holds", "holds within tolerance", "brakes", "no conflict"],
+    ids=["holds", "turns away", "turns toward", "no conflict"],
 )
-def test_an_aircraft_holding_its_speed_in_a_conflict_is_flagged(v_j, miss_m, flagged):
-    """Module docstring of :mod:`layered_atm.noncooperative`, "Detection": the aircraft
-    that holds its speed through W + 1 steps of predicted conflict is flagged, the one
-    that brakes is not."""
-    others, vis, recent, rvis = _head_on_history(v_j, miss_m=miss_m)
-    got = non_yielding(others, vis, recent, rvis, NonCooperativeConfig(), 3, 150.0, 6000.0)
+def test_an_aircraft_that_does_not_ease_a_conflict_is_flagged(theta_j, miss_m, flagged):
+    """Module docstring of :mod:`layered_atm.noncooperative`, "Detection": through W + 1
+    steps of predicted conflict, the aircraft whose change of velocity did not raise the
+    predicted miss is flagged; aircraft 0, which turned away, is not."""
+    others, vis, recent, rvis = _head_on_history(theta_j, miss_m=miss_m)
+    cfg = NonCooperativeConfig()
+    got = non_yielding(others, vis, recent, rvis, cfg, 3, 150.0, 6000.0)
     assert got[0].tolist() == flagged
-    assert not non_yielding(
-        others, vis, recent, rvis, NonCooperativeConfig(), 0, 150.0, 6000.0
-    ).any()
+    assert not non_yielding(others, vis, recent, rvis, cfg, 0, 150.0, 6000.0).any()
     rvis[0, 2, 1] = False  # not seen over the whole window
-    assert not non_yielding(
-        others, vis, recent, rvis, NonCooperativeConfig(), 3, 150.0, 6000.0
-    ).any()
+    assert not non_yielding(others, vis, recent, rvis, cfg, 3, 150.0, 6000.0).any()
 
 
 def test_an_undeclared_non_cooperative_aircraft_gets_flagged_in_flight():
     """On a merge with one non-cooperative aircraft at full speed and the CBF filter on,
-    the detection flags it in some steps; a world without it flags no one."""
+    the detection flags it more often than any other aircraft; a world without it
+    flags almost no one."""
     from safety import CBFConfig, CBFFilter
 
     def flags(parts):
@@ -640,6 +643,9 @@ def test_an_undeclared_non_cooperative_aircraft_gets_flagged_in_flight():
 
     seen, record = flags({"noncooperative": NonCooperativeConfig(count=1)})
     nc = np.flatnonzero(record.noncooperative)[0]
-    assert seen[:, nc].any()
+    others = np.delete(seen, nc, axis=1)
     plain, _ = flags({"perception": PerceptionConfig(dropout=0.1)})
-    assert not plain.any()
+    # measured: the non-cooperative aircraft 25 steps, every other aircraft 8 together;
+    # 2 of 5,520 aircraft-steps without it
+    assert seen[:, nc].sum() > 2 * others.sum(axis=0).max()
+    assert plain.mean() < 1e-3
