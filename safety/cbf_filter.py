@@ -31,14 +31,15 @@ gamma 0.3 (the README's filter table: the shipped ``default`` policy on the pape
 networks) the corridor conformance with the filter rises and the share of modified
 commands falls, with no loss of separation there. In the Monte-Carlo benchmark (40
 aircraft in an 8 km square, random or pursuing nominals, far denser than corridor
-traffic) 0.042 % and 0.069 % of the aircraft-steps are in loss of separation (closest
-126 m), against 0.000 % for equal weights. The price:
+traffic, 15 episodes) 0.089 % and 0.019 % of the aircraft-steps are in loss of
+separation, against 0.011 % and 0.069 % for equal weights. The price:
 a head-on at 60 kt each (62 m/s closing) is seen late; the QP then needs slack and the
 brake-and-turn-away fallback keeps the separation. Under ``authors_code`` (0.375 rad/s,
 -5..10 m/s^2) turning is quick and cheap, and speed first loses separation against
 pursuing neighbours, so it keeps equal weights, 30 s and gamma 0.3, with 4 SQP passes
-and 16 rows per aircraft (no loss of separation in the Monte-Carlo benchmark, random and
-adversarial nominals).
+and 16 rows per aircraft (0.006 % and 0.003 % of the aircraft-steps in loss of
+separation in the Monte-Carlo benchmark over 15 episodes, random and adversarial
+nominals).
 
 Linearisation (SQP). u_bar starts at the box-clipped nominal; rows are re-linearised at
 the QP solution for ``sqp_iterations`` passes (only aircraft whose rows bind). At
