@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from layered_atm.perception import sensed_pairs
 from layered_atm.random_streams import CH_ROLE, uniform
 from layered_atm.steering import pursuit_turn_rate
 from layered_atm.validation import ConfigError, require_choice, require_positive
@@ -183,8 +184,6 @@ def non_yielding(
     """The aircraft ``(E, N)`` seen not to yield (module docstring, "Detection") from the
     broadcast states ``others (E, N, 4)`` (``visible (E, N)``) now and ``recent (E, K, N,
     4)`` (``recent_visible``) of the ``K >= window`` steps before, the latest first."""
-    from layered_atm.perception import sensed_pairs
-
     E, N = visible.shape
     out = np.zeros((E, N), dtype=bool)
     if window == 0:

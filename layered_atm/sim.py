@@ -123,8 +123,8 @@ STATE_ARRAYS = (
 # the off-nominal world's per-episode arrays (allocated, and in the state, only when
 # EnvConfig.off_nominal): its random key, who is non-cooperative / faulty, actuator limits,
 # the speed ceilings the layers above are told, the gust, the sensed-state history
-# (sensing delay, tracker), the receptions of the last steps (coasting), the command
-# pipeline (command delay) and frozen commands
+# (sensing delay, tracker), the receptions of the last steps (coasting, non-yielding
+# detection), the command pipeline (command delay) and frozen commands
 WORLD_ARRAYS = (
     "world_key",
     "noncoop",
@@ -509,7 +509,8 @@ class BatchedCorridorSim:
 
     def _push_receptions(self) -> None:
         """Keep the receptions of the observation this step's commands come from (the
-        latest first; coasting, :mod:`layered_atm.perception`)."""
+        latest first), for coasting (:mod:`layered_atm.perception`) and the non-yielding
+        detection (:mod:`layered_atm.noncooperative`)."""
         if not self.recent_steps:
             return
         sensed = self.obs.sensed
