@@ -65,6 +65,7 @@ from layered_atm.rollout import run_episodes
 from layered_atm.traffic import plan_episodes
 from layered_atm.validation import ConfigError
 from safety import CBFConfig, CBFFilter, MVPConfig, MVPFilter
+from safety.cbf_filter import manoeuvre_error_m
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CHECKPOINT = ROOT / "controllers" / "checkpoints" / "default.pt"
@@ -349,8 +350,7 @@ def declared_sensing_error_m(cfg: EnvConfig) -> float:
     lead_s = (p.sensing_delay_s if p.extrapolate else 0.0) + (
         act.command_delay_s if act.delay_compensation else 0.0
     )
-    accel = math.hypot(dyn.v_max_mps * dyn.omega_max_radps, max(dyn.a_max_mps2, -dyn.a_min_mps2))
-    return math.hypot(sensing, 0.5 * accel * lead_s**2)
+    return math.hypot(sensing, float(manoeuvre_error_m(dyn, lead_s)))
 
 
 def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:

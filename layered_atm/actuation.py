@@ -31,7 +31,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from layered_atm.validation import ConfigError, require_positive, require_range
+from layered_atm.validation import (
+    ConfigError,
+    require_positive,
+    require_range,
+    require_whole_steps,
+)
 
 
 @dataclass(frozen=True)
@@ -59,12 +64,7 @@ class ActuationConfig:
     def validate(self, dt_s: float = 1.0) -> None:
         p = "actuation."
         require_positive(p + "command_delay_s", self.command_delay_s, allow_zero=True)
-        steps = self.command_delay_s / dt_s
-        if abs(steps - round(steps)) > 1e-9:
-            raise ConfigError(
-                f"{p}command_delay_s={self.command_delay_s!r} must be a whole number of "
-                f"time steps (dynamics.dt_s = {dt_s})"
-            )
+        require_whole_steps(p + "command_delay_s", self.command_delay_s, dt_s)
         if isinstance(self.faults, bool) or not isinstance(self.faults, int) or self.faults < 0:
             raise ConfigError(f"{p}faults={self.faults!r} must be an integer >= 0")
         for name in ("fault_turn_rate_fraction", "fault_accel_fraction", "fault_brake_fraction"):

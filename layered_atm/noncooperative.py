@@ -50,7 +50,12 @@ import numpy as np
 from layered_atm.perception import sensed_pairs
 from layered_atm.random_streams import CH_ROLE, uniform
 from layered_atm.steering import pursuit_turn_rate
-from layered_atm.validation import ConfigError, require_choice, require_positive
+from layered_atm.validation import (
+    ConfigError,
+    require_choice,
+    require_positive,
+    require_whole_steps,
+)
 
 NONCOOP_MODES = ("route", "straight", "frozen")
 
@@ -95,12 +100,7 @@ class NonCooperativeConfig:
         require_positive(p + "detect_window_s", self.detect_window_s, allow_zero=True)
         require_positive(p + "detect_horizon_s", self.detect_horizon_s)
         require_positive(p + "detect_tol_m", self.detect_tol_m, allow_zero=True)
-        steps = self.detect_window_s / dt_s
-        if abs(steps - round(steps)) > 1e-9:
-            raise ConfigError(
-                f"{p}detect_window_s={self.detect_window_s!r} must be a whole "
-                f"number of time steps (dynamics.dt_s = {dt_s})"
-            )
+        require_whole_steps(p + "detect_window_s", self.detect_window_s, dt_s)
 
 
 def draw_roles(

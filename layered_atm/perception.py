@@ -86,7 +86,12 @@ from layered_atm.random_streams import (
     uniform,
 )
 from layered_atm.spatial_hash import MARGIN_M, build_grid, cell_span
-from layered_atm.validation import ConfigError, require_positive, require_range
+from layered_atm.validation import (
+    ConfigError,
+    require_positive,
+    require_range,
+    require_whole_steps,
+)
 
 kernel_cache.configure()
 
@@ -161,12 +166,7 @@ class PerceptionConfig:
         if self.dropout >= 1.0:
             raise ConfigError(f"{p}dropout={self.dropout!r} must be < 1 (a probability)")
         for name in ("sensing_delay_s", "track_window_s", "coast_s"):
-            steps = getattr(self, name) / dt_s
-            if abs(steps - round(steps)) > 1e-9:
-                raise ConfigError(
-                    f"{p}{name}={getattr(self, name)!r} must be a whole number of "
-                    f"time steps (dynamics.dt_s = {dt_s})"
-                )
+            require_whole_steps(p + name, getattr(self, name), dt_s)
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,15 @@ def require_range(field: str, value: Any, lo: float, hi: float) -> float:
     return x
 
 
+def require_whole_steps(field: str, value: float, dt_s: float) -> None:
+    """``value`` (s) must be a whole number of time steps of ``dt_s`` (s)."""
+    steps = value / dt_s
+    if abs(steps - round(steps)) > 1e-9:
+        raise ConfigError(
+            f"{field}={value!r} must be a whole number of time steps (dynamics.dt_s = {dt_s})"
+        )
+
+
 def require_array(field: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
     """Return ``value`` as a float array of the given shape (None = any size), finite."""
     arr = np.asarray(value, dtype=np.float64)

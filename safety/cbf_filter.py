@@ -364,7 +364,7 @@ class CBFConfig:
         this step, :attr:`barrier_separation_m`)."""
         s = self.separation_m + self.margin_m + self.sensing_error_m
         if age:
-            s += float(coast_error_m(self.dynamics, age))
+            s += float(manoeuvre_error_m(self.dynamics, age * self.dynamics.dt_s))
         if self.barrier == "hocbf_distance":
             s = math.hypot(s, self.dynamics.v_max_mps * self.dynamics.dt_s)
         return s
@@ -402,13 +402,14 @@ class CBFConfig:
         return np.array([vals[n] for n in PARAM_NAMES], dtype=np.float64)
 
 
-def coast_error_m(dyn: DynamicsConfig, age: Any) -> Any:  # noqa: ANN401
-    """e_k (m): how far a neighbour last received ``age`` steps ago (an int or an array)
-    can be from its coasted position within the limits of ``dyn`` (module docstring,
-    "Coasted neighbours")."""
-    turn = dyn.v_max_mps * dyn.omega_max_radps
-    along = max(dyn.a_max_mps2, -dyn.a_min_mps2)
-    return 0.5 * math.hypot(turn, along) * (np.asarray(age) * dyn.dt_s) ** 2
+def manoeuvre_error_m(dyn: DynamicsConfig, lead_s: Any) -> Any:  # noqa: ANN401
+    """1/2 sqrt((v_max omega_max)^2 + max(a_max, -a_min)^2) lead_s^2 (m): how far an
+    aircraft within the limits of ``dyn`` can be, ``lead_s`` (s, a float or an array)
+    after it was last seen, from where straight flight at its last velocity takes it
+    (module docstring, "Coasted neighbours"; the lead time of delays,
+    :func:`experiments.trials.declared_sensing_error_m`)."""
+    accel = math.hypot(dyn.v_max_mps * dyn.omega_max_radps, max(dyn.a_max_mps2, -dyn.a_min_mps2))
+    return 0.5 * accel * np.asarray(lead_s) ** 2
 
 
 def input_box(

@@ -58,7 +58,7 @@ Info record (the keys of :meth:`safety.CBFFilter.filter_world`). ``status``:
 Coasted neighbours. Under dropout the filter also gets the neighbours it missed this step
 but received ``k`` steps before, coasted in straight flight
 (:func:`layered_atm.perception.coasted_pairs`); as for the CBF filter, such a pair's zone
-is S + e_k (:func:`safety.cbf_filter.coast_error_m`: how far the neighbour can have
+is S + e_k (:func:`safety.cbf_filter.manoeuvre_error_m`: how far the neighbour can have
 manoeuvred since).
 """
 
@@ -74,7 +74,7 @@ from layered_atm.perception import SensedWorld, coasted_pairs, perceived_pairs
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import ConfigError, require_positive, require_range
 from safety.barriers import EPS_W2
-from safety.cbf_filter import ANY_CHANGE, coast_error_m, command_change, input_box
+from safety.cbf_filter import ANY_CHANGE, command_change, input_box, manoeuvre_error_m
 from safety.qp import STATUS_INACTIVE, STATUS_NOMINAL, STATUS_SOLVED
 
 
@@ -174,7 +174,7 @@ class MVPFilter:
             c_own, c_z, _, c_age = coasted_pairs(state, active, r2, sensed)
             oi = np.concatenate((oi, c_own))
             z = np.concatenate((z, c_z))
-            S = np.concatenate((S, cfg.zone_m + coast_error_m(dyn, c_age)))
+            S = np.concatenate((S, cfg.zone_m + manoeuvre_error_m(dyn, c_age * dyn.dt_s)))
 
         # relative geometry per directed pair (i = own, j = neighbour)
         vel = own[:, 3:4] * np.column_stack((np.cos(own[:, 2]), np.sin(own[:, 2])))

@@ -196,7 +196,7 @@ def test_filter_mvp_runs_end_to_end_through_eval(tmp_path):
 
 def test_a_coasted_neighbour_is_resolved_with_a_widened_zone():
     """A neighbour missed this step but received 2 steps before is a conflict partner at
-    its coasted state, its zone widened by e_k (:func:`safety.cbf_filter.coast_error_m`);
+    its coasted state, its zone widened by e_k (:func:`safety.cbf_filter.manoeuvre_error_m`);
     without the receptions of the last steps it is absent."""
     from layered_atm.perception import SensedWorld
 

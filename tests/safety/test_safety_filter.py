@@ -358,7 +358,7 @@ def test_a_coasted_neighbour_is_kept_at_the_widened_separation(age, solver, cull
     state with e_k more sensing error (module docstring, "Coasted neighbours"); without
     the receptions of the last steps it is absent and the nominal command passes."""
     from layered_atm.perception import SensedWorld
-    from safety.cbf_filter import coast_error_m
+    from safety.cbf_filter import manoeuvre_error_m
 
     dyn = DynamicsConfig.from_profile("paper")
     state, sensed, coasted = missed_now_received_before(age)
@@ -368,7 +368,7 @@ def test_a_coasted_neighbour_is_kept_at_the_widened_separation(age, solver, cull
     filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver, pair_cull=cull))
     got, info = filt.filter_world(state, active, nominal, vmax, sensed=sensed)
     assert info["intervened"][0, 0]
-    e_k = coast_error_m(dyn, age)
+    e_k = manoeuvre_error_m(dyn, age * dyn.dt_s)
     assert e_k == pytest.approx(3.52 * age**2, rel=1e-3)  # paper: 90 m/s x 0.075 rad/s, 2 m/s^2
     wide = CBFFilter(CBFConfig(dynamics=dyn, solver=solver, pair_cull=cull, sensing_error_m=e_k))
     seen = state.copy()
