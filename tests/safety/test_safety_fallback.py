@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from layered_atm.config import DynamicsConfig
+from layered_atm.dynamics import step_dynamics
 from safety import (
     STATUS_EVADE,
     STATUS_NOMINAL,
@@ -43,9 +44,10 @@ def test_infeasible_head_on_brakes_and_turns_away(profile, solver):
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_evasion_turns_away_from_the_most_critical_neighbour(solver):
-    """Aircraft 0 has a converging neighbour close on its right (1) and one far on its left
-    (2): it turns left, away from 1; near v_min the braking keeps v >= v_min."""
+def test_evasion_passes_behind_a_crossing_neighbour(solver):
+    """Aircraft 0 already has a neighbour inside its separation, crossing from its right to
+    its left (1), and one far ahead on its left (2): turning left would chase 1, so it
+    turns right (behind 1); near v_min the braking keeps v >= v_min."""
     dyn = DynamicsConfig()
     filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver))
     own = np.array(
@@ -57,12 +59,76 @@ def test_evasion_turns_away_from_the_most_critical_neighbour(solver):
     )
     nb = np.broadcast_to(own, (3, 3, 4)).copy()
     mask = ~np.eye(3, dtype=bool)
-    nominal = np.array([[-dyn.omega_max_radps, dyn.a_max_mps2], [0.0, 0.0], [0.0, 0.0]])
+    nominal = np.array([[dyn.omega_max_radps, dyn.a_max_mps2], [0.0, 0.0], [0.0, 0.0]])
     safe, info = filt.filter(own, nominal, nb, mask)
     assert info["status"][0] == STATUS_EVADE
-    assert safe[0, 0] == dyn.omega_max_radps
+    assert safe[0, 0] == -dyn.omega_max_radps
     assert safe[0, 1] == pytest.approx(-0.3 / dyn.dt_s)
     assert own[0, 3] + dyn.dt_s * safe[0, 1] >= dyn.v_min_mps - 1e-12
+
+
+def _evasion_scores(own, i, neighbours, omega_max, a, dyn, sep_m, steps):
+    """The module docstring's score of aircraft ``i``'s three held manoeuvres (right,
+    straight, left), one aircraft and one step at a time."""
+    scores = []
+    for omega in (-omega_max, 0.0, omega_max):
+        x, least, intrusion = own[i].copy(), np.inf, 0.0
+        for k in range(1, steps + 1):
+            x = step_dynamics(x, np.array([omega, a]), dyn, np.inf)
+            for j in neighbours:
+                v = own[j, 3] * np.array([np.cos(own[j, 2]), np.sin(own[j, 2])])
+                d = float(np.hypot(*(x[:2] - own[j, :2] - k * dyn.dt_s * v)))
+                least = min(least, d)
+                intrusion += max(0.0, sep_m - d) ** 2
+        scores.append(least if intrusion == 0 else -np.sqrt(intrusion))
+    return np.array(scores)
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_evasion_is_the_best_scored_manoeuvre(profile):
+    """Dense random scenes: every evading aircraft flies the hardest braking and the turn
+    of best score over the evasion look-ahead (computed here one aircraft at a time), the
+    right turn within ``evade_tie_m`` of the best."""
+    dyn = DynamicsConfig.from_profile(profile)
+    cfg = CBFConfig(dynamics=dyn)
+    filt = CBFFilter(cfg)
+    steps = round(cfg.evade_turn_rad / (dyn.omega_max_radps * dyn.dt_s))
+    assert filt.evade_steps == steps == (13 if profile == "paper" else 3)
+    rng = np.random.default_rng(5)
+    checked = 0
+    for _ in range(6):
+        n = 10
+        own = np.column_stack(
+            (
+                rng.uniform(-500, 500, (n, 2)),
+                rng.uniform(-np.pi, np.pi, n),
+                rng.uniform(dyn.v_min_mps, dyn.v_max_mps, n),
+            )
+        )
+        nominal = np.column_stack(
+            (rng.uniform(-1, 1, n) * dyn.omega_max_radps, np.full(n, dyn.a_max_mps2))
+        )
+        nb = np.broadcast_to(own, (n, n, 4)).copy()
+        safe, info = filt.filter(own, nominal, nb, ~np.eye(n, dtype=bool))
+        lo, hi = input_box(own, dyn, np.full(n, dyn.v_max_mps))
+        for i in np.flatnonzero(info["status"] == STATUS_EVADE):
+            near = [
+                j
+                for j in range(n)
+                if j != i and np.hypot(*(own[j, :2] - own[i, :2])) <= cfg.sensing_range_m
+            ]
+            score = _evasion_scores(
+                own, i, near, dyn.omega_max_radps, lo[i, 1], dyn, cfg.barrier_separation_m, steps
+            )
+            best = int(np.argmax(score))
+            if score[0] >= score.max() - cfg.evade_tie_m:
+                best = 0
+            assert safe[i, 0] == pytest.approx(
+                (-dyn.omega_max_radps, 0.0, dyn.omega_max_radps)[best]
+            )
+            assert safe[i, 1] == lo[i, 1]
+            checked += 1
+    assert checked >= 5
 
 
 @pytest.mark.parametrize("profile", PROFILES)
