@@ -11,9 +11,11 @@ filter's look-ahead (h >= 0 for the closest-approach barrier). Nominal commands:
 
 For each nominal mode and for no filter / each of the CBF filter's barriers
 (``closest_approach``, ``hocbf_distance``, ``route``: no corridors here, so ``route``
-predicts straight flight) / ``mvp`` (BlueSky's modified voltage potential, the classic
-baseline), it reports time in loss of separation (share of aircraft-steps whose exact
-between-step distance to some other aircraft is below 0.15 km), the filter-active share
+predicts straight flight) / ``closest+predictive`` (``closest_approach`` with the
+predictive evasion where the QP is infeasible, ``CBFConfig(evasion="predictive")``) /
+``mvp`` (BlueSky's modified voltage potential, the classic baseline), it reports time
+in loss of separation (share of aircraft-steps whose exact between-step distance to
+some other aircraft is below 0.15 km), the filter-active share
 (aircraft-steps with a command modified by more than 1% of an actuator range),
 infeasible events (CBF: the QP needed slack; MVP: the target speed lies outside the speed
 range) and the mean filter time.
@@ -110,6 +112,7 @@ def run(args: argparse.Namespace) -> None:
     kw = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3} if args.equal_weights else {}
     for name in BARRIERS:
         filters[name] = CBFFilter(CBFConfig(dynamics=dyn, barrier=name, **kw))
+    filters["closest+predictive"] = CBFFilter(CBFConfig(dynamics=dyn, evasion="predictive", **kw))
     filters["mvp"] = MVPFilter(MVPConfig(dynamics=dyn))
     for filt in list(filters.values())[1:]:
         # warm-up (compiled kernels load or compile on the first call; not timed)

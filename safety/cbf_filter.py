@@ -124,32 +124,42 @@ Infeasible separation: brake and turn away. Where the QP needed slack (status
 ``STATUS_SLACK``, or ``STATUS_FALLBACK`` on a numerical failure) and its command u
 violates the exact (nonlinear) separation condition of some neighbour j by more than
 ``fallback_tol`` = epsilon, Delta_ij(u) + share * c0_ij < -epsilon, the command is
-replaced by the best of three manoeuvres held over the evasion look-ahead of
-K_e = round(theta_e / (omega_max dt)) steps (theta_e = ``evade_turn_rad`` = 1 rad: as
-long as a full-rate turn takes to change the heading by theta_e; 13 s under ``paper``,
-3 s under ``authors_code``):
+replaced by the evasion command, a = lo_a = max(a_min, (v_min - v) / dt) (hardest
+braking) with a full-rate turn chosen by ``evasion``:
+
+* ``bearing`` (default): omega = -omega_max if beta_k >= -beta_0, +omega_max otherwise,
+  beta_k = wrap(atan2(p_k - p_i) - theta_i) in [-pi, pi), where k is the most critical
+  neighbour (lowest barrier value h_ik) and beta_k its bearing from the own heading
+  (positive: on the left): the aircraft turns in the sense that increases |beta_k|, a
+  neighbour dead ahead (|beta_k| <= beta_0 = 1e-6 rad, so that rounding cannot split a
+  head-on) to the right, as both aircraft of a head-on do.
+* ``predictive``: the best of three manoeuvres held over the evasion look-ahead of
+  K_e = round(theta_e / (omega_max dt)) steps (theta_e = ``evade_turn_rad`` = 1 rad: as
+  long as a full-rate turn takes to change the heading by theta_e; 13 s under
+  ``paper``, 3 s under ``authors_code``):
 
     u_c   = (omega_c, lo_a),   omega_c in {lo_omega, 0, hi_omega}   (right, straight, left)
-    lo_a  = max(a_min, (v_min - v) / dt)                             (hardest braking)
     x_c(k+1) = F(x_c(k), u_c)  (the simulator's Euler step, speed held >= v_min)
     d_cjk = |p_c(k) - (p_j + k dt v_j)|,   k = 1..K_e
     I_c   = sum_j sum_k max(0, s_j - d_cjk)^2        (intrusion, m^2)
     score_c = min_jk d_cjk  if I_c = 0,  else  -sqrt(I_c)
 
-over every neighbour j of the aircraft's pair list (received or coasted, in straight
-flight at its sensed velocity; s_j its barrier separation, widened for a coasted one).
-A manoeuvre that keeps every neighbour beyond its separation scores its least distance,
-one that does not scores minus its root-sum-square intrusion, so the evasion keeps out
-of loss of separation where it can and else leaves it fastest and least deep (an
-aircraft already inside a neighbour's separation passes behind it rather than chasing
-it). The command is the u_c of largest score; the right turn wherever its score is
-within ``evade_tie_m`` = 1 m of the largest, so that a symmetric head-on, where both
-aircraft see the same scores, is split the same way by both (to the right). Scoring the
-whole held manoeuvre against all neighbours keeps the choice from switching sides
-between steps as the most critical neighbour changes (a choice from the bearing of the
-most critical neighbour alone can, and then turns an aircraft back toward a converging
-one). Both inputs lie in the box (``input_box``): the command is never the nominal and
-never accelerates (above v_min) into the conflict. Status ``STATUS_EVADE``, ``infeasible`` True.
+  over every neighbour j of the aircraft's pair list (received or coasted, in straight
+  flight at its sensed velocity; s_j its barrier separation, widened for a coasted
+  one): the u_c of largest score, the right turn wherever its score is within
+  ``evade_tie_m`` = 1 m of the largest (a symmetric head-on is split to the right by
+  both aircraft). A manoeuvre that keeps every neighbour beyond its separation scores
+  its least distance, one that does not minus its root-sum-square intrusion.
+
+Without corridors (``benchmarks/bench_safety_montecarlo.py``: random and adversarial
+nominals in an 8 km square) ``predictive`` leaves no loss of separation where
+``bearing``, whose side can switch from step to step as the most critical neighbour
+changes, leaves a few; on corridor networks, where the neighbours turn through the
+junctions and straight flight mispredicts them, it has kept the separation less often
+(README, "Safety filter and the corridors"), so ``bearing`` stays the default.
+Both inputs lie in the box (``input_box``): the command is never the nominal and never
+accelerates (above v_min) into the conflict. Status ``STATUS_EVADE``, ``infeasible``
+True.
 A violation up to epsilon = 0.01 (the linearisation error) keeps the QP's command: the
 margin covers it (h = (s_sep / s)^2 - 1 = -0.12 is the separation itself).
 The wall rows are ignored by this command (separation first). It is applied after either
@@ -183,7 +193,7 @@ import numpy as np
 
 from layered_atm import kernel_cache
 from layered_atm.config import SEPARATION_KM, DynamicsConfig
-from layered_atm.dynamics import step_dynamics
+from layered_atm.dynamics import step_dynamics, wrap_angle
 from layered_atm.perception import SensedWorld, coasted_pairs, perceived_pairs
 from layered_atm.units import KM_TO_M
 from layered_atm.validation import (
@@ -227,6 +237,9 @@ kernel_cache.configure()
 SOLVERS = ("fast", "cvxpy")
 ANY_CHANGE = 1e-9
 """Share of an actuator range above which ``intervened_any`` counts a command as changed."""
+DEAD_AHEAD_RAD = 1e-6
+"""Bearing within which the bearing evasion takes a neighbour as dead ahead (beta_0)."""
+EVASIONS = ("bearing", "predictive")
 
 
 PROFILE_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -255,9 +268,12 @@ class CBFConfig:
     ``intervention_tol``: share of an actuator range (default 0.01 = 1%) above which a
     command counts as ``intervened``; ``fallback_tol``: violation of the separation
     condition (barrier units) above which an infeasible QP's command is replaced by the
-    brake-and-turn-away command (module docstring); ``evade_turn_rad``: the heading
-    change (rad) of a full-rate turn that sets that command's look-ahead;
-    ``evade_tie_m``: how much worse (m) the right turn may score and still be chosen.
+    brake-and-turn-away command (module docstring); ``evasion``: how that command
+    chooses its turn, ``bearing`` (away from the most critical neighbour) or
+    ``predictive`` (the best of three held manoeuvres); for ``predictive``,
+    ``evade_turn_rad``: the heading change (rad) of a full-rate turn that sets the
+    look-ahead, ``evade_tie_m``: how much worse (m) the right turn may score and still
+    be chosen.
 
     ``pair_cull``: drop redundant ``closest_approach`` rows in the pair search, before
     casadi evaluates the barrier terms (exact: the same commands; module docstring,
@@ -291,6 +307,7 @@ class CBFConfig:
     backend: str = "auto"
     intervention_tol: float = 0.01
     fallback_tol: float = 0.01
+    evasion: str = "bearing"
     evade_turn_rad: float = 1.0
     evade_tie_m: float = 1.0
     corridor_walls: bool = False
@@ -330,6 +347,7 @@ class CBFConfig:
                 raise ConfigError(f"{name}={val!r} must be in (0, 1]")
         require_positive("tie_break_m", self.tie_break_m, allow_zero=True)
         require_positive("fallback_tol", self.fallback_tol, allow_zero=True)
+        require_choice("evasion", self.evasion, EVASIONS)
         require_positive("evade_turn_rad", self.evade_turn_rad)
         require_positive("evade_tie_m", self.evade_tie_m, allow_zero=True)
         require_range("responsibility", self.responsibility, 0.0, 1.0)
@@ -860,12 +878,24 @@ class CBFFilter:
             return
         evading = np.zeros(own.shape[0], dtype=bool)
         evading[oi[fails]] = True
-        if age is None:
-            sep = np.full(oi.size, self.config.barrier_separation_m)
-        else:
-            ages, where = np.unique(age, return_inverse=True)
-            sep = np.array([self.config.coasted_separation_m(int(a)) for a in ages])[where]
-        self._choose_evasion(own, u, status, lo, hi, evading, oi, nb, sep)
+        if self.config.evasion == "predictive":
+            if age is None:
+                sep = np.full(oi.size, self.config.barrier_separation_m)
+            else:
+                ages, where = np.unique(age, return_inverse=True)
+                sep = np.array([self.config.coasted_separation_m(int(a)) for a in ages])[where]
+            self._choose_evasion(own, u, status, lo, hi, evading, oi, nb, sep)
+            return
+        # bearing: away from the most critical neighbour (lowest h)
+        mine = np.flatnonzero(evading[oi])
+        mine = mine[np.lexsort((out[mine, 0], oi[mine]))]
+        first = mine[np.r_[True, oi[mine][1:] != oi[mine][:-1]]]
+        b = oi[first]
+        rel = nb[first, :2] - own[b, :2]
+        beta = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - own[b, 2])
+        u[b, 0] = np.where(beta >= -DEAD_AHEAD_RAD, lo[b, 0], hi[b, 0])
+        u[b, 1] = lo[b, 1]
+        status[b] = STATUS_EVADE
 
     def _choose_evasion(
         self,

@@ -11,6 +11,8 @@ aircraft counts, once per filter setting:
 * ``mvp`` - BlueSky's modified voltage potential conflict resolution (:mod:`safety.mvp`);
 * ``cbf+walls`` - with its corridor-wall barrier (``--filter-walls``; the airspace rows,
   second to separation, :class:`safety.CBFConfig`);
+* ``cbf+predictive`` - with the predictive evasion where the QP is infeasible
+  (``CBFConfig(evasion="predictive")``, :mod:`safety.cbf_filter`);
 * ``cbf@B`` and ``cbf+walls@B`` - the same with the separation barrier ``B`` (each of
   ``--barrier``, :data:`safety.BARRIERS`) instead of the default.
 
@@ -61,6 +63,7 @@ def settings(barriers: tuple[str, ...] = ()) -> dict[str, tuple[str, dict[str, A
         "cbf": ("cbf", {}),
         "mvp": ("mvp", {}),
         "cbf+walls": ("cbf", {"corridor_walls": True}),
+        "cbf+predictive": ("cbf", {"evasion": "predictive"}),
     }
     for b in barriers:
         out[f"cbf@{b}"] = ("cbf", {"barrier": b})

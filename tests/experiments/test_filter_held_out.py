@@ -23,7 +23,15 @@ def test_settings_fly_the_same_merges_and_the_default_barrier_is_the_plain_cbf()
     default = CBFConfig().barrier
     res = compare_filters("default", barriers=(default,), **SMALL)
     r = res["results"]
-    assert list(r) == ["none", "cbf", "mvp", "cbf+walls", f"cbf@{default}", f"cbf+walls@{default}"]
+    assert list(r) == [
+        "none",
+        "cbf",
+        "mvp",
+        "cbf+walls",
+        "cbf+predictive",
+        f"cbf@{default}",
+        f"cbf+walls@{default}",
+    ]
     assert r["none"]["3"]["filter_intervention_pct"] == 0.0
     assert r[f"cbf@{default}"] == r["cbf"] and r[f"cbf+walls@{default}"] == r["cbf+walls"]
     assert all(m["3"]["episodes"] == 1 for m in r.values())

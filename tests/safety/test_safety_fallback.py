@@ -28,11 +28,13 @@ def _pair_call(filt: CBFFilter, own: np.ndarray, nominal: np.ndarray):
 
 @pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("profile", PROFILES)
-def test_infeasible_head_on_brakes_and_turns_away(profile, solver):
+@pytest.mark.parametrize("evasion", ("bearing", "predictive"))
+def test_infeasible_head_on_brakes_and_turns_away(profile, solver, evasion):
     """100 m apart head-on at 175 kt, both commanded to full acceleration: no command
-    recovers the separation; both brake as hard as allowed and turn right at full rate."""
+    recovers the separation; both brake as hard as allowed and turn right at full rate
+    (either evasion rule)."""
     dyn = DynamicsConfig.from_profile(profile)
-    filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver))
+    filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver, evasion=evasion))
     own = np.array([[0.0, 0.0, 0.0, 90.0], [100.0, 0.0, np.pi, 90.0]])
     nominal = np.array([[0.0, dyn.a_max_mps2], [0.0, dyn.a_max_mps2]])
     safe, info = _pair_call(filt, own, nominal)
@@ -44,12 +46,36 @@ def test_infeasible_head_on_brakes_and_turns_away(profile, solver):
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_evasion_passes_behind_a_crossing_neighbour(solver):
-    """Aircraft 0 already has a neighbour inside its separation, crossing from its right to
-    its left (1), and one far ahead on its left (2): turning left would chase 1, so it
-    turns right (behind 1); near v_min the braking keeps v >= v_min."""
+def test_evasion_turns_away_from_the_most_critical_neighbour(solver):
+    """Aircraft 0 has a converging neighbour close on its right (1) and one far on its left
+    (2): it turns left, away from 1; near v_min the braking keeps v >= v_min."""
     dyn = DynamicsConfig()
     filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver))
+    own = np.array(
+        [
+            [0.0, 0.0, 0.0, dyn.v_min_mps + 0.3],
+            [60.0, -60.0, np.pi / 2, 90.0],
+            [0.0, 2500.0, -np.pi / 2, 60.0],
+        ]
+    )
+    nb = np.broadcast_to(own, (3, 3, 4)).copy()
+    mask = ~np.eye(3, dtype=bool)
+    nominal = np.array([[-dyn.omega_max_radps, dyn.a_max_mps2], [0.0, 0.0], [0.0, 0.0]])
+    safe, info = filt.filter(own, nominal, nb, mask)
+    assert info["status"][0] == STATUS_EVADE
+    assert safe[0, 0] == dyn.omega_max_radps
+    assert safe[0, 1] == pytest.approx(-0.3 / dyn.dt_s)
+    assert own[0, 3] + dyn.dt_s * safe[0, 1] >= dyn.v_min_mps - 1e-12
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_predictive_evasion_passes_behind_a_crossing_neighbour(solver):
+    """``evasion="predictive"``, the scene above: aircraft 0 already has neighbour 1 inside
+    its separation, crossing from its right to its left, and 2 far ahead on its left:
+    turning left (away from 1's bearing) would chase 1, so it turns right, behind 1;
+    near v_min the braking keeps v >= v_min."""
+    dyn = DynamicsConfig()
+    filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver, evasion="predictive"))
     own = np.array(
         [
             [0.0, 0.0, 0.0, dyn.v_min_mps + 0.3],
@@ -85,12 +111,12 @@ def _evasion_scores(own, i, neighbours, omega_max, a, dyn, sep_m, steps):
 
 
 @pytest.mark.parametrize("profile", PROFILES)
-def test_evasion_is_the_best_scored_manoeuvre(profile):
-    """Dense random scenes: every evading aircraft flies the hardest braking and the turn
-    of best score over the evasion look-ahead (computed here one aircraft at a time), the
-    right turn within ``evade_tie_m`` of the best."""
+def test_predictive_evasion_is_the_best_scored_manoeuvre(profile):
+    """``evasion="predictive"``, dense random scenes: every evading aircraft flies the
+    hardest braking and the turn of best score over the evasion look-ahead (computed here
+    one aircraft at a time), the right turn within ``evade_tie_m`` of the best."""
     dyn = DynamicsConfig.from_profile(profile)
-    cfg = CBFConfig(dynamics=dyn)
+    cfg = CBFConfig(dynamics=dyn, evasion="predictive")
     filt = CBFFilter(cfg)
     steps = round(cfg.evade_turn_rad / (dyn.omega_max_radps * dyn.dt_s))
     assert filt.evade_steps == steps == (13 if profile == "paper" else 3)

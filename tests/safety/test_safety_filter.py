@@ -311,6 +311,7 @@ def test_bad_input_errors():
         ({"max_rows": 0}, "max_rows"),
         ({"margin_m": float("nan")}, "margin_m"),
         ({"fallback_tol": -0.1}, "fallback_tol"),
+        ({"evasion": "random"}, "evasion"),
         ({"evade_turn_rad": 0.0}, "evade_turn_rad"),
         ({"evade_tie_m": -1.0}, "evade_tie_m"),
         ({"intervention_tol": 0.0}, "intervention_tol"),
