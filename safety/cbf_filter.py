@@ -154,9 +154,8 @@ braking) with a full-rate turn chosen by ``evasion``:
 Without corridors (``benchmarks/bench_safety_montecarlo.py``: random and adversarial
 nominals in an 8 km square) ``predictive`` leaves no loss of separation where
 ``bearing``, whose side can switch from step to step as the most critical neighbour
-changes, leaves a few; on corridor networks, where the neighbours turn through the
-junctions and straight flight mispredicts them, it has kept the separation less often
-(README, "Safety filter and the corridors"), so ``bearing`` stays the default.
+changes, leaves a few; on held-out corridor networks it has kept the separation less
+often (README, "Safety filter and the corridors"), so ``bearing`` stays the default.
 Both inputs lie in the box (``input_box``): the command is never the nominal and never
 accelerates (above v_min) into the conflict. Status ``STATUS_EVADE``, ``infeasible``
 True.
