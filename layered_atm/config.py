@@ -239,6 +239,12 @@ class EnvConfig:
 
     ``flow`` (:class:`~layered_atm.flow.FlowConfig`) decides when an aircraft waiting at
     its entry point is released; its default, ``fixed``, is the metered schedule as it is.
+
+    Metered spawn guard: an aircraft is released only where no active aircraft is within
+    twice the separation of its spawn point; with ``spawn_lookahead_s`` > 0 (s) also only
+    where none is predicted to come that close to it (both in straight flight, the
+    released one from its spawn state) within that look-ahead. 0 (default): the distance
+    check alone.
     """
 
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
@@ -248,6 +254,7 @@ class EnvConfig:
     spawn: str = "metered"
     metering_interval_s: float = 15.0
     spawn_speed_kt: float = 60.0
+    spawn_lookahead_s: float = 0.0
     approach_km: float = 1.0
     queue_gap_km: float = 1.2
     route_assignment: str = "round_robin"
@@ -275,6 +282,7 @@ class EnvConfig:
         require_range(
             "spawn_speed_kt", self.spawn_speed_kt, self.dynamics.v_min_kt, self.dynamics.v_max_kt
         )
+        require_positive("spawn_lookahead_s", self.spawn_lookahead_s, allow_zero=True)
         require_positive("approach_km", self.approach_km)
         require_positive("queue_gap_km", self.queue_gap_km)
         require_choice("route_assignment", self.route_assignment, ROUTE_ASSIGNMENTS)

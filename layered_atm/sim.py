@@ -602,12 +602,24 @@ class BatchedCorridorSim:
 
     def _clear_of_traffic(self, cand: np.ndarray) -> np.ndarray:
         """``cand`` less the aircraft whose spawn point has active traffic within twice
-        the separation (distances from the candidates' spawn points only)."""
+        the separation (distances from the candidates' spawn points only), and, with
+        ``spawn_lookahead_s`` > 0, whose spawn state has active traffic predicted that
+        close within the look-ahead: the straight-flight closest approach over
+        t in [0, T] of r = p_j - p_c, w = v_j - v_c, t* = clip(-r.w / |w|^2, 0, T)."""
         ce, ci = np.nonzero(cand)
         if not len(ce):
             return cand
-        d = self.spawn_state[ce, ci, None, :2] - self.state[ce, :, :2]
+        d = self.state[ce, :, :2] - self.spawn_state[ce, ci, None, :2]
         dist = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
+        horizon = self.config.spawn_lookahead_s
+        if horizon > 0:
+            s, o = self.spawn_state[ce, ci], self.state[ce]
+            w = o[..., 3:4] * np.stack((np.cos(o[..., 2]), np.sin(o[..., 2])), axis=-1)
+            w = w - (s[:, 3:4] * np.column_stack((np.cos(s[:, 2]), np.sin(s[:, 2]))))[:, None]
+            ww = (w**2).sum(-1)
+            t = np.clip(-(d * w).sum(-1) / np.where(ww > 0, ww, 1.0), 0.0, horizon)
+            miss = d + t[..., None] * w
+            dist = np.minimum(dist, np.sqrt(miss[..., 0] ** 2 + miss[..., 1] ** 2))
         blocked = (self.active[ce] & (dist < 2.0 * self.config.separation_m)).any(-1)
         out = cand.copy()
         out[ce[blocked], ci[blocked]] = False

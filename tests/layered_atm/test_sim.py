@@ -348,3 +348,72 @@ def test_metered_spawn_checks_match_the_all_pairs_rule():
         lower = idx[None, None, :] < idx[None, :, None]
         want = cand & ~(cand[:, None, :] & near & lower).any(-1)
         np.testing.assert_array_equal(sim._apart_from_lower(cand), want)
+
+
+def test_spawn_lookahead_holds_a_release_toward_approaching_traffic():
+    """An aircraft 350 m from the spawn point (beyond the 0.3 km distance check) flying
+    head-on toward the released aircraft's spawn state blocks the release only with
+    ``spawn_lookahead_s``; one flying away never does. On random scenes the look-ahead
+    blocks exactly where the sampled straight-flight distance over [0, T] falls below
+    0.3 km."""
+    horizon = 20.0
+    sims = {
+        T: BatchedCorridorSim(
+            load_network("merge"), 2, 1, config=EnvConfig(spawn_lookahead_s=T), seed=0
+        )
+        for T in (0.0, horizon)
+    }
+    cand = np.array([[True, False]])
+    for heading, blocked_with_lookahead in ((np.pi, True), (0.0, False)):
+        for T, sim in sims.items():
+            sim.spawn_state = np.array([[[0.0, 0.0, 0.0, 31.0], [0.0, 0.0, 0.0, 31.0]]])
+            sim.state = np.array([[[0.0, 0.0, 0.0, 31.0], [350.0, 0.0, heading, 31.0]]])
+            sim.spawned = np.array([[False, True]])
+            sim.done = np.zeros((1, 2), dtype=bool)
+            released = sim._clear_of_traffic(cand)[0, 0]
+            assert released == (T == 0.0 or not blocked_with_lookahead)
+    sim = BatchedCorridorSim(
+        load_network("merge"), 8, 4, config=EnvConfig(spawn_lookahead_s=horizon), seed=0
+    )
+    rng = np.random.default_rng(3)
+    ts = np.linspace(0.0, horizon, 4001)
+    clear = 2.0 * sim.config.separation_m
+    outcomes = set()
+    for _ in range(20):
+        sim.spawn_state = np.concatenate(
+            (
+                rng.uniform(0, 3000, (4, 8, 2)),
+                rng.uniform(-np.pi, np.pi, (4, 8, 1)),
+                rng.uniform(31, 90, (4, 8, 1)),
+            ),
+            axis=-1,
+        )
+        sim.state = np.concatenate(
+            (
+                rng.uniform(0, 3000, (4, 8, 2)),
+                rng.uniform(-np.pi, np.pi, (4, 8, 1)),
+                rng.uniform(31, 90, (4, 8, 1)),
+            ),
+            axis=-1,
+        )
+        sim.spawned = rng.random((4, 8)) < 0.5
+        sim.done = np.zeros((4, 8), dtype=bool)
+        cand = ~sim.spawned
+        got = sim._clear_of_traffic(cand)
+        for e, i in zip(*np.nonzero(cand)):
+            s, o = sim.spawn_state[e, i], sim.state[e]
+            vs = s[3] * np.array([np.cos(s[2]), np.sin(s[2])])
+            vo = o[:, 3:4] * np.column_stack((np.cos(o[:, 2]), np.sin(o[:, 2])))
+            path = (o[None, :, :2] + ts[:, None, None] * vo) - (s[:2] + ts[:, None] * vs)[:, None]
+            least = np.hypot(path[..., 0], path[..., 1]).min(axis=0)[sim.active[e]]
+            if least.size and np.abs(least - clear).min() < 0.5:
+                continue  # too close to the threshold for the sampled reference
+            assert got[e, i] == (least.size == 0 or least.min() >= clear)
+            outcomes.add(bool(got[e, i]))
+    assert outcomes == {True, False}
+
+
+@pytest.mark.parametrize("value", [-1.0, float("nan")])
+def test_bad_spawn_lookahead_names_the_field(value):
+    with pytest.raises(ConfigError, match="spawn_lookahead_s"):
+        EnvConfig(spawn_lookahead_s=value).validate()
