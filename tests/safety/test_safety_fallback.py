@@ -46,11 +46,14 @@ def test_infeasible_head_on_brakes_and_turns_away(profile, solver, evasion):
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_evasion_turns_away_from_the_most_critical_neighbour(solver):
-    """Aircraft 0 has a converging neighbour close on its right (1) and one far on its left
-    (2): it turns left, away from 1; near v_min the braking keeps v >= v_min."""
+@pytest.mark.parametrize(("evasion", "turn"), [("bearing", 1.0), ("predictive", -1.0)])
+def test_evasion_against_a_crossing_neighbour(solver, evasion, turn):
+    """Aircraft 0 already has neighbour 1 inside its separation, close on its right and
+    crossing to its left, and 2 far ahead on its left, and is commanded the other turn:
+    ``bearing`` turns left, away from 1's bearing; ``predictive`` sees that this chases
+    1 and turns right, behind it. Near v_min the braking keeps v >= v_min."""
     dyn = DynamicsConfig()
-    filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver))
+    filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver, evasion=evasion))
     own = np.array(
         [
             [0.0, 0.0, 0.0, dyn.v_min_mps + 0.3],
@@ -60,35 +63,10 @@ def test_evasion_turns_away_from_the_most_critical_neighbour(solver):
     )
     nb = np.broadcast_to(own, (3, 3, 4)).copy()
     mask = ~np.eye(3, dtype=bool)
-    nominal = np.array([[-dyn.omega_max_radps, dyn.a_max_mps2], [0.0, 0.0], [0.0, 0.0]])
+    nominal = np.array([[-turn * dyn.omega_max_radps, dyn.a_max_mps2], [0.0, 0.0], [0.0, 0.0]])
     safe, info = filt.filter(own, nominal, nb, mask)
     assert info["status"][0] == STATUS_EVADE
-    assert safe[0, 0] == dyn.omega_max_radps
-    assert safe[0, 1] == pytest.approx(-0.3 / dyn.dt_s)
-    assert own[0, 3] + dyn.dt_s * safe[0, 1] >= dyn.v_min_mps - 1e-12
-
-
-@pytest.mark.parametrize("solver", SOLVERS)
-def test_predictive_evasion_passes_behind_a_crossing_neighbour(solver):
-    """``evasion="predictive"``, the scene above: aircraft 0 already has neighbour 1 inside
-    its separation, crossing from its right to its left, and 2 far ahead on its left:
-    turning left (away from 1's bearing) would chase 1, so it turns right, behind 1;
-    near v_min the braking keeps v >= v_min."""
-    dyn = DynamicsConfig()
-    filt = CBFFilter(CBFConfig(dynamics=dyn, solver=solver, evasion="predictive"))
-    own = np.array(
-        [
-            [0.0, 0.0, 0.0, dyn.v_min_mps + 0.3],
-            [60.0, -60.0, np.pi / 2, 90.0],
-            [0.0, 2500.0, -np.pi / 2, 60.0],
-        ]
-    )
-    nb = np.broadcast_to(own, (3, 3, 4)).copy()
-    mask = ~np.eye(3, dtype=bool)
-    nominal = np.array([[dyn.omega_max_radps, dyn.a_max_mps2], [0.0, 0.0], [0.0, 0.0]])
-    safe, info = filt.filter(own, nominal, nb, mask)
-    assert info["status"][0] == STATUS_EVADE
-    assert safe[0, 0] == -dyn.omega_max_radps
+    assert safe[0, 0] == turn * dyn.omega_max_radps
     assert safe[0, 1] == pytest.approx(-0.3 / dyn.dt_s)
     assert own[0, 3] + dyn.dt_s * safe[0, 1] >= dyn.v_min_mps - 1e-12
 
