@@ -52,10 +52,9 @@ from pathlib import Path
 from typing import Any
 
 from experiments import evaluate
-from experiments.eval_config import EvalConfig, add_eval_arguments
+from experiments.eval_config import EvalConfig, add_eval_arguments, flow_config
 from experiments.trials import TrialStore, atomic_write_text, json_safe, run_trials
 from layered_atm.config import DynamicsConfig, EnvConfig, TrafficConfig
-from layered_atm.flow import FlowConfig
 from layered_atm.network import load_network
 from layered_atm.validation import ConfigError
 
@@ -110,6 +109,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "out",
             "progress",
             "flow",
+            "merge_gap_km",
+            "merge_spacing_km",
         ),
         required=("scenario", "out"),
         trials=3,
@@ -161,7 +162,7 @@ def plan(args: argparse.Namespace) -> tuple[dict[float, list], dict[str, Any]]:
         dynamics=DynamicsConfig.from_profile(cfg.dynamics),
         route_assignment=cfg.route_assignment,
         traffic=TrafficConfig(mode=cfg.traffic_mode),
-        flow=FlowConfig(mode=cfg.flow),
+        flow=flow_config(cfg),
     )
     by_rate: dict[float, list] = {}
     episode: dict[str, float] = {}
@@ -265,7 +266,7 @@ def plot_curve(curve: dict[str, Any], path: Path) -> None:
     )
     s = curve["settings"]
     fig.suptitle(
-        f"{s['network']} - {s['controller']}, filter {s['filter']}, flow {s['flow']}, "
+        f"{s['network']} - {s['controller']}, filter {s['filter']}, flow {evaluate.flow_label(s)}, "
         f"{s['agents_per_episode']} aircraft, {s['dynamics']} dynamics"
     )
     fig.tight_layout(rect=(0, 0.07, 1, 0.96))
@@ -329,7 +330,7 @@ def format_curve(curve: dict[str, Any]) -> str:
 
     lines = [
         f"{s['network']} - {s['controller']} controller, filter {s['filter']}"
-        f"{'+walls' if s.get('filter_walls') else ''}, flow {s['flow']}, "
+        f"{'+walls' if s.get('filter_walls') else ''}, flow {evaluate.flow_label(s)}, "
         f"{s['agents_per_episode']} aircraft, {s['dynamics']} dynamics, "
         f"{s['traffic']} traffic, {s['trials']} trials per rate",
         "",

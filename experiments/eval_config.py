@@ -20,7 +20,7 @@ from typing import Any
 
 from layered_atm.actuation import ActuationConfig
 from layered_atm.config import DYNAMICS_PROFILES, ROUTE_ASSIGNMENTS, SPAWN_MODES, TRAFFIC_MODES
-from layered_atm.flow import FLOW_MODES
+from layered_atm.flow import FLOW_MODES, FlowConfig
 from layered_atm.noncooperative import NONCOOP_MODES, NonCooperativeConfig
 from layered_atm.perception import PerceptionConfig
 from layered_atm.validation import ConfigError, check_fields, spec
@@ -106,6 +106,8 @@ class EvalConfig:
     fault_undeclared: bool = False
     progress: bool = True
     flow: str = spec("fixed", choices=FLOW_MODES)
+    merge_gap_km: float | None = spec(None, ge=0)
+    merge_spacing_km: float | None = spec(None, gt=0)
 
     def validate(self) -> None:
         """Cross-field rules (each field's own type and bounds: :meth:`checked`)."""
@@ -127,6 +129,11 @@ class EvalConfig:
             raise ConfigError(f"--filter-walls needs --filter cbf (got --filter {self.filter})")
         if self.controller == "rule" and self.policy is not None:
             raise ConfigError("--policy is only used with --controller marl")
+        for name in FLOW_PARAMETERS:
+            if getattr(self, name) is not None and self.flow != "adaptive":
+                raise ConfigError(
+                    f"{flag_of(name)} is a parameter of --flow adaptive (got --flow {self.flow})"
+                )
         if self.flow != "fixed" and self.spawn != "metered":
             raise ConfigError(
                 f"--flow {self.flow} needs --spawn metered (got --spawn {self.spawn})"
@@ -288,6 +295,20 @@ FLAGS: dict[str, dict[str, Any]] = {
         "approach to its merges ahead is full) or scheduled (central first-come-first-"
         "served slots at every merge) (layered_atm.flow)",
     },
+    "merge_gap_km": {
+        "type": float,
+        "metavar": "KM",
+        "help": "with --flow adaptive: hold a release while an aircraft of another stream "
+        "is within this distance of it once both are projected onto the merge ahead, km "
+        "(default: the flow layer's, 0.3; layered_atm.flow.FlowConfig)",
+    },
+    "merge_spacing_km": {
+        "type": float,
+        "metavar": "KM",
+        "help": "with --flow adaptive: the spacing per unit of speed reserve at which "
+        "aircraft may enter a merge, km (default: the flow layer's, 0.2; "
+        "layered_atm.flow.FlowConfig)",
+    },
     "noise_m": {
         "type": float,
         "metavar": "M",
@@ -422,6 +443,23 @@ FLAGS: dict[str, dict[str, Any]] = {
         "help": "the degraded limits are not declared to the filter and the policy",
     },
 }
+
+# the EvalConfig (and TrialSpec) fields that set adaptive-flow parameters (None: the
+# FlowConfig default)
+FLOW_PARAMETERS = ("merge_gap_km", "merge_spacing_km")
+
+
+def flow_config(values: Any) -> FlowConfig:  # noqa: ANN401
+    """The :class:`~layered_atm.flow.FlowConfig` of an object with ``flow`` and the
+    :data:`FLOW_PARAMETERS` (an :class:`EvalConfig` or a trial spec)."""
+    return FlowConfig(mode=values.flow, **flow_parameters(values))
+
+
+def flow_parameters(values: Any) -> dict[str, float]:  # noqa: ANN401
+    """The :data:`FLOW_PARAMETERS` that ``values`` sets (``run.json``'s
+    ``flow_parameters``; empty: the flow layer's defaults)."""
+    return {n: float(getattr(values, n)) for n in FLOW_PARAMETERS if getattr(values, n) is not None}
+
 
 # the EvalConfig (and TrialSpec) fields of the off-nominal world, with their nominal values
 OFF_NOMINAL_FIELDS = (

@@ -57,9 +57,12 @@ import scipy.stats
 
 from experiments.eval_config import (
     FILTERS,
+    FLOW_PARAMETERS,
     OFF_NOMINAL_FIELDS,
     EvalConfig,
     add_eval_arguments,
+    flow_config,
+    flow_parameters,
     off_nominal_label,
     off_nominal_parts,
 )
@@ -78,7 +81,7 @@ from experiments.trials import (
     trial_seed,
 )
 from layered_atm.config import TRAFFIC_MODES, DynamicsConfig, EnvConfig, TrafficConfig
-from layered_atm.flow import FLOW_MODES, FlowConfig
+from layered_atm.flow import FLOW_MODES
 from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts, load_network
 from layered_atm.validation import ConfigError
 
@@ -130,6 +133,7 @@ SPEC_COLUMNS = (
     "route_assignment",
     "nmac_km",
     "flow",
+    *FLOW_PARAMETERS,
     *OFF_NOMINAL_FIELDS,
 )
 V_REF_MPS = 45.0
@@ -290,7 +294,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         spawn=cfg.spawn,
         route_assignment=cfg.route_assignment,
         traffic=TrafficConfig(mode=cfg.traffic_mode),
-        flow=FlowConfig(mode=cfg.flow),
+        flow=flow_config(cfg),
         **off_nominal_parts(cfg),
     )
     off_nominal = {name: getattr(cfg, name) for name in OFF_NOMINAL_FIELDS}
@@ -331,6 +335,8 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
                     nmac_km=float(cfg.nmac_km),
                     save_episode=t < cfg.save_episodes,
                     flow=cfg.flow,
+                    merge_gap_km=cfg.merge_gap_km,
+                    merge_spacing_km=cfg.merge_spacing_km,
                     **off_nominal,
                 )
             )
@@ -345,6 +351,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         "spawn": cfg.spawn,
         "traffic": cfg.traffic_mode,
         "flow": cfg.flow,
+        "flow_parameters": flow_parameters(cfg),
         "route_assignment": cfg.route_assignment,
         "heterogeneous": het,
         "seed": int(cfg.seed),
@@ -374,6 +381,7 @@ _RUN_IDENTITY = (
     "nmac_km",
     "episode_s_override",
     "flow",
+    "flow_parameters",
     "off_nominal",
 )
 # what a run.json written before the key (or one of its fields) meant: the nominal world,
@@ -389,6 +397,7 @@ _RUN_DEFAULTS = {
     "traffic": "deterministic",
     "off_nominal": NOMINAL_WORLD,
     "flow": "fixed",
+    "flow_parameters": {},
 }
 
 
@@ -510,6 +519,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
             "spawn": run["spawn"],
             "traffic": run.get("traffic", "deterministic"),
             "flow": run.get("flow", "fixed"),
+            "flow_parameters": dict(run.get("flow_parameters") or {}),
             "route_assignment": run["route_assignment"],
             "heterogeneous": run["heterogeneous"],
             "nmac_km": run["nmac_km"],
@@ -649,6 +659,13 @@ TABLE_LEGEND = (
 STATS_LEGEND = "mean ± half-width of its 95% confidence interval over trials"
 
 
+def flow_label(summary: dict[str, Any]) -> str:
+    """``adaptive``, or ``adaptive (merge_gap_km 0.15)`` where parameters were set."""
+    params = summary.get("flow_parameters") or {}
+    shown = ", ".join(f"{k} {v:g}" for k, v in sorted(params.items()))
+    return summary.get("flow", "fixed") + (f" ({shown})" if shown else "")
+
+
 def format_table(summary: dict[str, Any]) -> str:
     """The table ``eval`` prints: paper metrics, the filter's activity, minimum separation."""
     head = (
@@ -658,7 +675,7 @@ def format_table(summary: dict[str, Any]) -> str:
     lines = [
         f"{summary['scenario']} | {summary['controller']} | filter {filter_label(summary)} | "
         f"{summary['dynamics']} | het {summary.get('heterogeneous', 0)} | "
-        f"flow {summary.get('flow', 'fixed')}",
+        f"flow {flow_label(summary)}",
         head,
     ]
     for message in summary.get("network_warnings") or []:

@@ -54,10 +54,9 @@ from controllers.checkpoint import SHIPPED
 from controllers.fast_actor import FastPolicy
 from controllers.policy import load_policy
 from controllers.rule_based import RuleBasedController
-from experiments.eval_config import off_nominal_parts
+from experiments.eval_config import flow_config, off_nominal_parts
 from layered_atm import Stack
 from layered_atm.config import DynamicsConfig, EnvConfig, TrafficConfig
-from layered_atm.flow import FlowConfig
 from layered_atm.flow_metrics import corridor_conformance, flow_metrics, route_statistics
 from layered_atm.metrics import EpisodeRecord, episode_metrics
 from layered_atm.network import load_network
@@ -87,8 +86,9 @@ class TrialSpec:
     ``traffic`` is the :class:`~layered_atm.config.TrafficConfig` mode; its default here,
     ``deterministic``, is what a trial file written before the field existed ran (``eval``
     plans ``stochastic`` trials unless told otherwise); ``flow`` the
-    :class:`~layered_atm.flow.FlowConfig` mode (``fixed`` before it existed);
-    ``metering_interval_s`` the demand at each entry point (``eval``: the paper's 15 s;
+    :class:`~layered_atm.flow.FlowConfig` mode (``fixed`` before it existed),
+    ``merge_gap_km`` and ``merge_spacing_km`` its adaptive parameters (None: the
+    defaults); ``metering_interval_s`` the demand at each entry point (``eval``: the paper's 15 s;
     ``capacity`` sweeps it)."""
 
     scenario: str
@@ -109,6 +109,9 @@ class TrialSpec:
     save_episode: bool = False
     flow: str = "fixed"
     metering_interval_s: float = 15.0
+    # adaptive-flow parameters (experiments.eval_config.FLOW_PARAMETERS); None: the default
+    merge_gap_km: float | None = None
+    merge_spacing_km: float | None = None
     # the off-nominal world (experiments.eval_config.OFF_NOMINAL_FIELDS), nominal by default
     noise_m: float = 0.0
     nav_noise_m: float = 0.0
@@ -307,7 +310,7 @@ def env_config(spec: TrialSpec) -> EnvConfig:
         num_slow=spec.num_slow,
         route_assignment=spec.route_assignment,
         traffic=TrafficConfig(mode=spec.traffic),
-        flow=FlowConfig(mode=spec.flow),
+        flow=flow_config(spec),
         metering_interval_s=spec.metering_interval_s,
     )
     cfg.validate()

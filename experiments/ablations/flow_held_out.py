@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.eval_config import FLOW_PARAMETERS, add_eval_arguments, flow_parameters
 from experiments.trials import atomic_write_text, json_safe
 from layered_atm.config import SEPARATION_KM
 from layered_atm.validation import ConfigError
@@ -36,8 +37,11 @@ def compare_flows(
     seed: int = HELD_OUT_SEED,
     agents: int = 40,
     rates: tuple[float, ...] = (6.0, 24.0),
+    adaptive: dict[str, float] | None = None,
 ) -> dict[str, Any]:
-    """Every controller and flow layer on the same held-out merges (module docstring)."""
+    """Every controller and flow layer on the same held-out merges (module docstring);
+    ``adaptive`` sets :class:`~layered_atm.flow.FlowConfig` parameters of the adaptive
+    flow (km; None: its defaults)."""
     from controllers import RuleBasedController, load_policy
     from experiments.evaluate import default_episode_s
     from layered_atm import Stack
@@ -54,6 +58,8 @@ def compare_flows(
         raise ConfigError(f"--merges {merges} must be >= 1 and --agents {agents} >= 2")
     if not rates or min(rates) <= 0:
         raise ConfigError(f"--rates {list(rates)}: demands must be > 0 aircraft per minute")
+    adaptive = dict(adaptive or {})
+    FlowConfig(mode="adaptive", **adaptive).validate()
     env0 = EnvConfig(traffic=TrafficConfig(mode="stochastic"))
     filt = CBFFilter(CBFConfig(dynamics=env0.dynamics))
     policies = {
@@ -61,7 +67,13 @@ def compare_flows(
         "marl": RowPaddedPolicy(load_policy("default")),
     }
     nets = junction_merges(merges, seed)
-    out: dict[str, Any] = {"merges": merges, "seed": seed, "agents": agents, "results": {}}
+    out: dict[str, Any] = {
+        "merges": merges,
+        "seed": seed,
+        "agents": agents,
+        "flow_parameters": adaptive,
+        "results": {},
+    }
     for ctl in CONTROLLERS:
         for flow in FLOWS:
             for rate in rates:
@@ -69,7 +81,8 @@ def compare_flows(
                 for k, net in enumerate(nets):
                     interval = 60.0 * len(net.entry_corridors) / rate
                     env = env0.with_updates(
-                        metering_interval_s=interval, flow=FlowConfig(mode=flow)
+                        metering_interval_s=interval,
+                        flow=FlowConfig(mode=flow, **(adaptive if flow == "adaptive" else {})),
                     )
                     env = env.with_updates(episode_s=default_episode_s(net, agents, env))
                     ((rec, _),) = run_episodes(
@@ -104,7 +117,8 @@ def compare_flows(
 def markdown(res: dict[str, Any]) -> str:
     lines = [
         f"Held-out merges: {res['merges']} (seed {res['seed']}), {res['agents']} aircraft, "
-        "CBF filter, paper dynamics",
+        "CBF filter, paper dynamics"
+        + "".join(f", {k} {v:g}" for k, v in sorted(res.get("flow_parameters", {}).items())),
         "",
         "| controller / flow / demand per min | C% | S% | throughput /min | entry delay s "
         "| min sep km | episodes below 0.15 km |",
@@ -129,9 +143,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--agents", type=int, default=40)
     ap.add_argument("--rates", type=float, nargs="+", default=[6.0, 24.0], metavar="R")
     ap.add_argument("--out", default=None, metavar="FILE", help="also write the results (JSON)")
+    add_eval_arguments(ap, FLOW_PARAMETERS)
     args = ap.parse_args(argv)
     try:
-        res = compare_flows(args.merges, args.seed, args.agents, tuple(args.rates))
+        res = compare_flows(
+            args.merges, args.seed, args.agents, tuple(args.rates), flow_parameters(args)
+        )
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

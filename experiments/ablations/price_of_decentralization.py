@@ -68,6 +68,7 @@ import scipy.optimize
 import scipy.sparse
 
 from experiments.ablations.common import run_main
+from experiments.eval_config import FLOW_PARAMETERS, add_eval_arguments, flow_parameters
 from experiments.evaluate import default_episode_s
 from experiments.trials import (
     TrialSpec,
@@ -300,7 +301,8 @@ def compare(
     )[0]
     rows["scheduled (plan)"] = row(release + goal / v_plan)
     for flow in FLOWN:
-        env = cfg.with_updates(flow=FlowConfig(mode=flow))
+        params = flow_parameters(args) if flow == "adaptive" else {}
+        env = cfg.with_updates(flow=FlowConfig(mode=flow, **params))
         spec = TrialSpec(
             scenario=scenario,
             agents=agents,
@@ -313,6 +315,7 @@ def compare(
             episode_s=default_episode_s(network, agents, env),
             flow=flow,
             metering_interval_s=interval,
+            **params,
         )
         exits, min_sep = _episode_exits(spec)
         rows[flow] = {**row(exits), "min_separation_km": min_sep}
@@ -329,6 +332,7 @@ def compare(
         "agents": agents,
         "rate_per_min": rate,
         "seed": seed,
+        "flow_parameters": flow_parameters(args),
         "rows": rows,
         "solver": {k: v for k, v in central.items() if k != "exit_s"},
     }
@@ -396,6 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=60.0, metavar="S", help="per MILP, s")
     p.add_argument("--mip-gap", type=float, default=1e-4, help="relative optimality gap")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the results (JSON)")
+    add_eval_arguments(p, FLOW_PARAMETERS)
     return p
 
 
@@ -415,6 +420,7 @@ def run(argv: list[str] | None = None) -> str:
         raise ConfigError(f"--time-limit {args.time_limit:g} must be > 0")
     if not 0 <= args.mip_gap < 1:
         raise ConfigError(f"--mip-gap {args.mip_gap:g} must lie in [0, 1)")
+    FlowConfig(mode="adaptive", **flow_parameters(args)).validate()
     results = []
     for name in args.scenarios:
         rate = args.rate or 60.0 * len(load_network(name).entry_corridors) / 15.0
