@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 from exp_helpers import TINY, run_cli
 
@@ -78,6 +79,43 @@ def test_capacity_bad_input_exits_2_naming_the_flag(tmp_path, capsys, argv, flag
     assert not out.exists()
 
 
+def test_adaptive_parameters_reach_the_trials_and_are_recorded(tmp_path):
+    from experiments.trials import TrialSpec, env_config
+
+    out = tmp_path / "gap"
+    argv = [*CAPACITY, "--rates", "4", "--merge-gap-km", "0.15", "--merge-spacing-km", "0.12"]
+    assert run_cli([*argv, "--out", str(out)]) == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["flow_parameters"] == {"merge_gap_km": 0.15, "merge_spacing_km": 0.12}
+    assert run["env_config"]["flow"]["merge_gap_km"] == 0.15
+    res = json.loads((out / "rate_4" / "trials" / "N004_t0000.json").read_text())
+    flow = env_config(TrialSpec(**res["spec"])).flow
+    assert (flow.mode, flow.merge_gap_km, flow.merge_spacing_km) == ("adaptive", 0.15, 0.12)
+    curve = json.loads((out / "capacity.json").read_text())
+    assert curve["settings"]["flow_parameters"]["merge_gap_km"] == 0.15
+    # another parameter is another run: the folder is not mixed
+    assert run_cli([*CAPACITY, "--rates", "4", "--out", str(out)]) == 2
+
+
+def test_an_adaptive_parameter_changes_the_releases(tmp_path):
+    from controllers import RuleBasedController
+    from experiments.trials import TrialSpec, env_config
+    from layered_atm import Stack
+    from layered_atm.network import load_network
+    from layered_atm.rollout import run_episode
+
+    net = load_network("merge")
+    spec = dict(scenario="merge", agents=12, trial=0, seed=3, flow="adaptive", episode_s=400.0)
+    spec["metering_interval_s"] = 6.0
+    spawn = {}
+    for gap in (None, 1.5):
+        cfg = env_config(TrialSpec(**spec, merge_gap_km=gap))
+        rec, _ = run_episode(net, Stack(RuleBasedController(cfg.dynamics)), 12, config=cfg, seed=3)
+        spawn[gap] = np.where(rec.spawn_step >= 0, rec.spawn_step, rec.num_steps)
+    # a wider merge gap holds releases longer
+    assert spawn[1.5].sum() > spawn[None].sum()
+
+
 def test_bad_flow_flag_exits_2(tmp_path, capsys):
     assert run_cli(["eval", *TINY, "--flow", "greedy", "--out", str(tmp_path / "x")]) == 2
     assert "--flow" in capsys.readouterr().err
@@ -112,6 +150,7 @@ def test_a_run_folder_from_before_the_flow_layer_resumes(tmp_path):
     assert run_cli(argv) == 0
     run = json.loads((out / "run.json").read_text())
     run.pop("flow")
+    run.pop("flow_parameters")
     (out / "run.json").write_text(json.dumps(run))
     for p in (out / "trials").glob("*.json"):
         res = json.loads(p.read_text())

@@ -114,6 +114,9 @@ def test_ablation_arms_share_everything_but_the_ablated_setting():
         ({"filter": "none", "filter_walls": True}, "--filter-walls needs --filter cbf"),
         ({"filter": "mvp", "filter_walls": True}, "needs --filter cbf (got --filter mvp)"),
         ({"heterogeneous": 1.5}, "--heterogeneous 1.5 must be an integer"),
+        ({"merge_gap_km": 0.2}, "--merge-gap-km is a parameter of --flow adaptive"),
+        ({"flow": "adaptive", "merge_gap_km": -0.1}, "--merge-gap-km -0.1 must be >= 0"),
+        ({"flow": "adaptive", "merge_spacing_km": 0.0}, "--merge-spacing-km 0.0 must be > 0"),
     ],
 )
 def test_bad_values_name_the_flag(change, message):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from experiments.ablations.price_of_decentralization import (
     Traffic,
@@ -15,6 +16,7 @@ from layered_atm.flow import FlowConfig, scheduled_releases
 from layered_atm.network import load_network
 from layered_atm.traffic import plan_episodes
 from layered_atm.units import KT_TO_MPS
+from layered_atm.validation import ConfigError
 
 
 def test_the_reference_is_optimal_and_no_worse_than_the_scheduler():
@@ -49,3 +51,12 @@ def test_steady_rate_is_the_middle_half_of_the_exits():
     exits = np.array([0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 1000.0])
     assert steady_rate(exits, 8) == 6.0  # exits 2..5: 3 in 30 s
     assert np.isnan(steady_rate(np.array([5.0]), 8))
+
+
+def test_bad_adaptive_parameters_name_the_field():
+    from experiments.ablations import flow_held_out, price_of_decentralization
+
+    with pytest.raises(ConfigError, match="flow.merge_gap_km=-1.0 must be >= 0"):
+        price_of_decentralization.run(["--agents", "4", "--merge-gap-km", "-1"])
+    with pytest.raises(ConfigError, match="flow.merge_spacing_km=0.0 must be > 0"):
+        flow_held_out.compare_flows(merges=1, adaptive={"merge_spacing_km": 0.0})
