@@ -300,14 +300,15 @@ FLAGS: dict[str, dict[str, Any]] = {
         "metavar": "KM",
         "help": "with --flow adaptive: hold a release while an aircraft of another stream "
         "is within this distance of it once both are projected onto the merge ahead, km "
-        "(default: the flow layer's, 0.3; layered_atm.flow.FlowConfig)",
+        f"(default: the flow layer's, {FlowConfig().merge_gap_km:g}; "
+        "layered_atm.flow.FlowConfig)",
     },
     "merge_spacing_km": {
         "type": float,
         "metavar": "KM",
         "help": "with --flow adaptive: the spacing per unit of speed reserve at which "
-        "aircraft may enter a merge, km (default: the flow layer's, 0.2; "
-        "layered_atm.flow.FlowConfig)",
+        "aircraft may enter a merge, km (default: the flow layer's, "
+        f"{FlowConfig().merge_spacing_km:g}; layered_atm.flow.FlowConfig)",
     },
     "noise_m": {
         "type": float,
