@@ -34,6 +34,10 @@ from casadi as before, so the filter's rows, and so its commands, are those of t
 uncut pair list, bit for bit (``tests/safety/test_pair_cull.py`` compares whole episodes).
 ``h_min`` (the least barrier value per aircraft, a diagnostic) is computed here over all
 pairs, to rounding.
+
+An episode with at least :data:`PARALLEL_MIN_AIRCRAFT` selected aircraft (city scale) is
+scanned on all cores (:func:`_scan_parallel`); each aircraft's scan depends on nothing
+but the inputs, so the pairs are those of the one-core loop, in the same order.
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from layered_atm import kernel_cache, spatial_hash
 from layered_atm.perception import SensedWorld, append_pairs, pair_sensed, pair_states
@@ -58,6 +62,15 @@ its own: fused multiply-adds, reassociation, reciprocals; infinities and NaN kee
 meaning): they change its rounding, which ``CULL_TOL`` covers many times over, not the
 rows that are culled. The search's range and dropout tests keep the exact arithmetic of
 :func:`layered_atm.perception.sensed_pairs`."""
+PARALLEL_MIN_AIRCRAFT = 500
+"""Selected aircraft of one episode from which the scan runs on all cores
+(:func:`_scan_parallel`); below it one core (the trial pool already uses the others)."""
+PARALLEL_KEEP = 32
+"""Kept pairs per aircraft that the parallel scan buffers; an aircraft with more is
+scanned again on one core."""
+PARALLEL_CHUNKS = 64
+"""Chunks of consecutive aircraft the parallel scan hands to the cores (more chunks than
+cores, so that dense and sparse parts of the traffic even out)."""
 TIE_EPS = 1e-6
 """Regulariser of |w|^2 in the tie-break direction (m^2/s^2), as in
 :func:`safety.barriers.tie_break_geometry`."""
@@ -183,6 +196,35 @@ def _scan(
     return n, m2_min / s2 - 1.0, n_sensed
 
 
+@njit(cache=True, parallel=True)
+def _scan_parallel(
+    e, rows_i, rows_c, own, others, vel, visible, r2, key_e, step_e, p, grid, x0, y0, cell,
+    nx, ny, start, items, u_bar, lo, hi, share, flagged, prm, keep_all,
+):  # pragma: no cover - compiled  # fmt: skip
+    """:func:`_scan` of the aircraft ``rows_i`` (``rows_c`` among the active ones) of
+    episode ``e``, in :data:`PARALLEL_CHUNKS` chunks spread over the cores: per aircraft
+    ``(count, h_min, n_sensed)`` and its first :data:`PARALLEL_KEEP` kept neighbours
+    (each aircraft's scan is independent of the others', so the results are those of the
+    one-core loop)."""
+    M = rows_i.size
+    count = np.empty(M, dtype=np.int64)
+    h_min = np.empty(M)
+    n_sensed = np.empty(M, dtype=np.int64)
+    kept = np.empty((M, PARALLEL_KEEP), dtype=np.int64)
+    for k in prange(PARALLEL_CHUNKS):
+        found = np.empty(others.shape[1], dtype=np.int64)
+        for m in range(k * M // PARALLEL_CHUNKS, (k + 1) * M // PARALLEL_CHUNKS):
+            n, h_min[m], n_sensed[m] = _scan(
+                e, rows_i[m], rows_c[m], own, others, vel, visible, r2, key_e, step_e, p,
+                grid, x0, y0, cell, nx, ny, start, items, u_bar, lo, hi, share, flagged, prm,
+                keep_all, found,
+            )  # fmt: skip
+            count[m] = n
+            for a in range(min(n, PARALLEL_KEEP)):
+                kept[m, a] = found[a]
+    return count, h_min, n_sensed, kept
+
+
 @njit(cache=True)
 def _velocities(others):  # pragma: no cover - compiled
     E, N = others.shape[0], others.shape[1]
@@ -224,19 +266,35 @@ def culled_pairs(
         x0, y0, cell, nx, ny, start, items = build_grid(
             others[e, :, 0], others[e, :, 1], visible[e] & grid, 0.5 * (r + MARGIN_M)
         )
+        rows_i = np.empty(N, dtype=np.int64)
+        rows_c = np.empty(N, dtype=np.int64)
+        M = 0
         for i in range(N):
             if not active[e, i]:
                 continue
             c += 1
-            if not select[c]:
-                continue
-            n, h_min[c], ns = _scan(
-                e, i, c, own, others, vel, visible, r2, key[e], step[e], p, grid, x0, y0,
-                cell, nx, ny, start, items, u_bar, lo, hi, share, flagged, prm, keep_all,
-                found,
+            if select[c]:
+                rows_i[M], rows_c[M] = i, c
+                M += 1
+        if M >= PARALLEL_MIN_AIRCRAFT:
+            count, hm, ns_m, kept = _scan_parallel(
+                e, rows_i[:M], rows_c[:M], own, others, vel, visible, r2, key[e], step[e], p,
+                grid, x0, y0, cell, nx, ny, start, items, u_bar, lo, hi, share, flagged, prm,
+                keep_all,
             )  # fmt: skip
+        for m in range(M):
+            i, ci = rows_i[m], rows_c[m]
+            if M >= PARALLEL_MIN_AIRCRAFT and count[m] <= PARALLEL_KEEP:
+                n, h_min[ci], ns = count[m], hm[m], ns_m[m]
+                found[:n] = kept[m, :n]
+            else:
+                n, h_min[ci], ns = _scan(
+                    e, i, ci, own, others, vel, visible, r2, key[e], step[e], p, grid, x0, y0,
+                    cell, nx, ny, start, items, u_bar, lo, hi, share, flagged, prm, keep_all,
+                    found,
+                )  # fmt: skip
             n_sensed += ns
-            pair_i, pair_j, own_c, q = append_pairs(pair_i, pair_j, own_c, q, e, N, i, c, found, n)
+            pair_i, pair_j, own_c, q = append_pairs(pair_i, pair_j, own_c, q, e, N, i, ci, found, n)
     z = pair_states(own, others, pair_i, pair_j, q, N)
     return own_c[:q].copy(), z, pair_j[:q].copy(), h_min, n_sensed
 

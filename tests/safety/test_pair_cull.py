@@ -164,3 +164,34 @@ def test_degenerate_scenes_filter_alike(name):
         np.testing.assert_array_equal(safe, safe_ref)
         for k in info:
             np.testing.assert_allclose(info[k], info_ref[k], rtol=1e-12, atol=1e-12, err_msg=k)
+
+
+@pytest.mark.parametrize("keep_all", [False, True])
+def test_the_multicore_scan_gives_the_one_core_pairs(keep_all):
+    """An episode with at least PARALLEL_MIN_AIRCRAFT selected aircraft is scanned on all
+    cores, and aircraft with more than PARALLEL_KEEP kept pairs again on one; its pairs,
+    h_min and count equal those of the one-core scan of the same aircraft (two calls
+    below the threshold, their results in order)."""
+    from safety.pair_cull import PARALLEL_KEEP, PARALLEL_MIN_AIRCRAFT
+
+    n = PARALLEL_MIN_AIRCRAFT + 100
+    dyn = DynamicsConfig.from_profile("paper")
+    filt = CBFFilter(CBFConfig(dynamics=dyn))
+    state = scene(7, n)
+    state[0, :, 0:2] *= 2.0  # 12 km square: dense enough for > PARALLEL_KEEP kept pairs
+    active = np.ones((1, n), dtype=bool)
+    own = state[0]
+    lo, hi = input_box(own, dyn, np.full(n, dyn.v_max_mps))
+    u_bar = lo + np.random.default_rng(8).uniform(0.0, 1.0, (n, 2)) * (hi - lo)
+    pairs = CulledPairs(state, active, filt.config.sensing_range_m**2, None, 0.5, filt.params)
+    every = np.ones(n, dtype=bool)
+    parts = [np.arange(n) < n // 2, np.arange(n) >= n // 2]
+    assert all(p.sum() < PARALLEL_MIN_AIRCRAFT for p in parts)
+    whole = pairs._pairs(u_bar, lo, hi, every, keep_all)
+    halves = [pairs._pairs(u_bar, lo, hi, p, keep_all) for p in parts]
+    for k in range(3):  # own index, pair states, share
+        np.testing.assert_array_equal(whole[k], np.concatenate([h[k] for h in halves]))
+    np.testing.assert_array_equal(whole[3], np.where(parts[0], halves[0][3], halves[1][3]))
+    assert whole[4] == halves[0][4] + halves[1][4]
+    if keep_all:  # aircraft with more pairs than the buffer: scanned again on one core
+        assert np.bincount(whole[0], minlength=n).max() > PARALLEL_KEEP
