@@ -579,6 +579,12 @@ def validate_summary(d: Any) -> None:
         errs.append(f"'traffic' must be one of {list(TRAFFIC_MODES)}")
     if d.get("flow", "fixed") not in FLOW_MODES:
         errs.append(f"'flow' must be one of {list(FLOW_MODES)}")
+    params = d.get("flow_parameters", {})
+    if not isinstance(params, dict) or any(
+        k not in FLOW_PARAMETERS or isinstance(v, bool) or not isinstance(v, (int, float))
+        for k, v in params.items()
+    ):
+        errs.append(f"'flow_parameters' must map some of {list(FLOW_PARAMETERS)} to numbers")
     for n, metrics in (d.get("results") or {}).items():
         if not (isinstance(n, str) and n.isdigit() and int(n) >= 1):
             errs.append(f"results key {n!r} must be a positive aircraft count")

@@ -56,7 +56,7 @@ from typing import Any, TypeVar
 
 from experiments.capacity import capacity_md, read_curves
 from experiments.eval_config import off_nominal_label
-from experiments.evaluate import filter_label, is_stat, validate_summary
+from experiments.evaluate import filter_label, flow_label, is_stat, validate_summary
 from experiments.report_figures import (
     FILTER_ORDER,
     figures_md,
@@ -405,8 +405,9 @@ def traffic_mode(s: dict[str, Any]) -> str:
 
 
 def flow_mode(s: dict[str, Any]) -> str:
-    """The summary's flow layer (``fixed`` before it was recorded)."""
-    return str(s.get("flow") or "fixed")
+    """The summary's flow layer with the parameters it set (``fixed`` before it was
+    recorded; :func:`experiments.evaluate.flow_label`)."""
+    return flow_label({**s, "flow": s.get("flow") or "fixed"})
 
 
 def group_title(s: dict[str, Any], slow: dict[str, int]) -> str:

@@ -35,7 +35,13 @@ def truncate(path):
     path.write_bytes(data[: len(data) // 2])
 
 
-BAD_SUMMARIES = {"truncated": None, "list": "[]", "number": "5", "routes not an object": "routes"}
+BAD_SUMMARIES = {
+    "truncated": None,
+    "list": "[]",
+    "number": "5",
+    "routes not an object": "routes",
+    "flow parameter unknown": "flow_parameters",
+}
 
 
 def spoil_summary(d, kind):
@@ -44,6 +50,8 @@ def spoil_summary(d, kind):
         truncate(p)
     elif kind == "routes not an object":
         p.write_text(json.dumps({**json.loads(p.read_text()), "routes": 5}))
+    elif kind == "flow parameter unknown":
+        p.write_text(json.dumps({**json.loads(p.read_text()), "flow_parameters": {"gap": 1}}))
     else:
         p.write_text(BAD_SUMMARIES[kind])
     return p

@@ -116,6 +116,17 @@ def test_an_adaptive_parameter_changes_the_releases(tmp_path):
     assert spawn[1.5].sum() > spawn[None].sum()
 
 
+def test_report_keeps_runs_of_other_adaptive_parameters_apart(tmp_path):
+    base = ["eval", *TINY, "--filter", "none", "--flow", "adaptive", "--workers", "1"]
+    assert run_cli([*base, "--out", str(tmp_path / "runs" / "a")]) == 0
+    argv = [*base, "--merge-gap-km", "0.15", "--out", str(tmp_path / "runs" / "b")]
+    assert run_cli(argv) == 0
+    out = tmp_path / "r"
+    assert run_cli(["report", str(tmp_path / "runs"), "--format", "md", "--out", str(out)]) == 0
+    text = (tmp_path / "r.md").read_text()
+    assert "adaptive flow" in text and "adaptive (merge_gap_km 0.15) flow" in text
+
+
 def test_bad_flow_flag_exits_2(tmp_path, capsys):
     assert run_cli(["eval", *TINY, "--flow", "greedy", "--out", str(tmp_path / "x")]) == 2
     assert "--flow" in capsys.readouterr().err
