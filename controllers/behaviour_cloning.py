@@ -77,7 +77,7 @@ def behaviour_clone(actor: Actor, cfg: TrainConfig, device: torch.device) -> dic
                 flown = cmd + rng.normal(0.0, cfg.bc_noise, cmd.shape) * 0.5 * (high - low)
             sim.step(np.clip(flown, low, high) * sim.obs["active"][..., None])
 
-    optim = torch.optim.Adam(actor.parameters(), lr=cfg.bc_lr)
+    optim = torch.optim.Adam(actor.parameters(), lr=cfg.bc_lr, foreach=True)
 
     def fit(epochs: int) -> list[float]:
         """Fit the actor to all the data for ``epochs`` epochs (on ``update_threads``
@@ -101,7 +101,7 @@ def behaviour_clone(actor: Actor, cfg: TrainConfig, device: torch.device) -> dic
                     loss = loss - cfg.bc_nll * d.log_prob(x[idx]).sum(-1).mean()
                 optim.zero_grad(set_to_none=True)
                 loss.backward()
-                nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm)
+                nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm, foreach=True)
                 optim.step()
                 total += loss.item() * len(idx)
             losses.append(total / len(x))

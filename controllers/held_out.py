@@ -1,7 +1,8 @@
 """Held-out scoring of the deterministic policy: validation during training and
 checkpoint selection.
 
-Every function flies the Beta mean of the actor (no exploration, no safety filter) on
+Every function flies the Beta mean of the actor (no exploration, no safety filter;
+through its numpy forward pass, :class:`~controllers.fast_actor.FastActor`) on
 episodes it draws itself (no autoreset), all in lockstep with one actor call per step,
 and reports per set of episodes the mean C% (conformance), S% (completion), speed (kt),
 I% (interventions) and the :func:`~layered_atm.metrics.selection_score`:
@@ -11,6 +12,9 @@ I% (interventions) and the :func:`~layered_atm.metrics.selection_score`:
 * :func:`held_out_scores` - one metered episode on each of a list of networks;
 * :func:`validate_transfer` - zero-shot on held-out junction chains and merges
   (:mod:`layered_atm.junction_chains`, ``transfer_seed``).
+
+The flights run on the CPU whatever ``device`` the actor was trained on (the numpy
+forward pass copies its weights); ``device`` is kept in the signatures for the callers.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from controllers.model import Actor, obs_tensors
+from controllers.fast_actor import FastActor
+from controllers.model import Actor
 from controllers.train_config import TrainConfig
 from layered_atm.config import EnvConfig
 from layered_atm.junction_chains import junction_chains, junction_merges
@@ -32,7 +37,6 @@ def _scores(
     sims: list[BatchedCorridorSim],
     obs: list[Observation],
     actor: Actor,
-    device: torch.device,
     steps: int,
 ) -> list[dict[str, float]]:
     """Fly the deterministic policy on each of ``sims`` (no autoreset) from its reset
@@ -40,15 +44,20 @@ def _scores(
     per step (so all the sims need the same number of aircraft per episode); per sim, the
     mean C%, S%, speed (kt), I% and the :func:`selection_score` over its episodes."""
     live = list(range(len(sims)))
+    fast = FastActor(actor)
     for _ in range(steps):
-        v, nb, m, act = (torch.cat(t) for t in zip(*(obs_tensors(obs[i], device) for i in live)))
-        env_v = torch.as_tensor(
-            np.concatenate([obs[i].turn_envelope_mps for i in live]),
-            dtype=torch.float32,
-            device=device,
-        ).flatten()
-        cmd = actor.deterministic(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1), env_v)
-        cmd = (cmd.view(*act.shape, 2) * act.unsqueeze(-1)).cpu().numpy().astype(np.float64)
+        v, nb, m, act, env_v = (
+            np.concatenate([getattr(obs[i], k) for i in live])
+            for k in ("vector", "neighbors", "neighbor_mask", "active", "turn_envelope_mps")
+        )
+        rows = act.shape
+        cmd = fast.command(
+            v.reshape(-1, v.shape[-1]),
+            nb.reshape(-1, *nb.shape[-2:]),
+            m.reshape(-1, m.shape[-1]),
+            env_v.reshape(-1),
+        )
+        cmd = (cmd.reshape(*rows, 2) * act[..., None]).astype(np.float64)
         start = 0
         for i in live:
             n = sims[i].num_envs
@@ -92,7 +101,7 @@ def validate_policy(
     sim = BatchedCorridorSim(
         load_network(cfg.network), cfg.num_agents, n_ep, config=env_cfg, seed=sd, autoreset=False
     )
-    return _scores([sim], [sim.reset(sd)], actor, device, env_cfg.num_steps)[0]
+    return _scores([sim], [sim.reset(sd)], actor, env_cfg.num_steps)[0]
 
 
 @torch.no_grad()
@@ -118,9 +127,7 @@ def held_out_scores(
         )
         for net in networks
     ]
-    return _scores(
-        sims, [sim.reset(cfg.transfer_seed) for sim in sims], actor, device, env_cfg.num_steps
-    )
+    return _scores(sims, [sim.reset(cfg.transfer_seed) for sim in sims], actor, env_cfg.num_steps)
 
 
 def validate_transfer(actor: Actor, cfg: TrainConfig, device: torch.device) -> dict[str, float]:

@@ -212,7 +212,19 @@ class GraphEncoder(nn.Module):
     Output ``(B, 2 * hidden)``: ego embedding (``hidden``) and the aggregated neighbour
     message (``hidden``, zero when no neighbour is in range). Neighbours are embedded
     with ``embed`` features; each attention layer adds its message to the ego query
-    (residual), so several layers stack.
+    (residual), so several layers stack:
+
+        e = ego(x),  h_j = nbr(n_j)                 for the observed neighbours j
+        per layer, heads of width d = embed / heads:
+          q = W_q q_in + b_q,  [k_j, v_j] = W_kv h_j + b_kv
+          w_j = softmax_j(q . k_j / sqrt(d))        over the observed j of the row
+          msg = act(W_o sum_j w_j v_j + b_o) [any observed],  q_in = q_in + msg
+
+    Only the observed neighbours pass through the network: their rows are packed (about
+    a third of the ``K`` slots in training) and the softmax and the weighted sum run per
+    row over the packed pairs (``scatter_reduce`` / ``index_add``), which equals the
+    dense masked attention (-inf bias on unobserved slots) to float32 rounding and
+    costs half as much, forward and backward.
     """
 
     def __init__(self, mc: ModelConfig) -> None:
@@ -241,17 +253,23 @@ class GraphEncoder(nn.Module):
         e = self.ego(_input_features(vector))
         if not self.layers:
             return torch.cat([e, torch.zeros_like(e)], -1)
-        h = self.nbr(neighbors)  # (B, K, D)
-        B, K, D = h.shape
+        B = mask.shape[0]
+        D = self.layers[0]["kv"].in_features
         H, dh = self.heads, D // self.heads
+        row = mask.nonzero()[:, 0]  # the row of each observed neighbour, (M,)
+        h = self.nbr(neighbors[mask])  # (M, D)
         any_n = mask.any(-1, keepdim=True)  # (B, 1)
-        bias = torch.where(mask, 0.0, -1e9).view(B, 1, 1, K)
+        row_h = row.unsqueeze(-1).expand(-1, H)
         q_in, msg = e, torch.zeros_like(e)
         for layer in self.layers:
-            q = layer["q"](q_in).view(B, H, 1, dh)
-            k, v = layer["kv"](h).view(B, K, 2, H, dh).permute(2, 0, 3, 1, 4)  # (B, H, K, dh)
-            w = torch.softmax(q @ k.transpose(-1, -2) / math.sqrt(dh) + bias, -1)  # (B,H,1,K)
-            m = (w @ v).reshape(B, D)
+            q = layer["q"](q_in).view(B, H, dh)
+            kv = layer["kv"](h)
+            k, v = kv[:, :D].view(-1, H, dh), kv[:, D:].view(-1, H, dh)
+            s = (q[row] * k).sum(-1) / math.sqrt(dh)  # (M, H)
+            top = s.new_full((B, H), -math.inf).scatter_reduce(0, row_h, s.detach(), "amax")
+            ex = (s - top[row]).exp()
+            w = ex / ex.new_zeros(B, H).index_add(0, row, ex)[row]
+            m = v.new_zeros(B, H, dh).index_add(0, row, w.unsqueeze(-1) * v).view(B, D)
             msg = self.act(layer["o"](m)) * any_n
             q_in = q_in + msg
         return torch.cat([e, msg], -1)
@@ -367,7 +385,14 @@ class Critic(nn.Module):
     state, permutation invariant), the share of aircraft still active and the elapsed
     share of the episode (so time-outs are predictable and can be treated as terminal).
     Inputs are grouped per episode ``(B, N, ...)``; ``neighbors``/``mask`` are accepted
-    for interface symmetry with the actor (the pooled context already covers them)."""
+    for interface symmetry with the actor (the pooled context already covers them).
+
+        z_i = ego(x_i),  c = [mean_active z, max_active z, active share, time share]
+        V_i = head([z_i, c])
+
+    The head's first layer is applied as ``W_z z_i + (W_c c + b)``, its context term once
+    per episode and broadcast to the episode's agents: the same linear map as on the
+    concatenation (to float32 rounding), without building it."""
 
     def __init__(self, mc: ModelConfig) -> None:
         super().__init__()
@@ -378,6 +403,7 @@ class Critic(nn.Module):
             _mlp([3 * mc.hidden + 2, mc.hidden], act), nn.Linear(mc.hidden, 1)
         )
         nn.init.orthogonal_(self.head[-1].weight, 1.0)
+        self.z_dim = mc.hidden
 
     def forward(
         self,
@@ -390,13 +416,16 @@ class Critic(nn.Module):
         N = vector.shape[1]
         z = self.ego(_input_features(vector))  # (B, N, H)
         a = active.float().unsqueeze(-1)
-        cnt = a.sum(1, keepdim=True)
-        mean = (z * a).sum(1, keepdim=True) / cnt.clamp(min=1.0)
-        mx = torch.where(a > 0, z, torch.full_like(z, -1.0)).amax(1, keepdim=True)  # tanh range
-        share = (cnt / N).expand(*z.shape[:2], 1)
-        tf = time_frac.view(-1, 1, 1).expand(*z.shape[:2], 1)
-        g = torch.cat([z, mean.expand_as(z), mx.expand_as(z), share, tf], -1)
-        return self.head(g).squeeze(-1)
+        cnt = a.sum(1)
+        mean = (z * a).sum(1) / cnt.clamp(min=1.0)
+        mx = torch.where(a > 0, z, torch.full_like(z, -1.0)).amax(1)  # tanh range
+        context = torch.cat([mean, mx, cnt / N, time_frac.view(-1, 1)], -1)  # (B, 2H + 2)
+        # the first head layer on [z, context]: its context columns once per episode
+        first, hidden = self.head[0][0], self.z_dim
+        pre = F.linear(z, first.weight[:, :hidden]) + F.linear(
+            context, first.weight[:, hidden:], first.bias
+        ).unsqueeze(1)
+        return self.head[1](self.head[0][1](pre)).squeeze(-1)
 
 
 def obs_tensors(

@@ -190,7 +190,13 @@ class Learner:
         """Fresh networks (from the torch generator's current state) and optimizer."""
         actor, critic = Actor(mc).to(device), Critic(mc).to(device)
         params = list(actor.parameters()) + list(critic.parameters())
-        return cls(actor, critic, params, torch.optim.Adam(params, lr=lr, eps=1e-5), ValueNorm())
+        return cls(
+            actor,
+            critic,
+            params,
+            torch.optim.Adam(params, lr=lr, eps=1e-5, foreach=True),
+            ValueNorm(),
+        )
 
 
 @dataclass
@@ -498,7 +504,7 @@ def ppo_update(
                 loss = cfg.vf_coef * v_loss
             optim.zero_grad(set_to_none=True)
             loss.backward()
-            nn.utils.clip_grad_norm_(learner.params, cfg.max_grad_norm)
+            nn.utils.clip_grad_norm_(learner.params, cfg.max_grad_norm, foreach=True)
             optim.step()
             with torch.no_grad():
                 kl = ((ratio - 1) - log_ratio).mean().item()
