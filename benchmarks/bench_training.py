@@ -8,7 +8,7 @@ steps = 40,960 agent-steps per update), flies a few rollouts to fill the episode
 times ``--updates`` updates for each count of torch threads in the PPO epochs
 (``update_threads``), and prints per setting the median milliseconds of the rollout and
 of the update and the agent-steps per second of the two together. Validation,
-checkpoints and logs are not included (in a training run they add about a tenth).
+checkpoints and logs are not included (in a training run they add a tenth to a fifth).
 
 Target (city-scale issue): >= 100,000 agent-steps/s on 2 cores.
 
