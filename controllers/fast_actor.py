@@ -119,6 +119,10 @@ class FastActor:
         self.head = [lin(actor.head[0][0]), lin(actor.head[1])]
         self.low = np.asarray(mc.action_low, dtype=np.float32)
         self.high = np.asarray(mc.action_high, dtype=np.float32)
+        # the clip of aircraft_commands, in float64 as the simulator takes commands
+        self.bounds = tuple(
+            np.asarray(b, dtype=np.float64) for b in (mc.action_low, mc.action_high)
+        )
 
     def __getstate__(self) -> dict[str, Any]:
         """Picklable (for process pools): the thread pool is not copied, a new one starts
@@ -202,6 +206,38 @@ class FastActor:
         x = self._unit(vector, neighbors, mask)
         vec, env = _blocks(vector, np.float32), _blocks(turn_envelope, np.float32)
         return self._to_command(x, vec, env).reshape(-1, 2)[:B]
+
+    def aircraft_commands(
+        self,
+        vector: np.ndarray,
+        neighbors: np.ndarray,
+        mask: np.ndarray,
+        active: np.ndarray,
+        turn_envelope: np.ndarray,
+    ) -> np.ndarray:
+        """Commands ``(..., 2)`` float64 (rad/s, m/s^2) of aircraft indexed ``(...)``
+        (episodes x aircraft): observation arrays ``vector (..., 20)``, ``neighbors (...,
+        K, 5)``, ``mask (..., K)``, ``active (...)``, ``turn_envelope (...)`` m/s. Only the
+        active aircraft's rows go through the network; their :meth:`command` is clipped
+        to the actuator bounds, the inactive aircraft's commands are zero."""
+        vec = np.asarray(vector, dtype=np.float32)
+        shape = vec.shape[:-1]
+        rows = np.flatnonzero(np.asarray(active).reshape(-1))
+        nb = np.asarray(neighbors, dtype=np.float32)
+        mk = np.asarray(mask, dtype=bool)
+        env = np.asarray(turn_envelope, dtype=np.float32).reshape(-1)
+        cmd = np.zeros((math.prod(shape), 2))
+        if rows.size:
+            flat = (
+                vec.reshape(-1, vec.shape[-1]),
+                nb.reshape(-1, *nb.shape[-2:]),
+                mk.reshape(-1, mk.shape[-1]),
+                env,
+            )
+            if rows.size < cmd.shape[0]:  # all active: no copy
+                flat = tuple(a[rows] for a in flat)
+            cmd[rows] = np.clip(self.command(*flat).astype(np.float64), *self.bounds)
+        return cmd.reshape(*shape, 2)
 
     def _unit(self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """The Beta mean ``(blocks, ROWS, 2)`` of the rows padded to whole blocks, computed
@@ -293,30 +329,11 @@ class FastPolicy:
     not depend on the batch (module docstring), so no row padding is needed."""
 
     def __init__(self, policy: Any) -> None:  # noqa: ANN401 - a MARLPolicy
-        self.policy = policy
         self.actor = FastActor(policy.actor)
-        self.low = np.asarray(policy.model_config.action_low, dtype=np.float64)
-        self.high = np.asarray(policy.model_config.action_high, dtype=np.float64)
 
     def act(self, obs: Observation) -> np.ndarray:
         """Commands ``(E, N, 2)``: turn rate (rad/s), acceleration (m/s^2); only the
         active aircraft's rows go through the network."""
-        vec = np.asarray(obs.vector, dtype=np.float32)
-        shape = vec.shape[:-1]
-        rows = np.flatnonzero(np.asarray(obs.active).reshape(-1))
-        nb = np.asarray(obs.neighbors, dtype=np.float32)
-        mask = np.asarray(obs.neighbor_mask, dtype=bool)
-        env = np.asarray(obs.turn_envelope_mps, dtype=np.float32).reshape(-1)
-        cmd = np.zeros((math.prod(shape), 2))
-        if rows.size:
-            flat = (
-                vec.reshape(-1, vec.shape[-1]),
-                nb.reshape(-1, *nb.shape[-2:]),
-                mask.reshape(-1, mask.shape[-1]),
-                env,
-            )
-            if rows.size < cmd.shape[0]:  # all active: no copy
-                flat = tuple(a[rows] for a in flat)
-            got = self.actor.command(*flat)
-            cmd[rows] = np.clip(got.astype(np.float64), self.low, self.high)
-        return cmd.reshape(*shape, 2)
+        return self.actor.aircraft_commands(
+            obs.vector, obs.neighbors, obs.neighbor_mask, obs.active, obs.turn_envelope_mps
+        )

@@ -46,18 +46,12 @@ def _scores(
     live = list(range(len(sims)))
     fast = FastActor(actor)
     for _ in range(steps):
-        v, nb, m, act, env_v = (
-            np.concatenate([getattr(obs[i], k) for i in live])
-            for k in ("vector", "neighbors", "neighbor_mask", "active", "turn_envelope_mps")
+        cmd = fast.aircraft_commands(
+            *(
+                np.concatenate([getattr(obs[i], k) for i in live])
+                for k in ("vector", "neighbors", "neighbor_mask", "active", "turn_envelope_mps")
+            )
         )
-        rows = act.shape
-        cmd = fast.command(
-            v.reshape(-1, v.shape[-1]),
-            nb.reshape(-1, *nb.shape[-2:]),
-            m.reshape(-1, m.shape[-1]),
-            env_v.reshape(-1),
-        )
-        cmd = (cmd.reshape(*rows, 2) * act[..., None]).astype(np.float64)
         start = 0
         for i in live:
             n = sims[i].num_envs

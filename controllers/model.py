@@ -403,7 +403,6 @@ class Critic(nn.Module):
             _mlp([3 * mc.hidden + 2, mc.hidden], act), nn.Linear(mc.hidden, 1)
         )
         nn.init.orthogonal_(self.head[-1].weight, 1.0)
-        self.z_dim = mc.hidden
 
     def forward(
         self,
@@ -421,7 +420,7 @@ class Critic(nn.Module):
         mx = torch.where(a > 0, z, torch.full_like(z, -1.0)).amax(1)  # tanh range
         context = torch.cat([mean, mx, cnt / N, time_frac.view(-1, 1)], -1)  # (B, 2H + 2)
         # the first head layer on [z, context]: its context columns once per episode
-        first, hidden = self.head[0][0], self.z_dim
+        first, hidden = self.head[0][0], z.shape[-1]
         pre = F.linear(z, first.weight[:, :hidden]) + F.linear(
             context, first.weight[:, hidden:], first.bias
         ).unsqueeze(1)
