@@ -13,6 +13,8 @@ For each nominal mode and for no filter / each of the CBF filter's barriers
 (``closest_approach``, ``hocbf_distance``, ``route``: no corridors here, so ``route``
 predicts straight flight) / ``closest+predictive`` (``closest_approach`` with the
 predictive evasion where the QP is infeasible, ``CBFConfig(evasion="predictive")``) /
+``closest+safe_set`` (the evasion only where the QP's command would leave the safe set,
+``CBFConfig(evade_trigger="safe_set")``) / ``closest+gamma1`` (``CBFConfig(gamma=1)``) /
 ``mvp`` (BlueSky's modified voltage potential, the classic baseline), it reports time
 in loss of separation (share of aircraft-steps whose exact between-step distance to
 some other aircraft is below 0.15 km), the filter-active share
@@ -24,7 +26,7 @@ range) and the mean filter time.
         [--equal-weights]
 
 ``--equal-weights``: the CBF filters with equal input weights, 30 s look-ahead and gamma
-0.3 instead of the profile's defaults.
+0.3 instead of the profile's defaults (and no ``closest+gamma1`` row).
 """
 
 from __future__ import annotations
@@ -113,6 +115,9 @@ def run(args: argparse.Namespace) -> None:
     for name in BARRIERS:
         filters[name] = CBFFilter(CBFConfig(dynamics=dyn, barrier=name, **kw))
     filters["closest+predictive"] = CBFFilter(CBFConfig(dynamics=dyn, evasion="predictive", **kw))
+    filters["closest+safe_set"] = CBFFilter(CBFConfig(dynamics=dyn, evade_trigger="safe_set", **kw))
+    if not args.equal_weights:
+        filters["closest+gamma1"] = CBFFilter(CBFConfig(dynamics=dyn, gamma=1.0))
     filters["mvp"] = MVPFilter(MVPConfig(dynamics=dyn))
     for filt in list(filters.values())[1:]:
         # warm-up (compiled kernels load or compile on the first call; not timed)

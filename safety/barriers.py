@@ -238,6 +238,9 @@ BARRIERS: dict[str, Formula] = {
     "hocbf_distance": squared_distance,
     "route": route_prediction,
 }
+FIRST_ORDER = frozenset({"closest_approach", "route"})
+"""Barriers of discrete relative degree 1: c(X, u) = h(F(X, u)) - (1 - gamma) h(X)
+(:attr:`BarrierModel.relative_degree`; ``hocbf_distance`` has 2)."""
 ROUTED = frozenset({"route"})
 """Barriers that read the routes (their pair input carries r_i, r_j)."""
 

@@ -122,10 +122,24 @@ never NaN; it is not ``infeasible`` (which is about separation).
 
 Infeasible separation: brake and turn away. Where the QP needed slack (status
 ``STATUS_SLACK``, or ``STATUS_FALLBACK`` on a numerical failure) and its command u
-violates the exact (nonlinear) separation condition of some neighbour j by more than
-``fallback_tol`` = epsilon, Delta_ij(u) + share * c0_ij < -epsilon, the command is
-replaced by the evasion command, a = lo_a = max(a_min, (v_min - v) / dt) (hardest
-braking) with a full-rate turn chosen by ``evasion``:
+fails the test of ``evade_trigger`` for some neighbour j, the command is replaced by the
+evasion command. With epsilon = ``fallback_tol``:
+
+* ``condition`` (default): u violates the exact (nonlinear) separation condition by more
+  than epsilon, Delta_ij(u) + share * c0_ij < -epsilon;
+* ``safe_set`` (the relative-degree-1 barriers, :data:`safety.barriers.FIRST_ORDER`): it
+  does, and it also takes the pair out of the safe set at the next step, at its share:
+  Delta_ij(u) + share * (c0_ij + (1 - gamma) h_ij) < -epsilon. Since c = h(F(X, u)) -
+  (1 - gamma) h(X), the left side is aircraft i's part of h_ij(X_{k+1}) when j takes
+  the rest (all of it against a neighbour that does not yield, share 1). So the QP's
+  command is kept where the pair stays predicted clear over the horizon and only the
+  gamma decay rate could not be met, which is what a pair closing fast from far away
+  cannot meet (its predicted miss distance at the horizon shrinks by up to the closing
+  speed each step): two streams converging on a merge 2.3 km apart, predicted 210 m
+  clear in 20 s. With gamma = 1 the two tests are one.
+
+The evasion command is a = lo_a = max(a_min, (v_min - v) / dt) (hardest braking) with a
+full-rate turn chosen by ``evasion``:
 
 * ``bearing`` (default): omega = -omega_max if beta_k >= -beta_0, +omega_max otherwise,
   beta_k = wrap(atan2(p_k - p_i) - theta_i) in [-pi, pi), where k is the most critical
@@ -204,6 +218,7 @@ from layered_atm.validation import (
 )
 from safety.barriers import (
     BARRIERS,
+    FIRST_ORDER,
     PAIR_OUT,
     PARAM_NAMES,
     ROUTE_DIM,
@@ -239,6 +254,7 @@ ANY_CHANGE = 1e-9
 DEAD_AHEAD_RAD = 1e-6
 """Bearing within which the bearing evasion takes a neighbour as dead ahead (beta_0)."""
 EVASIONS = ("bearing", "predictive")
+EVADE_TRIGGERS = ("condition", "safe_set")
 
 
 PROFILE_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -272,7 +288,8 @@ class CBFConfig:
     ``predictive`` (the best of three held manoeuvres); for ``predictive``,
     ``evade_turn_rad``: the heading change (rad) of a full-rate turn that sets the
     look-ahead, ``evade_tie_m``: how much worse (m) the right turn may score and still
-    be chosen.
+    be chosen; ``evade_trigger``: when the QP's command is replaced, ``condition`` or
+    ``safe_set`` (module docstring, "Infeasible separation").
 
     ``pair_cull``: drop redundant ``closest_approach`` rows in the pair search, before
     casadi evaluates the barrier terms (exact: the same commands; module docstring,
@@ -307,6 +324,7 @@ class CBFConfig:
     intervention_tol: float = 0.01
     fallback_tol: float = 0.01
     evasion: str = "bearing"
+    evade_trigger: str = "condition"
     evade_turn_rad: float = 1.0
     evade_tie_m: float = 1.0
     corridor_walls: bool = False
@@ -347,6 +365,12 @@ class CBFConfig:
         require_positive("tie_break_m", self.tie_break_m, allow_zero=True)
         require_positive("fallback_tol", self.fallback_tol, allow_zero=True)
         require_choice("evasion", self.evasion, EVASIONS)
+        require_choice("evade_trigger", self.evade_trigger, EVADE_TRIGGERS)
+        if self.evade_trigger == "safe_set" and self.barrier not in FIRST_ORDER:
+            raise ConfigError(
+                f"evade_trigger='safe_set' needs a barrier of relative degree 1 "
+                f"({sorted(FIRST_ORDER)}); barrier={self.barrier!r} takes 'condition'"
+            )
         require_positive("evade_turn_rad", self.evade_turn_rad)
         require_positive("evade_tie_m", self.evade_tie_m, allow_zero=True)
         require_range("responsibility", self.responsibility, 0.0, 1.0)
@@ -860,9 +884,8 @@ class CBFFilter:
         pairs: _PairList | CulledPairs,
     ) -> None:
         """Brake and turn away (module docstring) where the QP needed slack and ``u``
-        violates the exact separation condition of a neighbour (every pair of ``pairs``,
-        at its responsibility) by more than ``fallback_tol``; ``u`` and ``status`` are
-        updated in place."""
+        fails the ``evade_trigger`` test toward a neighbour (every pair of ``pairs``, at
+        its responsibility); ``u`` and ``status`` are updated in place."""
         slack = (status == STATUS_SLACK) | (status == STATUS_FALLBACK)
         if not slack.any():
             return
@@ -872,7 +895,11 @@ class CBFFilter:
         z[:, 8:10] = u[oi]
         nb = z[:, 4:8]
         out = self._pair_terms(z, age)
-        fails = out[:, 2] + pair_share * out[:, 1] < -self.config.fallback_tol  # delta, c0
+        cfg = self.config
+        delta, c0, h = out[:, 2], out[:, 1], out[:, 0]
+        fails = delta + pair_share * c0 < -cfg.fallback_tol
+        if cfg.evade_trigger == "safe_set":
+            fails &= delta + pair_share * (c0 + (1.0 - cfg.gamma) * h) < -cfg.fallback_tol
         if not fails.any():
             return
         evading = np.zeros(own.shape[0], dtype=bool)

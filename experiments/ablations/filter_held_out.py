@@ -13,6 +13,9 @@ aircraft counts, once per filter setting:
   second to separation, :class:`safety.CBFConfig`);
 * ``cbf+predictive`` - with the predictive evasion where the QP is infeasible
   (``CBFConfig(evasion="predictive")``, :mod:`safety.cbf_filter`);
+* ``cbf+safe_set`` - the evasion only where the QP's command would leave the safe set
+  (``CBFConfig(evade_trigger="safe_set")``);
+* ``cbf+gamma1`` - the one-step safe set, ``CBFConfig(gamma=1)``;
 * ``cbf@B`` and ``cbf+walls@B`` - the same with the separation barrier ``B`` (each of
   ``--barrier``, :data:`safety.BARRIERS`) instead of the default.
 
@@ -64,6 +67,8 @@ def settings(barriers: tuple[str, ...] = ()) -> dict[str, tuple[str, dict[str, A
         "mvp": ("mvp", {}),
         "cbf+walls": ("cbf", {"corridor_walls": True}),
         "cbf+predictive": ("cbf", {"evasion": "predictive"}),
+        "cbf+safe_set": ("cbf", {"evade_trigger": "safe_set"}),
+        "cbf+gamma1": ("cbf", {"gamma": 1.0}),
     }
     for b in barriers:
         out[f"cbf@{b}"] = ("cbf", {"barrier": b})

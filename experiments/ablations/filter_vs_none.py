@@ -7,7 +7,9 @@ on the very trials of the ``cbf`` arm (the same specs, seeds and policy, the fil
 as the eval CLI builds it with the fields of the variant changed): ``B`` (a separation
 barrier of :data:`safety.BARRIERS`), ``B+walls`` (with the airspace rows), either with
 ``+equal`` (equal input weights, 30 s look-ahead, gamma 0.3: the ``authors_code``
-defaults, :data:`safety.cbf_filter.PROFILE_DEFAULTS`). It prints one
+defaults, :data:`safety.cbf_filter.PROFILE_DEFAULTS`), and with ``+safe_set`` (the
+fallback's ``evade_trigger="safe_set"``) or ``+gamma1`` (``gamma=1``: the one-step safe
+set, where the two fallback triggers are one). It prints one
 row per variant and aircraft count: mean C%, speed, I% exact, the filter's activity (> 1%
 of an actuator range, and any change), and the least exact separation over the trials
 with the number of trials below the 0.15 km standard (the ``none`` arm's row first).
@@ -37,16 +39,27 @@ VARIANT_MEANS = (
 EQUAL = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3}
 
 
+OPTIONS = ("walls", "equal", "safe_set", "gamma1")
+"""The options a variant label may add to its barrier, in this order."""
+
+
 def variant_fields(label: str) -> dict:
-    """The :class:`safety.CBFConfig` fields of a variant label (``B[+walls][+equal]``)."""
+    """The :class:`safety.CBFConfig` fields of a variant label
+    (``B[+walls][+equal][+safe_set][+gamma1]``)."""
     barrier, *opts = label.split("+")
-    if barrier not in BARRIERS or not set(opts) <= {"walls", "equal"} or len(set(opts)) < len(opts):
+    ordered = [o for o in OPTIONS if o in opts]
+    if barrier not in BARRIERS or opts != ordered or {"equal", "gamma1"} <= set(opts):
         raise ConfigError(
-            f"--variants {label!r}: expected B[+walls][+equal] with B one of {list(BARRIERS)}"
+            f"--variants {label!r}: expected B[+walls][+equal][+safe_set][+gamma1] with B "
+            f"one of {list(BARRIERS)} (+equal and +gamma1 both set gamma)"
         )
     out: dict = {"barrier": barrier, "corridor_walls": "walls" in opts}
     if "equal" in opts:
         out.update(EQUAL, slack_linear=None, slack_quadratic=None)
+    if "safe_set" in opts:
+        out["evade_trigger"] = "safe_set"
+    if "gamma1" in opts:
+        out["gamma"] = 1.0
     return out
 
 
@@ -115,7 +128,8 @@ def run(argv=None) -> str:  # noqa: ANN001
         default=[],
         metavar="LABEL",
         help=(
-            f"CBF variants to fly on the cbf arm's trials: B[+walls][+equal], B of {list(BARRIERS)}"
+            "CBF variants to fly on the cbf arm's trials: B[+walls][+equal][+safe_set][+gamma1], "
+            f"B of {list(BARRIERS)}"
         ),
     )
     p.add_argument(

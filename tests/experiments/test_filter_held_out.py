@@ -29,6 +29,8 @@ def test_settings_fly_the_same_merges_and_the_default_barrier_is_the_plain_cbf()
         "mvp",
         "cbf+walls",
         "cbf+predictive",
+        "cbf+safe_set",
+        "cbf+gamma1",
         f"cbf@{default}",
         f"cbf+walls@{default}",
     ]

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from exp_helpers import run_cli
 
 from experiments.ablations import curriculum, filter_vs_none, filter_walls
+from layered_atm.validation import ConfigError
 
 
 def test_report_side_by_side(tiny_run, tiny_cbf_run):
@@ -77,6 +79,21 @@ def test_ablation_filter_vs_none(tmp_path):
     )
     assert "| 2 | conformance_pct |" in text and "cbf - none" in text
     assert (tmp_path / "comparison.md").is_file()
+
+
+def test_filter_variant_labels_give_their_fields_and_bad_ones_are_named():
+    f = filter_vs_none.variant_fields
+    assert f("closest_approach") == {"barrier": "closest_approach", "corridor_walls": False}
+    assert f("route+walls+safe_set") == {
+        "barrier": "route",
+        "corridor_walls": True,
+        "evade_trigger": "safe_set",
+    }
+    assert f("closest_approach+gamma1")["gamma"] == 1.0
+    assert f("closest_approach+equal")["gamma"] == 0.3
+    for bad in ("closest_approach+gamma1+walls", "closest_approach+equal+gamma1", "x+walls"):
+        with pytest.raises(ConfigError, match="--variants"):
+            f(bad)
 
 
 def test_ablation_filter_walls(tmp_path):

@@ -8,14 +8,17 @@ import pytest
 
 from layered_atm.config import DynamicsConfig
 from layered_atm.dynamics import step_dynamics
+from layered_atm.validation import ConfigError
 from safety import (
     STATUS_EVADE,
     STATUS_NOMINAL,
+    STATUS_SLACK,
     STATUS_SOLVED,
     CBFConfig,
     CBFFilter,
     input_box,
 )
+from safety.cbf_filter import EVADE_TRIGGERS
 
 PROFILES = ("paper", "authors_code")
 SOLVERS = ("fast", "cvxpy")
@@ -205,3 +208,133 @@ def test_intervention_counts_above_one_percent_and_any_change():
     nominal[0, 0] = dyn.omega_max_radps * 1.5
     _, info = filt.filter(own, nominal, own[::-1, None, :])
     assert info["intervened"].tolist() == [True, False]
+
+
+def _closest_approach_h(xi: np.ndarray, xj: np.ndarray, sep_m: float, horizon_s: float) -> float:
+    """The ``closest_approach`` barrier of one pair (numpy, as in its docstring)."""
+    r = xi[:2] - xj[:2]
+    w = xi[3] * np.array([np.cos(xi[2]), np.sin(xi[2])]) - xj[3] * np.array(
+        [np.cos(xj[2]), np.sin(xj[2])]
+    )
+    t = np.clip(-(r @ w) / (w @ w + 1e-6), 0.0, horizon_s)
+    m = r + t * w
+    return float(m @ m / sep_m**2 - 1.0)
+
+
+def _euler(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """The barrier's step F(x, u) (no speed limits)."""
+    return np.array(
+        [
+            x[0] + dt * x[3] * np.cos(x[2]),
+            x[1] + dt * x[3] * np.sin(x[2]),
+            x[2] + dt * u[0],
+            x[3] + dt * u[1],
+        ]
+    )
+
+
+def _next_h_at_share(cfg: CBFConfig, xi, u, xj, share: float) -> float:
+    """Aircraft i's part of the pair barrier at the next step when the neighbour takes the
+    rest: h(F(x_i, u), F(x_j, 0)) - (1 - share) h(F(x_i, 0), F(x_j, 0))."""
+    dt, s, T = cfg.dynamics.dt_s, cfg.barrier_separation_m, cfg.horizon_s
+    xj1 = _euler(xj, np.zeros(2), dt)
+    moved = _closest_approach_h(_euler(xi, u, dt), xj1, s, T)
+    held = _closest_approach_h(_euler(xi, np.zeros(2), dt), xj1, s, T)
+    return moved - (1.0 - share) * held
+
+
+def _condition_at_share(cfg: CBFConfig, xi, u, xj, share: float) -> float:
+    """Aircraft i's part of the separation condition, Delta_i(u) + share c0: its part of
+    the next step's barrier less share (1 - gamma) h(X)."""
+    now = _closest_approach_h(xi, xj, cfg.barrier_separation_m, cfg.horizon_s)
+    return _next_h_at_share(cfg, xi, u, xj, share) - share * (1.0 - cfg.gamma) * now
+
+
+def test_evade_trigger_defaults_and_validation():
+    """``condition`` by default; ``safe_set`` only for the relative-degree-1 barriers; bad
+    values name the field."""
+    assert CBFConfig().evade_trigger == "condition"
+    CBFConfig(barrier="route", evade_trigger="safe_set").validate()
+    with pytest.raises(ConfigError, match="evade_trigger='safe_set' needs a barrier"):
+        CBFConfig(barrier="hocbf_distance", evade_trigger="safe_set").validate()
+    with pytest.raises(ConfigError, match="evade_trigger"):
+        CBFConfig(evade_trigger="always").validate()
+
+
+# Two streams converging on a merge, 2.3 km apart (a scene of a held-out merge): the
+# straight-line prediction closes fast at the horizon, so the gamma decay rate cannot be
+# met, but the pair stays predicted clear.
+CONVERGING = np.array(
+    [
+        [-1390.86771, 83.043073, 0.149446, 67.019211],
+        [209.022084, 1733.252779, -1.69625, 64.236496],
+    ]
+)
+CONVERGING_NOMINAL = np.array([[0.00726, -1.0], [-0.018978, 2.0]])
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_pair_that_stays_clear_keeps_the_qp_command(solver):
+    """The QP needs slack for aircraft 1 (the decay rate cannot be met): ``condition``
+    replaces its command by the evasion, ``safe_set`` keeps the QP's command, whose next
+    step keeps the pair in the safe set at its share (checked with the numpy barrier)."""
+    cfgs = {t: CBFConfig(gamma=0.6, solver=solver, evade_trigger=t) for t in EVADE_TRIGGERS}
+    nb = CONVERGING[::-1, None]
+    out = {t: CBFFilter(c).filter(CONVERGING, CONVERGING_NOMINAL, nb) for t, c in cfgs.items()}
+    assert out["condition"][1]["status"][1] == STATUS_EVADE
+    safe, info = out["safe_set"]
+    assert info["status"][1] == STATUS_SLACK and info["infeasible"][1]
+    assert info["h_min"][1] > 0
+    cfg = cfgs["safe_set"]
+    kept = _next_h_at_share(cfg, CONVERGING[1], safe[1], CONVERGING[0], cfg.responsibility)
+    assert kept >= -cfg.fallback_tol
+    assert out["condition"][0][1, 1] == safe[1, 1] == -1.0  # both brake at the limit
+
+
+def test_safe_set_trigger_evades_exactly_where_the_pair_would_leave_the_safe_set(monkeypatch):
+    """Dense random scenes: an aircraft whose QP needed slack flies the evasion under
+    ``safe_set`` exactly where the QP's command fails, toward some neighbour, both its
+    part of the separation condition and its part of the next step's barrier (by more
+    than fallback_tol; numpy barrier), and keeps the QP's command otherwise; ``condition``
+    replaces every command ``safe_set`` replaces, and more (gamma 0.3, where the decay
+    rate binds far from the safe set's boundary)."""
+    rng = np.random.default_rng(7)
+    gamma = 0.3
+    cfg = CBFConfig(gamma=gamma, evade_trigger="safe_set")
+    kept = evaded = 0
+    for _ in range(20):
+        n = 16
+        own = np.column_stack(
+            (
+                rng.uniform(-1500, 1500, (n, 2)),
+                rng.uniform(-np.pi, np.pi, n),
+                rng.uniform(60, 90, n),
+            )
+        )
+        nominal = np.column_stack((rng.uniform(-0.07, 0.07, n), rng.uniform(-1, 2, n)))
+        nb = np.broadcast_to(own, (n, n, 4)).copy()
+        mask = ~np.eye(n, dtype=bool)
+        runs = {
+            t: CBFFilter(CBFConfig(gamma=gamma, evade_trigger=t)).filter(own, nominal, nb, mask)
+            for t in EVADE_TRIGGERS
+        }
+        with monkeypatch.context() as m:
+            m.setattr(CBFFilter, "_evade", lambda *args: None)
+            qp_cmd, qp_info = CBFFilter(cfg).filter(own, nominal, nb, mask)
+        status = runs["safe_set"][1]["status"]
+        for i in np.flatnonzero(qp_info["status"] == STATUS_SLACK):
+            r, tol = cfg.responsibility, cfg.fallback_tol
+            leaves = any(
+                _next_h_at_share(cfg, own[i], qp_cmd[i], own[j], r) < -tol
+                and _condition_at_share(cfg, own[i], qp_cmd[i], own[j], r) < -tol
+                for j in range(n)
+                if j != i
+            )
+            assert (status[i] == STATUS_EVADE) == leaves
+            if leaves:
+                assert runs["condition"][1]["status"][i] == STATUS_EVADE
+                evaded += 1
+            else:
+                assert np.array_equal(runs["safe_set"][0][i], qp_cmd[i])
+                kept += runs["condition"][1]["status"][i] == STATUS_EVADE
+    assert kept >= 1 and evaded >= 3
