@@ -18,6 +18,7 @@ from safety import (
     CBFFilter,
     input_box,
 )
+from safety.barriers import BARRIERS, FIRST_ORDER, get_barrier_model
 from safety.cbf_filter import EVADE_TRIGGERS
 
 PROFILES = ("paper", "authors_code")
@@ -259,6 +260,8 @@ def test_evade_trigger_defaults_and_validation():
         CBFConfig(barrier="hocbf_distance", evade_trigger="safe_set").validate()
     with pytest.raises(ConfigError, match="evade_trigger"):
         CBFConfig(evade_trigger="always").validate()
+    for name in BARRIERS:  # the safe-set test reads c = h(F(X, u)) - (1 - gamma) h(X)
+        assert (get_barrier_model(name).relative_degree == 1) == (name in FIRST_ORDER)
 
 
 # Two streams converging on a merge, 2.3 km apart (a scene of a held-out merge): the
