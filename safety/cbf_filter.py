@@ -904,12 +904,12 @@ class CBFFilter:
             return
         evading = np.zeros(own.shape[0], dtype=bool)
         evading[oi[fails]] = True
-        if self.config.evasion == "predictive":
+        if cfg.evasion == "predictive":
             if age is None:
-                sep = np.full(oi.size, self.config.barrier_separation_m)
+                sep = np.full(oi.size, cfg.barrier_separation_m)
             else:
                 ages, where = np.unique(age, return_inverse=True)
-                sep = np.array([self.config.coasted_separation_m(int(a)) for a in ages])[where]
+                sep = np.array([cfg.coasted_separation_m(int(a)) for a in ages])[where]
             self._choose_evasion(own, u, status, lo, hi, evading, oi, nb, sep)
             return
         # bearing: away from the most critical neighbour (lowest h)

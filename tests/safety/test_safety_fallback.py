@@ -222,25 +222,14 @@ def _closest_approach_h(xi: np.ndarray, xj: np.ndarray, sep_m: float, horizon_s:
     return float(m @ m / sep_m**2 - 1.0)
 
 
-def _euler(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
-    """The barrier's step F(x, u) (no speed limits)."""
-    return np.array(
-        [
-            x[0] + dt * x[3] * np.cos(x[2]),
-            x[1] + dt * x[3] * np.sin(x[2]),
-            x[2] + dt * u[0],
-            x[3] + dt * u[1],
-        ]
-    )
-
-
 def _next_h_at_share(cfg: CBFConfig, xi, u, xj, share: float) -> float:
     """Aircraft i's part of the pair barrier at the next step when the neighbour takes the
     rest: h(F(x_i, u), F(x_j, 0)) - (1 - share) h(F(x_i, 0), F(x_j, 0))."""
-    dt, s, T = cfg.dynamics.dt_s, cfg.barrier_separation_m, cfg.horizon_s
-    xj1 = _euler(xj, np.zeros(2), dt)
-    moved = _closest_approach_h(_euler(xi, u, dt), xj1, s, T)
-    held = _closest_approach_h(_euler(xi, np.zeros(2), dt), xj1, s, T)
+    dyn, s, T = cfg.dynamics, cfg.barrier_separation_m, cfg.horizon_s
+    zero = np.zeros(2)
+    xj1 = step_dynamics(xj, zero, dyn, np.inf)  # commands in the input box: F(x, u)
+    moved = _closest_approach_h(step_dynamics(xi, u, dyn, np.inf), xj1, s, T)
+    held = _closest_approach_h(step_dynamics(xi, zero, dyn, np.inf), xj1, s, T)
     return moved - (1.0 - share) * held
 
 
