@@ -111,6 +111,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "flow",
             "merge_gap_km",
             "merge_spacing_km",
+            "spawn_lookahead_s",
         ),
         required=("scenario", "out"),
         trials=3,

@@ -68,6 +68,7 @@ class EvalConfig:
     heterogeneous: float = spec(0.0, ge=0)
     dynamics: str = spec("paper", choices=DYNAMICS_PROFILES)
     spawn: str = spec("metered", choices=SPAWN_MODES)
+    spawn_lookahead_s: float = spec(0.0, ge=0)
     traffic_mode: str = spec("stochastic", choices=TRAFFIC_MODES)
     route_assignment: str = spec("round_robin", choices=ROUTE_ASSIGNMENTS)
     episode_s: float | None = spec(None, gt=0)
@@ -134,6 +135,11 @@ class EvalConfig:
                 raise ConfigError(
                     f"{flag_of(name)} is a parameter of --flow adaptive (got --flow {self.flow})"
                 )
+        if self.spawn_lookahead_s and self.spawn != "metered":
+            raise ConfigError(
+                f"--spawn-lookahead-s {self.spawn_lookahead_s:g} needs --spawn metered "
+                f"(got --spawn {self.spawn})"
+            )
         if self.flow != "fixed" and self.spawn != "metered":
             raise ConfigError(
                 f"--flow {self.flow} needs --spawn metered (got --spawn {self.spawn})"
@@ -259,6 +265,14 @@ FLAGS: dict[str, dict[str, Any]] = {
     },
     "dynamics": {"choices": DYNAMICS_PROFILES, "help": "dynamics profile"},
     "spawn": {"choices": SPAWN_MODES, "help": "entry: metered at each entry point, or queued"},
+    "spawn_lookahead_s": {
+        "type": float,
+        "metavar": "S",
+        "help": "metered entry: also hold a release while another aircraft is predicted "
+        "(both in straight flight) to come within twice the separation of it within S "
+        "seconds, not only while one is that close to the spawn point (0: the distance "
+        "check alone; layered_atm.config.EnvConfig.spawn_lookahead_s)",
+    },
     "traffic_mode": {
         "flag": "--traffic",
         "choices": TRAFFIC_MODES,

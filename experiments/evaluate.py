@@ -127,6 +127,7 @@ SPEC_COLUMNS = (
     "filter_walls",
     "dynamics",
     "spawn",
+    "spawn_lookahead_s",
     "traffic",
     "episode_s",
     "num_slow",
@@ -292,6 +293,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
     base = EnvConfig(
         dynamics=DynamicsConfig.from_profile(cfg.dynamics),
         spawn=cfg.spawn,
+        spawn_lookahead_s=cfg.spawn_lookahead_s,
         route_assignment=cfg.route_assignment,
         traffic=TrafficConfig(mode=cfg.traffic_mode),
         flow=flow_config(cfg),
@@ -328,6 +330,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
                     filter_walls=cfg.filter_walls,
                     dynamics=cfg.dynamics,
                     spawn=cfg.spawn,
+                    spawn_lookahead_s=float(cfg.spawn_lookahead_s),
                     traffic=cfg.traffic_mode,
                     episode_s=float(ep),
                     num_slow=k,
@@ -349,6 +352,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         "filter_walls": cfg.filter_walls,
         "dynamics": cfg.dynamics,
         "spawn": cfg.spawn,
+        "spawn_lookahead_s": float(cfg.spawn_lookahead_s),
         "traffic": cfg.traffic_mode,
         "flow": cfg.flow,
         "flow_parameters": flow_parameters(cfg),
@@ -374,6 +378,7 @@ _RUN_IDENTITY = (
     "filter_walls",
     "dynamics",
     "spawn",
+    "spawn_lookahead_s",
     "traffic",
     "route_assignment",
     "heterogeneous",
@@ -394,6 +399,7 @@ NOMINAL_WORLD = {
 }
 _RUN_DEFAULTS = {
     "filter_walls": False,
+    "spawn_lookahead_s": 0.0,
     "traffic": "deterministic",
     "off_nominal": NOMINAL_WORLD,
     "flow": "fixed",
@@ -517,6 +523,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
             "network": run.get("network"),
             "policy": run.get("policy"),
             "spawn": run["spawn"],
+            "spawn_lookahead_s": float(run.get("spawn_lookahead_s", 0.0)),
             "traffic": run.get("traffic", "deterministic"),
             "flow": run.get("flow", "fixed"),
             "flow_parameters": dict(run.get("flow_parameters") or {}),
@@ -681,7 +688,8 @@ def format_table(summary: dict[str, Any]) -> str:
     lines = [
         f"{summary['scenario']} | {summary['controller']} | filter {filter_label(summary)} | "
         f"{summary['dynamics']} | het {summary.get('heterogeneous', 0)} | "
-        f"flow {flow_label(summary)}",
+        f"flow {flow_label(summary)}"
+        + (f" | spawn look-ahead {look:g} s" if (look := summary.get("spawn_lookahead_s")) else ""),
         head,
     ]
     for message in summary.get("network_warnings") or []:

@@ -38,6 +38,7 @@ import tempfile
 import threading
 import time
 import typing
+import warnings
 import zipfile
 import zlib
 from collections.abc import Callable, Iterable, Sequence
@@ -59,7 +60,7 @@ from layered_atm import Stack
 from layered_atm.config import DynamicsConfig, EnvConfig, TrafficConfig
 from layered_atm.flow_metrics import corridor_conformance, flow_metrics, route_statistics
 from layered_atm.metrics import EpisodeRecord, episode_metrics
-from layered_atm.network import load_network
+from layered_atm.network import NetworkWarning, load_network
 from layered_atm.rollout import run_episodes
 from layered_atm.traffic import plan_episodes
 from layered_atm.validation import ConfigError
@@ -101,6 +102,7 @@ class TrialSpec:
     filter_walls: bool = False
     dynamics: str = "paper"
     spawn: str = "metered"
+    spawn_lookahead_s: float = 0.0
     traffic: str = "deterministic"
     episode_s: float = 300.0
     num_slow: int = 0
@@ -294,8 +296,12 @@ def _load_policy(name: str) -> Any:
 
 
 def _network(scenario: str) -> Any:
+    """The trial's network, loaded once per process; its warnings were reported when the
+    run was planned (``network_warnings``), not again by each worker."""
     if scenario not in _NETWORKS:
-        _NETWORKS[scenario] = load_network(scenario)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NetworkWarning)
+            _NETWORKS[scenario] = load_network(scenario)
     return _NETWORKS[scenario]
 
 
@@ -307,6 +313,7 @@ def env_config(spec: TrialSpec) -> EnvConfig:
         dynamics=DynamicsConfig.from_profile(spec.dynamics),
         episode_s=spec.episode_s,
         spawn=spec.spawn,
+        spawn_lookahead_s=spec.spawn_lookahead_s,
         num_slow=spec.num_slow,
         route_assignment=spec.route_assignment,
         traffic=TrafficConfig(mode=spec.traffic),

@@ -152,6 +152,16 @@ class Network:
         )
 
 
+def route_path_km(network: Network, route: Sequence[str] | int) -> tuple[Point, ...]:
+    """The polyline (km) a route's traffic flies: each corridor's entry and exit gate
+    centres in flight order, then the final goal."""
+    ids = network.routes[route] if isinstance(route, int) else tuple(route)
+    points: list[Point] = []
+    for c in (network.corridor(i) for i in ids):
+        points += [c.entry_km, c.exit_km]
+    return (*points, network.final_goal_km(ids))
+
+
 class NetworkWarning(UserWarning):
     """A network that loads but will give degenerate traffic (see :func:`entry_conflicts`)."""
 
@@ -265,9 +275,35 @@ def entry_conflicts(
     ``approach_km`` before the entry gate, on the corridor axis, where aircraft spawn)
     come closer than ``separation_km``. Aircraft spawned at two such entries are in loss
     of separation from their first step; with queued spawn two of them can sit on one
-    point for the whole episode. One message per pair; empty for a sound network."""
+    point for the whole episode. One message per pair.
+
+    Also entries whose approach lies on another route's path (:func:`route_path_km`: its
+    corridors and the gaps between them, to its final goal) closer than ``separation_km``
+    (an entry corridor that another route flies through, or an approach across another
+    route's corridors): aircraft released there meet the through traffic at their spawn
+    point. The metered release holds a spawn only while an aircraft is within twice the
+    separation of the spawn point, unless ``EnvConfig.spawn_lookahead_s`` also holds it
+    while one is predicted to come that close. One message per entry and route; empty
+    for a sound network."""
     out: list[str] = []
     entries = [network.corridor(c) for c in network.entry_corridors]
+    paths = [route_path_km(network, r) for r in range(len(network.routes))]
+    for e in entries:
+        h = e.heading_rad
+        a0 = (e.entry_km[0] - approach_km * math.cos(h), e.entry_km[1] - approach_km * math.sin(h))
+        for r, route in enumerate(network.routes):
+            if route[0] == e.id:
+                continue
+            path = paths[r]
+            d = min(_segments_km(a0, e.entry_km, p, q) for p, q in zip(path, path[1:]))
+            if d < separation_km:
+                out.append(
+                    f"{network.name}: the approach to entry corridor {e.id} lies "
+                    f"{d:.3f} km from the path of route {network.route_names[r]} (less "
+                    f"than the {separation_km} km separation): its aircraft are released "
+                    "into that route's through traffic (a spawn look-ahead, --spawn-lookahead-s or "
+                    "EnvConfig.spawn_lookahead_s, holds them while it approaches)"
+                )
     for i, a in enumerate(entries):
         for b in entries[i + 1 :]:
             if a.entry_km == b.entry_km and a.exit_km == b.exit_km:

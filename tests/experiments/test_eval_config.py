@@ -117,6 +117,11 @@ def test_ablation_arms_share_everything_but_the_ablated_setting():
         ({"merge_gap_km": 0.2}, "--merge-gap-km is a parameter of --flow adaptive"),
         ({"flow": "adaptive", "merge_gap_km": -0.1}, "--merge-gap-km -0.1 must be >= 0"),
         ({"flow": "adaptive", "merge_spacing_km": 0.0}, "--merge-spacing-km 0.0 must be > 0"),
+        ({"spawn_lookahead_s": -1.0}, "--spawn-lookahead-s -1.0 must be >= 0"),
+        (
+            {"spawn": "queue", "spawn_lookahead_s": 20.0},
+            "--spawn-lookahead-s 20 needs --spawn metered",
+        ),
     ],
 )
 def test_bad_values_name_the_flag(change, message):

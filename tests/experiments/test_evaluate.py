@@ -279,3 +279,61 @@ def test_corridor_conformance_is_recorded_per_trial_and_pooled_in_the_summary(ti
                     if float(r["in_corridor_s"])
                 )
                 assert st["outside_pct"] == pytest.approx(100 * out / sum(t))
+
+
+def test_spawn_lookahead_flag_reaches_the_simulator_and_the_records(tmp_path, capsys):
+    from experiments import trials
+
+    net = tmp_path / "through.yaml"
+    net.write_text(
+        "name: through\ncorridors:\n  - {id: A, entry: [0, 0], exit: [1, 0]}\n"
+        "  - {id: B, entry: [4, 1], exit: [6, 1]}\nroutes: [[A, B], [B]]\n"
+    )
+    out = tmp_path / "look"
+    argv = [
+        "eval",
+        "--scenario",
+        str(net),
+        "--agents",
+        "2",
+        "--trials",
+        "1",
+        "--controller",
+        "rule",
+        "--filter",
+        "none",
+        "--episode-s",
+        "30",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--spawn-lookahead-s",
+        "20",
+        "--out",
+        str(out),
+    ]
+    assert run_cli(argv) == 0
+    cap = capsys.readouterr()
+    assert "warning: through: the approach to entry corridor B lies 0.000 km" in cap.err
+    assert "spawn look-ahead 20 s" in cap.err + cap.out
+    d = json.loads((out / "summary.json").read_text())
+    evaluate.validate_summary(d)
+    assert d["spawn_lookahead_s"] == 20.0
+    assert any("route R1" in m for m in d["network_warnings"])
+    assert list(csv.DictReader((out / "trials.csv").open()))[0]["spawn_lookahead_s"] == "20.0"
+    spec = TrialSpec(**json.loads((out / "trials" / "N002_t0000.json").read_text())["spec"])
+    assert trials.env_config(spec).spawn_lookahead_s == 20.0
+    # another look-ahead is another run: the folder is not reused for it
+    assert run_cli([*argv[:-4], "--out", str(out)]) == 2
+    assert "spawn_lookahead_s differ" in capsys.readouterr().err
+    # a folder written before the flag existed ran the distance check alone (0 s)
+    run = json.loads((out / "run.json").read_text())
+    run.pop("spawn_lookahead_s")
+    run["env_config"]["spawn_lookahead_s"] = 0.0
+    (out / "run.json").write_text(json.dumps(run))
+    for p in (out / "trials").glob("*.json"):
+        res = json.loads(p.read_text())
+        res["spec"].pop("spawn_lookahead_s")
+        p.write_text(json.dumps(res))
+    assert run_cli([*argv[:-4], "--out", str(out)]) == 0
+    assert json.loads((out / "timing.json").read_text())["trials_run"] == 0

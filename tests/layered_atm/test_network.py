@@ -3,7 +3,13 @@ import math
 import pytest
 import yaml
 
-from layered_atm.network import load_network, network_from_dict
+from layered_atm.network import (
+    NetworkWarning,
+    entry_conflicts,
+    load_network,
+    network_from_dict,
+    route_path_km,
+)
 from layered_atm.validation import ConfigError
 
 
@@ -149,3 +155,64 @@ def test_bad_network_files_name_the_field(tmp_path, mutate, message):
 def test_unknown_network_name():
     with pytest.raises(ConfigError, match="built-in"):
         load_network("no_such_network")
+
+
+@pytest.mark.parametrize("name", ["single", "merge", "double_merge", "split_merge", "combined"])
+def test_shipped_networks_have_no_entry_conflicts(name):
+    assert entry_conflicts(load_network(name)) == []
+
+
+def _through_traffic(b_entry, extra_routes=()):
+    return network_from_dict(
+        {
+            "name": "through",
+            "corridors": [
+                {"id": "A", "entry": [0.0, 0.0], "exit": [1.0, 0.0]},
+                {"id": "B", "entry": list(b_entry), "exit": [6.0, 1.0]},
+                {"id": "X", "entry": [3.0, -2.0], "exit": [3.0, 2.0]},
+            ],
+            "routes": [["A", "B"], ["B"], *extra_routes],
+        }
+    )
+
+
+def test_an_entry_that_another_route_flies_through_warns():
+    with pytest.warns(
+        NetworkWarning, match="entry corridor B lies 0.000 km from the path of route R1"
+    ):
+        net = _through_traffic((4.0, 1.0))
+    assert route_path_km(net, 0) == (
+        (0.0, 0.0),
+        (1.0, 0.0),
+        (4.0, 1.0),
+        (6.0, 1.0),
+        net.final_goal_km(0),
+    )
+
+
+def test_an_approach_across_another_routes_corridor_warns():
+    # X (x = 3, y from -2 to 2) crosses the approach to B (the last km before B's entry
+    # gate: x from 3 to 4 at y = 1); X's own approach (y from -3 to -2) is clear of both
+    # other paths
+    with pytest.warns(NetworkWarning) as record:
+        _through_traffic((4.0, 1.0), extra_routes=(["X"],))
+    messages = sorted(str(w.message) for w in record)
+    assert len(messages) == 2
+    assert "entry corridor B" in messages[0] and "route R1" in messages[0]
+    assert "entry corridor B" in messages[1] and "route R3" in messages[1]
+
+
+def test_an_approach_clear_of_every_other_path_does_not_warn():
+    net = network_from_dict(
+        {
+            "name": "apart",
+            "corridors": [
+                {"id": "A", "entry": [0.0, 0.0], "exit": [2.0, 0.0]},
+                {"id": "B", "entry": [0.0, 1.0], "exit": [2.0, 1.0]},
+            ],
+            "routes": [["A"], ["B"]],
+        }
+    )
+    assert entry_conflicts(net) == []
+    # the same approaches 0.1 km apart (less than the 0.15 km separation) do warn
+    assert entry_conflicts(net, separation_km=1.1)
