@@ -283,27 +283,11 @@ def entry_conflicts(
     route's corridors): aircraft released there meet the through traffic at their spawn
     point. The metered release holds a spawn only while an aircraft is within twice the
     separation of the spawn point, unless ``EnvConfig.spawn_lookahead_s`` also holds it
-    while one is predicted to come that close. One message per entry and route; empty
-    for a sound network."""
+    while one is predicted to come that close. One message per entry and route (none for
+    a route whose entry was already reported with it); empty for a sound network."""
     out: list[str] = []
     entries = [network.corridor(c) for c in network.entry_corridors]
-    paths = [route_path_km(network, r) for r in range(len(network.routes))]
-    for e in entries:
-        h = e.heading_rad
-        a0 = (e.entry_km[0] - approach_km * math.cos(h), e.entry_km[1] - approach_km * math.sin(h))
-        for r, route in enumerate(network.routes):
-            if route[0] == e.id:
-                continue
-            path = paths[r]
-            d = min(_segments_km(a0, e.entry_km, p, q) for p, q in zip(path, path[1:]))
-            if d < separation_km:
-                out.append(
-                    f"{network.name}: the approach to entry corridor {e.id} lies "
-                    f"{d:.3f} km from the path of route {network.route_names[r]} (less "
-                    f"than the {separation_km} km separation): its aircraft are released "
-                    "into that route's through traffic (a spawn look-ahead, --spawn-lookahead-s or "
-                    "EnvConfig.spawn_lookahead_s, holds them while it approaches)"
-                )
+    paired: set[tuple[str, str]] = set()  # entry pairs already reported
     for i, a in enumerate(entries):
         for b in entries[i + 1 :]:
             if a.entry_km == b.entry_km and a.exit_km == b.exit_km:
@@ -311,6 +295,7 @@ def entry_conflicts(
                     f"{network.name}: entry corridors {a.id} and {b.id} coincide "
                     "(same entry and exit gates): their aircraft spawn on each other"
                 )
+                paired |= {(a.id, b.id), (b.id, a.id)}
                 continue
             ha, hb = a.heading_rad, b.heading_rad
             a0 = (
@@ -327,6 +312,24 @@ def entry_conflicts(
                     f"{network.name}: the approaches to entry corridors {a.id} and "
                     f"{b.id} come {d:.3f} km close (less than the {separation_km} km "
                     "separation): their aircraft spawn in conflict"
+                )
+                paired |= {(a.id, b.id), (b.id, a.id)}
+    for e in entries:
+        h = e.heading_rad
+        a0 = (e.entry_km[0] - approach_km * math.cos(h), e.entry_km[1] - approach_km * math.sin(h))
+        for r, route in enumerate(network.routes):
+            if route[0] == e.id or (e.id, route[0]) in paired:
+                continue
+            path = route_path_km(network, r)
+            d = min(_segments_km(a0, e.entry_km, p, q) for p, q in zip(path, path[1:]))
+            if d < separation_km:
+                out.append(
+                    f"{network.name}: the approach to entry corridor {e.id} lies "
+                    f"{d:.3f} km from the path of route {network.route_names[r]} (less "
+                    f"than the {separation_km} km separation): its aircraft are released "
+                    "into that route's through traffic (a spawn look-ahead, "
+                    "--spawn-lookahead-s or EnvConfig.spawn_lookahead_s, holds them while "
+                    "it approaches)"
                 )
     return out
 
