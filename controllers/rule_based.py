@@ -18,7 +18,14 @@ arc needs ``v <= omega_max R`` (the ``paper`` profile's 0.075 rad/s makes this b
 junctions). With ``D`` metres to the exit gate, the aircraft keeps
 ``v <= sqrt(v_turn^2 + 2 eta |a_min| D)`` so that it can still brake in time. Before
 the entry gate, the same bound applies to the turn onto the axis. On the last leg the
-goal is a point, so no turn bound applies.
+goal is a point with no heading: no bound at the exit. Past the exit, with the goal
+``d`` away at bearing ``alpha`` off the heading, a full-rate turn of radius ``R`` (centre
+``C`` abeam on the goal's side) has ``|C - G|^2 = d^2 + R^2 - 2 d R sin alpha``; it
+circles the goal without coming within ``r_g`` = ``goal_capture_m`` of it where ``|C - G|
+< R - r_g``. So where ``d sin alpha > r_g`` the aircraft keeps ``v <= turn_margin
+omega_max R_g``, ``R_g = (d^2 - r_g^2) / (2 (d sin alpha - r_g))`` (``alpha`` taken at
+most pi / 2): one that leaves its last corridor off the axis slows until it can turn
+onto the goal instead of orbiting it (at 90 m/s the ``paper`` turn radius is 1.2 km).
 
 **Car following and merging (gap law).** A neighbour counts as a leader when it flies
 ahead in the same direction, or when it is closer than us to our goal point and heads
@@ -51,6 +58,7 @@ class RuleParams:
     turn_margin: float = 0.85
     gap_min_m: float = 350.0
     time_headway_s: float = 2.0
+    goal_capture_m: float = 300.0
     k_gap: float = 0.05
     merge_cos: float = 0.5
     ahead_half_width_m: float = 250.0
@@ -106,6 +114,13 @@ class RuleBasedController:
         )
         v_entry = p.turn_margin * dyn.omega_max_radps * need
         v_des = np.where(s < 0.0, np.minimum(v_des, v_entry), v_des)
+        # past the last exit: the turn onto the goal point
+        d_goal = np.hypot(gx - x, gy - y)
+        off = d_goal * np.sin(np.minimum(np.abs(wrap(np.arctan2(gy - y, gx - x) - th)), np.pi / 2))
+        r_g = p.goal_capture_m
+        radius_goal = (d_goal**2 - r_g**2) / np.maximum(2.0 * (off - r_g), 1e-9)
+        v_goal = np.where(off > r_g, p.turn_margin * dyn.omega_max_radps * radius_goal, np.inf)
+        v_des = np.where(obs.last_leg & (s > L), np.minimum(v_des, v_goal), v_des)
 
         # gap law on leaders (same direction ahead, or closer to our goal and heading there)
         v_des = np.minimum(v_des, self._gap_speed(obs, v))

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -36,3 +38,38 @@ def test_commands_within_limits_and_zero_for_inactive():
     assert np.all(np.abs(cmd[..., 0]) <= dyn.omega_max_radps)
     assert np.all((cmd[..., 1] >= dyn.a_min_mps2) & (cmd[..., 1] <= dyn.a_max_mps2))
     assert np.all(cmd[~obs.active] == 0.0)
+
+
+@pytest.mark.parametrize(
+    "start", [(2667.0, -600.0, 0.0), (2400.0, -600.0, 0.0), (2667.0, -500.0, 0.3)]
+)
+def test_an_aircraft_past_its_last_exit_turns_onto_the_goal_instead_of_circling_it(start):
+    """At 90 m/s a full-rate turn (0.075 rad/s) has a 1.2 km radius; with the goal abeam
+    0.5-0.6 km away that circle never comes within the 0.35 km goal threshold. The speed
+    bound past the last exit slows the aircraft until the turn onto the goal fits."""
+    from layered_atm.dynamics import step_dynamics
+    from layered_atm.network import network_from_dict
+    from layered_atm.sim import BatchedCorridorSim
+
+    net = network_from_dict(
+        {
+            "name": "one",
+            "corridors": [{"id": "A", "entry": [0, 0], "exit": [2, 0]}],
+            "routes": [["A"]],
+        }
+    )
+    dyn = DynamicsConfig()
+    obs = BatchedCorridorSim(net, 1, 1, seed=0).reset(0)
+    assert obs.last_leg[0, 0]
+    goal = obs.goal[0, 0].copy()  # 0.667 km beyond the exit, on the axis
+    ctrl = RuleBasedController(dyn)
+    state = np.array([[[*start, dyn.v_max_mps]]])
+    v_cap = np.full((1, 1), dyn.v_max_mps)
+    reached = None
+    for t in range(200):
+        o = dataclasses.replace(obs, state=state, active=np.ones((1, 1), dtype=bool))
+        state = step_dynamics(state, ctrl.act(o), dyn, v_cap)
+        if np.hypot(*(state[0, 0, :2] - goal)) < 350.0:
+            reached = t
+            break
+    assert reached is not None and reached < 100
