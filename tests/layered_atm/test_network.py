@@ -1,4 +1,6 @@
 import math
+import warnings
+from pathlib import Path
 
 import pytest
 import yaml
@@ -216,3 +218,23 @@ def test_an_approach_clear_of_every_other_path_does_not_warn():
     assert entry_conflicts(net) == []
     # the same approaches 0.1 km apart (less than the 0.15 km separation) do warn
     assert entry_conflicts(net, separation_km=1.1)
+
+
+EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples" / "networks").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
+def test_example_networks_load_and_only_the_feeder_warns(path):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        net = load_network(path)
+    assert net.name == path.stem
+    messages = [str(w.message) for w in caught if issubclass(w.category, NetworkWarning)]
+    if path.stem == "feeder":
+        assert len(messages) == 1 and "entry corridor B" in messages[0]
+    else:
+        assert messages == []
+
+
+def test_the_examples_folder_is_found():
+    assert len(EXAMPLES) >= 6
