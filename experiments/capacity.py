@@ -332,7 +332,8 @@ def format_curve(curve: dict[str, Any]) -> str:
     lines = [
         f"{s['network']} - {s['controller']} controller, filter {s['filter']}"
         f"{'+walls' if s.get('filter_walls') else ''}, flow {evaluate.flow_label(s)}, "
-        f"{s['agents_per_episode']} aircraft, {s['dynamics']} dynamics, "
+        + (f"spawn look-ahead {look:g} s, " if (look := s.get("spawn_lookahead_s")) else "")
+        + f"{s['agents_per_episode']} aircraft, {s['dynamics']} dynamics, "
         f"{s['traffic']} traffic, {s['trials']} trials per rate",
         "",
         "| demand /min | throughput /min | mean entry delay s | S% | C% | I% exact | "

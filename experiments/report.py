@@ -389,13 +389,20 @@ def group_key(s: dict[str, Any]) -> tuple:
         s["scenario"],
         s["controller"],
         s["dynamics"],
-        s.get("spawn"),
+        spawn_label(s),
         traffic_mode(s),
         slow,
         s.get("route_assignment"),
         flow_mode(s),
         off_nominal_label(s.get("off_nominal") or {}),
     )
+
+
+def spawn_label(s: dict[str, Any]) -> str:
+    """The summary's spawn mode, with its spawn look-ahead where one was set
+    (``metered (look-ahead 20 s)``; none before it was recorded)."""
+    look = s.get("spawn_lookahead_s") or 0.0
+    return f"{s.get('spawn', '?')}" + (f" (look-ahead {look:g} s)" if look else "")
 
 
 def traffic_mode(s: dict[str, Any]) -> str:
@@ -423,7 +430,7 @@ def group_title(s: dict[str, Any], slow: dict[str, int]) -> str:
     conditions = off_nominal_label(s.get("off_nominal") or {})
     return (
         f"{scenario_name(s)} - {s['controller']} controller, {het}, dynamics "
-        f"{s['dynamics']}, spawn {s.get('spawn', '?')}, {traffic_mode(s)} traffic"
+        f"{s['dynamics']}, spawn {spawn_label(s)}, {traffic_mode(s)} traffic"
         + ("" if flow_mode(s) == "fixed" else f", {flow_mode(s)} flow")
         + (f"; off-nominal: {conditions}" if conditions else "")
     )

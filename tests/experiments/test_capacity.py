@@ -171,3 +171,24 @@ def test_a_run_folder_from_before_the_flow_layer_resumes(tmp_path):
     assert run_cli(argv) == 0
     assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
     assert run_cli([*argv[:-2], "--flow", "adaptive", "--out", str(out)]) == 2
+
+
+def test_the_curve_title_names_a_spawn_look_ahead():
+    from experiments.capacity import format_curve
+
+    settings = dict(
+        network="merge",
+        controller="rule",
+        filter="none",
+        flow="fixed",
+        agents_per_episode=40,
+        dynamics="paper",
+        traffic="stochastic",
+        trials=3,
+    )
+    sat = dict(capacity_per_min=None, peak_rate_per_min=None)
+    sat["first_loss_of_separation_rate_per_min"] = None
+    title = format_curve({"settings": settings, "rows": [], "saturation": sat}).splitlines()[0]
+    assert "look-ahead" not in title
+    curve = {"settings": {**settings, "spawn_lookahead_s": 20.0}, "rows": [], "saturation": sat}
+    assert "flow fixed, spawn look-ahead 20 s, 40 aircraft" in format_curve(curve)

@@ -187,3 +187,14 @@ def test_reproduction_doc_names_the_folders_with_whole_flight_metrics():
     table = old.split("**Table VI:**")[1].split("**Table")[0]
     assert "| 40 | ours | none | 1 | 99.0 | 100.0 | n/a | n/a |" in table
     assert "**Older metrics:**" not in doc(_summary())
+
+
+def test_runs_with_another_spawn_look_ahead_are_not_put_side_by_side():
+    from experiments.report import group_key, group_title
+
+    base = {"scenario": "merge", "controller": "marl", "dynamics": "paper", "spawn": "metered"}
+    look = {**base, "spawn_lookahead_s": 20.0}
+    assert group_key(base) == group_key({**base, "spawn_lookahead_s": 0.0})
+    assert group_key(base) != group_key(look)
+    assert "spawn metered (look-ahead 20 s)," in group_title(look, {})
+    assert "spawn metered," in group_title(base, {})
