@@ -98,6 +98,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "trials",
             "filter",
             "filter_walls",
+            "evasion",
             "controller",
             "policy",
             "heterogeneous",
@@ -330,8 +331,8 @@ def format_curve(curve: dict[str, Any]) -> str:
         return "n/a" if v is None else f"{v:.{d}f}"
 
     lines = [
-        f"{s['network']} - {s['controller']} controller, filter {s['filter']}"
-        f"{'+walls' if s.get('filter_walls') else ''}, flow {evaluate.flow_label(s)}, "
+        f"{s['network']} - {s['controller']} controller, filter {evaluate.filter_label(s)}, "
+        f"flow {evaluate.flow_label(s)}, "
         + (f"spawn look-ahead {look:g} s, " if (look := s.get("spawn_lookahead_s")) else "")
         + f"{s['agents_per_episode']} aircraft, {s['dynamics']} dynamics, "
         f"{s['traffic']} traffic, {s['trials']} trials per rate",

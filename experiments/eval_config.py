@@ -27,6 +27,8 @@ from layered_atm.validation import ConfigError, check_fields, spec
 from layered_atm.wind import WindConfig
 
 FILTERS = ("cbf", "mvp", "none")
+# the CBF filter's evasion rules (safety.cbf_filter.EVASIONS; a test keeps the two equal)
+EVASIONS = ("bearing", "predictive")
 CONTROLLERS = ("marl", "rule")
 BACKENDS = ("local", "ray")
 
@@ -63,6 +65,7 @@ class EvalConfig:
     trials: int | None = spec(None, ge=1)
     filter: str = spec("cbf", choices=FILTERS)
     filter_walls: bool = False
+    evasion: str = spec("bearing", choices=EVASIONS)
     controller: str | None = spec(None, choices=(None, *CONTROLLERS))
     policy: str | None = None
     heterogeneous: float = spec(0.0, ge=0)
@@ -128,6 +131,10 @@ class EvalConfig:
             raise ConfigError("--address is only used with --backend ray")
         if self.filter_walls and self.filter != "cbf":
             raise ConfigError(f"--filter-walls needs --filter cbf (got --filter {self.filter})")
+        if self.evasion != "bearing" and self.filter != "cbf":
+            raise ConfigError(
+                f"--evasion {self.evasion} needs --filter cbf (got --filter {self.filter})"
+            )
         if self.controller == "rule" and self.policy is not None:
             raise ConfigError("--policy is only used with --controller marl")
         for name in FLOW_PARAMETERS:
@@ -247,6 +254,13 @@ FLAGS: dict[str, dict[str, Any]] = {
         "help": "with --filter cbf: add the corridor-wall barrier, which keeps "
         "aircraft inside their corridor where separation allows "
         "(safety.CBFConfig.corridor_walls)",
+    },
+    "evasion": {
+        "choices": EVASIONS,
+        "help": "with --filter cbf: the brake-and-turn-away command where the QP cannot "
+        "certify separation turns away from the most critical neighbour's bearing "
+        "(bearing) or takes the best of three turns against the neighbours' motion "
+        "(predictive) (safety.CBFConfig.evasion)",
     },
     "controller": {
         "choices": CONTROLLERS,

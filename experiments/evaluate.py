@@ -56,6 +56,7 @@ import numpy as np
 import scipy.stats
 
 from experiments.eval_config import (
+    EVASIONS,
     FILTERS,
     FLOW_PARAMETERS,
     OFF_NOMINAL_FIELDS,
@@ -125,6 +126,7 @@ SPEC_COLUMNS = (
     "policy",
     "filter",
     "filter_walls",
+    "evasion",
     "dynamics",
     "spawn",
     "spawn_lookahead_s",
@@ -328,6 +330,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
                     policy=policy,
                     filter=cfg.filter,
                     filter_walls=cfg.filter_walls,
+                    evasion=cfg.evasion,
                     dynamics=cfg.dynamics,
                     spawn=cfg.spawn,
                     spawn_lookahead_s=float(cfg.spawn_lookahead_s),
@@ -350,6 +353,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         "policy": policy,
         "filter": cfg.filter,
         "filter_walls": cfg.filter_walls,
+        "evasion": cfg.evasion,
         "dynamics": cfg.dynamics,
         "spawn": cfg.spawn,
         "spawn_lookahead_s": float(cfg.spawn_lookahead_s),
@@ -376,6 +380,7 @@ _RUN_IDENTITY = (
     "policy",
     "filter",
     "filter_walls",
+    "evasion",
     "dynamics",
     "spawn",
     "spawn_lookahead_s",
@@ -399,6 +404,7 @@ NOMINAL_WORLD = {
 }
 _RUN_DEFAULTS = {
     "filter_walls": False,
+    "evasion": "bearing",
     "spawn_lookahead_s": 0.0,
     "traffic": "deterministic",
     "off_nominal": NOMINAL_WORLD,
@@ -515,6 +521,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
             "controller": run["controller"],
             "filter": run["filter"],
             "filter_walls": bool(run.get("filter_walls", False)),
+            "evasion": run.get("evasion", "bearing"),
             "dynamics": run["dynamics"],
             "trials": run["trials"],
             "seed": run["seed"],
@@ -580,6 +587,10 @@ def validate_summary(d: Any) -> None:
         errs.append("'filter_walls' must be true or false")
     elif d.get("filter_walls") and d.get("filter") != "cbf":
         errs.append("'filter_walls' is only true with 'filter' 'cbf'")
+    if d.get("evasion", "bearing") not in EVASIONS:
+        errs.append(f"'evasion' must be one of {list(EVASIONS)}")
+    elif d.get("evasion", "bearing") != "bearing" and d.get("filter") != "cbf":
+        errs.append("'evasion' is only 'predictive' with 'filter' 'cbf'")
     if d.get("dynamics") not in ("paper", "authors_code"):
         errs.append("'dynamics' must be 'paper' or 'authors_code'")
     if d.get("traffic", "deterministic") not in TRAFFIC_MODES:
@@ -660,8 +671,13 @@ def write_outputs(out: Path, run: dict[str, Any], results: Sequence[dict[str, An
 
 
 def filter_label(summary: dict[str, Any]) -> str:
-    """``"none"``, ``"cbf"``, or ``"cbf+walls"`` for a run with ``--filter-walls``."""
-    return summary["filter"] + ("+walls" if summary.get("filter_walls") else "")
+    """``"none"``, ``"cbf"``, ``"mvp"``; ``"cbf+walls"`` for a run with ``--filter-walls``,
+    ``"cbf+predictive"`` (``"cbf+walls+predictive"``) with ``--evasion predictive``."""
+    return (
+        summary["filter"]
+        + ("+walls" if summary.get("filter_walls") else "")
+        + ("+predictive" if summary.get("evasion", "bearing") == "predictive" else "")
+    )
 
 
 TABLE_LEGEND = (

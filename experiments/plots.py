@@ -576,7 +576,9 @@ def _filter_figures(eps: Sequence[_Episode], root: Path, odir: Path) -> list[Fig
         if e.net.randomized:
             continue
         ident = {
-            k: v for k, v in e.spec.items() if k not in ("filter", "filter_walls", "save_episode")
+            k: v
+            for k, v in e.spec.items()
+            if k not in ("filter", "filter_walls", "evasion", "save_episode")
         }
         groups.setdefault(json.dumps([e.network, ident], sort_keys=True), {}).setdefault(
             e.filter, e

@@ -20,7 +20,7 @@ from typing import Any
 from layered_atm.validation import ConfigError
 
 FIGURE_INDEX_VERSION = 1
-FILTER_ORDER = ("none", "cbf", "mvp", "cbf+walls")
+FILTER_ORDER = ("none", "cbf", "mvp", "cbf+walls", "cbf+predictive", "cbf+walls+predictive")
 SCENARIO_ORDER = ("single", "merge", "double_merge", "split_merge", "combined")
 
 

@@ -100,6 +100,7 @@ class TrialSpec:
     policy: str | None = None
     filter: str = "none"
     filter_walls: bool = False
+    evasion: str = "bearing"
     dynamics: str = "paper"
     spawn: str = "metered"
     spawn_lookahead_s: float = 0.0
@@ -372,6 +373,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
         cfg.dynamics,
         cfg.separation_km,
         spec.filter_walls,
+        spec.evasion,
         declared_sensing_error_m(cfg),
     )
     if key not in _FILTERS:
@@ -385,6 +387,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
                     dynamics=cfg.dynamics,
                     separation_km=cfg.separation_km,
                     corridor_walls=spec.filter_walls,
+                    evasion=spec.evasion,
                     sensing_error_m=declared_sensing_error_m(cfg),
                 )
             )
@@ -400,12 +403,12 @@ def build_stack(spec: TrialSpec, cfg: EnvConfig) -> Stack:
 # fields that lockstep trials may differ in: besides trial and seed, the per-trial number
 # of slow aircraft (drawn when the episode is planned), its filter (called per step for
 # the trials that have it), the NMAC distance (a metric) and whether to keep the record
-_PER_TRIAL = ("trial", "seed", "num_slow", "filter", "filter_walls", "nmac_km")
+_PER_TRIAL = ("trial", "seed", "num_slow", "filter", "filter_walls", "evasion", "nmac_km")
 
 
 def group_key(spec: TrialSpec) -> tuple:
     """What trials must share to fly in lockstep: every field of the spec but
-    ``trial``, ``seed``, ``num_slow``, ``filter``, ``filter_walls``, ``nmac_km`` and
+    ``trial``, ``seed``, ``num_slow``, ``filter``, ``filter_walls``, ``evasion``, ``nmac_km`` and
     ``save_episode`` (scenario, aircraft count, controller, dynamics, traffic, episode
     length, ...)."""
     d = spec.identity()

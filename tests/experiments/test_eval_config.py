@@ -118,6 +118,8 @@ def test_ablation_arms_share_everything_but_the_ablated_setting():
         ({"flow": "adaptive", "merge_gap_km": -0.1}, "--merge-gap-km -0.1 must be >= 0"),
         ({"flow": "adaptive", "merge_spacing_km": 0.0}, "--merge-spacing-km 0.0 must be > 0"),
         ({"spawn_lookahead_s": -1.0}, "--spawn-lookahead-s -1.0 must be >= 0"),
+        ({"filter": "none", "evasion": "predictive"}, "--evasion predictive needs --filter cbf"),
+        ({"evasion": "sideways"}, "--evasion"),
         (
             {"spawn": "queue", "spawn_lookahead_s": 20.0},
             "--spawn-lookahead-s 20 needs --spawn metered",
@@ -133,3 +135,10 @@ def test_bad_values_name_the_flag(change, message):
 def test_no_hand_made_namespaces_in_the_harness():
     for path in (ROOT / "experiments").rglob("*.py"):
         assert "argparse.Namespace(" not in path.read_text(), path
+
+
+def test_the_evasion_choices_are_the_filters():
+    from experiments.eval_config import EVASIONS
+    from safety.cbf_filter import EVASIONS as FILTER_EVASIONS
+
+    assert EVASIONS == FILTER_EVASIONS

@@ -337,3 +337,50 @@ def test_spawn_lookahead_flag_reaches_the_simulator_and_the_records(tmp_path, ca
         p.write_text(json.dumps(res))
     assert run_cli([*argv[:-4], "--out", str(out)]) == 0
     assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
+
+
+def test_evasion_flag_reaches_the_filter_and_the_records(tmp_path, capsys):
+    from experiments import trials
+
+    out = tmp_path / "pred"
+    argv = [
+        "eval",
+        *TINY,
+        "--agents",
+        "3",
+        "--trials",
+        "1",
+        "--filter",
+        "cbf",
+        "--evasion",
+        "predictive",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    ]
+    assert run_cli(argv) == 0
+    assert "filter cbf+predictive" in capsys.readouterr().out
+    d = json.loads((out / "summary.json").read_text())
+    assert d["evasion"] == "predictive" and evaluate.filter_label(d) == "cbf+predictive"
+    assert list(csv.DictReader((out / "trials.csv").open()))[0]["evasion"] == "predictive"
+    spec = TrialSpec(**json.loads((out / "trials" / "N003_t0000.json").read_text())["spec"])
+    cfg = trials.env_config(spec)
+    assert trials.build_stack(spec, cfg).safety_filter.config.evasion == "predictive"
+    plain = TrialSpec(**{**spec.to_dict(), "evasion": "bearing"})
+    assert trials.build_stack(plain, cfg).safety_filter.config.evasion == "bearing"
+    # the two evasions are different runs: the folder is not reused for the other one
+    assert run_cli([a for a in argv if a not in ("--evasion", "predictive")]) == 2
+    with pytest.raises(ConfigError, match="'evasion' is only 'predictive' with 'filter' 'cbf'"):
+        evaluate.validate_summary({**d, "filter": "none"})
+    # a folder written before the flag existed flew the bearing rule
+    run = json.loads((out / "run.json").read_text())
+    run.pop("evasion")
+    (out / "run.json").write_text(json.dumps(run))
+    for p in (out / "trials").glob("*.json"):
+        res = json.loads(p.read_text())
+        res["spec"].pop("evasion")
+        p.write_text(json.dumps(res))
+    bearing = [a for a in argv if a not in ("--evasion", "predictive")]
+    assert run_cli(bearing) == 0
+    assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
