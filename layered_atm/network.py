@@ -198,6 +198,39 @@ def _segments_km(
     )
 
 
+def _segments_to_many_km(
+    a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
+) -> np.ndarray:
+    """Minimum distances (km) between segment a0-a1 ``(2,)`` and each segment b0-b1 ``(M,
+    2)``, as :func:`_segments_km` (0 where they cross)."""
+
+    def point_seg(p: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        ax = q1 - q0
+        n2 = (ax * ax).sum(-1)
+        t = np.clip(((p - q0) * ax).sum(-1) / np.where(n2 > 0, n2, 1.0), 0.0, 1.0)
+        t = np.where(n2 > 0, t, 0.0)
+        return np.hypot(*(p - (q0 + t[..., None] * ax)).T)
+
+    def cross(o: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        return (p[..., 0] - o[..., 0]) * (q[..., 1] - o[..., 1]) - (p[..., 1] - o[..., 1]) * (
+            q[..., 0] - o[..., 0]
+        )
+
+    d1, d2 = cross(b0, b1, a0), cross(b0, b1, a1)
+    d3, d4 = cross(a0, a1, b0), cross(a0, a1, b1)
+    crossing = (d1 * d2 < 0) & (d3 * d4 < 0)
+    a0m, a1m = np.broadcast_to(a0, b0.shape), np.broadcast_to(a1, b0.shape)
+    dist = np.minimum.reduce(
+        [
+            point_seg(a0m, b0, b1),
+            point_seg(a1m, b0, b1),
+            point_seg(b0, a0m, a1m),
+            point_seg(b1, a0m, a1m),
+        ]
+    )
+    return np.where(crossing, 0.0, dist)
+
+
 def shortest_path_km(segments: Sequence[Segment]) -> float:
     """Length (km) of the shortest polyline that passes through a point of each segment of
     ``segments`` in order (km; a point is a segment with equal ends), its first and last
@@ -314,23 +347,31 @@ def entry_conflicts(
                     "separation): their aircraft spawn in conflict"
                 )
                 paired |= {(a.id, b.id), (b.id, a.id)}
+    # every route's path as segments, each distinct segment once with the routes flying it
+    paths = [route_path_km(network, r) for r in range(len(network.routes))]
+    segs = np.array([(*p, *q) for path in paths for p, q in zip(path, path[1:])])
+    owner = np.repeat(np.arange(len(paths)), [len(path) - 1 for path in paths])
+    unique, which = np.unique(segs, axis=0, return_inverse=True)
     for e in entries:
         h = e.heading_rad
         a0 = (e.entry_km[0] - approach_km * math.cos(h), e.entry_km[1] - approach_km * math.sin(h))
-        for r, route in enumerate(network.routes):
-            if route[0] == e.id or (e.id, route[0]) in paired:
+        d = _segments_to_many_km(np.array(a0), np.array(e.entry_km), unique[:, :2], unique[:, 2:])
+        near = d[which] < separation_km
+        least: dict[int, float] = {}
+        for r, dr in zip(owner[near].tolist(), d[which][near].tolist()):
+            least[r] = min(dr, least.get(r, math.inf))
+        for r in sorted(least):
+            first = network.routes[r][0]
+            if first == e.id or (e.id, first) in paired:
                 continue
-            path = route_path_km(network, r)
-            d = min(_segments_km(a0, e.entry_km, p, q) for p, q in zip(path, path[1:]))
-            if d < separation_km:
-                out.append(
-                    f"{network.name}: the approach to entry corridor {e.id} lies "
-                    f"{d:.3f} km from the path of route {network.route_names[r]} (less "
-                    f"than the {separation_km} km separation): its aircraft are released "
-                    "into that route's through traffic (a spawn look-ahead, "
-                    "--spawn-lookahead-s or EnvConfig.spawn_lookahead_s, holds them while "
-                    "it approaches)"
-                )
+            out.append(
+                f"{network.name}: the approach to entry corridor {e.id} lies "
+                f"{least[r]:.3f} km from the path of route {network.route_names[r]} (less "
+                f"than the {separation_km} km separation): its aircraft are released "
+                "into that route's through traffic (a spawn look-ahead, "
+                "--spawn-lookahead-s or EnvConfig.spawn_lookahead_s, holds them while "
+                "it approaches)"
+            )
     return out
 
 

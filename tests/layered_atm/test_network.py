@@ -238,3 +238,24 @@ def test_example_networks_load_and_only_the_feeder_warns(path):
 
 def test_the_examples_folder_is_found():
     assert len(EXAMPLES) >= 6
+
+
+def test_the_batched_segment_distance_equals_the_scalar_one():
+    import numpy as np
+
+    from layered_atm.network import _segments_km, _segments_to_many_km
+
+    rng = np.random.default_rng(0)
+    b = rng.uniform(-2.0, 2.0, (400, 4))
+    b[:20, 2:] = b[:20, :2]  # points
+    b[20:40] = np.array([0.0, 0.0, 1.0, 1.0]) + rng.uniform(-1, 1, (20, 1)) * [
+        1,
+        1,
+        1,
+        1,
+    ]  # collinear
+    for _ in range(20):
+        a = rng.uniform(-2.0, 2.0, 4)
+        fast = _segments_to_many_km(a[:2], a[2:], b[:, :2], b[:, 2:])
+        ref = [_segments_km(tuple(a[:2]), tuple(a[2:]), tuple(x[:2]), tuple(x[2:])) for x in b]
+        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
