@@ -166,43 +166,12 @@ class NetworkWarning(UserWarning):
     """A network that loads but will give degenerate traffic (see :func:`entry_conflicts`)."""
 
 
-def _point_segment_km(
-    p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]
-) -> float:
-    ax, ay = b[0] - a[0], b[1] - a[1]
-    n2 = ax * ax + ay * ay
-    t = 0.0 if n2 == 0 else min(1.0, max(0.0, ((p[0] - a[0]) * ax + (p[1] - a[1]) * ay) / n2))
-    return math.dist(p, (a[0] + t * ax, a[1] + t * ay))
-
-
-def _segments_km(
-    a0: tuple[float, float],
-    a1: tuple[float, float],
-    b0: tuple[float, float],
-    b1: tuple[float, float],
-) -> float:
-    """Minimum distance between segments a0-a1 and b0-b1 (km)."""
-
-    def cross(o: tuple[float, float], p: tuple[float, float], q: tuple[float, float]) -> float:
-        return (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
-
-    d1, d2 = cross(b0, b1, a0), cross(b0, b1, a1)
-    d3, d4 = cross(a0, a1, b0), cross(a0, a1, b1)
-    if d1 * d2 < 0 and d3 * d4 < 0:
-        return 0.0
-    return min(
-        _point_segment_km(a0, b0, b1),
-        _point_segment_km(a1, b0, b1),
-        _point_segment_km(b0, a0, a1),
-        _point_segment_km(b1, a0, a1),
-    )
-
-
 def _segments_to_many_km(
     a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
 ) -> np.ndarray:
     """Minimum distances (km) between segment a0-a1 ``(2,)`` and each segment b0-b1 ``(M,
-    2)``, as :func:`_segments_km` (0 where they cross)."""
+    2)``: 0 where they cross, else the least of the four endpoint-to-segment distances (a
+    segment with equal ends is a point)."""
 
     def point_seg(p: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
         ax = q1 - q0
@@ -320,45 +289,37 @@ def entry_conflicts(
     a route whose entry was already reported with it); empty for a sound network."""
     out: list[str] = []
     entries = [network.corridor(c) for c in network.entry_corridors]
+    gate = np.array([e.entry_km for e in entries])  # (E, 2) entry gate centres
+    heading = np.array([e.heading_rad for e in entries])
+    start = gate - approach_km * np.column_stack((np.cos(heading), np.sin(heading)))
     paired: set[tuple[str, str]] = set()  # entry pairs already reported
     for i, a in enumerate(entries):
-        for b in entries[i + 1 :]:
+        d = _segments_to_many_km(start[i], gate[i], start[i + 1 :], gate[i + 1 :])
+        for b, db in zip(entries[i + 1 :], d.tolist()):
             if a.entry_km == b.entry_km and a.exit_km == b.exit_km:
                 out.append(
                     f"{network.name}: entry corridors {a.id} and {b.id} coincide "
                     "(same entry and exit gates): their aircraft spawn on each other"
                 )
-                paired |= {(a.id, b.id), (b.id, a.id)}
-                continue
-            ha, hb = a.heading_rad, b.heading_rad
-            a0 = (
-                a.entry_km[0] - approach_km * math.cos(ha),
-                a.entry_km[1] - approach_km * math.sin(ha),
-            )
-            b0 = (
-                b.entry_km[0] - approach_km * math.cos(hb),
-                b.entry_km[1] - approach_km * math.sin(hb),
-            )
-            d = _segments_km(a0, a.entry_km, b0, b.entry_km)
-            if d < separation_km:
+            elif db < separation_km:
                 out.append(
                     f"{network.name}: the approaches to entry corridors {a.id} and "
-                    f"{b.id} come {d:.3f} km close (less than the {separation_km} km "
+                    f"{b.id} come {db:.3f} km close (less than the {separation_km} km "
                     "separation): their aircraft spawn in conflict"
                 )
-                paired |= {(a.id, b.id), (b.id, a.id)}
+            else:
+                continue
+            paired |= {(a.id, b.id), (b.id, a.id)}
     # every route's path as segments, each distinct segment once with the routes flying it
     paths = [route_path_km(network, r) for r in range(len(network.routes))]
     segs = np.array([(*p, *q) for path in paths for p, q in zip(path, path[1:])])
     owner = np.repeat(np.arange(len(paths)), [len(path) - 1 for path in paths])
     unique, which = np.unique(segs, axis=0, return_inverse=True)
-    for e in entries:
-        h = e.heading_rad
-        a0 = (e.entry_km[0] - approach_km * math.cos(h), e.entry_km[1] - approach_km * math.sin(h))
-        d = _segments_to_many_km(np.array(a0), np.array(e.entry_km), unique[:, :2], unique[:, 2:])
-        near = d[which] < separation_km
+    for i, e in enumerate(entries):
+        d = _segments_to_many_km(start[i], gate[i], unique[:, :2], unique[:, 2:])[which]
+        near = d < separation_km
         least: dict[int, float] = {}
-        for r, dr in zip(owner[near].tolist(), d[which][near].tolist()):
+        for r, dr in zip(owner[near].tolist(), d[near].tolist()):
             least[r] = min(dr, least.get(r, math.inf))
         for r in sorted(least):
             first = network.routes[r][0]

@@ -232,17 +232,23 @@ def test_filter_walls_flag_reaches_the_filter_and_the_records(tmp_path, capsys):
         evaluate.validate_summary(bad)
 
 
+def _as_written_before(out, key: str) -> None:
+    """Rewrite the run folder ``out`` as a run from before ``key`` existed: without it in
+    ``run.json`` and in every trial's spec."""
+    run = json.loads((out / "run.json").read_text())
+    run.pop(key)
+    (out / "run.json").write_text(json.dumps(run))
+    for p in (out / "trials").glob("*.json"):
+        res = json.loads(p.read_text())
+        res["spec"].pop(key)
+        p.write_text(json.dumps(res))
+
+
 def test_a_run_folder_from_before_filter_walls_resumes(tmp_path):
     out = tmp_path / "old"
     argv = ["eval", *TINY, "--filter", "none", "--workers", "1", "--out", str(out)]
     assert run_cli(argv) == 0
-    run = json.loads((out / "run.json").read_text())
-    run.pop("filter_walls")
-    (out / "run.json").write_text(json.dumps(run))
-    for p in (out / "trials").glob("*.json"):
-        res = json.loads(p.read_text())
-        res["spec"].pop("filter_walls")
-        p.write_text(json.dumps(res))
+    _as_written_before(out, "filter_walls")
     assert run_cli(argv) == 0
     assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
 
@@ -327,14 +333,7 @@ def test_spawn_lookahead_flag_reaches_the_simulator_and_the_records(tmp_path, ca
     assert run_cli([*argv[:-4], "--out", str(out)]) == 2
     assert "spawn_lookahead_s differ" in capsys.readouterr().err
     # a folder written before the flag existed ran the distance check alone (0 s)
-    run = json.loads((out / "run.json").read_text())
-    run.pop("spawn_lookahead_s")
-    run["env_config"]["spawn_lookahead_s"] = 0.0
-    (out / "run.json").write_text(json.dumps(run))
-    for p in (out / "trials").glob("*.json"):
-        res = json.loads(p.read_text())
-        res["spec"].pop("spawn_lookahead_s")
-        p.write_text(json.dumps(res))
+    _as_written_before(out, "spawn_lookahead_s")
     assert run_cli([*argv[:-4], "--out", str(out)]) == 0
     assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
 
@@ -374,13 +373,7 @@ def test_evasion_flag_reaches_the_filter_and_the_records(tmp_path, capsys):
     with pytest.raises(ConfigError, match="'evasion' is only 'predictive' with 'filter' 'cbf'"):
         evaluate.validate_summary({**d, "filter": "none"})
     # a folder written before the flag existed flew the bearing rule
-    run = json.loads((out / "run.json").read_text())
-    run.pop("evasion")
-    (out / "run.json").write_text(json.dumps(run))
-    for p in (out / "trials").glob("*.json"):
-        res = json.loads(p.read_text())
-        res["spec"].pop("evasion")
-        p.write_text(json.dumps(res))
+    _as_written_before(out, "evasion")
     bearing = [a for a in argv if a not in ("--evasion", "predictive")]
     assert run_cli(bearing) == 0
     assert json.loads((out / "timing.json").read_text())["trials_run"] == 0

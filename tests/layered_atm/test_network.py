@@ -240,10 +240,33 @@ def test_the_examples_folder_is_found():
     assert len(EXAMPLES) >= 6
 
 
-def test_the_batched_segment_distance_equals_the_scalar_one():
+def _point_segment_km(p, a, b) -> float:
+    ax, ay = b[0] - a[0], b[1] - a[1]
+    n2 = ax * ax + ay * ay
+    t = 0.0 if n2 == 0 else min(1.0, max(0.0, ((p[0] - a[0]) * ax + (p[1] - a[1]) * ay) / n2))
+    return math.dist(p, (a[0] + t * ax, a[1] + t * ay))
+
+
+def _segments_km(a0, a1, b0, b1) -> float:
+    """Reference: the minimum distance between two segments, one pair at a time."""
+
+    def cross(o, p, q) -> float:
+        return (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
+
+    if cross(b0, b1, a0) * cross(b0, b1, a1) < 0 and cross(a0, a1, b0) * cross(a0, a1, b1) < 0:
+        return 0.0
+    return min(
+        _point_segment_km(a0, b0, b1),
+        _point_segment_km(a1, b0, b1),
+        _point_segment_km(b0, a0, a1),
+        _point_segment_km(b1, a0, a1),
+    )
+
+
+def test_the_batched_segment_distance_equals_a_pairwise_reference():
     import numpy as np
 
-    from layered_atm.network import _segments_km, _segments_to_many_km
+    from layered_atm.network import _segments_to_many_km
 
     rng = np.random.default_rng(0)
     b = rng.uniform(-2.0, 2.0, (400, 4))
@@ -254,6 +277,12 @@ def test_the_batched_segment_distance_equals_the_scalar_one():
         1,
         1,
     ]  # collinear
+    assert (
+        _segments_to_many_km(
+            np.zeros(2), np.array([1.0, 0.0]), np.array([[0.5, -1.0]]), np.array([[0.5, 1.0]])
+        )[0]
+        == 0.0
+    )
     for _ in range(20):
         a = rng.uniform(-2.0, 2.0, 4)
         fast = _segments_to_many_km(a[:2], a[2:], b[:, :2], b[:, 2:])
