@@ -259,8 +259,8 @@ FLAGS: dict[str, dict[str, Any]] = {
         "choices": EVASIONS,
         "help": "with --filter cbf: the brake-and-turn-away command where the QP cannot "
         "certify separation turns away from the most critical neighbour's bearing "
-        "(bearing) or takes the best of three turns against the neighbours' motion "
-        "(predictive) (safety.CBFConfig.evasion)",
+        "(bearing) or takes the best of three turns, braking or holding speed, against "
+        "the neighbours' motion (predictive) (safety.CBFConfig.evasion)",
     },
     "controller": {
         "choices": CONTROLLERS,

@@ -147,12 +147,13 @@ full-rate turn chosen by ``evasion``:
   (positive: on the left): the aircraft turns in the sense that increases |beta_k|, a
   neighbour dead ahead (|beta_k| <= beta_0 = 1e-6 rad, so that rounding cannot split a
   head-on) to the right, as both aircraft of a head-on do.
-* ``predictive``: the best of three manoeuvres held over the evasion look-ahead of
+* ``predictive``: the best of six manoeuvres held over the evasion look-ahead of
   K_e = round(theta_e / (omega_max dt)) steps (theta_e = ``evade_turn_rad`` = 1 rad: as
   long as a full-rate turn takes to change the heading by theta_e; 13 s under
   ``paper``, 3 s under ``authors_code``):
 
-    u_c   = (omega_c, lo_a),   omega_c in {lo_omega, 0, hi_omega}   (right, straight, left)
+    u_c   = (omega_c, a_c),   omega_c in {lo_omega, 0, hi_omega}   (right, straight, left)
+                              a_c in {lo_a, clip(0, lo_a, hi_a)}   (braking, holding speed)
     x_c(k+1) = F(x_c(k), u_c)  (the simulator's Euler step, speed held >= v_min)
     d_cjk = |p_c(k) - (p_j + k dt v_j)|,   k = 1..K_e
     I_c   = sum_j sum_k max(0, s_j - d_cjk)^2        (intrusion, m^2)
@@ -160,10 +161,13 @@ full-rate turn chosen by ``evasion``:
 
   over every neighbour j of the aircraft's pair list (received or coasted, in straight
   flight at its sensed velocity; s_j its barrier separation, widened for a coasted
-  one): the u_c of largest score, the right turn wherever its score is within
-  ``evade_tie_m`` = 1 m of the largest (a symmetric head-on is split to the right by
-  both aircraft). A manoeuvre that keeps every neighbour beyond its separation scores
-  its least distance, one that does not minus its root-sum-square intrusion.
+  one). Braking comes first: of the three braking manoeuvres the one of largest score,
+  the right turn wherever its score is within ``evade_tie_m`` = 1 m of the largest (a
+  symmetric head-on is split to the right by both aircraft); a holding manoeuvre
+  (largest score of the three) only where it scores more than ``evade_tie_m`` above
+  every braking one: a leader braking into a follower closing from behind, which
+  braking cannot help. A manoeuvre that keeps every neighbour beyond its separation
+  scores its least distance, one that does not minus its root-sum-square intrusion.
 
 Without corridors (``benchmarks/bench_safety_montecarlo.py``: random and adversarial
 nominals in an 8 km square) ``predictive`` leaves no loss of separation where
@@ -177,7 +181,8 @@ A violation up to epsilon = 0.01 (the linearisation error) keeps the QP's comman
 margin covers it (h = (s_sep / s)^2 - 1 = -0.12 is the separation itself).
 The wall rows are ignored by this command (separation first). It is applied after either
 solver path, from the solver's u and status only. Braking slows the closure with a
-neighbour ahead; against one closing from behind only the turn helps.
+neighbour ahead; against one closing from behind only the turn (and, for
+``predictive``, holding speed) helps.
 
 Intervention counts. ``intervened``: the command changed by more than
 ``intervention_tol`` (default 0.01, i.e. 1%) of an actuator range, max(|d omega| /
@@ -285,11 +290,12 @@ class CBFConfig:
     condition (barrier units) above which an infeasible QP's command is replaced by the
     brake-and-turn-away command (module docstring); ``evasion``: how that command
     chooses its turn, ``bearing`` (away from the most critical neighbour) or
-    ``predictive`` (the best of three held manoeuvres); for ``predictive``,
-    ``evade_turn_rad``: the heading change (rad) of a full-rate turn that sets the
-    look-ahead, ``evade_tie_m``: how much worse (m) the right turn may score and still
-    be chosen; ``evade_trigger``: when the QP's command is replaced, ``condition`` or
-    ``safe_set`` (module docstring, "Infeasible separation").
+    ``predictive`` (the best of six held manoeuvres: three turns, each braking or holding
+    speed); for ``predictive``, ``evade_turn_rad``: the heading change (rad) of a
+    full-rate turn that sets the look-ahead, ``evade_tie_m``: how much worse (m) the
+    right turn may score and still be chosen, and how much better a holding manoeuvre
+    must score than every braking one; ``evade_trigger``: when the QP's command is
+    replaced, ``condition`` or ``safe_set`` (module docstring, "Infeasible separation").
 
     ``pair_cull``: drop redundant ``closest_approach`` rows in the pair search, before
     casadi evaluates the barrier terms (exact: the same commands; module docstring,
@@ -945,10 +951,12 @@ class CBFFilter:
         row[b] = np.arange(b.size)
         keep = evading[oi]
         po, pn = row[oi[keep]], nb[keep]
-        omega = np.stack((lo[b, 0], np.zeros(b.size), hi[b, 0]), axis=1)  # (B, 3)
+        hold = np.clip(0.0, lo[b, 1], hi[b, 1])
+        omega = np.stack((lo[b, 0], np.zeros(b.size), hi[b, 0]) * 2, axis=1)  # (B, 6)
+        accel = np.stack((lo[b, 1],) * 3 + (hold,) * 3, axis=1)
         n_c = omega.shape[1]
         x = np.repeat(own[b], n_c, axis=0)
-        act = np.column_stack((omega.ravel(), np.repeat(lo[b, 1], n_c)))
+        act = np.column_stack((omega.ravel(), accel.ravel()))
         no_ceiling = np.full(x.shape[0], np.inf)
         vel = pn[:, 3:4] * np.column_stack((np.cos(pn[:, 2]), np.sin(pn[:, 2])))
         least = np.full((po.size, n_c), np.inf)
@@ -965,10 +973,14 @@ class CBFFilter:
         intrusion = np.zeros((b.size, n_c))
         np.add.at(intrusion, po, deficit)
         score = np.where(intrusion > 0, -np.sqrt(intrusion), m)
-        pick = np.argmax(score, axis=1)
-        pick[score[:, 0] >= score.max(axis=1) - cfg.evade_tie_m] = 0  # the right turn
-        u[b, 0] = omega[np.arange(b.size), pick]
-        u[b, 1] = lo[b, 1]
+        braking = score[:, :3].max(axis=1)
+        pick = np.argmax(score[:, :3], axis=1)
+        pick[score[:, 0] >= braking - cfg.evade_tie_m] = 0  # the right turn
+        holding = score[:, 3:].max(axis=1) > braking + cfg.evade_tie_m
+        pick[holding] = 3 + np.argmax(score[holding, 3:], axis=1)
+        rows = np.arange(b.size)
+        u[b, 0] = omega[rows, pick]
+        u[b, 1] = accel[rows, pick]
         status[b] = STATUS_EVADE
 
     def _filter_pairs(

@@ -76,8 +76,8 @@ def test_evasion_against_a_crossing_neighbour(solver, evasion, turn):
 
 
 def _evasion_scores(own, i, neighbours, omega_max, a, dyn, sep_m, steps):
-    """The module docstring's score of aircraft ``i``'s three held manoeuvres (right,
-    straight, left), one aircraft and one step at a time."""
+    """The module docstring's score of aircraft ``i``'s held manoeuvres (right, straight,
+    left at acceleration ``a``), one aircraft and one step at a time."""
     scores = []
     for omega in (-omega_max, 0.0, omega_max):
         x, least, intrusion = own[i].copy(), np.inf, 0.0
@@ -95,15 +95,17 @@ def _evasion_scores(own, i, neighbours, omega_max, a, dyn, sep_m, steps):
 @pytest.mark.parametrize("profile", PROFILES)
 def test_predictive_evasion_is_the_best_scored_manoeuvre(profile):
     """``evasion="predictive"``, dense random scenes: every evading aircraft flies the
-    hardest braking and the turn of best score over the evasion look-ahead (computed here
-    one aircraft at a time), the right turn within ``evade_tie_m`` of the best."""
+    manoeuvre of best score over the evasion look-ahead (computed here one aircraft at a
+    time): the hardest braking with the best turn, the right turn within ``evade_tie_m``
+    of the best, unless holding speed scores more than ``evade_tie_m`` better; both
+    choices occur."""
     dyn = DynamicsConfig.from_profile(profile)
     cfg = CBFConfig(dynamics=dyn, evasion="predictive")
     filt = CBFFilter(cfg)
     steps = round(cfg.evade_turn_rad / (dyn.omega_max_radps * dyn.dt_s))
     assert filt.evade_steps == steps == (13 if profile == "paper" else 3)
     rng = np.random.default_rng(5)
-    checked = 0
+    checked = held = 0
     for _ in range(6):
         n = 10
         own = np.column_stack(
@@ -125,18 +127,22 @@ def test_predictive_evasion_is_the_best_scored_manoeuvre(profile):
                 for j in range(n)
                 if j != i and np.hypot(*(own[j, :2] - own[i, :2])) <= cfg.sensing_range_m
             ]
-            score = _evasion_scores(
-                own, i, near, dyn.omega_max_radps, lo[i, 1], dyn, cfg.barrier_separation_m, steps
-            )
-            best = int(np.argmax(score))
-            if score[0] >= score.max() - cfg.evade_tie_m:
+            args = (near, dyn.omega_max_radps)
+            sep = (dyn, cfg.barrier_separation_m, steps)
+            braking = _evasion_scores(own, i, *args, lo[i, 1], *sep)
+            hold = float(np.clip(0.0, lo[i, 1], hi[i, 1]))
+            holding = _evasion_scores(own, i, *args, hold, *sep)
+            best, a = int(np.argmax(braking)), lo[i, 1]
+            if braking[0] >= braking.max() - cfg.evade_tie_m:
                 best = 0
-            assert safe[i, 0] == pytest.approx(
-                (-dyn.omega_max_radps, 0.0, dyn.omega_max_radps)[best]
-            )
-            assert safe[i, 1] == lo[i, 1]
+            if holding.max() > braking.max() + cfg.evade_tie_m:
+                best, a = int(np.argmax(holding)), hold
+                held += 1
+            turns = (-dyn.omega_max_radps, 0.0, dyn.omega_max_radps)
+            assert safe[i, 0] == pytest.approx(turns[best])
+            assert safe[i, 1] == a
             checked += 1
-    assert checked >= 5
+    assert checked >= 5 and 0 < held < checked
 
 
 @pytest.mark.parametrize("profile", PROFILES)
