@@ -161,6 +161,8 @@ class TrainConfig:
     # part of the environment the policy acts in) and the correction's size is the
     # reward term filter_correction (weight curriculum.final.filter_correction)
     filter: str = spec("none", choices=("none", "cbf"))
+    # its evasion rule where the QP cannot certify separation (safety.CBFConfig.evasion)
+    filter_evasion: str = spec("bearing", choices=("bearing", "predictive"))
     # --- reward and curriculum (final weights; separation ramps, collision last)
     reward: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumSchedule = field(default_factory=_training_curriculum)

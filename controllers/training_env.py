@@ -56,7 +56,9 @@ class MixedSim:
         self.obs = self._cat(self.observations)
         self.final_obs = self.obs
         self.dynamics = cfg.env.dynamics
-        self.filter = CBFFilter(CBFConfig(dynamics=self.dynamics)) if cfg.filter == "cbf" else None
+        self.filter = None
+        if cfg.filter == "cbf":
+            self.filter = CBFFilter(CBFConfig(dynamics=self.dynamics, evasion=cfg.filter_evasion))
 
     def _cat(self, obs: list[Observation]) -> dict[str, np.ndarray]:
         keys = ("vector", "neighbors", "neighbor_mask", "turn_envelope_mps")

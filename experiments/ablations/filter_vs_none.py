@@ -7,9 +7,10 @@ on the very trials of the ``cbf`` arm (the same specs, seeds and policy, the fil
 as the eval CLI builds it with the fields of the variant changed): ``B`` (a separation
 barrier of :data:`safety.BARRIERS`), ``B+walls`` (with the airspace rows), either with
 ``+equal`` (equal input weights, 30 s look-ahead, gamma 0.3: the ``authors_code``
-defaults, :data:`safety.cbf_filter.PROFILE_DEFAULTS`), and with ``+safe_set`` (the
+defaults, :data:`safety.cbf_filter.PROFILE_DEFAULTS`), with ``+safe_set`` (the
 fallback's ``evade_trigger="safe_set"``) or ``+gamma1`` (``gamma=1``: the one-step safe
-set, where the two fallback triggers are one). It prints one
+set, where the two fallback triggers are one), and with ``+predictive`` (the fallback's
+predictive evasion, ``evasion="predictive"``). It prints one
 row per variant and aircraft count: mean C%, speed, I% exact, the filter's activity (> 1%
 of an actuator range, and any change), and the least exact separation over the trials
 with the number of trials below the 0.15 km standard (the ``none`` arm's row first).
@@ -39,19 +40,19 @@ VARIANT_MEANS = (
 EQUAL = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3}
 
 
-OPTIONS = ("walls", "equal", "safe_set", "gamma1")
+OPTIONS = ("walls", "equal", "safe_set", "gamma1", "predictive")
 """The options a variant label may add to its barrier, in this order."""
 
 
 def variant_fields(label: str) -> dict:
     """The :class:`safety.CBFConfig` fields of a variant label
-    (``B[+walls][+equal][+safe_set][+gamma1]``)."""
+    (``B[+walls][+equal][+safe_set][+gamma1][+predictive]``)."""
     barrier, *opts = label.split("+")
     ordered = [o for o in OPTIONS if o in opts]
     if barrier not in BARRIERS or opts != ordered or {"equal", "gamma1"} <= set(opts):
         raise ConfigError(
-            f"--variants {label!r}: expected B[+walls][+equal][+safe_set][+gamma1] with B "
-            f"one of {list(BARRIERS)} (+equal and +gamma1 both set gamma)"
+            f"--variants {label!r}: expected B[+walls][+equal][+safe_set][+gamma1][+predictive]"
+            f" with B one of {list(BARRIERS)} (+equal and +gamma1 both set gamma)"
         )
     out: dict = {"barrier": barrier, "corridor_walls": "walls" in opts}
     if "equal" in opts:
@@ -60,6 +61,8 @@ def variant_fields(label: str) -> dict:
         out["evade_trigger"] = "safe_set"
     if "gamma1" in opts:
         out["gamma"] = 1.0
+    if "predictive" in opts:
+        out["evasion"] = "predictive"
     return out
 
 
@@ -128,7 +131,8 @@ def run(argv=None) -> str:  # noqa: ANN001
         default=[],
         metavar="LABEL",
         help=(
-            "CBF variants to fly on the cbf arm's trials: B[+walls][+equal][+safe_set][+gamma1], "
+            "CBF variants to fly on the cbf arm's trials: "
+            "B[+walls][+equal][+safe_set][+gamma1][+predictive], "
             f"B of {list(BARRIERS)}"
         ),
     )

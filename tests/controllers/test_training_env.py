@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -110,6 +112,17 @@ def test_filter_in_the_loop_executes_the_certified_command_and_prices_its_size()
         np.testing.assert_allclose(sums["filter_correction"], -2.0 * size.sum(), atol=1e-9)
         total += size.sum()
     assert total > 0.1  # the filter did correct
+
+
+def test_the_filter_in_the_loop_flies_the_configured_evasion():
+    from controllers.train_config import TrainConfig
+    from safety.cbf_filter import EVASIONS
+
+    field = next(f for f in dataclasses.fields(TrainConfig) if f.name == "filter_evasion")
+    assert tuple(field.metadata["choices"]) == EVASIONS
+    for evasion in EVASIONS:
+        sim = MixedSim(tiny_config(filter="cbf", filter_evasion=evasion))
+        assert sim.filter.config.evasion == evasion
 
 
 def test_without_the_filter_the_correction_term_is_zero():

@@ -91,7 +91,10 @@ def test_filter_variant_labels_give_their_fields_and_bad_ones_are_named():
     }
     assert f("closest_approach+gamma1")["gamma"] == 1.0
     assert f("closest_approach+equal")["gamma"] == 0.3
-    for bad in ("closest_approach+gamma1+walls", "closest_approach+equal+gamma1", "x+walls"):
+    assert f("closest_approach+walls+predictive")["evasion"] == "predictive"
+    assert "evasion" not in f("closest_approach+walls")  # the eval CLI's evasion
+    bad_labels = ("closest_approach+gamma1+walls", "closest_approach+predictive+walls")
+    for bad in (*bad_labels, "closest_approach+equal+gamma1", "x+walls"):
         with pytest.raises(ConfigError, match="--variants"):
             f(bad)
 
