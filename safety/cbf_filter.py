@@ -170,10 +170,14 @@ full-rate turn chosen by ``evasion``:
   scores its least distance, one that does not minus its root-sum-square intrusion.
 
 Without corridors (``benchmarks/bench_safety_montecarlo.py``: random and adversarial
-nominals in an 8 km square) ``predictive`` leaves no loss of separation where
-``bearing``, whose side can switch from step to step as the most critical neighbour
-changes, leaves a few; on held-out corridor networks it has kept the separation less
-often (README, "Safety filter and the corridors"), so ``bearing`` stays the default.
+nominals in an 8 km square, ``paper`` dynamics) ``predictive`` leaves no loss of
+separation where ``bearing``, whose side can switch from step to step as the most
+critical neighbour changes, leaves a few, and on opposite-direction lanes it keeps the
+separation where ``bearing`` turns an aircraft toward a third one. But it scores its
+manoeuvres as if they acted at once: with commands 3 s late it loses the separation
+where ``bearing``'s hardest braking and consistent turn keep it, and on held-out merges
+it has kept it less often (README, "Safety filter and the corridors"), so ``bearing``
+stays the default.
 Both inputs lie in the box (``input_box``): the command is never the nominal and never
 accelerates (above v_min) into the conflict. Status ``STATUS_EVADE``, ``infeasible``
 True.
