@@ -7,7 +7,8 @@ aircraft has the same traffic in every run). Each run is an ordinary eval folder
 report``); the table goes to ``OUT/off_nominal.md``: per run and aircraft count, C%, I%
 exact and the exact minimum separation (km, the least over the trials), and for the
 non-cooperative rows I% exact and the minimum separation among cooperative aircraft only
-and against the non-cooperative one(s).
+and against the non-cooperative one(s). ``--evasion`` sets the evasion rule of the
+filter's arm.
 
 Levels (the first is each condition's "first level"): traffic position noise sigma 30 /
 100 m (tracked over 5 s, :mod:`layered_atm.perception`, and as received); sensing delay
@@ -128,7 +129,7 @@ def run(argv: Sequence[str] | None = None) -> str:
     p = base_parser(
         "off_nominal",
         __doc__,
-        ("controller", "policy"),
+        ("controller", "policy", "evasion"),
         scenario="merge",
         agents=(20, 40),
         trials=3,
@@ -160,7 +161,10 @@ def run(argv: Sequence[str] | None = None) -> str:
             row: dict[str, Any] = {"scenario": scenario, "label": label, "least": {}}
             for arm in FILTER_ARMS:
                 out = root / scenario / label / arm
-                cfg = replace(base, scenario=scenario, out=str(out), filter=arm, **over)
+                evasion = base.evasion if arm == "cbf" else "bearing"  # the cbf arm's rule
+                cfg = replace(
+                    base, scenario=scenario, out=str(out), filter=arm, evasion=evasion, **over
+                )
                 row[arm] = evaluate.run_eval(cfg, log=lambda *_: None)
                 row["least"][arm] = _least(out, "min_separation_km")
                 row["least"][arm + "_coop"] = _least(out, "min_separation_coop_km")
