@@ -175,7 +175,7 @@ separation where ``bearing``, whose side can switch from step to step as the mos
 critical neighbour changes, leaves a few, and on opposite-direction lanes it keeps the
 separation where ``bearing`` turns an aircraft toward a third one. But it scores its
 manoeuvres as if they acted at once: with commands 3 s late it loses the separation
-where ``bearing``'s hardest braking and consistent turn keep it, and on held-out merges
+where ``bearing``'s hardest braking and steadier turn keep it, and on held-out merges
 it has kept it less often (README, "Safety filter and the corridors"), so ``bearing``
 stays the default.
 Both inputs lie in the box (``input_box``): the command is never the nominal and never
