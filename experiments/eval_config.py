@@ -28,7 +28,7 @@ from layered_atm.wind import WindConfig
 
 FILTERS = ("cbf", "mvp", "none")
 # the CBF filter's evasion rules (safety.cbf_filter.EVASIONS; a test keeps the two equal)
-EVASIONS = ("bearing", "predictive")
+EVASIONS = ("bearing", "predictive", "auto")
 CONTROLLERS = ("marl", "rule")
 BACKENDS = ("local", "ray")
 
@@ -259,8 +259,9 @@ FLAGS: dict[str, dict[str, Any]] = {
         "choices": EVASIONS,
         "help": "with --filter cbf: the brake-and-turn-away command where the QP cannot "
         "certify separation turns away from the most critical neighbour's bearing "
-        "(bearing) or takes the best of three turns, braking or holding speed, against "
-        "the neighbours' motion (predictive) (safety.CBFConfig.evasion)",
+        "(bearing), takes the best of three turns, braking or holding speed, against "
+        "the neighbours' motion (predictive), or the latter unless the run has sensing or "
+        "command delays (auto) (safety.CBFConfig.evasion)",
     },
     "controller": {
         "choices": CONTROLLERS,

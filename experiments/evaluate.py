@@ -590,7 +590,7 @@ def validate_summary(d: Any) -> None:
     if d.get("evasion", "bearing") not in EVASIONS:
         errs.append(f"'evasion' must be one of {list(EVASIONS)}")
     elif d.get("evasion", "bearing") != "bearing" and d.get("filter") != "cbf":
-        errs.append("'evasion' is only 'predictive' with 'filter' 'cbf'")
+        errs.append(f"'evasion' is only {d['evasion']!r} with 'filter' 'cbf'")
     if d.get("dynamics") not in ("paper", "authors_code"):
         errs.append("'dynamics' must be 'paper' or 'authors_code'")
     if d.get("traffic", "deterministic") not in TRAFFIC_MODES:
@@ -672,11 +672,13 @@ def write_outputs(out: Path, run: dict[str, Any], results: Sequence[dict[str, An
 
 def filter_label(summary: dict[str, Any]) -> str:
     """``"none"``, ``"cbf"``, ``"mvp"``; ``"cbf+walls"`` for a run with ``--filter-walls``,
-    ``"cbf+predictive"`` (``"cbf+walls+predictive"``) with ``--evasion predictive``."""
+    ``"cbf+predictive"`` (``"cbf+walls+predictive"``) with ``--evasion predictive``, and
+    so ``"cbf+auto"`` with ``--evasion auto``."""
+    evasion = summary.get("evasion", "bearing")
     return (
         summary["filter"]
         + ("+walls" if summary.get("filter_walls") else "")
-        + ("+predictive" if summary.get("evasion", "bearing") == "predictive" else "")
+        + ("" if evasion == "bearing" else f"+{evasion}")
     )
 
 

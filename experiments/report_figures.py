@@ -20,7 +20,16 @@ from typing import Any
 from layered_atm.validation import ConfigError
 
 FIGURE_INDEX_VERSION = 1
-FILTER_ORDER = ("none", "cbf", "mvp", "cbf+walls", "cbf+predictive", "cbf+walls+predictive")
+FILTER_ORDER = (
+    "none",
+    "cbf",
+    "mvp",
+    "cbf+walls",
+    "cbf+predictive",
+    "cbf+walls+predictive",
+    "cbf+auto",
+    "cbf+walls+auto",
+)
 SCENARIO_ORDER = ("single", "merge", "double_merge", "split_merge", "combined")
 
 

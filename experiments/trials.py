@@ -353,15 +353,22 @@ def declared_sensing_error_m(cfg: EnvConfig) -> float:
       a neighbour moved ahead in straight flight over the lead time ``L`` (the sensing
       delay its time stamps bridge plus the command delay the latency compensation
       bridges, s) can be from where its own unseen commands take it."""
-    p, act, dyn = cfg.perception, cfg.actuation, cfg.dynamics
+    p, dyn = cfg.perception, cfg.dynamics
     m = p.track_steps(dyn.dt_s)
     sensing = SENSING_ERROR_SIGMAS * math.sqrt(
         p.position_noise_m**2 / m + p.position_bias_m**2 + p.nav_position_noise_m**2
     )
-    lead_s = (p.sensing_delay_s if p.extrapolate else 0.0) + (
+    return math.hypot(sensing, float(manoeuvre_error_m(dyn, declared_lead_time_s(cfg))))
+
+
+def declared_lead_time_s(cfg: EnvConfig) -> float:
+    """The lead time of delays that trials declare to the CBF filter
+    (``CBFConfig.lead_time_s``, s): the sensing delay the time stamps bridge plus the
+    command delay the latency compensation bridges."""
+    p, act = cfg.perception, cfg.actuation
+    return (p.sensing_delay_s if p.extrapolate else 0.0) + (
         act.command_delay_s if act.delay_compensation else 0.0
     )
-    return math.hypot(sensing, float(manoeuvre_error_m(dyn, lead_s)))
 
 
 def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
@@ -375,6 +382,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
         spec.filter_walls,
         spec.evasion,
         declared_sensing_error_m(cfg),
+        declared_lead_time_s(cfg),
     )
     if key not in _FILTERS:
         if spec.filter == "mvp":
@@ -389,6 +397,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
                     corridor_walls=spec.filter_walls,
                     evasion=spec.evasion,
                     sensing_error_m=declared_sensing_error_m(cfg),
+                    lead_time_s=declared_lead_time_s(cfg),
                 )
             )
     return _FILTERS[key]

@@ -168,6 +168,8 @@ full-rate turn chosen by ``evasion``:
   every braking one: a leader braking into a follower closing from behind, which
   braking cannot help. A manoeuvre that keeps every neighbour beyond its separation
   scores its least distance, one that does not minus its root-sum-square intrusion.
+* ``auto``: ``predictive`` where no lead time of delays is declared (``lead_time_s`` =
+  0), ``bearing`` where one is: the predictive scores assume the manoeuvre acts at once.
 
 Without corridors (``benchmarks/bench_safety_montecarlo.py``: random and adversarial
 nominals in an 8 km square, ``paper`` dynamics) ``predictive`` leaves no loss of
@@ -262,7 +264,7 @@ ANY_CHANGE = 1e-9
 """Share of an actuator range above which ``intervened_any`` counts a command as changed."""
 DEAD_AHEAD_RAD = 1e-6
 """Bearing within which the bearing evasion takes a neighbour as dead ahead (beta_0)."""
-EVASIONS = ("bearing", "predictive")
+EVASIONS = ("bearing", "predictive", "auto")
 EVADE_TRIGGERS = ("condition", "safe_set")
 
 
@@ -293,9 +295,12 @@ class CBFConfig:
     command counts as ``intervened``; ``fallback_tol``: violation of the separation
     condition (barrier units) above which an infeasible QP's command is replaced by the
     brake-and-turn-away command (module docstring); ``evasion``: how that command
-    chooses its turn, ``bearing`` (away from the most critical neighbour) or
+    chooses its turn, ``bearing`` (away from the most critical neighbour),
     ``predictive`` (the best of six held manoeuvres: three turns, each braking or holding
-    speed); for ``predictive``, ``evade_turn_rad``: the heading change (rad) of a
+    speed) or ``auto`` (``predictive`` where ``lead_time_s`` is 0, ``bearing`` where it
+    is not); ``lead_time_s``: the declared lead time of delays (s: the sensing delay the
+    time stamps bridge plus the command delay the latency compensation bridges); for
+    ``predictive``, ``evade_turn_rad``: the heading change (rad) of a
     full-rate turn that sets the look-ahead, ``evade_tie_m``: how much worse (m) the
     right turn may score and still be chosen, and how much better a holding manoeuvre
     must score than every braking one; ``evade_trigger``: when the QP's command is
@@ -317,6 +322,7 @@ class CBFConfig:
     separation_km: float = SEPARATION_KM
     margin_m: float = 10.0
     sensing_error_m: float = 0.0
+    lead_time_s: float = 0.0
     horizon_s: float | None = None
     gamma: float | None = None
     gamma2: float = 0.3
@@ -361,6 +367,7 @@ class CBFConfig:
         require_positive("separation_km", self.separation_km)
         require_positive("margin_m", self.margin_m, allow_zero=True)
         require_positive("sensing_error_m", self.sensing_error_m, allow_zero=True)
+        require_positive("lead_time_s", self.lead_time_s, allow_zero=True)
         require_positive("horizon_s", self.horizon_s)
         if self.horizon_s < self.dynamics.dt_s:
             raise ConfigError(
@@ -422,6 +429,11 @@ class CBFConfig:
     @property
     def sensing_range_m(self) -> float:
         return self.sensing_range_km * KM_TO_M
+
+    @property
+    def predictive_evasion(self) -> bool:
+        """Whether the evasion is ``predictive`` (``auto``: where no lead time is declared)."""
+        return self.evasion == "predictive" or (self.evasion == "auto" and not self.lead_time_s)
 
     @property
     def barrier_separation_m(self) -> float:
@@ -914,7 +926,7 @@ class CBFFilter:
             return
         evading = np.zeros(own.shape[0], dtype=bool)
         evading[oi[fails]] = True
-        if cfg.evasion == "predictive":
+        if cfg.predictive_evasion:
             if age is None:
                 sep = np.full(oi.size, cfg.barrier_separation_m)
             else:

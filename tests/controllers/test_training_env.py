@@ -119,8 +119,9 @@ def test_the_filter_in_the_loop_flies_the_configured_evasion():
     from safety.cbf_filter import EVASIONS
 
     field = next(f for f in dataclasses.fields(TrainConfig) if f.name == "filter_evasion")
-    assert tuple(field.metadata["choices"]) == EVASIONS
-    for evasion in EVASIONS:
+    choices = tuple(field.metadata["choices"])
+    assert choices == ("bearing", "predictive") and set(choices) <= set(EVASIONS)
+    for evasion in choices:
         sim = MixedSim(tiny_config(filter="cbf", filter_evasion=evasion))
         assert sim.filter.config.evasion == evasion
 

@@ -172,6 +172,27 @@ def test_the_declared_error_covers_the_lead_time_of_delays():
     assert both == pytest.approx(math.hypot(30.0, 0.5 * accel * 9.0))
 
 
+def test_the_filter_is_told_the_lead_time_that_the_auto_evasion_reads():
+    """The trial's CBF filter gets the declared lead time (bridged sensing delay plus
+    bridged command delay, s); ``--evasion auto`` flies the predictive rule without one
+    and the bearing rule with one."""
+    from experiments import evaluate, trials
+
+    def built(**kw):
+        spec = trials.TrialSpec(
+            scenario="merge", agents=4, trial=0, seed=1, filter="cbf", evasion="auto", **kw
+        )
+        return trials.build_stack(spec, trials.env_config(spec)).safety_filter.config
+
+    assert built().lead_time_s == 0.0 and built().predictive_evasion
+    delayed = built(sensing_delay_s=2.0, command_delay_s=3.0)
+    assert delayed.lead_time_s == 5.0 and not delayed.predictive_evasion
+    assert built(command_delay_s=3.0, no_delay_compensation=True).lead_time_s == 0.0
+    assert built(sensing_delay_s=2.0, no_sensing_extrapolation=True).lead_time_s == 0.0
+    summary = {"filter": "cbf", "evasion": "auto", "filter_walls": True}
+    assert evaluate.filter_label(summary) == "cbf+walls+auto"
+
+
 def test_a_run_without_dropout_records_no_coasting_and_old_dropout_runs_read_uncoasted(
     tmp_path, capsys
 ):

@@ -145,6 +145,35 @@ def test_predictive_evasion_is_the_best_scored_manoeuvre(profile):
     assert checked >= 5 and 0 < held < checked
 
 
+def test_auto_evasion_is_predictive_without_a_lead_time_and_bearing_with_one():
+    """``evasion="auto"``: dense random scenes give exactly the ``predictive`` commands
+    where no lead time is declared and exactly the ``bearing`` ones where one is."""
+    dyn = DynamicsConfig()
+    rng = np.random.default_rng(11)
+    n = 10
+    own = np.column_stack(
+        (
+            rng.uniform(-500, 500, (n, 2)),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(dyn.v_min_mps, dyn.v_max_mps, n),
+        )
+    )
+    nominal = np.column_stack((rng.uniform(-1, 1, n) * dyn.omega_max_radps, np.ones(n)))
+    nb, mask = np.broadcast_to(own, (n, n, 4)).copy(), ~np.eye(n, dtype=bool)
+
+    def flown(evasion: str, lead_s: float) -> np.ndarray:
+        cfg = CBFConfig(dynamics=dyn, evasion=evasion, lead_time_s=lead_s)
+        safe, info = CBFFilter(cfg).filter(own, nominal, nb, mask)
+        assert (info["status"] == STATUS_EVADE).sum() >= 3
+        return safe
+
+    assert not np.array_equal(flown("predictive", 0.0), flown("bearing", 0.0))
+    assert np.array_equal(flown("auto", 0.0), flown("predictive", 0.0))
+    assert np.array_equal(flown("auto", 3.0), flown("bearing", 3.0))
+    with pytest.raises(ConfigError, match="lead_time_s"):
+        CBFFilter(CBFConfig(lead_time_s=-1.0))
+
+
 @pytest.mark.parametrize("profile", PROFILES)
 def test_feasible_scene_is_unchanged_by_the_fallback(profile, monkeypatch):
     """A head-on from 3 km is resolved without slack: the commands are the QP's, exactly
