@@ -26,7 +26,10 @@ rounding of 4-8e-6 m/s); a test checks these.
 
 Batch independence: the rows are computed in blocks of :data:`ROWS` (the batch padded
 with zero rows), every matrix product as a stack of ``ROWS``-row products of one shape,
-every other operation elementwise or along a row. A row's command then does not depend on
+every other operation elementwise or along a row. The layers' products run in float64
+(float32 inputs and weights, rounded to float32 after the bias): some processors' float32
+matrix kernels round a row differently by its place in the block, their float64 kernels
+do not. A row's command then does not depend on
 the other rows of the batch or its place among them (a test checks it), so the episodes
 that :func:`layered_atm.rollout.run_episodes` flies in lockstep stay what they are alone,
 and :class:`FastPolicy` passes only the active aircraft's rows (at 40 aircraft, up to 32
@@ -108,8 +111,9 @@ class FastActor:
         self.act = _activation(mc.activation)
 
         def lin(layer: torch.nn.Linear) -> tuple[np.ndarray, np.ndarray]:
-            w = layer.weight.detach().cpu().numpy().astype(np.float32).T.copy()
-            return w, layer.bias.detach().cpu().numpy().astype(np.float32).copy()
+            # float32 weights held as float64: the products run in double precision
+            w = layer.weight.detach().cpu().numpy().astype(np.float32).T.astype(np.float64)
+            return w, layer.bias.detach().cpu().numpy().astype(np.float32).astype(np.float64)
 
         enc = actor.encoder
         self.ego = [lin(enc.ego[0]), lin(enc.ego[2])]
@@ -137,11 +141,12 @@ class FastActor:
         self.act = _activation(self.mc.activation)
 
     def _linear(self, x: np.ndarray, wb: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-        """``x (blocks, ROWS, ..., in) W + b`` as a stack of fixed-shape products."""
+        """``x (blocks, ROWS, ..., in) W + b`` as a stack of fixed-shape products, in float64
+        and rounded to float32 (module docstring, "Batch independence")."""
         w, b = wb
         y = np.matmul(x, w)
         y += b
-        return y
+        return y.astype(np.float32)
 
     def _logits(self, vec: np.ndarray, nb: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Pre-softplus Beta parameters ``(blocks, ROWS, 4)`` of :meth:`Actor.logits`

@@ -1,11 +1,15 @@
-"""The shipped checkpoints act bit-identically on a fixed batch of observations.
+"""The shipped checkpoints act as they did on a fixed batch of observations.
 
 ``data/shipped_actions.npz`` holds observations of the combined and merge networks
 (rule-based traffic, 40 and 12 aircraft, several steps) and the commands the shipped
 ``default``, ``default_nominal`` and ``authors_code`` policies gave for them when the file
 was made. Any change to the model code, the checkpoint loader or the observation record
-that moves a single bit of a command fails here. Regenerate (only for an intended change of the
-policies) with ``python tests/controllers/test_shipped_actions.py``.
+that moves a command by more than float32 rounding fails here: 1e-6 rad/s in turn rate,
+1e-5 m/s^2 in acceleration (a target speed of 30-90 m/s carries a float32 rounding of
+4-8e-6 m/s; :mod:`controllers.fast_actor`). Not bit identity, because the file is read on
+other machines, whose vector code for float32 math (exp, log1p, tanh) can round the last
+bit otherwise than the one that wrote it. Regenerate (only for an intended change of the policies)
+with ``python tests/controllers/test_shipped_actions.py``.
 """
 
 from __future__ import annotations
@@ -84,7 +88,7 @@ def make_fixture() -> None:
 
 
 @pytest.mark.parametrize("name", POLICIES)
-def test_shipped_policy_actions_are_bit_identical(name):
+def test_shipped_policy_actions_are_unchanged(name):
     with np.load(DATA, allow_pickle=False) as z:
         obs_list = _unflat(z)
         want = [z[f"{name}.{i}"] for i in range(len(obs_list))]
@@ -92,7 +96,8 @@ def test_shipped_policy_actions_are_bit_identical(name):
     for obs, w in zip(obs_list, want, strict=True):
         got = pol.act(obs)
         assert got.dtype == w.dtype and got.shape == w.shape
-        assert np.array_equal(got, w), float(np.abs(got - w).max())
+        np.testing.assert_allclose(got[..., 0], w[..., 0], rtol=0, atol=1e-6)  # rad/s
+        np.testing.assert_allclose(got[..., 1], w[..., 1], rtol=0, atol=1e-5)  # m/s^2
 
 
 def test_the_batch_exercises_the_policies():

@@ -1,4 +1,4 @@
-"""Whole episodes match arrays saved before a refactor, bit for bit.
+"""Whole episodes match arrays saved before a refactor.
 
 ``data/episodes_before.npz`` holds, for the rule-based controller on ``merge`` and
 ``combined`` with seeds 0 and 1:
@@ -10,7 +10,11 @@
   flown by the same controller: per step the total reward, each reward term, the
   observation vector, the neighbour features and mask and the turn envelope.
 
-Refactors that must not change behaviour keep these equal. Regenerate (only after a
+Refactors that must not change behaviour keep these equal: integer and boolean arrays
+exactly, floating-point ones to 1e-9 (relative and absolute), not bit for bit, because
+the file is read on other machines, where numpy's vectorised float64 math (sin, cos,
+arctan2) can round the last bit differently (differences of order 1e-13 relative over
+these episodes); a change of behaviour moves them by far more. Regenerate (only after a
 deliberate change of behaviour) with ``python tests/layered_atm/test_episodes_unchanged.py``.
 """
 
@@ -102,7 +106,10 @@ def _check_against_saved(got: dict[str, np.ndarray], prefix: str) -> None:
     assert set(want) <= set(got)
     for k, v in want.items():
         assert got[k].dtype == v.dtype and got[k].shape == v.shape, k
-        np.testing.assert_array_equal(got[k], v, err_msg=k, strict=True)
+        if np.issubdtype(v.dtype, np.floating):
+            np.testing.assert_allclose(got[k], v, rtol=1e-9, atol=1e-9, err_msg=k)
+        else:
+            np.testing.assert_array_equal(got[k], v, err_msg=k, strict=True)
 
 
 @pytest.mark.parametrize(("name", "seed"), CASES)
@@ -113,9 +120,9 @@ def test_episode_matches_saved(name, seed):
 @pytest.mark.parametrize(("name", "seed"), CASES[:2])
 def test_off_nominal_world_at_nominal_levels_matches_saved(name, seed):
     """The off-nominal code path switched on with levels that change nothing (a faulty
-    aircraft whose degraded limits are the nominal ones) flies the saved episode bit for
-    bit: perception, wind, the actuator pipeline and the roles leave a nominal world as
-    it was."""
+    aircraft whose degraded limits are the nominal ones) flies the nominal episode bit
+    for bit, and so the saved one: perception, wind, the actuator pipeline and the roles
+    leave a nominal world as it was."""
     cfg = EnvConfig(
         episode_s=EPISODE_S,
         actuation=ActuationConfig(
@@ -127,7 +134,12 @@ def test_off_nominal_world_at_nominal_levels_matches_saved(name, seed):
         ),
     )
     assert cfg.off_nominal
-    _check_against_saved(record_arrays(name, seed, cfg), f"{name}/{seed}/record/")
+    got = record_arrays(name, seed, cfg)
+    nominal = record_arrays(name, seed, EnvConfig(episode_s=EPISODE_S))
+    assert got.keys() == nominal.keys()
+    for k, v in nominal.items():
+        np.testing.assert_array_equal(got[k], v, err_msg=k, strict=True)
+    _check_against_saved(got, f"{name}/{seed}/record/")
 
 
 if __name__ == "__main__":
