@@ -11,10 +11,13 @@ filter's look-ahead (h >= 0 for the closest-approach barrier). Nominal commands:
 
 For each nominal mode and for no filter / each of the CBF filter's barriers
 (``closest_approach``, ``hocbf_distance``, ``route``: no corridors here, so ``route``
-predicts straight flight) / ``closest+predictive`` (``closest_approach`` with the
-predictive evasion where the QP is infeasible, ``CBFConfig(evasion="predictive")``) /
-``closest+safe_set`` (the evasion only where the QP's command would leave the safe set,
-``CBFConfig(evade_trigger="safe_set")``) / ``closest+gamma1`` (``CBFConfig(gamma=1)``) /
+predicts straight flight; each with the profile's evasion rule and trigger) /
+``closest+bearing`` and ``closest+predictive`` (``closest_approach`` with that evasion
+where the QP is infeasible, ``CBFConfig(evasion=...)``) / ``closest+condition`` and
+``closest+safe_set`` (the evasion wherever the QP's command violates a barrier condition,
+or only where it would also leave the safe set, ``CBFConfig(evade_trigger=...)``; the
+defaults per profile: ``auto`` and ``safe_set`` under ``paper``, ``bearing`` and
+``condition`` under ``authors_code``) / ``closest+gamma1`` (``CBFConfig(gamma=1)``) /
 ``mvp`` (BlueSky's modified voltage potential, the classic baseline), it reports time
 in loss of separation (share of aircraft-steps whose exact between-step distance to
 some other aircraft is below 0.15 km), the filter-active share
@@ -114,8 +117,12 @@ def run(args: argparse.Namespace) -> None:
     kw = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3} if args.equal_weights else {}
     for name in BARRIERS:
         filters[name] = CBFFilter(CBFConfig(dynamics=dyn, barrier=name, **kw))
-    filters["closest+predictive"] = CBFFilter(CBFConfig(dynamics=dyn, evasion="predictive", **kw))
-    filters["closest+safe_set"] = CBFFilter(CBFConfig(dynamics=dyn, evade_trigger="safe_set", **kw))
+    for evasion in ("bearing", "predictive"):
+        filters[f"closest+{evasion}"] = CBFFilter(CBFConfig(dynamics=dyn, evasion=evasion, **kw))
+    for trigger in ("condition", "safe_set"):
+        filters[f"closest+{trigger}"] = CBFFilter(
+            CBFConfig(dynamics=dyn, evade_trigger=trigger, **kw)
+        )
     if not args.equal_weights:
         filters["closest+gamma1"] = CBFFilter(CBFConfig(dynamics=dyn, gamma=1.0))
     filters["mvp"] = MVPFilter(MVPConfig(dynamics=dyn))

@@ -162,7 +162,10 @@ class TrainConfig:
     # reward term filter_correction (weight curriculum.final.filter_correction)
     filter: str = spec("none", choices=("none", "cbf"))
     # its evasion rule where the QP cannot certify separation (safety.CBFConfig.evasion)
+    # and when that rule replaces the QP's command (safety.CBFConfig.evade_trigger); the
+    # fine-tuning configs fly bearing and condition
     filter_evasion: str = spec("bearing", choices=("bearing", "predictive"))
+    filter_evade_trigger: str = spec("condition", choices=("condition", "safe_set"))
     # --- reward and curriculum (final weights; separation ramps, collision last)
     reward: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumSchedule = field(default_factory=_training_curriculum)

@@ -58,7 +58,13 @@ class MixedSim:
         self.dynamics = cfg.env.dynamics
         self.filter = None
         if cfg.filter == "cbf":
-            self.filter = CBFFilter(CBFConfig(dynamics=self.dynamics, evasion=cfg.filter_evasion))
+            self.filter = CBFFilter(
+                CBFConfig(
+                    dynamics=self.dynamics,
+                    evasion=cfg.filter_evasion,
+                    evade_trigger=cfg.filter_evade_trigger,
+                )
+            )
 
     def _cat(self, obs: list[Observation]) -> dict[str, np.ndarray]:
         keys = ("vector", "neighbors", "neighbor_mask", "turn_envelope_mps")

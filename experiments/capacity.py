@@ -99,6 +99,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "filter",
             "filter_walls",
             "evasion",
+            "evade_trigger",
             "controller",
             "policy",
             "heterogeneous",

@@ -27,8 +27,10 @@ from layered_atm.validation import ConfigError, check_fields, spec
 from layered_atm.wind import WindConfig
 
 FILTERS = ("cbf", "mvp", "none")
-# the CBF filter's evasion rules (safety.cbf_filter.EVASIONS; a test keeps the two equal)
+# the CBF filter's evasion rules and triggers (safety.cbf_filter.EVASIONS and
+# EVADE_TRIGGERS; a test keeps them equal)
 EVASIONS = ("bearing", "predictive", "auto")
+EVADE_TRIGGERS = ("condition", "safe_set")
 CONTROLLERS = ("marl", "rule")
 BACKENDS = ("local", "ray")
 
@@ -65,7 +67,8 @@ class EvalConfig:
     trials: int | None = spec(None, ge=1)
     filter: str = spec("cbf", choices=FILTERS)
     filter_walls: bool = False
-    evasion: str = spec("bearing", choices=EVASIONS)
+    evasion: str | None = spec(None, choices=(None, *EVASIONS))
+    evade_trigger: str | None = spec(None, choices=(None, *EVADE_TRIGGERS))
     controller: str | None = spec(None, choices=(None, *CONTROLLERS))
     policy: str | None = None
     heterogeneous: float = spec(0.0, ge=0)
@@ -131,10 +134,11 @@ class EvalConfig:
             raise ConfigError("--address is only used with --backend ray")
         if self.filter_walls and self.filter != "cbf":
             raise ConfigError(f"--filter-walls needs --filter cbf (got --filter {self.filter})")
-        if self.evasion != "bearing" and self.filter != "cbf":
-            raise ConfigError(
-                f"--evasion {self.evasion} needs --filter cbf (got --filter {self.filter})"
-            )
+        for name in ("evasion", "evade_trigger"):
+            value = getattr(self, name)
+            if value is not None and self.filter != "cbf":
+                flag = "--" + name.replace("_", "-")
+                raise ConfigError(f"{flag} {value} needs --filter cbf (got --filter {self.filter})")
         if self.controller == "rule" and self.policy is not None:
             raise ConfigError("--policy is only used with --controller marl")
         for name in FLOW_PARAMETERS:
@@ -261,7 +265,16 @@ FLAGS: dict[str, dict[str, Any]] = {
         "certify separation turns away from the most critical neighbour's bearing "
         "(bearing), takes the best of three turns, braking or holding speed, against "
         "the neighbours' motion (predictive), or the latter unless the run has sensing or "
-        "command delays (auto) (safety.CBFConfig.evasion)",
+        "command delays (auto); default: auto under --dynamics paper, bearing under "
+        "authors_code (safety.CBFConfig.evasion)",
+    },
+    "evade_trigger": {
+        "choices": EVADE_TRIGGERS,
+        "help": "with --filter cbf: where the QP cannot certify separation, the "
+        "brake-and-turn-away command replaces its command when that command violates a "
+        "pair's barrier condition (condition) or only when it also takes the pair out of "
+        "the safe set at the next step (safe_set); default: safe_set under --dynamics "
+        "paper, condition under authors_code (safety.CBFConfig.evade_trigger)",
     },
     "controller": {
         "choices": CONTROLLERS,

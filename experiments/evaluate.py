@@ -56,6 +56,7 @@ import numpy as np
 import scipy.stats
 
 from experiments.eval_config import (
+    EVADE_TRIGGERS,
     EVASIONS,
     FILTERS,
     FLOW_PARAMETERS,
@@ -85,6 +86,7 @@ from layered_atm.config import TRAFFIC_MODES, DynamicsConfig, EnvConfig, Traffic
 from layered_atm.flow import FLOW_MODES
 from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts, load_network
 from layered_atm.validation import ConfigError
+from safety.cbf_filter import PROFILE_DEFAULTS
 
 PAPER_METRICS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct")
 EXTRA_METRICS = (
@@ -127,6 +129,7 @@ SPEC_COLUMNS = (
     "filter",
     "filter_walls",
     "evasion",
+    "evade_trigger",
     "dynamics",
     "spawn",
     "spawn_lookahead_s",
@@ -301,6 +304,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         flow=flow_config(cfg),
         **off_nominal_parts(cfg),
     )
+    evasion, evade_trigger = evasion_of(cfg)
     off_nominal = {name: getattr(cfg, name) for name in OFF_NOMINAL_FIELDS}
     if not off_nominal["noise_m"]:  # the tracker acts on traffic noise only
         off_nominal["track_window_s"] = 0.0
@@ -330,7 +334,8 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
                     policy=policy,
                     filter=cfg.filter,
                     filter_walls=cfg.filter_walls,
-                    evasion=cfg.evasion,
+                    evasion=evasion,
+                    evade_trigger=evade_trigger,
                     dynamics=cfg.dynamics,
                     spawn=cfg.spawn,
                     spawn_lookahead_s=float(cfg.spawn_lookahead_s),
@@ -353,7 +358,8 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         "policy": policy,
         "filter": cfg.filter,
         "filter_walls": cfg.filter_walls,
-        "evasion": cfg.evasion,
+        "evasion": evasion,
+        "evade_trigger": evade_trigger,
         "dynamics": cfg.dynamics,
         "spawn": cfg.spawn,
         "spawn_lookahead_s": float(cfg.spawn_lookahead_s),
@@ -381,6 +387,7 @@ _RUN_IDENTITY = (
     "filter",
     "filter_walls",
     "evasion",
+    "evade_trigger",
     "dynamics",
     "spawn",
     "spawn_lookahead_s",
@@ -405,6 +412,7 @@ NOMINAL_WORLD = {
 _RUN_DEFAULTS = {
     "filter_walls": False,
     "evasion": "bearing",
+    "evade_trigger": "condition",
     "spawn_lookahead_s": 0.0,
     "traffic": "deterministic",
     "off_nominal": NOMINAL_WORLD,
@@ -522,6 +530,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
             "filter": run["filter"],
             "filter_walls": bool(run.get("filter_walls", False)),
             "evasion": run.get("evasion", "bearing"),
+            "evade_trigger": run.get("evade_trigger", "condition"),
             "dynamics": run["dynamics"],
             "trials": run["trials"],
             "seed": run["seed"],
@@ -587,10 +596,14 @@ def validate_summary(d: Any) -> None:
         errs.append("'filter_walls' must be true or false")
     elif d.get("filter_walls") and d.get("filter") != "cbf":
         errs.append("'filter_walls' is only true with 'filter' 'cbf'")
-    if d.get("evasion", "bearing") not in EVASIONS:
-        errs.append(f"'evasion' must be one of {list(EVASIONS)}")
-    elif d.get("evasion", "bearing") != "bearing" and d.get("filter") != "cbf":
-        errs.append(f"'evasion' is only {d['evasion']!r} with 'filter' 'cbf'")
+    for key, choices, plain in (
+        ("evasion", EVASIONS, "bearing"),
+        ("evade_trigger", EVADE_TRIGGERS, "condition"),
+    ):
+        if d.get(key, plain) not in choices:
+            errs.append(f"{key!r} must be one of {list(choices)}")
+        elif d.get(key, plain) != plain and d.get("filter") != "cbf":
+            errs.append(f"{key!r} is only {d[key]!r} with 'filter' 'cbf'")
     if d.get("dynamics") not in ("paper", "authors_code"):
         errs.append("'dynamics' must be 'paper' or 'authors_code'")
     if d.get("traffic", "deterministic") not in TRAFFIC_MODES:
@@ -670,16 +683,36 @@ def write_outputs(out: Path, run: dict[str, Any], results: Sequence[dict[str, An
     return summary
 
 
-def filter_label(summary: dict[str, Any]) -> str:
-    """``"none"``, ``"cbf"``, ``"mvp"``; ``"cbf+walls"`` for a run with ``--filter-walls``,
-    ``"cbf+predictive"`` (``"cbf+walls+predictive"``) with ``--evasion predictive``, and
-    so ``"cbf+auto"`` with ``--evasion auto``."""
-    evasion = summary.get("evasion", "bearing")
+def evasion_of(cfg: EvalConfig) -> tuple[str, str]:
+    """The CBF filter's evasion rule and trigger of a run (``evasion``, ``evade_trigger``):
+    the flags, else the defaults of the dynamics profile
+    (:data:`safety.cbf_filter.PROFILE_DEFAULTS`); ``("bearing", "condition")``, which no
+    filter but ``cbf`` reads, for the others."""
+    if cfg.filter != "cbf":
+        return "bearing", "condition"
+    profile = PROFILE_DEFAULTS[cfg.dynamics]
     return (
-        summary["filter"]
-        + ("+walls" if summary.get("filter_walls") else "")
-        + ("" if evasion == "bearing" else f"+{evasion}")
+        cfg.evasion or profile["evasion"],
+        cfg.evade_trigger or profile["evade_trigger"],
     )
+
+
+def filter_label(summary: dict[str, Any]) -> str:
+    """``"none"``, ``"cbf"``, ``"mvp"``; ``"cbf+walls"`` for a run with ``--filter-walls``;
+    a CBF run whose evasion rule or trigger is not its dynamics profile's default
+    (:data:`safety.cbf_filter.PROFILE_DEFAULTS`) adds them: ``"cbf+bearing"`` with
+    ``--evasion bearing`` under ``paper``, ``"cbf+walls+predictive+condition"`` with
+    ``--filter-walls --evasion predictive --evade-trigger condition`` (a summary written
+    before the trigger was recorded flew ``condition``, before the rule ``bearing``)."""
+    label = summary["filter"] + ("+walls" if summary.get("filter_walls") else "")
+    if summary["filter"] != "cbf":
+        return label
+    profile = PROFILE_DEFAULTS.get(summary.get("dynamics"), PROFILE_DEFAULTS["paper"])
+    for key, plain in (("evasion", "bearing"), ("evade_trigger", "condition")):
+        value = summary.get(key, plain)
+        if value != profile[key]:
+            label += f"+{value}"
+    return label
 
 
 TABLE_LEGEND = (

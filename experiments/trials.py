@@ -80,6 +80,10 @@ def paper_trials(agents: int) -> int:
     return 10 if agents >= 40 else 50
 
 
+# what a stored spec written before these fields flew
+WRITTEN_BEFORE = {"evasion": "bearing", "evade_trigger": "condition"}
+
+
 @dataclass(frozen=True)
 class TrialSpec:
     """Everything that defines one trial (hashable, JSON-serialisable).
@@ -100,7 +104,9 @@ class TrialSpec:
     policy: str | None = None
     filter: str = "none"
     filter_walls: bool = False
-    evasion: str = "bearing"
+    # the CBF filter's evasion rule and trigger (None: the dynamics profile's default)
+    evasion: str | None = None
+    evade_trigger: str | None = None
     dynamics: str = "paper"
     spawn: str = "metered"
     spawn_lookahead_s: float = 0.0
@@ -381,6 +387,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
         cfg.separation_km,
         spec.filter_walls,
         spec.evasion,
+        spec.evade_trigger,
         declared_sensing_error_m(cfg),
         declared_lead_time_s(cfg),
     )
@@ -396,6 +403,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
                     separation_km=cfg.separation_km,
                     corridor_walls=spec.filter_walls,
                     evasion=spec.evasion,
+                    evade_trigger=spec.evade_trigger,
                     sensing_error_m=declared_sensing_error_m(cfg),
                     lead_time_s=declared_lead_time_s(cfg),
                 )
@@ -412,12 +420,22 @@ def build_stack(spec: TrialSpec, cfg: EnvConfig) -> Stack:
 # fields that lockstep trials may differ in: besides trial and seed, the per-trial number
 # of slow aircraft (drawn when the episode is planned), its filter (called per step for
 # the trials that have it), the NMAC distance (a metric) and whether to keep the record
-_PER_TRIAL = ("trial", "seed", "num_slow", "filter", "filter_walls", "evasion", "nmac_km")
+_PER_TRIAL = (
+    "trial",
+    "seed",
+    "num_slow",
+    "filter",
+    "filter_walls",
+    "evasion",
+    "evade_trigger",
+    "nmac_km",
+)
 
 
 def group_key(spec: TrialSpec) -> tuple:
     """What trials must share to fly in lockstep: every field of the spec but
-    ``trial``, ``seed``, ``num_slow``, ``filter``, ``filter_walls``, ``evasion``, ``nmac_km`` and
+    ``trial``, ``seed``, ``num_slow``, ``filter``, ``filter_walls``, ``evasion``,
+    ``evade_trigger``, ``nmac_km`` and
     ``save_episode`` (scenario, aircraft count, controller, dynamics, traffic, episode
     length, ...)."""
     d = spec.identity()
@@ -805,11 +823,13 @@ class TrialStore:
     @staticmethod
     def parse_spec(d: Any) -> TrialSpec:
         """The :class:`TrialSpec` of a spec dict as trial and episode files store it
-        (fields added since it was written take their defaults); ConfigError naming the
-        first unknown, missing or mistyped field."""
+        (fields added since it was written take their defaults, but the evasion rule and
+        trigger the values such a trial flew: ``bearing``, ``condition``); ConfigError
+        naming the first unknown, missing or mistyped field."""
 
         if not isinstance(d, dict):
             raise ConfigError("the spec is not an object")
+        d = {**WRITTEN_BEFORE, **d}
         hints = typing.get_type_hints(TrialSpec)
         required = [
             f.name for f in dataclasses.fields(TrialSpec) if f.default is dataclasses.MISSING

@@ -125,10 +125,11 @@ Infeasible separation: brake and turn away. Where the QP needed slack (status
 fails the test of ``evade_trigger`` for some neighbour j, the command is replaced by the
 evasion command. With epsilon = ``fallback_tol``:
 
-* ``condition`` (default): u violates the exact (nonlinear) separation condition by more
-  than epsilon, Delta_ij(u) + share * c0_ij < -epsilon;
-* ``safe_set`` (the relative-degree-1 barriers, :data:`safety.barriers.FIRST_ORDER`): it
-  does, and it also takes the pair out of the safe set at the next step, at its share:
+* ``condition`` (the default under ``authors_code``): u violates the exact (nonlinear)
+  separation condition by more than epsilon, Delta_ij(u) + share * c0_ij < -epsilon;
+* ``safe_set`` (the default under ``paper``; the relative-degree-1 barriers only,
+  :data:`safety.barriers.FIRST_ORDER`, the others take ``condition``): it does, and it
+  also takes the pair out of the safe set at the next step, at its share:
   Delta_ij(u) + share * (c0_ij + (1 - gamma) h_ij) < -epsilon. Since c = h(F(X, u)) -
   (1 - gamma) h(X), the left side is aircraft i's part of h_ij(X_{k+1}) when j takes
   the rest (all of it against a neighbour that does not yield, share 1). So the QP's
@@ -141,12 +142,13 @@ evasion command. With epsilon = ``fallback_tol``:
 The evasion command is a = lo_a = max(a_min, (v_min - v) / dt) (hardest braking) with a
 full-rate turn chosen by ``evasion``:
 
-* ``bearing`` (default): omega = -omega_max if beta_k >= -beta_0, +omega_max otherwise,
-  beta_k = wrap(atan2(p_k - p_i) - theta_i) in [-pi, pi), where k is the most critical
-  neighbour (lowest barrier value h_ik) and beta_k its bearing from the own heading
-  (positive: on the left): the aircraft turns in the sense that increases |beta_k|, a
-  neighbour dead ahead (|beta_k| <= beta_0 = 1e-6 rad, so that rounding cannot split a
-  head-on) to the right, as both aircraft of a head-on do.
+* ``bearing`` (the default under ``authors_code``): omega = -omega_max if
+  beta_k >= -beta_0, +omega_max otherwise, beta_k = wrap(atan2(p_k - p_i) - theta_i) in
+  [-pi, pi), where k is the most critical neighbour (lowest barrier value h_ik) and
+  beta_k its bearing from the own heading (positive: on the left): the aircraft turns in
+  the sense that increases |beta_k|, a neighbour dead ahead (|beta_k| <= beta_0 = 1e-6
+  rad, so that rounding cannot split a head-on) to the right, as both aircraft of a
+  head-on do.
 * ``predictive``: the best of six manoeuvres held over the evasion look-ahead of
   K_e = round(theta_e / (omega_max dt)) steps (theta_e = ``evade_turn_rad`` = 1 rad: as
   long as a full-rate turn takes to change the heading by theta_e; 13 s under
@@ -275,6 +277,8 @@ PROFILE_DEFAULTS: dict[str, dict[str, Any]] = {
         "gamma": 0.6,
         "sqp_iterations": 2,
         "max_rows": 8,
+        "evasion": "auto",
+        "evade_trigger": "safe_set",
     },
     "authors_code": {
         "weight_omega": 1.0,
@@ -282,6 +286,8 @@ PROFILE_DEFAULTS: dict[str, dict[str, Any]] = {
         "gamma": 0.3,
         "sqp_iterations": 4,
         "max_rows": 16,
+        "evasion": "bearing",
+        "evade_trigger": "condition",
     },
 }
 """Per dynamics profile, the defaults of the fields left at None (module docstring)."""
@@ -310,11 +316,13 @@ class CBFConfig:
     casadi evaluates the barrier terms (exact: the same commands; module docstring,
     "Implementation"); off, every pair within range is evaluated.
 
-    ``weight_omega``, ``horizon_s``, ``gamma``, ``sqp_iterations`` and ``max_rows`` left at
-    None take the values of the dynamics profile (:data:`PROFILE_DEFAULTS`, module
-    docstring "Speed first"); ``slack_linear`` / ``slack_quadratic`` left at None are
-    1e3 / 1e2 times the larger of ``weight_omega`` and ``weight_accel`` (so that giving up
-    a row stays dearer than any command change); all resolved when the config is built.
+    ``weight_omega``, ``horizon_s``, ``gamma``, ``sqp_iterations``, ``max_rows``,
+    ``evasion`` and ``evade_trigger`` left at None take the values of the dynamics
+    profile (:data:`PROFILE_DEFAULTS`, module docstring "Speed first"; ``evade_trigger``
+    takes ``condition`` for a barrier of relative degree 2); ``slack_linear`` /
+    ``slack_quadratic`` left at None are 1e3 / 1e2 times the larger of ``weight_omega``
+    and ``weight_accel`` (so that giving up a row stays dearer than any command change);
+    all resolved when the config is built.
     """
 
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
@@ -339,8 +347,8 @@ class CBFConfig:
     backend: str = "auto"
     intervention_tol: float = 0.01
     fallback_tol: float = 0.01
-    evasion: str = "bearing"
-    evade_trigger: str = "condition"
+    evasion: str | None = None
+    evade_trigger: str | None = None
     evade_turn_rad: float = 1.0
     evade_tie_m: float = 1.0
     corridor_walls: bool = False
@@ -352,6 +360,8 @@ class CBFConfig:
         profile = PROFILE_DEFAULTS.get(self.dynamics.profile, PROFILE_DEFAULTS["paper"])
         for name, value in profile.items():
             if getattr(self, name) is None:
+                if name == "evade_trigger" and self.barrier not in FIRST_ORDER:
+                    value = "condition"  # safe_set needs a barrier of relative degree 1
                 object.__setattr__(self, name, value)
         # giving up a row (separation or wall) must stay dearer than any command change
         top = max(self.weight_omega, self.weight_accel)

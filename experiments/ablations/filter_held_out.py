@@ -11,10 +11,11 @@ aircraft counts, once per filter setting:
 * ``mvp`` - BlueSky's modified voltage potential conflict resolution (:mod:`safety.mvp`);
 * ``cbf+walls`` - with its corridor-wall barrier (``--filter-walls``; the airspace rows,
   second to separation, :class:`safety.CBFConfig`);
-* ``cbf+predictive`` - with the predictive evasion where the QP is infeasible
-  (``CBFConfig(evasion="predictive")``, :mod:`safety.cbf_filter`);
-* ``cbf+safe_set`` - the evasion only where the QP's command would leave the safe set
-  (``CBFConfig(evade_trigger="safe_set")``);
+* ``cbf+bearing`` - with the bearing evasion where the QP is infeasible
+  (``CBFConfig(evasion="bearing")``, :mod:`safety.cbf_filter`; the default is ``auto``);
+* ``cbf+condition`` - the evasion wherever the QP's command violates a pair's barrier
+  condition (``CBFConfig(evade_trigger="condition")``; the default is ``safe_set``);
+* ``cbf+bearing+condition`` - both (the ``authors_code`` profile's fallback rules);
 * ``cbf+gamma1`` - the one-step safe set, ``CBFConfig(gamma=1)``;
 * ``cbf@B`` and ``cbf+walls@B`` - the same with the separation barrier ``B`` (each of
   ``--barrier``, :data:`safety.BARRIERS`) instead of the default.
@@ -66,8 +67,9 @@ def settings(barriers: tuple[str, ...] = ()) -> dict[str, tuple[str, dict[str, A
         "cbf": ("cbf", {}),
         "mvp": ("mvp", {}),
         "cbf+walls": ("cbf", {"corridor_walls": True}),
-        "cbf+predictive": ("cbf", {"evasion": "predictive"}),
-        "cbf+safe_set": ("cbf", {"evade_trigger": "safe_set"}),
+        "cbf+bearing": ("cbf", {"evasion": "bearing"}),
+        "cbf+condition": ("cbf", {"evade_trigger": "condition"}),
+        "cbf+bearing+condition": ("cbf", {"evasion": "bearing", "evade_trigger": "condition"}),
         "cbf+gamma1": ("cbf", {"gamma": 1.0}),
     }
     for b in barriers:

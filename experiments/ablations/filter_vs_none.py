@@ -7,10 +7,13 @@ on the very trials of the ``cbf`` arm (the same specs, seeds and policy, the fil
 as the eval CLI builds it with the fields of the variant changed): ``B`` (a separation
 barrier of :data:`safety.BARRIERS`), ``B+walls`` (with the airspace rows), either with
 ``+equal`` (equal input weights, 30 s look-ahead, gamma 0.3: the ``authors_code``
-defaults, :data:`safety.cbf_filter.PROFILE_DEFAULTS`), with ``+safe_set`` (the
-fallback's ``evade_trigger="safe_set"``) or ``+gamma1`` (``gamma=1``: the one-step safe
-set, where the two fallback triggers are one), and with ``+predictive`` (the fallback's
-predictive evasion, ``evasion="predictive"``). It prints one
+defaults but the fallback's, :data:`safety.cbf_filter.PROFILE_DEFAULTS`), with
+``+condition`` or ``+safe_set`` (the fallback's ``evade_trigger``) or ``+gamma1``
+(``gamma=1``: the one-step safe set, where the two fallback triggers are one), and with
+``+bearing`` or ``+predictive`` (the fallback's ``evasion``); a field a label does not
+name keeps the default of the run's dynamics profile (under ``paper``: the ``auto``
+evasion, the ``safe_set`` trigger, so ``closest_approach+condition+bearing`` is the
+filter of the ``authors_code`` fallback rules). It prints one
 row per variant and aircraft count: mean C%, speed, I% exact, the filter's activity (> 1%
 of an actuator range, and any change), and the least exact separation over the trials
 with the number of trials below the 0.15 km standard (the ``none`` arm's row first).
@@ -26,7 +29,7 @@ import numpy as np
 from experiments.ablations.common import base_config, base_parser, compare_arms, run_main
 from layered_atm.config import SEPARATION_KM
 from layered_atm.validation import ConfigError
-from safety.barriers import BARRIERS
+from safety.barriers import BARRIERS, FIRST_ORDER
 
 VARIANT_MEANS = (
     "conformance_pct",
@@ -40,29 +43,35 @@ VARIANT_MEANS = (
 EQUAL = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3}
 
 
-OPTIONS = ("walls", "equal", "safe_set", "gamma1", "predictive")
+OPTIONS = ("walls", "equal", "condition", "safe_set", "gamma1", "bearing", "predictive")
 """The options a variant label may add to its barrier, in this order."""
+_EXCLUSIVE = ({"equal", "gamma1"}, {"condition", "safe_set"}, {"bearing", "predictive"})
 
 
 def variant_fields(label: str) -> dict:
     """The :class:`safety.CBFConfig` fields of a variant label
-    (``B[+walls][+equal][+safe_set][+gamma1][+predictive]``)."""
+    (``B[+walls][+equal][+condition|+safe_set][+gamma1][+bearing|+predictive]``)."""
     barrier, *opts = label.split("+")
     ordered = [o for o in OPTIONS if o in opts]
-    if barrier not in BARRIERS or opts != ordered or {"equal", "gamma1"} <= set(opts):
+    if barrier not in BARRIERS or opts != ordered or any(x <= set(opts) for x in _EXCLUSIVE):
         raise ConfigError(
-            f"--variants {label!r}: expected B[+walls][+equal][+safe_set][+gamma1][+predictive]"
+            f"--variants {label!r}: expected "
+            "B[+walls][+equal][+condition|+safe_set][+gamma1][+bearing|+predictive]"
             f" with B one of {list(BARRIERS)} (+equal and +gamma1 both set gamma)"
         )
     out: dict = {"barrier": barrier, "corridor_walls": "walls" in opts}
     if "equal" in opts:
         out.update(EQUAL, slack_linear=None, slack_quadratic=None)
-    if "safe_set" in opts:
-        out["evade_trigger"] = "safe_set"
+    for trigger in ("condition", "safe_set"):
+        if trigger in opts:
+            out["evade_trigger"] = trigger
+    if barrier not in FIRST_ORDER:  # safe_set needs a barrier of relative degree 1
+        out.setdefault("evade_trigger", "condition")
     if "gamma1" in opts:
         out["gamma"] = 1.0
-    if "predictive" in opts:
-        out["evasion"] = "predictive"
+    for evasion in ("bearing", "predictive"):
+        if evasion in opts:
+            out["evasion"] = evasion
     return out
 
 

@@ -161,10 +161,11 @@ def run(argv: Sequence[str] | None = None) -> str:
             row: dict[str, Any] = {"scenario": scenario, "label": label, "least": {}}
             for arm in FILTER_ARMS:
                 out = root / scenario / label / arm
-                evasion = base.evasion if arm == "cbf" else "bearing"  # the cbf arm's rule
-                cfg = replace(
-                    base, scenario=scenario, out=str(out), filter=arm, evasion=evasion, **over
-                )
+                rule = {  # the cbf arm's evasion rule and trigger
+                    "evasion": base.evasion if arm == "cbf" else None,
+                    "evade_trigger": base.evade_trigger if arm == "cbf" else None,
+                }
+                cfg = replace(base, scenario=scenario, out=str(out), filter=arm, **rule, **over)
                 row[arm] = evaluate.run_eval(cfg, log=lambda *_: None)
                 row["least"][arm] = _least(out, "min_separation_km")
                 row["least"][arm + "_coop"] = _least(out, "min_separation_coop_km")

@@ -124,6 +124,10 @@ def test_the_filter_in_the_loop_flies_the_configured_evasion():
     for evasion in choices:
         sim = MixedSim(tiny_config(filter="cbf", filter_evasion=evasion))
         assert sim.filter.config.evasion == evasion
+    # the trigger the fine-tuning flew, whatever the filter's default
+    assert sim.filter.config.evade_trigger == "condition"
+    sim = MixedSim(tiny_config(filter="cbf", filter_evade_trigger="safe_set"))
+    assert sim.filter.config.evade_trigger == "safe_set"
 
 
 def test_without_the_filter_the_correction_term_is_zero():

@@ -120,6 +120,8 @@ def test_ablation_arms_share_everything_but_the_ablated_setting():
         ({"spawn_lookahead_s": -1.0}, "--spawn-lookahead-s -1.0 must be >= 0"),
         ({"filter": "none", "evasion": "predictive"}, "--evasion predictive needs --filter cbf"),
         ({"evasion": "sideways"}, "--evasion"),
+        ({"filter": "mvp", "evade_trigger": "safe_set"}, "--evade-trigger safe_set needs --filter"),
+        ({"evade_trigger": "never"}, "--evade-trigger"),
         (
             {"spawn": "queue", "spawn_lookahead_s": 20.0},
             "--spawn-lookahead-s 20 needs --spawn metered",
@@ -138,7 +140,8 @@ def test_no_hand_made_namespaces_in_the_harness():
 
 
 def test_the_evasion_choices_are_the_filters():
-    from experiments.eval_config import EVASIONS
+    from experiments.eval_config import EVADE_TRIGGERS, EVASIONS
+    from safety.cbf_filter import EVADE_TRIGGERS as FILTER_TRIGGERS
     from safety.cbf_filter import EVASIONS as FILTER_EVASIONS
 
-    assert EVASIONS == FILTER_EVASIONS
+    assert EVASIONS == FILTER_EVASIONS and EVADE_TRIGGERS == FILTER_TRIGGERS

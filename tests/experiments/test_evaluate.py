@@ -338,42 +338,43 @@ def test_spawn_lookahead_flag_reaches_the_simulator_and_the_records(tmp_path, ca
     assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
 
 
-def test_evasion_flag_reaches_the_filter_and_the_records(tmp_path, capsys):
+def test_evasion_flags_reach_the_filter_and_the_records(tmp_path, capsys):
     from experiments import trials
 
     out = tmp_path / "pred"
-    argv = [
-        "eval",
-        *TINY,
-        "--agents",
-        "3",
-        "--trials",
-        "1",
-        "--filter",
-        "cbf",
-        "--evasion",
-        "predictive",
-        "--workers",
-        "1",
-        "--out",
-        str(out),
-    ]
+    head = ["eval", *TINY, "--agents", "3", "--trials", "1", "--filter", "cbf"]
+    tail = ["--workers", "1", "--out", str(out)]
+    argv = [*head, "--evasion", "predictive", *tail]
     assert run_cli(argv) == 0
     assert "filter cbf+predictive" in capsys.readouterr().out
     d = json.loads((out / "summary.json").read_text())
-    assert d["evasion"] == "predictive" and evaluate.filter_label(d) == "cbf+predictive"
-    assert list(csv.DictReader((out / "trials.csv").open()))[0]["evasion"] == "predictive"
+    assert (d["evasion"], d["evade_trigger"]) == ("predictive", "safe_set")
+    assert evaluate.filter_label(d) == "cbf+predictive"
+    row = list(csv.DictReader((out / "trials.csv").open()))[0]
+    assert (row["evasion"], row["evade_trigger"]) == ("predictive", "safe_set")
     spec = TrialSpec(**json.loads((out / "trials" / "N003_t0000.json").read_text())["spec"])
     cfg = trials.env_config(spec)
-    assert trials.build_stack(spec, cfg).safety_filter.config.evasion == "predictive"
-    plain = TrialSpec(**{**spec.to_dict(), "evasion": "bearing"})
-    assert trials.build_stack(plain, cfg).safety_filter.config.evasion == "bearing"
-    # the two evasions are different runs: the folder is not reused for the other one
-    assert run_cli([a for a in argv if a not in ("--evasion", "predictive")]) == 2
+    built = trials.build_stack(spec, cfg).safety_filter.config
+    assert (built.evasion, built.evade_trigger) == ("predictive", "safe_set")
+    plain = TrialSpec(**{**spec.to_dict(), "evasion": None, "evade_trigger": None})
+    built = trials.build_stack(plain, cfg).safety_filter.config
+    assert (built.evasion, built.evade_trigger) == ("auto", "safe_set")  # the paper defaults
+    # the default rule is another run: the folder is not reused for it
+    assert run_cli([*head, *tail]) == 2
     with pytest.raises(ConfigError, match="'evasion' is only 'predictive' with 'filter' 'cbf'"):
         evaluate.validate_summary({**d, "filter": "none"})
-    # a folder written before the flag existed flew the bearing rule
-    _as_written_before(out, "evasion")
-    bearing = [a for a in argv if a not in ("--evasion", "predictive")]
-    assert run_cli(bearing) == 0
-    assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
+    # a folder written before the rule and the trigger were recorded flew bearing and
+    # condition: it resumes for those flags, and is another run than the defaults
+    old = tmp_path / "old"
+    argv = [*head, "--evasion", "bearing", "--evade-trigger", "condition", *tail[:-1], str(old)]
+    assert run_cli(argv) == 0
+    d = json.loads((old / "summary.json").read_text())
+    assert evaluate.filter_label(d) == "cbf+bearing+condition"
+    for key in ("evasion", "evade_trigger"):
+        _as_written_before(old, key)
+    assert run_cli(argv) == 0
+    assert json.loads((old / "timing.json").read_text())["trials_run"] == 0
+    assert run_cli([*head, *tail[:-1], str(old)]) == 2
+    label = evaluate.filter_label({"filter": "cbf", "dynamics": "paper"})
+    assert label == "cbf+bearing+condition"
+    assert evaluate.filter_label({"filter": "cbf", "dynamics": "authors_code"}) == "cbf"

@@ -189,8 +189,10 @@ def test_the_filter_is_told_the_lead_time_that_the_auto_evasion_reads():
     assert delayed.lead_time_s == 5.0 and not delayed.predictive_evasion
     assert built(command_delay_s=3.0, no_delay_compensation=True).lead_time_s == 0.0
     assert built(sensing_delay_s=2.0, no_sensing_extrapolation=True).lead_time_s == 0.0
-    summary = {"filter": "cbf", "evasion": "auto", "filter_walls": True}
-    assert evaluate.filter_label(summary) == "cbf+walls+auto"
+    summary = {"filter": "cbf", "evasion": "predictive", "filter_walls": True}
+    assert evaluate.filter_label(summary) == "cbf+walls+predictive+condition"
+    summary.update(evasion="auto", evade_trigger="safe_set", dynamics="paper")
+    assert evaluate.filter_label(summary) == "cbf+walls"  # the paper defaults
 
 
 def test_a_run_without_dropout_records_no_coasting_and_old_dropout_runs_read_uncoasted(

@@ -40,5 +40,6 @@ def test_the_study_flies_both_arms_per_condition_and_sets_the_cbf_arms_evasion(t
         none = json.loads((tmp_path / "merge" / label / "none" / "summary.json").read_text())
         cbf = json.loads((tmp_path / "merge" / label / "cbf" / "summary.json").read_text())
         assert none["filter"] == "none" and cbf["filter"] == "cbf"
-        assert cbf["evasion"] == "predictive"
+        assert (cbf["evasion"], cbf["evade_trigger"]) == ("predictive", "safe_set")
+        assert (none["evasion"], none["evade_trigger"]) == ("bearing", "condition")
         assert none["seed"] == cbf["seed"]

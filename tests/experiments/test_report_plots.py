@@ -92,9 +92,17 @@ def test_filter_variant_labels_give_their_fields_and_bad_ones_are_named():
     assert f("closest_approach+gamma1")["gamma"] == 1.0
     assert f("closest_approach+equal")["gamma"] == 0.3
     assert f("closest_approach+walls+predictive")["evasion"] == "predictive"
+    assert f("closest_approach+condition+bearing") == {
+        "barrier": "closest_approach",
+        "corridor_walls": False,
+        "evade_trigger": "condition",
+        "evasion": "bearing",
+    }
     assert "evasion" not in f("closest_approach+walls")  # the eval CLI's evasion
+    assert f("hocbf_distance")["evade_trigger"] == "condition"  # safe_set needs degree 1
     bad_labels = ("closest_approach+gamma1+walls", "closest_approach+predictive+walls")
-    for bad in (*bad_labels, "closest_approach+equal+gamma1", "x+walls"):
+    exclusive = ("closest_approach+condition+safe_set", "route+bearing+predictive")
+    for bad in (*bad_labels, *exclusive, "closest_approach+equal+gamma1", "x+walls"):
         with pytest.raises(ConfigError, match="--variants"):
             f(bad)
 

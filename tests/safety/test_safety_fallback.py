@@ -276,9 +276,15 @@ def _condition_at_share(cfg: CBFConfig, xi, u, xj, share: float) -> float:
 
 
 def test_evade_trigger_defaults_and_validation():
-    """``condition`` by default; ``safe_set`` only for the relative-degree-1 barriers; bad
-    values name the field."""
-    assert CBFConfig().evade_trigger == "condition"
+    """By default ``safe_set`` and the ``auto`` evasion under ``paper``, ``condition`` and
+    ``bearing`` under ``authors_code``, ``condition`` for a barrier of relative degree 2;
+    ``safe_set`` only for the relative-degree-1 barriers; bad values name the field."""
+    cfg = CBFConfig()
+    assert (cfg.evade_trigger, cfg.evasion) == ("safe_set", "auto")
+    cfg = CBFConfig(dynamics=DynamicsConfig.from_profile("authors_code"))
+    assert (cfg.evade_trigger, cfg.evasion) == ("condition", "bearing")
+    assert CBFConfig(barrier="hocbf_distance").evade_trigger == "condition"
+    CBFConfig(barrier="hocbf_distance").validate()
     CBFConfig(barrier="route", evade_trigger="safe_set").validate()
     with pytest.raises(ConfigError, match="evade_trigger='safe_set' needs a barrier"):
         CBFConfig(barrier="hocbf_distance", evade_trigger="safe_set").validate()
