@@ -17,7 +17,7 @@ where the QP is infeasible, ``CBFConfig(evasion=...)``) / ``closest+condition`` 
 ``closest+safe_set`` (the evasion wherever the QP's command violates a barrier condition,
 or only where it would also leave the safe set, ``CBFConfig(evade_trigger=...)``; the
 defaults per profile: ``auto`` and ``safe_set`` under ``paper``, ``bearing`` and
-``condition`` under ``authors_code``) / ``closest+gamma1`` (``CBFConfig(gamma=1)``) /
+``condition`` under ``authors_code``) / ``closest+bearing+condition`` (both) / ``closest+gamma1`` (``CBFConfig(gamma=1)``) /
 ``mvp`` (BlueSky's modified voltage potential, the classic baseline), it reports time
 in loss of separation (share of aircraft-steps whose exact between-step distance to
 some other aircraft is below 0.15 km), the filter-active share
@@ -123,6 +123,9 @@ def run(args: argparse.Namespace) -> None:
         filters[f"closest+{trigger}"] = CBFFilter(
             CBFConfig(dynamics=dyn, evade_trigger=trigger, **kw)
         )
+    filters["closest+bearing+condition"] = CBFFilter(
+        CBFConfig(dynamics=dyn, evasion="bearing", evade_trigger="condition", **kw)
+    )
     if not args.equal_weights:
         filters["closest+gamma1"] = CBFFilter(CBFConfig(dynamics=dyn, gamma=1.0))
     filters["mvp"] = MVPFilter(MVPConfig(dynamics=dyn))

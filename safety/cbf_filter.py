@@ -173,15 +173,19 @@ full-rate turn chosen by ``evasion``:
 * ``auto``: ``predictive`` where no lead time of delays is declared (``lead_time_s`` =
   0), ``bearing`` where one is: the predictive scores assume the manoeuvre acts at once.
 
-Without corridors (``benchmarks/bench_safety_montecarlo.py``: random and adversarial
-nominals in an 8 km square, ``paper`` dynamics) ``predictive`` leaves no loss of
-separation where ``bearing``, whose side can switch from step to step as the most
-critical neighbour changes, leaves a few, and on opposite-direction lanes it keeps the
-separation where ``bearing`` turns an aircraft toward a third one. But it scores its
-manoeuvres as if they acted at once: with commands 3 s late it loses the separation
-where ``bearing``'s hardest braking and steadier turn keep it, and on held-out merges
-it has kept it less often (README, "Safety filter and the corridors"), so ``bearing``
-stays the default.
+Defaults (:data:`PROFILE_DEFAULTS`). Under ``paper``, ``auto`` and ``safe_set``. Without
+corridors (``benchmarks/bench_safety_montecarlo.py``: random and adversarial nominals in
+an 8 km square) ``predictive`` leaves no loss of separation where ``bearing``, whose side
+can switch from step to step as the most critical neighbour changes, leaves a few, and
+on opposite-direction lanes it keeps the separation where ``bearing`` turns an aircraft
+toward a third one; ``safe_set`` keeps the QP's command where a pair closing fast from
+far away stays predicted clear, so that fewer full-rate evasion turns take aircraft out
+of their corridors. But the predictive scores assume that the manoeuvre acts at once:
+with commands 3 s late ``predictive`` loses the separation where ``bearing``'s hardest
+braking and steadier turn keep it, hence ``auto``. Under ``authors_code`` (quick turns,
+gamma 0.3, where the decay rate binds far more often) ``bearing`` and ``condition``:
+there ``safe_set`` lets adversarial pursuits of the Monte-Carlo benchmark close to a few
+metres. The measurements: README, "Safety filter and the corridors".
 Both inputs lie in the box (``input_box``): the command is never the nominal and never
 accelerates (above v_min) into the conflict. Status ``STATUS_EVADE``, ``infeasible``
 True.

@@ -7,8 +7,8 @@ aircraft has the same traffic in every run). Each run is an ordinary eval folder
 report``); the table goes to ``OUT/off_nominal.md``: per run and aircraft count, C%, I%
 exact and the exact minimum separation (km, the least over the trials), and for the
 non-cooperative rows I% exact and the minimum separation among cooperative aircraft only
-and against the non-cooperative one(s). ``--evasion`` sets the evasion rule of the
-filter's arm.
+and against the non-cooperative one(s). ``--evasion`` and ``--evade-trigger`` set the
+evasion rule and trigger of the filter's arm (default: the dynamics profile's).
 
 Levels (the first is each condition's "first level"): traffic position noise sigma 30 /
 100 m (tracked over 5 s, :mod:`layered_atm.perception`, and as received); sensing delay
@@ -129,7 +129,7 @@ def run(argv: Sequence[str] | None = None) -> str:
     p = base_parser(
         "off_nominal",
         __doc__,
-        ("controller", "policy", "evasion"),
+        ("controller", "policy", "evasion", "evade_trigger"),
         scenario="merge",
         agents=(20, 40),
         trials=3,
