@@ -19,11 +19,11 @@ or only where it would also leave the safe set, ``CBFConfig(evade_trigger=...)``
 defaults per profile: ``auto`` and ``safe_set`` under ``paper``, ``bearing`` and
 ``condition`` under ``authors_code``) / ``closest+bearing+condition`` (both) /
 ``closest+gamma1`` (``CBFConfig(gamma=1)``) / ``mvp`` (BlueSky's modified voltage
-potential, the classic baseline), it reports time in loss of separation (share of aircraft-steps whose exact between-step distance to
-some other aircraft is below 0.15 km), the filter-active share
-(aircraft-steps with a command modified by more than 1% of an actuator range),
-infeasible events (CBF: the QP needed slack; MVP: the target speed lies outside the speed
-range) and the mean filter time.
+potential, the classic baseline), it reports time in loss of separation (share of
+aircraft-steps whose exact between-step distance to some other aircraft is below 0.15
+km), the filter-active share (aircraft-steps with a command modified by more than 1% of
+an actuator range), infeasible events (CBF: the QP needed slack; MVP: the target speed
+lies outside the speed range) and the mean filter time.
 
     python benchmarks/bench_safety_montecarlo.py [--episodes 3] [--steps 120] [--profile paper]
         [--equal-weights]
