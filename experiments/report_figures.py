@@ -25,10 +25,16 @@ FILTER_ORDER = (
     "cbf",
     "mvp",
     "cbf+walls",
+    "cbf+bearing",
     "cbf+predictive",
-    "cbf+walls+predictive",
     "cbf+auto",
-    "cbf+walls+auto",
+    "cbf+condition",
+    "cbf+safe_set",
+    "cbf+bearing+condition",
+    "cbf+predictive+condition",
+    "cbf+walls+bearing",
+    "cbf+walls+predictive",
+    "cbf+walls+bearing+condition",
 )
 SCENARIO_ORDER = ("single", "merge", "double_merge", "split_merge", "combined")
 

@@ -38,10 +38,13 @@ def compare_flows(
     agents: int = 40,
     rates: tuple[float, ...] = (6.0, 24.0),
     adaptive: dict[str, float] | None = None,
+    evasion: str | None = None,
+    evade_trigger: str | None = None,
 ) -> dict[str, Any]:
     """Every controller and flow layer on the same held-out merges (module docstring);
     ``adaptive`` sets :class:`~layered_atm.flow.FlowConfig` parameters of the adaptive
-    flow (km; None: its defaults)."""
+    flow (km; None: its defaults); ``evasion`` and ``evade_trigger`` those of the CBF
+    filter (None: the dynamics profile's defaults)."""
     from controllers import RuleBasedController, load_policy
     from experiments.evaluate import default_episode_s
     from layered_atm import Stack
@@ -61,7 +64,9 @@ def compare_flows(
     adaptive = dict(adaptive or {})
     FlowConfig(mode="adaptive", **adaptive).validate()
     env0 = EnvConfig(traffic=TrafficConfig(mode="stochastic"))
-    filt = CBFFilter(CBFConfig(dynamics=env0.dynamics))
+    filt = CBFFilter(
+        CBFConfig(dynamics=env0.dynamics, evasion=evasion, evade_trigger=evade_trigger)
+    )
     policies = {
         "rule": RuleBasedController(env0.dynamics),
         "marl": RowPaddedPolicy(load_policy("default")),
@@ -72,6 +77,8 @@ def compare_flows(
         "seed": seed,
         "agents": agents,
         "flow_parameters": adaptive,
+        "evasion": filt.config.evasion,
+        "evade_trigger": filt.config.evade_trigger,
         "results": {},
     }
     for ctl in CONTROLLERS:
@@ -143,11 +150,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--agents", type=int, default=40)
     ap.add_argument("--rates", type=float, nargs="+", default=[6.0, 24.0], metavar="R")
     ap.add_argument("--out", default=None, metavar="FILE", help="also write the results (JSON)")
-    add_eval_arguments(ap, FLOW_PARAMETERS)
+    add_eval_arguments(ap, (*FLOW_PARAMETERS, "evasion", "evade_trigger"))
     args = ap.parse_args(argv)
     try:
         res = compare_flows(
-            args.merges, args.seed, args.agents, tuple(args.rates), flow_parameters(args)
+            args.merges,
+            args.seed,
+            args.agents,
+            tuple(args.rates),
+            flow_parameters(args),
+            evasion=args.evasion,
+            evade_trigger=args.evade_trigger,
         )
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)

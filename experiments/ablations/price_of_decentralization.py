@@ -315,6 +315,8 @@ def compare(
             episode_s=default_episode_s(network, agents, env),
             flow=flow,
             metering_interval_s=interval,
+            evasion=args.evasion,
+            evade_trigger=args.evade_trigger,
             **params,
         )
         exits, min_sep = _episode_exits(spec)
@@ -400,7 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=60.0, metavar="S", help="per MILP, s")
     p.add_argument("--mip-gap", type=float, default=1e-4, help="relative optimality gap")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the results (JSON)")
-    add_eval_arguments(p, FLOW_PARAMETERS)
+    add_eval_arguments(p, (*FLOW_PARAMETERS, "evasion", "evade_trigger"))
     return p
 
 
@@ -416,6 +418,9 @@ def run(argv: list[str] | None = None) -> str:
         raise ConfigError(f"--rate {args.rate:g}: a demand must be > 0 aircraft per minute")
     if args.trials < 1:
         raise ConfigError(f"--trials {args.trials} must be >= 1")
+    for flag, value in (("--evasion", args.evasion), ("--evade-trigger", args.evade_trigger)):
+        if value is not None and args.filter != "cbf":
+            raise ConfigError(f"{flag} {value} needs --filter cbf (got --filter {args.filter})")
     if args.time_limit <= 0:
         raise ConfigError(f"--time-limit {args.time_limit:g} must be > 0")
     if not 0 <= args.mip_gap < 1:

@@ -60,3 +60,18 @@ def test_bad_adaptive_parameters_name_the_field():
         price_of_decentralization.run(["--agents", "4", "--merge-gap-km", "-1"])
     with pytest.raises(ConfigError, match="flow.merge_spacing_km=0.0 must be > 0"):
         flow_held_out.compare_flows(merges=1, adaptive={"merge_spacing_km": 0.0})
+
+
+def test_the_filters_fallback_rules_reach_the_flown_stacks_and_bad_ones_are_named():
+    from experiments.ablations import flow_held_out, price_of_decentralization
+
+    with pytest.raises(ConfigError, match="--evasion bearing needs --filter cbf"):
+        price_of_decentralization.run(["--agents", "4", "--filter", "none", "--evasion", "bearing"])
+    with pytest.raises(SystemExit):  # argparse names the flag and its choices
+        price_of_decentralization.build_parser().parse_args(["--evade-trigger", "never"])
+    res = flow_held_out.compare_flows(
+        merges=1, agents=2, rates=(6.0,), evasion="bearing", evade_trigger="condition"
+    )
+    assert (res["evasion"], res["evade_trigger"]) == ("bearing", "condition")
+    with pytest.raises(ConfigError, match="evade_trigger"):
+        flow_held_out.compare_flows(merges=1, agents=2, rates=(6.0,), evade_trigger="never")
