@@ -134,11 +134,7 @@ class EvalConfig:
             raise ConfigError("--address is only used with --backend ray")
         if self.filter_walls and self.filter != "cbf":
             raise ConfigError(f"--filter-walls needs --filter cbf (got --filter {self.filter})")
-        for name in ("evasion", "evade_trigger"):
-            value = getattr(self, name)
-            if value is not None and self.filter != "cbf":
-                flag = "--" + name.replace("_", "-")
-                raise ConfigError(f"{flag} {value} needs --filter cbf (got --filter {self.filter})")
+        check_fallback_flags(self)
         if self.controller == "rule" and self.policy is not None:
             raise ConfigError("--policy is only used with --controller marl")
         for name in FLOW_PARAMETERS:
@@ -201,6 +197,17 @@ class EvalConfig:
         if "agents" in values:
             values["agents"] = tuple(values["agents"])
         return cls(**values).checked()
+
+
+def check_fallback_flags(values: Any) -> None:  # noqa: ANN401
+    """ConfigError where ``values`` (an :class:`EvalConfig` or parsed flags) sets the CBF
+    filter's ``evasion`` or ``evade_trigger`` with a ``filter`` other than ``cbf``."""
+    for name in ("evasion", "evade_trigger"):
+        value = getattr(values, name)
+        if value is not None and values.filter != "cbf":
+            raise ConfigError(
+                f"{flag_of(name)} {value} needs --filter cbf (got --filter {values.filter})"
+            )
 
 
 def flag_of(name: str) -> str:

@@ -86,7 +86,7 @@ from layered_atm.config import TRAFFIC_MODES, DynamicsConfig, EnvConfig, Traffic
 from layered_atm.flow import FLOW_MODES
 from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts, load_network
 from layered_atm.validation import ConfigError
-from safety.cbf_filter import PROFILE_DEFAULTS
+from safety.cbf_filter import PROFILE_DEFAULTS, CBFConfig
 
 PAPER_METRICS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct")
 EXTRA_METRICS = (
@@ -685,16 +685,17 @@ def write_outputs(out: Path, run: dict[str, Any], results: Sequence[dict[str, An
 
 def evasion_of(cfg: EvalConfig) -> tuple[str, str]:
     """The CBF filter's evasion rule and trigger of a run (``evasion``, ``evade_trigger``):
-    the flags, else the defaults of the dynamics profile
-    (:data:`safety.cbf_filter.PROFILE_DEFAULTS`); ``("bearing", "condition")``, which no
-    filter but ``cbf`` reads, for the others."""
+    the flags, else the defaults of the dynamics profile as :class:`safety.CBFConfig`
+    resolves them; ``("bearing", "condition")``, which no filter but ``cbf`` reads, for
+    the others."""
     if cfg.filter != "cbf":
         return "bearing", "condition"
-    profile = PROFILE_DEFAULTS[cfg.dynamics]
-    return (
-        cfg.evasion or profile["evasion"],
-        cfg.evade_trigger or profile["evade_trigger"],
+    resolved = CBFConfig(
+        dynamics=DynamicsConfig.from_profile(cfg.dynamics),
+        evasion=cfg.evasion,
+        evade_trigger=cfg.evade_trigger,
     )
+    return resolved.evasion, resolved.evade_trigger
 
 
 def filter_label(summary: dict[str, Any]) -> str:

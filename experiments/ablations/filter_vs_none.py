@@ -141,7 +141,7 @@ def run(argv=None) -> str:  # noqa: ANN001
         metavar="LABEL",
         help=(
             "CBF variants to fly on the cbf arm's trials: "
-            "B[+walls][+equal][+safe_set][+gamma1][+predictive], "
+            "B[+walls][+equal][+condition|+safe_set][+gamma1][+bearing|+predictive], "
             f"B of {list(BARRIERS)}"
         ),
     )

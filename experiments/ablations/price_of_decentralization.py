@@ -68,7 +68,12 @@ import scipy.optimize
 import scipy.sparse
 
 from experiments.ablations.common import run_main
-from experiments.eval_config import FLOW_PARAMETERS, add_eval_arguments, flow_parameters
+from experiments.eval_config import (
+    FLOW_PARAMETERS,
+    add_eval_arguments,
+    check_fallback_flags,
+    flow_parameters,
+)
 from experiments.evaluate import default_episode_s
 from experiments.trials import (
     TrialSpec,
@@ -418,9 +423,7 @@ def run(argv: list[str] | None = None) -> str:
         raise ConfigError(f"--rate {args.rate:g}: a demand must be > 0 aircraft per minute")
     if args.trials < 1:
         raise ConfigError(f"--trials {args.trials} must be >= 1")
-    for flag, value in (("--evasion", args.evasion), ("--evade-trigger", args.evade_trigger)):
-        if value is not None and args.filter != "cbf":
-            raise ConfigError(f"{flag} {value} needs --filter cbf (got --filter {args.filter})")
+    check_fallback_flags(args)
     if args.time_limit <= 0:
         raise ConfigError(f"--time-limit {args.time_limit:g} must be > 0")
     if not 0 <= args.mip_gap < 1:
