@@ -1,61 +1,62 @@
-"""The trained actor's deterministic command as a numpy forward pass (inference fast path).
+"""The trained actor's deterministic command as a compiled forward pass (inference fast path).
 
-:class:`FastActor` copies an :class:`~controllers.model.Actor`'s weights into numpy
-float32 arrays and computes :meth:`Actor.deterministic` (the Beta mean mapped onto the
-actuator bounds, reflection symmetry included) with a fixed sequence of numpy calls:
+:class:`FastActor` copies an :class:`~controllers.model.Actor`'s weights into float32
+arrays and computes :meth:`Actor.deterministic` (the Beta mean mapped onto the actuator
+bounds, reflection symmetry included) row by row in a compiled (numba) kernel:
 
-    x      = [vector[:15], onehot(phase), vector[16:]]                       (B, 22)
-    e      = act(act(x W_e1 + b_e1) W_e2 + b_e2)                             ego (B, H)
-    h      = act(act(n W_n1 + b_n1) W_n2 + b_n2)                    neighbours (B, K, D)
+    x    = [vector[:15], onehot(phase), vector[16:]]                              (22,)
+    e    = act(act(x W_e1 + b_e1) W_e2 + b_e2)                                 ego (H,)
+    h_k  = act(act(n_k W_n1 + b_n1) W_n2 + b_n2)        each observed neighbour k (D,)
     per attention layer, heads of width d = D / heads:
-      q = q_in W_q + b_q,  [k, v] = h W_kv + b_kv
-      w = softmax_K(q . k / sqrt(d) - 1e9 [not observed])
-      msg = act((w v) W_o + b_o) [any neighbour],  q_in = q_in + msg
-    logits = act([e, msg] W_h1 + b_h1) W_h2 + b_h2                             (B, 4)
+      q = q_in W_q + b_q,  [k_k, v_k] = h_k W_kv + b_kv
+      w = softmax over the observed k of (q . k_k) / sqrt(d)               (per head)
+      msg = act((sum_k w_k v_k) W_o + b_o)  (0 without an observed neighbour)
+      q_in = q_in + msg
+    logits = act([e, msg] W_h1 + b_h1) W_h2 + b_h2                                  (4,)
     alpha, beta = 1 + softplus(logits + 0.5413),  x = alpha / (alpha + beta)
 
 (for ``reflection_symmetric`` the logits are the mean over the observation and its
-mirror image, as in :meth:`Actor.logits`; the mirror images are further blocks, or for
-at most ``ROWS / 2`` rows further rows of the same block), then
-:meth:`Actor.to_command` in torch's order of operations. It agrees with the torch
-forward pass to float32 rounding, not to the last bit: the unit-interval actions and the
-turn rates to 1e-6; the acceleration of the target-speed actions, ``gain (target -
-speed)``, to 1e-6 times the speed range (the unit action's 1e-6 scaled to 60 m/s; 1e-5
-m/s^2 for the shipped policies, whose target and speed, 30-90 m/s, carry a float32
-rounding of 4-8e-6 m/s); a test checks these.
+mirror image, ``0.5 (own + mirrored[[2, 1, 0, 3]])``, as in :meth:`Actor.logits`), then
+:meth:`Actor.to_command` in torch's order of operations (numpy, over the batch). As in
+the torch pass, the neighbours that are not observed take no part. ``tanh`` is the
+rational minimax approximation of float32 libraries (odd degree-13 numerator, even
+degree-6 denominator, argument clamped to +-7.9053; largest error 3.3e-7, 5.5 float32
+ulps, against the exact tanh), so that the layer loops stay vectorised; the other
+activations (relu, elu, silu, gelu) are the exact functions.
 
-Batch independence: the rows are computed in blocks of :data:`ROWS` (the batch padded
-with zero rows), every matrix product as a stack of ``ROWS``-row products of one shape,
-every other operation elementwise or along a row. The layers' products run in float64
-(float32 inputs and weights, rounded to float32 after the bias): some processors' float32
-matrix kernels round a row differently by its place in the block, their float64 kernels
-do not. A row's command then does not depend on
-the other rows of the batch or its place among them (a test checks it), so the episodes
-that :func:`layered_atm.rollout.run_episodes` flies in lockstep stay what they are alone,
-and :class:`FastPolicy` passes only the active aircraft's rows (at 40 aircraft, up to 32
-of them and their mirror images fill one block: half the work of two).
+It agrees with the torch forward pass to float32 rounding, not to the last bit: the
+unit-interval actions and the turn rates to 1e-6; the acceleration of the target-speed
+actions, ``gain (target - speed)``, to 1e-6 times the speed range (the unit action's
+1e-6 scaled to 60 m/s; 1e-5 m/s^2 for the shipped policies, whose target and speed,
+30-90 m/s, carry a float32 rounding of 4-8e-6 m/s); a test checks these.
 
-Large batches pass through the network :data:`CHUNK` blocks at a time, so that the
-intermediate arrays stay in the processor's cache (at 10,000 aircraft this halves the
-time of one pass over the whole batch); from :data:`THREADED_CHUNKS` chunks on the
-chunks are shared among ``threads`` threads (numpy releases the interpreter lock in its
-products), each writing its own rows: the same numbers.
+Batch independence: a row's command is computed by the same sequence of float32
+operations whatever the batch: each layer output ``y_j = b_j + x_0 W_0j + x_1 W_1j +
+...`` summed in the order of the inputs (vectorised over the outputs j, never across
+rows), nothing shared between rows. So a row's command does not depend on the other
+rows of the batch, its place among them or the number of threads, bit for bit (a test
+checks it), the episodes that :func:`layered_atm.rollout.run_episodes` flies in lockstep
+stay what they are alone, and :class:`FastPolicy` passes only the active aircraft's
+rows. From :data:`PARALLEL_ROWS` rows on, the rows are shared among ``threads`` threads
+in :data:`PARALLEL_CHUNKS` chunks.
 
-Without torch's per-operation dispatch this is 5-20x faster than the torch forward pass
-on small batches (40 aircraft) and about as fast on large ones.
+Without torch's per-operation dispatch this is about 100x faster than the torch forward
+pass on small batches (40 aircraft) and several times faster on large ones
+(``benchmarks/bench_scale.py``).
 """
 
 from __future__ import annotations
 
 import math
 import os
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
+import numba
 import numpy as np
-import torch
+from numba import njit, prange
 
 from controllers.model import Actor
+from layered_atm import kernel_cache
 from layered_atm.observations import (
     MIRROR_SIGN,
     NEIGHBOR_MIRROR_SIGN,
@@ -64,63 +65,271 @@ from layered_atm.observations import (
     Observation,
 )
 
-ROWS = 64  # rows per block
-CHUNK = 8  # blocks per pass through the network
-THREADED_CHUNKS = 4  # chunks from which they are shared among threads
+kernel_cache.configure()
+
+PARALLEL_ROWS = 256
+"""Rows from which a batch is shared among threads."""
+PARALLEL_CHUNKS = 32
+"""Chunks of rows a shared batch is cut into (each chunk's rows on one thread)."""
+ACTIVATIONS = ("tanh", "relu", "elu", "silu", "gelu")
+OBS_PHASE = OBS.phase
+MIRROR32 = np.asarray(MIRROR_SIGN, dtype=np.float32)
+NMIRROR32 = np.asarray(NEIGHBOR_MIRROR_SIGN, dtype=np.float32)
 _BETA_SHIFT = np.float32(0.5413)  # softplus(0.5413) = 1 (Actor.dist)
+_F0, _F1, _HALF = np.float32(0.0), np.float32(1.0), np.float32(0.5)
+_INV_SQRT2 = np.float32(1.0 / math.sqrt(2.0))
+# tanh(x) ~ x P(x^2) / Q(x^2), |x| clamped (module docstring)
+_TANH_CLAMP = np.float32(7.90531110763549805)
+_A13, _A11, _A9 = (
+    np.float32(-2.76076847742355e-16),
+    np.float32(2.00018790482477e-13),
+    np.float32(-8.60467152213735e-11),
+)
+_A7, _A5, _A3 = (
+    np.float32(5.12229709037114e-08),
+    np.float32(1.48572235717979e-05),
+    np.float32(6.37261928875436e-04),
+)
+_A1 = np.float32(4.89352455891786e-03)
+_B6, _B4 = np.float32(1.19825839466702e-06), np.float32(1.18534705686654e-04)
+_B2, _B0 = np.float32(2.26843463243900e-03), np.float32(4.89352518554385e-03)
 
 
-def _activation(name: str):  # noqa: ANN202 - an elementwise numpy function
-    """The activation as a numpy function of a fresh array (tanh and relu in place)."""
-    if name == "tanh":
-        return lambda x: np.tanh(x, out=x)
-    if name == "relu":
-        return lambda x: np.maximum(x, np.float32(0.0), out=x)
-    if name == "elu":
-        return lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, np.float32(0.0))))
-    if name == "silu":
-        return lambda x: x / (np.float32(1.0) + np.exp(-x))
-    # gelu (exact, as torch's default): x Phi(x)
-    from scipy.special import erf
-
-    return lambda x: (0.5 * x * (1.0 + erf(x / math.sqrt(2.0)))).astype(np.float32)
-
-
-def _softplus(x: np.ndarray) -> np.ndarray:
-    """log(1 + e^x), computed stably."""
-    return np.maximum(x, np.float32(0.0)) + np.log1p(np.exp(-np.abs(x)))
+@njit(inline="always", error_model="numpy")
+def tanh32(x):  # pragma: no cover - compiled
+    """tanh of a float32 by the rational approximation of the module docstring."""
+    x = min(max(x, -_TANH_CLAMP), _TANH_CLAMP)
+    x2 = x * x
+    p = x2 * _A13 + _A11
+    p = x2 * p + _A9
+    p = x2 * p + _A7
+    p = x2 * p + _A5
+    p = x2 * p + _A3
+    p = x2 * p + _A1
+    q = x2 * _B6 + _B4
+    q = x2 * q + _B2
+    q = x2 * q + _B0
+    return x * p / q
 
 
-def _blocks(a: np.ndarray, dtype: type) -> np.ndarray:
-    """``a (B, ...)`` as ``(blocks, ROWS, ...)`` of ``dtype``, padded with zero rows."""
-    B = a.shape[0]
-    out = np.zeros((-(-B // ROWS) * ROWS, *a.shape[1:]), dtype=dtype)
-    out[:B] = a
-    return out.reshape(-1, ROWS, *a.shape[1:])
+@njit(inline="always", error_model="numpy")
+def _activate(y, n, kind):  # pragma: no cover - compiled
+    """``y[:n] = act(y[:n])``, ``kind`` an index of :data:`ACTIVATIONS`."""
+    if kind == 0:
+        for j in range(n):
+            y[j] = tanh32(y[j])
+    elif kind == 1:
+        for j in range(n):
+            y[j] = max(y[j], _F0)
+    elif kind == 2:
+        for j in range(n):
+            v = y[j]
+            y[j] = v if v > _F0 else np.float32(math.expm1(v))
+    elif kind == 3:
+        for j in range(n):
+            v = y[j]
+            y[j] = v / (_F1 + np.float32(math.exp(-v)))
+    else:
+        for j in range(n):
+            v = y[j]
+            y[j] = _HALF * v * (_F1 + np.float32(math.erf(v * _INV_SQRT2)))
+
+
+@njit(inline="always", error_model="numpy")
+def _dense(x, w, b, y):  # pragma: no cover - compiled
+    """``y = x w + b`` (``x (in,)``, ``w (in, out)``, ``b (out,)``), the products added
+    in the order of the inputs (module docstring, "Batch independence")."""
+    n_out = b.shape[0]
+    for j in range(n_out):
+        y[j] = b[j]
+    for i in range(w.shape[0]):
+        xi = x[i]
+        for j in range(n_out):
+            y[j] += xi * w[i, j]
+
+
+@njit(error_model="numpy")
+def _row_logits(v, nb, mk, sign, nsign, wts, kind, heads, buf, out):  # pragma: no cover
+    """Pre-softplus Beta parameters ``out (4,)`` of one observation row ``v (20,)``, ``nb
+    (K, 5)``, ``mk (K,)``, its features multiplied by ``sign`` / ``nsign`` (the mirror
+    image, or ones); ``wts`` the weights (:meth:`FastActor.__init__`), ``buf`` scratch."""
+    we1, be1, we2, be2, wn1, bn1, wn2, bn2, wq, bq, wkv, bkv, wo, bo, wh1, bh1, wh2, bh2 = wts
+    x, a, e, hk, h, kv, qin, q, m, msg, cat, z, s = buf
+    phase = v[OBS_PHASE] * sign[OBS_PHASE]
+    for i in range(OBS_PHASE):
+        x[i] = v[i] * sign[i]
+    x[OBS_PHASE] = _F1 if phase == _F1 else _F0
+    x[OBS_PHASE + 1] = _F1 if phase == np.float32(2.0) else _F0
+    x[OBS_PHASE + 2] = _F1 if phase == np.float32(3.0) else _F0
+    for i in range(OBS_PHASE + 1, v.shape[0]):
+        x[i + 2] = v[i] * sign[i]
+    _dense(x, we1, be1, a)
+    _activate(a, be1.shape[0], kind)
+    _dense(a, we2, be2, e)
+    H = be2.shape[0]
+    _activate(e, H, kind)
+    for j in range(H):
+        msg[j] = _F0
+    layers = bq.shape[0]
+    M = 0  # observed neighbours, packed into the first rows of h
+    if layers > 0:
+        D = bn2.shape[0]
+        for k in range(mk.shape[0]):
+            if not mk[k]:
+                continue
+            for i in range(nb.shape[1]):
+                hk[i] = nb[k, i] * nsign[i]
+            _dense(hk, wn1, bn1, a)
+            _activate(a, bn1.shape[0], kind)
+            _dense(a, wn2, bn2, h[M])
+            _activate(h[M], D, kind)
+            M += 1
+    if M > 0:
+        D = bn2.shape[0]
+        d = D // heads
+        scale = np.float32(1.0 / math.sqrt(d))
+        for j in range(H):
+            qin[j] = e[j]
+        for layer in range(layers):
+            _dense(qin, wq[layer], bq[layer], q)
+            for k in range(M):
+                _dense(h[k], wkv[layer], bkv[layer], kv[k])
+            for hd in range(heads):
+                top = -np.inf
+                for k in range(M):
+                    dot = _F0
+                    for t in range(hd * d, (hd + 1) * d):
+                        dot += q[t] * kv[k, t]
+                    s[k] = dot * scale
+                    top = max(top, s[k])
+                total = _F0
+                for k in range(M):
+                    s[k] = np.float32(math.exp(s[k] - top))
+                    total += s[k]
+                for k in range(M):
+                    s[k] = s[k] / total
+                for t in range(hd * d, (hd + 1) * d):
+                    acc = _F0
+                    for k in range(M):
+                        acc += s[k] * kv[k, D + t]
+                    m[t] = acc
+            _dense(m, wo[layer], bo[layer], msg)
+            _activate(msg, H, kind)
+            for j in range(H):
+                qin[j] = qin[j] + msg[j]
+    for j in range(H):
+        cat[j] = e[j]
+        cat[H + j] = msg[j]
+    _dense(cat, wh1, bh1, z)
+    _activate(z, bh1.shape[0], kind)
+    _dense(z, wh2, bh2, out)
+
+
+@njit(error_model="numpy")
+def _unit_rows(lo, hi, vec, nb, mk, wts, kind, heads, mirror, unit):  # pragma: no cover
+    """The Beta mean ``unit[r] (2,)`` of the rows ``lo <= r < hi`` (module docstring)."""
+    we1, be1, we2, be2, wn1, bn1, wn2, bn2, wq, bq, wkv, bkv, wo, bo, wh1, bh1, wh2, bh2 = wts
+    H, K, D = be2.shape[0], mk.shape[1], bn2.shape[0]
+    width = max(be1.shape[0], bn1.shape[0], H)
+    buf = (
+        np.empty(we1.shape[0], np.float32),  # x
+        np.empty(width, np.float32),  # a: first layers
+        np.empty(H, np.float32),  # e
+        np.empty(nb.shape[2], np.float32),  # hk: one neighbour's features
+        np.empty((K, D), np.float32),  # h
+        np.empty((K, 2 * D), np.float32),  # kv
+        np.empty(H, np.float32),  # qin
+        np.empty(D, np.float32),  # q
+        np.empty(D, np.float32),  # m
+        np.empty(H, np.float32),  # msg
+        np.empty(2 * H, np.float32),  # cat
+        np.empty(bh1.shape[0], np.float32),  # z
+        np.empty(K, np.float32),  # s
+    )
+    ones = np.ones(vec.shape[1], np.float32)
+    ones_n = np.ones(nb.shape[2], np.float32)
+    own = np.empty(4, np.float32)
+    mir = np.empty(4, np.float32)
+    for r in range(lo, hi):
+        _row_logits(vec[r], nb[r], mk[r], ones, ones_n, wts, kind, heads, buf, own)
+        if mirror:
+            _row_logits(vec[r], nb[r], mk[r], MIRROR32, NMIRROR32, wts, kind, heads, buf, mir)
+            own[0], own[1], own[2], own[3] = (
+                _HALF * (own[0] + mir[2]),
+                _HALF * (own[1] + mir[1]),
+                _HALF * (own[2] + mir[0]),
+                _HALF * (own[3] + mir[3]),
+            )
+        for j in range(4):
+            x = own[j] + _BETA_SHIFT
+            own[j] = _F1 + (max(x, _F0) + np.float32(math.log1p(math.exp(-abs(x)))))
+        unit[r, 0] = own[0] / (own[0] + own[2])
+        unit[r, 1] = own[1] / (own[1] + own[3])
+
+
+@njit(cache=True, error_model="numpy")
+def _unit_serial(vec, nb, mk, wts, kind, heads, mirror):  # pragma: no cover - compiled
+    unit = np.empty((vec.shape[0], 2), np.float32)
+    _unit_rows(0, vec.shape[0], vec, nb, mk, wts, kind, heads, mirror, unit)
+    return unit
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _unit_parallel(vec, nb, mk, wts, kind, heads, mirror):  # pragma: no cover - compiled
+    B = vec.shape[0]
+    unit = np.empty((B, 2), np.float32)
+    for c in prange(PARALLEL_CHUNKS):
+        _unit_rows(
+            c * B // PARALLEL_CHUNKS,
+            (c + 1) * B // PARALLEL_CHUNKS,
+            vec, nb, mk, wts, kind, heads, mirror, unit,
+        )  # fmt: skip
+    return unit
 
 
 class FastActor:
-    """The numpy forward pass of ``actor`` (module docstring); a snapshot of its weights.
-    ``threads``: for large batches (default: 2, or 1 on a one-core machine)."""
+    """The compiled forward pass of ``actor`` (module docstring); a snapshot of its
+    weights. ``threads``: for batches of :data:`PARALLEL_ROWS` rows or more (default: 2,
+    or 1 on a one-core machine; at most numba's thread count)."""
 
     def __init__(self, actor: Actor, threads: int | None = None) -> None:
         self.threads = min(2, os.cpu_count() or 1) if threads is None else threads
-        self._pool: ThreadPoolExecutor | None = None
         mc = actor.mc
         self.mc = mc
-        self.act = _activation(mc.activation)
+        if mc.activation not in ACTIVATIONS:
+            raise ValueError(f"activation {mc.activation!r} has no fast path; {ACTIVATIONS}")
+        self.kind = ACTIVATIONS.index(mc.activation)
 
-        def lin(layer: torch.nn.Linear) -> tuple[np.ndarray, np.ndarray]:
-            # float32 weights held as float64: the products run in double precision
-            w = layer.weight.detach().cpu().numpy().astype(np.float32).T.astype(np.float64)
-            return w, layer.bias.detach().cpu().numpy().astype(np.float32).astype(np.float64)
+        def lin(layer: Any) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN401 - nn.Linear
+            w = layer.weight.detach().cpu().numpy().astype(np.float32)
+            b = layer.bias.detach().cpu().numpy().astype(np.float32)
+            return np.ascontiguousarray(w.T), np.ascontiguousarray(b)
 
         enc = actor.encoder
-        self.ego = [lin(enc.ego[0]), lin(enc.ego[2])]
-        self.nbr = [lin(enc.nbr[0]), lin(enc.nbr[2])]
-        self.attn = [(lin(lay["q"]), lin(lay["kv"]), lin(lay["o"])) for lay in enc.layers]
+        D = enc.nbr[2].out_features
+        H = enc.ego[2].out_features
+        attn = [(lin(lay["q"]), lin(lay["kv"]), lin(lay["o"])) for lay in enc.layers]
+
+        def stack(i: int, j: int, shape: tuple[int, ...]) -> np.ndarray:
+            if not attn:
+                return np.zeros((0, *shape), dtype=np.float32)
+            return np.ascontiguousarray(np.stack([a[i][j] for a in attn]))
+
+        self.weights = (
+            *lin(enc.ego[0]),
+            *lin(enc.ego[2]),
+            *lin(enc.nbr[0]),
+            *lin(enc.nbr[2]),
+            stack(0, 0, (H, D)),
+            stack(0, 1, (D,)),
+            stack(1, 0, (D, 2 * D)),
+            stack(1, 1, (2 * D,)),
+            stack(2, 0, (D, H)),
+            stack(2, 1, (H,)),
+            *lin(actor.head[0][0]),
+            *lin(actor.head[1]),
+        )
         self.heads = mc.attn_heads
-        self.head = [lin(actor.head[0][0]), lin(actor.head[1])]
         self.low = np.asarray(mc.action_low, dtype=np.float32)
         self.high = np.asarray(mc.action_high, dtype=np.float32)
         # the clip of aircraft_commands, in float64 as the simulator takes commands
@@ -128,74 +337,28 @@ class FastActor:
             np.asarray(b, dtype=np.float64) for b in (mc.action_low, mc.action_high)
         )
 
-    def __getstate__(self) -> dict[str, Any]:
-        """Picklable (for process pools): the thread pool is not copied, a new one starts
-        when needed."""
-        state = self.__dict__.copy()
-        state["_pool"] = None
-        state.pop("act", None)
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self.act = _activation(self.mc.activation)
-
-    def _linear(self, x: np.ndarray, wb: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-        """``x (blocks, ROWS, ..., in) W + b`` as a stack of fixed-shape products, in float64
-        and rounded to float32 (module docstring, "Batch independence")."""
-        w, b = wb
-        y = np.matmul(x, w)
-        y += b
-        return y.astype(np.float32)
-
-    def _logits(self, vec: np.ndarray, nb: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Pre-softplus Beta parameters ``(blocks, ROWS, 4)`` of :meth:`Actor.logits`
-        without the reflection average; inputs ``(blocks, ROWS, ...)``."""
-        act = self.act
-        phase = vec[..., OBS.phase : OBS.phase + 1]
-        x = np.concatenate(
-            [
-                vec[..., : OBS.phase],
-                (phase == 1).astype(np.float32),
-                (phase == 2).astype(np.float32),
-                (phase == 3).astype(np.float32),
-                vec[..., OBS.phase + 1 :],
-            ],
-            -1,
-        )
-        e = act(self._linear(act(self._linear(x, self.ego[0])), self.ego[1]))
-        msg = np.zeros_like(e)
-        if self.attn:
-            G, R, K, _ = nb.shape
-            flat = nb.reshape(G, R * K, -1)  # neighbours as rows of one product per block
-            h = act(self._linear(act(self._linear(flat, self.nbr[0])), self.nbr[1]))
-            D = h.shape[-1]
-            H, d = self.heads, D // self.heads
-            bias = np.where(mask, np.float32(0.0), np.float32(-1e9))[:, :, None, :]
-            any_n = mask.any(-1, keepdims=True)
-            q_in = e
-            scale = np.float32(1.0 / math.sqrt(d))
-            for wq, wkv, wo in self.attn:
-                q = self._linear(q_in, wq).reshape(G, R, H, 1, d)
-                kv = self._linear(h, wkv).reshape(G, R, K, 2, H, d)
-                k = kv[..., 0, :, :].transpose(0, 1, 3, 4, 2)  # (G, R, H, d, K)
-                v = kv[..., 1, :, :].transpose(0, 1, 3, 2, 4)  # (G, R, H, K, d)
-                s = (q @ k)[..., 0, :] * scale + bias  # (G, R, H, K)
-                s = np.exp(s - s.max(-1, keepdims=True))
-                w = s / s.sum(-1, keepdims=True)
-                m = (w[..., None, :] @ v).reshape(G, R, D)
-                msg = act(self._linear(m, wo)) * any_n
-                q_in = q_in + msg
-        z = act(self._linear(np.concatenate([e, msg], -1), self.head[0]))
-        return self._linear(z, self.head[1])
+    def _unit(self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """The Beta mean ``(B, 2)`` float32 of the rows (module docstring)."""
+        vec = np.ascontiguousarray(vector, dtype=np.float32)
+        nb = np.ascontiguousarray(neighbors, dtype=np.float32)
+        mk = np.ascontiguousarray(mask, dtype=np.bool_)
+        args = (vec, nb, mk, self.weights, self.kind, self.heads, self.mc.reflection_symmetric)
+        threads = min(self.threads, numba.config.NUMBA_NUM_THREADS)
+        if threads < 2 or vec.shape[0] < PARALLEL_ROWS:
+            return _unit_serial(*args)
+        before = numba.get_num_threads()
+        numba.set_num_threads(threads)
+        try:
+            return _unit_parallel(*args)
+        finally:
+            numba.set_num_threads(before)
 
     def unit_action(
         self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray
     ) -> np.ndarray:
         """The Beta mean ``(B, 2)`` in [0, 1] (:meth:`Actor.dist`) of the rows ``vector (B,
         20)``, ``neighbors (B, K, 5)``, ``mask (B, K)``."""
-        B = vector.shape[0]
-        return self._unit(vector, neighbors, mask).reshape(-1, 2)[:B]
+        return self._unit(vector, neighbors, mask)
 
     def command(
         self,
@@ -207,10 +370,9 @@ class FastActor:
         """The deterministic SI command ``(B, 2)`` (rad/s, m/s^2, float32) of the rows
         ``vector (B, 20)``, ``neighbors (B, K, 5)``, ``mask (B, K)`` and turn envelope
         ``turn_envelope (B,)`` (m/s): :meth:`Actor.deterministic`."""
-        B = vector.shape[0]
         x = self._unit(vector, neighbors, mask)
-        vec, env = _blocks(vector, np.float32), _blocks(turn_envelope, np.float32)
-        return self._to_command(x, vec, env).reshape(-1, 2)[:B]
+        vec = np.asarray(vector, dtype=np.float32)
+        return self._to_command(x, vec, np.asarray(turn_envelope, dtype=np.float32))
 
     def aircraft_commands(
         self,
@@ -243,69 +405,6 @@ class FastActor:
                 flat = tuple(a[rows] for a in flat)
             cmd[rows] = np.clip(self.command(*flat).astype(np.float64), *self.bounds)
         return cmd.reshape(*shape, 2)
-
-    def _unit(self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """The Beta mean ``(blocks, ROWS, 2)`` of the rows padded to whole blocks, computed
-        :data:`CHUNK` blocks at a time (so that the intermediate arrays stay in cache)."""
-        B = vector.shape[0]
-        if self.mc.reflection_symmetric and 2 * B <= ROWS:
-            return self._unit_packed(vector, neighbors, mask)
-        vec = _blocks(vector, np.float32)
-        nb = _blocks(neighbors, np.float32)
-        mk = _blocks(mask, bool)
-        G = vec.shape[0]
-        if G <= CHUNK:
-            return self._unit_blocks(vec, nb, mk)
-        out = np.empty((G, ROWS, 2), dtype=np.float32)
-
-        def chunk(a: int) -> None:
-            out[a : a + CHUNK] = self._unit_blocks(
-                vec[a : a + CHUNK], nb[a : a + CHUNK], mk[a : a + CHUNK]
-            )
-
-        starts = range(0, G, CHUNK)
-        if self.threads > 1 and G >= THREADED_CHUNKS * CHUNK:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="fast-actor")
-            list(self._pool.map(chunk, starts))
-        else:
-            for a in starts:
-                chunk(a)
-        return out
-
-    def _unit_packed(
-        self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray
-    ) -> np.ndarray:
-        """:meth:`_unit` of at most ``ROWS / 2`` rows with reflection symmetry: the rows and
-        their mirror images in one block (half the work of two)."""
-        B = vector.shape[0]
-        vec = np.asarray(vector, dtype=np.float32)
-        nb = np.asarray(neighbors, dtype=np.float32)
-        both = self._logits(
-            _blocks(np.concatenate([vec, vec * MIRROR_SIGN]), np.float32),
-            _blocks(np.concatenate([nb, nb * NEIGHBOR_MIRROR_SIGN]), np.float32),
-            _blocks(np.concatenate([mask, mask]), bool),
-        )[0]
-        out = np.zeros((1, ROWS, 4), dtype=np.float32)
-        out[0, :B] = np.float32(0.5) * (both[:B] + both[B : 2 * B][:, [2, 1, 0, 3]])
-        ab = np.float32(1.0) + _softplus(out + _BETA_SHIFT)
-        return ab[..., :2] / (ab[..., :2] + ab[..., 2:])
-
-    def _unit_blocks(self, vec: np.ndarray, nb: np.ndarray, mk: np.ndarray) -> np.ndarray:
-        """:meth:`_unit` of whole blocks ``(blocks, ROWS, ...)``."""
-        if self.mc.reflection_symmetric:  # the mirror images as further blocks
-            G = vec.shape[0]
-            both = self._logits(
-                np.concatenate([vec, vec * MIRROR_SIGN]),
-                np.concatenate([nb, nb * NEIGHBOR_MIRROR_SIGN]),
-                np.concatenate([mk, mk]),
-            )
-            own, mirrored = both[:G], both[G:]
-            out = np.float32(0.5) * (own + mirrored[..., [2, 1, 0, 3]])
-        else:
-            out = self._logits(vec, nb, mk)
-        ab = np.float32(1.0) + _softplus(out + _BETA_SHIFT)
-        return ab[..., :2] / (ab[..., :2] + ab[..., 2:])
 
     def _to_command(self, x: np.ndarray, vec: np.ndarray, env: np.ndarray) -> np.ndarray:
         """:meth:`Actor.to_command` in float32, in torch's order of operations."""

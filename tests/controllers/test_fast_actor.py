@@ -1,4 +1,4 @@
-"""The numpy fast path flies the trained actor as the torch forward pass does, and a
+"""The compiled fast path flies the trained actor as the torch forward pass does, and a
 row's command does not depend on the batch it is computed in."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from controllers.fast_actor import CHUNK, ROWS, THREADED_CHUNKS, FastActor, FastPolicy
+from controllers.fast_actor import PARALLEL_ROWS, FastActor, FastPolicy, tanh32
 from controllers.model import Actor, ModelConfig
 from controllers.policy import load_policy
 from controllers.rule_based import RuleBasedController
@@ -59,7 +59,9 @@ def test_fast_path_equals_the_torch_forward_pass(name, profile):
     np.testing.assert_allclose(fast.unit_action(v, n, m), unit, rtol=0, atol=1e-6)
     got = fast.command(v, n, m, e)
     np.testing.assert_allclose(got[:, 0], cmd[:, 0], rtol=0, atol=1e-6)  # rad/s
-    np.testing.assert_allclose(got[:, 1], cmd[:, 1], rtol=0, atol=1e-5)  # m/s^2
+    # m/s^2: a target speed, 1e-6 of the unit action times the speed span (59 m/s)
+    span = pol.actor.mc.speed_range[1] - pol.actor.mc.speed_range[0]
+    np.testing.assert_allclose(got[:, 1], cmd[:, 1], rtol=0, atol=1e-6 * span)
 
 
 @pytest.mark.parametrize("activation", ["relu", "elu", "silu", "gelu"])
@@ -90,19 +92,19 @@ def test_a_rows_command_does_not_depend_on_the_batch():
     v, n, m, e = rows_of("paper")
     full = fast.command(v, n, m, e)
     rng = np.random.default_rng(0)
-    for size in (1, 7, ROWS, ROWS + 1, 3 * ROWS - 5):
+    for size in (1, 7, 64, 65, PARALLEL_ROWS - 5):
         idx = rng.choice(len(v), size, replace=False)
         np.testing.assert_array_equal(fast.command(v[idx], n[idx], m[idx], e[idx]), full[idx])
 
 
 @pytest.mark.parametrize("threads", [1, 2])
-def test_large_batches_in_chunks_and_threads_give_the_same_rows(threads):
-    """A batch of more chunks than are shared among threads: every row's command is the
-    one it gets alone in a small batch."""
+def test_large_batches_on_threads_give_the_same_rows(threads):
+    """A batch large enough to be shared among threads: every row's command is the one
+    it gets in a small batch on one thread."""
     fast = FastActor(load_policy("default").actor, threads=threads)
     v, n, m, e = rows_of("paper")
     small = fast.command(v, n, m, e)
-    copies = -(-(THREADED_CHUNKS * CHUNK * ROWS + 100) // len(v))
+    copies = -(-(4 * PARALLEL_ROWS + 100) // len(v))
     idx = np.random.default_rng(1).permutation(np.tile(np.arange(len(v)), copies))
     np.testing.assert_array_equal(fast.command(v[idx], n[idx], m[idx], e[idx]), small[idx])
 
@@ -119,14 +121,31 @@ def test_fast_policy_acts_like_the_policy():
     assert (got[~obs.active] == 0).all()
 
 
-def test_a_fast_policy_with_its_thread_pool_pickles():
+def test_a_fast_policy_pickles():
     import pickle
 
     fast = FastPolicy(load_policy("default"))
     fast.actor.threads = 2
     v, n, m, e = rows_of("paper")
-    copies = -(-(THREADED_CHUNKS * CHUNK * ROWS + 1) // len(v))
-    idx = np.tile(np.arange(len(v)), copies)
-    want = fast.actor.command(v[idx], n[idx], m[idx], e[idx])  # starts the pool
+    idx = np.tile(np.arange(len(v)), -(-(PARALLEL_ROWS + 1) // len(v)))
+    want = fast.actor.command(v[idx], n[idx], m[idx], e[idx])
     again = pickle.loads(pickle.dumps(fast))
     np.testing.assert_array_equal(again.actor.command(v[idx], n[idx], m[idx], e[idx]), want)
+
+
+def test_tanh_approximation_is_within_a_few_float32_ulps_of_tanh():
+    """The kernel's rational tanh against the exact tanh (float64) over [-12, 12] and
+    near 0, where the relative error matters: within 3.3e-7 (5.5 float32 ulps)."""
+    from numba import njit
+
+    x = np.concatenate([np.linspace(-12, 12, 200_001), np.geomspace(1e-8, 1.0, 20_001)]).astype(
+        np.float32
+    )
+    x = np.concatenate([x, -x])
+    got = njit(error_model="numpy")(lambda a: np.array([tanh32(v) for v in a]))(x)
+    assert got.dtype == np.float32
+    exact = np.tanh(x.astype(np.float64))
+    assert np.abs(got - exact).max() <= 3.3e-7
+    small = np.abs(x) < 0.5
+    assert (np.abs(got - exact)[small] <= 4e-7 * np.abs(exact[small]) + 1e-12).all()
+    assert (np.sign(got) == np.sign(x)).all() and (np.abs(got) <= 1).all()
