@@ -105,8 +105,9 @@ def held_out_scores(
     """The deterministic policy flies one metered episode of ``cfg.transfer_episode_s``
     seconds with ``num_agents`` aircraft on each network, under the training dynamics,
     separation and sensing (``cfg.env``; every other episode setting the
-    :class:`EnvConfig` default), seeded by ``cfg.transfer_seed``: C%, S%, speed (kt), I%
-    and the :func:`selection_score` per network."""
+    :class:`EnvConfig` default, but the paper's spawn rule, the distance check alone, by
+    which the shipped checkpoints were selected), seeded by ``cfg.transfer_seed``: C%,
+    S%, speed (kt), I% and the :func:`selection_score` per network."""
     env = cfg.env
     env_cfg = EnvConfig(
         dynamics=env.dynamics,
@@ -114,6 +115,7 @@ def held_out_scores(
         separation_km=env.separation_km,
         max_neighbors=env.max_neighbors,
         sensing_radius_km=env.sensing_radius_km,
+        spawn_lookahead_s=0.0,
     )
     sims = [
         BatchedCorridorSim(

@@ -54,7 +54,7 @@ from typing import Any
 from experiments import evaluate
 from experiments.eval_config import EvalConfig, add_eval_arguments, flow_config
 from experiments.trials import TrialStore, atomic_write_text, json_safe, run_trials
-from layered_atm.config import DynamicsConfig, EnvConfig, TrafficConfig
+from layered_atm.config import SPAWN_LOOKAHEAD_S, DynamicsConfig, EnvConfig, TrafficConfig
 from layered_atm.network import load_network
 from layered_atm.validation import ConfigError
 
@@ -334,7 +334,11 @@ def format_curve(curve: dict[str, Any]) -> str:
     lines = [
         f"{s['network']} - {s['controller']} controller, filter {evaluate.filter_label(s)}, "
         f"flow {evaluate.flow_label(s)}, "
-        + (f"spawn look-ahead {look:g} s, " if (look := s.get("spawn_lookahead_s")) else "")
+        + (
+            f"spawn look-ahead {look:g} s, "
+            if (look := evaluate.spawn_lookahead_of(s)) != SPAWN_LOOKAHEAD_S
+            else ""
+        )
         + f"{s['agents_per_episode']} aircraft, {s['dynamics']} dynamics, "
         f"{s['traffic']} traffic, {s['trials']} trials per rate",
         "",

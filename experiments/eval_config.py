@@ -19,7 +19,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from layered_atm.actuation import ActuationConfig
-from layered_atm.config import DYNAMICS_PROFILES, ROUTE_ASSIGNMENTS, SPAWN_MODES, TRAFFIC_MODES
+from layered_atm.config import (
+    DYNAMICS_PROFILES,
+    ROUTE_ASSIGNMENTS,
+    SPAWN_LOOKAHEAD_S,
+    SPAWN_MODES,
+    TRAFFIC_MODES,
+)
 from layered_atm.flow import FLOW_MODES, FlowConfig
 from layered_atm.noncooperative import NONCOOP_MODES, NonCooperativeConfig
 from layered_atm.perception import PerceptionConfig
@@ -74,7 +80,7 @@ class EvalConfig:
     heterogeneous: float = spec(0.0, ge=0)
     dynamics: str = spec("paper", choices=DYNAMICS_PROFILES)
     spawn: str = spec("metered", choices=SPAWN_MODES)
-    spawn_lookahead_s: float = spec(0.0, ge=0)
+    spawn_lookahead_s: float = spec(SPAWN_LOOKAHEAD_S, ge=0)
     traffic_mode: str = spec("stochastic", choices=TRAFFIC_MODES)
     route_assignment: str = spec("round_robin", choices=ROUTE_ASSIGNMENTS)
     episode_s: float | None = spec(None, gt=0)
@@ -142,7 +148,7 @@ class EvalConfig:
                 raise ConfigError(
                     f"{flag_of(name)} is a parameter of --flow adaptive (got --flow {self.flow})"
                 )
-        if self.spawn_lookahead_s and self.spawn != "metered":
+        if self.spawn_lookahead_s not in (0.0, SPAWN_LOOKAHEAD_S) and self.spawn != "metered":
             raise ConfigError(
                 f"--spawn-lookahead-s {self.spawn_lookahead_s:g} needs --spawn metered "
                 f"(got --spawn {self.spawn})"
@@ -305,8 +311,9 @@ FLAGS: dict[str, dict[str, Any]] = {
         "metavar": "S",
         "help": "metered entry: also hold a release while another aircraft is predicted "
         "(both in straight flight) to come within twice the separation of it within S "
-        "seconds, not only while one is that close to the spawn point (0: the distance "
-        "check alone; layered_atm.config.EnvConfig.spawn_lookahead_s)",
+        f"seconds, not only while one is that close to the spawn point (default "
+        f"{SPAWN_LOOKAHEAD_S:g}; 0: the distance check alone, the paper's rule; "
+        "layered_atm.config.EnvConfig.spawn_lookahead_s)",
     },
     "traffic_mode": {
         "flag": "--traffic",

@@ -82,7 +82,13 @@ from experiments.trials import (
     run_trials,
     trial_seed,
 )
-from layered_atm.config import TRAFFIC_MODES, DynamicsConfig, EnvConfig, TrafficConfig
+from layered_atm.config import (
+    SPAWN_LOOKAHEAD_S,
+    TRAFFIC_MODES,
+    DynamicsConfig,
+    EnvConfig,
+    TrafficConfig,
+)
 from layered_atm.flow import FLOW_MODES
 from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts, load_network
 from layered_atm.validation import ConfigError
@@ -698,6 +704,12 @@ def evasion_of(cfg: EvalConfig) -> tuple[str, str]:
     return resolved.evasion, resolved.evade_trigger
 
 
+def spawn_lookahead_of(summary: dict[str, Any]) -> float:
+    """The spawn look-ahead (s) a summary's run flew: 0 (the distance check alone) where
+    it was not recorded."""
+    return float(summary.get("spawn_lookahead_s") or 0.0)
+
+
 def filter_label(summary: dict[str, Any]) -> str:
     """``"none"``, ``"cbf"``, ``"mvp"``; ``"cbf+walls"`` for a run with ``--filter-walls``;
     a CBF run whose evasion rule or trigger is not its dynamics profile's default
@@ -741,7 +753,11 @@ def format_table(summary: dict[str, Any]) -> str:
         f"{summary['scenario']} | {summary['controller']} | filter {filter_label(summary)} | "
         f"{summary['dynamics']} | het {summary.get('heterogeneous', 0)} | "
         f"flow {flow_label(summary)}"
-        + (f" | spawn look-ahead {look:g} s" if (look := summary.get("spawn_lookahead_s")) else ""),
+        + (
+            f" | spawn look-ahead {look:g} s"
+            if (look := spawn_lookahead_of(summary)) != SPAWN_LOOKAHEAD_S
+            else ""
+        ),
         head,
     ]
     for message in summary.get("network_warnings") or []:

@@ -56,7 +56,13 @@ from typing import Any, TypeVar
 
 from experiments.capacity import capacity_md, read_curves
 from experiments.eval_config import off_nominal_label
-from experiments.evaluate import filter_label, flow_label, is_stat, validate_summary
+from experiments.evaluate import (
+    filter_label,
+    flow_label,
+    is_stat,
+    spawn_lookahead_of,
+    validate_summary,
+)
 from experiments.report_figures import (
     FILTER_ORDER,
     figures_md,
@@ -67,6 +73,7 @@ from experiments.report_figures import (
     timing_md,
 )
 from experiments.trials import atomic_write_text
+from layered_atm.config import SPAWN_LOOKAHEAD_S
 from layered_atm.validation import ConfigError
 
 # Paper Tables III-VI: (C%, S%, avg speed kt, I%) per aircraft count (homogeneous, no filter).
@@ -399,10 +406,12 @@ def group_key(s: dict[str, Any]) -> tuple:
 
 
 def spawn_label(s: dict[str, Any]) -> str:
-    """The summary's spawn mode, with its spawn look-ahead where one was set
-    (``metered (look-ahead 20 s)``; none before it was recorded)."""
-    look = s.get("spawn_lookahead_s") or 0.0
-    return f"{s.get('spawn', '?')}" + (f" (look-ahead {look:g} s)" if look else "")
+    """The summary's spawn mode, with its spawn look-ahead where it is not the default
+    (``metered (look-ahead 0 s)``: the distance check alone, as before it was recorded)."""
+    look = spawn_lookahead_of(s)
+    return f"{s.get('spawn', '?')}" + (
+        f" (look-ahead {look:g} s)" if look != SPAWN_LOOKAHEAD_S else ""
+    )
 
 
 def traffic_mode(s: dict[str, Any]) -> str:

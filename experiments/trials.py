@@ -57,7 +57,7 @@ from controllers.policy import load_policy
 from controllers.rule_based import RuleBasedController
 from experiments.eval_config import flow_config, off_nominal_parts
 from layered_atm import Stack
-from layered_atm.config import DynamicsConfig, EnvConfig, TrafficConfig
+from layered_atm.config import SPAWN_LOOKAHEAD_S, DynamicsConfig, EnvConfig, TrafficConfig
 from layered_atm.flow_metrics import corridor_conformance, flow_metrics, route_statistics
 from layered_atm.metrics import EpisodeRecord, episode_metrics
 from layered_atm.network import NetworkWarning, load_network
@@ -81,7 +81,7 @@ def paper_trials(agents: int) -> int:
 
 
 # what a stored spec written before these fields flew
-WRITTEN_BEFORE = {"evasion": "bearing", "evade_trigger": "condition"}
+WRITTEN_BEFORE = {"evasion": "bearing", "evade_trigger": "condition", "spawn_lookahead_s": 0.0}
 
 
 @dataclass(frozen=True)
@@ -109,7 +109,7 @@ class TrialSpec:
     evade_trigger: str | None = None
     dynamics: str = "paper"
     spawn: str = "metered"
-    spawn_lookahead_s: float = 0.0
+    spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S
     traffic: str = "deterministic"
     episode_s: float = 300.0
     num_slow: int = 0
@@ -824,7 +824,8 @@ class TrialStore:
     def parse_spec(d: Any) -> TrialSpec:
         """The :class:`TrialSpec` of a spec dict as trial and episode files store it
         (fields added since it was written take their defaults, but the evasion rule and
-        trigger the values such a trial flew: ``bearing``, ``condition``); ConfigError
+        trigger and the spawn look-ahead the values such a trial flew: ``bearing``,
+        ``condition``, 0 s); ConfigError
         naming the first unknown, missing or mistyped field."""
 
         if not isinstance(d, dict):

@@ -29,6 +29,13 @@ DYNAMICS_PROFILES = ("paper", "authors_code")
 SPAWN_MODES = ("metered", "queue")
 ROUTE_ASSIGNMENTS = ("round_robin", "random")
 SEPARATION_KM = 0.15  # the minimum separation; every layer's default reads it
+SPAWN_LOOKAHEAD_S = 10.0
+"""Default metered-entry look-ahead (s, :class:`EnvConfig`): a release is also held while
+another aircraft is predicted to come within twice the separation of it within this
+time. An aircraft released head-on to one 400 m away at v_min closes at about 60 m/s,
+which a full-rate turn (about 4.4 deg/s under ``paper``) cannot resolve in the 7 s left;
+10 s holds such releases and, on the paper's networks, no other (README, "Entries on
+another route's path")."""
 TRAFFIC_MODES = ("deterministic", "stochastic")
 
 
@@ -243,8 +250,8 @@ class EnvConfig:
     Metered spawn guard: an aircraft is released only where no active aircraft is within
     twice the separation of its spawn point; with ``spawn_lookahead_s`` > 0 (s) also only
     where none is predicted to come that close to it (both in straight flight, the
-    released one from its spawn state) within that look-ahead. 0 (default): the distance
-    check alone.
+    released one from its spawn state) within that look-ahead (default
+    :data:`SPAWN_LOOKAHEAD_S`, 10 s). 0: the distance check alone, the paper's rule.
     """
 
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
@@ -254,7 +261,7 @@ class EnvConfig:
     spawn: str = "metered"
     metering_interval_s: float = 15.0
     spawn_speed_kt: float = 60.0
-    spawn_lookahead_s: float = 0.0
+    spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S
     approach_km: float = 1.0
     queue_gap_km: float = 1.2
     route_assignment: str = "round_robin"

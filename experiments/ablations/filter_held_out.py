@@ -27,8 +27,12 @@ filter's activity and infeasible QPs per episode, the minimum separation over al
 episodes and the number of episodes whose minimum separation is below the 0.15 km
 standard.
 
+Metered entry with the simulator's spawn look-ahead (``--spawn-lookahead-s``, default
+:data:`layered_atm.config.SPAWN_LOOKAHEAD_S`; 0: the distance check alone).
+
     python -m experiments.ablations.filter_held_out [--policy default] [--out F.json]
         [--barrier closest_approach hocbf_distance] [--settings none cbf cbf+walls]
+        [--spawn-lookahead-s S]
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from experiments.trials import atomic_write_text, json_safe
-from layered_atm.config import SEPARATION_KM
+from layered_atm.config import SEPARATION_KM, SPAWN_LOOKAHEAD_S
 from layered_atm.validation import ConfigError
 from safety.barriers import BARRIERS
 
@@ -86,6 +90,7 @@ def compare_filters(
     episode_s: float = 600.0,
     barriers: tuple[str, ...] = (),
     only: tuple[str, ...] = (),
+    spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S,
 ) -> dict[str, Any]:
     """Every filter setting on the same held-out merges (see the module docstring)."""
     from controllers import load_policy
@@ -103,6 +108,8 @@ def compare_filters(
         raise ConfigError("--seeds needs at least one seed")
     if not episode_s > 0:
         raise ConfigError(f"--episode-s={episode_s} must be > 0")
+    if not spawn_lookahead_s >= 0:
+        raise ConfigError(f"--spawn-lookahead-s={spawn_lookahead_s} must be >= 0")
     for b in barriers:
         if b not in BARRIERS:
             raise ConfigError(f"--barrier {b!r} is not known; choose from {list(BARRIERS)}")
@@ -115,7 +122,7 @@ def compare_filters(
     pol = load_policy(policy)
     profile = pol.dynamics_profile or "paper"
     dyn = DynamicsConfig.from_profile(profile)
-    env = EnvConfig(dynamics=dyn, episode_s=episode_s)
+    env = EnvConfig(dynamics=dyn, episode_s=episode_s, spawn_lookahead_s=spawn_lookahead_s)
     nets = [(seed, net) for seed in seeds for net in junction_merges(merges, seed)]
     results: dict[str, dict[str, Any]] = {}
     kinds = {"cbf": (CBFFilter, CBFConfig), "mvp": (MVPFilter, MVPConfig)}
@@ -144,6 +151,7 @@ def compare_filters(
         "merges_per_seed": merges,
         "seeds": list(seeds),
         "episode_s": episode_s,
+        "spawn_lookahead_s": spawn_lookahead_s,
         "barrier_default": CBFConfig(dynamics=dyn).barrier,
         "results": results,
     }
@@ -192,6 +200,13 @@ def main(argv: list[str] | None = None) -> int:
         metavar="LABEL",
         help="fly only these settings (default: all)",
     )
+    ap.add_argument(
+        "--spawn-lookahead-s",
+        type=float,
+        default=SPAWN_LOOKAHEAD_S,
+        metavar="S",
+        help=f"metered entry's look-ahead (default {SPAWN_LOOKAHEAD_S:g}; 0: distance check alone)",
+    )
     ap.add_argument("--out", default=None, help="also write the results as JSON here")
     args = ap.parse_args(argv)
     try:
@@ -203,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
             args.episode_s,
             tuple(args.barrier),
             tuple(args.settings),
+            args.spawn_lookahead_s,
         )
     except ConfigError as exc:
         print(f"filter_held_out: error: {exc}", file=sys.stderr)

@@ -10,6 +10,7 @@ import pytest
 from exp_helpers import TINY, run_cli
 
 from experiments.capacity import saturation
+from layered_atm.config import SPAWN_LOOKAHEAD_S
 
 CAPACITY = [
     "capacity",
@@ -188,7 +189,11 @@ def test_the_curve_title_names_a_spawn_look_ahead():
     )
     sat = dict(capacity_per_min=None, peak_rate_per_min=None)
     sat["first_loss_of_separation_rate_per_min"] = None
-    title = format_curve({"settings": settings, "rows": [], "saturation": sat}).splitlines()[0]
+    default = {**settings, "spawn_lookahead_s": SPAWN_LOOKAHEAD_S}
+    title = format_curve({"settings": default, "rows": [], "saturation": sat}).splitlines()[0]
     assert "look-ahead" not in title
     curve = {"settings": {**settings, "spawn_lookahead_s": 20.0}, "rows": [], "saturation": sat}
     assert "flow fixed, spawn look-ahead 20 s, 40 aircraft" in format_curve(curve)
+    # settings written before the field: the distance check alone
+    old = {"settings": settings, "rows": [], "saturation": sat}
+    assert "flow fixed, spawn look-ahead 0 s, 40 aircraft" in format_curve(old)

@@ -332,9 +332,12 @@ def test_spawn_lookahead_flag_reaches_the_simulator_and_the_records(tmp_path, ca
     # another look-ahead is another run: the folder is not reused for it
     assert run_cli([*argv[:-4], "--out", str(out)]) == 2
     assert "spawn_lookahead_s differ" in capsys.readouterr().err
-    # a folder written before the flag existed ran the distance check alone (0 s)
+    # a folder written before the flag existed ran the distance check alone (0 s): it
+    # resumes for --spawn-lookahead-s 0, not for the default look-ahead
     _as_written_before(out, "spawn_lookahead_s")
-    assert run_cli([*argv[:-4], "--out", str(out)]) == 0
+    assert run_cli([*argv[:-4], "--out", str(out)]) == 2
+    assert "spawn_lookahead_s differ" in capsys.readouterr().err
+    assert run_cli([*argv[:-4], "--spawn-lookahead-s", "0", "--out", str(out)]) == 0
     assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments import report, reproduction_doc
+from layered_atm.config import SPAWN_LOOKAHEAD_S
 
 NEW_EXTRAS = (
     "avg_speed_from_spawn_kt",
@@ -194,7 +195,10 @@ def test_runs_with_another_spawn_look_ahead_are_not_put_side_by_side():
 
     base = {"scenario": "merge", "controller": "marl", "dynamics": "paper", "spawn": "metered"}
     look = {**base, "spawn_lookahead_s": 20.0}
+    default = {**base, "spawn_lookahead_s": SPAWN_LOOKAHEAD_S}
     assert group_key(base) == group_key({**base, "spawn_lookahead_s": 0.0})
-    assert group_key(base) != group_key(look)
+    assert len({group_key(base), group_key(look), group_key(default)}) == 3
     assert "spawn metered (look-ahead 20 s)," in group_title(look, {})
-    assert "spawn metered," in group_title(base, {})
+    # a summary without the field flew the distance check alone
+    assert "spawn metered (look-ahead 0 s)," in group_title(base, {})
+    assert "spawn metered," in group_title(default, {})

@@ -315,8 +315,10 @@ def test_plans_drawn_per_episode_make_each_episode_a_simulator_of_its_own():
 
 def test_metered_spawn_checks_match_the_all_pairs_rule():
     """The per-entry sort and the candidates-only distances give the all-pairs rule's
-    answer on random scenes (release-time ties, several entry points, any traffic)."""
-    sim = BatchedCorridorSim(load_network("combined"), 12, 6, seed=0)
+    answer on random scenes (release-time ties, several entry points, any traffic); the
+    distance check alone (the look-ahead: the next test)."""
+    cfg = EnvConfig(spawn_lookahead_s=0.0)
+    sim = BatchedCorridorSim(load_network("combined"), 12, 6, config=cfg, seed=0)
     rng = np.random.default_rng(5)
     E, N = 6, 12
     idx = np.arange(N)
