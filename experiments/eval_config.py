@@ -311,8 +311,8 @@ FLAGS: dict[str, dict[str, Any]] = {
         "metavar": "S",
         "help": "metered entry: also hold a release while another aircraft is predicted "
         "(both in straight flight) to come within twice the separation of it within S "
-        f"seconds, not only while one is that close to the spawn point (default "
-        f"{SPAWN_LOOKAHEAD_S:g}; 0: the distance check alone, the paper's rule; "
+        "seconds, not only while one is that close to the spawn point (default "
+        "%(default)g; 0: the distance check alone, the paper's rule; "
         "layered_atm.config.EnvConfig.spawn_lookahead_s)",
     },
     "traffic_mode": {

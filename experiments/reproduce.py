@@ -12,6 +12,9 @@ into ``DIR/figures/`` (:mod:`experiments.plots`, one name per run; their list in
 Figs. 7-8 and every figure, the timing. ``layered-atm report DIR`` rewrites the same
 report.
 
+Metered entry follows the paper's rule, the distance check alone (``--spawn-lookahead-s``
+0 by default here; ``eval``'s default holds releases 10 s ahead).
+
 ``--quick`` runs a reduced version (10 and 20 aircraft, 2 trials each, figures of the
 combined network only) to check the pipeline in under a minute.
 """
@@ -68,11 +71,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "policy",
             "dynamics",
             "spawn",
+            "spawn_lookahead_s",
             "seed",
             "workers",
             "progress",
         ),
         agents=None,
+        spawn_lookahead_s=0.0,
     )
     p.add_argument("--no-plots", action="store_true")
     p.set_defaults(func=main)

@@ -283,10 +283,11 @@ def entry_conflicts(
     corridors and the gaps between them, to its final goal) closer than ``separation_km``
     (an entry corridor that another route flies through, or an approach across another
     route's corridors): aircraft released there meet the through traffic at their spawn
-    point. The metered release holds a spawn only while an aircraft is within twice the
-    separation of the spawn point, unless ``EnvConfig.spawn_lookahead_s`` also holds it
-    while one is predicted to come that close. One message per entry and route (none for
-    a route whose entry was already reported with it); empty for a sound network."""
+    point. The metered release holds a spawn while an aircraft is within twice the
+    separation of the spawn point or predicted to come that close within
+    ``EnvConfig.spawn_lookahead_s`` (default 10 s; 0: the distance check alone). One
+    message per entry and route (none for a route whose entry was already reported with
+    it); empty for a sound network."""
     out: list[str] = []
     entries = [network.corridor(c) for c in network.entry_corridors]
     gate = np.array([e.entry_km for e in entries])  # (E, 2) entry gate centres
@@ -329,9 +330,9 @@ def entry_conflicts(
                 f"{network.name}: the approach to entry corridor {e.id} lies "
                 f"{least[r]:.3f} km from the path of route {network.route_names[r]} (less "
                 f"than the {separation_km} km separation): its aircraft are released "
-                "into that route's through traffic (a spawn look-ahead, "
+                "into that route's through traffic (the spawn look-ahead, "
                 "--spawn-lookahead-s or EnvConfig.spawn_lookahead_s, holds them while "
-                "it approaches)"
+                "it approaches; with 0 only the distance check does)"
             )
     return out
 

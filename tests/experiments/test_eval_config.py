@@ -87,11 +87,13 @@ def test_reproduce_runs_are_the_eval_runs_of_the_same_flags(tmp_path):
             "0.3",
             "--seed",
             "3",
+            "--spawn-lookahead-s",
+            "0",
             "--out",
             str(tmp_path / "split_merge_het_none"),
         ]
     )
-    assert got == want
+    assert got == want  # the paper's spawn rule: the distance check alone
 
 
 def test_ablation_arms_share_everything_but_the_ablated_setting():
