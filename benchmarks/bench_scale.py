@@ -10,7 +10,7 @@ each count N and each stack it flies ``--warm`` steps, then times ``--steps`` st
     N=<n> <stack> ms_per_sim_s=<x>
 
 with stack ``rule`` (the rule-based controller), ``rule+cbf`` (with the CBF filter),
-``learned`` (the shipped ``default`` policy through the numpy fast path,
+``learned`` (the shipped ``default`` policy through the compiled fast path,
 ``controllers.fast_actor``) and ``learned+cbf``; then the log-log slope of each stack
 from the first to the last count and the peak resident memory of the process. Last, the
 40-aircraft ``combined`` episode (450 s, metered spawn) with the learned policy and with

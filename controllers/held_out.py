@@ -2,7 +2,7 @@
 checkpoint selection.
 
 Every function flies the Beta mean of the actor (no exploration, no safety filter;
-through its numpy forward pass, :class:`~controllers.fast_actor.FastActor`) on
+through its compiled forward pass, :class:`~controllers.fast_actor.FastActor`) on
 episodes it draws itself (no autoreset), all in lockstep with one actor call per step,
 and reports per set of episodes the mean C% (conformance), S% (completion), speed (kt),
 I% (interventions) and the :func:`~layered_atm.metrics.selection_score`:

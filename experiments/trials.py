@@ -15,7 +15,7 @@ one call of each filter for those that have it, each episode planned from its ow
 trials (and :data:`LOCKSTEP_MAX_AIRCRAFT_STEPS` aircraft-steps, which bounds a chunk's
 memory), and into at least as many chunks in all as there are workers; the chunks are
 what the serial loop, the process pool and Ray run. A trial's numbers are those it gives
-alone (bit for bit; the learned policy runs through the numpy fast path,
+alone (bit for bit; the learned policy runs through the compiled fast path,
 :class:`~controllers.fast_actor.FastPolicy`, whose commands do not depend on the
 batch); its ``wall_s`` is its chunk's wall time divided by the chunk's trials.
 
@@ -333,7 +333,7 @@ def env_config(spec: TrialSpec) -> EnvConfig:
 
 def _policy(spec: TrialSpec, cfg: EnvConfig) -> Any:  # noqa: ANN401 - a Policy
     """The trial's flow-shaping policy; the learned one loaded once per process and
-    flown by the numpy fast path (:class:`~controllers.fast_actor.FastPolicy`, whose
+    flown by the compiled fast path (:class:`~controllers.fast_actor.FastPolicy`, whose
     commands do not depend on the batch)."""
     if spec.controller == "rule":
         return RuleBasedController(cfg.dynamics)
