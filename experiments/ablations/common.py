@@ -47,6 +47,7 @@ def base_parser(
             "episode_s",
             "dynamics",
             "spawn",
+            "spawn_lookahead_s",
             "seed",
             "workers",
             "out",

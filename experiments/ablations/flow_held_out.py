@@ -24,7 +24,7 @@ import numpy as np
 
 from experiments.eval_config import FLOW_PARAMETERS, add_eval_arguments, flow_parameters
 from experiments.trials import atomic_write_text, json_safe
-from layered_atm.config import SEPARATION_KM
+from layered_atm.config import SEPARATION_KM, SPAWN_LOOKAHEAD_S
 from layered_atm.validation import ConfigError
 
 HELD_OUT_SEED = 2026
@@ -40,11 +40,13 @@ def compare_flows(
     adaptive: dict[str, float] | None = None,
     evasion: str | None = None,
     evade_trigger: str | None = None,
+    spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S,
 ) -> dict[str, Any]:
     """Every controller and flow layer on the same held-out merges (module docstring);
     ``adaptive`` sets :class:`~layered_atm.flow.FlowConfig` parameters of the adaptive
     flow (km; None: its defaults); ``evasion`` and ``evade_trigger`` those of the CBF
-    filter (None: the dynamics profile's defaults)."""
+    filter (None: the dynamics profile's defaults); ``spawn_lookahead_s`` the metered
+    entry's look-ahead (:class:`~layered_atm.config.EnvConfig`)."""
     from controllers import RuleBasedController, load_policy
     from experiments.evaluate import default_episode_s
     from layered_atm import Stack
@@ -63,7 +65,8 @@ def compare_flows(
         raise ConfigError(f"--rates {list(rates)}: demands must be > 0 aircraft per minute")
     adaptive = dict(adaptive or {})
     FlowConfig(mode="adaptive", **adaptive).validate()
-    env0 = EnvConfig(traffic=TrafficConfig(mode="stochastic"))
+    env0 = EnvConfig(traffic=TrafficConfig(mode="stochastic"), spawn_lookahead_s=spawn_lookahead_s)
+    env0.validate()
     filt = CBFFilter(
         CBFConfig(dynamics=env0.dynamics, evasion=evasion, evade_trigger=evade_trigger)
     )
@@ -79,6 +82,7 @@ def compare_flows(
         "flow_parameters": adaptive,
         "evasion": filt.config.evasion,
         "evade_trigger": filt.config.evade_trigger,
+        "spawn_lookahead_s": spawn_lookahead_s,
         "results": {},
     }
     for ctl in CONTROLLERS:
@@ -150,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--agents", type=int, default=40)
     ap.add_argument("--rates", type=float, nargs="+", default=[6.0, 24.0], metavar="R")
     ap.add_argument("--out", default=None, metavar="FILE", help="also write the results (JSON)")
-    add_eval_arguments(ap, (*FLOW_PARAMETERS, "evasion", "evade_trigger"))
+    add_eval_arguments(ap, (*FLOW_PARAMETERS, "evasion", "evade_trigger", "spawn_lookahead_s"))
     args = ap.parse_args(argv)
     try:
         res = compare_flows(
@@ -161,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
             flow_parameters(args),
             evasion=args.evasion,
             evade_trigger=args.evade_trigger,
+            spawn_lookahead_s=args.spawn_lookahead_s,
         )
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -277,6 +277,7 @@ def compare(
         dynamics=DynamicsConfig.from_profile(args.dynamics),
         metering_interval_s=interval,
         traffic=TrafficConfig(mode=args.traffic),
+        spawn_lookahead_s=args.spawn_lookahead_s,
     )
     plan = plan_episodes(network, agents, [cfg], [seed])
     v_plan = np.minimum(cfg.flow.planned_speed_kt * KT_TO_MPS, plan.v_max[0])
@@ -322,6 +323,7 @@ def compare(
             metering_interval_s=interval,
             evasion=args.evasion,
             evade_trigger=args.evade_trigger,
+            spawn_lookahead_s=args.spawn_lookahead_s,
             **params,
         )
         exits, min_sep = _episode_exits(spec)
@@ -407,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=60.0, metavar="S", help="per MILP, s")
     p.add_argument("--mip-gap", type=float, default=1e-4, help="relative optimality gap")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the results (JSON)")
-    add_eval_arguments(p, (*FLOW_PARAMETERS, "evasion", "evade_trigger"))
+    add_eval_arguments(p, (*FLOW_PARAMETERS, "evasion", "evade_trigger", "spawn_lookahead_s"))
     return p
 
 
