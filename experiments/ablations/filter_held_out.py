@@ -3,8 +3,10 @@
 The paper's networks are few, and every trial of the learned policy on them with
 homogeneous metered traffic is the same episode. This flies the same controller on
 ``--merges`` randomly drawn merges per seed (:func:`layered_atm.junction_merges`; two or
-three streams onto one trunk, where separation is lost) with each of ``--agents``
-aircraft counts, once per filter setting:
+three streams onto one trunk, where separation is lost; ``--networks chains``: as many
+junction chains, :func:`layered_atm.junction_chains`, one route of corridors joined by
+turns, where conformance is lost) with each of ``--agents`` aircraft counts, once per
+filter setting:
 
 * ``none`` - no filter;
 * ``cbf`` - the CBF-QP filter as the eval CLI builds it;
@@ -51,6 +53,7 @@ from layered_atm.validation import ConfigError
 from safety.barriers import BARRIERS
 
 HELD_OUT_SEEDS = (2026, 2027, 2028)
+NETWORKS = ("merges", "chains")
 MEANS = (
     "conformance_pct",
     "completion_pct",
@@ -91,12 +94,14 @@ def compare_filters(
     barriers: tuple[str, ...] = (),
     only: tuple[str, ...] = (),
     spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S,
+    networks: str = "merges",
 ) -> dict[str, Any]:
-    """Every filter setting on the same held-out merges (see the module docstring)."""
+    """Every filter setting on the same held-out merges, or ``networks="chains"`` junction
+    chains (see the module docstring)."""
     from controllers import load_policy
     from layered_atm import Stack
     from layered_atm.config import DynamicsConfig, EnvConfig
-    from layered_atm.junction_chains import junction_merges
+    from layered_atm.junction_chains import junction_chains, junction_merges
     from layered_atm.metrics import episode_metrics
     from layered_atm.rollout import run_episode
     from safety import CBFConfig, CBFFilter, MVPConfig, MVPFilter
@@ -108,6 +113,8 @@ def compare_filters(
         raise ConfigError("--seeds needs at least one seed")
     if not episode_s > 0:
         raise ConfigError(f"--episode-s={episode_s} must be > 0")
+    if networks not in NETWORKS:
+        raise ConfigError(f"--networks {networks!r} is not known; choose from {list(NETWORKS)}")
     if not spawn_lookahead_s >= 0:
         raise ConfigError(f"--spawn-lookahead-s={spawn_lookahead_s} must be >= 0")
     for b in barriers:
@@ -123,7 +130,8 @@ def compare_filters(
     profile = pol.dynamics_profile or "paper"
     dyn = DynamicsConfig.from_profile(profile)
     env = EnvConfig(dynamics=dyn, episode_s=episode_s, spawn_lookahead_s=spawn_lookahead_s)
-    nets = [(seed, net) for seed in seeds for net in junction_merges(merges, seed)]
+    draw = junction_merges if networks == "merges" else junction_chains
+    nets = [(seed, net) for seed in seeds for net in draw(merges, seed)]
     results: dict[str, dict[str, Any]] = {}
     kinds = {"cbf": (CBFFilter, CBFConfig), "mvp": (MVPFilter, MVPConfig)}
     for label, setting in chosen.items():
@@ -148,6 +156,7 @@ def compare_filters(
     return {
         "policy": str(policy),
         "dynamics": profile,
+        "networks": networks,
         "merges_per_seed": merges,
         "seeds": list(seeds),
         "episode_s": episode_s,
@@ -182,7 +191,15 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m experiments.ablations.filter_held_out", description=__doc__.splitlines()[0]
     )
     ap.add_argument("--policy", default="default", help="shipped name or checkpoint path")
-    ap.add_argument("--merges", type=int, default=16, help="merges per seed (default 16)")
+    ap.add_argument(
+        "--merges", type=int, default=16, help="networks (merges or chains) per seed (default 16)"
+    )
+    ap.add_argument(
+        "--networks",
+        choices=NETWORKS,
+        default="merges",
+        help="held-out junction merges (default) or junction chains",
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=list(HELD_OUT_SEEDS))
     ap.add_argument("--agents", type=int, nargs="+", default=[20, 40])
     ap.add_argument("--episode-s", type=float, default=600.0)
@@ -219,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             tuple(args.barrier),
             tuple(args.settings),
             args.spawn_lookahead_s,
+            args.networks,
         )
     except ConfigError as exc:
         print(f"filter_held_out: error: {exc}", file=sys.stderr)

@@ -80,3 +80,29 @@ def test_cli_writes_markdown_and_json_and_names_bad_flags(tmp_path, capsys):
     assert "--settings 'cbf+mvp' is not known" in capsys.readouterr().err
     assert main(["--policy", "/no/such.pt"]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_chains_fly_the_held_out_junction_chains_and_the_look_ahead_reaches_the_sim():
+    from controllers import load_policy
+    from layered_atm import Stack
+    from layered_atm.config import DynamicsConfig, EnvConfig
+    from layered_atm.junction_chains import junction_chains
+    from layered_atm.metrics import episode_metrics
+    from layered_atm.rollout import run_episode
+
+    res = compare_filters(
+        "default", only=("none",), networks="chains", spawn_lookahead_s=0.0, **SMALL
+    )
+    assert res["networks"] == "chains" and res["spawn_lookahead_s"] == 0.0
+    dyn = DynamicsConfig.from_profile("paper")
+    rec, _ = run_episode(
+        junction_chains(1, 5)[0],
+        Stack(load_policy("default")),
+        3,
+        EnvConfig(dynamics=dyn, episode_s=150.0, spawn_lookahead_s=0.0),
+        seed=5,
+    )
+    got = res["results"]["none"]["3"]
+    assert got["conformance_pct"] == pytest.approx(episode_metrics(rec)["conformance_pct"])
+    with pytest.raises(Exception, match="--networks 'lattices' is not known"):
+        compare_filters("default", networks="lattices", **SMALL)
