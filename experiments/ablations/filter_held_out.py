@@ -54,6 +54,7 @@ from safety.barriers import BARRIERS
 
 HELD_OUT_SEEDS = (2026, 2027, 2028)
 NETWORKS = ("merges", "chains")
+MERGE_EPISODE_S = 600.0  # the merges' episode length unless --episode-s says otherwise
 MEANS = (
     "conformance_pct",
     "completion_pct",
@@ -90,15 +91,18 @@ def compare_filters(
     merges: int = 16,
     seeds: tuple[int, ...] = HELD_OUT_SEEDS,
     agents: tuple[int, ...] = (20, 40),
-    episode_s: float = 600.0,
+    episode_s: float | None = None,
     barriers: tuple[str, ...] = (),
     only: tuple[str, ...] = (),
     spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S,
     networks: str = "merges",
 ) -> dict[str, Any]:
     """Every filter setting on the same held-out merges, or ``networks="chains"`` junction
-    chains (see the module docstring)."""
+    chains (see the module docstring); ``episode_s`` None: :data:`MERGE_EPISODE_S` for
+    merges, for chains the eval harness's length for the aircraft count
+    (:func:`experiments.evaluate.default_episode_s`: every aircraft released and flown)."""
     from controllers import load_policy
+    from experiments.evaluate import default_episode_s
     from layered_atm import Stack
     from layered_atm.config import DynamicsConfig, EnvConfig
     from layered_atm.junction_chains import junction_chains, junction_merges
@@ -111,7 +115,7 @@ def compare_filters(
             raise ConfigError(f"--{name}={v} must be >= 1")
     if not seeds:
         raise ConfigError("--seeds needs at least one seed")
-    if not episode_s > 0:
+    if episode_s is not None and not episode_s > 0:
         raise ConfigError(f"--episode-s={episode_s} must be > 0")
     if networks not in NETWORKS:
         raise ConfigError(f"--networks {networks!r} is not known; choose from {list(NETWORKS)}")
@@ -129,7 +133,16 @@ def compare_filters(
     pol = load_policy(policy)
     profile = pol.dynamics_profile or "paper"
     dyn = DynamicsConfig.from_profile(profile)
-    env = EnvConfig(dynamics=dyn, episode_s=episode_s, spawn_lookahead_s=spawn_lookahead_s)
+    env = EnvConfig(dynamics=dyn, spawn_lookahead_s=spawn_lookahead_s)
+
+    if episode_s is None and networks == "merges":
+        episode_s = MERGE_EPISODE_S
+
+    def env_for(net: Any, n: int) -> EnvConfig:  # None (chains): the harness's length
+        if episode_s is not None:
+            return env.with_updates(episode_s=episode_s)
+        return env.with_updates(episode_s=default_episode_s(net, n, env))
+
     draw = junction_merges if networks == "merges" else junction_chains
     nets = [(seed, net) for seed in seeds for net in draw(merges, seed)]
     results: dict[str, dict[str, Any]] = {}
@@ -144,7 +157,7 @@ def compare_filters(
                     kind, fields = setting
                     make, conf = kinds[kind]
                     filt = make(conf(dynamics=dyn, **fields))
-                rec, flog = run_episode(net, Stack(pol, filt), n, env, seed=seed)
+                rec, flog = run_episode(net, Stack(pol, filt), n, env_for(net, n), seed=seed)
                 rows.append({**episode_metrics(rec), **(flog.summary() if filt else {})})
             sep = np.array([r["min_separation_km"] for r in rows])
             results[label][str(n)] = {
@@ -202,7 +215,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--seeds", type=int, nargs="+", default=list(HELD_OUT_SEEDS))
     ap.add_argument("--agents", type=int, nargs="+", default=[20, 40])
-    ap.add_argument("--episode-s", type=float, default=600.0)
+    ap.add_argument(
+        "--episode-s",
+        type=float,
+        default=None,
+        help=f"episode length (default: {MERGE_EPISODE_S:g} s for merges; for chains the eval "
+        "harness's length for the aircraft count)",
+    )
     ap.add_argument(
         "--barrier",
         nargs="*",
