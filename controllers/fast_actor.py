@@ -112,7 +112,7 @@ def tanh32(x):  # pragma: no cover - compiled
     return x * p / q
 
 
-@njit(inline="always", error_model="numpy")
+@njit(error_model="numpy")
 def _activate(y, n, kind):  # pragma: no cover - compiled
     """``y[:n] = act(y[:n])``, ``kind`` an index of :data:`ACTIVATIONS`."""
     if kind == 0:
@@ -135,7 +135,7 @@ def _activate(y, n, kind):  # pragma: no cover - compiled
             y[j] = _HALF * v * (_F1 + np.float32(math.erf(v * _INV_SQRT2)))
 
 
-@njit(inline="always", error_model="numpy")
+@njit(error_model="numpy")
 def _dense(x, w, b, y):  # pragma: no cover - compiled
     """``y = x w + b`` (``x (in,)``, ``w (in, out)``, ``b (out,)``), the products added
     in the order of the inputs (module docstring, "Batch independence")."""
