@@ -27,8 +27,8 @@ activations (relu, elu, silu, gelu) are the exact functions.
 It agrees with the torch forward pass to float32 rounding, not to the last bit: the
 unit-interval actions and the turn rates to 1e-6; the acceleration of the target-speed
 actions, ``gain (target - speed)``, to 1e-6 times the speed range (the unit action's
-1e-6 scaled to 60 m/s; 1e-5 m/s^2 for the shipped policies, whose target and speed,
-30-90 m/s, carry a float32 rounding of 4-8e-6 m/s); a test checks these.
+1e-6 scaled to the range: 5.9e-5 m/s^2 for the shipped policies, measured 1.1e-5); a
+test checks these.
 
 Batch independence: a row's command is computed by the same sequence of float32
 operations whatever the batch: each layer output ``y_j = b_j + x_0 W_0j + x_1 W_1j +
@@ -40,9 +40,11 @@ stay what they are alone, and :class:`FastPolicy` passes only the active aircraf
 rows. From :data:`PARALLEL_ROWS` rows on, the rows are shared among ``threads`` threads
 in :data:`PARALLEL_CHUNKS` chunks.
 
-Without torch's per-operation dispatch this is about 100x faster than the torch forward
-pass on small batches (40 aircraft) and several times faster on large ones
-(``benchmarks/bench_scale.py``).
+Measured side by side on a 2-core AMD EPYC (random rows, 6 neighbours, about half
+observed), this is 2.5-2.7 times as fast as the torch forward pass under
+``torch.inference_mode`` on 40 rows and 1.1-1.4 times on 1,000-10,000 rows (one and two
+threads each); unlike that pass, whose matrix products leave a row's rounding to the
+math library and the shape of the batch, its rows do not depend on the batch.
 """
 
 from __future__ import annotations
