@@ -66,6 +66,7 @@ from layered_atm.observations import (
     V_REF_MPS,
     Observation,
 )
+from layered_atm.validation import ConfigError
 
 kernel_cache.configure()
 
@@ -299,7 +300,10 @@ class FastActor:
         mc = actor.mc
         self.mc = mc
         if mc.activation not in ACTIVATIONS:
-            raise ValueError(f"activation {mc.activation!r} has no fast path; {ACTIVATIONS}")
+            raise ConfigError(
+                f"model.activation={mc.activation!r} has no compiled fast path; "
+                f"choose from {list(ACTIVATIONS)}"
+            )
         self.kind = ACTIVATIONS.index(mc.activation)
 
         def lin(layer: Any) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN401 - nn.Linear

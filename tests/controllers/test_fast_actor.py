@@ -149,3 +149,9 @@ def test_tanh_approximation_is_within_a_few_float32_ulps_of_tanh():
     small = np.abs(x) < 0.5
     assert (np.abs(got - exact)[small] <= 4e-7 * np.abs(exact[small]) + 1e-12).all()
     assert (np.sign(got) == np.sign(x)).all() and (np.abs(got) <= 1).all()
+
+
+def test_every_model_activation_has_a_kernel():
+    from controllers import fast_actor, model
+
+    assert set(fast_actor.ACTIVATIONS) == set(model.ACTIVATIONS)
