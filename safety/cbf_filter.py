@@ -23,8 +23,14 @@ of its corridor, while the conflicts of corridor traffic (in trail, at merges) c
 resolved along track: ``weight_omega = 100`` makes a unit of turn-rate change (per
 omega_max) cost 100 times a unit of acceleration change (per the acceleration range),
 so the QP brakes or accelerates wherever the box allows and turns only where speed
-cannot meet the rows; ``horizon_s = 20`` and ``gamma = 0.6`` act on conflicts closer in
-time, so that streams the policy has already spaced trigger fewer corrections. The
+cannot meet the rows; ``horizon_s = 20`` acts on conflicts closer in time, so that
+streams the policy has already spaced trigger fewer corrections, and ``gamma = 1`` (the
+one-step safe set: a command is changed only where it would put a pair into predicted
+conflict at the next step) leaves the policy's command wherever the pair stays predicted
+clear, however fast its predicted miss shrinks; where a lead time of delays is declared
+(``lead_time_s`` > 0: commands or sensing late) ``gamma = 0.6``, which starts the
+correction earlier and so leaves room for the commands still in the pipeline (and for
+``hocbf_distance``, whose barrier predicts nothing: the distance itself). The
 slack weights scale with the larger input weight, so that giving up a row (separation or
 a wall) stays dearer than any command change. Compared with equal weights, 30 s and
 gamma 0.3 (the README's filter table: the shipped ``default`` policy on the paper
@@ -279,7 +285,7 @@ PROFILE_DEFAULTS: dict[str, dict[str, Any]] = {
     "paper": {
         "weight_omega": 100.0,
         "horizon_s": 20.0,
-        "gamma": 0.6,
+        "gamma": (1.0, 0.6),
         "sqp_iterations": 2,
         "max_rows": 8,
         "evasion": "auto",
@@ -288,14 +294,16 @@ PROFILE_DEFAULTS: dict[str, dict[str, Any]] = {
     "authors_code": {
         "weight_omega": 1.0,
         "horizon_s": 30.0,
-        "gamma": 0.3,
+        "gamma": (0.3, 0.3),
         "sqp_iterations": 4,
         "max_rows": 16,
         "evasion": "bearing",
         "evade_trigger": "condition",
     },
 }
-"""Per dynamics profile, the defaults of the fields left at None (module docstring)."""
+"""Per dynamics profile, the defaults of the fields left at None (module docstring);
+``gamma`` is (without, with a declared lead time of delays, ``lead_time_s`` > 0; a
+barrier of relative degree 2 takes the second)."""
 
 
 @dataclass(frozen=True)
@@ -323,8 +331,10 @@ class CBFConfig:
 
     ``weight_omega``, ``horizon_s``, ``gamma``, ``sqp_iterations``, ``max_rows``,
     ``evasion`` and ``evade_trigger`` left at None take the values of the dynamics
-    profile (:data:`PROFILE_DEFAULTS`, module docstring "Speed first"; ``evade_trigger``
-    takes ``condition`` for a barrier of relative degree 2); ``slack_linear`` /
+    profile (:data:`PROFILE_DEFAULTS`, module docstring "Speed first"; ``gamma`` under
+    ``paper`` is 1, or 0.6 where ``lead_time_s`` is declared or the barrier has
+    relative degree 2; ``evade_trigger`` takes
+    ``condition`` for a barrier of relative degree 2); ``slack_linear`` /
     ``slack_quadratic`` left at None are 1e3 / 1e2 times the larger of ``weight_omega``
     and ``weight_accel`` (so that giving up a row stays dearer than any command change);
     all resolved when the config is built.
@@ -367,6 +377,12 @@ class CBFConfig:
             if getattr(self, name) is None:
                 if name == "evade_trigger" and self.barrier not in FIRST_ORDER:
                     value = "condition"  # safe_set needs a barrier of relative degree 1
+                if name == "gamma":  # the one-step safe set needs a look-ahead barrier
+                    value = (
+                        value[0]
+                        if self.barrier in FIRST_ORDER and not self.lead_time_s
+                        else value[1]
+                    )
                 object.__setattr__(self, name, value)
         # giving up a row (separation or wall) must stay dearer than any command change
         top = max(self.weight_omega, self.weight_accel)

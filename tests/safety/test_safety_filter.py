@@ -331,7 +331,7 @@ def test_full_responsibility_toward_a_flagged_neighbour(solver):
     from layered_atm.perception import SensedWorld
 
     dyn = DynamicsConfig.from_profile("paper")
-    state = np.array([[[0.0, 0.0, 0.0, 90.0], [800.0, 0.0, 0.0, 60.0]]])
+    state = np.array([[[0.0, 0.0, 0.0, 90.0], [780.0, 0.0, 0.0, 60.0]]])
     active = np.ones((1, 2), dtype=bool)
     nominal = np.zeros((1, 2, 2))
     vmax = np.full((1, 2), dyn.v_max_mps)
