@@ -18,11 +18,15 @@ filter setting:
 * ``cbf+condition`` - the evasion wherever the QP's command violates a pair's barrier
   condition (``CBFConfig(evade_trigger="condition")``; the default is ``safe_set``);
 * ``cbf+bearing+condition`` - both (the ``authors_code`` profile's fallback rules);
-* ``cbf+gamma1`` - the one-step safe set, ``CBFConfig(gamma=1)``;
+* ``cbf+gamma06`` - ``CBFConfig(gamma=0.6)``, the decay rate the ``paper`` defaults
+  keep where a lead time of delays is declared (without one: 1, the one-step safe set);
 * ``cbf@B`` and ``cbf+walls@B`` - the same with the separation barrier ``B`` (each of
   ``--barrier``, :data:`safety.BARRIERS`) instead of the default.
 
-``--settings`` flies only the settings named (all by default).
+``--settings`` flies only the settings named (all of the above by default); a label
+``cbf`` followed by any of the options ``+walls``, ``+bearing`` or ``+predictive``,
+``+condition`` or ``+safe_set``, ``+gamma1`` or ``+gamma06`` (and ``@B``) names the
+filter with each of those fields set (:data:`OPTIONS`), e.g. ``cbf+walls+gamma06``.
 
 Per setting and aircraft count: mean C%, S%, speed (kt), I% (sampled and exact), the
 filter's activity and infeasible QPs per episode, the minimum separation over all
@@ -67,6 +71,46 @@ MEANS = (
 )
 
 
+OPTIONS: dict[str, dict[str, Any]] = {
+    "walls": {"corridor_walls": True},
+    "bearing": {"evasion": "bearing"},
+    "predictive": {"evasion": "predictive"},
+    "condition": {"evade_trigger": "condition"},
+    "safe_set": {"evade_trigger": "safe_set"},
+    "gamma1": {"gamma": 1.0},
+    "gamma06": {"gamma": 0.6},
+}
+"""The CBF fields each option of a setting label sets."""
+
+
+def setting(label: str) -> tuple[str, dict[str, Any]] | None:
+    """The filter of a setting label: ``none``, ``mvp`` or ``cbf[+OPTION ...][@B]``
+    (options of :data:`OPTIONS`, at most one setting each field; ``B`` of
+    :data:`safety.BARRIERS`)."""
+    if label == "none":
+        return None
+    if label == "mvp":
+        return ("mvp", {})
+    head, _, barrier = label.partition("@")
+    kind, *opts = head.split("+")
+    fields: dict[str, Any] = {}
+    for opt in opts:
+        extra = OPTIONS.get(opt)
+        if extra is None or set(extra) & set(fields):
+            fields = {}
+            break
+        fields.update(extra)
+    if kind != "cbf" or len(fields) < len(opts) or (barrier and barrier not in BARRIERS):
+        raise ConfigError(
+            f"--settings {label!r} is not known; choose 'none', 'mvp' or "
+            f"cbf[+OPTION ...][@B] with options of {list(OPTIONS)} (one per field) "
+            f"and B of {list(BARRIERS)}"
+        )
+    if barrier:
+        fields["barrier"] = barrier
+    return ("cbf", fields)
+
+
 def settings(barriers: tuple[str, ...] = ()) -> dict[str, tuple[str, dict[str, Any]] | None]:
     """Filter settings by label: ``None`` = no filter, else the filter (``cbf``: a
     :class:`safety.CBFConfig`, ``mvp``: a :class:`safety.MVPConfig`) and its config fields."""
@@ -79,6 +123,7 @@ def settings(barriers: tuple[str, ...] = ()) -> dict[str, tuple[str, dict[str, A
         "cbf+condition": ("cbf", {"evade_trigger": "condition"}),
         "cbf+bearing+condition": ("cbf", {"evasion": "bearing", "evade_trigger": "condition"}),
         "cbf+gamma1": ("cbf", {"gamma": 1.0}),
+        "cbf+gamma06": ("cbf", {"gamma": 0.6}),
     }
     for b in barriers:
         out[f"cbf@{b}"] = ("cbf", {"barrier": b})
@@ -125,11 +170,8 @@ def compare_filters(
         if b not in BARRIERS:
             raise ConfigError(f"--barrier {b!r} is not known; choose from {list(BARRIERS)}")
     chosen = settings(tuple(barriers))
-    for label in only:
-        if label not in chosen:
-            raise ConfigError(f"--settings {label!r} is not known; choose from {list(chosen)}")
     if only:
-        chosen = {k: v for k, v in chosen.items() if k in only}
+        chosen = {label: setting(label) for label in only}
     pol = load_policy(policy)
     profile = pol.dynamics_profile or "paper"
     dyn = DynamicsConfig.from_profile(profile)
@@ -147,14 +189,14 @@ def compare_filters(
     nets = [(seed, net) for seed in seeds for net in draw(merges, seed)]
     results: dict[str, dict[str, Any]] = {}
     kinds = {"cbf": (CBFFilter, CBFConfig), "mvp": (MVPFilter, MVPConfig)}
-    for label, setting in chosen.items():
+    for label, flt in chosen.items():
         results[label] = {}
         for n in agents:
             rows = []
             for seed, net in nets:
                 filt = None
-                if setting is not None:
-                    kind, fields = setting
+                if flt is not None:
+                    kind, fields = flt
                     make, conf = kinds[kind]
                     filt = make(conf(dynamics=dyn, **fields))
                 rec, flog = run_episode(net, Stack(pol, filt), n, env_for(net, n), seed=seed)

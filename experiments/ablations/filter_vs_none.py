@@ -8,8 +8,10 @@ as the eval CLI builds it with the fields of the variant changed): ``B`` (a sepa
 barrier of :data:`safety.BARRIERS`), ``B+walls`` (with the airspace rows), either with
 ``+equal`` (equal input weights, 30 s look-ahead, gamma 0.3: the ``authors_code``
 defaults but the fallback's, :data:`safety.cbf_filter.PROFILE_DEFAULTS`), with
-``+condition`` or ``+safe_set`` (the fallback's ``evade_trigger``) or ``+gamma1``
-(``gamma=1``: the one-step safe set, where the two fallback triggers are one), and with
+``+condition`` or ``+safe_set`` (the fallback's ``evade_trigger``), ``+gamma1``
+(``gamma=1``: the one-step safe set, where the two fallback triggers are one; the
+``paper`` default without a declared lead time) or ``+gamma06`` (``gamma=0.6``: the
+``paper`` default with a declared lead time of delays), and with
 ``+bearing`` or ``+predictive`` (the fallback's ``evasion``); a field a label does not
 name keeps the default of the run's dynamics profile (under ``paper``: the ``auto``
 evasion, the ``safe_set`` trigger, so ``closest_approach+condition+bearing`` is the
@@ -43,21 +45,36 @@ VARIANT_MEANS = (
 EQUAL = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3}
 
 
-OPTIONS = ("walls", "equal", "condition", "safe_set", "gamma1", "bearing", "predictive")
+OPTIONS = (
+    "walls",
+    "equal",
+    "condition",
+    "safe_set",
+    "gamma1",
+    "gamma06",
+    "bearing",
+    "predictive",
+)
 """The options a variant label may add to its barrier, in this order."""
-_EXCLUSIVE = ({"equal", "gamma1"}, {"condition", "safe_set"}, {"bearing", "predictive"})
+_EXCLUSIVE = (
+    {"equal", "gamma1"},
+    {"equal", "gamma06"},
+    {"gamma1", "gamma06"},
+    {"condition", "safe_set"},
+    {"bearing", "predictive"},
+)
 
 
 def variant_fields(label: str) -> dict:
     """The :class:`safety.CBFConfig` fields of a variant label
-    (``B[+walls][+equal][+condition|+safe_set][+gamma1][+bearing|+predictive]``)."""
+    (``B[+walls][+equal][+condition|+safe_set][+gamma1|+gamma06][+bearing|+predictive]``)."""
     barrier, *opts = label.split("+")
     ordered = [o for o in OPTIONS if o in opts]
     if barrier not in BARRIERS or opts != ordered or any(x <= set(opts) for x in _EXCLUSIVE):
         raise ConfigError(
             f"--variants {label!r}: expected "
-            "B[+walls][+equal][+condition|+safe_set][+gamma1][+bearing|+predictive]"
-            f" with B one of {list(BARRIERS)} (+equal and +gamma1 both set gamma)"
+            "B[+walls][+equal][+condition|+safe_set][+gamma1|+gamma06][+bearing|+predictive]"
+            f" with B one of {list(BARRIERS)} (+equal, +gamma1 and +gamma06 each set gamma)"
         )
     out: dict = {"barrier": barrier, "corridor_walls": "walls" in opts}
     if "equal" in opts:
@@ -67,8 +84,9 @@ def variant_fields(label: str) -> dict:
             out["evade_trigger"] = trigger
     if barrier not in FIRST_ORDER:  # safe_set needs a barrier of relative degree 1
         out.setdefault("evade_trigger", "condition")
-    if "gamma1" in opts:
-        out["gamma"] = 1.0
+    for opt, gamma in (("gamma1", 1.0), ("gamma06", 0.6)):
+        if opt in opts:
+            out["gamma"] = gamma
     for evasion in ("bearing", "predictive"):
         if evasion in opts:
             out["evasion"] = evasion
@@ -141,7 +159,7 @@ def run(argv=None) -> str:  # noqa: ANN001
         metavar="LABEL",
         help=(
             "CBF variants to fly on the cbf arm's trials: "
-            "B[+walls][+equal][+condition|+safe_set][+gamma1][+bearing|+predictive], "
+            "B[+walls][+equal][+condition|+safe_set][+gamma1|+gamma06][+bearing|+predictive], "
             f"B of {list(BARRIERS)}"
         ),
     )

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
-from experiments.ablations.filter_held_out import compare_filters, main
+from experiments.ablations.filter_held_out import compare_filters, main, setting, settings
+from layered_atm.validation import ConfigError
 
 SMALL = dict(merges=1, seeds=(5,), agents=(3,), episode_s=150.0)
 
@@ -32,6 +34,7 @@ def test_settings_fly_the_same_merges_and_the_default_barrier_is_the_plain_cbf()
         "cbf+condition",
         "cbf+bearing+condition",
         "cbf+gamma1",
+        "cbf+gamma06",
         f"cbf@{default}",
         f"cbf+walls@{default}",
     ]
@@ -106,3 +109,16 @@ def test_chains_fly_the_held_out_junction_chains_and_the_look_ahead_reaches_the_
     assert got["conformance_pct"] == pytest.approx(episode_metrics(rec)["conformance_pct"])
     with pytest.raises(Exception, match="--networks 'lattices' is not known"):
         compare_filters("default", networks="lattices", **SMALL)
+
+
+def test_setting_labels_compose_options_and_name_the_named_settings_alike():
+    for label, want in settings(("route",)).items():
+        assert setting(label) == want
+    assert setting("cbf+walls+gamma06") == ("cbf", {"corridor_walls": True, "gamma": 0.6})
+    assert setting("cbf+condition+bearing@route") == (
+        "cbf",
+        {"evade_trigger": "condition", "evasion": "bearing", "barrier": "route"},
+    )
+    for bad in ("cbf+gamma1+gamma06", "cbf+bearing+predictive", "cbf+fast", "mvp+walls", "cbf@x"):
+        with pytest.raises(ConfigError, match=re.escape(f"--settings '{bad}' is not known")):
+            setting(bad)
