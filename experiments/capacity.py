@@ -100,6 +100,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "filter_walls",
             "evasion",
             "evade_trigger",
+            "filter_gamma",
             "controller",
             "policy",
             "heterogeneous",

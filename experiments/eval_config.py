@@ -75,6 +75,7 @@ class EvalConfig:
     filter_walls: bool = False
     evasion: str | None = spec(None, choices=(None, *EVASIONS))
     evade_trigger: str | None = spec(None, choices=(None, *EVADE_TRIGGERS))
+    filter_gamma: float | None = spec(None, gt=0, le=1)
     controller: str | None = spec(None, choices=(None, *CONTROLLERS))
     policy: str | None = None
     heterogeneous: float = spec(0.0, ge=0)
@@ -207,8 +208,9 @@ class EvalConfig:
 
 def check_fallback_flags(values: Any) -> None:  # noqa: ANN401
     """ConfigError where ``values`` (an :class:`EvalConfig` or parsed flags) sets the CBF
-    filter's ``evasion`` or ``evade_trigger`` with a ``filter`` other than ``cbf``."""
-    for name in ("evasion", "evade_trigger"):
+    filter's ``evasion``, ``evade_trigger`` or ``filter_gamma`` with a ``filter`` other
+    than ``cbf``."""
+    for name in ("evasion", "evade_trigger", "filter_gamma"):
         value = getattr(values, name)
         if value is not None and values.filter != "cbf":
             raise ConfigError(
@@ -288,6 +290,14 @@ FLAGS: dict[str, dict[str, Any]] = {
         "pair's barrier condition (condition) or only when it also takes the pair out of "
         "the safe set at the next step (safe_set); default: safe_set under --dynamics "
         "paper, condition under authors_code (safety.CBFConfig.evade_trigger)",
+    },
+    "filter_gamma": {
+        "type": float,
+        "metavar": "G",
+        "help": "with --filter cbf: the barrier's decay rate gamma in (0, 1] (1: a command "
+        "is changed only where it would put a pair into predicted conflict at the next "
+        "step); default: 1 under --dynamics paper, 0.6 where the run has sensing or "
+        "command delays, 0.3 under authors_code (safety.CBFConfig.gamma)",
     },
     "controller": {
         "choices": CONTROLLERS,

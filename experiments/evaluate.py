@@ -75,6 +75,7 @@ from experiments.trials import (
     atomic_write_text,
     check_policy,
     default_policy_for,
+    gamma_written_before,
     json_safe,
     lockstep_capacity,
     paper_trials,
@@ -136,6 +137,7 @@ SPEC_COLUMNS = (
     "filter_walls",
     "evasion",
     "evade_trigger",
+    "filter_gamma",
     "dynamics",
     "spawn",
     "spawn_lookahead_s",
@@ -342,6 +344,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
                     filter_walls=cfg.filter_walls,
                     evasion=evasion,
                     evade_trigger=evade_trigger,
+                    filter_gamma=cfg.filter_gamma,
                     dynamics=cfg.dynamics,
                     spawn=cfg.spawn,
                     spawn_lookahead_s=float(cfg.spawn_lookahead_s),
@@ -366,6 +369,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         "filter_walls": cfg.filter_walls,
         "evasion": evasion,
         "evade_trigger": evade_trigger,
+        "filter_gamma": cfg.filter_gamma,
         "dynamics": cfg.dynamics,
         "spawn": cfg.spawn,
         "spawn_lookahead_s": float(cfg.spawn_lookahead_s),
@@ -394,6 +398,7 @@ _RUN_IDENTITY = (
     "filter_walls",
     "evasion",
     "evade_trigger",
+    "filter_gamma",
     "dynamics",
     "spawn",
     "spawn_lookahead_s",
@@ -444,6 +449,8 @@ def check_run_dir(out: Path, run: dict[str, Any]) -> None:
         )
 
     def recorded(k: str) -> Any:  # noqa: ANN401 - what the old run meant by k
+        if k == "filter_gamma" and k not in old:
+            return gamma_written_before(old.get("filter", "none"), old.get("dynamics", "paper"))
         v = old.get(k, _RUN_DEFAULTS.get(k))
         if k == "off_nominal" and isinstance(v, dict):  # fields added since: nominal
             v = {**NOMINAL_WORLD, **v}
@@ -537,6 +544,9 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
             "filter_walls": bool(run.get("filter_walls", False)),
             "evasion": run.get("evasion", "bearing"),
             "evade_trigger": run.get("evade_trigger", "condition"),
+            "filter_gamma": run.get(
+                "filter_gamma", gamma_written_before(run["filter"], run["dynamics"])
+            ),
             "dynamics": run["dynamics"],
             "trials": run["trials"],
             "seed": run["seed"],
@@ -610,6 +620,12 @@ def validate_summary(d: Any) -> None:
             errs.append(f"{key!r} must be one of {list(choices)}")
         elif d.get(key, plain) != plain and d.get("filter") != "cbf":
             errs.append(f"{key!r} is only {d[key]!r} with 'filter' 'cbf'")
+    gamma = d.get("filter_gamma")
+    if gamma is not None:
+        if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0 < gamma <= 1:
+            errs.append("'filter_gamma' must be null or a number in (0, 1]")
+        elif d.get("filter") != "cbf":
+            errs.append("'filter_gamma' is only set with 'filter' 'cbf'")
     if d.get("dynamics") not in ("paper", "authors_code"):
         errs.append("'dynamics' must be 'paper' or 'authors_code'")
     if d.get("traffic", "deterministic") not in TRAFFIC_MODES:
@@ -716,7 +732,9 @@ def filter_label(summary: dict[str, Any]) -> str:
     (:data:`safety.cbf_filter.PROFILE_DEFAULTS`) adds them: ``"cbf+bearing"`` with
     ``--evasion bearing`` under ``paper``, ``"cbf+walls+predictive+condition"`` with
     ``--filter-walls --evasion predictive --evade-trigger condition`` (a summary written
-    before the trigger was recorded flew ``condition``, before the rule ``bearing``)."""
+    before the trigger was recorded flew ``condition``, before the rule ``bearing``); a
+    decay rate set by ``--filter-gamma`` adds ``+gamma<G>`` (``cbf+gamma0.6``; a summary
+    written before it was recorded flew :func:`experiments.trials.gamma_written_before`)."""
     label = summary["filter"] + ("+walls" if summary.get("filter_walls") else "")
     if summary["filter"] != "cbf":
         return label
@@ -725,6 +743,11 @@ def filter_label(summary: dict[str, Any]) -> str:
         value = summary.get(key, plain)
         if value != profile[key]:
             label += f"+{value}"
+    gamma = summary.get(
+        "filter_gamma", gamma_written_before("cbf", summary.get("dynamics", "paper"))
+    )
+    if gamma is not None:
+        label += f"+gamma{gamma:g}"
     return label
 
 

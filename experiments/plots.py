@@ -578,7 +578,15 @@ def _filter_figures(eps: Sequence[_Episode], root: Path, odir: Path) -> list[Fig
         ident = {
             k: v
             for k, v in e.spec.items()
-            if k not in ("filter", "filter_walls", "evasion", "evade_trigger", "save_episode")
+            if k
+            not in (
+                "filter",
+                "filter_walls",
+                "evasion",
+                "evade_trigger",
+                "filter_gamma",
+                "save_episode",
+            )
         }
         groups.setdefault(json.dumps([e.network, ident], sort_keys=True), {}).setdefault(
             e.filter, e

@@ -82,6 +82,17 @@ def paper_trials(agents: int) -> int:
 
 # what a stored spec written before these fields flew
 WRITTEN_BEFORE = {"evasion": "bearing", "evade_trigger": "condition", "spawn_lookahead_s": 0.0}
+GAMMA_WRITTEN_BEFORE = {"paper": 0.6}
+"""The CBF filter's decay rate that a trial or run written before ``filter_gamma`` was
+recorded flew, per dynamics profile where it is not today's default (``authors_code``
+kept 0.3)."""
+
+
+def gamma_written_before(filter_name: str, dynamics: str) -> float | None:
+    """The ``filter_gamma`` of a trial or run stored before the field existed: the decay
+    rate its ``cbf`` filter flew (:data:`GAMMA_WRITTEN_BEFORE`); None (the default) for
+    other filters and where the default has not changed."""
+    return GAMMA_WRITTEN_BEFORE.get(dynamics) if filter_name == "cbf" else None
 
 
 @dataclass(frozen=True)
@@ -107,6 +118,9 @@ class TrialSpec:
     # the CBF filter's evasion rule and trigger (None: the dynamics profile's default)
     evasion: str | None = None
     evade_trigger: str | None = None
+    # the CBF filter's decay rate (None: the dynamics profile's default for the run's
+    # declared lead time, safety.CBFConfig)
+    filter_gamma: float | None = None
     dynamics: str = "paper"
     spawn: str = "metered"
     spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S
@@ -388,6 +402,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
         spec.filter_walls,
         spec.evasion,
         spec.evade_trigger,
+        spec.filter_gamma,
         declared_sensing_error_m(cfg),
         declared_lead_time_s(cfg),
     )
@@ -404,6 +419,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
                     corridor_walls=spec.filter_walls,
                     evasion=spec.evasion,
                     evade_trigger=spec.evade_trigger,
+                    gamma=spec.filter_gamma,
                     sensing_error_m=declared_sensing_error_m(cfg),
                     lead_time_s=declared_lead_time_s(cfg),
                 )
@@ -824,12 +840,19 @@ class TrialStore:
     def parse_spec(d: Any) -> TrialSpec:
         """The :class:`TrialSpec` of a spec dict as trial and episode files store it
         (fields added since it was written take their defaults, but the evasion rule and
-        trigger and the spawn look-ahead the values such a trial flew: ``bearing``,
-        ``condition``, 0 s); ConfigError
+        trigger, the spawn look-ahead and the CBF decay rate the values such a trial flew:
+        ``bearing``, ``condition``, 0 s, :func:`gamma_written_before`); ConfigError
         naming the first unknown, missing or mistyped field."""
 
         if not isinstance(d, dict):
             raise ConfigError("the spec is not an object")
+        if "filter_gamma" not in d:
+            d = {
+                **d,
+                "filter_gamma": gamma_written_before(
+                    d.get("filter", "none"), d.get("dynamics", "paper")
+                ),
+            }
         d = {**WRITTEN_BEFORE, **d}
         hints = typing.get_type_hints(TrialSpec)
         required = [

@@ -41,11 +41,13 @@ def compare_flows(
     evasion: str | None = None,
     evade_trigger: str | None = None,
     spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S,
+    filter_gamma: float | None = None,
 ) -> dict[str, Any]:
     """Every controller and flow layer on the same held-out merges (module docstring);
     ``adaptive`` sets :class:`~layered_atm.flow.FlowConfig` parameters of the adaptive
-    flow (km; None: its defaults); ``evasion`` and ``evade_trigger`` those of the CBF
-    filter (None: the dynamics profile's defaults); ``spawn_lookahead_s`` the metered
+    flow (km; None: its defaults); ``evasion``, ``evade_trigger`` and ``filter_gamma``
+    (its ``gamma``) those of the CBF filter (None: the dynamics profile's defaults);
+    ``spawn_lookahead_s`` the metered
     entry's look-ahead (:class:`~layered_atm.config.EnvConfig`)."""
     from controllers import RuleBasedController, load_policy
     from experiments.evaluate import default_episode_s
@@ -68,7 +70,12 @@ def compare_flows(
     env0 = EnvConfig(traffic=TrafficConfig(mode="stochastic"), spawn_lookahead_s=spawn_lookahead_s)
     env0.validate()
     filt = CBFFilter(
-        CBFConfig(dynamics=env0.dynamics, evasion=evasion, evade_trigger=evade_trigger)
+        CBFConfig(
+            dynamics=env0.dynamics,
+            evasion=evasion,
+            evade_trigger=evade_trigger,
+            gamma=filter_gamma,
+        )
     )
     policies = {
         "rule": RuleBasedController(env0.dynamics),
@@ -82,6 +89,7 @@ def compare_flows(
         "flow_parameters": adaptive,
         "evasion": filt.config.evasion,
         "evade_trigger": filt.config.evade_trigger,
+        "filter_gamma": filt.config.gamma,
         "spawn_lookahead_s": spawn_lookahead_s,
         "results": {},
     }
@@ -154,7 +162,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--agents", type=int, default=40)
     ap.add_argument("--rates", type=float, nargs="+", default=[6.0, 24.0], metavar="R")
     ap.add_argument("--out", default=None, metavar="FILE", help="also write the results (JSON)")
-    add_eval_arguments(ap, (*FLOW_PARAMETERS, "evasion", "evade_trigger", "spawn_lookahead_s"))
+    add_eval_arguments(
+        ap, (*FLOW_PARAMETERS, "evasion", "evade_trigger", "filter_gamma", "spawn_lookahead_s")
+    )
     args = ap.parse_args(argv)
     try:
         res = compare_flows(
@@ -165,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             flow_parameters(args),
             evasion=args.evasion,
             evade_trigger=args.evade_trigger,
+            filter_gamma=args.filter_gamma,
             spawn_lookahead_s=args.spawn_lookahead_s,
         )
     except ConfigError as exc:

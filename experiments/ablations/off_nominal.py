@@ -7,8 +7,9 @@ aircraft has the same traffic in every run). Each run is an ordinary eval folder
 report``); the table goes to ``OUT/off_nominal.md``: per run and aircraft count, C%, I%
 exact and the exact minimum separation (km, the least over the trials), and for the
 non-cooperative rows I% exact and the minimum separation among cooperative aircraft only
-and against the non-cooperative one(s). ``--evasion`` and ``--evade-trigger`` set the
-evasion rule and trigger of the filter's arm (default: the dynamics profile's).
+and against the non-cooperative one(s). ``--evasion``, ``--evade-trigger`` and
+``--filter-gamma`` set the evasion rule, trigger and decay rate of the filter's arm
+(default: the dynamics profile's).
 
 Levels (the first is each condition's "first level"): traffic position noise sigma 30 /
 100 m (tracked over 5 s, :mod:`layered_atm.perception`, and as received); sensing delay
@@ -129,7 +130,7 @@ def run(argv: Sequence[str] | None = None) -> str:
     p = base_parser(
         "off_nominal",
         __doc__,
-        ("controller", "policy", "evasion", "evade_trigger"),
+        ("controller", "policy", "evasion", "evade_trigger", "filter_gamma"),
         scenario="merge",
         agents=(20, 40),
         trials=3,
@@ -164,6 +165,7 @@ def run(argv: Sequence[str] | None = None) -> str:
                 rule = {  # the cbf arm's evasion rule and trigger
                     "evasion": base.evasion if arm == "cbf" else None,
                     "evade_trigger": base.evade_trigger if arm == "cbf" else None,
+                    "filter_gamma": base.filter_gamma if arm == "cbf" else None,
                 }
                 cfg = replace(base, scenario=scenario, out=str(out), filter=arm, **rule, **over)
                 row[arm] = evaluate.run_eval(cfg, log=lambda *_: None)

@@ -323,6 +323,7 @@ def compare(
             metering_interval_s=interval,
             evasion=args.evasion,
             evade_trigger=args.evade_trigger,
+            filter_gamma=args.filter_gamma,
             spawn_lookahead_s=args.spawn_lookahead_s,
             **params,
         )
@@ -409,7 +410,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=60.0, metavar="S", help="per MILP, s")
     p.add_argument("--mip-gap", type=float, default=1e-4, help="relative optimality gap")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the results (JSON)")
-    add_eval_arguments(p, (*FLOW_PARAMETERS, "evasion", "evade_trigger", "spawn_lookahead_s"))
+    add_eval_arguments(
+        p, (*FLOW_PARAMETERS, "evasion", "evade_trigger", "filter_gamma", "spawn_lookahead_s")
+    )
     return p
 
 

@@ -379,5 +379,47 @@ def test_evasion_flags_reach_the_filter_and_the_records(tmp_path, capsys):
     assert json.loads((old / "timing.json").read_text())["trials_run"] == 0
     assert run_cli([*head, *tail[:-1], str(old)]) == 2
     label = evaluate.filter_label({"filter": "cbf", "dynamics": "paper"})
-    assert label == "cbf+bearing+condition"
+    assert label == "cbf+bearing+condition+gamma0.6"  # what the paper profile flew then
     assert evaluate.filter_label({"filter": "cbf", "dynamics": "authors_code"}) == "cbf"
+
+
+def test_filter_gamma_reaches_the_filter_and_old_folders_read_as_gamma_0_6(tmp_path, capsys):
+    """``--filter-gamma`` sets the CBF decay rate of the trials, is recorded and labelled;
+    a folder written before the field existed flew 0.6 under ``paper``: it resumes for
+    ``--filter-gamma 0.6`` and is another run than the default (gamma 1 without delays)."""
+    from experiments import trials
+
+    head = ["eval", *TINY, "--agents", "3", "--trials", "1", "--filter", "cbf", "--workers", "1"]
+    out = tmp_path / "g08"
+    assert run_cli([*head, "--filter-gamma", "0.8", "--out", str(out)]) == 0
+    assert "filter cbf+gamma0.8" in capsys.readouterr().out
+    d = json.loads((out / "summary.json").read_text())
+    assert d["filter_gamma"] == 0.8 and evaluate.filter_label(d) == "cbf+gamma0.8"
+    spec = TrialSpec(**json.loads((out / "trials" / "N003_t0000.json").read_text())["spec"])
+    assert trials.build_stack(spec, trials.env_config(spec)).safety_filter.config.gamma == 0.8
+    plain = TrialSpec(**{**spec.to_dict(), "filter_gamma": None})
+    assert trials.build_stack(plain, trials.env_config(plain)).safety_filter.config.gamma == 1.0
+    old = tmp_path / "old"
+    argv = [*head, "--filter-gamma", "0.6", "--out", str(old)]
+    assert run_cli(argv) == 0
+    _as_written_before(old, "filter_gamma")
+    assert run_cli(argv) == 0
+    assert json.loads((old / "timing.json").read_text())["trials_run"] == 0
+    assert run_cli([*head, "--out", str(old)]) == 2
+    assert "filter_gamma differ" in capsys.readouterr().err
+    assert run_cli([*head, "--filter-gamma", "1.5", "--out", str(tmp_path / "bad")]) == 2
+    assert "--filter-gamma 1.5" in capsys.readouterr().err
+    none = [
+        "eval",
+        *TINY,
+        "--filter",
+        "none",
+        "--filter-gamma",
+        "0.6",
+        "--out",
+        str(tmp_path / "n"),
+    ]
+    assert run_cli(none) == 2
+    assert "--filter-gamma 0.6 needs --filter cbf" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="'filter_gamma' is only set with 'filter' 'cbf'"):
+        evaluate.validate_summary({**d, "filter": "none"})

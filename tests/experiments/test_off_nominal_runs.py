@@ -175,7 +175,8 @@ def test_the_declared_error_covers_the_lead_time_of_delays():
 def test_the_filter_is_told_the_lead_time_that_the_auto_evasion_reads():
     """The trial's CBF filter gets the declared lead time (bridged sensing delay plus
     bridged command delay, s); ``--evasion auto`` flies the predictive rule without one
-    and the bearing rule with one."""
+    and the bearing rule with one, and the default decay rate is 1 without one, 0.6 with
+    one."""
     from experiments import evaluate, trials
 
     def built(**kw):
@@ -184,14 +185,15 @@ def test_the_filter_is_told_the_lead_time_that_the_auto_evasion_reads():
         )
         return trials.build_stack(spec, trials.env_config(spec)).safety_filter.config
 
-    assert built().lead_time_s == 0.0 and built().predictive_evasion
+    assert built().lead_time_s == 0.0 and built().predictive_evasion and built().gamma == 1.0
     delayed = built(sensing_delay_s=2.0, command_delay_s=3.0)
     assert delayed.lead_time_s == 5.0 and not delayed.predictive_evasion
+    assert delayed.gamma == 0.6 and built(command_delay_s=3.0, filter_gamma=0.8).gamma == 0.8
     assert built(command_delay_s=3.0, no_delay_compensation=True).lead_time_s == 0.0
     assert built(sensing_delay_s=2.0, no_sensing_extrapolation=True).lead_time_s == 0.0
     summary = {"filter": "cbf", "evasion": "predictive", "filter_walls": True}
-    assert evaluate.filter_label(summary) == "cbf+walls+predictive+condition"
-    summary.update(evasion="auto", evade_trigger="safe_set", dynamics="paper")
+    assert evaluate.filter_label(summary) == "cbf+walls+predictive+condition+gamma0.6"
+    summary.update(evasion="auto", evade_trigger="safe_set", dynamics="paper", filter_gamma=None)
     assert evaluate.filter_label(summary) == "cbf+walls"  # the paper defaults
 
 
