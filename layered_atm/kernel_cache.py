@@ -16,16 +16,37 @@ numba keys every cache file by the source file's full path and modification time
 an editable checkout and an installed copy never share entries, and a changed kernel
 is compiled anew. Deleting the folder is always safe (the next run compiles again,
 about 15 s).
+
+Processes that share the folder. numba saves a kernel's compiled signature by reading
+the kernel's index, giving the new entry the first free data-file number, writing the
+index and then the data file, with no lock (numba 0.68). Two processes that compile
+different signatures of one kernel at once (two runs started together on an empty
+cache, with different settings) can both take number 1: the index then names one
+signature's file and the file holds the other's machine code, and every later run that
+loads it crashes with a segmentation fault. :func:`configure` therefore serialises
+numba's cache saves and loads across processes with an advisory lock on ``.lock`` in
+the folder (``fcntl.flock``: exclusive while saving, shared while loading; where
+``fcntl`` is missing, as on Windows, nothing is locked).
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import os
 import sys
 import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
+
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks
+    fcntl = None
 
 ENV_VAR = "NUMBA_CACHE_DIR"
+LOCK_NAME = ".lock"
 
 
 def default_cache_dir() -> Path:
@@ -58,4 +79,47 @@ def configure() -> Path:
     config = sys.modules.get("numba.core.config")
     if config is not None:  # numba imported before us: its config has already read the env
         config.CACHE_DIR = chosen
+    lock_cache_files()
     return Path(chosen)
+
+
+@contextlib.contextmanager
+def cache_lock(folder: Path | str, exclusive: bool) -> Iterator[None]:
+    """Hold the advisory lock of the cache folder ``folder`` (its :data:`LOCK_NAME`):
+    exclusive or shared; nothing where ``fcntl`` is missing or the lock file cannot be
+    opened (a read-only cache is only ever loaded)."""
+    if fcntl is None:
+        yield
+        return
+    try:
+        fd = os.open(os.path.join(folder, LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
+
+
+def _locked(method: Callable[..., Any], exclusive: bool) -> Callable[..., Any]:
+    @functools.wraps(method)
+    def call(self: Any, *args: Any, **kwargs: Any) -> Any:  # noqa: ANN401
+        with cache_lock(self._cache_path, exclusive):
+            return method(self, *args, **kwargs)
+
+    call.__layered_atm_locked__ = True
+    return call
+
+
+def lock_cache_files() -> None:
+    """Make numba's cache saves (index and data file together) exclusive and its loads
+    shared across processes (module docstring, "Processes that share the folder").
+    Idempotent."""
+    from numba.core.caching import IndexDataCacheFile
+
+    for name, exclusive in (("save", True), ("load", False)):
+        method = getattr(IndexDataCacheFile, name)
+        if not getattr(method, "__layered_atm_locked__", False):
+            setattr(IndexDataCacheFile, name, _locked(method, exclusive))

@@ -55,3 +55,55 @@ def test_an_unwritable_home_falls_back_to_the_temp_folder(tmp_path):
     res = probe({"HOME": str(home), "TMPDIR": str(tmp_path)})
     assert Path(res["config"]).parent == tmp_path
     assert Path(res["config"]).name.startswith("layered_atm-numba-")
+
+
+def _concurrent_saves(tmp_path: Path, monkeypatch) -> dict[str, object]:  # noqa: ANN001
+    """Two cache writers (as two processes would be: separate objects, separate lock
+    descriptors) save different signatures of one kernel at once, each reading the
+    empty index before the other writes it; what a later reader loads per key."""
+    import threading
+    import time
+
+    from numba.core.caching import IndexDataCacheFile
+
+    read = IndexDataCacheFile._load_index
+
+    def slow_read(self):  # noqa: ANN001, ANN202
+        index = read(self)
+        time.sleep(0.3)
+        return index
+
+    monkeypatch.setattr(IndexDataCacheFile, "_load_index", slow_read)
+    tmp_path.mkdir()
+    writers = [IndexDataCacheFile(str(tmp_path), "kernel", "stamp") for _ in range(2)]
+    threads = [
+        threading.Thread(target=w.save, args=(f"sig{k}", f"code of sig{k}"))
+        for k, w in enumerate(writers)
+    ]
+    for t in threads:
+        t.start()
+        time.sleep(0.05)
+    for t in threads:
+        t.join()
+    monkeypatch.setattr(IndexDataCacheFile, "_load_index", read)
+    reader = IndexDataCacheFile(str(tmp_path), "kernel", "stamp")
+    return {f"sig{k}": reader.load(f"sig{k}") for k in range(2)}
+
+
+def test_concurrent_cache_saves_keep_each_signature_with_its_own_code(tmp_path, monkeypatch):
+    """numba alone gives both signatures data file 1 (a lost entry, or an index entry
+    naming the other signature's machine code: a segmentation fault when loaded); with
+    the lock that importing the kernels installs each keeps its own."""
+    from numba.core.caching import IndexDataCacheFile
+
+    import layered_atm.kernels  # noqa: F401 - installs the lock
+    from layered_atm import kernel_cache
+
+    assert IndexDataCacheFile.save.__layered_atm_locked__
+    got = _concurrent_saves(tmp_path / "locked", monkeypatch)
+    assert got == {"sig0": "code of sig0", "sig1": "code of sig1"}
+    assert (tmp_path / "locked" / kernel_cache.LOCK_NAME).is_file()
+    for name in ("save", "load"):  # numba's own methods, as before the lock
+        monkeypatch.setattr(IndexDataCacheFile, name, getattr(IndexDataCacheFile, name).__wrapped__)
+    got = _concurrent_saves(tmp_path / "plain", monkeypatch)
+    assert got != {"sig0": "code of sig0", "sig1": "code of sig1"}
