@@ -18,8 +18,9 @@ where the QP is infeasible, ``CBFConfig(evasion=...)``) / ``closest+condition`` 
 or only where it would also leave the safe set, ``CBFConfig(evade_trigger=...)``; the
 defaults per profile: ``auto`` and ``safe_set`` under ``paper``, ``bearing`` and
 ``condition`` under ``authors_code``) / ``closest+bearing+condition`` (both) /
-``closest+gamma1`` (``CBFConfig(gamma=1)``) / ``mvp`` (BlueSky's modified voltage
-potential, the classic baseline), it reports time in loss of separation (share of
+``closest+gamma1`` and ``closest+gamma06`` (``CBFConfig(gamma=1)``, ``gamma=0.6``: the
+``paper`` default without and with a declared lead time of delays) / ``mvp`` (BlueSky's
+modified voltage potential, the classic baseline), it reports time in loss of separation (share of
 aircraft-steps whose exact between-step distance to some other aircraft is below 0.15
 km), the filter-active share (aircraft-steps with a command modified by more than 1% of
 an actuator range), infeasible events (CBF: the QP needed slack; MVP: the target speed
@@ -29,7 +30,8 @@ lies outside the speed range) and the mean filter time.
         [--equal-weights]
 
 ``--equal-weights``: the CBF filters with equal input weights, 30 s look-ahead and gamma
-0.3 instead of the profile's defaults (and no ``closest+gamma1`` row).
+0.3 instead of the profile's defaults (and no ``closest+gamma1`` or ``closest+gamma06``
+row).
 """
 
 from __future__ import annotations
@@ -127,7 +129,8 @@ def run(args: argparse.Namespace) -> None:
         CBFConfig(dynamics=dyn, evasion="bearing", evade_trigger="condition", **kw)
     )
     if not args.equal_weights:
-        filters["closest+gamma1"] = CBFFilter(CBFConfig(dynamics=dyn, gamma=1.0))
+        for label, gamma in (("gamma1", 1.0), ("gamma06", 0.6)):
+            filters[f"closest+{label}"] = CBFFilter(CBFConfig(dynamics=dyn, gamma=gamma))
     filters["mvp"] = MVPFilter(MVPConfig(dynamics=dyn))
     for filt in list(filters.values())[1:]:
         # warm-up (compiled kernels load or compile on the first call; not timed)
