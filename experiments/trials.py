@@ -405,6 +405,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
         spec.filter_gamma,
         declared_sensing_error_m(cfg),
         declared_lead_time_s(cfg),
+        cfg.off_nominal,
     )
     if key not in _FILTERS:
         if spec.filter == "mvp":
@@ -422,6 +423,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
                     gamma=spec.filter_gamma,
                     sensing_error_m=declared_sensing_error_m(cfg),
                     lead_time_s=declared_lead_time_s(cfg),
+                    off_nominal=cfg.off_nominal,
                 )
             )
     return _FILTERS[key]

@@ -27,10 +27,14 @@ cannot meet the rows; ``horizon_s = 20`` acts on conflicts closer in time, so th
 streams the policy has already spaced trigger fewer corrections, and ``gamma = 1`` (the
 one-step safe set: a command is changed only where it would put a pair into predicted
 conflict at the next step) leaves the policy's command wherever the pair stays predicted
-clear, however fast its predicted miss shrinks; where a lead time of delays is declared
-(``lead_time_s`` > 0: commands or sensing late) ``gamma = 0.6``, which starts the
-correction earlier and so leaves room for the commands still in the pipeline (and for
-``hocbf_distance``, whose barrier predicts nothing: the distance itself). The
+clear, however fast its predicted miss shrinks. The one-step set trusts the states it
+reads and the commands it sends; wherever the filter is told otherwise (a lead time of
+delays, ``lead_time_s``; a sensing error, ``sensing_error_m``; or ``off_nominal``: the
+world has perception errors, delays, dropout, wind, degraded or non-cooperative
+aircraft, as the evaluation harness declares from ``EnvConfig.off_nominal``)
+``gamma = 0.6``, which starts the correction earlier and leaves room for what the
+prediction misses (as for ``hocbf_distance``, whose barrier predicts nothing: the
+distance itself). The
 slack weights scale with the larger input weight, so that giving up a row (separation or
 a wall) stays dearer than any command change. Compared with equal weights, 30 s and
 gamma 0.3 (the README's filter table: the shipped ``default`` policy on the paper
@@ -302,8 +306,9 @@ PROFILE_DEFAULTS: dict[str, dict[str, Any]] = {
     },
 }
 """Per dynamics profile, the defaults of the fields left at None (module docstring);
-``gamma`` is (without, with a declared lead time of delays, ``lead_time_s`` > 0; a
-barrier of relative degree 2 takes the second)."""
+``gamma`` is (in the nominal world, where the filter is told of no lead time of delays,
+no sensing error and no ``off_nominal`` world; otherwise, or for a barrier of relative
+degree 2)."""
 
 
 @dataclass(frozen=True)
@@ -318,11 +323,13 @@ class CBFConfig:
     ``predictive`` (the best of six held manoeuvres: three turns, each braking or holding
     speed) or ``auto`` (``predictive`` where ``lead_time_s`` is 0, ``bearing`` where it
     is not); ``lead_time_s``: the declared lead time of delays (s: the sensing delay the
-    time stamps bridge plus the command delay the latency compensation bridges); for
-    ``predictive``, ``evade_turn_rad``: the heading change (rad) of a
-    full-rate turn that sets the look-ahead, ``evade_tie_m``: how much worse (m) the
-    right turn may score and still be chosen, and how much better a holding manoeuvre
-    must score than every braking one; ``evade_trigger``: when the QP's command is
+    time stamps bridge plus the command delay the latency compensation bridges);
+    ``off_nominal``: the world is declared off-nominal (perception errors, delays,
+    dropout, wind, degraded or non-cooperative aircraft; it sets the default ``gamma``,
+    module docstring "Speed first"); for ``predictive``, ``evade_turn_rad``: the heading
+    change (rad) of a full-rate turn that sets the look-ahead, ``evade_tie_m``: how much
+    worse (m) the right turn may score and still be chosen, and how much better a holding
+    manoeuvre must score than every braking one; ``evade_trigger``: when the QP's command is
     replaced, ``condition`` or ``safe_set`` (module docstring, "Infeasible separation").
 
     ``pair_cull``: drop redundant ``closest_approach`` rows in the pair search, before
@@ -332,8 +339,8 @@ class CBFConfig:
     ``weight_omega``, ``horizon_s``, ``gamma``, ``sqp_iterations``, ``max_rows``,
     ``evasion`` and ``evade_trigger`` left at None take the values of the dynamics
     profile (:data:`PROFILE_DEFAULTS`, module docstring "Speed first"; ``gamma`` under
-    ``paper`` is 1, or 0.6 where ``lead_time_s`` is declared or the barrier has
-    relative degree 2; ``evade_trigger`` takes
+    ``paper`` is 1, or 0.6 where ``lead_time_s`` or ``sensing_error_m`` is declared,
+    ``off_nominal`` is set or the barrier has relative degree 2; ``evade_trigger`` takes
     ``condition`` for a barrier of relative degree 2); ``slack_linear`` /
     ``slack_quadratic`` left at None are 1e3 / 1e2 times the larger of ``weight_omega``
     and ``weight_accel`` (so that giving up a row stays dearer than any command change);
@@ -346,6 +353,7 @@ class CBFConfig:
     margin_m: float = 10.0
     sensing_error_m: float = 0.0
     lead_time_s: float = 0.0
+    off_nominal: bool = False
     horizon_s: float | None = None
     gamma: float | None = None
     gamma2: float = 0.3
@@ -379,8 +387,10 @@ class CBFConfig:
                     value = "condition"  # safe_set needs a barrier of relative degree 1
                 if name == "gamma":  # the one-step safe set needs a look-ahead barrier
                     value = (
-                        value[0]
-                        if self.barrier in FIRST_ORDER and not self.lead_time_s
+                        value[1]
+                        if self.lead_time_s or self.sensing_error_m or self.off_nominal
+                        else value[0]
+                        if self.barrier in FIRST_ORDER
                         else value[1]
                     )
                 object.__setattr__(self, name, value)
@@ -445,7 +455,7 @@ class CBFConfig:
                 f"sensing_range_km={self.sensing_range_km} is shorter than the barrier look-ahead "
                 f"needs ({need / KM_TO_M:.2f} km = 2 v_max (horizon_s + dt) + separation)"
             )
-        for name in ("corridor_walls", "pair_cull"):
+        for name in ("corridor_walls", "pair_cull", "off_nominal"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name}={getattr(self, name)!r} must be a bool")
         require_positive("wall_margin_m", self.wall_margin_m, allow_zero=True)

@@ -175,8 +175,8 @@ def test_the_declared_error_covers_the_lead_time_of_delays():
 def test_the_filter_is_told_the_lead_time_that_the_auto_evasion_reads():
     """The trial's CBF filter gets the declared lead time (bridged sensing delay plus
     bridged command delay, s); ``--evasion auto`` flies the predictive rule without one
-    and the bearing rule with one, and the default decay rate is 1 without one, 0.6 with
-    one."""
+    and the bearing rule with one; the default decay rate is 1 in the nominal world and
+    0.6 in any off-nominal one (here delays, noise, wind, a non-cooperative aircraft)."""
     from experiments import evaluate, trials
 
     def built(**kw):
@@ -189,6 +189,9 @@ def test_the_filter_is_told_the_lead_time_that_the_auto_evasion_reads():
     delayed = built(sensing_delay_s=2.0, command_delay_s=3.0)
     assert delayed.lead_time_s == 5.0 and not delayed.predictive_evasion
     assert delayed.gamma == 0.6 and built(command_delay_s=3.0, filter_gamma=0.8).gamma == 0.8
+    for world in ({"noise_m": 30.0}, {"wind_kt": 10.0}, {"noncoop": 1}):
+        off = built(**world)
+        assert off.off_nominal and off.lead_time_s == 0.0 and off.gamma == 0.6
     assert built(command_delay_s=3.0, no_delay_compensation=True).lead_time_s == 0.0
     assert built(sensing_delay_s=2.0, no_sensing_extrapolation=True).lead_time_s == 0.0
     summary = {"filter": "cbf", "evasion": "predictive", "filter_walls": True}
