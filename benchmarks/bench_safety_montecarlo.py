@@ -19,7 +19,7 @@ or only where it would also leave the safe set, ``CBFConfig(evade_trigger=...)``
 defaults per profile: ``auto`` and ``safe_set`` under ``paper``, ``bearing`` and
 ``condition`` under ``authors_code``) / ``closest+bearing+condition`` (both) /
 ``closest+gamma1`` and ``closest+gamma06`` (``CBFConfig(gamma=1)``, ``gamma=0.6``: the
-``paper`` default without and with a declared lead time of delays) / ``mvp`` (BlueSky's
+``paper`` default in the nominal and in an off-nominal world) / ``mvp`` (BlueSky's
 modified voltage potential, the classic baseline), it reports time in loss of separation (share of
 aircraft-steps whose exact between-step distance to some other aircraft is below 0.15
 km), the filter-active share (aircraft-steps with a command modified by more than 1% of

@@ -296,8 +296,9 @@ FLAGS: dict[str, dict[str, Any]] = {
         "metavar": "G",
         "help": "with --filter cbf: the barrier's decay rate gamma in (0, 1] (1: a command "
         "is changed only where it would put a pair into predicted conflict at the next "
-        "step); default: 1 under --dynamics paper, 0.6 where the run has sensing or "
-        "command delays, 0.3 under authors_code (safety.CBFConfig.gamma)",
+        "step); default: 1 under --dynamics paper in the nominal world, 0.6 in an "
+        "off-nominal one (noise, delays, dropout, wind, degraded or non-cooperative "
+        "aircraft), 0.3 under authors_code (safety.CBFConfig.gamma)",
     },
     "controller": {
         "choices": CONTROLLERS,

@@ -19,7 +19,7 @@ filter setting:
   condition (``CBFConfig(evade_trigger="condition")``; the default is ``safe_set``);
 * ``cbf+bearing+condition`` - both (the ``authors_code`` profile's fallback rules);
 * ``cbf+gamma06`` - ``CBFConfig(gamma=0.6)``, the decay rate the ``paper`` defaults
-  keep where a lead time of delays is declared (without one: 1, the one-step safe set);
+  keep in an off-nominal world (in the nominal one: 1, the one-step safe set);
 * ``cbf@B`` and ``cbf+walls@B`` - the same with the separation barrier ``B`` (each of
   ``--barrier``, :data:`safety.BARRIERS`) instead of the default.
 

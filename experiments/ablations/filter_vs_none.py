@@ -10,8 +10,8 @@ barrier of :data:`safety.BARRIERS`), ``B+walls`` (with the airspace rows), eithe
 defaults but the fallback's, :data:`safety.cbf_filter.PROFILE_DEFAULTS`), with
 ``+condition`` or ``+safe_set`` (the fallback's ``evade_trigger``), ``+gamma1``
 (``gamma=1``: the one-step safe set, where the two fallback triggers are one; the
-``paper`` default without a declared lead time) or ``+gamma06`` (``gamma=0.6``: the
-``paper`` default with a declared lead time of delays), and with
+``paper`` default in the nominal world) or ``+gamma06`` (``gamma=0.6``: the ``paper``
+default in an off-nominal world), and with
 ``+bearing`` or ``+predictive`` (the fallback's ``evasion``); a field a label does not
 name keeps the default of the run's dynamics profile (under ``paper``: the ``auto``
 evasion, the ``safe_set`` trigger, so ``closest_approach+condition+bearing`` is the
