@@ -19,7 +19,9 @@ or only where it would also leave the safe set, ``CBFConfig(evade_trigger=...)``
 defaults per profile: ``auto`` and ``safe_set`` under ``paper``, ``bearing`` and
 ``condition`` under ``authors_code``) / ``closest+bearing+condition`` (both) /
 ``closest+gamma1`` and ``closest+gamma06`` (``CBFConfig(gamma=1)``, ``gamma=0.6``: the
-``paper`` default in the nominal and in an off-nominal world) / ``mvp`` (BlueSky's
+``paper`` default in the nominal and in an off-nominal world) /
+``closest+bearing+gamma06`` and ``closest+bearing+condition+gamma06`` (the bearing rules
+at gamma 0.6) / ``mvp`` (BlueSky's
 modified voltage potential, the classic baseline), it reports time in loss of separation (share of
 aircraft-steps whose exact between-step distance to some other aircraft is below 0.15
 km), the filter-active share (aircraft-steps with a command modified by more than 1% of
@@ -30,8 +32,7 @@ lies outside the speed range) and the mean filter time.
         [--equal-weights]
 
 ``--equal-weights``: the CBF filters with equal input weights, 30 s look-ahead and gamma
-0.3 instead of the profile's defaults (and no ``closest+gamma1`` or ``closest+gamma06``
-row).
+0.3 instead of the profile's defaults (and none of the rows that set gamma).
 """
 
 from __future__ import annotations
@@ -131,6 +132,10 @@ def run(args: argparse.Namespace) -> None:
     if not args.equal_weights:
         for label, gamma in (("gamma1", 1.0), ("gamma06", 0.6)):
             filters[f"closest+{label}"] = CBFFilter(CBFConfig(dynamics=dyn, gamma=gamma))
+        for label, trigger in (("bearing", None), ("bearing+condition", "condition")):
+            filters[f"closest+{label}+gamma06"] = CBFFilter(
+                CBFConfig(dynamics=dyn, evasion="bearing", evade_trigger=trigger, gamma=0.6)
+            )
     filters["mvp"] = MVPFilter(MVPConfig(dynamics=dyn))
     for filt in list(filters.values())[1:]:
         # warm-up (compiled kernels load or compile on the first call; not timed)
