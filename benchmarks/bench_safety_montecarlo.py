@@ -149,7 +149,7 @@ def run(args: argparse.Namespace) -> None:
         f"profile={args.profile}, area {args.area_km} km"
     )
     print(
-        f"  {'nominal':<12}{'filter':<26}{'LoS time %':>11}{'min sep m':>11}"
+        f"  {'nominal':<12}{'filter':<36}{'LoS time %':>11}{'min sep m':>11}"
         f"{'active %':>10}{'infeas ev':>10}{'ms/step':>9}"
     )
     for mode in args.modes:
@@ -188,7 +188,7 @@ def run(args: argparse.Namespace) -> None:
             steps = args.episodes * args.steps
             ms = 1e3 * t_filter / steps if filt is not None else float("nan")
             print(
-                f"  {mode:<12}{fname:<26}{100 * los / total:>11.3f}{d_min:>11.1f}"
+                f"  {mode:<12}{fname:<36}{100 * los / total:>11.3f}{d_min:>11.1f}"
                 f"{100 * active_n / total:>10.2f}{slack:>10d}{ms:>9.2f}"
             )
 
