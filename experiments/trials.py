@@ -119,7 +119,7 @@ class TrialSpec:
     evasion: str | None = None
     evade_trigger: str | None = None
     # the CBF filter's decay rate (None: the dynamics profile's default for the run's
-    # declared lead time, safety.CBFConfig)
+    # world, nominal or off-nominal, safety.CBFConfig)
     filter_gamma: float | None = None
     dynamics: str = "paper"
     spawn: str = "metered"

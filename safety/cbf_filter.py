@@ -41,9 +41,10 @@ gamma 0.3 (the README's filter table: the shipped ``default`` policy on the pape
 networks) the corridor conformance with the filter rises and the share of modified
 commands falls, with no loss of separation there. In the Monte-Carlo benchmark (40
 aircraft in an 8 km square, random or pursuing nominals, far denser than corridor
-traffic, 15 episodes), with the ``bearing`` evasion and the ``condition`` trigger, 0.089
-% and 0.019 % of the aircraft-steps are in loss of separation, against 0.011 % and 0.069
-% for equal weights (with the ``paper`` fallback defaults, below, none). The price:
+traffic, 15 episodes), with the ``bearing`` evasion and the ``condition`` trigger at
+gamma 0.6, 0.089 % and 0.019 % of the aircraft-steps are in loss of separation, against
+0.011 % and 0.069 % for equal weights (with the ``paper`` fallback defaults, below, at
+gamma 1 or 0.6, none). The price:
 a head-on at 60 kt each (62 m/s closing) is seen late; the QP then needs slack and the
 brake-and-turn-away fallback keeps the separation. Under ``authors_code`` (0.375 rad/s,
 -5..10 m/s^2) turning is quick and cheap, and speed first loses separation against
