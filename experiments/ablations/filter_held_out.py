@@ -122,7 +122,6 @@ def settings(barriers: tuple[str, ...] = ()) -> dict[str, tuple[str, dict[str, A
         "cbf+bearing": ("cbf", {"evasion": "bearing"}),
         "cbf+condition": ("cbf", {"evade_trigger": "condition"}),
         "cbf+bearing+condition": ("cbf", {"evasion": "bearing", "evade_trigger": "condition"}),
-        "cbf+gamma1": ("cbf", {"gamma": 1.0}),
         "cbf+gamma06": ("cbf", {"gamma": 0.6}),
     }
     for b in barriers:

@@ -33,7 +33,6 @@ def test_settings_fly_the_same_merges_and_the_default_barrier_is_the_plain_cbf()
         "cbf+bearing",
         "cbf+condition",
         "cbf+bearing+condition",
-        "cbf+gamma1",
         "cbf+gamma06",
         f"cbf@{default}",
         f"cbf+walls@{default}",
