@@ -726,7 +726,7 @@ def spawn_lookahead_of(summary: dict[str, Any]) -> float:
     return float(summary.get("spawn_lookahead_s") or 0.0)
 
 
-def filter_label(summary: dict[str, Any]) -> str:
+def filter_label(summary: dict[str, Any], gamma: bool = True) -> str:
     """``"none"``, ``"cbf"``, ``"mvp"``; ``"cbf+walls"`` for a run with ``--filter-walls``;
     a CBF run whose evasion rule or trigger is not its dynamics profile's default
     (:data:`safety.cbf_filter.PROFILE_DEFAULTS`) adds them: ``"cbf+bearing"`` with
@@ -734,7 +734,8 @@ def filter_label(summary: dict[str, Any]) -> str:
     ``--filter-walls --evasion predictive --evade-trigger condition`` (a summary written
     before the trigger was recorded flew ``condition``, before the rule ``bearing``); a
     decay rate set by ``--filter-gamma`` adds ``+gamma<G>`` (``cbf+gamma0.6``; a summary
-    written before it was recorded flew :func:`experiments.trials.gamma_written_before`)."""
+    written before it was recorded flew :func:`experiments.trials.gamma_written_before`;
+    ``gamma=False`` leaves it out)."""
     label = summary["filter"] + ("+walls" if summary.get("filter_walls") else "")
     if summary["filter"] != "cbf":
         return label
@@ -743,12 +744,20 @@ def filter_label(summary: dict[str, Any]) -> str:
         value = summary.get(key, plain)
         if value != profile[key]:
             label += f"+{value}"
-    gamma = summary.get(
+    value = filter_gamma_of(summary)
+    if gamma and value is not None:
+        label += f"+gamma{value:g}"
+    return label
+
+
+def filter_gamma_of(summary: dict[str, Any]) -> float | None:
+    """The CBF decay rate a summary's run set (``--filter-gamma``; None: the default), as
+    recorded or, for a summary written before it was, as the run flew it."""
+    if summary["filter"] != "cbf":
+        return None
+    return summary.get(
         "filter_gamma", gamma_written_before("cbf", summary.get("dynamics", "paper"))
     )
-    if gamma is not None:
-        label += f"+gamma{gamma:g}"
-    return label
 
 
 TABLE_LEGEND = (

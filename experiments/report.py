@@ -64,8 +64,8 @@ from experiments.evaluate import (
     validate_summary,
 )
 from experiments.report_figures import (
-    FILTER_ORDER,
     figures_md,
+    filter_rank,
     md_table,
     network_rank,
     read_figure_index,
@@ -454,7 +454,7 @@ def group_runs(items: Sequence[tuple[Path, dict[str, Any]]]) -> list[dict[str, A
         g["runs"][filter_label(s)] = s
         g["paths"][filter_label(s)] = path
     for g in groups.values():
-        g["filters"] = [f for f in FILTER_ORDER if f in g["runs"]]
+        g["filters"] = sorted(g["runs"], key=filter_rank)
         slow: dict[str, int] = {}
         for s in g["runs"].values():
             slow.update(s.get("num_slow") or {})

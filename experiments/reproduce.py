@@ -72,6 +72,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "dynamics",
             "spawn",
             "spawn_lookahead_s",
+            "filter_gamma",
             "seed",
             "workers",
             "progress",
@@ -105,8 +106,9 @@ def run_config(
     """The evaluation of one (scenario, traffic, filter) combination, in its own folder."""
     het = parse_heterogeneous(args.heterogeneous) if traffic == "het" else 0.0
     out = Path(args.out) / f"{scenario}_{traffic}_{filt}"
+    gamma = base.filter_gamma if filt == "cbf" else None  # the CBF runs' decay rate
     return dataclasses.replace(
-        base, scenario=scenario, filter=filt, heterogeneous=het, out=str(out)
+        base, scenario=scenario, filter=filt, heterogeneous=het, out=str(out), filter_gamma=gamma
     ).checked()
 
 

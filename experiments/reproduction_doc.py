@@ -39,7 +39,7 @@ from typing import Any
 
 from experiments import report, report_figures
 from experiments.eval_config import EvalConfig
-from experiments.evaluate import filter_label
+from experiments.evaluate import filter_gamma_of, filter_label
 from experiments.reproduce import SCENARIOS
 from experiments.trials import atomic_write_text, paper_trials
 from layered_atm.network import load_network
@@ -104,7 +104,7 @@ def load_source(folder: Path) -> tuple[dict[str, Any], dict[tuple[str, bool, str
         )
     runs: dict[tuple[str, bool, str], dict[str, Any]] = {}
     for path, s in items:
-        key = (report.scenario_name(s), _is_het(s), filter_label(s))
+        key = (report.scenario_name(s), _is_het(s), filter_label(s, gamma=False))
         if key in runs:
             raise ConfigError(
                 f"{folder}: two runs of {key[0]}, "
@@ -171,6 +171,9 @@ def reproduce_command(src: Source) -> str:
     if st["policy"]:
         args += ["--policy", st["policy"]]
     args += ["--dynamics", st["dynamics"], "--spawn", st["spawn"]]
+    gammas = {filter_gamma_of(s) for s in summaries} - {None}
+    if gammas:
+        args += ["--filter-gamma", f"{min(gammas):g}"]
     if st["seed"]:
         args += ["--seed", str(st["seed"])]
     return shlex.join(args)

@@ -395,6 +395,9 @@ def test_filter_gamma_reaches_the_filter_and_old_folders_read_as_gamma_0_6(tmp_p
     assert "filter cbf+gamma0.8" in capsys.readouterr().out
     d = json.loads((out / "summary.json").read_text())
     assert d["filter_gamma"] == 0.8 and evaluate.filter_label(d) == "cbf+gamma0.8"
+    from experiments import report
+
+    assert report.group_runs([(out, d)])[0]["filters"] == ["cbf+gamma0.8"]  # reported
     spec = TrialSpec(**json.loads((out / "trials" / "N003_t0000.json").read_text())["spec"])
     assert trials.build_stack(spec, trials.env_config(spec)).safety_filter.config.gamma == 0.8
     plain = TrialSpec(**{**spec.to_dict(), "filter_gamma": None})

@@ -242,3 +242,23 @@ def test_reproduction_doc_refuses_bad_inputs_on_one_line(paper_run, authors_run,
         assert exc.value.code == 2 and err.startswith(prog) and err.count("\n") == 1, err
         assert why in err
     assert not (tmp_path / "d.md").exists()
+
+
+def test_reproduction_doc_reads_folders_from_before_the_decay_rate_was_recorded(
+    paper_run, tmp_path
+):
+    """A reproduce folder written before ``filter_gamma`` was recorded flew the CBF runs
+    at gamma 0.6: the doc keeps their rows and its command says ``--filter-gamma 0.6``."""
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(paper_run, old)
+    for p in old.rglob("summary.json"):
+        s = json.loads(p.read_text())
+        s.pop("filter_gamma", None)
+        p.write_text(json.dumps(s))
+    out = tmp_path / "reproduction.md"
+    assert reproduction_doc.main([str(old), "--out", str(out)]) == 0
+    doc = out.read_text()
+    assert "--dynamics paper --spawn metered --filter-gamma 0.6" in doc
+    assert "| 2 | paper dynamics, metered spawn | cbf | 1 |" in doc
