@@ -166,6 +166,9 @@ class TrainConfig:
     # fine-tuning configs fly bearing and condition
     filter_evasion: str = spec("bearing", choices=("bearing", "predictive"))
     filter_evade_trigger: str = spec("condition", choices=("condition", "safe_set"))
+    # its decay rate (safety.CBFConfig.gamma; None: the profile's default for the training
+    # world, 1 in the nominal one under paper)
+    filter_gamma: float | None = spec(None, gt=0, le=1)
     # --- reward and curriculum (final weights; separation ramps, collision last)
     reward: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumSchedule = field(default_factory=_training_curriculum)

@@ -63,6 +63,8 @@ class MixedSim:
                     dynamics=self.dynamics,
                     evasion=cfg.filter_evasion,
                     evade_trigger=cfg.filter_evade_trigger,
+                    gamma=cfg.filter_gamma,
+                    off_nominal=any(env.off_nominal for env, _, _ in groups),
                 )
             )
 

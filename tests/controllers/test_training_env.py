@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from controllers.train import train
-from controllers.train_config import GROUP_SEED_OFFSET
+from controllers.train_config import GROUP_SEED_OFFSET, TrainConfig
 from controllers.training_env import MixedSim
 from layered_atm.validation import ConfigError
 from tests.controllers.test_train import tiny_config
+
+ROOT = Path(__file__).resolve().parents[2]
 
 OFF_NOMINAL = {
     "share": 0.5,
@@ -134,3 +137,15 @@ def test_without_the_filter_the_correction_term_is_zero():
     sim = MixedSim(tiny_config())
     *_, sums = sim.step(np.zeros(sim.obs["active"].shape + (2,)))
     assert sums["filter_correction"] == 0.0
+
+
+def test_the_filter_in_the_loop_flies_the_configured_decay_rate():
+    """``filter_gamma`` reaches the filter; left at None the nominal training world flies
+    the profile's nominal default (1 under paper); the filter fine-tuning recipe pins the
+    0.6 it was flown with."""
+    import yaml
+
+    assert MixedSim(tiny_config(filter="cbf")).filter.config.gamma == 1.0
+    assert MixedSim(tiny_config(filter="cbf", filter_gamma=0.6)).filter.config.gamma == 0.6
+    recipe = yaml.safe_load((ROOT / "configs" / "finetune_filter.yaml").read_text())
+    assert TrainConfig.from_dict(recipe).filter_gamma == 0.6
