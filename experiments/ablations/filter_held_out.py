@@ -91,43 +91,45 @@ def setting(label: str) -> tuple[str, dict[str, Any]] | None:
         return None
     if label == "mvp":
         return ("mvp", {})
+    unknown = ConfigError(
+        f"--settings {label!r} is not known; choose 'none', 'mvp' or "
+        f"cbf[+OPTION ...][@B] with options of {list(OPTIONS)} (one per field) "
+        f"and B of {list(BARRIERS)}"
+    )
     head, _, barrier = label.partition("@")
     kind, *opts = head.split("+")
+    if kind != "cbf" or (barrier and barrier not in BARRIERS):
+        raise unknown
     fields: dict[str, Any] = {}
     for opt in opts:
         extra = OPTIONS.get(opt)
         if extra is None or set(extra) & set(fields):
-            fields = {}
-            break
+            raise unknown
         fields.update(extra)
-    if kind != "cbf" or len(fields) < len(opts) or (barrier and barrier not in BARRIERS):
-        raise ConfigError(
-            f"--settings {label!r} is not known; choose 'none', 'mvp' or "
-            f"cbf[+OPTION ...][@B] with options of {list(OPTIONS)} (one per field) "
-            f"and B of {list(BARRIERS)}"
-        )
     if barrier:
         fields["barrier"] = barrier
     return ("cbf", fields)
 
 
+DEFAULT_SETTINGS = (
+    "none",
+    "cbf",
+    "mvp",
+    "cbf+walls",
+    "cbf+bearing",
+    "cbf+condition",
+    "cbf+bearing+condition",
+    "cbf+gamma06",
+)
+"""The settings flown without ``--settings`` (with ``cbf@B`` and ``cbf+walls@B`` for each
+``--barrier`` B)."""
+
+
 def settings(barriers: tuple[str, ...] = ()) -> dict[str, tuple[str, dict[str, Any]] | None]:
     """Filter settings by label: ``None`` = no filter, else the filter (``cbf``: a
     :class:`safety.CBFConfig`, ``mvp``: a :class:`safety.MVPConfig`) and its config fields."""
-    out: dict[str, tuple[str, dict[str, Any]] | None] = {
-        "none": None,
-        "cbf": ("cbf", {}),
-        "mvp": ("mvp", {}),
-        "cbf+walls": ("cbf", {"corridor_walls": True}),
-        "cbf+bearing": ("cbf", {"evasion": "bearing"}),
-        "cbf+condition": ("cbf", {"evade_trigger": "condition"}),
-        "cbf+bearing+condition": ("cbf", {"evasion": "bearing", "evade_trigger": "condition"}),
-        "cbf+gamma06": ("cbf", {"gamma": 0.6}),
-    }
-    for b in barriers:
-        out[f"cbf@{b}"] = ("cbf", {"barrier": b})
-        out[f"cbf+walls@{b}"] = ("cbf", {"barrier": b, "corridor_walls": True})
-    return out
+    labels = [*DEFAULT_SETTINGS, *(f"{s}@{b}" for b in barriers for s in ("cbf", "cbf+walls"))]
+    return {label: setting(label) for label in labels}
 
 
 def compare_filters(

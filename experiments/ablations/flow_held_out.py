@@ -47,8 +47,8 @@ def compare_flows(
     ``adaptive`` sets :class:`~layered_atm.flow.FlowConfig` parameters of the adaptive
     flow (km; None: its defaults); ``evasion``, ``evade_trigger`` and ``filter_gamma``
     (its ``gamma``) those of the CBF filter (None: the dynamics profile's defaults);
-    ``spawn_lookahead_s`` the metered
-    entry's look-ahead (:class:`~layered_atm.config.EnvConfig`)."""
+    ``spawn_lookahead_s`` the metered entry's look-ahead
+    (:class:`~layered_atm.config.EnvConfig`)."""
     from controllers import RuleBasedController, load_policy
     from experiments.evaluate import default_episode_s
     from layered_atm import Stack

@@ -111,8 +111,13 @@ def test_chains_fly_the_held_out_junction_chains_and_the_look_ahead_reaches_the_
 
 
 def test_setting_labels_compose_options_and_name_the_named_settings_alike():
-    for label, want in settings(("route",)).items():
-        assert setting(label) == want
+    named = settings(("route",))
+    assert named["none"] is None and named["mvp"] == ("mvp", {}) and named["cbf"] == ("cbf", {})
+    assert named["cbf+bearing+condition"] == (
+        "cbf",
+        {"evasion": "bearing", "evade_trigger": "condition"},
+    )
+    assert named["cbf+walls@route"] == ("cbf", {"corridor_walls": True, "barrier": "route"})
     assert setting("cbf+walls+gamma06") == ("cbf", {"corridor_walls": True, "gamma": 0.6})
     assert setting("cbf+condition+bearing@route") == (
         "cbf",

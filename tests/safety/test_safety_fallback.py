@@ -176,9 +176,9 @@ def test_auto_evasion_is_predictive_without_a_lead_time_and_bearing_with_one():
 
 @pytest.mark.parametrize("profile", PROFILES)
 def test_feasible_scene_is_unchanged_by_the_fallback(profile, monkeypatch):
-    """A head-on from 3.5 km (160 m/s closing: first predicted in conflict within the
-    20 s horizon after a step) is resolved without slack: the commands are the QP's,
-    exactly as without the fallback."""
+    """A head-on from 3.34 km (160 m/s closing: predicted to pass 140 m apart at the
+    20 s horizon) is resolved without slack: the commands are the QP's, exactly as
+    without the fallback."""
     dyn = DynamicsConfig.from_profile(profile)
     filt = CBFFilter(CBFConfig(dynamics=dyn))
     own = np.array([[0.0, 0.0, 0.0, 80.0], [3340.0, 0.0, np.pi, 80.0]])
