@@ -27,10 +27,19 @@ omega_max R_g``, ``R_g = (d^2 - r_g^2) / (2 (d sin alpha - r_g))`` (``alpha`` ta
 most pi / 2): one that leaves its last corridor off the axis slows until it can turn
 onto the goal instead of orbiting it (at 90 m/s the ``paper`` turn radius is 1.2 km).
 
-**Car following and merging (gap law).** A neighbour counts as a leader when it flies
-ahead in the same direction, or when it is closer than us to our goal point and heads
-there (a merging stream). With the gap ``g`` to the nearest leader and its speed
-``v_l``: ``v <= v_l + k_g (g - g_0 - T_h v)``. Acceleration ``a = clip(k_v (v_des - v))``.
+**Car following and merging (gap law).** A neighbour flying in the same direction
+(headings within ``acos(merge_cos)``) within ``ahead_half_width_m`` of the bisector of the
+two headings is in trail: it leads when it is ahead along that bisector, at the gap
+``g`` measured along it. Of any such pair exactly one leads the other, whatever the two
+headings (a test in one aircraft's own frame lets two converging aircraft abreast each
+count the other as ahead, and both brake). Any other neighbour that heads to our goal
+point and is closer to it leads as a merging stream, at ``g`` = the difference of the
+two distances to the goal. With the nearest leader's gap ``g`` and speed ``v_l``:
+``v <= min(v_l + k_g (g - g_0 - T_h v), sqrt(v_l^2 + 2 eta |a_min| max(g - g_0, 0)))``:
+a proportional law on the desired gap, and the braking bound of safe-distance car
+following (a follower braking at ``eta |a_min|`` behind a leader that brakes as hard
+stops ``g_0`` behind it), which makes a follower closing on a braking leader start
+braking early enough. Acceleration ``a = clip(k_v (v_des - v))``.
 """
 
 from __future__ import annotations
@@ -42,7 +51,6 @@ import numpy as np
 from layered_atm.config import DynamicsConfig
 from layered_atm.observations import V_REF_MPS, Observation
 from layered_atm.steering import PursuitParams, pursuit_turn_rate, wrap
-from layered_atm.units import KM_TO_M
 
 
 @dataclass(frozen=True)
@@ -133,30 +141,42 @@ class RuleBasedController:
         p = self.p
         nb = obs.neighbors.astype(np.float64)
         mask = obs.neighbor_mask
-        ex, ey = nb[..., 0] * KM_TO_M, nb[..., 1] * KM_TO_M  # ego-frame relative position
         rvx = nb[..., 2] * V_REF_MPS  # relative velocity along our heading
         rvy = nb[..., 3] * V_REF_MPS
         v_lead_along = v[..., None] + rvx  # leader's speed component along our heading
-        lead_vy = rvy
-        same_dir = v_lead_along > p.merge_cos * np.hypot(v_lead_along, lead_vy)
-        ahead = mask & same_dir & (ex > 0.0) & (np.abs(ey) < p.ahead_half_width_m)
-        gap = np.where(ahead, ex, np.inf)
+        same_dir = v_lead_along > p.merge_cos * np.hypot(v_lead_along, rvy)
 
-        # merging: neighbours closer to our goal point and flying toward it
         st = obs.state
         E, N, K = mask.shape
         idx = obs.neighbor_index
         flat = (idx + (np.arange(E) * N)[:, None, None]).ravel()
         others = st if obs.sensed is None else obs.sensed.others  # as sensed, off-nominal
         nst = np.take(others.reshape(-1, 4), flat, axis=0).reshape(E, N, K, 4)
+        # in trail: ahead along the bisector of the two headings (one of any pair leads)
+        th = st[..., 2:3]
+        bx, by = np.cos(th) + np.cos(nst[..., 2]), np.sin(th) + np.sin(nst[..., 2])
+        bn = np.maximum(np.hypot(bx, by), 1e-9)
+        dx, dy = nst[..., 0] - st[..., 0:1], nst[..., 1] - st[..., 1:2]
+        along = (dx * bx + dy * by) / bn
+        lateral = np.abs(dy * bx - dx * by) / bn
+        in_trail = mask & same_dir & (lateral < p.ahead_half_width_m)
+        ahead = in_trail & (along > 0.0)
+        gap = np.where(ahead, along, np.inf)
+
+        # merging: neighbours closer to our goal point and flying toward it
         gx, gy = obs.goal[..., 0:1], obs.goal[..., 1:2]
         d_self = np.hypot(gx[..., 0] - st[..., 0], gy[..., 0] - st[..., 1])
         dgx, dgy = gx - nst[..., 0], gy - nst[..., 1]
         d_nb = np.hypot(dgx, dgy)
         heads_there = (np.cos(nst[..., 2]) * dgx + np.sin(nst[..., 2]) * dgy) > p.merge_cos * d_nb
-        merging = mask & heads_there & (d_nb < d_self[..., None]) & (ex > -p.gap_min_m)
+        merging = mask & ~in_trail & heads_there & (d_nb < d_self[..., None])
+        merging &= along > -p.gap_min_m
         gap = np.minimum(gap, np.where(merging, d_self[..., None] - d_nb, np.inf))
-        v_lead = np.where(merging & ~ahead, nst[..., 3], v_lead_along)
+        v_lead = np.where(merging, nst[..., 3], v_lead_along)
         g_des = p.gap_min_m + p.time_headway_s * v[..., None]
-        v_gap = np.where(np.isfinite(gap), v_lead + p.k_gap * (gap - g_des) * 10.0, np.inf)
+        v_law = v_lead + p.k_gap * (gap - g_des) * 10.0
+        brake = 2.0 * p.brake_margin * abs(self.dyn.a_min_mps2)
+        spare = np.maximum(np.where(np.isfinite(gap), gap, 0.0) - p.gap_min_m, 0.0)
+        v_stop = np.sqrt(np.maximum(v_lead, 0.0) ** 2 + brake * spare)
+        v_gap = np.where(np.isfinite(gap), np.minimum(v_law, v_stop), np.inf)
         return v_gap.min(-1)

@@ -73,3 +73,61 @@ def test_an_aircraft_past_its_last_exit_turns_onto_the_goal_instead_of_circling_
             reached = t
             break
     assert reached is not None and reached < 100
+
+
+def _line_observer(dyn: DynamicsConfig):
+    """A function from a state ``(1, 2, 4)`` of two airborne aircraft on one 40 km
+    corridor along +x to the observation the simulator builds for it."""
+    from layered_atm.network import network_from_dict
+    from layered_atm.sim import BatchedCorridorSim
+
+    net = network_from_dict(
+        {
+            "name": "line",
+            "corridors": [{"id": "A", "entry": [0, 0], "exit": [40, 0]}],
+            "routes": [["A"]],
+        }
+    )
+    sim = BatchedCorridorSim(net, 2, 1, config=EnvConfig(dynamics=dyn), seed=0)
+    sim.reset(0)
+
+    def observe(state: np.ndarray):
+        sim.state[:] = state
+        sim.spawned[:] = True
+        sim._update_cos_sin()
+        return sim._observe(sim._frame())
+
+    return observe
+
+
+def test_of_two_converging_aircraft_abreast_only_the_one_behind_brakes():
+    """160 m apart abreast, headings converging by 10 degrees each, the second 10 m
+    further along: in its own heading frame each sees the other slightly ahead, but
+    along the bisector of the headings only the second leads."""
+    dyn = DynamicsConfig.from_profile("paper")
+    th = np.radians(10.0)
+    state = np.array([[[3000.0, 80.0, -th, 50.0], [3010.0, -80.0, th, 50.0]]])
+    accel = RuleBasedController(dyn).act(_line_observer(dyn)(state))[0, :, 1]
+    assert accel[0] == dyn.a_min_mps2
+    assert accel[1] > 0.0
+
+
+def test_a_follower_keeps_the_minimum_gap_behind_a_leader_braking_to_v_min():
+    """The leader, 1.5 km ahead and 15 m/s slower, brakes at full rate to v_min (45 s);
+    a follower that only reacts to the gap closes at 15 m/s throughout and runs into
+    it; the braking bound makes it brake early enough to keep ``gap_min_m``."""
+    from layered_atm.dynamics import step_dynamics
+
+    dyn = DynamicsConfig.from_profile("paper")
+    ctl = RuleBasedController(dyn)
+    observe = _line_observer(dyn)
+    state = np.array([[[2000.0, 0.0, 0.0, 90.0], [3500.0, 0.0, 0.0, 75.0]]])
+    v_cap = np.full((1, 2), dyn.v_max_mps)
+    gaps = []
+    for _ in range(150):
+        cmd = ctl.act(observe(state))
+        cmd[0, 1] = [0.0, dyn.a_min_mps2]
+        state = step_dynamics(state, cmd, dyn, v_cap)
+        gaps.append(state[0, 1, 0] - state[0, 0, 0])
+    assert state[0, 1, 3] == dyn.v_min_mps
+    assert min(gaps) >= ctl.p.gap_min_m

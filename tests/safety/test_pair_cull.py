@@ -105,7 +105,7 @@ def flown(network, cfg: EnvConfig, cull: bool, n: int, seed: int) -> dict:
 
 
 CASES = [
-    ("merge", 0, {}),
+    ("merge", 0, {"metering_interval_s": 8.0}),  # twice the demand: infeasible QPs
     ("combined", 1, {}),
     ("combined", 2, {"perception": PerceptionConfig(position_noise_m=30.0, dropout=0.2)}),
     ("double_merge", 3, {"noncooperative": NonCooperativeConfig(count=2, declared=True)}),
