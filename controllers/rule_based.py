@@ -34,11 +34,13 @@ two headings is in trail: it leads when it is ahead along that bisector, at the 
 headings (a test in one aircraft's own frame lets two converging aircraft abreast each
 count the other as ahead, and both brake). Any other neighbour that heads to our goal
 point and is closer to it leads as a merging stream, at ``g`` = the difference of the
-two distances to the goal. With the nearest leader's gap ``g`` and speed ``v_l``:
-``v <= min(v_l + k_g (g - g_0 - T_h v), sqrt(v_l^2 + 2 eta |a_min| max(g - g_0, 0)))``:
+two distances to the goal. With the nearest leader's gap ``g`` and speed ``v_l``, and
+``g_0`` = ``gap_min_m``, ``T_h`` = ``time_headway_s``:
+``v <= min(v_l + k_g (g - g_0 - T_h v), sqrt(v_l^2 + 2 eta_f |a_min| max(g - g_0, 0)))``:
 a proportional law on the desired gap, and the braking bound of safe-distance car
-following (a follower braking at ``eta |a_min|`` behind a leader that brakes as hard
-stops ``g_0`` behind it), which makes a follower closing on a braking leader start
+following (a follower braking at ``eta_f |a_min|`` behind a leader that brakes as hard,
+down to the same ``v_min``, ends ``g_0`` behind it; ``eta_f`` = ``follow_brake_margin``,
+1: both at full braking), which makes a follower closing on a braking leader start
 braking early enough. Acceleration ``a = clip(k_v (v_des - v))``.
 """
 
@@ -63,6 +65,7 @@ class RuleParams:
     k_heading: float = 1.5
     k_speed: float = 0.5
     brake_margin: float = 0.7
+    follow_brake_margin: float = 1.0
     turn_margin: float = 0.85
     gap_min_m: float = 350.0
     time_headway_s: float = 2.0
@@ -175,7 +178,7 @@ class RuleBasedController:
         v_lead = np.where(merging, nst[..., 3], v_lead_along)
         g_des = p.gap_min_m + p.time_headway_s * v[..., None]
         v_law = v_lead + p.k_gap * (gap - g_des) * 10.0
-        brake = 2.0 * p.brake_margin * abs(self.dyn.a_min_mps2)
+        brake = 2.0 * p.follow_brake_margin * abs(self.dyn.a_min_mps2)
         spare = np.maximum(np.where(np.isfinite(gap), gap, 0.0) - p.gap_min_m, 0.0)
         v_stop = np.sqrt(np.maximum(v_lead, 0.0) ** 2 + brake * spare)
         v_gap = np.where(np.isfinite(gap), np.minimum(v_law, v_stop), np.inf)
