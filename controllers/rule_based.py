@@ -30,7 +30,7 @@ onto the goal instead of orbiting it (at 90 m/s the ``paper`` turn radius is 1.2
 **Car following and merging (gap law).** A neighbour flying in the same direction
 (headings within ``acos(merge_cos)``) within ``ahead_half_width_m`` of the bisector of the
 two headings is in trail: it leads when it is ahead along that bisector, at the gap
-``g`` measured along it. Of any such pair exactly one leads the other, whatever the two
+``g`` measured along it. Of any such pair one leads the other (unless exactly abreast), whatever the two
 headings (a test in one aircraft's own frame lets two converging aircraft abreast each
 count the other as ahead, and both brake). Any other neighbour that heads to our goal
 point and is closer to it leads as a merging stream, at ``g`` = the difference of the
