@@ -30,9 +30,9 @@ onto the goal instead of orbiting it (at 90 m/s the ``paper`` turn radius is 1.2
 **Car following and merging (gap law).** A neighbour flying in the same direction
 (headings within ``acos(merge_cos)``) within ``ahead_half_width_m`` of the bisector of the
 two headings is in trail: it leads when it is ahead along that bisector, at the gap
-``g`` measured along it. Of any such pair one leads the other (unless exactly abreast), whatever the two
-headings (a test in one aircraft's own frame lets two converging aircraft abreast each
-count the other as ahead, and both brake). Any other neighbour that heads to our goal
+``g`` measured along it. Of any such pair one leads the other (unless exactly abreast),
+whatever the two headings (a test in one aircraft's own frame lets two converging
+aircraft abreast each count the other as ahead, and both brake). Any other neighbour that heads to our goal
 point and is closer to it leads as a merging stream, at ``g`` = the difference of the
 two distances to the goal. With the nearest leader's gap ``g`` and speed ``v_l``, and
 ``g_0`` = ``gap_min_m``, ``T_h`` = ``time_headway_s``:
