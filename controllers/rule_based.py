@@ -32,16 +32,19 @@ onto the goal instead of orbiting it (at 90 m/s the ``paper`` turn radius is 1.2
 two headings is in trail: it leads when it is ahead along that bisector, at the gap
 ``g`` measured along it. Of any such pair one leads the other (unless exactly abreast),
 whatever the two headings (a test in one aircraft's own frame lets two converging
-aircraft abreast each count the other as ahead, and both brake). Any other neighbour that heads to our goal
-point and is closer to it leads as a merging stream, at ``g`` = the difference of the
-two distances to the goal. With the nearest leader's gap ``g`` and speed ``v_l``, and
-``g_0`` = ``gap_min_m``, ``T_h`` = ``time_headway_s``:
-``v <= min(v_l + k_g (g - g_0 - T_h v), sqrt(v_l^2 + 2 eta_f |a_min| max(g - g_0, 0)))``:
-a proportional law on the desired gap, and the braking bound of safe-distance car
-following (a follower braking at ``eta_f |a_min|`` behind a leader that brakes as hard,
-down to the same ``v_min``, ends ``g_0`` behind it; ``eta_f`` = ``follow_brake_margin``,
-1: both at full braking), which makes a follower closing on a braking leader start
-braking early enough. Acceleration ``a = clip(k_v (v_des - v))``.
+aircraft abreast each count the other as ahead, and both brake). Any other neighbour
+that heads to our goal point and is closer to it leads as a merging stream, at ``g`` =
+the difference of the two distances to the goal. With the nearest leader's gap ``g``
+and speed ``v_l``, and ``g_0`` = ``gap_min_m``, ``T_h`` = ``time_headway_s``:
+``v <= min(v_l + k_g (g - g_0 - T_h v), v_m + sqrt((v_l - v_m)^2 + 2 b max(g - g_0, 0)))``
+with ``v_m = v_min``, ``b = eta_f |a_min|`` (``eta_f`` = ``follow_brake_margin``, 1: full
+braking): a proportional law on the desired gap, and the braking bound of safe-distance
+car following. A leader braking at ``b`` from ``v_l`` to ``v_m`` and a follower braking
+at ``b`` from ``v`` to ``v_m`` close the gap by ``(v - v_l)(v + v_l - 2 v_m) / 2b``
+(the leader holds ``v_m`` while the follower still brakes); the bound keeps that within
+``g - g_0``, so a follower closing on a leader that brakes hard starts braking early
+enough, and one behind a leader already at ``v_m`` closes only ``(v - v_m)^2 / 2b``.
+Acceleration ``a = clip(k_v (v_des - v))``.
 """
 
 from __future__ import annotations
@@ -180,6 +183,7 @@ class RuleBasedController:
         v_law = v_lead + p.k_gap * (gap - g_des) * 10.0
         brake = 2.0 * p.follow_brake_margin * abs(self.dyn.a_min_mps2)
         spare = np.maximum(np.where(np.isfinite(gap), gap, 0.0) - p.gap_min_m, 0.0)
-        v_stop = np.sqrt(np.maximum(v_lead, 0.0) ** 2 + brake * spare)
+        v_floor = self.dyn.v_min_mps
+        v_stop = v_floor + np.sqrt(np.maximum(v_lead - v_floor, 0.0) ** 2 + brake * spare)
         v_gap = np.where(np.isfinite(gap), np.minimum(v_law, v_stop), np.inf)
         return v_gap.min(-1)
