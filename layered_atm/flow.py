@@ -62,7 +62,7 @@ one released at another entry point in the same step, within twice the separatio
     ``paper`` dynamics with the CBF filter and both controllers (README, capacity curves).
     The learned policy, which spaces merging streams along track itself, carries more with
     ``merge_gap_km`` and ``merge_spacing_km`` at the separation (0.15 km); the rule-based
-    controller loses conformance and separation with them (README).
+    controller loses conformance with them under overload (README).
 
 ``scheduled`` (a central time-based flow manager; :func:`scheduled_releases`)
     At plan time, aircraft are taken in order of their demand times (first come, first
