@@ -40,11 +40,14 @@ stay what they are alone, and :class:`FastPolicy` passes only the active aircraf
 rows. From :data:`PARALLEL_ROWS` rows on, the rows are shared among ``threads`` threads
 in :data:`PARALLEL_CHUNKS` chunks.
 
-Measured side by side on a 2-core AMD EPYC (random rows, 6 neighbours, about half
-observed), this is 2.5-2.7 times as fast as the torch forward pass under
-``torch.inference_mode`` on 40 rows and 1.1-1.4 times on 1,000-10,000 rows (one and two
-threads each); unlike that pass, whose matrix products leave a row's rounding to the
-math library and the shape of the batch, its rows do not depend on the batch.
+The rows go through each layer in blocks of :data:`BLOCK_ROWS`, four inputs per pass
+over a layer's outputs: each row's operations and their order stay those above, so the
+blocking changes no bit. Measured side by side on a 2-core AMD EPYC (random rows, 6
+neighbours, about half observed), this is 4.8-5.4 times as fast as the torch forward
+pass under ``torch.inference_mode`` on 40 rows and 2.2-2.5 times on 1,000-10,000 rows
+(one and two threads each); unlike that pass, whose matrix products leave a row's
+rounding to the math library and the shape of the batch, its rows do not depend on the
+batch.
 """
 
 from __future__ import annotations
@@ -74,6 +77,8 @@ PARALLEL_ROWS = 256
 """Rows from which a batch is shared among threads."""
 PARALLEL_CHUNKS = 32
 """Chunks of rows a shared batch is cut into (each chunk's rows on one thread)."""
+BLOCK_ROWS = 8
+"""Rows that go through each layer together (they share its weights while cached)."""
 ACTIVATIONS = ("tanh", "relu", "elu", "silu", "gelu")
 OBS_PHASE = OBS.phase
 MIRROR32 = np.asarray(MIRROR_SIGN, dtype=np.float32)
@@ -139,135 +144,185 @@ def _activate(y, n, kind):  # pragma: no cover - compiled
 
 
 @njit(error_model="numpy")
-def _dense(x, w, b, y):  # pragma: no cover - compiled
-    """``y = x w + b`` (``x (in,)``, ``w (in, out)``, ``b (out,)``), the products added
-    in the order of the inputs (module docstring, "Batch independence")."""
-    n_out = b.shape[0]
-    for j in range(n_out):
-        y[j] = b[j]
-    for i in range(w.shape[0]):
-        xi = x[i]
+def _dense_rows(x, n, w, b, y):  # pragma: no cover - compiled
+    """``y[r] = x[r] w + b`` (``x (R, in)``, ``w (in, out)``, ``b (out,)``) for the rows
+    ``r < n`` of a block, each row's products added in the order of its inputs (module
+    docstring, "Batch independence"): ``y_rj = (((b_j + x_r0 w_0j) + x_r1 w_1j) + ...)``,
+    vectorised over the outputs ``j``; four inputs per pass over ``y`` and the block's
+    rows sharing each weight row while it is cached change neither the operations nor
+    their order."""
+    n_out, n_in = b.shape[0], w.shape[0]
+    for r in range(n):
         for j in range(n_out):
-            y[j] += xi * w[i, j]
+            y[r, j] = b[j]
+    i = 0
+    while i + 4 <= n_in:  # four inputs per pass over y: the same additions, in order
+        for r in range(n):
+            x0, x1, x2, x3 = x[r, i], x[r, i + 1], x[r, i + 2], x[r, i + 3]
+            for j in range(n_out):
+                acc = y[r, j] + x0 * w[i, j]
+                acc = acc + x1 * w[i + 1, j]
+                acc = acc + x2 * w[i + 2, j]
+                y[r, j] = acc + x3 * w[i + 3, j]
+        i += 4
+    while i < n_in:
+        for r in range(n):
+            xi = x[r, i]
+            for j in range(n_out):
+                y[r, j] += xi * w[i, j]
+        i += 1
 
 
 @njit(error_model="numpy")
-def _row_logits(v, nb, mk, sign, nsign, wts, kind, heads, buf, out):  # pragma: no cover
-    """Pre-softplus Beta parameters ``out (4,)`` of one observation row ``v (20,)``, ``nb
-    (K, 5)``, ``mk (K,)``, its features multiplied by ``sign`` / ``nsign`` (the mirror
-    image, or ones); ``wts`` the weights (:meth:`FastActor.__init__`), ``buf`` scratch."""
+def _activate_rows(y, n, m, kind):  # pragma: no cover - compiled
+    """``y[r, :m] = act(y[r, :m])`` for the rows ``r < n``."""
+    for r in range(n):
+        _activate(y[r], m, kind)
+
+
+@njit(error_model="numpy")
+def _block_logits(lo, n, vec, nb, mk, sign, nsign, wts, kind, heads, buf, out):  # pragma: no cover
+    """Pre-softplus Beta parameters ``out[r] (4,)`` of the observation rows ``lo + r``, ``r
+    < n`` (a block of at most ``BLOCK_ROWS``): ``vec (B, 20)``, ``nb (B, K, 5)``, ``mk (B,
+    K)``, the features multiplied by ``sign`` / ``nsign`` (the mirror image, or ones);
+    ``wts`` the weights (:meth:`FastActor.__init__`), ``buf`` scratch. Each row goes
+    through the module docstring's layers alone; the block only shares the weights."""
     we1, be1, we2, be2, wn1, bn1, wn2, bn2, wq, bq, wkv, bkv, wo, bo, wh1, bh1, wh2, bh2 = wts
-    x, a, e, hk, h, kv, qin, q, m, msg, cat, z, s = buf
-    phase = v[OBS_PHASE] * sign[OBS_PHASE]
-    for i in range(OBS_PHASE):
-        x[i] = v[i] * sign[i]
-    x[OBS_PHASE] = _F1 if phase == _F1 else _F0
-    x[OBS_PHASE + 1] = _F1 if phase == np.float32(2.0) else _F0
-    x[OBS_PHASE + 2] = _F1 if phase == np.float32(3.0) else _F0
-    for i in range(OBS_PHASE + 1, v.shape[0]):
-        x[i + 2] = v[i] * sign[i]
-    _dense(x, we1, be1, a)
-    _activate(a, be1.shape[0], kind)
-    _dense(a, we2, be2, e)
+    x, a, e, nx, na, h, kv, qin, q, m, t, msg, cat, z, s, first, count = buf
+    K = mk.shape[1]
     H = be2.shape[0]
-    _activate(e, H, kind)
-    for j in range(H):
-        msg[j] = _F0
+    D = bn2.shape[0]
+    for r in range(n):
+        v = vec[lo + r]
+        phase = v[OBS_PHASE] * sign[OBS_PHASE]
+        for i in range(OBS_PHASE):
+            x[r, i] = v[i] * sign[i]
+        x[r, OBS_PHASE] = _F1 if phase == _F1 else _F0
+        x[r, OBS_PHASE + 1] = _F1 if phase == np.float32(2.0) else _F0
+        x[r, OBS_PHASE + 2] = _F1 if phase == np.float32(3.0) else _F0
+        for i in range(OBS_PHASE + 1, v.shape[0]):
+            x[r, i + 2] = v[i] * sign[i]
+    _dense_rows(x, n, we1, be1, a)
+    _activate_rows(a, n, be1.shape[0], kind)
+    _dense_rows(a, n, we2, be2, e)
+    _activate_rows(e, n, H, kind)
+    for r in range(n):
+        for j in range(H):
+            msg[r, j] = _F0
     layers = bq.shape[0]
-    M = 0  # observed neighbours, packed into the first rows of h
+    total = 0  # observed neighbours of the block, packed row after row
     if layers > 0:
-        D = bn2.shape[0]
-        for k in range(mk.shape[0]):
-            if not mk[k]:
-                continue
-            for i in range(nb.shape[1]):
-                hk[i] = nb[k, i] * nsign[i]
-            _dense(hk, wn1, bn1, a)
-            _activate(a, bn1.shape[0], kind)
-            _dense(a, wn2, bn2, h[M])
-            _activate(h[M], D, kind)
-            M += 1
-    if M > 0:
-        D = bn2.shape[0]
+        for r in range(n):
+            first[r] = total
+            for k in range(K):
+                if mk[lo + r, k]:
+                    for i in range(nb.shape[2]):
+                        nx[total, i] = nb[lo + r, k, i] * nsign[i]
+                    total += 1
+            count[r] = total - first[r]
+    if total > 0:
+        _dense_rows(nx, total, wn1, bn1, na)
+        _activate_rows(na, total, bn1.shape[0], kind)
+        _dense_rows(na, total, wn2, bn2, h)
+        _activate_rows(h, total, D, kind)
         d = D // heads
         scale = np.float32(1.0 / math.sqrt(d))
-        for j in range(H):
-            qin[j] = e[j]
-        for layer in range(layers):
-            _dense(qin, wq[layer], bq[layer], q)
-            for k in range(M):
-                _dense(h[k], wkv[layer], bkv[layer], kv[k])
-            for hd in range(heads):
-                top = -np.inf
-                for k in range(M):
-                    dot = _F0
-                    for t in range(hd * d, (hd + 1) * d):
-                        dot += q[t] * kv[k, t]
-                    s[k] = dot * scale
-                    top = max(top, s[k])
-                total = _F0
-                for k in range(M):
-                    s[k] = np.float32(math.exp(s[k] - top))
-                    total += s[k]
-                for k in range(M):
-                    s[k] = s[k] / total
-                for t in range(hd * d, (hd + 1) * d):
-                    acc = _F0
-                    for k in range(M):
-                        acc += s[k] * kv[k, D + t]
-                    m[t] = acc
-            _dense(m, wo[layer], bo[layer], msg)
-            _activate(msg, H, kind)
+        for r in range(n):
             for j in range(H):
-                qin[j] = qin[j] + msg[j]
-    for j in range(H):
-        cat[j] = e[j]
-        cat[H + j] = msg[j]
-    _dense(cat, wh1, bh1, z)
-    _activate(z, bh1.shape[0], kind)
-    _dense(z, wh2, bh2, out)
+                qin[r, j] = e[r, j]
+        for layer in range(layers):
+            _dense_rows(qin, n, wq[layer], bq[layer], q)
+            _dense_rows(h, total, wkv[layer], bkv[layer], kv)
+            for r in range(n):
+                M, k0 = count[r], first[r]
+                if M == 0:
+                    for j in range(D):
+                        m[r, j] = _F0
+                    continue
+                for hd in range(heads):
+                    top = -np.inf
+                    for k in range(M):
+                        dot = _F0
+                        for u in range(hd * d, (hd + 1) * d):
+                            dot += q[r, u] * kv[k0 + k, u]
+                        s[k] = dot * scale
+                        top = max(top, s[k])
+                    norm = _F0
+                    for k in range(M):
+                        s[k] = np.float32(math.exp(s[k] - top))
+                        norm += s[k]
+                    for k in range(M):
+                        s[k] = s[k] / norm
+                    for u in range(hd * d, (hd + 1) * d):
+                        acc = _F0
+                        for k in range(M):
+                            acc += s[k] * kv[k0 + k, D + u]
+                        m[r, u] = acc
+            _dense_rows(m, n, wo[layer], bo[layer], t)
+            for r in range(n):
+                if count[r] == 0:
+                    continue  # no observed neighbour: msg stays 0
+                _activate(t[r], H, kind)
+                for j in range(H):
+                    msg[r, j] = t[r, j]
+                    qin[r, j] = qin[r, j] + t[r, j]
+    for r in range(n):
+        for j in range(H):
+            cat[r, j] = e[r, j]
+            cat[r, H + j] = msg[r, j]
+    _dense_rows(cat, n, wh1, bh1, z)
+    _activate_rows(z, n, bh1.shape[0], kind)
+    _dense_rows(z, n, wh2, bh2, out)
 
 
 @njit(error_model="numpy")
 def _unit_rows(lo, hi, vec, nb, mk, wts, kind, heads, mirror, unit):  # pragma: no cover
-    """The Beta mean ``unit[r] (2,)`` of the rows ``lo <= r < hi`` (module docstring)."""
+    """The Beta mean ``unit[r] (2,)`` of the rows ``lo <= r < hi`` (module docstring), in
+    blocks of ``BLOCK_ROWS`` rows."""
     we1, be1, we2, be2, wn1, bn1, wn2, bn2, wq, bq, wkv, bkv, wo, bo, wh1, bh1, wh2, bh2 = wts
+    R = BLOCK_ROWS
     H, K, D = be2.shape[0], mk.shape[1], bn2.shape[0]
-    width = max(be1.shape[0], bn1.shape[0], H)
     buf = (
-        np.empty(we1.shape[0], np.float32),  # x
-        np.empty(width, np.float32),  # a: first layers
-        np.empty(H, np.float32),  # e
-        np.empty(nb.shape[2], np.float32),  # hk: one neighbour's features
-        np.empty((K, D), np.float32),  # h
-        np.empty((K, 2 * D), np.float32),  # kv
-        np.empty(H, np.float32),  # qin
-        np.empty(D, np.float32),  # q
-        np.empty(D, np.float32),  # m
-        np.empty(H, np.float32),  # msg
-        np.empty(2 * H, np.float32),  # cat
-        np.empty(bh1.shape[0], np.float32),  # z
+        np.empty((R, we1.shape[0]), np.float32),  # x
+        np.empty((R, be1.shape[0]), np.float32),  # a: the ego encoder's first layer
+        np.empty((R, H), np.float32),  # e
+        np.empty((R * K, nb.shape[2]), np.float32),  # nx: observed neighbours' features
+        np.empty((R * K, bn1.shape[0]), np.float32),  # na: their first layer
+        np.empty((R * K, D), np.float32),  # h
+        np.empty((R * K, 2 * D), np.float32),  # kv
+        np.empty((R, H), np.float32),  # qin
+        np.empty((R, D), np.float32),  # q
+        np.empty((R, D), np.float32),  # m
+        np.empty((R, H), np.float32),  # t: the output projection
+        np.empty((R, H), np.float32),  # msg
+        np.empty((R, 2 * H), np.float32),  # cat
+        np.empty((R, bh1.shape[0]), np.float32),  # z
         np.empty(K, np.float32),  # s
+        np.empty(R, np.int64),  # first observed neighbour of each row in nx
+        np.empty(R, np.int64),  # count of them
     )
     ones = np.ones(vec.shape[1], np.float32)
     ones_n = np.ones(nb.shape[2], np.float32)
-    own = np.empty(4, np.float32)
-    mir = np.empty(4, np.float32)
-    for r in range(lo, hi):
-        _row_logits(vec[r], nb[r], mk[r], ones, ones_n, wts, kind, heads, buf, own)
+    own = np.empty((R, 4), np.float32)
+    mir = np.empty((R, 4), np.float32)
+    for b0 in range(lo, hi, R):
+        n = min(R, hi - b0)
+        _block_logits(b0, n, vec, nb, mk, ones, ones_n, wts, kind, heads, buf, own)
         if mirror:
-            _row_logits(vec[r], nb[r], mk[r], MIRROR32, NMIRROR32, wts, kind, heads, buf, mir)
-            own[0], own[1], own[2], own[3] = (
-                _HALF * (own[0] + mir[2]),
-                _HALF * (own[1] + mir[1]),
-                _HALF * (own[2] + mir[0]),
-                _HALF * (own[3] + mir[3]),
-            )
-        for j in range(4):
-            x = own[j] + _BETA_SHIFT
-            own[j] = _F1 + (max(x, _F0) + np.float32(math.log1p(math.exp(-abs(x)))))
-        unit[r, 0] = own[0] / (own[0] + own[2])
-        unit[r, 1] = own[1] / (own[1] + own[3])
+            _block_logits(b0, n, vec, nb, mk, MIRROR32, NMIRROR32, wts, kind, heads, buf, mir)
+            for r in range(n):
+                own[r, 0], own[r, 1], own[r, 2], own[r, 3] = (
+                    _HALF * (own[r, 0] + mir[r, 2]),
+                    _HALF * (own[r, 1] + mir[r, 1]),
+                    _HALF * (own[r, 2] + mir[r, 0]),
+                    _HALF * (own[r, 3] + mir[r, 3]),
+                )
+        for r in range(n):
+            for j in range(4):
+                x = own[r, j] + _BETA_SHIFT
+                own[r, j] = _F1 + (max(x, _F0) + np.float32(math.log1p(math.exp(-abs(x)))))
+            unit[b0 + r, 0] = own[r, 0] / (own[r, 0] + own[r, 2])
+            unit[b0 + r, 1] = own[r, 1] / (own[r, 1] + own[r, 3])
 
 
 @njit(cache=True, error_model="numpy")
