@@ -276,9 +276,9 @@ def _block_logits(lo, n, vec, nb, mk, sign, nsign, wts, kind, heads, buf, out): 
 
 
 @njit(error_model="numpy")
-def _unit_rows(lo, hi, vec, nb, mk, wts, kind, heads, mirror, unit):  # pragma: no cover
-    """The Beta mean ``unit[r] (2,)`` of the rows ``lo <= r < hi`` (module docstring), in
-    blocks of ``BLOCK_ROWS`` rows."""
+def _beta_rows(lo, hi, vec, nb, mk, wts, kind, heads, mirror, ab):  # pragma: no cover
+    """The Beta parameters ``ab[r] = (alpha_0, alpha_1, beta_0, beta_1)`` of the rows ``lo
+    <= r < hi`` (module docstring), in blocks of ``BLOCK_ROWS`` rows."""
     we1, be1, we2, be2, wn1, bn1, wn2, bn2, wq, bq, wkv, bkv, wo, bo, wh1, bh1, wh2, bh2 = wts
     R = BLOCK_ROWS
     H, K, D = be2.shape[0], mk.shape[1], bn2.shape[0]
@@ -320,29 +320,27 @@ def _unit_rows(lo, hi, vec, nb, mk, wts, kind, heads, mirror, unit):  # pragma: 
         for r in range(n):
             for j in range(4):
                 x = own[r, j] + _BETA_SHIFT
-                own[r, j] = _F1 + (max(x, _F0) + np.float32(math.log1p(math.exp(-abs(x)))))
-            unit[b0 + r, 0] = own[r, 0] / (own[r, 0] + own[r, 2])
-            unit[b0 + r, 1] = own[r, 1] / (own[r, 1] + own[r, 3])
+                ab[b0 + r, j] = _F1 + (max(x, _F0) + np.float32(math.log1p(math.exp(-abs(x)))))
 
 
 @njit(cache=True, error_model="numpy")
-def _unit_serial(vec, nb, mk, wts, kind, heads, mirror):  # pragma: no cover - compiled
-    unit = np.empty((vec.shape[0], 2), np.float32)
-    _unit_rows(0, vec.shape[0], vec, nb, mk, wts, kind, heads, mirror, unit)
-    return unit
+def _beta_serial(vec, nb, mk, wts, kind, heads, mirror):  # pragma: no cover - compiled
+    ab = np.empty((vec.shape[0], 4), np.float32)
+    _beta_rows(0, vec.shape[0], vec, nb, mk, wts, kind, heads, mirror, ab)
+    return ab
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _unit_parallel(vec, nb, mk, wts, kind, heads, mirror):  # pragma: no cover - compiled
+def _beta_parallel(vec, nb, mk, wts, kind, heads, mirror):  # pragma: no cover - compiled
     B = vec.shape[0]
-    unit = np.empty((B, 2), np.float32)
+    ab = np.empty((B, 4), np.float32)
     for c in prange(PARALLEL_CHUNKS):
-        _unit_rows(
+        _beta_rows(
             c * B // PARALLEL_CHUNKS,
             (c + 1) * B // PARALLEL_CHUNKS,
-            vec, nb, mk, wts, kind, heads, mirror, unit,
+            vec, nb, mk, wts, kind, heads, mirror, ab,
         )  # fmt: skip
-    return unit
+    return ab
 
 
 class FastActor:
@@ -398,28 +396,34 @@ class FastActor:
             np.asarray(b, dtype=np.float64) for b in (mc.action_low, mc.action_high)
         )
 
-    def _unit(self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """The Beta mean ``(B, 2)`` float32 of the rows (module docstring)."""
+    def beta_parameters(
+        self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray
+    ) -> np.ndarray:
+        """The Beta parameters ``(B, 4)`` float32, ``(alpha_0, alpha_1, beta_0, beta_1)``
+        of :meth:`Actor.dist`, of the rows ``vector (B, 20)``, ``neighbors (B, K, 5)``,
+        ``mask (B, K)``."""
         vec = np.ascontiguousarray(vector, dtype=np.float32)
         nb = np.ascontiguousarray(neighbors, dtype=np.float32)
         mk = np.ascontiguousarray(mask, dtype=np.bool_)
         args = (vec, nb, mk, self.weights, self.kind, self.heads, self.mc.reflection_symmetric)
         threads = min(self.threads, numba.config.NUMBA_NUM_THREADS)
         if threads < 2 or vec.shape[0] < PARALLEL_ROWS:
-            return _unit_serial(*args)
+            return _beta_serial(*args)
         before = numba.get_num_threads()
         numba.set_num_threads(threads)
         try:
-            return _unit_parallel(*args)
+            return _beta_parallel(*args)
         finally:
             numba.set_num_threads(before)
 
     def unit_action(
         self, vector: np.ndarray, neighbors: np.ndarray, mask: np.ndarray
     ) -> np.ndarray:
-        """The Beta mean ``(B, 2)`` in [0, 1] (:meth:`Actor.dist`) of the rows ``vector (B,
-        20)``, ``neighbors (B, K, 5)``, ``mask (B, K)``."""
-        return self._unit(vector, neighbors, mask)
+        """The Beta mean ``(B, 2)`` float32 in [0, 1], ``alpha / (alpha + beta)``
+        (:meth:`Actor.dist`), of the rows ``vector (B, 20)``, ``neighbors (B, K, 5)``,
+        ``mask (B, K)``."""
+        ab = self.beta_parameters(vector, neighbors, mask)
+        return ab[:, :2] / (ab[:, :2] + ab[:, 2:])
 
     def command(
         self,
@@ -431,7 +435,7 @@ class FastActor:
         """The deterministic SI command ``(B, 2)`` (rad/s, m/s^2, float32) of the rows
         ``vector (B, 20)``, ``neighbors (B, K, 5)``, ``mask (B, K)`` and turn envelope
         ``turn_envelope (B,)`` (m/s): :meth:`Actor.deterministic`."""
-        x = self._unit(vector, neighbors, mask)
+        x = self.unit_action(vector, neighbors, mask)
         vec = np.asarray(vector, dtype=np.float32)
         return self._to_command(x, vec, np.asarray(turn_envelope, dtype=np.float32))
 

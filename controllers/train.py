@@ -9,11 +9,12 @@ the actor by behaviour cloning (:mod:`controllers.behaviour_cloning`), then runs
 ``num_agents`` aircraft, each episode auto-resets):
 
 1. :func:`collect_rollout` - ``rollout_steps`` steps with actions sampled from the
-   actor's Beta (clamped into (1e-6, 1 - 1e-6)), the critic's values, the reward (the
-   simulator's, :mod:`layered_atm.rewards`, under the curriculum's current weights; with
-   ``bootstrap_time_limit`` plus ``gamma V(s_last)`` for aircraft cut off by the time
-   limit, :func:`bootstrap_truncated`), and each reward term's weighted sum (logged as
-   ``reward/<term>``: the terms sum to the reward trained on);
+   actor's Beta (clamped into (1e-6, 1 - 1e-6); with ``fast_rollouts`` its parameters
+   from the compiled forward pass, :mod:`controllers.fast_actor`), the critic's values,
+   the reward (the simulator's, :mod:`layered_atm.rewards`, under the curriculum's
+   current weights; with ``bootstrap_time_limit`` plus ``gamma V(s_last)`` for aircraft
+   cut off by the time limit, :func:`bootstrap_truncated`), and each reward term's
+   weighted sum (logged as ``reward/<term>``: the terms sum to the reward trained on);
 2. :func:`advantages` - per-agent GAE(``gamma``, ``gae_lambda``) and returns, which
    update the running value normalization (:class:`ValueNorm`, MAPPO);
 3. :func:`ppo_update` - ``update_epochs`` x ``num_minibatches`` minibatches of groups of
@@ -54,6 +55,7 @@ import torch.nn as nn
 
 from controllers.behaviour_cloning import BC_MSE_SCALE, behaviour_clone
 from controllers.checkpoint import save_policy_checkpoint
+from controllers.fast_actor import FastActor
 from controllers.held_out import validate_policy, validate_transfer
 from controllers.model import Actor, Critic, ModelConfig, obs_tensors
 from controllers.policy import load_policy
@@ -364,13 +366,21 @@ def collect_rollout(
     E, N = cfg.num_envs, cfg.num_agents
     actor.eval()
     critic.eval()
+    fast = cfg.fast_rollouts and device.type == "cpu"  # snapshots of the current weights
+    fast_actor = FastActor(actor, threads=1) if fast else None
+    fast_anchor = FastActor(anchor, threads=1) if fast and anchor is not None else None
     term_sum = dict.fromkeys(TRAINING_TERMS, 0.0)
     for t in range(cfg.rollout_steps):
         pre = sim.obs  # observation the action is taken from
         v, nb, m, act = obs_tensors(pre, device)
         buf.vec[t], buf.nb[t], buf.mask[t], buf.act[t] = v, nb, m, act
         buf.time[t] = tf = torch.as_tensor(sim.time_frac, device=device)
-        d = actor.dist(v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1))
+        rows = (v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1))
+        if fast_actor is None:
+            d = actor.dist(*rows)
+        else:
+            ab = torch.from_numpy(fast_actor.beta_parameters(*(r.numpy() for r in rows)))
+            d = torch.distributions.Beta(ab[:, :2], ab[:, 2:], validate_args=False)
         x = d.sample().clamp(1e-6, 1.0 - 1e-6)
         buf.x[t] = x.view(E, N, 2)
         buf.logp[t] = d.log_prob(x).sum(-1).view(E, N)
@@ -380,10 +390,11 @@ def collect_rollout(
         ).flatten()
         cmd = actor.to_command(x, v.flatten(0, 1), env_v).view(E, N, 2)
         cmd = cmd * act.unsqueeze(-1)
-        if anchor is not None:  # the initial policy's Beta mean, as a label
-            buf.label[t] = anchor.dist(
-                v.flatten(0, 1), nb.flatten(0, 1), m.flatten(0, 1)
-            ).mean.view(E, N, 2)
+        if fast_anchor is not None:  # the initial policy's Beta mean, as a label
+            mean = fast_anchor.unit_action(*(r.numpy() for r in rows))
+            buf.label[t] = torch.from_numpy(mean).view(E, N, 2)
+        elif anchor is not None:
+            buf.label[t] = anchor.dist(*rows).mean.view(E, N, 2)
         elif buf.label is not None:  # the rule-based controller's command, as a label
             rule_cmd = np.concatenate([rule.act(o) for o in sim.observations])
             buf.label[t] = actor.to_unit(

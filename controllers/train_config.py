@@ -147,6 +147,10 @@ class TrainConfig:
     update_threads: int | None = spec(None, ge=1)
     sim_threads: int = spec(1, ge=1)  # kept for old configs; the sim kernels run on 1 thread
     device: str = spec("auto", choices=("auto", "cpu", "cuda"))  # auto: cuda if available
+    # rollouts sample from the Beta of the compiled forward pass (controllers.fast_actor,
+    # one thread; on the cpu device) instead of the torch actor's: the same distribution
+    # to float32 rounding, 2-5x faster; False: the torch actor, as the earlier trainer did
+    fast_rollouts: bool = True
     # --- environment: `num_envs` single-corridor episodes of `num_agents` aircraft each
     network: str = spec("single", choices=("single",))  # the policy trains on one corridor
     num_agents: int = spec(5, ge=1)
