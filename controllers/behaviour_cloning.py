@@ -33,7 +33,7 @@ import torch.nn as nn
 
 from controllers.held_out import validate_policy, validate_transfer
 from controllers.model import Actor, obs_tensors
-from controllers.rule_based import RuleBasedController
+from controllers.rule_based import RuleBasedController, RuleParams
 from controllers.threads import torch_threads
 from controllers.train_config import TrainConfig
 from controllers.training_env import MixedSim
@@ -42,11 +42,17 @@ BC_SEED_OFFSET = 104_729  # the cloning episodes are not the PPO episodes
 BC_MSE_SCALE = 0.01  # squared error of the Beta mean, in units of 0.1 of the unit range
 
 
+def teacher(cfg: TrainConfig) -> RuleBasedController:
+    """The rule-based controller that labels the cloning data and the imitation term."""
+    params = RuleParams(follow_braking_bound=cfg.bc_teacher_braking_bound)
+    return RuleBasedController(cfg.env.dynamics, params)
+
+
 def behaviour_clone(actor: Actor, cfg: TrainConfig, device: torch.device) -> dict[str, Any]:
     """Warm-start ``actor`` by cloning the rule-based controller (module docstring);
     returns the sample count, the loss per epoch, the validation afterwards and, with
     DAgger, the same per round (``dagger_rounds``)."""
-    rule = RuleBasedController(cfg.env.dynamics)
+    rule = teacher(cfg)
     rng = np.random.default_rng(cfg.seed + BC_SEED_OFFSET)
     gen = torch.Generator(device="cpu").manual_seed(cfg.seed + BC_SEED_OFFSET)
     low, high = np.asarray(actor.mc.action_low), np.asarray(actor.mc.action_high)

@@ -38,12 +38,13 @@ the difference of the two distances to the goal. With the nearest leader's gap `
 and speed ``v_l``, and ``g_0`` = ``gap_min_m``, ``T_h`` = ``time_headway_s``:
 ``v <= min(v_l + k_g (g - g_0 - T_h v), v_m + sqrt((v_l - v_m)^2 + 2 b max(g - g_0, 0)))``
 with ``v_m = v_min``, ``b = eta_f |a_min|`` (``eta_f`` = ``follow_brake_margin``, 1: full
-braking): a proportional law on the desired gap, and the braking bound of safe-distance
-car following. A leader braking at ``b`` from ``v_l`` to ``v_m`` and a follower braking
-at ``b`` from ``v`` to ``v_m`` close the gap by ``(v - v_l)(v + v_l - 2 v_m) / 2b``
-(the leader holds ``v_m`` while the follower still brakes); the bound keeps that within
-``g - g_0``, so a follower closing on a leader that brakes hard starts braking early
-enough, and one behind a leader already at ``v_m`` closes only ``(v - v_m)^2 / 2b``.
+braking): a proportional law on the desired gap, and (unless ``follow_braking_bound`` is
+off) the braking bound of safe-distance car following. A leader braking at ``b`` from
+``v_l`` to ``v_m`` and a follower braking at ``b`` from ``v`` to ``v_m`` close the gap by
+``(v - v_l)(v + v_l - 2 v_m) / 2b`` (the leader holds ``v_m`` while the follower still
+brakes); the bound keeps that within ``g - g_0``, so a follower closing on a leader that
+brakes hard starts braking early enough, and one behind a leader already at ``v_m``
+closes only ``(v - v_m)^2 / 2b``.
 Acceleration ``a = clip(k_v (v_des - v))``.
 """
 
@@ -69,6 +70,7 @@ class RuleParams:
     k_speed: float = 0.5
     brake_margin: float = 0.7
     follow_brake_margin: float = 1.0
+    follow_braking_bound: bool = True
     turn_margin: float = 0.85
     gap_min_m: float = 350.0
     time_headway_s: float = 2.0
@@ -185,5 +187,6 @@ class RuleBasedController:
         spare = np.maximum(np.where(np.isfinite(gap), gap, 0.0) - p.gap_min_m, 0.0)
         v_floor = self.dyn.v_min_mps
         v_stop = v_floor + np.sqrt(np.maximum(v_lead - v_floor, 0.0) ** 2 + brake * spare)
-        v_gap = np.where(np.isfinite(gap), np.minimum(v_law, v_stop), np.inf)
+        v_cap = np.minimum(v_law, v_stop) if p.follow_braking_bound else v_law
+        v_gap = np.where(np.isfinite(gap), v_cap, np.inf)
         return v_gap.min(-1)

@@ -53,7 +53,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from controllers.behaviour_cloning import BC_MSE_SCALE, behaviour_clone
+from controllers.behaviour_cloning import BC_MSE_SCALE, behaviour_clone, teacher
 from controllers.checkpoint import save_policy_checkpoint
 from controllers.fast_actor import FastActor
 from controllers.held_out import validate_policy, validate_transfer
@@ -678,7 +678,7 @@ def train(
             dynamic_ncols=True,
         )
     buf = Rollout.allocate(cfg, device)
-    rule = RuleBasedController(cfg.env.dynamics) if cfg.bc_coef and anchor is None else None
+    rule = teacher(cfg) if cfg.bc_coef and anchor is None else None
     # the score counts only once the curriculum has reached its final weights
     final_from = max(cfg.curriculum.collision_window[1], 0.0) - 1e-9
     elapsed0, t_start = run.elapsed_s, time.time()
