@@ -112,15 +112,18 @@ def test_of_two_converging_aircraft_abreast_only_the_one_behind_brakes():
     assert accel[1] > 0.0
 
 
-def test_a_follower_keeps_the_minimum_gap_behind_a_leader_braking_to_v_min():
+@pytest.mark.parametrize("bound", [True, False])
+def test_a_follower_keeps_the_minimum_gap_behind_a_leader_braking_to_v_min(bound):
     """The leader, 1.5 km ahead and 15 m/s slower, brakes at full rate to v_min (45 s);
     a follower that only reacts to the gap closes at 15 m/s throughout and runs into
     it; the braking bound makes it brake early enough to stay separated (the speed
-    loop's lag, ``k_speed``, costs part of ``gap_min_m``: 227 m at the closest)."""
+    loop's lag, ``k_speed``, costs part of ``gap_min_m``: 227 m at the closest). With
+    ``follow_braking_bound`` off (a trainer's teacher) the follower runs into it."""
+    from controllers.rule_based import RuleParams
     from layered_atm.dynamics import step_dynamics
 
     dyn = DynamicsConfig.from_profile("paper")
-    ctl = RuleBasedController(dyn)
+    ctl = RuleBasedController(dyn, RuleParams(follow_braking_bound=bound))
     observe = _line_observer(dyn)
     state = np.array([[[2000.0, 0.0, 0.0, 90.0], [3500.0, 0.0, 0.0, 75.0]]])
     v_cap = np.full((1, 2), dyn.v_max_mps)
@@ -131,4 +134,5 @@ def test_a_follower_keeps_the_minimum_gap_behind_a_leader_braking_to_v_min():
         state = step_dynamics(state, cmd, dyn, v_cap)
         gaps.append(state[0, 1, 0] - state[0, 0, 0])
     assert state[0, 1, 3] == dyn.v_min_mps
-    assert min(gaps) >= 1000.0 * EnvConfig().separation_km
+    separated = min(gaps) >= 1000.0 * EnvConfig().separation_km
+    assert separated == bound

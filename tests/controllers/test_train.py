@@ -533,3 +533,11 @@ def test_anchor_to_the_init_policy_labels_with_its_beta_mean(full_run, tmp_path)
     torch.testing.assert_close(buf.label[0].flatten(0, 1), want)
     with pytest.raises(ConfigError, match="bc_target"):
         tiny_config(bc_coef=1.0, bc_target="init_policy")
+
+
+@pytest.mark.parametrize("bound", [True, False])
+def test_the_teacher_takes_the_braking_bound_from_the_config(bound):
+    from controllers.behaviour_cloning import teacher
+
+    cfg = dataclasses.replace(TrainConfig(), bc_teacher_braking_bound=bound)
+    assert teacher(cfg).p.follow_braking_bound is bound
