@@ -214,8 +214,10 @@ class TrainConfig:
     # `bc_target: init_policy` takes the labels from the actor of `init_policy` instead
     # (its Beta mean, frozen): an anchor that keeps a fine-tune near where it started.
     # `bc_teacher_braking_bound` keeps the rule-based controller's braking bound of car
-    # following in the teacher (controllers.rule_based); off, the teacher follows the
-    # proportional gap law alone and the clone brakes later behind slower leaders.
+    # following in the teacher (controllers.rule_based); off (the default), the teacher
+    # follows the proportional gap law alone: cloned with the bound, the policy PPO
+    # starts from brakes early behind every slower leader and never wins the speed back
+    # (docs/policy.md, retrainings).
     bc_steps: int = spec(0, ge=0)
     bc_noise: float = spec(0.3, ge=0)
     bc_epochs: int = spec(10, ge=1)
@@ -226,7 +228,7 @@ class TrainConfig:
     bc_dagger_rounds: int = spec(0, ge=0)
     bc_dagger_epochs: int = spec(10, ge=1)
     bc_coef: float = spec(0.0, ge=0)
-    bc_teacher_braking_bound: bool = True
+    bc_teacher_braking_bound: bool = False
     bc_target: str = spec("rule", choices=("rule", "init_policy"))
     # --- fine-tuning: start from the actor of `init_policy` (a shipped name or a checkpoint
     # path) instead of a fresh or behaviour-cloned one; its architecture must be the one
