@@ -182,11 +182,12 @@ class RuleBasedController:
         gap = np.minimum(gap, np.where(merging, d_self[..., None] - d_nb, np.inf))
         v_lead = np.where(merging, nst[..., 3], v_lead_along)
         g_des = p.gap_min_m + p.time_headway_s * v[..., None]
-        v_law = v_lead + p.k_gap * (gap - g_des) * 10.0
-        brake = 2.0 * p.follow_brake_margin * abs(self.dyn.a_min_mps2)
-        spare = np.maximum(np.where(np.isfinite(gap), gap, 0.0) - p.gap_min_m, 0.0)
-        v_floor = self.dyn.v_min_mps
-        v_stop = v_floor + np.sqrt(np.maximum(v_lead - v_floor, 0.0) ** 2 + brake * spare)
-        v_cap = np.minimum(v_law, v_stop) if p.follow_braking_bound else v_law
+        v_cap = v_lead + p.k_gap * (gap - g_des) * 10.0
+        if p.follow_braking_bound:
+            brake = 2.0 * p.follow_brake_margin * abs(self.dyn.a_min_mps2)
+            spare = np.maximum(np.where(np.isfinite(gap), gap, 0.0) - p.gap_min_m, 0.0)
+            v_floor = self.dyn.v_min_mps
+            v_stop = v_floor + np.sqrt(np.maximum(v_lead - v_floor, 0.0) ** 2 + brake * spare)
+            v_cap = np.minimum(v_cap, v_stop)
         v_gap = np.where(np.isfinite(gap), v_cap, np.inf)
         return v_gap.min(-1)

@@ -149,7 +149,8 @@ class TrainConfig:
     device: str = spec("auto", choices=("auto", "cpu", "cuda"))  # auto: cuda if available
     # rollouts sample from the Beta of the compiled forward pass (controllers.fast_actor,
     # one thread; on the cpu device) instead of the torch actor's: the same distribution
-    # to float32 rounding, 2-5x faster; False: the torch actor, as the earlier trainer did
+    # to float32 rounding, its forward pass 2-5x faster (the rollout about a tenth);
+    # False: the torch actor, as the earlier trainer did
     fast_rollouts: bool = True
     # --- environment: `num_envs` single-corridor episodes of `num_agents` aircraft each
     network: str = spec("single", choices=("single",))  # the policy trains on one corridor

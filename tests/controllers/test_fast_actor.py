@@ -64,6 +64,23 @@ def test_fast_path_equals_the_torch_forward_pass(name, profile):
     np.testing.assert_allclose(got[:, 1], cmd[:, 1], rtol=0, atol=1e-6 * span)
 
 
+def test_beta_parameters_are_the_torch_distributions():
+    """What the trainer's rollouts sample from: alpha and beta of :meth:`Actor.dist`, in
+    the order ``(alpha_0, alpha_1, beta_0, beta_1)``, to float32 rounding."""
+    pol = load_policy("default")
+    v, n, m, _ = rows_of("paper")
+    ref = copy.deepcopy(pol.actor).double()
+    f64 = torch.float64
+    with torch.no_grad():
+        d = ref.dist(
+            torch.as_tensor(v, dtype=f64), torch.as_tensor(n, dtype=f64), torch.as_tensor(m)
+        )
+    want = torch.cat([d.concentration1, d.concentration0], dim=-1).numpy()
+    got = FastActor(pol.actor).beta_parameters(v, n, m)
+    assert got.shape == want.shape and got.dtype == np.float32
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=0)
+
+
 @pytest.mark.parametrize("activation", ["relu", "elu", "silu", "gelu"])
 @pytest.mark.parametrize("speed_action", ["acceleration", "envelope"])
 def test_other_model_settings(activation, speed_action):
