@@ -60,12 +60,9 @@ one released at another entry point in the same step, within twice the separatio
     ahead, the same on every network. They were chosen on the ``merge`` and ``combined``
     networks and the held-out merges of ``experiments.ablations.flow_held_out`` under
     ``paper`` dynamics with the CBF filter and both controllers (README, capacity curves).
-    The learned policy, which spaces merging streams along track itself, carries more:
-    :data:`ADMISSION_DEFAULTS` gives it ``merge_gap_km`` 0.05 and ``merge_spacing_km`` 0.1
-    (the experiment harness applies them to ``--controller marl`` under ``--flow
-    adaptive`` unless the run sets them). With those the learned policy and the CBF filter
-    keep the separation at up to 32 aircraft per minute on the paper networks and at 24 on
-    the held-out merges, and the rule-based controller does not (README).
+    The learned policy, which spaces merging streams along track itself, carries more with
+    ``merge_gap_km`` and ``merge_spacing_km`` at the separation (0.15 km); the rule-based
+    controller loses conformance with them under overload (README).
 
 ``scheduled`` (a central time-based flow manager; :func:`scheduled_releases`)
     At plan time, aircraft are taken in order of their demand times (first come, first
@@ -96,13 +93,6 @@ if TYPE_CHECKING:  # the network module imports the config, which imports this o
     from layered_atm.network import Network
 
 FLOW_MODES = ("fixed", "adaptive", "scheduled")
-
-# The adaptive rule's parameters per flow-shaping controller (module docstring, "Defaults";
-# ``rule``: the FlowConfig defaults), by the harness's controller names.
-ADMISSION_DEFAULTS: dict[str, dict[str, float]] = {
-    "rule": {},
-    "marl": {"merge_gap_km": 0.05, "merge_spacing_km": 0.1},
-}
 
 
 @dataclass(frozen=True)
@@ -151,16 +141,6 @@ class FlowConfig:
         require_positive(p + "planned_speed_kt", self.planned_speed_kt)
         if self.slot_spacing_km is not None:
             require_positive(p + "slot_spacing_km", self.slot_spacing_km)
-
-    @classmethod
-    def adaptive_for(cls, controller: str, **parameters: float) -> FlowConfig:
-        """The ``adaptive`` flow layer with ``controller``'s admission parameters
-        (:data:`ADMISSION_DEFAULTS`: ``"rule"`` or ``"marl"``), any of ``parameters``
-        (FlowConfig fields) overriding them."""
-        require_choice("controller", controller, tuple(ADMISSION_DEFAULTS))
-        cfg = cls(mode="adaptive", **{**ADMISSION_DEFAULTS[controller], **parameters})
-        cfg.validate()
-        return cfg
 
 
 # ---------------------------------------------------------------------------- geometry
