@@ -60,9 +60,10 @@ one released at another entry point in the same step, within twice the separatio
     ahead, the same on every network. They were chosen on the ``merge`` and ``combined``
     networks and the held-out merges of ``experiments.ablations.flow_held_out`` under
     ``paper`` dynamics with the CBF filter and both controllers (README, capacity curves).
-    The learned policy, which spaces merging streams along track itself, carries more on
-    the paper networks with ``merge_gap_km`` 0.05 and ``merge_spacing_km`` 0.1, but not on
-    held-out merges under overload (separation and conformance lost); the rule-based
+    The learned policy, which spaces merging streams along track itself, carries more
+    with ``merge_gap_km`` 0.05 and ``merge_spacing_km`` 0.1 and keeps the separation with
+    them on the paper networks, but on held-out merges under overload it then loses the
+    separation in some episodes and several points of conformance; the rule-based
     controller loses conformance with a closer admission under overload (README).
 
 ``scheduled`` (a central time-based flow manager; :func:`scheduled_releases`)
