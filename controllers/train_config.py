@@ -216,9 +216,9 @@ class TrainConfig:
     # (its Beta mean, frozen): an anchor that keeps a fine-tune near where it started.
     # `bc_teacher_braking_bound` keeps the rule-based controller's braking bound of car
     # following in the teacher (controllers.rule_based); off (the default), the teacher
-    # follows the proportional gap law alone: cloned with the bound, the policy PPO
-    # starts from brakes early behind every slower leader and never wins the speed back
-    # (docs/policy.md, retrainings).
+    # follows the proportional gap law alone: a clone of the teacher with the bound (the
+    # policy PPO starts from) brakes early behind every slower leader, and PPO never wins
+    # the speed back (docs/policy.md, retrainings).
     bc_steps: int = spec(0, ge=0)
     bc_noise: float = spec(0.3, ge=0)
     bc_epochs: int = spec(10, ge=1)
