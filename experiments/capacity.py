@@ -114,6 +114,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "flow",
             "merge_gap_km",
             "merge_spacing_km",
+            "merge_angle_free_deg",
             "spawn_lookahead_s",
         ),
         required=("scenario", "out"),

@@ -122,6 +122,7 @@ class EvalConfig:
     flow: str = spec("fixed", choices=FLOW_MODES)
     merge_gap_km: float | None = spec(None, ge=0)
     merge_spacing_km: float | None = spec(None, gt=0)
+    merge_angle_free_deg: float | None = spec(None, gt=0, le=180)
 
     def validate(self) -> None:
         """Cross-field rules (each field's own type and bounds: :meth:`checked`)."""
@@ -377,6 +378,14 @@ FLAGS: dict[str, dict[str, Any]] = {
         "aircraft may enter a merge, km (default: the flow layer's, "
         f"{FlowConfig().merge_spacing_km:g}; layered_atm.flow.FlowConfig)",
     },
+    "merge_angle_free_deg": {
+        "type": float,
+        "metavar": "DEG",
+        "help": "with --flow adaptive: a merge whose feeder corridors converge at an angle "
+        "wider than this widens its spacing by (cos(DEG/2) / cos(angle/2))^3, deg in (0, 180] "
+        f"(default: the flow layer's, {FlowConfig().merge_angle_free_deg:g}: never; "
+        "layered_atm.flow.FlowConfig)",
+    },
     "noise_m": {
         "type": float,
         "metavar": "M",
@@ -514,7 +523,7 @@ FLAGS: dict[str, dict[str, Any]] = {
 
 # the EvalConfig (and TrialSpec) fields that set adaptive-flow parameters (None: the
 # FlowConfig default)
-FLOW_PARAMETERS = ("merge_gap_km", "merge_spacing_km")
+FLOW_PARAMETERS = ("merge_gap_km", "merge_spacing_km", "merge_angle_free_deg")
 
 
 def flow_config(values: Any) -> FlowConfig:  # noqa: ANN401

@@ -357,6 +357,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
                     flow=cfg.flow,
                     merge_gap_km=cfg.merge_gap_km,
                     merge_spacing_km=cfg.merge_spacing_km,
+                    merge_angle_free_deg=cfg.merge_angle_free_deg,
                     **off_nominal,
                 )
             )

@@ -103,9 +103,9 @@ class TrialSpec:
     ``deterministic``, is what a trial file written before the field existed ran (``eval``
     plans ``stochastic`` trials unless told otherwise); ``flow`` the
     :class:`~layered_atm.flow.FlowConfig` mode (``fixed`` before it existed),
-    ``merge_gap_km`` and ``merge_spacing_km`` its adaptive parameters (None: the
-    defaults); ``metering_interval_s`` the demand at each entry point (``eval``: the paper's 15 s;
-    ``capacity`` sweeps it)."""
+    ``merge_gap_km``, ``merge_spacing_km`` and ``merge_angle_free_deg`` its adaptive
+    parameters (None: the defaults); ``metering_interval_s`` the demand at each entry point
+    (``eval``: the paper's 15 s; ``capacity`` sweeps it)."""
 
     scenario: str
     agents: int
@@ -135,6 +135,7 @@ class TrialSpec:
     # adaptive-flow parameters (experiments.eval_config.FLOW_PARAMETERS); None: the default
     merge_gap_km: float | None = None
     merge_spacing_km: float | None = None
+    merge_angle_free_deg: float | None = None
     # the off-nominal world (experiments.eval_config.OFF_NOMINAL_FIELDS), nominal by default
     noise_m: float = 0.0
     nav_noise_m: float = 0.0

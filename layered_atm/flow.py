@@ -42,7 +42,13 @@ one released at another entry point in the same step, within twice the separatio
     reserve of the traffic in and after it, ``v_floor = speed_floor_kt`` (the paper
     dynamics' minimum speed). Traffic that flows freely past the merge lets the approach
     carry more; traffic that slows towards the speed floor (where it can no longer open
-    gaps by slowing down) shuts it, whatever the controller that flies it.
+    gaps by slowing down) shuts it, whatever the controller that flies it. The spacing is
+    each merge's own (:func:`merge_spacing_m`): ``merge_spacing_km``, widened at a merge
+    whose feeder corridors converge at an angle ``phi`` (the widest between two of them,
+    :func:`merge_convergence_rad`) above ``phi_0 = merge_angle_free_deg`` by the factor
+    ``(cos(phi_0 / 2) / cos(phi / 2))^3``. Streams that converge at more than a right
+    angle meet partly head-on, where along-track spacing alone cannot keep them apart;
+    the default ``phi_0`` of 180 deg never widens.
 
     *Merge gap.* An aircraft that has ``m`` ahead (before its entry gate) is within
     ``merge_gap_km`` of ``d`` from that gate: projected onto the merge, it is abreast of
@@ -106,8 +112,10 @@ class FlowConfig:
     route; the spacing, km, per unit of speed reserve at which aircraft may enter a merge;
     the merge gap, km; how far past a merge gate its traffic is sensed, km; the speed
     floor of the reserve, kt; the distance, km, a release must have flown before the next
-    one at its entry point), and ``spawn_guard_km`` (the radius, km, around a spawn point
-    that other entry points' traffic must be clear of);
+    one at its entry point), ``spawn_guard_km`` (the radius, km, around a spawn point
+    that other entry points' traffic must be clear of) and ``merge_angle_free_deg`` (the
+    angle, deg, at which a merge's feeder corridors may converge before its spacing
+    widens; 180: never);
     ``planned_speed_kt`` and ``slot_spacing_km`` the scheduler's (the planned speed of an
     aircraft, capped by its own ceiling; the distance one slot covers at that speed,
     None: the run's separation)."""
@@ -122,6 +130,7 @@ class FlowConfig:
     spawn_guard_km: float = 0.6
     planned_speed_kt: float = 110.0
     slot_spacing_km: float | None = None
+    merge_angle_free_deg: float = 180.0
 
     def validate(self) -> None:
         p = "flow."
@@ -143,6 +152,9 @@ class FlowConfig:
         require_positive(p + "planned_speed_kt", self.planned_speed_kt)
         if self.slot_spacing_km is not None:
             require_positive(p + "slot_spacing_km", self.slot_spacing_km)
+        a = self.merge_angle_free_deg
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0.0 < a <= 180.0:
+            raise ConfigError(f"{p}merge_angle_free_deg={a!r} must be a number in (0, 180]")
 
 
 # ---------------------------------------------------------------------------- geometry
@@ -155,6 +167,41 @@ def merge_corridors(network: Network) -> tuple[int, ...]:
         for a, b in zip(idx, idx[1:]):
             pred.setdefault(b, set()).add(a)
     return tuple(sorted(c for c, p in pred.items() if len(p) >= 2))
+
+
+def merge_convergence_rad(network: Network) -> dict[int, float]:
+    """Per merge corridor (:func:`merge_corridors`): the widest angle (rad, in [0, pi])
+    between the axes of two corridors that lead into it, the angle at which its streams
+    converge."""
+    axis = []
+    for cor in network.corridors:
+        dx, dy = cor.exit_km[0] - cor.entry_km[0], cor.exit_km[1] - cor.entry_km[1]
+        axis.append(np.array([dx, dy]) / math.hypot(dx, dy))
+    feeders: dict[int, set[int]] = {}
+    for r in network.routes:
+        idx = [network.corridor_index(c) for c in r]
+        for a, b in zip(idx, idx[1:]):
+            feeders.setdefault(b, set()).add(a)
+    return {
+        m: max(
+            math.acos(float(np.clip(axis[a] @ axis[b], -1.0, 1.0)))
+            for a in feeders[m]
+            for b in feeders[m]
+        )
+        for m in merge_corridors(network)
+    }
+
+
+def merge_spacing_m(network: Network, flow: FlowConfig) -> np.ndarray:
+    """``(C,)`` m: the adaptive rule's merge spacing at each corridor (module docstring,
+    *Flux*): ``merge_spacing_km``, widened at a merge whose streams converge at an angle
+    ``phi`` wider than ``phi_0 = merge_angle_free_deg`` by the factor ``(cos(phi_0 / 2) /
+    cos(phi / 2))^3`` (``phi`` capped at 170 deg)."""
+    out = np.full(len(network.corridors), flow.merge_spacing_km * KM_TO_M)
+    free = math.cos(math.radians(flow.merge_angle_free_deg) / 2.0)
+    for m, phi in merge_convergence_rad(network).items():
+        out[m] *= max(1.0, free / math.cos(min(phi, math.radians(170.0)) / 2.0)) ** 3
+    return out
 
 
 def route_gate_distances_m(network: Network, approach_km: float) -> np.ndarray:
@@ -195,7 +242,7 @@ class AdmissionZones:
     distance in m from its spawn point to the merge's entry gate), ``position[m]`` the
     merge's position in each route (-1: not on it), ``gate_m (routes, R)`` the route
     distances to each corridor's entry gate, ``entry_m (C, 2)`` / ``axis (C, 2)`` each
-    corridor's entry gate centre and axis, ``spacing_m`` the merge spacing, ``gap_m`` the
+    corridor's entry gate centre and axis, ``spacing_m (C,)`` each merge's spacing, ``gap_m`` the
     merge gap, ``downstream_m`` the downstream range, ``trail_m`` the trail gap,
     ``guard_m`` the spawn guard (m), ``spawn_m (entries, 2)`` the nominal spawn points,
     ``floor_mps`` the speed floor, ``entry_of_route`` each route's entry point and
@@ -206,7 +253,7 @@ class AdmissionZones:
     gate_m: np.ndarray
     entry_m: np.ndarray
     axis: np.ndarray
-    spacing_m: float
+    spacing_m: np.ndarray
     gap_m: float
     downstream_m: float
     floor_mps: float
@@ -247,7 +294,7 @@ class AdmissionZones:
             gate,
             entry,
             axis,
-            flow.merge_spacing_km * KM_TO_M,
+            merge_spacing_m(network, flow),
             flow.merge_gap_km * KM_TO_M,
             flow.downstream_km * KM_TO_M,
             flow.speed_floor_kt * KT_TO_MPS,
@@ -314,7 +361,7 @@ def adaptive_hold(
             # approach within the window), with the release (and one before it)
             flux = np.where(near, speed_mps / np.minimum(path_m, d_m), 0.0).sum(-1)
             flux = flux + (1 + np.minimum(rank, 1)) * v_a / d_m
-            full = flux * zones.spacing_m > reserve
+            full = flux * zones.spacing_m[m] > reserve
             lo = d_m - zones.gap_m * (1.0 + 0.5 * rank)
             abreast = before & (to_gate > lo[:, None]) & (to_gate < d_m + zones.gap_m)
             hold[:, e] |= (full & (n > 0)) | abreast.any(-1)

@@ -85,13 +85,19 @@ def test_adaptive_parameters_reach_the_trials_and_are_recorded(tmp_path):
 
     out = tmp_path / "gap"
     argv = [*CAPACITY, "--rates", "4", "--merge-gap-km", "0.15", "--merge-spacing-km", "0.12"]
+    argv += ["--merge-angle-free-deg", "80"]
     assert run_cli([*argv, "--out", str(out)]) == 0
     run = json.loads((out / "run.json").read_text())
-    assert run["flow_parameters"] == {"merge_gap_km": 0.15, "merge_spacing_km": 0.12}
+    assert run["flow_parameters"] == {
+        "merge_gap_km": 0.15,
+        "merge_spacing_km": 0.12,
+        "merge_angle_free_deg": 80.0,
+    }
     assert run["env_config"]["flow"]["merge_gap_km"] == 0.15
     res = json.loads((out / "rate_4" / "trials" / "N004_t0000.json").read_text())
     flow = env_config(TrialSpec(**res["spec"])).flow
-    assert (flow.mode, flow.merge_gap_km, flow.merge_spacing_km) == ("adaptive", 0.15, 0.12)
+    got = (flow.mode, flow.merge_gap_km, flow.merge_spacing_km, flow.merge_angle_free_deg)
+    assert got == ("adaptive", 0.15, 0.12, 80.0)
     curve = json.loads((out / "capacity.json").read_text())
     assert curve["settings"]["flow_parameters"]["merge_gap_km"] == 0.15
     # another parameter is another run: the folder is not mixed

@@ -119,6 +119,10 @@ def test_ablation_arms_share_everything_but_the_ablated_setting():
         ({"merge_gap_km": 0.2}, "--merge-gap-km is a parameter of --flow adaptive"),
         ({"flow": "adaptive", "merge_gap_km": -0.1}, "--merge-gap-km -0.1 must be >= 0"),
         ({"flow": "adaptive", "merge_spacing_km": 0.0}, "--merge-spacing-km 0.0 must be > 0"),
+        (
+            {"flow": "adaptive", "merge_angle_free_deg": 190.0},
+            "--merge-angle-free-deg 190.0 must be <= 180",
+        ),
         ({"spawn_lookahead_s": -1.0}, "--spawn-lookahead-s -1.0 must be >= 0"),
         ({"filter": "none", "evasion": "predictive"}, "--evasion predictive needs --filter cbf"),
         ({"evasion": "sideways"}, "--evasion"),

@@ -12,8 +12,10 @@ from layered_atm.flow import (
     FlowConfig,
     adaptive_hold,
     entry_delay_s,
+    merge_convergence_rad,
     merge_corridors,
     merge_positions,
+    merge_spacing_m,
     route_gate_distances_m,
     scheduled_releases,
 )
@@ -38,6 +40,9 @@ from layered_atm.validation import ConfigError
         ({"trail_gap_km": float("nan")}, "flow.trail_gap_km"),
         ({"planned_speed_kt": float("nan")}, "flow.planned_speed_kt"),
         ({"slot_spacing_km": -0.1}, "flow.slot_spacing_km"),
+        ({"merge_angle_free_deg": 0.0}, "flow.merge_angle_free_deg"),
+        ({"merge_angle_free_deg": 200.0}, "flow.merge_angle_free_deg"),
+        ({"merge_angle_free_deg": "wide"}, "flow.merge_angle_free_deg"),
     ],
 )
 def test_bad_flow_config_names_the_field(kw, field):
@@ -61,6 +66,55 @@ def test_merges_of_the_paper_networks():
     assert names("double_merge") == ["T2", "T4"]
     assert names("split_merge") == ["T5"]
     assert names("combined") == ["T5", "T11", "T12"]
+
+
+def test_merge_convergence_is_the_widest_angle_between_feeder_corridors():
+    def degrees(net_name):
+        net = load_network(net_name)
+        return {net.corridors[m].id: np.degrees(a) for m, a in merge_convergence_rad(net).items()}
+
+    assert degrees("merge") == pytest.approx({"T2": 90.0})
+    assert degrees("double_merge") == pytest.approx({"T2": 72.0, "T4": 60.0}, abs=0.05)
+    # combined's T12 is fed from T5 and T11 (77 and 7 deg turns onto it, the same side)
+    assert degrees("combined") == pytest.approx({"T5": 89.2, "T11": 51.4, "T12": 69.8}, abs=0.05)
+
+
+def test_merge_spacing_widens_only_where_streams_converge_wider_than_the_free_angle():
+    net = load_network("double_merge")  # merges converging at 72 (T2) and 60 deg (T4)
+    t2, t4 = net.corridor_index("T2"), net.corridor_index("T4")
+    plain = merge_spacing_m(net, FlowConfig(merge_spacing_km=0.1))  # free angle 180: never
+    assert np.all(plain == 100.0)
+    just_free = FlowConfig(merge_spacing_km=0.1, merge_angle_free_deg=72.5)
+    assert np.all(merge_spacing_m(net, just_free) == 100.0)
+    wide = merge_spacing_m(net, FlowConfig(merge_spacing_km=0.1, merge_angle_free_deg=40.0))
+    phi = merge_convergence_rad(net)
+    for m in (t2, t4):
+        assert wide[m] == pytest.approx(
+            100.0 * (np.cos(np.radians(20.0)) / np.cos(phi[m] / 2)) ** 3
+        )
+    assert wide[t2] > wide[t4] > 100.0
+    others = np.ones(len(net.corridors), dtype=bool)
+    others[[t2, t4]] = False
+    assert np.all(wide[others] == 100.0)
+
+
+def test_adaptive_flux_holds_at_a_merge_whose_spacing_the_convergence_widened():
+    """On ``merge`` (streams converging at 90 deg) a free angle of 1 deg widens the
+    spacing by (cos(0.5 deg) / cos(45 deg))^3 = 2.83: a reserve 5 % above what the plain
+    spacing needs for the release (at either rank) then holds it."""
+    net, plain, d_m = _merge_zones()
+    _, widened, _ = _merge_zones(merge_angle_free_deg=1.0)
+    m = net.corridor_index("T2")
+    assert widened.spacing_m[m] == pytest.approx(
+        plain.spacing_m[m] * (np.cos(np.radians(0.5)) / np.sqrt(0.5)) ** 3
+    )
+    v_a = 40.0
+    planes = [(1, f * d_m, v_a) for f in (0.2, 0.4, 0.6)]
+    v_down = plain.floor_mps + 1.05 * 5 * v_a / d_m * plain.spacing_m[m]
+    for n_far in (0, 1):  # either rank of entry point 0
+        state = _merge_net_state(net, plain, planes, v_down=v_down, n_far=n_far)
+        assert not adaptive_hold(plain, *state)[0, 0]
+        assert adaptive_hold(widened, *state)[0, 0]
 
 
 def test_fixed_releases_at_the_demand_times():
@@ -166,8 +220,9 @@ def test_adaptive_flux_breaks_same_step_ties_between_entry_points():
     planes = [(1, f * d_m, 40.0) for f in (0.2, 0.4, 0.6)]
     v_a = 40.0
     # reserve between the flux with one and with two more releases
-    one = (3 * v_a / d_m + v_a / d_m) * zones.spacing_m
-    two = one + v_a / d_m * zones.spacing_m
+    spacing = zones.spacing_m[net.corridor_index("T2")]
+    one = (3 * v_a / d_m + v_a / d_m) * spacing
+    two = one + v_a / d_m * spacing
     v_down = zones.floor_mps + 0.5 * (one + two)
     held = []
     for n_far in (0, 1):
