@@ -52,9 +52,10 @@ from pathlib import Path
 from typing import Any
 
 from experiments import evaluate
-from experiments.eval_config import EvalConfig, add_eval_arguments, flow_config
+from experiments.eval_config import EvalConfig, add_eval_arguments
 from experiments.trials import TrialStore, atomic_write_text, json_safe, run_trials
 from layered_atm.config import SPAWN_LOOKAHEAD_S, DynamicsConfig, EnvConfig, TrafficConfig
+from layered_atm.flow import FlowConfig
 from layered_atm.network import load_network
 from layered_atm.validation import ConfigError
 
@@ -167,7 +168,7 @@ def plan(args: argparse.Namespace) -> tuple[dict[float, list], dict[str, Any]]:
         dynamics=DynamicsConfig.from_profile(cfg.dynamics),
         route_assignment=cfg.route_assignment,
         traffic=TrafficConfig(mode=cfg.traffic_mode),
-        flow=flow_config(cfg),
+        flow=FlowConfig(mode=cfg.flow, **run["flow_parameters"]),
     )
     by_rate: dict[float, list] = {}
     episode: dict[str, float] = {}

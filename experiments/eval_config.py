@@ -26,10 +26,10 @@ from layered_atm.config import (
     SPAWN_MODES,
     TRAFFIC_MODES,
 )
-from layered_atm.flow import FLOW_MODES, FlowConfig
+from layered_atm.flow import ADMISSION_DEFAULTS, FLOW_MODES, FlowConfig
 from layered_atm.noncooperative import NONCOOP_MODES, NonCooperativeConfig
 from layered_atm.perception import PerceptionConfig
-from layered_atm.validation import ConfigError, check_fields, spec
+from layered_atm.validation import ConfigError, check_fields, require_choice, spec
 from layered_atm.wind import WindConfig
 
 FILTERS = ("cbf", "mvp", "none")
@@ -368,23 +368,27 @@ FLAGS: dict[str, dict[str, Any]] = {
         "metavar": "KM",
         "help": "with --flow adaptive: hold a release while an aircraft of another stream "
         "is within this distance of it once both are projected onto the merge ahead, km "
-        f"(default: the flow layer's, {FlowConfig().merge_gap_km:g}; "
-        "layered_atm.flow.FlowConfig)",
+        f"(default: {FlowConfig().merge_gap_km:g} for the rule-based controller, "
+        f"{ADMISSION_DEFAULTS['marl']['merge_gap_km']:g} for the learned policy; "
+        "layered_atm.flow.ADMISSION_DEFAULTS)",
     },
     "merge_spacing_km": {
         "type": float,
         "metavar": "KM",
         "help": "with --flow adaptive: the spacing per unit of speed reserve at which "
-        "aircraft may enter a merge, km (default: the flow layer's, "
-        f"{FlowConfig().merge_spacing_km:g}; layered_atm.flow.FlowConfig)",
+        "aircraft may enter a merge, km (default: "
+        f"{FlowConfig().merge_spacing_km:g} for the rule-based controller, "
+        f"{ADMISSION_DEFAULTS['marl']['merge_spacing_km']:g} for the learned policy; "
+        "layered_atm.flow.ADMISSION_DEFAULTS)",
     },
     "merge_angle_free_deg": {
         "type": float,
         "metavar": "DEG",
         "help": "with --flow adaptive: a merge whose feeder corridors converge at an angle "
         "wider than this widens its spacing by (cos(DEG/2) / cos(angle/2))^3, deg in (0, 180] "
-        f"(default: the flow layer's, {FlowConfig().merge_angle_free_deg:g}: never; "
-        "layered_atm.flow.FlowConfig)",
+        f"(default: {FlowConfig().merge_angle_free_deg:g}, never, for the rule-based "
+        f"controller, {ADMISSION_DEFAULTS['marl']['merge_angle_free_deg']:g} for the "
+        "learned policy; layered_atm.flow.ADMISSION_DEFAULTS)",
     },
     "noise_m": {
         "type": float,
@@ -536,6 +540,14 @@ def flow_parameters(values: Any) -> dict[str, float]:  # noqa: ANN401
     """The :data:`FLOW_PARAMETERS` that ``values`` sets (``run.json``'s
     ``flow_parameters``; empty: the flow layer's defaults)."""
     return {n: float(getattr(values, n)) for n in FLOW_PARAMETERS if getattr(values, n) is not None}
+
+
+def admission_parameters(values: Any, controller: str) -> dict[str, float]:  # noqa: ANN401
+    """The adaptive-flow parameters a run of ``controller`` (``rule`` or ``marl``) flies
+    with under ``--flow adaptive``: those ``values`` sets (:func:`flow_parameters`), the
+    others the controller's (:data:`layered_atm.flow.ADMISSION_DEFAULTS`)."""
+    require_choice("controller", controller, tuple(ADMISSION_DEFAULTS))
+    return {**ADMISSION_DEFAULTS[controller], **flow_parameters(values)}
 
 
 # the EvalConfig (and TrialSpec) fields of the off-nominal world, with their nominal values

@@ -63,8 +63,7 @@ from experiments.eval_config import (
     OFF_NOMINAL_FIELDS,
     EvalConfig,
     add_eval_arguments,
-    flow_config,
-    flow_parameters,
+    admission_parameters,
     off_nominal_label,
     off_nominal_parts,
 )
@@ -90,7 +89,7 @@ from layered_atm.config import (
     EnvConfig,
     TrafficConfig,
 )
-from layered_atm.flow import FLOW_MODES
+from layered_atm.flow import FLOW_MODES, FlowConfig
 from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts, load_network
 from layered_atm.validation import ConfigError
 from safety.cbf_filter import PROFILE_DEFAULTS, CBFConfig
@@ -299,6 +298,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         else:
             policy = default_policy_for(cfg.dynamics)
         check_policy(policy, cfg.dynamics)
+    admission = admission_parameters(cfg, controller) if cfg.flow == "adaptive" else {}
     scenario = cfg.scenario
     network = load_network(scenario)
     if scenario not in BUILTIN_NETWORKS:
@@ -309,7 +309,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         spawn_lookahead_s=cfg.spawn_lookahead_s,
         route_assignment=cfg.route_assignment,
         traffic=TrafficConfig(mode=cfg.traffic_mode),
-        flow=flow_config(cfg),
+        flow=FlowConfig(mode=cfg.flow, **admission),
         **off_nominal_parts(cfg),
     )
     evasion, evade_trigger = evasion_of(cfg)
@@ -355,9 +355,9 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
                     nmac_km=float(cfg.nmac_km),
                     save_episode=t < cfg.save_episodes,
                     flow=cfg.flow,
-                    merge_gap_km=cfg.merge_gap_km,
-                    merge_spacing_km=cfg.merge_spacing_km,
-                    merge_angle_free_deg=cfg.merge_angle_free_deg,
+                    merge_gap_km=admission.get("merge_gap_km"),
+                    merge_spacing_km=admission.get("merge_spacing_km"),
+                    merge_angle_free_deg=admission.get("merge_angle_free_deg"),
                     **off_nominal,
                 )
             )
@@ -376,7 +376,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         "spawn_lookahead_s": float(cfg.spawn_lookahead_s),
         "traffic": cfg.traffic_mode,
         "flow": cfg.flow,
-        "flow_parameters": flow_parameters(cfg),
+        "flow_parameters": admission,
         "route_assignment": cfg.route_assignment,
         "heterogeneous": het,
         "seed": int(cfg.seed),

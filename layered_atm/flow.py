@@ -62,15 +62,20 @@ one released at another entry point in the same step, within twice the separatio
     aircraft.
 
     Defaults: ``merge_spacing_km`` 0.2, ``merge_gap_km`` 0.3, ``trail_gap_km`` 0.45,
-    ``spawn_guard_km`` 0.6, ``downstream_km`` 1.5, ``speed_floor_kt`` 60, two merges
-    ahead, the same on every network. They were chosen on the ``merge`` and ``combined``
-    networks and the held-out merges of ``experiments.ablations.flow_held_out`` under
-    ``paper`` dynamics with the CBF filter and both controllers (README, capacity curves).
-    The learned policy, which spaces merging streams along track itself, carries more
-    with ``merge_gap_km`` 0.05 and ``merge_spacing_km`` 0.1 and keeps the separation with
-    them on the paper networks, but on held-out merges under overload it then loses the
-    separation in some episodes and several points of conformance; the rule-based
-    controller loses conformance with a closer admission under overload (README).
+    ``spawn_guard_km`` 0.6, ``downstream_km`` 1.5, ``speed_floor_kt`` 60,
+    ``merge_angle_free_deg`` 180, two merges ahead, the same on every network. They were
+    chosen on the ``merge`` and ``combined`` networks and the held-out merges of
+    ``experiments.ablations.flow_held_out`` under ``paper`` dynamics with the CBF filter
+    and both controllers (README, capacity curves).
+    The learned policy, which spaces merging streams along track itself, carries more:
+    :data:`ADMISSION_DEFAULTS` gives it ``merge_gap_km`` 0.05, ``merge_spacing_km`` 0.1
+    and ``merge_angle_free_deg`` 90 (the experiment harness applies them to
+    ``--controller marl`` under ``--flow adaptive`` unless the run sets them). With those
+    the learned policy and the CBF filter keep the separation at up to 32 aircraft per
+    minute on the paper networks (whose merges all converge at 90 deg or less, so the
+    spacing is 0.1 km at each) and at 24 on held-out merges (the widening was chosen on
+    those of seeds 2026-2028 and checked on fresh ones); the rule-based controller loses
+    conformance with a closer admission under overload (README).
 
 ``scheduled`` (a central time-based flow manager; :func:`scheduled_releases`)
     At plan time, aircraft are taken in order of their demand times (first come, first
@@ -101,6 +106,13 @@ if TYPE_CHECKING:  # the network module imports the config, which imports this o
     from layered_atm.network import Network
 
 FLOW_MODES = ("fixed", "adaptive", "scheduled")
+
+# The adaptive rule's parameters per flow-shaping controller (module docstring, "Defaults";
+# ``rule``: the FlowConfig defaults), by the harness's controller names.
+ADMISSION_DEFAULTS: dict[str, dict[str, float]] = {
+    "rule": {},
+    "marl": {"merge_gap_km": 0.05, "merge_spacing_km": 0.1, "merge_angle_free_deg": 90.0},
+}
 
 
 @dataclass(frozen=True)
@@ -155,6 +167,16 @@ class FlowConfig:
         a = self.merge_angle_free_deg
         if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0.0 < a <= 180.0:
             raise ConfigError(f"{p}merge_angle_free_deg={a!r} must be a number in (0, 180]")
+
+    @classmethod
+    def adaptive_for(cls, controller: str, **parameters: float) -> FlowConfig:
+        """The ``adaptive`` flow layer with ``controller``'s admission parameters
+        (:data:`ADMISSION_DEFAULTS`: ``"rule"`` or ``"marl"``), any of ``parameters``
+        (FlowConfig fields) overriding them."""
+        require_choice("controller", controller, tuple(ADMISSION_DEFAULTS))
+        cfg = cls(mode="adaptive", **{**ADMISSION_DEFAULTS[controller], **parameters})
+        cfg.validate()
+        return cfg
 
 
 # ---------------------------------------------------------------------------- geometry

@@ -45,9 +45,10 @@ def compare_flows(
 ) -> dict[str, Any]:
     """Every controller and flow layer on the same held-out merges (module docstring);
     ``adaptive`` sets :class:`~layered_atm.flow.FlowConfig` parameters of the adaptive
-    flow (km; None: its defaults); ``evasion``, ``evade_trigger`` and ``filter_gamma``
-    (its ``gamma``) those of the CBF filter (None: the dynamics profile's defaults);
-    ``spawn_lookahead_s`` the metered entry's look-ahead
+    flow for both controllers (km; the others each controller's,
+    :data:`~layered_atm.flow.ADMISSION_DEFAULTS`); ``evasion``, ``evade_trigger`` and
+    ``filter_gamma`` (its ``gamma``) those of the CBF filter (None: the dynamics
+    profile's defaults); ``spawn_lookahead_s`` the metered entry's look-ahead
     (:class:`~layered_atm.config.EnvConfig`)."""
     from controllers import RuleBasedController, load_policy
     from experiments.evaluate import default_episode_s
@@ -65,8 +66,7 @@ def compare_flows(
         raise ConfigError(f"--merges {merges} must be >= 1 and --agents {agents} >= 2")
     if not rates or min(rates) <= 0:
         raise ConfigError(f"--rates {list(rates)}: demands must be > 0 aircraft per minute")
-    adaptive = dict(adaptive or {})
-    FlowConfig(mode="adaptive", **adaptive).validate()
+    admission = {ctl: FlowConfig.adaptive_for(ctl, **(adaptive or {})) for ctl in CONTROLLERS}
     env0 = EnvConfig(traffic=TrafficConfig(mode="stochastic"), spawn_lookahead_s=spawn_lookahead_s)
     env0.validate()
     filt = CBFFilter(
@@ -86,7 +86,9 @@ def compare_flows(
         "merges": merges,
         "seed": seed,
         "agents": agents,
-        "flow_parameters": adaptive,
+        "flow_parameters": {
+            ctl: {n: getattr(flow, n) for n in FLOW_PARAMETERS} for ctl, flow in admission.items()
+        },
         "evasion": filt.config.evasion,
         "evade_trigger": filt.config.evade_trigger,
         "filter_gamma": filt.config.gamma,
@@ -101,7 +103,7 @@ def compare_flows(
                     interval = 60.0 * len(net.entry_corridors) / rate
                     env = env0.with_updates(
                         metering_interval_s=interval,
-                        flow=FlowConfig(mode=flow, **(adaptive if flow == "adaptive" else {})),
+                        flow=admission[ctl] if flow == "adaptive" else FlowConfig(mode=flow),
                     )
                     env = env.with_updates(episode_s=default_episode_s(net, agents, env))
                     ((rec, _),) = run_episodes(
@@ -136,8 +138,11 @@ def compare_flows(
 def markdown(res: dict[str, Any]) -> str:
     lines = [
         f"Held-out merges: {res['merges']} (seed {res['seed']}), {res['agents']} aircraft, "
-        "CBF filter, paper dynamics"
-        + "".join(f", {k} {v:g}" for k, v in sorted(res.get("flow_parameters", {}).items())),
+        "CBF filter, paper dynamics; adaptive: "
+        + "; ".join(
+            f"{ctl} " + ", ".join(f"{k} {v:g}" for k, v in sorted(params.items()))
+            for ctl, params in res["flow_parameters"].items()
+        ),
         "",
         "| controller / flow / demand per min | C% | S% | throughput /min | entry delay s "
         "| min sep km | episodes below 0.15 km |",

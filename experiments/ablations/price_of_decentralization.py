@@ -71,8 +71,8 @@ from experiments.ablations.common import run_main
 from experiments.eval_config import (
     FLOW_PARAMETERS,
     add_eval_arguments,
+    admission_parameters,
     check_fallback_flags,
-    flow_parameters,
 )
 from experiments.evaluate import default_episode_s
 from experiments.trials import (
@@ -307,7 +307,7 @@ def compare(
     )[0]
     rows["scheduled (plan)"] = row(release + goal / v_plan)
     for flow in FLOWN:
-        params = flow_parameters(args) if flow == "adaptive" else {}
+        params = admission_parameters(args, args.controller) if flow == "adaptive" else {}
         env = cfg.with_updates(flow=FlowConfig(mode=flow, **params))
         spec = TrialSpec(
             scenario=scenario,
@@ -342,7 +342,7 @@ def compare(
         "agents": agents,
         "rate_per_min": rate,
         "seed": seed,
-        "flow_parameters": flow_parameters(args),
+        "flow_parameters": admission_parameters(args, args.controller),
         "rows": rows,
         "solver": {k: v for k, v in central.items() if k != "exit_s"},
     }
@@ -433,7 +433,7 @@ def run(argv: list[str] | None = None) -> str:
         raise ConfigError(f"--time-limit {args.time_limit:g} must be > 0")
     if not 0 <= args.mip_gap < 1:
         raise ConfigError(f"--mip-gap {args.mip_gap:g} must lie in [0, 1)")
-    FlowConfig(mode="adaptive", **flow_parameters(args)).validate()
+    FlowConfig(mode="adaptive", **admission_parameters(args, args.controller)).validate()
     results = []
     for name in args.scenarios:
         rate = args.rate or 60.0 * len(load_network(name).entry_corridors) / 15.0

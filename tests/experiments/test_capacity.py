@@ -11,6 +11,8 @@ from exp_helpers import TINY, run_cli
 
 from experiments.capacity import saturation
 from layered_atm.config import SPAWN_LOOKAHEAD_S
+from layered_atm.flow import FlowConfig
+from layered_atm.validation import ConfigError
 
 CAPACITY = [
     "capacity",
@@ -203,3 +205,40 @@ def test_the_curve_title_names_a_spawn_look_ahead():
     # settings written before the field: the distance check alone
     old = {"settings": settings, "rows": [], "saturation": sat}
     assert "flow fixed, spawn look-ahead 0 s, 40 aircraft" in format_curve(old)
+
+
+@pytest.mark.parametrize(
+    ("controller", "flags", "expected"),
+    [
+        ("rule", [], {}),
+        ("marl", [], {"merge_gap_km": 0.05, "merge_spacing_km": 0.1, "merge_angle_free_deg": 90}),
+        (
+            "marl",
+            ["--merge-gap-km", "0.2"],
+            {"merge_gap_km": 0.2, "merge_spacing_km": 0.1, "merge_angle_free_deg": 90},
+        ),
+    ],
+)
+def test_each_controller_flies_its_admission_unless_the_run_sets_it(controller, flags, expected):
+    from experiments import evaluate
+    from experiments.cli import build_parser
+    from experiments.eval_config import EvalConfig
+    from experiments.trials import env_config
+
+    argv = ["eval", "--scenario", "merge", "--agents", "4", "--controller", controller]
+    args = build_parser().parse_args([*argv, "--flow", "adaptive", *flags, "--out", "unused"])
+    cfg = EvalConfig.from_namespace(args)
+    specs, run = evaluate.plan_specs(cfg)
+    assert run["flow_parameters"] == expected
+    flow = env_config(specs[0]).flow
+    assert flow == FlowConfig.adaptive_for(controller, **expected)
+    assert (flow.merge_gap_km, flow.merge_spacing_km, flow.merge_angle_free_deg) == (
+        expected.get("merge_gap_km", FlowConfig().merge_gap_km),
+        expected.get("merge_spacing_km", FlowConfig().merge_spacing_km),
+        expected.get("merge_angle_free_deg", FlowConfig().merge_angle_free_deg),
+    )
+
+
+def test_an_unknown_controller_has_no_admission():
+    with pytest.raises(ConfigError, match=r"controller='greedy' is not allowed.*'marl'"):
+        FlowConfig.adaptive_for("greedy")

@@ -73,5 +73,12 @@ def test_the_filters_fallback_rules_reach_the_flown_stacks_and_bad_ones_are_name
         merges=1, agents=2, rates=(6.0,), evasion="bearing", evade_trigger="condition"
     )
     assert (res["evasion"], res["evade_trigger"]) == ("bearing", "condition")
+    # each controller's admission (the learned stack's, the flow layer's defaults)
+    assert res["flow_parameters"] == {
+        "rule": {"merge_gap_km": 0.3, "merge_spacing_km": 0.2, "merge_angle_free_deg": 180},
+        "marl": {"merge_gap_km": 0.05, "merge_spacing_km": 0.1, "merge_angle_free_deg": 90},
+    }
+    md = flow_held_out.markdown(res)
+    assert "marl merge_angle_free_deg 90, merge_gap_km 0.05, merge_spacing_km 0.1" in md
     with pytest.raises(ConfigError, match="evade_trigger"):
         flow_held_out.compare_flows(merges=1, agents=2, rates=(6.0,), evade_trigger="never")
