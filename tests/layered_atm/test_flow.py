@@ -98,6 +98,17 @@ def test_merge_spacing_widens_only_where_streams_converge_wider_than_the_free_an
     assert np.all(wide[others] == 100.0)
 
 
+@pytest.mark.parametrize("name", ["merge", "double_merge", "split_merge", "combined"])
+def test_the_learned_admission_keeps_the_plain_spacing_on_every_paper_network(name):
+    """Every merge of the paper networks converges at 90 deg or less, so the learned
+    stack's admission (free angle 90) widens none of them, to the last bit."""
+    net = load_network(name)
+    learned = FlowConfig.adaptive_for("marl")
+    assert learned.merge_angle_free_deg == 90.0
+    assert np.all(merge_spacing_m(net, learned) == learned.merge_spacing_km * KM_TO_M)
+    assert max(merge_convergence_rad(net).values()) <= np.pi / 2
+
+
 def test_adaptive_flux_holds_at_a_merge_whose_spacing_the_convergence_widened():
     """On ``merge`` (streams converging at 90 deg) a free angle of 1 deg widens the
     spacing by (cos(0.5 deg) / cos(45 deg))^3 = 2.83: a reserve 5 % above what the plain
