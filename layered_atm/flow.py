@@ -180,37 +180,35 @@ class FlowConfig:
 
 
 # ---------------------------------------------------------------------------- geometry
-def merge_corridors(network: Network) -> tuple[int, ...]:
-    """Indices of the corridors that two or more distinct corridors lead into (over all
-    routes), in corridor order."""
+def _feeders(network: Network) -> dict[int, set[int]]:
+    """Per corridor index, the indices of the corridors that lead into it (over all
+    routes)."""
     pred: dict[int, set[int]] = {}
     for r in network.routes:
         idx = [network.corridor_index(c) for c in r]
         for a, b in zip(idx, idx[1:]):
             pred.setdefault(b, set()).add(a)
-    return tuple(sorted(c for c, p in pred.items() if len(p) >= 2))
+    return pred
+
+
+def merge_corridors(network: Network) -> tuple[int, ...]:
+    """Indices of the corridors that two or more distinct corridors lead into (over all
+    routes), in corridor order."""
+    return tuple(sorted(c for c, p in _feeders(network).items() if len(p) >= 2))
 
 
 def merge_convergence_rad(network: Network) -> dict[int, float]:
     """Per merge corridor (:func:`merge_corridors`): the widest angle (rad, in [0, pi])
     between the axes of two corridors that lead into it, the angle at which its streams
     converge."""
-    axis = []
-    for cor in network.corridors:
+    unit = {}
+    for c, cor in enumerate(network.corridors):
         dx, dy = cor.exit_km[0] - cor.entry_km[0], cor.exit_km[1] - cor.entry_km[1]
-        axis.append(np.array([dx, dy]) / math.hypot(dx, dy))
-    feeders: dict[int, set[int]] = {}
-    for r in network.routes:
-        idx = [network.corridor_index(c) for c in r]
-        for a, b in zip(idx, idx[1:]):
-            feeders.setdefault(b, set()).add(a)
+        unit[c] = np.array([dx, dy]) / math.hypot(dx, dy)
     return {
-        m: max(
-            math.acos(float(np.clip(axis[a] @ axis[b], -1.0, 1.0)))
-            for a in feeders[m]
-            for b in feeders[m]
-        )
-        for m in merge_corridors(network)
+        m: max(math.acos(float(np.clip(unit[a] @ unit[b], -1.0, 1.0))) for a in fed for b in fed)
+        for m, fed in sorted(_feeders(network).items())
+        if len(fed) >= 2
     }
 
 
@@ -264,8 +262,8 @@ class AdmissionZones:
     distance in m from its spawn point to the merge's entry gate), ``position[m]`` the
     merge's position in each route (-1: not on it), ``gate_m (routes, R)`` the route
     distances to each corridor's entry gate, ``entry_m (C, 2)`` / ``axis (C, 2)`` each
-    corridor's entry gate centre and axis, ``spacing_m (C,)`` each merge's spacing, ``gap_m`` the
-    merge gap, ``downstream_m`` the downstream range, ``trail_m`` the trail gap,
+    corridor's entry gate centre and axis, ``spacing_m (C,)`` each merge's spacing,
+    ``gap_m`` the merge gap, ``downstream_m`` the downstream range, ``trail_m`` the trail gap,
     ``guard_m`` the spawn guard (m), ``spawn_m (entries, 2)`` the nominal spawn points,
     ``floor_mps`` the speed floor, ``entry_of_route`` each route's entry point and
     ``users[m]`` the ``(entry point, d_m)`` pairs of the entry points that sense ``m``."""
