@@ -36,6 +36,12 @@ Barriers (pair state X = (x_i, x_j), normalised by the barrier separation s^2)
   not how the route part resolves a conflict; the straight part keeps the next seconds
   (and the whole segment of the step, T_s >= dt) certified as for ``closest_approach``.
   Relative degree 1 (in a, and in omega through the straight part).
+* ``turn_aware``: the least distance over [0, T] of the two aircraft, each predicted in
+  straight flight along its heading up to its route's next turn (the corner of
+  ``route``, where it heads towards it) and along the next leg's direction after it
+  (:func:`turn_aware`). Up to the turns it is ``closest_approach`` (heading and speed
+  act on it); beyond them two streams heading for one junction are predicted onto the
+  merge corridor instead of through each other. Relative degree 1 in both inputs.
 
 Discrete-time (high-order) CBF condition, relative degree r, gains gamma_m in (0, 1]::
 
@@ -111,6 +117,14 @@ STRAIGHT_STEPS = 4
 """Steps of straight flight the ``route`` barrier checks besides the routes (T_s / dt)."""
 CORNER_M = 1000.0
 """Furthest a route's predicted turn onto the next axis lies beyond the exit gate line (m)."""
+TURN_MIN_RAD = np.radians(10.0)
+"""Least change of direction at a route's corner that ``turn_aware`` counts as a turn
+(rad)."""
+TURN_ALIGN_RAD = np.radians(45.0)
+"""Largest angle between an aircraft's heading and the way to its corner for
+``turn_aware`` to predict the turn there (rad)."""
+TURN_AHEAD_S = 0.5
+"""Least time to a corner for ``turn_aware`` to predict the turn there (s)."""
 
 
 # ----------------------------------------------------------------------------- dynamics
@@ -194,6 +208,25 @@ def route_legs(x: ca.SX, r: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
     return corner, v * seg / ell, ell / v, v * d2
 
 
+def _least_squared_distance(legs_i: list, legs_j: list, horizon: ca.SX) -> ca.SX:
+    """Least squared distance over [0, T] between two paths of straight legs, each leg
+    ``(t_start, t_end, position at t_start, velocity)``: for every pair of legs that
+    overlap in time, [lo, hi] = [max of the starts, min(ends, T)], the relative position
+    r(t) = r(lo) + (t - lo) w is least at t - lo = clip(-r(lo) . w / (|w|^2 + eps), 0,
+    hi - lo); a window that is empty (hi < lo) counts as :data:`BIG`."""
+    best = ca.SX(BIG)
+    for t0a, t1a, pa, va in legs_i:
+        for t0b, t1b, pb, vb in legs_j:
+            lo = ca.fmax(t0a, t0b)
+            hi = ca.fmin(ca.fmin(t1a, t1b), horizon)
+            r0 = (pa + (lo - t0a) * va) - (pb + (lo - t0b) * vb)
+            w = va - vb
+            tau = ca.fmin(ca.fmax(-ca.dot(r0, w) / (ca.dot(w, w) + EPS_W2), 0.0), hi - lo)
+            m = r0 + tau * w
+            best = ca.fmin(best, ca.if_else(hi >= lo, ca.dot(m, m), BIG))
+    return best
+
+
 def route_prediction(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj: ca.SX) -> ca.SX:
     """h = min(squared least distance over [0, T] of the two predicted paths, each along its
     route (:func:`route_legs`), squared miss distance in straight flight over the first
@@ -203,27 +236,15 @@ def route_prediction(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj:
     sees what a heading does in the next seconds (a lateral closure inside a corridor,
     with a turn-rate gradient), the route part what the routes do over the look-ahead.
 
-    Leg a of i and leg b of j overlap in the time window [lo, hi] = [max of the starts,
-    min(ends, T)] (leg 1 on [0, t_1], leg 2 on [t_1, T]); on it the relative position is
-    r(t) = r(lo) + (t - lo) w_ab, w_ab = v_i u_i,a - v_j u_j,b, least at t - lo =
-    clip(-r(lo) . w_ab / (|w_ab|^2 + eps), 0, hi - lo); h takes the least of the 4
-    windows (an empty one, hi < lo, counts as :data:`BIG`). With both flags 0 this is
-    ``closest_approach``'s miss distance."""
+    Leg 1 on [0, t_1], leg 2 on [t_1, T]; h takes the least over the 4 windows in which
+    a leg of i and a leg of j overlap (:func:`_least_squared_distance`). With both flags
+    0 this is ``closest_approach``'s miss distance."""
     T = prm["horizon_s"]
     legs = []
     for x, r in ((xi, ri), (xj, rj)):
         corner, v1, t1, v2 = route_legs(x, r)
         legs.append([(ca.SX(0.0), t1, x[0:2], v1), (t1, T, corner, v2)])
-    best = ca.SX(BIG)
-    for t0a, t1a, pa, va in legs[0]:
-        for t0b, t1b, pb, vb in legs[1]:
-            lo = ca.fmax(t0a, t0b)
-            hi = ca.fmin(ca.fmin(t1a, t1b), T)
-            r0 = (pa + (lo - t0a) * va) - (pb + (lo - t0b) * vb)
-            w = va - vb
-            tau = ca.fmin(ca.fmax(-ca.dot(r0, w) / (ca.dot(w, w) + EPS_W2), 0.0), hi - lo)
-            m = r0 + tau * w
-            best = ca.fmin(best, ca.if_else(hi >= lo, ca.dot(m, m), BIG))
+    best = _least_squared_distance(legs[0], legs[1], T)
     r = xi[0:2] - xj[0:2]
     w = velocity(xi) - velocity(xj)
     t_s = ca.fmin(
@@ -233,15 +254,63 @@ def route_prediction(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj:
     return ca.fmin(best, ca.dot(m, m)) / prm["sep_m"] ** 2 - 1.0
 
 
+def _time_to_turn(x: ca.SX, r: ca.SX, horizon: ca.SX) -> ca.SX:
+    """Seconds until an aircraft following its route (flag 1) turns at the corner of
+    :func:`route_legs`: its time t_1 to the corner, where the corner lies at least
+    :data:`TURN_AHEAD_S` ahead, the aircraft heads towards it (within
+    :data:`TURN_ALIGN_RAD` of the first leg) and the next leg's direction differs from
+    the first leg's by more than :data:`TURN_MIN_RAD`; ``horizon`` otherwise (straight
+    flight: no route, a route that goes on straight, or an aircraft that has passed its
+    corner or flies away from it, such as one past its route's last gate)."""
+    _, v1, t1, v2 = route_legs(x, r)
+    u1 = v1 / (ca.sqrt(ca.dot(v1, v1)) + 1e-12)
+    u2 = v2 / (ca.sqrt(ca.dot(v2, v2)) + 1e-12)
+    heading = ca.vertcat(ca.cos(x[2]), ca.sin(x[2]))
+    turns = ca.logic_and(
+        ca.logic_and(r[0] > 0.5, t1 > TURN_AHEAD_S),
+        ca.logic_and(
+            ca.dot(heading, u1) > np.cos(TURN_ALIGN_RAD), ca.dot(u1, u2) < np.cos(TURN_MIN_RAD)
+        ),
+    )
+    return ca.if_else(turns, t1, horizon)
+
+
+def turn_aware(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj: ca.SX) -> ca.SX:
+    """h = (least squared distance over [0, T] of the two aircraft, each predicted in
+    straight flight along its heading up to its route's next turn and along the next
+    leg's direction after it) / s^2 - 1.
+
+    Aircraft k flies its velocity V_k for tau_k = :func:`_time_to_turn` seconds (to the
+    corner of :func:`route_legs`, or the whole look-ahead where no turn comes), then the
+    direction d_2 of its next leg at its speed from where the straight flight left it,
+    p_k + tau_k V_k; h takes the least of the four leg windows
+    (:func:`_least_squared_distance`). Up to the turns this is ``closest_approach``
+    (heading and speed both act on it); beyond them, two streams heading for one
+    junction from opposite sides are not predicted through each other and out of the far
+    side but onto the merge corridor, where they are held to the spacing they will fly
+    there, and a faster aircraft that turns in behind a slower one is seen closing on it
+    before both reach the junction. With no turn ahead within T (straight flight, or a
+    route that goes on straight) it is ``closest_approach``, exactly."""
+    horizon = prm["horizon_s"]
+    legs = []
+    for x, r in ((xi, ri), (xj, rj)):
+        _, _, _, v2 = route_legs(x, r)
+        tau = ca.fmin(_time_to_turn(x, r, horizon), horizon)
+        v = velocity(x)
+        legs.append([(ca.SX(0.0), tau, x[0:2], v), (tau, horizon, x[0:2] + tau * v, v2)])
+    return _least_squared_distance(legs[0], legs[1], horizon) / prm["sep_m"] ** 2 - 1.0
+
+
 BARRIERS: dict[str, Formula] = {
     "closest_approach": closest_approach,
     "hocbf_distance": squared_distance,
     "route": route_prediction,
+    "turn_aware": turn_aware,
 }
-FIRST_ORDER = frozenset({"closest_approach", "route"})
+FIRST_ORDER = frozenset({"closest_approach", "route", "turn_aware"})
 """Barriers of discrete relative degree 1: c(X, u) = h(F(X, u)) - (1 - gamma) h(X)
 (:attr:`BarrierModel.relative_degree`; ``hocbf_distance`` has 2)."""
-ROUTED = frozenset({"route"})
+ROUTED = frozenset({"route", "turn_aware"})
 """Barriers that read the routes (their pair input carries r_i, r_j)."""
 
 

@@ -101,8 +101,36 @@ command, a full-rate turn; it also sees the merges' conflicts persist down the t
 (correctly), so it acts more often. It stays an option (it never corrects two streams on
 parallel or diverging corridors for their heading wander, tests/safety/test_route_barrier).
 
-Separation used by the barriers: ``s = separation + margin`` for ``closest_approach``
-and ``route``
+``turn_aware`` (:mod:`safety.barriers`: straight flight along the heading up to each
+aircraft's next route turn, the next leg's direction after it) keeps what the two others
+each get right: the heading and speed levers of ``closest_approach`` up to the turns, and
+the routes beyond them, so that two streams heading for one junction from opposite sides
+are no longer predicted through each other and out of the far side (which
+``closest_approach`` resolves by turning them out of their corridors, or by the
+brake-and-turn-away command), while a faster aircraft that will turn in behind a slower
+one is seen closing on it. Flown on the same trials as the README's filter table (C % /
+filter active % / least exact separation km; 40 aircraft, 5 trials):
+
+    network        closest_approach      turn_aware
+    merge          99.82 / 3.46 / 0.202  100.00 / 4.46 / 0.230
+    double_merge   99.50 / 7.57 / 0.150  99.98 / 10.02 / 0.162
+    split_merge    100.00 / 0.00 / 0.291 100.00 / 0.01 / 0.291
+    combined       97.08 / 5.32 / 0.157  98.10 / 4.63 / 0.160
+
+and on 48 held-out merges (seeds 2026-2028) C 97.8 against 94.6, no episode below
+0.15 km (README). It is not the default: on a second set of 48 held-out merges (seeds
+2029-2031) it lost the separation in 2 episodes (least 0.131 km), and on
+``examples/networks/opposed_merge.yaml`` in 2 of 5 trials (0.133 km), where
+``closest_approach`` keeps it. On the latter (the episodes of the former are not yet
+analysed) its corner model turns an aircraft sharply at the corner,
+where under ``paper`` dynamics a turn of 75 deg at 65-80 m/s is an arc that begins some
+10 s before it, so two streams meeting almost head-on at one junction at the same time
+are predicted apart on the trunk while their arcs bring them together. And the filter's
+pair culling (:mod:`safety.pair_cull`) is exact for ``closest_approach`` only, so
+``turn_aware`` evaluates every pair in sensing range.
+
+Separation used by the barriers: ``s = separation + margin`` for ``closest_approach``,
+``route`` and ``turn_aware``
 (h >= 0 already certifies the whole straight segment of a step); for ``hocbf_distance``
 ``s = sqrt((separation + margin)^2 + (v_max dt)^2)``, so that two samples at distance
 >= s imply a between-step distance >= separation + margin for relative steps up to
