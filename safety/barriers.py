@@ -254,10 +254,11 @@ def route_prediction(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj:
     return ca.fmin(best, ca.dot(m, m)) / prm["sep_m"] ** 2 - 1.0
 
 
-def _time_to_turn(x: ca.SX, r: ca.SX, horizon: ca.SX) -> ca.SX:
-    """Seconds until an aircraft following its route (flag 1) turns at the corner of
-    :func:`route_legs`: its time t_1 to the corner, where the corner lies at least
-    :data:`TURN_AHEAD_S` ahead, the aircraft heads towards it (within
+def _next_turn(x: ca.SX, r: ca.SX, horizon: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """(tau, V_2): the seconds tau until an aircraft following its route (flag 1) turns at
+    the corner of :func:`route_legs`, and its velocity on the next leg (its speed along
+    the next leg's direction). tau is its time t_1 to the corner where the corner lies
+    at least :data:`TURN_AHEAD_S` ahead, the aircraft heads towards it (within
     :data:`TURN_ALIGN_RAD` of the first leg) and the next leg's direction differs from
     the first leg's by more than :data:`TURN_MIN_RAD`; ``horizon`` otherwise (straight
     flight: no route, a route that goes on straight, or an aircraft that has passed its
@@ -272,7 +273,7 @@ def _time_to_turn(x: ca.SX, r: ca.SX, horizon: ca.SX) -> ca.SX:
             ca.dot(heading, u1) > np.cos(TURN_ALIGN_RAD), ca.dot(u1, u2) < np.cos(TURN_MIN_RAD)
         ),
     )
-    return ca.if_else(turns, t1, horizon)
+    return ca.if_else(turns, t1, horizon), v2
 
 
 def turn_aware(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj: ca.SX) -> ca.SX:
@@ -280,7 +281,7 @@ def turn_aware(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj: ca.SX
     straight flight along its heading up to its route's next turn and along the next
     leg's direction after it) / s^2 - 1.
 
-    Aircraft k flies its velocity V_k for tau_k = :func:`_time_to_turn` seconds (to the
+    Aircraft k flies its velocity V_k for tau_k seconds (:func:`_next_turn`: to the
     corner of :func:`route_legs`, or the whole look-ahead where no turn comes), then the
     direction d_2 of its next leg at its speed from where the straight flight left it,
     p_k + tau_k V_k; h takes the least of the four leg windows
@@ -294,8 +295,8 @@ def turn_aware(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj: ca.SX
     horizon = prm["horizon_s"]
     legs = []
     for x, r in ((xi, ri), (xj, rj)):
-        _, _, _, v2 = route_legs(x, r)
-        tau = ca.fmin(_time_to_turn(x, r, horizon), horizon)
+        tau, v2 = _next_turn(x, r, horizon)
+        tau = ca.fmin(tau, horizon)
         v = velocity(x)
         legs.append([(ca.SX(0.0), tau, x[0:2], v), (tau, horizon, x[0:2] + tau * v, v2)])
     return _least_squared_distance(legs[0], legs[1], horizon) / prm["sep_m"] ** 2 - 1.0
