@@ -117,17 +117,17 @@ filter active % / least exact separation km; 40 aircraft, 5 trials):
     split_merge    100.00 / 0.00 / 0.291 100.00 / 0.01 / 0.291
     combined       97.08 / 5.32 / 0.157  98.10 / 4.63 / 0.160
 
-and on 48 held-out merges (seeds 2026-2028) C 97.8 against 94.6, no episode below
-0.15 km (README). It is not the default: on a second set of 48 held-out merges (seeds
+and on 48 held-out merges (seeds 2026-2028) C 97.8 against 94.6, no episode below 0.15
+km (README). It is not the default: on a second set of 48 held-out merges (seeds
 2029-2031) it lost the separation in 2 episodes (least 0.131 km), and on
 ``examples/networks/opposed_merge.yaml`` in 2 of 5 trials (0.133 km), where
-``closest_approach`` keeps it. On the latter (the episodes of the former are not yet
-analysed) its corner model turns an aircraft sharply at the corner,
-where under ``paper`` dynamics a turn of 75 deg at 65-80 m/s is an arc that begins some
-10 s before it, so two streams meeting almost head-on at one junction at the same time
-are predicted apart on the trunk while their arcs bring them together. And the filter's
-pair culling (:mod:`safety.pair_cull`) is exact for ``closest_approach`` only, so
-``turn_aware`` evaluates every pair in sensing range.
+``closest_approach`` keeps it. In both networks looked at (``opposed_merge``, and one of
+the two held-out merges, where a stream turns 88 deg onto the merge corridor) its corner
+model turns an aircraft sharply at the corner, where under ``paper`` dynamics a turn of
+75-90 deg at 55-80 m/s is an arc that begins some 10-13 s before it, so two aircraft due
+at one junction together are predicted apart on the merge corridor while their arcs
+bring them together. And the filter's pair culling (:mod:`safety.pair_cull`) is exact
+for ``closest_approach`` only, so ``turn_aware`` evaluates every pair in sensing range.
 
 Separation used by the barriers: ``s = separation + margin`` for ``closest_approach``,
 ``route`` and ``turn_aware``
