@@ -126,8 +126,9 @@ the two held-out merges, where a stream turns 88 deg onto the merge corridor) it
 model turns an aircraft sharply at the corner, where under ``paper`` dynamics a turn of
 75-90 deg at 55-80 m/s is an arc that begins some 10-13 s before it, so two aircraft due
 at one junction together are predicted apart on the merge corridor while their arcs
-bring them together. And the filter's pair culling (:mod:`safety.pair_cull`) is exact
-for ``closest_approach`` only, so ``turn_aware`` evaluates every pair in sensing range.
+bring them together (a first model of the arc, two chords, did not mend it). And the
+filter's pair culling (:mod:`safety.pair_cull`) is exact for ``closest_approach`` only,
+so ``turn_aware`` evaluates every pair in sensing range.
 
 Separation used by the barriers: ``s = separation + margin`` for ``closest_approach``,
 ``route`` and ``turn_aware``
