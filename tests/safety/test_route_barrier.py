@@ -41,26 +41,31 @@ def one_step(f, state, nominal, cor):
     )
 
 
-def test_without_routes_it_is_closest_approach():
-    """Flag 0 for both aircraft: the same pair terms as ``closest_approach`` (up to the
-    regularisers, 1e-6; its straight part only shortens the look-ahead of a straight
-    path, which the route part already covers in full)."""
-    rng = np.random.default_rng(4)
-    P = 200
+def random_pair_inputs(seed: int, P: int = 200):
+    """Random own and neighbour states ``(P, 4)`` in a 3 km square and own commands
+    ``(P, 2)``: the pair inputs of a barrier without routes."""
+    rng = np.random.default_rng(seed)
     x = np.column_stack(
         (rng.uniform(0, 3000, (P, 2)), rng.uniform(-3, 3, P), rng.uniform(31, 90, P))
     )
     y = np.column_stack(
         (rng.uniform(0, 3000, (P, 2)), rng.uniform(-3, 3, P), rng.uniform(31, 90, P))
     )
-    u = rng.uniform(-0.05, 0.05, (P, 2))
-    zero = np.zeros((P, 10))
-    route = get_barrier_model("route")
-    ca = get_barrier_model("closest_approach")
+    return x, y, rng.uniform(-0.05, 0.05, (P, 2))
+
+
+@pytest.mark.parametrize(("name", "tol"), [("route", 1e-6), ("turn_aware", 1e-12)])
+def test_without_routes_it_is_closest_approach(name, tol):
+    """Flag 0 for both aircraft: the same pair terms as ``closest_approach`` (``route``
+    up to the regularisers, 1e-6: its straight part only shortens the look-ahead of a
+    straight path, which the route part already covers in full; ``turn_aware`` to
+    rounding)."""
+    x, y, u = random_pair_inputs(4)
+    zero = np.zeros((x.shape[0], 10))
     prm = CBFConfig(dynamics=DYN).barrier_params()
-    a = route.evaluate_pairs(np.concatenate((x, y, u, zero, zero), 1), prm)
-    b = ca.evaluate_pairs(np.concatenate((x, y, u), 1), prm)
-    assert np.allclose(a, b, atol=1e-6, rtol=1e-6)
+    a = get_barrier_model(name).evaluate_pairs(np.concatenate((x, y, u, zero, zero), 1), prm)
+    b = get_barrier_model("closest_approach").evaluate_pairs(np.concatenate((x, y, u), 1), prm)
+    assert np.allclose(a, b, atol=tol, rtol=tol)
 
 
 def test_parallel_corridors_trigger_no_correction():

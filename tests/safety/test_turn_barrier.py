@@ -9,6 +9,7 @@ import pytest
 from layered_atm.config import DynamicsConfig
 from safety import STATUS_NOMINAL, CBFConfig, CBFFilter
 from safety.barriers import BarrierModel, get_barrier_model
+from tests.safety.test_route_barrier import random_pair_inputs
 
 DYN = DynamicsConfig.from_profile("paper")
 NAME = "turn_aware"
@@ -70,31 +71,19 @@ def _one_step(name: str, states, routes):
     )
 
 
-def test_without_a_turn_ahead_it_is_closest_approach():
-    """Straight flight (flag 0), or a route that goes on straight (next axis = axis):
-    the same pair terms as ``closest_approach``, to rounding."""
-    rng = np.random.default_rng(5)
-    P = 200
-    x = np.column_stack(
-        (rng.uniform(0, 3000, (P, 2)), rng.uniform(-3, 3, P), rng.uniform(31, 90, P))
-    )
-    y = np.column_stack(
-        (rng.uniform(0, 3000, (P, 2)), rng.uniform(-3, 3, P), rng.uniform(31, 90, P))
-    )
-    u = rng.uniform(-0.05, 0.05, (P, 2))
-    turn = get_barrier_model(NAME)
-    plain = get_barrier_model("closest_approach")
+def test_on_a_route_that_goes_on_straight_it_is_closest_approach():
+    """Flag 1 on the route's last corridor (heading along its axis, the next axis the
+    same): no turn ahead, the same pair terms as ``closest_approach``, to rounding
+    (flag 0: ``test_route_barrier.test_without_routes_it_is_closest_approach``)."""
+    x, y, u = random_pair_inputs(5)
+    P = x.shape[0]
     prm = CBFConfig(dynamics=DYN).barrier_params()
-    ref = plain.evaluate_pairs(np.concatenate((x, y, u), 1), prm)
-    no_route = np.zeros((P, 10))
-    got = turn.evaluate_pairs(np.concatenate((x, y, u, no_route, no_route), 1), prm)
-    assert np.allclose(got, ref, rtol=1e-12, atol=1e-12)
-    # on the route's last corridor: heading along its axis, the next axis the same
+    ref = get_barrier_model("closest_approach").evaluate_pairs(np.concatenate((x, y, u), 1), prm)
     axis = np.column_stack((np.cos(x[:, 2]), np.sin(x[:, 2])))
     axis_j = np.column_stack((np.cos(y[:, 2]), np.sin(y[:, 2])))
     r_i = np.column_stack((np.ones(P), x[:, :2], axis, np.full(P, 500.0), x[:, :2], axis))
     r_j = np.column_stack((np.ones(P), y[:, :2], axis_j, np.full(P, 500.0), y[:, :2], axis_j))
-    got = turn.evaluate_pairs(np.concatenate((x, y, u, r_i, r_j), 1), prm)
+    got = get_barrier_model(NAME).evaluate_pairs(np.concatenate((x, y, u, r_i, r_j), 1), prm)
     assert np.allclose(got, ref, rtol=1e-9, atol=1e-9)
 
 
