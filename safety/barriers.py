@@ -38,10 +38,14 @@ Barriers (pair state X = (x_i, x_j), normalised by the barrier separation s^2)
   Relative degree 1 (in a, and in omega through the straight part).
 * ``turn_aware``: the least distance over [0, T] of the two aircraft, each predicted in
   straight flight along its heading up to its route's next turn (the corner of
-  ``route``, where it heads towards it) and along the next leg's direction after it
+  ``route``, where it heads towards it) and along the next leg's direction after it,
+  together with the straight-flight miss distance over the next T_s' = 6 dt
   (:func:`turn_aware`). Up to the turns it is ``closest_approach`` (heading and speed
   act on it); beyond them two streams heading for one junction are predicted onto the
-  merge corridor instead of through each other. Relative degree 1 in both inputs.
+  merge corridor instead of through each other. The straight part covers an aircraft
+  that turns later than its corner: under ``paper`` dynamics a turn of 75-90 deg is an
+  arc that bulges outside the corner, between the corner model and straight flight.
+  Relative degree 1 in both inputs.
 
 Discrete-time (high-order) CBF condition, relative degree r, gains gamma_m in (0, 1]::
 
@@ -125,6 +129,8 @@ TURN_ALIGN_RAD = np.radians(45.0)
 ``turn_aware`` to predict the turn there (rad)."""
 TURN_AHEAD_S = 0.5
 """Least time to a corner for ``turn_aware`` to predict the turn there (s)."""
+TURN_STRAIGHT_STEPS = 6
+"""Steps of straight flight ``turn_aware`` checks besides the turns (T_s' / dt)."""
 
 
 # ----------------------------------------------------------------------------- dynamics
@@ -159,13 +165,19 @@ def squared_distance(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri=None, rj=No
     return ca.dot(r, r) / prm["sep_m"] ** 2 - 1.0
 
 
-def closest_approach(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri=None, rj=None) -> ca.SX:
-    """h = (squared miss distance over [0, T] in straight flight) / s^2 - 1."""
+def straight_miss_squared(xi: ca.SX, xj: ca.SX, t_max: ca.SX) -> ca.SX:
+    """Squared miss distance (m^2) of two aircraft in straight flight over [0, t_max]: with
+    r = p_i - p_j, w = V_i - V_j, t* = clip(-r.w / (|w|^2 + eps), 0, t_max), |r + t* w|^2."""
     r = xi[0:2] - xj[0:2]
     w = velocity(xi) - velocity(xj)
-    t_star = ca.fmin(ca.fmax(-ca.dot(r, w) / (ca.dot(w, w) + EPS_W2), 0.0), prm["horizon_s"])
+    t_star = ca.fmin(ca.fmax(-ca.dot(r, w) / (ca.dot(w, w) + EPS_W2), 0.0), t_max)
     m = r + t_star * w
-    return ca.dot(m, m) / prm["sep_m"] ** 2 - 1.0
+    return ca.dot(m, m)
+
+
+def closest_approach(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri=None, rj=None) -> ca.SX:
+    """h = (squared miss distance over [0, T] in straight flight) / s^2 - 1."""
+    return straight_miss_squared(xi, xj, prm["horizon_s"]) / prm["sep_m"] ** 2 - 1.0
 
 
 def route_legs(x: ca.SX, r: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
@@ -245,13 +257,8 @@ def route_prediction(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj:
         corner, v1, t1, v2 = route_legs(x, r)
         legs.append([(ca.SX(0.0), t1, x[0:2], v1), (t1, T, corner, v2)])
     best = _least_squared_distance(legs[0], legs[1], T)
-    r = xi[0:2] - xj[0:2]
-    w = velocity(xi) - velocity(xj)
-    t_s = ca.fmin(
-        ca.fmax(-ca.dot(r, w) / (ca.dot(w, w) + EPS_W2), 0.0), STRAIGHT_STEPS * prm["dt_s"]
-    )
-    m = r + t_s * w
-    return ca.fmin(best, ca.dot(m, m)) / prm["sep_m"] ** 2 - 1.0
+    straight = straight_miss_squared(xi, xj, STRAIGHT_STEPS * prm["dt_s"])
+    return ca.fmin(best, straight) / prm["sep_m"] ** 2 - 1.0
 
 
 def _next_turn(x: ca.SX, r: ca.SX, horizon: ca.SX) -> tuple[ca.SX, ca.SX]:
@@ -277,21 +284,29 @@ def _next_turn(x: ca.SX, r: ca.SX, horizon: ca.SX) -> tuple[ca.SX, ca.SX]:
 
 
 def turn_aware(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj: ca.SX) -> ca.SX:
-    """h = (least squared distance over [0, T] of the two aircraft, each predicted in
+    """h = min(least squared distance over [0, T] of the two aircraft, each predicted in
     straight flight along its heading up to its route's next turn and along the next
-    leg's direction after it) / s^2 - 1.
+    leg's direction after it, squared miss distance in straight flight over the first
+    T_s' = :data:`TURN_STRAIGHT_STEPS` dt) / s^2 - 1.
 
     Aircraft k flies its velocity V_k for tau_k seconds (:func:`_next_turn`: to the
     corner of :func:`route_legs`, or the whole look-ahead where no turn comes), then the
     direction d_2 of its next leg at its speed from where the straight flight left it,
-    p_k + tau_k V_k; h takes the least of the four leg windows
+    p_k + tau_k V_k; the turn part takes the least of the four leg windows
     (:func:`_least_squared_distance`). Up to the turns this is ``closest_approach``
     (heading and speed both act on it); beyond them, two streams heading for one
     junction from opposite sides are not predicted through each other and out of the far
     side but onto the merge corridor, where they are held to the spacing they will fly
     there, and a faster aircraft that turns in behind a slower one is seen closing on it
-    before both reach the junction. With no turn ahead within T (straight flight, or a
-    route that goes on straight) it is ``closest_approach``, exactly."""
+    before both reach the junction.
+
+    The corner model turns an aircraft sharply at its corner. A turn that begins late (a
+    75-90 deg turn at 55-80 m/s needs 10-13 s at the ``paper`` turn rate) flies an arc
+    outside the corner, towards straight flight, where two aircraft due at one junction
+    together meet while their corner paths keep apart; the straight part holds such a
+    pair over the seconds before the turn. With no turn ahead within T (straight flight,
+    or a route that goes on straight) it is ``closest_approach``, exactly (the least over
+    [0, T] is at most the least over [0, T_s'])."""
     horizon = prm["horizon_s"]
     legs = []
     for x, r in ((xi, ri), (xj, rj)):
@@ -299,7 +314,9 @@ def turn_aware(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj: ca.SX
         tau = ca.fmin(tau, horizon)
         v = velocity(x)
         legs.append([(ca.SX(0.0), tau, x[0:2], v), (tau, horizon, x[0:2] + tau * v, v2)])
-    return _least_squared_distance(legs[0], legs[1], horizon) / prm["sep_m"] ** 2 - 1.0
+    turn = _least_squared_distance(legs[0], legs[1], horizon)
+    straight = straight_miss_squared(xi, xj, TURN_STRAIGHT_STEPS * prm["dt_s"])
+    return ca.fmin(turn, straight) / prm["sep_m"] ** 2 - 1.0
 
 
 BARRIERS: dict[str, Formula] = {

@@ -138,13 +138,40 @@ def test_a_pair_due_at_the_junction_together_is_held():
 
 def test_the_look_ahead_never_falls_below_the_straight_steps():
     """An aircraft at its turn (A 10 m before its exit) closing head-on on one 300 m away:
-    the look-ahead is the floor T_s = 4 s, within which they would meet, so h < 0."""
+    the straight part looks T_s' = 6 s ahead, within which they would meet, so h < 0."""
     a = _state(A_EXIT, A_AXIS, 10.0)
     b = a.copy()
     b[:2] = a[:2] + 300.0 * A_AXIS
     b[2] = a[2] + np.pi
     ra = _route(A_EXIT, A_AXIS)
     assert _h(NAME, a, b, ra, np.zeros(10)) < -0.9
+
+
+def test_a_turn_begun_late_is_held_by_the_straight_steps():
+    """A flies east 100 m before a 90 deg left turn at (0, 0); B comes the other way 60 m
+    north of A's line, 500 m ahead, 70 m/s each. On the corner path A turns north at the
+    corner and the two pass 0.17 km apart, clear of the barrier's 0.16 km; but a turn
+    begun there is an arc of 0.93 km radius at the ``paper`` turn rate that carries A
+    east of the corner, toward B: the straight part sees the 60 m miss 3.6 s on, and h
+    is its value."""
+    ra = np.array([1.0, -2000.0, 0.0, 1.0, 0.0, 2000.0, 0.0, 150.0, 0.0, 1.0])
+    a = np.array([-100.0, 0.0, 0.0, 70.0])
+    b = np.array([400.0, 60.0, np.pi, 70.0])
+    model = get_barrier_model(NAME)
+    prm = CBFConfig(dynamics=DYN).barrier_params()
+    z = np.concatenate((a, b, np.zeros(2), ra, np.zeros(10)))[None]
+    corner_only = prm.copy()
+    corner_only[2] = 0.0  # dt 0: the straight part is the current distance, 0.40 km
+    s = prm[0]
+    assert np.sqrt(model.evaluate_pairs(z, corner_only)[0, 0] + 1.0) * s == pytest.approx(
+        169.7, abs=0.1
+    )
+    h = model.evaluate_pairs(z, prm)[0, 0]
+    assert np.sqrt(h + 1.0) * s == pytest.approx(60.0, abs=1e-6)
+    six_s = prm.copy()
+    six_s[1] = 6.0
+    ref = get_barrier_model("closest_approach").evaluate_pairs(z[:, :10], six_s)[0, 0]
+    assert h == pytest.approx(ref, abs=1e-12)
 
 
 def test_compiled_terms_match_the_casadi_virtual_machine():
