@@ -102,33 +102,34 @@ command, a full-rate turn; it also sees the merges' conflicts persist down the t
 parallel or diverging corridors for their heading wander, tests/safety/test_route_barrier).
 
 ``turn_aware`` (:mod:`safety.barriers`: straight flight along the heading up to each
-aircraft's next route turn, the next leg's direction after it) keeps what the two others
-each get right: the heading and speed levers of ``closest_approach`` up to the turns, and
-the routes beyond them, so that two streams heading for one junction from opposite sides
-are no longer predicted through each other and out of the far side (which
-``closest_approach`` resolves by turning them out of their corridors, or by the
-brake-and-turn-away command), while a faster aircraft that will turn in behind a slower
-one is seen closing on it. Flown on the same trials as the README's filter table (C % /
-filter active % / least exact separation km; 40 aircraft, 5 trials):
+aircraft's next route turn, the next leg's direction after it, and straight flight over
+the next 6 s besides) keeps what the two others each get right: the heading and speed
+levers of ``closest_approach`` up to the turns, and the routes beyond them, so that two
+streams heading for one junction from opposite sides are no longer predicted through
+each other and out of the far side (which ``closest_approach`` resolves by turning them
+out of their corridors, or by the brake-and-turn-away command), while a faster aircraft
+that will turn in behind a slower one is seen closing on it. The 6 s of straight flight
+hold an aircraft whose turn begins late: under ``paper`` dynamics a turn of 75-90 deg at
+55-80 m/s is an arc of 10-13 s that bulges outside the corner, and the corner model
+alone predicted two aircraft due at one junction together apart on the merge corridor
+while their arcs brought them together (2 of 96 held-out merges and 2 of 5 trials on
+``examples/networks/opposed_merge.yaml`` below 0.15 km without the straight part).
+Flown on the same trials as the README's filter table (C % / filter active % / least
+exact separation km; 40 aircraft, 5 trials):
 
     network        closest_approach      turn_aware
-    merge          99.82 / 3.46 / 0.202  100.00 / 4.46 / 0.230
-    double_merge   99.50 / 7.57 / 0.150  99.98 / 10.02 / 0.162
+    merge          99.82 / 3.46 / 0.202  100.00 / 4.47 / 0.230
+    double_merge   99.50 / 7.57 / 0.150  99.90 / 10.14 / 0.163
     split_merge    100.00 / 0.00 / 0.291 100.00 / 0.01 / 0.291
-    combined       97.08 / 5.32 / 0.157  98.10 / 4.63 / 0.160
+    combined       97.08 / 5.32 / 0.157  98.06 / 4.82 / 0.160
 
-and on 48 held-out merges (seeds 2026-2028) C 97.8 against 94.6, no episode below 0.15
-km (README). It is not the default: on a second set of 48 held-out merges (seeds
-2029-2031) it lost the separation in 2 episodes (least 0.131 km), and on
-``examples/networks/opposed_merge.yaml`` in 2 of 5 trials (0.133 km), where
-``closest_approach`` keeps it. In both networks looked at (``opposed_merge``, and one of
-the two held-out merges, where a stream turns 88 deg onto the merge corridor) its corner
-model turns an aircraft sharply at the corner, where under ``paper`` dynamics a turn of
-75-90 deg at 55-80 m/s is an arc that begins some 10-13 s before it, so two aircraft due
-at one junction together are predicted apart on the merge corridor while their arcs
-bring them together (a first model of the arc, two chords, did not mend it). And the
-filter's pair culling (:mod:`safety.pair_cull`) is exact for ``closest_approach`` only,
-so ``turn_aware`` evaluates every pair in sensing range.
+and on 96 held-out merges (seeds 2026-2031) C 97.7 against 95.3 and 98.5 without a
+filter, no episode below 0.15 km (README). It is not the default yet for its cost: its
+pair terms take about 17 times those of ``closest_approach`` (3,100 instructions against
+370), and the filter's pair culling (:mod:`safety.pair_cull`) is exact for
+``closest_approach`` only, so ``turn_aware`` evaluates every pair in sensing range
+(``benchmarks/bench_safety_filter.py --barrier turn_aware``: 35 against 11 us per
+aircraft-step on the merge scene, 189 against 11 on the dense Monte-Carlo one).
 
 Separation used by the barriers: ``s = separation + margin`` for ``closest_approach``,
 ``route`` and ``turn_aware``
