@@ -102,6 +102,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "evasion",
             "evade_trigger",
             "filter_gamma",
+            "filter_barrier",
             "controller",
             "policy",
             "heterogeneous",

@@ -37,6 +37,8 @@ FILTERS = ("cbf", "mvp", "none")
 # EVADE_TRIGGERS; a test keeps them equal)
 EVASIONS = ("bearing", "predictive", "auto")
 EVADE_TRIGGERS = ("condition", "safe_set")
+# the CBF filter's separation barriers (safety.barriers.BARRIERS; a test keeps them equal)
+FILTER_BARRIERS = ("closest_approach", "hocbf_distance", "route", "turn_aware")
 CONTROLLERS = ("marl", "rule")
 BACKENDS = ("local", "ray")
 
@@ -56,7 +58,8 @@ class EvalConfig:
     None: the shipped policy trained for ``dynamics``; ``workers`` None: all cores;
     ``flow``: the flow layer that releases the metered aircraft
     (:class:`layered_atm.flow.FlowConfig` ``mode``; ``fixed`` is the paper's fixed
-    metering rate).
+    metering rate); ``filter_barrier`` None: the CBF filter's default barrier,
+    ``closest_approach``.
 
     The off-nominal world (:data:`OFF_NOMINAL_FIELDS`, nominal by default;
     :func:`off_nominal_parts` maps them onto the simulator's configs): ``noise_m``,
@@ -76,6 +79,7 @@ class EvalConfig:
     evasion: str | None = spec(None, choices=(None, *EVASIONS))
     evade_trigger: str | None = spec(None, choices=(None, *EVADE_TRIGGERS))
     filter_gamma: float | None = spec(None, gt=0, le=1)
+    filter_barrier: str | None = spec(None, choices=(None, *FILTER_BARRIERS))
     controller: str | None = spec(None, choices=(None, *CONTROLLERS))
     policy: str | None = None
     heterogeneous: float = spec(0.0, ge=0)
@@ -208,11 +212,11 @@ class EvalConfig:
 
 
 def check_fallback_flags(values: Any) -> None:  # noqa: ANN401
-    """ConfigError where ``values`` (an :class:`EvalConfig` or parsed flags) sets the CBF
-    filter's ``evasion``, ``evade_trigger`` or ``filter_gamma`` with a ``filter`` other
-    than ``cbf``."""
-    for name in ("evasion", "evade_trigger", "filter_gamma"):
-        value = getattr(values, name)
+    """ConfigError where ``values`` (an :class:`EvalConfig`, or parsed flags that may lack
+    some of these) sets the CBF filter's ``evasion``, ``evade_trigger``, ``filter_gamma``
+    or ``filter_barrier`` with a ``filter`` other than ``cbf``."""
+    for name in ("evasion", "evade_trigger", "filter_gamma", "filter_barrier"):
+        value = getattr(values, name, None)
         if value is not None and values.filter != "cbf":
             raise ConfigError(
                 f"{flag_of(name)} {value} needs --filter cbf (got --filter {values.filter})"
@@ -300,6 +304,13 @@ FLAGS: dict[str, dict[str, Any]] = {
         "step); default: 1 under --dynamics paper in the nominal world, 0.6 in an "
         "off-nominal one (noise, delays, dropout, wind, degraded or non-cooperative "
         "aircraft), 0.3 under authors_code (safety.CBFConfig.gamma)",
+    },
+    "filter_barrier": {
+        "choices": FILTER_BARRIERS,
+        "help": "with --filter cbf: the separation barrier (safety.CBFConfig.barrier): "
+        "closest_approach (straight flight over the look-ahead; the default), turn_aware "
+        "(straight flight up to each aircraft's next route turn, along the next corridor "
+        "after it), route (along the routes) or hocbf_distance (the distance itself)",
     },
     "controller": {
         "choices": CONTROLLERS,

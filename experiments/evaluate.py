@@ -58,6 +58,7 @@ import scipy.stats
 from experiments.eval_config import (
     EVADE_TRIGGERS,
     EVASIONS,
+    FILTER_BARRIERS,
     FILTERS,
     FLOW_PARAMETERS,
     OFF_NOMINAL_FIELDS,
@@ -137,6 +138,7 @@ SPEC_COLUMNS = (
     "evasion",
     "evade_trigger",
     "filter_gamma",
+    "filter_barrier",
     "dynamics",
     "spawn",
     "spawn_lookahead_s",
@@ -150,6 +152,7 @@ SPEC_COLUMNS = (
     *OFF_NOMINAL_FIELDS,
 )
 V_REF_MPS = 45.0
+DEFAULT_BARRIER = CBFConfig.barrier  # the CBF filter's separation barrier by default
 # releases per minute the episode length of a flow-managed run allows for (module docstring)
 FLOW_CAPACITY_FLOOR_PER_MIN = 3.0
 # 3: the flow layer (``flow``), entry delays, steady-state throughput, travel time from
@@ -313,6 +316,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         **off_nominal_parts(cfg),
     )
     evasion, evade_trigger = evasion_of(cfg)
+    barrier = cfg.filter_barrier or DEFAULT_BARRIER
     off_nominal = {name: getattr(cfg, name) for name in OFF_NOMINAL_FIELDS}
     if not off_nominal["noise_m"]:  # the tracker acts on traffic noise only
         off_nominal["track_window_s"] = 0.0
@@ -345,6 +349,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
                     evasion=evasion,
                     evade_trigger=evade_trigger,
                     filter_gamma=cfg.filter_gamma,
+                    filter_barrier=barrier,
                     dynamics=cfg.dynamics,
                     spawn=cfg.spawn,
                     spawn_lookahead_s=float(cfg.spawn_lookahead_s),
@@ -371,6 +376,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         "evasion": evasion,
         "evade_trigger": evade_trigger,
         "filter_gamma": cfg.filter_gamma,
+        "filter_barrier": barrier,
         "dynamics": cfg.dynamics,
         "spawn": cfg.spawn,
         "spawn_lookahead_s": float(cfg.spawn_lookahead_s),
@@ -400,6 +406,7 @@ _RUN_IDENTITY = (
     "evasion",
     "evade_trigger",
     "filter_gamma",
+    "filter_barrier",
     "dynamics",
     "spawn",
     "spawn_lookahead_s",
@@ -423,6 +430,7 @@ NOMINAL_WORLD = {
 }
 _RUN_DEFAULTS = {
     "filter_walls": False,
+    "filter_barrier": DEFAULT_BARRIER,
     "evasion": "bearing",
     "evade_trigger": "condition",
     "spawn_lookahead_s": 0.0,
@@ -548,6 +556,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
             "filter_gamma": run.get(
                 "filter_gamma", gamma_written_before(run["filter"], run["dynamics"])
             ),
+            "filter_barrier": run.get("filter_barrier", DEFAULT_BARRIER),
             "dynamics": run["dynamics"],
             "trials": run["trials"],
             "seed": run["seed"],
@@ -621,6 +630,11 @@ def validate_summary(d: Any) -> None:
             errs.append(f"{key!r} must be one of {list(choices)}")
         elif d.get(key, plain) != plain and d.get("filter") != "cbf":
             errs.append(f"{key!r} is only {d[key]!r} with 'filter' 'cbf'")
+    barrier = d.get("filter_barrier", DEFAULT_BARRIER)
+    if barrier not in FILTER_BARRIERS:
+        errs.append(f"'filter_barrier' must be one of {list(FILTER_BARRIERS)}")
+    elif barrier != DEFAULT_BARRIER and d.get("filter") != "cbf":
+        errs.append(f"'filter_barrier' is only {barrier!r} with 'filter' 'cbf'")
     gamma = d.get("filter_gamma")
     if gamma is not None:
         if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0 < gamma <= 1:
@@ -736,7 +750,8 @@ def filter_label(summary: dict[str, Any], gamma: bool = True) -> str:
     before the trigger was recorded flew ``condition``, before the rule ``bearing``); a
     decay rate set by ``--filter-gamma`` adds ``+gamma<G>`` (``cbf+gamma0.6``; a summary
     written before it was recorded flew :func:`experiments.trials.gamma_written_before`;
-    ``gamma=False`` leaves it out)."""
+    ``gamma=False`` leaves it out); a barrier other than ``closest_approach`` (``--filter-barrier``)
+    ends it with ``@<barrier>`` (``cbf@turn_aware``, as ``filter_held_out`` writes it)."""
     label = summary["filter"] + ("+walls" if summary.get("filter_walls") else "")
     if summary["filter"] != "cbf":
         return label
@@ -748,6 +763,9 @@ def filter_label(summary: dict[str, Any], gamma: bool = True) -> str:
     value = filter_gamma_of(summary)
     if gamma and value is not None:
         label += f"+gamma{value:g}"
+    barrier = summary.get("filter_barrier", DEFAULT_BARRIER)
+    if barrier != DEFAULT_BARRIER:
+        label += f"@{barrier}"
     return label
 
 

@@ -585,6 +585,7 @@ def _filter_figures(eps: Sequence[_Episode], root: Path, odir: Path) -> list[Fig
                 "evasion",
                 "evade_trigger",
                 "filter_gamma",
+                "filter_barrier",
                 "save_episode",
             )
         }

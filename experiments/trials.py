@@ -121,6 +121,8 @@ class TrialSpec:
     # the CBF filter's decay rate (None: the dynamics profile's default for the run's
     # world, nominal or off-nominal, safety.CBFConfig)
     filter_gamma: float | None = None
+    # the CBF filter's separation barrier (safety.barriers.BARRIERS)
+    filter_barrier: str = "closest_approach"
     dynamics: str = "paper"
     spawn: str = "metered"
     spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S
@@ -404,6 +406,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
         spec.evasion,
         spec.evade_trigger,
         spec.filter_gamma,
+        spec.filter_barrier,
         declared_sensing_error_m(cfg),
         declared_lead_time_s(cfg),
         cfg.off_nominal,
@@ -422,6 +425,7 @@ def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
                     evasion=spec.evasion,
                     evade_trigger=spec.evade_trigger,
                     gamma=spec.filter_gamma,
+                    barrier=spec.filter_barrier,
                     sensing_error_m=declared_sensing_error_m(cfg),
                     lead_time_s=declared_lead_time_s(cfg),
                     off_nominal=cfg.off_nominal,
@@ -447,6 +451,7 @@ _PER_TRIAL = (
     "filter_walls",
     "evasion",
     "evade_trigger",
+    "filter_barrier",
     "nmac_km",
 )
 
@@ -454,7 +459,7 @@ _PER_TRIAL = (
 def group_key(spec: TrialSpec) -> tuple:
     """What trials must share to fly in lockstep: every field of the spec but
     ``trial``, ``seed``, ``num_slow``, ``filter``, ``filter_walls``, ``evasion``,
-    ``evade_trigger``, ``nmac_km`` and
+    ``evade_trigger``, ``filter_barrier``, ``nmac_km`` and
     ``save_episode`` (scenario, aircraft count, controller, dynamics, traffic, episode
     length, ...)."""
     d = spec.identity()

@@ -9,7 +9,8 @@ exact and the exact minimum separation (km, the least over the trials), and for 
 non-cooperative rows I% exact and the minimum separation among cooperative aircraft only
 and against the non-cooperative one(s). ``--evasion``, ``--evade-trigger`` and
 ``--filter-gamma`` set the evasion rule, trigger and decay rate of the filter's arm
-(default: the dynamics profile's).
+(default: the dynamics profile's), ``--filter-barrier`` its separation barrier (default
+``closest_approach``).
 
 Levels (the first is each condition's "first level"): traffic position noise sigma 30 /
 100 m (tracked over 5 s, :mod:`layered_atm.perception`, and as received); sensing delay
@@ -130,7 +131,7 @@ def run(argv: Sequence[str] | None = None) -> str:
     p = base_parser(
         "off_nominal",
         __doc__,
-        ("controller", "policy", "evasion", "evade_trigger", "filter_gamma"),
+        ("controller", "policy", "evasion", "evade_trigger", "filter_gamma", "filter_barrier"),
         scenario="merge",
         agents=(20, 40),
         trials=3,
@@ -166,6 +167,7 @@ def run(argv: Sequence[str] | None = None) -> str:
                     "evasion": base.evasion if arm == "cbf" else None,
                     "evade_trigger": base.evade_trigger if arm == "cbf" else None,
                     "filter_gamma": base.filter_gamma if arm == "cbf" else None,
+                    "filter_barrier": base.filter_barrier if arm == "cbf" else None,
                 }
                 cfg = replace(base, scenario=scenario, out=str(out), filter=arm, **rule, **over)
                 row[arm] = evaluate.run_eval(cfg, log=lambda *_: None)

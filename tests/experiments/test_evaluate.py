@@ -426,3 +426,48 @@ def test_filter_gamma_reaches_the_filter_and_old_folders_read_as_gamma_0_6(tmp_p
     assert "--filter-gamma 0.6 needs --filter cbf" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="'filter_gamma' is only set with 'filter' 'cbf'"):
         evaluate.validate_summary({**d, "filter": "none"})
+
+
+def test_filter_barrier_reaches_the_filter_and_old_folders_read_as_closest_approach(
+    tmp_path, capsys
+):
+    """``--filter-barrier`` sets the CBF filter's separation barrier, is recorded and
+    labelled (``cbf@turn_aware``, reported apart from ``cbf``); a folder written before
+    the field existed flew ``closest_approach``: it resumes for the default and is
+    another run than ``--filter-barrier turn_aware``."""
+    from experiments import report, trials
+
+    head = ["eval", *TINY, "--agents", "3", "--trials", "1", "--filter", "cbf", "--workers", "1"]
+    out = tmp_path / "turn"
+    assert run_cli([*head, "--filter-barrier", "turn_aware", "--out", str(out)]) == 0
+    assert "filter cbf@turn_aware" in capsys.readouterr().out
+    d = json.loads((out / "summary.json").read_text())
+    assert d["filter_barrier"] == "turn_aware" and evaluate.filter_label(d) == "cbf@turn_aware"
+    assert report.group_runs([(out, d)])[0]["filters"] == ["cbf@turn_aware"]
+    spec = TrialSpec(**json.loads((out / "trials" / "N003_t0000.json").read_text())["spec"])
+    built = trials.build_stack(spec, trials.env_config(spec)).safety_filter.config
+    assert built.barrier == "turn_aware"
+    old = tmp_path / "old"
+    argv = [*head, "--out", str(old)]
+    assert run_cli(argv) == 0
+    assert json.loads((old / "summary.json").read_text())["filter_barrier"] == "closest_approach"
+    _as_written_before(old, "filter_barrier")
+    assert run_cli(argv) == 0
+    assert json.loads((old / "timing.json").read_text())["trials_run"] == 0
+    assert run_cli([*head, "--filter-barrier", "turn_aware", "--out", str(old)]) == 2
+    assert "filter_barrier differ" in capsys.readouterr().err
+    bad = [*head, "--filter-barrier", "straight", "--out", str(tmp_path / "bad")]
+    assert run_cli(bad) == 2
+    assert "--filter-barrier: invalid choice: 'straight'" in capsys.readouterr().err
+    none = ["eval", *TINY, "--filter", "none", "--filter-barrier", "route"]
+    assert run_cli([*none, "--out", str(tmp_path / "n")]) == 2
+    assert "--filter-barrier route needs --filter cbf" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="'filter_barrier' is only 'turn_aware' with"):
+        evaluate.validate_summary({**d, "filter": "none"})
+
+
+def test_the_eval_barrier_names_are_the_filters():
+    from experiments.eval_config import FILTER_BARRIERS
+    from safety.barriers import BARRIERS
+
+    assert FILTER_BARRIERS == tuple(BARRIERS)
