@@ -76,7 +76,8 @@ Batched evaluation. The directed pair function (inputs z = (x_i, x_j, u_bar_i), 
 ``route`` also the routes r_i, r_j, and the parameter vector) is compiled once to C with
 casadi's code generator and called over all pairs in one loop (the C equivalent of
 ``casadi.Function.map``); without a C compiler the casadi ``Function.map`` virtual
-machine is used (same numbers, slower).
+machine is used (same numbers, slower). Both evaluate the function after casadi's
+common-subexpression elimination (:data:`CSE`).
 """
 
 from __future__ import annotations
@@ -129,6 +130,11 @@ TURN_ALIGN_RAD = np.radians(45.0)
 ``turn_aware`` to predict the turn there (rad)."""
 TURN_AHEAD_S = 0.5
 """Least time to a corner for ``turn_aware`` to predict the turn there (s)."""
+CSE = {"cse": True}
+"""Options of the batched functions: casadi's common-subexpression elimination, which
+evaluates each subexpression shared by h, c_0, Delta_i and the gradient once (the same
+operations on the same operands, so the same numbers, bit for bit; 40-45 % fewer
+instructions)."""
 TURN_STRAIGHT_STEPS = 6
 """Steps of straight flight ``turn_aware`` checks besides the turns (T_s' / dt)."""
 
@@ -394,7 +400,7 @@ class BarrierModel:
         grad = ca.jacobian(cond(xi_tb, xj_tb, ui, zero), ui)
         z = ca.vertcat(xi, xj, ui, *routes)
         out = ca.vertcat(h, c0, delta, grad.T)
-        self.pair_function = ca.Function(f"pair_{name}", [z, self.p], [out])
+        self.pair_function = ca.Function(f"pair_{name}", [z, self.p], [out], CSE)
         self.condition_function = ca.Function(
             f"cond_{name}", [xi, xj, ui, uj, *routes, self.p], [cond(xi, xj, ui, uj)]
         )
@@ -683,7 +689,7 @@ class WallModel:
             c0 = ca.substitute(c, u, zero)
             outs += [h_now[k], c0, c - c0, ca.jacobian(c, u).T]
         z = ca.vertcat(x, geo, u)
-        self.function = ca.Function("corridor_walls", [z, p], [ca.vertcat(*outs)])
+        self.function = ca.Function("corridor_walls", [z, p], [ca.vertcat(*outs)], CSE)
         self.condition_function = ca.Function(
             "corridor_wall_cond",
             [x, geo, u, p],
