@@ -125,11 +125,14 @@ exact separation km; 40 aircraft, 5 trials):
 
 and on 96 held-out merges (seeds 2026-2031) C 97.7 against 95.3 and 98.5 without a
 filter, no episode below 0.15 km (README). It is not the default yet for its cost: its
-pair terms take about 17 times those of ``closest_approach`` (3,100 instructions against
-370), and the filter's pair culling (:mod:`safety.pair_cull`) is exact for
-``closest_approach`` only, so ``turn_aware`` evaluates every pair in sensing range
-(``benchmarks/bench_safety_filter.py --barrier turn_aware``: 35 against 11 us per
-aircraft-step on the merge scene, 189 against 11 on the dense Monte-Carlo one).
+pair terms take about 7 times those of ``closest_approach`` (1,816 instructions against
+204; ``benchmarks/bench_barrier_terms.py``), and the filter's pair culling
+(:mod:`safety.pair_cull`) is exact for ``closest_approach`` only, so ``turn_aware``
+evaluates every pair in sensing range (``benchmarks/bench_safety_filter.py --barrier
+turn_aware``: 22-26 against 10 us per aircraft-step on the merge scene, 52-70 against 11
+on the dense Monte-Carlo one). An exact cull of its rows (a compiled transcription of
+its row, as :mod:`safety.pair_cull` is of ``closest_approach``'s) is what it needs to
+become the default.
 
 Separation used by the barriers: ``s = separation + margin`` for ``closest_approach``,
 ``route`` and ``turn_aware``
