@@ -12,7 +12,7 @@ routes, demand times, speed ceilings), this compares:
   point of the centralized problem;
 * ``scheduled``, ``adaptive``, ``fixed``: the flow layers flown in the simulator by the
   decentralized stack (``--controller``, default the learned policy, and ``--filter``,
-  default the CBF filter).
+  default the CBF filter, with ``--filter-barrier``, default ``closest_approach``).
 
 Per row: the steady-state throughput (exits per minute over the middle half of the
 exits, :func:`layered_atm.flow_metrics.steady_throughput_per_min`) and the total delay,
@@ -74,7 +74,7 @@ from experiments.eval_config import (
     admission_parameters,
     check_fallback_flags,
 )
-from experiments.evaluate import default_episode_s
+from experiments.evaluate import DEFAULT_BARRIER, default_episode_s
 from experiments.trials import (
     TrialSpec,
     atomic_write_text,
@@ -324,6 +324,7 @@ def compare(
             evasion=args.evasion,
             evade_trigger=args.evade_trigger,
             filter_gamma=args.filter_gamma,
+            filter_barrier=args.filter_barrier or DEFAULT_BARRIER,
             spawn_lookahead_s=args.spawn_lookahead_s,
             **params,
         )
@@ -343,6 +344,8 @@ def compare(
         "rate_per_min": rate,
         "seed": seed,
         "flow_parameters": admission_parameters(args, args.controller),
+        "filter": args.filter,
+        "filter_barrier": args.filter_barrier or DEFAULT_BARRIER,
         "rows": rows,
         "solver": {k: v for k, v in central.items() if k != "exit_s"},
     }
@@ -411,7 +414,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mip-gap", type=float, default=1e-4, help="relative optimality gap")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the results (JSON)")
     add_eval_arguments(
-        p, (*FLOW_PARAMETERS, "evasion", "evade_trigger", "filter_gamma", "spawn_lookahead_s")
+        p,
+        (
+            *FLOW_PARAMETERS,
+            "evasion",
+            "evade_trigger",
+            "filter_gamma",
+            "filter_barrier",
+            "spawn_lookahead_s",
+        ),
     )
     return p
 

@@ -82,3 +82,29 @@ def test_the_filters_fallback_rules_reach_the_flown_stacks_and_bad_ones_are_name
     assert "marl merge_angle_free_deg 90, merge_gap_km 0.05, merge_spacing_km 0.1" in md
     with pytest.raises(ConfigError, match="evade_trigger"):
         flow_held_out.compare_flows(merges=1, agents=2, rates=(6.0,), evade_trigger="never")
+
+
+def test_the_filter_barrier_reaches_the_flown_stacks(tmp_path, monkeypatch):
+    """``--filter-barrier`` is the barrier of every flown row's filter and is recorded; it
+    needs ``--filter cbf``."""
+    import json
+
+    from experiments.ablations import price_of_decentralization
+
+    flown = []
+    episode_exits = price_of_decentralization._episode_exits
+
+    def recording(spec):  # noqa: ANN001, ANN202
+        flown.append(spec.filter_barrier)
+        return episode_exits(spec)
+
+    monkeypatch.setattr(price_of_decentralization, "_episode_exits", recording)
+    out = tmp_path / "price.json"
+    argv = ["--scenarios", "merge", "--agents", "4", "--trials", "1", "--out", str(out)]
+    price_of_decentralization.run([*argv, "--filter-barrier", "turn_aware"])
+    assert flown == ["turn_aware"] * len(price_of_decentralization.FLOWN)
+    assert json.loads(out.read_text())[0]["filter_barrier"] == "turn_aware"
+    with pytest.raises(ConfigError, match="--filter-barrier route needs --filter cbf"):
+        price_of_decentralization.run(
+            ["--agents", "4", "--filter", "none", "--filter-barrier", "route"]
+        )
