@@ -133,7 +133,7 @@ TURN_AHEAD_S = 0.5
 CSE = {"cse": True}
 """Options of the batched functions: casadi's common-subexpression elimination, which
 evaluates each subexpression shared by h, c_0, Delta_i and the gradient once (the same
-operations on the same operands, so the same numbers, bit for bit; 40-45 % fewer
+operations on the same operands, so the same numbers, bit for bit; 38-54 % fewer
 instructions)."""
 TURN_STRAIGHT_STEPS = 6
 """Steps of straight flight ``turn_aware`` checks besides the turns (T_s' / dt)."""
