@@ -113,13 +113,14 @@ def fly_variants(args, labels: list[str]) -> dict[str, dict[str, dict[str, float
         for n in sorted({s.agents for s in specs}):
             group = [s for s in specs if s.agents == n]
             configs = [env_config(s) for s in group]
+            policy = build_stack(group[0], configs[0]).policy  # one proposal for the lockstep
             stacks = []
             for spec, cfg in zip(group, configs, strict=True):
                 base = build_stack(spec, cfg)
                 filt = None
                 if label != "none":
                     filt = CBFFilter(replace(base.safety_filter.config, **fields[label]))
-                stacks.append(Stack(base.policy, filt))
+                stacks.append(Stack(policy, filt))
             rows = []
             for rec, flog in run_episodes(net, stacks, n, configs, seeds=[s.seed for s in group]):
                 rows.append({**episode_metrics(rec), **flog.summary()})

@@ -81,6 +81,30 @@ def test_ablation_filter_vs_none(tmp_path):
     assert (tmp_path / "comparison.md").is_file()
 
 
+def test_filter_variants_fly_with_the_rule_based_controller(tmp_path):
+    """Several trials of the rule-based controller fly the variants in lockstep (one
+    proposal for all)."""
+    text = filter_vs_none.run(
+        [
+            "--agents",
+            "3",
+            "--trials",
+            "2",
+            "--episode-s",
+            "60",
+            "--controller",
+            "rule",
+            "--variants",
+            "turn_aware",
+            "--variants-only",
+            "--no-progress",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert "| turn_aware | 3 |" in text and "| none | 3 |" in text
+
+
 def test_filter_variant_labels_give_their_fields_and_bad_ones_are_named():
     f = filter_vs_none.variant_fields
     assert f("closest_approach") == {"barrier": "closest_approach", "corridor_walls": False}
