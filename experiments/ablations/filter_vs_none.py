@@ -19,6 +19,8 @@ filter of the ``authors_code`` fallback rules). It prints one
 row per variant and aircraft count: mean C%, speed, I% exact, the filter's activity (> 1%
 of an actuator range, and any change), and the least exact separation over the trials
 with the number of trials below the 0.15 km standard (the ``none`` arm's row first).
+``--flow`` releases the metered aircraft through that flow layer in every arm
+(``layered-atm eval --flow``; default ``fixed``).
 """
 
 from __future__ import annotations
@@ -152,7 +154,7 @@ def variants_table(res: dict[str, dict[str, dict[str, float]]]) -> str:
 
 
 def run(argv=None) -> str:  # noqa: ANN001
-    p = base_parser("filter_vs_none", __doc__, ("controller", "policy", "heterogeneous"))
+    p = base_parser("filter_vs_none", __doc__, ("controller", "policy", "heterogeneous", "flow"))
     p.add_argument(
         "--variants",
         nargs="*",

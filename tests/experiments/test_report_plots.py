@@ -81,6 +81,15 @@ def test_ablation_filter_vs_none(tmp_path):
     assert (tmp_path / "comparison.md").is_file()
 
 
+def test_ablation_filter_vs_none_flies_every_arm_through_the_flow_layer(tmp_path):
+    argv = ["--agents", "2", "--trials", "1", "--episode-s", "130", "--controller", "rule"]
+    filter_vs_none.run(
+        [*argv, "--workers", "1", "--no-progress", "--flow", "adaptive", "--out", str(tmp_path)]
+    )
+    for arm in ("none", "cbf", "mvp"):
+        assert json.loads((tmp_path / arm / "run.json").read_text())["flow"] == "adaptive"
+
+
 def test_filter_variants_fly_with_the_rule_based_controller(tmp_path):
     """Several trials of the rule-based controller fly the variants in lockstep (one
     proposal for all)."""
