@@ -42,13 +42,15 @@ def compare_flows(
     evade_trigger: str | None = None,
     spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S,
     filter_gamma: float | None = None,
+    filter_barrier: str | None = None,
 ) -> dict[str, Any]:
     """Every controller and flow layer on the same held-out merges (module docstring);
     ``adaptive`` sets :class:`~layered_atm.flow.FlowConfig` parameters of the adaptive
     flow for both controllers (km; the others each controller's,
     :data:`~layered_atm.flow.ADMISSION_DEFAULTS`); ``evasion``, ``evade_trigger`` and
     ``filter_gamma`` (its ``gamma``) those of the CBF filter (None: the dynamics
-    profile's defaults); ``spawn_lookahead_s`` the metered entry's look-ahead
+    profile's defaults), ``filter_barrier`` its separation barrier (None:
+    ``closest_approach``); ``spawn_lookahead_s`` the metered entry's look-ahead
     (:class:`~layered_atm.config.EnvConfig`)."""
     from controllers import RuleBasedController, load_policy
     from experiments.evaluate import default_episode_s
@@ -75,6 +77,7 @@ def compare_flows(
             evasion=evasion,
             evade_trigger=evade_trigger,
             gamma=filter_gamma,
+            **({} if filter_barrier is None else {"barrier": filter_barrier}),
         )
     )
     policies = {
@@ -92,6 +95,7 @@ def compare_flows(
         "evasion": filt.config.evasion,
         "evade_trigger": filt.config.evade_trigger,
         "filter_gamma": filt.config.gamma,
+        "filter_barrier": filt.config.barrier,
         "spawn_lookahead_s": spawn_lookahead_s,
         "results": {},
     }
@@ -138,7 +142,7 @@ def compare_flows(
 def markdown(res: dict[str, Any]) -> str:
     lines = [
         f"Held-out merges: {res['merges']} (seed {res['seed']}), {res['agents']} aircraft, "
-        "CBF filter, paper dynamics; adaptive: "
+        f"CBF filter ({res.get('filter_barrier', 'closest_approach')}), paper dynamics; adaptive: "
         + "; ".join(
             f"{ctl} " + ", ".join(f"{k} {v:g}" for k, v in sorted(params.items()))
             for ctl, params in res["flow_parameters"].items()
@@ -168,7 +172,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rates", type=float, nargs="+", default=[6.0, 24.0], metavar="R")
     ap.add_argument("--out", default=None, metavar="FILE", help="also write the results (JSON)")
     add_eval_arguments(
-        ap, (*FLOW_PARAMETERS, "evasion", "evade_trigger", "filter_gamma", "spawn_lookahead_s")
+        ap,
+        (
+            *FLOW_PARAMETERS,
+            "evasion",
+            "evade_trigger",
+            "filter_gamma",
+            "filter_barrier",
+            "spawn_lookahead_s",
+        ),
     )
     args = ap.parse_args(argv)
     try:
@@ -181,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
             evasion=args.evasion,
             evade_trigger=args.evade_trigger,
             filter_gamma=args.filter_gamma,
+            filter_barrier=args.filter_barrier,
             spawn_lookahead_s=args.spawn_lookahead_s,
         )
     except ConfigError as exc:
