@@ -124,7 +124,9 @@ exact separation km; 40 aircraft, 5 trials):
     combined       97.08 / 5.32 / 0.157  98.06 / 4.82 / 0.160
 
 and on 96 held-out merges (seeds 2026-2031) C 97.7 against 95.3 and 98.5 without a
-filter, no episode below 0.15 km (README). It is not the default yet for its cost: its
+filter, no episode below 0.15 km (README); all of this under ``paper`` dynamics (under
+``authors_code`` it lost the separation in 1 of 5 double-merge trials, 0.139 km, where
+``closest_approach`` kept it). It is not the default yet for its cost: its
 pair terms take about 7 times those of ``closest_approach`` (1,816 instructions against
 204; ``benchmarks/bench_barrier_terms.py``), and the filter's pair culling
 (:mod:`safety.pair_cull`) is exact for ``closest_approach`` only, so ``turn_aware``
