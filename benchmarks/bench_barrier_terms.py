@@ -35,12 +35,13 @@ def plain_model(name: str) -> BarrierModel:
 
 def random_pairs(n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
     """States x_i, x_j (n, 4) and linearisation points u_bar (n, 2)."""
-    x = np.column_stack(
-        (rng.uniform(-1e3, 1e3, (n, 2)), rng.uniform(-np.pi, np.pi, n), rng.uniform(31, 90, n))
-    )
-    y = np.column_stack(
-        (rng.uniform(-1e3, 1e3, (n, 2)), rng.uniform(-np.pi, np.pi, n), rng.uniform(31, 90, n))
-    )
+
+    def states() -> np.ndarray:
+        return np.column_stack(
+            (rng.uniform(-1e3, 1e3, (n, 2)), rng.uniform(-np.pi, np.pi, n), rng.uniform(31, 90, n))
+        )
+
+    x, y = states(), states()
     u = np.column_stack((rng.uniform(-0.075, 0.075, n), rng.uniform(-1.0, 2.0, n)))
     return x, y, u
 

@@ -69,6 +69,7 @@ from experiments.eval_config import (
     off_nominal_parts,
 )
 from experiments.trials import (
+    DEFAULT_BARRIER,
     SHIPPED_POLICIES,
     TrialSpec,
     TrialStore,
@@ -152,7 +153,6 @@ SPEC_COLUMNS = (
     *OFF_NOMINAL_FIELDS,
 )
 V_REF_MPS = 45.0
-DEFAULT_BARRIER = CBFConfig.barrier  # the CBF filter's separation barrier by default
 # releases per minute the episode length of a flow-managed run allows for (module docstring)
 FLOW_CAPACITY_FLOOR_PER_MIN = 3.0
 # 3: the flow layer (``flow``), entry delays, steady-state throughput, travel time from
@@ -750,8 +750,9 @@ def filter_label(summary: dict[str, Any], gamma: bool = True) -> str:
     before the trigger was recorded flew ``condition``, before the rule ``bearing``); a
     decay rate set by ``--filter-gamma`` adds ``+gamma<G>`` (``cbf+gamma0.6``; a summary
     written before it was recorded flew :func:`experiments.trials.gamma_written_before`;
-    ``gamma=False`` leaves it out); a barrier other than ``closest_approach`` (``--filter-barrier``)
-    ends it with ``@<barrier>`` (``cbf@turn_aware``, as ``filter_held_out`` writes it)."""
+    ``gamma=False`` leaves it out); a barrier other than ``closest_approach``
+    (``--filter-barrier``) ends it with ``@<barrier>`` (``cbf@turn_aware``, as
+    ``filter_held_out`` writes it)."""
     label = summary["filter"] + ("+walls" if summary.get("filter_walls") else "")
     if summary["filter"] != "cbf":
         return label

@@ -74,6 +74,9 @@ DEFAULT_CHECKPOINT = ROOT / "controllers" / "checkpoints" / "default.pt"
 LOCKSTEP_MAX_TRIALS = 50
 LOCKSTEP_MAX_AIRCRAFT_STEPS = 4_000_000
 
+DEFAULT_BARRIER = CBFConfig.barrier
+"""The CBF filter's separation barrier where a run names none (``--filter-barrier``)."""
+
 
 # Paper Table II: 50 trials for 10-30 aircraft, 10 for 40.
 def paper_trials(agents: int) -> int:
@@ -122,7 +125,7 @@ class TrialSpec:
     # world, nominal or off-nominal, safety.CBFConfig)
     filter_gamma: float | None = None
     # the CBF filter's separation barrier (safety.barriers.BARRIERS)
-    filter_barrier: str = "closest_approach"
+    filter_barrier: str = DEFAULT_BARRIER
     dynamics: str = "paper"
     spawn: str = "metered"
     spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S

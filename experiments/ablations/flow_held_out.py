@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from experiments.eval_config import FLOW_PARAMETERS, add_eval_arguments, flow_parameters
-from experiments.trials import atomic_write_text, json_safe
+from experiments.trials import DEFAULT_BARRIER, atomic_write_text, json_safe
 from layered_atm.config import SEPARATION_KM, SPAWN_LOOKAHEAD_S
 from layered_atm.validation import ConfigError
 
@@ -77,7 +77,7 @@ def compare_flows(
             evasion=evasion,
             evade_trigger=evade_trigger,
             gamma=filter_gamma,
-            **({} if filter_barrier is None else {"barrier": filter_barrier}),
+            barrier=filter_barrier or DEFAULT_BARRIER,
         )
     )
     policies = {
@@ -142,7 +142,7 @@ def compare_flows(
 def markdown(res: dict[str, Any]) -> str:
     lines = [
         f"Held-out merges: {res['merges']} (seed {res['seed']}), {res['agents']} aircraft, "
-        f"CBF filter ({res.get('filter_barrier', 'closest_approach')}), paper dynamics; adaptive: "
+        f"CBF filter ({res['filter_barrier']}), paper dynamics; adaptive: "
         + "; ".join(
             f"{ctl} " + ", ".join(f"{k} {v:g}" for k, v in sorted(params.items()))
             for ctl, params in res["flow_parameters"].items()

@@ -74,8 +74,9 @@ from experiments.eval_config import (
     admission_parameters,
     check_fallback_flags,
 )
-from experiments.evaluate import DEFAULT_BARRIER, default_episode_s
+from experiments.evaluate import default_episode_s
 from experiments.trials import (
+    DEFAULT_BARRIER,
     TrialSpec,
     atomic_write_text,
     build_stack,
@@ -273,6 +274,7 @@ def compare(
     the solver's report."""
     network = load_network(scenario)
     interval = 60.0 * len(network.entry_corridors) / rate
+    barrier = args.filter_barrier or DEFAULT_BARRIER
     cfg = EnvConfig(
         dynamics=DynamicsConfig.from_profile(args.dynamics),
         metering_interval_s=interval,
@@ -324,7 +326,7 @@ def compare(
             evasion=args.evasion,
             evade_trigger=args.evade_trigger,
             filter_gamma=args.filter_gamma,
-            filter_barrier=args.filter_barrier or DEFAULT_BARRIER,
+            filter_barrier=barrier,
             spawn_lookahead_s=args.spawn_lookahead_s,
             **params,
         )
@@ -345,7 +347,7 @@ def compare(
         "seed": seed,
         "flow_parameters": admission_parameters(args, args.controller),
         "filter": args.filter,
-        "filter_barrier": args.filter_barrier or DEFAULT_BARRIER,
+        "filter_barrier": barrier,
         "rows": rows,
         "solver": {k: v for k, v in central.items() if k != "exit_s"},
     }
