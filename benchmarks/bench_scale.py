@@ -17,6 +17,7 @@ from the first to the last count and the peak resident memory of the process. La
 zero commands, timed in the same run.
 
     python benchmarks/bench_scale.py [--agents 1000 3000 10000] [--steps 20] [--warm 5]
+        [--barrier closest_approach|turn_aware|...] [--stacks rule rule+cbf learned learned+cbf]
 """
 
 from __future__ import annotations
@@ -46,9 +47,12 @@ class ZeroPolicy:
         return np.zeros(obs.active.shape + (2,))
 
 
-def stack_of(name: str, dyn: DynamicsConfig, learned: FastPolicy) -> Stack:
+def stack_of(name: str, dyn: DynamicsConfig, learned: FastPolicy, barrier: str | None) -> Stack:
     policy = learned if name.startswith("learned") else RuleBasedController(dyn)
-    filt = CBFFilter(CBFConfig(dynamics=dyn)) if name.endswith("+cbf") else None
+    filt = None
+    if name.endswith("+cbf"):
+        chosen = {} if barrier is None else {"barrier": barrier}
+        filt = CBFFilter(CBFConfig(dynamics=dyn, **chosen))
     return Stack(policy, filt)
 
 
@@ -78,21 +82,24 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--warm", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=3, help="combined episodes per policy")
+    ap.add_argument("--barrier", default=None, help="the filter's barrier (default: CBFConfig's)")
+    ap.add_argument("--stacks", nargs="+", default=list(STACKS), choices=STACKS)
     args = ap.parse_args()
     warm_up()
     dyn = DynamicsConfig.from_profile("paper")
     cfg = EnvConfig(dynamics=dyn, spawn="queue", episode_s=3600.0)
     learned = FastPolicy(load_policy("default"))
     print("city network, queue spawn, paper dynamics; ms of wall time per simulated second")
-    figures: dict[str, list[float]] = {s: [] for s in STACKS}
+    figures: dict[str, list[float]] = {s: [] for s in args.stacks}
     for n in args.agents:
-        for name in STACKS:
-            x = ms_per_sim_s(n, stack_of(name, dyn, learned), cfg, args.steps, args.warm)
+        for name in args.stacks:
+            stack = stack_of(name, dyn, learned, args.barrier)
+            x = ms_per_sim_s(n, stack, cfg, args.steps, args.warm)
             figures[name].append(x)
             print(f"N={n} {name} ms_per_sim_s={x:.2f}", flush=True)
     if len(args.agents) > 1:
         span = math.log(args.agents[-1] / args.agents[0])
-        for name in STACKS:
+        for name in args.stacks:
             slope = math.log(figures[name][-1] / figures[name][0]) / span
             print(f"slope {args.agents[0]}-{args.agents[-1]} {name} {slope:.2f}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

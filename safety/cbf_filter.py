@@ -126,15 +126,10 @@ exact separation km; 40 aircraft, 5 trials):
 and on 96 held-out merges (seeds 2026-2031) C 97.7 against 95.3 and 98.5 without a
 filter, no episode below 0.15 km (README); all of this under ``paper`` dynamics (under
 ``authors_code`` it lost the separation in 1 of 5 double-merge trials, 0.139 km, where
-``closest_approach`` kept it). It is not the default yet for its cost: its
-pair terms take about 7 times those of ``closest_approach`` (1,816 instructions against
-204; ``benchmarks/bench_barrier_terms.py``), and the filter's pair culling
-(:mod:`safety.pair_cull`) is exact for ``closest_approach`` only, so ``turn_aware``
-evaluates every pair in sensing range (``benchmarks/bench_safety_filter.py --barrier
-turn_aware``: 22-26 against 10 us per aircraft-step on the merge scene, 52-70 against 11
-on the dense Monte-Carlo one). An exact cull of its rows (a compiled transcription of
-its row, as :mod:`safety.pair_cull` is of ``closest_approach``'s) is what it needs to
-become the default.
+``closest_approach`` kept it). Its pair terms take about 7 times those of
+``closest_approach`` (1,816 instructions against 204; ``benchmarks/bench_barrier_terms.py``);
+the filter's pair culling (:mod:`safety.pair_cull`) transcribes its row too, so casadi
+evaluates only the pairs whose rows may remain, as for ``closest_approach``.
 
 Separation used by the barriers: ``s = separation + margin`` for ``closest_approach``,
 ``route`` and ``turn_aware``
@@ -252,8 +247,9 @@ casadi function and builds every aircraft's rows from them with
 :func:`safety.constraint_rows.build_rows` (compiled: rows, redundant-row drop, row
 selection); the fast path solves the QPs with the compiled :func:`safety.qp.solve_pass`,
 the cvxpy path solves the same QPs one at a time (:mod:`safety.qp_reference`). With the
-``closest_approach`` barrier and ``pair_cull`` (default), :meth:`CBFFilter.filter_world`
-takes each pass's pairs from :class:`safety.pair_cull.CulledPairs`: the pair search
+``closest_approach`` or ``turn_aware`` barrier and ``pair_cull`` (default),
+:meth:`CBFFilter.filter_world` takes each pass's pairs from
+:class:`safety.pair_cull.CulledPairs`: the pair search
 evaluates every pair's row at u_bar in compiled code and hands casadi only the rows that
 may remain (at 10,000 city aircraft about 1 pair in 100). Culled rows are redundant rows,
 so the commands and records are those of the uncut list (``pair_cull=False``), bit for
@@ -292,6 +288,7 @@ from safety.barriers import (
     closest_approach,
     get_barrier_model,
     get_wall_model,
+    turn_aware,
 )
 from safety.constraint_rows import build_rows
 from safety.pair_cull import CulledPairs
@@ -368,9 +365,9 @@ class CBFConfig:
     manoeuvre must score than every braking one; ``evade_trigger``: when the QP's command is
     replaced, ``condition`` or ``safe_set`` (module docstring, "Infeasible separation").
 
-    ``pair_cull``: drop redundant ``closest_approach`` rows in the pair search, before
-    casadi evaluates the barrier terms (exact: the same commands; module docstring,
-    "Implementation"); off, every pair within range is evaluated.
+    ``pair_cull``: drop redundant ``closest_approach`` and ``turn_aware`` rows in the pair
+    search, before casadi evaluates the barrier terms (exact: the same commands; module
+    docstring, "Implementation"); off, every pair within range is evaluated.
 
     ``weight_omega``, ``horizon_s``, ``gamma``, ``sqp_iterations``, ``max_rows``,
     ``evasion`` and ``evade_trigger`` left at None take the values of the dynamics
@@ -612,13 +609,19 @@ class CBFFilter:
             self.wall_model = get_wall_model(self.config.backend)
         self.wall_params = self.config.wall_params()
         self._reference: ReferenceSolver | None = None
-        self._culls = self.config.pair_cull and self.model.formula is closest_approach
+        self._culls = self.config.pair_cull and self.model.formula in (closest_approach, turn_aware)
         dyn = self.config.dynamics
         self.evade_steps = max(
             1, round(self.config.evade_turn_rad / (dyn.omega_max_radps * dyn.dt_s))
         )
 
     # ------------------------------------------------------------------ public API
+    @property
+    def culls_pairs(self) -> bool:
+        """Whether the pair search culls the redundant rows (``pair_cull`` and a barrier
+        that :mod:`safety.pair_cull` transcribes: ``closest_approach``, ``turn_aware``)."""
+        return self._culls
+
     def filter(
         self,
         own: np.ndarray,
@@ -722,7 +725,7 @@ class CBFFilter:
                 routes = aircraft_routes(others.reshape(-1, 4), geo)
         if self._culls:
             pairs: _PairList | CulledPairs | _WithCoasted = CulledPairs(
-                state, active, r2, sensed, self.config.responsibility, self.params
+                state, active, r2, sensed, self.config.responsibility, self.params, routes
             )
         else:
             own_idx, z, nb = perceived_pairs(state, active, r2, sensed)

@@ -1,4 +1,5 @@
-"""Exact cull of the redundant ``closest_approach`` pairs, before the barrier terms.
+"""Exact cull of the redundant ``closest_approach`` and ``turn_aware`` pairs, before the
+barrier terms.
 
 The filter drops every row that no command of the input box can violate
 (:mod:`safety.constraint_rows`, "Redundant rows"). In corridor traffic nearly all pairs
@@ -35,6 +36,16 @@ uncut pair list, bit for bit (``tests/safety/test_pair_cull.py`` compares whole 
 ``h_min`` (the least barrier value per aircraft, a diagnostic) is computed here over all
 pairs, to rounding.
 
+``turn_aware`` (:class:`CulledPairs` given the routes). A pair in which neither aircraft
+follows a route (both flags 0) has the ``closest_approach`` row exactly (the turn paths
+are then straight over [0, T], and the straight part over [0, T_s'] can only be
+larger), and is judged by the transcription above. Every other pair is judged by the
+transcription of :mod:`safety.turn_row` (h, c_0, Delta and the gradient from dual
+numbers; its kinks keep the row), with the same test and the same ``CULL_TOL``; each
+aircraft's turn paths at X and F(X, 0) as a neighbour are computed once per call
+(:func:`neighbour_table`), its own at X, F(X, 0) and F(X, u_bar) once per scan, so that
+a pair costs the four leg-window evaluations and the two tie-break paths.
+
 An episode with at least :data:`PARALLEL_MIN_AIRCRAFT` selected aircraft (city scale) is
 scanned on all cores (:func:`_scan_parallel`); each aircraft's scan depends on nothing
 but the inputs, so the pairs are those of the one-core loop, in the same order.
@@ -51,6 +62,7 @@ from layered_atm import kernel_cache, spatial_hash
 from layered_atm.perception import SensedWorld, append_pairs, pair_sensed, pair_states
 from layered_atm.spatial_hash import MARGIN_M, build_grid, cell_span
 from safety.barriers import EPS_W2
+from safety.turn_row import neighbour_paths, own_paths, row_terms
 
 kernel_cache.configure()
 
@@ -85,6 +97,27 @@ def _miss2(rx, ry, wx, wy, inv, T):  # pragma: no cover - compiled
     mx = rx + t * wx
     my = ry + t * wy
     return mx * mx + my * my, tau
+
+
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def row_redundancy(
+    h, h0, hu, c0, delta, g0, g1, ub0, ub1, lo0, lo1, hi0, hi1, share, s2
+):  # pragma: no cover - compiled  # fmt: skip
+    """(min over the box of g . u - lb, tolerance) of a row with terms h, h_0 = H_1(0),
+    h_u = H_1(u_bar), c_0, Delta and gradient g (all times s^2; module docstring), at
+    u_bar in the box [lo, hi] with the pair's share: the row is redundant where the
+    first exceeds the second."""
+    lb = g0 * ub0 + g1 * ub1 - delta - share * c0
+    low = min(g0 * lo0, g0 * hi0) + min(g1 * lo1, g1 * hi1)
+    size = (
+        s2
+        + abs(h)
+        + abs(h0)
+        + abs(hu)
+        + abs(g0) * (abs(lo0) + abs(hi0) + abs(ub0))
+        + abs(g1) * (abs(lo1) + abs(hi1) + abs(ub1))
+    )
+    return low - lb, CULL_TOL * size
 
 
 @njit(cache=True, fastmath=FASTMATH)
@@ -123,30 +156,98 @@ def row_margin(
     ay = ty + 2.0 * t1 * w1y
     g0 = 2.0 * (t1 * (mx * dox + my * doy) - mw * (ax * dox + ay * doy))
     g1 = 2.0 * (t1 * (mx * dax + my * day) - mw * (ax * dax + ay * day))
-    lb = g0 * ub0 + g1 * ub1 - delta - share * c0
-    low = min(g0 * lo0, g0 * hi0) + min(g1 * lo1, g1 * hi1)
-    size = (
-        s2
-        + abs(h)
-        + abs(h0)
-        + abs(hu)
-        + abs(g0) * (abs(lo0) + abs(hi0) + abs(ub0))
-        + abs(g1) * (abs(lo1) + abs(hi1) + abs(ub1))
-    )
-    tol = CULL_TOL * size
+    margin, tol = row_redundancy(
+        h, h0, hu, c0, delta, g0, g1, ub0, ub1, lo0, lo1, hi0, hi1, share, s2
+    )  # fmt: skip
     if abs(tau) <= CULL_TOL * (1.0 + T) or abs(tau - T) <= CULL_TOL * (1.0 + T):
         tol = np.inf
-    return low - lb, tol, m2
+    return margin, tol, m2
+
+
+@njit(cache=True, inline="always")
+def _route(routes, k):  # pragma: no cover - compiled
+    """Row ``k`` of ``routes (M, ROUTE_DIM)`` as a tuple."""
+    r = routes[k]
+    return (r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9])
+
+
+@njit(cache=True, inline="always")
+def _path(npath, k, a):  # pragma: no cover - compiled
+    """Neighbour ``k``'s turn path ``a`` (0: at X, 1: at F(X, 0)) as duals."""
+    q = npath[k, a]
+    return (
+        (q[0], 0.0, 0.0),
+        (q[1], 0.0, 0.0),
+        (q[2], 0.0, 0.0),
+        (q[3], 0.0, 0.0),
+        (q[4], 0.0, 0.0),
+    )
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def _turn_margin(
+    xi4, ci, si, cth, sth, paths_i, ri, xj, k, routed, ub0, ub1, lo0, lo1, hi0, hi1, share,
+    s2, T, dt, keep, tie,
+):  # pragma: no cover - compiled  # fmt: skip
+    """(margin, tolerance, |m|^2) of :func:`row_margin` for the ``turn_aware`` row toward
+    neighbour ``k`` (flat index) at sensed state ``xj``, from the transcription of
+    :mod:`safety.turn_row` (own paths ``paths_i``, the neighbour's from ``routed``); the
+    tolerance is infinite at a kink."""
+    routes, headings, npath, nkink = routed
+    xj4 = (xj[0], xj[1], xj[2], xj[3])
+    nb = (_path(npath, k, 0), _path(npath, k, 1), nkink[k])
+    h, h0, hu, g0, g1, kink = row_terms(
+        xi4, (ci, si, cth, sth), paths_i, xj4, (headings[k, 0], headings[k, 1]), nb, ub0, ub1,
+        ri, _route(routes, k), s2, T, dt, tie,
+    )  # fmt: skip
+    margin, tol = row_redundancy(
+        h, h0, hu, h0 - keep * h, hu - h0, g0, g1, ub0, ub1, lo0, lo1, hi0, hi1, share, s2
+    )  # fmt: skip
+    if kink:
+        tol = np.inf
+    return margin, tol, h + s2
+
+
+@njit(cache=True)
+def neighbour_table(others, routes, T, dt):  # pragma: no cover - compiled
+    """``(routes, headings (E N, 2), paths (E N, 2, 5), kinks (E N,))``: what the
+    ``turn_aware`` rows need of every aircraft as a neighbour (:class:`Routed`): its route,
+    cos and sin of its heading, its turn paths at X and F(X, 0)
+    (:func:`safety.turn_row.neighbour_paths`) and whether they have a kink."""
+    E, N = others.shape[0], others.shape[1]
+    headings = np.empty((E * N, 2))
+    paths = np.empty((E * N, 2, 5))
+    kinks = np.zeros(E * N, dtype=np.bool_)
+    for e in range(E):
+        for j in range(N):
+            k = e * N + j
+            x = (others[e, j, 0], others[e, j, 1], others[e, j, 2], others[e, j, 3])
+            if not (
+                math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
+                and math.isfinite(x[3])
+            ):  # fmt: skip
+                headings[k] = 0.0
+                paths[k] = 0.0
+                continue
+            c, s = math.cos(x[2]), math.sin(x[2])
+            headings[k, 0], headings[k, 1] = c, s
+            P, P0, kink = neighbour_paths(x, c, s, _route(routes, k), T, dt)
+            for a in range(5):
+                paths[k, 0, a] = P[a][0]
+                paths[k, 1, a] = P0[a][0]
+            kinks[k] = kink
+    return routes, headings, paths, kinks
 
 
 @njit(cache=True)
 def _scan(
     e, i, c, own, others, vel, visible, r2, key_e, step_e, p, grid, x0, y0, cell, nx, ny,
-    start, items, u_bar, lo, hi, share, flagged, prm, keep_all, found,
+    start, items, u_bar, lo, hi, share, flagged, prm, routed, keep_all, found,
 ):  # pragma: no cover - compiled  # fmt: skip
     """Aircraft ``i`` of episode ``e`` (``c`` among the active aircraft): its pairs whose
     rows may remain, in neighbour order in ``found (N,)``, as ``(count, h_min,
-    n_sensed)``."""
+    n_sensed)``; ``routed`` (:class:`Routed`) for ``turn_aware``, None for
+    ``closest_approach``."""
     N = others.shape[1]
     s2, T, dt, keep, tie = prm[0] * prm[0], prm[1], prm[2], 1.0 - prm[3], prm[5]
     r = math.sqrt(r2)
@@ -160,6 +261,11 @@ def _scan(
     cth, sth = math.cos(th), math.sin(th)
     vx1, vy1 = sp * cth, sp * sth
     dox, doy, dax, day = -dt * sp * sth, dt * sp * cth, dt * cth, dt * sth
+    if routed is not None:
+        xi4 = (xi, yi, own[e, i, 2], own[e, i, 3])
+        ci, si = math.cos(own[e, i, 2]), math.sin(own[e, i, 2])
+        ri = _route(routed[0], e * N + i)
+        paths_i = own_paths(xi4, ci, si, cth, sth, ub1, ri, T, dt)
     m2_min = np.inf
     n = 0
     n_sensed = 0
@@ -182,11 +288,21 @@ def _scan(
             if not pair_sensed(dx, dy, r2, visible[e, j], key_e, step_e, p, i, j):
                 continue
             vjx, vjy = vel[e, j, 0], vel[e, j, 1]
-            margin, tol, m2 = row_margin(
-                dx, dy, vix - vjx, viy - vjy, vx1 - vjx, vy1 - vjy, dox, doy, dax, day,
-                ub0, ub1, lo0, lo1, hi0, hi1, 1.0 if flagged[e * N + j] else share, s2, T,
-                dt, keep, tie,
-            )  # fmt: skip
+            sh = 1.0 if flagged[e * N + j] else share
+            routed_row = False
+            if routed is not None:
+                k = e * N + j
+                if ri[0] > 0.5 or routed[0][k, 0] > 0.5:
+                    margin, tol, m2 = _turn_margin(
+                        xi4, ci, si, cth, sth, paths_i, ri, others[e, j], k, routed, ub0, ub1,
+                        lo0, lo1, hi0, hi1, sh, s2, T, dt, keep, tie,
+                    )  # fmt: skip
+                    routed_row = True
+            if not routed_row:
+                margin, tol, m2 = row_margin(
+                    dx, dy, vix - vjx, viy - vjy, vx1 - vjx, vy1 - vjy, dox, doy, dax, day,
+                    ub0, ub1, lo0, lo1, hi0, hi1, sh, s2, T, dt, keep, tie,
+                )  # fmt: skip
             m2_min = min(m2_min, m2)
             n_sensed += 1
             if keep_all or not margin > tol:
@@ -199,7 +315,7 @@ def _scan(
 @njit(cache=True, parallel=True)
 def _scan_parallel(
     e, rows_i, rows_c, own, others, vel, visible, r2, key_e, step_e, p, grid, x0, y0, cell,
-    nx, ny, start, items, u_bar, lo, hi, share, flagged, prm, keep_all,
+    nx, ny, start, items, u_bar, lo, hi, share, flagged, prm, routed, keep_all,
 ):  # pragma: no cover - compiled  # fmt: skip
     """:func:`_scan` of the aircraft ``rows_i`` (``rows_c`` among the active ones) of
     episode ``e``, in :data:`PARALLEL_CHUNKS` chunks spread over the cores: per aircraft
@@ -217,7 +333,7 @@ def _scan_parallel(
             n, h_min[m], n_sensed[m] = _scan(
                 e, rows_i[m], rows_c[m], own, others, vel, visible, r2, key_e, step_e, p,
                 grid, x0, y0, cell, nx, ny, start, items, u_bar, lo, hi, share, flagged, prm,
-                keep_all, found,
+                routed, keep_all, found,
             )  # fmt: skip
             count[m] = n
             for a in range(min(n, PARALLEL_KEEP)):
@@ -239,7 +355,7 @@ def _velocities(others):  # pragma: no cover - compiled
 @njit(cache=True)
 def culled_pairs(
     own, others, active, visible, select, r2, key, step, p, grid_min, u_bar, lo, hi,
-    share, flagged, prm, keep_all,
+    share, flagged, prm, routed, keep_all,
 ):  # pragma: no cover - compiled  # fmt: skip
     """The pairs of :func:`layered_atm.perception.sensed_pairs` whose own aircraft is
     selected (``select (B,)`` over the active aircraft in flat order) and whose row may
@@ -247,7 +363,8 @@ def culled_pairs(
     ``(own_idx, z, nb, h_min, n_sensed)``, ``h_min (B,)`` over every pair of the selected
     aircraft (inf without any), ``n_sensed`` the number of those pairs. ``share``: the
     responsibility toward a neighbour, 1 toward one ``flagged (E N,)``; ``prm``: the
-    barrier parameters (:data:`safety.barriers.PARAM_NAMES`)."""
+    barrier parameters (:data:`safety.barriers.PARAM_NAMES`); ``routed``: None for the
+    ``closest_approach`` rows, :func:`neighbour_table` for the ``turn_aware`` ones."""
     E, N = active.shape
     B = u_bar.shape[0]
     r = math.sqrt(r2)
@@ -280,7 +397,7 @@ def culled_pairs(
             count, hm, ns_m, kept = _scan_parallel(
                 e, rows_i[:M], rows_c[:M], own, others, vel, visible, r2, key[e], step[e], p,
                 grid, x0, y0, cell, nx, ny, start, items, u_bar, lo, hi, share, flagged, prm,
-                keep_all,
+                routed, keep_all,
             )  # fmt: skip
         for m in range(M):
             i, ci = rows_i[m], rows_c[m]
@@ -290,8 +407,8 @@ def culled_pairs(
             else:
                 n, h_min[ci], ns = _scan(
                     e, i, ci, own, others, vel, visible, r2, key[e], step[e], p, grid, x0, y0,
-                    cell, nx, ny, start, items, u_bar, lo, hi, share, flagged, prm, keep_all,
-                    found,
+                    cell, nx, ny, start, items, u_bar, lo, hi, share, flagged, prm, routed,
+                    keep_all, found,
                 )  # fmt: skip
             n_sensed += ns
             pair_i, pair_j, own_c, q = append_pairs(pair_i, pair_j, own_c, q, e, N, i, ci, found, n)
@@ -302,7 +419,10 @@ def culled_pairs(
 class CulledPairs:
     """The neighbour pairs of :meth:`safety.cbf_filter.CBFFilter.filter_world`'s aircraft
     ``(E, N)``, of the true world or as ``sensed``, found and culled afresh at each
-    linearisation point (:func:`culled_pairs`)."""
+    linearisation point (:func:`culled_pairs`). With ``routes (E N, ROUTE_DIM)`` (every
+    aircraft's route, :func:`safety.cbf_filter.aircraft_routes`) the rows are those of
+    ``turn_aware`` and the pair inputs carry the two routes; without, those of
+    ``closest_approach``."""
 
     def __init__(
         self,
@@ -312,6 +432,7 @@ class CulledPairs:
         sensed: SensedWorld | None,
         share: float,
         params: np.ndarray,
+        routes: np.ndarray | None = None,
     ) -> None:
         E, N = active.shape
         self.state, self.active, self.r2 = state, active, r2
@@ -330,6 +451,13 @@ class CulledPairs:
                 np.zeros(E * N, dtype=bool)
                 if flagged is None
                 else np.ascontiguousarray(flagged, dtype=bool).ravel()
+            )
+        self.routes = routes
+        self.routed = None
+        if routes is not None:
+            self.flat = np.flatnonzero(active.ravel())
+            self.routed = neighbour_table(
+                self.others, np.ascontiguousarray(routes, dtype=np.float64), params[1], params[2]
             )
 
     def at(
@@ -350,7 +478,9 @@ class CulledPairs:
         own_idx, z, nb, h_min, n = culled_pairs(
             self.state, self.others, self.active, self.visible, select, self.r2, self.key,
             self.step, self.p, spatial_hash.GRID_MIN_AIRCRAFT, u_bar, lo, hi, self.share,
-            self.flagged, self.params, keep_all,
+            self.flagged, self.params, self.routed, keep_all,
         )  # fmt: skip
+        if self.routes is not None:
+            z = np.concatenate((z, self.routes[self.flat[own_idx]], self.routes[nb]), axis=1)
         share = np.where(self.flagged[nb], 1.0, self.share)
         return own_idx, z, share, h_min, int(n)
