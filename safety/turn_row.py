@@ -168,6 +168,8 @@ def _window(
     hi, k2 = _min(t1a, t1b, grad)
     hi, k3 = _min(hi, (T, 0.0, 0.0), grad)
     kink = k1 or k2 or k3 or _near(hi[0], lo[0]) and not (hi[0] == lo[0])
+    if not hi[0] >= lo[0]:
+        return (BIG, 0.0, 0.0), kink
     rx = _sub(_add(pax, _mul(_sub(lo, t0a), vax)), _add(pbx, _mul(_sub(lo, t0b), vbx)))
     ry = _sub(_add(pay, _mul(_sub(lo, t0a), vay)), _add(pby, _mul(_sub(lo, t0b), vby)))
     wx, wy = _sub(vax, vbx), _sub(vay, vby)
@@ -175,8 +177,6 @@ def _window(
     tt, k4 = _max(tt, ZERO, grad)
     tt, k5 = _min(tt, _sub(hi, lo), grad)
     mx, my = _add(rx, _mul(tt, wx)), _add(ry, _mul(tt, wy))
-    if not hi[0] >= lo[0]:
-        return (BIG, 0.0, 0.0), kink
     return _dot(mx, my, mx, my), kink or k4 or k5
 
 
