@@ -131,7 +131,7 @@ filter, no episode below 0.15 km (README); all of this under ``paper`` dynamics 
 the filter's pair culling (:mod:`safety.pair_cull`) transcribes its row too, so casadi
 evaluates only the pairs whose rows may remain, as for ``closest_approach``. The
 transcription of a pair on routes still costs several times the straight-line row, so
-at city scale the filter takes 3-4 times the default's time (README); that, and the
+at city scale the filter takes about 3 times the default's time (README); that, and the
 ``authors_code`` case, keep ``closest_approach`` the default.
 
 Separation used by the barriers: ``s = separation + margin`` for ``closest_approach``,
