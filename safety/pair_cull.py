@@ -62,18 +62,12 @@ from layered_atm import kernel_cache, spatial_hash
 from layered_atm.perception import SensedWorld, append_pairs, pair_sensed, pair_states
 from layered_atm.spatial_hash import MARGIN_M, build_grid, cell_span
 from safety.barriers import EPS_W2
-from safety.turn_row import neighbour_paths, own_paths, row_terms
+from safety.turn_row import FASTMATH, TIE_EPS, neighbour_paths, own_paths, row_terms
 
 kernel_cache.configure()
 
 CULL_TOL = 1e-8
 """Relative margin by which a row must be redundant to be culled (module docstring)."""
-FASTMATH = {"contract", "reassoc", "nsz", "arcp"}
-"""Floating-point freedoms of the row-margin arithmetic (:func:`row_margin`, compiled on
-its own: fused multiply-adds, reassociation, reciprocals; infinities and NaN keep their
-meaning): they change its rounding, which ``CULL_TOL`` covers many times over, not the
-rows that are culled. The search's range and dropout tests keep the exact arithmetic of
-:func:`layered_atm.perception.sensed_pairs`."""
 PARALLEL_MIN_AIRCRAFT = 500
 """Selected aircraft of one episode from which the scan runs on all cores
 (:func:`_scan_parallel`); below it one core (the trial pool already uses the others)."""
@@ -83,9 +77,6 @@ scanned again on one core."""
 PARALLEL_CHUNKS = 64
 """Chunks of consecutive aircraft the parallel scan hands to the cores (more chunks than
 cores, so that dense and sparse parts of the traffic even out)."""
-TIE_EPS = 1e-6
-"""Regulariser of |w|^2 in the tie-break direction (m^2/s^2), as in
-:func:`safety.barriers.tie_break_geometry`."""
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)

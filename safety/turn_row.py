@@ -61,6 +61,11 @@ TIE_EPS = 1e-6
 :func:`safety.barriers.tie_break_geometry`."""
 ZERO = (0.0, 0.0, 0.0)
 FASTMATH = {"contract", "reassoc", "nsz", "arcp"}
+"""Floating-point freedoms of the row arithmetic, here and in :mod:`safety.pair_cull`
+(fused multiply-adds, reassociation, reciprocals; infinities and NaN keep their
+meaning): they change its rounding, which the cull's tolerance covers many times over,
+not the rows that are culled. The pair search's range and dropout tests keep the exact
+arithmetic of :func:`layered_atm.perception.sensed_pairs`."""
 
 
 @njit(cache=True, inline="always")
@@ -111,7 +116,7 @@ def _dot(ax, ay, bx, by):  # pragma: no cover - compiled
     return _add(_mul(ax, bx), _mul(ay, by))
 
 
-@njit(cache=True, inline="always", fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH)
 def _turn_path(px, py, hx, hy, v, r, T, grad):  # pragma: no cover - compiled
     """The turn path of one aircraft at (px, py) m with heading vector (hx, hy) and speed
     ``v`` m/s (duals; a neighbour's with zero derivatives) on route ``r``
