@@ -62,7 +62,14 @@ from layered_atm import kernel_cache, spatial_hash
 from layered_atm.perception import SensedWorld, append_pairs, pair_sensed, pair_states
 from layered_atm.spatial_hash import MARGIN_M, build_grid, cell_span
 from safety.barriers import EPS_W2
-from safety.turn_row import FASTMATH, TIE_EPS, neighbour_paths, own_paths, row_terms
+from safety.turn_row import (
+    FASTMATH,
+    TIE_EPS,
+    neighbour_paths,
+    own_paths,
+    route_tuple,
+    row_terms,
+)
 
 kernel_cache.configure()
 
@@ -156,13 +163,6 @@ def row_margin(
 
 
 @njit(cache=True, inline="always")
-def _route(routes, k):  # pragma: no cover - compiled
-    """Row ``k`` of ``routes (M, ROUTE_DIM)`` as a tuple."""
-    r = routes[k]
-    return (r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9])
-
-
-@njit(cache=True, inline="always")
 def _path(npath, k, a):  # pragma: no cover - compiled
     """Neighbour ``k``'s turn path ``a`` (0: at X, 1: at F(X, 0)) as duals."""
     q = npath[k, a]
@@ -189,7 +189,7 @@ def _turn_margin(
     nb = (_path(npath, k, 0), _path(npath, k, 1), nkink[k])
     h, h0, hu, g0, g1, kink = row_terms(
         xi4, (ci, si, cth, sth), paths_i, xj4, (headings[k, 0], headings[k, 1]), nb, ub0, ub1,
-        ri, _route(routes, k), s2, T, dt, tie,
+        ri, route_tuple(routes[k], 0), s2, T, dt, tie,
     )  # fmt: skip
     margin, tol = row_redundancy(
         h, h0, hu, h0 - keep * h, hu - h0, g0, g1, ub0, ub1, lo0, lo1, hi0, hi1, share, s2
@@ -201,9 +201,9 @@ def _turn_margin(
 
 @njit(cache=True)
 def neighbour_table(others, routes, T, dt):  # pragma: no cover - compiled
-    """``(routes, headings (E N, 2), paths (E N, 2, 5), kinks (E N,))``: what the
-    ``turn_aware`` rows need of every aircraft as a neighbour (:class:`Routed`): its route,
-    cos and sin of its heading, its turn paths at X and F(X, 0)
+    """``routed`` of :func:`_scan`, ``(routes, headings (E N, 2), paths (E N, 2, 5), kinks
+    (E N,))``: what the ``turn_aware`` rows need of every aircraft as a neighbour, its
+    route, cos and sin of its heading, its turn paths at X and F(X, 0)
     (:func:`safety.turn_row.neighbour_paths`) and whether they have a kink."""
     E, N = others.shape[0], others.shape[1]
     headings = np.empty((E * N, 2))
@@ -222,7 +222,7 @@ def neighbour_table(others, routes, T, dt):  # pragma: no cover - compiled
                 continue
             c, s = math.cos(x[2]), math.sin(x[2])
             headings[k, 0], headings[k, 1] = c, s
-            P, P0, kink = neighbour_paths(x, c, s, _route(routes, k), T, dt)
+            P, P0, kink = neighbour_paths(x, c, s, route_tuple(routes[k], 0), T, dt)
             for a in range(5):
                 paths[k, 0, a] = P[a][0]
                 paths[k, 1, a] = P0[a][0]
@@ -237,7 +237,7 @@ def _scan(
 ):  # pragma: no cover - compiled  # fmt: skip
     """Aircraft ``i`` of episode ``e`` (``c`` among the active aircraft): its pairs whose
     rows may remain, in neighbour order in ``found (N,)``, as ``(count, h_min,
-    n_sensed)``; ``routed`` (:class:`Routed`) for ``turn_aware``, None for
+    n_sensed)``; ``routed`` (:func:`neighbour_table`) for ``turn_aware``, None for
     ``closest_approach``."""
     N = others.shape[1]
     s2, T, dt, keep, tie = prm[0] * prm[0], prm[1], prm[2], 1.0 - prm[3], prm[5]
@@ -255,7 +255,7 @@ def _scan(
     if routed is not None:
         xi4 = (xi, yi, own[e, i, 2], own[e, i, 3])
         ci, si = math.cos(own[e, i, 2]), math.sin(own[e, i, 2])
-        ri = _route(routed[0], e * N + i)
+        ri = route_tuple(routed[0][e * N + i], 0)
         paths_i = own_paths(xi4, ci, si, cth, sth, ub1, ri, T, dt)
     m2_min = np.inf
     n = 0
@@ -443,7 +443,6 @@ class CulledPairs:
                 if flagged is None
                 else np.ascontiguousarray(flagged, dtype=bool).ravel()
             )
-        self.routes = routes
         self.routed = None
         if routes is not None:
             self.flat = np.flatnonzero(active.ravel())
@@ -471,7 +470,8 @@ class CulledPairs:
             self.step, self.p, spatial_hash.GRID_MIN_AIRCRAFT, u_bar, lo, hi, self.share,
             self.flagged, self.params, self.routed, keep_all,
         )  # fmt: skip
-        if self.routes is not None:
-            z = np.concatenate((z, self.routes[self.flat[own_idx]], self.routes[nb]), axis=1)
+        if self.routed is not None:
+            routes = self.routed[0]
+            z = np.concatenate((z, routes[self.flat[own_idx]], routes[nb]), axis=1)
         share = np.where(self.flagged[nb], 1.0, self.share)
         return own_idx, z, share, h_min, int(n)

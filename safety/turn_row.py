@@ -117,11 +117,13 @@ def _dot(ax, ay, bx, by):  # pragma: no cover - compiled
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def _turn_path(px, py, hx, hy, v, r, T, grad):  # pragma: no cover - compiled
+def turn_path(px, py, hx, hy, v, r, T, grad):  # pragma: no cover - compiled
     """The turn path of one aircraft at (px, py) m with heading vector (hx, hy) and speed
     ``v`` m/s (duals; a neighbour's with zero derivatives) on route ``r``
-    (:data:`safety.barriers.ROUTE_DIM`), look-ahead ``T`` s: ``(tau, Vx, Vy, v2x, v2y,
-    kink)``, its time to the turn (T without one) and its velocity before and after it."""
+    (:data:`safety.barriers.ROUTE_DIM`), look-ahead ``T`` s: ``(P, kink)`` with P = (tau,
+    Vx, Vy, v2x, v2y), its time to the turn (T without one) and its velocity before and
+    after it. Compiled once, not inlined at each use (half the compile time, the same
+    cost per pair: the paths are computed per aircraft)."""
     vr, kink = _max(v, (1.0, 0.0, 0.0), grad)
     flag = r[0]
     ex, ey, ax, ay, length, gx, gy, a2x, a2y = r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9]
@@ -160,7 +162,7 @@ def _turn_path(px, py, hx, hy, v, r, T, grad):  # pragma: no cover - compiled
     if turns:
         tau, k = _min(t1, tau, grad)
         kink = kink or k
-    return tau, _mul(v, hx), _mul(v, hy), v2x, v2y, kink
+    return (tau, _mul(v, hx), _mul(v, hy), v2x, v2y), kink
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
@@ -225,13 +227,6 @@ def path_distance(pix, piy, Pi, pjx, pjy, Pj, T, Ts, grad):  # pragma: no cover 
     mx, my = _add(rx, _mul(tt, wx)), _add(ry, _mul(tt, wy))
     best, k3 = _min(best, _dot(mx, my, mx, my), grad)
     return best, kink or k1 or k2 or k3
-
-
-@njit(cache=True, inline="always", fastmath=FASTMATH)
-def turn_path(px, py, hx, hy, v, r, T, grad):  # pragma: no cover - compiled
-    """``(P, kink)``: :func:`_turn_path` as the tuple P = (tau, Vx, Vy, v2x, v2y)."""
-    tau, vx, vy, wx, wy, kink = _turn_path(px, py, hx, hy, v, r, T, grad)
-    return (tau, vx, vy, wx, wy), kink
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
@@ -305,8 +300,8 @@ def turn_terms_batch(z: np.ndarray, params: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def _route(row, a):  # pragma: no cover - compiled
-    """``row[a : a + ROUTE_DIM]`` as a tuple."""
+def route_tuple(row, a):  # pragma: no cover - compiled
+    """``row[a : a + ROUTE_DIM]`` (a route, :data:`safety.barriers.ROUTE_DIM`) as a tuple."""
     return (
         row[a], row[a + 1], row[a + 2], row[a + 3], row[a + 4], row[a + 5], row[a + 6],
         row[a + 7], row[a + 8], row[a + 9],
@@ -324,7 +319,7 @@ def _batch(z, prm):  # pragma: no cover - compiled
         th1 = row[2] + dt * row[8]
         cs_i = (math.cos(row[2]), math.sin(row[2]), math.cos(th1), math.sin(th1))
         cs_j = (math.cos(row[6]), math.sin(row[6]))
-        ri, rj = _route(row, 10), _route(row, 20)
+        ri, rj = route_tuple(row, 10), route_tuple(row, 20)
         own = own_paths(xi, cs_i[0], cs_i[1], cs_i[2], cs_i[3], row[9], ri, T, dt)
         nb = neighbour_paths(xj, cs_j[0], cs_j[1], rj, T, dt)
         h, h0, hu, g0, g1, kink = row_terms(

@@ -67,10 +67,5 @@ def test_the_terms_are_casadis(source):
     assert smooth.mean() > 0.95
     err = np.abs(out[smooth, :5] - ref[smooth]) / (1.0 + np.abs(ref[smooth]))
     assert err.max() < 1e-9
-    straight = get_straight(z, filt.params)
-    assert (np.abs(straight[:, 0] - ref[:, 0]) > 1e-3).mean() > 0.05
-
-
-def get_straight(z: np.ndarray, params: np.ndarray) -> np.ndarray:
-    """``closest_approach``'s terms of the same pairs (no routes)."""
-    return CBFFilter(CBFConfig(dynamics=DYN)).model.evaluate_pairs(z[:, :10], params)
+    straight = CBFFilter(CBFConfig(dynamics=DYN)).model.evaluate_pairs(z[:, :10], filt.params)
+    assert (np.abs(straight[:, 0] - ref[:, 0]) > 1e-3).mean() > 0.05  # the routes matter
