@@ -66,9 +66,11 @@ from safety.turn_row import (
     FASTMATH,
     TIE_EPS,
     neighbour_paths,
+    no_turn_in_row,
     own_paths,
     route_tuple,
     row_terms,
+    straight_terms,
 )
 
 kernel_cache.configure()
@@ -184,7 +186,7 @@ def _turn_margin(
     neighbour ``k`` (flat index) at sensed state ``xj``, from the transcription of
     :mod:`safety.turn_row` (own paths ``paths_i``, the neighbour's from ``routed``); the
     tolerance is infinite at a kink."""
-    routes, headings, npath, nkink = routed
+    routes, headings, npath, nkink, _ = routed
     xj4 = (xj[0], xj[1], xj[2], xj[3])
     nb = (_path(npath, k, 0), _path(npath, k, 1), nkink[k])
     h, h0, hu, g0, g1, kink = row_terms(
@@ -199,16 +201,37 @@ def _turn_margin(
     return margin, tol, h + s2
 
 
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def _straight_margin(
+    xi4, ci, si, cth, sth, xj0, xj1, xj2, xj3, cj, sj, ub0, ub1, lo0, lo1, hi0, hi1, share,
+    s2, T, dt, keep, tie,
+):  # pragma: no cover - compiled  # fmt: skip
+    """:func:`_turn_margin` of a pair in which neither aircraft can turn within T, from
+    :func:`safety.turn_row.straight_terms` (scalars: no array view per pair)."""
+    h, h0, hu, g0, g1, kink = straight_terms(
+        xi4, (ci, si, cth, sth), (xj0, xj1, xj2, xj3), (cj, sj), ub1, s2, T, dt, tie
+    )  # fmt: skip
+    margin, tol = row_redundancy(
+        h, h0, hu, h0 - keep * h, hu - h0, g0, g1, ub0, ub1, lo0, lo1, hi0, hi1, share, s2
+    )  # fmt: skip
+    if kink:
+        tol = np.inf
+    return margin, tol, h + s2
+
+
 @njit(cache=True)
-def neighbour_table(others, routes, T, dt):  # pragma: no cover - compiled
+def neighbour_table(others, routes, T, dt, tie):  # pragma: no cover - compiled
     """``routed`` of :func:`_scan`, ``(routes, headings (E N, 2), paths (E N, 2, 5), kinks
-    (E N,))``: what the ``turn_aware`` rows need of every aircraft as a neighbour, its
-    route, cos and sin of its heading, its turn paths at X and F(X, 0)
-    (:func:`safety.turn_row.neighbour_paths`) and whether they have a kink."""
+    (E N,), straight (E N,))``: what the ``turn_aware`` rows need of every aircraft as a
+    neighbour, its route, cos and sin of its heading, its turn paths at X and F(X, 0)
+    (:func:`safety.turn_row.neighbour_paths`), whether they have a kink, and whether it
+    cannot turn within T at X, F(X, 0) or the tie-break geometry
+    (:func:`safety.turn_row.no_turn_in_row`)."""
     E, N = others.shape[0], others.shape[1]
     headings = np.empty((E * N, 2))
     paths = np.empty((E * N, 2, 5))
     kinks = np.zeros(E * N, dtype=np.bool_)
+    straight = np.zeros(E * N, dtype=np.bool_)
     for e in range(E):
         for j in range(N):
             k = e * N + j
@@ -222,12 +245,14 @@ def neighbour_table(others, routes, T, dt):  # pragma: no cover - compiled
                 continue
             c, s = math.cos(x[2]), math.sin(x[2])
             headings[k, 0], headings[k, 1] = c, s
-            P, P0, kink = neighbour_paths(x, c, s, route_tuple(routes[k], 0), T, dt)
+            r = route_tuple(routes[k], 0)
+            P, P0, kink = neighbour_paths(x, c, s, r, T, dt)
             for a in range(5):
                 paths[k, 0, a] = P[a][0]
                 paths[k, 1, a] = P0[a][0]
             kinks[k] = kink
-    return routes, headings, paths, kinks
+            straight[k] = no_turn_in_row(x, c, s, x[3], r, T, dt, tie)
+    return routes, headings, paths, kinks, straight
 
 
 @njit(cache=True)
@@ -257,6 +282,7 @@ def _scan(
         ci, si = math.cos(own[e, i, 2]), math.sin(own[e, i, 2])
         ri = route_tuple(routed[0][e * N + i], 0)
         paths_i = own_paths(xi4, ci, si, cth, sth, ub1, ri, T, dt)
+        straight_i = no_turn_in_row(xi4, ci, si, max(xi4[3], sp), ri, T, dt, tie)
     m2_min = np.inf
     n = 0
     n_sensed = 0
@@ -280,16 +306,20 @@ def _scan(
                 continue
             vjx, vjy = vel[e, j, 0], vel[e, j, 1]
             sh = 1.0 if flagged[e * N + j] else share
-            routed_row = False
             if routed is not None:
                 k = e * N + j
-                if ri[0] > 0.5 or routed[0][k, 0] > 0.5:
+                if straight_i and routed[4][k]:
+                    margin, tol, m2 = _straight_margin(
+                        xi4, ci, si, cth, sth, others[e, j, 0], others[e, j, 1],
+                        others[e, j, 2], others[e, j, 3], routed[1][k, 0], routed[1][k, 1],
+                        ub0, ub1, lo0, lo1, hi0, hi1, sh, s2, T, dt, keep, tie,
+                    )  # fmt: skip
+                else:
                     margin, tol, m2 = _turn_margin(
                         xi4, ci, si, cth, sth, paths_i, ri, others[e, j], k, routed, ub0, ub1,
                         lo0, lo1, hi0, hi1, sh, s2, T, dt, keep, tie,
                     )  # fmt: skip
-                    routed_row = True
-            if not routed_row:
+            else:
                 margin, tol, m2 = row_margin(
                     dx, dy, vix - vjx, viy - vjy, vx1 - vjx, vy1 - vjy, dox, doy, dax, day,
                     ub0, ub1, lo0, lo1, hi0, hi1, sh, s2, T, dt, keep, tie,
@@ -447,7 +477,11 @@ class CulledPairs:
         if routes is not None:
             self.flat = np.flatnonzero(active.ravel())
             self.routed = neighbour_table(
-                self.others, np.ascontiguousarray(routes, dtype=np.float64), params[1], params[2]
+                self.others,
+                np.ascontiguousarray(routes, dtype=np.float64),
+                params[1],
+                params[2],
+                params[5],
             )
 
     def at(

@@ -165,6 +165,53 @@ def turn_path(px, py, hx, hy, v, r, T, grad):  # pragma: no cover - compiled
     return (tau, _mul(v, hx), _mul(v, hy), v2x, v2y), kink
 
 
+@njit(cache=True)
+def no_turn_within(px, py, speed, r, T, slack):  # pragma: no cover - compiled
+    """True where :func:`turn_path` has no turn within T (tau = T, the path straight over
+    [0, T]) at every position within ``slack`` m of (px, py) m and every speed up to
+    ``speed`` m/s, in either branch of each of its tests: a sufficient condition, for the
+    pair cull (:mod:`safety.pair_cull`). With tau = T the leg-2 windows shrink to the
+    instant T and the row is ``closest_approach``'s (:func:`safety.barriers.turn_aware`).
+
+    An aircraft in straight flight (flag 0) never turns. Following its route, its time to
+    the corner is t_1 = |C - p| / max(v, 1), with |C - p| >= lambda >= max(L - s, 0)
+    beyond the entry gate line (s >= 0) and |C - p| = |e - p| before it; s and |e - p|
+    move by at most ``slack``. Beyond the gate line the path bends by the angle between
+    a and a' (cos = a . a'), or not at all where lambda is too small to pass
+    :data:`~safety.barriers.TURN_AHEAD_S`; before it, by the angle between a and the
+    direction to e, whose cosine is at least A / sqrt(A^2 + B^2) within the slack, A = -s
+    - slack (> 0) and B = |(p - e) x a| + slack. A bend within
+    :data:`~safety.barriers.TURN_MIN_RAD` (margin 1e-6 on the cosine) is no turn."""
+    if not r[0] > 0.5:
+        return True
+    ex, ey, ax, ay, length, a2x, a2y = r[1], r[2], r[3], r[4], r[5], r[8], r[9]
+    s = (px - ex) * ax + (py - ey) * ay
+    vr = max(speed, 1.0)
+    least = np.inf
+    if s + slack >= 0.0 and ax * a2x + ay * a2y < COS_TURN + 1e-6:
+        least = max(length - s - slack, 0.0) / vr
+    if s - slack < 0.0:
+        ahead = -s - slack
+        side = abs((px - ex) * ay - (py - ey) * ax) + slack
+        c2 = (COS_TURN + 1e-6) ** 2
+        if not (ahead > 0.0 and ahead * ahead * (1.0 - c2) >= c2 * side * side):
+            gap = math.sqrt((ex - px) ** 2 + (ey - py) ** 2)
+            least = min(least, max(gap - slack, 0.0) / vr)
+    return least > T * (1.0 + 1e-6) + 1e-6
+
+
+@njit(cache=True, inline="always")
+def no_turn_in_row(x, c, s, speed, r, T, dt, tie):  # pragma: no cover - compiled
+    """Whether the aircraft at state ``x`` (heading cosine and sine ``c``, ``s``) cannot
+    turn within T (:func:`no_turn_within`) at its position now or after
+    the step, each within half the tie-break shift ``tie`` (m) plus 1 m, at speeds up to
+    ``speed`` m/s: then each of its turn paths in the row is straight over [0, T]."""
+    slack = 0.5 * tie + 1.0
+    return no_turn_within(x[0], x[1], speed, r, T, slack) and no_turn_within(
+        x[0] + dt * (x[3] * c), x[1] + dt * (x[3] * s), speed, r, T, slack
+    )
+
+
 @njit(cache=True, inline="always", fastmath=FASTMATH)
 def _window(
     t0a, t1a, pax, pay, vax, vay, t0b, t1b, pbx, pby, vbx, vby, T, grad
@@ -291,12 +338,101 @@ def row_terms(xi, cs_i, own, xj, cs_j, nb, ub0, ub1, ri, rj, s2, T, dt, tie):  #
     return h[0] - s2, h0[0] - s2, hu[0] - s2, dt * gd[1], dt * gd[2], kink
 
 
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def _straight_value(rx, ry, wx, wy, inv, T, Ts):  # pragma: no cover - compiled
+    """(d_min^2 in m^2, unclipped t) of :func:`path_distance` where both turn paths are
+    straight over [0, T] (tau = T), for relative position ``r`` (m) and velocity ``w``
+    (m/s), ``inv`` = 1 / (|w|^2 + eps): the least of the leg-1 window (the miss over [0,
+    T]), the three leg-2 windows (each shrinks to the instant T: |r + T w|^2) and the
+    straight miss over [0, Ts] (the leg-1 window's own where t <= Ts)."""
+    raw = -(rx * wx + ry * wy) * inv
+    t = min(max(raw, 0.0), T)
+    mx, my = rx + t * wx, ry + t * wy
+    best = mx * mx + my * my
+    if raw < T:
+        mx, my = rx + T * wx, ry + T * wy
+        best = min(best, mx * mx + my * my)
+    if raw > Ts:
+        mx, my = rx + Ts * wx, ry + Ts * wy
+        best = min(best, mx * mx + my * my)
+    return best, raw
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def straight_terms(xi, cs_i, xj, cs_j, ub1, s2, T, dt, tie):  # pragma: no cover - compiled
+    """:func:`row_terms` of a pair in which each turn path of the row is straight over
+    [0, T] (:func:`no_turn_in_row`): the same (h, h_0, h_u, g_omega, g_a, kink), from
+    :func:`_straight_value` and its gradient at the tie-break geometry (r_t, w_1 =
+    V_i'(u_bar) - V_j, dw_k = dt dV_i'/du_k) per candidate:
+
+        leg-1 window, t_1 = clip(t_raw, 0, T):  2 (t_1 m . dw_k - (m . w_1) / (|w_1|^2 +
+                                                 eps) (r_t + 2 t_1 w_1) . dw_k), the second
+                                                 term only inside (0, T)
+        instant T, straight miss at T_s:        2 t m . dw_k  (t = T, T_s)
+
+    Kinks (the row is kept): t_raw within 1e-8 (relative) of 0, T_s or T, or the least
+    candidate within :data:`KINK_TOL` of another one that differs from it (the instant T
+    where t_raw >= T and the miss at T_s where t_raw <= T_s are the leg-1 window itself).
+    The clip of t to [0, 0] in the shrunk windows needs no test: its one-sided
+    derivatives differ by 2 (m . w') dt/du = -2 t_raw (|w'|^2 + eps) dt/du, nil at the
+    tie t_raw = 0."""
+    ci, si, ci1, si1 = cs_i
+    cj, sj = cs_j
+    vi, vj = xi[3], xj[3]
+    Ts = TURN_STRAIGHT_STEPS * dt
+    wx, wy = vi * ci - vj * cj, vi * si - vj * sj
+    rx, ry = xi[0] - xj[0], xi[1] - xj[1]
+    r1x, r1y = rx + dt * wx, ry + dt * wy
+    vu = vi + dt * ub1
+    w1x, w1y = vu * ci1 - vj * cj, vu * si1 - vj * sj
+    inv_w = 1.0 / (wx * wx + wy * wy + EPS_W2)
+    inv_d = 1.0 / (w1x * w1x + w1y * w1y + EPS_W2)
+    h = _straight_value(rx, ry, wx, wy, inv_w, T, Ts)[0]
+    h0 = _straight_value(r1x, r1y, wx, wy, inv_w, T, Ts)[0]
+    hu = _straight_value(r1x, r1y, w1x, w1y, inv_d, T, Ts)[0]
+    n = math.sqrt(wx * wx + wy * wy + TIE_EPS)
+    tx, ty = r1x + tie * (wy / n), r1y + tie * (-wx / n)
+    dox, doy, dax, day = -vu * si1, vu * ci1, ci1, si1  # dV_i'/d(theta', v')
+    raw = -(tx * w1x + ty * w1y) * inv_d
+    tol = 1e-8 * (1.0 + T)
+    kink = abs(raw) <= tol or abs(raw - T) <= tol or abs(raw - Ts) <= tol
+    t1 = min(max(raw, 0.0), T)
+    mx, my = tx + t1 * w1x, ty + t1 * w1y
+    best = mx * mx + my * my
+    mw = (mx * w1x + my * w1y) * inv_d if 0.0 < raw < T else 0.0
+    ax, ay = tx + 2.0 * t1 * w1x, ty + 2.0 * t1 * w1y
+    g0 = 2.0 * (t1 * (mx * dox + my * doy) - mw * (ax * dox + ay * doy))
+    g1 = 2.0 * (t1 * (mx * dax + my * day) - mw * (ax * dax + ay * day))
+    for t, other in ((T, raw < T), (Ts, raw > Ts)):
+        if other:
+            mx, my = tx + t * w1x, ty + t * w1y
+            d = mx * mx + my * my
+            kink = kink or _near(d, best)
+            if d < best:
+                best = d
+                g0 = 2.0 * t * (mx * dox + my * doy)
+                g1 = 2.0 * t * (mx * dax + my * day)
+    return h - s2, h0 - s2, hu - s2, dt * g0, dt * g1, kink
+
+
 def turn_terms_batch(z: np.ndarray, params: np.ndarray) -> np.ndarray:
     """The casadi pair function's outputs (:data:`safety.barriers.PAIR_OUT`: h, c_0,
-    Delta, g_omega, g_a, dimensionless as ``turn_aware``'s) and a kink flag, ``(P, 6)``,
-    for pair inputs ``z (P, 30)`` (x_i, x_j, u_bar_i, r_i, r_j): the transcription,
-    for tests against :meth:`safety.barriers.BarrierModel.evaluate_pairs`."""
-    return _batch(np.ascontiguousarray(z, dtype=np.float64), np.asarray(params, dtype=np.float64))
+    Delta, g_omega, g_a, dimensionless as ``turn_aware``'s), a kink flag and a straight
+    flag, ``(P, 7)``, for pair inputs ``z (P, 30)`` (x_i, x_j, u_bar_i, r_i, r_j): the
+    transcription as the pair cull evaluates it (:func:`straight_terms` where the
+    straight flag, :func:`no_turn_in_row` of both aircraft, is set; :func:`row_terms`
+    elsewhere), for tests against :meth:`safety.barriers.BarrierModel.evaluate_pairs`."""
+    return _batch(
+        np.ascontiguousarray(z, dtype=np.float64), np.asarray(params, dtype=np.float64), True
+    )
+
+
+def turn_terms_batch_paths(z: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """:func:`turn_terms_batch` with :func:`row_terms` (the turn paths) for every pair,
+    the straight flag still reported."""
+    return _batch(
+        np.ascontiguousarray(z, dtype=np.float64), np.asarray(params, dtype=np.float64), False
+    )
 
 
 @njit(cache=True, inline="always")
@@ -309,9 +445,9 @@ def route_tuple(row, a):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _batch(z, prm):  # pragma: no cover - compiled
+def _batch(z, prm, shortcut):  # pragma: no cover - compiled
     s2, T, dt, keep, tie = prm[0] * prm[0], prm[1], prm[2], 1.0 - prm[3], prm[5]
-    out = np.empty((z.shape[0], 6))
+    out = np.empty((z.shape[0], 7))
     for k in range(z.shape[0]):
         row = z[k]
         xi = (row[0], row[1], row[2], row[3])
@@ -320,15 +456,22 @@ def _batch(z, prm):  # pragma: no cover - compiled
         cs_i = (math.cos(row[2]), math.sin(row[2]), math.cos(th1), math.sin(th1))
         cs_j = (math.cos(row[6]), math.sin(row[6]))
         ri, rj = route_tuple(row, 10), route_tuple(row, 20)
-        own = own_paths(xi, cs_i[0], cs_i[1], cs_i[2], cs_i[3], row[9], ri, T, dt)
-        nb = neighbour_paths(xj, cs_j[0], cs_j[1], rj, T, dt)
-        h, h0, hu, g0, g1, kink = row_terms(
-            xi, cs_i, own, xj, cs_j, nb, row[8], row[9], ri, rj, s2, T, dt, tie
-        )
+        straight = no_turn_in_row(
+            xi, cs_i[0], cs_i[1], max(row[3], row[3] + dt * row[9]), ri, T, dt, tie
+        ) and no_turn_in_row(xj, cs_j[0], cs_j[1], row[7], rj, T, dt, tie)
+        if shortcut and straight:
+            h, h0, hu, g0, g1, kink = straight_terms(xi, cs_i, xj, cs_j, row[9], s2, T, dt, tie)
+        else:
+            own = own_paths(xi, cs_i[0], cs_i[1], cs_i[2], cs_i[3], row[9], ri, T, dt)
+            nb = neighbour_paths(xj, cs_j[0], cs_j[1], rj, T, dt)
+            h, h0, hu, g0, g1, kink = row_terms(
+                xi, cs_i, own, xj, cs_j, nb, row[8], row[9], ri, rj, s2, T, dt, tie
+            )
         out[k, 0] = h / s2
         out[k, 1] = (h0 - keep * h) / s2
         out[k, 2] = (hu - h0) / s2
         out[k, 3] = g0 / s2
         out[k, 4] = g1 / s2
         out[k, 5] = 1.0 if kink else 0.0
+        out[k, 6] = 1.0 if straight else 0.0
     return out
