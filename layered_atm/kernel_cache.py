@@ -14,8 +14,14 @@ and chooses, in this order:
 
 numba keys every cache file by the source file's full path and modification time, so
 an editable checkout and an installed copy never share entries, and a changed kernel
-is compiled anew. Deleting the folder is always safe (the next run compiles again,
-about 15 s).
+is compiled anew. A kernel also holds the code of the functions it calls from other
+modules (inlined) and the constants it reads from them, which numba's key does not
+see: a kernel of ``safety.pair_cull`` compiled before an edit of ``safety.turn_row``
+would go on running the old row. :func:`configure` therefore stamps the cache entries
+of this project's kernels (those in the folders of :data:`PACKAGES`) with
+:func:`sources_digest` as well, the path, size and modification time of every module of
+those packages: any edit, or another installed version, compiles them anew. Deleting
+the folder is always safe (the next run compiles again).
 
 Processes that share the folder. numba saves a kernel's compiled signature by reading
 the kernel's index, giving the new entry the first free data-file number, writing the
@@ -33,6 +39,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import os
 import sys
 import tempfile
@@ -47,6 +54,8 @@ except ImportError:  # Windows: no advisory locks
 
 ENV_VAR = "NUMBA_CACHE_DIR"
 LOCK_NAME = ".lock"
+PACKAGES = ("layered_atm", "safety", "controllers")
+"""The packages with compiled kernels, whose modules :func:`sources_digest` covers."""
 
 
 def default_cache_dir() -> Path:
@@ -80,7 +89,60 @@ def configure() -> Path:
     if config is not None:  # numba imported before us: its config has already read the env
         config.CACHE_DIR = chosen
     lock_cache_files()
+    stamp_cache_files()
     return Path(chosen)
+
+
+def sources_digest(root: Path | str | None = None) -> str:
+    """A digest (16 hex digits) of the relative path, size and modification time (ns) of
+    every module of :data:`PACKAGES` under ``root`` (default: the folder that holds this
+    package)."""
+    base = Path(__file__).resolve().parent.parent if root is None else Path(root)
+    if root is None:
+        return _own_digest(base)
+    return _digest(base)
+
+
+@functools.cache
+def _own_digest(base: Path) -> str:
+    return _digest(base)
+
+
+def _digest(base: Path) -> str:
+    h = hashlib.sha256()
+    for package in PACKAGES:
+        for path in sorted((base / package).rglob("*.py")):
+            st = path.stat()
+            h.update(
+                f"{path.relative_to(base).as_posix()}:{st.st_size}:{st.st_mtime_ns}\n".encode()
+            )
+    return h.hexdigest()[:16]
+
+
+def _own_entry(cache_path: str) -> bool:
+    """Whether numba's cache folder ``cache_path`` holds a kernel of :data:`PACKAGES`
+    (numba names it ``<package>_<hash of the source folder>``)."""
+    name = os.path.basename(os.path.normpath(cache_path))
+    return any(name.startswith(package + "_") for package in PACKAGES)
+
+
+def stamp_cache_files() -> None:
+    """Key the cache entries of this project's kernels by :func:`sources_digest` beside
+    numba's source stamp (module docstring). Idempotent."""
+    from numba.core.caching import IndexDataCacheFile
+
+    init = IndexDataCacheFile.__init__
+    if getattr(init, "__layered_atm_stamped__", False):
+        return
+
+    @functools.wraps(init)
+    def stamped(self: Any, cache_path: str, filename_base: str, source_stamp: Any) -> None:  # noqa: ANN401
+        if _own_entry(cache_path):
+            source_stamp = (source_stamp, sources_digest())
+        init(self, cache_path, filename_base, source_stamp)
+
+    stamped.__layered_atm_stamped__ = True
+    IndexDataCacheFile.__init__ = stamped
 
 
 @contextlib.contextmanager

@@ -107,3 +107,41 @@ def test_concurrent_cache_saves_keep_each_signature_with_its_own_code(tmp_path, 
         monkeypatch.setattr(IndexDataCacheFile, name, getattr(IndexDataCacheFile, name).__wrapped__)
     got = _concurrent_saves(tmp_path / "plain", monkeypatch)
     assert got != {"sig0": "code of sig0", "sig1": "code of sig1"}
+
+
+def test_sources_digest_follows_every_module_of_the_kernel_packages(tmp_path):
+    from layered_atm import kernel_cache
+
+    for name in ("layered_atm/a.py", "safety/b.py", "controllers/sub/c.py", "other/d.py"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text("x = 1\n")
+    before = kernel_cache.sources_digest(tmp_path)
+    assert kernel_cache.sources_digest(tmp_path) == before
+    os.utime(tmp_path / "other/d.py", ns=(1, 1))
+    assert kernel_cache.sources_digest(tmp_path) == before  # not a kernel package
+    os.utime(tmp_path / "controllers/sub/c.py", ns=(1, 1))
+    touched = kernel_cache.sources_digest(tmp_path)
+    assert touched != before
+    (tmp_path / "safety/b.py").write_text("x = 22\n")
+    os.utime(tmp_path / "safety/b.py", ns=(1, 1))
+    assert kernel_cache.sources_digest(tmp_path) != touched  # size
+
+
+def test_the_project_kernels_entries_carry_the_sources_digest(tmp_path):
+    """A kernel compiled before an edit of a module it inlines is not loaded after it:
+    its index carries the digest of the sources it was compiled from."""
+    from numba.core.caching import IndexDataCacheFile
+
+    import layered_atm.kernels  # noqa: F401 - installs the stamp
+    from layered_atm import kernel_cache
+
+    own = IndexDataCacheFile(str(tmp_path / "safety_0123abcd"), "pair_cull.f-1.py311", (5.0, 9))
+    assert own._source_stamp == ((5.0, 9), kernel_cache.sources_digest())
+    other = IndexDataCacheFile(str(tmp_path / "somepkg_0123abcd"), "m.f-1.py311", (5.0, 9))
+    assert other._source_stamp == (5.0, 9)
+    os.makedirs(own._cache_path)
+    own.save("sig", "code")
+    assert own.load("sig") == "code"
+    later = IndexDataCacheFile(own._cache_path, "pair_cull.f-1.py311", (5.0, 9))
+    later._source_stamp = ((5.0, 9), "another digest")  # the sources have changed since
+    assert later.load("sig") is None
