@@ -311,8 +311,10 @@ def turn_aware(xi: ca.SX, xj: ca.SX, prm: dict[str, ca.SX], ri: ca.SX, rj: ca.SX
     outside the corner, towards straight flight, where two aircraft due at one junction
     together meet while their corner paths keep apart; the straight part holds such a
     pair over the seconds before the turn. With no turn ahead within T (straight flight,
-    or a route that goes on straight) it is ``closest_approach``, exactly (the least over
-    [0, T] is at most the least over [0, T_s'])."""
+    or a route that goes on straight) it is ``closest_approach`` but for the regulariser
+    eps of t*: the leg-2 windows shrink to the instant T, and where |V_i - V_j|^2 is not
+    large against eps (aircraft in exact trail) the distance at T can be less than the
+    regularised miss over [0, T] (the least over [0, T_s'] never is)."""
     horizon = prm["horizon_s"]
     legs = []
     for x, r in ((xi, ri), (xj, rj)):

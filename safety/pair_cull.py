@@ -36,15 +36,19 @@ uncut pair list, bit for bit (``tests/safety/test_pair_cull.py`` compares whole 
 ``h_min`` (the least barrier value per aircraft, a diagnostic) is computed here over all
 pairs, to rounding.
 
-``turn_aware`` (:class:`CulledPairs` given the routes). A pair in which neither aircraft
-follows a route (both flags 0) has the ``closest_approach`` row exactly (the turn paths
-are then straight over [0, T], and the straight part over [0, T_s'] can only be
-larger), and is judged by the transcription above. Every other pair is judged by the
-transcription of :mod:`safety.turn_row` (h, c_0, Delta and the gradient from dual
-numbers; its kinks keep the row), with the same test and the same ``CULL_TOL``; each
-aircraft's turn paths at X and F(X, 0) as a neighbour are computed once per call
+``turn_aware`` (:class:`CulledPairs` given the routes). Each pair is judged by the
+transcription of :mod:`safety.turn_row` (h, c_0, Delta and the gradient; its kinks keep
+the row), with the same test and the same ``CULL_TOL``. Where neither aircraft can turn
+within T at any geometry of the row (:func:`safety.turn_row.no_turn_in_row`: in
+straight flight, on a route that goes on straight, or too far from its next turn; each
+aircraft's flag once per call as a neighbour, once per scan as the own aircraft) the
+turn paths are straight over [0, T], and the row's straight form
+(:func:`safety.turn_row.straight_terms`: the miss over [0, T], at T and over [0, T_s'],
+about the cost of the ``closest_approach`` row) gives its terms. Every other pair takes
+the dual-number transcription (:func:`safety.turn_row.row_terms`): each aircraft's turn
+paths at X and F(X, 0) as a neighbour are computed once per call
 (:func:`neighbour_table`), its own at X, F(X, 0) and F(X, u_bar) once per scan, so that
-a pair costs the four leg-window evaluations and the two tie-break paths.
+such a pair costs the four leg-window evaluations and the two tie-break paths.
 
 An episode with at least :data:`PARALLEL_MIN_AIRCRAFT` selected aircraft (city scale) is
 scanned on all cores (:func:`_scan_parallel`); each aircraft's scan depends on nothing

@@ -29,6 +29,14 @@ kink and the cull keeps it; for the gradient, so is a tie of a clip or minimum w
 sides' derivatives differ. Tests that only matter for an aircraft following its route
 (flag 1) are checked only for one. ``tests/safety/test_turn_row.py`` checks the terms
 against casadi's.
+
+Straight form. Where neither aircraft can turn within T at any geometry of the row
+(:func:`no_turn_in_row`, a sufficient condition that holds within a slack of the
+positions, so that no branch of casadi's can turn either), tau = T on both paths: the
+leg-2 windows shrink to the instant T and d_min^2 is the least of the miss over [0, T],
+|r + T w|^2 and the miss over [0, T_s'] (with the regulariser eps the first is not
+always the least of the three). :func:`straight_terms` computes the row from these in
+floats, without the paths.
 """
 
 from __future__ import annotations
