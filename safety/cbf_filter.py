@@ -294,6 +294,7 @@ from safety.barriers import (
     turn_aware,
 )
 from safety.constraint_rows import build_rows
+from safety.evasion import evasion_scores
 from safety.pair_cull import CulledPairs
 from safety.qp import (
     FEAS_TOL,
@@ -1058,19 +1059,11 @@ class CBFFilter:
         act = np.column_stack((omega.ravel(), accel.ravel()))
         no_ceiling = np.full(x.shape[0], np.inf)
         vel = pn[:, 3:4] * np.column_stack((np.cos(pn[:, 2]), np.sin(pn[:, 2])))
-        least = np.full((po.size, n_c), np.inf)
-        deficit = np.zeros((po.size, n_c))
-        for k in range(1, self.evade_steps + 1):
+        own_xy = np.empty((self.evade_steps, b.size, n_c, 2))
+        for k in range(self.evade_steps):
             x = step_dynamics(x, act, dyn, no_ceiling)
-            ahead = pn[:, None, :2] + k * dyn.dt_s * vel[:, None]
-            gap = x.reshape(b.size, n_c, 4)[po, :, :2] - ahead
-            d = np.hypot(gap[..., 0], gap[..., 1])
-            np.minimum(least, d, out=least)
-            deficit += np.maximum(sep[keep, None] - d, 0.0) ** 2
-        m = np.full((b.size, n_c), np.inf)
-        np.minimum.at(m, po, least)
-        intrusion = np.zeros((b.size, n_c))
-        np.add.at(intrusion, po, deficit)
+            own_xy[k] = x[:, :2].reshape(b.size, n_c, 2)
+        m, intrusion = evasion_scores(own_xy, po, pn, vel, sep[keep], dyn.dt_s)
         score = np.where(intrusion > 0, -np.sqrt(intrusion), m)
         braking = score[:, :3].max(axis=1)
         pick = np.argmax(score[:, :3], axis=1)

@@ -1,0 +1,75 @@
+"""Scores of the predictive evasion's manoeuvres, compiled.
+
+:class:`safety.cbf_filter.CBFFilter` replaces the command of an aircraft whose QP could
+not keep the separation by the best of its candidate manoeuvres (module docstring of
+:mod:`safety.cbf_filter`, "Infeasible separation", ``predictive``). For each evading
+aircraft b, manoeuvre c and neighbour pair q of b, with the own positions p_bc(k) of the
+manoeuvre flown k = 1..K steps and the neighbour in straight flight from p_q at v_q::
+
+    d_qck = |p_bc(k) - (p_q + (k dt) v_q)|              (np.hypot)
+    m_bc  = min over the pairs q of b and k of d_qck     (least distance, m)
+    I_bc  = sum over the pairs q of b, in pair order, of
+            sum over k = 1..K of max(s_q - d_qck, 0)^2   (intrusion, m^2)
+
+:func:`evasion_scores` computes (m, I) in one pass over the pairs, with the arithmetic and
+the order of the numpy expression it replaces (``tests/safety/test_evasion.py`` compares
+them bit for bit); the choice among the manoeuvres stays in
+:meth:`safety.cbf_filter.CBFFilter._choose_evasion`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from layered_atm import kernel_cache
+
+kernel_cache.configure()
+
+
+@njit(cache=True)
+def _scores(own_xy, po, pn, vel, sep, dt):  # pragma: no cover - compiled
+    K, B, C = own_xy.shape[0], own_xy.shape[1], own_xy.shape[2]
+    least = np.full((B, C), np.inf)
+    intrusion = np.zeros((B, C))
+    for q in range(po.shape[0]):
+        b = po[q]
+        for c in range(C):
+            m = np.inf
+            deficit = 0.0
+            for k in range(1, K + 1):
+                kt = k * dt
+                gx = own_xy[k - 1, b, c, 0] - (pn[q, 0] + kt * vel[q, 0])
+                gy = own_xy[k - 1, b, c, 1] - (pn[q, 1] + kt * vel[q, 1])
+                d = math.hypot(gx, gy)
+                m = min(m, d)
+                deficit += max(sep[q] - d, 0.0) ** 2
+            least[b, c] = min(least[b, c], m)
+            intrusion[b, c] += deficit
+    return least, intrusion
+
+
+def evasion_scores(
+    own_xy: np.ndarray,
+    po: np.ndarray,
+    pn: np.ndarray,
+    vel: np.ndarray,
+    sep: np.ndarray,
+    dt_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(m, I), each ``(B, C)``, of the module docstring: the least distance (m) and the
+    intrusion (m^2) of B evading aircraft's C manoeuvres, from their positions ``own_xy
+    (K, B, C, 2)`` (m) after steps 1..K, the pairs' own aircraft ``po (P,)`` (0..B-1),
+    neighbour states ``pn (P, >= 2)`` (m), velocities ``vel (P, 2)`` (m/s) and barrier
+    separations ``sep (P,)`` (m), step ``dt_s`` (s). An aircraft without pairs scores
+    (inf, 0)."""
+    return _scores(
+        np.ascontiguousarray(own_xy, dtype=np.float64),
+        np.ascontiguousarray(po, dtype=np.int64),
+        np.ascontiguousarray(pn, dtype=np.float64),
+        np.ascontiguousarray(vel, dtype=np.float64),
+        np.ascontiguousarray(sep, dtype=np.float64),
+        float(dt_s),
+    )
