@@ -11,7 +11,8 @@ manoeuvre flown k = 1..K steps and the neighbour in straight flight from p_q at 
     I_bc  = sum over the pairs q of b, in pair order, of
             sum over k = 1..K of max(s_q - d_qck, 0)^2   (intrusion, m^2)
 
-:func:`evasion_scores` computes (m, I) in one pass over the pairs, with the arithmetic and
+:func:`evasion_scores` computes (m, I) in one pass over each aircraft's pairs (over the
+aircraft on all cores from :data:`PARALLEL_MIN_PAIRS` pairs on), with the arithmetic and
 the order of the numpy expression it replaces (``tests/safety/test_evasion.py`` compares
 them bit for bit); the choice among the manoeuvres stays in
 :meth:`safety.cbf_filter.CBFFilter._choose_evasion`.
@@ -22,20 +23,26 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from layered_atm import kernel_cache
 
 kernel_cache.configure()
 
 
-@njit(cache=True)
-def _scores(own_xy, po, pn, vel, sep, dt):  # pragma: no cover - compiled
-    K, B, C = own_xy.shape[0], own_xy.shape[1], own_xy.shape[2]
-    least = np.full((B, C), np.inf)
-    intrusion = np.zeros((B, C))
-    for q in range(po.shape[0]):
-        b = po[q]
+PARALLEL_MIN_PAIRS = 20_000
+"""Pairs of the evading aircraft from which the scores are computed on all cores (city
+scale; below it one core, as the trial pool uses the others)."""
+
+
+@njit(cache=True, inline="always")
+def _score_aircraft(
+    own_xy, b, first, last, order, pn, vel, sep, dt, least, intrusion
+):  # pragma: no cover - compiled
+    """Aircraft ``b``'s scores from its pairs ``order[first:last]`` (in pair order)."""
+    K, C = own_xy.shape[0], own_xy.shape[2]
+    for t in range(first, last):
+        q = order[t]
         for c in range(C):
             m = np.inf
             deficit = 0.0
@@ -48,6 +55,29 @@ def _scores(own_xy, po, pn, vel, sep, dt):  # pragma: no cover - compiled
                 deficit += max(sep[q] - d, 0.0) ** 2
             least[b, c] = min(least[b, c], m)
             intrusion[b, c] += deficit
+
+
+@njit(cache=True)
+def _scores(own_xy, start, order, pn, vel, sep, dt):  # pragma: no cover - compiled
+    B, C = own_xy.shape[1], own_xy.shape[2]
+    least = np.full((B, C), np.inf)
+    intrusion = np.zeros((B, C))
+    for b in range(B):
+        _score_aircraft(
+            own_xy, b, start[b], start[b + 1], order, pn, vel, sep, dt, least, intrusion
+        )
+    return least, intrusion
+
+
+@njit(cache=True, parallel=True)
+def _scores_parallel(own_xy, start, order, pn, vel, sep, dt):  # pragma: no cover - compiled
+    B, C = own_xy.shape[1], own_xy.shape[2]
+    least = np.full((B, C), np.inf)
+    intrusion = np.zeros((B, C))
+    for b in prange(B):
+        _score_aircraft(
+            own_xy, b, start[b], start[b + 1], order, pn, vel, sep, dt, least, intrusion
+        )
     return least, intrusion
 
 
@@ -65,9 +95,14 @@ def evasion_scores(
     neighbour states ``pn (P, >= 2)`` (m), velocities ``vel (P, 2)`` (m/s) and barrier
     separations ``sep (P,)`` (m), step ``dt_s`` (s). An aircraft without pairs scores
     (inf, 0)."""
-    return _scores(
+    po = np.asarray(po, dtype=np.int64)
+    order = np.argsort(po, kind="stable")
+    start = np.searchsorted(po[order], np.arange(own_xy.shape[1] + 1))
+    scores = _scores_parallel if po.size >= PARALLEL_MIN_PAIRS else _scores
+    return scores(
         np.ascontiguousarray(own_xy, dtype=np.float64),
-        np.ascontiguousarray(po, dtype=np.int64),
+        start,
+        order,
         np.ascontiguousarray(pn, dtype=np.float64),
         np.ascontiguousarray(vel, dtype=np.float64),
         np.ascontiguousarray(sep, dtype=np.float64),

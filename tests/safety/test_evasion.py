@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from safety import evasion
 from safety.evasion import evasion_scores
 
 
@@ -26,13 +27,19 @@ def numpy_scores(own_xy, po, pn, vel, sep, dt):  # noqa: ANN001, ANN201
     return m, intrusion
 
 
+@pytest.mark.parametrize("parallel", [False, True])
 @pytest.mark.parametrize("seed", range(4))
-def test_the_scores_are_the_numpy_expressions(seed):
+def test_the_scores_are_the_numpy_expressions(monkeypatch, seed, parallel):
+    """On one core and on all, pairs in any order (odd seeds: not grouped by aircraft)."""
+    if parallel:
+        monkeypatch.setattr(evasion, "PARALLEL_MIN_PAIRS", 0)
     rng = np.random.default_rng(seed)
     K, B, C, P = 13, 7, 6, 60
     start = rng.uniform(0.0, 3000.0, (1, B, 1, 2))
     own_xy = start + np.cumsum(rng.normal(0.0, 40.0, (K, B, C, 2)), axis=0)
-    po = np.sort(rng.integers(0, B - 1, P))  # the last aircraft has no pairs
+    po = rng.integers(0, B - 1, P)  # the last aircraft has no pairs
+    if seed % 2 == 0:
+        po = np.sort(po)
     pn = np.column_stack((rng.uniform(0.0, 3000.0, (P, 2)), rng.uniform(-3, 3, P), np.ones(P)))
     vel = rng.normal(0.0, 50.0, (P, 2))
     sep = rng.uniform(150.0, 900.0, P)  # wide enough for some intrusions
