@@ -1063,7 +1063,7 @@ class CBFFilter:
         for k in range(self.evade_steps):
             x = step_dynamics(x, act, dyn, no_ceiling)
             own_xy[k] = x[:, :2].reshape(b.size, n_c, 2)
-        m, intrusion = evasion_scores(own_xy, po, pn, vel, sep[keep], dyn.dt_s)
+        m, intrusion = evasion_scores(own_xy, own[b], po, pn, vel, sep[keep], dyn.dt_s)
         score = np.where(intrusion > 0, -np.sqrt(intrusion), m)
         braking = score[:, :3].max(axis=1)
         pick = np.argmax(score[:, :3], axis=1)

@@ -35,7 +35,7 @@ def test_the_scores_are_the_numpy_expressions(monkeypatch, seed, parallel):
         monkeypatch.setattr(evasion, "PARALLEL_MIN_PAIRS", 0)
     rng = np.random.default_rng(seed)
     K, B, C, P = 13, 7, 6, 60
-    start = rng.uniform(0.0, 3000.0, (1, B, 1, 2))
+    start = rng.uniform(0.0, 3000.0, (1, B, 1, 2))  # some pairs far enough to be skipped
     own_xy = start + np.cumsum(rng.normal(0.0, 40.0, (K, B, C, 2)), axis=0)
     po = rng.integers(0, B - 1, P)  # the last aircraft has no pairs
     if seed % 2 == 0:
@@ -43,7 +43,7 @@ def test_the_scores_are_the_numpy_expressions(monkeypatch, seed, parallel):
     pn = np.column_stack((rng.uniform(0.0, 3000.0, (P, 2)), rng.uniform(-3, 3, P), np.ones(P)))
     vel = rng.normal(0.0, 50.0, (P, 2))
     sep = rng.uniform(150.0, 900.0, P)  # wide enough for some intrusions
-    m, intrusion = evasion_scores(own_xy, po, pn, vel, sep, 1.0)
+    m, intrusion = evasion_scores(own_xy, start[0, :, 0], po, pn, vel, sep, 1.0)
     m_ref, i_ref = numpy_scores(own_xy, po, pn, vel, sep, 1.0)
     np.testing.assert_array_equal(m, m_ref)
     np.testing.assert_array_equal(intrusion, i_ref)
