@@ -44,7 +44,7 @@ straight flight, on a route that goes on straight, or too far from its next turn
 aircraft's flag once per call as a neighbour, once per scan as the own aircraft) the
 turn paths are straight over [0, T], and the row's straight form
 (:func:`safety.turn_row.straight_terms`: the miss over [0, T], at T and over [0, T_s'],
-about the cost of the ``closest_approach`` row) gives its terms. Every other pair takes
+close to the cost of the ``closest_approach`` row) gives its terms. Every other pair takes
 the dual-number transcription (:func:`safety.turn_row.row_terms`): each aircraft's turn
 paths at X and F(X, 0) as a neighbour are computed once per call
 (:func:`neighbour_table`), its own at X, F(X, 0) and F(X, u_bar) once per scan, so that

@@ -179,7 +179,7 @@ def no_turn_within(px, py, speed, r, T, slack):  # pragma: no cover - compiled
     [0, T]) at every position within ``slack`` m of (px, py) m and every speed up to
     ``speed`` m/s, in either branch of each of its tests: a sufficient condition, for the
     pair cull (:mod:`safety.pair_cull`). With tau = T the leg-2 windows shrink to the
-    instant T and the row is ``closest_approach``'s (:func:`safety.barriers.turn_aware`).
+    instant T and the row takes its straight form (:func:`straight_terms`).
 
     An aircraft in straight flight (flag 0) never turns. Following its route, its time to
     the corner is t_1 = |C - p| / max(v, 1), with |C - p| >= lambda >= max(L - s, 0)
