@@ -181,6 +181,20 @@ def _path(npath, k, a):  # pragma: no cover - compiled
     )
 
 
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def _terms_margin(terms, ub0, ub1, lo0, lo1, hi0, hi1, share, s2, keep):  # pragma: no cover
+    """(margin, tolerance, |m|^2) of :func:`row_margin` from the ``turn_aware`` terms
+    (h, h_0, h_u, g_omega, g_a, kink) of :mod:`safety.turn_row`; the tolerance is infinite
+    at a kink."""
+    h, h0, hu, g0, g1, kink = terms
+    margin, tol = row_redundancy(
+        h, h0, hu, h0 - keep * h, hu - h0, g0, g1, ub0, ub1, lo0, lo1, hi0, hi1, share, s2
+    )  # fmt: skip
+    if kink:
+        tol = np.inf
+    return margin, tol, h + s2
+
+
 @njit(cache=True, fastmath=FASTMATH)
 def _turn_margin(
     xi4, ci, si, cth, sth, paths_i, ri, xj, k, routed, ub0, ub1, lo0, lo1, hi0, hi1, share,
@@ -188,21 +202,15 @@ def _turn_margin(
 ):  # pragma: no cover - compiled  # fmt: skip
     """(margin, tolerance, |m|^2) of :func:`row_margin` for the ``turn_aware`` row toward
     neighbour ``k`` (flat index) at sensed state ``xj``, from the transcription of
-    :mod:`safety.turn_row` (own paths ``paths_i``, the neighbour's from ``routed``); the
-    tolerance is infinite at a kink."""
+    :mod:`safety.turn_row` (own paths ``paths_i``, the neighbour's from ``routed``)."""
     routes, headings, npath, nkink, _ = routed
     xj4 = (xj[0], xj[1], xj[2], xj[3])
     nb = (_path(npath, k, 0), _path(npath, k, 1), nkink[k])
-    h, h0, hu, g0, g1, kink = row_terms(
+    terms = row_terms(
         xi4, (ci, si, cth, sth), paths_i, xj4, (headings[k, 0], headings[k, 1]), nb, ub0, ub1,
         ri, route_tuple(routes[k], 0), s2, T, dt, tie,
     )  # fmt: skip
-    margin, tol = row_redundancy(
-        h, h0, hu, h0 - keep * h, hu - h0, g0, g1, ub0, ub1, lo0, lo1, hi0, hi1, share, s2
-    )  # fmt: skip
-    if kink:
-        tol = np.inf
-    return margin, tol, h + s2
+    return _terms_margin(terms, ub0, ub1, lo0, lo1, hi0, hi1, share, s2, keep)
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
@@ -212,15 +220,10 @@ def _straight_margin(
 ):  # pragma: no cover - compiled  # fmt: skip
     """:func:`_turn_margin` of a pair in which neither aircraft can turn within T, from
     :func:`safety.turn_row.straight_terms` (scalars: no array view per pair)."""
-    h, h0, hu, g0, g1, kink = straight_terms(
+    terms = straight_terms(
         xi4, (ci, si, cth, sth), (xj0, xj1, xj2, xj3), (cj, sj), ub1, s2, T, dt, tie
     )  # fmt: skip
-    margin, tol = row_redundancy(
-        h, h0, hu, h0 - keep * h, hu - h0, g0, g1, ub0, ub1, lo0, lo1, hi0, hi1, share, s2
-    )  # fmt: skip
-    if kink:
-        tol = np.inf
-    return margin, tol, h + s2
+    return _terms_margin(terms, ub0, ub1, lo0, lo1, hi0, hi1, share, s2, keep)
 
 
 @njit(cache=True)
