@@ -110,7 +110,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=30, help="recorded steps")
     ap.add_argument("--warmup", type=int, default=15, help="steps before recording")
     ap.add_argument("--repeat", type=int, default=5, help="fast-path repetitions per step")
-    ap.add_argument("--barrier", default="closest_approach")
+    ap.add_argument(
+        "--barrier", default=None, help="the filter's barrier (default: each profile's)"
+    )
     ap.add_argument(
         "--scenes", nargs="+", default=["merge", "dense-mc"], choices=("merge", "dense-mc")
     )
@@ -124,7 +126,8 @@ def main() -> None:
     n = args.aircraft
     rows = [bench(scene, prof, args) for scene in args.scenes for prof in args.profiles]
     print(
-        f"safety filter, {n} aircraft, barrier={args.barrier}, {args.steps} recorded steps, "
+        f"safety filter, {n} aircraft, barrier={args.barrier or 'the profile default'}, "
+        f"{args.steps} recorded steps, "
         f"pair-term backend: {rows[0]['backend']}"
     )
     print(

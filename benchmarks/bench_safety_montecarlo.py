@@ -120,6 +120,7 @@ def run(args: argparse.Namespace) -> None:
     kw = {"weight_omega": 1.0, "horizon_s": 30.0, "gamma": 0.3} if args.equal_weights else {}
     for name in BARRIERS:
         filters[name] = CBFFilter(CBFConfig(dynamics=dyn, barrier=name, **kw))
+    kw["barrier"] = "closest_approach"  # the closest+... rows
     for evasion in ("bearing", "predictive"):
         filters[f"closest+{evasion}"] = CBFFilter(CBFConfig(dynamics=dyn, evasion=evasion, **kw))
     for trigger in ("condition", "safe_set"):
@@ -131,10 +132,10 @@ def run(args: argparse.Namespace) -> None:
     )
     if not args.equal_weights:
         for label, gamma in (("gamma1", 1.0), ("gamma06", 0.6)):
-            filters[f"closest+{label}"] = CBFFilter(CBFConfig(dynamics=dyn, gamma=gamma))
+            filters[f"closest+{label}"] = CBFFilter(CBFConfig(dynamics=dyn, gamma=gamma, **kw))
         for label, trigger in (("bearing", None), ("bearing+condition", "condition")):
             filters[f"closest+{label}+gamma06"] = CBFFilter(
-                CBFConfig(dynamics=dyn, evasion="bearing", evade_trigger=trigger, gamma=0.6)
+                CBFConfig(dynamics=dyn, evasion="bearing", evade_trigger=trigger, gamma=0.6, **kw)
             )
     filters["mvp"] = MVPFilter(MVPConfig(dynamics=dyn))
     for filt in list(filters.values())[1:]:

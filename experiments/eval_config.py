@@ -58,8 +58,9 @@ class EvalConfig:
     None: the shipped policy trained for ``dynamics``; ``workers`` None: all cores;
     ``flow``: the flow layer that releases the metered aircraft
     (:class:`layered_atm.flow.FlowConfig` ``mode``; ``fixed`` is the paper's fixed
-    metering rate); ``filter_barrier`` None: the CBF filter's default barrier,
-    ``closest_approach``.
+    metering rate); ``filter_barrier`` None: the CBF filter's default barrier
+    for ``dynamics`` (:func:`safety.cbf_filter.default_barrier`: ``turn_aware`` under
+    ``paper``, ``closest_approach`` under ``authors_code``).
 
     The off-nominal world (:data:`OFF_NOMINAL_FIELDS`, nominal by default;
     :func:`off_nominal_parts` maps them onto the simulator's configs): ``noise_m``,
@@ -308,9 +309,10 @@ FLAGS: dict[str, dict[str, Any]] = {
     "filter_barrier": {
         "choices": FILTER_BARRIERS,
         "help": "with --filter cbf: the separation barrier (safety.CBFConfig.barrier): "
-        "closest_approach (straight flight over the look-ahead; the default), turn_aware "
-        "(straight flight up to each aircraft's next route turn, along the next corridor "
-        "after it), route (along the routes) or hocbf_distance (the distance itself)",
+        "turn_aware (straight flight up to each aircraft's next route turn, along the next "
+        "corridor after it; the default under --dynamics paper), closest_approach "
+        "(straight flight over the look-ahead; the default under authors_code), route "
+        "(along the routes) or hocbf_distance (the distance itself)",
     },
     "controller": {
         "choices": CONTROLLERS,

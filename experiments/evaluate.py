@@ -69,7 +69,7 @@ from experiments.eval_config import (
     off_nominal_parts,
 )
 from experiments.trials import (
-    DEFAULT_BARRIER,
+    BARRIER_WRITTEN_BEFORE,
     SHIPPED_POLICIES,
     TrialSpec,
     TrialStore,
@@ -94,7 +94,7 @@ from layered_atm.config import (
 from layered_atm.flow import FLOW_MODES, FlowConfig
 from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts, load_network
 from layered_atm.validation import ConfigError
-from safety.cbf_filter import PROFILE_DEFAULTS, CBFConfig
+from safety.cbf_filter import PROFILE_DEFAULTS, CBFConfig, default_barrier
 
 PAPER_METRICS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct")
 EXTRA_METRICS = (
@@ -316,7 +316,9 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         **off_nominal_parts(cfg),
     )
     evasion, evade_trigger = evasion_of(cfg)
-    barrier = cfg.filter_barrier or DEFAULT_BARRIER
+    barrier = cfg.filter_barrier or (
+        default_barrier(cfg.dynamics) if cfg.filter == "cbf" else BARRIER_WRITTEN_BEFORE
+    )
     off_nominal = {name: getattr(cfg, name) for name in OFF_NOMINAL_FIELDS}
     if not off_nominal["noise_m"]:  # the tracker acts on traffic noise only
         off_nominal["track_window_s"] = 0.0
@@ -430,7 +432,7 @@ NOMINAL_WORLD = {
 }
 _RUN_DEFAULTS = {
     "filter_walls": False,
-    "filter_barrier": DEFAULT_BARRIER,
+    "filter_barrier": BARRIER_WRITTEN_BEFORE,
     "evasion": "bearing",
     "evade_trigger": "condition",
     "spawn_lookahead_s": 0.0,
@@ -556,7 +558,7 @@ def build_summary(run: dict[str, Any], results: Sequence[dict[str, Any]]) -> dic
             "filter_gamma": run.get(
                 "filter_gamma", gamma_written_before(run["filter"], run["dynamics"])
             ),
-            "filter_barrier": run.get("filter_barrier", DEFAULT_BARRIER),
+            "filter_barrier": run.get("filter_barrier", BARRIER_WRITTEN_BEFORE),
             "dynamics": run["dynamics"],
             "trials": run["trials"],
             "seed": run["seed"],
@@ -630,10 +632,10 @@ def validate_summary(d: Any) -> None:
             errs.append(f"{key!r} must be one of {list(choices)}")
         elif d.get(key, plain) != plain and d.get("filter") != "cbf":
             errs.append(f"{key!r} is only {d[key]!r} with 'filter' 'cbf'")
-    barrier = d.get("filter_barrier", DEFAULT_BARRIER)
+    barrier = d.get("filter_barrier", BARRIER_WRITTEN_BEFORE)
     if barrier not in FILTER_BARRIERS:
         errs.append(f"'filter_barrier' must be one of {list(FILTER_BARRIERS)}")
-    elif barrier != DEFAULT_BARRIER and d.get("filter") != "cbf":
+    elif barrier != BARRIER_WRITTEN_BEFORE and d.get("filter") != "cbf":
         errs.append(f"'filter_barrier' is only {barrier!r} with 'filter' 'cbf'")
     gamma = d.get("filter_gamma")
     if gamma is not None:
@@ -750,9 +752,10 @@ def filter_label(summary: dict[str, Any], gamma: bool = True) -> str:
     before the trigger was recorded flew ``condition``, before the rule ``bearing``); a
     decay rate set by ``--filter-gamma`` adds ``+gamma<G>`` (``cbf+gamma0.6``; a summary
     written before it was recorded flew :func:`experiments.trials.gamma_written_before`;
-    ``gamma=False`` leaves it out); a barrier other than ``closest_approach``
-    (``--filter-barrier``) ends it with ``@<barrier>`` (``cbf@turn_aware``, as
-    ``filter_held_out`` writes it)."""
+    ``gamma=False`` leaves it out); a barrier other than the profile's
+    (``--filter-barrier``; :func:`safety.cbf_filter.default_barrier`, a summary written
+    before the barrier was recorded flew ``closest_approach``) ends it with ``@<barrier>``
+    (``cbf@closest_approach`` under ``paper``, as ``filter_held_out`` writes it)."""
     label = summary["filter"] + ("+walls" if summary.get("filter_walls") else "")
     if summary["filter"] != "cbf":
         return label
@@ -764,8 +767,8 @@ def filter_label(summary: dict[str, Any], gamma: bool = True) -> str:
     value = filter_gamma_of(summary)
     if gamma and value is not None:
         label += f"+gamma{value:g}"
-    barrier = summary.get("filter_barrier", DEFAULT_BARRIER)
-    if barrier != DEFAULT_BARRIER:
+    barrier = summary.get("filter_barrier", BARRIER_WRITTEN_BEFORE)
+    if barrier != profile["barrier"]:
         label += f"@{barrier}"
     return label
 

@@ -74,8 +74,11 @@ DEFAULT_CHECKPOINT = ROOT / "controllers" / "checkpoints" / "default.pt"
 LOCKSTEP_MAX_TRIALS = 50
 LOCKSTEP_MAX_AIRCRAFT_STEPS = 4_000_000
 
-DEFAULT_BARRIER = CBFConfig.barrier
-"""The CBF filter's separation barrier where a run names none (``--filter-barrier``)."""
+BARRIER_WRITTEN_BEFORE = "closest_approach"
+"""The ``filter_barrier`` of a trial or run stored before the field existed (the barrier
+its ``cbf`` filter flew), and the one recorded for a run without the ``cbf`` filter
+(where it is unused); a ``cbf`` run that names none takes its dynamics profile's,
+:func:`safety.cbf_filter.default_barrier`."""
 
 
 # Paper Table II: 50 trials for 10-30 aircraft, 10 for 40.
@@ -125,7 +128,7 @@ class TrialSpec:
     # world, nominal or off-nominal, safety.CBFConfig)
     filter_gamma: float | None = None
     # the CBF filter's separation barrier (safety.barriers.BARRIERS)
-    filter_barrier: str = DEFAULT_BARRIER
+    filter_barrier: str = BARRIER_WRITTEN_BEFORE
     dynamics: str = "paper"
     spawn: str = "metered"
     spawn_lookahead_s: float = SPAWN_LOOKAHEAD_S

@@ -34,6 +34,15 @@ miss as it is, so its discrete condition c0 = h(F(X, 0)) - (1 - gamma) h(X) = ga
 0, and it must raise h by its own command, Delta_j >= -share c0 > 0, whatever the other
 aircraft does. One that holds its velocity, or speeds into the conflict, does not yield
 (or cannot, at its limits); taking the whole condition toward it is right in both cases.
+That argument holds for a filter whose barrier predicts straight flight
+(``closest_approach``). The ``turn_aware`` barrier predicts the routes: two aircraft
+heading for one junction may be in straight-line conflict and not in conflict along
+their routes, and neither filter acts, so the detection flags cooperative aircraft too.
+On the merge network, rule-based controller, 20 aircraft, one non-cooperative aircraft,
+400 s, seeds 4-8: the non-cooperative aircraft is flagged 7-25 steps against at most
+2-8 for any other with ``closest_approach``, 1-20 against 2-10 with ``turn_aware``
+(cooperative aircraft-steps flagged: 2-18 against 3-40 per episode). A false flag costs
+conformance (the neighbours take the whole condition), not separation.
 The separation record of :mod:`layered_atm.metrics` splits cooperative pairs from pairs
 with a non-cooperative aircraft.
 

@@ -81,58 +81,60 @@ evaluated with the separation ``s + e_k`` (its barrier parameters; the rows, the
 reciprocal share and the fallback are those of any pair). A neighbour missed longer than
 the coasting time (``PerceptionConfig.coast_s``) is absent.
 
-Choice of barrier (``barrier``). ``closest_approach`` (straight flight over the
-look-ahead) is the default under both profiles. ``route`` (:mod:`safety.barriers`: each
-aircraft predicted along its route, the next seconds in straight flight) was flown
-against it on the same trials (``python -m experiments.ablations.filter_vs_none
---scenario NET --agents 40 --trials 5 --controller marl --variants-only --variants ...``;
-C % / filter active % (> 1% of an actuator range) / least exact separation km):
+Choice of barrier (``barrier``; the default per dynamics profile, :func:`default_barrier`).
+Four were flown against each other on the same trials (``python -m
+experiments.ablations.filter_vs_none --scenario NET --agents 40 --trials 5 --controller
+marl --variants-only --variants closest_approach route turn_aware``; C % / filter active
+% (> 1% of an actuator range) / least exact separation km; the shipped ``default``
+policy, ``paper`` dynamics):
 
-    network        none               closest_approach     route
-    merge          100   / -   / 0.084  98.7 / 5.9 / 0.196  97.8 / 7.5 / 0.240
-    double_merge   100   / -   / 0.027  99.4 / 10.2 / 0.164 92.7 / 15.9 / 0.166
-    split_merge    100   / -   / 0.292  100  / 0.0 / 0.292  100  / 0.0 / 0.292
-    combined       99.0  / -   / 0.000  96.8 / 6.3 / 0.160  91.5 / 11.6 / 0.077
+    network        none          closest_approach     route                turn_aware
+    merge          100.00/-/0.090 99.82/3.46/0.202   96.65/7.48/0.159    100.00/4.47/0.230
+    double_merge   100.00/-/0.024 99.50/7.57/0.150   93.49/12.65/0.183   99.90/10.14/0.163
+    split_merge    100.00/-/0.291 100.00/0.00/0.291  100.00/0.00/0.291   100.00/0.01/0.291
+    combined       98.99/-/0.005  97.08/5.32/0.157   92.82/7.45/0.135    98.06/4.82/0.160
 
-``route`` loses conformance and, on ``combined``, separation: its route part does not
+``closest_approach`` predicts straight flight over the look-ahead. It knows nothing of
+the routes: two streams heading for one junction from opposite sides are predicted
+through each other and out of the far side, which it resolves by turning them out of
+their corridors or by the brake-and-turn-away command. ``route`` predicts each aircraft
+along its route (the next seconds in straight flight besides). Its route part does not
 depend on the headings, so the only lever it offers in a corridor is speed, and where
-speed cannot meet a row the QP needs slack and the filter flies the brake-and-turn-away
-command, a full-rate turn; it also sees the merges' conflicts persist down the trunk
-(correctly), so it acts more often. It stays an option (it never corrects two streams on
-parallel or diverging corridors for their heading wander, tests/safety/test_route_barrier).
+speed cannot meet a row the QP needs slack and the filter flies the fallback, a full-rate
+turn; it also sees the merges' conflicts persist down the trunk (correctly), so it acts
+more often. It stays an option (it never corrects two streams on parallel or diverging
+corridors for their heading wander, tests/safety/test_route_barrier).
 
 ``turn_aware`` (:mod:`safety.barriers`: straight flight along the heading up to each
 aircraft's next route turn, the next leg's direction after it, and straight flight over
 the next 6 s besides) keeps what the two others each get right: the heading and speed
 levers of ``closest_approach`` up to the turns, and the routes beyond them, so that two
-streams heading for one junction from opposite sides are no longer predicted through
-each other and out of the far side (which ``closest_approach`` resolves by turning them
-out of their corridors, or by the brake-and-turn-away command), while a faster aircraft
-that will turn in behind a slower one is seen closing on it. The 6 s of straight flight
-hold an aircraft whose turn begins late: under ``paper`` dynamics a turn of 75-90 deg at
-55-80 m/s is an arc of 10-13 s that bulges outside the corner, and the corner model
-alone predicted two aircraft due at one junction together apart on the merge corridor
-while their arcs brought them together (2 of 96 held-out merges and 2 of 5 trials on
-``examples/networks/opposed_merge.yaml`` below 0.15 km without the straight part).
-Flown on the same trials as the README's filter table (C % / filter active % / least
-exact separation km; 40 aircraft, 5 trials):
+streams heading for one junction are predicted onto the merge corridor, while a faster
+aircraft that will turn in behind a slower one is seen closing on it. The 6 s of
+straight flight hold an aircraft whose turn begins late: under ``paper`` dynamics a turn
+of 75-90 deg at 55-80 m/s is an arc of 10-13 s that bulges outside the corner, and the
+corner model alone predicted two aircraft due at one junction together apart on the
+merge corridor while their arcs brought them together (2 of 96 held-out merges and 2 of
+5 trials on ``examples/networks/opposed_merge.yaml`` below 0.15 km without the straight
+part). It keeps the separation wherever the others do and the conformance closest to
+the policy's alone: on 96 held-out merges (seeds 2026-2031) C 97.7 against 95.3 with
+``closest_approach`` and 98.5 without a filter, no episode below 0.15 km (README). Hence
+the default under ``paper``.
 
-    network        closest_approach      turn_aware
-    merge          99.82 / 3.46 / 0.202  100.00 / 4.47 / 0.230
-    double_merge   99.50 / 7.57 / 0.150  99.90 / 10.14 / 0.163
-    split_merge    100.00 / 0.00 / 0.291 100.00 / 0.01 / 0.291
-    combined       97.08 / 5.32 / 0.157  98.06 / 4.82 / 0.160
+Under ``authors_code`` (0.375 rad/s turns) ``turn_aware`` lost the separation in 1 of 5
+double-merge trials (0.139 km: two aircraft 144 m apart at the junction both turning at
+full rate in the same step, each filter passing its own command with the other's held at
+zero, the reciprocal split's mixed term, which the margin covers at ``paper`` turn
+rates), where ``closest_approach`` kept it: ``closest_approach`` stays the default there.
 
-and on 96 held-out merges (seeds 2026-2031) C 97.7 against 95.3 and 98.5 without a
-filter, no episode below 0.15 km (README); all of this under ``paper`` dynamics (under
-``authors_code`` it lost the separation in 1 of 5 double-merge trials, 0.139 km, where
-``closest_approach`` kept it). Its pair terms take about 7 times those of
-``closest_approach`` (1,816 instructions against 204; ``benchmarks/bench_barrier_terms.py``);
-the filter's pair culling (:mod:`safety.pair_cull`) transcribes its row too, so casadi
-evaluates only the pairs whose rows may remain, as for ``closest_approach``. The
-transcription of a pair on routes still costs several times the straight-line row, so
-at city scale the filter takes about 3 times the default's time (README); that, and the
-``authors_code`` case, keep ``closest_approach`` the default.
+Its pair terms take about 7 times those of ``closest_approach`` (1,816 instructions
+against 204; ``benchmarks/bench_barrier_terms.py``); the filter's pair culling
+(:mod:`safety.pair_cull`) transcribes its row too, so casadi evaluates only the pairs
+whose rows may remain, and a pair in which neither aircraft can turn within the
+look-ahead takes a straight form of the row at about the cost of the
+``closest_approach`` one (:mod:`safety.turn_row`). Where many aircraft near their turns
+it costs about twice the ``closest_approach`` filter (README, "Safety filter and the
+corridors").
 
 Separation used by the barriers: ``s = separation + margin`` for ``closest_approach``,
 ``route`` and ``turn_aware``
@@ -324,6 +326,7 @@ EVADE_TRIGGERS = ("condition", "safe_set")
 
 PROFILE_DEFAULTS: dict[str, dict[str, Any]] = {
     "paper": {
+        "barrier": "turn_aware",
         "weight_omega": 100.0,
         "horizon_s": 20.0,
         "gamma": (1.0, 0.6),
@@ -333,6 +336,7 @@ PROFILE_DEFAULTS: dict[str, dict[str, Any]] = {
         "evade_trigger": "safe_set",
     },
     "authors_code": {
+        "barrier": "closest_approach",
         "weight_omega": 1.0,
         "horizon_s": 30.0,
         "gamma": (0.3, 0.3),
@@ -342,10 +346,21 @@ PROFILE_DEFAULTS: dict[str, dict[str, Any]] = {
         "evade_trigger": "condition",
     },
 }
-"""Per dynamics profile, the defaults of the fields left at None (module docstring);
+"""Per dynamics profile, the defaults of the fields left at None (module docstring;
+``barrier`` first, since the defaults of ``evade_trigger`` and ``gamma`` depend on it);
 ``gamma`` is (in the nominal world, where the filter is told of no lead time of delays,
 no sensing error and no ``off_nominal`` world; otherwise, or for a barrier of relative
 degree 2)."""
+
+
+def default_barrier(profile: str) -> str:
+    """The separation barrier a filter takes under the dynamics profile ``profile``
+    (``paper`` or ``authors_code``) where its config names none."""
+    if profile not in PROFILE_DEFAULTS:
+        raise ConfigError(
+            f"dynamics profile must be one of {sorted(PROFILE_DEFAULTS)}, got {profile!r}"
+        )
+    return PROFILE_DEFAULTS[profile]["barrier"]
 
 
 @dataclass(frozen=True)
@@ -373,9 +388,11 @@ class CBFConfig:
     search, before casadi evaluates the barrier terms (exact: the same commands; module
     docstring, "Implementation"); off, every pair within range is evaluated.
 
-    ``weight_omega``, ``horizon_s``, ``gamma``, ``sqp_iterations``, ``max_rows``,
-    ``evasion`` and ``evade_trigger`` left at None take the values of the dynamics
-    profile (:data:`PROFILE_DEFAULTS`, module docstring "Speed first"; ``gamma`` under
+    ``barrier``, ``weight_omega``, ``horizon_s``, ``gamma``, ``sqp_iterations``,
+    ``max_rows``, ``evasion`` and ``evade_trigger`` left at None take the values of the
+    dynamics profile (:data:`PROFILE_DEFAULTS`, module docstring "Speed first" and
+    "Choice of barrier": ``turn_aware`` under ``paper``, ``closest_approach`` under
+    ``authors_code``; ``gamma`` under
     ``paper`` is 1, or 0.6 where ``lead_time_s`` or ``sensing_error_m`` is declared,
     ``off_nominal`` is set or the barrier has relative degree 2; ``evade_trigger`` takes
     ``condition`` for a barrier of relative degree 2); ``slack_linear`` /
@@ -385,7 +402,7 @@ class CBFConfig:
     """
 
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
-    barrier: str = "closest_approach"
+    barrier: str | None = None
     separation_km: float = SEPARATION_KM
     margin_m: float = 10.0
     sensing_error_m: float = 0.0

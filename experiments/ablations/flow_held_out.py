@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from experiments.eval_config import FLOW_PARAMETERS, add_eval_arguments, flow_parameters
-from experiments.trials import DEFAULT_BARRIER, atomic_write_text, json_safe
+from experiments.trials import atomic_write_text, json_safe
 from layered_atm.config import SEPARATION_KM, SPAWN_LOOKAHEAD_S
 from layered_atm.validation import ConfigError
 
@@ -50,7 +50,7 @@ def compare_flows(
     :data:`~layered_atm.flow.ADMISSION_DEFAULTS`); ``evasion``, ``evade_trigger`` and
     ``filter_gamma`` (its ``gamma``) those of the CBF filter (None: the dynamics
     profile's defaults), ``filter_barrier`` its separation barrier (None:
-    ``closest_approach``); ``spawn_lookahead_s`` the metered entry's look-ahead
+    the dynamics profile's); ``spawn_lookahead_s`` the metered entry's look-ahead
     (:class:`~layered_atm.config.EnvConfig`)."""
     from controllers import RuleBasedController, load_policy
     from experiments.evaluate import default_episode_s
@@ -77,7 +77,7 @@ def compare_flows(
             evasion=evasion,
             evade_trigger=evade_trigger,
             gamma=filter_gamma,
-            barrier=filter_barrier or DEFAULT_BARRIER,
+            barrier=filter_barrier,
         )
     )
     policies = {

@@ -9,8 +9,8 @@ exact and the exact minimum separation (km, the least over the trials), and for 
 non-cooperative rows I% exact and the minimum separation among cooperative aircraft only
 and against the non-cooperative one(s). ``--evasion``, ``--evade-trigger`` and
 ``--filter-gamma`` set the evasion rule, trigger and decay rate of the filter's arm
-(default: the dynamics profile's), ``--filter-barrier`` its separation barrier (default
-``closest_approach``).
+(default: the dynamics profile's), ``--filter-barrier`` its separation barrier (default:
+the dynamics profile's).
 
 Levels (the first is each condition's "first level"): traffic position noise sigma 30 /
 100 m (tracked over 5 s, :mod:`layered_atm.perception`, and as received); sensing delay

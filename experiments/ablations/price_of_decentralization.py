@@ -12,7 +12,7 @@ routes, demand times, speed ceilings), this compares:
   point of the centralized problem;
 * ``scheduled``, ``adaptive``, ``fixed``: the flow layers flown in the simulator by the
   decentralized stack (``--controller``, default the learned policy, and ``--filter``,
-  default the CBF filter, with ``--filter-barrier``, default ``closest_approach``).
+  default the CBF filter, with ``--filter-barrier``, default the dynamics profile's).
 
 Per row: the steady-state throughput (exits per minute over the middle half of the
 exits, :func:`layered_atm.flow_metrics.steady_throughput_per_min`) and the total delay,
@@ -76,7 +76,6 @@ from experiments.eval_config import (
 )
 from experiments.evaluate import default_episode_s
 from experiments.trials import (
-    DEFAULT_BARRIER,
     TrialSpec,
     atomic_write_text,
     build_stack,
@@ -97,6 +96,7 @@ from layered_atm.rollout import run_episodes
 from layered_atm.traffic import plan_episodes
 from layered_atm.units import KM_TO_M, KT_TO_MPS
 from layered_atm.validation import ConfigError
+from safety.cbf_filter import default_barrier
 
 FLOWN = ("scheduled", "adaptive", "fixed")
 SCENARIOS = ("merge", "double_merge", "combined")
@@ -274,7 +274,7 @@ def compare(
     the solver's report."""
     network = load_network(scenario)
     interval = 60.0 * len(network.entry_corridors) / rate
-    barrier = args.filter_barrier or DEFAULT_BARRIER
+    barrier = args.filter_barrier or default_barrier(args.dynamics)
     cfg = EnvConfig(
         dynamics=DynamicsConfig.from_profile(args.dynamics),
         metering_interval_s=interval,

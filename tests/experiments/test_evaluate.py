@@ -379,7 +379,7 @@ def test_evasion_flags_reach_the_filter_and_the_records(tmp_path, capsys):
     assert json.loads((old / "timing.json").read_text())["trials_run"] == 0
     assert run_cli([*head, *tail[:-1], str(old)]) == 2
     label = evaluate.filter_label({"filter": "cbf", "dynamics": "paper"})
-    assert label == "cbf+bearing+condition+gamma0.6"  # what the paper profile flew then
+    assert label == "cbf+bearing+condition+gamma0.6@closest_approach"  # what paper flew then
     assert evaluate.filter_label({"filter": "cbf", "dynamics": "authors_code"}) == "cbf"
 
 
@@ -432,29 +432,35 @@ def test_filter_barrier_reaches_the_filter_and_old_folders_read_as_closest_appro
     tmp_path, capsys
 ):
     """``--filter-barrier`` sets the CBF filter's separation barrier, is recorded and
-    labelled (``cbf@turn_aware``, reported apart from ``cbf``); a folder written before
-    the field existed flew ``closest_approach``: it resumes for the default and is
-    another run than ``--filter-barrier turn_aware``."""
+    labelled where it is not the profile's (``cbf@closest_approach`` under ``paper``,
+    reported apart from ``cbf``, whose default is ``turn_aware``); a folder written before
+    the field existed flew ``closest_approach``: it resumes for ``--filter-barrier
+    closest_approach`` and is another run than the default."""
     from experiments import report, trials
 
     head = ["eval", *TINY, "--agents", "3", "--trials", "1", "--filter", "cbf", "--workers", "1"]
-    out = tmp_path / "turn"
-    assert run_cli([*head, "--filter-barrier", "turn_aware", "--out", str(out)]) == 0
-    assert "filter cbf@turn_aware" in capsys.readouterr().out
+    out = tmp_path / "straight"
+    assert run_cli([*head, "--filter-barrier", "closest_approach", "--out", str(out)]) == 0
+    assert "filter cbf@closest_approach" in capsys.readouterr().out
     d = json.loads((out / "summary.json").read_text())
-    assert d["filter_barrier"] == "turn_aware" and evaluate.filter_label(d) == "cbf@turn_aware"
-    assert report.group_runs([(out, d)])[0]["filters"] == ["cbf@turn_aware"]
+    assert d["filter_barrier"] == "closest_approach"
+    assert evaluate.filter_label(d) == "cbf@closest_approach"
+    assert report.group_runs([(out, d)])[0]["filters"] == ["cbf@closest_approach"]
     spec = TrialSpec(**json.loads((out / "trials" / "N003_t0000.json").read_text())["spec"])
     built = trials.build_stack(spec, trials.env_config(spec)).safety_filter.config
-    assert built.barrier == "turn_aware"
-    old = tmp_path / "old"
-    argv = [*head, "--out", str(old)]
+    assert built.barrier == "closest_approach"
+    default = tmp_path / "default"
+    assert run_cli([*head, "--out", str(default)]) == 0
+    assert "filter cbf |" in capsys.readouterr().out
+    dd = json.loads((default / "summary.json").read_text())
+    assert dd["filter_barrier"] == "turn_aware" and evaluate.filter_label(dd) == "cbf"
+    authors = {**dd, "dynamics": "authors_code", "filter_barrier": "closest_approach"}
+    assert "@" not in evaluate.filter_label(authors)  # the authors_code default
+    _as_written_before(out, "filter_barrier")
+    argv = [*head, "--filter-barrier", "closest_approach", "--out", str(out)]
     assert run_cli(argv) == 0
-    assert json.loads((old / "summary.json").read_text())["filter_barrier"] == "closest_approach"
-    _as_written_before(old, "filter_barrier")
-    assert run_cli(argv) == 0
-    assert json.loads((old / "timing.json").read_text())["trials_run"] == 0
-    assert run_cli([*head, "--filter-barrier", "turn_aware", "--out", str(old)]) == 2
+    assert json.loads((out / "timing.json").read_text())["trials_run"] == 0
+    assert run_cli([*head, "--out", str(out)]) == 2
     assert "filter_barrier differ" in capsys.readouterr().err
     bad = [*head, "--filter-barrier", "straight", "--out", str(tmp_path / "bad")]
     assert run_cli(bad) == 2
@@ -463,7 +469,7 @@ def test_filter_barrier_reaches_the_filter_and_old_folders_read_as_closest_appro
     assert run_cli([*none, "--out", str(tmp_path / "n")]) == 2
     assert "--filter-barrier route needs --filter cbf" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="'filter_barrier' is only 'turn_aware' with"):
-        evaluate.validate_summary({**d, "filter": "none"})
+        evaluate.validate_summary({**dd, "filter": "none"})
 
 
 def test_the_eval_barrier_names_are_the_filters():

@@ -195,8 +195,16 @@ def test_the_filter_is_told_the_lead_time_that_the_auto_evasion_reads():
     assert built(command_delay_s=3.0, no_delay_compensation=True).lead_time_s == 0.0
     assert built(sensing_delay_s=2.0, no_sensing_extrapolation=True).lead_time_s == 0.0
     summary = {"filter": "cbf", "evasion": "predictive", "filter_walls": True}
-    assert evaluate.filter_label(summary) == "cbf+walls+predictive+condition+gamma0.6"
-    summary.update(evasion="auto", evade_trigger="safe_set", dynamics="paper", filter_gamma=None)
+    # written before the barrier was recorded: closest_approach
+    label = "cbf+walls+predictive+condition+gamma0.6@closest_approach"
+    assert evaluate.filter_label(summary) == label
+    summary.update(
+        evasion="auto",
+        evade_trigger="safe_set",
+        dynamics="paper",
+        filter_gamma=None,
+        filter_barrier="turn_aware",
+    )
     assert evaluate.filter_label(summary) == "cbf+walls"  # the paper defaults
 
 

@@ -73,11 +73,12 @@ def test_the_filters_fallback_rules_reach_the_flown_stacks_and_bad_ones_are_name
         merges=1, agents=2, rates=(6.0,), evasion="bearing", evade_trigger="condition"
     )
     assert (res["evasion"], res["evade_trigger"]) == ("bearing", "condition")
-    assert res["filter_barrier"] == "closest_approach"
-    turn = flow_held_out.compare_flows(
-        merges=1, agents=2, rates=(6.0,), filter_barrier="turn_aware"
+    assert res["filter_barrier"] == "turn_aware"  # the paper default
+    straight = flow_held_out.compare_flows(
+        merges=1, agents=2, rates=(6.0,), filter_barrier="closest_approach"
     )
-    assert turn["filter_barrier"] == "turn_aware" and "(turn_aware)" in flow_held_out.markdown(turn)
+    assert straight["filter_barrier"] == "closest_approach"
+    assert "(closest_approach)" in flow_held_out.markdown(straight)
     # each controller's admission (the learned stack's, the flow layer's defaults)
     assert res["flow_parameters"] == {
         "rule": {"merge_gap_km": 0.3, "merge_spacing_km": 0.2, "merge_angle_free_deg": 180},

@@ -623,16 +623,17 @@ def test_an_aircraft_that_does_not_ease_a_conflict_is_flagged(theta_j, miss_m, f
 
 
 def test_an_undeclared_non_cooperative_aircraft_gets_flagged_in_flight():
-    """On a merge with one non-cooperative aircraft at full speed and the CBF filter on,
-    the detection flags it more often than any other aircraft; a world without it
-    flags almost no one."""
+    """On a merge with one non-cooperative aircraft at full speed and the CBF filter on
+    (``closest_approach``, whose prediction is the detection's), the detection flags it
+    more often than any other aircraft; a world without it flags almost no one."""
     from safety import CBFConfig, CBFFilter
 
     def flags(parts):
         cfg = EnvConfig(episode_s=400.0, **parts)
         seen = []
         stack = Stack(
-            RuleBasedController(cfg.dynamics), CBFFilter(CBFConfig(dynamics=cfg.dynamics))
+            RuleBasedController(cfg.dynamics),
+            CBFFilter(CBFConfig(dynamics=cfg.dynamics, barrier="closest_approach")),
         )
 
         def cb(v):

@@ -110,7 +110,9 @@ def test_cull_keeps_every_row_that_remains(seed, profile, barrier):
     np.testing.assert_array_equal(all_own, own_idx)
     np.testing.assert_array_equal(all_z[:, :8], z[:, :8])
     if routes is not None:  # the routes turn the paths: turn_aware is not closest_approach here
-        straight = CBFFilter(CBFConfig(dynamics=dyn)).model.evaluate_pairs(z[:, :10], filt.params)
+        straight = CBFFilter(
+            CBFConfig(dynamics=dyn, barrier="closest_approach")
+        ).model.evaluate_pairs(z[:, :10], filt.params)
         assert (np.abs(straight[:, 0] - t[:, 0]) > 1e-3).mean() > 0.1
         np.testing.assert_array_equal(all_z[:, 10:], z[:, 10:])
 

@@ -143,7 +143,13 @@ def test_separation_wins_where_it_conflicts_with_a_wall(solver):
     cor = {k: v[0] for k, v in corridor(1).items()}
     out = {}
     for walls in (False, True):
-        cfg = CBFConfig(dynamics=dyn, corridor_walls=walls, solver=solver, **EQUAL_WEIGHTS)
+        cfg = CBFConfig(
+            dynamics=dyn,
+            barrier="closest_approach",  # the pair inputs below
+            corridor_walls=walls,
+            solver=solver,
+            **EQUAL_WEIGHTS,
+        )
         filt = CBFFilter(cfg)
         out[walls] = filt.filter(own, np.zeros((1, 2)), traffic, corridor=cor)
     free, info_free = out[False]
@@ -207,7 +213,9 @@ def test_separation_is_never_traded_for_walls(seed):
     nb = np.broadcast_to(own, (n, n, 4)).copy()
     mask = ~np.eye(n, dtype=bool)
     cor = {k: v[0] for k, v in corridor(n).items()}
-    kw = dict(dynamics=dyn, sqp_iterations=1, max_rows=16, fallback_tol=1e9)
+    kw = dict(
+        dynamics=dyn, barrier="closest_approach", sqp_iterations=1, max_rows=16, fallback_tol=1e9
+    )
     plain = CBFFilter(CBFConfig(**kw))
     walled = CBFFilter(CBFConfig(corridor_walls=True, **kw))
     _, info0 = plain.filter(own, nominal, nb, mask, corridor=cor)

@@ -69,7 +69,9 @@ def test_the_terms_are_casadis(source):
     assert smooth.mean() > 0.95
     err = np.abs(out[smooth, :5] - ref[smooth]) / (1.0 + np.abs(ref[smooth]))
     assert err.max() < 1e-9
-    straight = CBFFilter(CBFConfig(dynamics=DYN)).model.evaluate_pairs(z[:, :10], filt.params)
+    straight = CBFFilter(CBFConfig(dynamics=DYN, barrier="closest_approach")).model.evaluate_pairs(
+        z[:, :10], filt.params
+    )
     assert (np.abs(straight[:, 0] - ref[:, 0]) > 1e-3).mean() > 0.05  # the routes matter
     assert 0.01 < out[:, 6].mean() < 0.99  # both forms in use
 
