@@ -9,6 +9,7 @@ seed: 2
 total_steps: 1572864          # environment steps (192 updates x 256 episodes x 32 steps)
 init_policy: default_nominal  # start from the nominal-world policy (behaviour cloning skipped)
 filter_gamma: 0.6             # the CBF decay rate this recipe was flown with (default now: 1)
+filter_barrier: closest_approach  # and its barrier (default now under paper: turn_aware)
 torch_threads: 1
 sim_threads: 1
 device: auto

@@ -53,6 +53,7 @@ from layered_atm.perception import PerceptionConfig
 from layered_atm.rewards import CurriculumSchedule, RewardConfig, RewardWeights
 from layered_atm.validation import ConfigError, build, check_fields, spec
 from layered_atm.wind import WindConfig
+from safety.barriers import BARRIERS
 
 T = TypeVar("T")
 GROUP_SEED_OFFSET = 7919  # each group of training episodes has its own generator
@@ -174,6 +175,8 @@ class TrainConfig:
     # its decay rate (safety.CBFConfig.gamma; None: the profile's default for the training
     # world, 1 in the nominal one under paper)
     filter_gamma: float | None = spec(None, gt=0, le=1)
+    # its separation barrier (safety.CBFConfig.barrier; None: the profile's default)
+    filter_barrier: str | None = spec(None, choices=(None, *BARRIERS))
     # --- reward and curriculum (final weights; separation ramps, collision last)
     reward: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumSchedule = field(default_factory=_training_curriculum)

@@ -64,6 +64,7 @@ class MixedSim:
                     evasion=cfg.filter_evasion,
                     evade_trigger=cfg.filter_evade_trigger,
                     gamma=cfg.filter_gamma,
+                    barrier=cfg.filter_barrier,
                     off_nominal=any(env.off_nominal for env, _, _ in groups),
                 )
             )

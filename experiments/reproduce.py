@@ -73,6 +73,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "spawn",
             "spawn_lookahead_s",
             "filter_gamma",
+            "filter_barrier",
             "seed",
             "workers",
             "progress",
@@ -106,9 +107,15 @@ def run_config(
     """The evaluation of one (scenario, traffic, filter) combination, in its own folder."""
     het = parse_heterogeneous(args.heterogeneous) if traffic == "het" else 0.0
     out = Path(args.out) / f"{scenario}_{traffic}_{filt}"
-    gamma = base.filter_gamma if filt == "cbf" else None  # the CBF runs' decay rate
+    cbf = filt == "cbf"  # the CBF runs' decay rate and barrier
     return dataclasses.replace(
-        base, scenario=scenario, filter=filt, heterogeneous=het, out=str(out), filter_gamma=gamma
+        base,
+        scenario=scenario,
+        filter=filt,
+        heterogeneous=het,
+        out=str(out),
+        filter_gamma=base.filter_gamma if cbf else None,
+        filter_barrier=base.filter_barrier if cbf else None,
     ).checked()
 
 

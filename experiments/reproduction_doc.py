@@ -41,9 +41,10 @@ from experiments import report, report_figures
 from experiments.eval_config import EvalConfig
 from experiments.evaluate import filter_gamma_of, filter_label
 from experiments.reproduce import SCENARIOS
-from experiments.trials import atomic_write_text, paper_trials
+from experiments.trials import BARRIER_WRITTEN_BEFORE, atomic_write_text, paper_trials
 from layered_atm.network import load_network
 from layered_atm.validation import ConfigError
+from safety.cbf_filter import default_barrier
 
 DEFAULT_OUT = Path("docs/reproduction.md")
 SETTING_KEYS = ("controller", "policy", "dynamics", "spawn", "traffic", "route_assignment", "seed")
@@ -174,6 +175,11 @@ def reproduce_command(src: Source) -> str:
     gammas = {filter_gamma_of(s) for s in summaries} - {None}
     if gammas:
         args += ["--filter-gamma", f"{min(gammas):g}"]
+    barriers = {
+        s.get("filter_barrier", BARRIER_WRITTEN_BEFORE) for s in summaries if s["filter"] == "cbf"
+    } - {default_barrier(st["dynamics"])}
+    if barriers:
+        args += ["--filter-barrier", min(barriers)]
     if st["seed"]:
         args += ["--seed", str(st["seed"])]
     return shlex.join(args)
