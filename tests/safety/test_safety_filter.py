@@ -322,6 +322,23 @@ def test_bad_config_errors(kw, match):
         CBFFilter(CBFConfig(**kw))
 
 
+def test_the_default_barrier_is_the_profiles():
+    """``turn_aware`` under ``paper``, ``closest_approach`` under ``authors_code``; a
+    barrier named is kept, and the defaults that depend on it follow it."""
+    from safety.cbf_filter import default_barrier
+
+    paper, authors = (DynamicsConfig.from_profile(p) for p in ("paper", "authors_code"))
+    assert CBFConfig(dynamics=paper).barrier == default_barrier("paper") == "turn_aware"
+    assert CBFConfig(dynamics=authors).barrier == default_barrier("authors_code")
+    assert default_barrier("authors_code") == "closest_approach"
+    assert CBFConfig(dynamics=paper, barrier="closest_approach").barrier == "closest_approach"
+    hocbf = CBFConfig(dynamics=paper, barrier="hocbf_distance")
+    assert (hocbf.evade_trigger, hocbf.gamma) == ("condition", 0.6)
+    assert CBFConfig(dynamics=paper).evade_trigger == "safe_set"
+    with pytest.raises(ConfigError, match="dynamics profile must be one of"):
+        default_barrier("fast")
+
+
 @pytest.mark.parametrize("solver", ["fast", "cvxpy"])
 def test_full_responsibility_toward_a_flagged_neighbour(solver):
     """Closing in trail on a neighbour flagged as non-cooperative, an aircraft takes the
