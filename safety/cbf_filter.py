@@ -704,8 +704,10 @@ class CBFFilter:
         (E,N,2)`` m, ``axis (E,N,2)`` unit vectors, ``length (E,N)`` m, ``width (E,N)`` m,
         and optionally the next entry gate centre ``next_entry (E,N,2)`` m and the next
         axis ``next_axis (E,N,2)`` (on the last corridor the goal and its heading; without
-        them the exit gate centre and the axis). The ``route`` barrier predicts every
-        aircraft along it (:func:`aircraft_routes`; a neighbour's as declared).
+        them the exit gate centre and the axis). The ``route`` and ``turn_aware`` barriers
+        predict every aircraft along it (:func:`aircraft_routes`; a neighbour's as
+        declared); without it, in straight flight. :func:`layered_atm.stack.apply_filter`
+        passes it.
         With ``corridor_walls=True`` an aircraft inside its corridor (between the gate lines,
         inside the walls) gets the two wall rows; without ``corridor`` (or with walls off)
         there are none. Inactive aircraft are ignored as neighbours and their command is
