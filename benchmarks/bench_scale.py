@@ -82,7 +82,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--warm", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=3, help="combined episodes per policy")
-    ap.add_argument("--barrier", default=None, help="the filter's barrier (default: CBFConfig's)")
+    ap.add_argument("--barrier", default=None, help="the filter's barrier (default: the profile's)")
     ap.add_argument("--stacks", nargs="+", default=list(STACKS), choices=STACKS)
     args = ap.parse_args()
     warm_up()
