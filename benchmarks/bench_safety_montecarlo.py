@@ -10,8 +10,9 @@ filter's look-ahead (h >= 0 for the closest-approach barrier). Nominal commands:
   accelerates (a pursuit that loses separation without the filter).
 
 For each nominal mode and for no filter / each of the CBF filter's barriers
-(``closest_approach``, ``hocbf_distance``, ``route``: no corridors here, so ``route``
-predicts straight flight; each with the profile's evasion rule and trigger) /
+(``closest_approach``, ``hocbf_distance``, ``route``, ``turn_aware``: no corridors here,
+so ``route`` and ``turn_aware`` predict straight flight; each with the profile's evasion
+rule and trigger) /
 ``closest+bearing`` and ``closest+predictive`` (``closest_approach`` with that evasion
 where the QP is infeasible, ``CBFConfig(evasion=...)``) / ``closest+condition`` and
 ``closest+safe_set`` (the evasion wherever the QP's command violates a barrier condition,

@@ -311,6 +311,11 @@ def _scan(
             dy = yi - others[e, j, 1]
             if not pair_sensed(dx, dy, r2, visible[e, j], key_e, step_e, p, i, j):
                 continue
+            n_sensed += 1
+            if keep_all:  # every pair: no row to judge (and no h_min)
+                found[n] = j
+                n += 1
+                continue
             vjx, vjy = vel[e, j, 0], vel[e, j, 1]
             sh = 1.0 if flagged[e * N + j] else share
             if routed is not None:
@@ -332,8 +337,7 @@ def _scan(
                     ub0, ub1, lo0, lo1, hi0, hi1, sh, s2, T, dt, keep, tie,
                 )  # fmt: skip
             m2_min = min(m2_min, m2)
-            n_sensed += 1
-            if keep_all or not margin > tol:
+            if not margin > tol:
                 found[n] = j
                 n += 1
     found[:n].sort()
@@ -387,9 +391,10 @@ def culled_pairs(
 ):  # pragma: no cover - compiled  # fmt: skip
     """The pairs of :func:`layered_atm.perception.sensed_pairs` whose own aircraft is
     selected (``select (B,)`` over the active aircraft in flat order) and whose row may
-    remain at ``u_bar, lo, hi (B, 2)`` (all of them with ``keep_all``):
-    ``(own_idx, z, nb, h_min, n_sensed)``, ``h_min (B,)`` over every pair of the selected
-    aircraft (inf without any), ``n_sensed`` the number of those pairs. ``share``: the
+    remain at ``u_bar, lo, hi (B, 2)`` (all of them with ``keep_all``, which judges no
+    row): ``(own_idx, z, nb, h_min, n_sensed)``, ``h_min (B,)`` over every pair of the
+    selected aircraft (inf without any, and with ``keep_all``), ``n_sensed`` the number
+    of those pairs. ``share``: the
     responsibility toward a neighbour, 1 toward one ``flagged (E N,)``; ``prm``: the
     barrier parameters (:data:`safety.barriers.PARAM_NAMES`); ``routed``: None for the
     ``closest_approach`` rows, :func:`neighbour_table` for the ``turn_aware`` ones."""
