@@ -81,6 +81,7 @@ from experiments.trials import (
     lockstep_capacity,
     paper_trials,
     resolve_controller,
+    run_barrier,
     run_trials,
     trial_seed,
 )
@@ -94,7 +95,7 @@ from layered_atm.config import (
 from layered_atm.flow import FLOW_MODES, FlowConfig
 from layered_atm.network import BUILTIN_NETWORKS, entry_conflicts, load_network
 from layered_atm.validation import ConfigError
-from safety.cbf_filter import PROFILE_DEFAULTS, CBFConfig, default_barrier
+from safety.cbf_filter import PROFILE_DEFAULTS, CBFConfig
 
 PAPER_METRICS = ("conformance_pct", "completion_pct", "avg_speed_kt", "intervention_pct")
 EXTRA_METRICS = (
@@ -316,9 +317,7 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         **off_nominal_parts(cfg),
     )
     evasion, evade_trigger = evasion_of(cfg)
-    barrier = cfg.filter_barrier or (
-        default_barrier(cfg.dynamics) if cfg.filter == "cbf" else BARRIER_WRITTEN_BEFORE
-    )
+    barrier = run_barrier(cfg.filter, cfg.dynamics, cfg.filter_barrier)
     off_nominal = {name: getattr(cfg, name) for name in OFF_NOMINAL_FIELDS}
     if not off_nominal["noise_m"]:  # the tracker acts on traffic noise only
         off_nominal["track_window_s"] = 0.0

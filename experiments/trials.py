@@ -65,7 +65,7 @@ from layered_atm.rollout import run_episodes
 from layered_atm.traffic import plan_episodes
 from layered_atm.validation import ConfigError
 from safety import CBFConfig, CBFFilter, MVPConfig, MVPFilter
-from safety.cbf_filter import manoeuvre_error_m
+from safety.cbf_filter import default_barrier, manoeuvre_error_m
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CHECKPOINT = ROOT / "controllers" / "checkpoints" / "default.pt"
@@ -79,6 +79,15 @@ BARRIER_WRITTEN_BEFORE = "closest_approach"
 its ``cbf`` filter flew), and the one recorded for a run without the ``cbf`` filter
 (where it is unused); a ``cbf`` run that names none takes its dynamics profile's,
 :func:`safety.cbf_filter.default_barrier`."""
+
+
+def run_barrier(filter_name: str, dynamics: str, named: str | None) -> str:
+    """The ``filter_barrier`` a run records: the one ``named`` (``--filter-barrier``), else
+    for a ``cbf`` run its dynamics profile's, for any other :data:`BARRIER_WRITTEN_BEFORE`
+    (unused)."""
+    if named:
+        return named
+    return default_barrier(dynamics) if filter_name == "cbf" else BARRIER_WRITTEN_BEFORE
 
 
 # Paper Table II: 50 trials for 10-30 aircraft, 10 for 40.

@@ -81,6 +81,7 @@ from experiments.trials import (
     build_stack,
     env_config,
     json_safe,
+    run_barrier,
     trial_seed,
 )
 from layered_atm.config import DynamicsConfig, EnvConfig, TrafficConfig
@@ -96,7 +97,6 @@ from layered_atm.rollout import run_episodes
 from layered_atm.traffic import plan_episodes
 from layered_atm.units import KM_TO_M, KT_TO_MPS
 from layered_atm.validation import ConfigError
-from safety.cbf_filter import default_barrier
 
 FLOWN = ("scheduled", "adaptive", "fixed")
 SCENARIOS = ("merge", "double_merge", "combined")
@@ -274,7 +274,7 @@ def compare(
     the solver's report."""
     network = load_network(scenario)
     interval = 60.0 * len(network.entry_corridors) / rate
-    barrier = args.filter_barrier or default_barrier(args.dynamics)
+    barrier = run_barrier(args.filter, args.dynamics, args.filter_barrier)
     cfg = EnvConfig(
         dynamics=DynamicsConfig.from_profile(args.dynamics),
         metering_interval_s=interval,

@@ -470,6 +470,11 @@ def test_filter_barrier_reaches_the_filter_and_old_folders_read_as_closest_appro
     assert "--filter-barrier route needs --filter cbf" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="'filter_barrier' is only 'turn_aware' with"):
         evaluate.validate_summary({**dd, "filter": "none"})
+    # what a run records: the one named, else the profile's for cbf, else the unused one
+    assert trials.run_barrier("cbf", "paper", None) == "turn_aware"
+    assert trials.run_barrier("cbf", "authors_code", None) == "closest_approach"
+    assert trials.run_barrier("none", "paper", None) == "closest_approach"
+    assert trials.run_barrier("cbf", "paper", "route") == "route"
 
 
 def test_the_eval_barrier_names_are_the_filters():
