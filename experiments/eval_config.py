@@ -107,6 +107,7 @@ class EvalConfig:
     coast_s: float = spec(5.0, ge=0)
     command_delay_s: float = spec(0.0, ge=0)
     no_delay_compensation: bool = False
+    no_intent_broadcast: bool = False
     wind_kt: float = spec(0.0, ge=0)
     wind_from_deg: float = 270.0
     wind_spread_kt: float = spec(0.0, ge=0)
@@ -455,6 +456,12 @@ FLAGS: dict[str, dict[str, Any]] = {
         "help": "with --command-delay-s: the aircraft act on their present state, not "
         "the state predicted through their pending commands (latency compensation)",
     },
+    "no_intent_broadcast": {
+        "action": "store_true",
+        "help": "with --command-delay-s: the aircraft broadcast no intent, so the latency "
+        "compensation predicts every neighbour in straight flight over the delay, not "
+        "through its pending commands (layered_atm.actuation)",
+    },
     "wind_kt": {
         "type": float,
         "metavar": "KT",
@@ -574,6 +581,7 @@ OFF_NOMINAL_FIELDS = (
     "coast_s",
     "command_delay_s",
     "no_delay_compensation",
+    "no_intent_broadcast",
     "wind_kt",
     "wind_from_deg",
     "wind_spread_kt",
@@ -618,6 +626,7 @@ def off_nominal_parts(values: Any) -> dict[str, Any]:  # noqa: ANN401
         "actuation": ActuationConfig(
             command_delay_s=float(v["command_delay_s"]),
             delay_compensation=not v["no_delay_compensation"],
+            broadcast_intent=not v["no_intent_broadcast"],
             faults=int(v["fault"]),
             fault_turn_rate_fraction=float(v["fault_turn_fraction"]),
             fault_accel_fraction=float(v["fault_accel_fraction"]),
@@ -658,7 +667,11 @@ def off_nominal_label(values: Any) -> str:  # noqa: ANN401
         parts.append(late + (", not extrapolated" if v["no_sensing_extrapolation"] else ""))
     if v["command_delay_s"]:
         late = f"commands {v['command_delay_s']:g} s late"
-        parts.append(late + (", uncompensated" if v["no_delay_compensation"] else ""))
+        if v["no_delay_compensation"]:
+            late += ", uncompensated"
+        elif v["no_intent_broadcast"]:
+            late += ", no intent broadcast"
+        parts.append(late)
     if v["wind_kt"]:
         speed = f"{v['wind_kt']:g}"
         if v["wind_spread_kt"]:

@@ -323,6 +323,8 @@ def plan_specs(cfg: EvalConfig) -> tuple[list[TrialSpec], dict[str, Any]]:
         off_nominal["track_window_s"] = 0.0
     if not off_nominal["dropout"]:  # coasting acts on dropout only
         off_nominal["coast_s"] = 0.0
+    if not base.actuation.command_delay_s or not base.actuation.delay_compensation:
+        off_nominal["no_intent_broadcast"] = False  # the intent acts in the compensation only
     if not base.off_nominal:  # detection is part of the off-nominal world's perception
         off_nominal["detect_window_s"] = 0.0
     net_warnings = entry_conflicts(network, base.separation_km, base.approach_km)
@@ -463,6 +465,9 @@ def check_run_dir(out: Path, run: dict[str, Any]) -> None:
             return gamma_written_before(old.get("filter", "none"), old.get("dynamics", "paper"))
         v = old.get(k, _RUN_DEFAULTS.get(k))
         if k == "off_nominal" and isinstance(v, dict):  # fields added since: nominal
+            if "no_intent_broadcast" not in v:  # compensated delays without the intent
+                v = {**v, "no_intent_broadcast": bool(v.get("command_delay_s"))}
+                v["no_intent_broadcast"] &= not v.get("no_delay_compensation", False)
             v = {**NOMINAL_WORLD, **v}
         return v
 

@@ -163,6 +163,7 @@ class TrialSpec:
     coast_s: float = 5.0
     command_delay_s: float = 0.0
     no_delay_compensation: bool = False
+    no_intent_broadcast: bool = False
     wind_kt: float = 0.0
     wind_from_deg: float = 270.0
     wind_spread_kt: float = 0.0
@@ -402,11 +403,13 @@ def declared_sensing_error_m(cfg: EnvConfig) -> float:
 def declared_lead_time_s(cfg: EnvConfig) -> float:
     """The lead time of delays that trials declare to the CBF filter
     (``CBFConfig.lead_time_s``, s): the sensing delay the time stamps bridge plus the
-    command delay the latency compensation bridges."""
+    command delay the latency compensation bridges with straight-flight predictions of
+    the neighbours. With the intent broadcast the neighbours' states when the command acts
+    are as well known as their sensed states now (:mod:`layered_atm.actuation`), so the
+    command delay adds none."""
     p, act = cfg.perception, cfg.actuation
-    return (p.sensing_delay_s if p.extrapolate else 0.0) + (
-        act.command_delay_s if act.delay_compensation else 0.0
-    )
+    bridged = act.delay_compensation and not act.intent_shared
+    return (p.sensing_delay_s if p.extrapolate else 0.0) + (act.command_delay_s if bridged else 0.0)
 
 
 def _filter(spec: TrialSpec, cfg: EnvConfig) -> CBFFilter | MVPFilter | None:
@@ -863,12 +866,16 @@ class TrialStore:
     def parse_spec(d: Any) -> TrialSpec:
         """The :class:`TrialSpec` of a spec dict as trial and episode files store it
         (fields added since it was written take their defaults, but the evasion rule and
-        trigger, the spawn look-ahead and the CBF decay rate the values such a trial flew:
-        ``bearing``, ``condition``, 0 s, :func:`gamma_written_before`); ConfigError
+        trigger, the spawn look-ahead, the CBF decay rate and the intent broadcast the
+        values such a trial flew: ``bearing``, ``condition``, 0 s,
+        :func:`gamma_written_before`, none with a compensated command delay); ConfigError
         naming the first unknown, missing or mistyped field."""
 
         if not isinstance(d, dict):
             raise ConfigError("the spec is not an object")
+        if "no_intent_broadcast" not in d:
+            compensated = bool(d.get("command_delay_s")) and not d.get("no_delay_compensation")
+            d = {**d, "no_intent_broadcast": compensated}
         if "filter_gamma" not in d:
             d = {
                 **d,

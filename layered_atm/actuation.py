@@ -10,10 +10,28 @@ commands it has issued that have not acted yet, so its flight management reports
 state ``d`` steps ahead, when the command it issues now will act: its own state (its
 navigation position, its heading and airspeed) flown through the pending commands with
 its limits and the current wind, and each sensed neighbour moved ahead ``d dt`` at its
-sensed ground velocity (a neighbour's pending commands are unknown). The observation,
+sensed ground velocity and through the intent it broadcasts (below). The observation,
 hence the policy and the filter, are built from that predicted world (a Smith
 predictor); metrics and the separation record stay the truth. Off, the layers above act
 on the present state and their commands land ``d`` steps late.
+
+**Intent broadcast** (``broadcast_intent``, on by default; it acts with the latency
+compensation): with its state, each cooperative aircraft broadcasts what its pending
+commands will do, as the deviation from straight flight they make over the delay::
+
+    delta_j = g_j(k + d) - x_j(k) - d dt (v_j cos theta_j, v_j sin theta_j, 0, 0)
+
+(``x_j(k)`` its ground state now, ``g_j(k + d)`` that state flown through the ``d``
+pending commands with its limits and the current wind: position m, ground track rad, the
+track's change wrapped to [-pi, pi), ground speed m/s). A receiver moves a neighbour it
+received ``d dt`` ahead at its sensed ground velocity and adds the ``delta`` sent with
+that reception (with a sensing delay, the one sent then). So the neighbours' states at
+``k + d`` are as well known as their sensed states now, and the only unknown commands
+are the ones issued now, as without a delay: the evaluation harness then declares no
+lead time for the command delay to the CBF filter
+(``experiments.trials.declared_lead_time_s``). Non-cooperative aircraft broadcast none
+(predicted in straight flight), nor does a neighbour not received this step. Off, every
+neighbour is predicted in straight flight over the delay.
 
 **Faulty aircraft.** ``faults`` aircraft per episode (chosen at random, see
 :func:`layered_atm.noncooperative.draw_roles`) fly with degraded actuators: turn rate
@@ -42,8 +60,8 @@ from layered_atm.validation import (
 @dataclass(frozen=True)
 class ActuationConfig:
     """Command latency ``command_delay_s`` (s, a whole number of steps) with or without
-    ``delay_compensation``, and ``faults`` degraded aircraft per episode (module
-    docstring); nominal by default."""
+    ``delay_compensation`` and ``broadcast_intent``, and ``faults`` degraded aircraft per
+    episode (module docstring); nominal by default."""
 
     command_delay_s: float = 0.0
     faults: int = 0
@@ -53,6 +71,7 @@ class ActuationConfig:
     fault_v_max_kt: float = 120.0
     fault_declared: bool = True
     delay_compensation: bool = True
+    broadcast_intent: bool = True
 
     @property
     def enabled(self) -> bool:
@@ -60,6 +79,12 @@ class ActuationConfig:
 
     def delay_steps(self, dt_s: float) -> int:
         return int(round(self.command_delay_s / dt_s))
+
+    @property
+    def intent_shared(self) -> bool:
+        """Whether the neighbours' intents enter the latency compensation: a command delay,
+        compensated, with ``broadcast_intent``."""
+        return self.command_delay_s > 0 and self.delay_compensation and self.broadcast_intent
 
     def validate(self, dt_s: float = 1.0) -> None:
         p = "actuation."
@@ -72,7 +97,7 @@ class ActuationConfig:
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{p}{name} must be > 0 (a fraction of the nominal limit)")
         require_positive(p + "fault_v_max_kt", self.fault_v_max_kt)
-        for name in ("fault_declared", "delay_compensation"):
+        for name in ("fault_declared", "delay_compensation", "broadcast_intent"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{p}{name} must be true or false")
 

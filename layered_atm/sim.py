@@ -123,8 +123,9 @@ STATE_ARRAYS = (
 # the off-nominal world's per-episode arrays (allocated, and in the state, only when
 # EnvConfig.off_nominal): its random key, who is non-cooperative / faulty, actuator limits,
 # the speed ceilings the layers above are told, the gust, the sensed-state history
-# (sensing delay, tracker), the receptions of the last steps (coasting, non-yielding
-# detection), the command pipeline (command delay) and frozen commands
+# (sensing delay, tracker) and the intents broadcast with it (command delay), the
+# receptions of the last steps (coasting, non-yielding detection), the command pipeline
+# (command delay) and frozen commands
 WORLD_ARRAYS = (
     "world_key",
     "noncoop",
@@ -135,6 +136,7 @@ WORLD_ARRAYS = (
     "wind_mean",
     "history",
     "history_active",
+    "intent",
     "recent",
     "recent_visible",
     "pipeline",
@@ -258,6 +260,7 @@ class BatchedCorridorSim:
             depth = self.sensing_delay + self.track_steps
             self.history = np.zeros((E, depth, N, 4))
             self.history_active = np.zeros((E, depth, N), dtype=bool)
+            self.intent = np.zeros((E, depth, N, 4))
             self.recent = np.zeros((E, self.recent_steps, N, 4))
             self.recent_visible = np.zeros((E, self.recent_steps, N), dtype=bool)
             self.pipeline = np.zeros((E, self.command_delay, N, 2))
@@ -323,6 +326,7 @@ class BatchedCorridorSim:
         self.wind_mean[envs] = episode_mean_wind(cfg.wind, key)
         self.history[envs] = 0.0
         self.history_active[envs] = False
+        self.intent[envs] = 0.0
         self.recent[envs] = 0.0
         self.recent_visible[envs] = False
         self.pipeline[envs] = 0.0
@@ -442,7 +446,7 @@ class BatchedCorridorSim:
             delayed, visible = ground, self.active
         others = sense_others(delayed, cfg, self.world_key, self.t, window, window_visible)
         if self.command_delay and self.config.actuation.delay_compensation:
-            nav, others = self._predict(nav, others, wind)
+            nav, others = self._predict(nav, others, visible, wind)
         if nav is not ground:  # the aircraft's own view of its position, hence its frame
             g = self.leg_geometry
             frame = corridor_frame(nav[..., :2], g.entry, g.axis, g.length, g.width)
@@ -486,20 +490,42 @@ class BatchedCorridorSim:
         )
 
     def _predict(
-        self, nav: np.ndarray, others: np.ndarray, wind: np.ndarray | None
+        self, nav: np.ndarray, others: np.ndarray, visible: np.ndarray, wind: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Latency compensation (:mod:`layered_atm.actuation`): the own navigation state
-        and the sensed others ``d`` steps ahead, when the command now issued will act."""
+        and the sensed others (``visible``: received this step) ``d`` steps ahead, when the
+        command now issued will act."""
         own = self.state.copy()  # heading and airspeed: the aircraft's own air data
         own[..., :2] = nav[..., :2]
-        dyn = self.config.dynamics
-        for k in range(self.command_delay):
-            own = step_dynamics(own, self.pipeline[:, k], dyn, self.v_max, None, self.limits, wind)
+        own = self._fly_pending(own, wind)
         ahead = others.copy()
-        lead = self.command_delay * dyn.dt_s
+        lead = self.command_delay * self.config.dynamics.dt_s
         ahead[..., 0] += lead * others[..., 3] * np.cos(others[..., 2])
         ahead[..., 1] += lead * others[..., 3] * np.sin(others[..., 2])
-        return ground_state(own, wind), ahead
+        if self.config.actuation.intent_shared:  # the intent sent with each reception
+            ahead += np.where(visible[..., None], self.intent[:, self.track_steps - 1], 0.0)
+        return own, ahead
+
+    def _fly_pending(self, air: np.ndarray, wind: np.ndarray | None) -> np.ndarray:
+        """The ground state ``(E, N, 4)`` of the air state ``air`` flown through the
+        pending commands (the pipeline) with each aircraft's limits and the wind ``wind``."""
+        dyn = self.config.dynamics
+        for k in range(self.command_delay):
+            air = step_dynamics(air, self.pipeline[:, k], dyn, self.v_max, None, self.limits, wind)
+        return ground_state(air, wind)
+
+    def _broadcast_intent(self, wind: np.ndarray | None) -> np.ndarray:
+        """Each aircraft's intent ``(E, N, 4)`` (:mod:`layered_atm.actuation`, "Intent
+        broadcast"): the deviation from straight flight that its pending commands make over
+        the command delay; zero for the non-cooperative aircraft."""
+        now = ground_state(self.state, wind)
+        ahead = self._fly_pending(self.state, wind)
+        lead = self.command_delay * self.config.dynamics.dt_s
+        delta = ahead - now
+        delta[..., 0] -= lead * now[..., 3] * np.cos(now[..., 2])
+        delta[..., 1] -= lead * now[..., 3] * np.sin(now[..., 2])
+        delta[..., 2] = np.mod(delta[..., 2] + np.pi, 2.0 * np.pi) - np.pi
+        return np.where(self.noncoop[..., None], 0.0, delta)
 
     def wind_mps(self) -> np.ndarray | None:
         """The wind now ``(E, 2)`` (m/s, :mod:`layered_atm.wind`), or None when calm."""
@@ -521,13 +547,18 @@ class BatchedCorridorSim:
 
     def _push_history(self) -> None:
         """Append the current ground states to the sensing history (oldest first; kept
-        only with a sensing delay or a tracker)."""
-        if not (self.world and (self.sensing_delay or self.track_steps > 1)):
+        only with a sensing delay or a tracker), and the intents broadcast with them."""
+        if not self.world:
             return
-        self.history[:, :-1] = self.history[:, 1:]
-        self.history_active[:, :-1] = self.history_active[:, 1:]
-        self.history[:, -1] = ground_state(self.state, self.wind_mps())
-        self.history_active[:, -1] = self.active
+        kept = self.sensing_delay or self.track_steps > 1
+        if kept:
+            self.history[:, :-1] = self.history[:, 1:]
+            self.history_active[:, :-1] = self.history_active[:, 1:]
+            self.history[:, -1] = ground_state(self.state, self.wind_mps())
+            self.history_active[:, -1] = self.active
+        if self.config.actuation.intent_shared:
+            self.intent[:, :-1] = self.intent[:, 1:]
+            self.intent[:, -1] = self._broadcast_intent(self.wind_mps())
 
     def _release_times(self, plan: EpisodePlan) -> np.ndarray:
         """The earliest release ``(M, N)`` s the flow layer allows the aircraft of

@@ -227,9 +227,14 @@ can switch from step to step as the most critical neighbour changes, leaves a fe
 on opposite-direction lanes it keeps the separation where ``bearing`` turns an aircraft
 toward a third one; ``safe_set`` keeps the QP's command where a pair closing fast from
 far away stays predicted clear, so that fewer full-rate evasion turns take aircraft out
-of their corridors. But the predictive scores assume that the manoeuvre acts at once:
-with commands 3 s late ``predictive`` loses the separation where ``bearing``'s hardest
-braking and steadier turn keep it, hence ``auto``. Under ``authors_code`` (quick turns,
+of their corridors. But the predictive scores assume that the neighbours fly straight
+from the states the filter reads: with commands 3 s late and the neighbours predicted in
+straight flight over the delay (no intent broadcast, :mod:`layered_atm.actuation`)
+``predictive`` loses the separation where ``bearing``'s hardest braking and steadier turn
+keep it, hence ``auto``; with the intent broadcast the states are those at the moment
+the command acts, no lead time is declared for the command delay, and ``predictive``
+keeps every cooperative pair separated with commands 3 and 5 s late
+(``docs/off_nominal.md``). Under ``authors_code`` (quick turns,
 gamma 0.3, where the decay rate binds far more often) ``bearing`` and ``condition``:
 there ``safe_set`` lets adversarial pursuits of the Monte-Carlo benchmark close to a few
 metres. The measurements: README, "Safety filter and the corridors".
@@ -375,7 +380,8 @@ class CBFConfig:
     ``predictive`` (the best of six held manoeuvres: three turns, each braking or holding
     speed) or ``auto`` (``predictive`` where ``lead_time_s`` is 0, ``bearing`` where it
     is not); ``lead_time_s``: the declared lead time of delays (s: the sensing delay the
-    time stamps bridge plus the command delay the latency compensation bridges);
+    time stamps bridge plus the command delay the latency compensation bridges with
+    straight-flight predictions of the neighbours);
     ``off_nominal``: the world is declared off-nominal (perception errors, delays,
     dropout, wind, degraded or non-cooperative aircraft; it sets the default ``gamma``,
     module docstring "Speed first"); for ``predictive``, ``evade_turn_rad``: the heading

@@ -16,11 +16,12 @@ Levels (the first is each condition's "first level"): traffic position noise sig
 100 m (tracked over 5 s, :mod:`layered_atm.perception`, and as received); sensing delay
 2 / 5 s (the delayed states moved ahead by their time stamps,
 :mod:`layered_atm.perception`, and as they are); neighbour dropout 20 / 50%; commands 3
-/ 5 s late (with the aircraft's latency compensation, :mod:`layered_atm.actuation`, and
-without it); crosswind (from 270 deg, i.e. blowing toward +x) 10 / 20 m/s; gusts of 5 /
-10 kt per axis (10 s time constant) on a 10 m/s mean wind; 1 / 2 non-cooperative
-aircraft flying their route at full speed; 1 / 3 degraded aircraft (half turn rate,
-acceleration and braking, 120 kt, declared).
+/ 5 s late (with the aircraft's latency compensation and the neighbours' intents,
+:mod:`layered_atm.actuation`, with the compensation predicting the neighbours in
+straight flight, and without it); crosswind (from 270 deg, i.e. blowing toward +x) 10 /
+20 m/s; gusts of 5 / 10 kt per axis (10 s time constant) on a 10 m/s mean wind; 1 / 2
+non-cooperative aircraft flying their route at full speed; 1 / 3 degraded aircraft (half
+turn rate, acceleration and braking, 120 kt, declared).
 """
 
 from __future__ import annotations
@@ -52,6 +53,10 @@ CONDITIONS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     ),
     "dropout": ({"dropout": 0.2}, {"dropout": 0.5}),
     "command_delay": ({"command_delay_s": 3.0}, {"command_delay_s": 5.0}),
+    "command_delay_no_intent": (
+        {"command_delay_s": 3.0, "no_intent_broadcast": True},
+        {"command_delay_s": 5.0, "no_intent_broadcast": True},
+    ),
     "command_delay_uncompensated": (
         {"command_delay_s": 3.0, "no_delay_compensation": True},
         {"command_delay_s": 5.0, "no_delay_compensation": True},

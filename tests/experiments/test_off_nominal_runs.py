@@ -82,6 +82,32 @@ def test_off_nominal_flags_are_recorded_and_reported(tmp_path, capsys):
     assert "off_nominal" in capsys.readouterr().err
 
 
+def test_a_delayed_run_from_before_the_intent_broadcast_resumes_only_without_it(tmp_path, capsys):
+    """Runs written before the intent broadcast flew compensated command delays with
+    straight-flight predictions: such a folder resumes with ``--no-intent-broadcast``, and
+    refuses the default; a run without a command delay resumes either way."""
+    base = ["eval", *TINY, "--filter", "none", "--workers", "1"]
+    delayed, nominal = tmp_path / "delayed", tmp_path / "nominal"
+    assert run_cli([*base, "--out", str(delayed), "--command-delay-s", "2"]) == 0
+    assert run_cli([*base, "--out", str(nominal), "--dropout", "0.1"]) == 0
+    for out in (delayed, nominal):
+        run = json.loads((out / "run.json").read_text())
+        assert run["off_nominal"].pop("no_intent_broadcast") is False
+        (out / "run.json").write_text(json.dumps(run))
+        for p in (out / "trials").glob("*.json"):
+            res = json.loads(p.read_text())
+            res["spec"].pop("no_intent_broadcast")
+            p.write_text(json.dumps(res))
+    capsys.readouterr()
+    assert run_cli([*base, "--out", str(delayed), "--command-delay-s", "2"]) == 2
+    assert "off_nominal" in capsys.readouterr().err
+    again = [*base, "--out", str(delayed), "--command-delay-s", "2", "--no-intent-broadcast"]
+    assert run_cli(again) == 0
+    assert json.loads((delayed / "timing.json").read_text())["trials_run"] == 0
+    assert run_cli([*base, "--out", str(nominal), "--dropout", "0.1"]) == 0
+    assert json.loads((nominal / "timing.json").read_text())["trials_run"] == 0
+
+
 def test_nominal_flags_give_the_nominal_world():
     cfg = EvalConfig(scenario="merge", out="x")
     parts = off_nominal_parts(cfg)
@@ -151,8 +177,9 @@ def test_the_filter_is_told_the_declared_sensing_error():
 
 def test_the_declared_error_covers_the_lead_time_of_delays():
     """With a sensing delay bridged by time stamps or a command delay bridged by latency
-    compensation, a neighbour moved ahead in straight flight can be off by up to
-    1/2 sqrt((v_max omega_max)^2 + a^2) L^2; without the bridging nothing is added."""
+    compensation without the intent broadcast, a neighbour moved ahead in straight flight
+    can be off by up to 1/2 sqrt((v_max omega_max)^2 + a^2) L^2; without the bridging, and
+    for a command delay bridged with the neighbours' intents, nothing is added."""
     import math
 
     from experiments import trials
@@ -163,18 +190,24 @@ def test_the_declared_error_covers_the_lead_time_of_delays():
 
     dyn = trials.env_config(trials.TrialSpec(scenario="merge", agents=4, trial=0, seed=1)).dynamics
     accel = math.hypot(dyn.v_max_mps * dyn.omega_max_radps, max(dyn.a_max_mps2, -dyn.a_min_mps2))
-    assert declared(command_delay_s=3.0) == pytest.approx(0.5 * accel * 9.0)
+    straight = {"no_intent_broadcast": True}
+    assert declared(command_delay_s=3.0, **straight) == pytest.approx(0.5 * accel * 9.0)
+    assert declared(command_delay_s=3.0) == 0.0
     assert declared(sensing_delay_s=2.0) == pytest.approx(0.5 * accel * 4.0)
-    assert declared(sensing_delay_s=2.0, command_delay_s=3.0) == pytest.approx(0.5 * accel * 25)
+    assert declared(sensing_delay_s=2.0, command_delay_s=3.0) == pytest.approx(0.5 * accel * 4)
+    assert declared(sensing_delay_s=2.0, command_delay_s=3.0, **straight) == pytest.approx(
+        0.5 * accel * 25
+    )
     assert declared(command_delay_s=3.0, no_delay_compensation=True) == 0.0
     assert declared(sensing_delay_s=2.0, no_sensing_extrapolation=True) == 0.0
-    both = declared(command_delay_s=3.0, noise_m=30.0, track_window_s=0.0)
+    both = declared(command_delay_s=3.0, noise_m=30.0, track_window_s=0.0, **straight)
     assert both == pytest.approx(math.hypot(30.0, 0.5 * accel * 9.0))
 
 
 def test_the_filter_is_told_the_lead_time_that_the_auto_evasion_reads():
     """The trial's CBF filter gets the declared lead time (bridged sensing delay plus
-    bridged command delay, s); ``--evasion auto`` flies the predictive rule without one
+    command delay bridged without the intent broadcast, s); ``--evasion auto`` flies the
+    predictive rule without one
     and the bearing rule with one; the default decay rate is 1 in the nominal world and
     0.6 in any off-nominal one (here delays, noise, wind, a non-cooperative aircraft)."""
     from experiments import evaluate, trials
@@ -186,8 +219,11 @@ def test_the_filter_is_told_the_lead_time_that_the_auto_evasion_reads():
         return trials.build_stack(spec, trials.env_config(spec)).safety_filter.config
 
     assert built().lead_time_s == 0.0 and built().predictive_evasion and built().gamma == 1.0
-    delayed = built(sensing_delay_s=2.0, command_delay_s=3.0)
+    delayed = built(sensing_delay_s=2.0, command_delay_s=3.0, no_intent_broadcast=True)
     assert delayed.lead_time_s == 5.0 and not delayed.predictive_evasion
+    assert built(sensing_delay_s=2.0, command_delay_s=3.0).lead_time_s == 2.0
+    intent = built(command_delay_s=3.0)
+    assert intent.lead_time_s == 0.0 and intent.predictive_evasion and intent.gamma == 0.6
     assert delayed.gamma == 0.6 and built(command_delay_s=3.0, filter_gamma=0.8).gamma == 0.8
     for world in ({"noise_m": 30.0}, {"wind_kt": 10.0}, {"noncoop": 1}):
         off = built(**world)

@@ -493,6 +493,66 @@ def test_latency_compensation_reports_the_state_when_the_command_acts():
     np.testing.assert_array_equal(raw.obs.state, raw.state)
 
 
+def _turning(t: int) -> Constant:
+    """Commands that turn and change speed over time."""
+    return Constant(0.04 if t % 4 < 2 else -0.03, 0.3 if t % 3 else -0.5)
+
+
+def test_broadcast_intent_shows_each_neighbour_where_its_pending_commands_take_it():
+    """Noise-free, the others in an aircraft's observation are where they will be when its
+    command acts (their pending commands flown), as its own state is."""
+    sim = sim_of(n=4, actuation=ActuationConfig(command_delay_s=3.0))
+    seen, truth, active = [], [], []
+    for t in range(14):
+        seen.append(sim.obs.sensed.others.copy())
+        active.append(sim.obs.active.copy())
+        sim.step(_turning(t).act(sim.obs))
+        truth.append(sim.state.copy())
+    for t in range(3, 11):
+        both = active[t] & active[t + 3]
+        assert both.sum() >= 2
+        np.testing.assert_allclose(seen[t][both], truth[t + 2][both], rtol=1e-12, atol=1e-9)
+    off = sim_of(n=4, actuation=ActuationConfig(command_delay_s=3.0, broadcast_intent=False))
+    for t in range(6):
+        off.step(_turning(t).act(off.obs))
+    now, got = off.state, off.obs.sensed.others  # in straight flight over the delay
+    np.testing.assert_allclose(got[..., 0], now[..., 0] + 3.0 * now[..., 3] * np.cos(now[..., 2]))
+    np.testing.assert_allclose(got[..., 2:], now[..., 2:])
+
+
+def test_non_cooperative_aircraft_broadcast_no_intent():
+    nc = NonCooperativeConfig(count=1, mode="route")
+    sim = sim_of(n=4, actuation=ActuationConfig(command_delay_s=3.0), noncooperative=nc)
+    for t in range(8):
+        sim.step(_turning(t).act(sim.obs))
+    assert sim.noncoop.sum() == 1
+    sent = sim.intent[:, -1]
+    np.testing.assert_array_equal(sent[sim.noncoop], 0.0)
+    assert np.abs(sent[~sim.noncoop & sim.active]).max() > 0.1
+
+
+def test_the_intent_received_is_the_one_sent_with_the_delayed_state():
+    """With a sensing delay of 2 s the intent added is the one broadcast 2 steps ago."""
+    act = ActuationConfig(command_delay_s=3.0)
+    sim = sim_of(n=4, actuation=act, perception=PerceptionConfig(sensing_delay_s=2.0))
+    sent = []
+    for t in range(10):
+        sim.step(_turning(t).act(sim.obs))
+        sent.append(sim.intent[:, -1].copy())
+    np.testing.assert_array_equal(sim.intent[:, 0], sent[-3])
+    raw = sim_of(
+        n=4,
+        actuation=ActuationConfig(command_delay_s=3.0, broadcast_intent=False),
+        perception=PerceptionConfig(sensing_delay_s=2.0),
+    )
+    for t in range(10):
+        raw.step(_turning(t).act(raw.obs))
+    vis = sim.obs.sensed.visible
+    np.testing.assert_allclose(
+        sim.obs.sensed.others[vis], raw.obs.sensed.others[vis] + sim.intent[:, 0][vis]
+    )
+
+
 # ---------------------------------------------------------------- coasting
 def test_the_filter_view_keeps_the_receptions_of_the_last_steps():
     """``SensedWorld.recent[:, k - 1]`` is the others as sensed ``k`` steps before (the
