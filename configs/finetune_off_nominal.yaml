@@ -42,7 +42,8 @@ off_nominal:                  # controllers.train_config.OffNominalTraining
   perception: {position_noise_m: 30.0, velocity_noise_mps: 1.0, dropout: 0.2,
                track_window_s: 0.0}   # no tracker: the receptions as they are
   wind: {speed_kt: 10.0, speed_spread_kt: 10.0, from_deg_spread: 180.0, gust_kt: 3.0}
-  actuation: {command_delay_s: 3.0}   # commands 3 s late, with latency compensation
+  actuation: {command_delay_s: 3.0, broadcast_intent: false}  # commands 3 s late, with
+                              # latency compensation, neighbours predicted in straight flight
   noncooperative: {count: 1, mode: route, episode_share: 0.2}
 # reward (layered_atm.rewards) at its final weights throughout (the policy is trained)
 reward:
