@@ -15,7 +15,9 @@ A checkpoint (``torch.save`` of a plain dict, read with ``weights_only=True``) h
 
 Versions: 2 is written. 1 (the flat ``train_config`` of earlier versions) is read and
 its ``train_config`` converted to the nested layout by :func:`nested_train_config`
-(:data:`V1_TRAIN_CONFIG_PATHS`); nothing else changed between the two.
+(:data:`V1_TRAIN_CONFIG_PATHS`); nothing else changed between the two. Fields added to
+the training world since a file was written read as what it trained with
+(:func:`as_trained`).
 
 Nothing in a checkpoint file is executed: ``torch.load(weights_only=True)`` builds only
 tensors and plain containers, and refuses (a :class:`ConfigError` naming the file) a
@@ -100,6 +102,21 @@ def nested_train_config(flat: dict[str, Any]) -> dict[str, Any]:
             value = {**(node[leaf] if isinstance(node.get(leaf), dict) else {}), **value}
         node[leaf] = value
     return out
+
+
+def as_trained(train_config: dict[str, Any]) -> dict[str, Any]:
+    """A nested ``train_config`` with the fields added to the training world since it was
+    written at the values it trained with: an off-nominal ``actuation`` without
+    ``broadcast_intent`` predicted the neighbours in straight flight over the command
+    delay (False)."""
+    world = train_config.get("off_nominal")
+    act = world.get("actuation") if isinstance(world, dict) else None
+    if not isinstance(act, dict) or "broadcast_intent" in act:
+        return train_config
+    return {
+        **train_config,
+        "off_nominal": {**world, "actuation": {**act, "broadcast_intent": False}},
+    }
 
 
 def trained_dynamics_profile(train_config: dict[str, Any]) -> str:
@@ -204,4 +221,5 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"policy checkpoint {str(path)!r}: 'metrics' must be a mapping")
     if ckpt["format_version"] == 1:
         ckpt["train_config"] = nested_train_config(ckpt["train_config"])
+    ckpt["train_config"] = as_trained(ckpt["train_config"])
     return ckpt

@@ -15,6 +15,7 @@ from controllers.checkpoint import (
     CHECKPOINT_FORMAT_VERSION,
     SHIPPED,
     V1_TRAIN_CONFIG_PATHS,
+    as_trained,
     nested_train_config,
     trained_dynamics_profile,
 )
@@ -104,3 +105,15 @@ def test_a_saved_policy_is_version_2_with_the_nested_train_config(tmp_path):
     MARLPolicy(Actor(mc), mc).save(tmp_path / "bare.pt")
     assert load_policy(tmp_path / "bare.pt").train_config == {}
     assert trained_dynamics_profile({}) == "paper"
+
+
+def test_a_training_world_written_before_the_intent_broadcast_reads_as_without_it():
+    """An off-nominal ``actuation`` without ``broadcast_intent`` trained with the neighbours
+    predicted in straight flight; a config that has the field keeps it."""
+    old = TrainConfig().to_dict()
+    del old["off_nominal"]["actuation"]["broadcast_intent"]
+    read = TrainConfig.from_dict(as_trained(old))
+    assert read.off_nominal.actuation.broadcast_intent is False
+    assert "broadcast_intent" not in old["off_nominal"]["actuation"]  # not changed in place
+    new = TrainConfig().to_dict()
+    assert TrainConfig.from_dict(as_trained(new)) == TrainConfig()
