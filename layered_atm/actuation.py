@@ -12,7 +12,9 @@ navigation position, its heading and airspeed) flown through the pending command
 its limits and the current wind, and each sensed neighbour moved ahead ``d dt`` at its
 sensed ground velocity and through the intent it broadcasts (below). The observation,
 hence the policy and the filter, are built from that predicted world (a Smith
-predictor); metrics and the separation record stay the truth. Off, the layers above act
+predictor), on the leg of its route the aircraft will be on by then: one predicted past
+its corridor's exit line is observed on its next corridor (the truth changes leg up to
+``d`` steps later). Metrics and the separation record stay the truth. Off, the layers above act
 on the present state and their commands land ``d`` steps late.
 
 **Intent broadcast** (``broadcast_intent``, on by default; it acts with the latency

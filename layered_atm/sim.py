@@ -396,16 +396,20 @@ class BatchedCorridorSim:
     def _refresh_geometry(self) -> None:
         """Gather each aircraft's current-leg corridor and goal into ``leg_geometry``
         (cached between reveals)."""
+        self.leg_geometry = self._leg_geometry(self.leg)
+
+    def _leg_geometry(self, leg: np.ndarray) -> LegGeometry:
+        """Each aircraft's corridor and goal on leg ``leg (E, N)`` of its route."""
         e = self._eidx
-        cidx = self.route[e, self._nidx, self.leg]
-        self.leg_geometry = LegGeometry(
+        cidx = self.route[e, self._nidx, leg]
+        return LegGeometry(
             entry=self.c_entry[e, cidx],
             axis=self.c_axis[e, cidx],
             length=self.c_length[e, cidx],
             width=self.c_width[e, cidx],
-            goal=self.leg_goal[e, self._nidx, self.leg],
-            last_leg=self.leg >= self.route_len - 1,
-            goal_heading=self.leg_goal_heading[e, self._nidx, self.leg],
+            goal=self.leg_goal[e, self._nidx, leg],
+            last_leg=leg >= self.route_len - 1,
+            goal_heading=self.leg_goal_heading[e, self._nidx, leg],
         )
 
     def _frame(self) -> CorridorFrame:
@@ -445,11 +449,17 @@ class BatchedCorridorSim:
             window = window_visible = None
             delayed, visible = ground, self.active
         others = sense_others(delayed, cfg, self.world_key, self.t, window, window_visible)
-        if self.command_delay and self.config.actuation.delay_compensation:
+        predicted = self.command_delay and self.config.actuation.delay_compensation
+        if predicted:
             nav, others = self._predict(nav, others, visible, wind)
+        g = self.leg_geometry
         if nav is not ground:  # the aircraft's own view of its position, hence its frame
-            g = self.leg_geometry
             frame = corridor_frame(nav[..., :2], g.entry, g.axis, g.length, g.width)
+        if predicted:  # past the exit when its command acts: on the next leg by then
+            ahead = self.active & (frame.phase == POST) & ~g.last_leg
+            if ahead.any():
+                g = self._leg_geometry(self.leg + ahead)
+                frame = corridor_frame(nav[..., :2], g.entry, g.axis, g.length, g.width)
         nc = self.config.noncooperative
         flagged = self.noncoop.copy() if nc.declared else None
         if self.detect_steps:
@@ -481,7 +491,7 @@ class BatchedCorridorSim:
         own = Ownship(nav, np.cos(th), np.sin(th), self.active, self.v_max_declared)
         return build_observation(
             own,
-            self.leg_geometry,
+            g,
             frame,
             self.config.max_neighbors,
             self.config.sensing_radius_km * 1000.0,

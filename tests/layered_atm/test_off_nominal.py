@@ -520,6 +520,30 @@ def test_broadcast_intent_shows_each_neighbour_where_its_pending_commands_take_i
     np.testing.assert_allclose(got[..., 2:], now[..., 2:])
 
 
+def test_the_compensation_shows_the_leg_the_aircraft_will_be_on():
+    """With commands 3 s late an aircraft that will have passed its corridor's exit when
+    its command acts is observed on its next corridor, from 3 steps before the truth
+    changes leg; otherwise on its current one."""
+    sim = sim_of(n=3, actuation=ActuationConfig(command_delay_s=3.0))
+    ctl = RuleBasedController(sim.config.dynamics)
+    seen, legs, early = [], [], 0
+    for _ in range(400):
+        seen.append(sim.obs.corridor_entry[0].copy())
+        legs.append(sim.leg[0].copy())
+        if not sim.step(ctl.act(sim.obs)).info["active"].any() and sim.leg.any():
+            break
+    legs = np.array(legs)
+    cidx = sim.route[0, np.arange(3)[None], legs]
+    truth = sim.c_entry[0][cidx]
+    for t in range(len(legs)):
+        for i in np.flatnonzero(np.any(seen[t] != truth[t], axis=-1)):
+            later = np.flatnonzero(legs[t:, i] > legs[t, i])
+            assert later.size and later[0] <= 3, (t, i)  # the truth changes leg within 3 steps
+            np.testing.assert_array_equal(seen[t][i], truth[t + later[0], i])
+            early += 1
+    assert early >= 3  # at least one transition seen ahead
+
+
 def test_non_cooperative_aircraft_broadcast_no_intent():
     nc = NonCooperativeConfig(count=1, mode="route")
     sim = sim_of(n=4, actuation=ActuationConfig(command_delay_s=3.0), noncooperative=nc)
