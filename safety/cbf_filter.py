@@ -228,11 +228,11 @@ on opposite-direction lanes it keeps the separation where ``bearing`` turns an a
 toward a third one; ``safe_set`` keeps the QP's command where a pair closing fast from
 far away stays predicted clear, so that fewer full-rate evasion turns take aircraft out
 of their corridors. But the predictive scores assume that the neighbours fly straight
-from the states the filter reads: with commands 3 s late and the neighbours predicted in
-straight flight over the delay (no intent broadcast, :mod:`layered_atm.actuation`)
-``predictive`` loses the separation where ``bearing``'s hardest braking and steadier turn
-keep it, hence ``auto``; with the intent broadcast the states are those at the moment
-the command acts, no lead time is declared for the command delay, and ``predictive``
+from the states the filter reads: with sensing 5 s late (``closest_approach``, the
+off-nominal study's level 2) ``predictive`` brought pairs to 0.010-0.086 km where
+``bearing``'s hardest braking and steadier turn kept 0.140, hence ``auto``. A command
+delay bridged with the neighbours' intents (:mod:`layered_atm.actuation`) declares no
+lead time: the states are those at the moment the command acts, and ``predictive``
 keeps every cooperative pair separated with commands 3 and 5 s late
 (``docs/off_nominal.md``). Under ``authors_code`` (quick turns,
 gamma 0.3, where the decay rate binds far more often) ``bearing`` and ``condition``:
