@@ -33,6 +33,16 @@ loads it crashes with a segmentation fault. :func:`configure` therefore serialis
 numba's cache saves and loads across processes with an advisory lock on ``.lock`` in
 the folder (``fcntl.flock``: exclusive while saving, shared while loading; where
 ``fcntl`` is missing, as on Windows, nothing is locked).
+
+Interrupted saves. numba writes the index before the data file, and after a change of
+the sources (its index then reads as empty) it numbers new entries from 1 again, over
+the data files of the old entries. A process stopped between the two writes (Ctrl-C, a
+worker pool torn down, ``pytest -x``) leaves an index entry naming a data file that
+holds another entry's machine code, which crashes every later run that loads it.
+:func:`configure` therefore saves an entry's data file first and its index entry after,
+and gives a new entry a data-file number that no file in the folder has: an index only
+ever names a file written for its own entry, and a save cut short leaves at most an
+unused data file.
 """
 
 from __future__ import annotations
@@ -40,6 +50,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
+import itertools
 import os
 import sys
 import tempfile
@@ -181,7 +192,28 @@ def lock_cache_files() -> None:
     Idempotent."""
     from numba.core.caching import IndexDataCacheFile
 
-    for name, exclusive in (("save", True), ("load", False)):
-        method = getattr(IndexDataCacheFile, name)
-        if not getattr(method, "__layered_atm_locked__", False):
-            setattr(IndexDataCacheFile, name, _locked(method, exclusive))
+    if not getattr(IndexDataCacheFile.save, "__layered_atm_locked__", False):
+        locked = _locked(_save_data_first, True)
+        locked.__wrapped__ = IndexDataCacheFile.save  # numba's own, as the tests compare
+        IndexDataCacheFile.save = locked
+    if not getattr(IndexDataCacheFile.load, "__layered_atm_locked__", False):
+        IndexDataCacheFile.load = _locked(IndexDataCacheFile.load, False)
+
+
+def _save_data_first(self: Any, key: Any, data: Any) -> None:  # noqa: ANN401
+    """numba's ``IndexDataCacheFile.save`` with the data file written before the index
+    entry, and a new entry's data file numbered past every file in the folder (module
+    docstring, "Interrupted saves")."""
+    overloads = self._load_index()
+    data_name = overloads.get(key)
+    if data_name is not None:  # the entry's own file, replaced whole (numba writes atomically)
+        self._save_data(data_name, data)
+        return
+    taken = set(overloads.values())
+    for number in itertools.count(1):
+        data_name = self._data_name(number)
+        if data_name not in taken and not os.path.exists(self._data_path(data_name)):
+            break
+    self._save_data(data_name, data)
+    overloads[key] = data_name
+    self._save_index(overloads)

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 PROBE = """
 import json, numba.core.config as nc
@@ -145,3 +147,41 @@ def test_the_project_kernels_entries_carry_the_sources_digest(tmp_path):
     later = IndexDataCacheFile(own._cache_path, "pair_cull.f-1.py311", (5.0, 9))
     later._source_stamp = ((5.0, 9), "another digest")  # the sources have changed since
     assert later.load("sig") is None
+
+
+@pytest.mark.parametrize("ordered", [True, False])
+def test_a_save_cut_short_after_a_source_change_never_names_old_code(
+    tmp_path, monkeypatch, ordered
+):
+    """After the sources change (the index reads as empty), a save stopped between its two
+    writes: with the project's save the new entry is simply not there (compiled again);
+    numba's own names the old entry's data file for it (its machine code, under another
+    signature: a crash when loaded)."""
+    from numba.core.caching import IndexDataCacheFile
+
+    import layered_atm.kernels  # noqa: F401 - installs the ordered, locked save
+
+    if not ordered:
+        monkeypatch.setattr(IndexDataCacheFile, "save", IndexDataCacheFile.save.__wrapped__)
+    IndexDataCacheFile(str(tmp_path), "kernel", "old sources").save("sig0", "code of sig0")
+    new = IndexDataCacheFile(str(tmp_path), "kernel", "new sources")
+    writes = {"index": IndexDataCacheFile._save_index, "data": IndexDataCacheFile._save_data}
+    second = "data" if not ordered else "index"  # the write that the stop cuts off
+
+    def stopped(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(IndexDataCacheFile, f"_save_{second}", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        new.save("sig1", "code of sig1")
+    monkeypatch.setattr(IndexDataCacheFile, f"_save_{second}", writes[second])
+    loaded = IndexDataCacheFile(str(tmp_path), "kernel", "new sources").load("sig1")
+    if ordered:
+        assert loaded is None
+        new.save("sig1", "code of sig1")
+        assert IndexDataCacheFile(str(tmp_path), "kernel", "new sources").load("sig1") == (
+            "code of sig1"
+        )
+        assert len(list(tmp_path.glob("kernel.*.nbc"))) == 3  # old, unused, new
+    else:
+        assert loaded == "code of sig0"
