@@ -77,6 +77,7 @@ from experiments.trials import (
     check_policy,
     default_policy_for,
     gamma_written_before,
+    intent_written_before,
     json_safe,
     lockstep_capacity,
     paper_trials,
@@ -466,8 +467,7 @@ def check_run_dir(out: Path, run: dict[str, Any]) -> None:
         v = old.get(k, _RUN_DEFAULTS.get(k))
         if k == "off_nominal" and isinstance(v, dict):  # fields added since: nominal
             if "no_intent_broadcast" not in v:  # compensated delays without the intent
-                v = {**v, "no_intent_broadcast": bool(v.get("command_delay_s"))}
-                v["no_intent_broadcast"] &= not v.get("no_delay_compensation", False)
+                v = {**v, "no_intent_broadcast": intent_written_before(v)}
             v = {**NOMINAL_WORLD, **v}
         return v
 

@@ -103,6 +103,13 @@ recorded flew, per dynamics profile where it is not today's default (``authors_c
 kept 0.3)."""
 
 
+def intent_written_before(world: dict[str, Any]) -> bool:
+    """The ``no_intent_broadcast`` of a trial spec or a run's ``off_nominal`` stored
+    before the field existed: True where its command delay was compensated (the
+    neighbours were predicted in straight flight), False where the intent plays no part."""
+    return bool(world.get("command_delay_s")) and not world.get("no_delay_compensation")
+
+
 def gamma_written_before(filter_name: str, dynamics: str) -> float | None:
     """The ``filter_gamma`` of a trial or run stored before the field existed: the decay
     rate its ``cbf`` filter flew (:data:`GAMMA_WRITTEN_BEFORE`); None (the default) for
@@ -874,8 +881,7 @@ class TrialStore:
         if not isinstance(d, dict):
             raise ConfigError("the spec is not an object")
         if "no_intent_broadcast" not in d:
-            compensated = bool(d.get("command_delay_s")) and not d.get("no_delay_compensation")
-            d = {**d, "no_intent_broadcast": compensated}
+            d = {**d, "no_intent_broadcast": intent_written_before(d)}
         if "filter_gamma" not in d:
             d = {
                 **d,
